@@ -24,6 +24,7 @@ import numpy as np
 import websockets
 
 from app.rt import shm
+from app.rt.cpus import housekeeping_cpus, pin
 from backend.telemetry import decode_binary
 
 
@@ -56,10 +57,11 @@ async def _client(url: str, seconds: float, seg: shm.SegmentReader, out: dict[st
     out["ages_ms"] = ages
 
 
-async def _gain_latency(base: str, token: str, ws_url: str, n: int) -> list[float]:
-    """Time from a PUT of gains to the first telemetry sample at or after the loop applied it (ms)."""
+async def _gain_latency(base: str, token: str, ws_url: str, n: int) -> tuple[list[float], list[float]]:
+    """Per change: (PUT answered, first telemetry sample at or after the loop applied it), in ms."""
     auth = {"Authorization": f"Bearer {token}"}
     lat: list[float] = []
+    put: list[float] = []
     async with httpx.AsyncClient(base_url=base, headers=auth, timeout=10.0) as http:
         lease = (await http.post("/api/lease", json={"holder": "bench", "force": True})).json()["lease_id"]
         http.headers["X-Lease"] = lease
@@ -71,13 +73,14 @@ async def _gain_latency(base: str, token: str, ws_url: str, n: int) -> list[floa
                 r = await http.put(
                     "/api/controller/gains", json={"mode": "pi-mbpi", "gains": {"Kp_pos": 12.0 - 0.01 * (i % 2)}}
                 )
+                put.append(1e3 * (time.perf_counter() - t0))
                 applied_t = r.json()["applied_t_s"]
                 while True:
                     f = decode_binary(await ws.recv())  # type: ignore[arg-type]
                     if f["data"].shape[1] and f["data"][0, -1] >= applied_t:
                         break
                 lat.append(1e3 * (time.perf_counter() - t0))
-    return lat
+    return put, lat
 
 
 def bench_api(
@@ -92,6 +95,8 @@ def bench_api(
     softarm = str(Path(sys.executable).parent / "softarm")
     proc = subprocess.Popen([softarm, "serve", "--headless", "--name", name, "--data-dir", str(data_dir)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+    # Like every process of softarm but the loop, the clients keep off the loop's CPU.
+    pin(os.getpid(), housekeeping_cpus())
     base = f"http://127.0.0.1:{port}"
     ws_url = f"ws://127.0.0.1:{port}/ws/telemetry?token={token}&rate_hz={rate_hz}"
     try:
@@ -109,7 +114,8 @@ def bench_api(
                 raise RuntimeError("softarm serve did not come up")
             time.sleep(0.2)
         seg = shm.SegmentReader(name, writable=False)
-        gain = asyncio.run(_gain_latency(base, token, f"{ws_url.replace(str(rate_hz), '200')}", gain_changes))
+        fast_ws = ws_url.replace(f"rate_hz={rate_hz}", "rate_hz=500")  # the fastest client: latency, not frame rate
+        put, gain = asyncio.run(_gain_latency(base, token, fast_ws, gain_changes))
         before = seg.read_stats()
 
         async def load() -> list[dict[str, Any]]:
@@ -127,6 +133,7 @@ def bench_api(
     ages = [a for o in outs for a in o["ages_ms"]]
     return {
         "gain_change_ms": {"p50": _pct(gain, 50), "p99": _pct(gain, 99), "max": max(gain)},
+        "gain_put_ms": {"p50": _pct(put, 50), "p99": _pct(put, 99), "max": max(put)},
         "clients": clients,
         "rate_hz": rate_hz,
         "frames_fraction_min": min(o["frames"] for o in outs) / expected,

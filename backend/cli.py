@@ -30,7 +30,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     base = f"http://{env['SOFTARM_HOST']}:{env['SOFTARM_PORT']}"
     viewer_args = ("--host", "127.0.0.1", "--port", env["SOFTARM_VISER_PORT"], "--api-url", base)
     children = default_children(args.name, root, control_args, api=True, viewer=viewer, viewer_args=viewer_args)
-    sup = Supervisor(args.name, children, events_path=root / "supervisor.jsonl", log_dir=root / "logs", env=env)
+    sup = Supervisor(args.name, children, events_path=root / "supervisor.jsonl", log_dir=root / "logs", env=env,
+                     isolate_rt_cpu=not args.no_rt)  # fmt: skip
     print(f"softarm: operator panel at {base}/?token={env['SOFTARM_TOKEN']}", flush=True)
     print(f"softarm: API docs at {base}/docs; data in {root}; Ctrl-C stops", flush=True)
     sup.run()

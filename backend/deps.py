@@ -89,7 +89,9 @@ async def require_token(
 TokenDep = Annotated[str, Depends(require_token)]
 
 
-def require_lease(_: TokenDep, services: ServicesDep, lease_id: Annotated[str | None, Depends(_lease_header)]) -> Lease:
+async def require_lease(
+    _: TokenDep, services: ServicesDep, lease_id: Annotated[str | None, Depends(_lease_header)]
+) -> Lease:
     """The caller's lease (X-Lease) if it is the current one; else 403."""
     lease = services.leases.check(lease_id)
     if lease is None:

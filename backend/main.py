@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import functools
 import logging
+import sys
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -115,4 +116,7 @@ def serve(settings: Settings | None = None) -> None:
     import uvicorn
 
     settings = settings or get_settings()
+    # A route's worker thread waking from its wait for the loop's acknowledgement would
+    # otherwise queue for the GIL behind the event loop for up to 5 ms (CPython's default).
+    sys.setswitchinterval(0.0005)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")

@@ -7,11 +7,12 @@ mailbox under a file lock; the loop answers every command with applied or refuse
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -36,6 +37,15 @@ class Ack:
 
 class CommandRefusedError(RuntimeError):
     """The loop refused a command; the message says why."""
+
+
+class Command(NamedTuple):
+    """One validated command, ready for the mailbox (built by the client's `*_command` methods)."""
+
+    kind: Cmd
+    args: tuple[float, ...] = ()
+    payload: np.ndarray | None = None
+    text: str = ""
 
 
 class ControlClient:
@@ -106,11 +116,34 @@ class ControlClient:
             time.sleep(0.0002)
         raise TimeoutError(f"command {seq}: no answer from the control loop within {timeout_s} s")
 
-    def call(self, kind: Cmd, args: tuple[float, ...] = (), payload: np.ndarray | None = None, text: str = "",
-             check: bool = True, timeout_s: float = 2.0) -> Ack:  # fmt: skip
-        ack = self.wait(self.send(kind, args, payload, text), timeout_s)
+    async def wait_async(self, seq: int, timeout_s: float = 2.0) -> Ack:
+        """`wait` for an event loop: no thread, so no hop and no queueing for the GIL.
+
+        The loop answers within a tick or two, so it yields to the other tasks without
+        sleeping for the first 5 ms (asyncio's timers are 1 ms coarse), then polls each 1 ms.
+        """
+        slot = seq % shm.MAILBOX_SLOTS
+        ack = self.seg.acks[slot]
+        start = time.monotonic()
+        while int(ack[shm.A_SEQ]) != seq:
+            waited = time.monotonic() - start
+            if waited > timeout_s:
+                raise TimeoutError(f"command {seq}: no answer from the control loop within {timeout_s} s")
+            await asyncio.sleep(0.0 if waited < 0.005 else 0.001)
+        return self.wait(seq, timeout_s)
+
+    def call(self, cmd: Command, check: bool = True, timeout_s: float = 2.0) -> Ack:
+        """Send a command and wait for the loop's answer; CommandRefusedError if refused and check."""
+        return self._checked(cmd, self.wait(self.send(*cmd), timeout_s), check)
+
+    async def acall(self, cmd: Command, check: bool = True, timeout_s: float = 2.0) -> Ack:
+        """`call` for an event loop."""
+        return self._checked(cmd, await self.wait_async(self.send(*cmd), timeout_s), check)
+
+    @staticmethod
+    def _checked(cmd: Command, ack: Ack, check: bool) -> Ack:
         if check and not ack.applied:
-            raise CommandRefusedError(f"{kind.name.lower()}: refused: {ack.reason}")
+            raise CommandRefusedError(f"{cmd.kind.name.lower()}: refused: {ack.reason}")
         return ack
 
     def _index(self, controller: str) -> int:
@@ -126,29 +159,41 @@ class ControlClient:
         pack_gains(dict(gains or {}), buf)
         return buf
 
+    # Each command has a builder (validates, raises ValueError naming the field) and a
+    # blocking shorthand; an event loop sends the builder's Command with `acall`.
+
+    def controller_command(self, controller: str, gains: dict[str, Any] | None = None) -> Command:
+        return Command(Cmd.CONTROLLER, (self._index(controller),), self._gains_payload(controller, gains))
+
     def set_controller(self, controller: str, gains: dict[str, Any] | None = None, **kw: Any) -> Ack:
-        payload = self._gains_payload(controller, gains)
-        return self.call(Cmd.CONTROLLER, (self._index(controller),), payload, **kw)
+        return self.call(self.controller_command(controller, gains), **kw)
+
+    def gains_command(self, controller: str, gains: dict[str, Any]) -> Command:
+        return Command(Cmd.GAINS, (self._index(controller),), self._gains_payload(controller, gains))
 
     def set_gains(self, controller: str, gains: dict[str, Any], **kw: Any) -> Ack:
-        payload = self._gains_payload(controller, gains)
-        return self.call(Cmd.GAINS, (self._index(controller),), payload, **kw)
+        return self.call(self.gains_command(controller, gains), **kw)
+
+    def setpoint_command(self, angle_rad: float) -> Command:
+        return Command(Cmd.SETPOINT, (float(angle_rad),))
 
     def set_setpoint(self, angle_rad: float, **kw: Any) -> Ack:
-        return self.call(Cmd.SETPOINT, (float(angle_rad),), **kw)
+        return self.call(self.setpoint_command(angle_rad), **kw)
+
+    def torque_command(self, torque_nm: float) -> Command:
+        return Command(Cmd.TORQUE, (float(torque_nm),))
 
     def set_torque(self, torque_nm: float, **kw: Any) -> Ack:
-        return self.call(Cmd.TORQUE, (float(torque_nm),), **kw)
+        return self.call(self.torque_command(torque_nm), **kw)
 
-    def start_plan(
+    def plan_command(
         self,
         plan: Plan,
         controller: str,
         gains: dict[str, Any] | None = None,
         run_id: str | None = None,
         meta: dict[str, Any] | None = None,
-        **kw: Any,
-    ) -> Ack:
+    ) -> Command:
         """Run a plan live; its metadata (run id, plan, controller, gains) goes with it for the recorder."""
         if isinstance(plan, CriticalGainPlan):
             raise ValueError("plan: critical-gain runs a search over many runs; it runs headless only")
@@ -165,25 +210,41 @@ class ControlClient:
             "gains": resolved.model_dump(),
             **(meta or {}),
         }
-        return self.call(Cmd.PLAN, (self._index(controller),), payload, text=json.dumps(doc), **kw)
+        return Command(Cmd.PLAN, (self._index(controller),), payload, json.dumps(doc))
+
+    def start_plan(
+        self,
+        plan: Plan,
+        controller: str,
+        gains: dict[str, Any] | None = None,
+        run_id: str | None = None,
+        meta: dict[str, Any] | None = None,
+        **kw: Any,
+    ) -> Ack:
+        return self.call(self.plan_command(plan, controller, gains, run_id, meta), **kw)
 
     def abort_plan(self, **kw: Any) -> Ack:
-        return self.call(Cmd.ABORT, **kw)
+        return self.call(Command(Cmd.ABORT), **kw)
+
+    def load_command(self, load_kg: float) -> Command:
+        return Command(Cmd.LOAD, (float(load_kg),))
 
     def attach_load(self, load_kg: float, **kw: Any) -> Ack:
-        return self.call(Cmd.LOAD, (float(load_kg),), **kw)
+        return self.call(self.load_command(load_kg), **kw)
+
+    def plant_command(self, T_C: float | None = None, hysteresis: float | None = None) -> Command:
+        return Command(Cmd.PLANT, (math.nan if T_C is None else T_C, math.nan if hysteresis is None else hysteresis))
 
     def set_plant(self, T_C: float | None = None, hysteresis: float | None = None, **kw: Any) -> Ack:
-        args = (math.nan if T_C is None else T_C, math.nan if hysteresis is None else hysteresis)
-        return self.call(Cmd.PLANT, args, **kw)
+        return self.call(self.plant_command(T_C, hysteresis), **kw)
 
     def estop(self, **kw: Any) -> Ack:
-        return self.call(Cmd.ESTOP, **kw)
+        return self.call(Command(Cmd.ESTOP), **kw)
 
     def reset(self, **kw: Any) -> Ack:
-        return self.call(Cmd.RESET, **kw)
+        return self.call(Command(Cmd.RESET), **kw)
 
     def record(self, on: bool, run_id: str | None = None, meta: dict[str, Any] | None = None, **kw: Any) -> Ack:
         """Start (on) or stop free recording; the recorder writes it as a run of kind 'free'."""
         doc = {"run_id": run_id or new_run_id(), "kind": "free", **(meta or {})} if on else {}
-        return self.call(Cmd.RECORD, (1.0 if on else 0.0,), text=json.dumps(doc) if on else "", **kw)
+        return self.call(Command(Cmd.RECORD, (1.0 if on else 0.0,), None, json.dumps(doc) if on else ""), **kw)

@@ -60,6 +60,7 @@ from app.experiments.program import (
 from app.rt import shm
 from app.rt.commands import APPLIED, REASON_TEXT, REFUSED, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL_ACTIVE, PL_DONE, PL_T, PL_T0, new_plan_state, rt_tick
+from app.rt.cpus import rt_cpu
 from app.rt.safety import Q_CLAMPED, new_supervisor, reset_supervisor, supervisor_config
 from app.rt.timing import new_histogram, percentile, record, record_tick
 from drivers.params import JointParams
@@ -95,8 +96,7 @@ def setup_realtime(priority: int = 50, cpu: int | None = None) -> RealtimeSetup:
     if not rt.timer_slack:
         rt.notes.append("timer slack unchanged (prctl refused)")
     try:
-        cpus = sorted(os.sched_getaffinity(0))
-        target = cpu if cpu is not None else cpus[-1]
+        target = cpu if cpu is not None else rt_cpu()
         os.sched_setaffinity(0, {target})
         rt.affinity = True
     except OSError as exc:

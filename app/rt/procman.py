@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from app.rt import shm
+from app.rt.cpus import housekeeping_cpus, pin
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +67,13 @@ class Supervisor:
     events: list[dict[str, Any]] = field(default_factory=list)
     on_event: Callable[[dict[str, Any]], None] | None = None
     env: dict[str, str] | None = None
+    isolate_rt_cpu: bool = False  # keep the readers (and this process) off the loop's CPU
     _stop: bool = False
+    _all_cpus: set[int] = field(default_factory=lambda: set(os.sched_getaffinity(0)))
+
+    def __post_init__(self) -> None:
+        if self.isolate_rt_cpu:
+            pin(os.getpid(), housekeeping_cpus(self._all_cpus))
 
     # -- events --------------------------------------------------------------------------
 
@@ -90,6 +98,9 @@ class Supervisor:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             stderr = (self.log_dir / f"{child.name}.log").open("ab")
         child.proc = subprocess.Popen(child.argv, stderr=stderr, start_new_session=True, env=self.env)
+        if self.isolate_rt_cpu:
+            # The control process picks its CPU from the whole set; the rest keep off it.
+            pin(child.proc.pid, self._all_cpus if child.control else housekeeping_cpus(self._all_cpus))
         if stderr is not None:
             stderr.close()
         child.started_at = time.monotonic()

@@ -62,11 +62,10 @@ def controller(_: TokenDep, client: ControlDep) -> ControllerPublic:
 
 
 @router.put("/controller/mode")
-def set_mode(body: ModeUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
+async def set_mode(body: ModeUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
     """Switch controller (bumpless); 409 while tripped or during a run."""
-    ack = audited(
-        services, lease.holder, "mode", body.model_dump(), lambda: client.set_controller(body.mode, check=False)
-    )
+    ack = await audited(services, lease.holder, "mode", body.model_dump(), client,
+                        lambda: client.controller_command(body.mode))  # fmt: skip
     services.events.publish("mode", mode=body.mode, who=lease.holder)
     _, every = all_gains(client)
     return AppliedPublic(applied=True, mode=body.mode, gains=every.get(body.mode, {}), applied_t_s=ack.t_s,
@@ -82,16 +81,16 @@ def _stability(mode: str, gains: dict[str, Any], model: JointParams) -> dict[str
 
 
 @router.put("/controller/gains")
-def set_gains(body: GainsUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
+async def set_gains(body: GainsUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
     """Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force."""
     full = _validated(body.mode, body.gains)
-    analysis = _stability(body.mode, full, _model(client))
+    analysis = await run_in_threadpool(_stability, body.mode, full, _model(client))  # numpy: off the event loop
     if analysis and not analysis.get("stable", True) and not body.force:
         services.audit.record(lease.holder, "gains", body.model_dump(), "refused", "unstable")
         raise HTTPException(status_code=409, detail={"message": "gains: unstable by the analysis; force to apply",
                                                      "analysis": analysis})  # fmt: skip
-    ack = audited(services, lease.holder, "gains", body.model_dump(),
-                  lambda: client.set_gains(body.mode, body.gains, check=False))  # fmt: skip
+    ack = await audited(services, lease.holder, "gains", body.model_dump(), client,
+                        lambda: client.gains_command(body.mode, body.gains))  # fmt: skip
     services.events.publish("gains", mode=body.mode, gains=full, who=lease.holder, forced=body.force)
     return AppliedPublic(applied=True, mode=body.mode, gains=full, applied_t_s=ack.t_s, applied_utc=_utc(ack.wall_ns),
                          analysis=analysis)  # fmt: skip
@@ -123,7 +122,7 @@ def _finite(obj: Any) -> Any:
 
 
 @router.put("/setpoint")
-def setpoint(body: SetpointUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
+async def setpoint(body: SetpointUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
     """An angle within the joint limits, or a torque in torque mode."""
     if (body.angle_rad is None) == (body.torque_nm is None):
         raise HTTPException(status_code=422, detail="angle_rad or torque_nm: give exactly one")
@@ -132,13 +131,13 @@ def setpoint(body: SetpointUpdate, lease: LeaseDep, services: ServicesDep, clien
         if abs(body.angle_rad) > limit:
             raise HTTPException(status_code=422, detail=f"angle_rad: must lie within ±{limit:.3f} rad")
         angle = body.angle_rad
-        audited(services, lease.holder, "setpoint", body.model_dump(exclude_none=True),
-                lambda: client.set_setpoint(angle, check=False), "angle_rad")  # fmt: skip
+        await audited(services, lease.holder, "setpoint", body.model_dump(exclude_none=True), client,
+                      lambda: client.setpoint_command(angle), "angle_rad")  # fmt: skip
         return Ok(detail=f"reference {angle} rad")
     torque = float(body.torque_nm)  # type: ignore[arg-type]
     law = int(client.state()["law"])
     if law != int(Law.TORQUE):
         raise HTTPException(status_code=409, detail="torque_nm: only in torque mode")
-    audited(services, lease.holder, "setpoint", body.model_dump(exclude_none=True),
-            lambda: client.set_torque(torque, check=False), "torque_nm")  # fmt: skip
+    await audited(services, lease.holder, "setpoint", body.model_dump(exclude_none=True), client,
+                  lambda: client.torque_command(torque), "torque_nm")  # fmt: skip
     return Ok(detail=f"torque reference {torque} N·m")

@@ -9,7 +9,8 @@ from fastapi import APIRouter, HTTPException, Path, status
 from app.control.gains import PRESETS
 from app.experiments.plans import CriticalGainPlan, parse_plan
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
-from app.rt.client import ControlClient
+from app.rt.client import Command, ControlClient
+from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.schemas import ExperimentCreate, ExperimentPublic, Ok
@@ -47,7 +48,7 @@ def _current(client: ControlClient) -> ExperimentPublic:
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED)
-def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> ExperimentPublic:
+async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> ExperimentPublic:
     """Start a plan live with a controller (and gains); 409 while a run is in progress or tripped."""
     try:
         plan = parse_plan(body.plan)
@@ -59,9 +60,9 @@ def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, client
         raise HTTPException(status_code=422, detail="controller: a plan needs a controller, not off")
     run_id = new_run_id()
     request = body.model_dump()
-    audited(services, lease.holder, "experiment", request,
-            lambda: client.start_plan(plan, body.controller, body.gains, run_id=run_id,
-                                      meta={"who": lease.holder}, check=False))  # fmt: skip
+    await audited(services, lease.holder, "experiment", request, client,
+                  lambda: client.plan_command(plan, body.controller, body.gains, run_id=run_id,
+                                              meta={"who": lease.holder}))  # fmt: skip
     services.events.publish("run_started", run_id=run_id, plan=plan.kind, controller=body.controller)
     return _current(client)
 
@@ -73,11 +74,11 @@ def current(_: TokenDep, client: ControlDep) -> ExperimentPublic:
 
 
 @router.post("/{run_id}/abort")
-def abort(lease: LeaseDep, services: ServicesDep, client: ControlDep, run_id: str = RunId) -> Ok:
+async def abort(lease: LeaseDep, services: ServicesDep, client: ControlDep, run_id: str = RunId) -> Ok:
     """Abort the running experiment (the run is kept, marked aborted)."""
     cur = _current(client)
     if not cur.active or cur.run_id != run_id:
         raise HTTPException(status_code=409, detail=f"run_id: {run_id} is not the running experiment")
-    audited(services, lease.holder, "abort", {"run_id": run_id}, lambda: client.abort_plan(check=False))
+    await audited(services, lease.holder, "abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
     services.events.publish("run_finished", run_id=run_id, status="aborted")
     return Ok(detail=f"{run_id} aborted")

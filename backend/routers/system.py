@@ -8,6 +8,8 @@ from fastapi import APIRouter, HTTPException, Query
 
 from app.channels import CH
 from app.control.layout import LAW_NAMES, Law
+from app.rt.client import Command
+from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.schemas import AuditEntry, HealthPublic, Ok, PlantUpdate, StatePublic, Trip
@@ -74,24 +76,24 @@ def state(_: TokenDep, client: ControlDep) -> StatePublic:
 
 
 @router.post("/estop")
-def estop(who: TokenDep, services: ServicesDep, client: ControlDep) -> Ok:
+async def estop(who: TokenDep, services: ServicesDep, client: ControlDep) -> Ok:
     """Emergency stop: needs the token, not the lease (anyone who can see can stop)."""
     lease = services.leases.current()
     name = lease.holder if lease is not None else f"token ({who})"
-    audited(services, name, "estop", {}, client.estop)
+    await audited(services, name, "estop", {}, client, lambda: Command(Cmd.ESTOP))
     services.events.publish("estop", who=name)
     return Ok(detail="tripped: the joint ramps to the safe state")
 
 
 @router.post("/reset")
-def reset(lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
+async def reset(lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
     """Clear a latched trip; the controller stays off until switched on."""
-    audited(services, lease.holder, "reset", {}, client.reset)
+    await audited(services, lease.holder, "reset", {}, client, lambda: Command(Cmd.RESET))
     return Ok(detail="reset: the controller is off")
 
 
 @router.put("/plant")
-def plant(body: PlantUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
+async def plant(body: PlantUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
     """The simulator's load, PCU time constant and friction; 409 on the testbed."""
     if not client.seg.info.get("simulated"):
         services.audit.record(lease.holder, "plant", body.model_dump(), "refused", "only on the simulator")
@@ -99,11 +101,11 @@ def plant(body: PlantUpdate, lease: LeaseDep, services: ServicesDep, client: Con
     request = body.model_dump(exclude_none=True)
     if body.load_kg is not None:
         load_kg = body.load_kg
-        audited(services, lease.holder, "plant.load", request, lambda: client.attach_load(load_kg, check=False),
-                "load_kg")  # fmt: skip
+        await audited(services, lease.holder, "plant.load", request, client, lambda: client.load_command(load_kg),
+                      "load_kg")  # fmt: skip
     if body.T_C is not None or body.hysteresis is not None:
-        audited(services, lease.holder, "plant", request,
-                lambda: client.set_plant(T_C=body.T_C, hysteresis=body.hysteresis, check=False))  # fmt: skip
+        await audited(services, lease.holder, "plant", request, client,
+                      lambda: client.plant_command(T_C=body.T_C, hysteresis=body.hysteresis))  # fmt: skip
     services.events.publish("plant", **request)
     return Ok(detail="plant updated")
 

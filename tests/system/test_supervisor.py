@@ -73,3 +73,30 @@ def test_run_supervises_restarts_and_stops_cleanly(tmp_path: Path) -> None:
         if e["event"] in ("started", "restarted"):
             with pytest.raises(ProcessLookupError):
                 os.kill(int(e["pid"]), 0)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to keep one for the loop")
+def test_readers_keep_off_the_loops_cpu(tmp_path: Path) -> None:
+    """With real-time on, the loop has its CPU to itself: every other child keeps to the rest."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    env = {**os.environ, "SOFTARM_PORT": str(free_port())}
+    allowed = set(os.sched_getaffinity(0))
+    rt = max(allowed)
+    sup = subprocess.Popen(
+        [SOFTARM, "serve", "--headless", "--name", name, "--data-dir", str(tmp_path)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+    )  # fmt: skip
+    try:
+        wait_for(lambda: any(e["child"] == "api" and e["event"] == "started" for e in events(tmp_path)))
+        control = child_pid(tmp_path, "control")
+        wait_for(lambda: os.sched_getaffinity(control) == {rt})  # the loop pins itself once it starts
+        for child in ("recorder", "api"):
+            assert os.sched_getaffinity(child_pid(tmp_path, child)) == allowed - {rt}
+        assert os.sched_getaffinity(sup.pid) == allowed - {rt}
+        recorder = child_pid(tmp_path, "recorder")
+        os.kill(recorder, signal.SIGKILL)  # a restarted reader keeps off it too
+        wait_for(lambda: child_pid(tmp_path, "recorder") != recorder)
+        assert os.sched_getaffinity(child_pid(tmp_path, "recorder")) == allowed - {rt}
+    finally:
+        sup.send_signal(signal.SIGTERM)
+        assert sup.wait(60) == 0

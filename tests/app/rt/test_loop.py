@@ -294,3 +294,45 @@ def test_a_trip_during_an_open_loop_plan_ramps_from_the_command_on_the_valves() 
     finally:
         client.close()
         loop.close()
+
+
+def test_acall_awaits_the_answer_on_an_event_loop(rig) -> None:
+    """The async path the API server uses: the event loop keeps running while it waits."""
+    import asyncio
+
+    from app.rt.client import CommandRefusedError
+
+    loop, client = rig
+
+    async def main() -> tuple[bool, int]:
+        ticks = 0
+
+        async def other_work() -> None:  # not starved while the command is pending
+            nonlocal ticks
+            while True:
+                ticks += 1
+                await asyncio.sleep(0)
+
+        bystander = asyncio.create_task(other_work())
+        pending = asyncio.create_task(client.acall(client.controller_command("pi-mbpi")))
+        await asyncio.sleep(0.01)  # sent; the loop has not run yet
+        assert not pending.done()
+        loop.run(duration_s=0.005, realtime=False)  # (it installs signal handlers: main thread only)
+        ack = await pending
+        bystander.cancel()
+        return ack.applied, ticks
+
+    applied, ticks = asyncio.run(main())
+    assert applied and client.state()["law"] == Law.PI_MBPI and ticks > 10
+    with pytest.raises(TimeoutError, match="no answer"):  # nobody runs the loop now
+        asyncio.run(client.acall(client.setpoint_command(0.1), timeout_s=0.05))
+    loop.run(duration_s=0.005, realtime=False)  # drain that command
+
+    async def refused() -> None:
+        pending = asyncio.create_task(client.acall(client.setpoint_command(9.0)))  # beyond the joint limits
+        await asyncio.sleep(0)
+        loop.run(duration_s=0.005, realtime=False)
+        await pending
+
+    with pytest.raises(CommandRefusedError, match="setpoint: refused"):
+        asyncio.run(refused())
