@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from app import cli as app_cli
+from backend.viewer._args import add_viewer_arguments
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -62,6 +63,13 @@ def cmd_api(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_viewer(args: argparse.Namespace) -> int:
+    """`softarm viewer`: the 3D view process alone, as `python -m backend.viewer`."""
+    from backend.viewer._main import run_args
+
+    return run_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = app_cli.build_parser()
     sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
@@ -81,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
         run.set_defaults(func=cmd_run)
     api = sub.add_parser("api", help="the API server alone (SOFTARM_* settings)")
     api.set_defaults(func=cmd_api)
+    viewer = sub.add_parser("viewer", help="the 3D view alone (as python -m backend.viewer)")
+    add_viewer_arguments(viewer, verbose=False)  # `softarm -v viewer`: the top level's -v
+    viewer.set_defaults(func=cmd_viewer)
     bench = next(a for a in sub.choices["bench"]._actions if isinstance(a, argparse._SubParsersAction))
     ba = bench.add_parser("api", help="the server under load: gain-change latency, N WebSocket clients")
     ba.add_argument("--clients", type=int, default=50)

@@ -17,7 +17,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.responses import JSONResponse
 
 from app.experiments.audit import AuditLog
 from app.rt import shm
@@ -26,6 +26,7 @@ from backend.deps import Services, require_token, valid_token
 from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
+from backend.panel import mount_panel
 from backend.routers import controller, experiments, lease, runs, system, ws
 from backend.routers.viewer_proxy import viewer_router
 from backend.settings import Settings, get_settings
@@ -97,10 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     )
 
-    @app.get("/", include_in_schema=False)
-    async def index() -> RedirectResponse:
-        return RedirectResponse("/docs")
-
+    mount_panel(app, settings)
     return app
 
 

@@ -32,6 +32,7 @@ class HealthPublic(BaseModel):
     heartbeat_age_s: float | None
     driver: str | None
     simulated: bool | None
+    angle_limit_rad: float | None = Field(None, description="The joint's limit: set-points lie within ±this.")
     timing: dict[str, float] = Field(default_factory=dict, description="Loop timing statistics (µs, counts).")
 
 
@@ -153,6 +154,13 @@ class RunPublic(BaseModel):
     meta: dict[str, Any] | None = None
 
 
+class RunSignals(BaseModel):
+    run_id: str
+    n: int
+    decimated: bool
+    channels: dict[str, list[float | None]] = Field(description="t_s and the asked channels, equal lengths.")
+
+
 class AuditEntry(BaseModel):
     id: int
     utc: str
@@ -166,3 +174,24 @@ class AuditEntry(BaseModel):
 class Ok(BaseModel):
     ok: bool = True
     detail: str = ""
+
+
+class ErrorPublic(BaseModel):
+    """Every error: `detail` names the field and what is allowed, or the conflict."""
+
+    detail: str | dict[str, Any]
+    errors: list[dict[str, Any]] | None = Field(None, description="On 422: every invalid field.")
+
+
+def _err(description: str) -> dict[str, Any]:
+    return {"model": ErrorPublic, "description": description}
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    401: _err("Token missing or wrong."),
+    403: _err("A command without the current control lease (X-Lease)."),
+    404: _err("No such run."),
+    409: _err("A conflict: tripped, a run in progress, unstable gains, the lease held by another."),
+    422: _err("Invalid input; `detail` names the field and what is allowed."),
+    503: _err("The control process is down."),
+}

@@ -28,6 +28,8 @@ class Settings(BaseSettings):
     telemetry_hz: float = Field(50.0, gt=0, le=500, description="Default telemetry frame rate, Hz.")
     segment: str = Field("softarm", description="Shared-memory segment of the control process.")
     lease_s: float = Field(30.0, gt=0, le=3600, description="How long a control lease lasts without renewal, s.")
+    panel_dir: Path = Field(Path(__file__).resolve().parents[1] / "frontend" / "dist",
+                            description="The built operator panel (frontend/dist), served at /.")  # fmt: skip
     cors_origins: list[str] = Field(default_factory=list, description="Origins allowed by CORS (none by default).")
 
     @property

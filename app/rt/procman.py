@@ -214,5 +214,5 @@ def default_children(
     if api:
         children.append(Child("api", softarm_argv("api")))
     if viewer:
-        children.append(Child("viewer", [sys.executable, "-m", "backend.viewer", "--segment", segment, *viewer_args]))
+        children.append(Child("viewer", softarm_argv("viewer", "--segment", segment, *viewer_args)))
     return children

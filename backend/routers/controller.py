@@ -17,6 +17,7 @@ from backend.commands import audited
 from backend.control import all_gains
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.schemas import (
+    ERRORS,
     AnalysisRequest,
     AppliedPublic,
     ControllerPublic,
@@ -28,7 +29,7 @@ from backend.schemas import (
 )
 from drivers.params import JointParams
 
-router = APIRouter(prefix="/api", tags=["controller"])
+router = APIRouter(prefix="/api", tags=["controller"], responses=ERRORS)
 
 
 def _model(client: ControlClient) -> JointParams:

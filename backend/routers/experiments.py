@@ -13,9 +13,9 @@ from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.schemas import ExperimentCreate, ExperimentPublic, Ok
+from backend.schemas import ERRORS, ExperimentCreate, ExperimentPublic, Ok
 
-router = APIRouter(prefix="/api/experiments", tags=["experiments"])
+router = APIRouter(prefix="/api/experiments", tags=["experiments"], responses=ERRORS)
 
 RunId = Path(pattern=RUN_ID_PATTERN, description="A run id, as POST /api/experiments returned it.")
 

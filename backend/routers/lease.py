@@ -8,9 +8,9 @@ from fastapi import APIRouter, Depends, HTTPException
 
 from backend.deps import ServicesDep, TokenDep, _lease_header
 from backend.lease import LeaseHeldError
-from backend.schemas import LeaseCreate, LeasePublic, LeaseStatus, Ok
+from backend.schemas import ERRORS, LeaseCreate, LeasePublic, LeaseStatus, Ok
 
-router = APIRouter(prefix="/api/lease", tags=["lease"])
+router = APIRouter(prefix="/api/lease", tags=["lease"], responses=ERRORS)
 LeaseHeader = Annotated[str | None, Depends(_lease_header)]
 
 

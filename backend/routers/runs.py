@@ -4,15 +4,17 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import FileResponse, StreamingResponse
 
 from app.experiments.catalog import Catalog, CatalogEntry
-from app.experiments.runfile import RUN_ID_PATTERN, iter_csv
+from app.experiments.runfile import RUN_ID_PATTERN, iter_csv, read_run
 from backend.deps import ServicesDep, TokenDep
-from backend.schemas import RunPublic
+from backend.schemas import ERRORS, RunPublic, RunSignals
+from backend.telemetry import decimate_minmax
 
-router = APIRouter(prefix="/api/runs", tags=["runs"])
+router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Path(pattern=RUN_ID_PATTERN, description="A run id.")
 
 
@@ -76,3 +78,27 @@ def run_data(
     return StreamingResponse(
         iter_csv(path), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{run_id}.csv"'}
     )
+
+
+@router.get("/{run_id}/signals")
+def run_signals(
+    _: TokenDep,
+    services: ServicesDep,
+    run_id: str = RunId,
+    channels: str = Query("t_s,reference_rad,angle_rad", max_length=512, description="Comma-separated channels."),
+    max_samples: int = Query(4000, ge=2, le=200_000, description="Decimate (min/max kept) to at most this many."),
+) -> RunSignals:
+    """Some of a run's signals as JSON arrays, decimated for plotting (the panel's overlays)."""
+    entry = _entry(services, run_id)
+    if not entry.path.is_file():
+        raise HTTPException(status_code=409, detail=f"run_id: {run_id} is still being recorded")
+    _meta, data = read_run(entry.path)
+    wanted = ["t_s", *[c for c in (x.strip() for x in channels.split(",")) if c and c != "t_s"]]
+    unknown = [c for c in wanted if c not in data]
+    if unknown:
+        raise HTTPException(status_code=422, detail=f"channels: unknown {', '.join(unknown)}; allowed: "
+                                                    f"{', '.join(data)}")  # fmt: skip
+    rows = decimate_minmax(np.column_stack([data[c] for c in wanted]), max_samples)
+    return RunSignals(run_id=run_id, n=int(rows.shape[0]), decimated=rows.shape[0] < data["t_s"].size,
+                      channels={c: [float(v) if np.isfinite(v) else None for v in rows[:, i]]
+                                for i, c in enumerate(wanted)})  # fmt: skip

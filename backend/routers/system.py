@@ -12,9 +12,9 @@ from app.rt.client import Command
 from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.schemas import AuditEntry, HealthPublic, Ok, PlantUpdate, StatePublic, Trip
+from backend.schemas import ERRORS, AuditEntry, HealthPublic, Ok, PlantUpdate, StatePublic, Trip
 
-router = APIRouter(prefix="/api", tags=["system"])
+router = APIRouter(prefix="/api", tags=["system"], responses=ERRORS)
 
 
 def _version() -> str:
@@ -42,6 +42,7 @@ def health(_: TokenDep, services: ServicesDep) -> HealthPublic:
         heartbeat_age_s=round(client.seg.heartbeat_age_s(), 4),
         driver=client.seg.info.get("driver"),
         simulated=client.seg.info.get("simulated"),
+        angle_limit_rad=client.seg.info.get("angle_limit_rad"),
         timing=timing,
     )
 

@@ -20,15 +20,13 @@ from collections.abc import Callable, Sequence
 import viser
 
 from app.rt import shm
+from backend.viewer._args import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_RATE_HZ, add_viewer_arguments
 from backend.viewer._estop import send_estop
 from backend.viewer._source import SegmentSource
 from backend.viewer._view import TestbedView
 
 log = logging.getLogger(__name__)
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8080
-DEFAULT_RATE_HZ = 30.0
 RATE_REPORT_S = 5.0
 
 
@@ -111,19 +109,17 @@ def _loop(view: TestbedView, source: SegmentSource, rate_hz: float, stop: thread
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m backend.viewer", description=__doc__.splitlines()[0])
-    p.add_argument("--segment", "--name", default=shm.DEFAULT_NAME, help="shared-memory segment (in /dev/shm)")
-    p.add_argument("--host", default=DEFAULT_HOST, help="listen address (default: localhost only)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="viser's port (0: any free one)")
-    p.add_argument("--api-url", default=None, help="API server for an audited E-STOP, e.g. http://127.0.0.1:8000")
-    p.add_argument("--token", default=None, help="API access token (default: $SOFTARM_TOKEN)")
-    p.add_argument("--rate-hz", type=float, default=DEFAULT_RATE_HZ, help="view updates per second")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging (the achieved rate every 5 s)")
+    add_viewer_arguments(p)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry; SIGTERM and SIGINT stop it cleanly."""
-    args = build_parser().parse_args(argv)
+    return run_args(build_parser().parse_args(argv))
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """Run the viewer for parsed options (`softarm viewer` parses them with its own parser)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # viser's server logs every connection
     if args.verbose:

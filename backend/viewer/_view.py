@@ -56,6 +56,10 @@ class TestbedView:
 
     def _build_gui(self) -> None:
         gui = self.server.gui
+        # The panel embeds this view in a small frame: keep viser's own controls out of the
+        # way (one click opens them: mode, angles, E-STOP).
+        gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
+        gui.main_panel.minimize()
         self.banner = gui.add_markdown("**Waiting for the control process…**")
         self.estop_button = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP,
                                            hint="Trip the loop: Δp ramps to the safe state.")  # fmt: skip

@@ -197,6 +197,14 @@ def test_runs_list_get_and_download(api: TestClient, data_dir: Path) -> None:
     with h5py.File(path) as f:
         assert f["signals/angle_rad"].shape == (4000,)
     assert api.get("/api/runs/20990101T000000Z-ffffff", headers=AUTH).status_code == 404
+    sig = api.get(f"/api/runs/{a.run_id}/signals?channels=angle_rad,dp_cmd_kgcm2&max_samples=200", headers=AUTH)
+    body = sig.json()
+    assert sig.status_code == 200 and body["decimated"] and body["n"] == 200
+    assert set(body["channels"]) == {"t_s", "angle_rad", "dp_cmd_kgcm2"}
+    with h5py.File(a.path) as f:  # min/max kept: the peak of the decimated signal is the run's
+        assert max(body["channels"]["angle_rad"]) == pytest.approx(float(f["signals/angle_rad"][:].max()))
+    bad = api.get(f"/api/runs/{a.run_id}/signals?channels=warp_rad", headers=AUTH)
+    assert bad.status_code == 422 and "channels: unknown warp_rad" in bad.json()["detail"]
     for evil in ("..%2F..%2Fetc%2Fpasswd", ".hidden", "a%2Fb"):
         assert api.get(f"/api/runs/{evil}/data", headers=AUTH).status_code in (404, 422)
 

@@ -1,0 +1,93 @@
+// The telemetry WebSocket: binary frames (layout generated from the server, telemetry.gen.ts)
+// decoded into channel arrays, with automatic reconnect.
+import { CHANNELS, FLAG_DECIMATED, FRAME_HEADER_BYTES, FRAME_MAGIC, FRAME_OFFSETS, FRAME_VERSION } from "./telemetry.gen";
+
+export interface Frame {
+  seq: number;
+  firstIndex: number;
+  lost: number;
+  decimated: boolean;
+  n: number;
+  /** One Float32Array per channel, in the hello message's order. */
+  data: Float32Array[];
+}
+
+export function decodeFrame(buf: ArrayBuffer): Frame {
+  const view = new DataView(buf);
+  const magic = String.fromCharCode(...new Uint8Array(buf, 0, 4));
+  if (magic !== FRAME_MAGIC || view.getUint16(FRAME_OFFSETS.version, true) !== FRAME_VERSION) {
+    throw new Error("not a softarm telemetry frame of this version");
+  }
+  const nCh = view.getUint16(FRAME_OFFSETS.n_channels, true);
+  const n = view.getUint32(FRAME_OFFSETS.n_samples, true);
+  const data: Float32Array[] = [];
+  for (let c = 0; c < nCh; c++) data.push(new Float32Array(buf, FRAME_HEADER_BYTES + c * n * 4, n));
+  return {
+    seq: Number(view.getBigUint64(FRAME_OFFSETS.frame_seq, true)),
+    firstIndex: Number(view.getBigUint64(FRAME_OFFSETS.first_index, true)),
+    lost: view.getUint32(FRAME_OFFSETS.lost, true),
+    decimated: (view.getUint16(FRAME_OFFSETS.flags, true) & FLAG_DECIMATED) !== 0,
+    n,
+    data,
+  };
+}
+
+export type ConnState = "connecting" | "live" | "reconnecting";
+
+export interface TelemetryOptions {
+  rateHz: number;
+  maxSamples: number;
+  onFrame: (frame: Frame, channels: readonly string[]) => void;
+  onState: (state: ConnState) => void;
+}
+
+/** Connects, and reconnects with backoff (0.5 s doubling to 5 s) whenever the socket closes. */
+export function connectTelemetry(opts: TelemetryOptions): () => void {
+  let ws: WebSocket | null = null;
+  let channels: readonly string[] = CHANNELS;
+  let backoff = 500;
+  let stopped = false;
+  const open = () => {
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    ws = new WebSocket(`${proto}://${location.host}/ws/telemetry?rate_hz=${opts.rateHz}&format=binary&max_samples=${opts.maxSamples}`);
+    ws.binaryType = "arraybuffer";
+    ws.onmessage = (ev) => {
+      if (typeof ev.data === "string") {
+        const hello = JSON.parse(ev.data) as { type: string; channels?: string[] };
+        if (hello.type === "hello" && hello.channels) channels = hello.channels;
+        backoff = 500;
+        opts.onState("live");
+        return;
+      }
+      opts.onFrame(decodeFrame(ev.data as ArrayBuffer), channels);
+    };
+    ws.onclose = () => {
+      if (stopped) return;
+      opts.onState("reconnecting");
+      setTimeout(open, backoff);
+      backoff = Math.min(5000, backoff * 2);
+    };
+  };
+  opts.onState("connecting");
+  open();
+  return () => {
+    stopped = true;
+    ws?.close();
+  };
+}
+
+/** The events WebSocket (mode, gains, trips, runs, lease), reconnecting like telemetry. */
+export function connectEvents(onEvent: (ev: Record<string, unknown> & { type: string }) => void): void {
+  let backoff = 500;
+  const open = () => {
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${proto}://${location.host}/ws/events`);
+    ws.onopen = () => (backoff = 500);
+    ws.onmessage = (ev) => onEvent(JSON.parse(ev.data as string));
+    ws.onclose = () => {
+      setTimeout(open, backoff);
+      backoff = Math.min(5000, backoff * 2);
+    };
+  };
+  open();
+}

@@ -1,0 +1,45 @@
+// A few DOM helpers: enough to build the panel without a framework.
+
+type Attrs = Record<string, string | number | boolean | EventListener | undefined>;
+
+export function h<K extends keyof HTMLElementTagNameMap>(
+  tag: K,
+  attrs: Attrs = {},
+  ...children: (Node | string | null | undefined)[]
+): HTMLElementTagNameMap[K] {
+  const el = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === undefined || v === false) continue;
+    if (typeof v === "function") el.addEventListener(k.replace(/^on/, ""), v);
+    else if (k === "class") el.className = String(v);
+    else if (k in el && typeof (el as unknown as Record<string, unknown>)[k] !== "function" && !k.startsWith("data-") && !k.startsWith("aria-"))
+      (el as unknown as Record<string, unknown>)[k] = v;
+    else el.setAttribute(k, v === true ? "" : String(v));
+  }
+  for (const c of children) if (c !== null && c !== undefined) el.append(c);
+  return el;
+}
+
+export function byId<T extends HTMLElement = HTMLElement>(id: string): T {
+  const el = document.getElementById(id);
+  if (!el) throw new Error(`#${id} missing from the page`);
+  return el as T;
+}
+
+let toastTimer: number | undefined;
+
+/** A short message at the top: what was applied, or what the server refused and why. */
+export function toast(text: string, kind: "ok" | "error" = "ok"): void {
+  const el = byId("toast");
+  el.textContent = text;
+  el.dataset.kind = kind;
+  el.hidden = false;
+  window.clearTimeout(toastTimer);
+  toastTimer = window.setTimeout(() => (el.hidden = true), kind === "error" ? 8000 : 3500);
+}
+
+/** A number with a fixed count of decimals and its unit ("0.123 rad"); "—" when missing. */
+export function fmt(v: number | null | undefined, digits: number, unit = ""): string {
+  if (v === null || v === undefined || !Number.isFinite(v)) return "—";
+  return `${v.toFixed(digits)}${unit ? ` ${unit}` : ""}`;
+}

@@ -1,0 +1,135 @@
+// Experiment launcher: the paper's step, sine, load and torque-step experiments with their
+// parameters and defaults; progress and abort.
+import { api, errorText, type Schemas } from "./api/client";
+import { fmt, h, toast } from "./dom";
+
+interface Field {
+  key: string;
+  label: string;
+  unit: string;
+  value: number | string;
+}
+
+/** The plans' defaults (app/experiments/plans.py); step lists as "time_s:value" pairs. */
+const PLANS: Record<string, { title: string; fields: Field[] }> = {
+  step: {
+    title: "Steps (paper's a)",
+    fields: [
+      { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" },
+      { key: "duration_s", label: "duration", unit: "s", value: 8 },
+    ],
+  },
+  sine: {
+    title: "Sine (paper's b)",
+    fields: [
+      { key: "amplitude_rad", label: "amplitude", unit: "rad", value: 0.15 },
+      { key: "omega_rad_s", label: "ω", unit: "rad/s", value: 2.0 },
+      { key: "offset_rad", label: "offset", unit: "rad", value: 0.0 },
+      { key: "duration_s", label: "duration", unit: "s", value: 10 },
+    ],
+  },
+  load: {
+    title: "Steps with the 0.8 kg load (paper's c)",
+    fields: [
+      { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" },
+      { key: "mass_kg", label: "load", unit: "kg", value: 0.8 },
+      { key: "attach_at_s", label: "attach at", unit: "s", value: 0.0 },
+      { key: "duration_s", label: "duration", unit: "s", value: 8 },
+    ],
+  },
+  "torque-step": {
+    title: "Torque steps (joint clamped)",
+    fields: [
+      { key: "steps", label: "steps", unit: "t (s) : torque (N·m)", value: "0.2:1.0, 1.2:2.0, 2.2:-1.0" },
+      { key: "clamp_angle_rad", label: "clamp at", unit: "rad", value: 0.0 },
+      { key: "duration_s", label: "duration", unit: "s", value: 3 },
+    ],
+  },
+};
+
+export class ExperimentPanel {
+  private kind = "step";
+  private readonly kindSelect = h("select", { id: "exp-kind", "aria-label": "experiment" });
+  private readonly controller = h("select", { id: "exp-controller", "aria-label": "controller" });
+  private readonly fields = h("div", { class: "gains", id: "exp-fields" });
+  private readonly progress = h("progress", { id: "exp-progress", max: 1, value: 0 });
+  private readonly status = h("span", { id: "exp-status", class: "muted" }, "idle");
+  private readonly abortBtn = h("button", { id: "exp-abort", disabled: true, onclick: () => void this.abort() }, "Abort");
+  private runId: string | null = null;
+  onFinished: () => void = () => {};
+
+  constructor(root: HTMLElement) {
+    for (const [k, p] of Object.entries(PLANS)) this.kindSelect.append(h("option", { value: k }, p.title));
+    this.kindSelect.addEventListener("change", () => {
+      this.kind = this.kindSelect.value;
+      this.renderFields();
+    });
+    for (const c of ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper", "pi-pi-paper", "torque"]) {
+      this.controller.append(h("option", { value: c }, c));
+    }
+    root.append(
+      h("h2", {}, "Experiment"),
+      h("div", { class: "row" }, this.kindSelect, h("label", {}, "with ", this.controller)),
+      this.fields,
+      h("div", { class: "row" }, h("button", { id: "exp-start", class: "primary", onclick: () => void this.start() }, "Start"),
+        this.abortBtn, this.progress, this.status),
+    );
+    this.renderFields();
+  }
+
+  private renderFields(): void {
+    this.fields.replaceChildren(...PLANS[this.kind]!.fields.map((f) =>
+      h("label", { class: "gain" }, h("span", { class: "key" }, f.label),
+        h("input", { type: typeof f.value === "number" ? "number" : "text", step: "any", value: String(f.value), "data-field": f.key }),
+        h("span", { class: "unit" }, f.unit))));
+    if (this.kind === "torque-step") this.controller.value = "torque";
+    else if (this.controller.value === "torque") this.controller.value = "pi-mbpi";
+  }
+
+  private plan(): Record<string, unknown> {
+    const plan: Record<string, unknown> = { kind: this.kind };
+    for (const input of this.fields.querySelectorAll<HTMLInputElement>("input[data-field]")) {
+      const key = input.dataset.field!;
+      if (key === "steps") {
+        plan.steps = input.value.split(",").map((pair) => pair.split(":").map((x) => Number(x.trim())));
+      } else plan[key] = Number(input.value);
+    }
+    return plan;
+  }
+
+  private async start(): Promise<void> {
+    const body = { plan: this.plan(), controller: this.controller.value as Schemas["ExperimentCreate"]["controller"] };
+    const r = await api.POST("/api/experiments", { body });
+    if (r.error || !r.data) {
+      toast(`experiment: ${errorText(r.error)}`, "error");
+      return;
+    }
+    this.runId = r.data.run_id ?? null;
+    toast(`experiment ${this.runId} started`);
+    this.update(r.data);
+  }
+
+  private async abort(): Promise<void> {
+    if (!this.runId) return;
+    const r = await api.POST("/api/experiments/{run_id}/abort", { params: { path: { run_id: this.runId } } });
+    if (r.error) toast(`abort: ${errorText(r.error)}`, "error");
+  }
+
+  /** Called on run events and by a slow poll: progress bar and status. */
+  async poll(): Promise<void> {
+    const r = await api.GET("/api/experiments/current");
+    if (r.data) this.update(r.data);
+  }
+
+  private update(cur: Schemas["ExperimentPublic"]): void {
+    const wasActive = !this.abortBtn.disabled;
+    this.progress.value = cur.progress;
+    this.abortBtn.disabled = !cur.active;
+    if (cur.run_id) this.runId = cur.run_id;
+    this.status.textContent = cur.active
+      ? `${cur.run_id}: ${fmt(cur.t_s, 1, "s")} of ${fmt(cur.duration_s, 1, "s")}`
+      : cur.run_id ? `${cur.run_id}: ${cur.status}` : "idle";
+    this.status.dataset.status = cur.status;
+    if (wasActive && !cur.active) this.onFinished();
+  }
+}

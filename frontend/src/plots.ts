@@ -1,0 +1,122 @@
+// The live plots (uPlot): angle and reference; Δp and the muscle pressures; torque estimate
+// against measured; tracking error. Pause, drag-zoom and a selectable time window.
+import uPlot from "uplot";
+import "uplot/dist/uPlot.min.css";
+import type { SampleStore } from "./store";
+
+const DEG = 180 / Math.PI;
+const PLOT_HEIGHT = 128; // four plots and their legends fit a 1280×800 screen
+
+interface PlotSpec {
+  id: string;
+  title: string;
+  unit: string;
+  channels: string[];
+  labels: string[];
+  colors: string[];
+  /** From the channels' window arrays to the plotted series. */
+  map: (cols: Float64Array[]) => Float64Array[];
+}
+
+const deg = (a: Float64Array) => a.map((v) => v * DEG);
+
+export const PLOTS: PlotSpec[] = [
+  {
+    id: "angle",
+    title: "Joint angle",
+    unit: "°",
+    channels: ["reference_rad", "angle_rad"],
+    labels: ["reference (°)", "angle φ (°)"],
+    colors: ["#888", "#1f6feb"],
+    map: ([r, a]) => [deg(r!), deg(a!)],
+  },
+  {
+    id: "pressure",
+    title: "Pressures",
+    unit: "kg/cm²",
+    channels: ["dp_cmd_kgcm2", "p1_kgcm2", "p2_kgcm2"],
+    labels: ["Δp command (kg/cm²)", "p₁ (kg/cm²)", "p₂ (kg/cm²)"],
+    colors: ["#d1242f", "#2da44e", "#bf8700"],
+    map: (cols) => cols,
+  },
+  {
+    id: "torque",
+    title: "Torque",
+    unit: "N·m",
+    channels: ["torque_est_nm", "torque_meas_nm", "torque_ref_nm"],
+    labels: ["estimate (N·m)", "measured (N·m)", "reference (N·m)"],
+    colors: ["#8250df", "#0a3069", "#aaa"],
+    map: (cols) => cols,
+  },
+  {
+    id: "error",
+    title: "Tracking error",
+    unit: "°",
+    channels: ["reference_rad", "angle_rad"],
+    labels: ["reference − angle (°)"],
+    colors: ["#cf222e"],
+    map: ([r, a]) => [r!.map((v, i) => (v - a![i]!) * DEG)],
+  },
+];
+
+export class LivePlots {
+  private plots: { spec: PlotSpec; plot: uPlot }[] = [];
+  windowS = 10;
+  paused = false;
+  onPauseChange: (paused: boolean) => void = () => {};
+
+  constructor(
+    private readonly root: HTMLElement,
+    private readonly store: SampleStore,
+  ) {
+    for (const spec of PLOTS) {
+      const box = document.createElement("div");
+      box.className = "plot";
+      box.dataset.plot = spec.id;
+      root.appendChild(box);
+      const opts: uPlot.Options = {
+        width: this.width(),
+        height: PLOT_HEIGHT,
+        scales: { x: { time: false } },
+        axes: [{ size: 28 }, { label: `${spec.title} (${spec.unit})`, size: 60, labelSize: 16 }],
+        series: [{ label: "t (s)" }, ...spec.labels.map((label, i) => ({ label, stroke: spec.colors[i], width: 1.5 }))],
+        cursor: { drag: { x: true, y: false } },
+        hooks: {
+          setSelect: [(u) => (u.select.width > 0 ? this.setPaused(true) : undefined)],
+        },
+        legend: { live: true },
+      };
+      const plot = new uPlot(opts, [[], ...spec.labels.map(() => [])], box);
+      box.addEventListener("dblclick", () => this.setPaused(false));
+      this.plots.push({ spec, plot });
+    }
+    window.addEventListener("resize", () => this.plots.forEach(({ plot }) => plot.setSize({ width: this.width(), height: PLOT_HEIGHT })));
+    const frame = () => {
+      if (!this.paused) this.draw();
+      requestAnimationFrame(frame);
+    };
+    requestAnimationFrame(frame);
+  }
+
+  private width(): number {
+    return Math.max(400, this.root.clientWidth - 8);
+  }
+
+  setPaused(paused: boolean): void {
+    this.paused = paused;
+    this.onPauseChange(paused);
+  }
+
+  /** Points drawn in the last frame, per plot (the tests read it to see the plots move). */
+  points(): Record<string, number> {
+    return Object.fromEntries(this.plots.map(({ spec, plot }) => [spec.id, plot.data[0]?.length ?? 0]));
+  }
+
+  draw(): void {
+    for (const { spec, plot } of this.plots) {
+      const [t, ...cols] = this.store.window(["t_s", ...spec.channels], this.windowS);
+      if (!t || t.length === 0) continue;
+      plot.setData([t, ...spec.map(cols)] as uPlot.AlignedData);
+    }
+  }
+}

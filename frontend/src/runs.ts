@@ -1,0 +1,135 @@
+// Runs: a sortable, filterable table of the catalog with the metrics; overlay two or more
+// runs on one plot (as the paper's Figs. 12 and 18); download CSV or HDF5.
+import uPlot from "uplot";
+import { api, must, type Schemas } from "./api/client";
+import { fmt, h, toast } from "./dom";
+import { metricUnit } from "./units";
+
+type Run = Schemas["RunPublic"];
+const DEG = 180 / Math.PI;
+const COLORS = ["#1f6feb", "#d1242f", "#2da44e", "#8250df", "#bf8700", "#0a3069"];
+
+interface Column {
+  key: string;
+  label: string;
+  get: (r: Run) => number | string | null;
+  show: (r: Run) => string;
+}
+
+const metric = (name: string, scale = 1, unit?: string, digits = 3): Column => ({
+  key: name,
+  label: `${name} (${unit ?? metricUnit(name)})`,
+  get: (r) => (typeof r.metrics[name] === "number" ? (r.metrics[name] as number) * scale : null),
+  show: (r) => fmt(typeof r.metrics[name] === "number" ? (r.metrics[name] as number) * scale : null, digits),
+});
+
+const COLUMNS: Column[] = [
+  { key: "run_id", label: "run", get: (r) => r.run_id, show: (r) => r.run_id },
+  { key: "plan_kind", label: "plan", get: (r) => r.plan_kind, show: (r) => r.plan_kind },
+  { key: "controller", label: "controller", get: (r) => r.controller, show: (r) => r.controller },
+  { key: "status", label: "status", get: (r) => r.status, show: (r) => r.status },
+  { key: "duration_s", label: "duration (s)", get: (r) => r.duration_s ?? null, show: (r) => fmt(r.duration_s, 2) },
+  metric("rise_time_s"),
+  metric("overshoot_pct", 1, "%", 1),
+  metric("settling_time_s"),
+  { ...metric("max_abs_error_rad", DEG, "°", 2), label: "max |error| (°)" },
+  metric("iae", 1, "rad·s", 4),
+];
+
+export class RunsPanel {
+  private runs: Run[] = [];
+  private sortKey = "run_id";
+  private sortAsc = false;
+  private readonly selected = new Set<string>();
+  private readonly filterPlan = h("select", { id: "runs-plan", "aria-label": "plan filter" });
+  private readonly filterController = h("select", { id: "runs-controller", "aria-label": "controller filter" });
+  private readonly filterText = h("input", { type: "search", id: "runs-search", placeholder: "filter…", "aria-label": "filter runs" });
+  private readonly table = h("table", { class: "runs", id: "runs-table" });
+  private readonly overlayBox = h("div", { class: "overlay", id: "overlay" });
+  private overlay: uPlot | null = null;
+
+  constructor(root: HTMLElement) {
+    for (const el of [this.filterPlan, this.filterController]) el.addEventListener("change", () => this.render());
+    this.filterText.addEventListener("input", () => this.render());
+    root.append(
+      h("div", { class: "row" }, h("h2", {}, "Runs"), this.filterPlan, this.filterController, this.filterText,
+        h("button", { id: "runs-refresh", onclick: () => void this.refresh() }, "Refresh"),
+        h("button", { id: "runs-overlay", class: "primary", onclick: () => void this.drawOverlay() }, "Overlay selected")),
+      h("div", { class: "table-wrap" }, this.table),
+      this.overlayBox,
+    );
+  }
+
+  async refresh(): Promise<void> {
+    this.runs = must(await api.GET("/api/runs", { params: { query: { limit: 500 } } }));
+    const fill = (sel: HTMLSelectElement, values: string[], all: string) => {
+      const keep = sel.value;
+      sel.replaceChildren(h("option", { value: "" }, all), ...values.map((v) => h("option", { value: v, selected: v === keep }, v)));
+    };
+    fill(this.filterPlan, [...new Set(this.runs.map((r) => r.plan_kind))].sort(), "all plans");
+    fill(this.filterController, [...new Set(this.runs.map((r) => r.controller))].sort(), "all controllers");
+    this.render();
+  }
+
+  private visible(): Run[] {
+    const text = this.filterText.value.trim().toLowerCase();
+    const col = COLUMNS.find((c) => c.key === this.sortKey) ?? COLUMNS[0]!;
+    return this.runs
+      .filter((r) => !this.filterPlan.value || r.plan_kind === this.filterPlan.value)
+      .filter((r) => !this.filterController.value || r.controller === this.filterController.value)
+      .filter((r) => !text || COLUMNS.some((c) => c.show(r).toLowerCase().includes(text)))
+      .sort((a, b) => {
+        const x = col.get(a);
+        const y = col.get(b);
+        if (x === y) return 0;
+        if (x === null) return 1;
+        if (y === null) return -1;
+        return (x < y ? -1 : 1) * (this.sortAsc ? 1 : -1);
+      });
+  }
+
+  private render(): void {
+    const head = h("tr", {}, h("th", {}, "overlay"),
+      ...COLUMNS.map((c) => h("th", { "data-sort": c.key, class: c.key === this.sortKey ? (this.sortAsc ? "asc" : "desc") : "",
+        onclick: () => {
+          this.sortAsc = c.key === this.sortKey ? !this.sortAsc : true;
+          this.sortKey = c.key;
+          this.render();
+        } }, c.label)),
+      h("th", {}, "data"));
+    const rows = this.visible().map((r) => h("tr", { "data-run": r.run_id },
+      h("td", {}, h("input", { type: "checkbox", checked: this.selected.has(r.run_id), "aria-label": `overlay ${r.run_id}`,
+        onchange: (ev: Event) => ((ev.target as HTMLInputElement).checked ? this.selected.add(r.run_id) : this.selected.delete(r.run_id)) })),
+      ...COLUMNS.map((c) => h("td", { "data-col": c.key }, c.show(r))),
+      h("td", {}, h("a", { href: `/api/runs/${r.run_id}/data?format=csv`, download: `${r.run_id}.csv` }, "CSV"), " ",
+        h("a", { href: `/api/runs/${r.run_id}/data?format=hdf5`, download: `${r.run_id}.h5` }, "HDF5"))));
+    this.table.replaceChildren(h("thead", {}, head), h("tbody", {}, ...rows));
+  }
+
+  /** Angle of every selected run against its own time, with the first run's reference. */
+  async drawOverlay(): Promise<void> {
+    const ids = [...this.selected];
+    if (ids.length < 1) return toast("overlay: select runs in the table first", "error");
+    const signals = await Promise.all(ids.map(async (id) =>
+      must(await api.GET("/api/runs/{run_id}/signals", { params: { path: { run_id: id }, query: { channels: "reference_rad,angle_rad", max_samples: 3000 } } }))));
+    // Put every run on the first run's time base (they share the 2 kHz clock from their start).
+    const base = signals[0]!.channels.t_s!.map((v) => v ?? NaN);
+    const at = (sig: Schemas["RunSignals"], name: string) => {
+      const t = sig.channels.t_s!.map((v) => v ?? NaN);
+      const y = sig.channels[name]!.map((v) => (v ?? NaN) * DEG);
+      let j = 0;
+      return base.map((tb) => {
+        while (j < t.length - 1 && t[j + 1]! <= tb) j++;
+        return tb >= t[0]! && tb <= t[t.length - 1]! ? y[j]! : null;
+      });
+    };
+    const runsById = new Map(this.runs.map((r) => [r.run_id, r]));
+    const series: uPlot.Series[] = [{ label: "t (s)" }, { label: "reference (°)", stroke: "#999", dash: [4, 4] },
+      ...ids.map((id, i) => ({ label: `${runsById.get(id)?.controller ?? ""} ${id} (°)`, stroke: COLORS[i % COLORS.length], width: 1.5 }))];
+    const data = [base, at(signals[0]!, "reference_rad"), ...signals.map((s) => at(s, "angle_rad"))] as uPlot.AlignedData;
+    this.overlay?.destroy();
+    this.overlay = new uPlot({ title: "Runs overlaid: angle (°)", width: Math.max(400, this.overlayBox.clientWidth - 8), height: 260,
+      scales: { x: { time: false } }, axes: [{ label: "run time (s)" }, { label: "°" }], series }, data, this.overlayBox);
+    this.overlayBox.dataset.series = String(ids.length);
+  }
+}

@@ -1,0 +1,245 @@
+"""The operator panel in a real browser (Debian's Chromium, driven by Playwright) against
+`softarm run` on the simulator: everything an operator does, end to end.
+
+Screenshots go to test-artifacts/panel/ (or $SOFTARM_ARTIFACTS).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright.sync_api import ConsoleMessage, Page, expect, sync_playwright
+
+from app.rt import shm
+from tests.system.procs import SOFTARM, free_port, stop, wait_for
+
+pytestmark = [pytest.mark.system, pytest.mark.browser]
+
+ROOT = Path(__file__).resolve().parents[2]
+TOKEN = "panel-e2e-token-0123"
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARTIFACTS = Path(os.environ.get("SOFTARM_ARTIFACTS", ROOT / "test-artifacts")) / "panel"
+# As root, in a machine without network: no sandbox, no background connections.
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-sync",
+                 "--disable-background-networking", "--disable-component-update"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    if not (ROOT / "frontend" / "dist" / "index.html").exists():
+        pytest.fail("frontend/dist missing: `make test` builds the panel (npm ci, npm run build)")
+    data = tmp_path_factory.mktemp("panel-data")
+    name = f"softarm-e2e-{uuid.uuid4().hex[:8]}"
+    port, viser = free_port(), free_port()
+    env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_VISER_PORT": str(viser), "SOFTARM_TOKEN": TOKEN}
+    log = (data / "run.log").open("wb")
+    proc = subprocess.Popen([SOFTARM, "run", "--no-rt", "--name", name, "--data-dir", str(data)],
+                            stdout=log, stderr=subprocess.STDOUT, env=env)  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+
+    def up() -> bool:
+        try:
+            h = httpx.get(f"{url}/api/health", headers={"Authorization": f"Bearer {TOKEN}"}).json()
+            return h["status"] == "ok" and httpx.get(f"{url}/viewer/", cookies={"softarm_token": TOKEN}).is_success
+        except httpx.HTTPError:
+            return False
+
+    wait_for(up, timeout_s=90.0)
+    os.environ["SOFTARM_E2E_DATA"] = str(data)  # for the reconnect test (kills the API server)
+    yield url
+    stop(proc, timeout_s=30.0)
+    log.close()
+    shm.segment_path(name).unlink(missing_ok=True)
+
+
+ERRORS: list[str] = []  # the browser console's errors and the page's uncaught exceptions
+OUTAGE = re.compile(r"ERR_CONNECTION_REFUSED|WebSocket connection to .* failed")
+
+
+@pytest.fixture(scope="module")
+def page(server: str) -> Iterator[Page]:
+    if not Path(CHROMIUM).exists():
+        pytest.fail("Chromium missing: `make test` installs Debian's chromium")
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    errors = ERRORS
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        pg = browser.new_page(viewport={"width": 1280, "height": 800})
+
+        def on_console(msg: ConsoleMessage) -> None:
+            if msg.type == "error":
+                errors.append(msg.text)
+
+        pg.on("console", on_console)
+        pg.on("pageerror", lambda exc: errors.append(f"page error: {exc}"))
+        pg.on("dialog", lambda d: d.dismiss())  # the tests that confirm install their own handler
+        pg.goto(f"{server}/?token={TOKEN}")
+        yield pg
+        pg.screenshot(path=ARTIFACTS / "99-last.png")
+        browser.close()
+    assert errors == [], f"errors in the browser console: {errors}"
+
+
+def api(server: str, path: str) -> dict:
+    r = httpx.get(f"{server}{path}", headers={"Authorization": f"Bearer {TOKEN}"})
+    r.raise_for_status()
+    return r.json()
+
+
+def shot(page: Page, name: str) -> None:
+    page.screenshot(path=ARTIFACTS / f"{name}.png")
+
+
+def newest_t(page: Page) -> float:
+    return float(page.evaluate("window.softarm.store.latest.t_s ?? -1"))
+
+
+def test_the_page_loads_and_the_plots_move(page: Page) -> None:
+    expect(page.locator("#conn")).to_have_text("live", timeout=20_000)
+    assert "token" not in page.url  # the token went into a cookie
+    t0 = wait_for(lambda: newest_t(page) > 0 and newest_t(page), timeout_s=10)
+    wait_for(lambda: newest_t(page) > t0 + 0.5, timeout_s=10)  # samples keep arriving
+    points = page.evaluate("window.softarm.plots.points()")
+    assert set(points) == {"angle", "pressure", "torque", "error"} and min(points.values()) > 100
+    expect(page.locator("#health")).to_contain_text("Hz")
+    expect(page.locator("#trip")).to_be_hidden()
+    expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)  # the 3D view
+    shot(page, "01-loaded")
+
+
+def test_take_the_lease_switch_controller_and_set_point(page: Page, server: str) -> None:
+    page.click("#lease-take")
+    expect(page.locator("#lease-holder")).to_have_attribute("data-mine", "true")
+    page.click("[data-mode='pi-mbpi']")
+    expect(page.locator("#mode-applied")).to_contain_text("pi-mbpi applied at t =")
+    expect(page.locator("[data-mode='pi-mbpi']")).to_have_attribute("aria-pressed", "true")
+    assert api(server, "/api/state")["mode"] == "pi-mbpi"
+    page.fill("#sp-deg", "10")
+    page.press("#sp-deg", "Enter")
+    wait_for(lambda: abs(api(server, "/api/state")["reference_rad"] - math.radians(10)) < 1e-6, timeout_s=5)
+    wait_for(lambda: abs(api(server, "/api/state")["angle_rad"] - math.radians(10)) < 0.02, timeout_s=10)
+    shot(page, "02-pi-mbpi-at-10deg")
+
+
+def test_a_gain_change_takes_effect_and_unstable_gains_need_confirmation(page: Page, server: str) -> None:
+    page.select_option("#edit-select", "pi-mbpi")
+    page.fill("[data-gain='Kp_pos']", "10")
+    expect(page.locator("#gains-title")).to_have_text("edited, not applied")
+    expect(page.locator("#verdict")).to_contain_text("stable by Hurwitz")
+    page.click("#gains-apply")
+    expect(page.locator("#toast")).to_contain_text("gains of pi-mbpi applied")
+    assert api(server, "/api/controller")["all_gains"]["pi-mbpi"]["Kp_pos"] == 10.0
+    # Unstable: the verdict says so while typing, Apply asks, and dismissing changes nothing.
+    page.fill("[data-gain='Kp_pos']", "200")
+    expect(page.locator("#verdict")).to_contain_text("UNSTABLE")
+    shot(page, "03-unstable-gains")
+    page.click("#gains-apply")
+    page.wait_for_timeout(500)
+    assert api(server, "/api/controller")["all_gains"]["pi-mbpi"]["Kp_pos"] == 10.0
+    page.click("#gains-revert")
+    expect(page.locator("[data-gain='Kp_pos']")).to_have_value("10")
+    # A preset one click away: it stages the preset's gains, Apply would send them.
+    page.select_option("#preset-select", "pi-mbpi-paper")
+    expect(page.locator("[data-gain='Kp_pos']")).to_have_value("4")
+    expect(page.locator("#gains-title")).to_have_text("edited, not applied")
+    page.click("#gains-revert")
+    expect(page.locator("[data-gain='Kp_pos']")).to_have_value("10")
+
+
+def _run_step(page: Page, controller: str) -> None:
+    page.select_option("#exp-kind", "step")
+    page.select_option("#exp-controller", controller)
+    page.fill("[data-field='steps']", "0.3:0.3")
+    page.fill("[data-field='duration_s']", "2")
+    page.click("#exp-start")
+    expect(page.locator("#exp-status")).to_have_attribute("data-status", "running", timeout=5_000)
+    expect(page.locator("#exp-status")).to_have_attribute("data-status", "completed", timeout=30_000)
+
+
+def test_step_experiments_run_and_appear_in_the_runs_table_and_overlay(page: Page, server: str) -> None:
+    _run_step(page, "pi-mbpi")
+    shot(page, "04-step-done")
+    _run_step(page, "pid-zn")
+    page.click("[data-tab='runs']")
+    rows = page.locator("#runs-table tbody tr")
+    wait_for(lambda: len(api(server, "/api/runs?plan=step")) >= 2 and all(
+        r["metrics"].get("rise_time_s") for r in api(server, "/api/runs?plan=step")), timeout_s=30)  # fmt: skip
+    page.click("#runs-refresh")
+    expect(rows).to_have_count(2, timeout=10_000)
+    for controller in ("pi-mbpi", "pid-zn"):
+        row = page.locator("#runs-table tbody tr", has=page.locator("td[data-col='controller']", has_text=controller))
+        expect(row.locator("td[data-col='rise_time_s']")).to_have_text(re.compile(r"^\d+\.\d{3}$"))
+    page.click("th[data-sort='rise_time_s']")  # sortable: fastest first
+    first = page.locator("#runs-table tbody tr").first.locator("td[data-col='controller']")
+    expect(first).to_have_text("pi-mbpi")
+    page.select_option("#runs-controller", "pid-zn")  # filterable
+    expect(rows).to_have_count(1)
+    page.select_option("#runs-controller", "")
+    for box in page.locator("#runs-table tbody input[type=checkbox]").all():
+        box.check()
+    page.click("#runs-overlay")
+    expect(page.locator("#overlay")).to_have_attribute("data-series", "2")
+    expect(page.locator("#overlay canvas")).to_be_visible()
+    href = page.locator("#runs-table tbody tr").first.locator("a", has_text="CSV").get_attribute("href")
+    assert href is not None
+    csv = page.request.get(f"{server}{href}")  # the download works with the panel's cookie
+    assert csv.ok and csv.text().startswith("t_s,")
+    shot(page, "05-runs-overlay")
+    page.click("[data-tab='live']")
+
+
+def test_an_experiment_can_be_aborted(page: Page, server: str) -> None:
+    page.select_option("#exp-kind", "sine")
+    page.select_option("#exp-controller", "pi-mbpi")
+    page.click("#exp-start")
+    expect(page.locator("#exp-abort")).to_be_enabled(timeout=5_000)
+    wait_for(lambda: float(page.locator("#exp-progress").get_attribute("value") or 0) > 0.05, timeout_s=10)
+    page.click("#exp-abort")
+    expect(page.locator("#exp-status")).to_have_attribute("data-status", "aborted", timeout=10_000)
+    assert not api(server, "/api/state")["plan_active"]
+
+
+def test_the_panel_reconnects_when_the_api_server_restarts(page: Page, server: str) -> None:
+    events = Path(os.environ["SOFTARM_E2E_DATA"]) / "supervisor.jsonl"
+
+    def api_pid() -> int:
+        lines = [json.loads(x) for x in events.read_text().splitlines()]
+        return int([e for e in lines if e["child"] == "api" and e["event"] in ("started", "restarted")][-1]["pid"])
+
+    old = api_pid()
+    before = len(ERRORS)
+    os.kill(old, signal.SIGKILL)
+    expect(page.locator("#conn")).to_have_text("reconnecting…", timeout=10_000)
+    wait_for(lambda: api_pid() != old, timeout_s=20)  # the supervisor restarts it
+    expect(page.locator("#conn")).to_have_text("live", timeout=30_000)
+    t0 = newest_t(page)
+    wait_for(lambda: newest_t(page) > t0 + 0.5, timeout_s=10)  # and the plots move again
+    # While the server was down the browser logged its refused connections; the panel itself
+    # must not have thrown.
+    during = ERRORS[before:]
+    del ERRORS[before:]
+    assert [e for e in during if not OUTAGE.search(e)] == [], during
+    shot(page, "08-reconnected")
+
+
+def test_estop_shows_the_trip_banner_and_reset_clears_it(page: Page, server: str) -> None:
+    page.locator("body").press("Escape")
+    expect(page.locator("#trip")).to_be_visible(timeout=5_000)
+    expect(page.locator("#trip-text")).to_contain_text("estop")
+    assert api(server, "/api/state")["trip"]["cause"] == "estop"
+    shot(page, "06-tripped")
+    page.click("#trip-reset")
+    expect(page.locator("#trip")).to_be_hidden(timeout=5_000)
+    assert api(server, "/api/state")["trip"] is None
+    shot(page, "07-reset")
