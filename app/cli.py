@@ -303,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--plan", default=None)
     rl.add_argument("--controller", default=None)
     rl.add_argument("--limit", type=int, default=None)
+    rl.add_argument("--sweep", default=None, help="only the points of this sweep (left out otherwise)")
     rl.add_argument("--json", action="store_true")
     rs = rsub.add_parser("show")
     rs.add_argument("run_id")
@@ -325,6 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
     bl.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+
+    from app.studies.cli import add_commands as add_study_commands
+
+    add_study_commands(sub)
     return p
 
 

@@ -33,8 +33,8 @@ logger = logging.getLogger(__name__)
 DATA_DIR_ENV = "SOFTARM_DATA_DIR"
 DEFAULT_DATA_DIR = "./data"
 CATALOG_FILENAME = "catalog.sqlite"
-SCHEMA_VERSION = 1
-"""Stored in ``PRAGMA user_version``."""
+SCHEMA_VERSION = 2
+"""Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep)."""
 
 BUSY_TIMEOUT_S = 30.0
 
@@ -69,13 +69,16 @@ CREATE TABLE IF NOT EXISTS runs (
     path TEXT NOT NULL,
     {", ".join(f"{m} REAL" for m in HEADLINE_METRICS)},
     metrics_json TEXT NOT NULL,
-    meta_json TEXT NOT NULL
+    meta_json TEXT NOT NULL,
+    sweep_id TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_started ON runs (started_utc);
 CREATE INDEX IF NOT EXISTS runs_plan_kind ON runs (plan_kind, started_utc);
 CREATE INDEX IF NOT EXISTS runs_controller ON runs (controller, started_utc);
 CREATE INDEX IF NOT EXISTS runs_status ON runs (status, started_utc);
+CREATE INDEX IF NOT EXISTS runs_sweep ON runs (sweep_id);
 """
+_MIGRATIONS = {1: "ALTER TABLE runs ADD COLUMN sweep_id TEXT"}  # from version N to N + 1
 
 _COLUMNS = (
     "run_id",
@@ -89,6 +92,7 @@ _COLUMNS = (
     *HEADLINE_METRICS,
     "metrics_json",
     "meta_json",
+    "sweep_id",
 )
 
 
@@ -159,6 +163,7 @@ def _row_values(meta: RunMeta, relpath: str) -> tuple[Any, ...]:
         *(_metric_value(metrics.get(m)) for m in HEADLINE_METRICS),
         json.dumps(metrics),
         meta_json,
+        meta.sweep_id,
     )
 
 
@@ -258,6 +263,9 @@ class Catalog:
             version = int(conn.execute("PRAGMA user_version").fetchone()[0])
             if version > SCHEMA_VERSION:
                 raise RuntimeError(f"{self.db_path} has schema version {version}, this code knows {SCHEMA_VERSION}")
+            if 0 < version < SCHEMA_VERSION:  # an older catalog: migrate it in place
+                for v in range(version, SCHEMA_VERSION):
+                    conn.execute(_MIGRATIONS[v])
             if version < SCHEMA_VERSION:
                 for statement in _SCHEMA.split(";"):
                     if statement.strip():
@@ -322,6 +330,17 @@ class Catalog:
             raise ValueError(f"run {meta.run_id!r} is already in the catalog") from exc
         return self._entry(row)
 
+    def add_many(self, metas: builtins.list[RunMeta], path: str | os.PathLike[str]) -> int:
+        """Catalogue many runs sharing one file (a sweep's points and its summary), in one transaction."""
+        rel = self.relpath(path)
+        sql = f"INSERT INTO runs ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})"
+        try:
+            with self._write() as conn:
+                conn.executemany(sql, (_row_values(m, rel) for m in metas))
+        except sqlite3.IntegrityError as exc:
+            raise ValueError(f"a run of this batch is already in the catalog: {exc}") from exc
+        return len(metas)
+
     def update(
         self,
         run_id: str,
@@ -369,6 +388,8 @@ class Catalog:
         status: str | None = None,
         limit: int | None = None,
         *,
+        sweep_id: str | None = None,
+        with_sweeps: bool = False,
         order_by: str = "started_utc",
         descending: bool = True,
     ) -> builtins.list[CatalogEntry]:
@@ -376,6 +397,8 @@ class Catalog:
 
         Args:
             plan_kind, controller, status: Exact-match filters; None matches anything.
+            sweep_id: Only the points of this sweep. Without it, sweep points are left out
+                unless ``with_sweeps`` (a 10 000-point sweep would bury the experiments).
             limit: At most this many runs.
             order_by: A column of ``SORTABLE_COLUMNS``, e.g. ``"overshoot_pct"``; NULLs come last.
             descending: Sort direction; ties are broken by run_id in the same direction.
@@ -388,6 +411,11 @@ class Catalog:
             if value is not None:
                 where.append(f"{column} = ?")
                 args.append(value)
+        if sweep_id is not None:
+            where.append("sweep_id = ?")
+            args.append(sweep_id)
+        elif not with_sweeps:
+            where.append("sweep_id IS NULL")
         direction = "DESC" if descending else "ASC"
         sql = "SELECT * FROM runs"
         if where:

@@ -110,6 +110,7 @@ class RunMeta(BaseModel):
     metrics: dict[str, Any] = Field(default_factory=dict)
     commands: list[dict[str, Any]] = Field(default_factory=list)
     sample_rate_hz: float = Field(gt=0.0)
+    sweep_id: str | None = Field(None, description="The sweep this run is a point of (no signals kept).")
 
     @field_validator("started_utc")
     @classmethod

@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
     catalog = Catalog(Path(args.data_dir) if args.data_dir else None)
     if args.runs_command == "list":
-        rows = [_row(e) for e in catalog.list(plan_kind=args.plan, controller=args.controller, limit=args.limit)]
+        entries = catalog.list(plan_kind=args.plan, controller=args.controller, limit=args.limit, sweep_id=args.sweep)
+        rows = [_row(e) for e in entries]
         if args.json:
             print(json.dumps(rows))
         else:

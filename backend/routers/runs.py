@@ -39,6 +39,14 @@ def _entry(services: ServicesDep, run_id: str) -> CatalogEntry:
     return entry
 
 
+def _no_signals(entry: CatalogEntry) -> None:
+    """A sweep point keeps metrics only: 409 pointing at its sweep's summary."""
+    if entry.meta.sweep_id:
+        detail = (f"run_id: {entry.run_id} is a point of sweep {entry.meta.sweep_id}; "
+                  f"it keeps metrics, not signals (summary: {entry.relpath})")  # fmt: skip
+        raise HTTPException(status_code=409, detail=detail)
+
+
 @router.get("")
 def list_runs(
     _: TokenDep,
@@ -46,11 +54,12 @@ def list_runs(
     plan: str | None = Query(None, max_length=64, description="Plan kind (step, sine, load, ...)."),
     controller: str | None = Query(None, max_length=64),
     status: str | None = Query(None, max_length=16),
+    sweep: str | None = Query(None, max_length=128, description="Only the points of this sweep (left out otherwise)."),
     limit: int = Query(200, ge=1, le=10_000),
 ) -> list[RunPublic]:
-    """Runs newest first, filtered by plan kind, controller and status."""
+    """Runs newest first, filtered by plan kind, controller and status; sweep points only by sweep id."""
     entries = Catalog(services.settings.data_root).list(
-        plan_kind=plan, controller=controller, status=status, limit=limit
+        plan_kind=plan, controller=controller, status=status, limit=limit, sweep_id=sweep
     )
     return [_public(e) for e in entries]
 
@@ -70,6 +79,7 @@ def run_data(
 ) -> StreamingResponse | FileResponse:
     """The run's 2 kHz signals: CSV (streamed) or its HDF5 file. Paths never leave the data dir."""
     entry = _entry(services, run_id)
+    _no_signals(entry)
     path = entry.path  # resolved inside the data dir by the catalog
     if not path.is_file():
         raise HTTPException(status_code=409, detail=f"run_id: {run_id} is still being recorded")
@@ -90,6 +100,7 @@ def run_signals(
 ) -> RunSignals:
     """Some of a run's signals as JSON arrays, decimated for plotting (the panel's overlays)."""
     entry = _entry(services, run_id)
+    _no_signals(entry)
     if not entry.path.is_file():
         raise HTTPException(status_code=409, detail=f"run_id: {run_id} is still being recorded")
     _meta, data = read_run(entry.path)

@@ -203,6 +203,16 @@ def test_runs_list_get_and_download(api: TestClient, data_dir: Path) -> None:
     assert set(body["channels"]) == {"t_s", "angle_rad", "dp_cmd_kgcm2"}
     with h5py.File(a.path) as f:  # min/max kept: the peak of the decimated signal is the run's
         assert max(body["channels"]["angle_rad"]) == pytest.approx(float(f["signals/angle_rad"][:].max()))
+    from app.studies.evaluate import Study
+    from app.studies.sweep import run_sweep
+
+    sweep = run_sweep(Study("pid-zn", {"kind": "sine", "duration_s": 1.0}), [{"Kp": 0.3}, {"Kp": 0.5}], data_dir,
+                      workers=1)  # fmt: skip
+    assert len(api.get("/api/runs", headers=AUTH).json()) == 2  # a sweep's points do not bury the runs
+    points = api.get(f"/api/runs?sweep={sweep.sweep_id}", headers=AUTH).json()
+    assert [p["metrics"]["iae"] > 0 for p in points] == [True, True]
+    r = api.get(f"/api/runs/{points[0]['run_id']}/data", headers=AUTH)
+    assert r.status_code == 409 and "keeps metrics, not signals" in r.json()["detail"]
     bad = api.get(f"/api/runs/{a.run_id}/signals?channels=warp_rad", headers=AUTH)
     assert bad.status_code == 422 and "channels: unknown warp_rad" in bad.json()["detail"]
     for evil in ("..%2F..%2Fetc%2Fpasswd", ".hidden", "a%2Fb"):

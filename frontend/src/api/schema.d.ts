@@ -275,7 +275,7 @@ export interface paths {
         };
         /**
          * List Runs
-         * @description Runs newest first, filtered by plan kind, controller and status.
+         * @description Runs newest first, filtered by plan kind, controller and status; sweep points only by sweep id.
          */
         get: operations["list_runs_api_runs_get"];
         put?: never;
@@ -1912,6 +1912,8 @@ export interface operations {
                 plan?: string | null;
                 controller?: string | null;
                 status?: string | null;
+                /** @description Only the points of this sweep (left out otherwise). */
+                sweep?: string | null;
                 limit?: number;
             };
             header?: never;

@@ -1,0 +1,117 @@
+"""Sweep axes (`KEY=START:STOP:N`, `KEY=a,b,c`) and the points they span (grid or random).
+
+A key is a gain of the controller (Kp_pos, Ki_tau, ...), a simulator parameter (J, T_C, A, B,
+hysteresis, ...: the plant changes, the controller's model stays nominal, so this is model
+mismatch), `load_kg`, or `seed`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.control.gains import GAINS_MODEL, PRESETS
+from drivers.sim.params import PlantParams
+
+EXTRA_KEYS = ("load_kg", "seed")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept key and its values."""
+
+    key: str
+    values: tuple[float, ...]
+
+    @property
+    def low(self) -> float:
+        return min(self.values)
+
+    @property
+    def high(self) -> float:
+        return max(self.values)
+
+
+def key_kind(controller: str, key: str) -> str:
+    """'gain', 'plant' or 'extra'; ValueError naming the key and what is allowed."""
+    if controller not in PRESETS:
+        raise ValueError(f"controller: unknown {controller!r}; allowed: {', '.join(PRESETS)}")
+    gains = GAINS_MODEL[PRESETS[controller].law].model_fields
+    if key in gains:
+        return "gain"
+    if key in PlantParams.model_fields:
+        return "plant"
+    if key in EXTRA_KEYS:
+        return "extra"
+    allowed = [*gains, *PlantParams.model_fields, *EXTRA_KEYS]
+    raise ValueError(f"grid: unknown key {key!r} for {controller}; allowed: {', '.join(allowed)}")
+
+
+def parse_axis(text: str, controller: str) -> Axis:
+    """`KEY=START:STOP:N` (N evenly spaced values, ends included) or `KEY=a,b,c`."""
+    key, sep, spec = text.partition("=")
+    key = key.strip()
+    if not sep or not key or not spec:
+        raise ValueError(f"grid: {text!r}: expected KEY=START:STOP:N or KEY=a,b,c")
+    key_kind(controller, key)
+    try:
+        if ":" in spec:
+            parts = spec.split(":")
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if n < 1 or n > 100_000:
+                raise ValueError(f"grid: {key}: N must lie within 1–100000 (got {n})")
+            values = tuple(float(v) for v in np.linspace(start, stop, n))
+        else:
+            values = tuple(float(v) for v in spec.split(","))
+    except ValueError as exc:
+        if str(exc).startswith("grid:"):
+            raise
+        raise ValueError(f"grid: {text!r}: expected KEY=START:STOP:N or KEY=a,b,c with numbers") from None
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"grid: {key}: values must be finite")
+    return Axis(key, values)
+
+
+def grid_points(axes: list[Axis]) -> list[dict[str, float]]:
+    """Every combination of the axes' values (the last axis varies fastest)."""
+    keys = [a.key for a in axes]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"grid: a key is given twice: {', '.join(keys)}")
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(a.values for a in axes))]
+
+
+def random_points(axes: list[Axis], n: int, seed: int = 0) -> list[dict[str, float]]:
+    """n points drawn uniformly within each axis's range (a Latin hypercube: every range evenly covered)."""
+    from scipy.stats import qmc
+
+    if n < 1:
+        raise ValueError(f"samples: at least 1 (got {n})")
+    unit = qmc.LatinHypercube(d=len(axes), seed=seed).random(n)
+    lows = np.array([a.low for a in axes])
+    highs = np.array([a.high for a in axes])
+    values = lows + unit * (highs - lows)
+    return [{a.key: float(v) for a, v in zip(axes, row, strict=True)} for row in values]
+
+
+def split_point(controller: str, point: dict[str, Any]) -> tuple[dict[str, float], dict[str, float], float, int]:
+    """(gain overrides, plant overrides, load_kg, seed) of one point."""
+    gains: dict[str, float] = {}
+    plant: dict[str, float] = {}
+    load_kg, seed = 0.0, 0
+    for key, value in point.items():
+        kind = key_kind(controller, key)
+        if kind == "gain":
+            gains[key] = value
+        elif kind == "plant":
+            plant[key] = value
+        elif key == "load_kg":
+            load_kg = float(value)
+        else:
+            seed = int(value)
+    return gains, plant, load_kg, seed

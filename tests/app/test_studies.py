@@ -1,0 +1,113 @@
+"""Sweeps and robustness maps: axes, points, the executors (local pool and Dask), files, catalog."""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from app.experiments.catalog import Catalog
+from app.studies.evaluate import Study, evaluate
+from app.studies.executors import run_points
+from app.studies.points import Axis, grid_points, parse_axis, random_points
+from app.studies.robustness import plot_map, robustness_map
+from app.studies.sweep import run_sweep
+from tests.system.procs import SOFTARM
+
+SHORT_SINE = {"kind": "sine", "duration_s": 2.0}
+
+
+def test_axes_parse_ranges_and_lists_and_name_bad_keys() -> None:
+    assert parse_axis("Kp_pos=1:2:3", "pi-mbpi") == Axis("Kp_pos", (1.0, 1.5, 2.0))
+    assert parse_axis("J=0.0085,0.036", "pi-mbpi").values == (0.0085, 0.036)
+    assert parse_axis("seed=0:4:5", "pid-zn").values == (0.0, 1.0, 2.0, 3.0, 4.0)
+    with pytest.raises(ValueError, match="unknown key 'Kp_pos' for pid-zn; allowed: Kp, Ki, Kd"):
+        parse_axis("Kp_pos=1:2:3", "pid-zn")
+    with pytest.raises(ValueError, match="expected KEY=START:STOP:N"):
+        parse_axis("Kp=1:2", "pid-zn")
+    with pytest.raises(ValueError, match="N must lie within"):
+        parse_axis("Kp=1:2:0", "pid-zn")
+
+
+def test_grid_is_every_combination_and_random_stays_within_the_ranges() -> None:
+    a, b = Axis("Kp_pos", (1.0, 2.0)), Axis("J", (0.01, 0.02, 0.03))
+    pts = grid_points([a, b])
+    assert len(pts) == 6 and pts[0] == {"Kp_pos": 1.0, "J": 0.01} and pts[1] == {"Kp_pos": 1.0, "J": 0.02}
+    with pytest.raises(ValueError, match="given twice"):
+        grid_points([a, a])
+    r = random_points([a, b], 50, seed=3)
+    assert len(r) == 50 and all(1.0 <= p["Kp_pos"] <= 2.0 and 0.01 <= p["J"] <= 0.03 for p in r)
+    assert r == random_points([a, b], 50, seed=3) and r != random_points([a, b], 50, seed=4)
+
+
+def test_a_point_changes_the_plant_not_the_model() -> None:
+    study = Study("pi-mbpi", SHORT_SINE)
+    nominal = evaluate(study, {})
+    heavy = evaluate(study, {"J": 0.036})
+    loaded = evaluate(study, {"load_kg": 0.8})  # J + 0.8 kg at the bar's arm
+    assert heavy["metrics"]["max_abs_error_rad"] != nominal["metrics"]["max_abs_error_rad"]
+    assert loaded["metrics"]["max_abs_error_rad"] > nominal["metrics"]["max_abs_error_rad"]
+    with pytest.raises(ValueError, match="Kp_pos"):
+        evaluate(study, {"Kp_pos": -1.0})
+
+
+def test_a_local_sweep_writes_its_summary_and_catalog_and_matches_a_serial_run(tmp_path: Path) -> None:
+    study = Study("pi-mbpi", SHORT_SINE, analysis=True)
+    pts = grid_points([Axis("Kp_pos", (8.0, 12.0, 16.0)), Axis("J", (0.0085, 0.036))])
+    serial = run_points(study, pts, "local", workers=1)
+    result = run_sweep(study, pts, tmp_path, "local", workers=2)
+    assert [r["max_abs_error_rad"] for r in result.rows] == [s["metrics"]["max_abs_error_rad"] for s in serial]
+    with (result.directory / "summary.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 6 and float(rows[5]["Kp_pos"]) == 16.0 and rows[0]["stable"] == "True"
+    spec = json.loads((result.directory / "sweep.json").read_text())
+    assert spec["points"] == 6 and spec["study"]["controller"] == "pi-mbpi"
+    with Catalog(tmp_path) as cat:
+        points = cat.list(sweep_id=result.sweep_id)
+        assert len(points) == 6 and cat.list() == []  # sweep points stay out of the runs list
+        assert points[0].meta.gains["Kp_pos"] in (8.0, 12.0, 16.0) and points[0].metrics["iae"] > 0
+
+
+def test_the_dask_executor_gives_the_local_results(tmp_path: Path) -> None:
+    from distributed import LocalCluster
+
+    study = Study("pid-zn", SHORT_SINE)
+    pts = grid_points([Axis("Kp", (0.3, 0.4)), Axis("T_C", (0.1, 0.17))])
+    local = run_points(study, pts, "local", workers=1)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.WARNING) as cluster:  # fmt: skip
+        address = cluster.scheduler_address.removeprefix("tcp://")
+        remote = run_points(study, pts, f"dask://{address}")
+    assert [r["metrics"] for r in remote] == [r["metrics"] for r in local]
+    with pytest.raises(ValueError, match="executor: 'spark'"):
+        run_points(study, pts, "spark")
+
+
+def test_a_robustness_map_finds_the_stability_boundary(tmp_path: Path) -> None:
+    study = Study("pi-mbpi", SHORT_SINE, {"Kp_pos": 20.0, "Kd_pos": 0.3})  # marginal: T_C decides
+    m = robustness_map(study, Axis("J", (0.005, 0.045)), Axis("T_C", (0.05, 0.2, 0.4)), "max_abs_error_rad", tmp_path)
+    assert m.values.shape == (3, 2)
+    assert list(m.stable_cells[:, 0]) == [1.0, 1.0, 0.0]  # unstable at T_C 0.4 s, as the analysis says
+    assert m.damping is not None and m.damping.min() < 0 < m.damping.max()
+    png = plot_map(m, tmp_path / "map.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="metric: 'warp' is not a metric"):
+        robustness_map(study, Axis("J", (0.01,)), Axis("T_C", (0.1,)), "warp", tmp_path)
+    with pytest.raises(ValueError, match="spans plant parameters"):
+        robustness_map(study, Axis("Kp_pos", (1.0,)), Axis("T_C", (0.1,)), "iae", tmp_path)
+
+
+@pytest.mark.system
+def test_the_sweep_command_prints_one_json_object_and_bad_input_writes_nothing(tmp_path: Path) -> None:
+    argv = [SOFTARM, "sweep", "--grid", "Kp_pos=10:12:2", "--plan-set", "duration_s=1", "--json", "--workers", "1"]
+    ok = subprocess.run([*argv, "--data-dir", str(tmp_path)], capture_output=True, text=True, check=True)
+    out = json.loads(ok.stdout)
+    assert out["points"] == 2 and Path(out["summary"]).is_file() and len(out["best"]) == 2
+    bad = subprocess.run([SOFTARM, "sweep", "--grid", "Kp_pos=-1:2:2", "--data-dir", str(tmp_path / "b")],
+                         capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "Kp_pos" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()
