@@ -20,6 +20,7 @@ from backend.control import ControlLink
 from backend.events import EventBus
 from backend.lease import Lease, LeaseManager
 from backend.settings import Settings
+from backend.sweeps import SweepJobs
 
 TOKEN_COOKIE = "softarm_token"
 TOKEN_QUERY = "token"
@@ -38,6 +39,7 @@ class Services:
     leases: LeaseManager
     audit: AuditLog
     events: EventBus
+    sweeps: SweepJobs
 
 
 # Dependencies are async on purpose: a sync one is run in the thread pool, one thread hop

@@ -27,9 +27,10 @@ from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
 from backend.panel import mount_panel
-from backend.routers import controller, experiments, lease, runs, system, ws
+from backend.routers import controller, experiments, lease, runs, sweeps, system, ws
 from backend.routers.viewer_proxy import viewer_router
 from backend.settings import Settings, get_settings
+from backend.sweeps import SweepJobs
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         leases=LeaseManager(settings.lease_s),
         audit=AuditLog(settings.data_root),
         events=EventBus(),
+        sweeps=SweepJobs(settings.data_root),
     )
     hub = TelemetryHub(settings.segment)
 
@@ -87,7 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": _field_message(exc), "errors": _jsonable(exc.errors())})
 
-    for r in (system.router, controller.router, experiments.router, runs.router, lease.router, ws.router):
+    for r in (system.router, controller.router, experiments.router, runs.router, sweeps.router, lease.router,
+              ws.router):  # fmt: skip
         app.include_router(r)
     # The 3D view (viser, localhost only) behind the token, from the same origin as the panel.
     app.include_router(

@@ -176,6 +176,28 @@ class Ok(BaseModel):
     detail: str = ""
 
 
+class SweepCreate(_In):
+    controller: ControllerName  # type: ignore[valid-type]
+    plan: dict[str, Any] = Field(default_factory=lambda: {"kind": "sine"}, description="The plan every point runs.")
+    grid: list[str] = Field(min_length=1, max_length=8, description="Axes: KEY=START:STOP:N or KEY=a,b,c.")
+    random: int | None = Field(None, ge=1, le=100_000, description="Sample this many points in the ranges.")
+    seed: int = Field(0, ge=0, description="Seed of the random sample.")
+    gains: dict[str, float] = Field(default_factory=dict, description="Fixed gains for every point.")
+    analysis: bool = Field(False, description="Also the Hurwitz verdict on each point's plant.")
+    executor: str = Field("local", pattern=r"^(local|dask://[A-Za-z0-9._-]+:[0-9]{1,5})$",
+                          description="local (the server's CPUs, never the loop's) or dask://HOST:PORT.")  # fmt: skip
+
+
+class SweepPublic(BaseModel):
+    sweep_id: str
+    status: Literal["running", "completed", "failed"]
+    points: int | None = None
+    detail: str = ""
+    wall_s: float | None = None
+    summary_url: str | None = None
+    spec: dict[str, Any] | None = None
+
+
 class ErrorPublic(BaseModel):
     """Every error: `detail` names the field and what is allowed, or the conflict."""
 

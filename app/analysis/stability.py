@@ -41,6 +41,7 @@ class PidStability(BaseModel):
     model_config = _FROZEN
 
     poles: list[ComplexPair]
+    damping_min: float
     stable: bool
     gain_margin: float | None
     gain_margin_db: float | None
@@ -220,6 +221,7 @@ def pid_stability(p: JointParams, Kp: float, Ki: float, Kd: float, Tf_s: float =
         gain_margin = None
     return PidStability(
         poles=_sorted_pairs(poles),
+        damping_min=float(np.min(_damping_ratios(poles))),
         stable=bool(np.all(poles.real < 0.0)),
         gain_margin=gain_margin,
         gain_margin_db=None if gain_margin is None else 20.0 * math.log10(gain_margin),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     s.add_argument("--sort", default="max_abs_error_rad", help="the metric the printed table ranks by")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--data-dir", default=None, help="default: $SOFTARM_DATA_DIR or ./data")
+    s.add_argument("--id", default=None, help="the sweep's id (default: a new one)")
     s.set_defaults(func=cmd_sweep)
 
     r = sub.add_parser("robustness", help="a metric over two plant parameters, with the stability boundary (PNG)")
@@ -88,9 +90,12 @@ def _study_from(args: argparse.Namespace) -> tuple[Any, list[dict[str, Any]], di
 def cmd_sweep(args: argparse.Namespace) -> int:
     from app.cli import UsageError
     from app.experiments.catalog import data_dir
+    from app.experiments.runfile import RUN_ID_PATTERN
     from app.studies.sweep import run_sweep, validate
 
     study, points, spec = _study_from(args)
+    if args.id is not None and not re.match(RUN_ID_PATTERN, args.id):
+        raise UsageError(f"--id: {args.id!r} is not a run id (letters, digits, . _ -)")
     try:
         validate(study, points)
     except ValueError as exc:
@@ -99,7 +104,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     with progress_bar(args.json) as bar:
         task = bar.add_task(f"{len(points)} points ({args.executor})", total=len(points))
         result = run_sweep(study, points, root, args.executor, args.workers,
-                           progress=lambda n: bar.advance(task, n), spec=spec)  # fmt: skip
+                           progress=lambda n: bar.advance(task, n), spec=spec, sweep_id=args.id)  # fmt: skip
     ranked = sorted(result.rows, key=lambda r: _key(r.get(args.sort)))
     out = {
         "sweep_id": result.sweep_id,

@@ -95,10 +95,11 @@ def run_sweep(
     workers: int | None = None,
     progress: Progress | None = None,
     spec: dict[str, Any] | None = None,
+    sweep_id: str | None = None,
 ) -> SweepResult:
     """Validate, run every point, write the summary and the catalog entries."""
     validate(study, points)
-    sweep_id = new_run_id()
+    sweep_id = sweep_id or new_run_id()
     t_all = time.perf_counter()
     started = utc_now_iso()
     t0 = time.perf_counter()

@@ -163,7 +163,7 @@ export class ControllerPanel {
     this.stagedStable = stable;
     this.verdict.dataset.kind = stable ? "good" : "bad";
     this.verdict.textContent = poles.length
-      ? `${stable ? "stable" : "UNSTABLE"} by Hurwitz (${a.hurwitz_minors?.length ?? 0} minors); least damping ζ = ${fmt(a.damping_min, 3)}; ${poles.length} poles`
+      ? `${stable ? "stable" : "UNSTABLE"} ${a.hurwitz_minors?.length ? `by Hurwitz (${a.hurwitz_minors.length} minors)` : "by the closed-loop poles"}; least damping ζ = ${fmt(a.damping_min, 3)}; ${poles.length} poles`
       : "no linear model for this controller";
   }
 

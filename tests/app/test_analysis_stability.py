@@ -205,6 +205,8 @@ def test_papers_pid_gains_are_stable_with_positive_margins(gains: tuple[float, f
     assert result.gain_margin_db == pytest.approx(20 * np.log10(result.gain_margin))
     assert result.phase_margin_deg is not None and result.phase_margin_deg > 0.0
     assert result.crossover_rad_s is not None and result.crossover_rad_s > 0.0
+    least = min(-re / np.hypot(re, im) for re, im in result.poles)  # ζ of the least damped pole
+    assert result.damping_min == pytest.approx(least) and 0.0 < result.damping_min < 1.0
 
 
 def test_pid_loop_has_unit_dc_gain() -> None:

@@ -138,3 +138,25 @@ def test_a_runs_file_lists_the_commands_of_its_time(stack) -> None:
     run = wait_for(ended, timeout_s=60.0)
     actions = [c["action"] for c in run["meta"]["commands"]]
     assert "estop" in actions
+
+
+def test_a_sweep_from_the_server_runs_off_the_loop_and_is_listed(stack) -> None:
+    url, _, _ = stack
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    body = {"controller": "pid-zn", "plan": {"kind": "sine", "duration_s": 1.0}, "grid": ["Kp=0.3:0.5:3"],
+            "analysis": True}  # fmt: skip
+    bad = httpx.post(f"{url}/api/sweeps", headers=auth, json={**body, "grid": ["Kp_pos=1:2:2"]})
+    assert bad.status_code == 422 and "Kp_pos" in bad.json()["detail"]
+    assert httpx.post(f"{url}/api/sweeps", json=body).status_code == 401
+    r = httpx.post(f"{url}/api/sweeps", headers=auth, json=body)
+    assert r.status_code == 202 and r.json()["status"] == "running" and r.json()["points"] == 3
+    sweep_id = r.json()["sweep_id"]
+    done = wait_for(lambda: (s := httpx.get(f"{url}/api/sweeps/{sweep_id}", headers=auth).json())["status"]
+                    != "running" and s, timeout_s=60)  # fmt: skip
+    assert done["status"] == "completed" and done["spec"]["points"] == 3, done
+    rows = httpx.get(f"{url}{done['summary_url']}", headers=auth).text.splitlines()
+    assert len(rows) == 4 and rows[0].startswith("index,Kp,stable")
+    assert [s["sweep_id"] for s in httpx.get(f"{url}/api/sweeps", headers=auth).json()] == [sweep_id]
+    points = httpx.get(f"{url}/api/runs?sweep={sweep_id}", headers=auth).json()
+    assert len(points) == 3 and all(p["metrics"]["iae"] > 0 for p in points)
+    assert httpx.get(f"{url}/api/sweeps/20990101T000000Z-000000", headers=auth).status_code == 404

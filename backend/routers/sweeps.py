@@ -1,0 +1,94 @@
+"""Sweeps from the server: start one (a child process on the server's CPUs), follow it, get its summary."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Path, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse
+
+from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
+from app.studies.evaluate import Study
+from app.studies.points import grid_points, parse_axis, random_points
+from app.studies.sweep import validate
+from backend.deps import ServicesDep, TokenDep
+from backend.schemas import ERRORS, SweepCreate, SweepPublic
+
+router = APIRouter(prefix="/api/sweeps", tags=["sweeps"], responses=ERRORS)
+SweepId = Path(pattern=RUN_ID_PATTERN, description="A sweep id, as POST /api/sweeps returned it.")
+
+
+def _points(body: SweepCreate) -> list[dict[str, Any]]:
+    """The sweep's points, every one validated (422 naming the field before anything runs)."""
+    try:
+        axes = [parse_axis(g, body.controller) for g in body.grid]
+        points = random_points(axes, body.random, body.seed) if body.random else grid_points(axes)
+        if len(points) > 100_000:
+            raise ValueError(f"grid: {len(points)} points; at most 100000 from the server")
+        validate(Study(body.controller, body.plan, body.gains), points)
+    except ValueError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    return points
+
+
+def _argv(body: SweepCreate) -> list[str]:
+    args = ["--controller", body.controller, "--plan", str(body.plan["kind"]), "--executor", body.executor,
+            "--seed", str(body.seed)]  # fmt: skip
+    for k, v in body.plan.items():
+        if k != "kind":
+            args += ["--plan-set", f"{k}={_json(v)}"]
+    for g in body.grid:
+        args += ["--grid", g]
+    for k, v in body.gains.items():
+        args += ["--set", f"{k}={v}"]
+    if body.random:
+        args += ["--random", str(body.random)]
+    if body.analysis:
+        args.append("--analysis")
+    return args
+
+
+def _json(v: Any) -> str:
+    import json
+
+    return json.dumps(v)
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED)
+async def start(body: SweepCreate, who: TokenDep, services: ServicesDep) -> SweepPublic:
+    """Start a sweep off the live loop; 202 with its id. It needs the token, not the lease."""
+    points = await run_in_threadpool(_points, body)
+    sweep_id = new_run_id()
+    services.sweeps.start(sweep_id, _argv(body), len(points), services.settings.data_root)
+    services.audit.record(who, "sweep", body.model_dump(), "applied", sweep_id)
+    return SweepPublic(sweep_id=sweep_id, status="running", points=len(points))
+
+
+@router.get("")
+def list_sweeps(_: TokenDep, services: ServicesDep) -> list[SweepPublic]:
+    """Every sweep on disk or running, newest first."""
+    out = []
+    for sid in services.sweeps.ids():
+        st = services.sweeps.status(sid)
+        if st is not None:
+            out.append(SweepPublic(**{k: v for k, v in st.items() if k != "spec"}))
+    return out
+
+
+@router.get("/{sweep_id}")
+def get_sweep(_: TokenDep, services: ServicesDep, sweep_id: str = SweepId) -> SweepPublic:
+    """running, completed (with what was swept and how long it took) or failed (with why)."""
+    st = services.sweeps.status(sweep_id)
+    if st is None:
+        raise HTTPException(status_code=404, detail=f"sweep_id: no sweep {sweep_id!r}")
+    return SweepPublic(**st)
+
+
+@router.get("/{sweep_id}/summary", response_model=None)
+def summary(_: TokenDep, services: ServicesDep, sweep_id: str = SweepId) -> FileResponse:
+    """The summary table: one CSV row per point (its values, stability, metrics)."""
+    path = services.sweeps.summary(sweep_id)
+    if path is None:
+        raise HTTPException(status_code=404, detail=f"sweep_id: no finished sweep {sweep_id!r}")
+    return FileResponse(path, media_type="text/csv", filename=f"sweep-{sweep_id}.csv")
