@@ -9,6 +9,7 @@ import { ExperimentPanel } from "./experiment";
 import { LivePlots } from "./plots";
 import { RunsPanel } from "./runs";
 import { SetpointPanel } from "./setpoint";
+import { StudiesPanel } from "./studies";
 import { installEstop, LeaseBox, showHealth, showTrip } from "./status";
 import { SampleStore } from "./store";
 
@@ -32,6 +33,7 @@ const controller = new ControllerPanel(byId("controller"));
 const setpoint = new SetpointPanel(byId("setpoint"));
 const experiment = new ExperimentPanel(byId("experiment"));
 const runs = new RunsPanel(byId("runs"));
+const studies = new StudiesPanel(byId("studies"));
 const lease = new LeaseBox();
 installEstop();
 
@@ -55,6 +57,7 @@ for (const tab of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
       byId(`tab-${t.dataset.tab}`).hidden = t !== tab;
     }
     if (tab.dataset.tab === "runs") void runs.refresh();
+    if (tab.dataset.tab === "studies") void studies.refresh();
   });
 }
 

@@ -199,6 +199,23 @@ def test_step_experiments_run_and_appear_in_the_runs_table_and_overlay(page: Pag
     page.click("[data-tab='live']")
 
 
+def test_a_sweep_from_the_studies_tab_shows_its_map(page: Page, server: str) -> None:
+    page.click("[data-tab='studies']")
+    page.select_option("#st-controller", "pi-mbpi")
+    page.fill("#st-duration", "1")
+    page.fill("#st-x-range", "0.005:0.045:3")  # J
+    page.fill("#st-y-range", "0.05:0.4:3")  # T_C
+    page.click("#st-start")
+    expect(page.locator("#sweep-map")).to_have_attribute("data-cells", "9", timeout=60_000)
+    expect(page.locator("#sweeps-table tbody tr").first).to_have_attribute("data-status", "completed")
+    box = page.locator("#sweep-map").bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.8)  # a cell: its numbers
+    expect(page.locator("#sweep-hover")).to_contain_text("max_abs_error_rad")
+    shot(page, "09-sweep-map")
+    page.click("[data-tab='live']")
+
+
 def test_an_experiment_can_be_aborted(page: Page, server: str) -> None:
     page.select_option("#exp-kind", "sine")
     page.select_option("#exp-controller", "pi-mbpi")

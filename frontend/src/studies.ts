@@ -1,0 +1,230 @@
+// Studies: start a sweep on the server (POST /api/sweeps, off the live loop), follow it, and
+// look at a finished one: a heat map of a metric over its two axes with the cells the
+// analysis calls unstable crossed out (hover for the numbers), or a line over one axis.
+import uPlot from "uplot";
+import { api, errorText, must, type Schemas } from "./api/client";
+import { fmt, h, toast } from "./dom";
+import { metricUnit } from "./units";
+
+type Row = Record<string, number | boolean | null>;
+
+const AXIS_DEFAULTS: Record<string, [number, number, number]> = {
+  J: [0.005, 0.045, 9],
+  T_C: [0.05, 0.4, 9],
+  Kp_pos: [6, 18, 9],
+  Ki_pos: [0.5, 4, 8],
+  Kp_tau: [1, 6, 6],
+  Ki_tau: [5, 30, 6],
+  Kp: [0.2, 0.8, 7],
+  Ki: [2, 12, 6],
+};
+
+/** viridis, sampled: low values dark blue, high values yellow. */
+const VIRIDIS = ["#440154", "#482878", "#3e4989", "#31688e", "#26828e", "#1f9e89", "#35b779", "#6ece58", "#b5de2b", "#fde725"];
+
+export function parseSummary(text: string): Row[] {
+  const [head, ...lines] = text.trim().split(/\r?\n/);
+  const cols = (head ?? "").split(",");
+  return lines.map((line) => {
+    const cells = line.split(",");
+    const row: Row = {};
+    cols.forEach((c, i) => {
+      const v = cells[i] ?? "";
+      row[c] = v === "" ? null : v === "True" ? true : v === "False" ? false : Number(v);
+    });
+    return row;
+  });
+}
+
+export class StudiesPanel {
+  private readonly controller = h("select", { id: "st-controller", "aria-label": "controller" });
+  private readonly plan = h("select", { id: "st-plan", "aria-label": "plan" });
+  private readonly xKey = h("select", { id: "st-x", "aria-label": "x axis" });
+  private readonly yKey = h("select", { id: "st-y", "aria-label": "y axis" });
+  private readonly xRange = h("input", { id: "st-x-range", "aria-label": "x range START:STOP:N" });
+  private readonly yRange = h("input", { id: "st-y-range", "aria-label": "y range START:STOP:N" });
+  private readonly duration = h("input", { id: "st-duration", type: "number", value: "5", step: "any", "aria-label": "run length (s)" });
+  private readonly list = h("table", { class: "runs", id: "sweeps-table" });
+  private readonly metric = h("select", { id: "st-metric", "aria-label": "metric" });
+  private readonly view = h("div", { class: "sweep-view", id: "sweep-view" });
+  private readonly canvas = h("canvas", { id: "sweep-map", width: 640, height: 360 });
+  private readonly hover = h("div", { class: "muted", id: "sweep-hover" });
+  private rows: Row[] = [];
+  private axes: string[] = [];
+  private current: string | null = null;
+  private line: uPlot | null = null;
+
+  constructor(root: HTMLElement) {
+    for (const c of ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper"]) this.controller.append(h("option", { value: c }, c));
+    for (const p of ["sine", "step", "load"]) this.plan.append(h("option", { value: p }, p));
+    this.controller.addEventListener("change", () => this.fillKeys());
+    this.xKey.addEventListener("change", () => (this.xRange.value = this.defaultRange(this.xKey.value)));
+    this.yKey.addEventListener("change", () => (this.yRange.value = this.defaultRange(this.yKey.value)));
+    this.metric.addEventListener("change", () => this.draw());
+    this.canvas.addEventListener("mousemove", (ev) => this.onHover(ev));
+    this.fillKeys();
+    root.append(
+      h("h2", {}, "Studies: sweeps and robustness maps"),
+      h("div", { class: "row" }, h("label", {}, "controller ", this.controller), h("label", {}, "plan ", this.plan),
+        h("label", {}, "run length ", this.duration, " s")),
+      h("div", { class: "row" }, h("label", {}, "x ", this.xKey), this.xRange, h("label", {}, "y ", this.yKey), this.yRange,
+        h("button", { id: "st-start", class: "primary", onclick: () => void this.start() }, "Start sweep")),
+      h("p", { class: "muted" }, "Ranges as START:STOP:N. Plant parameters change the simulated joint, not the controller's model. Runs on the server's CPUs, never the loop's."),
+      h("div", { class: "table-wrap short" }, this.list),
+      h("div", { class: "row" }, h("label", {}, "metric ", this.metric), this.hover),
+      this.view,
+    );
+  }
+
+  private fillKeys(): void {
+    const cascade = this.controller.value.startsWith("pi-");
+    const gains = cascade ? ["Kp_pos", "Ki_pos", "Kp_tau", "Ki_tau"] : ["Kp", "Ki"];
+    const keys = ["J", "T_C", ...gains];
+    for (const [sel, pick] of [[this.xKey, "J"], [this.yKey, "T_C"]] as const) {
+      sel.replaceChildren(...keys.map((k) => h("option", { value: k, selected: k === pick }, k)));
+    }
+    this.yKey.prepend(h("option", { value: "" }, "(none)"));
+    this.xRange.value = this.defaultRange(this.xKey.value);
+    this.yRange.value = this.defaultRange(this.yKey.value);
+  }
+
+  private defaultRange(key: string): string {
+    const d = AXIS_DEFAULTS[key];
+    return d ? `${d[0]}:${d[1]}:${d[2]}` : "";
+  }
+
+  private async start(): Promise<void> {
+    const grid = [`${this.xKey.value}=${this.xRange.value}`];
+    if (this.yKey.value) grid.unshift(`${this.yKey.value}=${this.yRange.value}`);
+    const body: Schemas["SweepCreate"] = {
+      controller: this.controller.value as Schemas["SweepCreate"]["controller"],
+      plan: { kind: this.plan.value, duration_s: Number(this.duration.value) },
+      grid,
+      analysis: true,
+      executor: "local",
+      seed: 0,
+    };
+    const r = await api.POST("/api/sweeps", { body });
+    if (r.error || !r.data) return toast(`sweep: ${errorText(r.error)}`, "error");
+    toast(`sweep ${r.data.sweep_id}: ${r.data.points} points started`);
+    this.current = r.data.sweep_id;
+    await this.refresh();
+  }
+
+  async refresh(): Promise<void> {
+    const sweeps = must(await api.GET("/api/sweeps"));
+    this.list.replaceChildren(
+      h("thead", {}, h("tr", {}, ...["sweep", "status", "points", "wall (s)", ""].map((c) => h("th", {}, c)))),
+      h("tbody", {}, ...sweeps.map((s) => h("tr", { "data-sweep": s.sweep_id, "data-status": s.status },
+        h("td", {}, s.sweep_id), h("td", {}, s.status), h("td", {}, String(s.points ?? "—")), h("td", {}, fmt(s.wall_s, 1)),
+        h("td", {}, s.status === "completed" ? h("button", { onclick: () => void this.open(s.sweep_id) }, "Show") : s.detail)))),
+    );
+    const mine = sweeps.find((s) => s.sweep_id === this.current);
+    if (mine?.status === "running") window.setTimeout(() => void this.refresh(), 1000);
+    else if (mine?.status === "completed" && this.view.dataset.sweep !== mine.sweep_id) await this.open(mine.sweep_id);
+    else if (mine?.status === "failed") toast(`sweep ${mine.sweep_id} failed: ${mine.detail}`, "error");
+  }
+
+  async open(sweepId: string): Promise<void> {
+    const r = await fetch(`/api/sweeps/${sweepId}/summary`, { credentials: "same-origin" });
+    if (!r.ok) return toast(`sweep ${sweepId}: ${r.status}`, "error");
+    this.rows = parseSummary(await r.text());
+    const info = must(await api.GET("/api/sweeps/{sweep_id}", { params: { path: { sweep_id: sweepId } } }));
+    const grid = ((info.spec?.spec as { grid?: string[] } | undefined)?.grid ?? []).map((g) => g.split("=")[0]!);
+    this.axes = grid;
+    const skip = new Set(["index", "stable", ...grid]);
+    const metrics = Object.keys(this.rows[0] ?? {}).filter((k) => !skip.has(k) && this.rows.some((row) => typeof row[k] === "number"));
+    const keep = this.metric.value;
+    this.metric.replaceChildren(...metrics.map((m) => h("option", { value: m, selected: m === (keep || "max_abs_error_rad") }, m)));
+    this.view.dataset.sweep = sweepId;
+    this.draw();
+  }
+
+  private values(key: string): number[] {
+    return [...new Set(this.rows.map((r) => r[key] as number))].sort((a, b) => a - b);
+  }
+
+  draw(): void {
+    const metric = this.metric.value;
+    this.line?.destroy();
+    this.line = null;
+    if (this.axes.length >= 2) {
+      this.view.replaceChildren(this.canvas);
+      this.drawMap(this.axes[1]!, this.axes[0]!, metric);
+    } else if (this.axes.length === 1) {
+      const x = this.axes[0]!;
+      const rows = [...this.rows].sort((a, b) => (a[x] as number) - (b[x] as number));
+      this.view.replaceChildren();
+      this.line = new uPlot({ width: 640, height: 300, scales: { x: { time: false } }, axes: [{ label: x }, { label: `${metric} (${metricUnit(metric)})` }],
+        series: [{ label: x }, { label: metric, stroke: "#1f6feb", width: 2 }] },
+        [rows.map((r) => r[x] as number), rows.map((r) => r[metric] as number | null)] as uPlot.AlignedData, this.view);
+    }
+    this.view.dataset.metric = metric;
+  }
+
+  private drawMap(xKey: string, yKey: string, metric: string): void {
+    const xs = this.values(xKey);
+    const ys = this.values(yKey);
+    const ctx = this.canvas.getContext("2d")!;
+    const W = this.canvas.width;
+    const H = this.canvas.height;
+    const pad = { l: 60, r: 120, t: 10, b: 40 };
+    const cw = (W - pad.l - pad.r) / xs.length;
+    const ch = (H - pad.t - pad.b) / ys.length;
+    const vals = this.rows.map((r) => r[metric]).filter((v): v is number => typeof v === "number");
+    const lo = Math.min(...vals);
+    const hi = Math.max(...vals);
+    ctx.clearRect(0, 0, W, H);
+    ctx.font = "11px system-ui";
+    for (const r of this.rows) {
+      const i = xs.indexOf(r[xKey] as number);
+      const j = ys.indexOf(r[yKey] as number);
+      const v = r[metric];
+      const x0 = pad.l + i * cw;
+      const y0 = H - pad.b - (j + 1) * ch;
+      ctx.fillStyle = typeof v === "number" ? VIRIDIS[Math.min(9, Math.floor(((v - lo) / (hi - lo || 1)) * 9.999))]! : "#ccc";
+      ctx.fillRect(x0, y0, cw + 0.5, ch + 0.5);
+      if (r.stable === false) {
+        ctx.strokeStyle = "#d1242f";
+        ctx.lineWidth = 2;
+        ctx.beginPath();
+        ctx.moveTo(x0 + 3, y0 + 3); ctx.lineTo(x0 + cw - 3, y0 + ch - 3);
+        ctx.moveTo(x0 + cw - 3, y0 + 3); ctx.lineTo(x0 + 3, y0 + ch - 3);
+        ctx.stroke();
+      }
+    }
+    ctx.fillStyle = "#1f2328";
+    ctx.fillText(`${xKey} →`, pad.l + (W - pad.l - pad.r) / 2 - 20, H - 8);
+    ctx.fillText(fmt(xs[0], 3), pad.l, H - pad.b + 14);
+    ctx.fillText(fmt(xs[xs.length - 1], 3), W - pad.r - 30, H - pad.b + 14);
+    ctx.save(); ctx.translate(14, H / 2 + 20); ctx.rotate(-Math.PI / 2); ctx.fillText(`${yKey} →`, 0, 0); ctx.restore();
+    ctx.fillText(fmt(ys[0], 3), 20, H - pad.b - 2);
+    ctx.fillText(fmt(ys[ys.length - 1], 3), 20, pad.t + 10);
+    VIRIDIS.forEach((c, k) => { ctx.fillStyle = c; ctx.fillRect(W - pad.r + 20, H - pad.b - (k + 1) * ((H - pad.t - pad.b) / 10), 16, (H - pad.t - pad.b) / 10 + 0.5); });
+    ctx.fillStyle = "#1f2328";
+    const unit = metricUnit(metric);
+    ctx.fillText(`${fmt(hi, 3)} ${unit}`, W - pad.r + 40, pad.t + 10);
+    ctx.fillText(`${fmt(lo, 3)} ${unit}`, W - pad.r + 40, H - pad.b);
+    ctx.fillText("✕ unstable", W - pad.r + 20, H - 8);
+    this.canvas.dataset.cells = String(this.rows.length);
+    this.canvas.dataset.unstable = String(this.rows.filter((r) => r.stable === false).length);
+    this.mapGeom = { xs, ys, pad, cw, ch, xKey, yKey };
+  }
+
+  private mapGeom: { xs: number[]; ys: number[]; pad: { l: number; b: number }; cw: number; ch: number; xKey: string; yKey: string } | null = null;
+
+  private onHover(ev: MouseEvent): void {
+    const g = this.mapGeom;
+    if (!g) return;
+    const rect = this.canvas.getBoundingClientRect();
+    const px = ((ev.clientX - rect.left) / rect.width) * this.canvas.width;
+    const py = ((ev.clientY - rect.top) / rect.height) * this.canvas.height;
+    const i = Math.floor((px - g.pad.l) / g.cw);
+    const j = Math.floor((this.canvas.height - g.pad.b - py) / g.ch);
+    const row = this.rows.find((r) => r[g.xKey] === g.xs[i] && r[g.yKey] === g.ys[j]);
+    const metric = this.metric.value;
+    this.hover.textContent = row
+      ? `${g.xKey} ${fmt(row[g.xKey] as number, 4)} · ${g.yKey} ${fmt(row[g.yKey] as number, 4)} · ${metric} ${fmt(row[metric] as number, 4, metricUnit(metric))} · ${row.stable === false ? "unstable" : "stable"} (ζ ${fmt(row.damping_min as number, 3)})`
+      : "";
+  }
+}
