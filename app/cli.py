@@ -330,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     from app.studies.cli import add_commands as add_study_commands
 
     add_study_commands(sub)
+    from app.studies.tune_cli import add_tune_command
+
+    add_tune_command(sub)
     return p
 
 

@@ -1,0 +1,202 @@
+"""`softarm tune`: search a controller's gains on the simulator, print them beside the presets or --json.
+
+Output goes through rich (the table) and sys.stdout (the one JSON object); the progress bar is
+on stderr, so stdout stays one JSON object with --json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from rich import box
+from rich.console import Console
+from rich.table import Table
+
+from app.studies.tune import (
+    DEFAULT_BUDGET,
+    DEFAULT_DEMANDS,
+    DEMAND_METRICS,
+    OBJECTIVES,
+    PLAN_CHOICES,
+    TUNABLE,
+    Scorecard,
+    TuneResult,
+    TuneSpec,
+    gain_units,
+    parse_demands,
+    tune,
+)
+
+# Columns of the metrics tables: metric, heading with its unit, scale to the shown unit. ITAE
+# replaces IAE when it is the objective, so the step table fits 80 columns.
+_COLUMNS: tuple[tuple[str, str, float], ...] = (
+    ("iae", "IAE (rad·s)", 1.0),
+    ("itae", "ITAE (rad·s²)", 1.0),
+    ("max_abs_error_rad", "max err (rad)", 1.0),
+    ("overshoot_pct", "overshoot (%)", 1.0),
+    ("rise_time_s", "rise (s)", 1.0),
+    ("settling_time_s", "settle (s)", 1.0),
+    ("saturation_fraction", "Δp sat. (%)", 100.0),
+)
+_STEP_ONLY = {"overshoot_pct", "rise_time_s", "settling_time_s"}
+
+
+def add_tune_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register `tune` on the `softarm` subcommands."""
+    t = sub.add_parser("tune", help="search gains on the simulator against the paper's demands (load, ±20 % spread)")
+    t.add_argument("--controller", default="pi-mbpi", help=f"one of: {', '.join(TUNABLE)}")
+    t.add_argument("--objective", default="iae", help=f"worst case minimised: {', '.join(OBJECTIVES)}")
+    t.add_argument("--demands", default=DEFAULT_DEMANDS,
+                   help=f"NAME<LIMIT,… with NAME in {', '.join(DEMAND_METRICS)} ('' for none)")  # fmt: skip
+    t.add_argument("--plan", default="step", help=f"one of: {', '.join(PLAN_CHOICES)} (the paper's defaults)")
+    t.add_argument("--plan-set", action="append", metavar="KEY=VALUE", help="a field of every plan, e.g. duration_s=5")
+    t.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help="candidates the optimiser may propose")
+    t.add_argument("--seed", type=int, default=0, help="the optimiser's seed (same seed, same gains)")
+    t.add_argument("--spread", type=float, default=0.2, help="actuator A, B spread of the scenarios (0: nominal)")
+    t.add_argument("--min-damping", type=float, default=0.1,
+                   help="reject candidates whose least damped linear pole has ζ below this (0: only unstable ones; "
+                        "a barely damped loop scores well on IAE and rings on the testbed)")  # fmt: skip
+    t.add_argument("--executor", default="local", help="local (every core) or dask://HOST:PORT")
+    t.add_argument("--workers", type=int, default=None, help="local: processes (default: one per core)")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    t.set_defaults(func=cmd_tune)
+
+
+def spec_from(args: argparse.Namespace) -> TuneSpec:
+    """The tune's spec from the options; UsageError naming the option, before anything runs."""
+    from app.cli import UsageError, parse_assignments
+
+    if args.controller not in TUNABLE:
+        raise UsageError(f"--controller: {args.controller!r} cannot be tuned; allowed: {', '.join(TUNABLE)}")
+    if args.objective not in OBJECTIVES:
+        raise UsageError(f"--objective: unknown {args.objective!r}; allowed: {', '.join(OBJECTIVES)}")
+    if args.plan not in PLAN_CHOICES:
+        raise UsageError(f"--plan: unknown {args.plan!r}; allowed: {', '.join(PLAN_CHOICES)}")
+    fields = parse_assignments(args.plan_set, "--plan-set")
+    try:
+        spec = TuneSpec(
+            controller=args.controller,
+            objective=args.objective,
+            demands=parse_demands(args.demands),
+            plans=tuple({**plan, **fields} for plan in PLAN_CHOICES[args.plan]),
+            budget=args.budget,
+            seed=args.seed,
+            spread=args.spread,
+            min_damping=args.min_damping,
+            executor=args.executor,
+            workers=args.workers,
+        )
+        spec.validate()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return spec
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Run the search with a progress bar on stderr; print the tables, or one JSON object with --json."""
+    from app.studies.cli import progress_bar
+
+    spec = spec_from(args)
+    presets = len(TUNABLE[spec.controller])
+    with progress_bar(args.json) as bar:
+        task = bar.add_task(f"tune {spec.controller} ({spec.executor})", total=spec.budget + presets)
+        result = tune(spec, progress=lambda n: bar.advance(task, n))
+    if args.json:
+        sys.stdout.write(json.dumps(result.to_dict(), allow_nan=False, default=str) + "\n")
+        return 0
+    out = Console()
+    out.print(gains_table(result))
+    for table in metrics_tables(result):
+        out.print(table)
+    out.print(verdict_table(result))
+    out.print(summary_text(result))
+    return 0
+
+
+def _cards(result: TuneResult) -> list[Scorecard]:
+    return [result.best, *result.presets]
+
+
+def _table(title: str) -> Table:
+    return Table(title=title, box=box.SIMPLE_HEAD, title_justify="left")
+
+
+def _number_column(table: Table, heading: str, whole_words: bool = False) -> None:
+    """Right-aligned, never cut: a 4-digit number always fits; a long heading folds (or wraps at spaces)."""
+    width = max(7, *(len(w) for w in heading.split())) if whole_words else 7
+    table.add_column(heading, justify="right", min_width=width, overflow="fold")
+
+
+def gains_table(result: TuneResult) -> Table:
+    """The tuned gains and the presets' values of the same gains, with units."""
+    units = gain_units(result.spec.controller)
+    table = _table(f"{result.spec.controller} gains: tuned vs presets")
+    table.add_column("controller", no_wrap=True)
+    for k in result.tuned_gains:
+        _number_column(table, f"{k}\n({units[k]})")
+    for card in _cards(result):
+        table.add_row(card.name, *(_fmt(card.gains.get(k)) for k in result.tuned_gains))
+    return table
+
+
+def metrics_tables(result: TuneResult) -> list[Table]:
+    """Per plan, the worst case over the scenarios of each metric, with units."""
+    tables = []
+    for plan in result.spec.plans:
+        kind = str(plan["kind"])
+        n = len(result.best.metrics[kind]["scenarios"])
+        spread = f", A and B ×{1 - result.spec.spread:g}–{1 + result.spec.spread:g}" if result.spec.spread else ""
+        table = _table(f"{kind}: worst case over {n} scenarios (J 0.0085 and 0.036 kg·m²{spread})")
+        table.add_column("controller", no_wrap=True)
+        columns = [
+            (m, h, f)
+            for m, h, f in _COLUMNS
+            if (kind == "step" or m not in _STEP_ONLY)
+            and (m not in ("iae", "itae") or (m == "itae") == (result.spec.objective == "itae"))
+        ]
+        for _, heading, _ in columns:
+            _number_column(table, heading, whole_words=True)
+        for card in _cards(result):
+            values = [card.worst(kind, m) for m, _, _ in columns]
+            cells = [_fmt(None if v is None else v * f) for v, (_, _, f) in zip(values, columns, strict=True)]
+            table.add_row(card.name, *cells)
+        tables.append(table)
+    return tables
+
+
+def verdict_table(result: TuneResult) -> Table:
+    """Score, linear stability and each demand's worst case (✓ where met), one column per controller."""
+    cards = _cards(result)
+    table = _table(f"tuned vs presets (score: worst-case {result.spec.objective} × demand penalties, lower is better)")
+    table.add_column("", no_wrap=True)
+    for card in cards:
+        _number_column(table, card.name)
+    table.add_row("score", *(_fmt(c.score) for c in cards))
+    table.add_row("stable (linear, every scenario)", *("yes" if c.stable else "NO" for c in cards))
+    table.add_row("ζ min (linear)", *(_fmt(c.damping_min) for c in cards))
+    for i, d in enumerate(result.best.demands):
+        checks = [c.demands[i] for c in cards]
+        table.add_row(f"{d.demand} (worst)", *(f"{_fmt(x.worst)} {'✓' if x.met else '✗'}" for x in checks))
+    return table
+
+
+def summary_text(result: TuneResult) -> str:
+    """One line of what the search cost, and where the tuned gains miss a demand."""
+    line = (f"{result.evaluations} candidates simulated, {result.rejected_unstable} rejected by the stability "
+            f"analysis without simulation, of {result.candidates} ({result.simulations} runs, "
+            f"{result.generations} generations) in {result.wall_s:.1f} s")  # fmt: skip
+    missed = [f"{d.demand} (worst {_fmt(d.worst)} at {d.scenario})" for d in result.best.demands if not d.met]
+    if missed:
+        line += "; tuned misses " + ", ".join(missed)
+    return line + "; '—' = never (did not rise or settle in some scenario) or not applicable"
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
