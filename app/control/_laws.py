@@ -24,6 +24,7 @@ from app.control.layout import (
     C_I_POS,
     C_I_TAU,
     C_LAW,
+    C_RELAY,
     C_T,
     C_TAU_EST,
     C_TAU_FB,
@@ -40,6 +41,8 @@ from app.control.layout import (
     G_KP_POS,
     G_KP_TAU,
     G_RATIO,
+    G_RELAY_DP,
+    G_RELAY_H,
     G_TAU_LIMIT,
     G_TAU_SENSORS,
     G_TF,
@@ -81,6 +84,7 @@ PI_PI = int(Law.PI_PI)
 PI_MBPI = int(Law.PI_MBPI)
 TORQUE = int(Law.TORQUE)
 P_ONLY = int(Law.P_ONLY)
+RELAY = int(Law.RELAY)
 F_SENSOR_NAN = int(Fault.SENSOR_NAN)
 F_ANGLE_LIMIT = int(Fault.ANGLE_LIMIT)
 F_BAD_REFERENCE = int(Fault.BAD_REFERENCE)
@@ -198,6 +202,29 @@ def _torque(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float) -> float:
 
 
 @jit
+def _relay(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec) -> float:
+    """Åström–Hägglund relay: Δp = Δp_static ± d on the sign of the error, with hysteresis.
+
+    The joint settles into a limit cycle whose amplitude a and period give the ultimate gain
+    K_u = 4d / (π √(a² − ε²)) and period T_u (the describing function of a relay with
+    hysteresis ε) without ever running the loop at the edge of stability. Δp_static holds
+    the reference against the muscles' stiffness (eq. 3 at rest).
+    """
+    e = ref[R_ANGLE] - y[Y_ANGLE]
+    hyst = g[G_RELAY_H]
+    side = cs[C_RELAY]
+    if e > hyst:
+        side = 1.0
+    elif e < -hyst:
+        side = -1.0
+    elif side == 0.0:
+        side = 1.0
+    cs[C_RELAY] = side
+    _, dp_static = feedforward(m, ref)
+    return dp_static + side * g[G_RELAY_DP]
+
+
+@jit
 def _off(cs: Vec, m: Vec, dt: float) -> float:
     """Safe state: ramp Δp to 0 at the model's off rate (no step on the valves)."""
     dp = cs[C_DP]
@@ -288,6 +315,8 @@ def tick(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, t: float, dt: float) -> floa
         u = _torque(cs, g, m, y, ref, dt)
     elif law == P_ONLY:
         u = kp * (ref_angle - angle)
+    elif law == RELAY:
+        u = _relay(cs, g, m, y, ref)
     else:
         u = _off(cs, m, dt)
     if not math.isfinite(u):
@@ -343,6 +372,8 @@ def bumpless(cs: Vec, law: int, g: Vec, m: Vec, y: Vec, ref: Vec) -> None:
             ff = g[G_FF] * dp_ff
         e_tau = cs[C_TAU_REF] - tau_fb
         cs[C_I_TAU] = _clip(dp - g[G_KP_TAU] * e_tau - ff, dpmax)
+    elif law == RELAY:
+        cs[C_RELAY] = 1.0 if e >= 0.0 else -1.0
     cs[C_LAW] = law
     cs[C_TICK] = 0.0
 

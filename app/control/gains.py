@@ -116,6 +116,7 @@ GAINS_MODEL: dict[Law, type[_Gains]] = {
     Law.PI_MBPI: CascadeGains,
     Law.TORQUE: TorqueGains,
     Law.P_ONLY: PGains,
+    Law.RELAY: OffGains,  # the relay's amplitude and hysteresis are its plan's
 }
 
 

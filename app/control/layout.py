@@ -19,6 +19,7 @@ class Law(enum.IntEnum):
     PI_MBPI = 3  # cascade, torque from the actuator model (eq. 3)
     TORQUE = 4  # the inner torque loop alone (passive movement)
     P_ONLY = 5  # proportional position control (the Ziegler–Nichols experiment)
+    RELAY = 6  # Åström–Hägglund relay on the angle error (relay auto-tuning), a plan's law only
 
 
 LAW_NAMES: dict[Law, str] = {
@@ -28,6 +29,7 @@ LAW_NAMES: dict[Law, str] = {
     Law.PI_MBPI: "pi-mbpi",
     Law.TORQUE: "torque",
     Law.P_ONLY: "p-only",
+    Law.RELAY: "relay",
 }
 
 # Gains vector: every law reads its own entries; unused entries are ignored.
@@ -45,7 +47,9 @@ G_FF = 10  # weight of the model feedforward of the reference (0 off, 1 full)
 G_KD_POS = 11  # outer loop velocity feedback, N·m·s/rad
 G_TV = 12  # velocity observer time constant, s (bandwidth 1/Tv, lag about 2 Tv)
 G_TAU_SENSORS = 13  # torque law: 1 feeds back the force sensors' torque, 0 the model's
-N_GAINS = 14
+G_RELAY_DP = 14  # relay amplitude d around the static Δp, kg/cm² (set by a relay plan)
+G_RELAY_H = 15  # relay hysteresis on the angle error, rad (set by a relay plan)
+N_GAINS = 16
 
 GAIN_INDEX: dict[str, int] = {
     "Kp": G_KP,
@@ -110,7 +114,8 @@ C_FAULT_T = 13  # time of the trip, s
 C_T = 14  # time of the last tick, s
 C_DP_MEAS = 15  # measured Δp = (p₂ − p₁)/2, kg/cm²
 C_ANGLE_HAT = 16  # velocity observer's angle estimate, rad
-N_CSTATE = 17
+C_RELAY = 17  # relay output side, +1 or −1
+N_CSTATE = 18
 
 
 class Fault(enum.IntEnum):

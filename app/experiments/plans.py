@@ -21,9 +21,12 @@ from app.experiments.program import (
     G_LOAD_KG,
     G_OFFSET,
     G_OMEGA,
+    G_RELAY_DP,
+    G_RELAY_H,
     K_ANGLE_STEPS,
     K_DP_STEPS,
     K_HOLD,
+    K_RELAY,
     K_SINE,
     K_TORQUE_STEPS,
     MAX_STEPS,
@@ -196,12 +199,44 @@ class CriticalGainPlan(_Plan):
         return prog
 
 
+class RelayPlan(_Plan):
+    """Relay auto-tuning (Åström–Hägglund): a bounded relay on Δp holds the joint in a small
+    limit cycle about angle_rad, which gives K_crit and T_crit without approaching instability.
+
+    Any controller may be named: the plan runs the relay law, and its metrics propose that
+    controller's Ziegler–Nichols gains.
+    """
+
+    kind: Literal["relay"] = "relay"
+    duration_s: Duration = 6.0
+    angle_rad: float = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False, description="Angle the cycle is about, rad.")
+    relay_dp_kgcm2: float = Field(0.5, gt=0.0, le=1.0, allow_inf_nan=False,
+                                  description="Relay amplitude d around the static Δp, kg/cm².")  # fmt: skip
+    hysteresis_rad: float = Field(0.002, ge=0.0, le=0.05, allow_inf_nan=False,
+                                  description="Relay hysteresis ε on the error, rad.")  # fmt: skip
+    settle_s: float = Field(2.0, ge=0.0, allow_inf_nan=False, description="Start-up left out of the estimate, s.")
+
+    @field_validator("settle_s")
+    @classmethod
+    def _settle_before_the_end(cls, v: float, info: Any) -> float:
+        duration = info.data.get("duration_s")
+        if duration is not None and v >= duration - 0.5:
+            raise ValueError(f"must leave at least 0.5 s of the run for the estimate (duration_s {duration})")
+        return v
+
+    def program(self) -> npt.NDArray[np.float64]:
+        prog = new_program(K_RELAY, self.duration_s)
+        set_steps(prog, [], self.angle_rad)
+        prog[G_RELAY_DP], prog[G_RELAY_H] = self.relay_dp_kgcm2, self.hysteresis_rad
+        return prog
+
+
 Plan = Annotated[
-    StepPlan | SinePlan | LoadPlan | TorqueStepPlan | OpenLoopStepPlan | CriticalGainPlan,
+    StepPlan | SinePlan | LoadPlan | TorqueStepPlan | OpenLoopStepPlan | CriticalGainPlan | RelayPlan,
     Field(discriminator="kind"),
 ]
 PLAN_ADAPTER: TypeAdapter[Plan] = TypeAdapter(Plan)
-PLAN_KINDS: tuple[str, ...] = ("step", "sine", "load", "torque-step", "open-loop-step", "critical-gain")
+PLAN_KINDS: tuple[str, ...] = ("step", "sine", "load", "torque-step", "open-loop-step", "critical-gain", "relay")
 
 
 def parse_plan(data: dict[str, Any]) -> Plan:

@@ -12,7 +12,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from app.control.layout import N_REF, R_ACC, R_ANGLE, R_JERK, R_TORQUE, R_VEL, Law
+from app.control.layout import G_RELAY_DP as LAW_G_RELAY_DP
+from app.control.layout import G_RELAY_H as LAW_G_RELAY_H
+from app.control.layout import G_TAU_SENSORS, N_REF, R_ACC, R_ANGLE, R_JERK, R_TORQUE, R_VEL, Law
 from drivers._jit import jit
 
 # Program layout (float64 vector).
@@ -27,6 +29,8 @@ G_LOAD_AT = 7  # s
 G_CLAMP = 8  # clamp angle, rad (NaN: joint free)
 G_HOLD = 9  # angle held by a torque plan's position reference, rad
 G_NSTEPS = 10
+G_RELAY_DP = 11  # relay plan: amplitude d, kg/cm²
+G_RELAY_H = 12  # relay plan: hysteresis ε, rad
 G_STEPS = 16  # (time_s, value) pairs from here
 MAX_STEPS = 64
 PROGRAM_LEN = G_STEPS + 2 * MAX_STEPS
@@ -36,6 +40,7 @@ K_ANGLE_STEPS = 1.0
 K_SINE = 2.0
 K_TORQUE_STEPS = 3.0
 K_DP_STEPS = 4.0  # open loop: the steps are Δp commands, kg/cm²
+K_RELAY = 5.0  # relay auto-tuning: hold G_INITIAL under the relay law
 
 R_DP = N_REF  # the open-loop Δp command sits after the reference vector
 N_PROGRAM_OUT = N_REF + 1
@@ -57,7 +62,18 @@ def plan_law(prog: npt.NDArray[np.float64], law: Law) -> tuple[Law, bool]:
         return Law.TORQUE, law == Law.PI_PI
     if prog[G_KIND] == K_DP_STEPS:
         return Law.OFF, False
+    if prog[G_KIND] == K_RELAY:
+        return Law.RELAY, False
     return law, False
+
+
+def apply_plan_gains(prog: npt.NDArray[np.float64], g: npt.NDArray[np.float64], sensors: bool) -> None:
+    """What a plan imposes on the gains vector: the torque source, the relay's d and ε."""
+    if sensors:
+        g[G_TAU_SENSORS] = 1.0  # PI-PI's inner loop runs on the force sensors
+    if prog[G_KIND] == K_RELAY:
+        g[LAW_G_RELAY_DP] = prog[G_RELAY_DP]
+        g[LAW_G_RELAY_H] = prog[G_RELAY_H]
 
 
 def new_program(kind: float, duration_s: float) -> npt.NDArray[np.float64]:

@@ -14,13 +14,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from app.analysis.relay import relay_estimate
 from app.channels import CHANNELS, K_ANGLE, K_DP, K_REF, K_T, K_TAU_MEAS, K_TAU_REF, TICK_HZ
 from app.control.gains import ControllerSpec, model_vector, resolve
-from app.control.layout import G_TAU_SENSORS, N_REF
+from app.control.layout import N_REF
 from app.control.state import new_cstate, rest_measurement, switch
 from app.experiments._engine import simulate
 from app.experiments.metrics import compute_metrics
-from app.experiments.plans import OpenLoopStepPlan, Plan, TorqueStepPlan
+from app.experiments.plans import OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
 from app.experiments.program import (
     G_CLAMP,
     G_KIND,
@@ -29,6 +30,7 @@ from app.experiments.program import (
     K_DP_STEPS,
     N_PROGRAM_OUT,
     R_DP,
+    apply_plan_gains,
     plan_law,
     reference_table,
 )
@@ -97,8 +99,7 @@ def simulate_plan(
     x = new_state(pp, clamp if np.isfinite(clamp) else 0.0)
     m = model_vector(model)
     g = g_model.to_vector()
-    if sensors:
-        g[G_TAU_SENSORS] = 1.0  # PI-PI's inner loop runs on the force sensors
+    apply_plan_gains(prog, g, sensors)
     cs = new_cstate()
     switch(cs, law, g, m, rest_measurement(float(x[0])), ref[0])
     dp_open = np.ascontiguousarray(table[:, R_DP]) if prog[G_KIND] == K_DP_STEPS else np.empty(0)
@@ -125,6 +126,8 @@ def plan_metrics(plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2:
     reference = data[:, K_TAU_REF] if torque else data[:, K_REF]
     if isinstance(plan, OpenLoopStepPlan):
         reference = np.full_like(response, response[-1])
+    if isinstance(plan, RelayPlan):
+        return relay_metrics(plan, data)
     return compute_metrics(
         data[:, K_T],
         reference,
@@ -135,6 +138,17 @@ def plan_metrics(plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2:
         sine_omega_rad_s=plan.sine_omega_rad_s() if plan is not None else None,
         unit="nm" if torque else "rad",
     )
+
+
+def relay_metrics(plan: RelayPlan, data: npt.NDArray[np.float64]) -> dict[str, Any]:
+    """A relay run's metrics: K_crit, T_crit, the cycle's amplitude and the ZN gains they give."""
+    est = relay_estimate(data[:, K_T], data[:, K_REF], data[:, K_ANGLE], data[:, K_DP], plan.settle_s,
+                         plan.hysteresis_rad)  # fmt: skip
+    if est is None:
+        return {"K_crit": None, "T_crit_s": None, "relay_cycles": 0}
+    return {"K_crit": est.K_crit, "T_crit_s": est.T_crit_s, "relay_amplitude_rad": est.amplitude_rad,
+            "relay_dp_kgcm2": est.relay_dp_kgcm2, "relay_cycles": est.cycles, "zn_pid": est.zn_pid,
+            "zn_pi": est.zn_pi}  # fmt: skip
 
 
 def run_metrics(result: SimResult) -> dict[str, Any]:

@@ -33,7 +33,6 @@ from app.control.layout import (
     C_TAU_REF,
     FAULT_NAMES,
     G_TAU_LIMIT,
-    G_TAU_SENSORS,
     LAW_NAMES,
     M_PHIMAX,
     N_MEAS,
@@ -54,6 +53,7 @@ from app.experiments.program import (
     K_ANGLE_STEPS,
     N_PROGRAM_OUT,
     PROGRAM_LEN,
+    apply_plan_gains,
     plan_law,
     reference_at,
 )
@@ -611,8 +611,7 @@ class ControlLoop:
             self.supcfg[Q_CLAMPED] = 1.0
         g = self.gains[name].copy()
         apply_gains(g, payload[PROGRAM_LEN:])
-        if sensors:
-            g[G_TAU_SENSORS] = 1.0
+        apply_plan_gains(prog, g, sensors)
         self.g[:] = g
         self.plan[:] = 0.0
         self.plan[PL_T0] = t + self.dt  # plan time 0 is the next tick

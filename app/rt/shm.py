@@ -39,7 +39,7 @@ from app.channels import CHANNELS, N_CHANNELS
 log = logging.getLogger(__name__)
 
 MAGIC = b"SOFTARM\x00"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the gains vector grew to 16 (the relay plan's d and ε)
 SHM_DIR = Path("/dev/shm")
 DEFAULT_NAME = "softarm"
 CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz

@@ -125,6 +125,15 @@ export class ControllerPanel {
     void this.analyse();
   }
 
+  /** Stage gains proposed elsewhere (the relay experiment's ZN gains) for a controller; Apply sends them. */
+  stageGains(mode: string, gains: Record<string, number>): void {
+    this.edit(mode);
+    const cur = this.current();
+    for (const [k, v] of Object.entries(gains)) if (k in cur && v !== cur[k]) this.staged[k] = v;
+    this.renderForm();
+    void this.analyse();
+  }
+
   revert(): void {
     this.staged = {};
     this.renderForm();

@@ -37,6 +37,16 @@ const PLANS: Record<string, { title: string; fields: Field[] }> = {
       { key: "duration_s", label: "duration", unit: "s", value: 8 },
     ],
   },
+  relay: {
+    title: "Relay auto-tuning (K_crit, T_crit → ZN gains)",
+    fields: [
+      { key: "angle_rad", label: "about", unit: "rad", value: 0.0 },
+      { key: "relay_dp_kgcm2", label: "relay d", unit: "kg/cm² (≤ 1)", value: 0.5 },
+      { key: "hysteresis_rad", label: "hysteresis", unit: "rad", value: 0.002 },
+      { key: "settle_s", label: "settle", unit: "s", value: 2 },
+      { key: "duration_s", label: "duration", unit: "s", value: 6 },
+    ],
+  },
   "torque-step": {
     title: "Torque steps (joint clamped)",
     fields: [
@@ -56,7 +66,10 @@ export class ExperimentPanel {
   private readonly status = h("span", { id: "exp-status", class: "muted" }, "idle");
   private readonly abortBtn = h("button", { id: "exp-abort", disabled: true, onclick: () => void this.abort() }, "Abort");
   private runId: string | null = null;
+  private readonly relayBox = h("div", { id: "relay-result", class: "relay", hidden: true });
   onFinished: () => void = () => {};
+  /** Stage proposed gains in the controller editor (wired by main). */
+  onStageGains: (mode: string, gains: Record<string, number>) => void = () => {};
 
   constructor(root: HTMLElement) {
     for (const [k, p] of Object.entries(PLANS)) this.kindSelect.append(h("option", { value: k }, p.title));
@@ -73,6 +86,7 @@ export class ExperimentPanel {
       this.fields,
       h("div", { class: "row" }, h("button", { id: "exp-start", class: "primary", onclick: () => void this.start() }, "Start"),
         this.abortBtn, this.progress, this.status),
+      this.relayBox,
     );
     this.renderFields();
   }
@@ -130,6 +144,31 @@ export class ExperimentPanel {
       ? `${cur.run_id}: ${fmt(cur.t_s, 1, "s")} of ${fmt(cur.duration_s, 1, "s")}`
       : cur.run_id ? `${cur.run_id}: ${cur.status}` : "idle";
     this.status.dataset.status = cur.status;
-    if (wasActive && !cur.active) this.onFinished();
+    if (wasActive && !cur.active) {
+      this.onFinished();
+      if ((cur.plan as { kind?: string } | null)?.kind === "relay" && cur.status === "completed" && cur.run_id) void this.showRelay(cur.run_id, cur.controller ?? "pid");
+    }
+  }
+
+  /** The relay run's estimate once the recorder has written it: K_crit, T_crit and the ZN gains. */
+  private async showRelay(runId: string, controller: string): Promise<void> {
+    for (let i = 0; i < 40; i++) {
+      const r = await api.GET("/api/runs/{run_id}", { params: { path: { run_id: runId } } });
+      const m = r.data?.metrics as { K_crit?: number | null; T_crit_s?: number; relay_cycles?: number; zn_pid?: Record<string, number>; zn_pi?: Record<string, number> } | undefined;
+      if (r.data?.status === "completed" && m) {
+        if (!m.K_crit || !m.zn_pid) {
+          this.relayBox.replaceChildren(h("span", {}, "relay: no steady limit cycle (raise d or the duration)"));
+        } else {
+          const pid = m.zn_pid;
+          this.relayBox.replaceChildren(
+            h("span", { id: "relay-kcrit" }, `K_crit ${fmt(m.K_crit, 2, "(kg/cm²)/rad")}, T_crit ${fmt(m.T_crit_s, 3, "s")} from ${m.relay_cycles} cycles → ZN PID: Kp ${fmt(pid.Kp, 3)}, Ki ${fmt(pid.Ki, 2)}, Kd ${fmt(pid.Kd, 4)}`),
+            h("button", { id: "relay-stage", title: `proposed for ${controller}'s loop; Apply in the editor sends them`, onclick: () => this.onStageGains("pid", pid) }, "Stage in the pid editor"),
+          );
+        }
+        this.relayBox.hidden = false;
+        return;
+      }
+      await new Promise((res) => setTimeout(res, 500));
+    }
   }
 }

@@ -117,6 +117,7 @@ connectEvents((ev) => {
   if (ev.type.startsWith("run_")) void experiment.poll();
   if (ev.type === "run_finished") window.setTimeout(() => void runs.refresh(), 1500);
 });
+experiment.onStageGains = (mode, gains) => controller.stageGains(mode, gains);
 experiment.onFinished = () => window.setTimeout(() => void runs.refresh(), 1500);
 
 byId<HTMLIFrameElement>("viewer").src = "/viewer/";

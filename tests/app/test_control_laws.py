@@ -25,11 +25,14 @@ from app.control.layout import (
     R_JERK,
     R_TORQUE,
     R_VEL,
+    Y_ANGLE,
     Y_P1,
     Fault,
     Law,
 )
 from app.control.state import new_cstate, rest_measurement
+from app.experiments.plans import RelayPlan
+from app.experiments.program import apply_plan_gains
 from drivers.params import JointParams
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
@@ -43,6 +46,10 @@ QUIET = PlantParams(pressure_noise=0.0, force_noise=0.0)
 
 
 def _gains(law: Law) -> np.ndarray:
+    if law == Law.RELAY:  # a relay plan's law: its d and ε come with the plan
+        g = resolve("off")[1].to_vector()
+        apply_plan_gains(RelayPlan().program(), g, False)
+        return g
     name = {
         Law.PID: "pid-zn",
         Law.PI_PI: "pi-pi",
@@ -259,3 +266,19 @@ def test_every_preset_validates_and_names_its_law() -> None:
 def test_bad_gains_are_refused_naming_the_field(overrides: dict[str, float], field: str) -> None:
     with pytest.raises(ValueError, match=field):
         resolve("pid-zn", overrides)
+
+
+def test_the_relay_switches_on_the_error_with_hysteresis_around_the_static_dp() -> None:
+    g = _gains(Law.RELAY)
+    cs = new_cstate()
+    y = rest_measurement()
+    ref = np.zeros(N_REF)
+    ref[R_ANGLE] = 0.2
+    bumpless(cs, int(Law.RELAY), g, M, y, ref)
+    _, dp_static = feedforward(M, ref)  # what holds 0.2 rad against the muscles' stiffness
+    d, eps = RelayPlan().relay_dp_kgcm2, RelayPlan().hysteresis_rad
+    sides = []
+    for angle in (0.0, 0.2 - eps / 2, 0.2 + eps / 2, 0.2 + 2 * eps, 0.2 + eps / 2, 0.2 - 2 * eps):
+        y[Y_ANGLE] = angle
+        sides.append(round((tick(cs, g, M, y, ref, 0.0, DT) - dp_static) / d))
+    assert sides == [1, 1, 1, -1, -1, 1]  # inside ±ε it keeps its side

@@ -216,6 +216,23 @@ def test_a_sweep_from_the_studies_tab_shows_its_map(page: Page, server: str) -> 
     page.click("[data-tab='live']")
 
 
+def test_relay_auto_tuning_proposes_pid_gains_for_the_editor(page: Page, server: str) -> None:
+    page.select_option("#exp-kind", "relay")
+    page.select_option("#exp-controller", "pid")
+    page.fill("[data-field='duration_s']", "4")
+    page.fill("[data-field='settle_s']", "1.5")
+    page.click("#exp-start")
+    expect(page.locator("#relay-kcrit")).to_contain_text("K_crit", timeout=40_000)
+    page.click("#relay-stage")
+    expect(page.locator("#edit-select")).to_have_value("pid")
+    expect(page.locator("#gains-title")).to_have_text("edited, not applied")
+    kp = float(page.locator("[data-gain='Kp']").input_value())
+    runs = api(server, "/api/runs?plan=relay")
+    assert kp == pytest.approx(runs[0]["metrics"]["zn_pid"]["Kp"], rel=1e-3)
+    shot(page, "10-relay")
+    page.click("#gains-revert")
+
+
 def test_an_experiment_can_be_aborted(page: Page, server: str) -> None:
     page.select_option("#exp-kind", "sine")
     page.select_option("#exp-controller", "pi-mbpi")

@@ -160,3 +160,28 @@ def test_a_sweep_from_the_server_runs_off_the_loop_and_is_listed(stack) -> None:
     points = httpx.get(f"{url}/api/runs?sweep={sweep_id}", headers=auth).json()
     assert len(points) == 3 and all(p["metrics"]["iae"] > 0 for p in points)
     assert httpx.get(f"{url}/api/sweeps/20990101T000000Z-000000", headers=auth).status_code == 404
+
+
+def test_relay_auto_tuning_live_proposes_gains(stack) -> None:
+    """The relay experiment on the running process: K_crit, T_crit and ZN gains in the run's metrics."""
+    from app.experiments.plans import RelayPlan
+    from app.experiments.runner import run_metrics, simulate_plan
+
+    url, _, _ = stack
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    lease = httpx.post(f"{url}/api/lease", headers=auth, json={"holder": "relay", "force": True}).json()["lease_id"]
+    h = {**auth, "X-Lease": lease}
+    r = httpx.post(f"{url}/api/experiments", headers=h, json={"plan": {"kind": "relay"}, "controller": "pid"})
+    assert r.status_code == 202, r.text
+    run_id = r.json()["run_id"]
+
+    def done() -> dict | None:
+        got = httpx.get(f"{url}/api/runs/{run_id}", headers=auth)
+        return got.json() if got.status_code == 200 and got.json()["status"] == "completed" else None
+
+    run = wait_for(done, timeout_s=60)
+    m = run["metrics"]
+    headless = run_metrics(simulate_plan(RelayPlan(), "pid"))
+    assert m["K_crit"] == pytest.approx(headless["K_crit"], rel=0.15) and m["relay_cycles"] >= 10
+    assert m["T_crit_s"] == pytest.approx(headless["T_crit_s"], rel=0.1)
+    assert set(m["zn_pid"]) == {"Kp", "Ki", "Kd"} and m["zn_pid"]["Kp"] == pytest.approx(0.6 * m["K_crit"])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.channels import CH
-from app.control.layout import Fault, Law
+from app.control.layout import N_GAINS, Fault, Law
 from app.experiments.plans import LoadPlan, SinePlan, StepPlan, TorqueStepPlan
 from app.rt import shm
 from app.rt.client import ControlClient
@@ -17,6 +17,8 @@ from app.rt.commands import Cmd
 from app.rt.loop import PLAN_ABORTED, PLAN_COMPLETED, ControlLoop
 from drivers.mock import FaultSchedule, MockHardware
 from drivers.sim.driver import SimHardware
+
+NO_GAINS = np.zeros(2 * N_GAINS)  # a payload that overrides no gain
 
 
 @pytest.fixture
@@ -47,7 +49,7 @@ def do(loop: ControlLoop, client: ControlClient, kind: Cmd, *args: float, payloa
 
 def test_every_command_is_acknowledged_within_one_outer_tick(rig) -> None:
     loop, client = rig
-    seq = client.send(Cmd.CONTROLLER, (client.presets.index("pi-mbpi"),), np.zeros(28))
+    seq = client.send(Cmd.CONTROLLER, (client.presets.index("pi-mbpi"),), NO_GAINS)
     loop.run(duration_s=0.005, realtime=False)  # one outer tick: 10 inner ticks
     ack = client.wait(seq, timeout_s=0.01)
     assert ack.applied and ack.t_s <= 0.005
@@ -56,7 +58,7 @@ def test_every_command_is_acknowledged_within_one_outer_tick(rig) -> None:
 
 def test_controller_gains_setpoint_and_torque(rig) -> None:
     loop, client = rig
-    assert do(loop, client, Cmd.CONTROLLER, client.presets.index("pid-zn"), payload=np.zeros(28)).applied
+    assert do(loop, client, Cmd.CONTROLLER, client.presets.index("pid-zn"), payload=NO_GAINS).applied
     assert do(loop, client, Cmd.SETPOINT, 0.3).applied
     loop.run(duration_s=3.0, realtime=False)
     latest = client.latest()
@@ -72,7 +74,7 @@ def test_controller_gains_setpoint_and_torque(rig) -> None:
     assert not ack.applied and "limits" in ack.reason
     assert client.latest()["reference_rad"] == 0.3
     # Torque mode.
-    assert do(loop, client, Cmd.CONTROLLER, client.presets.index("torque"), payload=np.zeros(28)).applied
+    assert do(loop, client, Cmd.CONTROLLER, client.presets.index("torque"), payload=NO_GAINS).applied
     assert do(loop, client, Cmd.TORQUE, 0.5).applied
     loop.run(duration_s=0.5, realtime=False)
     assert client.latest()["torque_ref_nm"] == 0.5
@@ -81,7 +83,7 @@ def test_controller_gains_setpoint_and_torque(rig) -> None:
 def _gains(values: dict[str, float]) -> np.ndarray:
     from app.rt.commands import pack_gains
 
-    buf = np.zeros(28)
+    buf = NO_GAINS.copy()
     pack_gains(values, buf)
     return buf
 
@@ -93,7 +95,7 @@ def test_invalid_gains_are_refused_by_the_loop_and_change_nothing(rig) -> None:
         ack = do(loop, client, Cmd.GAINS, client.presets.index("pid-zn"), payload=_gains({"Kp": bad}))
         assert not ack.applied and ack.reason == "invalid value"
     np.testing.assert_array_equal(loop.gains["pid-zn"], before)
-    ack = do(loop, client, Cmd.CONTROLLER, 99.0, payload=np.zeros(28))
+    ack = do(loop, client, Cmd.CONTROLLER, 99.0, payload=NO_GAINS)
     assert not ack.applied and "unknown controller" in ack.reason
     ack = do(loop, client, 42)  # type: ignore[arg-type]
     assert not ack.applied and ack.reason == "unknown command"
@@ -113,7 +115,7 @@ def test_a_step_plan_runs_to_completion_and_matches_the_headless_run(rig) -> Non
 
     loop, client = rig
     plan = StepPlan(steps=[(0.2, 0.3)], duration_s=1.5)
-    seq = client.send(Cmd.PLAN, (client.presets.index("pi-mbpi"),), np.concatenate([plan.program(), np.zeros(28)]),
+    seq = client.send(Cmd.PLAN, (client.presets.index("pi-mbpi"),), np.concatenate([plan.program(), NO_GAINS]),
                       text="run-1")  # fmt: skip
     loop.run(duration_s=0.01, realtime=False)
     assert client.wait(seq, 0.1).applied
@@ -152,7 +154,7 @@ def run_metrics_from(rows: np.ndarray, plan) -> dict:
 
 def test_a_plan_can_be_aborted_and_a_second_plan_is_refused_while_one_runs(rig) -> None:
     loop, client = rig
-    payload = np.concatenate([SinePlan().program(), np.zeros(28)])
+    payload = np.concatenate([SinePlan().program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
     loop.run(duration_s=0.5, realtime=False)
     ack = do(loop, client, Cmd.PLAN, client.presets.index("pid-zn"), payload=payload)
@@ -167,7 +169,7 @@ def test_a_plan_can_be_aborted_and_a_second_plan_is_refused_while_one_runs(rig) 
 
 def test_load_plans_attach_and_detach_the_load(rig) -> None:
     loop, client = rig
-    payload = np.concatenate([LoadPlan(steps=[(0.1, 0.2)], duration_s=0.5, attach_at_s=0.2).program(), np.zeros(28)])
+    payload = np.concatenate([LoadPlan(steps=[(0.1, 0.2)], duration_s=0.5, attach_at_s=0.2).program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
     loop.run(duration_s=0.1, realtime=False)
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.0085)
@@ -184,7 +186,7 @@ def test_load_plans_attach_and_detach_the_load(rig) -> None:
 
 def test_a_torque_plan_clamps_the_joint(rig) -> None:
     loop, client = rig
-    payload = np.concatenate([TorqueStepPlan(duration_s=1.0).program(), np.zeros(28)])
+    payload = np.concatenate([TorqueStepPlan(duration_s=1.0).program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
     loop.run(duration_s=1.1, realtime=False)
     assert client.state()["plan_status"] == PLAN_COMPLETED
@@ -193,7 +195,7 @@ def test_a_torque_plan_clamps_the_joint(rig) -> None:
 
 def test_estop_trips_latches_and_reset_clears(rig) -> None:
     loop, client = rig
-    do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=np.zeros(28))
+    do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS)
     do(loop, client, Cmd.SETPOINT, 0.4)
     loop.run(duration_s=1.0, realtime=False)
     assert abs(client.latest()["dp_cmd_kgcm2"]) > 0.5
@@ -203,7 +205,7 @@ def test_estop_trips_latches_and_reset_clears(rig) -> None:
     loop.run(duration_s=1.0, realtime=False)
     assert client.latest()["dp_cmd_kgcm2"] == 0.0  # ramped to the safe state
     for kind, args in ((Cmd.CONTROLLER, (1.0,)), (Cmd.SETPOINT, (0.1,))):
-        ack = do(loop, client, kind, *args, payload=np.zeros(28))
+        ack = do(loop, client, kind, *args, payload=NO_GAINS)
         assert not ack.applied and "tripped" in ack.reason
     assert do(loop, client, Cmd.RESET).applied
     st = client.state()
@@ -240,7 +242,7 @@ def test_sensor_faults_trip_to_the_safe_state_in_bounded_time(
 ) -> None:
     loop, client = mock_rig(faults)
     try:
-        do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=np.zeros(28))
+        do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS)
         # A motion the frozen-encoder check can see: Δp has to change by more than 0.4.
         do(loop, client, Cmd.SETPOINT, 0.0)
         loop.run(duration_s=0.45, realtime=False)
@@ -259,7 +261,7 @@ def test_sensor_faults_trip_to_the_safe_state_in_bounded_time(
 def test_no_fault_without_faults() -> None:
     loop, client = mock_rig(FaultSchedule())
     try:
-        do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=np.zeros(28))
+        do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS)
         do(loop, client, Cmd.SETPOINT, 0.6)
         loop.run(duration_s=2.0, realtime=False)
         assert client.state()["fault"] == 0.0
@@ -282,7 +284,7 @@ def test_a_trip_during_an_open_loop_plan_ramps_from_the_command_on_the_valves() 
             client,
             Cmd.PLAN,
             client.presets.index("pid-zn"),
-            payload=np.concatenate([plan.program(), np.zeros(28)]),
+            payload=np.concatenate([plan.program(), NO_GAINS]),
         )
         loop.run(duration_s=1.2, realtime=False)
         rows, _, _ = reader.read_new()
