@@ -193,6 +193,27 @@ export class StudiesPanel {
         ctx.stroke();
       }
     }
+    // The analysis's boundary: a red edge between every stable and unstable pair of cells.
+    const stableAt = new Map(this.rows.map((r) => [`${xs.indexOf(r[xKey] as number)},${ys.indexOf(r[yKey] as number)}`, r.stable]));
+    ctx.strokeStyle = "#ff2d2d";
+    ctx.lineWidth = 3;
+    let edges = 0;
+    for (let i = 0; i < xs.length; i++) {
+      for (let j = 0; j < ys.length; j++) {
+        const here = stableAt.get(`${i},${j}`);
+        const right = stableAt.get(`${i + 1},${j}`);
+        const up = stableAt.get(`${i},${j + 1}`);
+        const x1 = pad.l + (i + 1) * cw;
+        const y1 = H - pad.b - (j + 1) * ch;
+        if (typeof here === "boolean" && typeof right === "boolean" && here !== right) {
+          ctx.beginPath(); ctx.moveTo(x1, y1); ctx.lineTo(x1, y1 + ch); ctx.stroke(); edges++;
+        }
+        if (typeof here === "boolean" && typeof up === "boolean" && here !== up) {
+          ctx.beginPath(); ctx.moveTo(x1 - cw, y1); ctx.lineTo(x1, y1); ctx.stroke(); edges++;
+        }
+      }
+    }
+    this.canvas.dataset.boundaryEdges = String(edges);
     ctx.fillStyle = "#1f2328";
     ctx.fillText(`${xKey} →`, pad.l + (W - pad.l - pad.r) / 2 - 20, H - 8);
     ctx.fillText(fmt(xs[0], 3), pad.l, H - pad.b + 14);
@@ -205,7 +226,9 @@ export class StudiesPanel {
     const unit = metricUnit(metric);
     ctx.fillText(`${fmt(hi, 3)} ${unit}`, W - pad.r + 40, pad.t + 10);
     ctx.fillText(`${fmt(lo, 3)} ${unit}`, W - pad.r + 40, H - pad.b);
-    ctx.fillText("✕ unstable", W - pad.r + 20, H - 8);
+    ctx.fillText("✕ unstable", W - pad.r + 20, H - 20);
+    ctx.fillStyle = "#ff2d2d";
+    ctx.fillText("— boundary", W - pad.r + 20, H - 6);
     this.canvas.dataset.cells = String(this.rows.length);
     this.canvas.dataset.unstable = String(this.rows.filter((r) => r.stable === false).length);
     this.mapGeom = { xs, ys, pad, cw, ch, xKey, yKey };

@@ -203,10 +203,14 @@ def test_a_sweep_from_the_studies_tab_shows_its_map(page: Page, server: str) -> 
     page.click("[data-tab='studies']")
     page.select_option("#st-controller", "pi-mbpi")
     page.fill("#st-duration", "1")
-    page.fill("#st-x-range", "0.005:0.045:3")  # J
-    page.fill("#st-y-range", "0.05:0.4:3")  # T_C
+    page.select_option("#st-x", "T_C")
+    page.select_option("#st-y", "Kp_pos")  # Kp_pos 100 is unstable unless the PCU is fast
+    page.fill("#st-x-range", "0.05:0.4:3")
+    page.fill("#st-y-range", "12:200:3")
     page.click("#st-start")
     expect(page.locator("#sweep-map")).to_have_attribute("data-cells", "9", timeout=60_000)
+    assert int(page.locator("#sweep-map").get_attribute("data-unstable") or 0) > 0
+    assert int(page.locator("#sweep-map").get_attribute("data-boundary-edges") or 0) > 0  # drawn between them
     expect(page.locator("#sweeps-table tbody tr").first).to_have_attribute("data-status", "completed")
     box = page.locator("#sweep-map").bounding_box()
     assert box is not None

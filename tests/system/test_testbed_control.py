@@ -109,3 +109,36 @@ def test_a_dead_device_trips_within_the_timeout(stack) -> None:
     st = client.state()
     assert st["fault"] == Fault.SENSOR_TIMEOUT
     assert time.monotonic() - died < 0.5  # the link's timeout (20 ms) plus this test's polling, generously
+
+
+def test_relay_auto_tuning_runs_on_the_testbed_path(stack) -> None:
+    """The relay plan needs nothing of the simulator: on the testbed driver it finds the cycle."""
+    import numpy as np
+
+    from app.experiments.plans import RelayPlan
+    from app.experiments.runner import plan_metrics
+
+    client, _ = stack
+    reader = shm.SegmentReader(client.name, writable=False)
+    reader.next_index = reader.head  # follow from now on
+    plan = RelayPlan(duration_s=4.0, settle_s=1.5)
+    assert client.start_plan(plan, "pid").applied
+    chunks = []
+    deadline = time.monotonic() + 15.0
+    while time.monotonic() < deadline:
+        rows, idx, lost = reader.read_new()
+        assert lost == 0
+        chunks.append((rows, idx))
+        st = client.state()
+        if st["plan_active"] == 0.0 and st["plan_status"] != 1.0:
+            break
+        time.sleep(0.2)
+    rows, idx, _ = reader.read_new()
+    chunks.append((rows, idx))
+    run = client.seg.read_run(int(client.state()["run_seq"]))
+    assert run is not None and run["status"] == "completed" and client.state()["fault"] == 0.0
+    data = np.concatenate([r for r, _ in chunks])
+    index = np.concatenate([i for _, i in chunks])
+    m = plan_metrics(plan, data[(index >= run["start"]) & (index <= run["end"])])
+    assert m["relay_cycles"] >= 5 and 5.0 < m["K_crit"] < 60.0 and 0.1 < m["T_crit_s"] < 0.4
+    reader.close()
