@@ -353,11 +353,8 @@ def _worst(values: Sequence[float | None]) -> float | None:
 
 
 def _damping_min(analysis: dict[str, Any]) -> float:
-    """The least damping ratio of the closed loop's poles (the PID's analysis gives only the poles)."""
-    if "damping_min" in analysis:
-        return float(analysis["damping_min"])
-    zetas = [-re / math.hypot(re, im) if (re or im) else 0.0 for re, im in analysis["poles"]]
-    return min(zetas) if zetas else 1.0
+    """The least damping ratio of the closed loop's poles (every law's analysis reports it)."""
+    return float(analysis["damping_min"])
 
 
 def _round_gain(value: float) -> float:

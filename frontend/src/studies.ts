@@ -11,6 +11,8 @@ type Row = Record<string, number | boolean | null>;
 const AXIS_DEFAULTS: Record<string, [number, number, number]> = {
   J: [0.005, 0.045, 9],
   T_C: [0.05, 0.4, 9],
+  A: [-28140, -18760, 5], // ±20 % of the actuator's stiffness (N/m)
+  B: [139.4, 209.0, 5], // ±20 % of its pressure gain (N per kg/cm²)
   Kp_pos: [6, 18, 9],
   Ki_pos: [0.5, 4, 8],
   Kp_tau: [1, 6, 6],
@@ -79,7 +81,7 @@ export class StudiesPanel {
   private fillKeys(): void {
     const cascade = this.controller.value.startsWith("pi-");
     const gains = cascade ? ["Kp_pos", "Ki_pos", "Kp_tau", "Ki_tau"] : ["Kp", "Ki"];
-    const keys = ["J", "T_C", ...gains];
+    const keys = ["J", "T_C", "A", "B", ...gains];
     for (const [sel, pick] of [[this.xKey, "J"], [this.yKey, "T_C"]] as const) {
       sel.replaceChildren(...keys.map((k) => h("option", { value: k, selected: k === pick }, k)));
     }

@@ -111,3 +111,16 @@ def test_the_sweep_command_prints_one_json_object_and_bad_input_writes_nothing(t
                          capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "Kp_pos" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.system
+def test_the_robustness_command_writes_the_png_and_says_how_much_is_unstable(tmp_path: Path) -> None:
+    out = tmp_path / "map.png"
+    argv = [SOFTARM, "robustness", "--set", "Kp_pos=20", "--set", "Kd_pos=0.3", "--x", "A=-28140:-18760:2",
+            "--y", "T_C=0.1:0.4:2", "--plan-set", "duration_s=1", "--workers", "1", "--out", str(out), "--json",
+            "--data-dir", str(tmp_path)]  # fmt: skip
+    r = json.loads(subprocess.run(argv, capture_output=True, text=True, check=True).stdout)
+    assert r["cells"] == 4 and r["unstable_cells"] >= 1 and out.read_bytes()[:4] == b"\x89PNG"
+    bad = subprocess.run([*argv[:8], "--x", "Kp_pos=1:2:2", "--data-dir", str(tmp_path / "b")], capture_output=True,
+                         text=True)  # fmt: skip
+    assert bad.returncode == 2 and "spans plant parameters" in bad.stderr and not (tmp_path / "b").exists()
