@@ -71,7 +71,7 @@ export class StudiesPanel {
         h("label", {}, "run length ", this.duration, " s")),
       h("div", { class: "row" }, h("label", {}, "x ", this.xKey), this.xRange, h("label", {}, "y ", this.yKey), this.yRange,
         h("button", { id: "st-start", class: "primary", onclick: () => void this.start() }, "Start sweep")),
-      h("p", { class: "muted" }, "Ranges as START:STOP:N. Plant parameters change the simulated joint, not the controller's model. Runs on the server's CPUs, never the loop's."),
+      h("p", { class: "muted" }, "Ranges as START:STOP:N, with the controller's current gains. Plant parameters change the simulated joint, not the controller's model. Runs on the server's CPUs, never the loop's."),
       h("div", { class: "table-wrap short" }, this.list),
       h("div", { class: "row" }, h("label", {}, "metric ", this.metric), this.hover),
       this.view,
@@ -98,9 +98,13 @@ export class StudiesPanel {
   private async start(): Promise<void> {
     const grid = [`${this.xKey.value}=${this.xRange.value}`];
     if (this.yKey.value) grid.unshift(`${this.yKey.value}=${this.yRange.value}`);
+    // For the gains the controller runs with now (retuned ones included); a swept gain overrides its own.
+    const current = must(await api.GET("/api/controller")).all_gains[this.controller.value] ?? {};
+    const gains = Object.fromEntries(Object.entries(current).filter((e): e is [string, number] => typeof e[1] === "number"));
     const body: Schemas["SweepCreate"] = {
       controller: this.controller.value as Schemas["SweepCreate"]["controller"],
       plan: { kind: this.plan.value, duration_s: Number(this.duration.value) },
+      gains,
       grid,
       analysis: true,
       executor: "local",
