@@ -125,9 +125,12 @@ class RunMeta(BaseModel):
 
 
 def new_run_id(now: datetime | None = None) -> str:
-    """A new run id ``YYYYmmddTHHMMSSZ-xxxxxx`` (UTC, 6 random hex digits), sortable by time."""
+    """A new run id ``YYYYmmddTHHMMSSZ-xxxxxxxx`` (UTC, 8 random hex digits), sortable by time.
+
+    32 random bits: a thousand runs in one second collide with odds of 1 in 8600 (24 bits gave 3 %).
+    """
     dt = (now or datetime.now(UTC)).astimezone(UTC)
-    return f"{dt.strftime('%Y%m%dT%H%M%SZ')}-{secrets.token_hex(3)}"
+    return f"{dt.strftime('%Y%m%dT%H%M%SZ')}-{secrets.token_hex(4)}"
 
 
 def unit_from_name(name: str) -> str:

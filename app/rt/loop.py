@@ -435,16 +435,18 @@ class ControlLoop:
             except Exception:  # a command must never take the loop down
                 log.exception("command %d failed", n)
                 reason = Reason.INVALID_VALUE
+            # State and gains first, the acknowledgement last: a client that sees the answer
+            # reads a state that already includes what it answers (a reset, a switch).
+            self.cmd_done = n
+            if kind in (Cmd.CONTROLLER, Cmd.GAINS, Cmd.PLAN, Cmd.RESET):
+                self.publish_gains()
+            self._publish_state(t)
             ack = w.acks[slot]
             ack[shm.A_STATUS] = APPLIED if reason == Reason.NONE else REFUSED
             ack[shm.A_REASON] = float(reason)
             ack[shm.A_T_S] = t
             ack[shm.A_WALL_NS] = time.time_ns()
             ack[shm.A_SEQ] = n
-            self.cmd_done = n
-            if kind in (Cmd.CONTROLLER, Cmd.GAINS, Cmd.PLAN, Cmd.RESET):
-                self.publish_gains()
-        self._publish_state(t)
 
     def _begin_run(self, kind: float, slot: int) -> int:
         """Enter a run (its metadata is the command's text) in the segment's runs table."""

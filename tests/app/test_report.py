@@ -11,7 +11,7 @@ from app.experiments.catalog import Catalog
 from app.report.build import build_report, run_specs
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-RUN_ID = re.compile(r"`(\d{8}T\d{6}Z-[0-9a-f]{6})`")
+RUN_ID = re.compile(r"`(\d{8}T\d{6}Z-[0-9a-f]{8})`")
 
 
 def _section(text: str, title: str) -> str:

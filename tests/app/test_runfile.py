@@ -232,7 +232,7 @@ def test_export_csv_exact(tmp_path: Path) -> None:
 
 
 def test_new_run_id() -> None:
-    pattern = re.compile(r"^\d{8}T\d{6}Z-[0-9a-f]{6}$")
+    pattern = re.compile(r"^\d{8}T\d{6}Z-[0-9a-f]{8}$")
     ids = {new_run_id() for _ in range(1000)}
     assert len(ids) == 1000
     assert all(pattern.match(i) for i in ids)

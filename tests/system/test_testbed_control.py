@@ -13,7 +13,7 @@ import pytest
 from app.control.layout import Fault, Law
 from app.rt import shm
 from app.rt.client import ControlClient
-from tests.system.procs import LOG_DIR, SOFTARM, start_control, stop
+from tests.system.procs import LOG_DIR, SOFTARM, start_control, stop, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -59,9 +59,7 @@ def test_the_loop_controls_the_emulated_testbed(stack) -> None:
     assert client.seg.info["driver"] == "testbed" and client.seg.info["simulated"] is False
     assert client.set_controller("pi-mbpi").applied
     assert client.set_setpoint(0.25).applied
-    time.sleep(2.0)
-    latest = client.latest()
-    assert latest is not None and latest["angle_rad"] == pytest.approx(0.25, abs=0.05)
+    wait_for(lambda: abs(client.latest()["angle_rad"] - 0.25) < 0.05, timeout_s=10.0)  # type: ignore[index]
     assert client.state()["fault"] == 0.0
     refused = client.attach_load(0.8, check=False)
     assert not refused.applied and "simulator" in refused.reason
