@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
 from typing import Any
 
@@ -23,6 +24,7 @@ class EventBus:
         self.queue_size = queue_size
         self._subscribers: set[asyncio.Queue[dict[str, Any]]] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._lock = threading.Lock()
         self.seq = 0
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -37,20 +39,16 @@ class EventBus:
         self._subscribers.discard(q)
 
     def publish(self, event_type: str, **data: Any) -> None:
-        """From any thread: hand the event to the event loop (routes run in a thread pool)."""
-        self.seq += 1
-        event = {"type": event_type, "seq": self.seq, "wall_s": time.time(), **data}
-        loop = self._loop
-        if loop is None:
-            return
-        try:
-            running = asyncio.get_running_loop()
-        except RuntimeError:
-            running = None
-        if running is loop:
-            self._deliver(event)
-        else:
-            loop.call_soon_threadsafe(self._deliver, event)
+        """From any thread (sync routes run in a thread pool, async ones on the loop).
+
+        Every event goes through the loop's queue of callbacks, numbered under a lock, so
+        subscribers get them in seq order whichever thread published them.
+        """
+        with self._lock:
+            self.seq += 1
+            event = {"type": event_type, "seq": self.seq, "wall_s": time.time(), **data}
+            if self._loop is not None:
+                self._loop.call_soon_threadsafe(self._deliver, event)
 
     def _deliver(self, event: dict[str, Any]) -> None:
         for q in list(self._subscribers):

@@ -16,6 +16,7 @@ from rich.table import Table
 
 from app.control.gains import PRESETS
 from app.experiments.plans import PLAN_KINDS
+from app.report.tables import fmt
 
 _err = Console(stderr=True)
 
@@ -71,14 +72,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
 def _study_from(args: argparse.Namespace) -> tuple[Any, list[dict[str, Any]], dict[str, Any]]:
     from app.cli import UsageError, parse_assignments
     from app.studies.evaluate import Study
-    from app.studies.points import grid_points, parse_axis, random_points
+    from app.studies.points import points_from
 
     if args.plan not in PLAN_KINDS or args.plan == "critical-gain":
         allowed = [k for k in PLAN_KINDS if k != "critical-gain"]
         raise UsageError(f"--plan: unknown {args.plan!r}; allowed: {', '.join(allowed)}")
     try:
-        axes = [parse_axis(g, args.controller) for g in args.grid]
-        points = random_points(axes, args.random, args.seed) if args.random is not None else grid_points(axes)
+        points = points_from(args.grid, args.controller, args.random, args.seed)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     plan = {"kind": args.plan, **parse_assignments(args.plan_set, "--plan-set")}
@@ -123,7 +123,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for k in keys:
         table.add_column(k, justify="right")
     for row in ranked[:5]:
-        table.add_row(*(_fmt(row.get(k)) for k in keys))
+        table.add_row(*(fmt(row.get(k)) for k in keys))
     Console().print(table)
     print(f"{result.points} points in {result.wall_s:.1f} s ({result.per_point_ms:.1f} ms each, {args.executor}); "
           f"summary: {result.directory / 'summary.csv'}")  # fmt: skip
@@ -132,14 +132,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def _key(v: Any) -> float:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) else math.inf
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
@@ -184,7 +176,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
         print(json.dumps(result, allow_nan=False))
     else:
         print(f"{n} cells, {m.unstable_cells} unstable by the analysis; {args.metric} "
-              f"{_fmt(result['metric_min'])}–{_fmt(result['metric_max'])}; map: {out}")  # fmt: skip
+              f"{fmt(result['metric_min'])}–{fmt(result['metric_max'])}; map: {out}")  # fmt: skip
     return 0
 
 

@@ -99,6 +99,12 @@ def random_points(axes: list[Axis], n: int, seed: int = 0) -> list[dict[str, flo
     return [{a.key: float(v) for a, v in zip(axes, row, strict=True)} for row in values]
 
 
+def points_from(grid: list[str], controller: str, random: int | None = None, seed: int = 0) -> list[dict[str, float]]:
+    """The points of `--grid` texts: every combination, or `random` samples within their ranges."""
+    axes = [parse_axis(g, controller) for g in grid]
+    return random_points(axes, random, seed) if random is not None else grid_points(axes)
+
+
 def split_point(controller: str, point: dict[str, Any]) -> tuple[dict[str, float], dict[str, float], float, int]:
     """(gain overrides, plant overrides, load_kg, seed) of one point."""
     gains: dict[str, float] = {}

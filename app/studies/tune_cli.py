@@ -9,12 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
 
 from rich import box
 from rich.console import Console
 from rich.table import Table
 
+from app.report.tables import fmt
 from app.studies.tune import (
     DEFAULT_BUDGET,
     DEFAULT_DEMANDS,
@@ -138,7 +138,7 @@ def gains_table(result: TuneResult) -> Table:
     for k in result.tuned_gains:
         _number_column(table, f"{k}\n({units[k]})")
     for card in _cards(result):
-        table.add_row(card.name, *(_fmt(card.gains.get(k)) for k in result.tuned_gains))
+        table.add_row(card.name, *(fmt(card.gains.get(k)) for k in result.tuned_gains))
     return table
 
 
@@ -161,7 +161,7 @@ def metrics_tables(result: TuneResult) -> list[Table]:
             _number_column(table, heading, whole_words=True)
         for card in _cards(result):
             values = [card.worst(kind, m) for m, _, _ in columns]
-            cells = [_fmt(None if v is None else v * f) for v, (_, _, f) in zip(values, columns, strict=True)]
+            cells = [fmt(None if v is None else v * f) for v, (_, _, f) in zip(values, columns, strict=True)]
             table.add_row(card.name, *cells)
         tables.append(table)
     return tables
@@ -174,12 +174,12 @@ def verdict_table(result: TuneResult) -> Table:
     table.add_column("", no_wrap=True)
     for card in cards:
         _number_column(table, card.name)
-    table.add_row("score", *(_fmt(c.score) for c in cards))
+    table.add_row("score", *(fmt(c.score) for c in cards))
     table.add_row("stable (linear, every scenario)", *("yes" if c.stable else "NO" for c in cards))
-    table.add_row("ζ min (linear)", *(_fmt(c.damping_min) for c in cards))
+    table.add_row("ζ min (linear)", *(fmt(c.damping_min) for c in cards))
     for i, d in enumerate(result.best.demands):
         checks = [c.demands[i] for c in cards]
-        table.add_row(f"{d.demand} (worst)", *(f"{_fmt(x.worst)} {'✓' if x.met else '✗'}" for x in checks))
+        table.add_row(f"{d.demand} (worst)", *(f"{fmt(x.worst)} {'✓' if x.met else '✗'}" for x in checks))
     return table
 
 
@@ -188,15 +188,7 @@ def summary_text(result: TuneResult) -> str:
     line = (f"{result.evaluations} candidates simulated, {result.rejected_unstable} rejected by the stability "
             f"analysis without simulation, of {result.candidates} ({result.simulations} runs, "
             f"{result.generations} generations) in {result.wall_s:.1f} s")  # fmt: skip
-    missed = [f"{d.demand} (worst {_fmt(d.worst)} at {d.scenario})" for d in result.best.demands if not d.met]
+    missed = [f"{d.demand} (worst {fmt(d.worst)} at {d.scenario})" for d in result.best.demands if not d.met]
     if missed:
         line += "; tuned misses " + ", ".join(missed)
     return line + "; '—' = never (did not rise or settle in some scenario) or not applicable"
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)

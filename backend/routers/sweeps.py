@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Path, status
@@ -10,7 +11,7 @@ from fastapi.responses import FileResponse
 
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
 from app.studies.evaluate import Study
-from app.studies.points import grid_points, parse_axis, random_points
+from app.studies.points import points_from
 from app.studies.sweep import validate
 from backend.deps import ServicesDep, TokenDep
 from backend.schemas import ERRORS, SweepCreate, SweepPublic
@@ -22,8 +23,7 @@ SweepId = Path(pattern=RUN_ID_PATTERN, description="A sweep id, as POST /api/swe
 def _points(body: SweepCreate) -> list[dict[str, Any]]:
     """The sweep's points, every one validated (422 naming the field before anything runs)."""
     try:
-        axes = [parse_axis(g, body.controller) for g in body.grid]
-        points = random_points(axes, body.random, body.seed) if body.random else grid_points(axes)
+        points = points_from(body.grid, body.controller, body.random, body.seed)
         if len(points) > 100_000:
             raise ValueError(f"grid: {len(points)} points; at most 100000 from the server")
         validate(Study(body.controller, body.plan, body.gains), points)
@@ -37,7 +37,7 @@ def _argv(body: SweepCreate) -> list[str]:
             "--seed", str(body.seed)]  # fmt: skip
     for k, v in body.plan.items():
         if k != "kind":
-            args += ["--plan-set", f"{k}={_json(v)}"]
+            args += ["--plan-set", f"{k}={json.dumps(v)}"]
     for g in body.grid:
         args += ["--grid", g]
     for k, v in body.gains.items():
@@ -47,12 +47,6 @@ def _argv(body: SweepCreate) -> list[str]:
     if body.analysis:
         args.append("--analysis")
     return args
-
-
-def _json(v: Any) -> str:
-    import json
-
-    return json.dumps(v)
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED)

@@ -10,14 +10,14 @@ interface Field {
   value: number | string;
 }
 
+const ANGLE_STEPS: Field = { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" };
+const EIGHT_S: Field = { key: "duration_s", label: "duration", unit: "s", value: 8 };
+
 /** The plans' defaults (app/experiments/plans.py); step lists as "time_s:value" pairs. */
 const PLANS: Record<string, { title: string; fields: Field[] }> = {
   step: {
     title: "Steps (paper's a)",
-    fields: [
-      { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" },
-      { key: "duration_s", label: "duration", unit: "s", value: 8 },
-    ],
+    fields: [ANGLE_STEPS, EIGHT_S],
   },
   sine: {
     title: "Sine (paper's b)",
@@ -31,10 +31,10 @@ const PLANS: Record<string, { title: string; fields: Field[] }> = {
   load: {
     title: "Steps with the 0.8 kg load (paper's c)",
     fields: [
-      { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" },
+      ANGLE_STEPS,
       { key: "mass_kg", label: "load", unit: "kg", value: 0.8 },
       { key: "attach_at_s", label: "attach at", unit: "s", value: 0.0 },
-      { key: "duration_s", label: "duration", unit: "s", value: 8 },
+      EIGHT_S,
     ],
   },
   relay: {
