@@ -19,13 +19,10 @@ from pydantic import BaseModel, ValidationError
 
 from app.control.gains import GAINS_MODEL, PRESETS, resolve, validation_message
 from app.control.layout import Law
+from app.errors import UsageError
 from app.experiments.plans import PLAN_KINDS, parse_plan
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
-
-
-class UsageError(ValueError):
-    """Bad input from the user: reported in one line, exit status 2."""
 
 
 def _fail(message: str) -> NoReturn:
