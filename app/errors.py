@@ -7,6 +7,69 @@ the server answers 4xx. Its message names the field (or the resource) and what i
 
 from __future__ import annotations
 
+import math
+from collections.abc import Collection, Iterable, Mapping, Sequence
+from typing import Any
+
+from pydantic import ValidationError
+
 
 class UsageError(ValueError):
     """Bad input from the user: reported in one line (exit status 2, or a 4xx), nothing changed."""
+
+
+# -- pydantic's errors as one line ----------------------------------------------------------
+# Every interface reports a ValidationError through these, so a message never echoes what
+# JSON cannot carry (inf, NaN from `1e400`) nor a wall of nested input.
+
+_TYPE_LABELS = frozenset({"float", "int", "str", "bool", "none", "bytes", "list", "dict", "tuple"})
+_MAX_ECHO_CHARS = 40
+
+
+def _is_union_label(part: object, tags: Collection[str]) -> bool:
+    """A loc part that names a union member ('float', "literal['model','sensors']", a plan's kind)."""
+    return isinstance(part, str) and (part in tags or part in _TYPE_LABELS or "[" in part)
+
+
+def field_path(loc: Iterable[int | str], tags: Collection[str] = (), skip: Collection[str] = ()) -> str:
+    """A pydantic error location as a dotted field name, without the union members' labels.
+
+    `tags` are a tagged union's tag values (a plan's kind); `skip` are loc parts that only say
+    where the value came from (FastAPI's "body", "query", "path").
+    """
+    return ".".join(str(p) or '""' for p in loc if p not in skip and not _is_union_label(p, tags))
+
+
+def safe_echo(value: object) -> str | None:
+    """repr of an input worth echoing (a finite number, a short text), else None.
+
+    Never a non-finite float (a 422 body must stay valid JSON), never a long or nested value.
+    """
+    if value is None or isinstance(value, bool):
+        return repr(value)
+    if isinstance(value, int):
+        return repr(value) if abs(value) < 10**15 else None
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else None
+    if isinstance(value, str) and len(value) <= _MAX_ECHO_CHARS:
+        return repr(value)
+    return None
+
+
+def error_line(errors: Sequence[Mapping[str, Any]], tags: Collection[str] = (), skip: Collection[str] = ()) -> str:
+    """One line naming the first bad field and what is allowed (and the value, when safe to echo).
+
+    `errors` as pydantic's ValidationError.errors() (or FastAPI's RequestValidationError) give them.
+    """
+    if not errors:
+        return "invalid value"
+    err = errors[0]
+    loc = tuple(err.get("loc", ()))
+    field = field_path(loc, tags, skip) or (str(loc[0]) if loc else "value")
+    got = safe_echo(err.get("input"))
+    return f"{field}: {err.get('msg', 'invalid')}" + (f" (got {got})" if got is not None else "")
+
+
+def validation_message(exc: ValidationError, tags: Collection[str] = (), skip: Collection[str] = ()) -> str:
+    """A ValidationError as one line: error_line of its first error."""
+    return error_line(exc.errors(), tags, skip)

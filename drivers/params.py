@@ -8,11 +8,26 @@ controller-side model. Units are SI except pressure, which is in kg/cm² as in t
 from __future__ import annotations
 
 import math
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict
+from pydantic_core import PydanticCustomError
 
 KGCM2_TO_PA = 98066.5
 """One kg/cm² (technical atmosphere) in pascal."""
+
+Real = Annotated[float, Strict()]
+"""A number: an int or a float, never a bool or a text (pydantic's lax mode takes `true` as 1.0)."""
+
+
+def _not_bool(value: Any) -> Any:
+    if isinstance(value, bool | str | bytes):
+        raise PydanticCustomError("int_type", "Input should be a valid integer")
+    return value
+
+
+Count = Annotated[int, BeforeValidator(_not_bool)]
+"""A whole number: 8000 or 8000.0, never `true` or "8000" (a swept axis gives floats)."""
 
 
 class JointParams(BaseModel):
@@ -23,19 +38,23 @@ class JointParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    A: float = Field(-23450.0, lt=0, description="Actuator stiffness coefficient of eq. 3, N/m (negative: restoring).")
-    B: float = Field(174.2, gt=0, description="Actuator pressure gain of eq. 3, N per kg/cm².")
-    C: float = Field(0.0026, ge=0, description="Cubic damping of eq. 3, N·m·s³/rad³ (opposes motion).")
-    D: float = Field(0.14, ge=0, description="Linear damping of eq. 3, N·m·s/rad (opposes motion).")
-    r: float = Field(0.019, gt=0, description="Chain wheel radius, m.")
-    J: float = Field(0.0085, gt=0, description="Moment of inertia about the joint axis, kg·m² (bar only).")
-    T_C: float = Field(0.17, gt=0, description="Pressure control unit time constant of eq. 4, s.")
-    K_C: float = Field(1.0, gt=0, description="Pressure control unit gain of eq. 4.")
-    p0: float = Field(3.0, gt=0, description="Co-contraction (initial) pressure of both muscles, kg/cm².")
-    dp_max: float = Field(2.0, gt=0, description="Δp command limit, kg/cm² (the valve's range).")
-    l_max: float = Field(0.210, gt=0, description="Muscle length at zero contraction, m.")
-    pretension: float = Field(0.15, gt=0, lt=1, description="Contraction ratio at rest (l_0 = (1 - pretension) l_max).")
-    max_contraction: float = Field(0.30, gt=0, lt=1, description="Maximum contraction ratio of a muscle.")
+    # Every field finite and bounded (a physically sensible range), so an analysis or a
+    # simulation of any valid model has numbers to work with: 1e300 is refused here, by name.
+    A: Real = Field(-23450.0, ge=-1e6, lt=0,
+                    description="Actuator stiffness coefficient of eq. 3, N/m (negative: restoring).")  # fmt: skip
+    B: Real = Field(174.2, ge=0.01, le=1e4, description="Actuator pressure gain of eq. 3, N per kg/cm².")
+    C: Real = Field(0.0026, ge=0, le=10.0, description="Cubic damping of eq. 3, N·m·s³/rad³ (opposes motion).")
+    D: Real = Field(0.14, ge=0, le=100.0, description="Linear damping of eq. 3, N·m·s/rad (opposes motion).")
+    r: Real = Field(0.019, ge=1e-3, le=0.5, description="Chain wheel radius, m.")
+    J: Real = Field(0.0085, ge=1e-5, le=10.0, description="Moment of inertia about the joint axis, kg·m² (bar only).")
+    T_C: Real = Field(0.17, ge=1e-3, le=10.0, description="Pressure control unit time constant of eq. 4, s.")
+    K_C: Real = Field(1.0, ge=0.01, le=100.0, description="Pressure control unit gain of eq. 4.")
+    p0: Real = Field(3.0, ge=0.1, le=10.0, description="Co-contraction (initial) pressure of both muscles, kg/cm².")
+    dp_max: Real = Field(2.0, ge=0.01, le=10.0, description="Δp command limit, kg/cm² (the valve's range).")
+    l_max: Real = Field(0.210, ge=0.01, le=2.0, description="Muscle length at zero contraction, m.")
+    pretension: Real = Field(0.15, ge=0.01, le=0.99,
+                             description="Contraction ratio at rest (l_0 = (1 - pretension) l_max).")  # fmt: skip
+    max_contraction: Real = Field(0.30, ge=0.01, le=0.99, description="Maximum contraction ratio of a muscle.")
 
     @property
     def stiffness_nm_per_rad(self) -> float:

@@ -6,7 +6,7 @@ Every field is finite and in range, so a bad value is refused at the edge with i
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -28,9 +28,28 @@ from app.control.layout import (
     N_MODEL,
     Law,
 )
-from drivers.params import JointParams
+from app.errors import validation_message
+from drivers.params import Count, JointParams, Real
 
-NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+# Upper bounds of the gains: far beyond any useful tuning (the stability analysis judges
+# those), yet finite, so no value reaches the analysis or the loop that the numbers can't
+# carry. With Δp limited to ±2 kg/cm² and the encoder's 0.8 mrad steps, Kp 1000 already
+# turns one encoder step into 0.8 kg/cm²: a bang-bang controller. A key shared by two laws
+# (Kp of the PID and of P-only) has one bound: the loop checks them per key (gain_bounds).
+P_MAX = 1000.0
+"""Proportional gains: (kg/cm²)/rad (PID, P-only) or N·m/rad (the cascade's outer loop)."""
+I_MAX = 10_000.0
+"""Integral gains, per second."""
+D_MAX = 100.0
+"""Derivative / velocity feedback gains, times a second."""
+TAU_LIMIT_MAX_NM = 50.0
+"""The torque reference's highest limit, N·m (a torque set-point lies within it)."""
+P_TAU_MAX = 100.0
+"""Inner torque loop's proportional gain, (kg/cm²)/(N·m): B r ≈ 3.3 N·m per kg/cm² makes this a loop gain of 330."""
+
+
+def _gain(default: float, high: float, description: str) -> Any:
+    return Field(default, ge=0.0, le=high, allow_inf_nan=False, description=description)
 
 
 def encode_gain(key: str, value: float | str) -> float:
@@ -68,25 +87,26 @@ class _Gains(BaseModel):
 class PidGains(_Gains):
     """Eq. 9: Δp = K_P e + K_I ∫e + K_D d/dt, derivative on the measurement, filtered."""
 
-    Kp: NonNeg = Field(0.4, description="Proportional gain, (kg/cm²)/rad.")
-    Ki: NonNeg = Field(7.0, description="Integral gain, (kg/cm²)/(rad·s).")
-    Kd: NonNeg = Field(0.08, description="Derivative gain, (kg/cm²)·s/rad.")
-    Tf: float = Field(0.005, gt=0.0, le=1.0, allow_inf_nan=False, description="Derivative filter time constant, s.")
+    Kp: Real = _gain(0.4, P_MAX, "Proportional gain, (kg/cm²)/rad.")
+    Ki: Real = _gain(7.0, I_MAX, "Integral gain, (kg/cm²)/(rad·s).")
+    Kd: Real = _gain(0.08, D_MAX, "Derivative gain, (kg/cm²)·s/rad.")
+    Tf: Real = Field(0.005, ge=1e-4, le=1.0, allow_inf_nan=False, description="Derivative filter time constant, s.")
 
 
 class PGains(_Gains):
     """Proportional position control, Δp = K_P e (the Ziegler–Nichols experiment)."""
 
-    Kp: NonNeg = Field(1.0, description="Proportional gain, (kg/cm²)/rad.")
+    Kp: Real = _gain(1.0, P_MAX, "Proportional gain, (kg/cm²)/rad.")
 
 
 class _InnerGains(_Gains):
     """The inner torque PI (eq. 10), shared by torque mode and the cascades."""
 
-    Kp_tau: NonNeg = Field(0.1, description="Inner proportional gain, (kg/cm²)/(N·m).")
-    Ki_tau: NonNeg = Field(10.0, description="Inner integral gain, (kg/cm²)/(N·m·s).")
-    tau_limit: float = Field(10.0, gt=0.0, le=50.0, allow_inf_nan=False, description="Torque reference limit, N·m.")
-    Tv: float = Field(0.003, gt=0.0, le=1.0, allow_inf_nan=False, description="Velocity observer time constant, s.")
+    Kp_tau: Real = _gain(0.1, P_TAU_MAX, "Inner proportional gain, (kg/cm²)/(N·m).")
+    Ki_tau: Real = _gain(10.0, I_MAX, "Inner integral gain, (kg/cm²)/(N·m·s).")
+    tau_limit: Real = Field(10.0, gt=0.0, le=TAU_LIMIT_MAX_NM, allow_inf_nan=False,
+                            description="Torque reference limit, N·m.")  # fmt: skip
+    Tv: Real = Field(0.003, ge=1e-4, le=1.0, allow_inf_nan=False, description="Velocity observer time constant, s.")
 
 
 class TorqueGains(_InnerGains):
@@ -98,11 +118,11 @@ class TorqueGains(_InnerGains):
 class CascadeGains(_InnerGains):
     """PI position (eq. 11) around the PI torque loop, with the model feedforward."""
 
-    Kp_pos: NonNeg = Field(4.0, description="Outer proportional gain, N·m/rad.")
-    Ki_pos: NonNeg = Field(8.0, description="Outer integral gain, N·m/(rad·s).")
-    Kd_pos: NonNeg = Field(0.0, description="Outer velocity feedback, N·m·s/rad (0 in the paper).")
-    ff: float = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False, description="Model feedforward weight (0 off, 1 full).")
-    ratio: int = Field(10, ge=1, le=100, description="Inner ticks per outer tick (10: 2 kHz inner, 200 Hz outer).")
+    Kp_pos: Real = _gain(4.0, P_MAX, "Outer proportional gain, N·m/rad.")
+    Ki_pos: Real = _gain(8.0, I_MAX, "Outer integral gain, N·m/(rad·s).")
+    Kd_pos: Real = _gain(0.0, D_MAX, "Outer velocity feedback, N·m·s/rad (0 in the paper).")
+    ff: Real = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False, description="Model feedforward weight (0 off, 1 full).")
+    ratio: Count = Field(10, ge=1, le=100, description="Inner ticks per outer tick (10: 2 kHz inner, 200 Hz outer).")
 
 
 class OffGains(_Gains):
@@ -224,13 +244,6 @@ def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[Control
     except ValidationError as exc:
         raise ValueError(validation_message(exc)) from None
     return spec, gains
-
-
-def validation_message(exc: ValidationError) -> str:
-    """One line naming the first bad field and what is allowed."""
-    err = exc.errors()[0]
-    field = ".".join(str(p) for p in err["loc"]) or "value"
-    return f"{field}: {err['msg']} (got {err.get('input')!r})"
 
 
 def model_vector(

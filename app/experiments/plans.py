@@ -12,7 +12,9 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
+from app.control.gains import P_MAX
 from app.control.layout import N_REF
+from app.errors import validation_message
 from app.experiments.program import (
     G_AMP,
     G_CLAMP,
@@ -36,11 +38,14 @@ from app.experiments.program import (
     reference_table,
     set_steps,
 )
+from drivers.params import Count, Real
 
-Duration = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False, description="Run length, s.")]
-StepList = list[
-    tuple[Annotated[float, Field(ge=0.0, allow_inf_nan=False)], Annotated[float, Field(allow_inf_nan=False)]]
-]
+# Numbers are strict (`true` is no 1.0) and every one bounded, so no plan carries a value the
+# compiled program cannot hold; a step's target is an angle (±1.5 rad) or a torque (±50 N·m).
+MAX_TIME_S = 3600.0
+Duration = Annotated[Real, Field(gt=0.0, le=MAX_TIME_S, allow_inf_nan=False, description="Run length, s.")]
+At = Annotated[Real, Field(ge=0.0, le=MAX_TIME_S, allow_inf_nan=False)]
+StepList = list[tuple[At, Annotated[Real, Field(ge=-50.0, le=50.0, allow_inf_nan=False)]]]
 
 
 class _Plan(BaseModel):
@@ -96,7 +101,7 @@ class StepPlan(_StepsPlan):
 
     kind: Literal["step"] = "step"
     steps: StepList = Field(default=[(0.5, 0.4), (3.0, -0.4), (5.5, 0.0)], description="(time_s, angle_rad) pairs.")
-    initial_rad: float = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
+    initial_rad: Real = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
 
     @field_validator("steps")
     @classmethod
@@ -117,9 +122,9 @@ class SinePlan(_Plan):
 
     kind: Literal["sine"] = "sine"
     duration_s: Duration = 10.0
-    amplitude_rad: float = Field(0.15, gt=0.0, le=1.5, allow_inf_nan=False)
-    omega_rad_s: float = Field(2.0, gt=0.0, le=200.0, allow_inf_nan=False)
-    offset_rad: float = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False)
+    amplitude_rad: Real = Field(0.15, gt=0.0, le=1.5, allow_inf_nan=False)
+    omega_rad_s: Real = Field(2.0, gt=0.0, le=200.0, allow_inf_nan=False)
+    offset_rad: Real = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(K_SINE, self.duration_s)
@@ -137,8 +142,8 @@ class LoadPlan(StepPlan):
     """
 
     kind: Literal["load"] = "load"  # type: ignore[assignment]
-    mass_kg: float = Field(0.8, ge=0.0, le=5.0, allow_inf_nan=False)
-    attach_at_s: float = Field(0.0, ge=0.0, allow_inf_nan=False)
+    mass_kg: Real = Field(0.8, ge=0.0, le=5.0, allow_inf_nan=False)
+    attach_at_s: Real = Field(0.0, ge=0.0, le=MAX_TIME_S, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = super().program()
@@ -152,7 +157,7 @@ class TorqueStepPlan(_StepsPlan):
     kind: Literal["torque-step"] = "torque-step"
     duration_s: Duration = 3.0
     steps: StepList = Field(default=[(0.2, 1.0), (1.2, 2.0), (2.2, -1.0)], description="(time_s, torque_nm) pairs.")
-    clamp_angle_rad: float = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
+    clamp_angle_rad: Real = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(K_TORQUE_STEPS, self.duration_s)
@@ -166,8 +171,8 @@ class OpenLoopStepPlan(_Plan):
 
     kind: Literal["open-loop-step"] = "open-loop-step"
     duration_s: Duration = 1.5
-    dp_kgcm2: float = Field(1.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="Δp step, kg/cm².")
-    step_at_s: float = Field(0.1, ge=0.0, allow_inf_nan=False)
+    dp_kgcm2: Real = Field(1.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="Δp step, kg/cm².")
+    step_at_s: Real = Field(0.1, ge=0.0, le=MAX_TIME_S, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(K_DP_STEPS, self.duration_s)
@@ -186,12 +191,13 @@ class CriticalGainPlan(_Plan):
 
     kind: Literal["critical-gain"] = "critical-gain"
     duration_s: Duration = 4.0
-    step_rad: float = Field(
+    step_rad: Real = Field(
         0.05, gt=0.0, le=0.5, allow_inf_nan=False, description="Small step that starts the oscillation."
     )
-    kp_low: float = Field(0.05, gt=0.0, allow_inf_nan=False, description="Lower bracket of the search, (kg/cm²)/rad.")
-    kp_high: float = Field(50.0, gt=0.0, allow_inf_nan=False, description="Upper bracket of the search.")
-    iterations: int = Field(24, ge=4, le=60)
+    kp_low: Real = Field(0.05, gt=0.0, le=P_MAX, allow_inf_nan=False,
+                         description="Lower bracket of the search, (kg/cm²)/rad.")  # fmt: skip
+    kp_high: Real = Field(50.0, gt=0.0, le=P_MAX, allow_inf_nan=False, description="Upper bracket of the search.")
+    iterations: Count = Field(24, ge=4, le=60)
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(K_ANGLE_STEPS, self.duration_s)
@@ -209,12 +215,13 @@ class RelayPlan(_Plan):
 
     kind: Literal["relay"] = "relay"
     duration_s: Duration = 6.0
-    angle_rad: float = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False, description="Angle the cycle is about, rad.")
-    relay_dp_kgcm2: float = Field(0.5, gt=0.0, le=1.0, allow_inf_nan=False,
-                                  description="Relay amplitude d around the static Δp, kg/cm².")  # fmt: skip
-    hysteresis_rad: float = Field(0.002, ge=0.0, le=0.05, allow_inf_nan=False,
-                                  description="Relay hysteresis ε on the error, rad.")  # fmt: skip
-    settle_s: float = Field(2.0, ge=0.0, allow_inf_nan=False, description="Start-up left out of the estimate, s.")
+    angle_rad: Real = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False, description="Angle the cycle is about, rad.")
+    relay_dp_kgcm2: Real = Field(0.5, gt=0.0, le=1.0, allow_inf_nan=False,
+                                 description="Relay amplitude d around the static Δp, kg/cm².")  # fmt: skip
+    hysteresis_rad: Real = Field(0.002, ge=0.0, le=0.05, allow_inf_nan=False,
+                                 description="Relay hysteresis ε on the error, rad.")  # fmt: skip
+    settle_s: Real = Field(2.0, ge=0.0, le=MAX_TIME_S, allow_inf_nan=False,
+                           description="Start-up left out of the estimate, s.")  # fmt: skip
 
     @field_validator("settle_s")
     @classmethod
@@ -247,7 +254,4 @@ def parse_plan(data: dict[str, Any]) -> Plan:
     try:
         return PLAN_ADAPTER.validate_python(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = [str(p) for p in err["loc"] if str(p) != kind]
-        field = ".".join(loc) or "plan"
-        raise ValueError(f"{field}: {err['msg']} (got {err.get('input')!r})") from None
+        raise ValueError(validation_message(exc, tags=PLAN_KINDS)) from None

@@ -64,6 +64,8 @@ def parse_axis(text: str, controller: str) -> Axis:
             if len(parts) != 3:
                 raise ValueError
             start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if not (math.isfinite(start) and math.isfinite(stop)):
+                raise ValueError(f"grid: {key}: values must be finite")
             if n < 1 or n > 100_000:
                 raise ValueError(f"grid: {key}: N must lie within 1–100000 (got {n})")
             values = tuple(float(v) for v in np.linspace(start, stop, n))

@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import Field
 
-from drivers.params import KGCM2_TO_PA, JointParams
+from drivers.params import KGCM2_TO_PA, Count, JointParams, Real
 
 # Layout of the float64 parameter vector the compiled plant reads (see PlantParams.to_array).
 P_R = 0
@@ -87,23 +87,24 @@ def fit_bridgestone(p: JointParams) -> BridgestoneFit:
 class PlantParams(JointParams):
     """Everything the simulator needs: the joint (eq. 1–5) plus friction, sensors and load."""
 
-    hysteresis: float = Field(
-        0.15, ge=0, description="Cord/tube friction (Dahl model) Coulomb level, N·m; 0 turns hysteresis off."
+    hysteresis: Real = Field(
+        0.15, ge=0, le=10.0, description="Cord/tube friction (Dahl model) Coulomb level, N·m; 0 turns hysteresis off."
     )
-    hysteresis_stiffness: float = Field(
-        100.0, gt=0, description="Dahl pre-sliding stiffness, N·m/rad (how sharp the hysteresis corners are)."
+    hysteresis_stiffness: Real = Field(
+        100.0, ge=1e-3, le=1e6, description="Dahl pre-sliding stiffness, N·m/rad (how sharp the corners are)."
     )
-    p_min: float = Field(0.0, ge=0, description="Per-muscle pressure floor, kg/cm².")
-    p_max: float = Field(6.0, gt=0, description="Per-muscle pressure ceiling, kg/cm².")
-    pressure_noise: float = Field(0.005, ge=0, description="Pressure sensor noise (1σ), kg/cm².")
-    force_noise: float = Field(0.2, ge=0, description="Force sensor noise (1σ), N.")
-    encoder_steps: int = Field(8000, ge=16, description="Encoder steps per turn.")
-    load_arm_m: float = Field(
+    p_min: Real = Field(0.0, ge=0, le=10.0, description="Per-muscle pressure floor, kg/cm².")
+    p_max: Real = Field(6.0, ge=0.1, le=20.0, description="Per-muscle pressure ceiling, kg/cm².")
+    pressure_noise: Real = Field(0.005, ge=0, le=1.0, description="Pressure sensor noise (1σ), kg/cm².")
+    force_noise: Real = Field(0.2, ge=0, le=100.0, description="Force sensor noise (1σ), N.")
+    encoder_steps: Count = Field(8000, ge=16, le=2**24, description="Encoder steps per turn.")
+    load_arm_m: Real = Field(
         math.sqrt((0.036 - 0.0085) / 0.8),
-        gt=0,
+        ge=1e-3,
+        le=2.0,
         description="Distance of an attached load from the axis, m (0.8 kg here turns J 0.0085 into 0.036).",
     )
-    substeps: int = Field(5, ge=5, le=1000, description="Integration steps per 2 kHz tick (5 → 10 kHz).")
+    substeps: Count = Field(5, ge=5, le=1000, description="Integration steps per 2 kHz tick (5 → 10 kHz).")
 
     def inertia_with_load(self, load_kg: float) -> float:
         """J with a point mass attached at load_arm_m, kg·m²."""
