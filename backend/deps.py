@@ -69,6 +69,11 @@ def valid_token(settings: Settings, token: str | None) -> bool:
     return token is not None and secrets.compare_digest(token.encode(), settings.token.encode())
 
 
+def set_token_cookie(response: Response, settings: Settings) -> None:
+    """The cookie that carries the token after a `?token=` (the panel, /docs, their fetches)."""
+    response.set_cookie(TOKEN_COOKIE, settings.token, httponly=True, samesite="strict")
+
+
 async def require_token(
     response: Response,
     services: ServicesDep,
@@ -81,7 +86,7 @@ async def require_token(
     if bearer is not None and valid_token(settings, bearer.credentials):
         return "bearer"
     if valid_token(settings, query):
-        response.set_cookie(TOKEN_COOKIE, settings.token, httponly=True, samesite="strict")
+        set_token_cookie(response, settings)
         return "query"
     if valid_token(settings, cookie):
         return "cookie"

@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import functools
 import logging
+import math
 import sys
 from collections.abc import AsyncIterator
 from typing import Any
@@ -17,12 +18,15 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
 
+from app.errors import error_line, safe_echo
 from app.experiments.audit import AuditLog
+from app.experiments.plans import PLAN_KINDS
 from app.rt import shm
 from backend.control import ControlLink
-from backend.deps import Services, require_token, valid_token
+from backend.deps import Services, TokenDep, set_token_cookie, valid_token
 from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
@@ -34,15 +38,55 @@ from backend.sweeps import SweepJobs
 
 log = logging.getLogger(__name__)
 
+DESCRIPTION = """Operator API of the softarm control process: state, controller, experiments, runs, lease.
+
+Every route needs the token (Bearer header, or `?token=` once and then a cookie); writes also need
+the control lease (`X-Lease`). Bad input is answered 422 with `detail` naming the field and what is
+allowed; numbers must be finite and within their ranges (`1e400` is refused, as are booleans where
+a number is expected). Gains that reach the control loop (PUT /api/controller/gains, gains in
+POST /api/experiments) pass the stability gate: 409 with the analysis unless `force`. Sweeps run
+on the simulator in a child process and never reach the loop: they are bounded, not gated.
+"""
+
+
+_SOURCES = ("body", "query", "path", "header", "cookie")  # where FastAPI says a value came from
+
 
 def _field_message(exc: RequestValidationError) -> str:
-    """One line naming the first bad field and what is allowed."""
+    """One line naming the first bad field and what is allowed (the value only when safe to echo)."""
     errors = exc.errors()
-    if not errors:
-        return "invalid request"
-    err = errors[0]
-    loc = ".".join(str(p) for p in err.get("loc", ()) if p not in ("body", "query", "path"))
-    return f"{loc or 'request'}: {err.get('msg', 'invalid')}"
+    if errors and errors[0].get("type") == "json_invalid":
+        return f"body: not valid JSON ({errors[0].get('ctx', {}).get('error', 'decode error')})"
+    return error_line(errors, tags=PLAN_KINDS, skip=_SOURCES)
+
+
+def _plain(value: Any) -> Any:
+    """A JSON value that json.dumps(allow_nan=False) takes: finite numbers, text for anything else."""
+    if value is None or isinstance(value, bool | str | int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    return str(value)
+
+
+def jsonable_errors(errors: Any) -> list[dict[str, Any]]:
+    """pydantic's errors for a 422 body: loc, msg, type, ctx; the input only when safe to echo.
+
+    The input is what was sent: `1e400` arrives as inf, which JSON cannot carry back, and a
+    whole body is no help in an error, so a value is echoed only as safe_echo allows.
+    """
+    out = []
+    for e in errors:
+        item = {k: _plain(v) for k, v in e.items() if k in ("type", "loc", "msg", "ctx")}
+        got = safe_echo(e.get("input"))
+        if got is not None:
+            item["input"] = _plain(e.get("input"))
+        out.append(item)
+    return out
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -72,8 +116,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(
         title="softarm",
         version="0.1.0",
-        description="Operator API of the softarm control process: state, controller, experiments, runs, lease.",
+        description=DESCRIPTION,
         lifespan=lifespan,
+        # The schema and its pages need the token like everything else (below).
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
     )
     app.state.services = services
     app.state.hub = hub
@@ -87,29 +135,39 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": _field_message(exc), "errors": _jsonable(exc.errors())})
+        return JSONResponse(status_code=422, content={"detail": _field_message(exc),
+                                                      "errors": jsonable_errors(exc.errors())})  # fmt: skip
+
+    _schema_routes(app, settings)
 
     for r in (system.router, controller.router, experiments.router, runs.router, sweeps.router, lease.router,
               ws.router):  # fmt: skip
         app.include_router(r)
     # The 3D view (viser, localhost only) behind the token, from the same origin as the panel.
-    app.include_router(
-        viewer_router(
-            f"http://127.0.0.1:{settings.viser_port}",
-            require_token,
-            valid_token=functools.partial(valid_token, settings),
-        )
-    )
+    viser_url = f"http://127.0.0.1:{settings.viser_port}"
+    app.include_router(viewer_router(viser_url, functools.partial(valid_token, settings)))
 
     mount_panel(app, settings)
     return app
 
 
-def _jsonable(errors: Any) -> Any:
-    out = []
-    for e in errors:
-        out.append({k: (v if isinstance(v, str | int | float | list | type(None)) else str(v)) for k, v in e.items()})
-    return out
+def _schema_routes(app: FastAPI, settings: Settings) -> None:
+    """/openapi.json and /docs behind the token (a browser: `/docs?token=…` once, then the cookie).
+
+    The schema lists every route and field of a lab rig's control server: it is not public.
+    `python -m backend.typegen` builds it in-process (app.openapi()), without a request.
+    """
+
+    @app.get("/openapi.json", include_in_schema=False)
+    async def openapi(_: TokenDep) -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs(how: TokenDep) -> HTMLResponse:
+        page = get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} API")
+        if how == "query":  # the page's fetch of /openapi.json carries no query: the cookie does
+            set_token_cookie(page, settings)
+        return page
 
 
 def serve(settings: Settings | None = None) -> None:

@@ -11,7 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from backend.deps import TOKEN_COOKIE, TOKEN_QUERY, valid_token
+from backend.deps import TOKEN_QUERY, set_token_cookie, valid_token
 from backend.settings import Settings
 
 NOT_BUILT = """<!doctype html><meta charset="utf-8"><title>softarm</title>
@@ -32,7 +32,7 @@ def mount_panel(app: FastAPI, settings: Settings) -> None:
         if token is not None:
             response: Response = RedirectResponse("/", status_code=303)
             if valid_token(settings, token):
-                response.set_cookie(TOKEN_COOKIE, settings.token, httponly=True, samesite="strict")
+                set_token_cookie(response, settings)
             return response
         page = root / "index.html"
         if not page.is_file():

@@ -6,25 +6,48 @@ Schemas in families, after the FastAPI full-stack template: what a client sends
 
 from __future__ import annotations
 
-from typing import Any, Literal
+import math
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
-from app.control.gains import PRESETS
+from app.analysis import Identification, RuleGains, UltimateGain
+from app.analysis.stability import ComplexPair
+from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
+from app.experiments.plans import Plan, SinePlan
+from drivers.params import Count, JointParams, Real
 
 ControllerName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
 
+GainIn = Real | Annotated[str, Field(max_length=32)]
+"""A gain as a client sends it: a number (never a bool), or a text (the torque loop's feedback).
+
+Finite (every request model refuses inf and NaN); each key's range is its gains model's
+(app.control.gains), checked with the preset so the 422 names the key and its bounds.
+"""
+GainValue = int | float | str
+"""A gain as the server reports it (ratio is an int, feedback a text)."""
+
 
 class _In(BaseModel):
+    """Every request: unknown fields refused, numbers finite (`1e400` parses as inf: refused)."""
+
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
-class Trip(BaseModel):
+class _Out(BaseModel):
+    """Every answer. A field with a default is always sent, so the schema calls it required: the
+    generated types then need no `?? default` on an answer, while a request leaves defaults out."""
+
+    model_config = ConfigDict(json_schema_serialization_defaults_required=True)
+
+
+class Trip(_Out):
     cause: str
     t_s: float
 
 
-class HealthPublic(BaseModel):
+class HealthPublic(_Out):
     status: Literal["ok", "degraded", "down"]
     version: str
     control_alive: bool
@@ -36,7 +59,7 @@ class HealthPublic(BaseModel):
     timing: dict[str, float] = Field(default_factory=dict, description="Loop timing statistics (µs, counts).")
 
 
-class StatePublic(BaseModel):
+class StatePublic(_Out):
     t_s: float
     mode: str = Field(description="The active controller (preset name).")
     law: str
@@ -55,18 +78,18 @@ class StatePublic(BaseModel):
     plan_active: bool
 
 
-class PresetPublic(BaseModel):
-    name: str
+class PresetPublic(_Out):
+    name: ControllerName  # type: ignore[valid-type]
     law: str
     description: str
-    defaults: dict[str, Any]
+    defaults: dict[str, GainValue]
 
 
-class ControllerPublic(BaseModel):
-    mode: str
+class ControllerPublic(_Out):
+    mode: ControllerName  # type: ignore[valid-type]
     law: str
-    gains: dict[str, Any] = Field(description="The active controller's gains.")
-    all_gains: dict[str, dict[str, Any]] = Field(description="Every controller's current gains.")
+    gains: dict[str, GainValue] = Field(description="The active controller's gains.")
+    all_gains: dict[str, dict[str, GainValue]] = Field(description="Every controller's current gains.")
     presets: list[PresetPublic]
 
 
@@ -74,75 +97,181 @@ class ModeUpdate(_In):
     mode: ControllerName  # type: ignore[valid-type]
 
 
+Gains = Annotated[dict[str, GainIn], Field(max_length=32, description="Gains by key (Kp, Ki, Kd, Kp_pos, ...).")]
+FORCE_DESCRIPTION = "Apply even if the stability analysis calls the gains unstable (or finds no verdict)."
+
+
 class GainsUpdate(_In):
     mode: ControllerName  # type: ignore[valid-type]
-    gains: dict[str, float | str] = Field(description="Gains by key (Kp, Ki, Kd, Kp_pos, ...).")
-    force: bool = Field(False, description="Apply even if the stability analysis calls them unstable.")
+    gains: Gains
+    force: StrictBool = Field(False, description=FORCE_DESCRIPTION)
 
 
 class AnalysisRequest(_In):
     mode: ControllerName  # type: ignore[valid-type]
-    gains: dict[str, float | str] = Field(default_factory=dict)
-    plant: dict[str, float] = Field(
-        default_factory=dict, description="Model parameters to analyse with (A, B, J, T_C, ...)."
+    gains: Gains = Field(default_factory=dict)
+    plant: dict[str, Real] = Field(
+        default_factory=dict,
+        max_length=32,
+        description="Model parameters to analyse with (A, B, J, T_C, ...), each within its range (JointParams).",
     )
 
 
-class AppliedPublic(BaseModel):
+class StabilityPublic(_Out):
+    """The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
+    PID's poles and margins. Fields the law's analysis has not are null; a null margin is infinite."""
+
+    stable: bool
+    poles: list[ComplexPair]
+    damping_min: float | None
+    char_poly: list[float] | None = None
+    hurwitz_minors: list[float] | None = None
+    gain_margin: float | None = None
+    gain_margin_db: float | None = None
+    phase_margin_deg: float | None = None
+    crossover_rad_s: float | None = None
+    phase_crossover_rad_s: float | None = None
+
+
+class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an _Out
+    """What `POST /api/analysis` (and `softarm analyze`) report: the model's numbers (eqs. 6–8), the
+    tuning rules, and the verdict on the gains (its fields null for a law without a linear loop)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", json_schema_serialization_defaults_required=True)
+
+    controller: str
+    law: str
+    gains: dict[str, GainValue]
+    model: JointParams
+    ultimate_gain_linear: UltimateGain
+    tuning: dict[str, RuleGains]
+    stable: bool | None = None  # type: ignore[assignment]
+    poles: list[ComplexPair] = Field(default_factory=list)
+    damping_min: float | None = None
+
+
+class GateRefusal(_Out):
+    """A 409's detail when gains on their way to the loop fail the stability gate."""
+
+    message: str
+    analysis: StabilityPublic | None = Field(description="The verdict; null when the analysis found none.")
+
+
+class AppliedPublic(_Out):
     applied: bool
     mode: str
-    gains: dict[str, Any]
+    gains: dict[str, GainValue]
     applied_t_s: float = Field(description="Loop time at which the loop applied it, s.")
     applied_utc: str
-    analysis: dict[str, Any] = Field(default_factory=dict)
+    analysis: StabilityPublic | None = Field(None, description="The stability gate's verdict (null: none).")
 
 
 class SetpointUpdate(_In):
-    angle_rad: float | None = None
-    torque_nm: float | None = None
+    angle_rad: Real | None = Field(None, ge=-math.pi, le=math.pi, description="Within the joint's limits.")
+    torque_nm: Real | None = Field(None, ge=-TAU_LIMIT_MAX_NM, le=TAU_LIMIT_MAX_NM,
+                                   description="Within the torque loop's tau_limit (torque mode).")  # fmt: skip
 
 
 class ExperimentCreate(_In):
-    plan: dict[str, Any] = Field(description='A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.')
+    plan: Plan = Field(description='A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.')
     controller: ControllerName  # type: ignore[valid-type]
-    gains: dict[str, float | str] | None = None
+    gains: Gains | None = None
+    force: StrictBool = Field(False, description=FORCE_DESCRIPTION)
 
 
-class ExperimentPublic(BaseModel):
+class ExperimentPublic(_Out):
     run_id: str | None
     active: bool
     status: str
-    plan: dict[str, Any] | None = None
+    plan: Plan | None = None
     controller: str | None = None
-    t_s: float = 0.0
+    t_s: float = Field(0.0, description="Plan time reached (an aborted run: where it stopped), s.")
     duration_s: float = 0.0
-    progress: float = 0.0
+    progress: float = Field(0.0, description="t_s / duration_s.")
 
 
 class PlantUpdate(_In):
-    load_kg: float | None = Field(None, ge=0.0, le=5.0)
-    T_C: float | None = Field(None, gt=0.0, le=5.0)
-    hysteresis: float | None = Field(None, ge=0.0, le=5.0)
+    load_kg: Real | None = Field(None, ge=0.0, le=5.0)
+    T_C: Real | None = Field(None, ge=1e-3, le=5.0)
+    hysteresis: Real | None = Field(None, ge=0.0, le=5.0)
 
 
 class LeaseCreate(_In):
     holder: str = Field(min_length=1, max_length=64)
-    force: bool = False
+    force: StrictBool = False
 
 
-class LeasePublic(BaseModel):
+class LeasePublic(_Out):
     lease_id: str
     holder: str
     expires_s: float
 
 
-class LeaseStatus(BaseModel):
+class LeaseStatus(_Out):
     held: bool
     holder: str | None = None
     expires_s: float | None = None
 
 
-class RunPublic(BaseModel):
+class SegmentMetrics(_Out):
+    """One step segment's metrics (app.experiments.metrics); the error keys end in the run's unit."""
+
+    model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
+
+    t_start_s: float
+    target: float | None = None
+    rise_time_s: float | None = None
+    overshoot_pct: float | None = None
+    settling_time_s: float | None = None
+    iae: float | None = None
+    steady_state_error_rad: float | None = None
+    max_abs_error_rad: float | None = None
+    steady_state_error_nm: float | None = None
+    max_abs_error_nm: float | None = None
+
+
+class RunMetrics(_Out):
+    """A run's metrics: the common ones (app.experiments.metrics, errors in rad, or N·m for a
+    torque run) and the plan's own (T_T, T_L/T_A/K, K_crit/T_crit and the ZN gains). Null where a
+    metric does not apply; a catalog from another version may carry more keys."""
+
+    model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
+
+    iae: float | None = None
+    ise: float | None = None
+    itae: float | None = None
+    max_abs_error_rad: float | None = None
+    rms_error_rad: float | None = None
+    steady_state_error_rad: float | None = None
+    max_abs_error_nm: float | None = None
+    rms_error_nm: float | None = None
+    steady_state_error_nm: float | None = None
+    saturation_fraction: float | None = None
+    rise_time_s: float | None = None
+    overshoot_pct: float | None = None
+    settling_time_s: float | None = None
+    segments: list[SegmentMetrics] = Field(default_factory=list)
+    phase_lag_deg: float | None = None
+    delay_s: float | None = None
+    amplitude_ratio: float | None = None
+    T_T_s: float | None = None
+    T_T_per_step_s: list[float | None] | None = None
+    T_L_s: float | None = None
+    T_A_s: float | None = None
+    TL_over_TA: float | None = None
+    K_rad_per_kgcm2: float | None = None
+    K_crit: float | None = None
+    T_crit_s: float | None = None
+    trials: int | None = None
+    zn_gains: dict[str, float] | None = None
+    relay_amplitude_rad: float | None = None
+    relay_dp_kgcm2: float | None = None
+    relay_cycles: int | None = None
+    zn_pid: dict[str, float] | None = None
+    zn_pi: dict[str, float] | None = None
+
+
+class RunPublic(_Out):
     run_id: str
     started_utc: str
     plan_kind: str
@@ -150,18 +279,18 @@ class RunPublic(BaseModel):
     status: str
     duration_s: float | None
     seed: int | None
-    metrics: dict[str, Any]
+    metrics: RunMetrics
     meta: dict[str, Any] | None = None
 
 
-class RunSignals(BaseModel):
+class RunSignals(_Out):
     run_id: str
     n: int
     decimated: bool
     channels: dict[str, list[float | None]] = Field(description="t_s and the asked channels, equal lengths.")
 
 
-class AuditEntry(BaseModel):
+class AuditEntry(_Out):
     id: int
     utc: str
     who: str
@@ -171,37 +300,68 @@ class AuditEntry(BaseModel):
     detail: str
 
 
-class Ok(BaseModel):
+class Ok(_Out):
     ok: bool = True
     detail: str = ""
 
 
 class SweepCreate(_In):
+    """A sweep: simulated points in a child process, never the live loop, so its gains pass no
+    stability gate; every value is bounded all the same (each gain, plant key and count)."""
+
     controller: ControllerName  # type: ignore[valid-type]
-    plan: dict[str, Any] = Field(default_factory=lambda: {"kind": "sine"}, description="The plan every point runs.")
-    grid: list[str] = Field(min_length=1, max_length=8, description="Axes: KEY=START:STOP:N or KEY=a,b,c.")
-    random: int | None = Field(None, ge=1, le=100_000, description="Sample this many points in the ranges.")
-    seed: int = Field(0, ge=0, description="Seed of the random sample.")
-    gains: dict[str, float] = Field(default_factory=dict, description="Fixed gains for every point.")
-    analysis: bool = Field(False, description="Also the Hurwitz verdict on each point's plant.")
+    plan: Plan = Field(default_factory=SinePlan, description="The plan every point runs.")
+    grid: list[Annotated[str, Field(max_length=256)]] = Field(
+        min_length=1, max_length=8, description="Axes: KEY=START:STOP:N or KEY=a,b,c."
+    )
+    random: Count | None = Field(None, ge=1, le=100_000, description="Sample this many points in the ranges.")
+    seed: Count = Field(0, ge=0, le=2**32 - 1, description="Seed of the random sample.")
+    gains: dict[str, Real] = Field(default_factory=dict, max_length=32, description="Fixed gains for every point.")
+    analysis: StrictBool = Field(False, description="Also the Hurwitz verdict on each point's plant.")
     executor: str = Field("local", pattern=r"^(local|dask://[A-Za-z0-9._-]+:[0-9]{1,5})$",
                           description="local (the server's CPUs, never the loop's) or dask://HOST:PORT.")  # fmt: skip
 
 
-class SweepPublic(BaseModel):
+class SweepAxes(_Out):
+    """What was swept: the grid texts, or a random sample of that many points in their ranges."""
+
+    model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
+
+    grid: list[str] = Field(default_factory=list)
+    random: int | None = None
+    seed: int = 0
+
+
+class SweepDoc(_Out):
+    """A finished sweep's `sweep.json`: what was swept, how, and how long it took."""
+
+    model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
+
+    sweep_id: str
+    started_utc: str | None = None
+    finished_utc: str | None = None
+    study: dict[str, Any] = Field(default_factory=dict)
+    spec: SweepAxes = Field(default_factory=SweepAxes)
+    executor: str | None = None
+    points: int
+    wall_s: float
+    per_point_ms: float | None = None
+
+
+class SweepPublic(_Out):
     sweep_id: str
     status: Literal["running", "completed", "failed"]
     points: int | None = None
     detail: str = ""
     wall_s: float | None = None
     summary_url: str | None = None
-    spec: dict[str, Any] | None = None
+    spec: SweepDoc | None = None
 
 
-class ErrorPublic(BaseModel):
+class ErrorPublic(_Out):
     """Every error: `detail` names the field and what is allowed, or the conflict."""
 
-    detail: str | dict[str, Any]
+    detail: str | GateRefusal
     errors: list[dict[str, Any]] | None = Field(None, description="On 422: every invalid field.")
 
 

@@ -2,22 +2,25 @@
 
 from __future__ import annotations
 
-import math
+import logging
 from datetime import UTC, datetime
 from typing import Any
 
 from fastapi import APIRouter, HTTPException
 from fastapi.concurrency import run_in_threadpool
+from pydantic import ValidationError
 
-from app.analysis.summary import analyze, stability_of
+from app.analysis.summary import analyze
 from app.control.gains import PRESETS, resolve
 from app.control.layout import LAW_NAMES, Law
-from app.rt.client import ControlClient
+from app.errors import validation_message
 from backend.commands import audited
 from backend.control import all_gains
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.gate import ANALYSIS_ERRORS, finite, run_analysis, stability_gate, why
 from backend.schemas import (
     ERRORS,
+    AnalysisPublic,
     AnalysisRequest,
     AppliedPublic,
     ControllerPublic,
@@ -29,19 +32,8 @@ from backend.schemas import (
 )
 from drivers.params import JointParams
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", tags=["controller"], responses=ERRORS)
-
-
-def _model(client: ControlClient) -> JointParams:
-    return JointParams.model_validate(client.seg.info.get("model", {}))
-
-
-def _validated(mode: str, gains: dict[str, Any]) -> dict[str, Any]:
-    """The preset's gains with the overrides, validated (422 naming the field)."""
-    try:
-        return resolve(mode, gains)[1].model_dump()
-    except ValueError as exc:
-        raise HTTPException(status_code=422, detail=str(exc)) from None
 
 
 def _presets() -> list[PresetPublic]:
@@ -77,49 +69,47 @@ def _utc(wall_ns: int) -> str:
     return datetime.fromtimestamp(wall_ns / 1e9, UTC).isoformat()
 
 
-def _stability(mode: str, gains: dict[str, Any], model: JointParams) -> dict[str, Any]:
-    return stability_of(PRESETS[mode].law, gains, model)
-
-
 @router.put("/controller/gains")
 async def set_gains(body: GainsUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
     """Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force."""
-    full = _validated(body.mode, body.gains)
-    analysis = await run_in_threadpool(_stability, body.mode, full, _model(client))  # numpy: off the event loop
-    if analysis and not analysis.get("stable", True) and not body.force:
-        services.audit.record(lease.holder, "gains", body.model_dump(), "refused", "unstable")
-        raise HTTPException(status_code=409, detail={"message": "gains: unstable by the analysis; force to apply",
-                                                     "analysis": analysis})  # fmt: skip
-    ack = await audited(services, lease.holder, "gains", body.model_dump(), client,
+    request = body.model_dump()
+    full, verdict = await stability_gate(services, client, lease.holder, "gains", request, body.mode, body.gains,
+                                         body.force)  # fmt: skip
+    ack = await audited(services, lease.holder, "gains", request, client,
                         lambda: client.gains_command(body.mode, body.gains))  # fmt: skip
     services.events.publish("gains", mode=body.mode, gains=full, who=lease.holder, forced=body.force)
     return AppliedPublic(applied=True, mode=body.mode, gains=full, applied_t_s=ack.t_s, applied_utc=_utc(ack.wall_ns),
-                         analysis=analysis)  # fmt: skip
+                         analysis=verdict)  # fmt: skip
+
+
+def _analysis(mode: str, gains: dict[str, Any], model: JointParams) -> AnalysisPublic:
+    return AnalysisPublic.model_validate(finite(run_analysis(analyze, mode, gains, model)))
 
 
 @router.post("/analysis")
-async def analysis(body: AnalysisRequest, _: TokenDep, services: ServicesDep) -> dict[str, Any]:
-    """The analysis of any gains without applying them (the panel calls it while one types)."""
+async def analysis(body: AnalysisRequest, _: TokenDep, services: ServicesDep) -> AnalysisPublic:
+    """The analysis of any gains without applying them (the panel calls it while one types).
+
+    Valid values the numerics cannot analyse (no phase crossover, say) give 422 naming the
+    fields the request changed.
+    """
     client = services.link.peek()
     base = client.seg.info.get("model", {}) if client is not None else {}
     try:
         model = JointParams.model_validate({**base, **body.plant})
+    except ValidationError as exc:
+        raise HTTPException(status_code=422, detail=f"plant.{validation_message(exc)}") from None
+    try:
+        resolve(body.mode, body.gains)
     except ValueError as exc:
-        raise HTTPException(status_code=422, detail=str(exc)) from None
-    _validated(body.mode, body.gains)
-    result = await run_in_threadpool(analyze, body.mode, body.gains, model)
-    return _finite(result)
-
-
-def _finite(obj: Any) -> Any:
-    """JSON has no NaN or infinity: null instead."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
+        raise HTTPException(status_code=422, detail=f"gains.{exc}") from None
+    try:
+        return await run_in_threadpool(_analysis, body.mode, body.gains, model)
+    except ANALYSIS_ERRORS as exc:
+        log.info("no analysis for %s: %r", body.model_dump(), exc)
+        fields = [f"plant.{k}" for k in body.plant] + [f"gains.{k}" for k in body.gains]
+        raise HTTPException(status_code=422, detail=f"{', '.join(fields) or 'mode'}: no analysis for these values "
+                                                    f"of {body.mode} ({why(exc)})") from None  # fmt: skip
 
 
 @router.put("/setpoint")

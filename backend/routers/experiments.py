@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, Path, status
+from pydantic import ValidationError
 
 from app.control.gains import PRESETS
-from app.experiments.plans import CriticalGainPlan, parse_plan
+from app.control.layout import Law
+from app.experiments.plans import PLAN_ADAPTER, CriticalGainPlan, Plan
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
+from app.rt import shm
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.gate import stability_gate
 from backend.schemas import ERRORS, ExperimentCreate, ExperimentPublic, Ok
 
 router = APIRouter(prefix="/api/experiments", tags=["experiments"], responses=ERRORS)
@@ -20,26 +25,43 @@ router = APIRouter(prefix="/api/experiments", tags=["experiments"], responses=ER
 RunId = Path(pattern=RUN_ID_PATTERN, description="A run id, as POST /api/experiments returned it.")
 
 
+def _plan_run(client: ControlClient, st: dict[str, float]) -> dict[str, Any] | None:
+    """The runs-table entry of the latest plan: the plan run that starts where the state says
+    the latest plan started (None before the first plan, or once 16 newer runs displaced it)."""
+    if st["plan_seq"] < 1:
+        return None
+    start = int(st["plan_start_index"])
+    newest = int(st["run_seq"])
+    for seq in range(newest, max(0, newest - shm.N_RUNS), -1):
+        info = client.seg.read_run(seq)
+        if info is not None and info["kind"] == "plan" and info["start"] == start:
+            return info
+    return None
+
+
+def _plan_of(doc: dict[str, Any]) -> Plan | None:
+    try:
+        return PLAN_ADAPTER.validate_python(doc.get("plan"))
+    except ValidationError:
+        return None
+
+
 def _current(client: ControlClient) -> ExperimentPublic:
+    """The latest plan and how far it got: the time it reached (where an abort stopped it)."""
     st = client.state()
-    info = client.seg.read_run(int(st["plan_run"])) if "plan_run" in st else None
-    if info is None:
-        for seq in range(int(st["run_seq"]), max(0, int(st["run_seq"]) - 16), -1):
-            cand = client.seg.read_run(seq)
-            if cand is not None and cand["kind"] == "plan":
-                info = cand
-                break
+    info = _plan_run(client, st)
     if info is None:
         return ExperimentPublic(run_id=None, active=False, status="idle")
     doc = json.loads(info["doc"]) if info["doc"] else {}
     active = bool(st["plan_active"]) and info["status"] == "running"
-    duration = float(st["plan_duration_s"]) if active else float(doc.get("plan", {}).get("duration_s", 0.0))
-    t = float(st["plan_t_s"]) if active else duration
+    duration = float(st["plan_duration_s"])
+    # plan_t_s is the plan time of the plan's last tick; it stays there once the plan ends.
+    t = duration if info["status"] == "completed" else min(float(st["plan_t_s"]), duration)
     return ExperimentPublic(
         run_id=doc.get("run_id"),
         active=active,
         status=info["status"],
-        plan=doc.get("plan"),
+        plan=_plan_of(doc),
         controller=doc.get("controller"),
         t_s=t,
         duration_s=duration,
@@ -49,17 +71,21 @@ def _current(client: ControlClient) -> ExperimentPublic:
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED)
 async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> ExperimentPublic:
-    """Start a plan live with a controller (and gains); 409 while a run is in progress or tripped."""
-    try:
-        plan = parse_plan(body.plan)
-    except ValueError as exc:
-        raise HTTPException(status_code=422, detail=f"plan.{exc}") from None
+    """Start a plan live with a controller (and gains); 409 while a run is in progress or tripped.
+
+    Gains given here pass the same stability gate as PUT /api/controller/gains: 409 with the
+    analysis when unstable, unless force.
+    """
+    plan = body.plan
     if isinstance(plan, CriticalGainPlan):
         raise HTTPException(status_code=422, detail="plan.kind: critical-gain runs headless only (softarm experiment)")
-    if PRESETS[body.controller].law.name == "OFF":
+    if PRESETS[body.controller].law == Law.OFF:
         raise HTTPException(status_code=422, detail="controller: a plan needs a controller, not off")
+    request = body.model_dump(mode="json")
+    if body.gains:
+        await stability_gate(services, client, lease.holder, "experiment", request, body.controller, body.gains,
+                             body.force)  # fmt: skip
     run_id = new_run_id()
-    request = body.model_dump()
     await audited(services, lease.holder, "experiment", request, client,
                   lambda: client.plan_command(plan, body.controller, body.gains, run_id=run_id,
                                               meta={"who": lease.holder}))  # fmt: skip

@@ -2,20 +2,33 @@
 
 from __future__ import annotations
 
-from typing import Literal
+import logging
+from typing import Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import FileResponse, StreamingResponse
+from pydantic import ValidationError
 
 from app.experiments.catalog import Catalog, CatalogEntry
 from app.experiments.runfile import RUN_ID_PATTERN, iter_csv, read_run
 from backend.deps import ServicesDep, TokenDep
-from backend.schemas import ERRORS, RunPublic, RunSignals
+from backend.schemas import ERRORS, RunMetrics, RunPublic, RunSignals
 from backend.telemetry import decimate_minmax
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Path(pattern=RUN_ID_PATTERN, description="A run id.")
+
+
+def _metrics(run_id: str, metrics: dict[str, Any]) -> RunMetrics:
+    """The run's metrics as the wire type; a key a catalog of another version fills otherwise is left out."""
+    try:
+        return RunMetrics.model_validate(metrics)
+    except ValidationError as exc:
+        bad = {str(e["loc"][0]) for e in exc.errors() if e["loc"]}
+        log.warning("run %s: metrics %s left out (%s)", run_id, sorted(bad), exc.errors()[0]["msg"])
+        return RunMetrics.model_validate({k: v for k, v in metrics.items() if k not in bad})
 
 
 def _public(e: CatalogEntry, meta: bool = False) -> RunPublic:
@@ -27,7 +40,7 @@ def _public(e: CatalogEntry, meta: bool = False) -> RunPublic:
         status=e.status,
         duration_s=e.duration_s,
         seed=e.seed,
-        metrics=e.metrics,
+        metrics=_metrics(e.run_id, e.metrics),
         meta=e.meta.model_dump(mode="json") if meta else None,
     )
 

@@ -1,4 +1,8 @@
-"""Sweeps from the server: start one (a child process on the server's CPUs), follow it, get its summary."""
+"""Sweeps from the server: start one (a child process on the server's CPUs), follow it, get its summary.
+
+A sweep simulates its points and never reaches the live loop, so its gains pass no stability
+gate (the verdict on each point is in its summary, with `analysis`); every value is bounded.
+"""
 
 from __future__ import annotations
 
@@ -26,16 +30,16 @@ def _points(body: SweepCreate) -> list[dict[str, Any]]:
         points = points_from(body.grid, body.controller, body.random, body.seed)
         if len(points) > 100_000:
             raise ValueError(f"grid: {len(points)} points; at most 100000 from the server")
-        validate(Study(body.controller, body.plan, body.gains), points)
+        validate(Study(body.controller, body.plan.model_dump(mode="json"), body.gains), points)
     except ValueError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     return points
 
 
 def _argv(body: SweepCreate) -> list[str]:
-    args = ["--controller", body.controller, "--plan", str(body.plan["kind"]), "--executor", body.executor,
+    args = ["--controller", body.controller, "--plan", body.plan.kind, "--executor", body.executor,
             "--seed", str(body.seed)]  # fmt: skip
-    for k, v in body.plan.items():
+    for k, v in body.plan.model_dump(mode="json", exclude_defaults=True).items():
         if k != "kind":
             args += ["--plan-set", f"{k}={json.dumps(v)}"]
     for g in body.grid:
@@ -51,11 +55,15 @@ def _argv(body: SweepCreate) -> list[str]:
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED)
 async def start(body: SweepCreate, who: TokenDep, services: ServicesDep) -> SweepPublic:
-    """Start a sweep off the live loop; 202 with its id. It needs the token, not the lease."""
+    """Start a sweep off the live loop; 202 with its id. It needs the token, not the lease.
+
+    The points run on the simulator in a child process, never on the loop: their gains are
+    bounded (each gain's range), not gated by the stability analysis.
+    """
     points = await run_in_threadpool(_points, body)
     sweep_id = new_run_id()
     services.sweeps.start(sweep_id, _argv(body), len(points), services.settings.data_root)
-    services.audit.record(who, "sweep", body.model_dump(), "applied", sweep_id)
+    services.audit.record(who, "sweep", body.model_dump(mode="json"), "applied", sweep_id)
     return SweepPublic(sweep_id=sweep_id, status="running", points=len(points))
 
 
@@ -66,7 +74,7 @@ def list_sweeps(_: TokenDep, services: ServicesDep) -> list[SweepPublic]:
     for sid in services.sweeps.ids():
         st = services.sweeps.status(sid)
         if st is not None:
-            out.append(SweepPublic(**{k: v for k, v in st.items() if k != "spec"}))
+            out.append(SweepPublic.model_validate({k: v for k, v in st.items() if k != "spec"}))
     return out
 
 
@@ -76,7 +84,7 @@ def get_sweep(_: TokenDep, services: ServicesDep, sweep_id: str = SweepId) -> Sw
     st = services.sweeps.status(sweep_id)
     if st is None:
         raise HTTPException(status_code=404, detail=f"sweep_id: no sweep {sweep_id!r}")
-    return SweepPublic(**st)
+    return SweepPublic.model_validate(st)
 
 
 @router.get("/{sweep_id}/summary", response_model=None)

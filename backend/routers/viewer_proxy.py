@@ -17,39 +17,30 @@ string and one trailing slash. A page loaded at `/viewer/?token=T` therefore ope
   same path on viser with the client's subprotocols (viser rejects a client whose
   `viser-v<version>` subprotocol does not match) and pumps frames both ways.
 
-The token check, `check_token`, is one of two things (see viewer_router):
+The token check is one plain function, `valid_token(token: str | None) -> bool` (the server
+passes backend.deps.valid_token bound to its settings). The router reads the tokens a request
+or WebSocket carries itself (backend.deps.token_candidates), so HTTP and WebSocket take the
+same decision with the same function.
 
-- a FastAPI dependency that raises HTTPException(401) on a bad token (e.g. backend.deps'
-  require_token): it guards the HTTP routes as `Depends(check_token)`. The WebSocket can't
-  resolve a request-bound dependency, so then pass `valid_token` as well (a plain
-  `(token: str | None) -> bool`), unless check_token takes exactly one parameter, the token,
-  in which case it is called directly with the token string;
-- a plain `valid_token(token: str | None) -> bool` (one parameter without FastAPI markers):
-  then the router reads the token itself, for HTTP and WebSocket alike.
-
-A check that raises HTTPException or returns False rejects; any other exception rejects
-too (fails closed) and is logged. A rejected WebSocket is accepted and closed with 4401 so
-the browser sees the code; viser down gives 502 (HTTP) or close 1011 (WebSocket).
+Only True accepts: False, None or an exception rejects (fails closed; an exception is
+logged). A rejected WebSocket is accepted and closed with 4401 so the browser sees the code;
+viser down gives 502 (HTTP) or close 1011 (WebSocket).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import inspect
 import logging
-import typing
-from collections.abc import Awaitable, Callable
-from typing import Annotated, Any
+from collections.abc import Callable
 from urllib.parse import urlencode, urlsplit, urlunsplit
 
 import httpx
 import websockets
 import websockets.asyncio.client
 import websockets.exceptions
-from fastapi import APIRouter, Depends, HTTPException, Request, Response, WebSocket, params
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, WebSocket
 from fastapi.responses import RedirectResponse
-from starlette.background import BackgroundTasks
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketState
 from websockets.typing import Subprotocol
@@ -66,85 +57,25 @@ FORWARD_RESPONSE_HEADERS = ("content-type", "content-encoding", "cache-control",
 # Close codes a peer may not send (RFC 6455 §7.4.1): they mean "none given" or "abnormal".
 _RESERVED_CLOSE_CODES = {1005, 1006, 1015}
 
-TokenCheck = Callable[..., Any]
-TokenValidator = Callable[[str | None], bool | Awaitable[bool]]
+TokenValidator = Callable[[str | None], bool]
 
 
 # -- the token check -------------------------------------------------------------------------
 
 
-def _is_fastapi_marker(obj: object) -> bool:
-    return isinstance(obj, params.Depends | params.Param | params.Body)
-
-
-def is_plain_validator(fn: Callable[..., Any]) -> bool:
-    """True when fn is a `(token) -> bool` function rather than a FastAPI dependency.
-
-    Plain: exactly one positional parameter, with no FastAPI marker (Depends, Query, Header,
-    Cookie, Security, Body) as its default or in its Annotated metadata, and not typed as a
-    request, websocket, response or background tasks (which FastAPI injects).
-    """
+def _accepts(valid_token: TokenValidator, token: str | None) -> bool:
+    """valid_token(token), failing closed: only True accepts; an exception rejects and is logged."""
     try:
-        sig = inspect.signature(fn)
-    except (TypeError, ValueError):
-        return False
-    ps = list(sig.parameters.values())
-    if len(ps) != 1 or ps[0].kind not in (ps[0].POSITIONAL_ONLY, ps[0].POSITIONAL_OR_KEYWORD):
-        return False
-    p = ps[0]
-    if _is_fastapi_marker(p.default):
-        return False
-    try:
-        annotation = typing.get_type_hints(fn, include_extras=True).get(p.name, p.annotation)
-    except Exception:  # unresolvable string annotations: judge by the default alone
-        annotation = p.annotation
-    if typing.get_origin(annotation) is Annotated and any(_is_fastapi_marker(m) for m in typing.get_args(annotation)):
-        return False
-    injected = (HTTPConnection, Response, BackgroundTasks)
-    return not (inspect.isclass(annotation) and issubclass(annotation, injected))
-
-
-def _one_parameter(fn: Callable[..., Any]) -> bool:
-    try:
-        return len(inspect.signature(fn).parameters) == 1
-    except (TypeError, ValueError):
+        return valid_token(token) is True
+    except Exception:
+        log.exception("token check failed (treated as a wrong token)")
         return False
 
 
-TokenPredicate = Callable[[str | None], Awaitable[bool]]
-
-
-def _predicate(check: Callable[..., Any], *, plain: bool) -> TokenPredicate:
-    """`check` as `async (token) -> bool`, failing closed.
-
-    A plain validator accepts only by returning something true (a None from a sloppy
-    validator rejects); a one-parameter dependency accepts unless it raises HTTPException
-    or returns False (dependencies often return None on success). Any other exception
-    rejects, and is logged.
-    """
-
-    async def accepts(token: str | None) -> bool:
-        try:
-            result = check(token)
-            if inspect.isawaitable(result):
-                result = await result
-        except HTTPException:
-            return False
-        except Exception:
-            log.exception("token check failed (treated as a wrong token)")
-            return False
-        return bool(result) if plain else result is not False
-
-    return accepts
-
-
-async def _any_accepted(accepts: TokenPredicate, conn: HTTPConnection) -> bool:
+def _any_accepted(valid_token: TokenValidator, conn: HTTPConnection) -> bool:
     """Whether any token the connection carries passes (None is tried when it carries none)."""
     tokens: list[str | None] = [*token_candidates(conn)] or [None]
-    for token in tokens:
-        if await accepts(token):
-            return True
-    return False
+    return any(_accepts(valid_token, token) for token in tokens)
 
 
 _UNAUTHORIZED = HTTPException(
@@ -152,41 +83,6 @@ _UNAUTHORIZED = HTTPException(
     detail=f"token: missing or wrong (Bearer header, ?{TOKEN_QUERY}= or the {TOKEN_COOKIE} cookie)",
     headers={"WWW-Authenticate": "Bearer"},
 )
-
-
-def _http_guard(check_token: TokenCheck) -> Callable[..., Any]:
-    """The dependency the HTTP routes carry, for either kind of check."""
-    if is_plain_validator(check_token):
-        accepts = _predicate(check_token, plain=True)
-
-        async def guard_plain(request: Request) -> None:
-            if not await _any_accepted(accepts, request):
-                raise _UNAUTHORIZED
-
-        return guard_plain
-
-    # A default, not Annotated[..., Depends(check_token)]: string annotations (this module's
-    # `from __future__ import annotations`) are resolved in the module globals, and
-    # check_token is a local here.
-    async def guard_dependency(result: Any = Depends(check_token)) -> None:  # noqa: B008
-        if result is False:
-            raise _UNAUTHORIZED
-
-    return guard_dependency
-
-
-def _ws_predicate(check_token: TokenCheck, valid_token: TokenValidator | None) -> TokenPredicate:
-    """The check the WebSocket (and the cookie) use: valid_token, else check_token called with the token."""
-    if valid_token is not None:
-        return _predicate(valid_token, plain=True)
-    if is_plain_validator(check_token):
-        return _predicate(check_token, plain=True)
-    if _one_parameter(check_token):
-        return _predicate(check_token, plain=False)
-    raise ValueError(
-        "valid_token: required when check_token is a FastAPI dependency that reads the request "
-        "(the WebSocket check needs a plain (token: str | None) -> bool)"
-    )
 
 
 # -- URLs ------------------------------------------------------------------------------------
@@ -221,9 +117,8 @@ def _close_code(code: int | None) -> int:
 
 def viewer_router(
     viser_url: str,
-    check_token: TokenCheck,
+    valid_token: TokenValidator,
     *,
-    valid_token: TokenValidator | None = None,
     prefix: str = "/viewer",
     timeout_s: float = 10.0,
 ) -> APIRouter:
@@ -231,17 +126,18 @@ def viewer_router(
 
     Args:
         viser_url: where the viewer process listens, e.g. "http://127.0.0.1:8080".
-        check_token: a FastAPI dependency raising HTTPException(401) on a bad token, or a
-            plain `(token: str | None) -> bool` (see the module docstring).
-        valid_token: the plain check for the WebSocket, when check_token is a dependency
-            that reads the request (as backend.deps.require_token does).
+        valid_token: `(token: str | None) -> bool`, for HTTP and WebSocket alike.
         prefix: the path the view is served at (the page is `{prefix}/`).
         timeout_s: for viser's HTTP answers and WebSocket handshake.
     """
     http_base, ws_base = _upstream_urls(viser_url)
     prefix = "/" + prefix.strip("/")
-    ws_accepts = _ws_predicate(check_token, valid_token)
-    guard = [Depends(_http_guard(check_token))]
+
+    async def require_token(request: Request) -> None:
+        if not _any_accepted(valid_token, request):
+            raise _UNAUTHORIZED
+
+    guard = [Depends(require_token)]
     router = APIRouter(tags=["viewer"])
     verify = http_base.startswith("https:")  # a plain-http localhost client skips building an SSL context
 
@@ -277,7 +173,7 @@ def viewer_router(
         out = {k: v for k in FORWARD_RESPONSE_HEADERS if (v := upstream.headers.get(k)) is not None}
         response = Response(content=body, status_code=upstream.status_code, headers=out)
         query_token = request.query_params.get(TOKEN_QUERY)
-        if query_token and await ws_accepts(query_token):
+        if query_token and _accepts(valid_token, query_token):
             # The page's WebSocket URL drops the query string: the cookie carries the token.
             response.set_cookie(TOKEN_COOKIE, query_token, httponly=True, samesite="strict",
                                 secure=request.url.scheme == "https")  # fmt: skip
@@ -286,7 +182,7 @@ def viewer_router(
     async def viewer_ws(websocket: WebSocket) -> None:
         """viser's WebSocket, pumped both ways; 4401 without a valid token, 1011 when viser is down."""
         requested = list(websocket.scope.get("subprotocols") or [])
-        if not await _any_accepted(ws_accepts, websocket):
+        if not _any_accepted(valid_token, websocket):
             await websocket.accept(subprotocol=requested[0] if requested else None)
             await websocket.close(code=WS_CLOSE_UNAUTHORIZED, reason="token: missing or wrong")
             return
@@ -358,4 +254,4 @@ async def _pump(client: WebSocket, upstream: websockets.asyncio.client.ClientCon
             await client.close(code=code, reason=(upstream.close_reason or "3D viewer closed")[:120])
 
 
-__all__ = ["TOKEN_COOKIE", "is_plain_validator", "token_candidates", "viewer_router"]
+__all__ = ["TOKEN_COOKIE", "token_candidates", "viewer_router"]
