@@ -1,18 +1,18 @@
 // Controller switcher and gain editor. Edits are staged; while one types, the predicted
 // closed-loop poles and the Hurwitz verdict come from POST /api/analysis (a small pole plot);
 // Apply sends them (unstable gains need an explicit confirmation), Revert drops them.
-import { api, errorText, must, type Schemas } from "./api/client";
+import { api, chosen, type ControllerName, errorText, must, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
 import { GAIN_UNITS } from "./units";
 
 type Controller = Schemas["ControllerPublic"];
-type GainValue = number | string;
+type GainValue = Schemas["GainsUpdate"]["gains"][string];
 
-export const SWITCHABLE = ["pid-zn", "pid-chr", "pid", "pi-pi", "pi-mbpi", "torque", "off"];
+export const SWITCHABLE: ControllerName[] = ["pid-zn", "pid-chr", "pid", "pi-pi", "pi-mbpi", "torque", "off"];
 
 export class ControllerPanel {
   private state: Controller | null = null;
-  private editing = "pi-mbpi";
+  private editing: ControllerName = "pi-mbpi";
   private staged: Record<string, GainValue> = {};
   private analysisTimer: number | undefined;
   private analysisSeq = 0;
@@ -27,7 +27,7 @@ export class ControllerPanel {
   private readonly presetSelect = h("select", { id: "preset-select", "aria-label": "preset",
     onchange: () => this.loadPreset() });
   private readonly editSelect = h("select", { id: "edit-select", "aria-label": "gains of",
-    onchange: (ev: Event) => this.edit((ev.target as HTMLSelectElement).value) });
+    onchange: () => this.edit(chosen(this.editSelect, this.names())) });
 
   constructor(root: HTMLElement) {
     this.poles.setAttribute("viewBox", "0 0 200 120");
@@ -50,8 +50,13 @@ export class ControllerPanel {
     );
   }
 
-  get mode(): string {
+  get mode(): ControllerName {
     return this.state?.mode ?? "off";
+  }
+
+  /** Every controller the server has. */
+  private names(): ControllerName[] {
+    return this.state?.presets.map((p) => p.name) ?? [];
   }
 
   async refresh(): Promise<void> {
@@ -74,7 +79,7 @@ export class ControllerPanel {
         }, m),
       ),
     );
-    this.editSelect.replaceChildren(...Object.keys(s.all_gains).filter((m) => Object.keys(s.all_gains[m] ?? {}).length)
+    this.editSelect.replaceChildren(...this.names().filter((m) => Object.keys(s.all_gains[m] ?? {}).length)
       .map((m) => h("option", { value: m, selected: m === this.editing }, m)));
     this.presetSelect.replaceChildren(...s.presets.filter((p) => p.law === s.presets.find((q) => q.name === this.editing)?.law)
       .map((p) => h("option", { value: p.name, selected: p.name === this.editing }, p.name)));
@@ -82,7 +87,7 @@ export class ControllerPanel {
   }
 
   private current(): Record<string, GainValue> {
-    return (this.state?.all_gains[this.editing] ?? {}) as Record<string, GainValue>;
+    return this.state?.all_gains[this.editing] ?? {};
   }
 
   private renderForm(): void {
@@ -105,7 +110,7 @@ export class ControllerPanel {
   private stage(key: string, raw: string, numeric = true): void {
     const base = this.current()[key];
     const value: GainValue = numeric ? Number(raw) : raw;
-    if (raw === "" || (numeric && !Number.isFinite(value as number))) {
+    if (raw === "" || (typeof value === "number" && !Number.isFinite(value))) {
       this.verdict.textContent = `${key}: a number is needed`;
       this.verdict.dataset.kind = "bad";
       return;
@@ -118,7 +123,7 @@ export class ControllerPanel {
   }
 
   /** Edit another controller's gains (the switcher's buttons switch; this only edits). */
-  edit(mode: string): void {
+  edit(mode: ControllerName): void {
     this.editing = mode;
     this.staged = {};
     this.render();
@@ -126,7 +131,7 @@ export class ControllerPanel {
   }
 
   /** Stage gains proposed elsewhere (the relay experiment's ZN gains) for a controller; Apply sends them. */
-  stageGains(mode: string, gains: Record<string, number>): void {
+  stageGains(mode: ControllerName, gains: Record<string, number>): void {
     this.edit(mode);
     const cur = this.current();
     for (const [k, v] of Object.entries(gains)) if (k in cur && v !== cur[k]) this.staged[k] = v;
@@ -145,7 +150,7 @@ export class ControllerPanel {
     if (!preset) return;
     const cur = this.current();
     this.staged = {};
-    for (const [k, v] of Object.entries(preset.defaults)) if (k in cur && v !== cur[k]) this.staged[k] = v as GainValue;
+    for (const [k, v] of Object.entries(preset.defaults)) if (k in cur && v !== cur[k]) this.staged[k] = v;
     this.renderForm();
     void this.analyse();
   }
@@ -158,15 +163,15 @@ export class ControllerPanel {
     if (this.editing === "off") return;
     const seq = ++this.analysisSeq;
     this.stagedStable = null;
-    const r = await api.POST("/api/analysis", { body: { mode: this.editing as Schemas["AnalysisRequest"]["mode"], gains: this.full() } });
+    const r = await api.POST("/api/analysis", { body: { mode: this.editing, gains: this.full() } });
     if (seq !== this.analysisSeq) return; // a newer edit is on its way
     if (r.error || !r.data) {
       this.verdict.textContent = `analysis: ${JSON.stringify(r.error)}`;
       this.verdict.dataset.kind = "bad";
       return;
     }
-    const a = r.data as { stable?: boolean; poles?: [number, number][]; damping_min?: number; hurwitz_minors?: number[] };
-    const poles = a.poles ?? [];
+    const a = r.data;
+    const poles = a.poles;
     this.drawPoles(poles);
     const stable = a.stable !== false;
     this.stagedStable = stable;
@@ -176,7 +181,7 @@ export class ControllerPanel {
       : "no linear model for this controller";
   }
 
-  private drawPoles(poles: [number, number][]): void {
+  private drawPoles(poles: number[][]): void {
     const svg = this.poles;
     const ns = "http://www.w3.org/2000/svg";
     const maxRe = Math.max(1, ...poles.map(([re]) => Math.abs(re)));
@@ -202,7 +207,7 @@ export class ControllerPanel {
       line(180, 0, 180, 120, "axis"),
       label(2, 58, `Re −${maxRe.toFixed(0)} s⁻¹`),
       label(140, 10, `Im ±${maxIm.toFixed(0)} s⁻¹`),
-      ...poles.map(([re, im]) => {
+      ...poles.map(([re = 0, im = 0]) => {
         const g = document.createElementNS(ns, "text");
         g.setAttribute("x", String(x(re) - 3)); g.setAttribute("y", String(y(im) + 3));
         g.setAttribute("class", re < 0 ? "pole" : "pole unstable");
@@ -212,8 +217,8 @@ export class ControllerPanel {
     );
   }
 
-  private async switchTo(mode: string): Promise<void> {
-    const r = await api.PUT("/api/controller/mode", { body: { mode: mode as Schemas["ModeUpdate"]["mode"] } });
+  private async switchTo(mode: ControllerName): Promise<void> {
+    const r = await api.PUT("/api/controller/mode", { body: { mode } });
     if (r.error || !r.data) {
       toast(`switch to ${mode}: ${errorText(r.error)}`, "error");
       return;
@@ -232,11 +237,10 @@ export class ControllerPanel {
       else toast("unstable gains not applied", "error");
       return;
     }
-    const body = { mode: this.editing as Schemas["GainsUpdate"]["mode"], gains: this.staged as Record<string, number | string>, force };
-    const r = await api.PUT("/api/controller/gains", { body });
+    const r = await api.PUT("/api/controller/gains", { body: { mode: this.editing, gains: this.staged, force } });
     if (r.response.status === 409 && !force) {
-      const detail = (r.error as { detail?: { message?: string } } | undefined)?.detail;
-      if (detail && typeof detail === "object" && window.confirm(`${detail.message ?? "unstable gains"}.\nApply these unstable gains anyway?`)) {
+      const detail = r.error?.detail;
+      if (typeof detail === "object" && window.confirm(`${detail.message}.\nApply these unstable gains anyway?`)) {
         await this.apply(true);
       }
       return;

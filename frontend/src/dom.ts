@@ -12,8 +12,8 @@ export function h<K extends keyof HTMLElementTagNameMap>(
     if (v === undefined || v === false) continue;
     if (typeof v === "function") el.addEventListener(k.replace(/^on/, ""), v);
     else if (k === "class") el.className = String(v);
-    else if (k in el && typeof (el as unknown as Record<string, unknown>)[k] !== "function" && !k.startsWith("data-") && !k.startsWith("aria-"))
-      (el as unknown as Record<string, unknown>)[k] = v;
+    else if (k in el && typeof Reflect.get(el, k) !== "function" && !k.startsWith("data-") && !k.startsWith("aria-"))
+      Reflect.set(el, k, v);
     else el.setAttribute(k, v === true ? "" : String(v));
   }
   for (const c of children) if (c !== null && c !== undefined) el.append(c);

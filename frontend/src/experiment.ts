@@ -1,6 +1,6 @@
 // Experiment launcher: the paper's step, sine, load and torque-step experiments with their
 // parameters and defaults; progress and abort.
-import { api, errorText, type Schemas } from "./api/client";
+import { type Answer, api, chosen, type ControllerName, errorText, type PlanIn, type PlanKind, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
 
 interface Field {
@@ -10,14 +10,22 @@ interface Field {
   value: number | string;
 }
 
+/** What the form holds: numbers by key, and step lists as "time_s:value" pairs. */
+interface Values {
+  num(key: string): number;
+  steps(key: string): [number, number][];
+}
+
 const ANGLE_STEPS: Field = { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" };
 const EIGHT_S: Field = { key: "duration_s", label: "duration", unit: "s", value: 8 };
 
-/** The plans' defaults (app/experiments/plans.py); step lists as "time_s:value" pairs. */
-const PLANS: Record<string, { title: string; fields: Field[] }> = {
+/** The plans' defaults (app/experiments/plans.py) and how the form's values make the plan the
+ * server takes (typed: a field the plan does not have fails to compile). */
+const PLANS: Partial<Record<PlanKind, { title: string; fields: Field[]; plan: (v: Values) => PlanIn }>> = {
   step: {
     title: "Steps (paper's a)",
     fields: [ANGLE_STEPS, EIGHT_S],
+    plan: (v) => ({ kind: "step", steps: v.steps("steps"), duration_s: v.num("duration_s") }),
   },
   sine: {
     title: "Sine (paper's b)",
@@ -27,6 +35,8 @@ const PLANS: Record<string, { title: string; fields: Field[] }> = {
       { key: "offset_rad", label: "offset", unit: "rad", value: 0.0 },
       { key: "duration_s", label: "duration", unit: "s", value: 10 },
     ],
+    plan: (v) => ({ kind: "sine", amplitude_rad: v.num("amplitude_rad"), omega_rad_s: v.num("omega_rad_s"),
+      offset_rad: v.num("offset_rad"), duration_s: v.num("duration_s") }),
   },
   load: {
     title: "Steps with the 0.8 kg load (paper's c)",
@@ -36,6 +46,8 @@ const PLANS: Record<string, { title: string; fields: Field[] }> = {
       { key: "attach_at_s", label: "attach at", unit: "s", value: 0.0 },
       EIGHT_S,
     ],
+    plan: (v) => ({ kind: "load", steps: v.steps("steps"), mass_kg: v.num("mass_kg"), attach_at_s: v.num("attach_at_s"),
+      duration_s: v.num("duration_s") }),
   },
   relay: {
     title: "Relay auto-tuning (K_crit, T_crit → ZN gains)",
@@ -46,6 +58,8 @@ const PLANS: Record<string, { title: string; fields: Field[] }> = {
       { key: "settle_s", label: "settle", unit: "s", value: 2 },
       { key: "duration_s", label: "duration", unit: "s", value: 6 },
     ],
+    plan: (v) => ({ kind: "relay", angle_rad: v.num("angle_rad"), relay_dp_kgcm2: v.num("relay_dp_kgcm2"),
+      hysteresis_rad: v.num("hysteresis_rad"), settle_s: v.num("settle_s"), duration_s: v.num("duration_s") }),
   },
   "torque-step": {
     title: "Torque steps (joint clamped)",
@@ -54,11 +68,15 @@ const PLANS: Record<string, { title: string; fields: Field[] }> = {
       { key: "clamp_angle_rad", label: "clamp at", unit: "rad", value: 0.0 },
       { key: "duration_s", label: "duration", unit: "s", value: 3 },
     ],
+    plan: (v) => ({ kind: "torque-step", steps: v.steps("steps"), clamp_angle_rad: v.num("clamp_angle_rad"),
+      duration_s: v.num("duration_s") }),
   },
 };
+const KINDS = Object.keys(PLANS).filter((k): k is PlanKind => k in PLANS);
+const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper", "pi-pi-paper", "torque"];
 
 export class ExperimentPanel {
-  private kind = "step";
+  private kind: PlanKind = "step";
   private readonly kindSelect = h("select", { id: "exp-kind", "aria-label": "experiment" });
   private readonly controller = h("select", { id: "exp-controller", "aria-label": "controller" });
   private readonly fields = h("div", { class: "gains", id: "exp-fields" });
@@ -69,17 +87,15 @@ export class ExperimentPanel {
   private readonly relayBox = h("div", { id: "relay-result", class: "relay", hidden: true });
   onFinished: () => void = () => {};
   /** Stage proposed gains in the controller editor (wired by main). */
-  onStageGains: (mode: string, gains: Record<string, number>) => void = () => {};
+  onStageGains: (mode: ControllerName, gains: Record<string, number>) => void = () => {};
 
   constructor(root: HTMLElement) {
-    for (const [k, p] of Object.entries(PLANS)) this.kindSelect.append(h("option", { value: k }, p.title));
+    for (const k of KINDS) this.kindSelect.append(h("option", { value: k }, PLANS[k]?.title ?? k));
     this.kindSelect.addEventListener("change", () => {
-      this.kind = this.kindSelect.value;
+      this.kind = chosen(this.kindSelect, KINDS);
       this.renderFields();
     });
-    for (const c of ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper", "pi-pi-paper", "torque"]) {
-      this.controller.append(h("option", { value: c }, c));
-    }
+    for (const c of CONTROLLERS) this.controller.append(h("option", { value: c }, c));
     root.append(
       h("h2", {}, "Experiment"),
       h("div", { class: "row" }, this.kindSelect, h("label", {}, "with ", this.controller)),
@@ -100,19 +116,21 @@ export class ExperimentPanel {
     else if (this.controller.value === "torque") this.controller.value = "pi-mbpi";
   }
 
-  private plan(): Record<string, unknown> {
-    const plan: Record<string, unknown> = { kind: this.kind };
-    for (const input of this.fields.querySelectorAll<HTMLInputElement>("input[data-field]")) {
-      const key = input.dataset.field!;
-      if (key === "steps") {
-        plan.steps = input.value.split(",").map((pair) => pair.split(":").map((x) => Number(x.trim())));
-      } else plan[key] = Number(input.value);
-    }
-    return plan;
+  private plan(): PlanIn {
+    const text = (key: string) => this.fields.querySelector<HTMLInputElement>(`input[data-field="${key}"]`)?.value ?? "";
+    const values: Values = {
+      num: (key) => Number(text(key)),
+      // A pair the server refuses (one number, a word) stays a pair of NaN: the 422 names the step.
+      steps: (key) => text(key).split(",").map((pair) => {
+        const [t = NaN, v = NaN] = pair.split(":").map((x) => Number(x.trim()));
+        return [t, v];
+      }),
+    };
+    return PLANS[this.kind]!.plan(values);
   }
 
   private async start(): Promise<void> {
-    const body = { plan: this.plan(), controller: this.controller.value as Schemas["ExperimentCreate"]["controller"] };
+    const body = { plan: this.plan(), controller: chosen(this.controller, CONTROLLERS) };
     const r = await api.POST("/api/experiments", { body });
     if (r.error || !r.data) {
       toast(`experiment: ${errorText(r.error)}`, "error");
@@ -135,7 +153,7 @@ export class ExperimentPanel {
     if (r.data) this.update(r.data);
   }
 
-  private update(cur: Schemas["ExperimentPublic"]): void {
+  private update(cur: Answer<Schemas["ExperimentPublic"]>): void {
     const wasActive = !this.abortBtn.disabled;
     this.progress.value = cur.progress;
     this.abortBtn.disabled = !cur.active;
@@ -146,7 +164,7 @@ export class ExperimentPanel {
     this.status.dataset.status = cur.status;
     if (wasActive && !cur.active) {
       this.onFinished();
-      if ((cur.plan as { kind?: string } | null)?.kind === "relay" && cur.status === "completed" && cur.run_id) void this.showRelay(cur.run_id, cur.controller ?? "pid");
+      if (cur.plan?.kind === "relay" && cur.status === "completed" && cur.run_id) void this.showRelay(cur.run_id, cur.controller ?? "pid");
     }
   }
 
@@ -154,7 +172,7 @@ export class ExperimentPanel {
   private async showRelay(runId: string, controller: string): Promise<void> {
     for (let i = 0; i < 40; i++) {
       const r = await api.GET("/api/runs/{run_id}", { params: { path: { run_id: runId } } });
-      const m = r.data?.metrics as { K_crit?: number | null; T_crit_s?: number; relay_cycles?: number; zn_pid?: Record<string, number>; zn_pi?: Record<string, number> } | undefined;
+      const m = r.data?.metrics;
       if (r.data?.status === "completed" && m) {
         if (!m.K_crit || !m.zn_pid) {
           this.relayBox.replaceChildren(h("span", {}, "relay: no steady limit cycle (raise d or the duration)"));

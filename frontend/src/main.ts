@@ -139,4 +139,4 @@ async function start(): Promise<void> {
 void start();
 
 // For the end-to-end tests and curious operators: what the plots drew last.
-(window as unknown as { softarm: object }).softarm = { plots, store };
+Object.assign(window, { softarm: { plots, store } });

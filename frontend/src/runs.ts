@@ -16,12 +16,13 @@ interface Column {
   show: (r: Run) => string;
 }
 
-const metric = (name: string, scale = 1, unit?: string, digits = 3): Column => ({
-  key: name,
-  label: `${name} (${unit ?? metricUnit(name)})`,
-  get: (r) => (typeof r.metrics[name] === "number" ? (r.metrics[name] as number) * scale : null),
-  show: (r) => fmt(typeof r.metrics[name] === "number" ? (r.metrics[name] as number) * scale : null, digits),
-});
+const metric = (name: string, scale = 1, unit?: string, digits = 3): Column => {
+  const value = (r: Run): number | null => {
+    const v = r.metrics[name];
+    return typeof v === "number" ? v * scale : null;
+  };
+  return { key: name, label: `${name} (${unit ?? metricUnit(name)})`, get: value, show: (r) => fmt(value(r), digits) };
+};
 
 const COLUMNS: Column[] = [
   { key: "run_id", label: "run", get: (r) => r.run_id, show: (r) => r.run_id },

@@ -2,11 +2,14 @@
 // look at a finished one: a heat map of a metric over its two axes with the cells the
 // analysis calls unstable crossed out (hover for the numbers), or a line over one axis.
 import uPlot from "uplot";
-import { api, errorText, must, type Schemas } from "./api/client";
+import { api, chosen, type ControllerName, errorText, must, type PlanKind, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
 import { metricUnit } from "./units";
 
 type Row = Record<string, number | boolean | null>;
+
+const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper"];
+const KINDS: PlanKind[] = ["sine", "step", "load"];
 
 const AXIS_DEFAULTS: Record<string, [number, number, number]> = {
   J: [0.005, 0.045, 9],
@@ -57,8 +60,8 @@ export class StudiesPanel {
   private line: uPlot | null = null;
 
   constructor(root: HTMLElement) {
-    for (const c of ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper"]) this.controller.append(h("option", { value: c }, c));
-    for (const p of ["sine", "step", "load"]) this.plan.append(h("option", { value: p }, p));
+    for (const c of CONTROLLERS) this.controller.append(h("option", { value: c }, c));
+    for (const p of KINDS) this.plan.append(h("option", { value: p }, p));
     this.controller.addEventListener("change", () => this.fillKeys());
     this.xKey.addEventListener("change", () => (this.xRange.value = this.defaultRange(this.xKey.value)));
     this.yKey.addEventListener("change", () => (this.yRange.value = this.defaultRange(this.yKey.value)));
@@ -102,8 +105,8 @@ export class StudiesPanel {
     const current = must(await api.GET("/api/controller")).all_gains[this.controller.value] ?? {};
     const gains = Object.fromEntries(Object.entries(current).filter((e): e is [string, number] => typeof e[1] === "number"));
     const body: Schemas["SweepCreate"] = {
-      controller: this.controller.value as Schemas["SweepCreate"]["controller"],
-      plan: { kind: this.plan.value, duration_s: Number(this.duration.value) },
+      controller: chosen(this.controller, CONTROLLERS),
+      plan: { kind: chosen(this.plan, KINDS), duration_s: Number(this.duration.value) },
       gains,
       grid,
       analysis: true,
@@ -136,7 +139,7 @@ export class StudiesPanel {
     if (!r.ok) return toast(`sweep ${sweepId}: ${r.status}`, "error");
     this.rows = parseSummary(await r.text());
     const info = must(await api.GET("/api/sweeps/{sweep_id}", { params: { path: { sweep_id: sweepId } } }));
-    const grid = ((info.spec?.spec as { grid?: string[] } | undefined)?.grid ?? []).map((g) => g.split("=")[0]!);
+    const grid = (info.spec?.spec.grid ?? []).map((g) => g.split("=")[0]!);
     this.axes = grid;
     const skip = new Set(["index", "stable", ...grid]);
     const metrics = Object.keys(this.rows[0] ?? {}).filter((k) => !skip.has(k) && this.rows.some((row) => typeof row[k] === "number"));

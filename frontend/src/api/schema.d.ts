@@ -16,6 +16,9 @@ export interface paths {
         /**
          * Analysis
          * @description The analysis of any gains without applying them (the panel calls it while one types).
+         *
+         *     Valid values the numerics cannot analyse (no phase crossover, say) give 422 naming the
+         *     fields the request changed.
          */
         post: operations["analysis_api_analysis_post"];
         delete?: never;
@@ -136,6 +139,9 @@ export interface paths {
         /**
          * Start
          * @description Start a plan live with a controller (and gains); 409 while a run is in progress or tripped.
+         *
+         *     Gains given here pass the same stability gate as PUT /api/controller/gains: 409 with the
+         *     analysis when unstable, unless force.
          */
         post: operations["start_api_experiments_post"];
         delete?: never;
@@ -402,6 +408,9 @@ export interface paths {
         /**
          * Start
          * @description Start a sweep off the live loop; 202 with its id. It needs the token, not the lease.
+         *
+         *     The points run on the simulator in a child process, never on the loop: their gains are
+         *     bounded (each gain's range), not gated by the stability analysis.
          */
         post: operations["start_api_sweeps_post"];
         delete?: never;
@@ -454,9 +463,73 @@ export interface paths {
 export type webhooks = Record<string, never>;
 export interface components {
     schemas: {
+        /**
+         * AnalysisPublic
+         * @description What `POST /api/analysis` (and `softarm analyze`) report: the model's numbers (eqs. 6–8), the
+         *     tuning rules, and the verdict on the gains (its fields null for a law without a linear loop).
+         */
+        AnalysisPublic: {
+            /** K J */
+            K_J: number;
+            /** Tl Over Ta */
+            TL_over_TA: number;
+            /** T A S */
+            T_A_s: number;
+            /** T J S */
+            T_J_s: number;
+            /** T L S */
+            T_L_s: number;
+            /** Char Poly */
+            char_poly: number[] | null;
+            /**
+             * Controllability
+             * @enum {string}
+             */
+            controllability: "easy" | "controllable" | "controllable, high effort" | "hardly controllable";
+            /** Controller */
+            controller: string;
+            /** Crossover Rad S */
+            crossover_rad_s: number | null;
+            /** Damping Min */
+            damping_min: number | null;
+            /** Gain Margin */
+            gain_margin: number | null;
+            /** Gain Margin Db */
+            gain_margin_db: number | null;
+            /** Gains */
+            gains: {
+                [key: string]: number | string;
+            };
+            /** Hurwitz Minors */
+            hurwitz_minors: number[] | null;
+            /** Law */
+            law: string;
+            model: components["schemas"]["JointParams"];
+            /** Phase Crossover Rad S */
+            phase_crossover_rad_s: number | null;
+            /** Phase Margin Deg */
+            phase_margin_deg: number | null;
+            /** Poles */
+            poles: [
+                number,
+                number
+            ][];
+            /** Stable */
+            stable: boolean | null;
+            /** Tuning */
+            tuning: {
+                [key: string]: components["schemas"]["RuleGains"];
+            };
+            ultimate_gain_linear: components["schemas"]["UltimateGain"];
+            /** Zeta */
+            zeta: number;
+        };
         /** AnalysisRequest */
         AnalysisRequest: {
-            /** Gains */
+            /**
+             * Gains
+             * @description Gains by key (Kp, Ki, Kd, Kp_pos, ...).
+             */
             gains?: {
                 [key: string]: number | string;
             };
@@ -467,7 +540,7 @@ export interface components {
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
              * Plant
-             * @description Model parameters to analyse with (A, B, J, T_C, ...).
+             * @description Model parameters to analyse with (A, B, J, T_C, ...), each within its range (JointParams).
              */
             plant?: {
                 [key: string]: number;
@@ -475,10 +548,8 @@ export interface components {
         };
         /** AppliedPublic */
         AppliedPublic: {
-            /** Analysis */
-            analysis?: {
-                [key: string]: unknown;
-            };
+            /** @description The stability gate's verdict (null: none). */
+            analysis: components["schemas"]["StabilityPublic"] | null;
             /** Applied */
             applied: boolean;
             /**
@@ -490,7 +561,7 @@ export interface components {
             applied_utc: string;
             /** Gains */
             gains: {
-                [key: string]: unknown;
+                [key: string]: number | string;
             };
             /** Mode */
             mode: string;
@@ -520,7 +591,7 @@ export interface components {
              */
             all_gains: {
                 [key: string]: {
-                    [key: string]: unknown;
+                    [key: string]: number | string;
                 };
             };
             /**
@@ -528,14 +599,57 @@ export interface components {
              * @description The active controller's gains.
              */
             gains: {
-                [key: string]: unknown;
+                [key: string]: number | string;
             };
             /** Law */
             law: string;
-            /** Mode */
-            mode: string;
+            /**
+             * Mode
+             * @enum {string}
+             */
+            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /** Presets */
             presets: components["schemas"]["PresetPublic"][];
+        };
+        /**
+         * CriticalGainPlan
+         * @description The Ziegler–Nichols experiment: P-only loop, gain raised until the oscillation holds.
+         */
+        CriticalGainPlan: {
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 4
+             */
+            duration_s?: number;
+            /**
+             * Iterations
+             * @default 24
+             */
+            iterations?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "critical-gain";
+            /**
+             * Kp High
+             * @description Upper bracket of the search.
+             * @default 50
+             */
+            kp_high?: number;
+            /**
+             * Kp Low
+             * @description Lower bracket of the search, (kg/cm²)/rad.
+             * @default 0.05
+             */
+            kp_low?: number;
+            /**
+             * Step Rad
+             * @description Small step that starts the oscillation.
+             * @default 0.05
+             */
+            step_rad?: number;
         };
         /**
          * ErrorPublic
@@ -543,14 +657,12 @@ export interface components {
          */
         ErrorPublic: {
             /** Detail */
-            detail: string | {
-                [key: string]: unknown;
-            };
+            detail: string | components["schemas"]["GateRefusal"];
             /**
              * Errors
              * @description On 422: every invalid field.
              */
-            errors?: {
+            errors: {
                 [key: string]: unknown;
             }[] | null;
         };
@@ -561,6 +673,12 @@ export interface components {
              * @enum {string}
              */
             controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            /**
+             * Force
+             * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).
+             * @default false
+             */
+            force?: boolean;
             /** Gains */
             gains?: {
                 [key: string]: number | string;
@@ -569,27 +687,24 @@ export interface components {
              * Plan
              * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
              */
-            plan: {
-                [key: string]: unknown;
-            };
+            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"];
         };
         /** ExperimentPublic */
         ExperimentPublic: {
             /** Active */
             active: boolean;
             /** Controller */
-            controller?: string | null;
+            controller: string | null;
             /**
              * Duration S
              * @default 0
              */
             duration_s: number;
             /** Plan */
-            plan?: {
-                [key: string]: unknown;
-            } | null;
+            plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"]) | null;
             /**
              * Progress
+             * @description t_s / duration_s.
              * @default 0
              */
             progress: number;
@@ -599,6 +714,7 @@ export interface components {
             status: string;
             /**
              * T S
+             * @description Plan time reached (an aborted run: where it stopped), s.
              * @default 0
              */
             t_s: number;
@@ -607,10 +723,10 @@ export interface components {
         GainsUpdate: {
             /**
              * Force
-             * @description Apply even if the stability analysis calls them unstable.
+             * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).
              * @default false
              */
-            force: boolean;
+            force?: boolean;
             /**
              * Gains
              * @description Gains by key (Kp, Ki, Kd, Kp_pos, ...).
@@ -624,13 +740,23 @@ export interface components {
              */
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
         };
+        /**
+         * GateRefusal
+         * @description A 409's detail when gains on their way to the loop fail the stability gate.
+         */
+        GateRefusal: {
+            /** @description The verdict; null when the analysis found none. */
+            analysis: components["schemas"]["StabilityPublic"] | null;
+            /** Message */
+            message: string;
+        };
         /** HealthPublic */
         HealthPublic: {
             /**
              * Angle Limit Rad
              * @description The joint's limit: set-points lie within ±this.
              */
-            angle_limit_rad?: number | null;
+            angle_limit_rad: number | null;
             /** Control Alive */
             control_alive: boolean;
             /** Control Pid */
@@ -650,11 +776,97 @@ export interface components {
              * Timing
              * @description Loop timing statistics (µs, counts).
              */
-            timing?: {
+            timing: {
                 [key: string]: number;
             };
             /** Version */
             version: string;
+        };
+        /**
+         * JointParams
+         * @description Actuator (eq. 3), pressure control unit (eq. 4) and joint (eq. 5) parameters.
+         *
+         *     The keys are the project's canonical ones (CLI, run files, REST API).
+         */
+        JointParams: {
+            /**
+             * A
+             * @description Actuator stiffness coefficient of eq. 3, N/m (negative: restoring).
+             * @default -23450
+             */
+            A?: number;
+            /**
+             * B
+             * @description Actuator pressure gain of eq. 3, N per kg/cm².
+             * @default 174.2
+             */
+            B?: number;
+            /**
+             * C
+             * @description Cubic damping of eq. 3, N·m·s³/rad³ (opposes motion).
+             * @default 0.0026
+             */
+            C?: number;
+            /**
+             * D
+             * @description Linear damping of eq. 3, N·m·s/rad (opposes motion).
+             * @default 0.14
+             */
+            D?: number;
+            /**
+             * J
+             * @description Moment of inertia about the joint axis, kg·m² (bar only).
+             * @default 0.0085
+             */
+            J?: number;
+            /**
+             * K C
+             * @description Pressure control unit gain of eq. 4.
+             * @default 1
+             */
+            K_C?: number;
+            /**
+             * T C
+             * @description Pressure control unit time constant of eq. 4, s.
+             * @default 0.17
+             */
+            T_C?: number;
+            /**
+             * Dp Max
+             * @description Δp command limit, kg/cm² (the valve's range).
+             * @default 2
+             */
+            dp_max?: number;
+            /**
+             * L Max
+             * @description Muscle length at zero contraction, m.
+             * @default 0.21
+             */
+            l_max?: number;
+            /**
+             * Max Contraction
+             * @description Maximum contraction ratio of a muscle.
+             * @default 0.3
+             */
+            max_contraction?: number;
+            /**
+             * P0
+             * @description Co-contraction (initial) pressure of both muscles, kg/cm².
+             * @default 3
+             */
+            p0?: number;
+            /**
+             * Pretension
+             * @description Contraction ratio at rest (l_0 = (1 - pretension) l_max).
+             * @default 0.15
+             */
+            pretension?: number;
+            /**
+             * R
+             * @description Chain wheel radius, m.
+             * @default 0.019
+             */
+            r?: number;
         };
         /** LeaseCreate */
         LeaseCreate: {
@@ -662,7 +874,7 @@ export interface components {
              * Force
              * @default false
              */
-            force: boolean;
+            force?: boolean;
             /** Holder */
             holder: string;
         };
@@ -678,11 +890,67 @@ export interface components {
         /** LeaseStatus */
         LeaseStatus: {
             /** Expires S */
-            expires_s?: number | null;
+            expires_s: number | null;
             /** Held */
             held: boolean;
             /** Holder */
-            holder?: string | null;
+            holder: string | null;
+        };
+        /**
+         * LoadPlan
+         * @description Experiment (c): the step experiment with 0.8 kg attached (J 0.0085 → 0.036 kg·m²).
+         *
+         *     The load is on from the start, or attached at attach_at_s during the run.
+         */
+        LoadPlan: {
+            /**
+             * Attach At S
+             * @default 0
+             */
+            attach_at_s?: number;
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 8
+             */
+            duration_s?: number;
+            /**
+             * Initial Rad
+             * @default 0
+             */
+            initial_rad?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "load";
+            /**
+             * Mass Kg
+             * @default 0.8
+             */
+            mass_kg?: number;
+            /**
+             * Steps
+             * @description (time_s, angle_rad) pairs.
+             * @default [
+             *       [
+             *         0.5,
+             *         0.4
+             *       ],
+             *       [
+             *         3,
+             *         -0.4
+             *       ],
+             *       [
+             *         5.5,
+             *         0
+             *       ]
+             *     ]
+             */
+            steps?: [
+                number,
+                number
+            ][];
         };
         /** ModeUpdate */
         ModeUpdate: {
@@ -705,6 +973,34 @@ export interface components {
              */
             ok: boolean;
         };
+        /**
+         * OpenLoopStepPlan
+         * @description Identification: a Δp step on the valves, no controller; measures T_L, T_A and K.
+         */
+        OpenLoopStepPlan: {
+            /**
+             * Dp Kgcm2
+             * @description Δp step, kg/cm².
+             * @default 1
+             */
+            dp_kgcm2?: number;
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 1.5
+             */
+            duration_s?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "open-loop-step";
+            /**
+             * Step At S
+             * @default 0.1
+             */
+            step_at_s?: number;
+        };
         /** PlantUpdate */
         PlantUpdate: {
             /** T C */
@@ -718,14 +1014,175 @@ export interface components {
         PresetPublic: {
             /** Defaults */
             defaults: {
-                [key: string]: unknown;
+                [key: string]: number | string;
             };
             /** Description */
             description: string;
             /** Law */
             law: string;
-            /** Name */
-            name: string;
+            /**
+             * Name
+             * @enum {string}
+             */
+            name: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+        };
+        /**
+         * RelayPlan
+         * @description Relay auto-tuning (Åström–Hägglund): a bounded relay on Δp holds the joint in a small
+         *     limit cycle about angle_rad, which gives K_crit and T_crit without approaching instability.
+         *
+         *     Any controller may be named: the plan runs the relay law, and its metrics propose that
+         *     controller's Ziegler–Nichols gains.
+         */
+        RelayPlan: {
+            /**
+             * Angle Rad
+             * @description Angle the cycle is about, rad.
+             * @default 0
+             */
+            angle_rad?: number;
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 6
+             */
+            duration_s?: number;
+            /**
+             * Hysteresis Rad
+             * @description Relay hysteresis ε on the error, rad.
+             * @default 0.002
+             */
+            hysteresis_rad?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "relay";
+            /**
+             * Relay Dp Kgcm2
+             * @description Relay amplitude d around the static Δp, kg/cm².
+             * @default 0.5
+             */
+            relay_dp_kgcm2?: number;
+            /**
+             * Settle S
+             * @description Start-up left out of the estimate, s.
+             * @default 2
+             */
+            settle_s?: number;
+        };
+        /**
+         * RuleGains
+         * @description Gains from one tuning rule, with the rule and where its inputs came from.
+         */
+        RuleGains: {
+            /** Kd */
+            Kd: number;
+            /** Ki */
+            Ki: number;
+            /** Kp */
+            Kp: number;
+            /** Criterion */
+            criterion: ("setpoint-0" | "setpoint-20" | "disturbance-0" | "disturbance-20") | null;
+            /**
+             * Form
+             * @enum {string}
+             */
+            form: "P" | "PI" | "PID";
+            /** Inputs */
+            inputs: {
+                [key: string]: number;
+            };
+            /**
+             * Rule
+             * @enum {string}
+             */
+            rule: "ziegler-nichols" | "chien-hrones-reswick";
+            /**
+             * Source
+             * @enum {string}
+             */
+            source: "given" | "ultimate_gain_linear" | "identify";
+        };
+        /**
+         * RunMetrics
+         * @description A run's metrics: the common ones (app.experiments.metrics, errors in rad, or N·m for a
+         *     torque run) and the plan's own (T_T, T_L/T_A/K, K_crit/T_crit and the ZN gains). Null where a
+         *     metric does not apply; a catalog from another version may carry more keys.
+         */
+        RunMetrics: {
+            /** K Crit */
+            K_crit: number | null;
+            /** K Rad Per Kgcm2 */
+            K_rad_per_kgcm2: number | null;
+            /** Tl Over Ta */
+            TL_over_TA: number | null;
+            /** T A S */
+            T_A_s: number | null;
+            /** T L S */
+            T_L_s: number | null;
+            /** T T Per Step S */
+            T_T_per_step_s: (number | null)[] | null;
+            /** T T S */
+            T_T_s: number | null;
+            /** T Crit S */
+            T_crit_s: number | null;
+            /** Amplitude Ratio */
+            amplitude_ratio: number | null;
+            /** Delay S */
+            delay_s: number | null;
+            /** Iae */
+            iae: number | null;
+            /** Ise */
+            ise: number | null;
+            /** Itae */
+            itae: number | null;
+            /** Max Abs Error Nm */
+            max_abs_error_nm: number | null;
+            /** Max Abs Error Rad */
+            max_abs_error_rad: number | null;
+            /** Overshoot Pct */
+            overshoot_pct: number | null;
+            /** Phase Lag Deg */
+            phase_lag_deg: number | null;
+            /** Relay Amplitude Rad */
+            relay_amplitude_rad: number | null;
+            /** Relay Cycles */
+            relay_cycles: number | null;
+            /** Relay Dp Kgcm2 */
+            relay_dp_kgcm2: number | null;
+            /** Rise Time S */
+            rise_time_s: number | null;
+            /** Rms Error Nm */
+            rms_error_nm: number | null;
+            /** Rms Error Rad */
+            rms_error_rad: number | null;
+            /** Saturation Fraction */
+            saturation_fraction: number | null;
+            /** Segments */
+            segments: components["schemas"]["SegmentMetrics"][];
+            /** Settling Time S */
+            settling_time_s: number | null;
+            /** Steady State Error Nm */
+            steady_state_error_nm: number | null;
+            /** Steady State Error Rad */
+            steady_state_error_rad: number | null;
+            /** Trials */
+            trials: number | null;
+            /** Zn Gains */
+            zn_gains: {
+                [key: string]: number;
+            } | null;
+            /** Zn Pi */
+            zn_pi: {
+                [key: string]: number;
+            } | null;
+            /** Zn Pid */
+            zn_pid: {
+                [key: string]: number;
+            } | null;
+        } & {
+            [key: string]: unknown;
         };
         /** RunPublic */
         RunPublic: {
@@ -734,13 +1191,10 @@ export interface components {
             /** Duration S */
             duration_s: number | null;
             /** Meta */
-            meta?: {
+            meta: {
                 [key: string]: unknown;
             } | null;
-            /** Metrics */
-            metrics: {
-                [key: string]: unknown;
-            };
+            metrics: components["schemas"]["RunMetrics"];
             /** Plan Kind */
             plan_kind: string;
             /** Run Id */
@@ -768,12 +1222,108 @@ export interface components {
             /** Run Id */
             run_id: string;
         };
+        /**
+         * SegmentMetrics
+         * @description One step segment's metrics (app.experiments.metrics); the error keys end in the run's unit.
+         */
+        SegmentMetrics: {
+            /** Iae */
+            iae: number | null;
+            /** Max Abs Error Nm */
+            max_abs_error_nm: number | null;
+            /** Max Abs Error Rad */
+            max_abs_error_rad: number | null;
+            /** Overshoot Pct */
+            overshoot_pct: number | null;
+            /** Rise Time S */
+            rise_time_s: number | null;
+            /** Settling Time S */
+            settling_time_s: number | null;
+            /** Steady State Error Nm */
+            steady_state_error_nm: number | null;
+            /** Steady State Error Rad */
+            steady_state_error_rad: number | null;
+            /** T Start S */
+            t_start_s: number;
+            /** Target */
+            target: number | null;
+        } & {
+            [key: string]: unknown;
+        };
         /** SetpointUpdate */
         SetpointUpdate: {
-            /** Angle Rad */
+            /**
+             * Angle Rad
+             * @description Within the joint's limits.
+             */
             angle_rad?: number | null;
-            /** Torque Nm */
+            /**
+             * Torque Nm
+             * @description Within the torque loop's tau_limit (torque mode).
+             */
             torque_nm?: number | null;
+        };
+        /**
+         * SinePlan
+         * @description Experiment (b): f(t) = amplitude · sin(ω t), 0.15 sin(2t) rad for 10 s by default.
+         */
+        SinePlan: {
+            /**
+             * Amplitude Rad
+             * @default 0.15
+             */
+            amplitude_rad?: number;
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 10
+             */
+            duration_s?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "sine";
+            /**
+             * Offset Rad
+             * @default 0
+             */
+            offset_rad?: number;
+            /**
+             * Omega Rad S
+             * @default 2
+             */
+            omega_rad_s?: number;
+        };
+        /**
+         * StabilityPublic
+         * @description The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
+         *     PID's poles and margins. Fields the law's analysis has not are null; a null margin is infinite.
+         */
+        StabilityPublic: {
+            /** Char Poly */
+            char_poly: number[] | null;
+            /** Crossover Rad S */
+            crossover_rad_s: number | null;
+            /** Damping Min */
+            damping_min: number | null;
+            /** Gain Margin */
+            gain_margin: number | null;
+            /** Gain Margin Db */
+            gain_margin_db: number | null;
+            /** Hurwitz Minors */
+            hurwitz_minors: number[] | null;
+            /** Phase Crossover Rad S */
+            phase_crossover_rad_s: number | null;
+            /** Phase Margin Deg */
+            phase_margin_deg: number | null;
+            /** Poles */
+            poles: [
+                number,
+                number
+            ][];
+            /** Stable */
+            stable: boolean;
         };
         /** StatePublic */
         StatePublic: {
@@ -812,14 +1362,79 @@ export interface components {
             /** Velocity Rad S */
             velocity_rad_s: number;
         };
-        /** SweepCreate */
+        /**
+         * StepPlan
+         * @description Experiment (a): reference steps (time_s, angle_rad); three steps as in Fig. 12.
+         */
+        StepPlan: {
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 8
+             */
+            duration_s?: number;
+            /**
+             * Initial Rad
+             * @default 0
+             */
+            initial_rad?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "step";
+            /**
+             * Steps
+             * @description (time_s, angle_rad) pairs.
+             * @default [
+             *       [
+             *         0.5,
+             *         0.4
+             *       ],
+             *       [
+             *         3,
+             *         -0.4
+             *       ],
+             *       [
+             *         5.5,
+             *         0
+             *       ]
+             *     ]
+             */
+            steps?: [
+                number,
+                number
+            ][];
+        };
+        /**
+         * SweepAxes
+         * @description What was swept: the grid texts, or a random sample of that many points in their ranges.
+         */
+        SweepAxes: {
+            /** Grid */
+            grid: string[];
+            /** Random */
+            random: number | null;
+            /**
+             * Seed
+             * @default 0
+             */
+            seed: number;
+        } & {
+            [key: string]: unknown;
+        };
+        /**
+         * SweepCreate
+         * @description A sweep: simulated points in a child process, never the live loop, so its gains pass no
+         *     stability gate; every value is bounded all the same (each gain, plant key and count).
+         */
         SweepCreate: {
             /**
              * Analysis
              * @description Also the Hurwitz verdict on each point's plant.
              * @default false
              */
-            analysis: boolean;
+            analysis?: boolean;
             /**
              * Controller
              * @enum {string}
@@ -830,7 +1445,7 @@ export interface components {
              * @description local (the server's CPUs, never the loop's) or dask://HOST:PORT.
              * @default local
              */
-            executor: string;
+            executor?: string;
             /**
              * Gains
              * @description Fixed gains for every point.
@@ -847,9 +1462,7 @@ export interface components {
              * Plan
              * @description The plan every point runs.
              */
-            plan?: {
-                [key: string]: unknown;
-            };
+            plan?: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"];
             /**
              * Random
              * @description Sample this many points in the ranges.
@@ -860,7 +1473,34 @@ export interface components {
              * @description Seed of the random sample.
              * @default 0
              */
-            seed: number;
+            seed?: number;
+        };
+        /**
+         * SweepDoc
+         * @description A finished sweep's `sweep.json`: what was swept, how, and how long it took.
+         */
+        SweepDoc: {
+            /** Executor */
+            executor: string | null;
+            /** Finished Utc */
+            finished_utc: string | null;
+            /** Per Point Ms */
+            per_point_ms: number | null;
+            /** Points */
+            points: number;
+            spec: components["schemas"]["SweepAxes"];
+            /** Started Utc */
+            started_utc: string | null;
+            /** Study */
+            study: {
+                [key: string]: unknown;
+            };
+            /** Sweep Id */
+            sweep_id: string;
+            /** Wall S */
+            wall_s: number;
+        } & {
+            [key: string]: unknown;
         };
         /** SweepPublic */
         SweepPublic: {
@@ -870,22 +1510,63 @@ export interface components {
              */
             detail: string;
             /** Points */
-            points?: number | null;
-            /** Spec */
-            spec?: {
-                [key: string]: unknown;
-            } | null;
+            points: number | null;
+            spec: components["schemas"]["SweepDoc"] | null;
             /**
              * Status
              * @enum {string}
              */
             status: "running" | "completed" | "failed";
             /** Summary Url */
-            summary_url?: string | null;
+            summary_url: string | null;
             /** Sweep Id */
             sweep_id: string;
             /** Wall S */
-            wall_s?: number | null;
+            wall_s: number | null;
+        };
+        /**
+         * TorqueStepPlan
+         * @description The inner loop alone, joint clamped, torque reference steps (Fig. 17); measures T_T.
+         */
+        TorqueStepPlan: {
+            /**
+             * Clamp Angle Rad
+             * @default 0
+             */
+            clamp_angle_rad?: number;
+            /**
+             * Duration S
+             * @description Run length, s.
+             * @default 3
+             */
+            duration_s?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "torque-step";
+            /**
+             * Steps
+             * @description (time_s, torque_nm) pairs.
+             * @default [
+             *       [
+             *         0.2,
+             *         1
+             *       ],
+             *       [
+             *         1.2,
+             *         2
+             *       ],
+             *       [
+             *         2.2,
+             *         -1
+             *       ]
+             *     ]
+             */
+            steps?: [
+                number,
+                number
+            ][];
         };
         /** Trip */
         Trip: {
@@ -893,6 +1574,18 @@ export interface components {
             cause: string;
             /** T S */
             t_s: number;
+        };
+        /**
+         * UltimateGain
+         * @description P-only ultimate (critical) gain and period of the linear PCU × joint plant, as ZN needs.
+         */
+        UltimateGain: {
+            /** K Crit */
+            K_crit: number;
+            /** T Crit S */
+            T_crit_s: number;
+            /** Omega Crit Rad S */
+            omega_crit_rad_s: number;
         };
     };
     responses: never;
@@ -922,9 +1615,7 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content: {
-                    "application/json": {
-                        [key: string]: unknown;
-                    };
+                    "application/json": components["schemas"]["AnalysisPublic"];
                 };
             };
             /** @description Token missing or wrong. */
