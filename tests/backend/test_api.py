@@ -14,6 +14,7 @@ from app.experiments.service import run_experiment
 from backend.main import create_app
 from backend.settings import Settings
 from tests.backend.conftest import AUTH, TOKEN, lease_headers
+from tests.system.procs import wait_for
 
 pytestmark = pytest.mark.system
 
@@ -36,6 +37,15 @@ def test_every_route_needs_the_token(api: TestClient) -> None:
             concrete = path.replace("{run_id}", "20261213T000000Z-abcdef")
             r = api.request(method, concrete)
             assert r.status_code == 401, (method, path, r.status_code)
+
+
+def test_the_schema_and_its_pages_need_the_token_too(api: TestClient) -> None:
+    for path in ("/openapi.json", "/docs", "/redoc"):
+        assert api.get(path).status_code in (401, 404), path  # /redoc is not served at all
+    assert api.get("/openapi.json", headers=AUTH).json()["info"]["title"] == "softarm"
+    page = api.get(f"/docs?token={TOKEN}")  # a browser: once by query, then the cookie
+    assert page.status_code == 200 and "/openapi.json" in page.text
+    assert api.get("/openapi.json").status_code == 200  # the page's own fetch carries the cookie
 
 
 def test_token_by_query_once_then_cookie(api: TestClient) -> None:
@@ -110,6 +120,53 @@ def test_controller_mode_gains_and_the_stability_gate(api: TestClient) -> None:
     assert api.get("/api/controller", headers=AUTH).json()["gains"]["Kp_tau"] == 3.0
 
 
+def _audit_last(api: TestClient, action: str) -> dict:
+    return next(e for e in api.get("/api/audit", headers=AUTH).json() if e["action"] == action)
+
+
+def test_gains_in_an_experiment_pass_the_same_stability_gate(api: TestClient) -> None:
+    h = lease_headers(api)
+    before = api.get("/api/experiments/current", headers=AUTH).json()["run_id"]
+    unstable = {"plan": {"kind": "sine", "duration_s": 2}, "controller": "pid", "gains": {"Kp": 100, "Ki": 1000}}
+    r = api.post("/api/experiments", headers=h, json=unstable)
+    assert r.status_code == 409, r.text
+    detail = r.json()["detail"]
+    assert "unstable" in detail["message"] and detail["analysis"]["stable"] is False and detail["analysis"]["poles"]
+    assert api.get("/api/experiments/current", headers=AUTH).json()["run_id"] == before  # nothing started
+    assert not api.get("/api/state", headers=AUTH).json()["plan_active"]
+    assert _audit_last(api, "experiment")["outcome"] == "refused"
+    assert api.get("/api/controller", headers=AUTH).json()["all_gains"]["pid"]["Kp"] == 0.4
+    r = api.post("/api/experiments", headers=h, json={**unstable, "force": True})
+    assert r.status_code == 202 and r.json()["active"], r.text
+    assert _audit_last(api, "experiment")["outcome"] == "applied"
+    api.post(f"/api/experiments/{r.json()['run_id']}/abort", headers=h)
+
+
+def test_the_gate_judges_the_gains_the_loop_will_run(api: TestClient) -> None:
+    """The loop applies overrides on top of the controller's current gains: those are judged."""
+    h = lease_headers(api)
+    forced = {"mode": "pid", "gains": {"Kp": 100, "Ki": 1000}, "force": True}
+    assert api.put("/api/controller/gains", headers=h, json=forced).status_code == 200
+    # Kd alone is stable with the preset's Kp and Ki, not with the Kp and Ki the loop holds now.
+    r = api.put("/api/controller/gains", headers=h, json={"mode": "pid", "gains": {"Kd": 0.08}})
+    assert r.status_code == 409 and r.json()["detail"]["analysis"]["stable"] is False
+    sine = {"plan": {"kind": "sine", "duration_s": 2}, "controller": "pid", "gains": {"Kd": 0.08}}
+    assert api.post("/api/experiments", headers=h, json=sine).status_code == 409
+    back = {"mode": "pid", "gains": {"Kp": 0.4, "Ki": 7.0, "Kd": 0.08}}
+    r = api.put("/api/controller/gains", headers=h, json=back)
+    assert r.status_code == 200 and r.json()["analysis"]["stable"] is True
+
+
+def test_no_verdict_is_refused_unless_forced(api: TestClient) -> None:
+    h = lease_headers(api)
+    r = api.put("/api/controller/gains", headers=h, json={"mode": "p-only", "gains": {"Kp": 0}})
+    assert r.status_code == 409 and "no stability verdict" in r.json()["detail"]["message"]
+    assert r.json()["detail"]["analysis"] is None
+    r = api.put("/api/controller/gains", headers=h, json={"mode": "p-only", "gains": {"Kp": 0}, "force": True})
+    assert r.status_code == 200 and r.json()["analysis"] is None
+    assert api.put("/api/controller/gains", headers=h, json={"mode": "p-only", "gains": {"Kp": 1.0}}).status_code == 200
+
+
 @pytest.mark.parametrize(
     ("body", "field"),
     [
@@ -160,9 +217,21 @@ def test_experiment_lifecycle(api: TestClient) -> None:
     assert r.status_code == 409
     assert api.put("/api/controller/mode", headers=h, json={"mode": "pid-zn"}).status_code == 409
     assert api.post("/api/experiments/20261213T000000Z-abcdef/abort", headers=h).status_code == 409
+    wait_for(lambda: api.get("/api/experiments/current", headers=AUTH).json()["t_s"] > 0.3)
     assert api.post(f"/api/experiments/{run_id}/abort", headers=h).status_code == 200
     cur = api.get("/api/experiments/current", headers=AUTH).json()
-    assert not cur["active"] and cur["status"] == "aborted"
+    assert not cur["active"] and cur["status"] == "aborted" and cur["run_id"] == run_id
+    assert 0.3 < cur["t_s"] < 4.0 and cur["duration_s"] == 5.0  # where the abort stopped it, not the end
+    assert cur["progress"] == pytest.approx(cur["t_s"] / 5.0)
+    short = {"plan": {"kind": "sine", "duration_s": 0.2}, "controller": "pi-mbpi"}
+    r = api.post("/api/experiments", headers=h, json=short)
+
+    def completed() -> dict | None:
+        c = api.get("/api/experiments/current", headers=AUTH).json()
+        return c if c["status"] == "completed" else None
+
+    done = wait_for(completed)
+    assert done["run_id"] == r.json()["run_id"] and done["t_s"] == 0.2 and done["progress"] == 1.0
 
 
 @pytest.mark.parametrize(

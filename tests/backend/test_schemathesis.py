@@ -1,21 +1,30 @@
 """Schemathesis over the whole OpenAPI: whatever the input, the server never answers 500.
 
-The app is built at import (schemathesis loads its schema then); the control process it
-talks to starts in a module fixture, before any case runs.
+The app is built at import (schemathesis loads its schema then, with the token: the schema is
+not public); the control process it talks to starts in a module fixture, before any case runs.
+
+Besides schemathesis' own positive and negative cases, a body hook puts the numbers JSON can
+carry but floats cannot (`1e400`, `-1e400`, `NaN`, `Infinity`), huge finite ones (`1e300`) and
+booleans where numbers were generated, as raw JSON text: the class of input that once made
+the server answer 500 (an inf echoed into a 422 body, a LinAlgError in the analysis).
 """
 
 from __future__ import annotations
 
+import copy
+import json
 import shutil
 import tempfile
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
 from schemathesis.checks import not_a_server_error
 
 from app.rt import shm
@@ -29,8 +38,59 @@ pytestmark = pytest.mark.system
 SEGMENT = f"softarm-fuzz-{uuid.uuid4().hex[:8]}"
 DATA_DIR = Path(tempfile.mkdtemp(prefix="softarm-fuzz-"))
 APP = create_app(Settings(segment=SEGMENT, token=TOKEN, data_dir=DATA_DIR, lease_s=3600.0))
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers=AUTH)
 LEASE: dict[str, str] = {}
+
+EXTREMES = ("1e400", "-1e400", "NaN", "Infinity", "-Infinity", "1e300", "-1e300", "1.7976931348623157e308",
+            "5e-324", "true", "false", "null", '"1.5"', "[]", "{}")  # fmt: skip
+"""JSON texts put where a number was: non-finite (as Python's parser reads them), huge, tiny, not numbers."""
+_MARK = "__softarm_extreme__"
+
+
+def _number_paths(value: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Where the numbers are in a JSON value (booleans are not numbers)."""
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, int | float):
+        return [path]
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in _number_paths(v, (*path, k))]
+    if isinstance(value, list):
+        return [p for i, v in enumerate(value) for p in _number_paths(v, (*path, i))]
+    return []
+
+
+def with_extremes(body: Any, paths: set[tuple[Any, ...]], text: str) -> bytes:
+    """The body as JSON text with `text` in place of the numbers at `paths`."""
+    out = copy.deepcopy(body)
+    for path in paths:
+        if not path:
+            return text.encode()
+        node = out
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = _MARK
+    return json.dumps(out).replace(json.dumps(_MARK), text).encode()
+
+
+@schema.hook
+def flatmap_body(context: Any, body: Any) -> st.SearchStrategy[Any]:
+    """Most cases as generated; the rest with extreme numbers in place of some of the body's numbers."""
+    paths = _number_paths(body)
+    if not paths:
+        return st.just(body)
+    where = st.sets(st.sampled_from(paths), min_size=1)
+    mutated = st.builds(with_extremes, st.just(body), where, st.sampled_from(EXTREMES))
+    return st.one_of(st.just(body), mutated)
+
+
+def test_the_extremes_are_put_where_the_numbers_were() -> None:
+    body = {"mode": "pid", "gains": {"Kp": 0.4, "on": True}, "plan": {"steps": [[0.5, 0.4]]}}
+    paths = set(_number_paths(body))
+    assert paths == {("gains", "Kp"), ("plan", "steps", 0, 0), ("plan", "steps", 0, 1)}
+    text = with_extremes(body, {("gains", "Kp"), ("plan", "steps", 0, 1)}, "1e400").decode()
+    assert '"Kp": 1e400' in text and "[0.5, 1e400]" in text and '"on": true' in text
+    assert json.loads(text)["gains"]["Kp"] == float("inf")  # what the server's parser makes of it
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -45,6 +105,6 @@ def control_and_lease() -> Iterator[None]:
 
 
 @schema.parametrize()
-@settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_error(case) -> None:  # type: ignore[no-untyped-def]
     case.call_and_validate(headers={**AUTH, "X-Lease": LEASE["id"]}, checks=[not_a_server_error])

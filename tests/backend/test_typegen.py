@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -30,5 +31,6 @@ def test_schema_d_ts_is_generated_from_that_openapi(tmp_path: Path) -> None:
     out = tmp_path / "schema.d.ts"
     src = tmp_path / "openapi.json"
     src.write_text(openapi_text())
-    subprocess.run([str(tool), str(src), "-o", str(out)], check=True, capture_output=True, cwd=FRONTEND)
+    flags = json.loads((FRONTEND / "package.json").read_text())["scripts"]["gen:api"].split("schema.d.ts", 1)[1].split()
+    subprocess.run([str(tool), str(src), "-o", str(out), *flags], check=True, capture_output=True, cwd=FRONTEND)
     assert (FRONTEND_API / "schema.d.ts").read_text() == out.read_text(), HINT

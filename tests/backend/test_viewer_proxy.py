@@ -25,8 +25,7 @@ import pytest
 import uvicorn
 import viser
 import zstandard
-from fastapi import Depends, FastAPI, Header, HTTPException
-from fastapi.security import APIKeyCookie, APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
+from fastapi import FastAPI, Header, HTTPException
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
@@ -51,26 +50,11 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-# -- the API server's side: a token dependency like backend.deps.require_token ---------------
-
-_bearer = HTTPBearer(auto_error=False)
-_query = APIKeyQuery(name="token", auto_error=False)
-_cookie = APIKeyCookie(name=TOKEN_COOKIE, auto_error=False)
+# -- the API server's side: a token check like backend.deps.valid_token ----------------------
 
 
 def valid_token(token: str | None) -> bool:
     return token == TOKEN
-
-
-def require_token(
-    bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    query: Annotated[str | None, Depends(_query)],
-    cookie: Annotated[str | None, Depends(_cookie)],
-) -> str:
-    for how, token in (("bearer", bearer.credentials if bearer else None), ("query", query), ("cookie", cookie)):
-        if valid_token(token):
-            return how
-    raise HTTPException(status_code=401, detail="token: missing or wrong")
 
 
 class Api:
@@ -81,8 +65,7 @@ class Api:
         self.estops: list[str | None] = []
         app = FastAPI()
         viser_url = f"http://127.0.0.1:{viser_port}"
-        app.include_router(viewer_router(viser_url, require_token, valid_token=valid_token))
-        app.include_router(viewer_router(viser_url, valid_token, prefix="/viewer-plain"))
+        app.include_router(viewer_router(viser_url, valid_token))
 
         @app.post("/api/estop")
         def estop(authorization: Annotated[str | None, Header()] = None) -> dict[str, str]:
@@ -242,7 +225,7 @@ def read_until(ws: ClientConnection, *patterns: bytes, timeout_s: float = 10.0) 
 
 
 def test_without_the_token_the_proxy_answers_401(proxy: Api) -> None:
-    for path in ("/viewer/", "/viewer/?token=wrong", "/viewer-plain/"):
+    for path in ("/viewer/", "/viewer/?token=wrong", "/viewer/index.html"):
         r = httpx.get(proxy.url + path, trust_env=False)
         assert r.status_code == 401, path
     with ws_connect(proxy, cookie="wrong") as ws, pytest.raises(ConnectionClosed) as exc:
@@ -260,14 +243,12 @@ def test_with_the_token_the_index_page_comes_through_and_sets_the_cookie(proxy: 
     assert r.status_code == 200 and r.url.path == "/viewer/"
     assert r.content == direct.content  # gzip passed through and decoded by the client
     assert r.cookies.get(TOKEN_COOKIE) == TOKEN  # the WebSocket URL drops ?token=: the cookie carries it
-    plain = httpx.get(f"{proxy.url}/viewer-plain/?token={TOKEN}", trust_env=False)
-    assert plain.status_code == 200 and plain.content == direct.content
 
 
 def test_a_websocket_through_the_proxy_gets_viser_messages(proxy: Api) -> None:
     # The browser's URL for a page at /viewer/ is ws://host/viewer (viser's client strips the
-    # query and the trailing slash), with the cookie; the plain-check router takes ?token= too.
-    for path, cookie in (("/viewer", TOKEN), ("/viewer/", TOKEN), (f"/viewer-plain?token={TOKEN}", None)):
+    # query and the trailing slash), with the cookie; a script may give ?token= instead.
+    for path, cookie in (("/viewer", TOKEN), ("/viewer/", TOKEN), (f"/viewer?token={TOKEN}", None)):
         with ws_connect(proxy, path, cookie) as ws:
             assert ws.subprotocol == VISER_PROTOCOL
             first = ws.recv(timeout=10.0)

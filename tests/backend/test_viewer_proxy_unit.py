@@ -1,34 +1,24 @@
-"""The viewer proxy without a viewer: the token check's two shapes, 401/4401, 502/1011 when viser is down."""
+"""The viewer proxy without a viewer: the one token check, 401/4401, 502/1011 when viser is down."""
 
 from __future__ import annotations
 
 import functools
 import socket
-from typing import Annotated
 
 import pytest
-from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from backend.routers.viewer_proxy import TOKEN_COOKIE, WS_CLOSE_UNAUTHORIZED, is_plain_validator, viewer_router
+from backend.deps import valid_token
+from backend.routers.viewer_proxy import TOKEN_COOKIE, WS_CLOSE_UNAUTHORIZED, viewer_router
+from backend.settings import Settings
 
 TOKEN = "unit-token-0123456789"
 
 
 def valid(token: str | None) -> bool:
     return token == TOKEN
-
-
-def valid_for(expected: str, token: str | None) -> bool:
-    return token == expected
-
-
-def require_token(request: Request, token: Annotated[str | None, Query()] = None) -> str:
-    """A request-reading dependency (like backend.deps.require_token): 401 unless ?token= is right."""
-    if token != TOKEN:
-        raise HTTPException(status_code=401, detail="token: missing or wrong")
-    return "query"
 
 
 def _dead_url() -> str:
@@ -42,31 +32,10 @@ def _dead_url() -> str:
 def client() -> TestClient:
     app = FastAPI()
     app.include_router(viewer_router(_dead_url(), valid))
-    app.include_router(viewer_router(_dead_url(), require_token, valid_token=valid, prefix="/viewer-dep"))
+    # The server's own check, bound to its settings as backend.main mounts it.
+    settings = Settings(token=TOKEN)
+    app.include_router(viewer_router(_dead_url(), functools.partial(valid_token, settings), prefix="/viewer-dep"))
     return TestClient(app)
-
-
-def test_plain_validators_and_dependencies_are_told_apart() -> None:
-    assert is_plain_validator(valid)
-    assert is_plain_validator(lambda t: t == TOKEN)
-    assert is_plain_validator(functools.partial(valid_for, TOKEN))
-
-    def one_dep(token: Annotated[str | None, Depends(lambda: None)]) -> None: ...
-
-    def one_query(token: str | None = Query(None)) -> None: ...
-
-    def takes_request(request: Request) -> None: ...
-
-    assert not is_plain_validator(one_dep)
-    assert not is_plain_validator(one_query)
-    assert not is_plain_validator(takes_request)
-    assert not is_plain_validator(require_token)
-
-
-def test_a_request_reading_dependency_needs_a_plain_check_for_the_websocket() -> None:
-    with pytest.raises(ValueError, match="valid_token"):
-        viewer_router("http://127.0.0.1:8080", require_token)
-    viewer_router("http://127.0.0.1:8080", require_token, valid_token=valid)  # fine with one
 
 
 @pytest.mark.parametrize("prefix", ["/viewer", "/viewer-dep"])
@@ -116,26 +85,22 @@ def test_a_websocket_with_the_token_but_viser_down_is_closed_1011(client: TestCl
     assert exc.value.code == 1011
 
 
-def test_checks_fail_closed_and_may_be_async() -> None:
+def test_checks_fail_closed() -> None:
     def sloppy(token: str | None) -> None:  # forgot to return a bool: rejects everything
         return None
 
-    async def async_valid(token: str | None) -> bool:
-        return token == TOKEN
-
-    def one_dep(token: Annotated[str | None, Query()] = None) -> None:  # a dependency: None means fine
-        if token != TOKEN:
-            raise HTTPException(status_code=401)
+    def truthy(token: str | None) -> str:  # not True: rejects too
+        return "yes"
 
     def broken(token: str | None) -> bool:
         raise RuntimeError("no settings")
 
-    expected = {"/sloppy": 401, "/async": 502, "/one-dep": 502, "/broken": 401}
+    expected = {"/sloppy": 401, "/truthy": 401, "/broken": 401, "/good": 502}
     app = FastAPI()
-    app.include_router(viewer_router(_dead_url(), sloppy, prefix="/sloppy"))
-    app.include_router(viewer_router(_dead_url(), async_valid, prefix="/async"))
-    app.include_router(viewer_router(_dead_url(), one_dep, prefix="/one-dep"))
+    app.include_router(viewer_router(_dead_url(), sloppy, prefix="/sloppy"))  # type: ignore[arg-type]
+    app.include_router(viewer_router(_dead_url(), truthy, prefix="/truthy"))  # type: ignore[arg-type]
     app.include_router(viewer_router(_dead_url(), broken, prefix="/broken"))
+    app.include_router(viewer_router(_dead_url(), valid, prefix="/good"))
     client = TestClient(app)
     for prefix, status in expected.items():
         assert client.get(f"{prefix}/?token={TOKEN}").status_code == status, prefix

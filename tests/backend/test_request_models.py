@@ -1,0 +1,204 @@
+"""Property tests on the request models and the analysis behind them: no input gets past them
+as a value JSON cannot carry, and no error about an input is itself an error to report.
+
+Every request model of backend.schemas is found by reflection (a new one is covered without
+editing this file). Any JSON-able value, the non-finite floats `1e400` parses to, huge and tiny
+ones, booleans and nested junk, gives either a model whose dump is strict JSON or a
+ValidationError whose one-line message and 422 error list are strict JSON (allow_nan=False).
+Then the values that pass the models: every valid model and valid gains give an analysis the
+wire type holds, or one of the errors the routes turn into a 422 or a verdict, never a 500.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+from typing import Any
+
+import pytest
+from annotated_types import Ge, Gt, Le, Lt
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydantic import BaseModel, ValidationError
+
+from app.analysis.summary import analyze
+from app.control.gains import GAINS_MODEL, PRESETS, resolve
+from app.errors import validation_message
+from app.experiments.plans import (
+    PLAN_KINDS,
+    CriticalGainPlan,
+    LoadPlan,
+    OpenLoopStepPlan,
+    RelayPlan,
+    SinePlan,
+    StepPlan,
+    TorqueStepPlan,
+)
+from backend import schemas
+from backend.gate import ANALYSIS_ERRORS, finite, run_analysis
+from backend.main import jsonable_errors
+from backend.schemas import AnalysisPublic, StabilityPublic
+from drivers.params import JointParams
+from drivers.sim.params import PlantParams
+
+REQUEST_MODELS = sorted(
+    (m for _, m in inspect.getmembers(schemas, inspect.isclass) if issubclass(m, schemas._In) and m is not schemas._In),
+    key=lambda m: m.__name__,
+)
+NUMBERS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([1e300, -1e300, 1e400, -1e400, 5e-324, 2.0**63, -0.0]),
+    st.integers(min_value=-(10**30), max_value=10**30),
+)
+LEAVES = st.one_of(st.none(), st.booleans(), NUMBERS, st.text(max_size=12), st.sampled_from([*PRESETS, *PLAN_KINDS]))
+JSONISH = st.recursive(
+    LEAVES, lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=8), kids, max_size=3),
+    max_leaves=12,
+)  # fmt: skip
+
+
+def strict_json(value: Any) -> str:
+    """JSON as a response carries it: no NaN, no Infinity (json.dumps raises on them)."""
+    return json.dumps(value, allow_nan=False)
+
+
+OTHER_KEYS = ["kind", "steps", "Kp", "Ki", "J", "T_C", "amplitude_rad", "duration_s"]
+
+
+def _field_names(model: type[BaseModel]) -> list[str]:
+    return [*model.model_fields, *OTHER_KEYS]
+
+
+@st.composite
+def near_valid(draw: st.DrawFn, model: type[BaseModel]) -> dict[str, Any]:
+    """A body with the model's own field names (so validation gets past 'unknown field'), any values."""
+    keys = draw(st.lists(st.sampled_from(_field_names(model)), max_size=6, unique=True))
+    body = {k: draw(JSONISH) for k in keys}
+    if "mode" in model.model_fields or "controller" in model.model_fields:
+        body[draw(st.sampled_from([k for k in ("mode", "controller") if k in model.model_fields]))] = draw(
+            st.sampled_from(list(PRESETS))
+        )
+    if "plan" in model.model_fields and draw(st.booleans()):
+        plan = {"kind": draw(st.sampled_from(PLAN_KINDS))}
+        plan.update(draw(st.dictionaries(st.sampled_from(["duration_s", "steps", "amplitude_rad", "mass_kg",
+                                                          "settle_s", "kp_high"]), JSONISH, max_size=3)))  # fmt: skip
+        body["plan"] = plan
+    if "gains" in model.model_fields and draw(st.booleans()):
+        body["gains"] = draw(st.dictionaries(st.sampled_from(["Kp", "Ki", "Kd", "Tf", "Kp_pos", "ratio", "feedback"]),
+                                             LEAVES, max_size=3))  # fmt: skip
+    return body
+
+
+def check_outcome(model: type[BaseModel], body: Any) -> None:
+    try:
+        validated = model.model_validate(body)
+    except ValidationError as exc:
+        message = validation_message(exc)
+        assert "\n" not in message and message.split(":", 1)[0], message
+        strict_json({"detail": message, "errors": jsonable_errors(exc.errors())})
+        return
+    strict_json(validated.model_dump(mode="json"))  # no inf or NaN got through
+    gains = getattr(validated, "gains", None)
+    mode = getattr(validated, "mode", None) or getattr(validated, "controller", None)
+    if gains and mode:  # what the routes do next: the preset's gains with these, validated
+        try:
+            resolve(mode, gains)
+        except ValueError as exc:
+            assert "\n" not in str(exc)
+            strict_json(str(exc))
+
+
+@pytest.mark.parametrize("model", REQUEST_MODELS, ids=lambda m: m.__name__)
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_any_body_gives_a_model_or_a_reportable_error(model: type[BaseModel], data: st.DataObject) -> None:
+    body = data.draw(st.one_of(JSONISH, near_valid(model)))
+    check_outcome(model, body)
+    # The same body as the text a client sends (1e400 and NaN as JSON texts the parser reads).
+    text = json.dumps(body, allow_nan=True).replace("Infinity", "1e400")
+    try:
+        model.model_validate_json(text)
+    except ValidationError as exc:
+        strict_json({"detail": validation_message(exc), "errors": jsonable_errors(exc.errors())})
+
+
+@pytest.mark.parametrize(
+    ("model", "body", "field"),
+    [
+        (schemas.GainsUpdate, {"mode": "pid", "gains": {"Kp": True}}, "gains.Kp"),
+        (schemas.GainsUpdate, {"mode": "pid", "gains": {"Kp": 0.4}, "force": "yes"}, "force"),
+        (schemas.PlantUpdate, {"T_C": True}, "T_C"),
+        (schemas.SetpointUpdate, {"angle_rad": False}, "angle_rad"),
+        (schemas.AnalysisRequest, {"mode": "pid", "plant": {"J": True}}, "plant.J"),
+        (schemas.ExperimentCreate, {"plan": {"kind": "sine", "amplitude_rad": True}, "controller": "pid"},
+         "plan.amplitude_rad"),
+        (schemas.SweepCreate, {"controller": "pid", "grid": ["Kp=0:1:3"], "random": True}, "random"),
+    ],
+)  # fmt: skip
+def test_bools_are_not_numbers(model: type[BaseModel], body: dict[str, Any], field: str) -> None:
+    with pytest.raises(ValidationError) as exc:
+        model.model_validate(body)
+    assert validation_message(exc.value, tags=PLAN_KINDS).startswith(f"{field}: ")
+
+
+PLAN_MODELS = [StepPlan, SinePlan, LoadPlan, TorqueStepPlan, OpenLoopStepPlan, CriticalGainPlan, RelayPlan]
+BOUNDED_MODELS = [*sorted(set(GAINS_MODEL.values()), key=lambda m: m.__name__), JointParams, PlantParams, *PLAN_MODELS]
+
+
+@pytest.mark.parametrize("model", BOUNDED_MODELS, ids=lambda m: m.__name__)
+def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model: type[BaseModel]) -> None:
+    for name, field in model.model_fields.items():
+        if name in ("feedback", "kind", "steps"):  # a text, a tag, a list checked item by item
+            continue
+        lo, hi = _bounds(field)
+        assert math.isfinite(lo) and math.isfinite(hi), f"{model.__name__}.{name}: needs finite bounds"
+        with pytest.raises(ValidationError):
+            model.model_validate({name: True})
+
+
+# -- what passes the models: the analysis of any valid model with any valid gains ------------
+
+
+def _bounds(field: Any) -> tuple[float, float]:
+    lo, hi = -math.inf, math.inf
+    for c in field.metadata:
+        if isinstance(c, Ge):
+            lo = float(c.ge)
+        elif isinstance(c, Gt):
+            lo = math.nextafter(float(c.gt), math.inf)
+        elif isinstance(c, Le):
+            hi = float(c.le)
+        elif isinstance(c, Lt):
+            hi = math.nextafter(float(c.lt), -math.inf)
+    return lo, hi
+
+
+def within(model: type[BaseModel], skip: tuple[str, ...] = ()) -> st.SearchStrategy[dict[str, Any]]:
+    """Any subset of the model's fields, each anywhere in its range (hypothesis favours the edges)."""
+    fields: dict[str, st.SearchStrategy[Any]] = {}
+    for name, field in model.model_fields.items():
+        if name in skip:
+            continue
+        lo, hi = _bounds(field)
+        fields[name] = st.integers(int(lo), int(hi)) if field.annotation is int else st.floats(lo, hi, allow_nan=False)
+    return st.fixed_dictionaries({}, optional=fields)
+
+
+ANALYSED = ["pid", "pi-mbpi", "pi-pi", "p-only", "torque"]
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), mode=st.sampled_from(ANALYSED))
+def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: str, data: st.DataObject) -> None:
+    model = JointParams.model_validate(data.draw(within(JointParams)))
+    gains = data.draw(within(GAINS_MODEL[PRESETS[mode].law], skip=("feedback",)))
+    try:
+        result = AnalysisPublic.model_validate(finite(run_analysis(analyze, mode, gains, model)))
+    except ValidationError:
+        raise  # the wire type does not hold what the analysis says: a drift, not an input's fault
+    except ANALYSIS_ERRORS:
+        return  # the route's 422 naming the fields (or the gate's "no verdict")
+    strict_json(result.model_dump(mode="json"))
+    if result.stable is not None:
+        StabilityPublic.model_validate(result.model_dump(include=set(StabilityPublic.model_fields)))
