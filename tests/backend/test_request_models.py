@@ -202,3 +202,31 @@ def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: 
     strict_json(result.model_dump(mode="json"))
     if result.stable is not None:
         StabilityPublic.model_validate(result.model_dump(include=set(StabilityPublic.model_fields)))
+
+
+# -- the answers: a run's metrics as the wire type holds them --------------------------------
+
+
+@pytest.mark.parametrize(
+    ("plan", "controller"),
+    [
+        (StepPlan(duration_s=1.0, steps=[(0.2, 0.2)]), "pi-mbpi"),
+        (SinePlan(duration_s=2.0), "pid-zn"),
+        (LoadPlan(duration_s=1.0, steps=[(0.2, 0.2)]), "pi-mbpi"),
+        (TorqueStepPlan(duration_s=1.0, steps=[(0.2, 1.0)]), "torque"),
+        (OpenLoopStepPlan(duration_s=0.5), "off"),
+        (RelayPlan(duration_s=3.0, settle_s=1.0), "pid"),
+        (CriticalGainPlan(iterations=6), "p-only"),
+    ],
+    ids=lambda x: getattr(x, "kind", x),
+)
+def test_every_plans_metrics_are_what_the_wire_type_says(plan: Any, controller: str) -> None:
+    """RunMetrics names every key a plan's metrics have (extra keys would reach the panel untyped)."""
+    from app.experiments.service import run_experiment
+
+    metrics = run_experiment(plan, controller, save=False).metrics
+    typed = schemas.RunMetrics.model_validate(metrics)
+    assert typed.model_extra == {}, f"RunMetrics lacks {sorted(typed.model_extra or {})}"
+    for segment in typed.segments:
+        assert segment.model_extra == {}, f"SegmentMetrics lacks {sorted(segment.model_extra or {})}"
+    strict_json(typed.model_dump(mode="json"))
