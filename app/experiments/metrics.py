@@ -8,7 +8,9 @@ Definitions (e = reference − response, t from the run's start):
 
 - ``iae`` = ∫|e| dt, ``ise`` = ∫e² dt, ``itae`` = ∫t·|e| dt (trapezoidal rule on the uniform grid),
   ``max_abs_error_<unit>``, ``rms_error_<unit>`` over the whole run;
-  ``saturation_fraction`` = fraction of samples with |Δp_cmd| ≥ dp_max − 1e-9.
+  ``saturation_fraction`` = fraction of samples with |Δp_cmd| ≥ dp_max − 1e-9;
+  ``dp_chatter_kgcm2`` = standard deviation of the per-tick Δp command increments (what the
+  valves see of encoder quantisation and sensor noise passed through the gains).
 - Steps: the run is cut at ``step_times_s``; a segment runs from its step time to the next one (or
   the end). Its start value y0 is the response at the first sample at or after the step time, its
   target is the reference at the segment's last sample (robust to whether the step sample itself
@@ -26,10 +28,18 @@ Definitions (e = reference − response, t from the run's start):
 - Sine: a·sin(ωt) + b·cos(ωt) + c is fitted by least squares to reference and response after the
   first full period; ``phase_lag_deg`` = phase(reference) − phase(response) wrapped to (−180, 180]
   (positive when the response lags), ``delay_s`` = lag / ω, ``amplitude_ratio`` = response / ref.
+
+The plans' own metrics are here too (the service adds them to a run's): a torque step's time
+constant T_T and 90 % times per step (``reach_times_s``: from the response just before the step to
+the reference at the segment's end, the first sample that covers the fraction), and the model
+torque's RMS error; the open-loop step's T_L, T_A (inflection tangent, section 3.3) and static
+gain, its final value the mean over the last 20 % after the step. Window figures the report
+quotes (``peak_to_peak``, ``mean_per_period``) take their window explicitly.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Sequence
@@ -38,6 +48,8 @@ from typing import Any
 import control as ct
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from app.analysis.linear import inflection_tangent
 
 logger = logging.getLogger(__name__)
 
@@ -53,6 +65,15 @@ RISE_TIME_LIMITS = (0.1, 0.9)
 STEADY_STATE_FRACTION = 0.1
 """Steady-state error is averaged over this last fraction of a segment."""
 
+TIME_CONSTANT_FRACTION = 1.0 - math.exp(-1.0)
+"""A first-order lag covers this fraction (63.2 %) of a step in one time constant."""
+
+REACHED_FRACTION = 0.9
+"""A torque step counts as reached at this fraction of its change (the paper's 'reached after')."""
+
+FINAL_VALUE_FRACTION = 0.2
+"""An open-loop step's final value is the mean over this last fraction of the time after the step."""
+
 
 def metric_keys(unit: str = "rad") -> tuple[str, ...]:
     """All top-level keys ``compute_metrics`` returns for ``unit``, in order.
@@ -66,6 +87,7 @@ def metric_keys(unit: str = "rad") -> tuple[str, ...]:
         f"max_abs_error_{unit}",
         f"rms_error_{unit}",
         "saturation_fraction",
+        "dp_chatter_kgcm2",
         "rise_time_s",
         "overshoot_pct",
         "settling_time_s",
@@ -318,6 +340,7 @@ def compute_metrics(
         f"max_abs_error_{unit}": _opt(abs_e.max()),
         f"rms_error_{unit}": _opt(math.sqrt(float((e * e).sum()) / n)),  # no BLAS dot, see _sine_metrics
         "saturation_fraction": float(np.count_nonzero(np.abs(dp) >= dp_max_kgcm2 - SATURATION_TOL_KGCM2)) / n,
+        "dp_chatter_kgcm2": _opt(increment_std(dp)),
     }
 
     segments, worst = _step_metrics(t, ref, y, abs_e, dt_s, step_times_s, settle_band, unit)
@@ -329,3 +352,115 @@ def compute_metrics(
     else:
         out.update(_sine_metrics(tau, ref, y, float(sine_omega_rad_s)))
     return {k: out[k] for k in metric_keys(unit)}
+
+
+def increment_std(x: ArrayLike) -> float:
+    """Standard deviation of the per-sample increments of x (0 for fewer than two increments)."""
+    d = np.diff(np.asarray(x, dtype=np.float64))
+    return float(np.std(d)) if d.size > 1 else 0.0
+
+
+def reach_times_s(
+    t_s: ArrayLike, response: ArrayLike, reference: ArrayLike, step_times_s: Sequence[float], fraction: float
+) -> list[float | None]:
+    """Per reference step, the time from the step until the response first covers `fraction` of it.
+
+    A step's segment runs to the next step time (the last one to the end); its change goes from
+    the response at the sample before the segment to the reference at the segment's last sample.
+    None where a segment has under two samples, no change (< 1e-9) or never gets there. With
+    TIME_CONSTANT_FRACTION this is a first-order lag's time constant (T_T, Fig. 17).
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    t = np.asarray(t_s, dtype=np.float64)
+    y = np.asarray(response, dtype=np.float64)
+    ref = np.asarray(reference, dtype=np.float64)
+    out: list[float | None] = []
+    bounds = [*step_times_s, float(t[-1]) + 1.0]
+    for t0, t1 in itertools.pairwise(bounds):
+        idx = np.flatnonzero((t >= t0) & (t < t1))
+        if idx.size < 2:
+            out.append(None)
+            continue
+        y0 = y[max(idx[0] - 1, 0)]
+        change = ref[idx[-1]] - y0
+        if abs(change) < MIN_STEP_CHANGE:
+            out.append(None)
+            continue
+        hit = np.flatnonzero((y[idx] - y0) / change >= fraction)
+        out.append(float(t[idx[hit[0]]] - t0) if hit.size else None)
+    return out
+
+
+def peak_to_peak(t_s: ArrayLike, x: ArrayLike, t0_s: float, t1_s: float) -> float:
+    """Peak-to-peak of x over t0_s ≤ t < t1_s: how far a run is from rest in that window."""
+    t = np.asarray(t_s, dtype=np.float64)
+    window = (t >= t0_s) & (t < t1_s)
+    if not window.any():
+        raise ValueError(f"no samples in [{t0_s}, {t1_s})")
+    return float(np.ptp(np.asarray(x, dtype=np.float64)[window]))
+
+
+def mean_per_period(t_s: ArrayLike, x: ArrayLike, period_s: float) -> list[float]:
+    """Mean of x over each full period [k T, (k + 1) T) from t = 0 that the samples cover.
+
+    On a sine run the mean tracking error per reference period shows a slowly decaying bias.
+    """
+    if not period_s > 0.0:
+        raise ValueError(f"period_s must be positive, got {period_s}")
+    t = np.asarray(t_s, dtype=np.float64)
+    xs = np.asarray(x, dtype=np.float64)
+    dt_s = float(t[-1] - t[0]) / max(t.size - 1, 1)
+    n = int((float(t[-1]) + dt_s) // period_s)
+    return [float(xs[(t >= k * period_s) & (t < (k + 1) * period_s)].mean()) for k in range(n)]
+
+
+def step_response_after(
+    t_s: ArrayLike, response: ArrayLike, step_at_s: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """An open-loop step as section 3.3 reads it: time since the step, change since the sample
+    before it, and the final change (mean over the last FINAL_VALUE_FRACTION of that time)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    y = np.asarray(response, dtype=np.float64)
+    after = t >= step_at_s
+    if not after.any():
+        raise ValueError(f"no samples after the step at {step_at_s} s")
+    ts = t[after] - step_at_s
+    dy = y[after] - y[~after][-1] if (~after).any() else y[after]
+    final = float(dy[ts >= (1.0 - FINAL_VALUE_FRACTION) * ts[-1]].mean())
+    return ts, dy, final
+
+
+def open_loop_step_metrics(t_s: ArrayLike, angle: ArrayLike, step_at_s: float, dp_kgcm2: float) -> dict[str, Any]:
+    """An open-loop Δp step's T_L, T_A, their ratio (section 3.3) and the static gain, rad per kg/cm²."""
+    ts, dy, final = step_response_after(t_s, angle, step_at_s)
+    tangent = inflection_tangent(ts, dy, final)
+    return {
+        "T_L_s": tangent.T_L_s,
+        "T_A_s": tangent.T_A_s,
+        "TL_over_TA": tangent.T_L_s / tangent.T_A_s,
+        "K_rad_per_kgcm2": final / dp_kgcm2 if dp_kgcm2 else None,
+    }
+
+
+def torque_step_metrics(
+    t_s: ArrayLike,
+    torque_meas_nm: ArrayLike,
+    torque_ref_nm: ArrayLike,
+    torque_est_nm: ArrayLike,
+    step_times_s: Sequence[float],
+) -> dict[str, Any]:
+    """A torque step's inner-loop figures (Fig. 17) on the measured torque.
+
+    ``T_T_s`` the mean of the per-step time constants ``T_T_per_step_s``, ``t90_per_step_s`` the
+    times to 90 % of each step, ``torque_model_error_rms_nm`` the RMS of model (eq. 3) − measured.
+    """
+    tcs = reach_times_s(t_s, torque_meas_nm, torque_ref_nm, step_times_s, TIME_CONSTANT_FRACTION)
+    valid = [v for v in tcs if v is not None]
+    err = np.asarray(torque_est_nm, dtype=np.float64) - np.asarray(torque_meas_nm, dtype=np.float64)
+    return {
+        "T_T_s": float(np.mean(valid)) if valid else None,
+        "T_T_per_step_s": tcs,
+        "t90_per_step_s": reach_times_s(t_s, torque_meas_nm, torque_ref_nm, step_times_s, REACHED_FRACTION),
+        "torque_model_error_rms_nm": _opt(math.sqrt(float((err * err).mean()))),
+    }

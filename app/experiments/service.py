@@ -6,7 +6,6 @@ started anywhere lands in the same run files and catalog with the same metrics.
 
 from __future__ import annotations
 
-import itertools
 import logging
 import time
 from dataclasses import dataclass
@@ -16,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from app.analysis.linear import inflection_tangent
-from app.channels import K_ANGLE, K_T, K_TAU_MEAS, K_TAU_REF
+from app.channels import K_ANGLE, K_T, K_TAU_EST, K_TAU_MEAS, K_TAU_REF
 from app.experiments.catalog import Catalog, run_path
 from app.experiments.critical import find_critical_gain
+from app.experiments.metrics import open_loop_step_metrics, torque_step_metrics
 from app.experiments.plans import CriticalGainPlan, OpenLoopStepPlan, Plan, TorqueStepPlan
 from app.experiments.runfile import RunMeta, new_run_id, write_run
 from app.experiments.runner import TICK_HZ, SimResult, plan_metrics, run_metrics, simulate_plan
@@ -56,50 +55,12 @@ class Outcome:
         }
 
 
-def time_constants(
-    t_s: np.ndarray, response: np.ndarray, reference: np.ndarray, step_times_s: tuple[float, ...]
-) -> list[float | None]:
-    """Per step, the time to cover 63.2 % of the change: a first-order lag's time constant (T_T)."""
-    out: list[float | None] = []
-    bounds = [*step_times_s, float(t_s[-1]) + 1.0]
-    for t0, t1 in itertools.pairwise(bounds):
-        seg = (t_s >= t0) & (t_s < t1)
-        idx = np.flatnonzero(seg)
-        if idx.size < 3:
-            out.append(None)
-            continue
-        y0 = response[max(idx[0] - 1, 0)]
-        target = reference[idx[-1]]
-        change = target - y0
-        if abs(change) < 1e-9:
-            out.append(None)
-            continue
-        progress = (response[idx] - y0) / change
-        hit = np.flatnonzero(progress >= 1.0 - np.exp(-1.0))
-        out.append(float(t_s[idx[hit[0]]] - t0) if hit.size else None)
-    return out
-
-
 def extra_metrics(plan: Plan | None, d: np.ndarray) -> dict[str, Any]:
     """Metrics only some plans have: T_T for torque steps, T_L/T_A/K for the open-loop step."""
     if isinstance(plan, TorqueStepPlan):
-        tcs = time_constants(d[:, K_T], d[:, K_TAU_MEAS], d[:, K_TAU_REF], plan.step_times_s())
-        valid = [v for v in tcs if v is not None]
-        return {"T_T_s": float(np.mean(valid)) if valid else None, "T_T_per_step_s": tcs}
+        return torque_step_metrics(d[:, K_T], d[:, K_TAU_MEAS], d[:, K_TAU_REF], d[:, K_TAU_EST], plan.step_times_s())
     if isinstance(plan, OpenLoopStepPlan):
-        t = d[:, K_T]
-        after = t >= plan.step_at_s
-        ts = t[after] - plan.step_at_s
-        y = d[after, K_ANGLE] - d[~after, K_ANGLE][-1] if (~after).any() else d[after, K_ANGLE]
-        tail = y[ts >= 0.8 * ts[-1]]
-        y_final = float(tail.mean())
-        tangent = inflection_tangent(ts, y, y_final)
-        return {
-            "T_L_s": tangent.T_L_s,
-            "T_A_s": tangent.T_A_s,
-            "TL_over_TA": tangent.T_L_s / tangent.T_A_s,
-            "K_rad_per_kgcm2": y_final / plan.dp_kgcm2 if plan.dp_kgcm2 else None,
-        }
+        return open_loop_step_metrics(d[:, K_T], d[:, K_ANGLE], plan.step_at_s, plan.dp_kgcm2)
     return {}
 
 

@@ -1,9 +1,12 @@
-"""Markdown helpers for the report: number formatting and pipe tables."""
+"""Markdown helpers for the report: number formatting, pipe tables and images."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
+
+from app.paper import PaperNumber
 
 NONE = "—"
 
@@ -35,6 +38,32 @@ def pct(fraction: float | None, digits: int = 3) -> str:
 
 def yes_no(flag: bool) -> str:
     return "yes" if flag else "**no**"
+
+
+def printed(n: PaperNumber) -> str:
+    """A paper number as the paper prints it, or — where it prints none (NOTES.md derives it)."""
+    return n.printed if n.printed is not None else NONE
+
+
+def recomputed(n: PaperNumber) -> str:
+    """NOTES.md's recomputation of a paper number, or — where it has none."""
+    return n.recomputed if n.recomputed is not None else NONE
+
+
+def value_range(values: Sequence[float | None]) -> str:
+    """'min–max' of the values that are there; — if none is."""
+    valid = [v for v in values if v is not None]
+    return f"{num(min(valid))}–{num(max(valid))}" if valid else NONE
+
+
+def delta(before: float | None, after: float | None) -> str:
+    """The signed change after − before to 3 significant figures; — if either is missing."""
+    return NONE if before is None or after is None else f"{after - before:+.3g}"
+
+
+def image(path: Path, caption: str) -> str:
+    """An image (relative to the report, so beside it) with its caption in italics below."""
+    return f"![{caption}]({path.name})\n\n*{caption}*"
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:

@@ -1,0 +1,1 @@
+"""The report's sections, one module each; every section is a function returning its markdown."""
