@@ -28,6 +28,7 @@ from app.control.layout import (
     N_MODEL,
     Law,
 )
+from app.paper import PAPER
 from drivers.params import JointParams
 
 NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -68,9 +69,9 @@ class _Gains(BaseModel):
 class PidGains(_Gains):
     """Eq. 9: Δp = K_P e + K_I ∫e + K_D d/dt, derivative on the measurement, filtered."""
 
-    Kp: NonNeg = Field(0.4, description="Proportional gain, (kg/cm²)/rad.")
-    Ki: NonNeg = Field(7.0, description="Integral gain, (kg/cm²)/(rad·s).")
-    Kd: NonNeg = Field(0.08, description="Derivative gain, (kg/cm²)·s/rad.")
+    Kp: NonNeg = Field(PAPER.zn_Kp_used.value, description="Proportional gain, (kg/cm²)/rad.")
+    Ki: NonNeg = Field(PAPER.zn_Ki_used.value, description="Integral gain, (kg/cm²)/(rad·s).")
+    Kd: NonNeg = Field(PAPER.zn_Kd_used.value, description="Derivative gain, (kg/cm²)·s/rad.")
     Tf: float = Field(0.005, gt=0.0, le=1.0, allow_inf_nan=False, description="Derivative filter time constant, s.")
 
 
@@ -83,8 +84,8 @@ class PGains(_Gains):
 class _InnerGains(_Gains):
     """The inner torque PI (eq. 10), shared by torque mode and the cascades."""
 
-    Kp_tau: NonNeg = Field(0.1, description="Inner proportional gain, (kg/cm²)/(N·m).")
-    Ki_tau: NonNeg = Field(10.0, description="Inner integral gain, (kg/cm²)/(N·m·s).")
+    Kp_tau: NonNeg = Field(PAPER.Kp_tau.value, description="Inner proportional gain, (kg/cm²)/(N·m).")
+    Ki_tau: NonNeg = Field(PAPER.Ki_tau.value, description="Inner integral gain, (kg/cm²)/(N·m·s).")
     tau_limit: float = Field(10.0, gt=0.0, le=50.0, allow_inf_nan=False, description="Torque reference limit, N·m.")
     Tv: float = Field(0.003, gt=0.0, le=1.0, allow_inf_nan=False, description="Velocity observer time constant, s.")
 
@@ -98,8 +99,8 @@ class TorqueGains(_InnerGains):
 class CascadeGains(_InnerGains):
     """PI position (eq. 11) around the PI torque loop, with the model feedforward."""
 
-    Kp_pos: NonNeg = Field(4.0, description="Outer proportional gain, N·m/rad.")
-    Ki_pos: NonNeg = Field(8.0, description="Outer integral gain, N·m/(rad·s).")
+    Kp_pos: NonNeg = Field(PAPER.Kp_pos.value, description="Outer proportional gain, N·m/rad.")
+    Ki_pos: NonNeg = Field(PAPER.Ki_pos.value, description="Outer integral gain, N·m/(rad·s).")
     Kd_pos: NonNeg = Field(0.0, description="Outer velocity feedback, N·m·s/rad (0 in the paper).")
     ff: float = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False, description="Model feedforward weight (0 off, 1 full).")
     ratio: int = Field(10, ge=1, le=100, description="Inner ticks per outer tick (10: 2 kHz inner, 200 Hz outer).")
@@ -155,19 +156,19 @@ PRESETS: dict[str, ControllerSpec] = {
         ControllerSpec(
             name="pid-zn",
             law=Law.PID,
-            gains={"Kp": 0.4, "Ki": 7.0, "Kd": 0.08},
+            gains=PAPER.zn_gains_used,
             description="PID tuned by Ziegler–Nichols, detuned as in the paper.",
         ),
         ControllerSpec(
             name="pid-chr",
             law=Law.PID,
-            gains={"Kp": 0.2, "Ki": 4.0, "Kd": 0.0014},
+            gains=PAPER.chr_gains_used,
             description="PID tuned by Chien–Hrones–Reswick, detuned as in the paper.",
         ),
         ControllerSpec(
             name="pid",
             law=Law.PID,
-            gains={"Kp": 0.4, "Ki": 7.0, "Kd": 0.08},
+            gains=PAPER.zn_gains_used,
             description="PID with custom gains (starts from pid-zn).",
         ),
         ControllerSpec(
@@ -185,13 +186,13 @@ PRESETS: dict[str, ControllerSpec] = {
         ControllerSpec(
             name="pi-mbpi-paper",
             law=Law.PI_MBPI,
-            gains={"Kp_pos": 4.0, "Ki_pos": 8.0, "Kp_tau": 0.1, "Ki_tau": 10.0},
+            gains=PAPER.cascade_gains,
             description="Model-based cascade with the paper's gains.",
         ),
         ControllerSpec(
             name="pi-pi-paper",
             law=Law.PI_PI,
-            gains={"Kp_pos": 4.0, "Ki_pos": 8.0, "Kp_tau": 0.1, "Ki_tau": 10.0},
+            gains=PAPER.cascade_gains,
             description="Cascade on the force sensors with the paper's gains.",
         ),
         ControllerSpec(

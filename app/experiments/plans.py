@@ -36,6 +36,7 @@ from app.experiments.program import (
     reference_table,
     set_steps,
 )
+from app.paper import PAPER
 
 Duration = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False, description="Run length, s.")]
 StepList = list[
@@ -117,8 +118,8 @@ class SinePlan(_Plan):
 
     kind: Literal["sine"] = "sine"
     duration_s: Duration = 10.0
-    amplitude_rad: float = Field(0.15, gt=0.0, le=1.5, allow_inf_nan=False)
-    omega_rad_s: float = Field(2.0, gt=0.0, le=200.0, allow_inf_nan=False)
+    amplitude_rad: float = Field(PAPER.sine_amplitude_rad.value, gt=0.0, le=1.5, allow_inf_nan=False)
+    omega_rad_s: float = Field(PAPER.sine_omega_rad_s.value, gt=0.0, le=200.0, allow_inf_nan=False)
     offset_rad: float = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
@@ -137,7 +138,7 @@ class LoadPlan(StepPlan):
     """
 
     kind: Literal["load"] = "load"  # type: ignore[assignment]
-    mass_kg: float = Field(0.8, ge=0.0, le=5.0, allow_inf_nan=False)
+    mass_kg: float = Field(PAPER.load_mass_kg.value, ge=0.0, le=5.0, allow_inf_nan=False)
     attach_at_s: float = Field(0.0, ge=0.0, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:

@@ -155,45 +155,56 @@ def _series(name: str, title: Callable[[Runs], str], panels: Callable[[Runs], li
     return lambda out, a, runs: fg.time_series_figure(out / f"{name}.png", title(runs), panels(runs))
 
 
+def _titled(title: str) -> Callable[[Runs], str]:
+    """A figure title that may name the load of (c) as {load}."""
+    return lambda runs: title.format(load=_load_text(runs))
+
+
+def _experiments_abc(
+    keys: tuple[str, str, str], files: tuple[str, str, str], titles: tuple[str, str, str], cs: Sequence[str]
+) -> dict[str, DrawFigure]:
+    """Experiments (a), (b), (c) for some controllers: the steps with Δp, the sine with the error,
+    the load steps (dotted: without load) with Δp. A title may name the load, {load}."""
+    panels: tuple[Callable[[Runs], list[fg.Panel]], ...] = (
+        lambda runs: [_angle_panel(runs, "step", cs), _dp_panel(runs, "step", cs)],
+        lambda runs: [_angle_panel(runs, "sine", cs), _error_panel(runs, "sine", cs)],
+        lambda runs: [_angle_panel(runs, "load", cs, ghost="step"), _dp_panel(runs, "load", cs)],
+    )
+    return {
+        key: _series(file, _titled(title), panel)
+        for key, file, title, panel in zip(keys, files, titles, panels, strict=True)
+    }
+
+
 MB = ("pi-mbpi", "pi-pi")
 """The model-based cascade and its force-sensor twin, drawn together in Figs. 18–20."""
 
 FIGURES: dict[str, DrawFigure] = {
     "fig09": _fig9,
-    "fig12": _series(
-        "fig12_pid_step",
-        lambda runs: "Fig. 12: step response, PID (ZN and CHR)",
-        lambda runs: [_angle_panel(runs, "step", PIDS), _dp_panel(runs, "step", PIDS)],
-    ),
-    "fig13": _series(
-        "fig13_pid_sine",
-        lambda runs: f"Fig. 13: PID on the sine reference {SINE_TEXT}",
-        lambda runs: [_angle_panel(runs, "sine", PIDS), _error_panel(runs, "sine", PIDS)],
-    ),
-    "fig14": _series(
-        "fig14_pid_load",
-        lambda runs: f"Fig. 14: PID step response with {_load_text(runs)}",
-        lambda runs: [_angle_panel(runs, "load", PIDS, ghost="step"), _dp_panel(runs, "load", PIDS)],
+    **_experiments_abc(
+        ("fig12", "fig13", "fig14"),
+        ("fig12_pid_step", "fig13_pid_sine", "fig14_pid_load"),
+        (
+            "Fig. 12: step response, PID (ZN and CHR)",
+            f"Fig. 13: PID on the sine reference {SINE_TEXT}",
+            "Fig. 14: PID step response with {load}",
+        ),
+        PIDS,
     ),
     "fig17": _series(
         "fig17_torque_step",
         lambda runs: "Fig. 17: inner torque loop, joint clamped, torque steps",
         lambda runs: [_torque_panel(runs, "pi-mbpi"), _torque_panel(runs, "pi-mbpi-paper")],
     ),
-    "fig18": _series(
-        "fig18_mbpi_step",
-        lambda runs: "Fig. 18: step response, PI-MBPI (and PI-PI), retuned defaults",
-        lambda runs: [_angle_panel(runs, "step", MB), _dp_panel(runs, "step", MB)],
-    ),
-    "fig19": _series(
-        "fig19_mbpi_sine",
-        lambda runs: "Fig. 19: PI-MBPI (and PI-PI) on the sine reference",
-        lambda runs: [_angle_panel(runs, "sine", MB), _error_panel(runs, "sine", MB)],
-    ),
-    "fig20": _series(
-        "fig20_mbpi_load",
-        lambda runs: f"Fig. 20: PI-MBPI (and PI-PI) step response with {_load_text(runs)}",
-        lambda runs: [_angle_panel(runs, "load", MB, ghost="step"), _dp_panel(runs, "load", MB)],
+    **_experiments_abc(
+        ("fig18", "fig19", "fig20"),
+        ("fig18_mbpi_step", "fig19_mbpi_sine", "fig20_mbpi_load"),
+        (
+            "Fig. 18: step response, PI-MBPI (and PI-PI), retuned defaults",
+            "Fig. 19: PI-MBPI (and PI-PI) on the sine reference",
+            "Fig. 20: PI-MBPI (and PI-PI) step response with {load}",
+        ),
+        MB,
     ),
     "sine_all": _series(
         "fig_sine_compare",

@@ -30,6 +30,7 @@ from app.analysis.summary import stability_of
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import Law
 from app.experiments.plans import parse_plan
+from app.paper import PAPER
 from app.studies.evaluate import Study, linear_model, scalar_metrics
 from app.studies.executors import run_points
 from drivers.sim.params import PlantParams
@@ -97,7 +98,7 @@ WORST_METRICS: tuple[str, ...] = (
 )
 """Metrics where larger is worse: their worst case (max; None = never, worse than any number)."""
 
-DEFAULT_DEMANDS = "overshoot<10,saturation<0.1"
+DEFAULT_DEMANDS = f"overshoot<{PAPER.overshoot_max_pct.printed},saturation<0.1"
 """The paper's demand (3), and no chattering (see DEMAND_METRICS)."""
 DEFAULT_BUDGET = 400
 DEMAND_WEIGHT = 10.0
@@ -110,7 +111,7 @@ NOISE_SEED = 0
 """The sensors' noise seed of every run: the objective is deterministic."""
 
 J_NO_LOAD = PlantParams().J
-J_LOAD = PlantParams().inertia_with_load(0.8)  # 0.036 kg·m², the paper's experiment (c)
+J_LOAD = PlantParams().inertia_with_load(PAPER.load_mass_kg.value)  # 0.036 kg·m², the paper's experiment (c)
 
 Progress = Callable[[float], None]
 """Called with the number of candidates just scored (fractions while a generation simulates)."""

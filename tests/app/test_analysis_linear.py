@@ -17,6 +17,7 @@ from app.analysis import (
     joint_tf,
     pcu_tf,
 )
+from app.paper import PAPER
 from drivers.params import JointParams
 
 P = JointParams()
@@ -101,9 +102,9 @@ def test_inflection_tangent_rejects_a_record_without_an_inflection_point() -> No
 def test_identify_matches_the_recomputed_notes_column() -> None:
     # NOTES.md, "Derived numbers, recomputed"; within 2 %.
     ident = identify(P)
-    recomputed = {"T_J_s": 0.03169, "zeta": 0.2610, "K_J": 0.391, "T_L_s": 0.0143, "T_A_s": 0.0451}
-    for name, value in {**recomputed, "TL_over_TA": 0.317}.items():
-        assert getattr(ident, name) == pytest.approx(value, rel=0.02), name
+    for name in ("T_J_s", "zeta", "K_J", "T_L_s", "T_A_s", "TL_over_TA"):
+        notes = getattr(PAPER, name).recomputed_value
+        assert getattr(ident, name) == pytest.approx(notes, rel=0.02), name
     assert ident.controllability == "controllable, high effort"
 
 
@@ -128,7 +129,7 @@ def test_identify_undamped_joint_matches_the_closed_form() -> None:
 
 def test_identify_with_load_is_harder_to_control() -> None:
     # Experiment c: J = 0.036 kg·m² lowers ζ and raises T_L/T_A.
-    loaded = identify(_variant(J=0.036))
+    loaded = identify(_variant(J=PAPER.J_load.value))
     assert loaded.zeta < identify(P).zeta
     assert loaded.TL_over_TA > identify(P).TL_over_TA
 

@@ -18,19 +18,20 @@ from app.analysis import (
     pid_stability,
     ultimate_gain_linear,
 )
+from app.paper import PAPER
 from drivers.params import JointParams
 
 P = JointParams()
-PAPER_GAINS = {"Kp_pos": 4.0, "Ki_pos": 8.0, "Kp_tau": 0.1, "Ki_tau": 10.0}
-PID_ZN = (0.4, 7.0, 0.08)
-PID_CHR = (0.2, 4.0, 0.0014)
+PAPER_GAINS = PAPER.cascade_gains
+PID_ZN = tuple(PAPER.zn_gains_used.values())
+PID_CHR = tuple(PAPER.chr_gains_used.values())
 
 
 def _variant(**changes: float) -> JointParams:
     return JointParams.model_validate({**P.model_dump(), **changes})
 
 
-P_PAPER = _variant(B=133.6)  # B r ≈ 2.54, the K_J ≈ 0.3 the paper's matrix uses (NOTES item 2)
+P_PAPER = _variant(B=PAPER.B_implied.value)  # B r ≈ 2.54, the K_J ≈ 0.3 the paper's matrix uses (NOTES item 2)
 
 
 def _notes_polynomial(p: JointParams, Kp_pos: float, Ki_pos: float, Kp_tau: float, Ki_tau: float) -> list[float]:
@@ -93,14 +94,14 @@ def test_cascade_has_five_states_and_tracks_steps() -> None:
 def test_cascade_matches_the_papers_matrix_and_minors() -> None:
     # NOTES item 4: with B r = 2.54 the coefficients and H2, H3 match the paper (within 2 %).
     result = cascade_stability(P_PAPER, **PAPER_GAINS)
-    np.testing.assert_allclose(result.char_poly, [0.00145, 0.0107, 1.655, 9.48, 103.6, 203.2], rtol=0.02)
+    np.testing.assert_allclose(result.char_poly, [a.recomputed_value for a in PAPER.char_poly], rtol=0.02)
     h1, h2, h3, h4, h5 = result.hurwitz_minors
     assert h1 == pytest.approx(result.char_poly[1])
-    assert h2 == pytest.approx(0.00394, rel=0.02)
-    assert h3 == pytest.approx(0.0287, rel=0.02)
+    assert h2 == pytest.approx(PAPER.H2.recomputed_value, rel=0.02)
+    assert h3 == pytest.approx(PAPER.H3.recomputed_value, rel=0.02)
     # The paper's H4 = 5.4 and H5 = 1100 do not follow from its matrix; NOTES recomputes these.
-    assert h4 == pytest.approx(1.89, rel=0.02)
-    assert h5 == pytest.approx(384.0, rel=0.02)
+    assert h4 == pytest.approx(PAPER.H4.recomputed_value, rel=0.02)
+    assert h5 == pytest.approx(PAPER.H5.recomputed_value, rel=0.02)
     assert h5 == pytest.approx(result.char_poly[5] * h4, rel=1e-9)
     assert result.stable
 
@@ -113,7 +114,7 @@ def test_a0_is_j_times_t_c() -> None:
 def test_load_raises_every_minor() -> None:
     # Section 4, stability: J = 0.036 kg·m² "even stabilizes the system more".
     base = cascade_stability(P_PAPER, **PAPER_GAINS).hurwitz_minors
-    loaded = cascade_stability(_variant(B=133.6, J=0.036), **PAPER_GAINS).hurwitz_minors
+    loaded = cascade_stability(_variant(B=PAPER.B_implied.value, J=PAPER.J_load.value), **PAPER_GAINS).hurwitz_minors
     assert all(h_load > h for h_load, h in zip(loaded, base, strict=True))
 
 

@@ -12,7 +12,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.experiments.metrics import compute_metrics, metric_keys
+from app.experiments.metrics import (
+    TIME_CONSTANT_FRACTION,
+    compute_metrics,
+    increment_std,
+    mean_per_period,
+    metric_keys,
+    open_loop_step_metrics,
+    peak_to_peak,
+    reach_times_s,
+    step_response_after,
+    torque_step_metrics,
+)
 
 FS_HZ = 2000.0
 DT_S = 1.0 / FS_HZ
@@ -264,3 +275,89 @@ def test_fast_enough() -> None:
 
     assert best_ms(sine, sine_omega_rad_s=2.0) < 5.0
     assert best_ms(steps, step_times_s=(0.0, 3.3, 6.6)) < 5.0
+
+
+# --- Figures of one run beyond compute_metrics' (the torque step, the open-loop step, windows) ---
+
+
+def test_dp_chatter_is_the_std_of_the_per_tick_increments() -> None:
+    t = time_s(1.0)
+    dp = np.where(np.arange(t.size) % 2 == 0, 0.01, -0.01)  # ±0.02 each tick: increments +0.02, −0.02
+    m = compute_metrics(t, t, t, dp)
+    assert m["dp_chatter_kgcm2"] == pytest.approx(0.02, rel=1e-3)
+    assert compute_metrics(t, t, t, np.full_like(t, 1.5))["dp_chatter_kgcm2"] == 0.0
+    assert increment_std(np.linspace(0.0, 1.0, 11)) == pytest.approx(0.0, abs=1e-15)  # a ramp does not chatter
+
+
+def test_reach_times_of_first_order_steps() -> None:
+    """A first-order lag covers 63.2 % in τ and 90 % in ln(10) τ, per step, from the value before it."""
+    tau_s = 0.025
+    t = time_s(3.0)
+    ref = np.select([t < 0.2, t < 1.2], [0.0, 1.0], -1.0)
+    y = np.zeros_like(t)
+    for t0, y0, target in ((0.2, 0.0, 1.0), (1.2, 1.0, -1.0)):
+        on = t >= t0
+        y[on] = target + (y0 - target) * np.exp(-(t[on] - t0) / tau_s)
+    tcs = reach_times_s(t, y, ref, (0.2, 1.2), TIME_CONSTANT_FRACTION)
+    assert tcs == [pytest.approx(tau_s, abs=T_TOL_S), pytest.approx(tau_s, abs=T_TOL_S)]
+    t90 = reach_times_s(t, y, ref, (0.2, 1.2), 0.9)
+    assert t90 == [pytest.approx(math.log(10.0) * tau_s, abs=T_TOL_S)] * 2
+
+
+def test_reach_times_none_where_a_step_has_no_change_or_is_never_reached() -> None:
+    t = time_s(2.0)
+    ref = np.where(t >= 0.5, 1.0, 0.0)
+    slow = np.where(t >= 0.5, 0.5, 0.0)  # stops at half the step
+    assert reach_times_s(t, slow, ref, (0.5,), 0.9) == [None]
+    assert reach_times_s(t, slow, ref, (0.5,), 0.4) == [pytest.approx(0.0, abs=T_TOL_S)]
+    assert reach_times_s(t, np.zeros_like(t), np.zeros_like(t), (0.5,), 0.9) == [None]  # no change
+    assert reach_times_s(t, slow, ref, (0.5, 5.0), 0.4)[1] is None  # a step after the run's end
+    with pytest.raises(ValueError, match="fraction"):
+        reach_times_s(t, slow, ref, (0.5,), 0.0)
+
+
+def test_torque_step_metrics() -> None:
+    tau_s = 0.03
+    t = time_s(2.0)
+    ref = np.where(t >= 0.5, 2.0, 0.0)
+    meas = np.where(t >= 0.5, 2.0 * (1.0 - np.exp(-(t - 0.5) / tau_s)), 0.0)
+    est = meas + 0.1  # the model off by 0.1 N·m throughout
+    m = torque_step_metrics(t, meas, ref, est, (0.5,))
+    assert m["T_T_s"] == pytest.approx(tau_s, abs=T_TOL_S)
+    assert m["T_T_per_step_s"] == [m["T_T_s"]]
+    assert m["t90_per_step_s"] == [pytest.approx(math.log(10.0) * tau_s, abs=T_TOL_S)]
+    assert m["torque_model_error_rms_nm"] == pytest.approx(0.1)
+    never = torque_step_metrics(t, np.zeros_like(t), ref, np.zeros_like(t), (0.5,))
+    assert never["T_T_s"] is None and never["t90_per_step_s"] == [None]
+
+
+def test_open_loop_step_of_a_critically_damped_lag() -> None:
+    """y = K Δp (1 − (1 + t/τ) e^(−t/τ)): inflection at τ, so T_L = (3 − e) τ and T_A = e τ."""
+    tau_s, gain, dp = 0.02, 0.4, 0.5
+    t = time_s(1.5)
+    since = np.clip(t - 0.1, 0.0, None)
+    angle = 0.1 + gain * dp * (1.0 - (1.0 + since / tau_s) * np.exp(-since / tau_s))
+    ts, dy, final = step_response_after(t, angle, 0.1)
+    assert ts[0] == pytest.approx(0.0, abs=T_TOL_S) and dy[0] == pytest.approx(0.0, abs=1e-9)
+    assert final == pytest.approx(gain * dp, rel=1e-6)  # the mean over the last 20 %, settled
+    m = open_loop_step_metrics(t, angle, 0.1, dp)
+    assert m["K_rad_per_kgcm2"] == pytest.approx(gain, rel=1e-6)
+    assert m["T_L_s"] == pytest.approx((3.0 - math.e) * tau_s, rel=0.01)
+    assert m["T_A_s"] == pytest.approx(math.e * tau_s, rel=0.01)
+    assert m["TL_over_TA"] == pytest.approx(m["T_L_s"] / m["T_A_s"])
+    assert open_loop_step_metrics(t, angle, 0.1, 0.0)["K_rad_per_kgcm2"] is None
+    with pytest.raises(ValueError, match="after the step"):
+        step_response_after(t, angle, 5.0)
+
+
+def test_peak_to_peak_and_mean_per_period() -> None:
+    t = time_s(10.0)
+    period_s = math.pi  # ω = 2 rad/s
+    x = 0.3 * np.sin(2 * t) + np.floor(t / period_s)  # a sine whose mean steps by 1 each period
+    assert peak_to_peak(t, x, 0.0, period_s) == pytest.approx(0.6, rel=1e-4)
+    means = mean_per_period(t, x, period_s)
+    assert means == [pytest.approx(float(k), abs=1e-3) for k in range(3)]  # three full periods in 10 s
+    with pytest.raises(ValueError, match="no samples"):
+        peak_to_peak(t, x, 20.0, 21.0)
+    with pytest.raises(ValueError, match="period_s"):
+        mean_per_period(t, x, 0.0)

@@ -9,10 +9,12 @@ from app.control.gains import PRESETS, RETUNED_CASCADE
 from app.experiments.critical import find_critical_gain
 from app.experiments.plans import LoadPlan, SinePlan, StepPlan
 from app.experiments.runner import run_metrics, simulate_plan
+from app.paper import PAPER
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
 PIDS = ("pid-zn", "pid-chr")
+DEMAND_3_PCT = PAPER.overshoot_max_pct.value  # overshoot < 10 %
 
 
 def _metrics(plan, controller: str) -> dict:
@@ -29,26 +31,26 @@ def test_pi_mbpi_tracks_the_sine_with_a_third_of_the_pid_error() -> None:
 def test_pi_mbpi_rises_faster_than_both_pids_with_overshoot_under_10_percent() -> None:
     """Experiment (a) and Demand 3."""
     mbpi = _metrics(StepPlan(), "pi-mbpi")
-    assert mbpi["overshoot_pct"] < 10.0
+    assert mbpi["overshoot_pct"] < DEMAND_3_PCT
     for pid in PIDS:
         assert mbpi["rise_time_s"] < _metrics(StepPlan(), pid)["rise_time_s"]
 
 
 def test_pi_mbpi_stays_within_the_overshoot_demand_with_the_load() -> None:
     """Experiment (c): J 0.0085 → 0.036 kg·m²; the retuned cascade keeps Demand 3."""
-    assert _metrics(LoadPlan(), "pi-mbpi")["overshoot_pct"] < 10.0
+    assert _metrics(LoadPlan(), "pi-mbpi")["overshoot_pct"] < DEMAND_3_PCT
 
 
 def test_the_papers_raw_cascade_gains_overshoot_far_beyond_the_demand() -> None:
     """Why the defaults are retuned: with the paper's gains the step overshoots."""
     assert _metrics(StepPlan(), "pi-mbpi-paper")["overshoot_pct"] > 30.0
-    paper = PRESETS["pi-mbpi-paper"].gains
-    s = cascade_stability(JointParams(), paper["Kp_pos"], paper["Ki_pos"], paper["Kp_tau"], paper["Ki_tau"])
+    assert PRESETS["pi-mbpi-paper"].gains == PAPER.cascade_gains
+    s = cascade_stability(JointParams(), **PAPER.cascade_gains)
     assert s.damping_min < 0.05
 
 
-@pytest.mark.parametrize("J", [0.0085, 0.036])
-@pytest.mark.parametrize("T_C", [0.08, 0.17])
+@pytest.mark.parametrize("J", [PAPER.J.value, PAPER.J_load.value])
+@pytest.mark.parametrize("T_C", [0.08, PAPER.T_C_s.value])
 def test_the_retuned_cascade_is_well_damped_over_load_and_pcu_lag(J: float, T_C: float) -> None:
     g = RETUNED_CASCADE
     s = cascade_stability(JointParams(J=J, T_C=T_C), g["Kp_pos"], g["Ki_pos"], g["Kp_tau"], g["Ki_tau"], g["Kd_pos"])
@@ -57,15 +59,8 @@ def test_the_retuned_cascade_is_well_damped_over_load_and_pcu_lag(J: float, T_C:
 
 def test_model_numbers_match_the_notes_within_2_percent() -> None:
     ident = identify(JointParams())
-    for value, notes in (
-        (ident.T_J_s, 0.03169),
-        (ident.zeta, 0.2610),
-        (ident.K_J, 0.391),
-        (ident.T_L_s, 0.0143),
-        (ident.T_A_s, 0.0451),
-        (ident.TL_over_TA, 0.317),
-    ):
-        assert value == pytest.approx(notes, rel=0.02)
+    for name in ("T_J_s", "zeta", "K_J", "T_L_s", "T_A_s", "TL_over_TA"):
+        assert getattr(ident, name) == pytest.approx(getattr(PAPER, name).recomputed_value, rel=0.02), name
 
 
 def test_the_critical_gain_experiment_finds_the_linear_ultimate_gain_without_friction() -> None:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
 import pytest
 
 from app.experiments.catalog import Catalog
-from app.report.build import build_report, run_specs
+from app.report.build import _Steps, build_report, report_steps, run_specs
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 RUN_ID = re.compile(r"`(\d{8}T\d{6}Z-[0-9a-f]{8})`")
@@ -21,6 +22,10 @@ def _section(text: str, title: str) -> str:
     return text[start : end if end >= 0 else len(text)]
 
 
+STEPS: list[tuple[str, int, int]] = []
+"""The progress callback's calls during the module's build."""
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
     """Build the report once for the module: (report path, data dir, report text)."""
@@ -28,8 +33,19 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
     data = tmp_path_factory.mktemp("data")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("SOFTARM_DATA_DIR", str(data))
-        path = build_report(out, seed=0)
+        path = build_report(out, seed=0, progress=lambda what, done, total: STEPS.append((what, done, total)))
     return path, data, path.read_text(encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_progress_is_reported_step_by_step(built: tuple[Path, Path, str]) -> None:
+    total = report_steps()
+    assert [(done, n) for _, done, n in STEPS] == [(k, total) for k in range(1, total + 1)]
+    whats = [what for what, _, _ in STEPS]
+    assert whats[0] == f"run {run_specs()[0].experiment} · {run_specs()[0].controller}"
+    assert "critical gain without friction" in whats
+    assert "figure fig09" in whats
+    assert whats[-1] == f"wrote {built[0]}"
 
 
 @pytest.mark.slow
@@ -83,3 +99,14 @@ def test_catalog_holds_the_listed_runs(built: tuple[Path, Path, str]) -> None:
             assert entry.path.is_file(), run_id
             assert entry.status == "completed"
         assert len(catalog) == len(listed)
+
+
+def test_each_step_is_logged_at_info_and_passed_on(caplog: pytest.LogCaptureFixture) -> None:
+    seen: list[tuple[str, int, int]] = []
+    step = _Steps(2, lambda what, done, total: seen.append((what, done, total)))
+    with caplog.at_level(logging.INFO, logger="app.report.build"):
+        step("run step · pid-zn")
+        step("figure fig09")
+    assert seen == [("run step · pid-zn", 1, 2), ("figure fig09", 2, 2)]
+    assert [r.getMessage() for r in caplog.records] == ["report 1/2: run step · pid-zn", "report 2/2: figure fig09"]
+    _Steps(1, None)("no callback: only the log")
