@@ -1,7 +1,7 @@
 """The paper's numbers, in one table: what it prints, what NOTES.md recomputes, units and sources.
 
 "Improved control of a humanoid arm driven by pneumatic actuators" (ISAC Soft Arm) prints every
-number the project models, controls and reproduces; /work/shared/paper/NOTES.md collects them and
+number the project models, controls and reproduces; ../shared/paper/NOTES.md collects them and
 recomputes the derived ones from the printed parameters. This module is that list as frozen data,
 so the report, the analysis and the tests compare against one copy. Each entry keeps the digits as
 printed (the report shows them as the paper does) and its value as a float.
@@ -47,7 +47,7 @@ class PaperNumber:
     @property
     def value(self) -> float:
         """The paper's value: as printed, or NOTES.md's derivation where the paper prints none."""
-        return _parse(self.printed if self.printed is not None else self.recomputed)  # type: ignore[arg-type]
+        return _parse(self.printed) if self.printed is not None else self.recomputed_value
 
     @property
     def recomputed_value(self) -> float:
