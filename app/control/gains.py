@@ -29,6 +29,7 @@ from app.control.layout import (
     Law,
 )
 from app.errors import validation_message
+from app.paper import PAPER
 from drivers.params import Count, JointParams, Real
 
 # Upper bounds of the gains: far beyond any useful tuning (the stability analysis judges
@@ -87,9 +88,9 @@ class _Gains(BaseModel):
 class PidGains(_Gains):
     """Eq. 9: Δp = K_P e + K_I ∫e + K_D d/dt, derivative on the measurement, filtered."""
 
-    Kp: Real = _gain(0.4, P_MAX, "Proportional gain, (kg/cm²)/rad.")
-    Ki: Real = _gain(7.0, I_MAX, "Integral gain, (kg/cm²)/(rad·s).")
-    Kd: Real = _gain(0.08, D_MAX, "Derivative gain, (kg/cm²)·s/rad.")
+    Kp: Real = _gain(PAPER.zn_Kp_used.value, P_MAX, "Proportional gain, (kg/cm²)/rad.")
+    Ki: Real = _gain(PAPER.zn_Ki_used.value, I_MAX, "Integral gain, (kg/cm²)/(rad·s).")
+    Kd: Real = _gain(PAPER.zn_Kd_used.value, D_MAX, "Derivative gain, (kg/cm²)·s/rad.")
     Tf: Real = Field(0.005, ge=1e-4, le=1.0, allow_inf_nan=False, description="Derivative filter time constant, s.")
 
 
@@ -102,8 +103,8 @@ class PGains(_Gains):
 class _InnerGains(_Gains):
     """The inner torque PI (eq. 10), shared by torque mode and the cascades."""
 
-    Kp_tau: Real = _gain(0.1, P_TAU_MAX, "Inner proportional gain, (kg/cm²)/(N·m).")
-    Ki_tau: Real = _gain(10.0, I_MAX, "Inner integral gain, (kg/cm²)/(N·m·s).")
+    Kp_tau: Real = _gain(PAPER.Kp_tau.value, P_TAU_MAX, "Inner proportional gain, (kg/cm²)/(N·m).")
+    Ki_tau: Real = _gain(PAPER.Ki_tau.value, I_MAX, "Inner integral gain, (kg/cm²)/(N·m·s).")
     tau_limit: Real = Field(10.0, gt=0.0, le=TAU_LIMIT_MAX_NM, allow_inf_nan=False,
                             description="Torque reference limit, N·m.")  # fmt: skip
     Tv: Real = Field(0.003, ge=1e-4, le=1.0, allow_inf_nan=False, description="Velocity observer time constant, s.")
@@ -118,8 +119,8 @@ class TorqueGains(_InnerGains):
 class CascadeGains(_InnerGains):
     """PI position (eq. 11) around the PI torque loop, with the model feedforward."""
 
-    Kp_pos: Real = _gain(4.0, P_MAX, "Outer proportional gain, N·m/rad.")
-    Ki_pos: Real = _gain(8.0, I_MAX, "Outer integral gain, N·m/(rad·s).")
+    Kp_pos: Real = _gain(PAPER.Kp_pos.value, P_MAX, "Outer proportional gain, N·m/rad.")
+    Ki_pos: Real = _gain(PAPER.Ki_pos.value, I_MAX, "Outer integral gain, N·m/(rad·s).")
     Kd_pos: Real = _gain(0.0, D_MAX, "Outer velocity feedback, N·m·s/rad (0 in the paper).")
     ff: Real = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False, description="Model feedforward weight (0 off, 1 full).")
     ratio: Count = Field(10, ge=1, le=100, description="Inner ticks per outer tick (10: 2 kHz inner, 200 Hz outer).")
@@ -175,19 +176,19 @@ PRESETS: dict[str, ControllerSpec] = {
         ControllerSpec(
             name="pid-zn",
             law=Law.PID,
-            gains={"Kp": 0.4, "Ki": 7.0, "Kd": 0.08},
+            gains=PAPER.zn_gains_used,
             description="PID tuned by Ziegler–Nichols, detuned as in the paper.",
         ),
         ControllerSpec(
             name="pid-chr",
             law=Law.PID,
-            gains={"Kp": 0.2, "Ki": 4.0, "Kd": 0.0014},
+            gains=PAPER.chr_gains_used,
             description="PID tuned by Chien–Hrones–Reswick, detuned as in the paper.",
         ),
         ControllerSpec(
             name="pid",
             law=Law.PID,
-            gains={"Kp": 0.4, "Ki": 7.0, "Kd": 0.08},
+            gains=PAPER.zn_gains_used,
             description="PID with custom gains (starts from pid-zn).",
         ),
         ControllerSpec(
@@ -205,13 +206,13 @@ PRESETS: dict[str, ControllerSpec] = {
         ControllerSpec(
             name="pi-mbpi-paper",
             law=Law.PI_MBPI,
-            gains={"Kp_pos": 4.0, "Ki_pos": 8.0, "Kp_tau": 0.1, "Ki_tau": 10.0},
+            gains=PAPER.cascade_gains,
             description="Model-based cascade with the paper's gains.",
         ),
         ControllerSpec(
             name="pi-pi-paper",
             law=Law.PI_PI,
-            gains={"Kp_pos": 4.0, "Ki_pos": 8.0, "Kp_tau": 0.1, "Ki_tau": 10.0},
+            gains=PAPER.cascade_gains,
             description="Cascade on the force sensors with the paper's gains.",
         ),
         ControllerSpec(

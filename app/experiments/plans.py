@@ -38,6 +38,7 @@ from app.experiments.program import (
     reference_table,
     set_steps,
 )
+from app.paper import PAPER
 from drivers.params import Count, Real
 
 # Numbers are strict (`true` is no 1.0) and every one bounded, so no plan carries a value the
@@ -122,8 +123,8 @@ class SinePlan(_Plan):
 
     kind: Literal["sine"] = "sine"
     duration_s: Duration = 10.0
-    amplitude_rad: Real = Field(0.15, gt=0.0, le=1.5, allow_inf_nan=False)
-    omega_rad_s: Real = Field(2.0, gt=0.0, le=200.0, allow_inf_nan=False)
+    amplitude_rad: Real = Field(PAPER.sine_amplitude_rad.value, gt=0.0, le=1.5, allow_inf_nan=False)
+    omega_rad_s: Real = Field(PAPER.sine_omega_rad_s.value, gt=0.0, le=200.0, allow_inf_nan=False)
     offset_rad: Real = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
@@ -142,7 +143,7 @@ class LoadPlan(StepPlan):
     """
 
     kind: Literal["load"] = "load"  # type: ignore[assignment]
-    mass_kg: Real = Field(0.8, ge=0.0, le=5.0, allow_inf_nan=False)
+    mass_kg: Real = Field(PAPER.load_mass_kg.value, ge=0.0, le=5.0, allow_inf_nan=False)
     attach_at_s: Real = Field(0.0, ge=0.0, le=MAX_TIME_S, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
