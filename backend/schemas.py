@@ -247,6 +247,7 @@ class RunMetrics(_Out):
     rms_error_nm: float | None = None
     steady_state_error_nm: float | None = None
     saturation_fraction: float | None = None
+    dp_chatter_kgcm2: float | None = None
     rise_time_s: float | None = None
     overshoot_pct: float | None = None
     settling_time_s: float | None = None
@@ -256,6 +257,8 @@ class RunMetrics(_Out):
     amplitude_ratio: float | None = None
     T_T_s: float | None = None
     T_T_per_step_s: list[float | None] | None = None
+    t90_per_step_s: list[float | None] | None = None
+    torque_model_error_rms_nm: float | None = None
     T_L_s: float | None = None
     T_A_s: float | None = None
     TL_over_TA: float | None = None

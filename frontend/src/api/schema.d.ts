@@ -1131,6 +1131,8 @@ export interface components {
             amplitude_ratio: number | null;
             /** Delay S */
             delay_s: number | null;
+            /** Dp Chatter Kgcm2 */
+            dp_chatter_kgcm2: number | null;
             /** Iae */
             iae: number | null;
             /** Ise */
@@ -1167,6 +1169,10 @@ export interface components {
             steady_state_error_nm: number | null;
             /** Steady State Error Rad */
             steady_state_error_rad: number | null;
+            /** T90 Per Step S */
+            t90_per_step_s: (number | null)[] | null;
+            /** Torque Model Error Rms Nm */
+            torque_model_error_rms_nm: number | null;
             /** Trials */
             trials: number | null;
             /** Zn Gains */
