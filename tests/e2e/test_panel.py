@@ -64,7 +64,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 
 ERRORS: list[str] = []  # the browser console's errors and the page's uncaught exceptions
-OUTAGE = re.compile(r"ERR_CONNECTION_REFUSED|WebSocket connection to .* failed")
+# What a browser logs of a server killed mid-request (reset) and down (refused).
+OUTAGE = re.compile(r"ERR_CONNECTION_(REFUSED|RESET)|ERR_EMPTY_RESPONSE|WebSocket connection to .* failed")
 
 
 @pytest.fixture(scope="module")
