@@ -18,6 +18,12 @@ class UsageError(ValueError):
     """Bad input from the user: reported in one line (exit status 2, or a 4xx), nothing changed."""
 
 
+def one_line(exc: BaseException) -> str:
+    """An exception's message as one line (pydantic's and numpy's may take several)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 # -- pydantic's errors as one line ----------------------------------------------------------
 # Every interface reports a ValidationError through these, so a message never echoes what
 # JSON cannot carry (inf, NaN from `1e400`) nor a wall of nested input.

@@ -19,6 +19,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from app.analysis.summary import stability_of
 from app.control.gains import PRESETS, resolve
+from app.errors import one_line
 from app.rt.client import ControlClient
 from backend.control import all_gains
 from backend.deps import Services
@@ -29,12 +30,6 @@ log = logging.getLogger(__name__)
 
 ANALYSIS_ERRORS = (ValueError, ArithmeticError, np.linalg.LinAlgError)
 """What the numerics may raise on a valid but extreme model: a 422 or a verdict, never a 500."""
-
-
-def why(exc: BaseException) -> str:
-    """An exception as one line (pydantic's errors take several)."""
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def loop_model(client: ControlClient) -> JointParams:
@@ -70,7 +65,7 @@ def _verdict(mode: str, gains: dict[str, Any], model: JointParams) -> tuple[Stab
         return (StabilityPublic.model_validate(finite(result)) if result else None), ""
     except ANALYSIS_ERRORS as exc:  # pydantic's ValidationError is a ValueError too
         log.warning("no stability verdict for %s %s: %r", mode, gains, exc)
-        return None, why(exc)
+        return None, one_line(exc)
 
 
 def _validated(mode: str, gains: dict[str, Any]) -> dict[str, Any]:

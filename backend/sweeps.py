@@ -59,9 +59,13 @@ class SweepJobs:
         if job is not None and job.proc.poll() is None:
             return {"sweep_id": sweep_id, "status": "running", "points": job.points}
         if spec_path.is_file():
-            spec = json.loads(spec_path.read_text())
-            return {"sweep_id": sweep_id, "status": "completed", "points": spec["points"], "wall_s": spec["wall_s"],
-                    "summary_url": f"/api/sweeps/{sweep_id}/summary", "spec": spec}  # fmt: skip
+            try:
+                spec = json.loads(spec_path.read_text())
+                return {"sweep_id": sweep_id, "status": "completed", "points": spec["points"],
+                        "wall_s": spec["wall_s"], "summary_url": f"/api/sweeps/{sweep_id}/summary",
+                        "spec": spec}  # fmt: skip
+            except (ValueError, KeyError, TypeError) as exc:  # a file we did not write, or cut short
+                return {"sweep_id": sweep_id, "status": "failed", "detail": f"sweep.json unreadable: {exc!r}"}
         if job is not None:
             lines = job.stderr_path.read_text(errors="replace").strip().splitlines()
             return {"sweep_id": sweep_id, "status": "failed", "points": job.points,

@@ -13,11 +13,11 @@ from pydantic import ValidationError
 from app.analysis.summary import analyze
 from app.control.gains import PRESETS, resolve
 from app.control.layout import LAW_NAMES, Law
-from app.errors import validation_message
+from app.errors import one_line, validation_message
 from backend.commands import audited
 from backend.control import all_gains
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.gate import ANALYSIS_ERRORS, finite, run_analysis, stability_gate, why
+from backend.gate import ANALYSIS_ERRORS, finite, run_analysis, stability_gate
 from backend.schemas import (
     ERRORS,
     AnalysisPublic,
@@ -109,7 +109,7 @@ async def analysis(body: AnalysisRequest, _: TokenDep, services: ServicesDep) ->
         log.info("no analysis for %s: %r", body.model_dump(), exc)
         fields = [f"plant.{k}" for k in body.plant] + [f"gains.{k}" for k in body.gains]
         raise HTTPException(status_code=422, detail=f"{', '.join(fields) or 'mode'}: no analysis for these values "
-                                                    f"of {body.mode} ({why(exc)})") from None  # fmt: skip
+                                                    f"of {body.mode} ({one_line(exc)})") from None  # fmt: skip
 
 
 @router.put("/setpoint")

@@ -12,7 +12,9 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
+from pydantic import ValidationError
 
+from app.errors import one_line
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
 from app.studies.evaluate import Study
 from app.studies.points import points_from
@@ -53,6 +55,14 @@ def _argv(body: SweepCreate) -> list[str]:
     return args
 
 
+def _public(st: dict[str, Any]) -> SweepPublic:
+    """A sweep's status as the wire type; a sweep.json that is not what a sweep writes is a failed sweep."""
+    try:
+        return SweepPublic.model_validate(st)
+    except ValidationError as exc:
+        return SweepPublic(sweep_id=str(st.get("sweep_id")), status="failed", detail=f"sweep.json: {one_line(exc)}")
+
+
 @router.post("", status_code=status.HTTP_202_ACCEPTED)
 async def start(body: SweepCreate, who: TokenDep, services: ServicesDep) -> SweepPublic:
     """Start a sweep off the live loop; 202 with its id. It needs the token, not the lease.
@@ -74,7 +84,7 @@ def list_sweeps(_: TokenDep, services: ServicesDep) -> list[SweepPublic]:
     for sid in services.sweeps.ids():
         st = services.sweeps.status(sid)
         if st is not None:
-            out.append(SweepPublic.model_validate({k: v for k, v in st.items() if k != "spec"}))
+            out.append(_public({k: v for k, v in st.items() if k != "spec"}))
     return out
 
 
@@ -84,7 +94,7 @@ def get_sweep(_: TokenDep, services: ServicesDep, sweep_id: str = SweepId) -> Sw
     st = services.sweeps.status(sweep_id)
     if st is None:
         raise HTTPException(status_code=404, detail=f"sweep_id: no sweep {sweep_id!r}")
-    return SweepPublic.model_validate(st)
+    return _public(st)
 
 
 @router.get("/{sweep_id}/summary", response_model=None)

@@ -16,6 +16,7 @@ import json
 import math
 from typing import Any
 
+import numpy as np
 import pytest
 from annotated_types import Ge, Gt, Le, Lt
 from hypothesis import HealthCheck, given, settings
@@ -24,6 +25,7 @@ from pydantic import BaseModel, ValidationError
 
 from app.analysis.summary import analyze
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
+from app.control.layout import N_GAINS
 from app.errors import validation_message
 from app.experiments.plans import (
     PLAN_KINDS,
@@ -230,3 +232,33 @@ def test_every_plans_metrics_are_what_the_wire_type_says(plan: Any, controller: 
     for segment in typed.segments:
         assert segment.model_extra == {}, f"SegmentMetrics lacks {sorted(segment.model_extra or {})}"
     strict_json(typed.model_dump(mode="json"))
+
+
+@pytest.mark.parametrize("gains_model", sorted(set(GAINS_MODEL.values()), key=lambda m: m.__name__))
+def test_the_loops_mailbox_check_and_the_models_agree_on_every_gains_bounds(gains_model: type[BaseModel]) -> None:
+    """A gain the models accept the loop applies; one past its bound both refuse (REST, CLI, loop)."""
+    from app.rt.commands import gains_ok, pack_gains
+
+    payload = np.zeros(2 * N_GAINS)
+    for name, field in gains_model.model_fields.items():
+        if name == "feedback":
+            continue
+        lo, hi = _bounds(field)
+        past = math.nextafter(hi, math.inf) if field.annotation is float else hi + 1
+        for value, ok in ((lo, True), (hi, True), (past, False)):
+            pack_gains({name: value}, payload)
+            assert gains_ok(payload) is ok, (gains_model.__name__, name, value)
+            try:
+                gains_model.model_validate({name: value})
+                accepted = True
+            except ValidationError:
+                accepted = False
+            assert accepted is ok, (gains_model.__name__, name, value)
+
+
+def test_resolve_refuses_booleans_as_gains() -> None:
+    """What `--set Kp=true` gives the CLI: resolve's ValueError, not Kp 1.0."""
+    with pytest.raises(ValueError, match=r"^Kp: Input should be a valid number"):
+        resolve("pid", {"Kp": True})
+    with pytest.raises(ValueError, match=r"^ratio: Input should be a valid integer"):
+        resolve("pi-mbpi", {"ratio": True})
