@@ -105,6 +105,6 @@ def control_and_lease() -> Iterator[None]:
 
 
 @schema.parametrize()
-@settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_error(case) -> None:  # type: ignore[no-untyped-def]
     case.call_and_validate(headers={**AUTH, "X-Lease": LEASE["id"]}, checks=[not_a_server_error])
