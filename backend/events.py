@@ -14,6 +14,8 @@ import threading
 import time
 from typing import Any
 
+from app.rt.shm import PlanStatus
+
 log = logging.getLogger(__name__)
 
 
@@ -97,8 +99,8 @@ async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05) -> None:
                 if last.get("progress") != progress:
                     bus.publish("run_progress", progress=progress, t_s=st["plan_t_s"])
                     last["progress"] = progress
-            elif last.get("plan_status") == 1 and status in (2, 3):
-                bus.publish("run_finished", status="completed" if status == 2 else "aborted")
+            elif last.get("plan_status") == PlanStatus.RUNNING and status in (PlanStatus.COMPLETED, PlanStatus.ABORTED):
+                bus.publish("run_finished", status=PlanStatus(status).name.lower())
                 last.pop("progress", None)
             last["plan_status"] = status
         except Exception:  # the watcher must outlive a bad read

@@ -24,20 +24,9 @@ from app.channels import (
     K_TAU_REF,
     K_VEL,
 )
-from app.control.layout import (
-    C_FAULT,
-    C_TAU_EST,
-    C_TAU_REF,
-    C_VEL,
-    M_R,
-    R_ANGLE,
-    Y_ANGLE,
-    Y_P1,
-    Y_P2,
-    Y_TORQUE,
-)
+from app.control.layout import C, M, R, Y
 from drivers._jit import jit
-from drivers.protocol import S_ANGLE, S_ANGLE_TRUE, S_F1, S_F2, S_P1, S_P2
+from drivers.protocol import S
 
 Vec = npt.NDArray[np.float64]
 Vec2 = npt.NDArray[np.float64]  # 2-D
@@ -46,10 +35,10 @@ Vec2 = npt.NDArray[np.float64]  # 2-D
 @jit
 def frame_to_meas(s: Vec, m: Vec, y: Vec) -> None:
     """Sensor frame → controller measurement: angle, pressures, torque (F₂ − F₁) r."""
-    y[Y_ANGLE] = s[S_ANGLE]
-    y[Y_P1] = s[S_P1]
-    y[Y_P2] = s[S_P2]
-    y[Y_TORQUE] = (s[S_F2] - s[S_F1]) * m[M_R]
+    y[Y.ANGLE] = s[S.ANGLE]
+    y[Y.P1] = s[S.P1]
+    y[Y.P2] = s[S.P2]
+    y[Y.TORQUE] = (s[S.F2] - s[S.F1]) * m[M.R]
 
 
 @jit
@@ -71,15 +60,15 @@ def record_sample(out: Vec2, k: int, t: float, r: Vec, s: Vec, y: Vec, cs: Vec, 
     numba's reference counting on every call.
     """
     out[k, K_T] = t
-    out[k, K_REF] = r[R_ANGLE]
-    out[k, K_ANGLE] = s[S_ANGLE]
-    out[k, K_ANGLE_TRUE] = s[S_ANGLE_TRUE]
-    out[k, K_VEL] = cs[C_VEL]
+    out[k, K_REF] = r[R.ANGLE]
+    out[k, K_ANGLE] = s[S.ANGLE]
+    out[k, K_ANGLE_TRUE] = s[S.ANGLE_TRUE]
+    out[k, K_VEL] = cs[C.VEL]
     out[k, K_DP] = dp
-    out[k, K_P1] = s[S_P1]
-    out[k, K_P2] = s[S_P2]
-    out[k, K_TAU_EST] = cs[C_TAU_EST]
-    out[k, K_TAU_MEAS] = y[Y_TORQUE]
-    out[k, K_TAU_REF] = cs[C_TAU_REF]
+    out[k, K_P1] = s[S.P1]
+    out[k, K_P2] = s[S.P2]
+    out[k, K_TAU_EST] = cs[C.TAU_EST]
+    out[k, K_TAU_MEAS] = y[Y.TORQUE]
+    out[k, K_TAU_REF] = cs[C.TAU_REF]
     out[k, K_J] = inertia
-    out[k, K_FAULT] = cs[C_FAULT]
+    out[k, K_FAULT] = cs[C.FAULT]

@@ -12,65 +12,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from app.control.layout import (
-    C_ANGLE_HAT,
-    C_ANGLE_PREV,
-    C_DP,
-    C_DP_MEAS,
-    C_DTERM,
-    C_FAULT,
-    C_FAULT_T,
-    C_I,
-    C_I_POS,
-    C_I_TAU,
-    C_LAW,
-    C_RELAY,
-    C_T,
-    C_TAU_EST,
-    C_TAU_FB,
-    C_TAU_REF,
-    C_TICK,
-    C_VEL,
-    G_FF,
-    G_KD,
-    G_KD_POS,
-    G_KI,
-    G_KI_POS,
-    G_KI_TAU,
-    G_KP,
-    G_KP_POS,
-    G_KP_TAU,
-    G_RATIO,
-    G_RELAY_DP,
-    G_RELAY_H,
-    G_TAU_LIMIT,
-    G_TAU_SENSORS,
-    G_TF,
-    G_TV,
-    M_A,
-    M_B,
-    M_C,
-    M_D,
-    M_DPMAX,
-    M_J,
-    M_OFF_RATE,
-    M_PHIMAX,
-    M_R,
-    M_TC,
-    N_MEAS,
-    N_REF,
-    R_ACC,
-    R_ANGLE,
-    R_JERK,
-    R_TORQUE,
-    R_VEL,
-    Y_ANGLE,
-    Y_P1,
-    Y_P2,
-    Y_TORQUE,
-    Fault,
-    Law,
-)
+from app.control.layout import N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from drivers._jit import jit
 
 Vec = npt.NDArray[np.float64]
@@ -78,16 +20,8 @@ Vec = npt.NDArray[np.float64]
 # (into locals, at the top) and only written inside branches. An array read inside a branch
 # keeps numba's reference counting in the loop (atomic operations, ~50 ns per tick).
 
-OFF = int(Law.OFF)
-PID = int(Law.PID)
-PI_PI = int(Law.PI_PI)
-PI_MBPI = int(Law.PI_MBPI)
-TORQUE = int(Law.TORQUE)
-P_ONLY = int(Law.P_ONLY)
-RELAY = int(Law.RELAY)
-F_SENSOR_NAN = int(Fault.SENSOR_NAN)
-F_ANGLE_LIMIT = int(Fault.ANGLE_LIMIT)
-F_BAD_REFERENCE = int(Fault.BAD_REFERENCE)
+# Law and Fault members are constants here too; numba cannot make a float of one, so a
+# store into a vector takes `.value` (cs[C.LAW] = Law.OFF.value) and a read compares as an int.
 
 
 @jit
@@ -113,8 +47,8 @@ def pi_step(integ: float, e: float, kp: float, ki: float, dt: float, limit: floa
 @jit
 def model_torque(m: Vec, angle: float, vel: float, dp: float) -> float:
     """The actuator model of eq. 3, τ = A r² φ + B r Δp − C φ̇³ − D φ̇ (damping opposes motion)."""
-    r = m[M_R]
-    return m[M_A] * r * r * angle + m[M_B] * r * dp - m[M_C] * vel * vel * vel - m[M_D] * vel
+    r = m[M.R]
+    return m[M.A] * r * r * angle + m[M.B] * r * dp - m[M.C] * vel * vel * vel - m[M.D] * vel
 
 
 @jit
@@ -125,63 +59,63 @@ def feedforward(m: Vec, ref: Vec) -> tuple[float, float]:
     inverted with the reference's next derivative, Δp_cmd = Δp + T_C dΔp/dt. Built from
     the reference alone, it leaves the closed loop's poles (the stability analysis) intact.
     """
-    r = m[M_R]
-    ar2 = m[M_A] * r * r
-    br = m[M_B] * r
-    j = m[M_J]
-    c = m[M_C]
-    d = m[M_D]
-    phi = ref[R_ANGLE]
-    vel = ref[R_VEL]
-    acc = ref[R_ACC]
-    jerk = ref[R_JERK]
+    r = m[M.R]
+    ar2 = m[M.A] * r * r
+    br = m[M.B] * r
+    j = m[M.J]
+    c = m[M.C]
+    d = m[M.D]
+    phi = ref[R.ANGLE]
+    vel = ref[R.VEL]
+    acc = ref[R.ACC]
+    jerk = ref[R.JERK]
     tau = j * acc
     dp = (tau + c * vel * vel * vel + d * vel - ar2 * phi) / br
     ddp = (j * jerk + 3.0 * c * vel * vel * acc + d * acc - ar2 * vel) / br
-    return tau, dp + m[M_TC] * ddp
+    return tau, dp + m[M.TC] * ddp
 
 
 @jit
 def _pid(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float) -> float:
     """Eq. 9 with the derivative on the measurement through a first-order filter."""
-    angle = y[Y_ANGLE]
-    e = ref[R_ANGLE] - angle
-    tf = g[G_TF]
-    cs[C_DTERM] = (tf * cs[C_DTERM] - g[G_KD] * (angle - cs[C_ANGLE_PREV])) / (tf + dt)
-    u, cs[C_I] = pi_step(cs[C_I], e, g[G_KP], g[G_KI], dt, m[M_DPMAX], cs[C_DTERM])
+    angle = y[Y.ANGLE]
+    e = ref[R.ANGLE] - angle
+    tf = g[G.TF]
+    cs[C.DTERM] = (tf * cs[C.DTERM] - g[G.KD] * (angle - cs[C.ANGLE_PREV])) / (tf + dt)
+    u, cs[C.I_PID] = pi_step(cs[C.I_PID], e, g[G.KP], g[G.KI], dt, m[M.DPMAX], cs[C.DTERM])
     return u
 
 
 @jit
 def _inner(cs: Vec, g: Vec, m: Vec, tau_fb: float, dp_ff: float, dt: float) -> float:
     """The inner PI torque loop (eq. 10) around the held torque reference."""
-    cs[C_TAU_FB] = tau_fb
-    e = cs[C_TAU_REF] - tau_fb
-    u, cs[C_I_TAU] = pi_step(cs[C_I_TAU], e, g[G_KP_TAU], g[G_KI_TAU], dt, m[M_DPMAX], dp_ff)
+    cs[C.TAU_FB] = tau_fb
+    e = cs[C.TAU_REF] - tau_fb
+    u, cs[C.I_TAU] = pi_step(cs[C.I_TAU], e, g[G.KP_TAU], g[G.KI_TAU], dt, m[M.DPMAX], dp_ff)
     return u
 
 
 @jit
 def _outer_extra(cs: Vec, g: Vec, ref: Vec, tau_ff: float) -> float:
     """The outer loop's terms besides its PI: torque feedforward and velocity feedback."""
-    return g[G_FF] * tau_ff - g[G_KD_POS] * (cs[C_VEL] - ref[R_VEL])
+    return g[G.FF] * tau_ff - g[G.KD_POS] * (cs[C.VEL] - ref[R.VEL])
 
 
 @jit
 def _cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float, law: int) -> float:
     """PI-PI or PI-MBPI: outer PI position → torque every `ratio` ticks, inner PI torque → Δp."""
     tau_ff, dp_ff = feedforward(m, ref)
-    ratio = max(int(g[G_RATIO]), 1)
-    e = ref[R_ANGLE] - y[Y_ANGLE]
+    ratio = max(int(g[G.RATIO]), 1)
+    e = ref[R.ANGLE] - y[Y.ANGLE]
     extra = _outer_extra(cs, g, ref, tau_ff)
-    i_pos = cs[C_I_POS]
-    kp, ki, limit = g[G_KP_POS], g[G_KI_POS], g[G_TAU_LIMIT]
-    tau_meas = y[Y_TORQUE]
-    tau_est = cs[C_TAU_EST]
-    ff = g[G_FF]
-    if int(cs[C_TICK]) % ratio == 0:
-        cs[C_TAU_REF], cs[C_I_POS] = pi_step(i_pos, e, kp, ki, dt * ratio, limit, extra)
-    tau_fb = tau_meas if law == PI_PI else tau_est
+    i_pos = cs[C.I_POS]
+    kp, ki, limit = g[G.KP_POS], g[G.KI_POS], g[G.TAU_LIMIT]
+    tau_meas = y[Y.TORQUE]
+    tau_est = cs[C.TAU_EST]
+    ff = g[G.FF]
+    if int(cs[C.TICK]) % ratio == 0:
+        cs[C.TAU_REF], cs[C.I_POS] = pi_step(i_pos, e, kp, ki, dt * ratio, limit, extra)
+    tau_fb = tau_meas if law == Law.PI_PI else tau_est
     return _inner(cs, g, m, tau_fb, ff * dp_ff, dt)
 
 
@@ -192,12 +126,12 @@ def _torque(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float) -> float:
     It feeds back the model torque (eq. 3; ISAC has no force sensors) or, with the
     sensors flag (PI-PI's inner loop), the force sensors' torque.
     """
-    tau_ref = ref[R_TORQUE]
-    limit = g[G_TAU_LIMIT]
-    tau_meas = y[Y_TORQUE]
-    tau_est = cs[C_TAU_EST]
-    sensors = g[G_TAU_SENSORS] != 0.0
-    cs[C_TAU_REF] = _clip(tau_ref, limit)
+    tau_ref = ref[R.TORQUE]
+    limit = g[G.TAU_LIMIT]
+    tau_meas = y[Y.TORQUE]
+    tau_est = cs[C.TAU_EST]
+    sensors = g[G.TAU_SENSORS] != 0.0
+    cs[C.TAU_REF] = _clip(tau_ref, limit)
     return _inner(cs, g, m, tau_meas if sensors else tau_est, 0.0, dt)
 
 
@@ -210,34 +144,34 @@ def _relay(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec) -> float:
     hysteresis ε) without ever running the loop at the edge of stability. Δp_static holds
     the reference against the muscles' stiffness (eq. 3 at rest).
     """
-    e = ref[R_ANGLE] - y[Y_ANGLE]
-    hyst = g[G_RELAY_H]
-    side = cs[C_RELAY]
+    e = ref[R.ANGLE] - y[Y.ANGLE]
+    hyst = g[G.RELAY_H]
+    side = cs[C.RELAY]
     if e > hyst:
         side = 1.0
     elif e < -hyst:
         side = -1.0
     elif side == 0.0:
         side = 1.0
-    cs[C_RELAY] = side
+    cs[C.RELAY] = side
     _, dp_static = feedforward(m, ref)
-    return dp_static + side * g[G_RELAY_DP]
+    return dp_static + side * g[G.RELAY_DP]
 
 
 @jit
 def _off(cs: Vec, m: Vec, dt: float) -> float:
     """Safe state: ramp Δp to 0 at the model's off rate (no step on the valves)."""
-    dp = cs[C_DP]
+    dp = cs[C.DP]
     if not math.isfinite(dp):
         dp = 0.0
-    return dp - _clip(dp, m[M_OFF_RATE] * dt)
+    return dp - _clip(dp, m[M.OFF_RATE] * dt)
 
 
 @jit
 def _check(cs: Vec, m: Vec, y: Vec, ref: Vec, t: float) -> None:
     """Latch a fault when a sensor or the reference is not finite or the joint nears its limit."""
-    angle = y[Y_ANGLE]
-    phimax = m[M_PHIMAX]
+    angle = y[Y.ANGLE]
+    phimax = m[M.PHIMAX]
     sensors_ok = True
     for i in range(N_MEAS):
         sensors_ok &= math.isfinite(y[i])
@@ -246,11 +180,11 @@ def _check(cs: Vec, m: Vec, y: Vec, ref: Vec, t: float) -> None:
         ref_ok &= math.isfinite(ref[i])
     code = 0
     if not sensors_ok:
-        code = F_SENSOR_NAN
+        code = Fault.SENSOR_NAN
     elif abs(angle) > phimax:
-        code = F_ANGLE_LIMIT
+        code = Fault.ANGLE_LIMIT
     elif not ref_ok:
-        code = F_BAD_REFERENCE
+        code = Fault.BAD_REFERENCE
     if code != 0:
         trip(cs, code, t)
 
@@ -258,10 +192,10 @@ def _check(cs: Vec, m: Vec, y: Vec, ref: Vec, t: float) -> None:
 @jit
 def trip(cs: Vec, code: int, t: float) -> None:
     """Go to the safe state and latch the cause; only reset_fault clears it."""
-    if cs[C_FAULT] == 0.0:
-        cs[C_FAULT] = code
-        cs[C_FAULT_T] = t
-    cs[C_LAW] = OFF
+    if cs[C.FAULT] == 0.0:
+        cs[C.FAULT] = code
+        cs[C.FAULT_T] = t
+    cs[C.LAW] = Law.OFF.value
 
 
 @jit
@@ -272,26 +206,26 @@ def _measure(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
     (bandwidth 1/Tv): a second-order roll-off of the derivative, so the 8000-step
     quantization barely shows, at a lag of about 2 Tv.
     """
-    angle = y[Y_ANGLE]
-    dp_meas = 0.5 * (y[Y_P2] - y[Y_P1])
-    w = 1.0 / g[G_TV]
-    vel = cs[C_VEL]
-    angle_hat = cs[C_ANGLE_HAT]
-    seen = math.isfinite(cs[C_ANGLE_PREV])
+    angle = y[Y.ANGLE]
+    dp_meas = 0.5 * (y[Y.P2] - y[Y.P1])
+    w = 1.0 / g[G.TV]
+    vel = cs[C.VEL]
+    angle_hat = cs[C.ANGLE_HAT]
+    seen = math.isfinite(cs[C.ANGLE_PREV])
     if math.isfinite(angle):
         if seen:
             e = angle - angle_hat
             vel += w * w * e * dt
-            cs[C_VEL] = vel
-            cs[C_ANGLE_HAT] = angle_hat + (vel + 2.0 * w * e) * dt
+            cs[C.VEL] = vel
+            cs[C.ANGLE_HAT] = angle_hat + (vel + 2.0 * w * e) * dt
         else:
-            cs[C_ANGLE_HAT] = angle
-            cs[C_ANGLE_PREV] = angle
+            cs[C.ANGLE_HAT] = angle
+            cs[C.ANGLE_PREV] = angle
     if math.isfinite(dp_meas):
-        cs[C_DP_MEAS] = dp_meas
-    tau = model_torque(m, angle, cs[C_VEL], cs[C_DP_MEAS])
+        cs[C.DP_MEAS] = dp_meas
+    tau = model_torque(m, angle, cs[C.VEL], cs[C.DP_MEAS])
     if math.isfinite(tau):
-        cs[C_TAU_EST] = tau
+        cs[C.TAU_EST] = tau
 
 
 @jit
@@ -302,32 +236,32 @@ def tick(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, t: float, dt: float) -> floa
     """
     _check(cs, m, y, ref, t)
     _measure(cs, g, m, y, dt)
-    angle = y[Y_ANGLE]
-    kp = g[G_KP]
-    ref_angle = ref[R_ANGLE]
-    dpmax = m[M_DPMAX]
-    law = int(cs[C_LAW])
-    if law == PID:
+    angle = y[Y.ANGLE]
+    kp = g[G.KP]
+    ref_angle = ref[R.ANGLE]
+    dpmax = m[M.DPMAX]
+    law = int(cs[C.LAW])
+    if law == Law.PID:
         u = _pid(cs, g, m, y, ref, dt)
-    elif law == PI_PI or law == PI_MBPI:
+    elif law == Law.PI_PI or law == Law.PI_MBPI:
         u = _cascade(cs, g, m, y, ref, dt, law)
-    elif law == TORQUE:
+    elif law == Law.TORQUE:
         u = _torque(cs, g, m, y, ref, dt)
-    elif law == P_ONLY:
+    elif law == Law.P_ONLY:
         u = kp * (ref_angle - angle)
-    elif law == RELAY:
+    elif law == Law.RELAY:
         u = _relay(cs, g, m, y, ref)
     else:
         u = _off(cs, m, dt)
     if not math.isfinite(u):
-        trip(cs, F_SENSOR_NAN, t)
+        trip(cs, Fault.SENSOR_NAN.value, t)
         u = _off(cs, m, dt)
     u = _clip(u, dpmax)
-    cs[C_DP] = u
-    cs[C_TICK] += 1.0
-    cs[C_T] = t
+    cs[C.DP] = u
+    cs[C.TICK] += 1.0
+    cs[C.T] = t
     if math.isfinite(angle):
-        cs[C_ANGLE_PREV] = angle
+        cs[C.ANGLE_PREV] = angle
     return u
 
 
@@ -343,43 +277,43 @@ def bumpless(cs: Vec, law: int, g: Vec, m: Vec, y: Vec, ref: Vec) -> None:
     outer integrator. Used for a controller switch and a gain change alike. A tripped
     controller stays off.
     """
-    if cs[C_FAULT] != 0.0:
-        cs[C_LAW] = OFF
+    if cs[C.FAULT] != 0.0:
+        cs[C.LAW] = Law.OFF.value
         return
-    previous = int(cs[C_LAW])
-    dp = cs[C_DP] if math.isfinite(cs[C_DP]) else 0.0
-    dpmax = m[M_DPMAX]
-    angle = y[Y_ANGLE] if math.isfinite(y[Y_ANGLE]) else cs[C_ANGLE_PREV]
-    e = ref[R_ANGLE] - angle
-    if law == PID:
-        if previous != PID:
-            cs[C_DTERM] = 0.0
-        cs[C_I] = _clip(dp - g[G_KP] * e - cs[C_DTERM], dpmax)
-    elif law == PI_PI or law == PI_MBPI or law == TORQUE:
+    previous = int(cs[C.LAW])
+    dp = cs[C.DP] if math.isfinite(cs[C.DP]) else 0.0
+    dpmax = m[M.DPMAX]
+    angle = y[Y.ANGLE] if math.isfinite(y[Y.ANGLE]) else cs[C.ANGLE_PREV]
+    e = ref[R.ANGLE] - angle
+    if law == Law.PID:
+        if previous != Law.PID:
+            cs[C.DTERM] = 0.0
+        cs[C.I_PID] = _clip(dp - g[G.KP] * e - cs[C.DTERM], dpmax)
+    elif law == Law.PI_PI or law == Law.PI_MBPI or law == Law.TORQUE:
         tau_ff, dp_ff = feedforward(m, ref)
-        limit = g[G_TAU_LIMIT]
-        if law == TORQUE:
-            tau_fb = y[Y_TORQUE] if g[G_TAU_SENSORS] != 0.0 else cs[C_TAU_EST]
-            cs[C_TAU_REF] = _clip(ref[R_TORQUE], limit)
+        limit = g[G.TAU_LIMIT]
+        if law == Law.TORQUE:
+            tau_fb = y[Y.TORQUE] if g[G.TAU_SENSORS] != 0.0 else cs[C.TAU_EST]
+            cs[C.TAU_REF] = _clip(ref[R.TORQUE], limit)
             ff = 0.0
         else:
-            tau_fb = y[Y_TORQUE] if law == PI_PI else cs[C_TAU_EST]
-            if previous != PI_PI and previous != PI_MBPI:
-                cs[C_I_POS] = 0.0
-            cs[C_I_POS] = _clip(cs[C_I_POS], limit)
+            tau_fb = y[Y.TORQUE] if law == Law.PI_PI else cs[C.TAU_EST]
+            if previous != Law.PI_PI and previous != Law.PI_MBPI:
+                cs[C.I_POS] = 0.0
+            cs[C.I_POS] = _clip(cs[C.I_POS], limit)
             extra = _outer_extra(cs, g, ref, tau_ff)
-            cs[C_TAU_REF] = _clip(g[G_KP_POS] * e + cs[C_I_POS] + extra, limit)
-            ff = g[G_FF] * dp_ff
-        e_tau = cs[C_TAU_REF] - tau_fb
-        cs[C_I_TAU] = _clip(dp - g[G_KP_TAU] * e_tau - ff, dpmax)
-    elif law == RELAY:
-        cs[C_RELAY] = 1.0 if e >= 0.0 else -1.0
-    cs[C_LAW] = law
-    cs[C_TICK] = 0.0
+            cs[C.TAU_REF] = _clip(g[G.KP_POS] * e + cs[C.I_POS] + extra, limit)
+            ff = g[G.FF] * dp_ff
+        e_tau = cs[C.TAU_REF] - tau_fb
+        cs[C.I_TAU] = _clip(dp - g[G.KP_TAU] * e_tau - ff, dpmax)
+    elif law == Law.RELAY:
+        cs[C.RELAY] = 1.0 if e >= 0.0 else -1.0
+    cs[C.LAW] = law
+    cs[C.TICK] = 0.0
 
 
 def reset_fault(cs: Vec) -> None:
     """Clear a latched fault; the controller stays off until a law is switched on."""
-    cs[C_FAULT] = 0.0
-    cs[C_FAULT_T] = np.nan
-    cs[C_LAW] = OFF
+    cs[C.FAULT] = 0.0
+    cs[C.FAULT_T] = np.nan
+    cs[C.LAW] = Law.OFF.value

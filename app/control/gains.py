@@ -12,22 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from app.control.layout import (
-    GAIN_INDEX,
-    M_A,
-    M_B,
-    M_C,
-    M_D,
-    M_DPMAX,
-    M_J,
-    M_OFF_RATE,
-    M_PHIMAX,
-    M_R,
-    M_TC,
-    N_GAINS,
-    N_MODEL,
-    Law,
-)
+from app.control.layout import GAIN_INDEX, N_GAINS, N_MODEL, G, Law, M
 from drivers.params import JointParams
 
 NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -54,12 +39,12 @@ class _Gains(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     def to_vector(self) -> npt.NDArray[np.float64]:
-        """The compiled laws' gains vector (layout G_*), defaults where this law has none."""
+        """The compiled laws' gains vector (layout G), defaults where this law has none."""
         v = np.zeros(N_GAINS)
-        v[GAIN_INDEX["Tf"]] = 0.005
-        v[GAIN_INDEX["Tv"]] = 0.003
-        v[GAIN_INDEX["ratio"]] = 10
-        v[GAIN_INDEX["tau_limit"]] = 10.0
+        v[G.TF] = 0.005
+        v[G.TV] = 0.003
+        v[G.RATIO] = 10
+        v[G.TAU_LIMIT] = 10.0
         for key, value in self.model_dump().items():
             v[GAIN_INDEX[key]] = encode_gain(key, value)
         return v
@@ -236,16 +221,16 @@ def validation_message(exc: ValidationError) -> str:
 def model_vector(
     p: JointParams, angle_margin_rad: float = 0.05, off_rate_kgcm2_s: float = 4.0
 ) -> npt.NDArray[np.float64]:
-    """The controller-side model vector (layout M_*) from the joint's parameters."""
+    """The controller-side model vector (layout M) from the joint's parameters."""
     v = np.zeros(N_MODEL)
-    v[M_A] = p.A
-    v[M_B] = p.B
-    v[M_C] = p.C
-    v[M_D] = p.D
-    v[M_R] = p.r
-    v[M_J] = p.J
-    v[M_TC] = p.T_C
-    v[M_DPMAX] = p.dp_max
-    v[M_PHIMAX] = p.angle_limit_rad - angle_margin_rad
-    v[M_OFF_RATE] = off_rate_kgcm2_s
+    v[M.A] = p.A
+    v[M.B] = p.B
+    v[M.C] = p.C
+    v[M.D] = p.D
+    v[M.R] = p.r
+    v[M.J] = p.J
+    v[M.TC] = p.T_C
+    v[M.DPMAX] = p.dp_max
+    v[M.PHIMAX] = p.angle_limit_rad - angle_margin_rad
+    v[M.OFF_RATE] = off_rate_kgcm2_s
     return v

@@ -2,7 +2,10 @@
 
 Controllers keep their state, gains and model in float64 vectors so the same compiled
 code runs in the headless runner and in the real-time loop, and nothing is allocated per
-tick. Python code never indexes these by number: it uses the names here.
+tick. Each vector's layout is one IntEnum (numba compiles its members as constants, so
+`g[G.KP]` costs what `g[0]` does); its length is len() of the enum, so an entry is one line.
+Nobody indexes these by number. numba cannot turn a member into a float: where a vector
+stores one (`cs[C.LAW]`), compiled code writes `Law.OFF.value` and compares as an int.
 """
 
 from __future__ import annotations
@@ -32,90 +35,116 @@ LAW_NAMES: dict[Law, str] = {
     Law.RELAY: "relay",
 }
 
-# Gains vector: every law reads its own entries; unused entries are ignored.
-G_KP = 0  # PID proportional, (kg/cm²)/rad
-G_KI = 1  # PID integral, (kg/cm²)/(rad·s)
-G_KD = 2  # PID derivative, (kg/cm²)·s/rad
-G_TF = 3  # PID derivative filter time constant, s
-G_KP_POS = 4  # outer PI proportional, N·m/rad
-G_KI_POS = 5  # outer PI integral, N·m/(rad·s)
-G_KP_TAU = 6  # inner PI proportional, (kg/cm²)/(N·m)
-G_KI_TAU = 7  # inner PI integral, (kg/cm²)/(N·m·s)
-G_TAU_LIMIT = 8  # outer loop torque reference limit, N·m
-G_RATIO = 9  # inner ticks per outer tick (10: 2 kHz / 200 Hz)
-G_FF = 10  # weight of the model feedforward of the reference (0 off, 1 full)
-G_KD_POS = 11  # outer loop velocity feedback, N·m·s/rad
-G_TV = 12  # velocity observer time constant, s (bandwidth 1/Tv, lag about 2 Tv)
-G_TAU_SENSORS = 13  # torque law: 1 feeds back the force sensors' torque, 0 the model's
-G_RELAY_DP = 14  # relay amplitude d around the static Δp, kg/cm² (set by a relay plan)
-G_RELAY_H = 15  # relay hysteresis on the angle error, rad (set by a relay plan)
-N_GAINS = 16
 
-GAIN_INDEX: dict[str, int] = {
-    "Kp": G_KP,
-    "Ki": G_KI,
-    "Kd": G_KD,
-    "Tf": G_TF,
-    "Kp_pos": G_KP_POS,
-    "Ki_pos": G_KI_POS,
-    "Kp_tau": G_KP_TAU,
-    "Ki_tau": G_KI_TAU,
-    "tau_limit": G_TAU_LIMIT,
-    "ratio": G_RATIO,
-    "ff": G_FF,
-    "Kd_pos": G_KD_POS,
-    "Tv": G_TV,
-    "feedback": G_TAU_SENSORS,
+class G(enum.IntEnum):
+    """Gains vector: every law reads its own entries; unused entries are ignored."""
+
+    KP = 0  # PID proportional, (kg/cm²)/rad
+    KI = 1  # PID integral, (kg/cm²)/(rad·s)
+    KD = 2  # PID derivative, (kg/cm²)·s/rad
+    TF = 3  # PID derivative filter time constant, s
+    KP_POS = 4  # outer PI proportional, N·m/rad
+    KI_POS = 5  # outer PI integral, N·m/(rad·s)
+    KP_TAU = 6  # inner PI proportional, (kg/cm²)/(N·m)
+    KI_TAU = 7  # inner PI integral, (kg/cm²)/(N·m·s)
+    TAU_LIMIT = 8  # outer loop torque reference limit, N·m
+    RATIO = 9  # inner ticks per outer tick (10: 2 kHz / 200 Hz)
+    FF = 10  # weight of the model feedforward of the reference (0 off, 1 full)
+    KD_POS = 11  # outer loop velocity feedback, N·m·s/rad
+    TV = 12  # velocity observer time constant, s (bandwidth 1/Tv, lag about 2 Tv)
+    TAU_SENSORS = 13  # torque law: 1 feeds back the force sensors' torque, 0 the model's
+    RELAY_DP = 14  # relay amplitude d around the static Δp, kg/cm² (set by a relay plan)
+    RELAY_H = 15  # relay hysteresis on the angle error, rad (set by a relay plan)
+
+
+N_GAINS = len(G)
+
+GAIN_INDEX: dict[str, G] = {
+    "Kp": G.KP,
+    "Ki": G.KI,
+    "Kd": G.KD,
+    "Tf": G.TF,
+    "Kp_pos": G.KP_POS,
+    "Ki_pos": G.KI_POS,
+    "Kp_tau": G.KP_TAU,
+    "Ki_tau": G.KI_TAU,
+    "tau_limit": G.TAU_LIMIT,
+    "ratio": G.RATIO,
+    "ff": G.FF,
+    "Kd_pos": G.KD_POS,
+    "Tv": G.TV,
+    "feedback": G.TAU_SENSORS,
 }
+"""The gains' public names (the pydantic models' fields); the relay's entries are set by its plan."""
 
-# Controller-side model vector (eq. 3 and eq. 4, the controller's belief about the plant).
-M_A = 0
-M_B = 1
-M_C = 2
-M_D = 3
-M_R = 4
-M_J = 5
-M_TC = 6
-M_DPMAX = 7
-M_PHIMAX = 8
-M_OFF_RATE = 9  # Δp ramp rate of the safe state, (kg/cm²)/s
-N_MODEL = 10
 
-# Measurement vector handed to the control tick (built from the sensor frame).
-Y_ANGLE = 0  # encoder angle, rad
-Y_P1 = 1  # muscle 1 pressure, kg/cm²
-Y_P2 = 2  # muscle 2 pressure, kg/cm²
-Y_TORQUE = 3  # measured torque (F₂ − F₁) r, N·m
-N_MEAS = 4
+class M(enum.IntEnum):
+    """Controller-side model vector (eq. 3 and eq. 4, the controller's belief about the plant)."""
 
-# Reference vector: the plan's trajectory at this tick.
-R_ANGLE = 0  # rad
-R_VEL = 1  # rad/s
-R_ACC = 2  # rad/s²
-R_JERK = 3  # rad/s³
-R_TORQUE = 4  # torque reference for the torque law, N·m
-N_REF = 5
+    A = 0
+    B = 1
+    C = 2
+    D = 3
+    R = 4
+    J = 5
+    TC = 6
+    DPMAX = 7
+    PHIMAX = 8
+    OFF_RATE = 9  # Δp ramp rate of the safe state, (kg/cm²)/s
 
-# Controller state vector.
-C_LAW = 0  # active law (float-coded Law)
-C_DP = 1  # last Δp command, kg/cm²
-C_TICK = 2  # inner ticks since the law started
-C_VEL = 3  # velocity estimate, rad/s
-C_ANGLE_PREV = 4  # previous encoder angle, rad (NaN before the first tick)
-C_I = 5  # PID integral term (output units)
-C_DTERM = 6  # PID filtered derivative term (output units)
-C_I_POS = 7  # outer PI integral (N·m)
-C_I_TAU = 8  # inner PI integral (kg/cm²)
-C_TAU_REF = 9  # torque reference held from the last outer tick, N·m
-C_TAU_FB = 10  # torque fed back to the inner loop at the last tick, N·m
-C_TAU_EST = 11  # actuator model torque (eq. 3) at the last tick, N·m
-C_FAULT = 12  # latched fault code (0: none)
-C_FAULT_T = 13  # time of the trip, s
-C_T = 14  # time of the last tick, s
-C_DP_MEAS = 15  # measured Δp = (p₂ − p₁)/2, kg/cm²
-C_ANGLE_HAT = 16  # velocity observer's angle estimate, rad
-C_RELAY = 17  # relay output side, +1 or −1
-N_CSTATE = 18
+
+N_MODEL = len(M)
+
+
+class Y(enum.IntEnum):
+    """Measurement vector handed to the control tick (built from the sensor frame)."""
+
+    ANGLE = 0  # encoder angle, rad
+    P1 = 1  # muscle 1 pressure, kg/cm²
+    P2 = 2  # muscle 2 pressure, kg/cm²
+    TORQUE = 3  # measured torque (F₂ − F₁) r, N·m
+
+
+N_MEAS = len(Y)
+
+
+class R(enum.IntEnum):
+    """Reference vector: the plan's trajectory at this tick."""
+
+    ANGLE = 0  # rad
+    VEL = 1  # rad/s
+    ACC = 2  # rad/s²
+    JERK = 3  # rad/s³
+    TORQUE = 4  # torque reference for the torque law, N·m
+
+
+N_REF = len(R)
+
+
+class C(enum.IntEnum):
+    """Controller state vector."""
+
+    LAW = 0  # active law (float-coded Law)
+    DP = 1  # last Δp command, kg/cm²
+    TICK = 2  # inner ticks since the law started
+    VEL = 3  # velocity estimate, rad/s
+    ANGLE_PREV = 4  # previous encoder angle, rad (NaN before the first tick)
+    I_PID = 5  # PID integral term (output units)
+    DTERM = 6  # PID filtered derivative term (output units)
+    I_POS = 7  # outer PI integral (N·m)
+    I_TAU = 8  # inner PI integral (kg/cm²)
+    TAU_REF = 9  # torque reference held from the last outer tick, N·m
+    TAU_FB = 10  # torque fed back to the inner loop at the last tick, N·m
+    TAU_EST = 11  # actuator model torque (eq. 3) at the last tick, N·m
+    FAULT = 12  # latched fault code (0: none)
+    FAULT_T = 13  # time of the trip, s
+    T = 14  # time of the last tick, s
+    DP_MEAS = 15  # measured Δp = (p₂ − p₁)/2, kg/cm²
+    ANGLE_HAT = 16  # velocity observer's angle estimate, rad
+    RELAY = 17  # relay output side, +1 or −1
+
+
+N_CSTATE = len(C)
 
 
 class Fault(enum.IntEnum):

@@ -6,17 +6,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.control._laws import bumpless
-from app.control.layout import (
-    C_ANGLE_PREV,
-    C_FAULT_T,
-    C_LAW,
-    N_CSTATE,
-    N_MEAS,
-    N_REF,
-    R_ANGLE,
-    Y_ANGLE,
-    Law,
-)
+from app.control.layout import N_CSTATE, N_MEAS, N_REF, C, Law, R, Y
 
 Vec = npt.NDArray[np.float64]
 
@@ -24,23 +14,23 @@ Vec = npt.NDArray[np.float64]
 def new_cstate() -> Vec:
     """A controller at rest in the safe state, with no angle seen yet."""
     cs = np.zeros(N_CSTATE)
-    cs[C_ANGLE_PREV] = np.nan
-    cs[C_FAULT_T] = np.nan
-    cs[C_LAW] = float(Law.OFF)
+    cs[C.ANGLE_PREV] = np.nan
+    cs[C.FAULT_T] = np.nan
+    cs[C.LAW] = float(Law.OFF)
     return cs
 
 
 def rest_measurement(angle_rad: float = 0.0) -> Vec:
     """The measurement of a joint at rest at co-contraction (no torque, Δp = 0)."""
     y = np.zeros(N_MEAS)
-    y[Y_ANGLE] = angle_rad
+    y[Y.ANGLE] = angle_rad
     return y
 
 
 def hold_reference(angle_rad: float = 0.0) -> Vec:
     """A reference that holds an angle still."""
     r = np.zeros(N_REF)
-    r[R_ANGLE] = angle_rad
+    r[R.ANGLE] = angle_rad
     return r
 
 

@@ -11,11 +11,11 @@ import numpy.typing as npt
 
 from app.control._io import frame_to_meas, open_loop, record_sample
 from app.control._laws import tick
-from app.control.layout import C_DP, C_FAULT, M_DPMAX, N_MEAS
+from app.control.layout import N_MEAS, C, M
 from drivers._jit import jit
 from drivers.protocol import N_SENSORS
 from drivers.sim._plant import N_NOISE, advance, sense
-from drivers.sim.params import P_J
+from drivers.sim.params import P
 
 Vec = npt.NDArray[np.float64]
 
@@ -45,11 +45,11 @@ def simulate(
     y = np.empty(N_MEAS)
     z = np.empty(N_NOISE)
     open_loop_run = dp_open.size == n
-    dp_max = m[M_DPMAX]
+    dp_max = m[M.DPMAX]
     dp_plan = np.zeros(n) if not open_loop_run else dp_open
     for k in range(n):
         if k == load_tick:
-            pp[P_J] = j_loaded
+            pp[P.J] = j_loaded
         t = k * dt
         for i in range(N_NOISE):
             z[i] = rng.standard_normal()
@@ -58,9 +58,9 @@ def simulate(
         r = ref[k]
         dp = tick(cs, g, m, y, r, t, dt)
         dp_k = dp_plan[k]
-        tripped = cs[C_FAULT] != 0.0
+        tripped = cs[C.FAULT] != 0.0
         if open_loop_run:
             dp = open_loop(tripped, dp_max, dp, dp_k)
-            cs[C_DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
-        record_sample(out, k, t, r, s, y, cs, dp, pp[P_J])
+            cs[C.DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
+        record_sample(out, k, t, r, s, y, cs, dp, pp[P.J])
         advance(x, pp, dp, dt)

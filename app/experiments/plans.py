@@ -14,24 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 
 from app.control.layout import N_REF
 from app.experiments.program import (
-    G_AMP,
-    G_CLAMP,
-    G_HOLD,
-    G_LOAD_AT,
-    G_LOAD_KG,
-    G_OFFSET,
-    G_OMEGA,
-    G_RELAY_DP,
-    G_RELAY_H,
-    K_ANGLE_STEPS,
-    K_DP_STEPS,
-    K_HOLD,
-    K_RELAY,
-    K_SINE,
-    K_TORQUE_STEPS,
     MAX_STEPS,
     N_PROGRAM_OUT,
-    R_DP,
+    OUT_DP,
+    Prog,
+    ProgKind,
     new_program,
     reference_table,
     set_steps,
@@ -50,7 +37,7 @@ class _Plan(BaseModel):
 
     def program(self) -> npt.NDArray[np.float64]:
         """The plan as the compiled reference program (app.experiments.program)."""
-        return new_program(K_HOLD, self.duration_s)
+        return new_program(ProgKind.HOLD, self.duration_s)
 
     def reference(self, t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """The reference at each time: columns R_ANGLE, R_VEL, R_ACC, R_JERK, R_TORQUE."""
@@ -107,7 +94,7 @@ class StepPlan(_StepsPlan):
         return steps
 
     def program(self) -> npt.NDArray[np.float64]:
-        prog = new_program(K_ANGLE_STEPS, self.duration_s)
+        prog = new_program(ProgKind.ANGLE_STEPS, self.duration_s)
         set_steps(prog, list(self.steps), self.initial_rad)
         return prog
 
@@ -122,8 +109,8 @@ class SinePlan(_Plan):
     offset_rad: float = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
-        prog = new_program(K_SINE, self.duration_s)
-        prog[G_AMP], prog[G_OMEGA], prog[G_OFFSET] = self.amplitude_rad, self.omega_rad_s, self.offset_rad
+        prog = new_program(ProgKind.SINE, self.duration_s)
+        prog[Prog.AMP], prog[Prog.OMEGA], prog[Prog.OFFSET] = self.amplitude_rad, self.omega_rad_s, self.offset_rad
         return prog
 
     def sine_omega_rad_s(self) -> float | None:
@@ -142,7 +129,7 @@ class LoadPlan(StepPlan):
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = super().program()
-        prog[G_LOAD_KG], prog[G_LOAD_AT] = self.mass_kg, self.attach_at_s
+        prog[Prog.LOAD_KG], prog[Prog.LOAD_AT] = self.mass_kg, self.attach_at_s
         return prog
 
 
@@ -155,9 +142,9 @@ class TorqueStepPlan(_StepsPlan):
     clamp_angle_rad: float = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
-        prog = new_program(K_TORQUE_STEPS, self.duration_s)
+        prog = new_program(ProgKind.TORQUE_STEPS, self.duration_s)
         set_steps(prog, list(self.steps), 0.0)
-        prog[G_CLAMP] = prog[G_HOLD] = self.clamp_angle_rad
+        prog[Prog.CLAMP] = prog[Prog.HOLD] = self.clamp_angle_rad
         return prog
 
 
@@ -170,12 +157,12 @@ class OpenLoopStepPlan(_Plan):
     step_at_s: float = Field(0.1, ge=0.0, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
-        prog = new_program(K_DP_STEPS, self.duration_s)
+        prog = new_program(ProgKind.DP_STEPS, self.duration_s)
         set_steps(prog, [(self.step_at_s, self.dp_kgcm2)], 0.0)
         return prog
 
     def open_loop_dp(self, t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        return self._table(t_s)[:, R_DP]
+        return self._table(t_s)[:, OUT_DP]
 
     def step_times_s(self) -> tuple[float, ...]:
         return (self.step_at_s,)
@@ -194,7 +181,7 @@ class CriticalGainPlan(_Plan):
     iterations: int = Field(24, ge=4, le=60)
 
     def program(self) -> npt.NDArray[np.float64]:
-        prog = new_program(K_ANGLE_STEPS, self.duration_s)
+        prog = new_program(ProgKind.ANGLE_STEPS, self.duration_s)
         set_steps(prog, [(0.1, self.step_rad)], 0.0)
         return prog
 
@@ -225,9 +212,9 @@ class RelayPlan(_Plan):
         return v
 
     def program(self) -> npt.NDArray[np.float64]:
-        prog = new_program(K_RELAY, self.duration_s)
+        prog = new_program(ProgKind.RELAY, self.duration_s)
         set_steps(prog, [], self.angle_rad)
-        prog[G_RELAY_DP], prog[G_RELAY_H] = self.relay_dp_kgcm2, self.hysteresis_rad
+        prog[Prog.RELAY_DP], prog[Prog.RELAY_H] = self.relay_dp_kgcm2, self.hysteresis_rad
         return prog
 
 

@@ -22,21 +22,10 @@ from app.control.state import new_cstate, rest_measurement, switch
 from app.experiments._engine import simulate
 from app.experiments.metrics import compute_metrics
 from app.experiments.plans import OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
-from app.experiments.program import (
-    G_CLAMP,
-    G_KIND,
-    G_LOAD_AT,
-    G_LOAD_KG,
-    K_DP_STEPS,
-    N_PROGRAM_OUT,
-    R_DP,
-    apply_plan_gains,
-    plan_law,
-    reference_table,
-)
+from app.experiments.program import N_PROGRAM_OUT, OUT_DP, Prog, ProgKind, apply_plan_gains, plan_law, reference_table
 from drivers.params import JointParams
 from drivers.sim._plant import new_state
-from drivers.sim.params import P_CLAMP_ANGLE, P_CLAMPED, PlantParams
+from drivers.sim.params import P, PlantParams
 
 log = logging.getLogger(__name__)
 
@@ -92,19 +81,19 @@ def simulate_plan(
     ref = np.ascontiguousarray(table[:, :N_REF])
     law, sensors = plan_law(prog, spec.law)
     pp = plant.to_array()
-    clamp = float(prog[G_CLAMP])
+    clamp = float(prog[Prog.CLAMP])
     if np.isfinite(clamp):
-        pp[P_CLAMPED] = 1.0
-        pp[P_CLAMP_ANGLE] = clamp
+        pp[P.CLAMPED] = 1.0
+        pp[P.CLAMP_ANGLE] = clamp
     x = new_state(pp, clamp if np.isfinite(clamp) else 0.0)
     m = model_vector(model)
     g = g_model.to_vector()
     apply_plan_gains(prog, g, sensors)
     cs = new_cstate()
     switch(cs, law, g, m, rest_measurement(float(x[0])), ref[0])
-    dp_open = np.ascontiguousarray(table[:, R_DP]) if prog[G_KIND] == K_DP_STEPS else np.empty(0)
-    load_kg = float(prog[G_LOAD_KG])
-    load_tick = max(0, round(float(prog[G_LOAD_AT]) * TICK_HZ)) if load_kg > 0.0 else -1
+    dp_open = np.ascontiguousarray(table[:, OUT_DP]) if prog[Prog.KIND] == ProgKind.DP_STEPS else np.empty(0)
+    load_kg = float(prog[Prog.LOAD_KG])
+    load_tick = max(0, round(float(prog[Prog.LOAD_AT]) * TICK_HZ)) if load_kg > 0.0 else -1
     j_loaded = plant.inertia_with_load(load_kg)
     out = np.empty((n, len(CHANNELS)))
     rng = np.random.default_rng(seed)

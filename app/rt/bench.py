@@ -102,9 +102,9 @@ def bench_loop(
         "realtime": {"fifo": loop.rt.fifo, "affinity": loop.rt.affinity, "mlock": loop.rt.mlock},
         "driver": driver,
     }
-    round_trips = getattr(hw, "round_trips_s", None)
-    if callable(round_trips):
-        rt = np.asarray(round_trips()) * 1e6
+    round_trips = loop.caps.round_trips
+    if round_trips is not None:
+        rt = np.asarray(round_trips.round_trips_s()) * 1e6
         if rt.size:
             p50, p99 = np.percentile(rt, [50, 99])
             out["roundtrip_us"] = {"p50": float(p50), "p99": float(p99), "max": float(rt.max())}

@@ -21,7 +21,7 @@ from app.control.layout import N_GAINS
 from app.experiments.plans import CriticalGainPlan, Plan
 from app.experiments.runfile import new_run_id
 from app.rt import shm
-from app.rt.commands import APPLIED, REASON_TEXT, Cmd, Reason, pack_gains
+from app.rt.commands import REASON_TEXT, Cmd, Reason, pack_gains
 
 
 @dataclass(frozen=True)
@@ -81,27 +81,27 @@ class ControlClient:
         """Write one command; returns its number. Raises if the mailbox is full."""
         seg = self.seg
         with self.lock:
-            n = int(seg.header[shm.H_CMD_TAIL]) + 1
+            n = int(seg.header[shm.HeaderWord.CMD_TAIL]) + 1
             done = int(seg.read_state()["cmd_done"])
             if n - done > shm.MAILBOX_SLOTS - 1:
                 raise CommandRefusedError("mailbox full: the control loop is not taking commands")
             slot = n % shm.MAILBOX_SLOTS
             row = seg.mailbox[slot]
-            row[shm.M_SEQ] = 0.0
-            row[shm.M_KIND] = float(kind)
-            row[shm.M_ARG0 : shm.M_ARG0 + shm.N_MAILBOX_SCALARS] = math.nan
+            row[shm.MailWord.SEQ] = 0.0
+            row[shm.MailWord.KIND] = float(kind)
+            row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS] = math.nan
             for i, a in enumerate(args):
-                row[shm.M_ARG0 + i] = a
-            row[shm.M_PAYLOAD :] = 0.0
+                row[shm.MailWord.ARG0 + i] = a
+            row[shm.MailWord.PAYLOAD :] = 0.0
             if payload is not None:
-                row[shm.M_PAYLOAD : shm.M_PAYLOAD + payload.size] = payload
+                row[shm.MailWord.PAYLOAD : shm.MailWord.PAYLOAD + payload.size] = payload
             raw = text.encode()
             if len(raw) > shm.MAILBOX_TEXT_BYTES - 1:
                 raise ValueError(f"metadata: at most {shm.MAILBOX_TEXT_BYTES - 1} bytes of JSON (got {len(raw)})")
             seg.mailbox_text[slot, :] = 0
             seg.mailbox_text[slot, : len(raw)] = np.frombuffer(raw, dtype=np.uint8)
-            row[shm.M_SEQ] = float(n)
-            seg.header[shm.H_CMD_TAIL] = n
+            row[shm.MailWord.SEQ] = float(n)
+            seg.header[shm.HeaderWord.CMD_TAIL] = n
         return n
 
     def wait(self, seq: int, timeout_s: float = 2.0) -> Ack:
@@ -110,9 +110,15 @@ class ControlClient:
         ack = self.seg.acks[slot]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if int(ack[shm.A_SEQ]) == seq:
-                status, reason = int(ack[shm.A_STATUS]), Reason(int(ack[shm.A_REASON]))
-                return Ack(seq, status == APPLIED, REASON_TEXT[reason], float(ack[shm.A_T_S]), int(ack[shm.A_WALL_NS]))
+            if int(ack[shm.AckWord.SEQ]) == seq:
+                status, reason = int(ack[shm.AckWord.STATUS]), Reason(int(ack[shm.AckWord.REASON]))
+                return Ack(
+                    seq,
+                    status == shm.AckStatus.APPLIED,
+                    REASON_TEXT[reason],
+                    float(ack[shm.AckWord.T_S]),
+                    int(ack[shm.AckWord.WALL_NS]),
+                )
             time.sleep(0.0002)
         raise TimeoutError(f"command {seq}: no answer from the control loop within {timeout_s} s")
 
@@ -125,7 +131,7 @@ class ControlClient:
         slot = seq % shm.MAILBOX_SLOTS
         ack = self.seg.acks[slot]
         start = time.monotonic()
-        while int(ack[shm.A_SEQ]) != seq:
+        while int(ack[shm.AckWord.SEQ]) != seq:
             waited = time.monotonic() - start
             if waited > timeout_s:
                 raise TimeoutError(f"command {seq}: no answer from the control loop within {timeout_s} s")

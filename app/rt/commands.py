@@ -64,9 +64,6 @@ REASON_TEXT: dict[Reason, str] = {
     Reason.UNKNOWN_CONTROLLER: "unknown controller",
 }
 
-APPLIED = 1
-REFUSED = 2
-
 
 def pack_gains(gains: dict[str, float], out: npt.NDArray[np.float64]) -> None:
     """Gains by name into a (values, mask) pair of N_GAINS each, as the payload carries them."""

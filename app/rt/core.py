@@ -6,24 +6,32 @@ commands; everything per tick that is arithmetic happens here, in one call.
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 import numpy.typing as npt
 
 from app.control._io import frame_to_meas, open_loop, record_sample
 from app.control._laws import tick
-from app.control.layout import C_DP, C_FAULT, M_DPMAX, N_REF
-from app.experiments.program import G_DURATION, G_KIND, K_DP_STEPS, R_DP, reference_at
-from app.rt.safety import STATUS_OK, supervise
+from app.control.layout import N_REF, C, M
+from app.experiments.program import OUT_DP, Prog, ProgKind, reference_at
+from app.rt.safety import supervise
 from drivers._jit import jit
+from drivers.protocol import Status
 
 Vec = npt.NDArray[np.float64]
 
-# Plan execution vector.
-PL_ACTIVE = 0  # 1 while a plan runs
-PL_T0 = 1  # loop time at the plan's start, s
-PL_DONE = 2  # set by the core when the plan's time is up
-PL_T = 3  # plan time of the last tick, s
-N_PLAN = 4
+
+class PL(enum.IntEnum):
+    """Plan execution vector: where the running plan is."""
+
+    ACTIVE = 0  # 1 while a plan runs
+    T0 = 1  # loop time at the plan's start, s
+    DONE = 2  # set by the core when the plan's time is up
+    T = 3  # plan time of the last tick, s
+
+
+N_PLAN = len(PL)
 
 
 def new_plan_state() -> Vec:
@@ -55,27 +63,27 @@ def rt_tick(
     holds the operator's set-point. A stale frame (status not OK) is not re-read: the
     controller keeps the last measurement until the supervisor's timeout trips it.
     """
-    if status == STATUS_OK:
+    if status == Status.OK:
         frame_to_meas(frame, m, y)
     supervise(sup, supcfg, cs, y, status, t, dt)
-    active = plan[PL_ACTIVE] != 0.0
+    active = plan[PL.ACTIVE] != 0.0
     open_loop_run = False
     if active:
-        tp = t - plan[PL_T0]
-        if tp > prog[G_DURATION] - 0.5 * dt:
-            plan[PL_DONE] = 1.0  # this tick is the first after the plan: the loop ends it
+        tp = t - plan[PL.T0]
+        if tp > prog[Prog.DURATION] - 0.5 * dt:
+            plan[PL.DONE] = 1.0  # this tick is the first after the plan: the loop ends it
         else:
-            plan[PL_T] = tp
+            plan[PL.T] = tp
             reference_at(prog, tp, prog_out)
             for i in range(N_REF):
                 ref[i] = prog_out[i]
-            open_loop_run = prog[G_KIND] == K_DP_STEPS
+            open_loop_run = int(prog[Prog.KIND]) == ProgKind.DP_STEPS
     dp = tick(cs, g, m, y, ref, t, dt)
-    tripped = cs[C_FAULT] != 0.0
-    dp_max = m[M_DPMAX]
-    dp_plan = prog_out[R_DP]
+    tripped = cs[C.FAULT] != 0.0
+    dp_max = m[M.DPMAX]
+    dp_plan = prog_out[OUT_DP]
     if open_loop_run:
         dp = open_loop(tripped, dp_max, dp, dp_plan)
-        cs[C_DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
+        cs[C.DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
     record_sample(sample, 0, t, ref, frame, y, cs, dp, inertia)
     return dp

@@ -25,46 +25,17 @@ import numpy as np
 from app.channels import N_CHANNELS, TICK_HZ
 from app.control._laws import bumpless, reset_fault, trip
 from app.control.gains import PRESETS, model_vector, resolve
-from app.control.layout import (
-    C_DP,
-    C_FAULT,
-    C_FAULT_T,
-    C_LAW,
-    C_TAU_REF,
-    FAULT_NAMES,
-    G_TAU_LIMIT,
-    LAW_NAMES,
-    M_PHIMAX,
-    N_MEAS,
-    N_REF,
-    R_ANGLE,
-    R_TORQUE,
-    Y_ANGLE,
-    Fault,
-    Law,
-)
+from app.control.layout import FAULT_NAMES, LAW_NAMES, N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from app.control.state import new_cstate
-from app.experiments.program import (
-    G_CLAMP,
-    G_DURATION,
-    G_KIND,
-    G_LOAD_AT,
-    G_LOAD_KG,
-    K_ANGLE_STEPS,
-    N_PROGRAM_OUT,
-    PROGRAM_LEN,
-    apply_plan_gains,
-    plan_law,
-    reference_at,
-)
+from app.experiments.program import N_PROGRAM_OUT, PROGRAM_LEN, Prog, ProgKind, apply_plan_gains, plan_law, reference_at
 from app.rt import shm
-from app.rt.commands import APPLIED, REASON_TEXT, REFUSED, Cmd, Reason, apply_gains, gains_ok
-from app.rt.core import PL_ACTIVE, PL_DONE, PL_T, PL_T0, new_plan_state, rt_tick
+from app.rt.commands import REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
+from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.cpus import rt_cpu
-from app.rt.safety import Q_CLAMPED, new_supervisor, reset_supervisor, supervisor_config
+from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
 from app.rt.timing import new_histogram, percentile, record, record_tick
 from drivers.params import JointParams
-from drivers.protocol import Hardware, Status, new_sensor_frame
+from drivers.protocol import FaultKind, Hardware, Status, capabilities, new_sensor_frame
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +44,12 @@ PRESET_NAMES: tuple[str, ...] = tuple(PRESETS)
 STATE_EVERY = 10  # ticks between state publications (200 Hz)
 STATS_EVERY = 200  # ticks between timing statistics (10 Hz)
 
-PLAN_IDLE, PLAN_RUNNING, PLAN_COMPLETED, PLAN_ABORTED = 0.0, 1.0, 2.0, 3.0
+# How a driver's ERROR trips the controller: a link that timed out is a sensor timeout.
+TRIP_FOR: dict[FaultKind, Fault] = {
+    FaultKind.NONE: Fault.DRIVER,
+    FaultKind.DEVICE: Fault.DRIVER,
+    FaultKind.LINK_TIMEOUT: Fault.SENSOR_TIMEOUT,
+}
 
 
 @dataclass
@@ -120,6 +96,7 @@ class ControlLoop:
 
     `speed` scales the clock: 1 is real time, X runs X times faster (simulator only),
     0 runs as fast as it can. Loop time (`t_s` in samples) is always simulated time.
+    The driver's optional features are found once, here (`caps`); the tick only calls them.
     """
 
     def __init__(
@@ -134,6 +111,7 @@ class ControlLoop:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
         self.hw = hw
+        self.caps = capabilities(hw)
         self.name = name
         self.model = model or JointParams()
         self.speed = speed
@@ -147,7 +125,8 @@ class ControlLoop:
         self.frame = new_sensor_frame()
         self.sup = new_supervisor()
         # Missing packets trip after 10 ms, or after the link's own timeout if it allows more.
-        self.supcfg = supervisor_config(self.model, timeout_s=max(0.01, float(getattr(hw, "timeout_s", 0.0))))
+        link_timeout_s = self.caps.link_timeout.timeout_s if self.caps.link_timeout is not None else 0.0
+        self.supcfg = supervisor_config(self.model, timeout_s=max(0.01, float(link_timeout_s)))
         self.prog = np.zeros(PROGRAM_LEN)
         self.plan = new_plan_state()
         self.prog_out = np.zeros(N_PROGRAM_OUT)
@@ -166,7 +145,7 @@ class ControlLoop:
         self.missed_outer = 0
         self.cmd_done = 0
         self.plan_seq = 0
-        self.plan_status = PLAN_IDLE
+        self.plan_status = shm.PlanStatus.IDLE
         self.plan_start_index = -1
         self.plan_end_index = -1
         self.recording = False
@@ -174,6 +153,7 @@ class ControlLoop:
         self.record_start_index = -1
         self.record_end_index = -1
         self.load_kg = 0.0
+        self.inertia_kgm2 = self.model.J  # what the samples record; read from the driver where it changes
         self.run_seq = 0
         self.plan_run = 0
         self.record_run = 0
@@ -195,6 +175,7 @@ class ControlLoop:
         self._warm_up()
         if self.hw.configure() != Status.OK:
             raise RuntimeError(f"driver {self.hw.name}: configure failed")
+        self._read_inertia()
         extra = {
             "presets": list(PRESET_NAMES),
             "laws": {int(k): v for k, v in LAW_NAMES.items()},
@@ -202,10 +183,11 @@ class ControlLoop:
             "reasons": {int(k): v for k, v in REASON_TEXT.items()},
             "driver": self.hw.name,
             "simulated": self.hw.simulated,
+            "capabilities": self.caps.names(),
             "tick_hz": TICK_HZ,
             "outer_ratio": OUTER_RATIO,
             "model": self.model.model_dump(),
-            "angle_limit_rad": float(self.m[M_PHIMAX]),
+            "angle_limit_rad": float(self.m[M.PHIMAX]),
         }
         self.writer = shm.SegmentWriter(self.name, extra)
         self.publish_plant()
@@ -222,7 +204,7 @@ class ControlLoop:
         """Call every compiled function once on scratch copies: no JIT or cache load in a tick."""
         cs, sup = self.cs.copy(), self.sup.copy()
         y, ref, plan = self.y.copy(), self.ref.copy(), self.plan.copy()
-        plan[PL_ACTIVE] = 1.0
+        plan[PL.ACTIVE] = 1.0
         frame = np.zeros_like(self.frame)
         for status in (0, 1, 2):
             rt_tick(cs, self.g.copy(), self.m, y, ref, frame, status, sup, self.supcfg, self.prog, plan,
@@ -240,10 +222,10 @@ class ControlLoop:
 
     def close(self) -> None:
         """Ramp to the safe state, release the driver, remove the segment."""
-        self.cs[C_LAW] = float(Law.OFF)
+        self.cs[C.LAW] = float(Law.OFF)
         t = self.ticks * self.dt
         for _ in range(int(TICK_HZ)):  # at most 1 s of ramp at the off rate
-            if self.cs[C_DP] == 0.0:
+            if self.cs[C.DP] == 0.0:
                 break
             self._one_tick(t)
             t += self.dt
@@ -288,12 +270,16 @@ class ControlLoop:
         k = k0 = self.ticks
         half_ring = writer.capacity // 2
         faster = self.speed != 1.0  # simulated time only: may wait for the recorder, never in real time
+        plan, cs = self.plan, self.cs
+        # Indices as plain ints, looked up once: an IntEnum member costs ~0.1 µs per lookup.
+        recorder_next, cmd_tail = int(shm.HeaderWord.RECORDER_NEXT), int(shm.HeaderWord.CMD_TAIL)
+        pl_active, pl_done, pl_t, c_fault = int(PL.ACTIVE), int(PL.DONE), int(PL.T), int(C.FAULT)
         while not self._stop and k < n_end:
-            if faster and header[shm.H_RECORDER_NEXT] >= 0:
+            if faster and header[recorder_next] >= 0:
                 # Let the recorder catch up, so no run loses a sample; a recorder gone silent
                 # for a second is not waited for any longer.
                 give_up = ns() + 1_000_000_000
-                while writer.head - header[shm.H_RECORDER_NEXT] > half_ring and not self._stop and ns() < give_up:
+                while writer.head - header[recorder_next] > half_ring and not self._stop and ns() < give_up:
                     time.sleep(0.0005)
             deadline = start + (k - k0) * period if period else ns()
             if period:
@@ -310,13 +296,13 @@ class ControlLoop:
             p1 = ns()
             if k % OUTER_RATIO == 0:
                 writer.beat(time.monotonic_ns())  # 200 Hz is plenty for health checks
-            if header[shm.H_CMD_TAIL] > self.cmd_done:
+            if header[cmd_tail] > self.cmd_done:
                 self._handle_commands(t)
-            if self.plan[PL_DONE] != 0.0 and self.plan[PL_ACTIVE] != 0.0:
-                self._finish_plan(PLAN_COMPLETED)
-            if self.plan[PL_ACTIVE] != 0.0 and self.cs[C_FAULT] != 0.0:
-                self._finish_plan(PLAN_ABORTED)
-            if self._load_due is not None and self.plan[PL_T] >= self._load_due[1]:
+            if plan[pl_done] != 0.0 and plan[pl_active] != 0.0:
+                self._finish_plan(shm.PlanStatus.COMPLETED)
+            if plan[pl_active] != 0.0 and cs[c_fault] != 0.0:
+                self._finish_plan(shm.PlanStatus.ABORTED)
+            if self._load_due is not None and plan[pl_t] >= self._load_due[1]:
                 self._load(self._load_due[0])
                 self._load_due = None
             if k % STATE_EVERY == 0:
@@ -341,19 +327,22 @@ class ControlLoop:
         status = int(self.hw.read(t, self.dt, self.frame))
         if status == Status.ERROR:
             self._driver_fault(t)
-        inertia = getattr(self.hw, "inertia_kgm2", self.model.J)
         dp = rt_tick(
             self.cs, self.g, self.m, self.y, self.ref, self.frame, status, self.sup, self.supcfg,
-            self.prog, self.plan, self.prog_out, t, self.dt, inertia, self.sample,
+            self.prog, self.plan, self.prog_out, t, self.dt, self.inertia_kgm2, self.sample,
         )  # fmt: skip
         if self.hw.write(t, self.dt, dp) == Status.ERROR:
             trip(self.cs, int(Fault.DRIVER), t)
 
     def _driver_fault(self, t: float) -> None:
-        """Name a driver's ERROR: a link that timed out is a sensor timeout, anything else a driver error."""
-        reason = getattr(self.hw, "last_fault", None)
-        timed_out = reason is not None and "TIMEOUT" in getattr(reason, "name", "")
-        trip(self.cs, int(Fault.SENSOR_TIMEOUT if timed_out else Fault.DRIVER), t)
+        """Name a driver's ERROR by the kind it reports: a link that timed out is a sensor timeout."""
+        kind = self.caps.faults.fault_kind if self.caps.faults is not None else FaultKind.DEVICE
+        trip(self.cs, int(TRIP_FOR[kind]), t)
+
+    def _read_inertia(self) -> None:
+        """The joint's inertia as the driver now has it (the model's J if it cannot tell)."""
+        inertia = self.caps.inertia
+        self.inertia_kgm2 = inertia.inertia_kgm2 if inertia is not None else self.model.J
 
     # -- publication ---------------------------------------------------------------------
 
@@ -362,15 +351,15 @@ class ControlLoop:
         v = self._state_buf
         st = shm.ST
         v[st["t_s"]] = t
-        v[st["law"]] = self.cs[C_LAW]
+        v[st["law"]] = self.cs[C.LAW]
         v[st["controller"]] = self.controller
-        v[st["fault"]] = self.cs[C_FAULT]
-        v[st["fault_t_s"]] = self.cs[C_FAULT_T]
-        v[st["reference_rad"]] = self.ref[R_ANGLE]
-        v[st["torque_ref_nm"]] = self.cs[C_TAU_REF]
-        v[st["plan_active"]] = self.plan[PL_ACTIVE]
-        v[st["plan_t_s"]] = self.plan[PL_T]
-        v[st["plan_duration_s"]] = self.prog[G_DURATION]
+        v[st["fault"]] = self.cs[C.FAULT]
+        v[st["fault_t_s"]] = self.cs[C.FAULT_T]
+        v[st["reference_rad"]] = self.ref[R.ANGLE]
+        v[st["torque_ref_nm"]] = self.cs[C.TAU_REF]
+        v[st["plan_active"]] = self.plan[PL.ACTIVE]
+        v[st["plan_t_s"]] = self.plan[PL.T]
+        v[st["plan_duration_s"]] = self.prog[Prog.DURATION]
         v[st["plan_seq"]] = self.plan_seq
         v[st["plan_status"]] = self.plan_status
         v[st["plan_start_index"]] = self.plan_start_index
@@ -385,7 +374,8 @@ class ControlLoop:
         v[st["speed"]] = self.speed
         v[st["simulated"]] = float(self.hw.simulated)
         v[st["dp_max_kgcm2"]] = self.model.dp_max
-        v[st["angle_limit_rad"]] = self.m[M_PHIMAX]
+        v[st["angle_limit_rad"]] = self.m[M.PHIMAX]
+        v[st["plan_run"]] = self.plan_run
         self.writer.write_record(self.writer.state, v)
 
     def _publish_stats(self) -> None:
@@ -408,9 +398,9 @@ class ControlLoop:
         v[ss["rt_fifo"]] = float(self.rt.fifo)
         v[ss["rt_affinity"]] = float(self.rt.affinity)
         v[ss["rt_mlock"]] = float(self.rt.mlock)
-        link = getattr(self.hw, "stats", None)
-        if callable(link):  # a networked driver's link counters (the testbed's LinkStats)
-            c = link()
+        link = self.caps.link_counters
+        if link is not None:  # a networked driver's link counters (the testbed's LinkStats)
+            c = link.stats()
             v[ss["driver_lost"]] = c.lost
             v[ss["driver_late"]] = c.late
             v[ss["driver_dup"]] = c.duplicate
@@ -422,14 +412,14 @@ class ControlLoop:
     def _handle_commands(self, t: float) -> None:
         assert self.writer is not None
         w = self.writer
-        tail = int(w.header[shm.H_CMD_TAIL])
+        tail = int(w.header[shm.HeaderWord.CMD_TAIL])
         while self.cmd_done < tail:
             n = self.cmd_done + 1
             slot = n % shm.MAILBOX_SLOTS
             row = w.mailbox[slot]
-            if int(row[shm.M_SEQ]) != n:
+            if int(row[shm.MailWord.SEQ]) != n:
                 break  # the client is still writing it: next tick
-            kind = int(row[shm.M_KIND])
+            kind = int(row[shm.MailWord.KIND])
             try:
                 reason = self._apply(kind, row, slot, t)
             except Exception:  # a command must never take the loop down
@@ -442,13 +432,13 @@ class ControlLoop:
                 self.publish_gains()
             self._publish_state(t)
             ack = w.acks[slot]
-            ack[shm.A_STATUS] = APPLIED if reason == Reason.NONE else REFUSED
-            ack[shm.A_REASON] = float(reason)
-            ack[shm.A_T_S] = t
-            ack[shm.A_WALL_NS] = time.time_ns()
-            ack[shm.A_SEQ] = n
+            ack[shm.AckWord.STATUS] = float(shm.AckStatus.APPLIED if reason == Reason.NONE else shm.AckStatus.REFUSED)
+            ack[shm.AckWord.REASON] = float(reason)
+            ack[shm.AckWord.T_S] = t
+            ack[shm.AckWord.WALL_NS] = time.time_ns()
+            ack[shm.AckWord.SEQ] = n
 
-    def _begin_run(self, kind: float, slot: int) -> int:
+    def _begin_run(self, kind: shm.RunKind, slot: int) -> int:
         """Enter a run (its metadata is the command's text) in the segment's runs table."""
         assert self.writer is not None
         text = self.writer.mailbox_text[slot]
@@ -465,34 +455,35 @@ class ControlLoop:
     def publish_plant(self) -> None:
         """The driver's parameters as JSON (what a run file records as its plant)."""
         assert self.writer is not None
-        params = getattr(self.hw, "params", None)
-        doc = {"driver": self.hw.name, "params": params.model_dump() if params is not None else {}}
+        plant = self.caps.plant
+        params = plant.params.model_dump() if plant is not None else {}
+        doc: dict[str, Any] = {"driver": self.hw.name, "params": params}
         doc["load_kg"] = self.load_kg
         self.writer.write_doc(shm.DOC_PLANT, json.dumps(doc).encode())
 
     def _apply(self, kind: int, row: np.ndarray, slot: int, t: float) -> Reason:
-        a = row[shm.M_ARG0 : shm.M_ARG0 + shm.N_MAILBOX_SCALARS]
-        payload = row[shm.M_PAYLOAD :]
-        tripped = self.cs[C_FAULT] != 0.0
-        running = self.plan[PL_ACTIVE] != 0.0
+        a = row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS]
+        payload = row[shm.MailWord.PAYLOAD :]
+        tripped = self.cs[C.FAULT] != 0.0
+        running = self.plan[PL.ACTIVE] != 0.0
         if kind == Cmd.ESTOP:
             trip(self.cs, int(Fault.ESTOP), t)
             if running:
-                self._finish_plan(PLAN_ABORTED)
+                self._finish_plan(shm.PlanStatus.ABORTED)
             return Reason.NONE
         if kind == Cmd.RESET:
             reset_fault(self.cs)
             reset_supervisor(self.sup)
             self.controller = PRESET_NAMES.index("off")
             self.ref[:] = 0.0
-            self.ref[R_ANGLE] = self.y[Y_ANGLE] if math.isfinite(self.y[Y_ANGLE]) else 0.0
+            self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
             return Reason.NONE
         if kind == Cmd.RECORD:
             return self._record(bool(a[0]), slot)
         if kind == Cmd.ABORT:
             if not running:
                 return Reason.NO_PLAN
-            self._finish_plan(PLAN_ABORTED)
+            self._finish_plan(shm.PlanStatus.ABORTED)
             return Reason.NONE
         if kind in (Cmd.CONTROLLER, Cmd.GAINS, Cmd.PLAN):
             idx = int(a[0]) if math.isfinite(a[0]) else -1
@@ -519,16 +510,16 @@ class ControlLoop:
             angle = a[0]
             if not math.isfinite(angle):
                 return Reason.INVALID_VALUE
-            if abs(angle) > self.m[M_PHIMAX]:
+            if abs(angle) > self.m[M.PHIMAX]:
                 return Reason.OUT_OF_LIMITS
             self.ref[:] = 0.0
-            self.ref[R_ANGLE] = angle
+            self.ref[R.ANGLE] = angle
             return Reason.NONE
         if kind == Cmd.TORQUE:
             torque = a[0]
-            if not math.isfinite(torque) or abs(torque) > self.g[G_TAU_LIMIT]:
+            if not math.isfinite(torque) or abs(torque) > self.g[G.TAU_LIMIT]:
                 return Reason.INVALID_VALUE
-            self.ref[R_TORQUE] = torque
+            self.ref[R.TORQUE] = torque
             return Reason.NONE
         if kind == Cmd.LOAD:
             return self._load(a[0])
@@ -547,25 +538,26 @@ class ControlLoop:
         if payload is not None:
             apply_gains(g, payload)
         self.g[:] = g
-        if int(self.cs[C_LAW]) == int(Law.OFF):  # taking over from the safe state: hold where it is
+        if self.cs[C.LAW] == Law.OFF:  # taking over from the safe state: hold where it is
             self.ref[:] = 0.0
-            self.ref[R_ANGLE] = self.y[Y_ANGLE] if math.isfinite(self.y[Y_ANGLE]) else 0.0
+            self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
         bumpless(self.cs, int(PRESETS[name].law), self.g, self.m, self.y, self.ref)
         self.controller = idx
 
     def _load(self, mass_kg: float) -> Reason:
-        attach = getattr(self.hw, "attach_load", None)
-        if not self.hw.simulated or attach is None:
+        load = self.caps.load
+        if not self.hw.simulated or load is None:
             return Reason.NOT_SIMULATOR
         if not (math.isfinite(mass_kg) and 0.0 <= mass_kg <= 5.0):
             return Reason.INVALID_VALUE
-        attach(mass_kg)
+        load.attach_load(mass_kg)
         self.load_kg = mass_kg
+        self._read_inertia()
         return Reason.NONE
 
     def _plant(self, t_c: float, hysteresis: float) -> Reason:
-        update = getattr(self.hw, "update_params", None)
-        if not self.hw.simulated or update is None:
+        params = self.caps.params
+        if not self.hw.simulated or params is None:
             return Reason.NOT_SIMULATOR
         changes: dict[str, Any] = {}
         if math.isfinite(t_c):
@@ -573,9 +565,10 @@ class ControlLoop:
         if math.isfinite(hysteresis):
             changes["hysteresis"] = hysteresis
         try:
-            update(**changes)
+            params.update_params(**changes)
         except ValueError:
             return Reason.INVALID_VALUE
+        self._read_inertia()
         self.publish_plant()
         return Reason.NONE
 
@@ -586,48 +579,51 @@ class ControlLoop:
             self.record_seq += 1
             self.record_start_index = self.writer.head
             self.record_end_index = -1
-            self.record_run = self._begin_run(shm.RUN_FREE, slot)
+            self.record_run = self._begin_run(shm.RunKind.FREE, slot)
         elif not on and self.recording:
             self.recording = False
             self.record_end_index = self.writer.head
-            self.writer.end_run(self.record_run, self.writer.head, shm.RUN_COMPLETED)
+            self.writer.end_run(self.record_run, self.writer.head, shm.RunStatus.COMPLETED)
         return Reason.NONE
 
     def _start_plan(self, idx: int, payload: np.ndarray, slot: int, t: float) -> Reason:
         assert self.writer is not None
         prog = payload[:PROGRAM_LEN]
-        if not np.all(np.isfinite(np.delete(prog, G_CLAMP))) or prog[G_DURATION] <= 0.0:
+        if not np.all(np.isfinite(np.delete(prog, Prog.CLAMP))) or prog[Prog.DURATION] <= 0.0:
             return Reason.INVALID_VALUE
         name = PRESET_NAMES[idx]
         try:
             run_law, sensors = plan_law(prog, PRESETS[name].law)
         except ValueError:
             return Reason.NO_TORQUE_LOOP
-        torque_plan = np.isfinite(prog[G_CLAMP])
-        needs_sim = prog[G_LOAD_KG] > 0.0 or torque_plan
+        torque_plan = np.isfinite(prog[Prog.CLAMP])
+        needs_sim = prog[Prog.LOAD_KG] > 0.0 or torque_plan
         if needs_sim and not self.hw.simulated:
             return Reason.NOT_SIMULATOR
+        clamp = self.caps.clamp
+        if torque_plan and clamp is None:
+            return Reason.NOT_SIMULATOR
         self.prog[:] = prog
-        if torque_plan:
-            getattr(self.hw, "clamp")(float(prog[G_CLAMP]))  # noqa: B009
-            self.supcfg[Q_CLAMPED] = 1.0
+        if torque_plan and clamp is not None:
+            clamp.clamp(float(prog[Prog.CLAMP]))
+            self.supcfg[Q.CLAMPED] = 1.0
         g = self.gains[name].copy()
         apply_gains(g, payload[PROGRAM_LEN:])
         apply_plan_gains(prog, g, sensors)
         self.g[:] = g
         self.plan[:] = 0.0
-        self.plan[PL_T0] = t + self.dt  # plan time 0 is the next tick
-        self.plan[PL_ACTIVE] = 1.0
+        self.plan[PL.T0] = t + self.dt  # plan time 0 is the next tick
+        self.plan[PL.ACTIVE] = 1.0
         reference_at(self.prog, 0.0, self.prog_out)
         self.ref[:] = self.prog_out[:N_REF]
         bumpless(self.cs, int(run_law), self.g, self.m, self.y, self.ref)
         self.controller = idx
         self.plan_seq += 1
-        self.plan_status = PLAN_RUNNING
+        self.plan_status = shm.PlanStatus.RUNNING
         self.plan_start_index = self.writer.head
         self.plan_end_index = -1
-        self.plan_run = self._begin_run(shm.RUN_PLAN, slot)
-        load_kg, load_at = float(prog[G_LOAD_KG]), float(prog[G_LOAD_AT])
+        self.plan_run = self._begin_run(shm.RunKind.PLAN, slot)
+        load_kg, load_at = float(prog[Prog.LOAD_KG]), float(prog[Prog.LOAD_AT])
         self._load_due = None
         if load_kg > 0.0 and load_at <= 0.0:
             self._load(load_kg)
@@ -635,29 +631,30 @@ class ControlLoop:
             self._load_due = (load_kg, load_at)
         return Reason.NONE
 
-    def _finish_plan(self, status: float) -> None:
+    def _finish_plan(self, status: shm.PlanStatus) -> None:
         """End the plan: undo its clamp and load, hold a safe reference, restore the preset's gains."""
         assert self.writer is not None
-        self.plan[PL_ACTIVE] = 0.0
-        self.plan[PL_DONE] = 0.0
+        self.plan[PL.ACTIVE] = 0.0
+        self.plan[PL.DONE] = 0.0
         self.plan_status = status
         # A completed plan's last sample is the one before this tick's (ticks run for its duration).
-        self.plan_end_index = self.writer.head - (1 if status == PLAN_COMPLETED else 0)
-        run_status = shm.RUN_COMPLETED if status == PLAN_COMPLETED else shm.RUN_ABORTED
+        completed = status == shm.PlanStatus.COMPLETED
+        self.plan_end_index = self.writer.head - (1 if completed else 0)
+        run_status = shm.RunStatus.COMPLETED if completed else shm.RunStatus.ABORTED
         self.writer.end_run(self.plan_run, self.plan_end_index, run_status)
         self._load_due = None
-        if np.isfinite(self.prog[G_CLAMP]):
-            getattr(self.hw, "clamp")(None)  # noqa: B009
-            self.supcfg[Q_CLAMPED] = 0.0
-        if self.load_kg > 0.0 and self.prog[G_LOAD_KG] > 0.0:
+        if np.isfinite(self.prog[Prog.CLAMP]) and self.caps.clamp is not None:
+            self.caps.clamp.clamp(None)
+            self.supcfg[Q.CLAMPED] = 0.0
+        if self.load_kg > 0.0 and self.prog[Prog.LOAD_KG] > 0.0:
             self._load(0.0)
         # A completed step plan holds its last target; anything else holds where the joint is.
-        if status == PLAN_COMPLETED and self.prog[G_KIND] == K_ANGLE_STEPS:
+        if completed and self.prog[Prog.KIND] == ProgKind.ANGLE_STEPS:
             self.ref[1:] = 0.0
         else:
             self.ref[:] = 0.0
-            self.ref[R_ANGLE] = self.y[Y_ANGLE] if math.isfinite(self.y[Y_ANGLE]) else 0.0
-        if self.cs[C_FAULT] == 0.0:
+            self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
+        if self.cs[C.FAULT] == 0.0:
             self._switch(self.controller, None)
         self.publish_gains()
 

@@ -148,7 +148,7 @@ class Recorder:
         if self.seg is None or not self.seg.writable:
             return
         nxt = min((a.next_index for a in self.active.values()), default=-1)
-        self.seg.header[shm.H_RECORDER_NEXT] = nxt
+        self.seg.header[shm.HeaderWord.RECORDER_NEXT] = nxt
 
     def _begin(self, info: dict[str, Any]) -> None:
         try:

@@ -12,6 +12,13 @@ changes when it grows:
     mailbox  command slots written by clients (under a file lock), read by the loop
     acks     one acknowledgement per mailbox slot
 
+The sections are one table, the class attributes of `_Segment`: the layout, the JSON header,
+the numpy views (`seg.ring`, `writer.mailbox`...) and close() all read it, so a new section is
+one line. Every word inside a row has an IntEnum (HeaderWord, MailWord, AckWord, RunWord) and
+every status stored in one too (PlanStatus, RunKind, RunStatus, AckStatus); the JSON header
+carries their names. Python on the tick path keeps enum lookups out of the tick (an attribute
+lookup on an IntEnum costs as much as the numpy store it indexes).
+
 Torn reads are impossible: a ring slot's sequence is set to BUSY before its sample is
 written and to the sample's index after, and every numpy assignment below is a separate
 C call, so the stores reach memory in program order (x86-64 keeps store order); readers
@@ -20,6 +27,7 @@ check the sequence before and after copying. The writer never waits on a reader.
 
 from __future__ import annotations
 
+import enum
 import fcntl
 import json
 import logging
@@ -29,7 +37,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -45,19 +53,24 @@ DEFAULT_NAME = "softarm"
 CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz
 BUSY = -1.0
 
-# Header words (int64 view over the first 4 KiB).
-H_MAGIC = 0  # 8 bytes
-H_VERSION = 1
-H_PID = 2
-H_BOOT_NS = 3  # CLOCK_REALTIME ns when the writer created the segment
-H_HEARTBEAT = 4  # incremented every tick
-H_HEARTBEAT_NS = 5  # CLOCK_MONOTONIC ns of the last heartbeat
-H_ALIVE = 6  # 1 while the writer runs, 0 after a clean exit
-H_HEAD = 7  # index of the next ring sample (samples written so far)
-H_LAYOUT_LEN = 8
-H_CMD_TAIL = 9  # number of commands written (by clients, under the lock)
-H_RECORDER_NEXT = 10  # the recorder's next ring index while it has runs open (−1: none)
-N_HEADER_WORDS = 16
+
+class HeaderWord(enum.IntEnum):
+    """Header words (int64 view over the first 4 KiB)."""
+
+    MAGIC = 0  # 8 bytes
+    VERSION = 1
+    PID = 2
+    BOOT_NS = 3  # CLOCK_REALTIME ns when the writer created the segment
+    HEARTBEAT = 4  # incremented every tick
+    HEARTBEAT_NS = 5  # CLOCK_MONOTONIC ns of the last heartbeat
+    ALIVE = 6  # 1 while the writer runs, 0 after a clean exit
+    HEAD = 7  # index of the next ring sample (samples written so far)
+    LAYOUT_LEN = 8
+    CMD_TAIL = 9  # number of commands written (by clients, under the lock)
+    RECORDER_NEXT = 10  # the recorder's next ring index while it has runs open (−1: none)
+
+
+N_HEADER_WORDS = 16  # room to grow
 LAYOUT_OFFSET = 256
 HEADER_BYTES = 4096
 
@@ -75,7 +88,7 @@ STATE_FIELDS: tuple[str, ...] = (
     "plan_t_s",
     "plan_duration_s",
     "plan_seq",  # increments when a plan starts
-    "plan_status",  # 0 idle, 1 running, 2 completed, 3 aborted
+    "plan_status",  # a PlanStatus
     "plan_start_index",  # ring index of the plan's first sample
     "plan_end_index",
     "recording",
@@ -89,9 +102,20 @@ STATE_FIELDS: tuple[str, ...] = (
     "simulated",
     "dp_max_kgcm2",
     "angle_limit_rad",
+    "plan_run",  # the runs-table number of the running (or last) plan, 0 before the first
 )
 ST: dict[str, int] = {n: i for i, n in enumerate(STATE_FIELDS)}
 N_STATE = 64  # room to grow
+
+
+class PlanStatus(enum.IntEnum):
+    """The state record's plan_status: what became of the last plan."""
+
+    IDLE = 0  # none has run yet
+    RUNNING = 1
+    COMPLETED = 2
+    ABORTED = 3
+
 
 STATS_FIELDS: tuple[str, ...] = (
     "seq",
@@ -125,15 +149,41 @@ STATS_FIELDS: tuple[str, ...] = (
 SS: dict[str, int] = {n: i for i, n in enumerate(STATS_FIELDS)}
 N_STATS = 64
 
-# Mailbox slots (float64): header words then payload.
+
+class MailWord(enum.IntEnum):
+    """A mailbox slot (float64): header words, then the payload."""
+
+    SEQ = 0  # command number (1-based); written last
+    KIND = 1  # an app.rt.commands.Cmd
+    ARG0 = 2  # first scalar argument (up to N_MAILBOX_SCALARS of them)
+    PAYLOAD = 10  # start of the vector payload
+
+
 MAILBOX_SLOTS = 64
-M_SEQ = 0  # command number (1-based); written last
-M_KIND = 1
-M_ARG0 = 2  # first scalar argument
-N_MAILBOX_SCALARS = 8
-M_PAYLOAD = M_ARG0 + N_MAILBOX_SCALARS  # start of the vector payload
+N_MAILBOX_SCALARS = MailWord.PAYLOAD - MailWord.ARG0
 MAILBOX_WORDS = 512
 MAILBOX_TEXT_BYTES = 4096  # JSON: a run's metadata, per slot
+
+
+class AckWord(enum.IntEnum):
+    """One acknowledgement per mailbox slot (float64)."""
+
+    SEQ = 0  # acknowledged command number
+    STATUS = 1  # an AckStatus
+    REASON = 2  # an app.rt.commands.Reason (the reasons table in the layout)
+    T_S = 3  # loop time when handled
+    WALL_NS = 4
+
+
+ACK_WORDS = 8  # room to grow
+
+
+class AckStatus(enum.IntEnum):
+    """What the loop answered."""
+
+    APPLIED = 1
+    REFUSED = 2
+
 
 # Documents the loop publishes for readers (JSON text): seq and length, then the bytes.
 DOC_PLANT = 0  # the driver's parameters (the simulator's plant)
@@ -142,135 +192,190 @@ DOC_BYTES = 8192
 
 # Every preset's current gains (the loop keeps one vector per preset), and the active vector.
 MAX_PRESETS = 16
-N_GAIN_WORDS = 16  # ≥ N_GAINS, room to grow
+N_GAIN_WORDS = 16  # ≥ N_GAINS; a longer gains vector changes the binary layout (a new SCHEMA_VERSION)
 
 # The runs table: the last N_RUNS runs (plans and free recordings) with their ring span, so a
 # recorder that polls slower than runs come and go still writes every one of them.
 N_RUNS = 16
-RUN_WORDS = 8
-R_SEQ = 0  # run number (1-based), written last
-R_KIND = 1  # RUN_PLAN or RUN_FREE
-R_START = 2  # ring index of the first sample
-R_END = 3  # ring index after the last sample (−1 while running)
-R_STATUS = 4  # RUN_RUNNING, RUN_COMPLETED, RUN_ABORTED
-R_DOC_LEN = 5  # bytes of the run's metadata JSON in runs_docs
-RUN_PLAN, RUN_FREE = 1.0, 2.0
-RUN_RUNNING, RUN_COMPLETED, RUN_ABORTED = 1.0, 2.0, 3.0
 
-A_SEQ = 0  # acknowledged command number
-A_STATUS = 1  # 1 applied, 2 refused
-A_REASON = 2  # index into the reasons table in the layout
-A_T_S = 3  # loop time when handled
-A_WALL_NS = 4
-ACK_WORDS = 8
+
+class RunWord(enum.IntEnum):
+    """A row of the runs table (float64)."""
+
+    SEQ = 0  # run number (1-based), written last
+    KIND = 1  # a RunKind
+    START = 2  # ring index of the first sample
+    END = 3  # ring index after the last sample (−1 while running)
+    STATUS = 4  # a RunStatus
+    DOC_LEN = 5  # bytes of the run's metadata JSON in runs_docs
+
+
+RUN_WORDS = 8  # room to grow
+
+
+class RunKind(enum.IntEnum):
+    """What made a run."""
+
+    PLAN = 1
+    FREE = 2  # a free recording
+
+
+class RunStatus(enum.IntEnum):
+    """Where a run is."""
+
+    RUNNING = 1
+    COMPLETED = 2
+    ABORTED = 3
+
+
+_RUN_STATUSES = frozenset(int(m) for m in RunStatus)
+
+CODES: dict[str, type[enum.IntEnum]] = {
+    "plan_status": PlanStatus,
+    "run_kind": RunKind,
+    "run_status": RunStatus,
+    "ack_status": AckStatus,
+}
+"""The status codes stored in the segment, published by name in the layout JSON."""
 
 
 def _align(n: int, to: int = 64) -> int:
     return (n + to - 1) // to * to
 
 
+class Dim(enum.Enum):
+    """A section dimension that is a property of the segment (its layout JSON says which)."""
+
+    CAPACITY = "capacity"  # ring slots
+    CHANNELS = "channels"  # sample channels
+
+
+_D = TypeVar("_D", bound=np.generic)
+Fields = tuple[str, ...] | type[enum.IntEnum] | None
+
+
+class Section(Generic[_D]):
+    """One section of the segment, declared as a class attribute of _Segment (its table).
+
+    The declaration is everything: the layout allocates it (in declaration order), the JSON
+    header describes it, every mapping makes a numpy view of it, and close() drops that view.
+    On a mapped segment the attribute is the view itself (an instance attribute, as fast as
+    any); this descriptor only answers once the segment is closed.
+    """
+
+    def __init__(
+        self,
+        dtype: type[_D],
+        shape: tuple[int | Dim, ...],
+        *,
+        fields: Fields = None,
+        note: str = "",
+        key: str = "",
+        offset: int | None = None,
+    ) -> None:
+        self.dtype = np.dtype(dtype).newbyteorder("<")
+        self.shape = shape
+        self.fields = fields
+        self.note = note
+        self._key = key
+        self.offset = offset  # fixed (the header); None: placed by Layout.build
+        self.name = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @property
+    def key(self) -> str:
+        """The section's name in the JSON header (kept as existing readers know it)."""
+        return self._key or self.name
+
+    def resolve(self, capacity: int, n_channels: int) -> tuple[int, ...]:
+        dims = {Dim.CAPACITY: capacity, Dim.CHANNELS: n_channels}
+        return tuple(dims[d] if isinstance(d, Dim) else d for d in self.shape)
+
+    def nbytes(self, capacity: int, n_channels: int) -> int:
+        return int(np.prod(self.resolve(capacity, n_channels))) * self.dtype.itemsize
+
+    def describe(self, offset: int, capacity: int, n_channels: int) -> dict[str, Any]:
+        """The section's entry in the JSON header."""
+        shape = self.resolve(capacity, n_channels)
+        d: dict[str, Any] = {"offset": offset, "dtype": self.dtype.str, "shape": list(shape)}
+        if len(shape) == 1:
+            d["length"] = shape[0]
+        if isinstance(self.fields, tuple):
+            d["fields"] = list(self.fields)
+        elif self.fields is not None:
+            d["fields"] = {m.name.lower(): int(m) for m in self.fields}
+        if self.note:
+            d["rows"] = self.note
+        return d
+
+    @overload
+    def __get__(self, obj: None, owner: type) -> Section[_D]: ...
+    @overload
+    def __get__(self, obj: object, owner: type) -> npt.NDArray[_D]: ...
+    def __get__(self, obj: object | None, owner: type) -> Section[_D] | npt.NDArray[_D]:
+        if obj is None:
+            return self
+        raise SegmentError(f"{self.name}: the segment is closed")
+
+
 @dataclass(frozen=True)
 class Layout:
-    """Byte offsets of the sections; written as JSON into the header."""
+    """Byte offsets of the sections (by name), the segment's size, ring capacity and channels."""
 
-    state: int
-    stats: int
-    ring_seq: int
-    ring_data: int
-    mailbox: int
-    mailbox_text: int
-    acks: int
-    docs_head: int
-    docs: int
-    runs: int
-    runs_docs: int
-    gains: int
+    offsets: dict[str, int]
     size: int
     capacity: int = CAPACITY
     channels: tuple[str, ...] = CHANNELS
 
     @classmethod
     def build(cls, capacity: int = CAPACITY) -> Layout:
+        """Every placed section after the header, 64-byte aligned, in declaration order."""
         off = HEADER_BYTES
-        state = off
-        off = _align(off + N_STATE * 8)
-        stats = off
-        off = _align(off + N_STATS * 8)
-        ring_seq = off
-        off = _align(off + capacity * 8)
-        ring_data = off
-        off = _align(off + capacity * N_CHANNELS * 8)
-        mailbox = off
-        off = _align(off + MAILBOX_SLOTS * MAILBOX_WORDS * 8)
-        mailbox_text = off
-        off = _align(off + MAILBOX_SLOTS * MAILBOX_TEXT_BYTES)
-        acks = off
-        off = _align(off + MAILBOX_SLOTS * ACK_WORDS * 8)
-        docs_head = off
-        off = _align(off + N_DOCS * 2 * 8)
-        docs = off
-        off = _align(off + N_DOCS * DOC_BYTES)
-        runs = off
-        off = _align(off + N_RUNS * RUN_WORDS * 8)
-        runs_docs = off
-        off = _align(off + N_RUNS * DOC_BYTES)
-        gains = off
-        off = _align(off + (MAX_PRESETS + 2) * N_GAIN_WORDS * 8)
-        return cls(
-            state, stats, ring_seq, ring_data, mailbox, mailbox_text, acks, docs_head, docs, runs, runs_docs, gains,
-            _align(off, 4096), capacity,
-        )  # fmt: skip
+        offsets: dict[str, int] = {}
+        for sec in _Segment.sections():
+            if sec.offset is not None:
+                continue
+            offsets[sec.name] = off
+            off = _align(off + sec.nbytes(capacity, N_CHANNELS))
+        return cls(offsets, _align(off, 4096), capacity)
+
+    def offset(self, sec: Section[Any]) -> int:
+        return sec.offset if sec.offset is not None else self.offsets[sec.name]
 
     def to_json(self, extra: dict[str, Any]) -> bytes:
+        n_ch = len(self.channels)
         d = {
             "schema_version": SCHEMA_VERSION,
-            "sections": {
-                "state": {"offset": self.state, "fields": list(STATE_FIELDS), "dtype": "<f8"},
-                "stats": {"offset": self.stats, "fields": list(STATS_FIELDS), "dtype": "<f8"},
-                "ring_seq": {"offset": self.ring_seq, "length": self.capacity, "dtype": "<f8"},
-                "ring_data": {"offset": self.ring_data, "shape": [self.capacity, len(self.channels)], "dtype": "<f8"},
-                "mailbox": {"offset": self.mailbox, "shape": [MAILBOX_SLOTS, MAILBOX_WORDS], "dtype": "<f8"},
-                "mailbox_text": {"offset": self.mailbox_text, "shape": [MAILBOX_SLOTS, MAILBOX_TEXT_BYTES]},
-                "acks": {"offset": self.acks, "shape": [MAILBOX_SLOTS, ACK_WORDS], "dtype": "<f8"},
-                "docs_head": {"offset": self.docs_head, "shape": [N_DOCS, 2], "dtype": "<f8"},
-                "docs": {"offset": self.docs, "shape": [N_DOCS, DOC_BYTES]},
-                "runs": {"offset": self.runs, "shape": [N_RUNS, RUN_WORDS], "dtype": "<f8"},
-                "runs_docs": {"offset": self.runs_docs, "shape": [N_RUNS, DOC_BYTES]},
-                "gains": {
-                    "offset": self.gains,
-                    "shape": [MAX_PRESETS + 2, N_GAIN_WORDS],
-                    "dtype": "<f8",
-                    "rows": "row 0: seqlock word; row 1: the active gains; row 2 + i: preset i's gains",
-                },
-            },
+            "sections": {s.key: s.describe(self.offset(s), self.capacity, n_ch) for s in _Segment.sections()},
             "channels": list(self.channels),
             "size": self.size,
+            "capacity": self.capacity,
+            "codes": {name: {str(int(m)): m.name.lower() for m in codes} for name, codes in CODES.items()},
             **extra,
         }
-        return json.dumps(d).encode()
+        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
 
     @classmethod
     def from_json(cls, raw: bytes) -> tuple[Layout, dict[str, Any]]:
+        """The layout a segment's JSON header describes; SegmentError if it lacks a section this code maps."""
         d = json.loads(raw)
         s = d["sections"]
-        layout = cls(
-            state=s["state"]["offset"],
-            stats=s["stats"]["offset"],
-            ring_seq=s["ring_seq"]["offset"],
-            ring_data=s["ring_data"]["offset"],
-            mailbox=s["mailbox"]["offset"],
-            mailbox_text=s["mailbox_text"]["offset"],
-            acks=s["acks"]["offset"],
-            docs_head=s["docs_head"]["offset"],
-            docs=s["docs"]["offset"],
-            runs=s["runs"]["offset"],
-            runs_docs=s["runs_docs"]["offset"],
-            gains=s["gains"]["offset"],
-            size=d["size"],
-            capacity=s["ring_seq"]["length"],
-            channels=tuple(d["channels"]),
-        )
-        return layout, d
+        capacity = int(s["ring_seq"]["length"])
+        channels = tuple(d["channels"])
+        offsets: dict[str, int] = {}
+        for sec in _Segment.sections():
+            if sec.offset is not None:
+                continue
+            entry = s.get(sec.key)
+            if entry is None:
+                raise SegmentError(f"section {sec.key}: missing from the segment's layout")
+            expected = list(sec.resolve(capacity, len(channels)))
+            if "shape" in entry and list(entry["shape"]) != expected:
+                raise SegmentError(f"section {sec.key}: shape {entry['shape']}, this code reads {expected}")
+            offsets[sec.name] = int(entry["offset"])
+        return cls(offsets, int(d["size"]), capacity, channels), d
 
 
 class SegmentError(RuntimeError):
@@ -317,8 +422,37 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-class _Mapped:
-    """Numpy views over a mapped segment file."""
+class _Segment:
+    """A mapped segment file: a numpy view per section. The class attributes below are THE section table.
+
+    Adding a section is one line here: the layout places it, the JSON header describes it, every
+    mapping views it (as the attribute of that name) and close() drops the view. Its position
+    in this table is its position in the file, so a new section goes last, with a new
+    SCHEMA_VERSION (the binary layout changed).
+    """
+
+    header = Section(np.int64, (N_HEADER_WORDS,), fields=HeaderWord, offset=0)
+    state = Section(np.float64, (N_STATE,), fields=STATE_FIELDS)
+    stats = Section(np.float64, (N_STATS,), fields=STATS_FIELDS)
+    ring_seq = Section(np.float64, (Dim.CAPACITY,))
+    ring = Section(np.float64, (Dim.CAPACITY, Dim.CHANNELS), key="ring_data")
+    mailbox = Section(np.float64, (MAILBOX_SLOTS, MAILBOX_WORDS), fields=MailWord)
+    mailbox_text = Section(np.uint8, (MAILBOX_SLOTS, MAILBOX_TEXT_BYTES))
+    acks = Section(np.float64, (MAILBOX_SLOTS, ACK_WORDS), fields=AckWord)
+    docs_head = Section(np.float64, (N_DOCS, 2))
+    docs = Section(np.uint8, (N_DOCS, DOC_BYTES))
+    runs = Section(np.float64, (N_RUNS, RUN_WORDS), fields=RunWord)
+    runs_docs = Section(np.uint8, (N_RUNS, DOC_BYTES))
+    gains = Section(
+        np.float64,
+        (MAX_PRESETS + 2, N_GAIN_WORDS),
+        note="row 0: seqlock word; row 1: the active gains; row 2 + i: preset i's gains",
+    )
+
+    @classmethod
+    def sections(cls) -> list[Section[Any]]:
+        """The table, in declaration (= file) order."""
+        return [v for v in vars(_Segment).values() if isinstance(v, Section)]
 
     def __init__(self, path: Path, writable: bool) -> None:
         self.path = path
@@ -334,50 +468,35 @@ class _Mapped:
         finally:
             os.close(fd)
         buf = self._mm
-        self.header = np.frombuffer(buf, dtype="<i8", count=N_HEADER_WORDS, offset=0)
-        if bytes(buf[:8]) != MAGIC:
-            raise SegmentError(f"{path}: not a softarm segment (bad magic)")
-        version = int(self.header[H_VERSION])
-        if version != SCHEMA_VERSION:
-            raise SegmentError(f"{path}: schema version {version}, this code reads {SCHEMA_VERSION}")
-        raw = bytes(buf[LAYOUT_OFFSET : LAYOUT_OFFSET + int(self.header[H_LAYOUT_LEN])])
-        self.layout, self.info = Layout.from_json(raw)
+        header = np.frombuffer(buf, dtype="<i8", count=N_HEADER_WORDS, offset=0)
+        try:
+            if bytes(buf[:8]) != MAGIC:
+                raise SegmentError(f"{path}: not a softarm segment (bad magic)")
+            version = int(header[HeaderWord.VERSION])
+            if version != SCHEMA_VERSION:
+                raise SegmentError(f"{path}: schema version {version}, this code reads {SCHEMA_VERSION}")
+            raw = bytes(buf[LAYOUT_OFFSET : LAYOUT_OFFSET + int(header[HeaderWord.LAYOUT_LEN])])
+            try:
+                self.layout, self.info = Layout.from_json(raw)
+            except SegmentError as exc:
+                raise SegmentError(f"{path}: {exc}") from None
+            if self.layout.size > size:
+                raise SegmentError(f"{path}: {size} bytes, its layout needs {self.layout.size}")
+        except BaseException:
+            del header
+            self._mm.close()
+            raise
+        del header
         lay = self.layout
-        n_ch = len(lay.channels)
-        self.state = np.frombuffer(buf, dtype="<f8", count=N_STATE, offset=lay.state)
-        self.stats = np.frombuffer(buf, dtype="<f8", count=N_STATS, offset=lay.stats)
-        self.ring_seq = np.frombuffer(buf, dtype="<f8", count=lay.capacity, offset=lay.ring_seq)
-        self.ring = np.frombuffer(buf, dtype="<f8", count=lay.capacity * n_ch, offset=lay.ring_data).reshape(
-            lay.capacity, n_ch
-        )
-        self.mailbox = np.frombuffer(buf, dtype="<f8", count=MAILBOX_SLOTS * MAILBOX_WORDS, offset=lay.mailbox).reshape(
-            MAILBOX_SLOTS, MAILBOX_WORDS
-        )
-        self.mailbox_text = np.frombuffer(
-            buf, dtype=np.uint8, count=MAILBOX_SLOTS * MAILBOX_TEXT_BYTES, offset=lay.mailbox_text
-        ).reshape(MAILBOX_SLOTS, MAILBOX_TEXT_BYTES)
-        self.acks = np.frombuffer(buf, dtype="<f8", count=MAILBOX_SLOTS * ACK_WORDS, offset=lay.acks).reshape(
-            MAILBOX_SLOTS, ACK_WORDS
-        )
-        self.docs_head = np.frombuffer(buf, dtype="<f8", count=N_DOCS * 2, offset=lay.docs_head).reshape(N_DOCS, 2)
-        self.docs = np.frombuffer(buf, dtype=np.uint8, count=N_DOCS * DOC_BYTES, offset=lay.docs).reshape(
-            N_DOCS, DOC_BYTES
-        )
-        self.runs = np.frombuffer(buf, dtype="<f8", count=N_RUNS * RUN_WORDS, offset=lay.runs).reshape(
-            N_RUNS, RUN_WORDS
-        )
-        self.runs_docs = np.frombuffer(buf, dtype=np.uint8, count=N_RUNS * DOC_BYTES, offset=lay.runs_docs).reshape(
-            N_RUNS, DOC_BYTES
-        )
-        self.gains = np.frombuffer(buf, dtype="<f8", count=(MAX_PRESETS + 2) * N_GAIN_WORDS, offset=lay.gains).reshape(
-            MAX_PRESETS + 2, N_GAIN_WORDS
-        )
+        for sec in self.sections():
+            shape = sec.resolve(lay.capacity, len(lay.channels))
+            view = np.frombuffer(buf, dtype=sec.dtype, count=int(np.prod(shape)), offset=lay.offset(sec))
+            vars(self)[sec.name] = view.reshape(shape)  # shadows the class's Section: a plain attribute
 
     def close(self) -> None:
         """Drop the views and the mapping (never unlinks the file)."""
-        for attr in ("header", "state", "stats", "ring_seq", "ring", "mailbox", "mailbox_text", "acks", "docs_head",
-                     "docs", "runs", "runs_docs", "gains"):  # fmt: skip
-            self.__dict__.pop(attr, None)
+        for sec in self.sections():
+            vars(self).pop(sec.name, None)
         try:
             self._mm.close()
         except BufferError:
@@ -389,8 +508,8 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
     path = segment_path(name)
     if path.exists():
         try:
-            old = _Mapped(path, writable=False)
-            pid, alive = int(old.header[H_PID]), int(old.header[H_ALIVE])
+            old = _Segment(path, writable=False)
+            pid, alive = int(old.header[HeaderWord.PID]), int(old.header[HeaderWord.ALIVE])
             old.close()
             if alive and _pid_alive(pid) and pid != os.getpid():
                 raise SegmentError(f"{path}: in use by a live control process (pid {pid})")
@@ -411,13 +530,13 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
         with mmap.mmap(fd, layout.size, mmap.MAP_SHARED, mmap.PROT_READ | mmap.PROT_WRITE) as mm:
             mm[LAYOUT_OFFSET : LAYOUT_OFFSET + len(blob)] = blob
             header = np.frombuffer(mm, dtype="<i8", count=N_HEADER_WORDS)
-            header[H_VERSION] = SCHEMA_VERSION
-            header[H_PID] = os.getpid()
-            header[H_BOOT_NS] = time.time_ns()
-            header[H_LAYOUT_LEN] = len(blob)
-            header[H_ALIVE] = 1
-            header[H_RECORDER_NEXT] = -1
-            seq = np.frombuffer(mm, dtype="<f8", count=capacity, offset=layout.ring_seq)
+            header[HeaderWord.VERSION] = SCHEMA_VERSION
+            header[HeaderWord.PID] = os.getpid()
+            header[HeaderWord.BOOT_NS] = time.time_ns()
+            header[HeaderWord.LAYOUT_LEN] = len(blob)
+            header[HeaderWord.ALIVE] = 1
+            header[HeaderWord.RECORDER_NEXT] = -1
+            seq = np.frombuffer(mm, dtype="<f8", count=capacity, offset=layout.offsets["ring_seq"])
             seq[:] = BUSY
             del header, seq
             mm[:8] = MAGIC  # last: a reader never sees a half-made segment
@@ -427,23 +546,17 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
     return path
 
 
-class SegmentWriter:
+class SegmentWriter(_Segment):
     """The control process's side: publishes samples, state and stats; reads commands."""
 
     def __init__(self, name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None) -> None:
         self.name = name
-        self.path = create_segment(name, extra)
-        self._m = _Mapped(self.path, writable=True)
-        m = self._m
-        self.header, self.state, self.stats = m.header, m.state, m.stats
-        self.ring_seq, self.ring = m.ring_seq, m.ring
-        self.mailbox, self.mailbox_text, self.acks = m.mailbox, m.mailbox_text, m.acks
-        self.docs_head, self.docs = m.docs_head, m.docs
-        self.runs, self.runs_docs = m.runs, m.runs_docs
-        self.gains = m.gains
-        self.capacity = m.layout.capacity
+        super().__init__(create_segment(name, extra), writable=True)
+        self.capacity = self.layout.capacity
         self._mask = self.capacity - 1
         self.head = 0
+        # The head word on its own: publish() runs every tick, and an enum lookup would double its cost.
+        self._head_word = self.header[HeaderWord.HEAD : HeaderWord.HEAD + 1]
 
     def publish(self, sample: npt.NDArray[np.float64]) -> int:
         """Append one sample to the ring (BUSY, data, sequence, head: in this order)."""
@@ -453,13 +566,13 @@ class SegmentWriter:
         self.ring[j] = sample
         self.ring_seq[j] = i
         self.head = i + 1
-        self.header[H_HEAD] = i + 1
+        self._head_word[0] = i + 1
         return i
 
     def beat(self, now_ns: int) -> None:
         """The heartbeat readers judge the writer's health by."""
-        self.header[H_HEARTBEAT] += 1
-        self.header[H_HEARTBEAT_NS] = now_ns
+        self.header[HeaderWord.HEARTBEAT] += 1
+        self.header[HeaderWord.HEARTBEAT_NS] = now_ns
 
     def write_record(self, record: npt.NDArray[np.float64], values: npt.NDArray[np.float64]) -> None:
         """Seqlock write: odd sequence, values, even sequence."""
@@ -491,36 +604,37 @@ class SegmentWriter:
             g[2 + i, : v.size] = v
         g[0, 0] = s + 2.0
 
-    def begin_run(self, seq: int, kind: float, start: int, doc: npt.NDArray[np.uint8]) -> None:
+    def begin_run(self, seq: int, kind: RunKind, start: int, doc: npt.NDArray[np.uint8]) -> None:
         """Enter a run in the runs table (metadata first, its number last)."""
         slot = seq % N_RUNS
         row = self.runs[slot]
-        row[R_SEQ] = 0.0
+        row[RunWord.SEQ] = 0.0
         n = min(doc.size, DOC_BYTES)
         self.runs_docs[slot, :n] = doc[:n]
-        row[R_DOC_LEN] = n
-        row[R_KIND] = kind
-        row[R_START] = start
-        row[R_END] = -1.0
-        row[R_STATUS] = RUN_RUNNING
-        row[R_SEQ] = seq
+        row[RunWord.DOC_LEN] = n
+        row[RunWord.KIND] = float(kind)
+        row[RunWord.START] = start
+        row[RunWord.END] = -1.0
+        row[RunWord.STATUS] = float(RunStatus.RUNNING)
+        row[RunWord.SEQ] = seq
 
-    def end_run(self, seq: int, end: int, status: float) -> None:
+    def end_run(self, seq: int, end: int, status: RunStatus) -> None:
         """Close a run's span (end index before status: a reader seeing the status sees the end)."""
         row = self.runs[seq % N_RUNS]
-        if int(row[R_SEQ]) == seq:
-            row[R_END] = end
-            row[R_STATUS] = status
+        if int(row[RunWord.SEQ]) == seq:
+            row[RunWord.END] = end
+            row[RunWord.STATUS] = float(status)
 
     def close(self, unlink: bool = True) -> None:
         """Mark the segment cleanly closed and (by default) remove it."""
-        self.header[H_ALIVE] = 0
-        self._m.close()
+        self.header[HeaderWord.ALIVE] = 0
+        del self._head_word
+        super().close()
         if unlink:
             self.path.unlink(missing_ok=True)
 
 
-class SegmentReader:
+class SegmentReader(_Segment):
     """A reader's side: latest state, ring samples since the last read, stats, commands out.
 
     Readers map the file and never unlink it.
@@ -528,22 +642,14 @@ class SegmentReader:
 
     def __init__(self, name: str = DEFAULT_NAME, writable: bool = True) -> None:
         self.name = name
-        self.path = segment_path(name)
-        if not self.path.exists():
-            raise SegmentError(f"{self.path}: no control process is publishing (segment missing)")
-        self._m = _Mapped(self.path, writable=writable)
-        m = self._m
-        self.layout, self.info = m.layout, m.info
-        self.channels = m.layout.channels
-        self.header, self.state, self.stats, self.ring_seq, self.ring = m.header, m.state, m.stats, m.ring_seq, m.ring
-        self.mailbox, self.mailbox_text, self.acks = m.mailbox, m.mailbox_text, m.acks
-        self.docs_head, self.docs = m.docs_head, m.docs
-        self.runs, self.runs_docs = m.runs, m.runs_docs
-        self.gains = m.gains
-        self.capacity = m.layout.capacity
-        self.boot_ns = int(self.header[H_BOOT_NS])
-        self.inode = self._m.inode
-        self.next_index = int(self.header[H_HEAD])
+        path = segment_path(name)
+        if not path.exists():
+            raise SegmentError(f"{path}: no control process is publishing (segment missing)")
+        super().__init__(path, writable=writable)
+        self.channels = self.layout.channels
+        self.capacity = self.layout.capacity
+        self.boot_ns = int(self.header[HeaderWord.BOOT_NS])
+        self.next_index = int(self.header[HeaderWord.HEAD])
         self.lost = 0
         self.writable = writable
 
@@ -551,15 +657,17 @@ class SegmentReader:
 
     @property
     def writer_pid(self) -> int:
-        return int(self.header[H_PID])
+        return int(self.header[HeaderWord.PID])
 
     def heartbeat_age_s(self) -> float:
         """Seconds since the writer's last heartbeat (monotonic clock, same machine)."""
-        last = int(self.header[H_HEARTBEAT_NS])
+        last = int(self.header[HeaderWord.HEARTBEAT_NS])
         return (time.monotonic_ns() - last) / 1e9 if last else float("inf")
 
     def writer_alive(self, max_age_s: float = 0.5) -> bool:
-        return bool(self.header[H_ALIVE]) and self.heartbeat_age_s() < max_age_s and _pid_alive(self.writer_pid)
+        return (
+            bool(self.header[HeaderWord.ALIVE]) and self.heartbeat_age_s() < max_age_s and _pid_alive(self.writer_pid)
+        )
 
     def replaced(self) -> bool:
         """True when the path now holds another segment (the control process restarted).
@@ -593,27 +701,31 @@ class SegmentReader:
         return seqlock_read(self.gains[0, :1], self.gains.copy, "gains")
 
     def read_run(self, seq: int) -> dict[str, Any] | None:
-        """Run number `seq` from the runs table, or None if it is not (or no longer) there."""
+        """Run number `seq` (1-based) from the runs table, or None if it is not (or no longer) there.
+
+        kind and status come as the lower-case names of RunKind and RunStatus.
+        """
+        if seq < 1:
+            return None  # an empty row reads as run 0
         slot = seq % N_RUNS
         row = self.runs[slot]
-        if int(row[R_SEQ]) != seq:
+        if int(row[RunWord.SEQ]) != seq:
             return None
-        n = int(row[R_DOC_LEN])
+        n = int(row[RunWord.DOC_LEN])
+        status = int(row[RunWord.STATUS])
         info = {
             "seq": seq,
-            "kind": "plan" if row[R_KIND] == RUN_PLAN else "free",
-            "start": int(row[R_START]),
-            "end": int(row[R_END]),
-            "status": {RUN_RUNNING: "running", RUN_COMPLETED: "completed", RUN_ABORTED: "aborted"}.get(
-                float(row[R_STATUS]), "running"
-            ),
+            "kind": ("plan" if row[RunWord.KIND] == RunKind.PLAN else "free"),
+            "start": int(row[RunWord.START]),
+            "end": int(row[RunWord.END]),
+            "status": RunStatus(status).name.lower() if status in _RUN_STATUSES else "running",
             "doc": bytes(self.runs_docs[slot, :n]).decode("utf-8", "replace"),
         }
-        return info if int(row[R_SEQ]) == seq else None
+        return info if int(row[RunWord.SEQ]) == seq else None
 
     @property
     def head(self) -> int:
-        return int(self.header[H_HEAD])
+        return int(self.header[HeaderWord.HEAD])
 
     def latest(self) -> npt.NDArray[np.float64] | None:
         """The newest consistent sample, or None before the first."""
@@ -666,7 +778,7 @@ class SegmentReader:
 
     def close(self) -> None:
         """Unmap; the segment stays for the writer and the other readers."""
-        self._m.close()
+        super().close()
 
 
 def follow(reader: SegmentReader | None, name: str, writable: bool = False) -> SegmentReader | None:

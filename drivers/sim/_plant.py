@@ -7,6 +7,7 @@ numba; `cache=True` keeps the compile out of every run after the first.
 
 from __future__ import annotations
 
+import enum
 import math
 
 import numpy as np
@@ -14,44 +15,25 @@ import numpy.typing as npt
 
 from drivers._jit import jit
 from drivers.params import KGCM2_TO_PA
-from drivers.protocol import S_ANGLE, S_ANGLE_TRUE, S_DEVICE_T, S_F1, S_F2, S_P1, S_P2
-from drivers.sim.params import (
-    P_AD2,
-    P_BD2,
-    P_C,
-    P_CLAMP_ANGLE,
-    P_CLAMPED,
-    P_D,
-    P_DPMAX,
-    P_ENC_RES,
-    P_EPS0,
-    P_HYST_FC,
-    P_HYST_SIGMA,
-    P_J,
-    P_KC,
-    P_LMAX,
-    P_NOISE_F,
-    P_NOISE_P,
-    P_P0,
-    P_PHIMAX,
-    P_PMAX,
-    P_PMIN,
-    P_R,
-    P_SUBSTEPS,
-    P_TC,
-)
+from drivers.protocol import S
+from drivers.sim.params import P
 
 Vec = npt.NDArray[np.float64]
 
-# Plant state layout.
-X_PHI = 0  # joint angle, rad
-X_OMEGA = 1  # joint velocity, rad/s
-X_P1 = 2  # muscle 1 pressure, kg/cm²
-X_P2 = 3  # muscle 2 pressure, kg/cm²
-X_Z = 4  # Dahl friction torque state, N·m
-X_T = 5  # simulated time, s
-X_TAU = 6  # actuator torque at the last substep, N·m (what the force sensors see)
-N_STATE = 7
+
+class X(enum.IntEnum):
+    """Plant state layout."""
+
+    PHI = 0  # joint angle, rad
+    OMEGA = 1  # joint velocity, rad/s
+    P1 = 2  # muscle 1 pressure, kg/cm²
+    P2 = 3  # muscle 2 pressure, kg/cm²
+    Z = 4  # Dahl friction torque state, N·m
+    T = 5  # simulated time, s
+    TAU = 6  # actuator torque at the last substep, N·m (what the force sensors see)
+
+
+N_STATE = len(X)
 
 # Array elements are read unconditionally, at the top: a read inside a branch keeps numba's
 # reference counting in the loop (see app/control/_laws.py).
@@ -60,9 +42,9 @@ N_STATE = 7
 def new_state(pp: npt.NDArray[np.float64], angle_rad: float = 0.0) -> npt.NDArray[np.float64]:
     """Plant at rest at co-contraction: both muscles at p0, no friction stored."""
     x = np.zeros(N_STATE)
-    x[X_PHI] = angle_rad
-    x[X_P1] = pp[P_P0]
-    x[X_P2] = pp[P_P0]
+    x[X.PHI] = angle_rad
+    x[X.P1] = pp[P.P0]
+    x[X.P2] = pp[P.P0]
     return x
 
 
@@ -72,18 +54,18 @@ def muscle_forces(phi: float, p1: float, p2: float, pp: npt.NDArray[np.float64])
 
     Muscle 1 lengthens with φ (l₁ = l₀ + rφ), muscle 2 shortens (l₂ = l₀ − rφ).
     """
-    x = pp[P_R] * phi / pp[P_LMAX]
-    one_m_eps1 = 1.0 - (pp[P_EPS0] - x)
-    one_m_eps2 = 1.0 - (pp[P_EPS0] + x)
-    f1 = p1 * KGCM2_TO_PA * (pp[P_AD2] * one_m_eps1 * one_m_eps1 - pp[P_BD2])
-    f2 = p2 * KGCM2_TO_PA * (pp[P_AD2] * one_m_eps2 * one_m_eps2 - pp[P_BD2])
+    x = pp[P.R] * phi / pp[P.LMAX]
+    one_m_eps1 = 1.0 - (pp[P.EPS0] - x)
+    one_m_eps2 = 1.0 - (pp[P.EPS0] + x)
+    f1 = p1 * KGCM2_TO_PA * (pp[P.AD2] * one_m_eps1 * one_m_eps1 - pp[P.BD2])
+    f2 = p2 * KGCM2_TO_PA * (pp[P.AD2] * one_m_eps2 * one_m_eps2 - pp[P.BD2])
     return max(f1, 0.0), max(f2, 0.0)
 
 
 @jit
 def dissipative_torque(omega: float, z: float, pp: npt.NDArray[np.float64]) -> float:
     """Damping that opposes motion (eq. 3's C φ̇³ + D φ̇, sign per NOTES item 1) and friction z."""
-    return -(pp[P_C] * omega * omega * omega + pp[P_D] * omega) - z
+    return -(pp[P.C] * omega * omega * omega + pp[P.D] * omega) - z
 
 
 @jit
@@ -95,32 +77,32 @@ def advance(x: npt.NDArray[np.float64], pp: npt.NDArray[np.float64], dp_cmd: flo
     then the Dahl friction state by its exact solution for the new velocity; a hard stop at
     the joint limit absorbs the impact.
     """
-    n = int(pp[P_SUBSTEPS])
+    n = int(pp[P.SUBSTEPS])
     h = period_s / n
     dp = dp_cmd
     if not math.isfinite(dp):
         dp = 0.0  # the valve never sees NaN; the loop's supervisor trips on it
-    dpmax = pp[P_DPMAX]
+    dpmax = pp[P.DPMAX]
     dp = min(max(dp, -dpmax), dpmax)
-    kc = pp[P_KC]
-    p1_ref = kc * (pp[P_P0] - dp)
-    p2_ref = kc * (pp[P_P0] + dp)
-    decay = math.exp(-h / pp[P_TC])
-    half_decay = math.exp(-0.5 * h / pp[P_TC])
-    pmin = pp[P_PMIN]
-    pmax = pp[P_PMAX]
-    r = pp[P_R]
-    inv_j = 1.0 / pp[P_J]
-    phimax = pp[P_PHIMAX]
-    fc = pp[P_HYST_FC]
-    sigma = pp[P_HYST_SIGMA]
-    clamped = pp[P_CLAMPED] != 0.0
-    clamp_angle = pp[P_CLAMP_ANGLE]
-    phi = x[X_PHI]
-    omega = x[X_OMEGA]
-    p1 = x[X_P1]
-    p2 = x[X_P2]
-    z = x[X_Z]
+    kc = pp[P.KC]
+    p1_ref = kc * (pp[P.P0] - dp)
+    p2_ref = kc * (pp[P.P0] + dp)
+    decay = math.exp(-h / pp[P.TC])
+    half_decay = math.exp(-0.5 * h / pp[P.TC])
+    pmin = pp[P.PMIN]
+    pmax = pp[P.PMAX]
+    r = pp[P.R]
+    inv_j = 1.0 / pp[P.J]
+    phimax = pp[P.PHIMAX]
+    fc = pp[P.HYST_FC]
+    sigma = pp[P.HYST_SIGMA]
+    clamped = pp[P.CLAMPED] != 0.0
+    clamp_angle = pp[P.CLAMP_ANGLE]
+    phi = x[X.PHI]
+    omega = x[X.OMEGA]
+    p1 = x[X.P1]
+    p2 = x[X.P2]
+    z = x[X.Z]
     tau = 0.0
     for _ in range(n):
         # The forces use the pressures at mid-substep (their exact lag solution there), which
@@ -151,37 +133,37 @@ def advance(x: npt.NDArray[np.float64], pp: npt.NDArray[np.float64], dp_cmd: flo
                 z = z_ss + (z - z_ss) * math.exp(-rate * h)
         else:
             z = 0.0
-    x[X_PHI] = phi
-    x[X_OMEGA] = omega
-    x[X_P1] = p1
-    x[X_P2] = p2
-    x[X_Z] = z
-    x[X_T] += period_s
-    x[X_TAU] = tau
+    x[X.PHI] = phi
+    x[X.OMEGA] = omega
+    x[X.P1] = p1
+    x[X.P2] = p2
+    x[X.Z] = z
+    x[X.T] += period_s
+    x[X.TAU] = tau
 
 
 @jit
 def sense(x: Vec, pp: Vec, noise: Vec, k: int, out: Vec) -> None:
-    """Sample the sensors into a frame (layout S_*): encoder, two pressures, two forces.
+    """Sample the sensors into a frame (layout S): encoder, two pressures, two forces.
 
     The encoder rounds to its steps; the pressure and force sensors add noise scaled from
     the four standard normals noise[k:k+4] (p1, p2, F1, F2), drawn by the caller from its
     seeded generator. The dissipative torque is shared by both force sensors so that
     (F₂ − F₁) r is the actuator torque the joint feels.
     """
-    res = pp[P_ENC_RES]
-    phi = x[X_PHI]
-    sp = pp[P_NOISE_P]
-    sf = pp[P_NOISE_F]
-    out[S_ANGLE] = math.floor(phi / res + 0.5) * res
-    out[S_ANGLE_TRUE] = phi
-    out[S_P1] = x[X_P1] + sp * noise[k]
-    out[S_P2] = x[X_P2] + sp * noise[k + 1]
-    f1, f2 = muscle_forces(phi, x[X_P1], x[X_P2], pp)
-    half = 0.5 * dissipative_torque(x[X_OMEGA], x[X_Z], pp) / pp[P_R]
-    out[S_F1] = f1 - half + sf * noise[k + 2]
-    out[S_F2] = f2 + half + sf * noise[k + 3]
-    out[S_DEVICE_T] = x[X_T]
+    res = pp[P.ENC_RES]
+    phi = x[X.PHI]
+    sp = pp[P.NOISE_P]
+    sf = pp[P.NOISE_F]
+    out[S.ANGLE] = math.floor(phi / res + 0.5) * res
+    out[S.ANGLE_TRUE] = phi
+    out[S.P1] = x[X.P1] + sp * noise[k]
+    out[S.P2] = x[X.P2] + sp * noise[k + 1]
+    f1, f2 = muscle_forces(phi, x[X.P1], x[X.P2], pp)
+    half = 0.5 * dissipative_torque(x[X.OMEGA], x[X.Z], pp) / pp[P.R]
+    out[S.F1] = f1 - half + sf * noise[k + 2]
+    out[S.F2] = f2 + half + sf * noise[k + 3]
+    out[S.DEVICE_T] = x[X.T]
 
 
 N_NOISE = 4
@@ -191,5 +173,5 @@ N_NOISE = 4
 @jit
 def static_torque(phi: float, dp: float, pp: npt.NDArray[np.float64]) -> float:
     """Actuator torque at rest for a held Δp (both muscles settled): r (F₂ − F₁)."""
-    f1, f2 = muscle_forces(phi, pp[P_P0] - dp, pp[P_P0] + dp, pp)
-    return (f2 - f1) * pp[P_R]
+    f1, f2 = muscle_forces(phi, pp[P.P0] - dp, pp[P.P0] + dp, pp)
+    return (f2 - f1) * pp[P.R]

@@ -14,7 +14,7 @@ import numpy as np
 
 from drivers.protocol import SensorFrame, Status
 from drivers.sim import _plant
-from drivers.sim.params import P_CLAMP_ANGLE, P_CLAMPED, P_J, PlantParams
+from drivers.sim.params import P, PlantParams
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,7 @@ class SimHardware:
     def configure(self) -> Status:
         """Build the plant at rest; the muscle fit of eq. 1 is checked here."""
         self._pp = self.params.to_array()
-        self._pp[P_J] = self.params.inertia_with_load(self._load_kg)
+        self._pp[P.J] = self.params.inertia_with_load(self._load_kg)
         self._x = _plant.new_state(self._pp, self._angle0)
         self._rng = np.random.default_rng(self.seed)
         self._noise_k = self._noise.size
@@ -96,23 +96,23 @@ class SimHardware:
 
     @property
     def time_s(self) -> float:
-        return float(self._x[_plant.X_T])
+        return float(self._x[_plant.X.T])
 
     @property
     def angle_rad(self) -> float:
         """The true joint angle (not the encoder's)."""
-        return float(self._x[_plant.X_PHI])
+        return float(self._x[_plant.X.PHI])
 
     @property
     def inertia_kgm2(self) -> float:
-        return float(self._pp[P_J])
+        return float(self._pp[P.J])
 
     def attach_load(self, load_kg: float) -> None:
         """Attach a point mass at the load arm (0.8 kg: J 0.0085 → 0.036 kg·m²)."""
         if not 0.0 <= load_kg <= 5.0:
             raise ValueError(f"load_kg: must lie within 0–5 kg (got {load_kg})")
         self._load_kg = load_kg
-        self._pp[P_J] = self.params.inertia_with_load(load_kg)
+        self._pp[P.J] = self.params.inertia_with_load(load_kg)
 
     def detach_load(self) -> None:
         self.attach_load(0.0)
@@ -120,17 +120,17 @@ class SimHardware:
     def clamp(self, angle_rad: float | None) -> None:
         """Hold the joint fixed (the torque experiments) at an angle, or release it (None)."""
         if angle_rad is None:
-            self._pp[P_CLAMPED] = 0.0
+            self._pp[P.CLAMPED] = 0.0
             return
-        self._pp[P_CLAMPED] = 1.0
-        self._pp[P_CLAMP_ANGLE] = angle_rad
+        self._pp[P.CLAMPED] = 1.0
+        self._pp[P.CLAMP_ANGLE] = angle_rad
 
     def update_params(self, **changes: Any) -> PlantParams:
         """Change plant parameters (T_C, hysteresis, ...) keeping the state; validated first."""
         new = PlantParams.model_validate({**self.params.model_dump(), **changes})
         pp = new.to_array()
-        pp[P_J] = new.inertia_with_load(self._load_kg)
-        pp[P_CLAMPED] = self._pp[P_CLAMPED]
-        pp[P_CLAMP_ANGLE] = self._pp[P_CLAMP_ANGLE]
+        pp[P.J] = new.inertia_with_load(self._load_kg)
+        pp[P.CLAMPED] = self._pp[P.CLAMPED]
+        pp[P.CLAMP_ANGLE] = self._pp[P.CLAMP_ANGLE]
         self.params, self._pp = new, pp
         return new

@@ -6,6 +6,7 @@ small-signal stiffness and pressure gain at rest equal eq. 3's A r² and B r.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -15,31 +16,36 @@ from pydantic import Field
 
 from drivers.params import KGCM2_TO_PA, JointParams
 
-# Layout of the float64 parameter vector the compiled plant reads (see PlantParams.to_array).
-P_R = 0
-P_LMAX = 1
-P_EPS0 = 2
-P_AD2 = 3  # a·D0², m²
-P_BD2 = 4  # b·D0², m²
-P_C = 5
-P_D = 6
-P_J = 7
-P_TC = 8
-P_KC = 9
-P_P0 = 10
-P_DPMAX = 11
-P_PMIN = 12
-P_PMAX = 13
-P_PHIMAX = 14
-P_HYST_FC = 15
-P_HYST_SIGMA = 16
-P_NOISE_P = 17
-P_NOISE_F = 18
-P_ENC_RES = 19
-P_SUBSTEPS = 20
-P_CLAMPED = 21
-P_CLAMP_ANGLE = 22
-N_PLANT_PARAMS = 23
+
+class P(enum.IntEnum):
+    """Layout of the float64 parameter vector the compiled plant reads (see PlantParams.to_array)."""
+
+    R = 0
+    LMAX = 1
+    EPS0 = 2
+    AD2 = 3  # a·D0², m²
+    BD2 = 4  # b·D0², m²
+    C = 5
+    D = 6
+    J = 7
+    TC = 8
+    KC = 9
+    P0 = 10
+    DPMAX = 11
+    PMIN = 12
+    PMAX = 13
+    PHIMAX = 14
+    HYST_FC = 15
+    HYST_SIGMA = 16
+    NOISE_P = 17
+    NOISE_F = 18
+    ENC_RES = 19
+    SUBSTEPS = 20
+    CLAMPED = 21
+    CLAMP_ANGLE = 22
+
+
+N_PLANT_PARAMS = len(P)
 
 
 @dataclass(frozen=True)
@@ -110,30 +116,30 @@ class PlantParams(JointParams):
         return self.J + load_kg * self.load_arm_m**2
 
     def to_array(self) -> npt.NDArray[np.float64]:
-        """The float64 vector the compiled plant reads (layout P_*)."""
+        """The float64 vector the compiled plant reads (layout P)."""
         fit = fit_bridgestone(self)
         v = np.zeros(N_PLANT_PARAMS)
-        v[P_R] = self.r
-        v[P_LMAX] = self.l_max
-        v[P_EPS0] = self.pretension
-        v[P_AD2] = fit.a * fit.D0_m**2
-        v[P_BD2] = fit.b * fit.D0_m**2
-        v[P_C] = self.C
-        v[P_D] = self.D
-        v[P_J] = self.J
-        v[P_TC] = self.T_C
-        v[P_KC] = self.K_C
-        v[P_P0] = self.p0
-        v[P_DPMAX] = self.dp_max
-        v[P_PMIN] = self.p_min
-        v[P_PMAX] = self.p_max
-        v[P_PHIMAX] = self.angle_limit_rad
-        v[P_HYST_FC] = self.hysteresis
-        v[P_HYST_SIGMA] = self.hysteresis_stiffness
-        v[P_NOISE_P] = self.pressure_noise
-        v[P_NOISE_F] = self.force_noise
-        v[P_ENC_RES] = 2.0 * math.pi / self.encoder_steps
-        v[P_SUBSTEPS] = self.substeps
-        v[P_CLAMPED] = 0.0
-        v[P_CLAMP_ANGLE] = 0.0
+        v[P.R] = self.r
+        v[P.LMAX] = self.l_max
+        v[P.EPS0] = self.pretension
+        v[P.AD2] = fit.a * fit.D0_m**2
+        v[P.BD2] = fit.b * fit.D0_m**2
+        v[P.C] = self.C
+        v[P.D] = self.D
+        v[P.J] = self.J
+        v[P.TC] = self.T_C
+        v[P.KC] = self.K_C
+        v[P.P0] = self.p0
+        v[P.DPMAX] = self.dp_max
+        v[P.PMIN] = self.p_min
+        v[P.PMAX] = self.p_max
+        v[P.PHIMAX] = self.angle_limit_rad
+        v[P.HYST_FC] = self.hysteresis
+        v[P.HYST_SIGMA] = self.hysteresis_stiffness
+        v[P.NOISE_P] = self.pressure_noise
+        v[P.NOISE_F] = self.force_noise
+        v[P.ENC_RES] = 2.0 * math.pi / self.encoder_steps
+        v[P.SUBSTEPS] = self.substeps
+        v[P.CLAMPED] = 0.0
+        v[P.CLAMP_ANGLE] = 0.0
         return v

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from drivers.protocol import S_ANGLE, S_ANGLE_TRUE, S_DEVICE_T, S_F1, S_F2, S_P1, S_P2, SensorFrame, Status
+from drivers.protocol import FaultKind, S, SensorFrame, Status
 from drivers.testbed.protocol import (
     COMMAND_SIZE,
     DEFAULT_STEPS_PER_TURN,
@@ -84,6 +84,18 @@ class LinkFault(enum.IntEnum):
     DEVICE_SAFE_STATE = 4  # the device reports it fell back to its own safe state (command timeout)
     SEND_FAILED = 5  # the socket refused the command (device port closed, buffer full, ...)
     BAD_COMMAND = 6  # write() got a non-finite Δp; Δp = 0 with the safe-state flag was sent instead
+
+
+LINK_FAULT_KIND: dict[LinkFault, FaultKind] = {
+    LinkFault.NONE: FaultKind.NONE,
+    LinkFault.INACTIVE: FaultKind.DEVICE,
+    LinkFault.RX_TIMEOUT: FaultKind.LINK_TIMEOUT,
+    LinkFault.ACK_TIMEOUT: FaultKind.LINK_TIMEOUT,
+    LinkFault.DEVICE_SAFE_STATE: FaultKind.DEVICE,  # the device's own timeout: it reports, the link works
+    LinkFault.SEND_FAILED: FaultKind.DEVICE,
+    LinkFault.BAD_COMMAND: FaultKind.DEVICE,
+}
+"""How the loop should read each link fault (a sensor timeout or a driver error)."""
 
 
 @dataclass(frozen=True)
@@ -264,13 +276,13 @@ class TestbedHardware:
             self._no_data_reads += 1
             return Status.NO_DATA
         t = self._newest
-        out[S_ANGLE] = t[SN_ENCODER] * self._rad_per_count
-        out[S_P1] = t[SN_P1]
-        out[S_P2] = t[SN_P2]
-        out[S_F1] = t[SN_F1]
-        out[S_F2] = t[SN_F2]
-        out[S_DEVICE_T] = t[SN_DEVICE_T] * 1e-9
-        out[S_ANGLE_TRUE] = math.nan  # the real joint has no ground truth
+        out[S.ANGLE] = t[SN_ENCODER] * self._rad_per_count
+        out[S.P1] = t[SN_P1]
+        out[S.P2] = t[SN_P2]
+        out[S.F1] = t[SN_F1]
+        out[S.F2] = t[SN_F2]
+        out[S.DEVICE_T] = t[SN_DEVICE_T] * 1e-9
+        out[S.ANGLE_TRUE] = math.nan  # the real joint has no ground truth
         self._fresh = False
         self._ok_reads += 1
         return Status.OK
@@ -390,6 +402,11 @@ class TestbedHardware:
             rtt_count=self._rtt_count,
             rtt_last_s=self._rtt_last_s,
         )
+
+    @property
+    def fault_kind(self) -> FaultKind:
+        """What the last ERROR was, for the loop: a link timeout or a driver error."""
+        return LINK_FAULT_KIND[self.last_fault]
 
     def round_trips_s(self) -> npt.NDArray[np.float64]:
         """The recorded round trips, oldest first, s (a copy; at most rtt_capacity of them)."""

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.protocol import S_ANGLE_TRUE, S_F1, S_F2, S_P1, S_P2, new_sensor_frame
+from drivers.protocol import S, new_sensor_frame
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 from drivers.testbed.protocol import (
@@ -301,7 +301,7 @@ class TestbedEmulator:
         device_t_ns = self._device_t_ns
         if device_t_ns >= self._die_at_ns:
             _die(device_t_ns * 1e-9)
-        counts = math.floor(frame[S_ANGLE_TRUE] / self._res_rad + 0.5)  # the encoder counts steps
+        counts = math.floor(frame[S.ANGLE_TRUE] / self._res_rad + 0.5)  # the encoder counts steps
         if device_t_ns >= self._freeze_at_ns:
             if self._frozen_counts is None:
                 self._frozen_counts = counts
@@ -323,10 +323,10 @@ class TestbedEmulator:
             device_t_ns,
             counts,
             0,
-            frame[S_P1],
-            frame[S_P2],
-            frame[S_F1],
-            frame[S_F2],
+            frame[S.P1],
+            frame[S.P2],
+            frame[S.F1],
+            frame[S.F2],
             dp,
         )
         self._emit(now_ns)

@@ -14,7 +14,7 @@ import numpy.typing as npt
 from app.control._io import frame_to_meas
 from app.control._laws import tick
 from app.control.gains import model_vector, resolve
-from app.control.layout import C_DP, N_MEAS, N_REF, Law
+from app.control.layout import N_MEAS, N_REF, C, Law
 from app.control.state import new_cstate, rest_measurement, switch
 from drivers.params import JointParams
 from drivers.protocol import Hardware, new_sensor_frame
@@ -66,4 +66,4 @@ class Loop:
 
     @property
     def dp(self) -> float:
-        return float(self.cs[C_DP])
+        return float(self.cs[C.DP])

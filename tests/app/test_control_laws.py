@@ -11,25 +11,7 @@ from hypothesis import strategies as st
 
 from app.control._laws import bumpless, feedforward, model_torque, reset_fault, tick
 from app.control.gains import PRESETS, model_vector, resolve
-from app.control.layout import (
-    C_DTERM,
-    C_FAULT,
-    C_I,
-    C_LAW,
-    C_TAU_REF,
-    N_CSTATE,
-    N_MEAS,
-    N_REF,
-    R_ACC,
-    R_ANGLE,
-    R_JERK,
-    R_TORQUE,
-    R_VEL,
-    Y_ANGLE,
-    Y_P1,
-    Fault,
-    Law,
-)
+from app.control.layout import N_CSTATE, N_MEAS, N_REF, C, Fault, Law, R, Y
 from app.control.state import new_cstate, rest_measurement
 from app.experiments.plans import RelayPlan
 from app.experiments.program import apply_plan_gains
@@ -73,8 +55,8 @@ def test_command_is_finite_and_bounded_whatever_the_inputs(
 ) -> None:
     cs = new_cstate()
     cs[:] = state
-    cs[C_FAULT] = 0.0
-    cs[C_LAW] = float(law)
+    cs[C.FAULT] = 0.0
+    cs[C.LAW] = float(law)
     g = _gains(law)
     r = np.array(ref)
     for values in ys:
@@ -82,7 +64,7 @@ def test_command_is_finite_and_bounded_whatever_the_inputs(
         dp = tick(cs, g, M, y, r, 0.0, DT)
         assert math.isfinite(dp) and abs(dp) <= P.dp_max
         if not np.all(np.isfinite(y)) or not np.all(np.isfinite(r)):
-            assert cs[C_FAULT] != 0.0 and cs[C_LAW] == Law.OFF
+            assert cs[C.FAULT] != 0.0 and cs[C.LAW] == Law.OFF
 
 
 @pytest.mark.parametrize("law", [Law.PID, Law.PI_PI, Law.PI_MBPI, Law.TORQUE])
@@ -94,23 +76,23 @@ def test_a_nan_reading_trips_and_stays_latched(law: Law) -> None:
     bumpless(cs, int(law), g, M, y, r)
     tick(cs, g, M, y, r, 0.0, DT)
     bad = y.copy()
-    bad[Y_P1] = math.nan
+    bad[Y.P1] = math.nan
     tick(cs, g, M, bad, r, 1.0, DT)
-    assert cs[C_FAULT] == Fault.SENSOR_NAN and cs[C_LAW] == Law.OFF
+    assert cs[C.FAULT] == Fault.SENSOR_NAN and cs[C.LAW] == Law.OFF
     for _ in range(10):  # good readings again: still off, nothing resumes by itself
         tick(cs, g, M, y, r, 1.0, DT)
-    assert cs[C_LAW] == Law.OFF
+    assert cs[C.LAW] == Law.OFF
     bumpless(cs, int(law), g, M, y, r)  # switching on is refused while latched
-    assert cs[C_LAW] == Law.OFF
+    assert cs[C.LAW] == Law.OFF
     reset_fault(cs)
-    assert cs[C_FAULT] == 0.0 and cs[C_LAW] == Law.OFF
+    assert cs[C.FAULT] == 0.0 and cs[C.LAW] == Law.OFF
     bumpless(cs, int(law), g, M, y, r)
-    assert cs[C_LAW] == law
+    assert cs[C.LAW] == law
 
 
 def test_the_safe_state_ramps_dp_to_zero_at_the_off_rate() -> None:
     cs = new_cstate()
-    cs[1] = 1.5  # C_DP: a command on the valves when the trip comes
+    cs[C.DP] = 1.5  # a command on the valves when the trip comes
     g = _gains(Law.OFF)
     y = rest_measurement()
     r = np.zeros(N_REF)
@@ -127,13 +109,13 @@ def test_leaving_the_joint_limits_trips() -> None:
     y = rest_measurement(P.angle_limit_rad - 0.01)
     bumpless(cs, int(Law.PID), g, M, y, np.zeros(N_REF))
     tick(cs, g, M, y, np.zeros(N_REF), 0.0, DT)
-    assert cs[C_FAULT] == Fault.ANGLE_LIMIT
+    assert cs[C.FAULT] == Fault.ANGLE_LIMIT
 
 
 def _hold(angle: float):
     def fn(t: float, ref: np.ndarray) -> None:
         ref[:] = 0.0
-        ref[R_ANGLE] = angle
+        ref[R.ANGLE] = angle
 
     return fn
 
@@ -158,8 +140,8 @@ def test_retuning_in_motion_is_bumpless() -> None:
 
     def sine(t: float, ref: np.ndarray) -> None:
         ref[:] = 0.0
-        ref[R_ANGLE] = 0.15 * math.sin(2 * t)
-        ref[R_VEL] = 0.3 * math.cos(2 * t)
+        ref[R.ANGLE] = 0.15 * math.sin(2 * t)
+        ref[R.VEL] = 0.3 * math.cos(2 * t)
 
     loop.run(1.0, sine)
     before = loop.dp
@@ -175,9 +157,9 @@ def test_pid_derivative_acts_on_the_measurement_not_the_reference() -> None:
     r = np.zeros(N_REF)
     bumpless(cs, int(Law.PID), g, M, y, r)
     tick(cs, g, M, y, r, 0.0, DT)
-    r[R_ANGLE] = 0.1
+    r[R.ANGLE] = 0.1
     dp = tick(cs, g, M, y, r, DT, DT)
-    assert cs[C_DTERM] == 0.0  # no derivative kick from the reference step
+    assert cs[C.DTERM] == 0.0  # no derivative kick from the reference step
     assert dp == pytest.approx(0.4 * 0.1, rel=1e-9)  # P only: the integral enters next tick
     dp2 = tick(cs, g, M, y, r, 2 * DT, DT)
     assert dp2 == pytest.approx(0.4 * 0.1 + 7.0 * 0.1 * DT, rel=1e-9)
@@ -189,7 +171,7 @@ def test_pid_integral_does_not_wind_up_while_saturated() -> None:
     hw.clamp(0.0)  # the joint cannot follow: the error persists and Δp saturates
     loop.run(2.0, _hold(1.0))
     assert loop.dp == P.dp_max
-    assert loop.cs[C_I] <= P.dp_max  # conditional integration stopped the integral
+    assert loop.cs[C.I_PID] <= P.dp_max  # conditional integration stopped the integral
     hw.clamp(None)
     cmds = loop.run(0.01, _hold(-0.2))  # the error reverses
     assert cmds[-1] < P.dp_max - 0.5  # leaves saturation at once, no unwinding delay
@@ -200,12 +182,12 @@ def test_the_outer_loop_runs_every_ratio_ticks() -> None:
 
     def sine(t: float, ref: np.ndarray) -> None:
         ref[:] = 0.0
-        ref[R_ANGLE] = 0.15 * math.sin(2 * t)
+        ref[R.ANGLE] = 0.15 * math.sin(2 * t)
 
     refs = []
     for _ in range(200):
         loop.step(sine)
-        refs.append(loop.cs[C_TAU_REF])
+        refs.append(loop.cs[C.TAU_REF])
     changes = np.flatnonzero(np.diff(refs) != 0.0) + 1
     assert changes.size > 10
     assert np.all(changes % 10 == 0)  # 2 kHz inner, 200 Hz outer
@@ -218,10 +200,10 @@ def test_torque_mode_tracks_a_torque_reference_on_the_clamped_joint() -> None:
 
     def torque(t: float, ref: np.ndarray) -> None:
         ref[:] = 0.0
-        ref[R_TORQUE] = 1.0
+        ref[R.TORQUE] = 1.0
 
     loop.run(1.0, torque)
-    assert loop.y[3] == pytest.approx(1.0, abs=0.05)  # measured (F2 − F1) r
+    assert loop.y[Y.TORQUE] == pytest.approx(1.0, abs=0.05)  # measured (F2 − F1) r
 
 
 def test_model_torque_is_eq3_with_damping_opposing_motion() -> None:
@@ -236,12 +218,12 @@ def test_feedforward_inverts_the_model_on_a_trajectory() -> None:
     t = np.arange(0, 10, DT)
     a, w = 0.15, 2.0
     ref = np.zeros((t.size, N_REF))
-    ref[:, R_ANGLE] = a * np.sin(w * t)
-    ref[:, R_VEL] = a * w * np.cos(w * t)
-    ref[:, R_ACC] = -a * w * w * np.sin(w * t)
-    ref[:, R_JERK] = -a * w**3 * np.cos(w * t)
+    ref[:, R.ANGLE] = a * np.sin(w * t)
+    ref[:, R.VEL] = a * w * np.cos(w * t)
+    ref[:, R.ACC] = -a * w * w * np.sin(w * t)
+    ref[:, R.JERK] = -a * w**3 * np.cos(w * t)
     phi, vel = 0.0, a * w
-    dp_act = (P.J * ref[0, R_ACC] + P.D * ref[0, R_VEL] - P.A * P.r**2 * ref[0, R_ANGLE]) / (P.B * P.r)
+    dp_act = (P.J * ref[0, R.ACC] + P.D * ref[0, R.VEL] - P.A * P.r**2 * ref[0, R.ANGLE]) / (P.B * P.r)
     err = []
     for k in range(t.size):
         _, dp_cmd = feedforward(M, ref[k])
@@ -249,7 +231,7 @@ def test_feedforward_inverts_the_model_on_a_trajectory() -> None:
         vel += DT * tau / P.J
         phi += DT * vel
         dp_act += DT * (dp_cmd - dp_act) / P.T_C
-        err.append(abs(phi - ref[min(k + 1, t.size - 1), R_ANGLE]))
+        err.append(abs(phi - ref[min(k + 1, t.size - 1), R.ANGLE]))
     assert max(err) < 0.003  # rad, against 0.15 rad of amplitude
 
 
@@ -273,12 +255,12 @@ def test_the_relay_switches_on_the_error_with_hysteresis_around_the_static_dp() 
     cs = new_cstate()
     y = rest_measurement()
     ref = np.zeros(N_REF)
-    ref[R_ANGLE] = 0.2
+    ref[R.ANGLE] = 0.2
     bumpless(cs, int(Law.RELAY), g, M, y, ref)
     _, dp_static = feedforward(M, ref)  # what holds 0.2 rad against the muscles' stiffness
     d, eps = RelayPlan().relay_dp_kgcm2, RelayPlan().hysteresis_rad
     sides = []
     for angle in (0.0, 0.2 - eps / 2, 0.2 + eps / 2, 0.2 + 2 * eps, 0.2 + eps / 2, 0.2 - 2 * eps):
-        y[Y_ANGLE] = angle
+        y[Y.ANGLE] = angle
         sides.append(round((tick(cs, g, M, y, ref, 0.0, DT) - dp_static) / d))
     assert sides == [1, 1, 1, -1, -1, 1]  # inside ±ε it keeps its side

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from app.channels import CH
+from app.control.layout import Y
 from app.experiments.plans import LoadPlan, SinePlan, StepPlan, TorqueStepPlan, parse_plan
 from app.experiments.runner import DT_S, simulate_plan
 from drivers.sim.driver import SimHardware
@@ -24,7 +25,7 @@ def test_headless_engine_equals_the_protocol_loop(controller: str) -> None:
     angles, cmds = [], []
     for k in range(ref.shape[0]):
         dp = loop.step(lambda t, r, k=k: r.__setitem__(slice(None), ref[k]))
-        angles.append(loop.y[0])
+        angles.append(loop.y[Y.ANGLE])
         cmds.append(dp)
     np.testing.assert_array_equal(headless.data[:, CH["angle_rad"]], angles)
     np.testing.assert_array_equal(headless.data[:, CH["dp_cmd_kgcm2"]], cmds)

@@ -49,7 +49,7 @@ def test_the_source_follows_a_writer_going_and_coming_back(name: str) -> None:
         assert snap.status == "live" and snap.generation == 1
         assert snap.sample is not None and snap.sample["angle_rad"] == 0.25
         assert snap.state is not None and snap.info["presets"] == ["off", "pid-zn"]
-        w.header[shm.H_HEARTBEAT_NS] = time.monotonic_ns() - 2_000_000_000  # a writer that stopped beating
+        w.header[shm.HeaderWord.HEARTBEAT_NS] = time.monotonic_ns() - 2_000_000_000  # a writer that stopped beating
         snap = src.poll()
         assert snap.status == "down" and "not beating" in snap.message
         w.close(unlink=False)  # gone, its file left behind (as after a kill)

@@ -15,10 +15,10 @@ import pytest
 from pydantic import ValidationError
 
 from app.analysis.linear import joint_tf, pcu_tf
-from drivers.protocol import S_ANGLE, S_ANGLE_TRUE, S_DEVICE_T, S_F1, S_F2, S_P1, S_P2
+from drivers.protocol import S
 from drivers.sim import _plant
 from drivers.sim.driver import SimHardware
-from drivers.sim.params import P_PHIMAX, PlantParams
+from drivers.sim.params import P, PlantParams
 from tests.drivers.sim_helpers import (
     PERIOD_S,
     Vec,
@@ -47,12 +47,12 @@ def linear_angle(p: PlantParams, dp_kgcm2: float, n_ticks: int) -> Vec:
 
 def torque_nm(frames: Vec, p: PlantParams) -> Vec:
     """The torque the force sensors give: τ = (F₂ − F₁) r."""
-    return (frames[:, S_F2] - frames[:, S_F1]) * p.r
+    return (frames[:, S.F2] - frames[:, S.F1]) * p.r
 
 
 def dp_actual(frames: Vec) -> Vec:
     """The Δp the muscles hold, from the pressure sensors (p₁,₂ = p0 ∓ Δp)."""
-    return 0.5 * (frames[:, S_P2] - frames[:, S_P1])
+    return 0.5 * (frames[:, S.P2] - frames[:, S.P1])
 
 
 # -- small-signal match to eqs. 3, 4, 8 ---------------------------------------------------
@@ -64,7 +64,7 @@ SMALL_DP = 0.05  # kg/cm²: φ stays near 0.02 rad, where eq. 2's φ²Δp term i
 def test_small_step_matches_pcu_times_joint_model(quiet_sim: SimHardware) -> None:
     p = quiet_sim.params
     n = ticks(6.0 * p.T_C)
-    angle = run_hw(quiet_sim, SMALL_DP, n)[:, S_ANGLE_TRUE]
+    angle = run_hw(quiet_sim, SMALL_DP, n)[:, S.ANGLE_TRUE]
     ref = linear_angle(p, SMALL_DP, n)
     final = p.K_J * SMALL_DP
     err = np.abs(angle - ref)
@@ -76,7 +76,7 @@ def test_friction_spoils_the_small_signal_match(sim_factory: Callable[..., SimHa
     # Same step with the default friction (F_c comparable to B r Δp): the joint barely moves.
     p = quiet_params(hysteresis=DEFAULT.hysteresis)
     n = ticks(6.0 * p.T_C)
-    angle = run_hw(sim_factory(p), SMALL_DP, n)[:, S_ANGLE_TRUE]
+    angle = run_hw(sim_factory(p), SMALL_DP, n)[:, S.ANGLE_TRUE]
     ref = linear_angle(p, SMALL_DP, n)
     assert np.max(np.abs(angle - ref)) > 0.1 * p.K_J * SMALL_DP
 
@@ -100,7 +100,7 @@ def sweep_loop(p: PlantParams) -> tuple[Vec, Vec]:
     quarter = ticks(SWEEP_AMP_KGCM2 / SWEEP_RATE_KGCM2_S)
     states = run_plant(p.to_array(), triangle(SWEEP_AMP_KGCM2, SWEEP_RATE_KGCM2_S, 5 * quarter), 5 * quarter)
     cycle = states[quarter : 5 * quarter + 1]
-    return cycle[:, _plant.X_PHI], 0.5 * (cycle[:, _plant.X_P2] - cycle[:, _plant.X_P1])
+    return cycle[:, _plant.X.PHI], 0.5 * (cycle[:, _plant.X.P2] - cycle[:, _plant.X.P1])
 
 
 def loop_width_at_zero_dp(phi: Vec, dp: Vec) -> float:
@@ -147,7 +147,7 @@ HALF_ENC_STEP_RAD = 0.5 * ENC_STEP_RAD  # π/8000
 
 def step_angle(substeps: int, dp_kgcm2: float, duration_s: float = 0.5) -> Vec:
     pp = plant_params(substeps=substeps).to_array()
-    return run_plant(pp, dp_kgcm2, ticks(duration_s))[:, _plant.X_PHI]
+    return run_plant(pp, dp_kgcm2, ticks(duration_s))[:, _plant.X.PHI]
 
 
 @pytest.mark.parametrize(
@@ -190,27 +190,27 @@ def test_other_seed_other_noise_same_motion(sim_factory: Callable[..., SimHardwa
     n = 600
     a = run_hw(sim_factory(seed=7), chirp(n), n)
     b = run_hw(sim_factory(seed=8), chirp(n), n)
-    for ch in (S_P1, S_P2, S_F1, S_F2):
+    for ch in (S.P1, S.P2, S.F1, S.F2):
         assert np.all(a[:, ch] != b[:, ch])
     # Sensor noise does not feed back into the plant: same true and encoder angle, same clock.
-    for ch in (S_ANGLE_TRUE, S_ANGLE, S_DEVICE_T):
+    for ch in (S.ANGLE_TRUE, S.ANGLE, S.DEVICE_T):
         np.testing.assert_array_equal(a[:, ch], b[:, ch])
-    assert np.ptp(a[:, S_ANGLE_TRUE]) > 100.0 * ENC_STEP_RAD  # it did move
+    assert np.ptp(a[:, S.ANGLE_TRUE]) > 100.0 * ENC_STEP_RAD  # it did move
 
 
 def test_device_clock_counts_the_periods(sim: SimHardware) -> None:
     n = 400
     frames = run_hw(sim, 0.0, n)
-    np.testing.assert_allclose(frames[:, S_DEVICE_T], np.arange(n + 1) * PERIOD_S, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(frames[:, S.DEVICE_T], np.arange(n + 1) * PERIOD_S, rtol=0, atol=1e-12)
     assert sim.time_s == pytest.approx(n * PERIOD_S)
 
 
 def test_encoder_quantizes_to_its_steps(sim: SimHardware) -> None:
     frames = run_hw(sim, 1.0, ticks(0.5))
     res = 2.0 * math.pi / sim.params.encoder_steps
-    steps = frames[:, S_ANGLE] / res
+    steps = frames[:, S.ANGLE] / res
     np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9)
-    assert np.max(np.abs(frames[:, S_ANGLE] - frames[:, S_ANGLE_TRUE])) <= 0.5 * res * (1.0 + 1e-9)
+    assert np.max(np.abs(frames[:, S.ANGLE] - frames[:, S.ANGLE_TRUE])) <= 0.5 * res * (1.0 + 1e-9)
     assert np.unique(np.round(steps)).size > 100  # many distinct steps were crossed
 
 
@@ -218,9 +218,9 @@ def test_coarser_encoder(sim_factory: Callable[..., SimHardware]) -> None:
     coarse = sim_factory(plant_params(encoder_steps=500))
     frames = run_hw(coarse, 1.0, ticks(0.3))
     res = 2.0 * math.pi / 500
-    steps = frames[:, S_ANGLE] / res
+    steps = frames[:, S.ANGLE] / res
     np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9)
-    assert np.max(np.abs(frames[:, S_ANGLE] - frames[:, S_ANGLE_TRUE])) <= 0.5 * res * (1.0 + 1e-9)
+    assert np.max(np.abs(frames[:, S.ANGLE] - frames[:, S.ANGLE_TRUE])) <= 0.5 * res * (1.0 + 1e-9)
 
 
 @pytest.mark.parametrize(("sigma_p", "sigma_f"), [(DEFAULT.pressure_noise, DEFAULT.force_noise), (0.02, 1.0)])
@@ -234,20 +234,20 @@ def test_sensor_noise_has_the_configured_sigma(
     frames = np.array([run_hw(sim, 0.0, 0)[0] for _ in range(n)])
     f_rest = _plant.muscle_forces(0.0, p.p0, p.p0, p.to_array())[0]
     for ch, sigma, truth in (
-        (S_P1, sigma_p, p.p0),
-        (S_P2, sigma_p, p.p0),
-        (S_F1, sigma_f, f_rest),
-        (S_F2, sigma_f, f_rest),
+        (S.P1, sigma_p, p.p0),
+        (S.P2, sigma_p, p.p0),
+        (S.F1, sigma_f, f_rest),
+        (S.F2, sigma_f, f_rest),
     ):
         x = frames[:, ch]
         assert np.std(x) == pytest.approx(sigma, rel=0.2)
         assert abs(np.mean(x) - truth) < 5.0 * sigma / math.sqrt(n)  # unbiased
-    assert abs(np.corrcoef(frames[:, S_P1], frames[:, S_P2])[0, 1]) < 0.1  # independent sensors
+    assert abs(np.corrcoef(frames[:, S.P1], frames[:, S.P2])[0, 1]) < 0.1  # independent sensors
 
 
 def accel_torque_nm(frames: Vec, p: PlantParams) -> Vec:
     """J φ̈ from the true angle by central second differences, at frames 1 … n−1."""
-    phi = frames[:, S_ANGLE_TRUE]
+    phi = frames[:, S.ANGLE_TRUE]
     return p.J * (phi[2:] - 2.0 * phi[1:-1] + phi[:-2]) / PERIOD_S**2
 
 
@@ -259,7 +259,7 @@ def test_force_sensors_see_the_torque_that_accelerates_the_joint(sim_factory: Ca
     j_acc = accel_torque_nm(frames, p)
     tau = torque_nm(frames, p)[1:-1]
     assert np.max(np.abs(tau - j_acc)) < 0.01 * np.max(np.abs(j_acc))
-    elastic = np.array([_plant.static_torque(f[S_ANGLE_TRUE], 0.5 * (f[S_P2] - f[S_P1]), p.to_array()) for f in frames])
+    elastic = np.array([_plant.static_torque(f[S.ANGLE_TRUE], 0.5 * (f[S.P2] - f[S.P1]), p.to_array()) for f in frames])
     assert np.max(np.abs(elastic[1:-1] - j_acc)) > 0.1 * np.max(np.abs(j_acc))
 
 
@@ -279,10 +279,10 @@ def test_damping_opposes_motion_with_eq3s_c_and_d(omega_rad_s: float) -> None:
     p = quiet_params()
     pp = p.to_array()
     x = _plant.new_state(pp)
-    x[_plant.X_OMEGA] = omega_rad_s
+    x[_plant.X.OMEGA] = omega_rad_s
     out = np.empty_like(x)
     _plant.sense(x, pp, np.zeros(_plant.N_NOISE), 0, out)
-    tau = (out[S_F2] - out[S_F1]) * p.r
+    tau = (out[S.F2] - out[S.F1]) * p.r
     assert tau == pytest.approx(-(p.C * omega_rad_s**3 + p.D * omega_rad_s), rel=1e-9)
 
 
@@ -291,9 +291,9 @@ def test_free_motion_loses_energy() -> None:
     # muscles' spring, exactly ½|A r²|φ² at Δp = 0 while both pull) never grows.
     p = quiet_params()
     x = _plant.new_state(p.to_array())
-    x[_plant.X_OMEGA] = 20.0
+    x[_plant.X.OMEGA] = 20.0
     states = run_plant(p.to_array(), 0.0, ticks(0.5), x)
-    phi, omega = states[:, _plant.X_PHI], states[:, _plant.X_OMEGA]
+    phi, omega = states[:, _plant.X.PHI], states[:, _plant.X.OMEGA]
     energy = 0.5 * p.J * omega**2 + 0.5 * abs(p.stiffness_nm_per_rad) * phi**2
     assert np.all(np.diff(energy) <= 1e-6 * energy[0])
     assert energy[-1] < 1e-3 * energy[0]
@@ -306,17 +306,17 @@ def test_free_motion_loses_energy() -> None:
 def test_valve_saturates_at_dp_max(quiet_sim: SimHardware, sign: float) -> None:
     p = quiet_sim.params
     last = run_hw(quiet_sim, sign * 5.0, ticks(12.0 * p.T_C))[-1]
-    assert last[S_P1] == pytest.approx(p.p0 - sign * p.dp_max, abs=1e-4)
-    assert last[S_P2] == pytest.approx(p.p0 + sign * p.dp_max, abs=1e-4)
+    assert last[S.P1] == pytest.approx(p.p0 - sign * p.dp_max, abs=1e-4)
+    assert last[S.P2] == pytest.approx(p.p0 + sign * p.dp_max, abs=1e-4)
 
 
 def test_nan_command_is_treated_as_zero(sim_factory: Callable[..., SimHardware]) -> None:
     p = quiet_params()
     n = ticks(0.5)
     frames = run_hw(sim_factory(p), math.nan, n)
-    np.testing.assert_array_equal(frames[:, S_P1], p.p0)
-    np.testing.assert_array_equal(frames[:, S_P2], p.p0)
-    np.testing.assert_array_equal(frames[:, S_ANGLE_TRUE], 0.0)
+    np.testing.assert_array_equal(frames[:, S.P1], p.p0)
+    np.testing.assert_array_equal(frames[:, S.P2], p.p0)
+    np.testing.assert_array_equal(frames[:, S.ANGLE_TRUE], 0.0)
     # After a step, NaN relaxes the muscles exactly as a zero command does.
     nan_sim, zero_sim = sim_factory(p), sim_factory(p)
     run_hw(nan_sim, 1.0, n)
@@ -324,7 +324,7 @@ def test_nan_command_is_treated_as_zero(sim_factory: Callable[..., SimHardware])
     a = run_hw(nan_sim, math.nan, n, t0_s=n * PERIOD_S)
     b = run_hw(zero_sim, 0.0, n, t0_s=n * PERIOD_S)
     np.testing.assert_array_equal(a, b)
-    assert a[0, S_P2] - p.p0 > 0.9  # the NaN run did start from a pressurised muscle
+    assert a[0, S.P2] - p.p0 > 0.9  # the NaN run did start from a pressurised muscle
 
 
 @pytest.mark.parametrize("T_C", [DEFAULT.T_C, 0.05])
@@ -336,8 +336,8 @@ def test_pressure_time_constant(sim_factory: Callable[..., SimHardware], T_C: fl
     assert rise[ticks(T_C)] == pytest.approx(1.0 - math.exp(-1.0), rel=0.02)
     # First order all along (eq. 4), for both muscles.
     t = np.arange(frames.shape[0]) * PERIOD_S
-    np.testing.assert_allclose(frames[:, S_P2] - p.p0, dp * (1.0 - np.exp(-t / T_C)), atol=1e-9)
-    np.testing.assert_allclose(p.p0 - frames[:, S_P1], dp * (1.0 - np.exp(-t / T_C)), atol=1e-9)
+    np.testing.assert_allclose(frames[:, S.P2] - p.p0, dp * (1.0 - np.exp(-t / T_C)), atol=1e-9)
+    np.testing.assert_allclose(p.p0 - frames[:, S.P1], dp * (1.0 - np.exp(-t / T_C)), atol=1e-9)
 
 
 # -- joint limits -------------------------------------------------------------------------
@@ -360,15 +360,15 @@ def test_hard_stop(sign: float) -> None:
 
     def launch(pp_run: Vec) -> Vec:
         x = _plant.new_state(pp_run)
-        x[_plant.X_OMEGA] = omega0
+        x[_plant.X.OMEGA] = omega0
         return run_plant(pp_run, 0.0, n, x)
 
     free = pp.copy()
-    free[P_PHIMAX] = 10.0 * limit
-    assert np.max(sign * launch(free)[:, _plant.X_PHI]) > 1.2 * limit  # the stop is what holds it
+    free[P.PHIMAX] = 10.0 * limit
+    assert np.max(sign * launch(free)[:, _plant.X.PHI]) > 1.2 * limit  # the stop is what holds it
 
     states = launch(pp)
-    phi, omega = states[:, _plant.X_PHI], states[:, _plant.X_OMEGA]
+    phi, omega = states[:, _plant.X.PHI], states[:, _plant.X.OMEGA]
     assert np.max(np.abs(phi)) <= limit
     hit = int(np.argmax(sign * phi >= limit - 1e-3))
     assert sign * phi[hit] >= limit - 1e-3 and hit > 0
@@ -395,7 +395,7 @@ def test_load_sets_the_papers_inertia(sim: SimHardware) -> None:
 
 def oscillation_period_s(sim: SimHardware, dp_kgcm2: float) -> float:
     frames = run_hw(sim, dp_kgcm2, ticks(1.5))
-    peaks = peak_times(frames[:, S_ANGLE_TRUE], PERIOD_S)
+    peaks = peak_times(frames[:, S.ANGLE_TRUE], PERIOD_S)
     assert peaks.size >= 3
     return float(np.mean(np.diff(peaks[:3])))
 
@@ -423,8 +423,8 @@ def test_clamped_joint_torque_follows_dp(sim: SimHardware, dp_kgcm2: float) -> N
     p = sim.params
     sim.clamp(0.0)
     frames = run_hw(sim, dp_kgcm2, ticks(12.0 * p.T_C))
-    np.testing.assert_array_equal(frames[:, S_ANGLE_TRUE], 0.0)
-    np.testing.assert_array_equal(frames[:, S_ANGLE], 0.0)
+    np.testing.assert_array_equal(frames[:, S.ANGLE_TRUE], 0.0)
+    np.testing.assert_array_equal(frames[:, S.ANGLE], 0.0)
     settled = torque_nm(frames[-1000:], p)
     assert np.mean(settled) == pytest.approx(p.torque_gain_nm_per_kgcm2 * dp_kgcm2, rel=5e-3)
 
@@ -435,14 +435,14 @@ def test_clamp_at_an_angle_and_release(sim: SimHardware) -> None:
     sim.clamp(angle)
     dp = 1.0
     frames = run_hw(sim, dp, ticks(12.0 * p.T_C))
-    np.testing.assert_array_equal(frames[1:, S_ANGLE_TRUE], angle)
+    np.testing.assert_array_equal(frames[1:, S.ANGLE_TRUE], angle)
     expected = _plant.static_torque(angle, dp, p.to_array())  # eq. 2 at the clamp angle
     assert np.mean(torque_nm(frames[-1000:], p)) == pytest.approx(expected, rel=5e-3)
     assert expected < p.torque_gain_nm_per_kgcm2 * dp  # the muscles' spring works against Δp here
     sim.clamp(None)
     free = run_hw(sim, dp, ticks(1.0), t0_s=sim.time_s)
     # Released, it settles where the static torque balances friction, near K_J Δp.
-    assert free[-1, S_ANGLE_TRUE] == pytest.approx(p.K_J * dp, abs=2.0 * p.hysteresis / abs(p.stiffness_nm_per_rad))
+    assert free[-1, S.ANGLE_TRUE] == pytest.approx(p.K_J * dp, abs=2.0 * p.hysteresis / abs(p.stiffness_nm_per_rad))
 
 
 # -- update_params ------------------------------------------------------------------------
@@ -460,7 +460,7 @@ def test_update_params_keeps_the_state_and_changes_behaviour(sim_factory: Callab
     np.testing.assert_array_equal(after[0], before)  # nothing reset: same pressures, angle, clock
     # The pressure error now shrinks at the new T_C per tick.
     target = sim.params.p0 + dp
-    ratio = (target - after[1, S_P2]) / (target - after[0, S_P2])
+    ratio = (target - after[1, S.P2]) / (target - after[0, S.P2])
     assert ratio == pytest.approx(math.exp(-PERIOD_S / 0.05), rel=1e-9)
     assert ratio != pytest.approx(math.exp(-PERIOD_S / DEFAULT.T_C), rel=1e-3)
 
@@ -471,7 +471,7 @@ def test_update_params_keeps_load_and_clamp(sim: SimHardware) -> None:
     sim.update_params(hysteresis=0.3, T_C=0.1)
     assert sim.inertia_kgm2 == pytest.approx(0.036, rel=1e-3)
     frames = run_hw(sim, 1.0, 200)
-    np.testing.assert_array_equal(frames[1:, S_ANGLE_TRUE], 0.1)
+    np.testing.assert_array_equal(frames[1:, S.ANGLE_TRUE], 0.1)
 
 
 @pytest.mark.parametrize(("field", "value"), [("T_C", -0.1), ("hysteresis", -1.0), ("substeps", 2), ("T_c", 0.1)])

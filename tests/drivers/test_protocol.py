@@ -10,23 +10,12 @@ import numpy.typing as npt
 import pytest
 
 from drivers.mock import FaultSchedule, MockHardware
-from drivers.protocol import (
-    N_SENSORS,
-    S_ANGLE,
-    S_ANGLE_TRUE,
-    S_F1,
-    S_F2,
-    S_P1,
-    S_P2,
-    Hardware,
-    Status,
-    new_sensor_frame,
-)
+from drivers.protocol import N_SENSORS, Hardware, S, Status, new_sensor_frame
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 from tests.drivers.sim_helpers import PERIOD_S, Vec, make_sim, plant_params, quiet_params, run_hw
 
-SENSOR_CHANNELS = (S_ANGLE, S_P1, S_P2, S_F1, S_F2)
+SENSOR_CHANNELS = (S.ANGLE, S.P1, S.P2, S.F1, S.F2)
 T_FAULT_S = 0.125  # faults start 250 ticks in, once the step response is under way (binary-exact)
 N_TICKS = 600
 DP_STEP = 1.0  # the joint moves throughout the run
@@ -130,8 +119,8 @@ def test_deactivate_leaves_the_muscles_at_co_contraction() -> None:
     assert sim.activate() == Status.OK
     out = new_sensor_frame()
     assert sim.read(sim.time_s, PERIOD_S, out) == Status.OK
-    assert out[S_P1] == pytest.approx(p.p0, abs=1e-3)
-    assert out[S_P2] == pytest.approx(p.p0, abs=1e-3)
+    assert out[S.P1] == pytest.approx(p.p0, abs=1e-3)
+    assert out[S.P2] == pytest.approx(p.p0, abs=1e-3)
 
 
 # -- MockHardware faults ------------------------------------------------------------------
@@ -173,13 +162,13 @@ def test_frozen_encoder_holds_while_the_joint_moves() -> None:
     before, after = run.mask(0.0, T_FAULT_S), run.mask(T_FAULT_S)
     np.testing.assert_array_equal(run.frames[before], ref.frames[before])
     first = int(np.argmax(after))
-    held = ref.frames[first, S_ANGLE]  # the value the encoder showed when it froze
-    np.testing.assert_array_equal(run.frames[after, S_ANGLE], held)
-    true_after = run.frames[after, S_ANGLE_TRUE]
-    np.testing.assert_array_equal(true_after, ref.frames[after, S_ANGLE_TRUE])
+    held = ref.frames[first, S.ANGLE]  # the value the encoder showed when it froze
+    np.testing.assert_array_equal(run.frames[after, S.ANGLE], held)
+    true_after = run.frames[after, S.ANGLE_TRUE]
+    np.testing.assert_array_equal(true_after, ref.frames[after, S.ANGLE_TRUE])
     res = 2.0 * math.pi / make_sim().params.encoder_steps
     assert np.max(np.abs(true_after - held)) > 20.0 * res  # the joint really moved away
-    others = [ch for ch in range(N_SENSORS) if ch != S_ANGLE]
+    others = [ch for ch in range(N_SENSORS) if ch != S.ANGLE]
     np.testing.assert_array_equal(run.frames[:, others], ref.frames[:, others])
 
 
@@ -203,7 +192,7 @@ def test_missing_reads_leave_the_frame_and_recover() -> None:
     np.testing.assert_array_equal(run.frames[missing], np.broadcast_to(last_good, (k_missing.size, N_SENSORS)))
     # …the joint moved on meanwhile, and before and after the gap the reads are the plant's.
     np.testing.assert_array_equal(run.frames[~missing], ref.frames[~missing])
-    assert abs(ref.frames[k_missing[-1] + 1, S_ANGLE_TRUE] - last_good[S_ANGLE_TRUE]) > 0.01
+    assert abs(ref.frames[k_missing[-1] + 1, S.ANGLE_TRUE] - last_good[S.ANGLE_TRUE]) > 0.01
 
 
 def test_missing_reads_by_default_never_end() -> None:

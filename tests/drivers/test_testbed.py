@@ -22,19 +22,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from drivers.protocol import (
-    N_SENSORS,
-    S_ANGLE,
-    S_ANGLE_TRUE,
-    S_DEVICE_T,
-    S_F1,
-    S_F2,
-    S_P1,
-    S_P2,
-    Hardware,
-    Status,
-    new_sensor_frame,
-)
+from drivers.protocol import N_SENSORS, Hardware, S, Status, new_sensor_frame
 from drivers.testbed.driver import LinkFault, TestbedHardware
 from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, build_parser
 from drivers.testbed.protocol import (
@@ -204,12 +192,12 @@ def test_read_fills_the_frame_from_the_newest_datagram(driver: TestbedHardware, 
     peer.send(peer.sensor(11, 2, counts=-400, p1_kgcm2=2.5, p2_kgcm2=3.5, f1_n=80.0, f2_n=120.0))
     time.sleep(0.001)
     assert driver.read(0.0, PERIOD_S, out) == Status.OK
-    assert out[S_ANGLE] == pytest.approx(-400 * RAD_PER_COUNT) == -math.pi / 10.0
-    assert (out[S_P1], out[S_P2], out[S_F1], out[S_F2]) == (2.5, 3.5, 80.0, 120.0)
-    assert out[S_DEVICE_T] == pytest.approx(11 * 0.0005)
-    assert math.isnan(out[S_ANGLE_TRUE])
+    assert out[S.ANGLE] == pytest.approx(-400 * RAD_PER_COUNT) == -math.pi / 10.0
+    assert (out[S.P1], out[S.P2], out[S.F1], out[S.F2]) == (2.5, 3.5, 80.0, 120.0)
+    assert out[S.DEVICE_T] == pytest.approx(11 * 0.0005)
+    assert math.isnan(out[S.ANGLE_TRUE])
     assert driver.read(0.0, PERIOD_S, out) == Status.NO_DATA  # the frame keeps the last values
-    assert out[S_P1] == 2.5
+    assert out[S.P1] == 2.5
 
 
 def test_encoder_steps_are_configurable(peer: FakeDevice) -> None:
@@ -221,7 +209,7 @@ def test_encoder_steps_are_configurable(peer: FakeDevice) -> None:
     time.sleep(0.001)
     out = new_sensor_frame()
     assert hw.read(0.0, PERIOD_S, out) == Status.OK
-    assert out[S_ANGLE] == pytest.approx(math.pi / 2.0)
+    assert out[S.ANGLE] == pytest.approx(math.pi / 2.0)
     hw.close()
 
 
@@ -233,7 +221,7 @@ def test_gaps_duplicates_and_reordering_are_counted(driver: TestbedHardware, pee
         peer.send(peer.sensor(seq, 2, counts=seq))
     time.sleep(0.002)
     assert driver.read(0.0, PERIOD_S, out) == Status.OK
-    assert out[S_ANGLE] == pytest.approx(9 * RAD_PER_COUNT)  # the newest, not the last to arrive
+    assert out[S.ANGLE] == pytest.approx(9 * RAD_PER_COUNT)  # the newest, not the last to arrive
     s = driver.stats()
     assert (s.rx, s.lost, s.duplicate, s.out_of_order) == (9, 1, 3, 2)  # 7 never came
     assert (s.malformed, s.foreign, s.late) == (0, 0, 0)
@@ -241,7 +229,7 @@ def test_gaps_duplicates_and_reordering_are_counted(driver: TestbedHardware, pee
     peer.send(peer.sensor(7, 2, counts=7))
     time.sleep(0.001)
     assert driver.read(0.0, PERIOD_S, out) == Status.NO_DATA
-    assert out[S_ANGLE] == pytest.approx(9 * RAD_PER_COUNT)
+    assert out[S.ANGLE] == pytest.approx(9 * RAD_PER_COUNT)
     s = driver.stats()
     assert (s.lost, s.out_of_order) == (0, 3)
 
@@ -265,7 +253,7 @@ def test_malformed_foreign_and_strangers_are_ignored(driver: TestbedHardware, pe
     assert (s.rx, s.malformed, s.foreign) == (0, 4, 1)
     peer.send(good)
     time.sleep(0.001)
-    assert driver.read(0.0, PERIOD_S, out) == Status.OK and out[S_ANGLE] == pytest.approx(3 * RAD_PER_COUNT)
+    assert driver.read(0.0, PERIOD_S, out) == Status.OK and out[S.ANGLE] == pytest.approx(3 * RAD_PER_COUNT)
 
 
 # -- timeouts, acknowledgements, round trips -----------------------------------------------
@@ -495,7 +483,7 @@ def run_loop(
 
 def device_time_reaches(t_end_s: float) -> Callable[[int, Status, Vec], bool]:
     """A stop condition: the device's clock (in the frame) has reached t_end_s."""
-    return lambda k, status, out: bool(out[S_DEVICE_T] >= t_end_s)
+    return lambda k, status, out: bool(out[S.DEVICE_T] >= t_end_s)
 
 
 def connect(emu: Emulator, timeout_s: float = 0.005) -> TestbedHardware:
@@ -542,16 +530,16 @@ def test_loopback_at_2khz_without_faults(emulator: EmulatorFactory, capsys: pyte
 
     f = trace.frames[trace.ok()]
     t = trace.t_s[trace.ok()]
-    angle, dp_meas = f[:, S_ANGLE], f[:, S_P2] - f[:, S_P1]
+    angle, dp_meas = f[:, S.ANGLE], f[:, S.P2] - f[:, S.P1]
     counts = angle / RAD_PER_COUNT
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)  # whole encoder steps
-    assert np.all(np.isnan(f[:, S_ANGLE_TRUE]))
-    assert np.all(np.diff(f[:, S_DEVICE_T]) > 0.0)  # never back in time
+    assert np.all(np.isnan(f[:, S.ANGLE_TRUE]))
+    assert np.all(np.diff(f[:, S.DEVICE_T]) > 0.0)  # never back in time
     np.testing.assert_allclose(
-        np.diff(f[:, S_DEVICE_T]) / DEVICE_PERIOD_S, np.round(np.diff(f[:, S_DEVICE_T]) / DEVICE_PERIOD_S), atol=1e-6
+        np.diff(f[:, S.DEVICE_T]) / DEVICE_PERIOD_S, np.round(np.diff(f[:, S.DEVICE_T]) / DEVICE_PERIOD_S), atol=1e-6
     )
-    assert np.all((f[:, [S_F1, S_F2]] > 0.0) & (f[:, [S_F1, S_F2]] < 2000.0))
-    np.testing.assert_allclose(f[:, S_P1] + f[:, S_P2], 6.0, atol=0.1)  # co-contraction at p0 = 3
+    assert np.all((f[:, [S.F1, S.F2]] > 0.0) & (f[:, [S.F1, S.F2]] < 2000.0))
+    np.testing.assert_allclose(f[:, S.P1] + f[:, S.P2], 6.0, atol=0.1)  # co-contraction at p0 = 3
 
     rest, pos, neg = t < 0.2, (t > 1.2) & (t < 1.5), t > 2.7
     assert np.all(np.abs(angle[rest]) < 0.01) and np.all(np.abs(dp_meas[rest]) < 0.05)
@@ -614,7 +602,7 @@ def test_duplicates_and_reordering_on_the_wire(emulator: EmulatorFactory) -> Non
     assert 0.02 * n < stats.out_of_order < 0.08 * n, stats
     assert stats.lost == 0  # every overtaken datagram turned up
     f = trace.frames[trace.ok()]
-    assert np.all(np.diff(f[:, S_DEVICE_T]) > 0.0)  # the frame never went back in time
+    assert np.all(np.diff(f[:, S.DEVICE_T]) > 0.0)  # the frame never went back in time
 
 
 @pytest.mark.system
@@ -649,7 +637,7 @@ def test_a_frozen_encoder_stops_the_angle_not_the_pressures(emulator: EmulatorFa
     trace = run_loop(hw, lambda t: 0.5 * math.sin(4.0 * math.pi * t), 5.0, stop=device_time_reaches(1.4))
     assert hw.deactivate() == Status.OK
     f = trace.frames[trace.ok()]
-    device_t, angle, dp_meas = f[:, S_DEVICE_T], f[:, S_ANGLE], f[:, S_P2] - f[:, S_P1]
+    device_t, angle, dp_meas = f[:, S.DEVICE_T], f[:, S.ANGLE], f[:, S.P2] - f[:, S.P1]
     before = (device_t > 0.6) & (device_t < 1.0)
     after = device_t >= 1.0
     assert device_t[-1] >= 1.4 and after.sum() > 100
@@ -669,14 +657,14 @@ def test_a_dead_device_is_an_error_within_the_timeout(emulator: EmulatorFactory)
 
     def stop(k: int, status: Status, out: Vec) -> bool:
         """A tenth of a second of errors after the last sample (device time ≥ 0.999 s)."""
-        dead_for[0] = dead_for[0] + 1 if status == Status.ERROR and out[S_DEVICE_T] > 0.999 else 0
+        dead_for[0] = dead_for[0] + 1 if status == Status.ERROR and out[S.DEVICE_T] > 0.999 else 0
         return dead_for[0] >= 200
 
     trace = run_loop(hw, step_plan, 10.0, stop=stop)
     assert emu.proc.wait(5.0) == DIE_EXIT_CODE
     ok = np.nonzero(trace.ok())[0]
     last_ok = int(ok[-1])
-    assert trace.frames[last_ok, S_DEVICE_T] == pytest.approx(1.0 - DEVICE_PERIOD_S)  # the last sample before death
+    assert trace.frames[last_ok, S.DEVICE_T] == pytest.approx(1.0 - DEVICE_PERIOD_S)  # the last sample before death
     err = np.nonzero(trace.status == Status.ERROR)[0]
     err = err[err > last_ok]  # (a busy machine may show a transient error before the death, too)
     assert err.size > 0

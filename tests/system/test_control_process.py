@@ -35,11 +35,11 @@ def test_telemetry_flows_at_2khz_with_a_heartbeat(control) -> None:
     _, client = control
     seg = client.seg
     h0, t0 = seg.head, time.monotonic()
-    beat0 = int(seg.header[shm.H_HEARTBEAT])
+    beat0 = int(seg.header[shm.HeaderWord.HEARTBEAT])
     time.sleep(1.0)
     rate = (seg.head - h0) / (time.monotonic() - t0)
     assert 1500 < rate < 2500  # 2 kHz, on a shared machine
-    assert int(seg.header[shm.H_HEARTBEAT]) > beat0 and seg.heartbeat_age_s() < 0.1
+    assert int(seg.header[shm.HeaderWord.HEARTBEAT]) > beat0 and seg.heartbeat_age_s() < 0.1
     stats = client.stats()
     assert stats["ticks"] > 1000 and stats["rate_hz"] == pytest.approx(2000, rel=0.05)
 

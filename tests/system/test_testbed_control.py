@@ -13,6 +13,7 @@ import pytest
 from app.control.layout import Fault, Law
 from app.rt import shm
 from app.rt.client import ControlClient
+from app.rt.shm import PlanStatus
 from tests.system.procs import LOG_DIR, SOFTARM, start_control, stop, wait_for
 
 pytestmark = pytest.mark.system
@@ -128,7 +129,7 @@ def test_relay_auto_tuning_runs_on_the_testbed_path(stack) -> None:
         assert lost == 0
         chunks.append((rows, idx))
         st = client.state()
-        if st["plan_active"] == 0.0 and st["plan_status"] != 1.0:
+        if st["plan_active"] == 0.0 and st["plan_status"] != PlanStatus.RUNNING:
             break
         time.sleep(0.2)
     rows, idx, _ = reader.read_new()

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from app.channels import CH
-from app.control.layout import N_GAINS, Fault, Law
+from app.control.layout import N_GAINS, C, Fault, G, Law
 from app.experiments.plans import LoadPlan, SinePlan, StepPlan, TorqueStepPlan
 from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.commands import Cmd
-from app.rt.loop import PLAN_ABORTED, PLAN_COMPLETED, ControlLoop
+from app.rt.loop import ControlLoop
+from app.rt.shm import PlanStatus
 from drivers.mock import FaultSchedule, MockHardware
 from drivers.sim.driver import SimHardware
 
@@ -66,9 +67,9 @@ def test_controller_gains_setpoint_and_torque(rig) -> None:
     assert latest["angle_rad"] == pytest.approx(0.3, abs=0.03)
     # Retune the active controller: its gains change, the command stays continuous.
     client.send(Cmd.GAINS, (client.presets.index("pid-zn"),), _gains({"Kp": 0.8}))
-    before = loop.cs[1]
+    before = loop.cs[C.DP]
     loop.run(duration_s=0.0005, realtime=False)
-    assert loop.g[0] == 0.8 and abs(loop.cs[1] - before) < 0.05
+    assert loop.g[G.KP] == 0.8 and abs(loop.cs[C.DP] - before) < 0.05
     # Out of the joint limits: refused, nothing changes.
     ack = do(loop, client, Cmd.SETPOINT, 3.0)
     assert not ack.applied and "limits" in ack.reason
@@ -120,12 +121,12 @@ def test_a_step_plan_runs_to_completion_and_matches_the_headless_run(rig) -> Non
     loop.run(duration_s=0.01, realtime=False)
     assert client.wait(seq, 0.1).applied
     st = client.state()
-    assert st["plan_active"] == 1.0 and st["plan_status"] == 1.0
+    assert st["plan_active"] == 1.0 and st["plan_status"] == PlanStatus.RUNNING
     run = client.seg.read_run(int(st["run_seq"]))
     assert run is not None and run["doc"] == "run-1" and run["kind"] == "plan" and run["status"] == "running"
     loop.run(duration_s=1.6, realtime=False)
     st = client.state()
-    assert st["plan_status"] == PLAN_COMPLETED and st["plan_active"] == 0.0
+    assert st["plan_status"] == PlanStatus.COMPLETED and st["plan_active"] == 0.0
     start, end = int(st["plan_start_index"]), int(st["plan_end_index"])
     assert end - start == pytest.approx(1.5 * 2000, abs=2)
     reader = shm.SegmentReader(client.name)
@@ -163,7 +164,7 @@ def test_a_plan_can_be_aborted_and_a_second_plan_is_refused_while_one_runs(rig) 
     assert not ack.applied and "plan is running" in ack.reason
     assert do(loop, client, Cmd.ABORT).applied
     st = client.state()
-    assert st["plan_status"] == PLAN_ABORTED and st["plan_active"] == 0.0
+    assert st["plan_status"] == PlanStatus.ABORTED and st["plan_active"] == 0.0
     assert not do(loop, client, Cmd.ABORT).applied  # nothing to abort
 
 
@@ -176,7 +177,7 @@ def test_load_plans_attach_and_detach_the_load(rig) -> None:
     loop.run(duration_s=0.2, realtime=False)
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.036, rel=1e-3)
     loop.run(duration_s=0.3, realtime=False)
-    assert client.state()["plan_status"] == PLAN_COMPLETED
+    assert client.state()["plan_status"] == PlanStatus.COMPLETED
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.0085)
     assert do(loop, client, Cmd.LOAD, 0.8).applied
     loop.run(duration_s=0.01, realtime=False)
@@ -189,8 +190,8 @@ def test_a_torque_plan_clamps_the_joint(rig) -> None:
     payload = np.concatenate([TorqueStepPlan(duration_s=1.0).program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
     loop.run(duration_s=1.1, realtime=False)
-    assert client.state()["plan_status"] == PLAN_COMPLETED
-    assert loop.cs[0] == Law.PI_MBPI  # back to the cascade after the torque plan
+    assert client.state()["plan_status"] == PlanStatus.COMPLETED
+    assert loop.cs[C.LAW] == Law.PI_MBPI  # back to the cascade after the torque plan
 
 
 def test_estop_trips_latches_and_reset_clears(rig) -> None:
@@ -252,7 +253,7 @@ def test_sensor_faults_trip_to_the_safe_state_in_bounded_time(
         assert st["fault"] == expected, client.fault_name(st["fault"])
         assert 0.5 <= st["fault_t_s"] <= by_s
         assert st["law"] == Law.OFF
-        assert client.latest()["dp_cmd_kgcm2"] == 0.0 or abs(loop.cs[1]) < 2.0
+        assert client.latest()["dp_cmd_kgcm2"] == 0.0 or abs(loop.cs[C.DP]) < 2.0
     finally:
         client.close()
         loop.close()

@@ -29,7 +29,7 @@ def _sample(i: int) -> np.ndarray:
 def test_segment_header_and_layout(name: str) -> None:
     w = shm.SegmentWriter(name, {"presets": ["off", "pid"]})
     r = shm.SegmentReader(name)
-    assert bytes(r._m._mm[:8]) == shm.MAGIC
+    assert bytes(r._mm[:8]) == shm.MAGIC
     assert r.info["schema_version"] == shm.SCHEMA_VERSION
     assert r.info["presets"] == ["off", "pid"]
     assert r.writer_pid == os.getpid()
