@@ -21,6 +21,7 @@ import numpy.typing as npt
 from pydantic import BaseModel
 
 
+@enum.unique
 class S(enum.IntEnum):
     """Sensor frame layout: one float64 array of N_SENSORS, filled by Hardware.read()."""
 
@@ -98,6 +99,7 @@ class Hardware(Protocol):
 # -- optional capabilities ------------------------------------------------------------------
 
 
+@enum.unique
 class FaultKind(enum.IntEnum):
     """What a driver's last Status.ERROR was, in the terms the loop trips on."""
 

@@ -36,6 +36,7 @@ LAW_NAMES: dict[Law, str] = {
 }
 
 
+@enum.unique
 class G(enum.IntEnum):
     """Gains vector: every law reads its own entries; unused entries are ignored."""
 
@@ -78,6 +79,7 @@ GAIN_INDEX: dict[str, G] = {
 """The gains' public names (the pydantic models' fields); the relay's entries are set by its plan."""
 
 
+@enum.unique
 class M(enum.IntEnum):
     """Controller-side model vector (eq. 3 and eq. 4, the controller's belief about the plant)."""
 
@@ -96,6 +98,7 @@ class M(enum.IntEnum):
 N_MODEL = len(M)
 
 
+@enum.unique
 class Y(enum.IntEnum):
     """Measurement vector handed to the control tick (built from the sensor frame)."""
 
@@ -108,6 +111,7 @@ class Y(enum.IntEnum):
 N_MEAS = len(Y)
 
 
+@enum.unique
 class R(enum.IntEnum):
     """Reference vector: the plan's trajectory at this tick."""
 
@@ -121,6 +125,7 @@ class R(enum.IntEnum):
 N_REF = len(R)
 
 
+@enum.unique
 class C(enum.IntEnum):
     """Controller state vector."""
 

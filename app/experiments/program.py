@@ -17,6 +17,7 @@ from app.control.layout import N_REF, G, Law, R
 from drivers._jit import jit
 
 
+@enum.unique
 class Prog(enum.IntEnum):
     """Program layout (float64 vector)."""
 
@@ -40,6 +41,7 @@ MAX_STEPS = 64
 PROGRAM_LEN = Prog.STEPS + 2 * MAX_STEPS
 
 
+@enum.unique
 class ProgKind(enum.IntEnum):
     """What a program's reference is (stored float-coded in prog[Prog.KIND])."""
 

@@ -22,6 +22,7 @@ from drivers.protocol import Status
 Vec = npt.NDArray[np.float64]
 
 
+@enum.unique
 class PL(enum.IntEnum):
     """Plan execution vector: where the running plan is."""
 

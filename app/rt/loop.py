@@ -176,6 +176,7 @@ class ControlLoop:
         if self.hw.configure() != Status.OK:
             raise RuntimeError(f"driver {self.hw.name}: configure failed")
         self._read_inertia()
+        log.info("driver %s: %s", self.hw.name, ", ".join(self.caps.names()) or "no optional features")
         extra = {
             "presets": list(PRESET_NAMES),
             "laws": {int(k): v for k, v in LAW_NAMES.items()},
@@ -183,7 +184,6 @@ class ControlLoop:
             "reasons": {int(k): v for k, v in REASON_TEXT.items()},
             "driver": self.hw.name,
             "simulated": self.hw.simulated,
-            "capabilities": self.caps.names(),
             "tick_hz": TICK_HZ,
             "outer_ratio": OUTER_RATIO,
             "model": self.model.model_dump(),

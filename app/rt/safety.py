@@ -22,6 +22,7 @@ from drivers.params import JointParams
 from drivers.protocol import Status
 
 
+@enum.unique
 class U(enum.IntEnum):
     """Supervisor state vector."""
 
@@ -41,6 +42,7 @@ class U(enum.IntEnum):
 N_SUP = len(U)
 
 
+@enum.unique
 class Q(enum.IntEnum):
     """Supervisor configuration vector."""
 

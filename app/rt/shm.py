@@ -54,6 +54,7 @@ CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz
 BUSY = -1.0
 
 
+@enum.unique
 class HeaderWord(enum.IntEnum):
     """Header words (int64 view over the first 4 KiB)."""
 
@@ -108,6 +109,7 @@ ST: dict[str, int] = {n: i for i, n in enumerate(STATE_FIELDS)}
 N_STATE = 64  # room to grow
 
 
+@enum.unique
 class PlanStatus(enum.IntEnum):
     """The state record's plan_status: what became of the last plan."""
 
@@ -150,6 +152,7 @@ SS: dict[str, int] = {n: i for i, n in enumerate(STATS_FIELDS)}
 N_STATS = 64
 
 
+@enum.unique
 class MailWord(enum.IntEnum):
     """A mailbox slot (float64): header words, then the payload."""
 
@@ -165,6 +168,7 @@ MAILBOX_WORDS = 512
 MAILBOX_TEXT_BYTES = 4096  # JSON: a run's metadata, per slot
 
 
+@enum.unique
 class AckWord(enum.IntEnum):
     """One acknowledgement per mailbox slot (float64)."""
 
@@ -178,6 +182,7 @@ class AckWord(enum.IntEnum):
 ACK_WORDS = 8  # room to grow
 
 
+@enum.unique
 class AckStatus(enum.IntEnum):
     """What the loop answered."""
 
@@ -199,6 +204,7 @@ N_GAIN_WORDS = 16  # ≥ N_GAINS; a longer gains vector changes the binary layou
 N_RUNS = 16
 
 
+@enum.unique
 class RunWord(enum.IntEnum):
     """A row of the runs table (float64)."""
 
@@ -213,6 +219,7 @@ class RunWord(enum.IntEnum):
 RUN_WORDS = 8  # room to grow
 
 
+@enum.unique
 class RunKind(enum.IntEnum):
     """What made a run."""
 
@@ -220,6 +227,7 @@ class RunKind(enum.IntEnum):
     FREE = 2  # a free recording
 
 
+@enum.unique
 class RunStatus(enum.IntEnum):
     """Where a run is."""
 
@@ -351,7 +359,6 @@ class Layout:
             "sections": {s.key: s.describe(self.offset(s), self.capacity, n_ch) for s in _Segment.sections()},
             "channels": list(self.channels),
             "size": self.size,
-            "capacity": self.capacity,
             "codes": {name: {str(int(m)): m.name.lower() for m in codes} for name, codes in CODES.items()},
             **extra,
         }

@@ -21,6 +21,7 @@ from drivers.sim.params import P
 Vec = npt.NDArray[np.float64]
 
 
+@enum.unique
 class X(enum.IntEnum):
     """Plant state layout."""
 

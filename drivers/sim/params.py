@@ -17,6 +17,7 @@ from pydantic import Field
 from drivers.params import KGCM2_TO_PA, JointParams
 
 
+@enum.unique
 class P(enum.IntEnum):
     """Layout of the float64 parameter vector the compiled plant reads (see PlantParams.to_array)."""
 

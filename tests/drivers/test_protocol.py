@@ -10,7 +10,7 @@ import numpy.typing as npt
 import pytest
 
 from drivers.mock import FaultSchedule, MockHardware
-from drivers.protocol import N_SENSORS, Hardware, S, Status, new_sensor_frame
+from drivers.protocol import N_SENSORS, SENSOR_NAMES, FaultKind, Hardware, S, Status, capabilities, new_sensor_frame
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 from tests.drivers.sim_helpers import PERIOD_S, Vec, make_sim, plant_params, quiet_params, run_hw
@@ -86,6 +86,48 @@ def test_protocol_check_is_not_vacuous() -> None:
             return Status.OK
 
     assert not isinstance(ReadOnly(), Hardware)  # no write()
+
+
+SIM_CAPABILITIES = ["plant", "inertia", "load", "params", "clamp"]
+
+
+@pytest.mark.parametrize(
+    ("factory", "expected"), [(SimHardware, SIM_CAPABILITIES), (MockHardware, ["faults", *SIM_CAPABILITIES])]
+)
+def test_capabilities_are_found_once_and_typed(factory: Callable[[], SimHardware], expected: list[str]) -> None:
+    hw = factory()
+    caps = capabilities(hw)
+    assert caps.names() == expected
+    assert caps.link_timeout is None and caps.link_counters is None and caps.round_trips is None
+    assert caps.load is hw and caps.inertia is hw  # the driver itself, typed as the feature
+    assert caps.inertia is not None and caps.inertia.inertia_kgm2 == pytest.approx(hw.params.J)
+    assert caps.load is not None
+    caps.load.attach_load(0.8)
+    assert caps.inertia.inertia_kgm2 == pytest.approx(0.036, rel=1e-3)
+
+
+def test_a_bare_driver_has_no_capabilities() -> None:
+    class Bare:
+        name = "bare"
+        simulated = False
+
+        def configure(self) -> Status:
+            return Status.OK
+
+        activate = deactivate = configure
+
+        def read(self, t_s: float, period_s: float, out: Vec) -> Status:
+            return Status.NO_DATA
+
+        def write(self, t_s: float, period_s: float, dp_cmd_kgcm2: float) -> Status:
+            return Status.OK
+
+    assert isinstance(Bare(), Hardware)
+    assert capabilities(Bare()).names() == []
+
+
+def test_every_sensor_entry_has_a_name() -> None:
+    assert list(SENSOR_NAMES) == list(S) and N_SENSORS == len(S) == len(set(SENSOR_NAMES.values()))
 
 
 @pytest.mark.parametrize("factory", [SimHardware, MockHardware])
@@ -210,3 +252,14 @@ def test_error_fault_fails_read_and_write() -> None:
     assert {run.reads[k] for k in np.nonzero(after)[0]} == {Status.ERROR}
     assert {run.writes[k] for k in np.nonzero(after)[0]} == {Status.ERROR}
     np.testing.assert_array_equal(run.frames[before], ref.frames[before])
+
+
+@pytest.mark.parametrize("kind", [FaultKind.DEVICE, FaultKind.LINK_TIMEOUT])
+def test_error_fault_reports_its_kind(kind: FaultKind) -> None:
+    mock = make_mock(FaultSchedule(error_at_s=T_FAULT_S, error_kind=kind))
+    assert mock.fault_kind == FaultKind.NONE
+    assert mock.read(T_FAULT_S, PERIOD_S, new_sensor_frame()) == Status.ERROR
+    assert mock.fault_kind == kind
+    sim_error = make_mock()
+    assert sim_error.write(0.0, PERIOD_S, math.nan) == Status.ERROR  # the simulator's own error
+    assert sim_error.fault_kind == FaultKind.DEVICE

@@ -22,8 +22,8 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from drivers.protocol import N_SENSORS, Hardware, S, Status, new_sensor_frame
-from drivers.testbed.driver import LinkFault, TestbedHardware
+from drivers.protocol import N_SENSORS, FaultKind, Hardware, S, Status, capabilities, new_sensor_frame
+from drivers.testbed.driver import LINK_FAULT_KIND, LinkFault, TestbedHardware
 from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, build_parser
 from drivers.testbed.protocol import (
     COMMAND_SIZE,
@@ -148,12 +148,27 @@ def test_satisfies_the_protocol() -> None:
     assert hw.name == "testbed" and hw.simulated is False
 
 
+def test_capabilities_are_the_links_not_the_simulators() -> None:
+    hw = TestbedHardware(("127.0.0.1", 9), timeout_s=0.02)
+    caps = capabilities(hw)
+    assert caps.names() == ["link_timeout", "faults", "link_counters", "round_trips"]
+    assert caps.link_timeout is not None and caps.link_timeout.timeout_s == 0.02
+    assert caps.faults is not None and caps.faults.fault_kind == FaultKind.NONE
+
+
+def test_every_link_fault_has_a_kind() -> None:
+    """The loop trips on the kind: a new LinkFault without one would fail here, not at a trip."""
+    assert set(LINK_FAULT_KIND) == set(LinkFault)
+    timeouts = {f for f, kind in LINK_FAULT_KIND.items() if kind == FaultKind.LINK_TIMEOUT}
+    assert timeouts == {LinkFault.RX_TIMEOUT, LinkFault.ACK_TIMEOUT}
+
+
 def test_read_and_write_refuse_before_activate(peer: FakeDevice) -> None:
     hw = TestbedHardware(peer.addr)
     out = new_sensor_frame()
     assert hw.read(0.0, PERIOD_S, out) == Status.ERROR
     assert hw.write(0.0, PERIOD_S, 0.5) == Status.ERROR
-    assert hw.last_fault == LinkFault.INACTIVE
+    assert hw.last_fault == LinkFault.INACTIVE and hw.fault_kind == FaultKind.DEVICE
     assert np.all(np.isnan(out))
     assert hw.activate() == Status.ERROR  # not configured
 
@@ -264,7 +279,7 @@ def test_silence_longer_than_the_timeout_is_an_error(driver: TestbedHardware, pe
     assert driver.read(0.0, PERIOD_S, out) == Status.NO_DATA
     time.sleep(0.008)
     assert driver.read(0.0, PERIOD_S, out) == Status.ERROR
-    assert driver.last_fault == LinkFault.RX_TIMEOUT
+    assert driver.last_fault == LinkFault.RX_TIMEOUT and driver.fault_kind == FaultKind.LINK_TIMEOUT
     peer.send(peer.sensor(3, 2))  # the link is back
     time.sleep(0.001)
     assert driver.read(0.0, PERIOD_S, out) == Status.OK
@@ -285,6 +300,7 @@ def test_an_unacknowledged_command_is_an_error_after_the_timeout(driver: Testbed
         statuses.append(driver.read(0.0, PERIOD_S, out))
     assert statuses[0] == Status.OK
     assert statuses[-1] == Status.ERROR and driver.last_fault == LinkFault.ACK_TIMEOUT
+    assert driver.fault_kind == FaultKind.LINK_TIMEOUT
     assert driver.stats().late > 0
     time.sleep(0.002)
     peer.answer(cmd)  # the acknowledgement, at last
@@ -326,6 +342,7 @@ def test_device_safe_state_is_an_error(driver: TestbedHardware, peer: FakeDevice
     time.sleep(0.001)
     assert driver.read(0.0, PERIOD_S, out) == Status.ERROR
     assert driver.last_fault == LinkFault.DEVICE_SAFE_STATE
+    assert driver.fault_kind == FaultKind.DEVICE  # the device's own timeout: a driver error, not the link's
     assert driver.device_flags == DeviceFlag.SAFE_STATE | DeviceFlag.CMD_TIMEOUT
 
 

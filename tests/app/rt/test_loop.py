@@ -17,6 +17,7 @@ from app.rt.commands import Cmd
 from app.rt.loop import ControlLoop
 from app.rt.shm import PlanStatus
 from drivers.mock import FaultSchedule, MockHardware
+from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.sim.driver import SimHardware
 
 NO_GAINS = np.zeros(2 * N_GAINS)  # a payload that overrides no gain
@@ -55,6 +56,14 @@ def test_every_command_is_acknowledged_within_one_outer_tick(rig) -> None:
     ack = client.wait(seq, timeout_s=0.01)
     assert ack.applied and ack.t_s <= 0.005
     assert client.state()["law"] == Law.PI_MBPI
+
+
+def test_the_layout_header_keeps_room_to_grow(rig) -> None:
+    """The JSON header (sections, codes, the loop's tables) must leave room for the next channels and sections."""
+    _, client = rig
+    used = shm.LAYOUT_OFFSET + int(client.seg.header[shm.HeaderWord.LAYOUT_LEN])
+    assert used + 400 <= shm.HEADER_BYTES
+    assert client.seg.info["codes"]["plan_status"]["2"] == "completed"
 
 
 def test_controller_gains_setpoint_and_torque(rig) -> None:
@@ -185,6 +194,69 @@ def test_load_plans_attach_and_detach_the_load(rig) -> None:
     assert not do(loop, client, Cmd.LOAD, -1.0).applied
 
 
+def test_the_plan_run_is_published(rig) -> None:
+    """plan_run names the plan's row in the runs table, also after a free recording began."""
+    loop, client = rig
+    assert client.state()["plan_run"] == 0 and client.seg.read_run(0) is None  # no phantom run 0
+    payload = np.concatenate([StepPlan(steps=[(0.1, 0.1)], duration_s=0.2).program(), NO_GAINS])
+    assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload, text="p").applied
+    assert do(loop, client, Cmd.RECORD, 1.0, text="f").applied
+    loop.run(duration_s=0.3, realtime=False)
+    st = client.state()
+    assert st["run_seq"] == 2 and st["plan_run"] == 1 and st["plan_status"] == PlanStatus.COMPLETED
+    run = client.seg.read_run(int(st["plan_run"]))
+    assert run is not None and run["kind"] == "plan" and run["status"] == "completed" and run["doc"] == "p"
+
+
+class BareSim:
+    """The simulator behind nothing but the Protocol: no load, clamp, params or inertia to offer."""
+
+    name = "bare"
+    simulated = True
+
+    def __init__(self) -> None:
+        self._sim = SimHardware(seed=1)
+
+    def configure(self) -> Status:
+        return self._sim.configure()
+
+    def activate(self) -> Status:
+        return self._sim.activate()
+
+    def read(self, t_s: float, period_s: float, out: SensorFrame) -> Status:
+        return self._sim.read(t_s, period_s, out)
+
+    def write(self, t_s: float, period_s: float, dp_cmd_kgcm2: float) -> Status:
+        return self._sim.write(t_s, period_s, dp_cmd_kgcm2)
+
+    def deactivate(self) -> Status:
+        return self._sim.deactivate()
+
+
+def test_a_driver_without_capabilities_runs_and_refuses_what_it_cannot_do() -> None:
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(BareSim(), name=name, speed=0.0)
+    loop.open()
+    client = ControlClient(name)
+    try:
+        assert loop.caps.names() == []
+        assert do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS).applied
+        for kind, args in ((Cmd.LOAD, (0.8,)), (Cmd.PLANT, (0.05, float("nan")))):
+            ack = do(loop, client, kind, *args)
+            assert not ack.applied and ack.reason == "only on the simulator"
+        payload = np.concatenate([TorqueStepPlan(duration_s=0.5).program(), NO_GAINS])
+        ack = do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload)
+        assert not ack.applied and ack.reason == "only on the simulator"  # nothing to clamp the joint with
+        loop.run(duration_s=0.1, realtime=False)
+        assert client.latest()["inertia_kgm2"] == loop.model.J  # the model's, as the driver cannot tell
+        assert client.state()["fault"] == 0.0
+        _, plant = client.seg.read_doc(shm.DOC_PLANT)
+        assert '"params": {}' in plant
+    finally:
+        client.close()
+        loop.close()
+
+
 def test_a_torque_plan_clamps_the_joint(rig) -> None:
     loop, client = rig
     payload = np.concatenate([TorqueStepPlan(duration_s=1.0).program(), NO_GAINS])
@@ -233,6 +305,7 @@ def test_record_and_plant_commands(rig) -> None:
         (FaultSchedule(nan_at_s=0.5), Fault.SENSOR_NAN, 0.501),
         (FaultSchedule(missing_reads_at_s=0.5), Fault.SENSOR_TIMEOUT, 0.512),
         (FaultSchedule(error_at_s=0.5), Fault.DRIVER, 0.501),
+        (FaultSchedule(error_at_s=0.5, error_kind=FaultKind.LINK_TIMEOUT), Fault.SENSOR_TIMEOUT, 0.501),
         (FaultSchedule(encoder_jump_at_s=0.5), Fault.ENCODER_JUMP, 0.501),
         (FaultSchedule(pressure_step_at_s=0.5), Fault.PRESSURE_RATE, 0.51),
         (FaultSchedule(freeze_encoder_at_s=0.5), Fault.FROZEN_ENCODER, 1.2),

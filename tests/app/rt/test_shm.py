@@ -171,3 +171,114 @@ def test_state_records_are_read_whole(name: str) -> None:
 def test_a_missing_segment_is_a_clear_error(name: str) -> None:
     with pytest.raises(shm.SegmentError, match="no control process"):
         shm.SegmentReader(name)
+
+
+# -- the section table ------------------------------------------------------------------------
+
+SCHEMA_2_OFFSETS = {
+    "state": 4096,
+    "stats": 4608,
+    "ring_seq": 5120,
+    "ring": 267264,
+    "mailbox": 3675136,
+    "mailbox_text": 3937280,
+    "acks": 4199424,
+    "docs_head": 4203520,
+    "docs": 4203584,
+    "runs": 4219968,
+    "runs_docs": 4220992,
+    "gains": 4352064,
+}
+
+
+def test_the_binary_layout_is_the_schemas() -> None:
+    """A change of the binary layout must come with a new SCHEMA_VERSION (and its offsets here)."""
+    assert shm.SCHEMA_VERSION == 2
+    layout = shm.Layout.build()
+    assert layout.offsets == SCHEMA_2_OFFSETS and layout.size == 4358144
+
+
+def test_the_header_describes_every_section_and_code(name: str) -> None:
+    w = shm.SegmentWriter(name, {"presets": ["off"]})
+    r = shm.SegmentReader(name)
+    sections = r.info["sections"]
+    assert set(sections) == {s.key for s in shm._Segment.sections()}
+    assert sections["ring_data"]["shape"] == [shm.CAPACITY, N_CHANNELS]  # the names existing readers know
+    assert sections["ring_seq"]["length"] == shm.CAPACITY
+    assert sections["header"]["fields"]["cmd_tail"] == shm.HeaderWord.CMD_TAIL
+    assert sections["mailbox"]["fields"] == {"seq": 0, "kind": 1, "arg0": 2, "payload": 10}
+    assert sections["runs"]["fields"]["status"] == shm.RunWord.STATUS
+    assert sections["acks"]["fields"]["status"] == shm.AckWord.STATUS
+    assert sections["state"]["fields"] == list(shm.STATE_FIELDS)
+    assert r.info["codes"]["plan_status"] == {"0": "idle", "1": "running", "2": "completed", "3": "aborted"}
+    assert r.info["codes"]["run_kind"] == {"1": "plan", "2": "free"}
+    assert r.info["codes"]["ack_status"] == {"1": "applied", "2": "refused"}
+    for sec in shm._Segment.sections():  # every view has its declared shape and type
+        view = getattr(r, sec.name)
+        assert view.dtype == sec.dtype and view.shape == sec.resolve(r.capacity, len(r.channels))
+    r.close()
+    w.close()
+
+
+def test_rows_and_records_fit_their_sections() -> None:
+    from app.control.layout import N_GAINS
+
+    assert N_GAINS <= shm.N_GAIN_WORDS
+    assert len(shm.STATE_FIELDS) <= shm.N_STATE and len(shm.STATS_FIELDS) <= shm.N_STATS
+    for sec in shm._Segment.sections():
+        if isinstance(sec.fields, type):
+            assert max(sec.fields) < sec.shape[-1], sec.name
+
+
+def test_a_section_is_one_declaration(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Declared once on the table, a section is placed, described, viewed by writer and reader, and dropped."""
+    extra_section = shm.Section(np.float64, (4, 8), note="a test section")
+    extra_section.__set_name__(shm._Segment, "estimator")
+    monkeypatch.setattr(shm._Segment, "estimator", extra_section, raising=False)
+    layout = shm.Layout.build()
+    assert layout.offsets["estimator"] >= SCHEMA_2_OFFSETS["gains"]  # placed after every existing one
+    w = shm.SegmentWriter(name)
+    r = shm.SegmentReader(name)
+    w.estimator[2, 3] = 1.5  # type: ignore[attr-defined]
+    assert r.estimator.shape == (4, 8) and r.estimator[2, 3] == 1.5  # type: ignore[attr-defined]
+    assert r.info["sections"]["estimator"]["rows"] == "a test section"
+    r.close()
+    with pytest.raises(shm.SegmentError, match="estimator: the segment is closed"):
+        r.estimator  # type: ignore[attr-defined]  # noqa: B018
+    w.close()
+
+
+def test_a_segment_without_a_known_section_is_refused(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    w = shm.SegmentWriter(name)
+    extra_section = shm.Section(np.float64, (4,))
+    extra_section.__set_name__(shm._Segment, "calibration")
+    monkeypatch.setattr(shm._Segment, "calibration", extra_section, raising=False)
+    with pytest.raises(shm.SegmentError, match="section calibration: missing"):
+        shm.SegmentReader(name)  # newer code than the writer's: one clear line, not a KeyError
+    monkeypatch.undo()
+    w.close()
+
+
+def test_closed_views_say_so(name: str) -> None:
+    w = shm.SegmentWriter(name)
+    r = shm.SegmentReader(name)
+    r.close()
+    with pytest.raises(shm.SegmentError, match="ring: the segment is closed"):
+        r.ring  # noqa: B018
+    w.close()
+    with pytest.raises(shm.SegmentError, match="header: the segment is closed"):
+        w.header  # noqa: B018
+
+
+def test_runs_table_rows_read_by_their_enums(name: str) -> None:
+    w = shm.SegmentWriter(name)
+    r = shm.SegmentReader(name)
+    assert r.read_run(0) is None  # an empty row is no run
+    w.begin_run(1, shm.RunKind.FREE, 5, np.frombuffer(b"doc", dtype=np.uint8))
+    assert r.read_run(1) == {"seq": 1, "kind": "free", "start": 5, "end": -1, "status": "running", "doc": "doc"}
+    w.end_run(1, 9, shm.RunStatus.ABORTED)
+    run = r.read_run(1)
+    assert run is not None and run["end"] == 9 and run["status"] == "aborted"
+    assert r.runs[1, shm.RunWord.STATUS] == shm.RunStatus.ABORTED
+    r.close()
+    w.close()
