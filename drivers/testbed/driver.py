@@ -72,6 +72,8 @@ _HANDSHAKE_RESEND_S = 0.010
 _SAFE = int(CommandFlag.SAFE_STATE)
 _DEVICE_SAFE = int(DeviceFlag.SAFE_STATE)
 _DEVICE_CMD_TIMEOUT = int(DeviceFlag.CMD_TIMEOUT)
+# The frame entries read() fills every tick, as plain ints (an IntEnum lookup costs as much as the store).
+_FRAME_SLOTS = tuple(int(s) for s in (S.ANGLE, S.P1, S.P2, S.F1, S.F2, S.DEVICE_T, S.ANGLE_TRUE))
 
 
 class LinkFault(enum.IntEnum):
@@ -276,13 +278,14 @@ class TestbedHardware:
             self._no_data_reads += 1
             return Status.NO_DATA
         t = self._newest
-        out[S.ANGLE] = t[SN_ENCODER] * self._rad_per_count
-        out[S.P1] = t[SN_P1]
-        out[S.P2] = t[SN_P2]
-        out[S.F1] = t[SN_F1]
-        out[S.F2] = t[SN_F2]
-        out[S.DEVICE_T] = t[SN_DEVICE_T] * 1e-9
-        out[S.ANGLE_TRUE] = math.nan  # the real joint has no ground truth
+        angle, p1, p2, f1, f2, device_t, angle_true = _FRAME_SLOTS
+        out[angle] = t[SN_ENCODER] * self._rad_per_count
+        out[p1] = t[SN_P1]
+        out[p2] = t[SN_P2]
+        out[f1] = t[SN_F1]
+        out[f2] = t[SN_F2]
+        out[device_t] = t[SN_DEVICE_T] * 1e-9
+        out[angle_true] = math.nan  # the real joint has no ground truth
         self._fresh = False
         self._ok_reads += 1
         return Status.OK
