@@ -461,6 +461,13 @@ class _Segment:
         """The table, in declaration (= file) order."""
         return [v for v in vars(_Segment).values() if isinstance(v, Section)]
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """A subclass attribute named like a section would hide its view (a property wins over it)."""
+        super().__init_subclass__(**kwargs)
+        clash = sorted({sec.name for sec in _Segment.sections()} & set(vars(cls)))
+        if clash:
+            raise TypeError(f"{cls.__name__}.{clash[0]}: the name of a segment section")
+
     def __init__(self, path: Path, writable: bool) -> None:
         self.path = path
         fd = os.open(path, os.O_RDWR if writable else os.O_RDONLY)

@@ -227,7 +227,7 @@ def test_rows_and_records_fit_their_sections() -> None:
     assert len(shm.STATE_FIELDS) <= shm.N_STATE and len(shm.STATS_FIELDS) <= shm.N_STATS
     for sec in shm._Segment.sections():
         if isinstance(sec.fields, type):
-            assert max(sec.fields) < sec.shape[-1], sec.name
+            assert max(sec.fields) < sec.resolve(shm.CAPACITY, N_CHANNELS)[-1], sec.name
 
 
 def test_a_section_is_one_declaration(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -282,3 +282,12 @@ def test_runs_table_rows_read_by_their_enums(name: str) -> None:
     assert r.runs[1, shm.RunWord.STATUS] == shm.RunStatus.ABORTED
     r.close()
     w.close()
+
+
+def test_a_reader_cannot_hide_a_section() -> None:
+    with pytest.raises(TypeError, match="ring: the name of a segment section"):
+
+        class Shadowing(shm.SegmentReader):
+            @property
+            def ring(self) -> np.ndarray:  # type: ignore[override]
+                return np.zeros(1)
