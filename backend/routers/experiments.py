@@ -12,7 +12,6 @@ from app.control.gains import PRESETS
 from app.control.layout import Law
 from app.experiments.plans import PLAN_ADAPTER, CriticalGainPlan, Plan
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
-from app.rt import shm
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from backend.commands import audited
@@ -26,17 +25,12 @@ RunId = Path(pattern=RUN_ID_PATTERN, description="A run id, as POST /api/experim
 
 
 def _plan_run(client: ControlClient, st: dict[str, float]) -> dict[str, Any] | None:
-    """The runs-table entry of the latest plan: the plan run that starts where the state says
-    the latest plan started (None before the first plan, or once 16 newer runs displaced it)."""
-    if st["plan_seq"] < 1:
-        return None
-    start = int(st["plan_start_index"])
-    newest = int(st["run_seq"])
-    for seq in range(newest, max(0, newest - shm.N_RUNS), -1):
-        info = client.seg.read_run(seq)
-        if info is not None and info["kind"] == "plan" and info["start"] == start:
-            return info
-    return None
+    """The runs-table entry of the running (or last) plan: the one the state names (plan_run).
+
+    None before the first plan, and once 16 newer runs have taken its row.
+    """
+    seq = int(st["plan_run"])
+    return client.seg.read_run(seq) if seq > 0 else None
 
 
 def _plan_of(doc: dict[str, Any]) -> Plan | None:
