@@ -43,7 +43,15 @@ def field_path(loc: Iterable[int | str], tags: Collection[str] = (), skip: Colle
     `tags` are a tagged union's tag values (a plan's kind); `skip` are loc parts that only say
     where the value came from (FastAPI's "body", "query", "path").
     """
-    return ".".join(str(p) or '""' for p in loc if p not in skip and not _is_union_label(p, tags))
+    return ".".join(field_name(p) for p in loc if p not in skip and not _is_union_label(p, tags))
+
+
+def field_name(part: int | str) -> str:
+    """A loc part as text on one line: a client's key may be empty, long or hold a newline."""
+    text = str(part)
+    if not text or not text.isprintable():
+        text = repr(text)
+    return text if len(text) <= _MAX_ECHO_CHARS else text[: _MAX_ECHO_CHARS - 1] + "…"
 
 
 def safe_echo(value: object) -> str | None:

@@ -13,7 +13,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from app.control.layout import GAIN_INDEX, N_GAINS, N_MODEL, G, Law, M
-from app.errors import validation_message
+from app.errors import field_name, validation_message
 from app.paper import PAPER
 from drivers.params import Count, JointParams, Real
 
@@ -224,7 +224,7 @@ def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[Control
     unknown = sorted(set(merged) - set(model.model_fields))
     if unknown:
         allowed = ", ".join(model.model_fields) or "none"
-        raise ValueError(f"{unknown[0]}: not a gain of {name}; allowed: {allowed}")
+        raise ValueError(f"{field_name(unknown[0])}: not a gain of {name}; allowed: {allowed}")
     try:
         gains = model.model_validate(merged)
     except ValidationError as exc:

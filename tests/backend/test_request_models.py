@@ -87,8 +87,8 @@ def near_valid(draw: st.DrawFn, model: type[BaseModel]) -> dict[str, Any]:
                                                           "settle_s", "kp_high"]), JSONISH, max_size=3)))  # fmt: skip
         body["plan"] = plan
     if "gains" in model.model_fields and draw(st.booleans()):
-        body["gains"] = draw(st.dictionaries(st.sampled_from(["Kp", "Ki", "Kd", "Tf", "Kp_pos", "ratio", "feedback"]),
-                                             LEAVES, max_size=3))  # fmt: skip
+        keys = st.sampled_from(["Kp", "Ki", "Kd", "Tf", "Kp_pos", "ratio", "feedback"]) | st.text(max_size=4)
+        body["gains"] = draw(st.dictionaries(keys, LEAVES, max_size=3))
     return body
 
 
