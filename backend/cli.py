@@ -34,7 +34,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     sup = Supervisor(args.name, children, events_path=root / "supervisor.jsonl", log_dir=root / "logs", env=env,
                      isolate_rt_cpu=not args.no_rt)  # fmt: skip
     print(f"softarm: operator panel at {base}/?token={env['SOFTARM_TOKEN']}", flush=True)
-    print(f"softarm: API docs at {base}/docs; data in {root}; Ctrl-C stops", flush=True)
+    print(f"softarm: API docs at {base}/docs?token={env['SOFTARM_TOKEN']}; data in {root}; Ctrl-C stops", flush=True)
     sup.run()
     return 0
 
