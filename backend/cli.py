@@ -1,32 +1,44 @@
-"""The `softarm` command: app's commands plus the server's (run, serve, api).
+"""The `softarm` command: app's commands plus the server's (run, serve, api, viewer, bench api).
 
 The entry point lives in the top layer so that the whole CLI may start everything while
-app/ never imports backend/.
+app/ never imports backend/; the server's groups register through app.cli's seam.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from app import cli as app_cli
+from app.cli import common
+from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, segment_name
+from app.settings import Settings, check_segment_name
 from backend.viewer._args import add_viewer_arguments
+
+CLIENTS = common.Number(1, 1000, integer=True)
+SECONDS = common.Number(1.0, 3600.0, unit="s")
+VIEWER_PORT = common.Number(0, 65535, integer=True, note="0: any free one")
+VIEWER_RATE_HZ = common.Number(1.0, 120.0, unit="Hz")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """The main job (`softarm run`) or the headless test stack (`softarm serve --headless`)."""
-    from app.experiments.catalog import data_dir
+    check_control(args)  # a bad --driver/--speed/--testbed-addr: one line, before anything starts
+    settings = common.settings()  # a bad SOFTARM_* setting: one line, before anything starts
+    args.name = segment_name(args.name)
+    root = common.data_root(args.data_dir)
     from app.rt.procman import Supervisor, default_children
 
-    root = Path(args.data_dir).resolve() if args.data_dir else data_dir()
     control_args = ["--driver", args.driver, "--speed", args.speed]
     if args.testbed_addr:
         control_args += ["--testbed-addr", args.testbed_addr]
     if args.no_rt:
         control_args.append("--no-rt")
-    env = server_env(args.name, root)
+    env = server_env(args.name, root, settings)
     viewer = not getattr(args, "headless", False)
     base = f"http://{env['SOFTARM_HOST']}:{env['SOFTARM_PORT']}"
     viewer_args = ("--host", "127.0.0.1", "--port", env["SOFTARM_VISER_PORT"], "--api-url", base)
@@ -39,11 +51,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def server_env(segment: str, root: Path) -> dict[str, str]:
+def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str, str]:
     """The settings every child shares (environment), with one token fixed for all of them."""
-    from backend.settings import Settings
-
-    s = Settings()
+    s = s or common.settings()
     return {
         **os.environ,
         "SOFTARM_HOST": s.host,
@@ -56,10 +66,11 @@ def server_env(segment: str, root: Path) -> dict[str, str]:
 
 
 def cmd_api(args: argparse.Namespace) -> int:
-    """`softarm api`: the API server alone (settings from the environment)."""
+    """`softarm api`: the API server alone (settings from the environment and .env, checked first)."""
+    settings = common.settings()
     from backend.main import serve
 
-    serve()
+    serve(settings)
     return 0
 
 
@@ -67,65 +78,73 @@ def cmd_viewer(args: argparse.Namespace) -> int:
     """`softarm viewer`: the 3D view process alone, as `python -m backend.viewer`."""
     from backend.viewer._main import run_args
 
+    for option, value, kind in (("--port", args.port, VIEWER_PORT), ("--rate-hz", args.rate_hz, VIEWER_RATE_HZ)):
+        if not (math.isfinite(value) and kind.contains(value)):
+            raise common.UsageError(f"{option}: {kind.describe()} (got {value})")
+    check_segment_name(args.segment, "--segment")
     return run_args(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = app_cli.build_parser()
-    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+def register(commands: common.Commands) -> None:
+    """The server's commands: run, serve, api, viewer."""
     for cmd, help_text in (
         ("run", "the main job: control process, recorder, API server and 3D view, supervised"),
         ("serve", "control process, recorder and API server (--headless: no 3D view)"),
     ):
-        run = sub.add_parser(cmd, help=help_text)
-        run.add_argument("--driver", default="sim", help="sim (default) or testbed")
-        run.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
-        run.add_argument("--name", default="softarm", help="shared-memory segment name")
-        run.add_argument("--speed", default="1", help="simulator only: X times real time, or 'max'")
-        run.add_argument("--no-rt", action="store_true", help="do not ask for SCHED_FIFO, affinity, mlock")
-        run.add_argument("--data-dir", default=None, help="default: $SOFTARM_DATA_DIR or ./data")
+        run = commands.add(cmd, help_text, parents=[CONTROL_PROCESS, SEGMENT, common.DATA_DIR])
         if cmd == "serve":
             run.add_argument("--headless", action="store_true", help="without the 3D view (the test mode)")
         run.set_defaults(func=cmd_run)
-    api = sub.add_parser("api", help="the API server alone (SOFTARM_* settings)")
+    api = commands.add("api", "the API server alone (SOFTARM_* settings)")
     api.set_defaults(func=cmd_api)
-    viewer = sub.add_parser("viewer", help="the 3D view alone (as python -m backend.viewer)")
+    viewer = commands.add("viewer", "the 3D view alone (as python -m backend.viewer)")
     add_viewer_arguments(viewer, verbose=False)  # `softarm -v viewer`: the top level's -v
     viewer.set_defaults(func=cmd_viewer)
-    bench = next(a for a in sub.choices["bench"]._actions if isinstance(a, argparse._SubParsersAction))
-    ba = bench.add_parser("api", help="the server under load: gain-change latency, N WebSocket clients")
-    ba.add_argument("--clients", type=int, default=50)
-    ba.add_argument("--seconds", type=float, default=20.0)
-    ba.add_argument("--json", action="store_true")
+
+
+def register_bench(commands: common.Commands) -> None:
+    """`softarm bench api`, in app's bench group."""
+    ba = commands.add("bench api", "the server under load: gain-change latency, N WebSocket clients",
+                      parents=[common.JSON])  # fmt: skip
+    common.add_number(ba, "--clients", CLIENTS, 50, "WebSocket clients")
+    common.add_number(ba, "--seconds", SECONDS, 20.0, "how long they listen")
     ba.set_defaults(func=cmd_bench_api)
-    return p
 
 
 def cmd_bench_api(args: argparse.Namespace) -> int:
-    import json
-
     from backend.bench import bench_api
 
     result = bench_api(clients=args.clients, seconds=args.seconds)
     if args.json:
-        print(json.dumps(result))
-    else:
-        g, lat = result["gain_change_ms"], result["latency_ms"]
-        print(f"gain change by REST visible in telemetry: p50 {g['p50']:.1f} ms, p99 {g['p99']:.1f} ms (target ≤ 10)")
-        print(f"{result['clients']} clients at {result['rate_hz']:.0f} Hz: frames received ≥ "
-              f"{100 * result['frames_fraction_min']:.1f} % (target ≥ 95 %), sample-to-client latency "
-              f"p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms (target ≤ 30)")  # fmt: skip
-        loop = result["loop"]
-        print(
-            f"loop meanwhile: lateness p99 {loop['lateness_p99_us']:.0f} µs, "
-            f"p99.9 {loop['lateness_p999_us']:.0f} µs, {loop['overruns_during']:.0f} overruns in "
-            f"{loop['ticks_during']:.0f} ticks"
-        )
+        common.emit_json(result)
+        return 0
+    g, lat = result["gain_change_ms"], result["latency_ms"]
+    common.echo(f"gain change by REST visible in telemetry: p50 {g['p50']:.1f} ms, p99 {g['p99']:.1f} ms "
+                "(target ≤ 10)")  # fmt: skip
+    common.echo(f"{result['clients']} clients at {result['rate_hz']:.0f} Hz: frames received ≥ "
+                f"{100 * result['frames_fraction_min']:.1f} % (target ≥ 95 %), sample-to-client latency "
+                f"p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms (target ≤ 30)")  # fmt: skip
+    loop = result["loop"]
+    common.echo(f"loop meanwhile: lateness p99 {loop['lateness_p99_us']:.0f} µs, "
+                f"p99.9 {loop['lateness_p999_us']:.0f} µs, {loop['overruns_during']:.0f} overruns in "
+                f"{loop['ticks_during']:.0f} ticks")  # fmt: skip
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    return app_cli.main(argv, parser=build_parser())
+GROUPS: tuple[common.Register, ...] = (*app_cli.GROUPS, register, register_bench)
+
+
+def build_commands() -> common.Commands:
+    """Every `softarm` command, app's and the server's."""
+    return app_cli.build_commands(GROUPS)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return build_commands().parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return app_cli.main(argv, GROUPS)
 
 
 if __name__ == "__main__":

@@ -27,11 +27,10 @@ from types import TracebackType
 from typing import Any
 
 from app.experiments.runfile import RunMeta, RunStatus
+from app.settings import load_settings
 
 logger = logging.getLogger(__name__)
 
-DATA_DIR_ENV = "SOFTARM_DATA_DIR"
-DEFAULT_DATA_DIR = "./data"
 CATALOG_FILENAME = "catalog.sqlite"
 SCHEMA_VERSION = 2
 """Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep)."""
@@ -97,8 +96,9 @@ _COLUMNS = (
 
 
 def data_dir() -> Path:
-    """The data directory: ``$SOFTARM_DATA_DIR`` or ``./data``, as an absolute path."""
-    return Path(os.environ.get(DATA_DIR_ENV) or DEFAULT_DATA_DIR).expanduser().resolve()
+    """The data directory of the settings (``SOFTARM_DATA_DIR`` in the environment or ``.env``,
+    else ``./data``), as an absolute path; read now, so a changed environment is seen."""
+    return load_settings().data_root
 
 
 _env_data_dir = data_dir  # Catalog's parameter of the same name shadows the function

@@ -6,11 +6,11 @@ A plan knows its reference trajectory and its events; the runner knows nothing o
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
 from app.control.layout import N_REF
 from app.experiments.program import (
@@ -25,7 +25,14 @@ from app.experiments.program import (
 )
 from app.paper import PAPER
 
-Duration = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False, description="Run length, s.")]
+MIN_DURATION_S = 0.005
+"""The shortest run that means something: one tick of the 200 Hz outer loop (10 ticks at 2 kHz)."""
+MAX_DURATION_S = 3600.0
+Duration = Annotated[
+    float,
+    Field(ge=MIN_DURATION_S, le=MAX_DURATION_S, allow_inf_nan=False,
+          description="Run length, s: at least one outer-loop tick (0.005 s), at most an hour."),
+]  # fmt: skip
 StepList = list[
     tuple[Annotated[float, Field(ge=0.0, allow_inf_nan=False)], Annotated[float, Field(allow_inf_nan=False)]]
 ]
@@ -157,6 +164,13 @@ class OpenLoopStepPlan(_Plan):
     dp_kgcm2: float = Field(1.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="Δp step, kg/cm².")
     step_at_s: float = Field(0.1, ge=0.0, allow_inf_nan=False)
 
+    @model_validator(mode="after")
+    def _step_within_the_run(self) -> OpenLoopStepPlan:
+        if self.step_at_s + MIN_DURATION_S > self.duration_s:
+            raise ValueError(f"step_at_s: the step must come at least {MIN_DURATION_S} s before the end "
+                             f"(duration_s {self.duration_s}, got {self.step_at_s})")  # fmt: skip
+        return self
+
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.DP_STEPS, self.duration_s)
         set_steps(prog, [(self.step_at_s, self.dp_kgcm2)], 0.0)
@@ -181,6 +195,12 @@ class CriticalGainPlan(_Plan):
     kp_high: float = Field(50.0, gt=0.0, allow_inf_nan=False, description="Upper bracket of the search.")
     iterations: int = Field(24, ge=4, le=60)
 
+    @model_validator(mode="after")
+    def _bracket_in_order(self) -> CriticalGainPlan:
+        if not self.kp_low < self.kp_high:
+            raise ValueError(f"kp_high: must exceed kp_low (got kp_low {self.kp_low}, kp_high {self.kp_high})")
+        return self
+
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.ANGLE_STEPS, self.duration_s)
         set_steps(prog, [(0.1, self.step_rad)], 0.0)
@@ -204,13 +224,12 @@ class RelayPlan(_Plan):
                                   description="Relay hysteresis ε on the error, rad.")  # fmt: skip
     settle_s: float = Field(2.0, ge=0.0, allow_inf_nan=False, description="Start-up left out of the estimate, s.")
 
-    @field_validator("settle_s")
-    @classmethod
-    def _settle_before_the_end(cls, v: float, info: Any) -> float:
-        duration = info.data.get("duration_s")
-        if duration is not None and v >= duration - 0.5:
-            raise ValueError(f"must leave at least 0.5 s of the run for the estimate (duration_s {duration})")
-        return v
+    @model_validator(mode="after")
+    def _settle_before_the_end(self) -> RelayPlan:  # after: the defaults are checked too
+        if self.settle_s >= self.duration_s - 0.5:
+            raise ValueError(f"settle_s: must leave at least 0.5 s of the run for the estimate "
+                             f"(duration_s {self.duration_s}, got {self.settle_s})")  # fmt: skip
+        return self
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.RELAY, self.duration_s)
@@ -224,7 +243,21 @@ Plan = Annotated[
     Field(discriminator="kind"),
 ]
 PLAN_ADAPTER: TypeAdapter[Plan] = TypeAdapter(Plan)
-PLAN_KINDS: tuple[str, ...] = ("step", "sine", "load", "torque-step", "open-loop-step", "critical-gain", "relay")
+PLAN_CLASSES: dict[str, type[Plan]] = {cls.model_fields["kind"].default: cls for cls in get_args(get_args(Plan)[0])}
+"""Plan kind → plan class, built from the `Plan` union: the one table keyed by kind."""
+PLAN_KINDS: tuple[str, ...] = tuple(PLAN_CLASSES)
+NO_CONTROLLER = "off"
+
+
+def runs_controller(plan: Plan) -> bool:
+    """False for a plan that drives the valves itself (open-loop-step): no controller runs."""
+    return not isinstance(plan, OpenLoopStepPlan)
+
+
+def controller_of(plan: Plan, controller: str) -> str:
+    """The controller a run of `plan` is catalogued under: the one named, or "off" for a plan that
+    runs none (open-loop-step), whatever controller was named with it."""
+    return controller if runs_controller(plan) else NO_CONTROLLER
 
 
 def parse_plan(data: dict[str, Any]) -> Plan:
@@ -237,5 +270,7 @@ def parse_plan(data: dict[str, Any]) -> Plan:
     except ValidationError as exc:
         err = exc.errors()[0]
         loc = [str(p) for p in err["loc"] if str(p) != kind]
+        if not loc and err["type"] == "value_error":  # a check across fields names its own field
+            raise ValueError(str(err["msg"]).removeprefix("Value error, ")) from None
         field = ".".join(loc) or "plan"
         raise ValueError(f"{field}: {err['msg']} (got {err.get('input')!r})") from None

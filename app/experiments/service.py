@@ -19,7 +19,14 @@ from app.channels import K_ANGLE, K_T, K_TAU_EST, K_TAU_MEAS, K_TAU_REF
 from app.experiments.catalog import Catalog, run_path
 from app.experiments.critical import find_critical_gain
 from app.experiments.metrics import open_loop_step_metrics, torque_step_metrics
-from app.experiments.plans import CriticalGainPlan, OpenLoopStepPlan, Plan, TorqueStepPlan
+from app.experiments.plans import (
+    CriticalGainPlan,
+    OpenLoopStepPlan,
+    Plan,
+    TorqueStepPlan,
+    controller_of,
+    runs_controller,
+)
 from app.experiments.runfile import RunMeta, new_run_id, write_run
 from app.experiments.runner import TICK_HZ, SimResult, plan_metrics, run_metrics, simulate_plan
 from drivers.params import JointParams
@@ -105,8 +112,13 @@ def run_experiment(
     data_dir: Path | None = None,
     keep_signals: bool = True,
 ) -> Outcome:
-    """Simulate `plan` headless, compute its metrics and (with save) write and catalogue it."""
+    """Simulate `plan` headless, compute its metrics and (with save) write and catalogue it.
+
+    A plan that runs no controller (open-loop-step) runs, and is catalogued, as "off".
+    """
     t0 = time.perf_counter()
+    if not runs_controller(plan):
+        controller, gains = controller_of(plan, controller), None
     plant = plant or PlantParams()
     model = model or JointParams()
     started = datetime.now(UTC)

@@ -1,13 +1,16 @@
-"""Terminal tables (rich) for the CLI's non-JSON output."""
+"""Terminal tables (rich) for the CLI's non-JSON output.
+
+Each takes the console to print on (the CLI's stdout by default). Run ids are never cut, so an
+id can be copied from any terminal width.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 from rich.console import Console
+from rich.measure import Measurement
 from rich.table import Table
-
-_console = Console()
 
 
 def fmt(value: Any, digits: int = 4) -> str:
@@ -21,23 +24,36 @@ def fmt(value: Any, digits: int = 4) -> str:
     return str(value)
 
 
-def print_metrics(summary: dict[str, Any]) -> None:
-    """A run's headline: id, controller, plan and every scalar metric."""
+def metric_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
+    """(name, value) of every scalar metric, and of each number of a named group of them
+    (the Ziegler–Nichols gains `zn_gains`, `zn_pid`, `zn_pi`: "zn_gains Kp"); per-step lists are left out."""
+    rows: list[tuple[str, str]] = []
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            rows += [(f"{key} {k}", fmt(v)) for k, v in value.items() if not isinstance(v, list | dict)]
+        elif not isinstance(value, list):
+            rows.append((key, fmt(value)))
+    return rows
+
+
+def print_metrics(summary: dict[str, Any], console: Console | None = None) -> None:
+    """A run's headline: id, controller, plan, every scalar metric and the gains a run proposes."""
+    console = console or Console()
     table = Table(title=f"run {summary['run_id']}  ({summary['controller']}, {summary['plan']['kind']})")
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    for key, value in summary["metrics"].items():
-        if not isinstance(value, list | dict):
-            table.add_row(key, fmt(value))
+    table.add_column("metric", no_wrap=True)
+    table.add_column("value", justify="right", no_wrap=True)
+    for key, value in metric_rows(summary["metrics"]):
+        table.add_row(key, value)
     table.add_row("wall_s", fmt(summary["wall_s"]))
     table.add_row("realtime_factor", fmt(summary["realtime_factor"]))
-    _console.print(table)
+    console.print(table)
     if summary.get("path"):
-        _console.print(f"saved to {summary['path']}")
+        console.print(f"saved to {summary['path']}", soft_wrap=True)
 
 
-def print_analysis(result: dict[str, Any]) -> None:
+def print_analysis(result: dict[str, Any], console: Console | None = None) -> None:
     """Model numbers, the stability verdict and the tuning rules."""
+    console = console or Console()
     table = Table(title=f"analysis of {result['controller']} ({result['law']})")
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -61,44 +77,46 @@ def print_analysis(result: dict[str, Any]) -> None:
         table.add_row("hurwitz_minors", ", ".join(fmt(h) for h in result["hurwitz_minors"]))
     if "poles" in result:
         table.add_row("poles", ", ".join(f"{re:.3g}{im:+.3g}j" for re, im in result["poles"]))
-    _console.print(table)
+    console.print(table)
     rules = Table(title="tuning rules")
     for col in ("rule", "Kp", "Ki", "Kd", "source"):
         rules.add_column(col)
     for name, r in result["tuning"].items():
         rules.add_row(name, fmt(r["Kp"]), fmt(r["Ki"]), fmt(r["Kd"]), r["source"])
-    _console.print(rules)
+    console.print(rules)
 
 
-def print_runs(rows: list[dict[str, Any]]) -> None:
-    table = Table(title="runs")
-    for col in (
-        "run_id",
-        "plan",
-        "controller",
-        "status",
-        "rise_time_s",
-        "overshoot_pct",
-        "max_abs_error_rad",
-        "phase_lag_deg",
-    ):
-        table.add_column(col)
+RUN_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("rise_time_s", "rise (s)"),
+    ("overshoot_pct", "overshoot (%)"),
+    ("max_abs_error_rad", "max error (rad)"),
+    ("phase_lag_deg", "phase lag (°)"),
+)
+
+
+def print_runs(rows: list[dict[str, Any]], console: Console | None = None) -> None:
+    """The runs, one line each, every cell whole: a narrower terminal wraps the line rather than
+    the table cutting a run id (so that any id can be copied), as `docker ps` does."""
+    console = console or Console()
+    table = Table(box=None, header_style="bold", pad_edge=False)
+    for col in ("run_id", "plan", "controller", "status"):
+        table.add_column(col, no_wrap=True)
+    for _, heading in RUN_COLUMNS:
+        table.add_column(heading, justify="right", no_wrap=True)
     for r in rows:
         m = r["metrics"]
-        table.add_row(
-            r["run_id"],
-            r["plan_kind"],
-            r["controller"],
-            r["status"],
-            fmt(m.get("rise_time_s")),
-            fmt(m.get("overshoot_pct")),
-            fmt(m.get("max_abs_error_rad")),
-            fmt(m.get("phase_lag_deg")),
-        )
-    _console.print(table)
+        table.add_row(r["run_id"], r["plan_kind"], r["controller"], r["status"],
+                      *(fmt(m.get(key)) for key, _ in RUN_COLUMNS))  # fmt: skip
+    natural = Measurement.get(console, console.options.update_width(10_000), table).maximum
+    terminal = console.width
+    console.width = max(natural, terminal)  # never shrink a column; the terminal wraps a long line
+    try:
+        console.print(table, crop=False)
+    finally:
+        console.width = terminal
 
 
-def print_bench_loop(r: dict[str, Any]) -> None:
+def print_bench_loop(r: dict[str, Any], console: Console | None = None) -> None:
     """The loop benchmark's figures against the targets."""
     late, pub = r["lateness_us"], r["publish_us"]
     table = Table(title=f"real-time loop, {r['driver']} driver, {r['ticks']} ticks, {r['readers']} readers")
@@ -122,4 +140,4 @@ def print_bench_loop(r: dict[str, Any]) -> None:
         )
     rt_flags = ", ".join(k for k, v in r["realtime"].items() if v) or "none"
     table.add_row("real-time settings granted", rt_flags, "")
-    _console.print(table)
+    (console or Console()).print(table)

@@ -18,7 +18,7 @@ import numpy as np
 
 from app.control.gains import PRESETS, resolve
 from app.control.layout import N_GAINS
-from app.experiments.plans import CriticalGainPlan, Plan
+from app.experiments.plans import CriticalGainPlan, Plan, controller_of, runs_controller
 from app.experiments.runfile import new_run_id
 from app.rt import shm
 from app.rt.commands import REASON_TEXT, Cmd, Reason, pack_gains
@@ -203,16 +203,18 @@ class ControlClient:
         """Run a plan live; its metadata (run id, plan, controller, gains) goes with it for the recorder."""
         if isinstance(plan, CriticalGainPlan):
             raise ValueError("plan: critical-gain runs a search over many runs; it runs headless only")
-        if PRESETS[controller].law.name == "OFF":
+        self._index(controller)  # ValueError for an unknown one
+        if runs_controller(plan) and PRESETS[controller].law.name == "OFF":
             raise ValueError("controller: a plan needs a controller, not off")
-        _, resolved = resolve(controller, gains)
+        recorded = controller_of(plan, controller)  # "off" for a plan that drives the valves itself
+        _, resolved = resolve(recorded, gains if runs_controller(plan) else None)
         payload = np.concatenate([plan.program(), self._gains_payload(controller, gains)])
         doc = {
             "run_id": run_id or new_run_id(),
             "kind": "plan",
             "plan": plan.model_dump(mode="json"),
             "plan_kind": plan.kind,
-            "controller": controller,
+            "controller": recorded,
             "gains": resolved.model_dump(),
             **(meta or {}),
         }

@@ -1,21 +1,52 @@
-"""`softarm control`: the control process on the simulator, the mock or the testbed."""
+"""`softarm control`: the control process on the simulator, the mock or the testbed.
+
+Its options are checked (`check_options`) apart from building anything, so that `softarm run`
+and `softarm serve` refuse a bad --driver, --speed or --testbed-addr in one line before they
+start a process, instead of the control child failing later in its log.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 
-from app.rt import shm
-from app.rt.loop import ControlLoop
+from app.control.gains import PRESETS
+from app.errors import UsageError
 from drivers.protocol import Hardware
 
 log = logging.getLogger(__name__)
+
+DRIVERS: tuple[str, ...] = ("sim", "mock", "testbed")
+TESTBED_TIMEOUT_MS = (1.0, 1000.0)
+
+
+def testbed_address(text: str | None) -> tuple[str, int]:
+    """--testbed-addr HOST:PORT as (host, port)."""
+    if not text:
+        raise UsageError("--testbed-addr: required with --driver testbed (HOST:PORT)")
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise UsageError(f"--testbed-addr: expected HOST:PORT with a port 1–65535 (got {text!r})")
+    return host, int(port)
+
+
+def check_driver(kind: str, testbed_addr: str | None = None, testbed_timeout_ms: float = 20.0) -> None:
+    """UsageError naming the option when --driver, --testbed-addr or --testbed-timeout-ms is bad."""
+    if kind not in DRIVERS:
+        raise UsageError(f"--driver: unknown {kind!r}; allowed: {', '.join(DRIVERS)}")
+    if kind == "testbed":
+        testbed_address(testbed_addr)
+        low, high = TESTBED_TIMEOUT_MS
+        if not low <= testbed_timeout_ms <= high:  # NaN fails too
+            raise UsageError(f"--testbed-timeout-ms: within {low:g}–{high:g} ms (got {testbed_timeout_ms})")
 
 
 def make_driver(
     kind: str, testbed_addr: str | None = None, seed: int = 0, testbed_timeout_ms: float = 20.0
 ) -> Hardware:
-    """The Hardware for --driver, configured from the command line."""
+    """The Hardware for --driver, configured from the command line (checked first)."""
+    check_driver(kind, testbed_addr, testbed_timeout_ms)
     if kind == "sim":
         from drivers.sim.driver import SimHardware
 
@@ -24,21 +55,12 @@ def make_driver(
         from drivers.mock import MockHardware
 
         return MockHardware(seed=seed)
-    if kind == "testbed":
-        if not testbed_addr:
-            raise ValueError("--testbed-addr: required with --driver testbed (HOST:PORT)")
-        host, _, port = testbed_addr.rpartition(":")
-        if not host or not port.isdigit():
-            raise ValueError(f"--testbed-addr: expected HOST:PORT (got {testbed_addr!r})")
-        from drivers.testbed.driver import TestbedHardware
+    from drivers.testbed.driver import TestbedHardware
 
-        if not 1.0 <= testbed_timeout_ms <= 1000.0:
-            raise ValueError(f"--testbed-timeout-ms: within 1–1000 ms (got {testbed_timeout_ms})")
-        # 20 ms by default: a device on a real-time link answers in well under 1 ms, but the
-        # emulator shares this machine's two cores with the loop and its round trip has
-        # multi-ms tails; within 20 ms the PCU (T_C = 0.17 s) moves the pressures by < 12 %.
-        return TestbedHardware((host, int(port)), timeout_s=testbed_timeout_ms / 1000.0)
-    raise ValueError(f"--driver: unknown {kind!r}; allowed: sim, mock, testbed")
+    # 20 ms by default: a device on a real-time link answers in well under 1 ms, but the
+    # emulator shares this machine's two cores with the loop and its round trip has
+    # multi-ms tails; within 20 ms the PCU (T_C = 0.17 s) moves the pressures by < 12 %.
+    return TestbedHardware(testbed_address(testbed_addr), timeout_s=testbed_timeout_ms / 1000.0)
 
 
 def parse_speed(text: str) -> float:
@@ -48,25 +70,29 @@ def parse_speed(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"--speed: a number > 0 or 'max' (got {text!r})") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise ValueError(f"--speed: a number > 0 or 'max' (got {text!r})")
+        raise UsageError(f"--speed: a number > 0 or 'max' (got {text!r})") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise UsageError(f"--speed: a number > 0 or 'max' (got {text!r})")
     return v
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--driver", default="sim", help="sim (default), mock or testbed")
-    p.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
-    p.add_argument("--testbed-timeout-ms", type=float, default=20.0, help="sensor/acknowledge timeout of the link")
-    p.add_argument("--name", default=shm.DEFAULT_NAME, help="shared-memory segment name (in /dev/shm)")
-    p.add_argument("--speed", default="1", help="simulator only: X times real time, or 'max'")
-    p.add_argument("--duration", type=float, default=None, help="stop after this much loop time, s")
-    p.add_argument("--controller", default="off", help="controller to start with")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-rt", action="store_true", help="do not ask for SCHED_FIFO, affinity, mlock")
+def check_options(
+    driver: str,
+    testbed_addr: str | None,
+    speed: str,
+    testbed_timeout_ms: float = 20.0,
+    controller: str = "off",
+) -> None:
+    """Every control-process option at once, before anything starts (control, run and serve)."""
+    check_driver(driver, testbed_addr, testbed_timeout_ms)
+    parse_speed(speed)
+    if controller not in PRESETS:
+        raise UsageError(f"--controller: unknown {controller!r}; allowed: {', '.join(PRESETS)}")
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.rt.loop import ControlLoop
+
     hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms)
     speed = parse_speed(args.speed)
     loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller)

@@ -188,11 +188,9 @@ def test_same_seed_same_gains() -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from app.studies.tune_cli import add_tune_command
+    from app.cli import build_parser
 
-    parser = argparse.ArgumentParser(prog="softarm")
-    add_tune_command(parser.add_subparsers(dest="command", required=True))
-    return parser
+    return build_parser()
 
 
 def test_tune_json_prints_one_object(capsys: pytest.CaptureFixture[str]) -> None:
@@ -225,15 +223,17 @@ def test_tune_table_names_units_and_presets(capsys: pytest.CaptureFixture[str]) 
         (["--controller", "torque"], "--controller"),
         (["--plan", "load"], "--plan"),
         (["--objective", "ise"], "--objective"),
-        (["--budget", "1"], "budget"),
+        (["--budget", "1"], "--budget"),
+        (["--spread", "0.5"], "--spread"),
+        (["--min-damping", "nan"], "--min-damping"),
+        (["--executor", "ray://x"], "--executor"),
     ],
 )
 def test_tune_bad_input_is_a_usage_error_and_prints_nothing(
     option: list[str], named: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from app.cli import UsageError
+    from app.cli import main
 
-    args = _parser().parse_args(["tune", "--json", *option])
-    with pytest.raises(UsageError, match=named):
-        args.func(args)
-    assert capsys.readouterr().out == ""
+    assert main(["tune", "--json", *option]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith("softarm: error:") and named in err and len(err.splitlines()) == 1

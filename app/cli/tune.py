@@ -1,34 +1,23 @@
 """`softarm tune`: search a controller's gains on the simulator, print them beside the presets or --json.
 
-Output goes through rich (the table) and sys.stdout (the one JSON object); the progress bar is
-on stderr, so stdout stays one JSON object with --json.
+The tables go to stdout through rich, the one JSON object through `common.emit_json`; the
+progress bar is on stderr, so stdout stays one JSON object with --json.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import sys
+from typing import TYPE_CHECKING
 
 from rich import box
-from rich.console import Console
 from rich.table import Table
 
+from app.cli import common
+from app.cli.common import UsageError
 from app.report.tables import fmt
-from app.studies.tune import (
-    DEFAULT_BUDGET,
-    DEFAULT_DEMANDS,
-    DEMAND_METRICS,
-    OBJECTIVES,
-    PLAN_CHOICES,
-    TUNABLE,
-    Scorecard,
-    TuneResult,
-    TuneSpec,
-    gain_units,
-    parse_demands,
-    tune,
-)
+
+if TYPE_CHECKING:
+    from app.studies.tune import Scorecard, TuneResult, TuneSpec
 
 # Columns of the metrics tables: metric, heading with its unit, scale to the shown unit. ITAE
 # replaces IAE when it is the objective, so the step table fits 80 columns.
@@ -42,32 +31,37 @@ _COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("saturation_fraction", "Δp sat. (%)", 100.0),
 )
 _STEP_ONLY = {"overshoot_pct", "rise_time_s", "settling_time_s"}
+BUDGET = common.Number(5, 100_000, integer=True)
+SPREAD = common.Number(0.0, 0.5, high_open=True, note="0: nominal only")
+MIN_DAMPING = common.Number(0.0, 1.0, high_open=True, note="0: refuse only unstable ones")
 
 
-def add_tune_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Register `tune` on the `softarm` subcommands."""
-    t = sub.add_parser("tune", help="search gains on the simulator against the paper's demands (load, ±20 % spread)")
+def register(commands: common.Commands) -> None:
+    """`tune` on the `softarm` commands (its options when used: they import the search)."""
+    commands.add("tune", "search gains on the simulator against the paper's demands (load, ±20 % spread)",
+                 parents=[common.PLAN_SET, common.EXECUTOR, common.JSON], build=_options)  # fmt: skip
+
+
+def _options(t: argparse.ArgumentParser) -> None:
+    from app.studies.tune import DEFAULT_BUDGET, DEFAULT_DEMANDS, DEMAND_METRICS, OBJECTIVES, PLAN_CHOICES, TUNABLE
+
     t.add_argument("--controller", default="pi-mbpi", help=f"one of: {', '.join(TUNABLE)}")
     t.add_argument("--objective", default="iae", help=f"worst case minimised: {', '.join(OBJECTIVES)}")
     t.add_argument("--demands", default=DEFAULT_DEMANDS,
                    help=f"NAME<LIMIT,… with NAME in {', '.join(DEMAND_METRICS)} ('' for none)")  # fmt: skip
     t.add_argument("--plan", default="step", help=f"one of: {', '.join(PLAN_CHOICES)} (the paper's defaults)")
-    t.add_argument("--plan-set", action="append", metavar="KEY=VALUE", help="a field of every plan, e.g. duration_s=5")
-    t.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help="candidates the optimiser may propose")
-    t.add_argument("--seed", type=int, default=0, help="the optimiser's seed (same seed, same gains)")
-    t.add_argument("--spread", type=float, default=0.2, help="actuator A, B spread of the scenarios (0: nominal)")
-    t.add_argument("--min-damping", type=float, default=0.1,
-                   help="reject candidates whose least damped linear pole has ζ below this (0: only unstable ones; "
-                        "a barely damped loop scores well on IAE and rings on the testbed)")  # fmt: skip
-    t.add_argument("--executor", default="local", help="local (every core) or dask://HOST:PORT")
-    t.add_argument("--workers", type=int, default=None, help="local: processes (default: one per core)")
-    t.add_argument("--json", action="store_true", help="print one JSON object")
+    common.add_number(t, "--budget", BUDGET, DEFAULT_BUDGET, "candidates the optimiser may propose")
+    common.add_number(t, "--seed", common.SEED, 0, "the optimiser's seed (same seed, same gains)")
+    common.add_number(t, "--spread", SPREAD, 0.2, "actuator A, B spread of the scenarios")
+    common.add_number(t, "--min-damping", MIN_DAMPING, 0.1,
+                      "reject candidates whose least damped linear pole has ζ below this "
+                      "(a barely damped loop scores well on IAE and rings on the testbed)")  # fmt: skip
     t.set_defaults(func=cmd_tune)
 
 
 def spec_from(args: argparse.Namespace) -> TuneSpec:
     """The tune's spec from the options; UsageError naming the option, before anything runs."""
-    from app.cli import UsageError, parse_assignments
+    from app.studies.tune import OBJECTIVES, PLAN_CHOICES, TUNABLE, TuneSpec, parse_demands
 
     if args.controller not in TUNABLE:
         raise UsageError(f"--controller: {args.controller!r} cannot be tuned; allowed: {', '.join(TUNABLE)}")
@@ -75,7 +69,8 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
         raise UsageError(f"--objective: unknown {args.objective!r}; allowed: {', '.join(OBJECTIVES)}")
     if args.plan not in PLAN_CHOICES:
         raise UsageError(f"--plan: unknown {args.plan!r}; allowed: {', '.join(PLAN_CHOICES)}")
-    fields = parse_assignments(args.plan_set, "--plan-set")
+    common.check_executor(args.executor)
+    fields = common.parse_assignments(args.plan_set, "--plan-set")
     try:
         spec = TuneSpec(
             controller=args.controller,
@@ -97,17 +92,17 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Run the search with a progress bar on stderr; print the tables, or one JSON object with --json."""
-    from app.studies.cli import progress_bar
+    from app.studies.tune import TUNABLE, tune
 
     spec = spec_from(args)
     presets = len(TUNABLE[spec.controller])
-    with progress_bar(args.json) as bar:
+    with common.progress_bar(args.json) as bar:
         task = bar.add_task(f"tune {spec.controller} ({spec.executor})", total=spec.budget + presets)
         result = tune(spec, progress=lambda n: bar.advance(task, n))
     if args.json:
-        sys.stdout.write(json.dumps(result.to_dict(), allow_nan=False, default=str) + "\n")
+        common.emit_json(result.to_dict())
         return 0
-    out = Console()
+    out = common.console()
     out.print(gains_table(result))
     for table in metrics_tables(result):
         out.print(table)
@@ -132,6 +127,8 @@ def _number_column(table: Table, heading: str, whole_words: bool = False) -> Non
 
 def gains_table(result: TuneResult) -> Table:
     """The tuned gains and the presets' values of the same gains, with units."""
+    from app.studies.tune import gain_units
+
     units = gain_units(result.spec.controller)
     table = _table(f"{result.spec.controller} gains: tuned vs presets")
     table.add_column("controller", no_wrap=True)

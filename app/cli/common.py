@@ -1,0 +1,425 @@
+"""What every `softarm` command shares: the command tree, bad input, numbers, KEY=VALUE, output.
+
+- Bad input is `app.errors.UsageError`; `app.cli.main` prints it as one line
+  (`softarm: error: …`) and exits with status 2. The parser raises it too, so an unknown
+  option or a number out of range reads the same as a refused gain.
+- Every numeric option has a range (`Number`) and says it in its help; non-finite values
+  ('nan', 'inf', '1e400') are refused everywhere.
+- `emit_json` is the one JSON printer (`allow_nan=False`; a non-finite number is null);
+  tables and lines go to stdout, progress to stderr, so `--json` stays one object.
+- Options several commands take are parent parsers (`JSON`, `DATA_DIR`, `SEED`, …).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NoReturn, Protocol, TypeVar
+
+from pydantic import BaseModel, ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from app.control.gains import GAINS_MODEL, PRESETS, validation_message
+from app.errors import UsageError
+from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES, PLAN_KINDS
+from app.settings import Settings, load_settings
+
+PROG = "softarm"
+SEED_MAX = 2**32 - 1
+M = TypeVar("M", bound=BaseModel)
+
+
+# -- the command tree -------------------------------------------------------------------------
+
+
+Build = Callable[[argparse.ArgumentParser], None]
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse whose errors are UsageErrors (one line, status 2, no usage dump), and whose
+    options may be added when it is first used (`build`), so that a command whose options need
+    a heavy import (tune's table of controllers) costs nothing to the other commands."""
+
+    def __init__(self, *args: Any, build: Build | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._softarm_build = build
+
+    def _built(self) -> None:
+        build, self._softarm_build = self._softarm_build, None
+        if build is not None:
+            build(self)
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        self._built()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self._built()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self._built()
+        return super().format_usage()
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+class _AddParser(Protocol):
+    """What `ArgumentParser.add_subparsers()` returns, as far as the command tree uses it."""
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser: ...
+
+
+class Commands:
+    """The `softarm` subcommands as each group registers them, by path ("bench sweep").
+
+    Each command group has a `register(commands)`; a group with subcommands of its own
+    (`runs`, `bench`) is made with `add_group`, and any later group may add to it by path.
+    """
+
+    def __init__(self, parser: argparse.ArgumentParser) -> None:
+        self.parser = parser
+        self._subs: dict[tuple[str, ...], _AddParser] = {
+            (): parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+        }
+        self._paths: list[tuple[str, ...]] = []
+
+    def add(self, path: str, help: str, **kwargs: Any) -> argparse.ArgumentParser:
+        """The command at `path` (its group made first), with `help` in the listing and as its description.
+
+        `build=` (a function of the parser) adds its options when the command is used or its help shown.
+        """
+        *group, name = path.split()
+        if tuple(group) not in self._subs:
+            raise KeyError(f"{' '.join(group)}: no such command group (register it first)")
+        # The listing %-formats help (argparse), the description is printed as it is.
+        kwargs.setdefault("description", help)
+        p = self._subs[tuple(group)].add_parser(name, help=help.replace("%", "%%"), **kwargs)
+        self._paths.append((*group, name))
+        return p
+
+    def add_group(self, path: str, help: str, **kwargs: Any) -> argparse.ArgumentParser:
+        """A command whose own subcommands are added at `path SUBCOMMAND`."""
+        p = self.add(path, help, **kwargs)
+        dest = "_".join(path.split()) + "_command"
+        self._subs[tuple(path.split())] = p.add_subparsers(dest=dest, required=True, metavar="COMMAND")
+        return p
+
+    def paths(self) -> list[tuple[str, ...]]:
+        """Every command and subcommand, in the order registered (for --help walks)."""
+        return list(self._paths)
+
+
+Register = Callable[[Commands], None]
+
+
+# -- numbers ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Number:
+    """An argparse `type`: an integer or a finite number within a range, refused in one line otherwise."""
+
+    low: float | None = None
+    high: float | None = None
+    integer: bool = False
+    low_open: bool = False
+    high_open: bool = False
+    unit: str = ""
+    note: str = ""
+    text: str = ""  # says it all, instead of the generated description
+
+    def describe(self) -> str:
+        """What is allowed, e.g. 'an integer from 0 to 4294967295' or 'a number > 0 and ≤ 3600 s'."""
+        if self.text:
+            return self.text
+        if self.low is None and self.high is None:
+            return "an integer" if self.integer else "a finite number"
+        kind = "an integer" if self.integer else "a number"
+        unit = f" {self.unit}" if self.unit else ""
+        note = f" ({self.note})" if self.note else ""
+        if self.low is not None and self.high is not None and not (self.low_open or self.high_open):
+            return f"{kind} from {_num(self.low)} to {_num(self.high)}{unit}{note}"
+        parts = []
+        if self.low is not None:
+            parts.append(f"{'>' if self.low_open else '≥'} {_num(self.low)}")
+        if self.high is not None:
+            parts.append(f"{'<' if self.high_open else '≤'} {_num(self.high)}")
+        return f"{kind} {' and '.join(parts)}{unit}{note}"
+
+    def __call__(self, text: str) -> float:
+        try:
+            value: float = int(text, 10) if self.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{self.describe()} (got {text!r})") from None
+        if not math.isfinite(value) or not self.contains(value):
+            raise argparse.ArgumentTypeError(f"{self.describe()} (got {text!r})")
+        return value
+
+    def contains(self, value: float) -> bool:
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return not (self.high is not None and (value >= self.high if self.high_open else value > self.high))
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
+def number_help(help: str, kind: Number, default: Any = None) -> str:
+    """`help` with the range (and the default) appended, %-escaped for argparse."""
+    extra = kind.describe() + (f"; default {default}" if default is not None else "")
+    return f"{help} ({extra})".replace("%", "%%") if help else extra.replace("%", "%%")
+
+
+def add_number(
+    p: argparse.ArgumentParser, flag: str, kind: Number, default: Any = None, help: str = "", **kwargs: Any
+) -> None:
+    """An option taking a number within `kind`'s range; the help says the range."""
+    p.add_argument(flag, type=kind, default=default, help=number_help(help, kind, default), **kwargs)
+
+
+SEED = Number(0, SEED_MAX, integer=True)
+COUNT = Number(1, 1_000_000, integer=True)
+WORKERS = Number(1, 256, integer=True)
+DURATION = Number(MIN_DURATION_S, MAX_DURATION_S,
+                  text=f"a number of seconds from {MIN_DURATION_S:g} (one tick of the 200 Hz outer loop) "
+                       f"to {MAX_DURATION_S:g}")  # fmt: skip
+FINITE = Number()
+
+
+# -- parent parsers: the options several commands share --------------------------------------
+
+
+def _parent() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(add_help=False)
+
+
+JSON = _parent()
+JSON.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+DATA_DIR_HELP = "data directory (default: $SOFTARM_DATA_DIR or ./data; created when missing)"
+DATA_DIR = _parent()
+DATA_DIR.add_argument("--data-dir", default=None, metavar="DIR", help=DATA_DIR_HELP)
+
+SEED_PARENT = _parent()
+add_number(SEED_PARENT, "--seed", SEED, 0, "random seed (same seed, same result)")
+
+CONTROLLER = _parent()
+CONTROLLER.add_argument("--controller", default="pi-mbpi", help=f"one of: {', '.join(PRESETS)}")
+
+SET = _parent()
+SET.add_argument("--set", action="append", metavar="KEY=VALUE", help="a gain (or a plan field, where a plan runs)")
+
+PLANT = _parent()
+PLANT.add_argument("--plant", action="append", metavar="KEY=VALUE", help="a simulator parameter (A, B, J, T_C, …)")
+
+MODEL = _parent()
+MODEL.add_argument("--model", action="append", metavar="KEY=VALUE", help="the controller's model (eq. 3)")
+
+PLAN_SET = _parent()
+PLAN_SET.add_argument("--plan-set", action="append", metavar="KEY=VALUE", help="a plan field, e.g. duration_s=5")
+
+EXECUTOR = _parent()
+EXECUTOR.add_argument("--executor", default="local", help="local (every core) or dask://HOST:PORT")
+add_number(EXECUTOR, "--workers", WORKERS, None, "local: processes (default: one per core)")
+
+
+# -- KEY=VALUE and the models they fill -------------------------------------------------------
+
+
+def _check_value(key: str, raw: str, value: Any) -> None:
+    """A value may be a number, a string or a list of them; never a bool, null or non-finite."""
+    if isinstance(value, bool) or value is None:
+        raise UsageError(f"{key}: {raw!r} is not a value here (true, false and null are not numbers)")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise UsageError(f"{key}: must be a finite number (got {raw!r})")
+    if isinstance(value, list):
+        for v in value:
+            _check_value(key, raw, v)
+    elif isinstance(value, dict):
+        raise UsageError(f"{key}: a number or a list of numbers (got {raw!r})")
+
+
+def _non_finite_text(raw: str) -> bool:
+    try:
+        return not math.isfinite(float(raw))
+    except ValueError:
+        return False
+
+
+def parse_assignments(items: Sequence[str] | None, option: str) -> dict[str, Any]:
+    """KEY=VALUE pairs; a VALUE that parses as JSON (numbers, lists) is taken as such, else as text.
+
+    true/false/null and non-finite numbers ('nan', 'inf', '1e400') are refused, naming the key.
+    """
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"{option} {item!r}: expected KEY=VALUE")
+        try:
+            value: Any = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+            if _non_finite_text(raw):  # 'nan', 'inf': float() takes them, JSON does not
+                raise UsageError(f"{key}: must be a finite number (got {raw!r})") from None
+        _check_value(key, raw, value)
+        if key in out:
+            raise UsageError(f"{option} {key}: given twice")
+        out[key] = value
+    return out
+
+
+def validate_model(model: type[M], values: dict[str, Any], option: str) -> M:
+    """`values` as `model`; UsageError naming an unknown key (and the allowed ones) or the bad field."""
+    unknown = sorted(set(values) - set(model.model_fields))
+    if unknown:
+        raise UsageError(f"{option} {unknown[0]}: unknown key; allowed: {', '.join(model.model_fields)}")
+    try:
+        return model.model_validate(values)
+    except ValidationError as exc:
+        raise UsageError(validation_message(exc)) from None
+
+
+def check_controller(name: str, option: str = "--controller") -> str:
+    if name not in PRESETS:
+        raise UsageError(f"{option}: unknown {name!r}; allowed: {', '.join(PRESETS)}")
+    return name
+
+
+def check_plan_kind(kind: str, option: str = "PLAN", exclude: Sequence[str] = ()) -> str:
+    allowed = [k for k in PLAN_KINDS if k not in exclude]
+    if kind not in allowed:
+        raise UsageError(f"{option}: unknown {kind!r}; allowed: {', '.join(allowed)}")
+    return kind
+
+
+def check_executor(text: str, option: str = "--executor") -> str:
+    """local, or dask://HOST:PORT (a running scheduler)."""
+    if text != "local" and not re.fullmatch(r"dask://[^\s:/]+:\d{1,5}", text):
+        raise UsageError(f"{option}: {text!r}; allowed: local, dask://HOST:PORT")
+    return text
+
+
+def plan_fields(kind: str) -> set[str]:
+    """The fields of the plan of `kind` (from the one kind → class table)."""
+    return set(PLAN_CLASSES[check_plan_kind(kind)].model_fields)
+
+
+def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str]) -> tuple[dict, dict]:
+    """Route --set keys to the controller's gains or to the plan; anything else is an error."""
+    check_controller(controller)
+    gain_fields = set(GAINS_MODEL[PRESETS[controller].law].model_fields)
+    gains = {k: v for k, v in settings.items() if k in gain_fields}
+    plan = {k: v for k, v in settings.items() if k in plan_keys and k not in gain_fields}
+    unknown = sorted(set(settings) - set(gains) - set(plan))
+    if unknown:
+        allowed = sorted(gain_fields | plan_keys - {"kind"})
+        raise UsageError(f"--set {unknown[0]}: unknown key for {controller}; allowed: {', '.join(allowed)}")
+    return gains, plan
+
+
+# -- settings and the data directory ---------------------------------------------------------
+
+
+def settings() -> Settings:
+    """The settings, read now (environment and .env); UsageError naming the bad variable."""
+    return load_settings()
+
+
+def data_root(given: str | None, option: str = "--data-dir") -> Path:
+    """The data directory: `given` (the option), else the settings' one; checked before anything is written.
+
+    A missing directory is fine (it is created on first write) when its nearest existing parent is a
+    writable directory; a path that is a file, or under one, or unwritable is a UsageError.
+    """
+    name = option if given is not None else "SOFTARM_DATA_DIR"
+    path = Path(given).expanduser().resolve() if given is not None else settings().data_root
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{name}: {path} is a file, not a directory")
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"{name}: {path} lies under the file {existing}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{name}: {existing} is not writable")
+    return path
+
+
+def new_file(given: str, option: str = "--out") -> Path:
+    """A file to create: it must not exist (nothing is overwritten) and its directory must."""
+    path = Path(given).expanduser().resolve()
+    if path.is_dir():
+        raise UsageError(f"{option}: {path} is a directory; give a file name")
+    if path.exists():
+        raise UsageError(f"{option}: {path} exists; softarm overwrites no file (remove it or choose another)")
+    if not path.parent.is_dir():
+        raise UsageError(f"{option}: no directory {path.parent}")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{option}: {path.parent} is not writable")
+    return path
+
+
+# -- output ----------------------------------------------------------------------------------
+
+
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN or infinity: non-finite numbers become null; paths become text."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        return _finite(obj.item())
+    return obj
+
+
+def emit_json(obj: Any, indent: int | None = None) -> None:
+    """The one JSON printer: one object on stdout, `allow_nan=False`, flushed.
+
+    Flushed here so that a reader that closed the pipe (`softarm runs show ID | head`) is noticed
+    as BrokenPipeError now, which `app.cli.main` ends quietly, not at interpreter exit.
+    """
+    separators = None if indent else (",", ":")
+    sys.stdout.write(json.dumps(_finite(obj), indent=indent, separators=separators, allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+def echo(text: str) -> None:
+    """A line of plain output on stdout (the CLI's print)."""
+    print(text, flush=True)
+
+
+class _Console(Console):
+    """rich's console, leaving a closed stdout to `app.cli.main` (rich would exit with status 1)."""
+
+    def on_broken_pipe(self) -> None:
+        self.quiet = True
+        raise BrokenPipeError
+
+
+def console() -> Console:
+    """A rich console on stdout, for tables (made per call: stdout may be replaced, e.g. by tests)."""
+    return _Console(file=sys.stdout)
+
+
+def progress_bar(disable: bool) -> Progress:
+    """A bar on stderr (stdout stays one JSON object with --json)."""
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    console=Console(file=sys.stderr), transient=True, disable=disable)  # fmt: skip

@@ -1,0 +1,128 @@
+"""`softarm experiment PLAN` and `softarm analyze`: a plan headless on the simulator, and the model's numbers."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+
+from app.cli import common
+from app.cli.common import UsageError
+from app.control.gains import PRESETS, resolve
+from app.control.layout import Law
+from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, parse_plan, runs_controller
+from drivers.params import JointParams
+from drivers.sim.params import PlantParams
+
+TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI)
+
+
+def register(commands: common.Commands) -> None:
+    e = commands.add("experiment", "run a plan headless on the simulator",
+                     parents=[common.CONTROLLER, common.SET, common.PLANT, common.MODEL, common.SEED_PARENT,
+                              common.JSON, common.DATA_DIR])  # fmt: skip
+    e.add_argument("plan", metavar="PLAN", help=f"one of: {', '.join(PLAN_KINDS)}")
+    e.add_argument("--duration", type=common.FINITE, default=None,
+                   help=f"run length ({common.DURATION.describe()}; default: the plan's)")  # fmt: skip
+    e.add_argument("--no-save", action="store_true", help="do not write a run file")
+    e.set_defaults(func=cmd_experiment)
+
+    a = commands.add("analyze", "model numbers, tuning rules and stability of a controller",
+                     parents=[common.CONTROLLER, common.SET, common.PLANT, common.JSON])  # fmt: skip
+    a.add_argument("--critical-gain", action="store_true",
+                   help="measure K_crit, T_crit on the simulator for the ZN rule")  # fmt: skip
+    a.set_defaults(func=cmd_analyze)
+
+
+def plant_from(items: list[str] | None) -> PlantParams:
+    """--plant KEY=VALUE as the simulator's parameters (its muscle fit must exist for these A, B)."""
+    plant = common.validate_model(PlantParams, common.parse_assignments(items, "--plant"), "--plant")
+    try:
+        plant.to_array()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return plant
+
+
+def model_from(items: list[str] | None) -> JointParams:
+    """--model KEY=VALUE as the controller's model of the joint (eq. 3)."""
+    return common.validate_model(JointParams, common.parse_assignments(items, "--model"), "--model")
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """Validate everything (plan, gains, plant, model, seed, data directory), then run and write."""
+    from app.experiments.service import run_experiment
+
+    kind = common.check_plan_kind(args.plan)
+    common.check_controller(args.controller)
+    settings = common.parse_assignments(args.set, "--set")
+    plan_keys = common.plan_fields(kind)
+    # A plan that runs no controller (open-loop-step) takes no gains: --set is the plan's alone.
+    closed_loop = runs_controller(PLAN_CLASSES[kind]())
+    gains, plan_values = common.split_settings(args.controller if closed_loop else "off", settings, plan_keys)
+    if args.duration is not None:
+        if not common.DURATION.contains(args.duration):
+            raise UsageError(f"duration_s (--duration): {common.DURATION.describe()} (got {args.duration:g})")
+        plan_values["duration_s"] = args.duration
+    try:
+        plan = parse_plan({"kind": kind, **plan_values})
+        resolve(args.controller, gains if closed_loop else None)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    plant = plant_from(args.plant)
+    model = model_from(args.model)
+    if kind == "torque-step" and PRESETS[args.controller].law not in TORQUE_LAWS:
+        raise UsageError(f"--controller: {args.controller} has no torque loop; allowed: torque, pi-pi, pi-mbpi")
+    root = None if args.no_save else common.data_root(args.data_dir)
+    try:
+        outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,
+                                 save=not args.no_save, data_dir=root)  # fmt: skip
+    except ValueError as exc:  # what only the run finds out (no oscillation up to kp_high); nothing written
+        raise UsageError(str(exc)) from None
+    summary = outcome.summary()
+    if args.json:
+        common.emit_json(summary)
+    else:
+        from app.report.tables import print_metrics
+
+        print_metrics(summary, common.console())
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    """The linear analysis of a controller on the model; gains the analysis cannot take are refused."""
+    from app.analysis.summary import analyze
+
+    common.check_controller(args.controller)
+    gains, _ = common.split_settings(args.controller, common.parse_assignments(args.set, "--set"), set())
+    try:
+        resolve(args.controller, gains)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    plant = plant_from(args.plant)
+    critical = None
+    extra: dict[str, Any] = {}
+    if args.critical_gain:
+        from app.experiments.critical import find_critical_gain
+
+        try:
+            found = find_critical_gain(plant=plant)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        critical = (found.K_crit, found.T_crit_s)
+        extra["critical_gain_sim"] = {"K_crit": found.K_crit, "T_crit_s": found.T_crit_s, "trials": found.trials}
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+            result = {**analyze(args.controller, gains, plant, critical), **extra}
+    except (np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
+        # Finite gains the gains model accepted, yet too large for the model's numbers.
+        named = ", ".join(gains) or "the gains"
+        raise UsageError(f"--set: {named}: too large for the linear analysis ({exc})") from None
+    if args.json:
+        common.emit_json(result)
+    else:
+        from app.report.tables import print_analysis
+
+        print_analysis(result, common.console())
+    return 0

@@ -1,0 +1,136 @@
+"""The settings of every softarm process: one pydantic-settings object, from the environment or `.env`.
+
+Every setting is a `SOFTARM_*` environment variable (or a line of `.env` in the working
+directory; the environment wins) and is listed in `.env.example`. The catalog, the recorder,
+the CLI's defaults and the server all read this one object, so `SOFTARM_DATA_DIR` in `.env`
+means the same to each of them. A bad value is a `UsageError` naming the variable and what is
+allowed (the CLI's one line and exit status 2), raised before anything starts. The token is
+generated when unset, so a fresh `softarm run` is protected and prints its URL with the token.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import secrets
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any
+
+from annotated_types import Ge, Gt, Le, Lt
+from pydantic import Field, ValidationError, field_validator
+from pydantic.fields import FieldInfo
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict, SettingsError
+
+from app.errors import UsageError
+
+ENV_PREFIX = "SOFTARM_"
+DEFAULT_SEGMENT = "softarm"
+SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
+SEGMENT_RULE = "a plain file name of 1–100 letters, digits, '.', '_' or '-', not starting with '.'"
+
+
+def check_segment_name(name: str, field: str = "name") -> str:
+    """The name of a shared-memory segment (/dev/shm/<name>); UsageError naming `field` otherwise."""
+    if not SEGMENT_NAME.fullmatch(name):
+        raise UsageError(f"{field}: {SEGMENT_RULE} (got {name!r})")
+    return name
+
+
+class Settings(BaseSettings):
+    """SOFTARM_* environment variables (or a `.env` file in the working directory)."""
+
+    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, env_file=".env", env_ignore_empty=True, extra="ignore")
+
+    host: str = Field("127.0.0.1", min_length=1, description="Address the API server listens on.")
+    port: int = Field(8000, ge=1, le=65535, description="Port of the API server (and the operator panel).")
+    viser_port: int = Field(8080, ge=1, le=65535, description="Port of the 3D view (localhost only; proxied).")
+    token: str = Field(default_factory=lambda: secrets.token_urlsafe(24), min_length=8,
+                       description="Access token; generated at start when unset.")  # fmt: skip
+    data_dir: Path = Field(Path("data"), description="Run files, the catalog and the audit log.")
+    telemetry_hz: float = Field(50.0, gt=0, le=500, allow_inf_nan=False, description="Default telemetry rate, Hz.")
+    segment: str = Field(DEFAULT_SEGMENT, description="Shared-memory segment of the control process.")
+    lease_s: float = Field(30.0, gt=0, le=3600, allow_inf_nan=False,
+                           description="How long a control lease lasts without renewal, s.")  # fmt: skip
+    panel_dir: Path = Field(Path(__file__).resolve().parents[1] / "frontend" / "dist",
+                            description="The built operator panel (frontend/dist), served at /.")  # fmt: skip
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Origins allowed by CORS, a JSON list (none by default)."
+    )
+
+    @field_validator("segment")
+    @classmethod
+    def _plain_segment_name(cls, v: str) -> str:
+        if not SEGMENT_NAME.fullmatch(v):
+            raise ValueError(SEGMENT_RULE)
+        return v
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _json_list(cls, v: Any) -> Any:
+        if not isinstance(v, str):
+            return v
+        try:
+            parsed = json.loads(v)
+        except json.JSONDecodeError:
+            parsed = None
+        if not isinstance(parsed, list) or not all(isinstance(o, str) for o in parsed):
+            raise ValueError('a JSON list of origins, e.g. ["http://lab.example:5173"]')
+        return parsed
+
+    @property
+    def data_root(self) -> Path:
+        """The data directory as an absolute path."""
+        return self.data_dir.expanduser().resolve()
+
+
+def env_name(field: str) -> str:
+    """The environment variable of a setting: `port` → `SOFTARM_PORT`."""
+    return f"{ENV_PREFIX}{field.upper()}"
+
+
+def _allowed(info: FieldInfo | None) -> str:
+    """What a numeric setting allows ('an integer ≥ 1 and ≤ 65535'), or '' for other settings."""
+    if info is None:
+        return ""
+    bounds = []
+    for m in info.metadata:
+        if isinstance(m, Gt):
+            bounds.append(f"> {m.gt}")
+        elif isinstance(m, Ge):
+            bounds.append(f"≥ {m.ge}")
+        elif isinstance(m, Lt):
+            bounds.append(f"< {m.lt}")
+        elif isinstance(m, Le):
+            bounds.append(f"≤ {m.le}")
+    if not bounds:
+        return ""
+    kind = "an integer" if info.annotation is int else "a finite number"
+    return f"{kind} {' and '.join(bounds)}"
+
+
+def settings_error(exc: ValidationError | SettingsError) -> UsageError:
+    """One line naming the first bad setting's variable, what was given (not for the token) and what is allowed."""
+    if isinstance(exc, SettingsError):
+        m = re.search(r'field "(\w+)"', str(exc))
+        field = m.group(1) if m else ""
+        return UsageError(f"{env_name(field) if field else 'settings'}: {exc}")
+    err = exc.errors()[0]
+    field = str(err["loc"][0]) if err["loc"] else ""
+    msg = _allowed(Settings.model_fields.get(field)) or str(err["msg"]).removeprefix("Value error, ")
+    got = "" if field == "token" else f" (got {err.get('input')!r})"  # a secret is not echoed
+    return UsageError(f"{env_name(field)}: {msg}{got}")
+
+
+def load_settings(**values: Any) -> Settings:
+    """The settings, read now from the environment and `.env` (`values` override them); UsageError if bad."""
+    try:
+        return Settings(**values)
+    except (ValidationError, SettingsError) as exc:
+        raise settings_error(exc) from None
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process's settings, read once (the server's; the CLI reads them when a command starts)."""
+    return load_settings()

@@ -1,0 +1,241 @@
+"""Every `softarm` command and its bad input: one line, exit status 2, nothing written; every --help.
+
+Most cases run in-process through `backend.cli.main` (the real parser and commands; fast),
+with the work a valid input would start (a server, a loop, a benchmark) replaced by a trap, so
+that an input that slips through fails the test instead of starting anything. A handful run as
+real subprocesses of the installed `softarm` (tests/system/test_cli.py has more).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from backend.cli import build_commands, main
+from tests.system.procs import SOFTARM
+
+pytestmark = pytest.mark.system
+
+FILE = "{file}"  # a path that is a regular file, filled in per test
+
+# (argv, what the one line must name). FILE stands for an existing regular file.
+BAD_INPUT: list[tuple[list[str], str]] = [
+    ([], "COMMAND"),
+    (["frobnicate"], "frobnicate"),
+    (["experiment"], "PLAN"),
+    (["experiment", "zigzag"], "PLAN"),
+    (["experiment", "step", "--seed", "99999999999999999999"], "--seed"),
+    (["experiment", "step", "--seed", "-1"], "--seed"),
+    (["experiment", "step", "--seed", "1.5"], "--seed"),
+    (["experiment", "step", "--duration", "1e-9"], "duration_s"),
+    (["experiment", "step", "--duration", "0"], "duration_s"),
+    (["experiment", "step", "--duration", "4000"], "duration_s"),
+    (["experiment", "step", "--duration", "nan"], "--duration"),
+    (["experiment", "step", "--duration", "1e400"], "--duration"),
+    (["experiment", "step", "--set", "duration_s=1e-9"], "duration_s"),
+    (["experiment", "critical-gain", "--set", "kp_low=10", "--set", "kp_high=1"], "kp_high"),
+    (["experiment", "step", "--controller", "pid", "--set", "Kp=true"], "Kp"),
+    (["experiment", "step", "--controller", "pid", "--set", "Kp=null"], "Kp"),
+    (["experiment", "step", "--controller", "pid", "--set", "Kp=1e400"], "Kp"),
+    (["experiment", "step", "--controller", "pid", "--set", "Kp=-inf"], "Kp"),
+    (["experiment", "step", "--controller", "lqr"], "--controller"),
+    (["experiment", "step", "--set", "steps=[[0.5, NaN]]"], "steps"),
+    (["experiment", "step", "--set", "steps=[[true, 0.3]]"], "steps"),
+    (["experiment", "step", "--set", "Kp_pos"], "--set"),
+    (["experiment", "open-loop-step", "--set", "step_at_s=5"], "step_at_s"),
+    (["experiment", "open-loop-step", "--set", "Kp_pos=3"], "Kp_pos"),
+    (["experiment", "relay", "--set", "settle_s=5.8"], "settle_s"),
+    (["experiment", "step", "--plant", "J=nan"], "J"),
+    (["experiment", "step", "--model", "B=inf"], "B"),
+    (["experiment", "step", "--data-dir", FILE], "--data-dir"),
+    (["experiment", "step", "--data-dir", FILE + "/sub"], "--data-dir"),
+    (["analyze", "--controller", "pid", "--set", "Kp=1e300"], "Kp"),
+    (["analyze", "--controller", "foo"], "--controller"),
+    (["analyze", "--set", "Kp_pos=false"], "Kp_pos"),
+    (["control", "--controller", "foo"], "--controller"),
+    (["control", "--driver", "foo"], "--driver"),
+    (["control", "--speed", "abc"], "--speed"),
+    (["control", "--speed", "nan"], "--speed"),
+    (["control", "--speed", "-1"], "--speed"),
+    (["control", "--driver", "testbed"], "--testbed-addr"),
+    (["control", "--driver", "testbed", "--testbed-addr", "localhost:99999"], "--testbed-addr"),
+    (["control", "--testbed-timeout-ms", "0"], "--testbed-timeout-ms"),
+    (["control", "--duration", "nan"], "--duration"),
+    (["control", "--seed", "-5"], "--seed"),
+    (["control", "--name", "../x"], "--name"),
+    (["record", "--name", "a/b"], "--name"),
+    (["record", "--data-dir", FILE], "--data-dir"),
+    (["report", "--out", FILE], "--out"),
+    (["report", "--seed", "nan"], "--seed"),
+    (["runs", "show", "nope"], "run_id"),
+    (["runs", "export", "nope"], "run_id"),
+    (["runs", "list", "--limit", "0"], "--limit"),
+    (["runs", "list", "--limit", "abc"], "--limit"),
+    (["runs", "--data-dir", FILE, "list"], "--data-dir"),
+    (["runs", "list", "--data-dir", FILE], "--data-dir"),
+    (["bench", "sim", "--runs", "0"], "--runs"),
+    (["bench", "loop", "--seconds", "nan"], "--seconds"),
+    (["bench", "loop", "--seconds", "0"], "--seconds"),
+    (["bench", "loop", "--readers", "-1"], "--readers"),
+    (["bench", "loop", "--driver", "testbed"], "--testbed-addr"),
+    (["bench", "sweep", "--points", "0"], "--points"),
+    (["bench", "api", "--clients", "0"], "--clients"),
+    (["bench", "api", "--seconds", "inf"], "--seconds"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--workers", "0"], "--workers"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--random", "0"], "--random"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--seed", "-1"], "--seed"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--executor", "foo"], "--executor"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--plan", "critical-gain"], "--plan"),
+    (["sweep", "--grid", "Kp_pos=nan:2:2"], "grid"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--set", "Kd_pos=true"], "Kd_pos"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--id", "../x"], "--id"),
+    (["sweep", "--grid", "Kp_pos=1:2:2", "--plan-set", "duration_s=0.5", "--sort", "bogus"], "--sort"),
+    (["robustness", "--x", "J=0.01:0.02:2", "--y", "T_C=0.1:0.2:2", "--plan-set", "duration_s=0.5",
+      "--metric", "bogus"], "--metric"),  # fmt: skip
+    (["robustness", "--x", "J=0.01:0.02:2", "--y", "T_C=0.1:0.2:2", "--plan-set", "duration_s=0.5",
+      "--out", FILE], "--out"),  # fmt: skip
+    (["robustness", "--workers", "0"], "--workers"),
+    (["tune", "--budget", "1"], "--budget"),
+    (["tune", "--spread", "nan"], "--spread"),
+    (["tune", "--min-damping", "1"], "--min-damping"),
+    (["tune", "--seed", "-1"], "--seed"),
+    (["tune", "--controller", "torque"], "--controller"),
+    (["serve", "--speed", "abc"], "--speed"),
+    (["serve", "--driver", "foo"], "--driver"),
+    (["serve", "--name", "../x"], "--name"),
+    (["serve", "--headless", "--data-dir", FILE], "--data-dir"),
+    (["run", "--driver", "testbed", "--testbed-addr", "nohost"], "--testbed-addr"),
+    (["run", "--name", ""], "--name"),
+    (["viewer", "--port", "70000"], "--port"),
+    (["viewer", "--rate-hz", "nan"], "--rate-hz"),
+    (["viewer", "--segment", "../x"], "--segment"),
+    (["emulate-testbed", "--port", "abc"], "--port"),
+    (["-v", "emulate-testbed", "--bogus"], "--bogus"),
+]
+
+# The work a valid input would start: none of these may be reached with bad input.
+TRAPS = (
+    "app.rt.procman.Supervisor.run",
+    "app.rt.control_main.run",
+    "app.rt.recorder.main",
+    "app.report.build.build_report",
+    "app.bench.bench_sim",
+    "app.rt.bench.bench_loop",
+    "app.studies.bench.bench_sweep",
+    "app.studies.sweep.run_sweep",
+    "app.studies.robustness.robustness_map",
+    "app.studies.tune.tune",
+    "app.experiments.service.run_experiment",
+    "backend.bench.bench_api",
+    "backend.main.serve",
+    "backend.viewer._main.run_args",
+)
+
+
+def _trap(*args: Any, **kwargs: Any) -> Any:
+    raise AssertionError("a bad input reached the work it would start")
+
+
+@pytest.fixture
+def sandbox(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A working directory with one regular file, SOFTARM_DATA_DIR pointing at a missing directory."""
+    for key in list(os.environ):
+        if key.startswith("SOFTARM_"):
+            monkeypatch.delenv(key)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SOFTARM_DATA_DIR", str(tmp_path / "data"))
+    (tmp_path / "a-file").write_text("not a directory\n")
+    for target in TRAPS:
+        monkeypatch.setattr(target, _trap)
+    return tmp_path
+
+
+def _listing(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+@pytest.mark.parametrize(("argv", "named"), BAD_INPUT, ids=[" ".join(a) or "(nothing)" for a, _ in BAD_INPUT])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(
+    argv: list[str], named: str, sandbox: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = [a.replace(FILE, str(sandbox / "a-file")) for a in argv]
+    before = _listing(sandbox)
+    code = main(argv)
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("softarm: error: "), err
+    assert named in lines[0], lines[0]
+    assert "Traceback" not in err and out == ""
+    assert _listing(sandbox) == before  # nothing written: not a run file, not an empty catalog
+
+
+def test_every_help_of_every_level(capsys: pytest.CaptureFixture[str]) -> None:
+    """Each command and subcommand, found from the parser: --help exits 0 with a clean text."""
+    paths = [(), *build_commands().paths()]
+    assert ("bench", "api") in paths and ("runs", "export") in paths and ("emulate-testbed",) in paths
+    for path in paths:
+        code = main([*path, "--help"])
+        out, err = capsys.readouterr()
+        shown = " ".join(path)
+        assert code == 0, (shown, err)
+        assert out.startswith(f"usage: softarm {shown}".rstrip()), (shown, out[:80])
+        for leftover in ("{'", "%(", "%%", "option_strings", "Traceback"):
+            assert leftover not in out, (shown, leftover)
+        assert err == "", (shown, err)
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["experiment", "step", "--seed", "99999999999999999999"], "--seed"),
+        (["serve", "--headless", "--speed", "abc"], "--speed"),
+        (["serve", "--headless", "--name", "../x"], "--name"),
+        (["control", "--controller", "foo"], "--controller"),
+    ],
+)
+def test_bad_input_as_a_real_process(argv: list[str], named: str, tmp_path: Path) -> None:
+    """The installed command: one line on stderr, nothing on stdout (no panel URL), nothing written."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SOFTARM_")}
+    env |= {"SOFTARM_DATA_DIR": str(tmp_path / "data"), "SOFTARM_PORT": "19201", "SOFTARM_SEGMENT": "h2-nobody"}
+    r = subprocess.run([SOFTARM, *argv], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("softarm: error: ") and named in r.stderr
+    assert r.stdout == ""
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(tmp_path: Path) -> None:
+    """`softarm runs show ID | head`: the reader is gone before the output; no BrokenPipeError."""
+    env = {**os.environ, "SOFTARM_DATA_DIR": str(tmp_path)}
+    made = subprocess.run([SOFTARM, "experiment", "step", "--duration", "0.5", "--json"], capture_output=True,
+                          text=True, env=env, check=True, timeout=120)  # fmt: skip
+    run_id = made.stdout.split('"run_id":"')[1].split('"')[0]
+    for argv in (["runs", "show", run_id], ["runs", "list"], ["runs", "list", "--json"]):
+        read, write = os.pipe()
+        os.close(read)  # the reader went away
+        try:
+            r = subprocess.run([SOFTARM, *argv], stdout=write, stderr=subprocess.PIPE, text=True, env=env, timeout=120)
+        finally:
+            os.close(write)
+        assert r.returncode == 141, (argv, r.stderr)
+        assert r.stderr == "", (argv, r.stderr)
+
+
+def test_the_readmes_relay_runs_and_open_loop_is_catalogued_as_off(tmp_path: Path) -> None:
+    """`softarm experiment relay --controller pid` (the README's), and open-loop-step under "off"."""
+    env = {**os.environ, "SOFTARM_DATA_DIR": str(tmp_path)}
+    relay = subprocess.run([SOFTARM, "experiment", "relay", "--controller", "pid", "--set", "duration_s=3"],
+                           capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
+    assert relay.returncode == 0, relay.stderr
+    assert "K_crit" in relay.stdout and "zn_pid Kp" in relay.stdout
+    ol = subprocess.run([SOFTARM, "experiment", "open-loop-step", "--json"], capture_output=True, text=True,
+                        env=env, timeout=120)  # fmt: skip
+    assert ol.returncode == 0, ol.stderr
+    listed = subprocess.run([SOFTARM, "runs", "list", "--plan", "open-loop-step", "--json"], capture_output=True,
+                            text=True, env=env, check=True, timeout=120)  # fmt: skip
+    assert '"controller":"off"' in listed.stdout
