@@ -31,7 +31,7 @@ from app.report.tables import print_metrics, print_runs
         ("steps=[[0.5, NaN]]", "steps"),
         ("steps=[[true, 0.3]]", "steps"),
         ("steps=[[0.5, 1e999]]", "steps"),
-        ("steps={\"a\": 1}", "steps"),
+        ('steps={"a": 1}', "steps"),
         ("Kp", "--set"),
         ("=3", "--set"),
     ],
@@ -101,7 +101,7 @@ def _help(path: list[str]) -> str:
 def test_the_plan_table_is_built_from_the_union() -> None:
     union = typing.get_args(typing.get_args(plans.Plan)[0])
     assert set(plans.PLAN_CLASSES.values()) == set(union)
-    assert plans.PLAN_KINDS == tuple(plans.PLAN_CLASSES)
+    assert tuple(plans.PLAN_CLASSES) == plans.PLAN_KINDS
     for kind, cls in plans.PLAN_CLASSES.items():
         assert cls().kind == kind
         assert common.plan_fields(kind) == set(cls.model_fields)  # relay included

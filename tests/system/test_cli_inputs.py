@@ -21,6 +21,7 @@ from tests.system.procs import SOFTARM
 pytestmark = pytest.mark.system
 
 FILE = "{file}"  # a path that is a regular file, filled in per test
+SMALL_MAP = ["robustness", "--x", "J=0.01:0.02:2", "--y", "T_C=0.1:0.2:2", "--plan-set", "duration_s=0.5"]
 
 # (argv, what the one line must name). FILE stands for an existing regular file.
 BAD_INPUT: list[tuple[list[str], str]] = [
@@ -94,10 +95,8 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["sweep", "--grid", "Kp_pos=1:2:2", "--set", "Kd_pos=true"], "Kd_pos"),
     (["sweep", "--grid", "Kp_pos=1:2:2", "--id", "../x"], "--id"),
     (["sweep", "--grid", "Kp_pos=1:2:2", "--plan-set", "duration_s=0.5", "--sort", "bogus"], "--sort"),
-    (["robustness", "--x", "J=0.01:0.02:2", "--y", "T_C=0.1:0.2:2", "--plan-set", "duration_s=0.5",
-      "--metric", "bogus"], "--metric"),  # fmt: skip
-    (["robustness", "--x", "J=0.01:0.02:2", "--y", "T_C=0.1:0.2:2", "--plan-set", "duration_s=0.5",
-      "--out", FILE], "--out"),  # fmt: skip
+    ([*SMALL_MAP, "--metric", "bogus"], "--metric"),
+    ([*SMALL_MAP, "--out", FILE], "--out"),
     (["robustness", "--workers", "0"], "--workers"),
     (["tune", "--budget", "1"], "--budget"),
     (["tune", "--spread", "nan"], "--spread"),
