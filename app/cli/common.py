@@ -89,7 +89,7 @@ class Commands:
     def __init__(self, parser: argparse.ArgumentParser) -> None:
         self.parser = parser
         self._subs: dict[tuple[str, ...], _AddParser] = {
-            (): parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+            (): parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
         }
         self._paths: list[tuple[str, ...]] = []
 
@@ -111,7 +111,9 @@ class Commands:
         """A command whose own subcommands are added at `path SUBCOMMAND`."""
         p = self.add(path, help, **kwargs)
         dest = "_".join(path.split()) + "_command"
-        self._subs[tuple(path.split())] = p.add_subparsers(dest=dest, required=True, metavar="COMMAND")
+        self._subs[tuple(path.split())] = p.add_subparsers(
+            dest=dest, required=True, metavar="COMMAND", parser_class=Parser
+        )
         return p
 
     def paths(self) -> list[tuple[str, ...]]:
