@@ -15,11 +15,18 @@ def register(commands: common.Commands) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """Check the output directory and the data directory (its runs are catalogued there), then build."""
-    from app.report.build import build_report
+    """Check the output directory and the data directory (its runs are catalogued there), then build
+    with a progress bar on stderr."""
+    from app.report.build import build_report, report_steps
 
     out = common.data_root(args.out, option="--out")  # a directory: missing is fine, a file is not
     common.data_root(None)  # the catalog the report's runs are saved in
-    path = build_report(out, seed=args.seed)
+    with common.progress_bar(disable=False) as bar:
+        task = bar.add_task("report", total=report_steps())
+
+        def advance(what: str, done: int, total: int) -> None:
+            bar.update(task, completed=done, description=what)
+
+        path = build_report(out, seed=args.seed, progress=advance)
     common.echo(f"report written to {path}")
     return 0
