@@ -110,3 +110,34 @@ def test_each_step_is_logged_at_info_and_passed_on(caplog: pytest.LogCaptureFixt
     assert seen == [("run step · pid-zn", 1, 2), ("figure fig09", 2, 2)]
     assert [r.getMessage() for r in caplog.records] == ["report 1/2: run step · pid-zn", "report 2/2: figure fig09"]
     _Steps(1, None)("no callback: only the log")
+
+
+def test_the_cli_drives_its_progress_bar_from_the_builds_steps(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`softarm report` hands build_report a callback that advances its bar to the last step."""
+    import app.report.build as build
+    from app.cli import main
+
+    seen: list[tuple[float, float | None]] = []
+
+    def fake_build(out_dir: Path, seed: int = 0, progress=None) -> Path:  # type: ignore[no-untyped-def]
+        total = build.report_steps()
+        for k in range(1, total + 1):
+            progress(f"step {k}", k, total)
+        return Path(out_dir) / "report.md"
+
+    import rich.progress
+
+    update = rich.progress.Progress.update
+
+    def spy(self, task, **kw):  # type: ignore[no-untyped-def]
+        update(self, task, **kw)
+        seen.append((self.tasks[0].completed, self.tasks[0].total))
+
+    monkeypatch.setattr(build, "build_report", fake_build)
+    monkeypatch.setattr(rich.progress.Progress, "update", spy)
+    monkeypatch.setenv("SOFTARM_DATA_DIR", str(tmp_path / "data"))
+    assert main(["report", "--out", str(tmp_path / "r")]) == 0
+    assert seen[-1] == (build.report_steps(), build.report_steps())
+    assert "report written to" in capsys.readouterr().out
