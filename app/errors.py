@@ -79,7 +79,10 @@ def error_line(errors: Sequence[Mapping[str, Any]], tags: Collection[str] = (), 
         return "invalid value"
     err = errors[0]
     loc = tuple(err.get("loc", ()))
-    field = field_path(loc, tags, skip) or (str(loc[0]) if loc else "value")
+    named = field_path(loc, tags, skip)
+    if not named and err.get("type") == "value_error":  # a check across fields names its own field
+        return str(err.get("msg", "invalid")).removeprefix("Value error, ")
+    field = named or (str(loc[0]) if loc else "value")
     got = safe_echo(err.get("input"))
     return f"{field}: {err.get('msg', 'invalid')}" + (f" (got {got})" if got is not None else "")
 
