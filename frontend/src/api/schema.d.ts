@@ -618,7 +618,7 @@ export interface components {
         CriticalGainPlan: {
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 4
              */
             duration_s?: number;
@@ -910,7 +910,7 @@ export interface components {
             attach_at_s?: number;
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 8
              */
             duration_s?: number;
@@ -986,7 +986,7 @@ export interface components {
             dp_kgcm2?: number;
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 1.5
              */
             duration_s?: number;
@@ -1043,7 +1043,7 @@ export interface components {
             angle_rad?: number;
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 6
              */
             duration_s?: number;
@@ -1281,7 +1281,7 @@ export interface components {
             amplitude_rad?: number;
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 10
              */
             duration_s?: number;
@@ -1375,7 +1375,7 @@ export interface components {
         StepPlan: {
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 8
              */
             duration_s?: number;
@@ -1542,7 +1542,7 @@ export interface components {
             clamp_angle_rad?: number;
             /**
              * Duration S
-             * @description Run length, s.
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 3
              */
             duration_s?: number;
