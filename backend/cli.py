@@ -31,6 +31,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     settings = common.settings()  # a bad SOFTARM_* setting: one line, before anything starts
     args.name = segment_name(args.name)
     root = common.data_root(args.data_dir)
+    from app.rt.locks import rig_of
     from app.rt.procman import Supervisor, default_children
 
     control_args = ["--driver", args.driver, "--speed", args.speed]
@@ -45,6 +46,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     children = default_children(args.name, root, control_args, api=True, viewer=viewer, viewer_args=viewer_args)
     sup = Supervisor(args.name, children, events_path=root / "supervisor.jsonl", log_dir=root / "logs", env=env,
                      isolate_rt_cpu=not args.no_rt)  # fmt: skip
+    sup.claim(rig_of(args.driver, args.testbed_addr))  # refuses (exit 2) before anything starts or prints
     print(f"softarm: operator panel at {base}/?token={env['SOFTARM_TOKEN']}", flush=True)
     print(f"softarm: API docs at {base}/docs?token={env['SOFTARM_TOKEN']}; data in {root}; Ctrl-C stops", flush=True)
     sup.run()

@@ -24,7 +24,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from app.errors import error_line, safe_echo
 from app.experiments.audit import AuditLog
 from app.experiments.plans import PLAN_KINDS
-from app.rt import shm
+from app.rt import lifeline, shm
 from backend.control import ControlLink
 from backend.deps import Services, TokenDep, set_token_cookie, valid_token
 from backend.events import EventBus, watch_state
@@ -96,7 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings=settings,
         link=ControlLink(settings.segment),
         leases=LeaseManager(settings.lease_s),
-        audit=AuditLog(settings.data_root),
+        audit=AuditLog(settings.data_root, segment=settings.segment),
         events=EventBus(),
         sweeps=SweepJobs(settings.data_root),
     )
@@ -175,6 +175,7 @@ def serve(settings: Settings | None = None) -> None:
     import uvicorn
 
     settings = settings or get_settings()
+    lifeline.watch()  # started by `softarm run`/`serve`: stop when the supervisor dies
     # A route's worker thread waking from its wait for the loop's acknowledgement would
     # otherwise queue for the GIL behind the event loop for up to 5 ms (CPython's default).
     sys.setswitchinterval(0.0005)

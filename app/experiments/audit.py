@@ -1,7 +1,10 @@
 """The audit log: every command with who, when, what and the outcome, in SQLite.
 
 Kept beside the runs catalog (`<data_dir>/audit.sqlite`) so a run's file can list the
-commands that happened during it (the recorder reads them at the run's end).
+commands that happened during it (the recorder reads them at the run's end). Each entry names
+the segment (control process) it was sent to: softarms sharing a data dir keep their commands
+apart. A log written before that column existed is migrated when opened (its entries' segment
+is "", unknown, and no run claims them).
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ CREATE TABLE IF NOT EXISTS audit (
     action TEXT NOT NULL,
     request_json TEXT NOT NULL,
     outcome TEXT NOT NULL,
-    detail TEXT NOT NULL
+    detail TEXT NOT NULL,
+    segment TEXT NOT NULL DEFAULT ''
 );
 CREATE INDEX IF NOT EXISTS audit_utc ON audit (utc);
 """
@@ -33,14 +37,19 @@ def utc_now() -> str:
 
 
 class AuditLog:
-    """Append-only; safe from several threads (one connection per thread)."""
+    """Append-only; safe from several threads (one connection per thread).
 
-    def __init__(self, data_dir: Path) -> None:
+    `segment`: the control process this log's writer sends commands to (recorded with each entry).
+    """
+
+    def __init__(self, data_dir: Path, segment: str = "") -> None:
         data_dir.mkdir(parents=True, exist_ok=True)
         self.path = data_dir / AUDIT_FILENAME
+        self.segment = segment
         self._local = threading.local()
         with self._conn() as conn:
             conn.executescript(_SCHEMA)
+            _migrate(conn)
 
     def _conn(self) -> sqlite3.Connection:
         conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
@@ -61,26 +70,32 @@ class AuditLog:
             "request": request,
             "outcome": outcome,
             "detail": detail,
+            "segment": self.segment,
         }
         with self._conn() as conn:
             cur = conn.execute(
-                "INSERT INTO audit (utc, who, action, request_json, outcome, detail) VALUES (?, ?, ?, ?, ?, ?)",
-                (entry["utc"], who, action, json.dumps(request, default=str), outcome, detail),
+                "INSERT INTO audit (utc, who, action, request_json, outcome, detail, segment)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (entry["utc"], who, action, json.dumps(request, default=str), outcome, detail, self.segment),
             )
             entry["id"] = cur.lastrowid
         return entry
 
     def list(
-        self, limit: int = 100, since_utc: str | None = None, until_utc: str | None = None
+        self, limit: int = 100, since_utc: str | None = None, until_utc: str | None = None, segment: str | None = None
     ) -> list[dict[str, Any]]:
-        """Entries newest first (or, with a time window, oldest first within it)."""
-        sql = "SELECT * FROM audit"
+        """Entries newest first (or, with a time window, oldest first within it); of one segment if given."""
+        where: list[str] = []
         args: list[Any] = []
-        if since_utc or until_utc:
-            sql += " WHERE utc >= ? AND utc <= ? ORDER BY id ASC"
-            args = [since_utc or "", until_utc or "9999"]
-        else:
-            sql += " ORDER BY id DESC"
+        if segment is not None:
+            where.append("segment = ?")
+            args.append(segment)
+        window = bool(since_utc or until_utc)
+        if window:
+            where.append("utc >= ? AND utc <= ?")
+            args += [since_utc or "", until_utc or "9999"]
+        sql = "SELECT * FROM audit" + (f" WHERE {' AND '.join(where)}" if where else "")
+        sql += " ORDER BY id ASC" if window else " ORDER BY id DESC"
         sql += " LIMIT ?"
         args.append(limit)
         rows = self._conn().execute(sql, args).fetchall()
@@ -93,14 +108,29 @@ class AuditLog:
                 "request": json.loads(r["request_json"]),
                 "outcome": r["outcome"],
                 "detail": r["detail"],
+                "segment": r["segment"],
             }
             for r in rows
         ]
 
 
-def commands_between(data_dir: Path, since_utc: str, until_utc: str) -> list[dict[str, Any]]:
-    """The audited commands of a time window (for a run's file); empty without an audit log."""
+def _migrate(conn: sqlite3.Connection) -> None:
+    """Add the segment column to a log from before it (idempotent; another process may race us)."""
+    columns = {r[1] for r in conn.execute("PRAGMA table_info(audit)")}
+    if "segment" in columns:
+        return
+    try:
+        conn.execute("ALTER TABLE audit ADD COLUMN segment TEXT NOT NULL DEFAULT ''")
+    except sqlite3.OperationalError as exc:
+        if "duplicate column" not in str(exc):
+            raise
+
+
+def commands_between(
+    data_dir: Path, since_utc: str, until_utc: str, segment: str | None = None
+) -> list[dict[str, Any]]:
+    """The audited commands of a time window sent to `segment` (for a run's file); empty without an audit log."""
     path = data_dir / AUDIT_FILENAME
     if not path.exists():
         return []
-    return AuditLog(data_dir).list(limit=10_000, since_utc=since_utc, until_utc=until_utc)
+    return AuditLog(data_dir).list(limit=10_000, since_utc=since_utc, until_utc=until_utc, segment=segment)

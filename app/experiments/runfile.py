@@ -85,6 +85,19 @@ def _format_utc(dt: datetime) -> str:
     return dt.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
+class RunGap(BaseModel):
+    """Samples a run is missing, and where: its recorder was down longer than the ring holds.
+
+    A run file never hides a gap: its t_s jumps there, and its metadata lists each one.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    start_index: int = Field(ge=0, description="Ring index of the first missing sample.")
+    t_s: float = Field(ge=0.0, description="Run time of the first missing sample, s.")
+    samples: int = Field(gt=0, description="Consecutive samples missing (at sample_rate_hz).")
+
+
 class RunMeta(BaseModel):
     """Everything needed to interpret and reproduce one run; stored in the file and the catalog.
 
@@ -111,6 +124,7 @@ class RunMeta(BaseModel):
     commands: list[dict[str, Any]] = Field(default_factory=list)
     sample_rate_hz: float = Field(gt=0.0)
     sweep_id: str | None = Field(None, description="The sweep this run is a point of (no signals kept).")
+    gaps: list[RunGap] = Field(default_factory=list, description="Spans of samples the recorder could not read.")
 
     @field_validator("started_utc")
     @classmethod

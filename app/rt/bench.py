@@ -17,6 +17,7 @@ import numpy as np
 
 from app.rt import shm
 from app.rt.control_main import make_driver
+from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop
 from app.rt.timing import summary_us
 
@@ -67,7 +68,7 @@ def bench_loop(
     """Run the loop and return the figures `--json` prints."""
     name = f"softarm-bench-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     hw = make_driver(driver, testbed_addr)
-    loop = ControlLoop(hw, name=name, controller=controller)
+    loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, testbed_addr))  # one loop per rig
     loop.open()
     ctx = mp.get_context("spawn")
     stop = ctx.Event()

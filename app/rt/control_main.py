@@ -91,11 +91,16 @@ def check_options(
 
 
 def run(args: argparse.Namespace) -> int:
+    """The control process: refuses a segment or a rig another process holds (UsageError)."""
+    from app.rt import lifeline
+    from app.rt.locks import rig_of
     from app.rt.loop import ControlLoop
 
     hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms)
     speed = parse_speed(args.speed)
-    loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller)
+    loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller,
+                       rig=rig_of(args.driver, args.testbed_addr))  # fmt: skip
+    loop.parent_pid = lifeline.supervisor_pid()  # stop (safely) when the supervisor dies
     loop.open()
     log.info("control loop on %s publishing /dev/shm/%s", hw.name, args.name)
     try:

@@ -28,7 +28,7 @@ from app.control.gains import PRESETS, model_vector, resolve
 from app.control.layout import FAULT_NAMES, LAW_NAMES, N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from app.control.state import new_cstate
 from app.experiments.program import N_PROGRAM_OUT, PROGRAM_LEN, Prog, ProgKind, apply_plan_gains, plan_law, reference_at
-from app.rt import shm
+from app.rt import lifeline, locks, shm
 from app.rt.commands import REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.cpus import rt_cpu
@@ -107,6 +107,7 @@ class ControlLoop:
         speed: float = 1.0,
         controller: str = "off",
         margin_us: float = 400.0,
+        rig: str | None = None,
     ) -> None:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
@@ -159,6 +160,10 @@ class ControlLoop:
         self.record_run = 0
         self.rt = RealtimeSetup()
         self._stop = False
+        self.rig = rig  # the device this loop drives (app.rt.locks.rig_of), held for its lifetime
+        self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
+        self._locks: list[locks.Lock] = []
+        self._stale_cursor = -2.0  # a recorder cursor given up on (a dead recorder is not waited for)
         self._state_buf = np.zeros(shm.N_STATE)
         self._stats_buf = np.zeros(shm.N_STATS)
         self.writer: shm.SegmentWriter | None = None
@@ -170,8 +175,17 @@ class ControlLoop:
         """Compile everything the loop calls, create the segment, configure the driver.
 
         The driver is activated by run(), right before the first tick: a device that
-        streams (the testbed) would otherwise time out while start-up work runs.
+        streams (the testbed) would otherwise time out while start-up work runs. First of all
+        it claims the segment and the rig (app.rt.locks): UsageError if another process has them.
         """
+        self._locks = locks.claim_control(self.name, self.rig)
+        try:
+            self._open()
+        except BaseException:
+            locks.release_all(self._locks)
+            raise
+
+    def _open(self) -> None:
         self._warm_up()
         if self.hw.configure() != Status.OK:
             raise RuntimeError(f"driver {self.hw.name}: configure failed")
@@ -221,7 +235,9 @@ class ControlLoop:
         self._stop = True
 
     def close(self) -> None:
-        """Ramp to the safe state, release the driver, remove the segment."""
+        """End the open runs as aborted, ramp to the safe state, release the driver, remove the segment."""
+        if self.writer is not None:
+            self._end_runs()
         self.cs[C.LAW] = float(Law.OFF)
         t = self.ticks * self.dt
         for _ in range(int(TICK_HZ)):  # at most 1 s of ramp at the off rate
@@ -235,6 +251,18 @@ class ControlLoop:
             self._publish_state(t)
             self.writer.close(unlink=True)
             self.writer = None
+        locks.release_all(self._locks)
+
+    def _end_runs(self) -> None:
+        """A stopped loop leaves no run running: a plan (unless it just completed) and a free recording end aborted."""
+        assert self.writer is not None
+        if self.plan[PL.ACTIVE] != 0.0:
+            done = self.plan[PL.DONE] != 0.0
+            self._finish_plan(shm.PlanStatus.COMPLETED if done else shm.PlanStatus.ABORTED)
+        if self.recording:
+            self.recording = False
+            self.record_end_index = self.writer.head
+            self.writer.end_run(self.record_run, self.writer.head, shm.RunStatus.ABORTED)
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -276,11 +304,7 @@ class ControlLoop:
         pl_active, pl_done, pl_t, c_fault = int(PL.ACTIVE), int(PL.DONE), int(PL.T), int(C.FAULT)
         while not self._stop and k < n_end:
             if faster and header[recorder_next] >= 0:
-                # Let the recorder catch up, so no run loses a sample; a recorder gone silent
-                # for a second is not waited for any longer.
-                give_up = ns() + 1_000_000_000
-                while writer.head - header[recorder_next] > half_ring and not self._stop and ns() < give_up:
-                    time.sleep(0.0005)
+                self._wait_for_recorder(writer, half_ring)
             deadline = start + (k - k0) * period if period else ns()
             if period:
                 remaining = deadline - ns() - margin
@@ -321,7 +345,28 @@ class ControlLoop:
             self.ticks = k
             if k % STATS_EVERY == 0:
                 self._publish_stats()
+                if lifeline.orphaned(self.parent_pid):
+                    log.warning("the supervisor (pid %s) is gone: stopping", self.parent_pid)
+                    self._stop = True
         self._publish_stats()
+
+    def _wait_for_recorder(self, writer: shm.SegmentWriter, half_ring: int) -> None:
+        """Let the recorder catch up (simulated time only), so no run loses a sample.
+
+        A cursor that has not moved for a second is a dead or stuck recorder's: it is not waited
+        for again (a live recorder moves it; a restarted one publishes its own).
+        """
+        header, word = writer.header, int(shm.HeaderWord.RECORDER_NEXT)
+        cursor = header[word]
+        if cursor == self._stale_cursor:
+            return
+        give_up = time.perf_counter_ns() + 1_000_000_000
+        while writer.head - header[word] > half_ring and not self._stop:
+            if time.perf_counter_ns() > give_up:
+                if header[word] == cursor:
+                    self._stale_cursor = cursor
+                return
+            time.sleep(0.0005)
 
     def _one_tick(self, t: float) -> None:
         status = int(self.hw.read(t, self.dt, self.frame))

@@ -6,6 +6,11 @@ and are judged by being alive. A dead reader is restarted; a dead or hung contro
 is killed, reported and restarted, which brings it back in the safe state (a new process
 starts with the controller off and nothing moving). SIGTERM or Ctrl-C stops everything,
 the control process first so the joint ramps to the safe state, and leaves no segment.
+
+Before anything starts, `claim` takes the segment for this supervisor and checks that its
+ports and its rig are free: a second softarm on the same segment, port or testbed refuses in
+one line and touches nothing of the first. The supervisor only ever removes a segment its own
+control child wrote. Its children die with it (app.rt.lifeline): none is left unattended.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from app.rt import shm
+from app.errors import UsageError
+from app.rt import lifeline, locks, shm
 from app.rt.cpus import housekeeping_cpus, pin
 
 log = logging.getLogger(__name__)
@@ -70,6 +76,8 @@ class Supervisor:
     isolate_rt_cpu: bool = False  # keep the readers (and this process) off the loop's CPU
     _stop: bool = False
     _all_cpus: set[int] = field(default_factory=lambda: set(os.sched_getaffinity(0)))
+    _claim: locks.Lock | None = None
+    _control_pids: set[int] = field(default_factory=set)  # every control child's pid: whose segment is ours
 
     def __post_init__(self) -> None:
         if self.isolate_rt_cpu:
@@ -90,6 +98,34 @@ class Supervisor:
         if self.on_event is not None:
             self.on_event(event)
 
+    # -- the claim -----------------------------------------------------------------------
+
+    def claim(self, rig: str | None = None) -> None:
+        """Take the segment, check the children's ports and the rig are free; UsageError if not.
+
+        Call it before telling the user anything: a refused start has started nothing,
+        written nothing and changed nothing of the instance that holds what it wanted.
+        """
+        if self._claim is not None:
+            return
+        env = self.env if self.env is not None else os.environ
+        names = {c.name for c in self.children}
+        ports: dict[str, tuple[str, int]] = {}
+        try:
+            if "api" in names:
+                ports["SOFTARM_PORT"] = (env.get("SOFTARM_HOST", "127.0.0.1"), int(env.get("SOFTARM_PORT", "8000")))
+            if "viewer" in names:
+                ports["SOFTARM_VISER_PORT"] = ("127.0.0.1", int(env.get("SOFTARM_VISER_PORT", "8080")))
+        except ValueError as exc:
+            raise UsageError(f"SOFTARM_PORT / SOFTARM_VISER_PORT: a port number 1–65535 ({exc})") from None
+        self._claim = locks.claim_supervisor(self.segment, ports, rig, env.get("SOFTARM_DATA_DIR", ""))
+
+    def release(self) -> None:
+        """Give the segment up (after shutdown)."""
+        if self._claim is not None:
+            self._claim.release()
+            self._claim = None
+
     # -- children ------------------------------------------------------------------------
 
     def _spawn(self, child: Child) -> None:
@@ -97,7 +133,11 @@ class Supervisor:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             stderr = (self.log_dir / f"{child.name}.log").open("ab")
-        child.proc = subprocess.Popen(child.argv, stderr=stderr, start_new_session=True, env=self.env)
+        env = {**(self.env if self.env is not None else os.environ), lifeline.ENV: str(os.getpid())}
+        child.proc = subprocess.Popen(child.argv, stderr=stderr, start_new_session=True, env=env,
+                                      preexec_fn=lifeline.preexec(os.getpid()))  # fmt: skip
+        if child.control:
+            self._control_pids.add(child.proc.pid)
         if self.isolate_rt_cpu:
             # The control process picks its CPU from the whole set; the rest keep off it.
             pin(child.proc.pid, self._all_cpus if child.control else housekeeping_cpus(self._all_cpus))
@@ -128,8 +168,20 @@ class Supervisor:
             self._spawn(child)
             if child.control and not self._wait_for_heartbeat(child):
                 self.report("failed", child.name, pid=child.pid)
-                raise RuntimeError(f"{child.name} did not start publishing on /dev/shm/{self.segment}")
+                why = self._last_log_line(child)
+                raise UsageError(f"{child.name} did not start publishing on /dev/shm/{self.segment}"
+                                 + (f": {why}" if why else ""))  # fmt: skip
             self.report("started", child.name, pid=child.pid)
+
+    def _last_log_line(self, child: Child) -> str:
+        """The last line a child wrote to its log (why it did not start), if there is a log."""
+        if self.log_dir is None:
+            return ""
+        try:
+            lines = (self.log_dir / f"{child.name}.log").read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1].strip() if lines else ""
 
     def _heartbeat_age(self) -> float:
         try:
@@ -171,6 +223,7 @@ class Supervisor:
         """Start, watch until SIGTERM/SIGINT, stop."""
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
+        self.claim()
         try:
             self.start()
             while not self._stop:
@@ -178,6 +231,7 @@ class Supervisor:
                 time.sleep(poll_s)
         finally:
             self.shutdown()
+            self.release()
 
     def shutdown(self, timeout_s: float = 20.0) -> None:
         """Control first (it ramps to the safe state and removes its segment), then the readers."""
@@ -192,10 +246,20 @@ class Supervisor:
                     child.proc.wait(10)
                 self.report("stopped", child.name, returncode=child.proc.returncode)
         path = shm.segment_path(self.segment)
-        if path.exists():  # a control process that was killed cannot remove its own
+        if self._left_by_own_child():  # a control process that was killed cannot remove its own
             path.unlink(missing_ok=True)
-        lock = path.with_name(f".{self.segment}.lock")
-        lock.unlink(missing_ok=True)
+        if not path.exists():  # no segment, so no client of it: its mailbox lock goes too
+            path.with_name(f".{self.segment}.lock").unlink(missing_ok=True)
+
+    def _left_by_own_child(self) -> bool:
+        """True if the segment at the path was written by one of this supervisor's control children."""
+        try:
+            seg = shm.SegmentReader(self.segment, writable=False)
+        except (shm.SegmentError, OSError):
+            return False
+        pid = seg.writer_pid
+        seg.close()
+        return pid in self._control_pids
 
 
 def default_children(

@@ -3,9 +3,17 @@
 A process of its own, so the control loop does no disk I/O and a dying API server loses
 nothing. Each run is journaled while it lasts (raw samples appended and fsynced at least
 every 100 ms); at its end the journal becomes the run's HDF5 file with its metrics and a
-catalog entry. If the control process dies, the runs it had open are closed as aborted
-with everything up to its last samples; a journal left by a crashed recorder is recovered
-the same way on the next start.
+catalog entry.
+
+Nothing the ring still holds is lost. A journal's metadata names the segment instance it
+comes from (name, writer pid, boot time) and the run's seq and first ring index; a recorder
+that restarts resumes each journal of the instance it follows from the ring (next index =
+first + the journal's whole rows + known gaps), so the run ends with every sample and the
+status the loop gave it. Only a recorder down longer than the ring holds leaves a gap, and
+the run file lists it (RunMeta.gaps). If the control process dies, its runs are closed as
+the loop ended them (or aborted) with everything its ring still holds. Journals of a dead
+instance are finished as aborted runs; a journal another live recorder holds (flock) or of
+another live instance sharing this data dir is left alone.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+import numpy.typing as npt
 
 from app.channels import CHANNELS, K_T, N_CHANNELS, TICK_HZ
 from app.experiments.audit import commands_between, utc_now
@@ -28,20 +37,22 @@ from app.experiments.catalog import Catalog, run_path
 from app.experiments.plans import Plan, parse_plan
 from app.experiments.runfile import RunMeta, new_run_id, write_run
 from app.experiments.service import all_metrics
-from app.rt import shm
+from app.rt import lifeline, locks, shm
 
 log = logging.getLogger(__name__)
 
 JOURNAL_SUFFIX = ".journal"
 META_SUFFIX = ".journal.json"
+ROW_BYTES = 8 * N_CHANNELS
 
 
 @dataclass
 class _Active:
-    """A run being journaled."""
+    """A run being journaled; its journal's fd holds the journal's flock."""
 
     run_id: str
     meta: dict[str, Any]
+    start: int  # ring index of the run's first sample
     next_index: int
     end: int
     journal: BinaryIO
@@ -57,33 +68,90 @@ def _atomic_json(path: Path, obj: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _instance(seg: shm.SegmentReader, seq: int, start: int) -> dict[str, Any]:
+    """What a journal records of where its samples come from."""
+    return {"segment": seg.name, "writer_pid": seg.writer_pid, "boot_ns": seg.boot_ns, "seq": seq,
+            "start_index": start}  # fmt: skip
+
+
+def _same_instance(src: dict[str, Any], seg: shm.SegmentReader) -> bool:
+    return (src.get("segment") == seg.name and src.get("boot_ns") == seg.boot_ns
+            and src.get("writer_pid") == seg.writer_pid)  # fmt: skip
+
+
+def _writer_gone(seg: shm.SegmentReader) -> bool:
+    """The control process of this mapping has exited (or its segment was replaced)."""
+    return seg.replaced() or not seg.header[shm.HeaderWord.ALIVE] or not locks.pid_alive(seg.writer_pid)
+
+
+def _instance_live(src: dict[str, Any]) -> bool:
+    """True while the segment instance a journal names is still published by a live writer."""
+    try:
+        seg = shm.SegmentReader(str(src["segment"]), writable=False)
+    except (shm.SegmentError, OSError, ValueError, KeyError):
+        return False
+    try:
+        return _same_instance(src, seg) and not _writer_gone(seg)
+    finally:
+        seg.close()
+
+
 class Recorder:
     """Follows one control process's runs table and writes every run it lists."""
 
-    def __init__(self, name: str = shm.DEFAULT_NAME, data_dir: Path | None = None, sync_s: float = 0.1) -> None:
+    def __init__(
+        self, name: str = shm.DEFAULT_NAME, data_dir: Path | None = None, sync_s: float = 0.1, stop_wait_s: float = 2.0
+    ) -> None:
         self.name = name
         self.catalog = Catalog(data_dir)
         self.runs_dir = self.catalog.root / "runs"
         self.sync_s = sync_s
+        self.stop_wait_s = stop_wait_s  # on stop, how long the loop may take to end the open runs
         self.seg: shm.SegmentReader | None = None
         self.active: dict[int, _Active] = {}
         self.last_seq = 0
+        self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
         self._stop = False
         self.written: list[str] = []
 
     # -- lifecycle -----------------------------------------------------------------------
 
     def recover(self) -> list[str]:
-        """Finish journals a crashed recorder left: each becomes an aborted run."""
+        """Resume or finish the journals no live recorder holds; returns the runs finished.
+
+        A journal of the instance this recorder follows resumes from its ring while its run is
+        in the runs table; one of another live instance is left to that instance's recorder;
+        any other becomes an aborted run with what it holds.
+        """
         done = []
+        recording = {a.run_id for a in self.active.values()}
         for meta_path in sorted(self.runs_dir.glob(f"*{META_SUFFIX}")):
             run_id = meta_path.name[: -len(META_SUFFIX)]
+            if run_id in recording:
+                continue
+            journal = self._lock_journal(run_id)
+            if journal is None:
+                continue  # a live recorder is writing it
             try:
                 meta = json.loads(meta_path.read_text())
+            except FileNotFoundError:  # finished by another recorder meanwhile
+                self._drop_journal(run_id, journal)
+                continue
             except (OSError, json.JSONDecodeError):
                 log.exception("unreadable journal metadata %s", meta_path)
+                journal.close()
+                continue
+            src = meta.get("source") or {}
+            if self.seg is not None and _same_instance(src, self.seg):
+                info = self.seg.read_run(int(src.get("seq", -1)))
+                if info is not None and info["start"] == src.get("start_index"):
+                    self._resume(run_id, meta, info, journal)
+                    continue
+            elif src and _instance_live(src):
+                journal.close()  # another softarm's run, live: its own recorder resumes it
                 continue
             self._finalize(run_id, meta, "aborted")
+            journal.close()
             done.append(run_id)
         return done
 
@@ -91,28 +159,56 @@ class Recorder:
         self._stop = True
 
     def run(self, poll_s: float = 0.01) -> None:
-        """Poll until SIGTERM/SIGINT; then close what is open as aborted."""
+        """Poll until SIGTERM/SIGINT (or the supervisor's death); then finish what is open."""
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
-        self.recover()
+        if not self._attach():
+            self.recover()  # no segment yet: only journals of instances that are gone
         while not self._stop:
+            if lifeline.orphaned(self.parent_pid):
+                log.warning("the supervisor (pid %s) is gone: stopping", self.parent_pid)
+                break
             try:
                 self.step()
             except shm.SegmentError:
                 log.exception("segment read failed; retrying")
             time.sleep(poll_s)
-        self.close_all("aborted")
+        self.drain()
+
+    def drain(self) -> None:
+        """On stop: let the loop end the open runs (it stops too when the supervisor dies), copy
+        every sample of them its ring holds, and close them; a run still running on a live
+        control process is left journaled, for the next recorder to resume."""
+        seg = self.seg
+        if seg is None:
+            return
+        deadline = time.monotonic() + self.stop_wait_s
+        while True:
+            gone = _writer_gone(seg)
+            self._advance(seg)
+            if gone:
+                self._finish_all(seg)
+            if not self.active or gone or time.monotonic() > deadline:
+                break
+            time.sleep(0.01)
+        for seq in list(self.active):
+            act = self.active.pop(seq)
+            log.warning("run %s is still running: left journaled for the next recorder", act.run_id)
+            self._sync(act)
+            act.journal.close()
+        self._publish_cursor()
 
     # -- one poll ------------------------------------------------------------------------
 
     def _attach(self) -> bool:
         if self.seg is not None and self.seg.replaced():
-            self._copy_all(self.seg)  # what the dead process left in its ring, then its runs are over
-            self.close_all("aborted")
+            self._finish_all(self.seg)  # what the dead process left in its ring, then its runs are over
         seg = shm.follow(self.seg, self.name, writable=True)
         if seg is not None and seg is not self.seg:
             # Runs still listed by this control process are picked up from the start of its table.
             self.last_seq = max(0, int(seg.read_state()["run_seq"]) - shm.N_RUNS)
+            self.seg = seg
+            self.recover()  # this instance's journals resume first, so no run starts twice
         self.seg = seg
         return seg is not None
 
@@ -130,18 +226,32 @@ class Recorder:
                 continue
             self._begin(info)
         self.last_seq = max(self.last_seq, run_seq)
+        gone = _writer_gone(seg)
+        self._advance(seg)
+        if gone:
+            self._finish_all(seg)
+        self._publish_cursor()
+
+    def _advance(self, seg: shm.SegmentReader) -> None:
+        """Copy each open run's new samples; close those the loop has ended (with its status)."""
         for seq, act in list(self.active.items()):
             info = seg.read_run(seq)
             if info is not None and info["end"] >= 0:
                 act.end = info["end"]
             self._copy(act, seg)
-            status = info["status"] if info is not None else "aborted"
-            if info is not None and act.end >= 0 and act.next_index >= act.end:
-                self._close(seq, status)
-        if not seg.writer_alive(max_age_s=1.0):
-            self._copy_all(seg)
-            self.close_all("aborted")
-        self._publish_cursor()
+            # The loop writes a run's end before its status: wait for both.
+            if info is not None and act.end >= 0 and act.next_index >= act.end and info["status"] != "running":
+                self._close(seq, info["status"])
+
+    def _finish_all(self, seg: shm.SegmentReader) -> None:
+        """The writer is gone: copy what its ring holds, close each run as the loop ended it (else aborted)."""
+        for seq, act in list(self.active.items()):
+            info = seg.read_run(seq)
+            if info is not None and info["end"] >= 0:
+                act.end = info["end"]
+            self._copy(act, seg)
+            ended = info is not None and info["status"] != "running" and act.end >= 0 and act.next_index >= act.end
+            self._close(seq, info["status"] if ended and info is not None else "aborted")
 
     def _publish_cursor(self) -> None:
         """Tell a faster-than-real-time loop how far the recorder has read (it waits for it)."""
@@ -150,7 +260,34 @@ class Recorder:
         nxt = min((a.next_index for a in self.active.values()), default=-1)
         self.seg.header[shm.HeaderWord.RECORDER_NEXT] = nxt
 
+    # -- journals ------------------------------------------------------------------------
+
+    def _lock_journal(self, run_id: str) -> BinaryIO | None:
+        """The run's journal, open and flock'd (created if missing); None while another recorder holds it."""
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        fd = locks.lock_file(self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}", os.O_RDWR | os.O_CREAT)
+        return None if fd is None else os.fdopen(fd, "r+b")
+
+    def _drop_journal(self, run_id: str, journal: BinaryIO) -> None:
+        """A journal without metadata (its run was finished): remove it, still holding its lock."""
+        (self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}").unlink(missing_ok=True)
+        journal.close()
+
+    def _resume(self, run_id: str, meta: dict[str, Any], info: dict[str, Any], journal: BinaryIO) -> None:
+        """Go on journaling a run from the ring, right after the journal's last whole row."""
+        size = os.fstat(journal.fileno()).st_size
+        rows = size // ROW_BYTES
+        if size != rows * ROW_BYTES:
+            journal.truncate(rows * ROW_BYTES)  # a torn last row is cut (it is read again)
+        journal.seek(0, os.SEEK_END)
+        skipped = sum(int(g["samples"]) for g in meta.get("gaps", []))
+        act = _Active(run_id, meta, info["start"], info["start"] + rows + skipped, info["end"], journal, rows)
+        self.active[info["seq"]] = act
+        log.info("resuming run %s at ring index %d (%d samples journaled)", run_id, act.next_index, rows)
+
     def _begin(self, info: dict[str, Any]) -> None:
+        if info["seq"] in self.active:
+            return  # resumed from its journal
         try:
             doc = json.loads(info["doc"]) if info["doc"] else {}
         except json.JSONDecodeError:
@@ -159,45 +296,76 @@ class Recorder:
         done = self.catalog.get(run_id)
         if done is not None and done.status != "running":
             return  # already written (a recorder restarted while this run was still listed)
+        journal = self._lock_journal(run_id)
+        if journal is None:
+            log.warning("run %s is being recorded by another recorder", run_id)
+            return
+        journal.truncate(0)  # a journal without metadata holds no samples yet
+        assert self.seg is not None
         doc["run_id"] = run_id
         doc.setdefault("kind", info["kind"])
         doc["started_utc"] = datetime.now(UTC).isoformat()
         doc["started_utc_audit"] = utc_now()
-        assert self.seg is not None
         _, plant = self.seg.read_doc(shm.DOC_PLANT)
         doc["plant_doc"] = json.loads(plant) if plant else {}
         doc["model"] = self.seg.info.get("model", {})
         doc["driver"] = self.seg.info.get("driver", "")
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        doc["source"] = _instance(self.seg, info["seq"], info["start"])
         _atomic_json(self.runs_dir / f"{run_id}{META_SUFFIX}", doc)
-        journal = (self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}").open("ab")
-        act = _Active(run_id, doc, info["start"], info["end"], journal)
+        act = _Active(run_id, doc, info["start"], info["start"], info["end"], journal)
         self.active[info["seq"]] = act
         self.catalog.add(self._meta(doc, "running", {}, 0.0), run_path(self.catalog.root, run_id), replace=True)
         log.info("recording run %s (%s)", run_id, doc.get("plan_kind", doc["kind"]))
 
     def _copy(self, act: _Active, seg: shm.SegmentReader) -> None:
-        """Append the run's samples that arrived since the last poll; fsync every sync_s."""
+        """Append the run's samples that arrived since the last poll; fsync every sync_s.
+
+        Samples the ring no longer holds (the recorder was down, or fell behind) become a gap
+        in the run's metadata, saved before anything after them is written.
+        """
         h = seg.head
         stop = h if act.end < 0 else min(h, act.end)
         if stop > act.next_index:
             seg.next_index = act.next_index
-            rows, idx, lost = seg.read_new(max_samples=None)
+            rows, idx, _ = seg.read_new(max_samples=None)
             keep = idx < stop
-            if lost:
-                log.error("run %s lost %d samples (the recorder fell behind the ring)", act.run_id, lost)
-            act.journal.write(np.ascontiguousarray(rows[keep]).tobytes())
-            act.rows += int(np.count_nonzero(keep))
+            rows, idx = rows[keep], idx[keep]
+            if idx.size < stop - act.next_index:
+                rows, idx = self._gaps(act, rows, idx, stop)
+            act.journal.write(np.ascontiguousarray(rows).tobytes())
+            act.rows += idx.size
             act.next_index = stop
-        now = time.monotonic()
-        if now - act.last_sync >= self.sync_s:
-            act.journal.flush()
-            os.fsync(act.journal.fileno())
-            act.last_sync = now
+        if time.monotonic() - act.last_sync >= self.sync_s:
+            self._sync(act)
 
-    def _copy_all(self, seg: shm.SegmentReader) -> None:
-        for act in self.active.values():
-            self._copy(act, seg)
+    def _gaps(
+        self, act: _Active, rows: npt.NDArray[np.float64], idx: npt.NDArray[np.int64], stop: int
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+        """Record the spans of [next_index, stop) that idx lacks; write the rows before each first."""
+        missing = np.setdiff1d(np.arange(act.next_index, stop), idx, assume_unique=True)
+        spans = np.split(missing, np.flatnonzero(np.diff(missing) != 1) + 1)
+        gaps: list[dict[str, Any]] = act.meta.setdefault("gaps", [])
+        for span in spans:
+            first, n = int(span[0]), int(span.size)
+            before = idx < first
+            act.journal.write(np.ascontiguousarray(rows[before]).tobytes())
+            act.rows += int(np.count_nonzero(before))
+            rows, idx = rows[~before], idx[~before]
+            self._sync(act)  # the journal holds exactly the rows before the gap: resuming stays aligned
+            last = gaps[-1] if gaps else None
+            if last is not None and last["start_index"] + last["samples"] == first:
+                last["samples"] += n
+            else:
+                gaps.append({"start_index": first, "t_s": (first - act.start) / TICK_HZ, "samples": n})
+            _atomic_json(self.runs_dir / f"{act.run_id}{META_SUFFIX}", act.meta)
+            log.error("run %s: %d samples from ring index %d are lost (the ring no longer held them)",
+                      act.run_id, n, first)  # fmt: skip
+        return rows, idx
+
+    def _sync(self, act: _Active) -> None:
+        act.journal.flush()
+        os.fsync(act.journal.fileno())
+        act.last_sync = time.monotonic()
 
     def close_all(self, status: str) -> None:
         for seq in list(self.active):
@@ -205,10 +373,9 @@ class Recorder:
 
     def _close(self, seq: int, status: str) -> None:
         act = self.active.pop(seq)
-        act.journal.flush()
-        os.fsync(act.journal.fileno())
+        self._sync(act)
+        self._finalize(act.run_id, act.meta, status)  # still holding the journal's lock
         act.journal.close()
-        self._finalize(act.run_id, act.meta, status)
 
     # -- journal → run file ----------------------------------------------------------------
 
@@ -229,6 +396,7 @@ class Recorder:
             metrics=metrics,
             commands=doc.get("commands", []),
             sample_rate_hz=TICK_HZ,
+            gaps=doc.get("gaps", []),
         )
 
     def _finalize(self, run_id: str, doc: dict[str, Any], status: str) -> None:
@@ -245,9 +413,12 @@ class Recorder:
                 log.exception("run %s: its plan no longer validates", run_id)
         metrics: dict[str, Any] = {}
         duration = 0.0
+        gaps = doc.get("gaps", [])
         if data.shape[0]:
-            data[:, K_T] -= data[0, K_T]
-            duration = data.shape[0] / TICK_HZ
+            # Run time 0 is the run's first sample, even if a gap took it: the t_s column jumps at each gap.
+            lead = sum(g["samples"] for g in gaps if g["start_index"] == doc.get("source", {}).get("start_index"))
+            data[:, K_T] -= data[0, K_T] - lead / TICK_HZ
+            duration = (data.shape[0] + sum(g["samples"] for g in gaps)) / TICK_HZ
             if data.shape[0] >= 2:
                 dp_max = float(doc.get("model", {}).get("dp_max", 2.0))
                 try:
@@ -256,18 +427,20 @@ class Recorder:
                     log.exception("run %s: metrics failed", run_id)
         since = doc.get("started_utc_audit")
         if since:  # the audited commands of the run's time (the API server's log, if there is one)
-            doc["commands"] = commands_between(self.catalog.root, since, utc_now())
+            segment = str(doc.get("source", {}).get("segment", self.name))  # commands sent to this run's segment
+            doc["commands"] = commands_between(self.catalog.root, since, utc_now(), segment=segment)
         meta = self._meta(doc, status, metrics, duration)
         path = run_path(self.catalog.root, run_id)
         write_run(path, meta, {name: data[:, i] for i, name in enumerate(CHANNELS)})
         self.catalog.add(meta, path, replace=True)
+        (self.runs_dir / f"{run_id}{META_SUFFIX}").unlink(missing_ok=True)  # first: a journal without it is done
         journal.unlink(missing_ok=True)
-        (self.runs_dir / f"{run_id}{META_SUFFIX}").unlink(missing_ok=True)
         self.written.append(run_id)
         log.info("run %s %s: %d samples", run_id, status, data.shape[0])
 
 
 def main(name: str = shm.DEFAULT_NAME, data_dir: Path | None = None) -> int:
     rec = Recorder(name, data_dir)
+    rec.parent_pid = lifeline.supervisor_pid()  # stop (writing what it can) when the supervisor dies
     rec.run()
     return 0

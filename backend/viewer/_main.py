@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 
 import viser
 
-from app.rt import shm
+from app.rt import lifeline, shm
 from backend.viewer._args import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_RATE_HZ, add_viewer_arguments
 from backend.viewer._estop import send_estop
 from backend.viewer._source import SegmentSource
@@ -135,6 +135,7 @@ def run_args(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    lifeline.watch()  # started by `softarm run`: stop when the supervisor dies
     try:
         run_viewer(args.segment, args.host, args.port, args.api_url, token, args.rate_hz, stop)
     except (PortBusyError, ValueError) as exc:

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from app.rt import shm
 
@@ -79,3 +81,70 @@ def stop(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)
+
+
+def alive(pid: int) -> bool:
+    """True while a process with this pid exists (and is not a zombie of ours)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def events(data_dir: Path) -> list[dict[str, Any]]:
+    """The supervisor's events (data/supervisor.jsonl), oldest first."""
+    path = data_dir / "supervisor.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def child_pid(data_dir: Path, child: str) -> int:
+    """The pid of the supervisor's current `child` (its last start)."""
+    started = [e for e in events(data_dir) if e["child"] == child and e["event"] in ("started", "restarted")]
+    return int(started[-1]["pid"])
+
+
+def start_serve(name: str, data_dir: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
+    """`softarm serve --headless` on segment `name`, returned once its API server has been started."""
+    env = {**os.environ, "SOFTARM_PORT": str(port)}
+    before = len(events(data_dir))
+    log = (LOG_DIR / f"{name}-serve.log").open("wb")
+    proc = subprocess.Popen(
+        [SOFTARM, "serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(data_dir), *extra],
+        stdout=subprocess.DEVNULL, stderr=log, env=env,
+    )  # fmt: skip
+    log.close()
+    try:
+        wait_for(lambda: proc.poll() is None and any(e["child"] == "api" for e in events(data_dir)[before:]), 90.0)
+    except AssertionError:
+        proc.kill()
+        raise
+    return proc
+
+
+def softarm(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run one `softarm` command to its end (stdout and stderr captured as text)."""
+    return subprocess.run([SOFTARM, *args], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, **(env or {})})  # fmt: skip
+
+
+def start_emulator(tmp_path: Path, *faults: str) -> tuple[subprocess.Popen[bytes], str]:
+    """`softarm emulate-testbed` on a free port: the process and its HOST:PORT."""
+    port_file = tmp_path / f"port-{uuid.uuid4().hex[:6]}"
+    log = (LOG_DIR / f"emulator-{port_file.name}.log").open("wb")
+    proc = subprocess.Popen(
+        [SOFTARM, "emulate-testbed", "--port", "0", "--port-file", str(port_file), *faults],
+        stdout=subprocess.DEVNULL, stderr=log,
+    )  # fmt: skip
+    log.close()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        if port_file.exists() and port_file.read_text().strip():
+            text = port_file.read_text().strip()
+            return proc, text if ":" in text else f"127.0.0.1:{text}"
+        time.sleep(0.05)
+    proc.kill()
+    raise RuntimeError("emulator did not start")

@@ -2,40 +2,65 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import time
 import uuid
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from app.channels import N_CHANNELS
 from app.experiments.catalog import Catalog
 from app.experiments.plans import SinePlan, StepPlan
 from app.experiments.runfile import read_run
 from app.rt import shm
 from app.rt.client import ControlClient
-from tests.system.procs import start_control, start_recorder, stop, wait_for
+from app.rt.recorder import Recorder
+from tests.system.procs import SOFTARM, start_control, start_recorder, stop, wait_for
 
 pytestmark = pytest.mark.system
 
 
-@pytest.fixture
-def stack(tmp_path: Path) -> Iterator[tuple[ControlClient, subprocess.Popen[bytes], list[subprocess.Popen[bytes]]]]:
-    """A control process, a recorder (its slot in the list may be replaced) and a client."""
+@dataclass
+class Stack:
+    """A control process, its recorder (which a test may kill and replace) and a client."""
+
+    client: ControlClient
+    control: subprocess.Popen[bytes]
+    recorder: subprocess.Popen[bytes]
+    data_dir: Path
+
+
+def _stack(data_dir: Path, *control_args: str) -> Iterator[Stack]:
     name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    control = start_control(name)
-    recorder = [start_recorder(name, tmp_path)]
-    client = ControlClient(name)
-    time.sleep(1.0)  # the recorder attaches
-    yield client, control, recorder
-    client.close()
-    stop(recorder[0])
+    control = start_control(name, *control_args)
+    st = Stack(ControlClient(name), control, start_recorder(name, data_dir), data_dir)
+    assert st.client.record(True, run_id="ready").applied  # a first run shows the recorder is attached
+    assert st.client.record(False).applied
+    finished(data_dir, "ready")
+    yield st
+    st.client.close()
+    stop(st.recorder)
     stop(control)
     shm.segment_path(name).unlink(missing_ok=True)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    """One stack for the tests that leave the control process running."""
+    yield from _stack(tmp_path_factory.mktemp("recorder"))
+
+
+@pytest.fixture
+def own_stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stack]:
+    """A stack of its own (control options: the parameter), for a test that kills its control process."""
+    yield from _stack(tmp_path, *getattr(request, "param", ()))
 
 
 def finished(data_dir: Path, run_id: str, status: str = "completed"):  # type: ignore[no-untyped-def]
@@ -43,8 +68,8 @@ def finished(data_dir: Path, run_id: str, status: str = "completed"):  # type: i
     return wait_for(lambda: (e := Catalog(data_dir).get(run_id)) and e.status == status and e)
 
 
-def test_a_live_plan_becomes_a_run_file_with_metrics(stack, tmp_path: Path) -> None:
-    client, _, _ = stack
+def test_a_live_plan_becomes_a_run_file_with_metrics(stack: Stack) -> None:
+    client, tmp_path = stack.client, stack.data_dir
     assert client.start_plan(StepPlan(steps=[(0.2, 0.3)], duration_s=1.5), "pi-mbpi", run_id="live-step").applied
     meta, ch = read_run(finished(tmp_path, "live-step").path)
     assert meta.plan_kind == "step" and meta.controller == "pi-mbpi" and meta.gains["Kp_pos"] == 12.0
@@ -59,9 +84,9 @@ def test_a_live_plan_becomes_a_run_file_with_metrics(stack, tmp_path: Path) -> N
     assert 800 < read_run(finished(tmp_path, "free-1").path)[1]["t_s"].size < 1400
 
 
-def test_short_plans_back_to_back_are_all_recorded(stack, tmp_path: Path) -> None:
+def test_short_plans_back_to_back_are_all_recorded(stack: Stack) -> None:
     """More runs than the recorder polls: the runs table keeps each one."""
-    client, _, _ = stack
+    client, tmp_path = stack.client, stack.data_dir
     for k in range(5):
         client.start_plan(StepPlan(steps=[(0.0, 0.05 * k)], duration_s=0.02), "pid-zn", run_id=f"short-{k}")
         wait_for(lambda: client.state()["plan_active"] == 0.0)
@@ -69,11 +94,42 @@ def test_short_plans_back_to_back_are_all_recorded(stack, tmp_path: Path) -> Non
         finished(tmp_path, f"short-{k}")
 
 
-def test_a_killed_control_process_leaves_its_run_on_disk_marked_aborted(stack, tmp_path: Path) -> None:
-    client, control, _ = stack
+def _journaled(data_dir: Path, run_id: str) -> int:
+    path = data_dir / "runs" / f"{run_id}.journal"
+    return path.stat().st_size // (8 * N_CHANNELS) if path.exists() else 0
+
+
+def test_a_killed_recorder_resumes_the_run_from_the_ring_and_loses_nothing(stack: Stack) -> None:
+    client, tmp_path = stack.client, stack.data_dir
+    plan = SinePlan(duration_s=6.0)
+    assert client.start_plan(plan, "pi-mbpi", run_id="orphan").applied
+    wait_for(lambda: _journaled(tmp_path, "orphan") > 2000)
+    os.kill(stack.recorder.pid, signal.SIGKILL)
+    stack.recorder.wait(10)
+    assert Catalog(tmp_path).get("orphan").status == "running"  # type: ignore[union-attr]
+    # Recorders of another segment sharing the data dir leave the run's journal alone.
+    assert Recorder(f"softarm-test-other-{uuid.uuid4().hex[:6]}", tmp_path).recover() == []
+    assert (tmp_path / "runs" / "orphan.journal").exists()
+    stack.recorder = start_recorder(client.name, tmp_path)
+    meta, ch = read_run(finished(tmp_path, "orphan").path)
+    assert ch["t_s"].size == round(plan.duration_s * 2000) and meta.gaps == []  # every sample, once
+    assert np.allclose(np.diff(ch["t_s"]), 0.0005)  # strictly increasing, no duplicate, no hole
+    assert not (tmp_path / "runs" / "orphan.journal").exists()
+
+
+def test_a_run_being_recorded_is_left_alone_by_other_recorders(stack: Stack) -> None:
+    client, tmp_path = stack.client, stack.data_dir
+    assert client.start_plan(SinePlan(duration_s=1.0), "pi-mbpi", run_id="busy").applied
+    wait_for(lambda: _journaled(tmp_path, "busy") > 100)
+    assert Recorder(client.name, tmp_path).recover() == []  # its live recorder holds the journal
+    assert finished(tmp_path, "busy").duration_s == 1.0
+
+
+def test_a_killed_control_process_leaves_its_run_on_disk_marked_aborted(own_stack: Stack, tmp_path: Path) -> None:
+    client, control = own_stack.client, own_stack.control
     assert client.start_plan(SinePlan(duration_s=30.0), "pi-mbpi", run_id="doomed").applied
-    time.sleep(2.0)
     start = int(client.state()["plan_start_index"])
+    wait_for(lambda: _journaled(tmp_path, "doomed") > 2000)
     os.kill(control.pid, signal.SIGKILL)
     control.wait(10)
     head_at_death = client.seg.head
@@ -83,15 +139,30 @@ def test_a_killed_control_process_leaves_its_run_on_disk_marked_aborted(stack, t
     assert np.all(np.diff(ch["t_s"]) > 0)
 
 
-def test_a_killed_recorder_loses_no_more_than_100ms_and_recovers_on_restart(stack, tmp_path: Path) -> None:
-    client, _, recorder = stack
-    assert client.start_plan(SinePlan(duration_s=30.0), "pi-mbpi", run_id="orphan").applied
-    time.sleep(1.5)
-    os.kill(recorder[0].pid, signal.SIGKILL)
-    recorder[0].wait(10)
-    assert (tmp_path / "runs" / "orphan.journal").exists()
-    assert Catalog(tmp_path).get("orphan").status == "running"  # type: ignore[union-attr]
-    recorder[0] = start_recorder(client.name, tmp_path)
-    _, ch = read_run(finished(tmp_path, "orphan", "aborted").path)
-    assert ch["t_s"].size > 2000  # the journal's samples survived the recorder's death
-    assert not (tmp_path / "runs" / "orphan.journal").exists()
+@pytest.mark.slow
+@pytest.mark.parametrize("own_stack", [("--speed", "10")], indirect=True)
+def test_a_recorder_down_longer_than_the_ring_leaves_a_marked_gap(own_stack: Stack, tmp_path: Path) -> None:
+    client = own_stack.client
+    plan = SinePlan(duration_s=60.0)  # 6 s at 10 × real time: the ring (16.4 s) is overwritten meanwhile
+    assert client.start_plan(plan, "pi-mbpi", run_id="gappy").applied
+    start = int(client.state()["plan_start_index"])
+    wait_for(lambda: _journaled(tmp_path, "gappy") > 1000)
+    os.kill(own_stack.recorder.pid, signal.SIGKILL)
+    own_stack.recorder.wait(10)
+    journaled = _journaled(tmp_path, "gappy")
+    wait_for(lambda: client.seg.head > start + journaled + shm.CAPACITY + 2000, timeout_s=30.0)
+    own_stack.recorder = start_recorder(client.name, tmp_path)
+    entry = finished(tmp_path, "gappy")
+    meta, ch = read_run(entry.path)
+    assert meta.status == "completed" and len(meta.gaps) == 1
+    gap = meta.gaps[0]
+    assert gap.start_index == start + journaled and gap.samples > 2000
+    assert ch["t_s"].size + gap.samples == round(plan.duration_s * 2000)
+    t = ch["t_s"]
+    assert np.allclose(np.diff(t[:journaled]), 0.0005) and np.allclose(np.diff(t[journaled:]), 0.0005)
+    if t.size > journaled:  # the ring still held the plan's last samples when the recorder came back
+        assert t[journaled] == pytest.approx(gap.t_s + gap.samples / 2000)  # t_s jumps over the gap
+    assert entry.duration_s == plan.duration_s
+    shown = subprocess.run([SOFTARM, "runs", "--data-dir", str(tmp_path), "show", "gappy", "--json"],
+                           capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert json.loads(shown.stdout)["meta"]["gaps"] == [gap.model_dump()]

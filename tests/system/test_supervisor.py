@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -14,19 +13,9 @@ import pytest
 from app.control.layout import Law
 from app.rt import shm
 from app.rt.client import ControlClient
-from tests.system.procs import SOFTARM, free_port, wait_for
+from tests.system.procs import SOFTARM, child_pid, events, free_port, wait_for
 
 pytestmark = pytest.mark.system
-
-
-def events(data_dir: Path) -> list[dict]:
-    path = data_dir / "supervisor.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
-
-
-def child_pid(data_dir: Path, child: str) -> int:
-    started = [e for e in events(data_dir) if e["child"] == child and e["event"] in ("started", "restarted")]
-    return int(started[-1]["pid"])
 
 
 def test_run_supervises_restarts_and_stops_cleanly(tmp_path: Path) -> None:

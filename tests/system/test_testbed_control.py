@@ -14,27 +14,9 @@ from app.control.layout import Fault, Law
 from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.shm import PlanStatus
-from tests.system.procs import LOG_DIR, SOFTARM, start_control, stop, wait_for
+from tests.system.procs import start_control, start_emulator, stop, wait_for
 
 pytestmark = pytest.mark.system
-
-
-def start_emulator(tmp_path: Path, *faults: str) -> tuple[subprocess.Popen[bytes], str]:
-    port_file = tmp_path / f"port-{uuid.uuid4().hex[:6]}"
-    log = (LOG_DIR / f"emulator-{port_file.name}.log").open("wb")
-    proc = subprocess.Popen(
-        [SOFTARM, "emulate-testbed", "--port", "0", "--port-file", str(port_file), *faults],
-        stdout=subprocess.DEVNULL, stderr=log,
-    )  # fmt: skip
-    log.close()
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        if port_file.exists() and port_file.read_text().strip():
-            text = port_file.read_text().strip()
-            return proc, text if ":" in text else f"127.0.0.1:{text}"
-        time.sleep(0.05)
-    proc.kill()
-    raise RuntimeError("emulator did not start")
 
 
 @pytest.fixture

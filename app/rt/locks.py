@@ -1,0 +1,353 @@
+"""Who holds what on this machine — a segment, a testbed rig, a port — so no two softarms fight.
+
+Each claim is an flock(2) on a file in /dev/shm/.softarm-locks/, taken without waiting. The
+kernel drops it when its holder dies, however it dies, so a dead holder never blocks the next
+start and a live one is never displaced. The file names its holder (pid, role, command line,
+what it serves), so a refusal can say who holds it and how to stop it. Descriptors are
+close-on-exec: a child never inherits (and so never prolongs) its parent's lock. A holder
+removes its file while still holding it; an acquirer checks that the file it locked is still
+the one at the path, so removing never lets two holders in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import logging
+import os
+import shlex
+import socket
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from app.errors import UsageError
+from app.rt import shm
+
+log = logging.getLogger(__name__)
+
+LOCK_DIRNAME = ".softarm-locks"
+SUPERVISOR, CONTROL = "supervisor", "control"
+
+
+def lock_dir() -> Path:
+    """Where the lock files live (beside the segments, so every process on the machine sees them)."""
+    return shm.SHM_DIR / LOCK_DIRNAME
+
+
+def segment_lock_path(name: str, role: str) -> Path:
+    """The lock a segment's supervisor (role "supervisor") or its writer (role "control") holds."""
+    shm.segment_path(name)  # the same name rules as the segment itself
+    return lock_dir() / f"segment-{name}.{role}"
+
+
+def rig_lock_path(rig: str) -> Path:
+    return lock_dir() / f"rig-{rig}"
+
+
+def rig_key(testbed_addr: str) -> str:
+    """One key per testbed device, whatever its address is spelt as (localhost:P and 127.0.0.1:P agree)."""
+    host, _, port = testbed_addr.rpartition(":")
+    host = host.strip("[]")
+    with contextlib.suppress(OSError, ValueError):  # unresolvable: its spelling is the key (the driver says why)
+        host = str(socket.getaddrinfo(host, int(port), type=socket.SOCK_DGRAM)[0][4][0])
+    return f"testbed-{host.replace('/', '_')}-{port}"
+
+
+def rig_of(driver: str, testbed_addr: str | None) -> str | None:
+    """The rig a driver drives: the testbed device at its address; None for the per-process simulator and mock."""
+    return rig_key(testbed_addr) if driver == "testbed" and testbed_addr else None
+
+
+def own_cmdline() -> str:
+    """This process's command line as a user would type it (the script's name, not its path)."""
+    argv = list(sys.argv) or ["python"]
+    argv[0] = Path(argv[0]).name
+    return shlex.join(argv)
+
+
+def cmdline_of(pid: int) -> str:
+    """Another process's command line, shortened the same way ("" if it cannot be read)."""
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return ""
+    argv = [a.decode("utf-8", "replace") for a in raw.split(b"\0") if a]
+    if len(argv) >= 2 and Path(argv[0]).name.startswith("python") and Path(argv[1]).name == "softarm":
+        argv = argv[1:]  # the script run by its interpreter
+    if argv:
+        argv[0] = Path(argv[0]).name
+    return shlex.join(argv)
+
+
+@dataclass(frozen=True)
+class Holder:
+    """What a lock file says about the process holding it."""
+
+    pid: int
+    role: str
+    cmdline: str = ""
+    segment: str = ""
+    ports: dict[str, int] = field(default_factory=dict)
+    rig: str = ""
+    data_dir: str = ""
+
+    def describe(self) -> str:
+        """E.g. `softarm serve (pid 12, `softarm serve --name x`; segment 'x', port 8000)`."""
+        what = {SUPERVISOR: "softarm serve/run", CONTROL: "a control process"}.get(self.role, "a process")
+        if self.cmdline.startswith("softarm "):
+            what = " ".join(self.cmdline.split()[:2])
+        details = [f"pid {self.pid}"]
+        if self.cmdline:
+            details.append(self.cmdline)
+        if self.segment:
+            details.append(f"segment {self.segment!r}")
+        details += [f"{k} {v}" for k, v in self.ports.items()]
+        if self.data_dir:
+            details.append(f"data in {self.data_dir}")
+        return f"{what} ({'; '.join(details)})"
+
+
+def _open_locked(path: Path, flags: int = os.O_RDWR | os.O_CREAT) -> int | None:
+    """An fd of `path` holding its exclusive flock, or None while another process holds it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(100):
+        fd = os.open(path, flags | os.O_CLOEXEC, 0o660)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)  # its holder removed it between our open and our lock: take the new one
+    raise OSError(errno.EAGAIN, f"{path}: keeps being replaced")
+
+
+def lock_file(path: Path, flags: int) -> int | None:
+    """Lock an existing or new file for as long as the returned fd is open (None: held elsewhere)."""
+    return _open_locked(path, flags)
+
+
+def read_holder(path: Path, wait_s: float = 0.5) -> Holder | None:
+    """The holder a lock file names (its holder writes it right after locking: wait a moment)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            d = json.loads(path.read_text())
+            return Holder(**{k: v for k, v in d.items() if k in Holder.__dataclass_fields__})
+        except (OSError, ValueError, TypeError):
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.02)
+
+
+class Lock:
+    """One held claim; released by release(), or by the kernel when this process dies."""
+
+    def __init__(self, path: Path, fd: int, holder: Holder) -> None:
+        self.path, self._fd, self.holder = path, fd, holder
+
+    @classmethod
+    def acquire(cls, path: Path, holder: Holder) -> Lock | Holder:
+        """The lock, or (without waiting) the Holder of a live process that has it."""
+        fd = _open_locked(path)
+        if fd is None:
+            return read_holder(path) or Holder(pid=0, role="unknown")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(asdict(holder)).encode(), 0)
+        return cls(path, fd, holder)
+
+    @property
+    def held(self) -> bool:
+        return self._fd >= 0
+
+    def release(self) -> None:
+        """Remove the file while still holding it, then let go."""
+        if self._fd < 0:
+            return
+        with contextlib.suppress(FileNotFoundError):
+            if os.stat(self.path).st_ino == os.fstat(self._fd).st_ino:
+                self.path.unlink()
+        os.close(self._fd)
+        self._fd = -1
+
+
+def holder_of(path: Path) -> Holder | None:
+    """Who holds `path` now, or None if nobody (a stale file of a dead holder is removed)."""
+    fd = _open_locked(path)
+    if fd is None:
+        return read_holder(path) or Holder(pid=0, role="unknown")
+    Lock(path, fd, Holder(pid=os.getpid(), role="probe")).release()
+    return None
+
+
+def live_holders(role: str) -> list[Holder]:
+    """Every live holder of a segment lock of `role` (to name who has a port)."""
+    out = []
+    for path in sorted(lock_dir().glob(f"segment-*.{role}")):
+        h = holder_of(path)
+        if h is not None:
+            out.append(h)
+    return out
+
+
+# -- claims ------------------------------------------------------------------------------
+
+
+def _stop_hint(h: Holder, alternative: str) -> str:
+    how = f"stop it with `kill {h.pid}`" if h.pid > 0 else "stop it"
+    return f"{how}, or {alternative}" if alternative else how
+
+
+def segment_busy(name: str, h: Holder) -> UsageError:
+    return UsageError(f"--name {name}: segment in use by {h.describe()}; "
+                      f"{_stop_hint(h, 'give this one another --name')}")  # fmt: skip
+
+
+def rig_busy(rig: str, h: Holder) -> UsageError:
+    return UsageError(f"--testbed-addr: the testbed ({rig}) is driven by {h.describe()}; "
+                      f"{_stop_hint(h, '')} first")  # fmt: skip
+
+
+def live_writer(name: str) -> Holder | None:
+    """The live control process writing segment `name` (one that predates the locks, too)."""
+    try:
+        seg = shm.SegmentReader(name, writable=False)
+    except (shm.SegmentError, OSError, ValueError):
+        return None
+    try:
+        pid = seg.writer_pid
+        alive = bool(seg.header[shm.HeaderWord.ALIVE]) and pid != os.getpid() and pid_alive(pid)
+    finally:
+        seg.close()
+    return Holder(pid=pid, role=CONTROL, cmdline=cmdline_of(pid), segment=name) if alive else None
+
+
+def pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def claim_control(name: str, rig: str | None = None) -> list[Lock]:
+    """What a control process holds for its lifetime: its segment and (on hardware) its rig.
+
+    Refuses (UsageError, nothing taken) when a live control process writes the segment, when a
+    supervisor other than this process's parent runs it, or when another control process drives
+    the rig.
+    """
+    sup = holder_of(segment_lock_path(name, SUPERVISOR))
+    if sup is not None and sup.pid != os.getppid():
+        raise segment_busy(name, sup)
+    me = Holder(pid=os.getpid(), role=CONTROL, cmdline=own_cmdline(), segment=name, rig=rig or "")
+    held: list[Lock] = []
+    try:
+        got = Lock.acquire(segment_lock_path(name, CONTROL), me)
+        if isinstance(got, Holder):
+            raise segment_busy(name, got)
+        held.append(got)
+        writer = live_writer(name)
+        if writer is not None:
+            raise segment_busy(name, writer)
+        if rig:
+            got = Lock.acquire(rig_lock_path(rig), me)
+            if isinstance(got, Holder):
+                raise rig_busy(rig, got)
+            held.append(got)
+    except BaseException:
+        release_all(held)
+        raise
+    return held
+
+
+def release_all(locks: list[Lock]) -> None:
+    for lock in reversed(locks):
+        lock.release()
+    locks.clear()
+
+
+def claim_supervisor(name: str, ports: dict[str, tuple[str, int]], rig: str | None = None, data_dir: str = "") -> Lock:
+    """What `softarm run`/`serve` holds for its lifetime: its segment, checked free with its ports and rig.
+
+    `ports` maps each setting (SOFTARM_PORT, ...) to the (host, port) a child will listen on.
+    Refuses (UsageError, nothing taken, nothing changed) when any of them is taken.
+    """
+    me = Holder(pid=os.getpid(), role=SUPERVISOR, cmdline=own_cmdline(), segment=name,
+                ports={k: p for k, (_, p) in ports.items()}, rig=rig or "", data_dir=data_dir)  # fmt: skip
+    got = Lock.acquire(segment_lock_path(name, SUPERVISOR), me)
+    if isinstance(got, Holder):
+        raise segment_busy(name, got)
+    try:
+        for h in (holder_of(segment_lock_path(name, CONTROL)), live_writer(name)):
+            if h is not None:
+                raise segment_busy(name, h)
+        for setting, (host, port) in ports.items():
+            check_port_free(setting, host, port)
+        if rig:
+            h = holder_of(rig_lock_path(rig))
+            if h is not None:
+                raise rig_busy(rig, h)
+    except BaseException:
+        got.release()
+        raise
+    return got
+
+
+# -- ports -------------------------------------------------------------------------------
+
+
+def port_free(host: str, port: int) -> bool:
+    """True if a server could listen on host:port now (as uvicorn and viser bind: SO_REUSEADDR)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+                return False
+            raise
+    return True
+
+
+def _claimed(port: int) -> Holder | None:
+    """A live softarm supervisor (not this process) whose children listen on `port`."""
+    return next((h for h in live_holders(SUPERVISOR) if port in h.ports.values() and h.pid != os.getpid()), None)
+
+
+def _listener(port: int) -> Holder | None:
+    """Any process listening on `port` (as far as this user may see)."""
+    try:
+        import psutil
+
+        for c in psutil.net_connections(kind="inet"):
+            if c.status == psutil.CONN_LISTEN and c.laddr and c.laddr.port == port and c.pid:
+                return Holder(pid=c.pid, role="process", cmdline=cmdline_of(c.pid))
+    except (ImportError, OSError, RuntimeError):
+        log.debug("cannot list the listening sockets", exc_info=True)
+    return None
+
+
+def check_port_free(setting: str, host: str, port: int) -> None:
+    """Refuse (UsageError) if a process listens on host:port, or another softarm has claimed it."""
+    claimed = _claimed(port)
+    if claimed is None and port_free(host, port):
+        return
+    h = claimed or _listener(port)
+    who = f" by {h.describe()}" if h is not None else ""
+    stop = f"stop it with `kill {h.pid}`, or " if h is not None else ""
+    raise UsageError(f"{setting} {port}: {host}:{port} is in use{who}; {stop}set another {setting}")

@@ -1,0 +1,119 @@
+"""Claims on segments, rigs and ports: one holder each, named in the refusal, gone with its holder."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import uuid
+
+import pytest
+
+from app.errors import UsageError
+from app.rt import locks
+
+HOLD = """
+import subprocess, sys, time
+from app.rt import locks
+lock = locks.claim_control(sys.argv[1])
+child = subprocess.Popen(["sleep", "60"])  # outlives its parent: it must not keep the lock
+print("held", child.pid, flush=True)
+time.sleep(60)
+"""
+
+
+def _name() -> str:
+    return f"h1-unit-{uuid.uuid4().hex[:8]}"
+
+
+def test_one_control_process_per_segment_and_the_refusal_names_it() -> None:
+    name = _name()
+    held = locks.claim_control(name)
+    try:
+        with pytest.raises(UsageError) as exc:
+            locks.claim_control(name)
+        msg = str(exc.value)
+        assert msg.startswith(f"--name {name}: segment in use by") and f"kill {os.getpid()}" in msg
+        assert "\n" not in msg
+        with pytest.raises(UsageError, match="segment in use"):  # nor a supervisor while it runs
+            locks.claim_supervisor(name, {})
+    finally:
+        locks.release_all(held)
+    assert not locks.segment_lock_path(name, locks.CONTROL).exists()  # released: its file is gone
+    locks.release_all(locks.claim_control(name))  # and the segment is free again
+
+
+def test_a_supervised_segment_refuses_any_control_process_but_its_child() -> None:
+    name = _name()
+    sup = locks.claim_supervisor(name, {})
+    try:
+        # This process holds the supervisor lock; a control process is allowed only as its child.
+        with pytest.raises(UsageError, match=f"pid {os.getpid()}"):
+            locks.claim_control(name)
+        child = subprocess.run(
+            [sys.executable, "-c", f"from app.rt import locks; locks.claim_control({name!r}); print('ok')"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert child.stdout.strip() == "ok", child.stderr
+    finally:
+        sup.release()
+
+
+def test_a_dead_holder_never_blocks_and_its_children_do_not_inherit_the_lock() -> None:
+    name = _name()
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, name], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout is not None
+    word, child = holder.stdout.readline().split()
+    holder.stdout.close()
+    try:
+        assert word == "held"
+        with pytest.raises(UsageError, match=f"pid {holder.pid}"):
+            locks.claim_control(name)
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait(10)
+        locks.release_all(locks.claim_control(name))  # the kernel released it with its holder
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+            holder.wait(10)
+        os.kill(int(child), signal.SIGKILL)
+
+
+def test_one_control_process_per_rig_however_its_address_is_spelt() -> None:
+    assert locks.rig_of("testbed", "localhost:40123") == locks.rig_of("testbed", "127.0.0.1:40123")
+    assert locks.rig_of("sim", None) is None and locks.rig_of("sim", "127.0.0.1:1") is None
+    rig = locks.rig_of("testbed", "localhost:40123")
+    a, b = _name(), _name()
+    held = locks.claim_control(a, rig)
+    try:
+        with pytest.raises(UsageError, match=rf"--testbed-addr: the testbed .* segment '{a}'"):
+            locks.claim_control(b, rig)
+        assert not locks.segment_lock_path(b, locks.CONTROL).exists()  # a refused claim takes nothing
+        with pytest.raises(UsageError, match="--testbed-addr"):
+            locks.claim_supervisor(b, {}, rig)
+    finally:
+        locks.release_all(held)
+
+
+def test_a_port_in_use_is_refused_naming_who_listens() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert not locks.port_free("127.0.0.1", port)
+        with pytest.raises(UsageError, match=rf"SOFTARM_PORT {port}: .* in use by .*pid {os.getpid()}"):
+            locks.claim_supervisor(_name(), {"SOFTARM_PORT": ("127.0.0.1", port)})
+    assert locks.port_free("127.0.0.1", port)
+    # A port another live supervisor has claimed is refused before its server even listens.
+    first = locks.claim_supervisor(_name(), {"SOFTARM_PORT": ("127.0.0.1", port)})
+    try:
+        child = subprocess.run(
+            [sys.executable, "-c", f"from app.rt import locks; locks.claim_supervisor('{_name()}', "
+             f"{{'SOFTARM_PORT': ('127.0.0.1', {port})}})"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert child.returncode != 0 and f"SOFTARM_PORT {port}" in child.stderr and f"pid {os.getpid()}" in child.stderr
+    finally:
+        first.release()

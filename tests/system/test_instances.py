@@ -1,0 +1,189 @@
+"""Two softarms never fight over a segment, a port or a rig; none outlives its supervisor.
+
+One `softarm serve --headless` runs a plan for the whole module; every second start is refused
+in one line (exit 2) and leaves it as it was. The last test kills its supervisor with SIGKILL.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from app.experiments.catalog import Catalog
+from app.experiments.plans import SinePlan
+from app.experiments.runfile import read_run
+from app.rt import locks, shm
+from app.rt.client import ControlClient
+from tests.system.procs import (
+    alive,
+    child_pid,
+    events,
+    free_port,
+    softarm,
+    start_control,
+    start_emulator,
+    start_serve,
+    stop,
+    wait_for,
+)
+
+pytestmark = pytest.mark.system
+
+
+@dataclass
+class First:
+    """The instance already running, and what must not change about it."""
+
+    name: str
+    port: int
+    data_dir: Path
+    sup: subprocess.Popen[bytes]
+    client: ControlClient
+    inode: int
+    control_pid: int
+    plan_seq: float
+
+
+@pytest.fixture(scope="module")
+def first(tmp_path_factory: pytest.TempPathFactory) -> Iterator[First]:
+    name = f"h1-first-{uuid.uuid4().hex[:6]}"
+    data_dir = tmp_path_factory.mktemp("first")
+    port = free_port()
+    sup = start_serve(name, data_dir, port)
+    client = ControlClient(name)
+    assert client.start_plan(SinePlan(duration_s=600.0), "pi-mbpi", run_id="first-plan").applied
+    st = client.state()
+    yield First(name, port, data_dir, sup, client, client.seg.inode, client.seg.writer_pid, st["plan_seq"])
+    client.close()
+    stop(sup, timeout_s=30.0)
+
+
+def untouched(f: First) -> None:
+    """The first instance goes on as if nothing had happened."""
+    assert f.sup.poll() is None
+    assert os.stat(shm.segment_path(f.name)).st_ino == f.inode
+    seg = shm.SegmentReader(f.name, writable=False)
+    assert seg.writer_pid == f.control_pid == child_pid(f.data_dir, "control") and seg.writer_alive()
+    st = seg.read_state()
+    seg.close()
+    assert st["plan_status"] == 1.0 and st["plan_seq"] == f.plan_seq  # its plan still running
+    assert [e["event"] for e in events(f.data_dir)] == ["started"] * 3  # no hung, died or restarted
+    assert (h := locks.holder_of(locks.segment_lock_path(f.name, locks.SUPERVISOR))) and h.pid == f.sup.pid
+
+
+def refused(r: subprocess.CompletedProcess[str], *expected: str) -> str:
+    """Exit 2, nothing on stdout (no panel URL), one line on stderr naming what it must."""
+    assert r.returncode == 2, r.stderr
+    assert r.stdout == ""
+    line = r.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in line, r.stderr
+    for text in expected:
+        assert text in line, line
+    return line
+
+
+def test_a_second_start_on_the_same_segment_is_refused(first: First) -> None:
+    r = softarm("serve", "--headless", "--name", first.name, "--no-rt", "--data-dir", str(first.data_dir),
+                env={"SOFTARM_PORT": str(free_port())})  # fmt: skip
+    refused(r, f"--name {first.name}", f"pid {first.sup.pid}", f"kill {first.sup.pid}", "another --name")
+    untouched(first)
+    refused(softarm("control", "--name", first.name, "--no-rt"), f"--name {first.name}", f"pid {first.sup.pid}")
+    untouched(first)
+
+
+def test_a_second_start_on_a_port_in_use_is_refused(first: First, tmp_path: Path) -> None:
+    other = f"h1-other-{uuid.uuid4().hex[:6]}"
+    r = softarm("serve", "--headless", "--name", other, "--no-rt", "--data-dir", str(tmp_path),
+                env={"SOFTARM_PORT": str(first.port)})  # fmt: skip
+    refused(r, f"SOFTARM_PORT {first.port}", f"pid {first.sup.pid}", "set another SOFTARM_PORT")
+    untouched(first)
+    # The 3D view's port, where some other program listens: named by its pid (here: this test's).
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        r = softarm("run", "--name", other, "--no-rt", "--data-dir", str(tmp_path),
+                    env={"SOFTARM_PORT": str(free_port()), "SOFTARM_VISER_PORT": str(busy)})  # fmt: skip
+        refused(r, f"SOFTARM_VISER_PORT {busy}", f"pid {os.getpid()}")
+    assert not shm.segment_path(other).exists() and not (tmp_path / "supervisor.jsonl").exists()
+
+
+def test_a_standalone_control_process_holds_its_segment(tmp_path: Path) -> None:
+    name = f"h1-ctl-{uuid.uuid4().hex[:6]}"
+    control = start_control(name)
+    try:
+        inode = os.stat(shm.segment_path(name)).st_ino
+        r = softarm("serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(tmp_path),
+                    env={"SOFTARM_PORT": str(free_port())})  # fmt: skip
+        refused(r, f"pid {control.pid}", f"kill {control.pid}", "softarm control")
+        assert os.stat(shm.segment_path(name)).st_ino == inode and control.poll() is None
+    finally:
+        stop(control)
+
+
+def test_two_softarms_never_drive_the_same_testbed(tmp_path: Path) -> None:
+    emulator, addr = start_emulator(tmp_path)
+    name = f"h1-rig-{uuid.uuid4().hex[:6]}"
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
+    try:
+        port = addr.rpartition(":")[2]
+        r = softarm("control", "--name", f"h1-rig2-{uuid.uuid4().hex[:6]}", "--no-rt", "--driver", "testbed",
+                    "--testbed-addr", f"localhost:{port}")  # fmt: skip  # one device, however it is spelt
+        refused(r, "--testbed-addr", f"pid {control.pid}", f"segment {name!r}")
+        r = softarm("serve", "--headless", "--name", f"h1-rig3-{uuid.uuid4().hex[:6]}", "--no-rt", "--data-dir",
+                    str(tmp_path), "--driver", "testbed", "--testbed-addr", addr,
+                    env={"SOFTARM_PORT": str(free_port())})  # fmt: skip
+        refused(r, "--testbed-addr", f"pid {control.pid}")
+        client = ControlClient(name)
+        assert client.state()["fault"] == 0.0 and control.poll() is None  # the first one's link was never touched
+        client.close()
+    finally:
+        stop(control)
+        stop(emulator)
+
+
+@pytest.mark.slow
+def test_no_child_outlives_a_killed_supervisor(first: First) -> None:
+    """kill -9 of the supervisor: its children stop on their own, the plan's run is kept (aborted)."""
+    client = first.client
+    assert client.record(True, run_id="first-free").applied
+    start = int(client.state()["plan_start_index"])
+    wait_for(lambda: client.seg.head - client.state()["record_start_index"] > 4000)
+    children = {c: child_pid(first.data_dir, c) for c in ("control", "recorder", "api")}
+    os.kill(first.sup.pid, signal.SIGKILL)
+    first.sup.wait(10)
+    wait_for(lambda: not any(alive(p) for p in children.values()), timeout_s=15.0)
+    head = client.seg.head
+    catalog = Catalog(first.data_dir)
+    for run_id in ("first-plan", "first-free"):
+        entry = catalog.get(run_id)
+        assert entry is not None and entry.status == "aborted", entry
+        t = read_run(entry.path)[1]["t_s"]
+        assert t.size > 3000 and np.all(np.diff(t) > 0)
+    assert read_run(catalog.get("first-plan").path)[1]["t_s"].size == head - start  # type: ignore[union-attr]
+    # Nothing is held any more: the same segment and port start again.
+    assert locks.port_free("127.0.0.1", first.port) and not shm.segment_path(first.name).exists()
+    again = start_serve(first.name, first.data_dir, first.port)
+    try:
+        token_free = {"Authorization": "Bearer x"}
+        wait_for(lambda: _answers(f"http://127.0.0.1:{first.port}/api/health", token_free), timeout_s=60.0)
+    finally:
+        stop(again, timeout_s=30.0)
+    assert again.returncode == 0
+
+
+def _answers(url: str, headers: dict[str, str]) -> bool:
+    try:
+        return httpx.get(url, headers=headers).status_code in (200, 401, 403)
+    except httpx.HTTPError:
+        return False
