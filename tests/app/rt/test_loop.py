@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import uuid
 from collections.abc import Iterator
 
@@ -412,3 +413,39 @@ def test_acall_awaits_the_answer_on_an_event_loop(rig) -> None:
 
     with pytest.raises(CommandRefusedError, match="setpoint: refused"):
         asyncio.run(refused())
+
+
+def test_a_stopped_loop_ends_its_open_runs_as_aborted() -> None:
+    """Any stop (SIGTERM, the supervisor's death, a duration) leaves no run running in the runs table."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=0.0)
+    loop.open()
+    client = ControlClient(name)
+    payload = np.concatenate([SinePlan().program(), NO_GAINS])
+    assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
+    assert do(loop, client, Cmd.RECORD, 1.0, text="free").applied
+    loop.run(duration_s=0.2, realtime=False)
+    head = client.seg.head
+    loop.close()  # the segment is gone; this mapping still reads it
+    runs = [client.seg.read_run(seq) for seq in (1, 2)]
+    assert [(r["kind"], r["status"], r["end"]) for r in runs if r] == [
+        ("plan", "aborted", head),
+        ("free", "aborted", head),
+    ]
+    assert client.state()["plan_status"] == PLAN_ABORTED and client.state()["recording"] == 0.0
+    client.close()
+
+
+def test_a_faster_loop_does_not_wait_for_a_dead_recorder() -> None:
+    """At speed ≠ 1 the loop waits for a live recorder's cursor, but a cursor that stays put is given up."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0)
+    loop.open()
+    try:
+        assert loop.writer is not None
+        loop.writer.header[shm.H_RECORDER_NEXT] = 0  # a recorder that died at the first sample
+        t0 = time.monotonic()
+        loop.run(duration_s=15.0, realtime=False)  # 30 000 ticks: past half the ring (16 384) behind it
+        assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0  # one second's wait, then no more
+    finally:
+        loop.close()
