@@ -87,7 +87,8 @@ class Supervisor:
 
     def report(self, kind: str, child: str, **details: Any) -> None:
         """Record what happened (log, the events file, the callback)."""
-        event = {"utc": datetime.now(UTC).isoformat(), "event": kind, "child": child, **details}
+        event = {"utc": datetime.now(UTC).isoformat(), "event": kind, "child": child, **details,
+                 "segment": self.segment}  # fmt: skip  # softarms may share a data dir
         self.events.append(event)
         level = logging.WARNING if kind in ("died", "hung", "restarted") else logging.INFO
         log.log(level, "%s %s %s", child, kind, details or "")

@@ -52,8 +52,9 @@ def test_a_supervised_segment_refuses_any_control_process_but_its_child() -> Non
         # This process holds the supervisor lock; a control process is allowed only as its child.
         with pytest.raises(UsageError, match=f"pid {os.getpid()}"):
             locks.claim_control(name)
+        code = f"from app.rt import locks; locks.release_all(locks.claim_control({name!r})); print('ok')"
         child = subprocess.run(
-            [sys.executable, "-c", f"from app.rt import locks; locks.claim_control({name!r}); print('ok')"],
+            [sys.executable, "-c", code],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert child.stdout.strip() == "ok", child.stderr
