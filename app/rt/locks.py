@@ -218,14 +218,17 @@ def rig_busy(rig: str, h: Holder) -> UsageError:
 
 
 def live_writer(name: str) -> Holder | None:
-    """The live control process writing segment `name` (one that predates the locks, too)."""
+    """The live control process writing segment `name`, even one that holds no lock (older code).
+
+    Live means beating: a writer killed long ago whose pid another process now has is not one.
+    """
     try:
         seg = shm.SegmentReader(name, writable=False)
     except (shm.SegmentError, OSError, ValueError):
         return None
     try:
         pid = seg.writer_pid
-        alive = bool(seg.header[shm.HeaderWord.ALIVE]) and pid != os.getpid() and pid_alive(pid)
+        alive = pid != os.getpid() and seg.writer_alive(max_age_s=2.0)
     finally:
         seg.close()
     return Holder(pid=pid, role=CONTROL, cmdline=cmdline_of(pid), segment=name) if alive else None

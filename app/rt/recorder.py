@@ -412,13 +412,12 @@ class Recorder:
             except ValueError:
                 log.exception("run %s: its plan no longer validates", run_id)
         metrics: dict[str, Any] = {}
-        duration = 0.0
         gaps = doc.get("gaps", [])
+        duration = (data.shape[0] + sum(g["samples"] for g in gaps)) / TICK_HZ  # a gap is run time too
         if data.shape[0]:
             # Run time 0 is the run's first sample, even if a gap took it: the t_s column jumps at each gap.
             lead = sum(g["samples"] for g in gaps if g["start_index"] == doc.get("source", {}).get("start_index"))
             data[:, K_T] -= data[0, K_T] - lead / TICK_HZ
-            duration = (data.shape[0] + sum(g["samples"] for g in gaps)) / TICK_HZ
             if data.shape[0] >= 2:
                 dp_max = float(doc.get("model", {}).get("dp_max", 2.0))
                 try:

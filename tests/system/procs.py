@@ -72,6 +72,35 @@ def start_recorder(name: str, data_dir: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen([SOFTARM, "-v", "record", "--name", name, "--data-dir", str(data_dir)], stderr=err)
 
 
+SPARE_RECORDER = """
+import sys
+from pathlib import Path
+from app.rt import recorder
+print("imported", flush=True)
+sys.stdin.readline()
+sys.exit(recorder.main(sys.argv[1], Path(sys.argv[2])))
+"""
+
+
+def spare_recorder(name: str, data_dir: Path) -> subprocess.Popen[bytes]:
+    """A recorder process with its imports done, that starts when go() is called on it (a restart
+    that takes milliseconds, whatever the machine's load)."""
+    log = (LOG_DIR / f"{name}-recorder.log").open("ab")
+    proc = subprocess.Popen([sys.executable, "-c", SPARE_RECORDER, name, str(data_dir)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log)  # fmt: skip
+    log.close()
+    assert proc.stdout is not None and proc.stdout.readline().strip() == b"imported"
+    proc.stdout.close()
+    return proc
+
+
+def go(proc: subprocess.Popen[bytes]) -> None:
+    """Start a spare recorder."""
+    assert proc.stdin is not None
+    proc.stdin.write(b"go\n")
+    proc.stdin.close()
+
+
 def stop(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> None:
     """SIGTERM and wait (kill if it does not stop)."""
     if proc.poll() is None:

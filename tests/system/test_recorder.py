@@ -22,7 +22,8 @@ from app.experiments.runfile import read_run
 from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.recorder import Recorder
-from tests.system.procs import SOFTARM, start_control, start_recorder, stop, wait_for
+from backend.cli import main as cli_main
+from tests.system.procs import go, spare_recorder, start_control, start_recorder, stop, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -101,16 +102,18 @@ def _journaled(data_dir: Path, run_id: str) -> int:
 
 def test_a_killed_recorder_resumes_the_run_from_the_ring_and_loses_nothing(stack: Stack) -> None:
     client, tmp_path = stack.client, stack.data_dir
+    spare = spare_recorder(client.name, tmp_path)  # the restart, ready to go (the ring holds 16 s only)
     plan = SinePlan(duration_s=6.0)
     assert client.start_plan(plan, "pi-mbpi", run_id="orphan").applied
     wait_for(lambda: _journaled(tmp_path, "orphan") > 2000)
     os.kill(stack.recorder.pid, signal.SIGKILL)
     stack.recorder.wait(10)
+    stack.recorder = spare
     assert Catalog(tmp_path).get("orphan").status == "running"  # type: ignore[union-attr]
     # Recorders of another segment sharing the data dir leave the run's journal alone.
     assert Recorder(f"softarm-test-other-{uuid.uuid4().hex[:6]}", tmp_path).recover() == []
     assert (tmp_path / "runs" / "orphan.journal").exists()
-    stack.recorder = start_recorder(client.name, tmp_path)
+    go(spare)
     meta, ch = read_run(finished(tmp_path, "orphan").path)
     assert ch["t_s"].size == round(plan.duration_s * 2000) and meta.gaps == []  # every sample, once
     assert np.allclose(np.diff(ch["t_s"]), 0.0005)  # strictly increasing, no duplicate, no hole
@@ -141,17 +144,21 @@ def test_a_killed_control_process_leaves_its_run_on_disk_marked_aborted(own_stac
 
 @pytest.mark.slow
 @pytest.mark.parametrize("own_stack", [("--speed", "10")], indirect=True)
-def test_a_recorder_down_longer_than_the_ring_leaves_a_marked_gap(own_stack: Stack, tmp_path: Path) -> None:
+def test_a_recorder_down_longer_than_the_ring_leaves_a_marked_gap(
+    own_stack: Stack, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     client = own_stack.client
+    spare = spare_recorder(client.name, tmp_path)
     plan = SinePlan(duration_s=60.0)  # 6 s at 10 × real time: the ring (16.4 s) is overwritten meanwhile
     assert client.start_plan(plan, "pi-mbpi", run_id="gappy").applied
     start = int(client.state()["plan_start_index"])
     wait_for(lambda: _journaled(tmp_path, "gappy") > 1000)
     os.kill(own_stack.recorder.pid, signal.SIGKILL)
     own_stack.recorder.wait(10)
+    own_stack.recorder = spare
     journaled = _journaled(tmp_path, "gappy")
     wait_for(lambda: client.seg.head > start + journaled + shm.CAPACITY + 2000, timeout_s=30.0)
-    own_stack.recorder = start_recorder(client.name, tmp_path)
+    go(spare)
     entry = finished(tmp_path, "gappy")
     meta, ch = read_run(entry.path)
     assert meta.status == "completed" and len(meta.gaps) == 1
@@ -160,9 +167,7 @@ def test_a_recorder_down_longer_than_the_ring_leaves_a_marked_gap(own_stack: Sta
     assert ch["t_s"].size + gap.samples == round(plan.duration_s * 2000)
     t = ch["t_s"]
     assert np.allclose(np.diff(t[:journaled]), 0.0005) and np.allclose(np.diff(t[journaled:]), 0.0005)
-    if t.size > journaled:  # the ring still held the plan's last samples when the recorder came back
-        assert t[journaled] == pytest.approx(gap.t_s + gap.samples / 2000)  # t_s jumps over the gap
+    assert t[journaled] == pytest.approx(gap.t_s + gap.samples / 2000)  # t_s jumps over the gap
     assert entry.duration_s == plan.duration_s
-    shown = subprocess.run([SOFTARM, "runs", "--data-dir", str(tmp_path), "show", "gappy", "--json"],
-                           capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert json.loads(shown.stdout)["meta"]["gaps"] == [gap.model_dump()]
+    assert cli_main(["runs", "--data-dir", str(tmp_path), "show", "gappy", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["meta"]["gaps"] == [gap.model_dump()]  # `softarm runs show`
