@@ -156,14 +156,28 @@ def start_serve(name: str, data_dir: Path, port: int, *extra: str) -> subprocess
 
 def softarm(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     """Run one `softarm` command to its end (stdout and stderr captured as text)."""
-    return subprocess.run([SOFTARM, *args], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, **(env or {})})  # fmt: skip
+    return softarms((list(args), env or {}))[0]
 
 
-def start_emulator(tmp_path: Path, *faults: str) -> tuple[subprocess.Popen[bytes], str]:
+def softarms(*commands: tuple[list[str], dict[str, str]]) -> list[subprocess.CompletedProcess[str]]:
+    """Run several `softarm` commands (arguments, extra environment) side by side, each to its end."""
+    procs = [subprocess.Popen([SOFTARM, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, **env}) for args, env in commands]  # fmt: skip
+    done = []
+    for proc in procs:
+        try:
+            out, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        done.append(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
+    return done
+
+
+def start_emulator(tmp_path: Path, *faults: str, log_path: Path | None = None) -> tuple[subprocess.Popen[bytes], str]:
     """`softarm emulate-testbed` on a free port: the process and its HOST:PORT."""
     port_file = tmp_path / f"port-{uuid.uuid4().hex[:6]}"
-    log = (LOG_DIR / f"emulator-{port_file.name}.log").open("wb")
+    log = (log_path or LOG_DIR / f"emulator-{port_file.name}.log").open("wb")
     proc = subprocess.Popen(
         [SOFTARM, "emulate-testbed", "--port", "0", "--port-file", str(port_file), *faults],
         stdout=subprocess.DEVNULL, stderr=log,

@@ -29,7 +29,7 @@ from tests.system.procs import (
     child_pid,
     events,
     free_port,
-    softarm,
+    softarms,
     start_control,
     start_emulator,
     start_serve,
@@ -93,60 +93,57 @@ def refused(r: subprocess.CompletedProcess[str], *expected: str) -> str:
 
 
 def test_a_second_start_on_the_same_segment_is_refused(first: First) -> None:
-    r = softarm("serve", "--headless", "--name", first.name, "--no-rt", "--data-dir", str(first.data_dir),
-                env={"SOFTARM_PORT": str(free_port())})  # fmt: skip
-    refused(r, f"--name {first.name}", f"pid {first.sup.pid}", f"kill {first.sup.pid}", "another --name")
-    untouched(first)
-    refused(softarm("control", "--name", first.name, "--no-rt"), f"--name {first.name}", f"pid {first.sup.pid}")
+    serve, control = softarms(
+        (["serve", "--headless", "--name", first.name, "--no-rt", "--data-dir", str(first.data_dir)],
+         {"SOFTARM_PORT": str(free_port())}),
+        (["control", "--name", first.name, "--no-rt"], {}),
+    )  # fmt: skip
+    refused(serve, f"--name {first.name}", f"pid {first.sup.pid}", f"kill {first.sup.pid}", "another --name")
+    refused(control, f"--name {first.name}", f"pid {first.sup.pid}")
     untouched(first)
 
 
 def test_a_second_start_on_a_port_in_use_is_refused(first: First, tmp_path: Path) -> None:
     other = f"h1-other-{uuid.uuid4().hex[:6]}"
-    r = softarm("serve", "--headless", "--name", other, "--no-rt", "--data-dir", str(tmp_path),
-                env={"SOFTARM_PORT": str(first.port)})  # fmt: skip
-    refused(r, f"SOFTARM_PORT {first.port}", f"pid {first.sup.pid}", "set another SOFTARM_PORT")
-    untouched(first)
     # The 3D view's port, where some other program listens: named by its pid (here: this test's).
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
         busy = s.getsockname()[1]
-        r = softarm("run", "--name", other, "--no-rt", "--data-dir", str(tmp_path),
-                    env={"SOFTARM_PORT": str(free_port()), "SOFTARM_VISER_PORT": str(busy)})  # fmt: skip
-        refused(r, f"SOFTARM_VISER_PORT {busy}", f"pid {os.getpid()}")
+        serve, run = softarms(
+            (["serve", "--headless", "--name", other, "--no-rt", "--data-dir", str(tmp_path)],
+             {"SOFTARM_PORT": str(first.port)}),
+            (["run", "--name", other, "--no-rt", "--data-dir", str(tmp_path)],
+             {"SOFTARM_PORT": str(free_port()), "SOFTARM_VISER_PORT": str(busy)}),
+        )  # fmt: skip
+    refused(serve, f"SOFTARM_PORT {first.port}", f"pid {first.sup.pid}", "set another SOFTARM_PORT")
+    refused(run, f"SOFTARM_VISER_PORT {busy}", f"pid {os.getpid()}")
     assert not shm.segment_path(other).exists() and not (tmp_path / "supervisor.jsonl").exists()
+    untouched(first)
 
 
-def test_a_standalone_control_process_holds_its_segment(tmp_path: Path) -> None:
-    name = f"h1-ctl-{uuid.uuid4().hex[:6]}"
-    control = start_control(name)
-    try:
-        inode = os.stat(shm.segment_path(name)).st_ino
-        r = softarm("serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(tmp_path),
-                    env={"SOFTARM_PORT": str(free_port())})  # fmt: skip
-        refused(r, f"pid {control.pid}", f"kill {control.pid}", "softarm control")
-        assert os.stat(shm.segment_path(name)).st_ino == inode and control.poll() is None
-    finally:
-        stop(control)
-
-
-def test_two_softarms_never_drive_the_same_testbed(tmp_path: Path) -> None:
-    emulator, addr = start_emulator(tmp_path)
+def test_a_control_process_holds_its_segment_and_its_testbed(tmp_path: Path) -> None:
+    """A standalone `softarm control` on the testbed: its segment and its device are its own."""
+    emulator_log = tmp_path / "emulator.log"
+    emulator, addr = start_emulator(tmp_path, "--log-level", "INFO", log_path=emulator_log)
     name = f"h1-rig-{uuid.uuid4().hex[:6]}"
     control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
     try:
+        inode = os.stat(shm.segment_path(name)).st_ino
         port = addr.rpartition(":")[2]
-        r = softarm("control", "--name", f"h1-rig2-{uuid.uuid4().hex[:6]}", "--no-rt", "--driver", "testbed",
-                    "--testbed-addr", f"localhost:{port}")  # fmt: skip  # one device, however it is spelt
-        refused(r, "--testbed-addr", f"pid {control.pid}", f"segment {name!r}")
-        r = softarm("serve", "--headless", "--name", f"h1-rig3-{uuid.uuid4().hex[:6]}", "--no-rt", "--data-dir",
-                    str(tmp_path), "--driver", "testbed", "--testbed-addr", addr,
-                    env={"SOFTARM_PORT": str(free_port())})  # fmt: skip
-        refused(r, "--testbed-addr", f"pid {control.pid}")
-        client = ControlClient(name)
-        assert client.state()["fault"] == 0.0 and control.poll() is None  # the first one's link was never touched
-        client.close()
+        ctl, serve, same = softarms(
+            (["control", "--name", f"h1-rig2-{uuid.uuid4().hex[:6]}", "--no-rt", "--driver", "testbed",
+              "--testbed-addr", f"localhost:{port}"], {}),  # one device, however its address is spelt
+            (["serve", "--headless", "--name", f"h1-rig3-{uuid.uuid4().hex[:6]}", "--no-rt", "--data-dir",
+              str(tmp_path), "--driver", "testbed", "--testbed-addr", addr], {"SOFTARM_PORT": str(free_port())}),
+            (["serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(tmp_path)],
+             {"SOFTARM_PORT": str(free_port())}),
+        )  # fmt: skip
+        refused(ctl, "--testbed-addr", f"pid {control.pid}", f"segment {name!r}")
+        refused(serve, "--testbed-addr", f"pid {control.pid}")
+        refused(same, f"--name {name}", f"pid {control.pid}", f"kill {control.pid}", "softarm control")
+        assert os.stat(shm.segment_path(name)).st_ino == inode and control.poll() is None
+        assert emulator_log.read_text().count(" session ") == 1  # the refused ones never reached the device
     finally:
         stop(control)
         stop(emulator)
