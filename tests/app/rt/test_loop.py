@@ -432,7 +432,7 @@ def test_a_stopped_loop_ends_its_open_runs_as_aborted() -> None:
         ("plan", "aborted", head),
         ("free", "aborted", head),
     ]
-    assert client.state()["plan_status"] == PLAN_ABORTED and client.state()["recording"] == 0.0
+    assert client.state()["plan_status"] == PlanStatus.ABORTED and client.state()["recording"] == 0.0
     client.close()
 
 
@@ -443,7 +443,7 @@ def test_a_faster_loop_does_not_wait_for_a_dead_recorder() -> None:
     loop.open()
     try:
         assert loop.writer is not None
-        loop.writer.header[shm.H_RECORDER_NEXT] = 0  # a recorder that died at the first sample
+        loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder that died at the first sample
         t0 = time.monotonic()
         loop.run(duration_s=15.0, realtime=False)  # 30 000 ticks: past half the ring (16 384) behind it
         assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0  # one second's wait, then no more
