@@ -1,7 +1,7 @@
 """Two softarms never fight over a segment, a port or a rig; none outlives its supervisor.
 
-One `softarm serve --headless` runs a plan for the whole module; every second start is refused
-in one line (exit 2) and leaves it as it was. The last test kills its supervisor with SIGKILL.
+One `softarm serve --headless` runs a plan for the first tests; every second start is refused in
+one line (exit 2) and leaves it as it was; then its supervisor is killed with SIGKILL.
 """
 
 from __future__ import annotations
@@ -122,36 +122,10 @@ def test_a_second_start_on_a_port_in_use_is_refused(first: First, tmp_path: Path
     untouched(first)
 
 
-def test_a_control_process_holds_its_segment_and_its_testbed(tmp_path: Path) -> None:
-    """A standalone `softarm control` on the testbed: its segment and its device are its own."""
-    emulator_log = tmp_path / "emulator.log"
-    emulator, addr = start_emulator(tmp_path, "--log-level", "INFO", log_path=emulator_log)
-    name = f"h1-rig-{uuid.uuid4().hex[:6]}"
-    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
-    try:
-        inode = os.stat(shm.segment_path(name)).st_ino
-        port = addr.rpartition(":")[2]
-        ctl, serve, same = softarms(
-            (["control", "--name", f"h1-rig2-{uuid.uuid4().hex[:6]}", "--no-rt", "--driver", "testbed",
-              "--testbed-addr", f"localhost:{port}"], {}),  # one device, however its address is spelt
-            (["serve", "--headless", "--name", f"h1-rig3-{uuid.uuid4().hex[:6]}", "--no-rt", "--data-dir",
-              str(tmp_path), "--driver", "testbed", "--testbed-addr", addr], {"SOFTARM_PORT": str(free_port())}),
-            (["serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(tmp_path)],
-             {"SOFTARM_PORT": str(free_port())}),
-        )  # fmt: skip
-        refused(ctl, "--testbed-addr", f"pid {control.pid}", f"segment {name!r}")
-        refused(serve, "--testbed-addr", f"pid {control.pid}")
-        refused(same, f"--name {name}", f"pid {control.pid}", f"kill {control.pid}", "softarm control")
-        assert os.stat(shm.segment_path(name)).st_ino == inode and control.poll() is None
-        assert emulator_log.read_text().count(" session ") == 1  # the refused ones never reached the device
-    finally:
-        stop(control)
-        stop(emulator)
-
-
 @pytest.mark.slow
 def test_no_child_outlives_a_killed_supervisor(first: First) -> None:
     """kill -9 of the supervisor: its children stop on their own, the plan's run is kept (aborted)."""
+    untouched(first)
     client = first.client
     assert client.record(True, run_id="first-free").applied
     start = int(client.state()["plan_start_index"])
@@ -177,6 +151,33 @@ def test_no_child_outlives_a_killed_supervisor(first: First) -> None:
     finally:
         stop(again, timeout_s=30.0)
     assert again.returncode == 0
+
+
+def test_a_control_process_holds_its_segment_and_its_testbed(tmp_path: Path) -> None:
+    """A standalone `softarm control` on the testbed: its segment and its device are its own."""
+    emulator_log = tmp_path / "emulator.log"
+    emulator, addr = start_emulator(tmp_path, "--log-level", "INFO", log_path=emulator_log)
+    name = f"h1-rig-{uuid.uuid4().hex[:6]}"
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
+    try:
+        inode = os.stat(shm.segment_path(name)).st_ino
+        port = addr.rpartition(":")[2]
+        ctl, serve, same = softarms(
+            (["control", "--name", f"h1-rig2-{uuid.uuid4().hex[:6]}", "--no-rt", "--driver", "testbed",
+              "--testbed-addr", f"localhost:{port}"], {}),  # one device, however its address is spelt
+            (["serve", "--headless", "--name", f"h1-rig3-{uuid.uuid4().hex[:6]}", "--no-rt", "--data-dir",
+              str(tmp_path), "--driver", "testbed", "--testbed-addr", addr], {"SOFTARM_PORT": str(free_port())}),
+            (["serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(tmp_path)],
+             {"SOFTARM_PORT": str(free_port())}),
+        )  # fmt: skip
+        refused(ctl, "--testbed-addr", f"pid {control.pid}", f"segment {name!r}")
+        refused(serve, "--testbed-addr", f"pid {control.pid}")
+        refused(same, f"--name {name}", f"pid {control.pid}", f"kill {control.pid}", "softarm control")
+        assert os.stat(shm.segment_path(name)).st_ino == inode and control.poll() is None
+        assert emulator_log.read_text().count(" session ") == 1  # the refused ones never reached the device
+    finally:
+        stop(control)
+        stop(emulator)
 
 
 def _answers(url: str, headers: dict[str, str]) -> bool:
