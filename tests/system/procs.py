@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from app.rt import shm
 
@@ -70,6 +72,35 @@ def start_recorder(name: str, data_dir: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen([SOFTARM, "-v", "record", "--name", name, "--data-dir", str(data_dir)], stderr=err)
 
 
+SPARE_RECORDER = """
+import sys
+from pathlib import Path
+from app.rt import recorder
+print("imported", flush=True)
+sys.stdin.readline()
+sys.exit(recorder.main(sys.argv[1], Path(sys.argv[2])))
+"""
+
+
+def spare_recorder(name: str, data_dir: Path) -> subprocess.Popen[bytes]:
+    """A recorder process with its imports done, that starts when go() is called on it (a restart
+    that takes milliseconds, whatever the machine's load)."""
+    log = (LOG_DIR / f"{name}-recorder.log").open("ab")
+    proc = subprocess.Popen([sys.executable, "-c", SPARE_RECORDER, name, str(data_dir)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log)  # fmt: skip
+    log.close()
+    assert proc.stdout is not None and proc.stdout.readline().strip() == b"imported"
+    proc.stdout.close()
+    return proc
+
+
+def go(proc: subprocess.Popen[bytes]) -> None:
+    """Start a spare recorder."""
+    assert proc.stdin is not None
+    proc.stdin.write(b"go\n")
+    proc.stdin.close()
+
+
 def stop(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> None:
     """SIGTERM and wait (kill if it does not stop)."""
     if proc.poll() is None:
@@ -79,3 +110,84 @@ def stop(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)
+
+
+def alive(pid: int) -> bool:
+    """True while a process with this pid exists (and is not a zombie of ours)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def events(data_dir: Path) -> list[dict[str, Any]]:
+    """The supervisor's events (data/supervisor.jsonl), oldest first."""
+    path = data_dir / "supervisor.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def child_pid(data_dir: Path, child: str) -> int:
+    """The pid of the supervisor's current `child` (its last start)."""
+    started = [e for e in events(data_dir) if e["child"] == child and e["event"] in ("started", "restarted")]
+    return int(started[-1]["pid"])
+
+
+def start_serve(name: str, data_dir: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
+    """`softarm serve --headless` on segment `name`, returned once its API server has been started."""
+    env = {**os.environ, "SOFTARM_PORT": str(port)}
+    before = len(events(data_dir))
+    log = (LOG_DIR / f"{name}-serve.log").open("wb")
+    proc = subprocess.Popen(
+        [SOFTARM, "serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(data_dir), *extra],
+        stdout=subprocess.DEVNULL, stderr=log, env=env,
+    )  # fmt: skip
+    log.close()
+    try:
+        wait_for(lambda: proc.poll() is None and any(e["child"] == "api" for e in events(data_dir)[before:]), 90.0)
+    except AssertionError:
+        proc.kill()
+        raise
+    return proc
+
+
+def softarm(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run one `softarm` command to its end (stdout and stderr captured as text)."""
+    return softarms((list(args), env or {}))[0]
+
+
+def softarms(*commands: tuple[list[str], dict[str, str]]) -> list[subprocess.CompletedProcess[str]]:
+    """Run several `softarm` commands (arguments, extra environment) side by side, each to its end."""
+    procs = [subprocess.Popen([SOFTARM, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, **env}) for args, env in commands]  # fmt: skip
+    done = []
+    for proc in procs:
+        try:
+            out, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        done.append(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
+    return done
+
+
+def start_emulator(tmp_path: Path, *faults: str, log_path: Path | None = None) -> tuple[subprocess.Popen[bytes], str]:
+    """`softarm emulate-testbed` on a free port: the process and its HOST:PORT."""
+    port_file = tmp_path / f"port-{uuid.uuid4().hex[:6]}"
+    log = (log_path or LOG_DIR / f"emulator-{port_file.name}.log").open("wb")
+    proc = subprocess.Popen(
+        [SOFTARM, "emulate-testbed", "--port", "0", "--port-file", str(port_file), *faults],
+        stdout=subprocess.DEVNULL, stderr=log,
+    )  # fmt: skip
+    log.close()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        if port_file.exists() and port_file.read_text().strip():
+            text = port_file.read_text().strip()
+            return proc, text if ":" in text else f"127.0.0.1:{text}"
+        time.sleep(0.05)
+    proc.kill()
+    raise RuntimeError("emulator did not start")
