@@ -234,18 +234,6 @@ def live_writer(name: str) -> Holder | None:
     return Holder(pid=pid, role=CONTROL, cmdline=cmdline_of(pid), segment=name) if alive else None
 
 
-def pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def claim_control(name: str, rig: str | None = None) -> list[Lock]:
     """What a control process holds for its lifetime: its segment and (on hardware) its rig.
 

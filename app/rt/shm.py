@@ -417,7 +417,8 @@ def segment_path(name: str = DEFAULT_NAME) -> Path:
     return SHM_DIR / name
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this pid exists (one we may not signal counts as alive)."""
     if pid <= 0:
         return False
     try:
@@ -525,7 +526,7 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
             old = _Segment(path, writable=False)
             pid, alive = int(old.header[HeaderWord.PID]), int(old.header[HeaderWord.ALIVE])
             old.close()
-            if alive and _pid_alive(pid) and pid != os.getpid():
+            if alive and pid_alive(pid) and pid != os.getpid():
                 raise SegmentError(f"{path}: in use by a live control process (pid {pid})")
             log.warning("replacing stale segment %s (writer pid %d is gone)", path, pid)
         except SegmentError as exc:
@@ -679,9 +680,7 @@ class SegmentReader(_Segment):
         return (time.monotonic_ns() - last) / 1e9 if last else float("inf")
 
     def writer_alive(self, max_age_s: float = 0.5) -> bool:
-        return (
-            bool(self.header[HeaderWord.ALIVE]) and self.heartbeat_age_s() < max_age_s and _pid_alive(self.writer_pid)
-        )
+        return bool(self.header[HeaderWord.ALIVE]) and self.heartbeat_age_s() < max_age_s and pid_alive(self.writer_pid)
 
     def replaced(self) -> bool:
         """True when the path now holds another segment (the control process restarted).
