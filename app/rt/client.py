@@ -200,22 +200,21 @@ class ControlClient:
         run_id: str | None = None,
         meta: dict[str, Any] | None = None,
     ) -> Command:
-        """Run a plan live; its metadata (run id, plan, controller, gains) goes with it for the recorder."""
+        """Run a plan live; its metadata (run id, plan, controller) goes with it for the recorder."""
         if isinstance(plan, CriticalGainPlan):
             raise ValueError("plan: critical-gain runs a search over many runs; it runs headless only")
         self._index(controller)  # ValueError for an unknown one
         if runs_controller(plan) and PRESETS[controller].law.name == "OFF":
             raise ValueError("controller: a plan needs a controller, not off")
         recorded = controller_of(plan, controller)  # "off" for a plan that drives the valves itself
-        _, resolved = resolve(recorded, gains if runs_controller(plan) else None)
+        resolve(recorded, gains if runs_controller(plan) else None)  # ValueError naming the field
         payload = np.concatenate([plan.program(), self._gains_payload(controller, gains)])
         doc = {
             "run_id": run_id or new_run_id(),
             "kind": "plan",
             "plan": plan.model_dump(mode="json"),
             "plan_kind": plan.kind,
-            "controller": recorded,
-            "gains": resolved.model_dump(),
+            "controller": recorded,  # the gains: the loop enters what it runs in its runs table
             **(meta or {}),
         }
         return Command(Cmd.PLAN, (self._index(controller),), payload, json.dumps(doc))

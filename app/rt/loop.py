@@ -489,7 +489,7 @@ class ControlLoop:
         text = self.writer.mailbox_text[slot]
         end = int(np.argmin(text)) if text[-1] == 0 else text.size
         self.run_seq += 1
-        self.writer.begin_run(self.run_seq, kind, self.writer.head, text[:end])
+        self.writer.begin_run(self.run_seq, kind, self.writer.head, text[:end], self.controller, self.g)
         return self.run_seq
 
     def publish_gains(self) -> None:

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.channels import CHANNELS, K_T, N_CHANNELS, TICK_HZ
+from app.control.gains import PRESETS, gains_from_vector
 from app.experiments.audit import commands_between, utc_now
 from app.experiments.catalog import Catalog, run_path
 from app.experiments.plans import Plan, parse_plan
@@ -94,6 +95,22 @@ def _instance_live(src: dict[str, Any]) -> bool:
         return _same_instance(src, seg) and not _writer_gone(seg)
     finally:
         seg.close()
+
+
+def _ran_with(seg: shm.SegmentReader, info: dict[str, Any], named: str | None) -> dict[str, Any]:
+    """The controller and gains a run ran with, as the loop entered them in its runs table.
+
+    A plan names its controller in its metadata (an open-loop plan names "off"); a free
+    recording takes the loop's controller. The gains are the loop's own vector at the run's
+    start, decoded for that controller's law, so a preset retuned live is recorded as it ran.
+    """
+    presets: list[str] = list(seg.info.get("presets", []))
+    idx = int(info["controller"])
+    loop_controller = presets[idx] if 0 <= idx < len(presets) else None
+    controller = named if named in PRESETS else loop_controller
+    if controller not in PRESETS:
+        return {}
+    return {"controller": controller, "gains": gains_from_vector(PRESETS[controller].law, info["gains"])}
 
 
 class Recorder:
@@ -311,6 +328,7 @@ class Recorder:
         doc["model"] = self.seg.info.get("model", {})
         doc["driver"] = self.seg.info.get("driver", "")
         doc["source"] = _instance(self.seg, info["seq"], info["start"])
+        doc.update(_ran_with(self.seg, info, doc.get("controller")))
         _atomic_json(self.runs_dir / f"{run_id}{META_SUFFIX}", doc)
         act = _Active(run_id, doc, info["start"], info["start"], info["end"], journal)
         self.active[info["seq"]] = act

@@ -47,7 +47,7 @@ from app.channels import CHANNELS, N_CHANNELS
 log = logging.getLogger(__name__)
 
 MAGIC = b"SOFTARM\x00"
-SCHEMA_VERSION = 2  # 2: the gains vector grew to 16 (the relay plan's d and ε)
+SCHEMA_VERSION = 3  # 2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains
 SHM_DIR = Path("/dev/shm")
 DEFAULT_NAME = "softarm"
 CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz
@@ -56,7 +56,7 @@ BUSY = -1.0
 
 @enum.unique
 class HeaderWord(enum.IntEnum):
-    """Header words (int64 view over the first 4 KiB)."""
+    """Header words (int64, at the start of the header page; the JSON layout follows at LAYOUT_OFFSET)."""
 
     MAGIC = 0  # 8 bytes
     VERSION = 1
@@ -73,7 +73,7 @@ class HeaderWord(enum.IntEnum):
 
 N_HEADER_WORDS = 16  # room to grow
 LAYOUT_OFFSET = 256
-HEADER_BYTES = 4096
+HEADER_BYTES = 16384  # schema 3: room for the JSON layout of the sections and channels to come
 
 # State record (float64), under a seqlock (word 0: odd while being written).
 STATE_FIELDS: tuple[str, ...] = (
@@ -214,6 +214,7 @@ class RunWord(enum.IntEnum):
     END = 3  # ring index after the last sample (−1 while running)
     STATUS = 4  # a RunStatus
     DOC_LEN = 5  # bytes of the run's metadata JSON in runs_docs
+    CONTROLLER = 6  # the preset the loop ran it with (an index into the layout's presets)
 
 
 RUN_WORDS = 8  # room to grow
@@ -456,6 +457,9 @@ class _Segment:
         (MAX_PRESETS + 2, N_GAIN_WORDS),
         note="row 0: seqlock word; row 1: the active gains; row 2 + i: preset i's gains",
     )
+    runs_gains = Section(
+        np.float64, (N_RUNS, N_GAIN_WORDS), note="per runs-table row: the gains vector the loop ran the run with"
+    )
 
     @classmethod
     def sections(cls) -> list[Section[Any]]:
@@ -619,14 +623,28 @@ class SegmentWriter(_Segment):
             g[2 + i, : v.size] = v
         g[0, 0] = s + 2.0
 
-    def begin_run(self, seq: int, kind: RunKind, start: int, doc: npt.NDArray[np.uint8]) -> None:
-        """Enter a run in the runs table (metadata first, its number last)."""
+    def begin_run(
+        self,
+        seq: int,
+        kind: RunKind,
+        start: int,
+        doc: npt.NDArray[np.uint8],
+        controller: int,
+        gains: npt.NDArray[np.float64],
+    ) -> None:
+        """Enter a run in the runs table (metadata, controller and gains first, its number last).
+
+        The gains are the loop's own vector at the run's start, so a run file records what ran
+        (the preset as retuned live, the request's overrides, what the plan imposes).
+        """
         slot = seq % N_RUNS
         row = self.runs[slot]
         row[RunWord.SEQ] = 0.0
         n = min(doc.size, DOC_BYTES)
         self.runs_docs[slot, :n] = doc[:n]
         row[RunWord.DOC_LEN] = n
+        row[RunWord.CONTROLLER] = controller
+        self.runs_gains[slot, : gains.size] = gains
         row[RunWord.KIND] = float(kind)
         row[RunWord.START] = start
         row[RunWord.END] = -1.0
@@ -733,6 +751,8 @@ class SegmentReader(_Segment):
             "end": int(row[RunWord.END]),
             "status": RunStatus(status).name.lower() if status in _RUN_STATUSES else "running",
             "doc": bytes(self.runs_docs[slot, :n]).decode("utf-8", "replace"),
+            "controller": int(row[RunWord.CONTROLLER]),
+            "gains": self.runs_gains[slot].copy(),
         }
         return info if int(row[RunWord.SEQ]) == seq else None
 

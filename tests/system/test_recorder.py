@@ -78,11 +78,22 @@ def test_a_live_plan_becomes_a_run_file_with_metrics(stack: Stack) -> None:
     assert ch["t_s"].size == 3000 and ch["t_s"][0] == 0.0
     assert ch["reference_rad"][-1] == 0.3
     assert meta.metrics["rise_time_s"] is not None and meta.metrics["overshoot_pct"] < 10.0
-    # Free recording too.
+    # Free recording too, with the controller and gains the loop ran (pid retuned live, not its preset).
+    assert client.set_gains("pid", {"Kp": 0.6}).applied
+    assert client.set_controller("pid").applied
     assert client.record(True, run_id="free-1").applied
     time.sleep(0.5)
     assert client.record(False).applied
-    assert 800 < read_run(finished(tmp_path, "free-1").path)[1]["t_s"].size < 1400
+    meta, ch = read_run(finished(tmp_path, "free-1").path)
+    assert 800 < ch["t_s"].size < 1400
+    assert meta.controller == "pid" and meta.gains["Kp"] == 0.6 and meta.gains["Ki"] == 7.0
+    # A plan records the gains the loop ran: the live retune plus the request's overrides.
+    assert client.start_plan(
+        StepPlan(steps=[(0.0, 0.1)], duration_s=0.05), "pid", {"Ki": 5.0}, run_id="pid-ran"
+    ).applied
+    meta, _ = read_run(finished(tmp_path, "pid-ran").path)
+    assert meta.controller == "pid" and meta.gains["Kp"] == 0.6 and meta.gains["Ki"] == 5.0
+    assert client.set_controller("off").applied
 
 
 def test_short_plans_back_to_back_are_all_recorded(stack: Stack) -> None:

@@ -175,27 +175,28 @@ def test_a_missing_segment_is_a_clear_error(name: str) -> None:
 
 # -- the section table ------------------------------------------------------------------------
 
-SCHEMA_2_OFFSETS = {
-    "state": 4096,
-    "stats": 4608,
-    "ring_seq": 5120,
-    "ring": 267264,
-    "mailbox": 3675136,
-    "mailbox_text": 3937280,
-    "acks": 4199424,
-    "docs_head": 4203520,
-    "docs": 4203584,
-    "runs": 4219968,
-    "runs_docs": 4220992,
-    "gains": 4352064,
+SCHEMA_OFFSETS = {
+    "state": 16384,
+    "stats": 16896,
+    "ring_seq": 17408,
+    "ring": 279552,
+    "mailbox": 3687424,
+    "mailbox_text": 3949568,
+    "acks": 4211712,
+    "docs_head": 4215808,
+    "docs": 4215872,
+    "runs": 4232256,
+    "runs_docs": 4233280,
+    "gains": 4364352,
+    "runs_gains": 4366656,
 }
 
 
 def test_the_binary_layout_is_the_schemas() -> None:
     """A change of the binary layout must come with a new SCHEMA_VERSION (and its offsets here)."""
-    assert shm.SCHEMA_VERSION == 2
+    assert shm.SCHEMA_VERSION == 3
     layout = shm.Layout.build()
-    assert layout.offsets == SCHEMA_2_OFFSETS and layout.size == 4358144
+    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4370432
 
 
 def test_the_header_describes_every_section_and_code(name: str) -> None:
@@ -236,7 +237,7 @@ def test_a_section_is_one_declaration(name: str, monkeypatch: pytest.MonkeyPatch
     extra_section.__set_name__(shm._Segment, "estimator")
     monkeypatch.setattr(shm._Segment, "estimator", extra_section, raising=False)
     layout = shm.Layout.build()
-    assert layout.offsets["estimator"] >= SCHEMA_2_OFFSETS["gains"]  # placed after every existing one
+    assert layout.offsets["estimator"] >= SCHEMA_OFFSETS["gains"]  # placed after every existing one
     w = shm.SegmentWriter(name)
     r = shm.SegmentReader(name)
     w.estimator[2, 3] = 1.5  # type: ignore[attr-defined]
@@ -274,8 +275,11 @@ def test_runs_table_rows_read_by_their_enums(name: str) -> None:
     w = shm.SegmentWriter(name)
     r = shm.SegmentReader(name)
     assert r.read_run(0) is None  # an empty row is no run
-    w.begin_run(1, shm.RunKind.FREE, 5, np.frombuffer(b"doc", dtype=np.uint8))
-    assert r.read_run(1) == {"seq": 1, "kind": "free", "start": 5, "end": -1, "status": "running", "doc": "doc"}
+    gains = np.arange(shm.N_GAIN_WORDS, dtype=np.float64)
+    w.begin_run(1, shm.RunKind.FREE, 5, np.frombuffer(b"doc", dtype=np.uint8), 3, gains)
+    run = r.read_run(1)
+    assert run is not None and np.array_equal(run.pop("gains"), gains)  # the loop's vector, as it ran
+    assert run == {"seq": 1, "kind": "free", "start": 5, "end": -1, "status": "running", "doc": "doc", "controller": 3}
     w.end_run(1, 9, shm.RunStatus.ABORTED)
     run = r.read_run(1)
     assert run is not None and run["end"] == 9 and run["status"] == "aborted"
