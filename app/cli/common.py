@@ -27,8 +27,8 @@ from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from app.control.gains import GAINS_MODEL, PRESETS, validation_message
-from app.errors import UsageError
+from app.control.gains import GAINS_MODEL, PRESETS
+from app.errors import UsageError, validation_message
 from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES, PLAN_KINDS
 from app.settings import Settings, load_settings
 
