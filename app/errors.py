@@ -80,11 +80,12 @@ def error_line(errors: Sequence[Mapping[str, Any]], tags: Collection[str] = (), 
     err = errors[0]
     loc = tuple(err.get("loc", ()))
     named = field_path(loc, tags, skip)
+    msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")  # a validator's own words
     if not named and err.get("type") == "value_error":  # a check across fields names its own field
-        return str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        return msg
     field = named or (str(loc[0]) if loc else "value")
     got = safe_echo(err.get("input"))
-    return f"{field}: {err.get('msg', 'invalid')}" + (f" (got {got})" if got is not None else "")
+    return f"{field}: {msg}" + (f" (got {got})" if got is not None else "")
 
 
 def validation_message(exc: ValidationError, tags: Collection[str] = (), skip: Collection[str] = ()) -> str:

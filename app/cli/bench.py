@@ -9,6 +9,7 @@ from app.rt.control_main import DRIVERS
 
 SECONDS = common.Number(0.1, 86_400.0, unit="s")
 READERS = common.Number(0, 64, integer=True)
+RIGS = common.Number(1, 100, integer=True)
 
 
 def register(commands: common.Commands) -> None:
@@ -24,6 +25,11 @@ def register(commands: common.Commands) -> None:
     bl.add_argument("--driver", default="sim", choices=[d for d in DRIVERS if d != "mock"])
     bl.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
     bl.set_defaults(func=cmd_bench_loop)
+    bi = commands.add("bench identify", "fit time of a 30 s multisine; hidden rigs recovered",
+                      parents=[common.JSON])  # fmt: skip
+    common.add_number(bi, "--rigs", RIGS, 3, "hidden rigs (A, B, D, T_C, J within ±30 %)")
+    common.add_number(bi, "--repeat", RIGS, 3, "timed fits (the median is reported)")
+    bi.set_defaults(func=cmd_bench_identify)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -47,4 +53,35 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
         from app.report.tables import print_bench_loop
 
         print_bench_loop(result, common.console())
+    return 0
+
+
+def cmd_bench_identify(args: argparse.Namespace) -> int:
+    from app.ident.bench import bench_identify
+
+    with common.progress_bar(disable=False) as bar:
+        task = bar.add_task("bench identify", total=args.rigs + 1)
+
+        def step(what: str) -> None:
+            bar.update(task, advance=1, description=what)
+
+        result = bench_identify(args.rigs, args.repeat, progress=step)
+    if args.json:
+        common.emit_json(result)
+        return 0
+    from rich.table import Table
+
+    table = Table(title="hidden rigs: recovered / hidden, error %")
+    table.add_column("rig")
+    names = list(result["rigs"][0]["hidden"]) if result["rigs"] else []
+    for n in names:
+        table.add_column(n, justify="right")
+    table.add_column("validation fit %", justify="right")
+    for row in result["rigs"]:
+        cells = [f"{row['recovered'][n]:.4g} / {row['hidden'][n]:.4g} ({row['error_pct'][n]:+.1f})" for n in names]
+        table.add_row(str(row["rig"]), *cells, f"{row['validation_fit_pct']:.1f}")
+    console = common.console()
+    console.print(table)
+    console.print(f"fit of a 30 s multisine: {result['fit_30s_multisine_s']:.2f} s (median of {args.repeat}); "
+                  f"the identification sequence takes {result['sequence_rig_time_s']:.1f} s of rig time")  # fmt: skip
     return 0

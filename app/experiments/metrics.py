@@ -432,9 +432,20 @@ def step_response_after(
 
 
 def open_loop_step_metrics(t_s: ArrayLike, angle: ArrayLike, step_at_s: float, dp_kgcm2: float) -> dict[str, Any]:
-    """An open-loop Δp step's T_L, T_A, their ratio (section 3.3) and the static gain, rad per kg/cm²."""
+    """An open-loop Δp step's T_L, T_A, their ratio (section 3.3) and the static gain, rad per kg/cm².
+
+    A step too small to move the encoder (or one without samples after it) has no tangent: None.
+    """
     ts, dy, final = step_response_after(t_s, angle, step_at_s)
-    tangent = inflection_tangent(ts, dy, final)
+    try:
+        tangent = inflection_tangent(ts, dy, final)
+    except ValueError:
+        return {
+            "T_L_s": None,
+            "T_A_s": None,
+            "TL_over_TA": None,
+            "K_rad_per_kgcm2": final / dp_kgcm2 if dp_kgcm2 else None,
+        }
     return {
         "T_L_s": tangent.T_L_s,
         "T_A_s": tangent.T_A_s,
@@ -463,4 +474,19 @@ def torque_step_metrics(
         "T_T_per_step_s": tcs,
         "t90_per_step_s": reach_times_s(t_s, torque_meas_nm, torque_ref_nm, step_times_s, REACHED_FRACTION),
         "torque_model_error_rms_nm": _opt(math.sqrt(float((err * err).mean()))),
+    }
+
+
+def excitation_metrics(angle_rad: ArrayLike, dp_kgcm2: ArrayLike, dp_max_kgcm2: float = 2.0) -> dict[str, Any]:
+    """What an identification run excited: the angle's and the Δp command's peak and spread."""
+    angle = np.asarray(angle_rad, dtype=np.float64)
+    dp = np.asarray(dp_kgcm2, dtype=np.float64)
+    if angle.size == 0:
+        return {}
+    return {
+        "angle_peak_rad": float(np.max(np.abs(angle))),
+        "angle_std_rad": float(np.std(angle)),
+        "dp_peak_kgcm2": float(np.max(np.abs(dp))),
+        "dp_std_kgcm2": float(np.std(dp)),
+        "saturation_fraction": float(np.mean(np.abs(dp) >= dp_max_kgcm2 - 1e-9)),
     }

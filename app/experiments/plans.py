@@ -23,6 +23,7 @@ from app.experiments.program import (
     ProgKind,
     new_program,
     reference_table,
+    set_multisine,
     set_steps,
 )
 from app.paper import PAPER
@@ -33,6 +34,8 @@ from drivers.params import Count, Real
 MIN_DURATION_S = 0.005
 """The shortest run that means something: one tick of the 200 Hz outer loop (10 ticks at 2 kHz)."""
 MAX_DURATION_S = 3600.0
+DP_LIMIT = 2.0
+"""The valves' Δp range, kg/cm² (the paper's ±2): no plan commands more."""
 Duration = Annotated[
     Real,
     Field(ge=MIN_DURATION_S, le=MAX_DURATION_S, allow_inf_nan=False,
@@ -160,12 +163,23 @@ class TorqueStepPlan(_StepsPlan):
         return prog
 
 
-class OpenLoopStepPlan(_Plan):
+class OpenLoopPlan(_Plan):
+    """An identification plan: it drives the valves itself (its program's Δp), no controller runs.
+
+    The safety supervisor stays active throughout: a trip takes the valves back from the plan.
+    """
+
+    def open_loop_dp(self, t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """The plan's Δp command at each time, kg/cm²."""
+        return self._table(t_s)[:, OUT_DP]
+
+
+class OpenLoopStepPlan(OpenLoopPlan):
     """Identification: a Δp step on the valves, no controller; measures T_L, T_A and K."""
 
     kind: Literal["open-loop-step"] = "open-loop-step"
     duration_s: Duration = 1.5
-    dp_kgcm2: Real = Field(1.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="Δp step, kg/cm².")
+    dp_kgcm2: Real = Field(1.0, ge=-DP_LIMIT, le=DP_LIMIT, allow_inf_nan=False, description="Δp step, kg/cm².")
     step_at_s: Real = Field(0.1, ge=0.0, le=MAX_DURATION_S, allow_inf_nan=False)
 
     @model_validator(mode="after")
@@ -180,11 +194,142 @@ class OpenLoopStepPlan(_Plan):
         set_steps(prog, [(self.step_at_s, self.dp_kgcm2)], 0.0)
         return prog
 
-    def open_loop_dp(self, t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        return self._table(t_s)[:, OUT_DP]
-
     def step_times_s(self) -> tuple[float, ...]:
         return (self.step_at_s,)
+
+
+class _ScheduledPlan(OpenLoopPlan):
+    """An open-loop plan of held Δp levels whose run length follows its schedule unless given."""
+
+    lead_s: Real = Field(0.2, ge=0.0, le=10.0, allow_inf_nan=False, description="Δp 0 before the first level, s.")
+    hold_s: Real = Field(0.6, ge=0.05, le=60.0, allow_inf_nan=False, description="Time each level is held, s.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _duration_from_schedule(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "duration_s" not in data:
+            try:
+                probe = cls.model_construct(**{k: v for k, v in data.items() if k in cls.model_fields})
+                end = float(probe.lead_s) + len(probe.schedule()) * float(probe.hold_s)
+            except (TypeError, ValueError, ArithmeticError):
+                return data  # the field validators say what is wrong
+            return {**data, "duration_s": round(min(max(end + 0.1, MIN_DURATION_S), MAX_DURATION_S), 6)}
+        return data
+
+    @model_validator(mode="after")
+    def _schedule_fits(self) -> _ScheduledPlan:
+        levels = self.schedule()
+        if len(levels) > MAX_STEPS:
+            raise ValueError(f"the schedule has {len(levels)} levels; at most {MAX_STEPS}")
+        end = self.lead_s + len(levels) * self.hold_s
+        if end > self.duration_s + 1e-9:
+            raise ValueError(f"duration_s: the schedule needs {end:g} s (lead_s + levels × hold_s); "
+                             f"got {self.duration_s:g}")  # fmt: skip
+        return self
+
+    def schedule(self) -> list[float]:
+        """The Δp levels in order, kg/cm², each held hold_s."""
+        raise NotImplementedError
+
+    def step_list(self) -> list[tuple[float, float]]:
+        """(time_s, Δp) steps of the schedule."""
+        return [(self.lead_s + k * self.hold_s, dp) for k, dp in enumerate(self.schedule())]
+
+    def program(self) -> npt.NDArray[np.float64]:
+        prog = new_program(ProgKind.DP_STEPS, self.duration_s)
+        set_steps(prog, self.step_list(), 0.0)
+        return prog
+
+    def step_times_s(self) -> tuple[float, ...]:
+        return tuple(t for t, _ in self.step_list())
+
+
+DpLevel = Annotated[Real, Field(ge=-DP_LIMIT, le=DP_LIMIT, allow_inf_nan=False)]
+
+
+class PcuStepsPlan(_ScheduledPlan):
+    """Identification of the pressure control unit (eq. 4): Δp steps of both signs and several
+    sizes, each followed by a return to 0; fits T_C, K_C and the dead time (`softarm identify`)."""
+
+    kind: Literal["pcu-steps"] = "pcu-steps"
+    duration_s: Duration = 7.5
+    levels_kgcm2: list[DpLevel] = Field(default=[0.5, -0.5, 1.0, -1.0, 1.5, -1.5], min_length=1,
+                                        max_length=MAX_STEPS // 2, description="Δp step sizes, kg/cm².")  # fmt: skip
+
+    @field_validator("levels_kgcm2")
+    @classmethod
+    def _nonzero(cls, levels: list[float]) -> list[float]:
+        if any(v == 0.0 for v in levels):
+            raise ValueError("each level must be a step: nonzero, within ±2 kg/cm²")
+        return levels
+
+    def schedule(self) -> list[float]:
+        return [v for level in self.levels_kgcm2 for v in (level, 0.0)]
+
+
+class StaticLadderPlan(_ScheduledPlan):
+    """The static characteristic: Δp held on a ladder of levels up to +dp_peak, down to −dp_peak and
+    back to 0, the settled angle at each → the static map, its hysteresis loop and K_J."""
+
+    kind: Literal["static-ladder"] = "static-ladder"
+    duration_s: Duration = 32.3
+    dp_peak_kgcm2: Real = Field(1.6, gt=0.0, le=DP_LIMIT, allow_inf_nan=False,
+                                description="The ladder's top and bottom level, kg/cm².")  # fmt: skip
+    levels_per_side: Count = Field(4, ge=1, le=MAX_STEPS // 4, description="Levels between 0 and dp_peak.")
+    hold_s: Real = Field(2.0, ge=0.2, le=60.0, allow_inf_nan=False, description="Time each level is held, s.")
+
+    def schedule(self) -> list[float]:
+        n = self.levels_per_side
+        d = self.dp_peak_kgcm2 / n
+        ks = [*range(1, n + 1), *range(n - 1, -n - 1, -1), *range(-n + 1, 1)]
+        return [k * d for k in ks]
+
+
+class MultisinePlan(OpenLoopPlan):
+    """Identification of the actuator and joint (eq. 3, 5), joint free: a multisine Δp of n_freqs
+    log-spaced frequencies with Schroeder phases (a low crest factor), scaled to a peak of
+    amplitude_kgcm2 and faded in and out; fits A, B, C, D (and J with force sensors)."""
+
+    kind: Literal["multisine"] = "multisine"
+    duration_s: Duration = 30.0
+    amplitude_kgcm2: Real = Field(1.0, gt=0.0, le=DP_LIMIT, allow_inf_nan=False, description="Peak |Δp|, kg/cm².")
+    offset_kgcm2: Real = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False, description="Mean Δp, kg/cm².")
+    f_min_hz: Real = Field(0.2, gt=0.0, le=50.0, allow_inf_nan=False, description="Lowest frequency, Hz.")
+    f_max_hz: Real = Field(6.0, gt=0.0, le=50.0, allow_inf_nan=False, description="Highest frequency, Hz.")
+    n_freqs: Count = Field(20, ge=1, le=MAX_STEPS, description="Number of frequencies.")
+    ramp_s: Real = Field(0.5, ge=0.0, le=10.0, allow_inf_nan=False, description="Fade in and out, s.")
+
+    @model_validator(mode="after")
+    def _in_range(self) -> MultisinePlan:
+        if abs(self.offset_kgcm2) + self.amplitude_kgcm2 > DP_LIMIT:
+            raise ValueError(f"amplitude_kgcm2: |offset_kgcm2| + amplitude_kgcm2 must stay within ±{DP_LIMIT:g} "
+                             f"kg/cm² (got {abs(self.offset_kgcm2) + self.amplitude_kgcm2:g})")  # fmt: skip
+        if not self.f_min_hz < self.f_max_hz and self.n_freqs > 1:
+            raise ValueError(f"f_max_hz: must exceed f_min_hz (got {self.f_min_hz:g}, {self.f_max_hz:g})")
+        if 2.0 * self.ramp_s >= self.duration_s:
+            raise ValueError(f"ramp_s: the fades must leave part of the run (duration_s {self.duration_s:g})")
+        return self
+
+    def components(self) -> tuple[list[float], list[float]]:
+        """(ω rad/s, Schroeder phase rad) per component."""
+        n = self.n_freqs
+        f = np.geomspace(self.f_min_hz, self.f_max_hz, n) if n > 1 else np.array([self.f_min_hz])
+        k = np.arange(1, n + 1)
+        return list(2.0 * np.pi * f), list(-np.pi * k * (k - 1) / n)
+
+    def program(self) -> npt.NDArray[np.float64]:
+        prog = new_program(ProgKind.DP_MULTISINE, self.duration_s)
+        omegas, phases = self.components()
+        set_multisine(prog, omegas, phases)
+        prog[Prog.RAMP] = self.ramp_s
+        prog[Prog.AMP] = 1.0
+        t = np.arange(0.0, self.duration_s, 1.0 / 2000.0)
+        out = np.empty((t.size, N_PROGRAM_OUT))
+        reference_table(prog, t, out)
+        crest = float(np.max(np.abs(out[:, OUT_DP]))) if t.size else 1.0
+        prog[Prog.AMP] = self.amplitude_kgcm2 / max(crest, 1e-9)  # the peak |Δp − offset| is amplitude_kgcm2
+        prog[Prog.INITIAL] = self.offset_kgcm2
+        return prog
 
 
 class CriticalGainPlan(_Plan):
@@ -245,7 +390,16 @@ class RelayPlan(_Plan):
 
 
 Plan = Annotated[
-    StepPlan | SinePlan | LoadPlan | TorqueStepPlan | OpenLoopStepPlan | CriticalGainPlan | RelayPlan,
+    StepPlan
+    | SinePlan
+    | LoadPlan
+    | TorqueStepPlan
+    | OpenLoopStepPlan
+    | CriticalGainPlan
+    | RelayPlan
+    | PcuStepsPlan
+    | MultisinePlan
+    | StaticLadderPlan,
     Field(discriminator="kind"),
 ]
 PLAN_ADAPTER: TypeAdapter[Plan] = TypeAdapter(Plan)
@@ -255,9 +409,13 @@ PLAN_KINDS: tuple[str, ...] = tuple(PLAN_CLASSES)
 NO_CONTROLLER = "off"
 
 
+IDENTIFICATION_KINDS: tuple[str, ...] = ("open-loop-step", "pcu-steps", "multisine", "static-ladder")
+"""The open-loop plans `softarm identify` fits the model from."""
+
+
 def runs_controller(plan: Plan) -> bool:
-    """False for a plan that drives the valves itself (open-loop-step): no controller runs."""
-    return not isinstance(plan, OpenLoopStepPlan)
+    """False for a plan that drives the valves itself (the identification plans): no controller runs."""
+    return not isinstance(plan, OpenLoopPlan)
 
 
 def controller_of(plan: Plan, controller: str) -> str:

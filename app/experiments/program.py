@@ -34,7 +34,8 @@ class Prog(enum.IntEnum):
     NSTEPS = 10
     RELAY_DP = 11  # relay plan: amplitude d, kg/cm²
     RELAY_H = 12  # relay plan: hysteresis ε, rad
-    STEPS = 16  # (time_s, value) pairs from here to the end; 13–15 are free for new scalars
+    RAMP = 13  # multisine plan: fade-in and fade-out time, s
+    STEPS = 16  # (time_s, value) pairs from here to the end (a multisine's (ω, phase) pairs); 14–15 free
 
 
 MAX_STEPS = 64
@@ -51,6 +52,11 @@ class ProgKind(enum.IntEnum):
     TORQUE_STEPS = 3
     DP_STEPS = 4  # open loop: the steps are Δp commands, kg/cm²
     RELAY = 5  # relay auto-tuning: hold Prog.INITIAL under the relay law
+    DP_MULTISINE = 6  # open loop: Δp = INITIAL + AMP Σ sin(ω_k t + φ_k), faded in and out over RAMP
+
+
+OPEN_LOOP_KINDS = (ProgKind.DP_STEPS, ProgKind.DP_MULTISINE)
+"""Programs that drive the valves themselves (identification): no controller runs."""
 
 
 OUT_DP = N_REF  # the program's output: the reference vector (layout R), then the open-loop Δp command
@@ -71,7 +77,7 @@ def plan_law(prog: npt.NDArray[np.float64], law: Law) -> tuple[Law, bool]:
         if law not in TORQUE_LAWS:
             raise ValueError("controller: a torque plan needs a torque loop (torque, pi-pi or pi-mbpi)")
         return Law.TORQUE, law == Law.PI_PI
-    if prog[Prog.KIND] == ProgKind.DP_STEPS:
+    if is_open_loop(prog):
         return Law.OFF, False
     if prog[Prog.KIND] == ProgKind.RELAY:
         return Law.RELAY, False
@@ -105,6 +111,38 @@ def set_steps(prog: npt.NDArray[np.float64], steps: list[tuple[float, float]], i
     for k, (t, v) in enumerate(sorted(steps)):
         prog[Prog.STEPS + 2 * k] = t
         prog[Prog.STEPS + 2 * k + 1] = v
+
+
+@jit
+def is_open_loop(prog: npt.NDArray[np.float64]) -> bool:
+    """Whether the program commands Δp itself (OPEN_LOOP_KINDS): the loop and the runner both ask this."""
+    kind = int(prog[Prog.KIND])
+    return kind == ProgKind.DP_STEPS or kind == ProgKind.DP_MULTISINE
+
+
+def set_multisine(prog: npt.NDArray[np.float64], omegas: list[float], phases: list[float]) -> None:
+    """Write a multisine's components as (ω rad/s, phase rad) pairs, at most MAX_STEPS."""
+    if len(omegas) != len(phases) or len(omegas) > MAX_STEPS:
+        raise ValueError(f"multisine: at most {MAX_STEPS} (ω, phase) components")
+    prog[Prog.NSTEPS] = len(omegas)
+    for k, (w, ph) in enumerate(zip(omegas, phases, strict=True)):
+        prog[Prog.STEPS + 2 * k] = w
+        prog[Prog.STEPS + 2 * k + 1] = ph
+
+
+@jit
+def _multisine_value(prog: npt.NDArray[np.float64], t: float) -> float:
+    """The multisine's Δp at t: a sum of sines, faded in and out by a raised cosine over RAMP s."""
+    n = int(prog[Prog.NSTEPS])
+    total = 0.0
+    for k in range(n):
+        total += math.sin(prog[Prog.STEPS + 2 * k] * t + prog[Prog.STEPS + 2 * k + 1])
+    ramp = prog[Prog.RAMP]
+    edge = min(t, prog[Prog.DURATION] - t)
+    fade = 1.0
+    if ramp > 0.0 and edge < ramp:
+        fade = 0.5 - 0.5 * math.cos(math.pi * max(edge, 0.0) / ramp)
+    return prog[Prog.INITIAL] + fade * prog[Prog.AMP] * total
 
 
 @jit
@@ -144,6 +182,8 @@ def reference_at(prog: npt.NDArray[np.float64], t: float, out: npt.NDArray[np.fl
         out[R.TORQUE] = steps
     elif kind == ProgKind.DP_STEPS:
         out[OUT_DP] = steps
+    elif kind == ProgKind.DP_MULTISINE:
+        out[OUT_DP] = _multisine_value(prog, t)
     else:
         out[R.ANGLE] = prog[Prog.INITIAL]
 

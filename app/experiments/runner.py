@@ -20,9 +20,17 @@ from app.control.gains import ControllerSpec, model_vector, resolve
 from app.control.layout import N_REF
 from app.control.state import new_cstate, rest_measurement, switch
 from app.experiments._engine import simulate
-from app.experiments.metrics import compute_metrics
-from app.experiments.plans import OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
-from app.experiments.program import N_PROGRAM_OUT, OUT_DP, Prog, ProgKind, apply_plan_gains, plan_law, reference_table
+from app.experiments.metrics import compute_metrics, excitation_metrics
+from app.experiments.plans import OpenLoopPlan, OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
+from app.experiments.program import (
+    N_PROGRAM_OUT,
+    OUT_DP,
+    Prog,
+    apply_plan_gains,
+    is_open_loop,
+    plan_law,
+    reference_table,
+)
 from drivers.params import JointParams
 from drivers.sim._plant import new_state
 from drivers.sim.params import P, PlantParams
@@ -91,7 +99,7 @@ def simulate_plan(
     apply_plan_gains(prog, g, sensors)
     cs = new_cstate()
     switch(cs, law, g, m, rest_measurement(float(x[0])), ref[0])
-    dp_open = np.ascontiguousarray(table[:, OUT_DP]) if prog[Prog.KIND] == ProgKind.DP_STEPS else np.empty(0)
+    dp_open = np.ascontiguousarray(table[:, OUT_DP]) if is_open_loop(prog) else np.empty(0)
     load_kg = float(prog[Prog.LOAD_KG])
     load_tick = max(0, round(float(prog[Prog.LOAD_AT]) * TICK_HZ)) if load_kg > 0.0 else -1
     j_loaded = plant.inertia_with_load(load_kg)
@@ -115,6 +123,8 @@ def plan_metrics(plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2:
     reference = data[:, K_TAU_REF] if torque else data[:, K_REF]
     if isinstance(plan, OpenLoopStepPlan):
         reference = np.full_like(response, response[-1])
+    elif isinstance(plan, OpenLoopPlan):  # identification: no reference to track, only what it excited
+        return excitation_metrics(data[:, K_ANGLE], data[:, K_DP], dp_max_kgcm2)
     if isinstance(plan, RelayPlan):
         return relay_metrics(plan, data)
     return compute_metrics(

@@ -14,7 +14,7 @@ import numpy.typing as npt
 from app.control._io import frame_to_meas, open_loop, record_sample
 from app.control._laws import tick
 from app.control.layout import N_REF, C, M
-from app.experiments.program import OUT_DP, Prog, ProgKind, reference_at
+from app.experiments.program import OUT_DP, Prog, is_open_loop, reference_at
 from app.rt.safety import supervise
 from drivers._jit import jit
 from drivers.protocol import Status
@@ -78,7 +78,7 @@ def rt_tick(
             reference_at(prog, tp, prog_out)
             for i in range(N_REF):
                 ref[i] = prog_out[i]
-            open_loop_run = int(prog[Prog.KIND]) == ProgKind.DP_STEPS
+            open_loop_run = is_open_loop(prog)
     dp = tick(cs, g, m, y, ref, t, dt)
     tripped = cs[C.FAULT] != 0.0
     dp_max = m[M.DPMAX]

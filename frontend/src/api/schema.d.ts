@@ -687,7 +687,7 @@ export interface components {
              * Plan
              * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
              */
-            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"];
+            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
         };
         /** ExperimentPublic */
         ExperimentPublic: {
@@ -701,7 +701,7 @@ export interface components {
              */
             duration_s: number;
             /** Plan */
-            plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"]) | null;
+            plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"]) | null;
             /**
              * Progress
              * @description t_s / duration_s.
@@ -960,6 +960,61 @@ export interface components {
              */
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
         };
+        /**
+         * MultisinePlan
+         * @description Identification of the actuator and joint (eq. 3, 5), joint free: a multisine Δp of n_freqs
+         *     log-spaced frequencies with Schroeder phases (a low crest factor), scaled to a peak of
+         *     amplitude_kgcm2 and faded in and out; fits A, B, C, D (and J with force sensors).
+         */
+        MultisinePlan: {
+            /**
+             * Amplitude Kgcm2
+             * @description Peak |Δp|, kg/cm².
+             * @default 1
+             */
+            amplitude_kgcm2?: number;
+            /**
+             * Duration S
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
+             * @default 30
+             */
+            duration_s?: number;
+            /**
+             * F Max Hz
+             * @description Highest frequency, Hz.
+             * @default 6
+             */
+            f_max_hz?: number;
+            /**
+             * F Min Hz
+             * @description Lowest frequency, Hz.
+             * @default 0.2
+             */
+            f_min_hz?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "multisine";
+            /**
+             * N Freqs
+             * @description Number of frequencies.
+             * @default 20
+             */
+            n_freqs?: number;
+            /**
+             * Offset Kgcm2
+             * @description Mean Δp, kg/cm².
+             * @default 0
+             */
+            offset_kgcm2?: number;
+            /**
+             * Ramp S
+             * @description Fade in and out, s.
+             * @default 0.5
+             */
+            ramp_s?: number;
+        };
         /** Ok */
         Ok: {
             /**
@@ -1000,6 +1055,49 @@ export interface components {
              * @default 0.1
              */
             step_at_s?: number;
+        };
+        /**
+         * PcuStepsPlan
+         * @description Identification of the pressure control unit (eq. 4): Δp steps of both signs and several
+         *     sizes, each followed by a return to 0; fits T_C, K_C and the dead time (`softarm identify`).
+         */
+        PcuStepsPlan: {
+            /**
+             * Duration S
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
+             * @default 7.5
+             */
+            duration_s?: number;
+            /**
+             * Hold S
+             * @description Time each level is held, s.
+             * @default 0.6
+             */
+            hold_s?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "pcu-steps";
+            /**
+             * Lead S
+             * @description Δp 0 before the first level, s.
+             * @default 0.2
+             */
+            lead_s?: number;
+            /**
+             * Levels Kgcm2
+             * @description Δp step sizes, kg/cm².
+             * @default [
+             *       0.5,
+             *       -0.5,
+             *       1,
+             *       -1,
+             *       1.5,
+             *       -1.5
+             *     ]
+             */
+            levels_kgcm2?: number[];
         };
         /** PlantUpdate */
         PlantUpdate: {
@@ -1369,6 +1467,48 @@ export interface components {
             velocity_rad_s: number;
         };
         /**
+         * StaticLadderPlan
+         * @description The static characteristic: Δp held on a ladder of levels up to +dp_peak, down to −dp_peak and
+         *     back to 0, the settled angle at each → the static map, its hysteresis loop and K_J.
+         */
+        StaticLadderPlan: {
+            /**
+             * Dp Peak Kgcm2
+             * @description The ladder's top and bottom level, kg/cm².
+             * @default 1.6
+             */
+            dp_peak_kgcm2?: number;
+            /**
+             * Duration S
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
+             * @default 32.3
+             */
+            duration_s?: number;
+            /**
+             * Hold S
+             * @description Time each level is held, s.
+             * @default 2
+             */
+            hold_s?: number;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "static-ladder";
+            /**
+             * Lead S
+             * @description Δp 0 before the first level, s.
+             * @default 0.2
+             */
+            lead_s?: number;
+            /**
+             * Levels Per Side
+             * @description Levels between 0 and dp_peak.
+             * @default 4
+             */
+            levels_per_side?: number;
+        };
+        /**
          * StepPlan
          * @description Experiment (a): reference steps (time_s, angle_rad); three steps as in Fig. 12.
          */
@@ -1468,7 +1608,7 @@ export interface components {
              * Plan
              * @description The plan every point runs.
              */
-            plan?: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"];
+            plan?: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
             /**
              * Random
              * @description Sample this many points in the ranges.

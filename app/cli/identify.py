@@ -1,0 +1,115 @@
+"""`softarm identify RUN_ID...`: the paper's model (eq. 3–5) fitted from a rig's identification runs."""
+
+from __future__ import annotations
+
+import argparse
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from app.cli import common
+from app.cli.common import UsageError
+
+
+def register(commands: common.Commands) -> None:
+    i = commands.add("identify", "fit the model (A, B, C, D, J, T_C, K_C) from identification runs",
+                     parents=[common.MODEL, common.JSON, common.DATA_DIR])  # fmt: skip
+    i.add_argument("run_ids", nargs="+", metavar="RUN_ID",
+                   help="multisine, pcu-steps, static-ladder or open-loop-step runs to fit from")  # fmt: skip
+    i.add_argument("--validation", action="append", default=[], metavar="RUN_ID",
+                   help="a held-out run the fitted model is judged on (repeatable)")  # fmt: skip
+    i.add_argument("--png", default=None, metavar="FILE",
+                   help="the plot of measured against model (default: DATA_DIR/identify/<time>.png)")  # fmt: skip
+    i.add_argument("--no-png", action="store_true", help="draw no plot")
+    i.set_defaults(func=cmd_identify)
+
+
+def _png_path(args: argparse.Namespace, root: Path) -> Path | None:
+    if args.no_png:
+        return None
+    if args.png is not None:
+        return common.new_file(args.png, "--png")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
+    return root / "identify" / f"{stamp}.png"
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Check every run and option first (nothing is written on bad input), then fit, judge, draw."""
+    from app.cli.experiment import model_from
+    from app.experiments.catalog import CATALOG_FILENAME, Catalog
+    from app.ident.identify import identify
+    from app.ident.runs import load_signals
+
+    root = common.data_root(args.data_dir)
+    both = sorted(set(args.run_ids) & set(args.validation))
+    if both:
+        raise UsageError(f"--validation: {both[0]} is also a fitting run; a held-out run must be another")
+    dup = sorted({r for r in args.run_ids if args.run_ids.count(r) > 1})
+    if dup:
+        raise UsageError(f"RUN_ID: {dup[0]} given twice")
+    if not (root / CATALOG_FILENAME).is_file():
+        raise UsageError(f"RUN_ID: no catalog in {root} (record identification runs first, e.g. "
+                         "`softarm experiment multisine`)")  # fmt: skip
+    model = model_from(args.model)
+    png = _png_path(args, root)
+    with Catalog(root) as catalog:
+        try:
+            runs = [load_signals(catalog, r) for r in args.run_ids]
+            held_out = [load_signals(catalog, r) for r in args.validation]
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    with common.progress_bar(disable=False) as bar:
+        task = bar.add_task("identify", total=4)
+
+        def step(what: str) -> None:
+            bar.update(task, advance=1, description=what)
+
+        try:
+            result = identify(runs, held_out, model=model, progress=step)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    out: dict[str, Any] = result.as_dict()
+    out["png"] = str(_draw(result, png)) if png is not None else None
+    if args.json:
+        common.emit_json(out)
+    else:
+        _print(out)
+    return 0
+
+
+def _draw(result: Any, png: Path) -> Path:
+    from app.ident.plot import write_png
+
+    return write_png(result, png)
+
+
+UNITS = {"A": "N/m", "B": "N per kg/cm²", "C": "N·m·s³/rad³", "D": "N·m·s/rad", "J": "kg·m²", "T_C": "s",
+         "K_C": "", "dead_time_s": "s", "hysteresis": "N·m", "hysteresis_stiffness": "N·m/rad"}  # fmt: skip
+
+
+def _print(out: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    table = Table(title="identified model (eq. 3–5)")
+    for col in ("parameter", "value", "std. error", "95 % interval", "unit"):
+        table.add_column(col, justify="left" if col in ("parameter", "unit") else "right")
+    for name, p in out["params"].items():
+        se = p["stderr"]
+        ci = p["ci95"]
+        table.add_row(name, f"{p['value']:.5g}", "—" if se is None else f"{se:.2g}",
+                      "—" if ci is None else f"{ci[0]:.5g} … {ci[1]:.5g}", UNITS.get(name, ""))  # fmt: skip
+    console = common.console()
+    console.print(table)
+    fits = ", ".join(f"{k} {v:.1f} %" for k, v in out["fit_pct"].items() if v is not None)
+    console.print(f"fit (NRMSE) on {', '.join(out['runs'])}: {fits}")
+    if out["validation_fit_pct"]:
+        val = ", ".join(f"{k} {v:.1f} %" for k, v in out["validation_fit_pct"].items() if v is not None)
+        console.print(f"validation on {', '.join(out['validation_runs'])}: {val}")
+    if out["static_map"]:
+        s = out["static_map"]
+        console.print(f"static map: K_J {s['K_J_rad_per_kgcm2']:.4f} rad per kg/cm², hysteresis "
+                      f"{s['hysteresis_rad'] or 0:.4f} rad")  # fmt: skip
+    for w in out["warnings"]:
+        console.print(f"warning: {w}")
+    if out["png"]:
+        console.print(f"plot: {out['png']}")
