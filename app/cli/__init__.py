@@ -20,7 +20,7 @@ import traceback
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app.cli import bench, experiment, identify, report, rt, runs, studies, tune
+from app.cli import bench, common, experiment, identify, report, rt, runs, studies, tune
 from app.cli.common import PROG, Commands, Parser, Register, emit_json, parse_assignments
 from app.errors import UsageError
 
@@ -82,13 +82,13 @@ def _usage_error(message: str) -> NoReturn:
 def _run(argv: list[str], groups: Sequence[Register]) -> int:
     first = next((i for i, a in enumerate(argv) if a not in ("-v", "--verbose")), len(argv))
     if argv[first : first + 1] == ["emulate-testbed"]:  # its own options, parsed by the emulator
+        from app.cli.experiment import plant_from
         from drivers.testbed import emulator
 
-        rest = argv[first + 1 :]
-        parser = emulator.build_parser()
+        parser = emulator.build_parser(parents=[common.PLANT])
         parser.error = _usage_error  # type: ignore[method-assign]  # one line, as every softarm command
-        parser.parse_args(rest)
-        return emulator.main(rest)
+        args = parser.parse_args(argv[first + 1 :])
+        return emulator.serve(args, plant_from(args.plant, args.plant_file))
     args = build_parser(groups).parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"

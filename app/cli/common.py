@@ -224,6 +224,9 @@ SET.add_argument("--set", action="append", metavar="KEY=VALUE", help="a gain (or
 
 PLANT = _parent()
 PLANT.add_argument("--plant", action="append", metavar="KEY=VALUE", help="a simulator parameter (A, B, J, T_C, …)")
+PLANT.add_argument("--plant-file", default=None, metavar="FILE",
+                   help="a JSON object of simulator parameters (a rig the controller is not told about); "
+                        "--plant overrides its keys")  # fmt: skip
 
 MODEL = _parent()
 MODEL.add_argument("--model", action="append", metavar="KEY=VALUE", help="the controller's model (eq. 3)")
@@ -281,6 +284,24 @@ def parse_assignments(items: Sequence[str] | None, option: str) -> dict[str, Any
             raise UsageError(f"{option} {key}: given twice")
         out[key] = value
     return out
+
+
+def read_json_object(given: str, option: str) -> dict[str, Any]:
+    """A file holding one JSON object (numbers strict: NaN and Infinity refused); UsageError naming option."""
+
+    def refuse(name: str) -> Any:
+        raise ValueError(f"{name} is not a number JSON allows")
+
+    path = Path(given).expanduser()
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
+    except OSError as exc:
+        raise UsageError(f"{option}: cannot read {path} ({exc.strerror or exc})") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{option}: {path} is not a JSON object ({exc})") from None
+    if not isinstance(doc, dict):
+        raise UsageError(f"{option}: {path} holds a JSON {type(doc).__name__}, not an object of KEY: VALUE")
+    return doc
 
 
 def validate_model(model: type[M], values: dict[str, Any], option: str) -> M:

@@ -35,9 +35,13 @@ def register(commands: common.Commands) -> None:
     a.set_defaults(func=cmd_analyze)
 
 
-def plant_from(items: list[str] | None) -> PlantParams:
-    """--plant KEY=VALUE as the simulator's parameters (its muscle fit must exist for these A, B)."""
-    plant = common.validate_model(PlantParams, common.parse_assignments(items, "--plant"), "--plant")
+def plant_from(items: list[str] | None, file: str | None = None) -> PlantParams:
+    """--plant-file, then --plant KEY=VALUE over it, as the simulator's parameters (the muscle fit
+    of eq. 1 must exist for these A and B)."""
+    values = common.read_json_object(file, "--plant-file") if file is not None else {}
+    values |= common.parse_assignments(items, "--plant")
+    option = "--plant" if items or file is None else "--plant-file"
+    plant = common.validate_model(PlantParams, values, option)
     try:
         plant.to_array()
     except ValueError as exc:
@@ -70,7 +74,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         resolve(args.controller, gains if closed_loop else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    plant = plant_from(args.plant)
+    plant = plant_from(args.plant, args.plant_file)
     model = model_from(args.model)
     if kind == "torque-step" and PRESETS[args.controller].law not in TORQUE_LAWS:
         raise UsageError(f"--controller: {args.controller} has no torque loop; allowed: torque, pi-pi, pi-mbpi")
@@ -100,7 +104,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         resolve(args.controller, gains)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    plant = plant_from(args.plant)
+    plant = plant_from(args.plant, args.plant_file)
     critical = None
     extra: dict[str, Any] = {}
     if args.critical_gain:

@@ -41,7 +41,7 @@ def check_control(args: argparse.Namespace) -> None:
 
 def register(commands: common.Commands) -> None:
     c = commands.add("control", "the real-time control process (2 kHz) publishing on shared memory",
-                     parents=[CONTROL_PROCESS, SEGMENT, common.SEED_PARENT])  # fmt: skip
+                     parents=[CONTROL_PROCESS, SEGMENT, common.SEED_PARENT, common.PLANT])  # fmt: skip
     common.add_number(c, "--testbed-timeout-ms", TIMEOUT_MS, 20.0, "sensor/acknowledge timeout of the link")
     common.add_number(c, "--duration", LOOP_DURATION, None, "stop after this much loop time (default: never)")
     c.add_argument("--controller", default="off", help="controller to start with (default: off)")
@@ -58,10 +58,14 @@ def register(commands: common.Commands) -> None:
 
 
 def cmd_control(args: argparse.Namespace) -> int:
+    from app.cli.experiment import plant_from
     from app.rt import control_main
 
     check_control(args)
     args.name = segment_name(args.name)
+    if (args.plant or args.plant_file) and args.driver != "sim":
+        raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
+    args.plant_params = plant_from(args.plant, args.plant_file)
     try:
         return control_main.run(args)
     except ValueError as exc:  # the driver's or the segment's refusal, naming the option

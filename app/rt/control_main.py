@@ -14,6 +14,7 @@ import math
 from app.control.gains import PRESETS
 from app.errors import UsageError
 from drivers.protocol import Hardware
+from drivers.sim.params import PlantParams
 
 log = logging.getLogger(__name__)
 
@@ -43,14 +44,19 @@ def check_driver(kind: str, testbed_addr: str | None = None, testbed_timeout_ms:
 
 
 def make_driver(
-    kind: str, testbed_addr: str | None = None, seed: int = 0, testbed_timeout_ms: float = 20.0
+    kind: str,
+    testbed_addr: str | None = None,
+    seed: int = 0,
+    testbed_timeout_ms: float = 20.0,
+    plant: PlantParams | None = None,
 ) -> Hardware:
-    """The Hardware for --driver, configured from the command line (checked first)."""
+    """The Hardware for --driver, configured from the command line (checked first); `plant` is the
+    simulator's (a rig the controller-side model is not told about)."""
     check_driver(kind, testbed_addr, testbed_timeout_ms)
     if kind == "sim":
         from drivers.sim.driver import SimHardware
 
-        return SimHardware(seed=seed)
+        return SimHardware(plant, seed=seed)
     if kind == "mock":
         from drivers.mock import MockHardware
 
@@ -96,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     from app.rt.locks import rig_of
     from app.rt.loop import ControlLoop
 
-    hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms)
+    hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms,
+                     getattr(args, "plant_params", None))  # fmt: skip
     speed = parse_speed(args.speed)
     loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller,
                        rig=rig_of(args.driver, args.testbed_addr))  # fmt: skip

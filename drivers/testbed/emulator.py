@@ -486,11 +486,13 @@ def run_emulator(
         emu.close()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The emulator's options (also what `softarm emulate-testbed` offers)."""
+def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.ArgumentParser:
+    """The emulator's options (also what `softarm emulate-testbed` offers, with its --plant options
+    as a parent parser: the CLI reads those into PlantParams and passes them to `serve`)."""
     p = argparse.ArgumentParser(
         prog="softarm emulate-testbed",
         description="Emulate the testbed: the simulated joint behind the UDP protocol, at 2 kHz in real time.",
+        parents=list(parents),
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: %(default)s)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="UDP port; 0 picks a free one (default: %(default)s)")
@@ -515,7 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry: parse, serve, return the exit status (prints `listening on HOST:PORT`)."""
-    args = build_parser().parse_args(argv)
+    return serve(build_parser().parse_args(argv))
+
+
+def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
+    """Serve the parsed options with `plant` (default: the paper's joint); the exit status."""
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
     def ready(host: str, port: int) -> None:
@@ -545,6 +551,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             reorder_rate=args.reorder_rate,
             ready=ready,
             clock=args.clock,
+            plant=plant,
         )
     except ValueError as e:
         log.error("%s", e)

@@ -80,3 +80,43 @@ def test_a_directory_without_runs_is_refused(tmp_path, capsys) -> None:
     assert main(["identify", "x", "--data-dir", str(tmp_path)]) == 2
     assert "no catalog" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_hidden_rig_reaches_the_emulator_and_the_sim_driver_only(tmp_path, monkeypatch, capsys) -> None:
+    """--plant-file/--plant set the simulated rig behind the UDP protocol (and the sim driver's);
+    the controller-side model is not told (it stays the paper's unless --model says otherwise)."""
+    from drivers.testbed import emulator
+
+    rig = tmp_path / "rig.json"
+    rig.write_text(json.dumps({"A": -18000.0, "B": 210.0, "J": 0.0105}))
+    seen: dict[str, object] = {}
+    monkeypatch.setattr(emulator, "serve", lambda args, plant=None: seen.setdefault("plant", plant) and 0)
+    assert main(["emulate-testbed", "--plant-file", str(rig), "--plant", "T_C=0.22", "--port", "0"]) == 0
+    plant = seen["plant"]
+    assert (plant.A, plant.B, plant.J, plant.T_C) == (-18000.0, 210.0, 0.0105, 0.22)
+
+    from app.rt import control_main
+
+    monkeypatch.setattr(control_main, "run", lambda args: seen.setdefault("control", args.plant_params) and 0)
+    assert main(["control", "--driver", "sim", "--plant-file", str(rig), "--name", "ident-test-x"]) == 0
+    assert seen["control"].B == 210.0
+    assert control_main.make_driver("sim", plant=seen["control"]).params.B == 210.0
+
+
+@pytest.mark.parametrize(
+    ("content", "argv", "named"),
+    [
+        ("[1, 2]", [], "holds a JSON list"),
+        ('{"A": NaN}', [], "not a JSON object"),
+        ('{"A": 5}', [], "A: Input should be less than 0"),
+        ('{"frob": 1}', [], "frob: unknown key"),
+        ("{}", ["--driver", "mock"], "only the simulator"),
+    ],
+)
+def test_a_bad_rig_file_is_one_line_exit_2(tmp_path, capsys, content, argv, named) -> None:
+    rig = tmp_path / "rig.json"
+    rig.write_text(content)
+    for command in (["emulate-testbed"], ["control", *argv]) if not argv else (["control", *argv],):
+        assert main([*command, "--plant-file", str(rig)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and named in err, err
