@@ -20,7 +20,7 @@ import traceback
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app.cli import bench, common, experiment, identify, report, rt, runs, studies, tune
+from app.cli import bench, calibrations, common, experiment, identify, report, rt, runs, studies, tune
 from app.cli.common import PROG, Commands, Parser, Register, emit_json, parse_assignments
 from app.errors import UsageError
 
@@ -36,6 +36,7 @@ GROUPS: tuple[Register, ...] = (
     studies.register,
     tune.register,
     identify.register,
+    calibrations.register,
 )
 """app/'s command groups, in the order `softarm --help` lists them (bench before what adds to it)."""
 

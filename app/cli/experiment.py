@@ -19,9 +19,11 @@ TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI)
 
 
 def register(commands: common.Commands) -> None:
+    from app.cli.calibrations import CALIBRATION
+
     e = commands.add("experiment", "run a plan headless on the simulator",
-                     parents=[common.CONTROLLER, common.SET, common.PLANT, common.MODEL, common.SEED_PARENT,
-                              common.JSON, common.DATA_DIR])  # fmt: skip
+                     parents=[common.CONTROLLER, common.SET, common.PLANT, common.MODEL, CALIBRATION,
+                              common.SEED_PARENT, common.JSON, common.DATA_DIR])  # fmt: skip
     e.add_argument("plan", metavar="PLAN", help=f"one of: {', '.join(PLAN_KINDS)}")
     e.add_argument("--duration", type=common.FINITE, default=None,
                    help=f"run length ({common.DURATION.describe()}; default: the plan's)")  # fmt: skip
@@ -29,16 +31,18 @@ def register(commands: common.Commands) -> None:
     e.set_defaults(func=cmd_experiment)
 
     a = commands.add("analyze", "model numbers, tuning rules and stability of a controller",
-                     parents=[common.CONTROLLER, common.SET, common.PLANT, common.JSON])  # fmt: skip
+                     parents=[common.CONTROLLER, common.SET, common.PLANT, CALIBRATION, common.JSON,
+                              common.DATA_DIR])  # fmt: skip
     a.add_argument("--critical-gain", action="store_true",
                    help="measure K_crit, T_crit on the simulator for the ZN rule")  # fmt: skip
     a.set_defaults(func=cmd_analyze)
 
 
-def plant_from(items: list[str] | None, file: str | None = None) -> PlantParams:
-    """--plant-file, then --plant KEY=VALUE over it, as the simulator's parameters (the muscle fit
-    of eq. 1 must exist for these A and B)."""
-    values = common.read_json_object(file, "--plant-file") if file is not None else {}
+def plant_from(items: list[str] | None, file: str | None = None, base: JointParams | None = None) -> PlantParams:
+    """--plant-file, then --plant KEY=VALUE over it (over `base`, e.g. a calibration's model), as the
+    simulator's parameters (the muscle fit of eq. 1 must exist for these A and B)."""
+    values = base.model_dump() if base is not None else {}
+    values |= common.read_json_object(file, "--plant-file") if file is not None else {}
     values |= common.parse_assignments(items, "--plant")
     option = "--plant" if items or file is None else "--plant-file"
     plant = common.validate_model(PlantParams, values, option)
@@ -49,9 +53,10 @@ def plant_from(items: list[str] | None, file: str | None = None) -> PlantParams:
     return plant
 
 
-def model_from(items: list[str] | None) -> JointParams:
-    """--model KEY=VALUE as the controller's model of the joint (eq. 3)."""
-    return common.validate_model(JointParams, common.parse_assignments(items, "--model"), "--model")
+def model_from(items: list[str] | None, base: JointParams | None = None) -> JointParams:
+    """--model KEY=VALUE (over `base`, e.g. a calibration's model) as the controller's model of the joint."""
+    values = (base.model_dump() if base is not None else {}) | common.parse_assignments(items, "--model")
+    return common.validate_model(JointParams, values, "--model")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -74,8 +79,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         resolve(args.controller, gains if closed_loop else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    from app.cli.calibrations import profile_model
+
     plant = plant_from(args.plant, args.plant_file)
-    model = model_from(args.model)
+    model = model_from(args.model, profile_model(args.calibration, args.data_dir))
     if kind == "torque-step" and PRESETS[args.controller].law not in TORQUE_LAWS:
         raise UsageError(f"--controller: {args.controller} has no torque loop; allowed: torque, pi-pi, pi-mbpi")
     root = None if args.no_save else common.data_root(args.data_dir)
@@ -104,7 +111,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         resolve(args.controller, gains)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    plant = plant_from(args.plant, args.plant_file)
+    from app.cli.calibrations import profile_model
+
+    # The analysis judges on a model: a calibration's, with --plant keys over it.
+    plant = plant_from(args.plant, args.plant_file, profile_model(args.calibration, args.data_dir))
     critical = None
     extra: dict[str, Any] = {}
     if args.critical_gain:

@@ -21,6 +21,9 @@ def register(commands: common.Commands) -> None:
     i.add_argument("--png", default=None, metavar="FILE",
                    help="the plot of measured against model (default: DATA_DIR/identify/<time>.png)")  # fmt: skip
     i.add_argument("--no-png", action="store_true", help="draw no plot")
+    i.add_argument("--save", action="store_true",
+                   help="write the result as a calibration profile (DATA_DIR/calibrations/<id>.json)")  # fmt: skip
+    i.add_argument("--rig", default="rig", help="the rig's name in the saved profile (letters, digits, . _ -)")
     i.set_defaults(func=cmd_identify)
 
 
@@ -51,6 +54,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise UsageError(f"RUN_ID: no catalog in {root} (record identification runs first, e.g. "
                          "`softarm experiment multisine`)")  # fmt: skip
     model = model_from(args.model)
+    if args.save:
+        _check_rig(args.rig)
     png = _png_path(args, root)
     with Catalog(root) as catalog:
         try:
@@ -70,11 +75,32 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     out: dict[str, Any] = result.as_dict()
     out["png"] = str(_draw(result, png)) if png is not None else None
+    out["profile_id"] = None
+    if args.save:
+        from app.ident.profiles import new_profile, save_profile
+
+        try:
+            profile = new_profile(out, result.joint_params(model), args.rig)
+        except ValueError as exc:  # an identified value outside the model's physical range
+            raise UsageError(f"--save: the identified model cannot be a profile ({exc})") from None
+        save_profile(root, profile)
+        out["profile_id"] = profile.id
     if args.json:
         common.emit_json(out)
     else:
         _print(out)
     return 0
+
+
+def _check_rig(name: str) -> None:
+    import re
+
+    from app.ident.profiles import RIG_PATTERN
+
+    if not re.match(RIG_PATTERN, name):
+        raise UsageError(
+            f"--rig: letters, digits, '.', '_' and '-', at most 64, not starting with . _ - (got {name!r})"
+        )
 
 
 def _draw(result: Any, png: Path) -> Path:
@@ -113,3 +139,5 @@ def _print(out: dict[str, Any]) -> None:
         console.print(f"warning: {w}")
     if out["png"]:
         console.print(f"plot: {out['png']}")
+    if out["profile_id"]:
+        console.print(f"calibration profile: {out['profile_id']} (softarm calibrations show {out['profile_id']})")

@@ -210,6 +210,15 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def atomic_write_text(path: Path, text: str) -> Path:
+    """A text file written whole or not at all (temporary sibling, fsync, rename)."""
+
+    def write(tmp: Path) -> None:
+        tmp.write_text(text, encoding="utf-8")
+
+    return _atomic_write(path, write)
+
+
 def _with_h5(path: str | os.PathLike[str], mode: str, fn: Callable[[h5py.File], _T]) -> _T:
     """Run ``fn`` on the open file, retrying for a while if another process holds the lock."""
     deadline = time.monotonic() + _OPEN_TIMEOUT_S

@@ -120,3 +120,57 @@ def test_a_bad_rig_file_is_one_line_exit_2(tmp_path, capsys, content, argv, name
         assert main([*command, "--plant-file", str(rig)]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and named in err, err
+
+
+def test_identify_save_writes_a_profile_that_analyze_and_experiment_take(recorded, capsys) -> None:
+    """--save: a versioned profile on disk, listed; --calibration puts its model in force."""
+    root, ids = recorded
+    assert main(["identify", ids["pcu"], ids["ms"], "--validation", ids["val"], "--save", "--rig", "lab-2",
+                 "--no-png", "--json", "--data-dir", str(root)]) == 0  # fmt: skip
+    doc = json.loads(capsys.readouterr().out)
+    pid = doc["profile_id"]
+    path = root / "calibrations" / f"{pid}.json"
+    profile = json.loads(path.read_text())
+    assert profile["rig"] == "lab-2" and profile["runs"] == [ids["pcu"], ids["ms"]]
+    assert profile["model"]["B"] == pytest.approx(doc["params"]["B"]["value"])
+    assert profile["params"]["T_C"]["ci95"] is not None and profile["software_version"]
+    assert main(["calibrations", "list", "--json", "--data-dir", str(root)]) == 0
+    listed = json.loads(capsys.readouterr().out)["calibrations"]
+    assert pid in [p["id"] for p in listed]
+    assert main(["analyze", "--calibration", pid, "--json", "--data-dir", str(root)]) == 0
+    analysis = json.loads(capsys.readouterr().out)
+    assert analysis["model"]["B"] == pytest.approx(profile["model"]["B"])
+    assert analysis["K_J"] == pytest.approx(-RIG.B / (RIG.A * RIG.r), rel=0.05)
+    assert main(["experiment", "step", "--calibration", pid, "--no-save", "--json", "--data-dir", str(root)]) == 0
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["analyze", "--calibration", "nope"], "--calibration: no profile 'nope'"),
+        (["analyze", "--calibration", "../x"], "--calibration"),
+        (["experiment", "step", "--calibration", "nope"], "--calibration"),
+        (["calibrations", "show", "nope"], "ID: no profile"),
+        (["identify", "{ms}", "--save", "--rig", "bad name"], "--rig"),
+    ],
+)
+def test_bad_calibration_input_is_one_line_exit_2(recorded, capsys, argv, named) -> None:
+    root, ids = recorded
+    before = sorted(p.name for p in root.rglob("*"))
+    assert main([*(a.format(**ids) for a in argv), "--data-dir", str(root)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and named in err, err
+    assert sorted(p.name for p in root.rglob("*")) == before
+
+
+def test_a_damaged_profile_is_skipped_in_listings_and_named_when_asked_for(recorded, capsys) -> None:
+    root, _ = recorded
+    folder = root / "calibrations"
+    folder.mkdir(exist_ok=True)
+    (folder / "broken.json").write_text('{"id": "broken", "model": {"A": Infinity}}')
+    assert main(["calibrations", "list", "--json", "--data-dir", str(root)]) == 0
+    assert "broken" not in [p["id"] for p in json.loads(capsys.readouterr().out)["calibrations"]]
+    assert main(["calibrations", "show", "broken", "--data-dir", str(root)]) == 2
+    assert "cannot be read" in capsys.readouterr().err
+    (folder / "broken.json").unlink()

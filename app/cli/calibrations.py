@@ -1,0 +1,65 @@
+"""`softarm calibrations list | show ID`: the calibration profiles in the data directory."""
+
+from __future__ import annotations
+
+import argparse
+
+from app.cli import common
+from app.cli.common import UsageError
+from app.ident.profiles import CalibrationProfile, list_profiles, load_profile, profile_summary
+from drivers.params import JointParams
+
+CALIBRATION = argparse.ArgumentParser(add_help=False)
+CALIBRATION.add_argument(
+    "--calibration", default=None, metavar="ID", help="the controller-side model of this calibration profile"
+)
+
+
+def register(commands: common.Commands) -> None:
+    commands.add_group("calibrations", "calibration profiles (from softarm identify --save)", parents=[common.DATA_DIR])
+    leaf = argparse.ArgumentParser(add_help=False)
+    leaf.add_argument("--data-dir", default=argparse.SUPPRESS, metavar="DIR", help=common.DATA_DIR_HELP)
+    cl = commands.add("calibrations list", "the profiles, newest first", parents=[leaf, common.JSON])
+    cl.set_defaults(func=cmd_list)
+    cs = commands.add("calibrations show", "one profile: parameters, fit, source runs", parents=[leaf, common.JSON])
+    cs.add_argument("profile_id", metavar="ID")
+    cs.set_defaults(func=cmd_show)
+
+
+def profile_model(profile_id: str | None, data_dir: str | None, base: JointParams | None = None) -> JointParams | None:
+    """--calibration ID as the controller-side model (None without the option); UsageError naming it."""
+    if profile_id is None:
+        return base
+    try:
+        return load_profile(common.data_root(data_dir), profile_id, "--calibration").model
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    profiles = list_profiles(common.data_root(args.data_dir))
+    if args.json:
+        common.emit_json({"calibrations": [profile_summary(p) for p in profiles]})
+        return 0
+    from rich.table import Table
+
+    table = Table(title="calibration profiles")
+    for col in ("id", "rig", "created (UTC)", "runs", "validation fit %"):
+        table.add_column(col, overflow="fold")
+    for p in profiles:
+        val = (p.validation_fit_pct or {}).get("angle_rad")
+        table.add_row(p.id, p.rig, p.created_utc, str(len(p.runs)), "—" if val is None else f"{val:.1f}")
+    common.console().print(table)
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    try:
+        profile: CalibrationProfile = load_profile(common.data_root(args.data_dir), args.profile_id, "ID")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        common.emit_json(profile.model_dump(mode="json"))
+        return 0
+    common.console().print_json(profile.model_dump_json())
+    return 0
