@@ -4,9 +4,14 @@ Each claim is an flock(2) on a file in /dev/shm/.softarm-locks/, taken without w
 kernel drops it when its holder dies, however it dies, so a dead holder never blocks the next
 start and a live one is never displaced. The file names its holder (pid, role, command line,
 what it serves), so a refusal can say who holds it and how to stop it. Descriptors are
-close-on-exec: a child never inherits (and so never prolongs) its parent's lock. A holder
+close-on-exec: a program it starts never inherits (and so never prolongs) its lock. A holder
 removes its file while still holding it; an acquirer checks that the file it locked is still
-the one at the path, so removing never lets two holders in.
+the one at the path, so removing never lets two holders in. A holder killed with SIGKILL
+cannot remove its file: every claim first removes the files no live process holds (`prune`).
+
+Each claim takes its own lock first and only then looks at the others' (the supervisor's for
+a child, the children's for a supervisor): of two processes claiming at the same moment, at
+least one sees the other.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from app.rt import shm
 log = logging.getLogger(__name__)
 
 LOCK_DIRNAME = ".softarm-locks"
-SUPERVISOR, CONTROL = "supervisor", "control"
+SUPERVISOR, CONTROL, RECORDER = "supervisor", "control", "recorder"
 
 
 def lock_dir() -> Path:
@@ -39,7 +44,7 @@ def lock_dir() -> Path:
 
 
 def segment_lock_path(name: str, role: str) -> Path:
-    """The lock a segment's supervisor (role "supervisor") or its writer (role "control") holds."""
+    """The lock a segment's supervisor, its writer (role "control") or its recorder holds."""
     shm.segment_path(name)  # the same name rules as the segment itself
     return lock_dir() / f"segment-{name}.{role}"
 
@@ -97,7 +102,8 @@ class Holder:
 
     def describe(self) -> str:
         """E.g. `softarm serve (pid 12, `softarm serve --name x`; segment 'x', port 8000)`."""
-        what = {SUPERVISOR: "softarm serve/run", CONTROL: "a control process"}.get(self.role, "a process")
+        roles = {SUPERVISOR: "softarm serve/run", CONTROL: "a control process", RECORDER: "a recorder"}
+        what = roles.get(self.role, "a process")
         if self.cmdline.startswith("softarm "):
             what = " ".join(self.cmdline.split()[:2])
         details = [f"pid {self.pid}"]
@@ -111,7 +117,7 @@ class Holder:
         return f"{what} ({'; '.join(details)})"
 
 
-def _open_locked(path: Path, flags: int = os.O_RDWR | os.O_CREAT) -> int | None:
+def open_locked(path: Path, flags: int = os.O_RDWR | os.O_CREAT) -> int | None:
     """An fd of `path` holding its exclusive flock, or None while another process holds it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     for _ in range(100):
@@ -131,22 +137,34 @@ def _open_locked(path: Path, flags: int = os.O_RDWR | os.O_CREAT) -> int | None:
     raise OSError(errno.EAGAIN, f"{path}: keeps being replaced")
 
 
-def lock_file(path: Path, flags: int) -> int | None:
-    """Lock an existing or new file for as long as the returned fd is open (None: held elsewhere)."""
-    return _open_locked(path, flags)
+def _recorded_holder(path: Path) -> Holder | None:
+    """The holder a lock file names, once it has written its record."""
+    try:
+        d = json.loads(path.read_text())
+        return Holder(**{k: v for k, v in d.items() if k in Holder.__dataclass_fields__})
+    except (OSError, ValueError, TypeError):
+        return None
 
 
-def read_holder(path: Path, wait_s: float = 0.5) -> Holder | None:
-    """The holder a lock file names (its holder writes it right after locking: wait a moment)."""
+def _lock_or_holder(path: Path, wait_s: float = 0.5) -> int | Holder:
+    """The lock of `path` (an fd), or the live Holder its record names.
+
+    A lock held without a record of a live process is a claim a moment old (it writes its
+    record right after locking) or a probe (holder_of, prune: it lets go at once, leaving the
+    dead holder's record), so the lock is tried again for up to wait_s before its holder is
+    called unknown.
+    """
     deadline = time.monotonic() + wait_s
     while True:
-        try:
-            d = json.loads(path.read_text())
-            return Holder(**{k: v for k, v in d.items() if k in Holder.__dataclass_fields__})
-        except (OSError, ValueError, TypeError):
-            if time.monotonic() > deadline:
-                return None
-            time.sleep(0.02)
+        fd = open_locked(path)
+        if fd is not None:
+            return fd
+        h = _recorded_holder(path)
+        if h is not None and shm.pid_alive(h.pid):
+            return h
+        if time.monotonic() > deadline:
+            return Holder(pid=0, role="unknown")
+        time.sleep(0.02)
 
 
 class Lock:
@@ -157,17 +175,13 @@ class Lock:
 
     @classmethod
     def acquire(cls, path: Path, holder: Holder) -> Lock | Holder:
-        """The lock, or (without waiting) the Holder of a live process that has it."""
-        fd = _open_locked(path)
-        if fd is None:
-            return read_holder(path) or Holder(pid=0, role="unknown")
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, json.dumps(asdict(holder)).encode(), 0)
-        return cls(path, fd, holder)
-
-    @property
-    def held(self) -> bool:
-        return self._fd >= 0
+        """The lock, or (without waiting for it) the Holder of a live process that has it."""
+        got = _lock_or_holder(path)
+        if isinstance(got, Holder):
+            return got
+        os.ftruncate(got, 0)
+        os.pwrite(got, json.dumps(asdict(holder)).encode(), 0)
+        return cls(path, got, holder)
 
     def release(self) -> None:
         """Remove the file while still holding it, then let go."""
@@ -182,11 +196,22 @@ class Lock:
 
 def holder_of(path: Path) -> Holder | None:
     """Who holds `path` now, or None if nobody (a stale file of a dead holder is removed)."""
-    fd = _open_locked(path)
-    if fd is None:
-        return read_holder(path) or Holder(pid=0, role="unknown")
-    Lock(path, fd, Holder(pid=os.getpid(), role="probe")).release()
+    got = _lock_or_holder(path)
+    if isinstance(got, Holder):
+        return got
+    Lock(path, got, Holder(pid=os.getpid(), role="probe")).release()
     return None
+
+
+def prune() -> None:
+    """Remove every lock file no live process holds (the files of holders killed with SIGKILL)."""
+    for path in lock_dir().glob("*"):
+        try:
+            fd = open_locked(path, os.O_RDWR)  # never creates: a file removed meanwhile is skipped
+        except OSError:
+            continue
+        if fd is not None:
+            Lock(path, fd, Holder(pid=os.getpid(), role="probe")).release()
 
 
 def live_holders(role: str) -> list[Holder]:
@@ -234,6 +259,30 @@ def live_writer(name: str) -> Holder | None:
     return Holder(pid=pid, role=CONTROL, cmdline=cmdline_of(pid), segment=name) if alive else None
 
 
+def _claim_child(name: str, role: str, rig: str | None = None) -> Lock:
+    """A segment's lock of `role` (control, recorder) for this process; UsageError (nothing taken) if refused.
+
+    Refused when another process holds it, or when a supervisor other than this process's
+    parent runs the segment (named first: stopping it is what frees the segment). The lock is
+    taken before the supervisor's is looked at, so a supervisor claiming at the same moment
+    sees this one.
+    """
+    prune()
+    me = Holder(pid=os.getpid(), role=role, cmdline=own_cmdline(), segment=name, rig=rig or "")
+    got = Lock.acquire(segment_lock_path(name, role), me)
+    try:
+        sup = holder_of(segment_lock_path(name, SUPERVISOR))
+        if sup is not None and sup.pid != os.getppid():
+            raise segment_busy(name, sup)
+        if isinstance(got, Holder):
+            raise segment_busy(name, got)
+    except BaseException:
+        if isinstance(got, Lock):
+            got.release()
+        raise
+    return got
+
+
 def claim_control(name: str, rig: str | None = None) -> list[Lock]:
     """What a control process holds for its lifetime: its segment and (on hardware) its rig.
 
@@ -241,21 +290,13 @@ def claim_control(name: str, rig: str | None = None) -> list[Lock]:
     supervisor other than this process's parent runs it, or when another control process drives
     the rig.
     """
-    sup = holder_of(segment_lock_path(name, SUPERVISOR))
-    if sup is not None and sup.pid != os.getppid():
-        raise segment_busy(name, sup)
-    me = Holder(pid=os.getpid(), role=CONTROL, cmdline=own_cmdline(), segment=name, rig=rig or "")
-    held: list[Lock] = []
+    held = [_claim_child(name, CONTROL, rig)]
     try:
-        got = Lock.acquire(segment_lock_path(name, CONTROL), me)
-        if isinstance(got, Holder):
-            raise segment_busy(name, got)
-        held.append(got)
         writer = live_writer(name)
         if writer is not None:
             raise segment_busy(name, writer)
         if rig:
-            got = Lock.acquire(rig_lock_path(rig), me)
+            got = Lock.acquire(rig_lock_path(rig), held[0].holder)
             if isinstance(got, Holder):
                 raise rig_busy(rig, got)
             held.append(got)
@@ -263,6 +304,15 @@ def claim_control(name: str, rig: str | None = None) -> list[Lock]:
         release_all(held)
         raise
     return held
+
+
+def claim_recorder(name: str) -> Lock:
+    """What a recorder holds for its lifetime: the recording of its segment (one recorder per segment).
+
+    Refuses (UsageError, nothing taken) when another recorder records the segment, or when a
+    supervisor other than this process's parent runs it (its own recorder records it).
+    """
+    return _claim_child(name, RECORDER)
 
 
 def release_all(locks: list[Lock]) -> None:
@@ -277,13 +327,15 @@ def claim_supervisor(name: str, ports: dict[str, tuple[str, int]], rig: str | No
     `ports` maps each setting (SOFTARM_PORT, ...) to the (host, port) a child will listen on.
     Refuses (UsageError, nothing taken, nothing changed) when any of them is taken.
     """
+    prune()
     me = Holder(pid=os.getpid(), role=SUPERVISOR, cmdline=own_cmdline(), segment=name,
                 ports={k: p for k, (_, p) in ports.items()}, rig=rig or "", data_dir=data_dir)  # fmt: skip
     got = Lock.acquire(segment_lock_path(name, SUPERVISOR), me)
     if isinstance(got, Holder):
         raise segment_busy(name, got)
     try:
-        for h in (holder_of(segment_lock_path(name, CONTROL)), live_writer(name)):
+        children = (holder_of(segment_lock_path(name, role)) for role in (CONTROL, RECORDER))
+        for h in (*children, live_writer(name)):
             if h is not None:
                 raise segment_busy(name, h)
         for setting, (host, port) in ports.items():
@@ -302,7 +354,11 @@ def claim_supervisor(name: str, ports: dict[str, tuple[str, int]], rig: str | No
 
 
 def port_free(host: str, port: int) -> bool:
-    """True if a server could listen on host:port now (as uvicorn and viser bind: SO_REUSEADDR)."""
+    """True if a server could listen on host:port now (as uvicorn and viser bind: SO_REUSEADDR).
+
+    OSError (socket.gaierror included) if it could not for another reason: `host` does not
+    resolve, or is not an address of this machine.
+    """
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -333,10 +389,23 @@ def _listener(port: int) -> Holder | None:
     return None
 
 
+def check_host(setting: str, host: str) -> None:
+    """Refuse (UsageError naming `setting`) a host this machine cannot listen on: unresolvable, or not its own."""
+    try:
+        port_free(host, 0)
+    except OSError as exc:
+        raise UsageError(f"{setting}: cannot listen on {host!r} ({exc.strerror or exc}); "
+                         "allowed: an address or name of this machine, e.g. 127.0.0.1") from None  # fmt: skip
+
+
 def check_port_free(setting: str, host: str, port: int) -> None:
     """Refuse (UsageError) if a process listens on host:port, or another softarm has claimed it."""
     claimed = _claimed(port)
-    if claimed is None and port_free(host, port):
+    try:
+        free = port_free(host, port)
+    except OSError as exc:
+        raise UsageError(f"{setting} {port}: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
+    if claimed is None and free:
         return
     h = claimed or _listener(port)
     who = f" by {h.describe()}" if h is not None else ""

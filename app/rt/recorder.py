@@ -13,11 +13,15 @@ status the loop gave it. Only a recorder down longer than the ring holds leaves 
 the run file lists it (RunMeta.gaps). If the control process dies, its runs are closed as
 the loop ended them (or aborted) with everything its ring still holds. Journals of a dead
 instance are finished as aborted runs; a journal another live recorder holds (flock) or of
-another live instance sharing this data dir is left alone.
+another live instance sharing this data dir is left alone. A journal whose metadata does not
+validate (JournalMeta, then RunMeta) is set aside as `.bad` with its samples, logged, and the
+recorder goes on: one bad file never stops the recording of the others. One recorder per
+segment (locks.claim_recorder): a second would fight the first over the loop's cursor.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -30,13 +34,15 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from app.channels import CHANNELS, K_T, N_CHANNELS, TICK_HZ
 from app.control.gains import PRESETS, gains_from_vector
+from app.errors import one_line, validation_message
 from app.experiments.audit import commands_between, utc_now
 from app.experiments.catalog import Catalog, run_path
 from app.experiments.plans import Plan, parse_plan
-from app.experiments.runfile import RunMeta, new_run_id, write_run
+from app.experiments.runfile import RUN_ID_PATTERN, RunGap, RunMeta, new_run_id, write_run
 from app.experiments.service import all_metrics
 from app.rt import lifeline, locks, shm
 
@@ -44,7 +50,38 @@ log = logging.getLogger(__name__)
 
 JOURNAL_SUFFIX = ".journal"
 META_SUFFIX = ".journal.json"
+BAD_SUFFIX = ".bad"  # a journal set aside: its metadata did not validate
 ROW_BYTES = 8 * N_CHANNELS
+
+
+class JournalSource(BaseModel):
+    """Where a journal's samples come from: the segment instance and the run's place in its ring."""
+
+    model_config = ConfigDict(strict=True)
+
+    segment: str
+    writer_pid: int
+    boot_ns: int
+    seq: int
+    start_index: int = Field(ge=0)
+
+
+class _PlantDoc(BaseModel):
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class JournalMeta(BaseModel):
+    """The fields of a journal's metadata the recorder reads back (the rest is checked as RunMeta)."""
+
+    model_config = ConfigDict(extra="allow", strict=True)
+
+    run_id: str = Field(pattern=RUN_ID_PATTERN)
+    started_utc: str
+    started_utc_audit: str | None = None
+    source: JournalSource | None = None
+    gaps: list[RunGap] = Field(default_factory=list)
+    plant_doc: _PlantDoc = Field(default_factory=_PlantDoc)
+    model: dict[str, Any] = Field(default_factory=dict)
 
 
 @dataclass
@@ -150,27 +187,61 @@ class Recorder:
             if journal is None:
                 continue  # a live recorder is writing it
             try:
-                meta = json.loads(meta_path.read_text())
-            except FileNotFoundError:  # finished by another recorder meanwhile
-                self._drop_journal(run_id, journal)
-                continue
-            except (OSError, json.JSONDecodeError):
-                log.exception("unreadable journal metadata %s", meta_path)
-                journal.close()
-                continue
-            src = meta.get("source") or {}
-            if self.seg is not None and _same_instance(src, self.seg):
-                info = self.seg.read_run(int(src.get("seq", -1)))
-                if info is not None and info["start"] == src.get("start_index"):
-                    self._resume(run_id, meta, info, journal)
-                    continue
-            elif src and _instance_live(src):
-                journal.close()  # another softarm's run, live: its own recorder resumes it
-                continue
-            self._finalize(run_id, meta, "aborted")
-            journal.close()
-            done.append(run_id)
+                if self._recover_one(run_id, meta_path, journal):
+                    done.append(run_id)
+            except Exception as exc:  # whatever is wrong with one journal, the others are recorded
+                self._set_aside(run_id, journal, exc)
         return done
+
+    def _recover_one(self, run_id: str, meta_path: Path, journal: BinaryIO) -> bool:
+        """Resume, leave or finish one journal (held); True if it was finished as a run file."""
+        try:
+            meta = self._journal_meta(run_id, meta_path.read_text())
+        except FileNotFoundError:  # finished by another recorder meanwhile
+            self._drop_journal(run_id, journal)
+            return False
+        src = meta.get("source")
+        if src is not None and self.seg is not None and _same_instance(src, self.seg):
+            info = self.seg.read_run(src["seq"])
+            if info is not None and info["start"] == src["start_index"]:
+                self._resume(run_id, meta, info, journal)
+                return False
+        elif src is not None and _instance_live(src):
+            journal.close()  # another softarm's run, live: its own recorder resumes it
+            return False
+        self._finalize(run_id, meta, "aborted")
+        journal.close()
+        return True
+
+    def _journal_meta(self, run_id: str, text: str) -> dict[str, Any]:
+        """A journal's metadata, validated as the recorder and the run file need it; ValueError if not."""
+        meta = json.loads(text)
+        if not isinstance(meta, dict):
+            raise ValueError(f"journal metadata of run {run_id} is a {type(meta).__name__}, not an object")
+        checked = JournalMeta.model_validate(meta)
+        if checked.run_id != run_id:
+            raise ValueError(f"journal metadata of run {run_id} names run {checked.run_id!r}")
+        meta.update(checked.model_dump(include={"gaps", "source"}))  # as validated (a gap's "3" is 3)
+        self._meta(meta, "aborted", {}, 0.0)  # and the run file's metadata would validate
+        return meta
+
+    def _set_aside(self, run_id: str, journal: BinaryIO, why: BaseException) -> None:
+        """Rename a journal that cannot be recovered (samples, then metadata) to *.bad and say why
+        in one line; nothing is deleted."""
+        moved = []
+        for suffix in (JOURNAL_SUFFIX, META_SUFFIX):  # samples first: a journal without metadata counts as done
+            path = self.runs_dir / f"{run_id}{suffix}"
+            target = path.with_name(path.name + BAD_SUFFIX)
+            n = 0
+            while target.exists():  # an earlier one set aside is kept too
+                n += 1
+                target = path.with_name(f"{path.name}{BAD_SUFFIX}.{n}")
+            with contextlib.suppress(OSError):  # gone meanwhile, or not movable: tried again next time
+                path.rename(target)
+                moved.append(target.name)
+        journal.close()
+        reason = validation_message(why) if isinstance(why, ValidationError) else one_line(why)
+        log.error("run %s: journal cannot be recovered (%s); set aside as %s", run_id, reason, ", ".join(moved))
 
     def request_stop(self, *_: object) -> None:
         self._stop = True
@@ -201,10 +272,7 @@ class Recorder:
             return
         deadline = time.monotonic() + self.stop_wait_s
         while True:
-            gone = _writer_gone(seg)
-            self._advance(seg)
-            if gone:
-                self._finish_all(seg)
+            gone = self._advance(seg)
             if not self.active or gone or time.monotonic() > deadline:
                 break
             time.sleep(0.01)
@@ -219,7 +287,7 @@ class Recorder:
 
     def _attach(self) -> bool:
         if self.seg is not None and self.seg.replaced():
-            self._finish_all(self.seg)  # what the dead process left in its ring, then its runs are over
+            self._advance(self.seg)  # what the dead process left in its ring, then its runs are over
         seg = shm.follow(self.seg, self.name, writable=True)
         if seg is not None and seg is not self.seg:
             # Runs still listed by this control process are picked up from the start of its table.
@@ -243,32 +311,28 @@ class Recorder:
                 continue
             self._begin(info)
         self.last_seq = max(self.last_seq, run_seq)
-        gone = _writer_gone(seg)
         self._advance(seg)
-        if gone:
-            self._finish_all(seg)
         self._publish_cursor()
 
-    def _advance(self, seg: shm.SegmentReader) -> None:
-        """Copy each open run's new samples; close those the loop has ended (with its status)."""
+    def _advance(self, seg: shm.SegmentReader) -> bool:
+        """Copy each open run's new samples; close those the loop has ended (with its status).
+
+        If the writer is gone (checked first, so its last samples are copied), every open run is
+        closed: as the loop ended it, else aborted. Returns whether it is gone.
+        """
+        gone = _writer_gone(seg)
         for seq, act in list(self.active.items()):
             info = seg.read_run(seq)
             if info is not None and info["end"] >= 0:
                 act.end = info["end"]
             self._copy(act, seg)
             # The loop writes a run's end before its status: wait for both.
-            if info is not None and act.end >= 0 and act.next_index >= act.end and info["status"] != "running":
+            ended = info is not None and act.end >= 0 and act.next_index >= act.end and info["status"] != "running"
+            if ended and info is not None:
                 self._close(seq, info["status"])
-
-    def _finish_all(self, seg: shm.SegmentReader) -> None:
-        """The writer is gone: copy what its ring holds, close each run as the loop ended it (else aborted)."""
-        for seq, act in list(self.active.items()):
-            info = seg.read_run(seq)
-            if info is not None and info["end"] >= 0:
-                act.end = info["end"]
-            self._copy(act, seg)
-            ended = info is not None and info["status"] != "running" and act.end >= 0 and act.next_index >= act.end
-            self._close(seq, info["status"] if ended and info is not None else "aborted")
+            elif gone:
+                self._close(seq, "aborted")
+        return gone
 
     def _publish_cursor(self) -> None:
         """Tell a faster-than-real-time loop how far the recorder has read (it waits for it)."""
@@ -282,7 +346,7 @@ class Recorder:
     def _lock_journal(self, run_id: str) -> BinaryIO | None:
         """The run's journal, open and flock'd (created if missing); None while another recorder holds it."""
         self.runs_dir.mkdir(parents=True, exist_ok=True)
-        fd = locks.lock_file(self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}", os.O_RDWR | os.O_CREAT)
+        fd = locks.open_locked(self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}")
         return None if fd is None else os.fdopen(fd, "r+b")
 
     def _drop_journal(self, run_id: str, journal: BinaryIO) -> None:
@@ -308,14 +372,18 @@ class Recorder:
         try:
             doc = json.loads(info["doc"]) if info["doc"] else {}
         except json.JSONDecodeError:
+            doc = None
+        if not isinstance(doc, dict):
             doc = {"metadata_error": info["doc"][:200]}
         run_id = str(doc.get("run_id") or new_run_id())
-        done = self.catalog.get(run_id)
-        if done is not None and done.status != "running":
-            return  # already written (a recorder restarted while this run was still listed)
         journal = self._lock_journal(run_id)
         if journal is None:
             log.warning("run %s is being recorded by another recorder", run_id)
+            return
+        # Looked up with the journal held: a recorder finishing the run meanwhile has let go of it.
+        done = self.catalog.get(run_id)
+        if done is not None and done.status != "running":
+            self._drop_journal(run_id, journal)  # already written (this run was still listed)
             return
         journal.truncate(0)  # a journal without metadata holds no samples yet
         assert self.seg is not None
@@ -385,10 +453,6 @@ class Recorder:
         os.fsync(act.journal.fileno())
         act.last_sync = time.monotonic()
 
-    def close_all(self, status: str) -> None:
-        for seq in list(self.active):
-            self._close(seq, status)
-
     def _close(self, seq: int, status: str) -> None:
         act = self.active.pop(seq)
         self._sync(act)
@@ -421,7 +485,7 @@ class Recorder:
         """Turn a journal into the run's HDF5 file and catalog entry, then drop the journal."""
         journal = self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}"
         raw = journal.read_bytes() if journal.exists() else b""
-        whole = len(raw) // (8 * N_CHANNELS) * (8 * N_CHANNELS)  # a torn last row is dropped
+        whole = len(raw) // ROW_BYTES * ROW_BYTES  # a torn last row is dropped
         data = np.frombuffer(raw[:whole], dtype="<f8").reshape(-1, N_CHANNELS).copy()
         plan: Plan | None = None
         if doc.get("plan"):
@@ -430,11 +494,12 @@ class Recorder:
             except ValueError:
                 log.exception("run %s: its plan no longer validates", run_id)
         metrics: dict[str, Any] = {}
+        src = doc.get("source") or {}
         gaps = doc.get("gaps", [])
         duration = (data.shape[0] + sum(g["samples"] for g in gaps)) / TICK_HZ  # a gap is run time too
         if data.shape[0]:
             # Run time 0 is the run's first sample, even if a gap took it: the t_s column jumps at each gap.
-            lead = sum(g["samples"] for g in gaps if g["start_index"] == doc.get("source", {}).get("start_index"))
+            lead = sum(g["samples"] for g in gaps if g["start_index"] == src.get("start_index"))
             data[:, K_T] -= data[0, K_T] - lead / TICK_HZ
             if data.shape[0] >= 2:
                 dp_max = float(doc.get("model", {}).get("dp_max", 2.0))
@@ -444,7 +509,7 @@ class Recorder:
                     log.exception("run %s: metrics failed", run_id)
         since = doc.get("started_utc_audit")
         if since:  # the audited commands of the run's time (the API server's log, if there is one)
-            segment = str(doc.get("source", {}).get("segment", self.name))  # commands sent to this run's segment
+            segment = str(src.get("segment", self.name))  # commands sent to this run's segment
             doc["commands"] = commands_between(self.catalog.root, since, utc_now(), segment=segment)
         meta = self._meta(doc, status, metrics, duration)
         path = run_path(self.catalog.root, run_id)
@@ -457,7 +522,12 @@ class Recorder:
 
 
 def main(name: str = shm.DEFAULT_NAME, data_dir: Path | None = None) -> int:
-    rec = Recorder(name, data_dir)
-    rec.parent_pid = lifeline.supervisor_pid()  # stop (writing what it can) when the supervisor dies
-    rec.run()
+    """`softarm record`: refuses (UsageError) a segment another recorder records."""
+    claim = locks.claim_recorder(name)
+    try:
+        rec = Recorder(name, data_dir)
+        rec.parent_pid = lifeline.supervisor_pid()  # stop (writing what it can) when the supervisor dies
+        rec.run()
+    finally:
+        claim.release()
     return 0

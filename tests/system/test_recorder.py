@@ -23,7 +23,7 @@ from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.recorder import Recorder
 from backend.cli import main as cli_main
-from tests.system.procs import go, spare_recorder, start_control, start_recorder, stop, wait_for
+from tests.system.procs import SOFTARM, go, spare_recorder, start_control, start_recorder, stop, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -135,8 +135,26 @@ def test_a_run_being_recorded_is_left_alone_by_other_recorders(stack: Stack) -> 
     client, tmp_path = stack.client, stack.data_dir
     assert client.start_plan(SinePlan(duration_s=1.0), "pi-mbpi", run_id="busy").applied
     wait_for(lambda: _journaled(tmp_path, "busy") > 100)
-    assert Recorder(client.name, tmp_path).recover() == []  # its live recorder holds the journal
+    # A recorder following the same instance would resume the run from the ring; the journal's
+    # flock (its live recorder holds it) is all that keeps it off.
+    other = Recorder(client.name, tmp_path)
+    other.seg = shm.SegmentReader(client.name, writable=False)
+    try:
+        assert other.recover() == [] and other.active == {}
+    finally:
+        other.seg.close()
     assert finished(tmp_path, "busy").duration_s == 1.0
+
+
+def test_a_second_recorder_of_a_segment_is_refused_in_one_line(stack: Stack) -> None:
+    """Two would fight over the loop's cursor (the first would lose samples as gaps)."""
+    second = subprocess.run([SOFTARM, "record", "--name", stack.client.name, "--data-dir", str(stack.data_dir)],
+                            capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert second.returncode == 2, second.stderr
+    line = second.stderr.strip()
+    assert "\n" not in line and f"--name {stack.client.name}: segment in use by" in line
+    assert f"pid {stack.recorder.pid}" in line and "record" in line
+    assert stack.recorder.poll() is None
 
 
 def test_a_killed_control_process_leaves_its_run_on_disk_marked_aborted(own_stack: Stack, tmp_path: Path) -> None:

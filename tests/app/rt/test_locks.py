@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import uuid
+from pathlib import Path
 
 import pytest
 
@@ -18,7 +21,8 @@ HOLD = """
 import subprocess, sys, time
 from app.rt import locks
 lock = locks.claim_control(sys.argv[1])
-child = subprocess.Popen(["sleep", "60"])  # outlives its parent: it must not keep the lock
+# Outlives its parent, and is given every fd (close_fds=False): close-on-exec alone keeps the lock from it.
+child = subprocess.Popen(["sleep", "60"], close_fds=False)
 print("held", child.pid, flush=True)
 time.sleep(60)
 """
@@ -62,7 +66,29 @@ def test_a_supervised_segment_refuses_any_control_process_but_its_child() -> Non
         sup.release()
 
 
+def test_a_control_claim_holds_its_own_lock_before_it_looks_at_the_supervisors(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Of a control process and a supervisor claiming at the same moment, one sees the other."""
+    name = _name()
+    seen: list[bool] = []
+    looked_up = locks.holder_of
+
+    def holder_of(path: Path) -> locks.Holder | None:
+        if path == locks.segment_lock_path(name, locks.SUPERVISOR):
+            fd = locks.open_locked(locks.segment_lock_path(name, locks.CONTROL))  # a new open file: refused if held
+            seen.append(fd is None)
+            if fd is not None:
+                os.close(fd)
+        return looked_up(path)
+
+    monkeypatch.setattr(locks, "holder_of", holder_of)
+    locks.release_all(locks.claim_control(name))
+    assert seen == [True]
+
+
 def test_a_dead_holder_never_blocks_and_its_children_do_not_inherit_the_lock() -> None:
+    """The holder's child program is given every inheritable fd (close_fds=False); the lock's is not one."""
     name = _name()
     holder = subprocess.Popen([sys.executable, "-c", HOLD, name], stdout=subprocess.PIPE, text=True)
     assert holder.stdout is not None
@@ -80,6 +106,24 @@ def test_a_dead_holder_never_blocks_and_its_children_do_not_inherit_the_lock() -
             holder.kill()
             holder.wait(10)
         os.kill(int(child), signal.SIGKILL)
+
+
+def test_a_dead_holders_file_being_probed_does_not_refuse_a_claim() -> None:
+    """A probe (another claim's prune or holder_of) holds the file for a moment; its record names the dead."""
+    name = _name()
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    path = locks.segment_lock_path(name, locks.CONTROL)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"pid": gone.pid, "role": locks.CONTROL}))
+    fd = locks.open_locked(path)
+    assert fd is not None
+    probe = threading.Timer(0.1, locks.Lock(path, fd, locks.Holder(pid=os.getpid(), role="probe")).release)
+    probe.start()
+    try:
+        locks.release_all(locks.claim_control(name))  # not "in use by ... pid <the dead one>"
+    finally:
+        probe.join()
 
 
 def test_one_control_process_per_rig_however_its_address_is_spelt() -> None:
