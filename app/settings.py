@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 from annotated_types import Ge, Gt, Le, Lt
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, ValidationInfo, field_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict, SettingsError
 
@@ -63,6 +63,13 @@ class Settings(BaseSettings):
     def _plain_segment_name(cls, v: str) -> str:
         if not SEGMENT_NAME.fullmatch(v):
             raise ValueError(SEGMENT_RULE)
+        return v
+
+    @field_validator("viser_port")
+    @classmethod
+    def _not_the_api_port(cls, v: int, info: ValidationInfo) -> int:
+        if v == info.data.get("port"):
+            raise ValueError("a port other than SOFTARM_PORT, the API server's")
         return v
 
     @field_validator("cors_origins", mode="before")
@@ -117,7 +124,8 @@ def settings_error(exc: ValidationError | SettingsError) -> UsageError:
         return UsageError(f"{env_name(field) if field else 'settings'}: {exc}")
     err = exc.errors()[0]
     field = str(err["loc"][0]) if err["loc"] else ""
-    msg = _allowed(Settings.model_fields.get(field)) or str(err["msg"]).removeprefix("Value error, ")
+    own = err["type"] == "value_error"  # a validator's own message says more than the field's bounds
+    msg = ("" if own else _allowed(Settings.model_fields.get(field))) or str(err["msg"]).removeprefix("Value error, ")
     got = "" if field == "token" else f" (got {err.get('input')!r})"  # a secret is not echoed
     return UsageError(f"{env_name(field)}: {msg}{got}")
 

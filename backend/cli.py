@@ -31,8 +31,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     settings = common.settings()  # a bad SOFTARM_* setting: one line, before anything starts
     args.name = segment_name(args.name)
     root = common.data_root(args.data_dir)
+    settings = settings.model_copy(update={"data_dir": root})  # --data-dir wins, for every child
     from app.rt.locks import rig_of
-    from app.rt.procman import Supervisor, default_children
+    from app.rt.procman import VIEWER_HOST, Supervisor, default_children
 
     control_args = ["--driver", args.driver, "--speed", args.speed]
     if args.testbed_addr:
@@ -42,10 +43,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     env = server_env(args.name, root, settings)
     viewer = not getattr(args, "headless", False)
     base = f"http://{env['SOFTARM_HOST']}:{env['SOFTARM_PORT']}"
-    viewer_args = ("--host", "127.0.0.1", "--port", env["SOFTARM_VISER_PORT"], "--api-url", base)
+    viewer_args = ("--host", VIEWER_HOST, "--port", env["SOFTARM_VISER_PORT"], "--api-url", base)
     children = default_children(args.name, root, control_args, api=True, viewer=viewer, viewer_args=viewer_args)
     sup = Supervisor(args.name, children, events_path=root / "supervisor.jsonl", log_dir=root / "logs", env=env,
-                     isolate_rt_cpu=not args.no_rt)  # fmt: skip
+                     settings=settings, isolate_rt_cpu=not args.no_rt)  # fmt: skip
     sup.claim(rig_of(args.driver, args.testbed_addr))  # refuses (exit 2) before anything starts or prints
     print(f"softarm: operator panel at {base}/?token={env['SOFTARM_TOKEN']}", flush=True)
     print(f"softarm: API docs at {base}/docs?token={env['SOFTARM_TOKEN']}; data in {root}; Ctrl-C stops", flush=True)
@@ -70,7 +71,10 @@ def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str,
 def cmd_api(args: argparse.Namespace) -> int:
     """`softarm api`: the API server alone (settings from the environment and .env, checked first)."""
     settings = common.settings()
+    from app.rt.locks import check_host
     from backend.main import serve
+
+    check_host("SOFTARM_HOST", settings.host)  # one line (exit 2), not uvicorn's error
 
     serve(settings)
     return 0

@@ -11,6 +11,8 @@ Before anything starts, `claim` takes the segment for this supervisor and checks
 ports and its rig are free: a second softarm on the same segment, port or testbed refuses in
 one line and touches nothing of the first. The supervisor only ever removes a segment its own
 control child wrote. Its children die with it (app.rt.lifeline): none is left unattended.
+Each child's stderr goes to <log_dir>/<segment>/<child>.log: softarms sharing a data dir
+keep their logs apart, so a failed start reports its own child's last line.
 """
 
 from __future__ import annotations
@@ -31,8 +33,11 @@ from typing import Any
 from app.errors import UsageError
 from app.rt import lifeline, locks, shm
 from app.rt.cpus import housekeeping_cpus, pin
+from app.settings import Settings, load_settings
 
 log = logging.getLogger(__name__)
+
+VIEWER_HOST = "127.0.0.1"  # the 3D view listens on localhost only (the API server proxies it)
 
 
 @dataclass
@@ -45,6 +50,7 @@ class Child:
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
     started_at: float = 0.0
+    log_start: int = 0  # the size of its log when this start began: what it wrote since is its own
 
     @property
     def pid(self) -> int | None:
@@ -69,10 +75,11 @@ class Supervisor:
     events_path: Path | None = None
     heartbeat_timeout_s: float = 1.0
     start_timeout_s: float = 60.0
-    log_dir: Path | None = None
+    log_dir: Path | None = None  # each child's stderr in log_dir/<segment>/<child>.log
     events: list[dict[str, Any]] = field(default_factory=list)
     on_event: Callable[[dict[str, Any]], None] | None = None
     env: dict[str, str] | None = None
+    settings: Settings | None = None  # the children's ports and data dir (default: read now)
     isolate_rt_cpu: bool = False  # keep the readers (and this process) off the loop's CPU
     _stop: bool = False
     _all_cpus: set[int] = field(default_factory=lambda: set(os.sched_getaffinity(0)))
@@ -109,17 +116,15 @@ class Supervisor:
         """
         if self._claim is not None:
             return
-        env = self.env if self.env is not None else os.environ
+        s = self.settings or load_settings()
         names = {c.name for c in self.children}
         ports: dict[str, tuple[str, int]] = {}
-        try:
-            if "api" in names:
-                ports["SOFTARM_PORT"] = (env.get("SOFTARM_HOST", "127.0.0.1"), int(env.get("SOFTARM_PORT", "8000")))
-            if "viewer" in names:
-                ports["SOFTARM_VISER_PORT"] = ("127.0.0.1", int(env.get("SOFTARM_VISER_PORT", "8080")))
-        except ValueError as exc:
-            raise UsageError(f"SOFTARM_PORT / SOFTARM_VISER_PORT: a port number 1–65535 ({exc})") from None
-        self._claim = locks.claim_supervisor(self.segment, ports, rig, env.get("SOFTARM_DATA_DIR", ""))
+        if "api" in names:
+            locks.check_host("SOFTARM_HOST", s.host)
+            ports["SOFTARM_PORT"] = (s.host, s.port)
+        if "viewer" in names:
+            ports["SOFTARM_VISER_PORT"] = (VIEWER_HOST, s.viser_port)
+        self._claim = locks.claim_supervisor(self.segment, ports, rig, str(s.data_root))
 
     def release(self) -> None:
         """Give the segment up (after shutdown)."""
@@ -129,11 +134,17 @@ class Supervisor:
 
     # -- children ------------------------------------------------------------------------
 
+    def log_path(self, child: Child) -> Path | None:
+        """Where `child`'s stderr goes (None: inherited)."""
+        return None if self.log_dir is None else self.log_dir / self.segment / f"{child.name}.log"
+
     def _spawn(self, child: Child) -> None:
         stderr: Any = None
-        if self.log_dir is not None:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
-            stderr = (self.log_dir / f"{child.name}.log").open("ab")
+        path = self.log_path(child)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            stderr = path.open("ab")
+            child.log_start = stderr.tell()
         env = {**(self.env if self.env is not None else os.environ), lifeline.ENV: str(os.getpid())}
         child.proc = subprocess.Popen(child.argv, stderr=stderr, start_new_session=True, env=env,
                                       preexec_fn=lifeline.preexec(os.getpid()))  # fmt: skip
@@ -175,11 +186,14 @@ class Supervisor:
             self.report("started", child.name, pid=child.pid)
 
     def _last_log_line(self, child: Child) -> str:
-        """The last line a child wrote to its log (why it did not start), if there is a log."""
-        if self.log_dir is None:
+        """The last line this start of a child wrote to its log (why it did not start), if any."""
+        path = self.log_path(child)
+        if path is None:
             return ""
         try:
-            lines = (self.log_dir / f"{child.name}.log").read_text(errors="replace").strip().splitlines()
+            with path.open("rb") as f:
+                f.seek(child.log_start)
+                lines = f.read().decode(errors="replace").strip().splitlines()
         except OSError:
             return ""
         return lines[-1].strip() if lines else ""

@@ -96,3 +96,32 @@ def test_env_example_lists_every_setting_and_only_those() -> None:
     assert listed == {env_name(f) for f in Settings.model_fields}
     values = {m[1].removeprefix("SOFTARM_").lower(): m[2] for m in re.finditer(r"^(SOFTARM_\w+)=(.*)$", text, re.M)}
     Settings(_env_file=None, **values)  # type: ignore[call-arg]  # and the values it gives are valid
+
+
+def test_the_3d_views_port_is_not_the_api_servers(clean_env: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("SOFTARM_PORT", "19301")
+    monkeypatch.setenv("SOFTARM_VISER_PORT", "19301")
+    with pytest.raises(UsageError, match=r"^SOFTARM_VISER_PORT: a port other than SOFTARM_PORT.*\(got '19301'\)$"):
+        load_settings()
+    monkeypatch.setenv("SOFTARM_VISER_PORT", "19302")
+    assert load_settings().viser_port == 19302
+
+
+@pytest.mark.parametrize("host", ["nosuchhost.invalid", "10.99.99.99"])
+@pytest.mark.parametrize("command", [["serve", "--headless", "--no-rt", "--name", "r3-host"], ["api"]])
+def test_a_host_this_machine_cannot_listen_on_is_one_line_naming_it(
+    host: str, command: list[str], clean_env: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Unresolvable, or not an address of this machine: exit 2 before anything starts, not 'internal error'."""
+    from backend.cli import main
+
+    monkeypatch.setenv("SOFTARM_HOST", host)
+    monkeypatch.setenv("SOFTARM_PORT", "19303")
+    assert main([*command, *(["--data-dir", str(clean_env / "data")] if command[0] == "serve" else [])]) == 2
+    out, err = capsys.readouterr()
+    assert (
+        out == ""
+        and err.count("\n") == 1
+        and err.startswith(f"softarm: error: SOFTARM_HOST: cannot listen on '{host}'")
+    )
+    assert not (clean_env / "data").exists()
