@@ -111,6 +111,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             for t in tasks:
                 t.cancel()
+            await asyncio.to_thread(services.sweeps.stop_all)  # no sweep outlives its server
             services.link.close()
 
     app = FastAPI(

@@ -89,6 +89,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.id is not None and (root / "sweeps" / args.id).exists():
         raise UsageError(f"--id: a sweep {args.id!r} exists in {root}; choose another")
     spec = {"grid": args.grid, "random": args.random, "seed": args.seed}
+    from app.rt import lifeline
+
+    lifeline.watch()  # started by the API server: stop when it dies (its workers die with this process)
     with common.progress_bar(args.json) as bar:
         task = bar.add_task(f"{len(points)} points ({args.executor})", total=len(points))
         result = run_sweep(study, points, root, args.executor, args.workers,

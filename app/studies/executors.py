@@ -11,6 +11,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from app.rt import lifeline
 from app.studies.evaluate import Study, evaluate_chunk
 
 Progress = Callable[[int], None]  # called with the number of points just finished
@@ -20,6 +21,12 @@ def chunked(points: list[dict[str, Any]], workers: int, per_chunk: int | None = 
     """Chunks small enough to balance the workers and show progress, large enough to amortise a task."""
     size = per_chunk or max(1, min(200, len(points) // (8 * max(1, workers)) or 1))
     return [points[i : i + size] for i in range(0, len(points), size)]
+
+
+def _start_worker(parent_pid: int) -> None:
+    """A pool worker (forked): it dies with the process that runs the pool (app.rt.lifeline), warmed."""
+    lifeline.preexec(parent_pid)()
+    _warm_worker()
 
 
 def _warm_worker() -> None:
@@ -43,7 +50,7 @@ def run_local(study: Study, points: list[dict[str, Any]], workers: int | None = 
                 progress(len(c))
         return out
     results: list[list[dict[str, Any]] | None] = [None] * len(chunks)
-    with ProcessPoolExecutor(max_workers=workers, initializer=_warm_worker) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(evaluate_chunk, study, c): i for i, c in enumerate(chunks)}
         for fut in as_completed(futures):
             i = futures[fut]
