@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from app.control.layout import Law
-from app.rt import shm
+from app.rt import locks, shm
 from app.rt.client import ControlClient
 from tests.system.procs import SOFTARM, child_pid, events, free_port, wait_for
 
@@ -56,6 +56,9 @@ def test_run_supervises_restarts_and_stops_cleanly(tmp_path: Path) -> None:
         sup.send_signal(signal.SIGTERM)
         assert sup.wait(60) == 0
     assert not shm.segment_path(name).exists()  # no segment left behind
+    # Nor a lock file: the killed children's were taken over by their restarts (one name per segment and role).
+    assert not list(locks.lock_dir().glob(f"segment-{name}.*"))
+    assert not shm.segment_path(name).with_name(f".{name}.lock").exists()  # nor the mailbox's
     stopped = {e["child"] for e in events(tmp_path) if e["event"] == "stopped"}
     assert stopped == {"control", "recorder", "api"}
     for e in events(tmp_path):

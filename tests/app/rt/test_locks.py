@@ -100,6 +100,9 @@ def test_a_dead_holder_never_blocks_and_its_children_do_not_inherit_the_lock() -
             locks.claim_control(name)
         os.kill(holder.pid, signal.SIGKILL)
         holder.wait(10)
+        assert locks.segment_lock_path(name, locks.CONTROL).exists()  # it could not remove its file
+        locks.release_all(locks.claim_control(_name()))  # any claim removes the files of dead holders
+        assert not locks.segment_lock_path(name, locks.CONTROL).exists()
         locks.release_all(locks.claim_control(name))  # the kernel released it with its holder
     finally:
         if holder.poll() is None:
