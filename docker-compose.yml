@@ -26,7 +26,7 @@
 # - Files. The recorder writes run files and the catalog to the `data` volume; the API
 #   reads them there (and appends the audit log, which the recorder reads).
 #
-# Settings are SOFTARM_* variables (backend/settings.py). SOFTARM_TOKEN is required: the
+# Settings are SOFTARM_* variables (app/settings.py). SOFTARM_TOKEN is required: the
 # API and the viewer must share it (unset, each process would make up its own). Compose
 # reads it from the environment or ./.env (only for ${...} here: .env is not passed on).
 

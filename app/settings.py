@@ -20,9 +20,9 @@ from typing import Annotated, Any
 from annotated_types import Ge, Gt, Le, Lt
 from pydantic import Field, ValidationError, field_validator
 from pydantic.fields import FieldInfo
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict, SettingsError
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from app.errors import UsageError
+from app.errors import UsageError, error_line
 
 ENV_PREFIX = "SOFTARM_"
 DEFAULT_SEGMENT = "softarm"
@@ -109,24 +109,32 @@ def _allowed(info: FieldInfo | None) -> str:
     return f"{kind} {' and '.join(bounds)}"
 
 
-def settings_error(exc: ValidationError | SettingsError) -> UsageError:
-    """One line naming the first bad setting's variable, what was given (not for the token) and what is allowed."""
-    if isinstance(exc, SettingsError):
-        m = re.search(r'field "(\w+)"', str(exc))
-        field = m.group(1) if m else ""
-        return UsageError(f"{env_name(field) if field else 'settings'}: {exc}")
-    err = exc.errors()[0]
-    field = str(err["loc"][0]) if err["loc"] else ""
-    msg = _allowed(Settings.model_fields.get(field)) or str(err["msg"]).removeprefix("Value error, ")
-    got = "" if field == "token" else f" (got {err.get('input')!r})"  # a secret is not echoed
-    return UsageError(f"{env_name(field)}: {msg}{got}")
+_NOT_ECHOED = object()  # what error_line is given for a secret's value: never echoed
+
+
+def settings_error(exc: ValidationError) -> UsageError:
+    """One line naming the first bad setting's variable and what is allowed (app.errors.error_line).
+
+    The value is echoed when short and safe, never the token's. A check across settings
+    (no field in its location) says its own line. No SettingsError reaches here: the one
+    setting pydantic-settings would JSON-decode, cors_origins, is NoDecode and parsed by its validator.
+    """
+    err: dict[str, Any] = dict(exc.errors()[0])
+    if err.get("loc"):
+        field = str(err["loc"][0])
+        err["loc"] = (env_name(field),)
+        allowed = _allowed(Settings.model_fields.get(field))
+        err["msg"] = allowed or str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        if field == "token":
+            err["input"] = _NOT_ECHOED
+    return UsageError(error_line([err]))
 
 
 def load_settings(**values: Any) -> Settings:
     """The settings, read now from the environment and `.env` (`values` override them); UsageError if bad."""
     try:
         return Settings(**values)
-    except (ValidationError, SettingsError) as exc:
+    except ValidationError as exc:
         raise settings_error(exc) from None
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from app import cli as app_cli
 from app.cli import common
 from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, segment_name
-from app.settings import Settings, check_segment_name
+from app.settings import Settings, check_segment_name, load_settings
 from backend.viewer._args import add_viewer_arguments
 
 CLIENTS = common.Number(1, 1000, integer=True)
@@ -28,7 +28,7 @@ VIEWER_RATE_HZ = common.Number(1.0, 120.0, unit="Hz")
 def cmd_run(args: argparse.Namespace) -> int:
     """The main job (`softarm run`) or the headless test stack (`softarm serve --headless`)."""
     check_control(args)  # a bad --driver/--speed/--testbed-addr: one line, before anything starts
-    settings = common.settings()  # a bad SOFTARM_* setting: one line, before anything starts
+    settings = load_settings()  # a bad SOFTARM_* setting: one line, before anything starts
     args.name = segment_name(args.name)
     root = common.data_root(args.data_dir)
     from app.rt.locks import rig_of
@@ -55,7 +55,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str, str]:
     """The settings every child shares (environment), with one token fixed for all of them."""
-    s = s or common.settings()
+    s = s or load_settings()
     return {
         **os.environ,
         "SOFTARM_HOST": s.host,
@@ -69,7 +69,7 @@ def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str,
 
 def cmd_api(args: argparse.Namespace) -> int:
     """`softarm api`: the API server alone (settings from the environment and .env, checked first)."""
-    settings = common.settings()
+    settings = load_settings()
     from backend.main import serve
 
     serve(settings)

@@ -16,10 +16,10 @@ from starlette.requests import HTTPConnection
 
 from app.experiments.audit import AuditLog
 from app.rt.client import ControlClient
+from app.settings import Settings
 from backend.control import ControlLink
 from backend.events import EventBus
 from backend.lease import Lease, LeaseManager
-from backend.settings import Settings
 from backend.sweeps import SweepJobs
 
 TOKEN_COOKIE = "softarm_token"

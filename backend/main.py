@@ -25,6 +25,7 @@ from app.errors import error_line, safe_echo
 from app.experiments.audit import AuditLog
 from app.experiments.plans import PLAN_KINDS
 from app.rt import lifeline, shm
+from app.settings import Settings, get_settings
 from backend.control import ControlLink
 from backend.deps import Services, TokenDep, set_token_cookie, valid_token
 from backend.events import EventBus, watch_state
@@ -33,7 +34,6 @@ from backend.lease import LeaseManager
 from backend.panel import mount_panel
 from backend.routers import controller, experiments, lease, runs, sweeps, system, ws
 from backend.routers.viewer_proxy import viewer_router
-from backend.settings import Settings, get_settings
 from backend.sweeps import SweepJobs
 
 log = logging.getLogger(__name__)

@@ -11,8 +11,8 @@ from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from app.settings import Settings
 from backend.deps import TOKEN_QUERY, set_token_cookie, valid_token
-from backend.settings import Settings
 
 NOT_BUILT = """<!doctype html><meta charset="utf-8"><title>softarm</title>
 <p>The operator panel is not built. <code>make run</code> builds it (npm ci, then the build);

@@ -20,8 +20,8 @@ FRONTEND_API = Path(__file__).resolve().parents[1] / "frontend" / "src" / "api"
 
 def openapi_schema() -> dict[str, Any]:
     """The server's OpenAPI document, as the running server serves it."""
+    from app.settings import Settings
     from backend.main import create_app
-    from backend.settings import Settings
 
     return create_app(Settings(token="typegen-token")).openapi()
 

@@ -21,8 +21,8 @@ from urllib.parse import urlsplit
 import pytest
 import yaml
 
+from app.settings import Settings
 from backend.cli import build_parser
-from backend.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -168,7 +168,7 @@ def test_commands_and_settings_agree(services: dict[str, dict[str, Any]], monkey
     fields = set(Settings.model_fields)
     for name, env in envs.items():
         unknown = {k for k in env if k.startswith("SOFTARM_") and k.removeprefix("SOFTARM_").lower() not in fields}
-        assert not unknown, f"{name}: not settings of backend/settings.py: {unknown}"
+        assert not unknown, f"{name}: not settings of app/settings.py: {unknown}"
         for key, value in env.items():
             monkeypatch.setenv(key, value)
         Settings(_env_file=None)  # type: ignore[call-arg]  # valid values

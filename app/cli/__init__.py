@@ -21,11 +21,8 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from app.cli import bench, experiment, report, rt, runs, studies, tune
-from app.cli.common import PROG, Commands, Parser, Register, emit_json, parse_assignments
+from app.cli.common import PROG, Commands, Parser, Register
 from app.errors import UsageError
-
-__all__ = ["GROUPS", "Commands", "Register", "UsageError", "build_commands", "build_parser", "emit_json", "main",
-           "parse_assignments"]  # fmt: skip
 
 GROUPS: tuple[Register, ...] = (
     experiment.register,

@@ -10,7 +10,7 @@ import argparse
 
 from app.cli import common
 from app.rt.control_main import DRIVERS, TESTBED_TIMEOUT_MS
-from app.settings import check_segment_name
+from app.settings import check_segment_name, load_settings
 
 CONTROL_PROCESS = argparse.ArgumentParser(add_help=False)
 CONTROL_PROCESS.add_argument("--driver", default="sim", help=f"one of: {', '.join(DRIVERS)} (default: sim)")
@@ -28,7 +28,7 @@ LOOP_DURATION = common.Number(0.0, 1e7, low_open=True, unit="s")
 
 def segment_name(given: str | None) -> str:
     """--name, else the settings' segment; a plain file name (UsageError naming --name otherwise)."""
-    return check_segment_name(given, "--name") if given is not None else common.settings().segment
+    return check_segment_name(given, "--name") if given is not None else load_settings().segment
 
 
 def check_control(args: argparse.Namespace) -> None:

@@ -101,9 +101,6 @@ def data_dir() -> Path:
     return load_settings().data_root
 
 
-_env_data_dir = data_dir  # Catalog's parameter of the same name shadows the function
-
-
 def runs_dir(data_dir: str | os.PathLike[str]) -> Path:
     """``<data_dir>/runs/`` as an absolute path (not created here; ``Catalog`` creates it)."""
     return Path(data_dir).expanduser().resolve() / "runs"
@@ -177,9 +174,9 @@ class Catalog:
         """Open (and on first use create) ``<data_dir>/catalog.sqlite`` and ``<data_dir>/runs/``.
 
         Args:
-            data_dir: The data directory; ``data_dir()`` (env ``SOFTARM_DATA_DIR``) if None.
+            data_dir: The data directory; the settings' (``SOFTARM_DATA_DIR``, ``.env``) if None.
         """
-        root = Path(data_dir).expanduser().resolve() if data_dir is not None else _env_data_dir()
+        root = Path(data_dir).expanduser().resolve() if data_dir is not None else load_settings().data_root
         self.root: Path = root
         self.db_path: Path = root / CATALOG_FILENAME
         self._local = threading.local()

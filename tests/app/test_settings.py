@@ -83,9 +83,10 @@ def test_the_cli_defaults_come_from_the_settings(clean_env: Path) -> None:
 
 
 def test_the_server_uses_the_same_object() -> None:
-    import backend.settings
+    import backend.deps
+    import backend.main
 
-    assert backend.settings.Settings is Settings
+    assert backend.main.Settings is Settings and backend.deps.Settings is Settings  # no copy of its own
     s = Settings(segment="h2-x", token="t" * 12, data_dir=Path("/tmp/h2"))  # type: ignore[call-arg]
     assert s.data_root == Path("/tmp/h2")
 

@@ -10,8 +10,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.rt import shm
+from app.settings import Settings
 from backend.main import create_app
-from backend.settings import Settings
 from tests.system.procs import start_control, stop
 
 TOKEN = "test-token-0123456789"

@@ -11,8 +11,8 @@ from fastapi.testclient import TestClient
 
 from app.experiments.plans import StepPlan
 from app.experiments.service import run_experiment
+from app.settings import Settings
 from backend.main import create_app
-from backend.settings import Settings
 from tests.backend.conftest import AUTH, TOKEN, lease_headers
 from tests.system.procs import wait_for
 

@@ -28,8 +28,8 @@ from hypothesis import strategies as st
 from schemathesis.checks import not_a_server_error
 
 from app.rt import shm
+from app.settings import Settings
 from backend.main import create_app
-from backend.settings import Settings
 from tests.backend.conftest import AUTH, TOKEN
 from tests.system.procs import start_control, stop
 

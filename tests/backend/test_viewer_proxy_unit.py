@@ -10,9 +10,9 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
+from app.settings import Settings
 from backend.deps import valid_token
 from backend.routers.viewer_proxy import TOKEN_COOKIE, WS_CLOSE_UNAUTHORIZED, viewer_router
-from backend.settings import Settings
 
 TOKEN = "unit-token-0123456789"
 
