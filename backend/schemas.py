@@ -9,12 +9,14 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
+from pydantic_core import PydanticCustomError
 
 from app.analysis import Identification, RuleGains, UltimateGain
 from app.analysis.stability import ComplexPair
 from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
 from app.experiments.plans import Plan, SinePlan
+from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 from drivers.params import Count, JointParams, Real
 
 ControllerName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
@@ -308,6 +310,18 @@ class Ok(_Out):
     detail: str = ""
 
 
+def _executor(text: str) -> str:
+    """`local` or `dask://HOST:PORT` (app.studies.choices.parse_executor: the CLI's rule too)."""
+    try:
+        parse_executor(text)
+    except ValueError:
+        raise PydanticCustomError("executor", EXECUTOR_RULE) from None
+    return text
+
+
+Executor = Annotated[str, Field(max_length=300), AfterValidator(_executor)]
+
+
 class SweepCreate(_In):
     """A sweep: simulated points in a child process, never the live loop, so its gains pass no
     stability gate; every value is bounded all the same (each gain, plant key and count)."""
@@ -317,12 +331,11 @@ class SweepCreate(_In):
     grid: list[Annotated[str, Field(max_length=256)]] = Field(
         min_length=1, max_length=8, description="Axes: KEY=START:STOP:N or KEY=a,b,c."
     )
-    random: Count | None = Field(None, ge=1, le=100_000, description="Sample this many points in the ranges.")
+    random: Count | None = Field(None, ge=1, le=MAX_POINTS, description="Sample this many points in the ranges.")
     seed: Count = Field(0, ge=0, le=2**32 - 1, description="Seed of the random sample.")
     gains: dict[str, Real] = Field(default_factory=dict, max_length=32, description="Fixed gains for every point.")
     analysis: StrictBool = Field(False, description="Also the Hurwitz verdict on each point's plant.")
-    executor: str = Field("local", pattern=r"^(local|dask://[A-Za-z0-9._-]+:[0-9]{1,5})$",
-                          description="local (the server's CPUs, never the loop's) or dask://HOST:PORT.")  # fmt: skip
+    executor: Executor = Field("local", description="local (the server's CPUs, never the loop's) or dask://HOST:PORT.")
 
 
 class SweepAxes(_Out):

@@ -16,7 +16,6 @@ import argparse
 import json
 import math
 import os
-import re
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,8 +28,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from app.control.gains import GAINS_MODEL, PRESETS
 from app.errors import UsageError, validation_message
-from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES, PLAN_KINDS
-from app.settings import Settings, load_settings
+from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES
+from app.settings import load_settings
+from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 
 PROG = "softarm"
 SEED_MAX = 2**32 - 1
@@ -40,34 +40,8 @@ M = TypeVar("M", bound=BaseModel)
 # -- the command tree -------------------------------------------------------------------------
 
 
-Build = Callable[[argparse.ArgumentParser], None]
-
-
 class Parser(argparse.ArgumentParser):
-    """argparse whose errors are UsageErrors (one line, status 2, no usage dump), and whose
-    options may be added when it is first used (`build`), so that a command whose options need
-    a heavy import (tune's table of controllers) costs nothing to the other commands."""
-
-    def __init__(self, *args: Any, build: Build | None = None, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._softarm_build = build
-
-    def _built(self) -> None:
-        build, self._softarm_build = self._softarm_build, None
-        if build is not None:
-            build(self)
-
-    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
-        self._built()
-        return super().parse_known_args(args, namespace)
-
-    def format_help(self) -> str:
-        self._built()
-        return super().format_help()
-
-    def format_usage(self) -> str:
-        self._built()
-        return super().format_usage()
+    """argparse whose errors are UsageErrors (one line, status 2, no usage dump)."""
 
     def error(self, message: str) -> NoReturn:
         raise UsageError(message)
@@ -94,10 +68,7 @@ class Commands:
         self._paths: list[tuple[str, ...]] = []
 
     def add(self, path: str, help: str, **kwargs: Any) -> argparse.ArgumentParser:
-        """The command at `path` (its group made first), with `help` in the listing and as its description.
-
-        `build=` (a function of the parser) adds its options when the command is used or its help shown.
-        """
+        """The command at `path` (its group made first), with `help` in the listing and as its description."""
         *group, name = path.split()
         if tuple(group) not in self._subs:
             raise KeyError(f"{' '.join(group)}: no such command group (register it first)")
@@ -192,11 +163,21 @@ def add_number(
 
 SEED = Number(0, SEED_MAX, integer=True)
 COUNT = Number(1, 1_000_000, integer=True)
+POINTS = Number(1, MAX_POINTS, integer=True)
 WORKERS = Number(1, 256, integer=True)
 DURATION = Number(MIN_DURATION_S, MAX_DURATION_S,
                   text=f"a number of seconds from {MIN_DURATION_S:g} (one tick of the 200 Hz outer loop) "
                        f"to {MAX_DURATION_S:g}")  # fmt: skip
 FINITE = Number()
+
+
+def executor(text: str) -> str:
+    """An argparse `type`: `local` or `dask://HOST:PORT` (the studies' one rule, parse_executor)."""
+    try:
+        parse_executor(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{EXECUTOR_RULE} (got {text[:60]!r})") from None
+    return text
 
 
 # -- parent parsers: the options several commands share --------------------------------------
@@ -217,7 +198,8 @@ SEED_PARENT = _parent()
 add_number(SEED_PARENT, "--seed", SEED, 0, "random seed (same seed, same result)")
 
 CONTROLLER = _parent()
-CONTROLLER.add_argument("--controller", default="pi-mbpi", help=f"one of: {', '.join(PRESETS)}")
+CONTROLLER.add_argument("--controller", default="pi-mbpi", choices=PRESETS, metavar="NAME",
+                        help=f"one of: {', '.join(PRESETS)}")  # fmt: skip
 
 SET = _parent()
 SET.add_argument("--set", action="append", metavar="KEY=VALUE", help="a gain (or a plan field, where a plan runs)")
@@ -232,7 +214,7 @@ PLAN_SET = _parent()
 PLAN_SET.add_argument("--plan-set", action="append", metavar="KEY=VALUE", help="a plan field, e.g. duration_s=5")
 
 EXECUTOR = _parent()
-EXECUTOR.add_argument("--executor", default="local", help="local (every core) or dask://HOST:PORT")
+EXECUTOR.add_argument("--executor", default="local", type=executor, help="local (every core) or dask://HOST:PORT")
 add_number(EXECUTOR, "--workers", WORKERS, None, "local: processes (default: one per core)")
 
 
@@ -294,34 +276,13 @@ def validate_model(model: type[M], values: dict[str, Any], option: str) -> M:
         raise UsageError(validation_message(exc)) from None
 
 
-def check_controller(name: str, option: str = "--controller") -> str:
-    if name not in PRESETS:
-        raise UsageError(f"{option}: unknown {name!r}; allowed: {', '.join(PRESETS)}")
-    return name
-
-
-def check_plan_kind(kind: str, option: str = "PLAN", exclude: Sequence[str] = ()) -> str:
-    allowed = [k for k in PLAN_KINDS if k not in exclude]
-    if kind not in allowed:
-        raise UsageError(f"{option}: unknown {kind!r}; allowed: {', '.join(allowed)}")
-    return kind
-
-
-def check_executor(text: str, option: str = "--executor") -> str:
-    """local, or dask://HOST:PORT (a running scheduler)."""
-    if text != "local" and not re.fullmatch(r"dask://[^\s:/]+:\d{1,5}", text):
-        raise UsageError(f"{option}: {text!r}; allowed: local, dask://HOST:PORT")
-    return text
-
-
 def plan_fields(kind: str) -> set[str]:
-    """The fields of the plan of `kind` (from the one kind → class table)."""
-    return set(PLAN_CLASSES[check_plan_kind(kind)].model_fields)
+    """The fields of the plan of `kind` (from the one kind → class table; the parser checked the kind)."""
+    return set(PLAN_CLASSES[kind].model_fields)
 
 
 def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str]) -> tuple[dict, dict]:
     """Route --set keys to the controller's gains or to the plan; anything else is an error."""
-    check_controller(controller)
     gain_fields = set(GAINS_MODEL[PRESETS[controller].law].model_fields)
     gains = {k: v for k, v in settings.items() if k in gain_fields}
     plan = {k: v for k, v in settings.items() if k in plan_keys and k not in gain_fields}
@@ -335,11 +296,6 @@ def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str
 # -- settings and the data directory ---------------------------------------------------------
 
 
-def settings() -> Settings:
-    """The settings, read now (environment and .env); UsageError naming the bad variable."""
-    return load_settings()
-
-
 def data_root(given: str | None, option: str = "--data-dir") -> Path:
     """The data directory: `given` (the option), else the settings' one; checked before anything is written.
 
@@ -347,7 +303,7 @@ def data_root(given: str | None, option: str = "--data-dir") -> Path:
     writable directory; a path that is a file, or under one, or unwritable is a UsageError.
     """
     name = option if given is not None else "SOFTARM_DATA_DIR"
-    path = Path(given).expanduser().resolve() if given is not None else settings().data_root
+    path = Path(given).expanduser().resolve() if given is not None else load_settings().data_root
     if path.exists() and not path.is_dir():
         raise UsageError(f"{name}: {path} is a file, not a directory")
     existing = path

@@ -22,7 +22,7 @@ def register(commands: common.Commands) -> None:
     e = commands.add("experiment", "run a plan headless on the simulator",
                      parents=[common.CONTROLLER, common.SET, common.PLANT, common.MODEL, common.SEED_PARENT,
                               common.JSON, common.DATA_DIR])  # fmt: skip
-    e.add_argument("plan", metavar="PLAN", help=f"one of: {', '.join(PLAN_KINDS)}")
+    e.add_argument("plan", metavar="PLAN", choices=PLAN_KINDS, help=f"one of: {', '.join(PLAN_KINDS)}")
     e.add_argument("--duration", type=common.FINITE, default=None,
                    help=f"run length ({common.DURATION.describe()}; default: the plan's)")  # fmt: skip
     e.add_argument("--no-save", action="store_true", help="do not write a run file")
@@ -54,8 +54,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     """Validate everything (plan, gains, plant, model, seed, data directory), then run and write."""
     from app.experiments.service import run_experiment
 
-    kind = common.check_plan_kind(args.plan)
-    common.check_controller(args.controller)
+    kind = args.plan
     settings = common.parse_assignments(args.set, "--set")
     plan_keys = common.plan_fields(kind)
     # A plan that runs no controller (open-loop-step) takes no gains: --set is the plan's alone.
@@ -94,7 +93,6 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     """The linear analysis of a controller on the model; gains the analysis cannot take are refused."""
     from app.analysis.summary import analyze
 
-    common.check_controller(args.controller)
     gains, _ = common.split_settings(args.controller, common.parse_assignments(args.set, "--set"), set())
     try:
         resolve(args.controller, gains)

@@ -12,10 +12,9 @@ from rich.table import Table
 
 from app.cli import common
 from app.cli.common import UsageError
-from app.experiments.plans import PLAN_KINDS
 from app.report.tables import fmt
+from app.studies.choices import STUDY_PLANS
 
-STUDY_PLANS = tuple(k for k in PLAN_KINDS if k != "critical-gain")  # a search over runs, not one run
 PARENTS = [common.CONTROLLER, common.PLAN_SET, common.EXECUTOR, common.JSON, common.DATA_DIR]
 
 
@@ -28,10 +27,11 @@ def register(commands: common.Commands) -> None:
 
     s = commands.add("sweep", "a grid or random sample of gains and plant parameters, on all cores or Dask",
                      parents=PARENTS)  # fmt: skip
-    s.add_argument("--plan", default="sine", help=f"one of: {', '.join(STUDY_PLANS)} (the paper's defaults)")
+    s.add_argument("--plan", default="sine", choices=STUDY_PLANS, metavar="PLAN",
+                   help=f"one of: {', '.join(STUDY_PLANS)} (the paper's defaults)")  # fmt: skip
     s.add_argument("--grid", action="append", required=True, metavar="KEY=START:STOP:N",
                    help="a gain, a plant parameter, load_kg or seed; or KEY=a,b,c")  # fmt: skip
-    common.add_number(s, "--random", common.COUNT, None, metavar="N",
+    common.add_number(s, "--random", common.POINTS, None, metavar="N",
                       help="N points sampled in the grid's ranges (Latin hypercube) instead of the grid")  # fmt: skip
     common.add_number(s, "--seed", common.SEED, 0, "seed of --random")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="a fixed gain for every point")
@@ -43,7 +43,8 @@ def register(commands: common.Commands) -> None:
     r = commands.add("robustness", "a metric over two plant parameters, with the stability boundary (PNG)",
                      parents=PARENTS)  # fmt: skip
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="a gain of the controller")
-    r.add_argument("--plan", default="sine", help=f"the plan each cell runs: {', '.join(STUDY_PLANS)}")
+    r.add_argument("--plan", default="sine", choices=STUDY_PLANS, metavar="PLAN",
+                   help=f"the plan each cell runs: {', '.join(STUDY_PLANS)}")  # fmt: skip
     r.add_argument("--x", default="J=0.005:0.045:15", metavar="KEY=START:STOP:N", help="a plant parameter")
     r.add_argument("--y", default="T_C=0.05:0.35:15", metavar="KEY=START:STOP:N", help="another one")
     r.add_argument("--metric", default="max_abs_error_rad", help="the metric mapped")
@@ -54,35 +55,22 @@ def register(commands: common.Commands) -> None:
 def _study(args: argparse.Namespace, analysis: bool = False) -> Any:
     from app.studies.evaluate import Study
 
-    common.check_controller(args.controller)
-    common.check_plan_kind(args.plan, "--plan", exclude=("critical-gain",))
-    common.check_executor(args.executor)
     plan = {"kind": args.plan, **common.parse_assignments(args.plan_set, "--plan-set")}
     return Study(args.controller, plan, common.parse_assignments(args.set, "--set"), analysis=analysis)
-
-
-def _check_metric(study: Any, point: dict[str, Any], metric: str, option: str) -> None:
-    """`metric` must be a column of the study's summary: one point is run to know them (before writing)."""
-    from app.studies.evaluate import evaluate
-    from app.studies.sweep import summary_rows
-
-    columns = [k for k in summary_rows([evaluate(study, point)])[0] if k != "index" and k not in point]
-    if metric not in columns:
-        raise UsageError(f"{option}: {metric!r} is not a metric of this plan; allowed: {', '.join(columns)}")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from app.experiments.runfile import RUN_ID_PATTERN
     from app.studies.points import points_from
-    from app.studies.sweep import run_sweep, validate
+    from app.studies.sweep import check_metric, run_sweep, validate
 
     study = _study(args, analysis=args.analysis)
     if args.id is not None and not re.fullmatch(RUN_ID_PATTERN, args.id):
         raise UsageError(f"--id: {args.id!r} is not a run id (letters, digits, . _ -)")
     try:
+        check_metric(args.plan, args.sort, "--sort")
         points = points_from(args.grid, args.controller, args.random, args.seed)
-        validate(study, points)
-        _check_metric(study, points[0], args.sort, "--sort")
+        validate(study, points, args.executor)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     root = common.data_root(args.data_dir)
@@ -124,14 +112,14 @@ def _key(v: Any) -> float:
 
 def cmd_robustness(args: argparse.Namespace) -> int:
     from app.studies.points import parse_axis
-    from app.studies.robustness import plot_map, robustness_map
-    from app.studies.sweep import validate
+    from app.studies.robustness import map_points, plot_map, robustness_map
+    from app.studies.sweep import check_metric, validate
 
     study = _study(args, analysis=True)
     try:
         x, y = parse_axis(args.x, args.controller), parse_axis(args.y, args.controller)
-        validate(study, [{x.key: x.low, y.key: y.low}, {x.key: x.high, y.key: y.high}])
-        _check_metric(study, {x.key: x.low, y.key: y.low}, args.metric, "--metric")
+        check_metric(args.plan, args.metric, "--metric")  # named as the option (map_points says "metric")
+        validate(study, map_points(study, x, y, args.metric), args.executor)  # what run_sweep will run
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     out_png = common.new_file(args.out) if args.out else None

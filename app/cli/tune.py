@@ -15,6 +15,15 @@ from rich.table import Table
 from app.cli import common
 from app.cli.common import UsageError
 from app.report.tables import fmt
+from app.studies.choices import (
+    DEFAULT_BUDGET,
+    DEFAULT_DEMANDS,
+    DEMAND_METRICS,
+    MIN_BUDGET,
+    OBJECTIVES,
+    PLAN_CHOICES,
+    TUNABLE,
+)
 
 if TYPE_CHECKING:
     from app.studies.tune import Scorecard, TuneResult, TuneSpec
@@ -31,25 +40,23 @@ _COLUMNS: tuple[tuple[str, str, float], ...] = (
     ("saturation_fraction", "Δp sat. (%)", 100.0),
 )
 _STEP_ONLY = {"overshoot_pct", "rise_time_s", "settling_time_s"}
-BUDGET = common.Number(5, 100_000, integer=True)
+BUDGET = common.Number(MIN_BUDGET, 100_000, integer=True)
 SPREAD = common.Number(0.0, 0.5, high_open=True, note="0: nominal only")
 MIN_DAMPING = common.Number(0.0, 1.0, high_open=True, note="0: refuse only unstable ones")
 
 
 def register(commands: common.Commands) -> None:
-    """`tune` on the `softarm` commands (its options when used: they import the search)."""
-    commands.add("tune", "search gains on the simulator against the paper's demands (load, ±20 % spread)",
-                 parents=[common.PLAN_SET, common.EXECUTOR, common.JSON], build=_options)  # fmt: skip
-
-
-def _options(t: argparse.ArgumentParser) -> None:
-    from app.studies.tune import DEFAULT_BUDGET, DEFAULT_DEMANDS, DEMAND_METRICS, OBJECTIVES, PLAN_CHOICES, TUNABLE
-
-    t.add_argument("--controller", default="pi-mbpi", help=f"one of: {', '.join(TUNABLE)}")
-    t.add_argument("--objective", default="iae", help=f"worst case minimised: {', '.join(OBJECTIVES)}")
+    """`tune` on the `softarm` commands (its choices from app.studies.choices: the search is imported when it runs)."""
+    t = commands.add("tune", "search gains on the simulator against the paper's demands (load, ±20 % spread)",
+                     parents=[common.PLAN_SET, common.EXECUTOR, common.JSON])  # fmt: skip
+    t.add_argument("--controller", default="pi-mbpi", choices=TUNABLE, metavar="NAME",
+                   help=f"one of: {', '.join(TUNABLE)}")  # fmt: skip
+    t.add_argument("--objective", default="iae", choices=OBJECTIVES, metavar="NAME",
+                   help=f"worst case minimised: {', '.join(OBJECTIVES)}")  # fmt: skip
     t.add_argument("--demands", default=DEFAULT_DEMANDS,
                    help=f"NAME<LIMIT,… with NAME in {', '.join(DEMAND_METRICS)} ('' for none)")  # fmt: skip
-    t.add_argument("--plan", default="step", help=f"one of: {', '.join(PLAN_CHOICES)} (the paper's defaults)")
+    t.add_argument("--plan", default="step", choices=PLAN_CHOICES, metavar="PLAN",
+                   help=f"one of: {', '.join(PLAN_CHOICES)} (the paper's defaults)")  # fmt: skip
     common.add_number(t, "--budget", BUDGET, DEFAULT_BUDGET, "candidates the optimiser may propose")
     common.add_number(t, "--seed", common.SEED, 0, "the optimiser's seed (same seed, same gains)")
     common.add_number(t, "--spread", SPREAD, 0.2, "actuator A, B spread of the scenarios")
@@ -60,16 +67,9 @@ def _options(t: argparse.ArgumentParser) -> None:
 
 
 def spec_from(args: argparse.Namespace) -> TuneSpec:
-    """The tune's spec from the options; UsageError naming the option, before anything runs."""
-    from app.studies.tune import OBJECTIVES, PLAN_CHOICES, TUNABLE, TuneSpec, parse_demands
+    """The tune's spec from the options (the parser checked the names); UsageError naming a field."""
+    from app.studies.tune import TuneSpec, parse_demands
 
-    if args.controller not in TUNABLE:
-        raise UsageError(f"--controller: {args.controller!r} cannot be tuned; allowed: {', '.join(TUNABLE)}")
-    if args.objective not in OBJECTIVES:
-        raise UsageError(f"--objective: unknown {args.objective!r}; allowed: {', '.join(OBJECTIVES)}")
-    if args.plan not in PLAN_CHOICES:
-        raise UsageError(f"--plan: unknown {args.plan!r}; allowed: {', '.join(PLAN_CHOICES)}")
-    common.check_executor(args.executor)
     fields = common.parse_assignments(args.plan_set, "--plan-set")
     try:
         spec = TuneSpec(
@@ -92,7 +92,7 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Run the search with a progress bar on stderr; print the tables, or one JSON object with --json."""
-    from app.studies.tune import TUNABLE, tune
+    from app.studies.tune import tune
 
     spec = spec_from(args)
     presets = len(TUNABLE[spec.controller])

@@ -20,7 +20,7 @@ from app.control.gains import ControllerSpec, model_vector, resolve
 from app.control.layout import N_REF
 from app.control.state import new_cstate, rest_measurement, switch
 from app.experiments._engine import simulate
-from app.experiments.metrics import compute_metrics
+from app.experiments.metrics import RELAY_KEYS, compute_metrics
 from app.experiments.plans import OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
 from app.experiments.program import N_PROGRAM_OUT, OUT_DP, Prog, ProgKind, apply_plan_gains, plan_law, reference_table
 from drivers.params import JointParams
@@ -134,7 +134,7 @@ def relay_metrics(plan: RelayPlan, data: npt.NDArray[np.float64]) -> dict[str, A
     est = relay_estimate(data[:, K_T], data[:, K_REF], data[:, K_ANGLE], data[:, K_DP], plan.settle_s,
                          plan.hysteresis_rad)  # fmt: skip
     if est is None:
-        return {"K_crit": None, "T_crit_s": None, "relay_cycles": 0}
+        return {**dict.fromkeys(RELAY_KEYS), "relay_cycles": 0}  # every key, as a run's metrics always have
     return {"K_crit": est.K_crit, "T_crit_s": est.T_crit_s, "relay_amplitude_rad": est.amplitude_rad,
             "relay_dp_kgcm2": est.relay_dp_kgcm2, "relay_cycles": est.cycles, "zn_pid": est.zn_pid,
             "zn_pi": est.zn_pi}  # fmt: skip

@@ -12,8 +12,10 @@ from typing import Any
 
 from app.analysis.summary import stability_of
 from app.control.gains import PRESETS, resolve
+from app.experiments.metrics import NON_SCALAR_KEYS
 from app.experiments.plans import parse_plan
-from app.experiments.runner import run_metrics, simulate_plan
+from app.experiments.runner import simulate_plan
+from app.experiments.service import all_metrics
 from app.studies.points import split_point
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
@@ -30,10 +32,10 @@ class Study:
 
 
 def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float | None]:
-    """The metrics that are one number (the summary table's columns)."""
+    """The metrics that are one number (the summary table's columns: metrics.scalar_metric_keys)."""
     out: dict[str, float | None] = {}
     for k, v in metrics.items():
-        if isinstance(v, bool) or not isinstance(v, int | float | type(None)):
+        if k in NON_SCALAR_KEYS or isinstance(v, bool) or not isinstance(v, int | float | type(None)):
             continue
         out[k] = None if v is None or not math.isfinite(float(v)) else float(v)
     return out
@@ -55,13 +57,14 @@ def point_setup(study: Study, point: dict[str, Any]) -> tuple[dict[str, Any], Pl
 
 
 def evaluate(study: Study, point: dict[str, Any]) -> dict[str, Any]:
-    """Run one point: {"point", "gains", "metrics" (all), "stable", "damping_min", "sim_wall_s"}."""
+    """Run one point: {"point", "gains", "metrics" (all, as a run of the plan has them), "stable",
+    "damping_min", "sim_wall_s"}."""
     gains, plant, seed = point_setup(study, point)
     result = simulate_plan(parse_plan(study.plan), study.controller, gains, plant=plant, seed=seed)
     out: dict[str, Any] = {
         "point": point,
         "gains": result.gains,
-        "metrics": run_metrics(result),
+        "metrics": all_metrics(result.plan, result.data, result.model.dp_max),
         "sim_wall_s": result.sim_wall_s,
         "stable": None,
         "damping_min": None,

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from app.studies.choices import parse_executor
 from app.studies.evaluate import Study, evaluate_chunk
 
 Progress = Callable[[int], None]  # called with the number of points just finished
@@ -76,9 +77,8 @@ def run_dask(study: Study, points: list[dict[str, Any]], address: str,
 
 def run_points(study: Study, points: list[dict[str, Any]], executor: str = "local",
                workers: int | None = None, progress: Progress | None = None) -> list[dict[str, Any]]:  # fmt: skip
-    """Dispatch on the executor: `local` or `dask://HOST:PORT`."""
-    if executor == "local":
+    """Dispatch on the executor: `local` or `dask://HOST:PORT` (ValueError naming it otherwise)."""
+    address = parse_executor(executor)
+    if address is None:
         return run_local(study, points, workers, progress)
-    if executor.startswith("dask://"):
-        return run_dask(study, points, "tcp://" + executor.removeprefix("dask://"), progress)
-    raise ValueError(f"executor: {executor!r}; allowed: local, dask://HOST:PORT")
+    return run_dask(study, points, address, progress)

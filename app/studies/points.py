@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from app.control.gains import GAINS_MODEL, PRESETS
+from app.studies.choices import MAX_POINTS
 from drivers.sim.params import PlantParams
 
 EXTRA_KEYS = ("load_kg", "seed")
@@ -66,8 +67,8 @@ def parse_axis(text: str, controller: str) -> Axis:
             start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
             if not (math.isfinite(start) and math.isfinite(stop)):
                 raise ValueError(f"grid: {key}: values must be finite")
-            if n < 1 or n > 100_000:
-                raise ValueError(f"grid: {key}: N must lie within 1–100000 (got {n})")
+            if n < 1 or n > MAX_POINTS:
+                raise ValueError(f"grid: {key}: N must lie within 1–{MAX_POINTS} (got {n})")
             values = tuple(float(v) for v in np.linspace(start, stop, n))
         else:
             values = tuple(float(v) for v in spec.split(","))
@@ -80,11 +81,18 @@ def parse_axis(text: str, controller: str) -> Axis:
     return Axis(key, values)
 
 
+def check_count(n: int, field: str = "grid") -> None:
+    """A study of `n` points: at least one, at most MAX_POINTS (checked before any is made)."""
+    if not 1 <= n <= MAX_POINTS:
+        raise ValueError(f"{field}: {n} points; a study has 1 to {MAX_POINTS}")
+
+
 def grid_points(axes: list[Axis]) -> list[dict[str, float]]:
-    """Every combination of the axes' values (the last axis varies fastest)."""
+    """Every combination of the axes' values (the last axis varies fastest); at most MAX_POINTS."""
     keys = [a.key for a in axes]
     if len(set(keys)) != len(keys):
         raise ValueError(f"grid: a key is given twice: {', '.join(keys)}")
+    check_count(math.prod(len(a.values) for a in axes))
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(a.values for a in axes))]
 
 
@@ -92,8 +100,7 @@ def random_points(axes: list[Axis], n: int, seed: int = 0) -> list[dict[str, flo
     """n points drawn uniformly within each axis's range (a Latin hypercube: every range evenly covered)."""
     from scipy.stats import qmc
 
-    if n < 1:
-        raise ValueError(f"samples: at least 1 (got {n})")
+    check_count(n, "random")
     unit = qmc.LatinHypercube(d=len(axes), seed=seed).random(n)
     lows = np.array([a.low for a in axes])
     highs = np.array([a.high for a in axes])

@@ -21,7 +21,7 @@ from app.experiments.runfile import unit_from_name
 from app.studies.evaluate import Study
 from app.studies.executors import Progress
 from app.studies.points import Axis, grid_points, key_kind
-from app.studies.sweep import SweepResult, run_sweep
+from app.studies.sweep import SweepResult, check_metric, run_sweep
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
@@ -86,17 +86,23 @@ def damping_grid(study: Study, x: Axis, y: Axis, n: int = 40) -> tuple[Any, Any,
     return xs, ys, out
 
 
+def map_points(study: Study, x: Axis, y: Axis, metric: str) -> list[dict[str, float]]:
+    """The map's cells as sweep points (y outer, x inner): axes, metric and count checked (ValueError naming them).
+
+    run_sweep validates every point again before it runs any.
+    """
+    _check_axes(study.controller, x, y)
+    check_metric(study.plan.get("kind"), metric)
+    return [{y.key: p[y.key], x.key: p[x.key]} for p in grid_points([y, x])]
+
+
 def robustness_map(study: Study, x: Axis, y: Axis, metric: str, data_dir: Path, executor: str = "local",
                    workers: int | None = None, progress: Progress | None = None) -> RobustnessMap:  # fmt: skip
     """Sweep the (x, y) grid (y outer, x inner) and compute the boundary."""
-    _check_axes(study.controller, x, y)
-    points = [{y.key: p[y.key], x.key: p[x.key]} for p in grid_points([y, x])]
+    points = map_points(study, x, y, metric)
     analysed = Study(study.controller, study.plan, study.base_gains, analysis=True)
     sweep = run_sweep(analysed, points, data_dir, executor, workers, progress,
                       spec={"robustness": {"x": x.key, "y": y.key, "metric": metric}})  # fmt: skip
-    if sweep.rows and metric not in sweep.rows[0]:
-        allowed = [k for k in sweep.rows[0] if k not in ("index", x.key, y.key)]
-        raise ValueError(f"metric: {metric!r} is not a metric of this plan; allowed: {', '.join(allowed)}")
     values = np.array([np.nan if r.get(metric) is None else float(r[metric]) for r in sweep.rows])
     xs, ys, damping = damping_grid(analysed, x, y)
     return RobustnessMap(x, y, metric, values.reshape(len(y.values), len(x.values)), xs, ys, damping, sweep)

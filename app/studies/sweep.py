@@ -20,10 +20,13 @@ from typing import Any
 
 from app.control.gains import resolve
 from app.experiments.catalog import Catalog
+from app.experiments.metrics import scalar_metric_keys
 from app.experiments.plans import parse_plan
 from app.experiments.runfile import RunMeta, new_run_id, utc_now_iso
+from app.studies.choices import STUDY_PLANS, parse_executor
 from app.studies.evaluate import Study, point_setup, scalar_metrics
 from app.studies.executors import Progress, run_points
+from app.studies.points import check_count
 from drivers.params import JointParams
 
 SUMMARY = "summary.csv"
@@ -47,14 +50,41 @@ class SweepResult:
         return 1e3 * self.wall_s / max(1, self.points)
 
 
-def validate(study: Study, points: list[dict[str, Any]]) -> None:
-    """Every point's gains and plant, before anything runs: bad input changes nothing."""
+def study_plan_kind(kind: Any) -> str:
+    """A plan kind one study point can run (every kind but critical-gain); ValueError otherwise."""
+    if kind not in STUDY_PLANS:
+        raise ValueError(f"plan.kind: {kind!r} is not a plan a study point runs; allowed: {', '.join(STUDY_PLANS)}")
+    return str(kind)
+
+
+def validate(study: Study, points: list[dict[str, Any]], executor: str = "local") -> None:
+    """Everything a sweep is given, before anything runs: bad input changes nothing.
+
+    The one check of `softarm sweep`, `softarm robustness` and POST /api/sweeps: a plan one run
+    can be (not critical-gain), 1 to MAX_POINTS points, an executor, every point's gains and plant.
+    """
+    study_plan_kind(study.plan.get("kind"))
     if not points:
         raise ValueError("grid: no points (give --grid KEY=START:STOP:N)")
+    check_count(len(points))
+    parse_executor(executor)
     parse_plan(study.plan)
     resolve(study.controller, study.base_gains)
     for p in points:
         point_setup(study, p)
+
+
+def columns(plan_kind: str) -> tuple[str, ...]:
+    """The metric columns of a sweep's summary for a plan (what --sort and --metric may name)."""
+    return ("stable", "damping_min", *scalar_metric_keys(plan_kind))
+
+
+def check_metric(plan_kind: Any, metric: str, field: str = "metric") -> str:
+    """`metric` as a column of the summary of a sweep of `plan_kind`; ValueError naming the allowed ones."""
+    allowed = columns(study_plan_kind(plan_kind))
+    if metric not in allowed:
+        raise ValueError(f"{field}: {metric!r} is not a metric of a {plan_kind} run; allowed: {', '.join(allowed)}")
+    return metric
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -98,7 +128,7 @@ def run_sweep(
     sweep_id: str | None = None,
 ) -> SweepResult:
     """Validate, run every point, write the summary and the catalog entries."""
-    validate(study, points)
+    validate(study, points, executor)
     sweep_id = sweep_id or new_run_id()
     t_all = time.perf_counter()
     started = utc_now_iso()

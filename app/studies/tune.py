@@ -31,18 +31,22 @@ from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import Law
 from app.experiments.plans import parse_plan
 from app.paper import PAPER
+from app.studies.choices import (
+    DEFAULT_BUDGET,
+    DEFAULT_DEMANDS,
+    DEMAND_METRICS,
+    MIN_BUDGET,
+    OBJECTIVES,
+    PLAN_CHOICES,
+    STEP_METRICS,
+    TUNABLE,
+    parse_executor,
+)
 from app.studies.evaluate import Study, linear_model, scalar_metrics
 from app.studies.executors import run_points
 from drivers.sim.params import PlantParams
 
 log = logging.getLogger(__name__)
-
-TUNABLE: dict[str, tuple[str, ...]] = {
-    "pi-mbpi": ("pi-mbpi", "pi-mbpi-paper"),
-    "pi-pi": ("pi-pi", "pi-pi-paper"),
-    "pid": ("pid-zn", "pid-chr"),
-}
-"""The controllers `tune` searches, and the presets its result is compared with."""
 
 _CASCADE_BOUNDS: dict[str, tuple[float, float]] = {
     "Kp_pos": (0.5, 50.0),  # N·m/rad; paper 4, retuned 12
@@ -59,32 +63,6 @@ SEARCH_BOUNDS: dict[Law, dict[str, tuple[float, float]]] = {
 }
 """Log-scale search ranges per law: positive (log10 needs it) and inside the gains models' limits."""
 
-OBJECTIVES: dict[str, str] = {"iae": "iae", "itae": "itae", "max-error": "max_abs_error_rad"}
-"""--objective names → the metric whose worst case over the scenarios is minimised."""
-
-DEMAND_METRICS: dict[str, str] = {
-    "overshoot": "overshoot_pct",
-    "settle": "settling_time_s",
-    "rise": "rise_time_s",
-    "error": "max_abs_error_rad",
-    "saturation": "saturation_fraction",
-}
-"""--demands names → metrics. The first three are step metrics: they apply to step plans only.
-
-`saturation` (the fraction of the run with Δp at the valve's limit) is what catches chattering:
-high gains that the linear analysis calls stable can limit-cycle on the noisy, quantised,
-200 Hz-outer-loop simulator, which a low IAE alone would reward.
-"""
-
-STEP_METRICS = frozenset({"overshoot_pct", "settling_time_s", "rise_time_s"})
-
-PLAN_CHOICES: dict[str, tuple[dict[str, Any], ...]] = {
-    "step": ({"kind": "step"},),
-    "sine": ({"kind": "sine"},),
-    "both": ({"kind": "step"}, {"kind": "sine"}),
-}
-"""--plan names → the plans (the paper's experiments (a) and (b) with their defaults)."""
-
 WORST_METRICS: tuple[str, ...] = (
     "rise_time_s",
     "overshoot_pct",
@@ -98,9 +76,6 @@ WORST_METRICS: tuple[str, ...] = (
 )
 """Metrics where larger is worse: their worst case (max; None = never, worse than any number)."""
 
-DEFAULT_DEMANDS = f"overshoot<{PAPER.overshoot_max_pct.printed},saturation<0.1"
-"""The paper's demand (3), and no chattering (see DEMAND_METRICS)."""
-DEFAULT_BUDGET = 400
 DEMAND_WEIGHT = 10.0
 """Score factor per unit of relative violation: overshoot 11 % against < 10 % doubles the score."""
 VIOLATION_CAP = 10.0
@@ -239,13 +214,12 @@ class TuneSpec:
             if plan.get("kind") not in ("step", "sine"):
                 raise ValueError(f"plan: unknown kind {plan.get('kind')!r}; allowed: step, sine")
             parse_plan(plan)
-        if self.budget < 5:
-            raise ValueError(f"budget: at least 5 candidates (got {self.budget})")
+        if self.budget < MIN_BUDGET:
+            raise ValueError(f"budget: at least {MIN_BUDGET} candidates (got {self.budget})")
         scenarios(self.spread)
         if not 0.0 <= self.min_damping < 1.0:
             raise ValueError(f"min_damping: must lie within [0, 1) (got {self.min_damping})")
-        if self.executor != "local" and not self.executor.startswith("dask://"):
-            raise ValueError(f"executor: {self.executor!r}; allowed: local, dask://HOST:PORT")
+        parse_executor(self.executor)
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"workers: at least 1 (got {self.workers})")
 

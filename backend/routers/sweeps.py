@@ -27,12 +27,10 @@ SweepId = Path(pattern=RUN_ID_PATTERN, description="A sweep id, as POST /api/swe
 
 
 def _points(body: SweepCreate) -> list[dict[str, Any]]:
-    """The sweep's points, every one validated (422 naming the field before anything runs)."""
+    """The sweep's points, validated as `softarm sweep` does (422 naming the field before anything runs)."""
     try:
         points = points_from(body.grid, body.controller, body.random, body.seed)
-        if len(points) > 100_000:
-            raise ValueError(f"grid: {len(points)} points; at most 100000 from the server")
-        validate(Study(body.controller, body.plan.model_dump(mode="json"), body.gains), points)
+        validate(Study(body.controller, body.plan.model_dump(mode="json"), body.gains), points, body.executor)
     except ValueError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     return points

@@ -11,11 +11,12 @@ from pathlib import Path
 import pytest
 
 from app.experiments.catalog import Catalog
+from app.studies.choices import MAX_POINTS, parse_executor
 from app.studies.evaluate import Study, evaluate
 from app.studies.executors import run_points
-from app.studies.points import Axis, grid_points, parse_axis, random_points
+from app.studies.points import Axis, grid_points, parse_axis, points_from, random_points
 from app.studies.robustness import plot_map, robustness_map
-from app.studies.sweep import run_sweep
+from app.studies.sweep import check_metric, columns, run_sweep, validate
 from tests.system.procs import SOFTARM
 
 SHORT_SINE = {"kind": "sine", "duration_s": 2.0}
@@ -44,6 +45,32 @@ def test_grid_is_every_combination_and_random_stays_within_the_ranges() -> None:
     assert r == random_points([a, b], 50, seed=3) and r != random_points([a, b], 50, seed=4)
 
 
+def test_the_one_sweep_validation_refuses_what_no_interface_may_run() -> None:
+    """app.studies.sweep.validate, as `softarm sweep`, `robustness` and POST /api/sweeps call it."""
+    study = Study("pi-mbpi", SHORT_SINE)
+    validate(study, [{"Kp_pos": 10.0}], "dask://scheduler.lab:8786")
+    with pytest.raises(ValueError, match=r"^plan.kind: 'critical-gain' is not a plan a study point runs; allowed: "):
+        validate(Study("p-only", {"kind": "critical-gain"}), [{"Kp": 1.0}])
+    for bad in ("dask://h:99999", "dask://h:0", "dask://h:", "dask://:8786", "spark", "dask://h:80/x"):
+        with pytest.raises(ValueError, match=r"^executor: local, or dask://HOST:PORT .*PORT 1–65535"):
+            validate(study, [{}], bad)
+    assert parse_executor("local") is None and parse_executor("dask://h:65535") == "tcp://h:65535"
+    with pytest.raises(ValueError, match=f"^grid: 1000000 points; a study has 1 to {MAX_POINTS}"):
+        points_from(["Kp_pos=1:2:1000", "J=0.01:0.02:1000"], "pi-mbpi")  # refused before a point is built
+    with pytest.raises(ValueError, match=f"^random: {MAX_POINTS + 1} points"):
+        points_from(["Kp_pos=1:2:2"], "pi-mbpi", random=MAX_POINTS + 1)
+    with pytest.raises(ValueError, match=f"^grid: {MAX_POINTS + 1} points"):
+        validate(study, [{}] * (MAX_POINTS + 1))
+
+
+def test_the_metrics_a_sweep_may_sort_by_come_from_the_table_without_running_a_point() -> None:
+    assert check_metric("sine", "phase_lag_deg", "--sort") == "phase_lag_deg"
+    assert {"T_T_s", "torque_model_error_rms_nm"} <= set(columns("torque-step"))
+    assert "T_T_per_step_s" not in columns("torque-step") and "iae" not in columns("relay")  # lists; no tracking
+    with pytest.raises(ValueError, match=r"^--sort: 'T_L_s' is not a metric of a step run; allowed: stable, "):
+        check_metric("step", "T_L_s", "--sort")
+
+
 def test_a_point_changes_the_plant_not_the_model() -> None:
     study = Study("pi-mbpi", SHORT_SINE)
     nominal = evaluate(study, {})
@@ -64,6 +91,7 @@ def test_a_local_sweep_writes_its_summary_and_catalog_and_matches_a_serial_run(t
     with (result.directory / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 6 and float(rows[5]["Kp_pos"]) == 16.0 and rows[0]["stable"] == "True"
+    assert list(rows[0]) == ["index", "Kp_pos", "J", *columns("sine")]  # the columns --sort may name
     spec = json.loads((result.directory / "sweep.json").read_text())
     assert spec["points"] == 6 and spec["study"]["controller"] == "pi-mbpi"
     with Catalog(tmp_path) as cat:
@@ -83,7 +111,7 @@ def test_the_dask_executor_gives_the_local_results(tmp_path: Path) -> None:
         address = cluster.scheduler_address.removeprefix("tcp://")
         remote = run_points(study, pts, f"dask://{address}")
     assert [r["metrics"] for r in remote] == [r["metrics"] for r in local]
-    with pytest.raises(ValueError, match="executor: 'spark'"):
+    with pytest.raises(ValueError, match=r"^executor: local, or dask://HOST:PORT.*\(got 'spark'\)"):
         run_points(study, pts, "spark")
 
 
