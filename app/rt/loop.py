@@ -108,6 +108,7 @@ class ControlLoop:
         controller: str = "off",
         margin_us: float = 400.0,
         rig: str | None = None,
+        recorder_give_up_s: float = 1.0,
     ) -> None:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
@@ -164,6 +165,7 @@ class ControlLoop:
         self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
         self._locks: list[locks.Lock] = []
         self._stale_cursor = -2.0  # a recorder cursor given up on (a dead recorder is not waited for)
+        self.recorder_give_up_ns = round(recorder_give_up_s * 1e9)  # a recorder's cursor may stay put this long
         self._state_buf = np.zeros(shm.N_STATE)
         self._stats_buf = np.zeros(shm.N_STATS)
         self.writer: shm.SegmentWriter | None = None
@@ -360,7 +362,7 @@ class ControlLoop:
         cursor = header[word]
         if cursor == self._stale_cursor:
             return
-        give_up = time.perf_counter_ns() + 1_000_000_000
+        give_up = time.perf_counter_ns() + self.recorder_give_up_ns
         while writer.head - header[word] > half_ring and not self._stop:
             if time.perf_counter_ns() > give_up:
                 if header[word] == cursor:

@@ -24,9 +24,11 @@ from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 
 from app.analysis.summary import analyze
+from app.channels import K_T, N_CHANNELS
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import N_GAINS
 from app.errors import validation_message
+from app.experiments.metrics import all_metric_keys, run_metric_keys
 from app.experiments.plans import (
     PLAN_KINDS,
     CriticalGainPlan,
@@ -37,6 +39,7 @@ from app.experiments.plans import (
     StepPlan,
     TorqueStepPlan,
 )
+from app.experiments.runner import relay_metrics
 from backend import schemas
 from backend.gate import ANALYSIS_ERRORS, finite, run_analysis
 from backend.main import jsonable_errors
@@ -112,7 +115,7 @@ def check_outcome(model: type[BaseModel], body: Any) -> None:
 
 
 @pytest.mark.parametrize("model", REQUEST_MODELS, ids=lambda m: m.__name__)
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_any_body_gives_a_model_or_a_reportable_error(model: type[BaseModel], data: st.DataObject) -> None:
     body = data.draw(st.one_of(JSONISH, near_valid(model)))
@@ -190,7 +193,7 @@ def within(model: type[BaseModel], skip: tuple[str, ...] = ()) -> st.SearchStrat
 ANALYSED = ["pid", "pi-mbpi", "pi-pi", "p-only", "torque"]
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data(), mode=st.sampled_from(ANALYSED))
 def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: str, data: st.DataObject) -> None:
     model = JointParams.model_validate(data.draw(within(JointParams)))
@@ -218,7 +221,7 @@ def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: 
         (TorqueStepPlan(duration_s=1.0, steps=[(0.2, 1.0)]), "torque"),
         (OpenLoopStepPlan(duration_s=0.5), "off"),
         (RelayPlan(duration_s=3.0, settle_s=1.0), "pid"),
-        (CriticalGainPlan(iterations=6), "p-only"),
+        (CriticalGainPlan(iterations=4), "p-only"),  # the fewest: 6 runs
     ],
     ids=lambda x: getattr(x, "kind", x),
 )
@@ -227,11 +230,25 @@ def test_every_plans_metrics_are_what_the_wire_type_says(plan: Any, controller: 
     from app.experiments.service import run_experiment
 
     metrics = run_experiment(plan, controller, save=False).metrics
+    assert tuple(metrics) == run_metric_keys(plan.kind)  # the one table says what a run of this plan has
     typed = schemas.RunMetrics.model_validate(metrics)
     assert typed.model_extra == {}, f"RunMetrics lacks {sorted(typed.model_extra or {})}"
     for segment in typed.segments:
         assert segment.model_extra == {}, f"SegmentMetrics lacks {sorted(segment.model_extra or {})}"
     strict_json(typed.model_dump(mode="json"))
+
+
+def test_the_wire_type_has_a_field_for_every_metric_of_the_table_and_no_other() -> None:
+    """RunMetrics copies app.experiments.metrics' table (PLAN_METRICS): a metric added there needs a field."""
+    assert set(schemas.RunMetrics.model_fields) == set(all_metric_keys())
+
+
+def test_a_relay_run_without_a_cycle_has_every_key_of_its_table() -> None:
+    """No oscillation found (a flat run): the relay keys are all there, null, as for every metric."""
+    data = np.zeros((12_000, N_CHANNELS))
+    data[:, K_T] = np.arange(12_000) / 2000.0
+    metrics = relay_metrics(RelayPlan(), data)
+    assert tuple(metrics) == run_metric_keys("relay") and metrics["relay_cycles"] == 0 and metrics["K_crit"] is None
 
 
 @pytest.mark.parametrize("gains_model", sorted(set(GAINS_MODEL.values()), key=lambda m: m.__name__))

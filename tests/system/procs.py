@@ -191,3 +191,34 @@ def start_emulator(tmp_path: Path, *faults: str, log_path: Path | None = None) -
         time.sleep(0.05)
     proc.kill()
     raise RuntimeError("emulator did not start")
+
+
+# The work a valid `softarm` command would start (a server, a loop, a benchmark, a run): a test
+# that runs a command in-process with bad input replaces these with a trap, so that an input that
+# slips through fails the test instead of starting anything.
+WORK = (
+    "app.rt.procman.Supervisor.run",
+    "app.rt.control_main.run",
+    "app.rt.recorder.main",
+    "app.report.build.build_report",
+    "app.bench.bench_sim",
+    "app.rt.bench.bench_loop",
+    "app.studies.bench.bench_sweep",
+    "app.studies.sweep.run_sweep",
+    "app.studies.robustness.robustness_map",
+    "app.studies.tune.tune",
+    "app.experiments.service.run_experiment",
+    "backend.bench.bench_api",
+    "backend.main.serve",
+    "backend.viewer._main.run_args",
+)
+
+
+def _trap(*args: Any, **kwargs: Any) -> Any:
+    raise AssertionError("a bad input reached the work it would start")
+
+
+def trap_the_work(monkeypatch: Any) -> None:
+    """Replace every WORK function with one that fails the test (a pytest MonkeyPatch undoes it)."""
+    for target in WORK:
+        monkeypatch.setattr(target, _trap)

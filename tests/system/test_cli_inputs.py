@@ -1,9 +1,10 @@
 """Every `softarm` command and its bad input: one line, exit status 2, nothing written; every --help.
 
 Most cases run in-process through `backend.cli.main` (the real parser and commands; fast),
-with the work a valid input would start (a server, a loop, a benchmark) replaced by a trap, so
-that an input that slips through fails the test instead of starting anything. A handful run as
-real subprocesses of the installed `softarm` (tests/system/test_cli.py has more).
+with the work a valid input would start (a server, a loop, a benchmark) replaced by a trap
+(tests/system/procs.py: trap_the_work), so that an input that slips through fails the test
+instead of starting anything. A handful run as real subprocesses of the installed `softarm`
+(tests/system/test_cli.py has more).
 """
 
 from __future__ import annotations
@@ -11,12 +12,13 @@ from __future__ import annotations
 import os
 import subprocess
 from pathlib import Path
-from typing import Any
 
 import pytest
 
+from app.experiments.plans import StepPlan
+from app.experiments.service import run_experiment
 from backend.cli import build_commands, main
-from tests.system.procs import SOFTARM
+from tests.system.procs import SOFTARM, trap_the_work
 
 pytestmark = pytest.mark.system
 
@@ -122,28 +124,6 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["-v", "emulate-testbed", "--bogus"], "--bogus"),
 ]
 
-# The work a valid input would start: none of these may be reached with bad input.
-TRAPS = (
-    "app.rt.procman.Supervisor.run",
-    "app.rt.control_main.run",
-    "app.rt.recorder.main",
-    "app.report.build.build_report",
-    "app.bench.bench_sim",
-    "app.rt.bench.bench_loop",
-    "app.studies.bench.bench_sweep",
-    "app.studies.sweep.run_sweep",
-    "app.studies.robustness.robustness_map",
-    "app.studies.tune.tune",
-    "app.experiments.service.run_experiment",
-    "backend.bench.bench_api",
-    "backend.main.serve",
-    "backend.viewer._main.run_args",
-)
-
-
-def _trap(*args: Any, **kwargs: Any) -> Any:
-    raise AssertionError("a bad input reached the work it would start")
-
 
 @pytest.fixture
 def sandbox(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
@@ -154,8 +134,7 @@ def sandbox(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("SOFTARM_DATA_DIR", str(tmp_path / "data"))
     (tmp_path / "a-file").write_text("not a directory\n")
-    for target in TRAPS:
-        monkeypatch.setattr(target, _trap)
+    trap_the_work(monkeypatch)
     return tmp_path
 
 
@@ -197,14 +176,13 @@ def test_every_help_of_every_level(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.parametrize(
     ("argv", "named"),
     [
-        (["experiment", "step", "--seed", "99999999999999999999"], "--seed"),
-        (["serve", "--headless", "--speed", "abc"], "--speed"),
         (["serve", "--headless", "--name", "../x"], "--name"),
         (["control", "--controller", "foo"], "--controller"),
     ],
 )
 def test_bad_input_as_a_real_process(argv: list[str], named: str, tmp_path: Path) -> None:
-    """The installed command: one line on stderr, nothing on stdout (no panel URL), nothing written."""
+    """The installed command (the supervisor's, the loop's): one line on stderr, nothing on stdout
+    (no panel URL), nothing written. Every other case runs in-process above."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("SOFTARM_")}
     env |= {"SOFTARM_DATA_DIR": str(tmp_path / "data"), "SOFTARM_PORT": "19201", "SOFTARM_SEGMENT": "h2-nobody"}
     r = subprocess.run([SOFTARM, *argv], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
@@ -215,12 +193,12 @@ def test_bad_input_as_a_real_process(argv: list[str], named: str, tmp_path: Path
 
 
 def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(tmp_path: Path) -> None:
-    """`softarm runs show ID | head`: the reader is gone before the output; no BrokenPipeError."""
+    """`softarm runs show ID | head`: the reader is gone before the output; no BrokenPipeError.
+
+    Both writers: the tables (rich) and --json."""
+    run_id = run_experiment(StepPlan(duration_s=0.5), "pi-mbpi", data_dir=tmp_path).run_id
     env = {**os.environ, "SOFTARM_DATA_DIR": str(tmp_path)}
-    made = subprocess.run([SOFTARM, "experiment", "step", "--duration", "0.5", "--json"], capture_output=True,
-                          text=True, env=env, check=True, timeout=120)  # fmt: skip
-    run_id = made.stdout.split('"run_id":"')[1].split('"')[0]
-    for argv in (["runs", "show", run_id], ["runs", "list"], ["runs", "list", "--json"]):
+    for argv in (["runs", "show", run_id], ["runs", "list", "--json"]):
         read, write = os.pipe()
         os.close(read)  # the reader went away
         try:
@@ -231,16 +209,16 @@ def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(tmp_path: Path) 
         assert r.stderr == "", (argv, r.stderr)
 
 
-def test_the_readmes_relay_runs_and_open_loop_is_catalogued_as_off(tmp_path: Path) -> None:
+def test_the_readmes_relay_runs_and_open_loop_is_catalogued_as_off(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`softarm experiment relay --controller pid` (the README's), and open-loop-step under "off"."""
-    env = {**os.environ, "SOFTARM_DATA_DIR": str(tmp_path)}
-    relay = subprocess.run([SOFTARM, "experiment", "relay", "--controller", "pid", "--set", "duration_s=3"],
-                           capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
-    assert relay.returncode == 0, relay.stderr
-    assert "K_crit" in relay.stdout and "zn_pid Kp" in relay.stdout
-    ol = subprocess.run([SOFTARM, "experiment", "open-loop-step", "--json"], capture_output=True, text=True,
-                        env=env, timeout=120)  # fmt: skip
-    assert ol.returncode == 0, ol.stderr
-    listed = subprocess.run([SOFTARM, "runs", "list", "--plan", "open-loop-step", "--json"], capture_output=True,
-                            text=True, env=env, check=True, timeout=120)  # fmt: skip
-    assert '"controller":"off"' in listed.stdout
+    monkeypatch.chdir(tmp_path)  # no .env
+    monkeypatch.setenv("SOFTARM_DATA_DIR", str(tmp_path))
+    assert main(["experiment", "relay", "--controller", "pid", "--set", "duration_s=3"]) == 0
+    out = capsys.readouterr().out
+    assert "K_crit" in out and "zn_pid Kp" in out
+    assert main(["experiment", "open-loop-step", "--json"]) == 0
+    assert main(["runs", "list", "--plan", "open-loop-step", "--json"]) == 0
+    listed = capsys.readouterr().out.splitlines()[-1]
+    assert '"controller":"off"' in listed

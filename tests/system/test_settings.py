@@ -1,4 +1,5 @@
-"""Settings as `softarm serve`, `run` and `api` meet them: real processes, the environment and `.env`."""
+"""Settings as `softarm serve`, `run` and `api` meet them: the environment and `.env`, in-process and as real
+processes (one per command)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from app.rt import shm
-from tests.system.procs import SOFTARM, free_port, wait_for
+from backend.cli import main
+from tests.system.procs import SOFTARM, free_port, trap_the_work, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -33,40 +35,73 @@ def _env(**values: str) -> dict[str, str]:
     return env | values
 
 
-def test_each_bad_setting_stops_serve_run_and_api_in_one_line(tmp_path: Path) -> None:
-    """Before anything starts: exit 2, one line naming the variable, no panel URL, no data, no segment."""
-    cases = [(var, value, cmd) for var, value in BAD_SETTINGS for cmd in COMMANDS]
+@pytest.fixture
+def clean_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """No SOFTARM_* in the environment, a fresh working directory (no .env), the commands' work trapped."""
+    for key in list(os.environ):
+        if key.startswith("SOFTARM_"):
+            monkeypatch.delenv(key)
+    monkeypatch.chdir(tmp_path)
+    trap_the_work(monkeypatch)
+    return tmp_path
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: c[0])
+@pytest.mark.parametrize(("var", "value"), BAD_SETTINGS)
+def test_each_bad_setting_stops_serve_run_and_api_in_one_line(
+    var: str, value: str, cmd: list[str], clean_dir: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """Before anything starts: exit 2, one line naming the variable, no panel URL, no data, no segment.
+
+    In-process through backend.cli.main (the real commands, their work trapped); the installed
+    command is run once per command below."""
     segment = f"h2-settings-{uuid.uuid4().hex[:6]}"
-    for start in range(0, len(cases), 6):  # a few at a time: they all fail before starting
-        procs = []
-        for var, value, cmd in cases[start : start + 6]:
-            env = _env(SOFTARM_DATA_DIR=str(tmp_path / "data"), SOFTARM_PORT="19202", SOFTARM_SEGMENT=segment)
-            env[var] = value
-            argv = [SOFTARM, *cmd]
-            proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                                    cwd=tmp_path)  # fmt: skip
-            procs.append((var, value, cmd, proc))
-        for var, value, cmd, proc in procs:
-            out, err = proc.communicate(timeout=120)
-            case = f"{var}={value} softarm {' '.join(cmd)}"
-            assert proc.returncode == 2, (case, err)
-            assert err.count("\n") == 1 and err.startswith(f"softarm: error: {var}: "), (case, err)
-            assert out == "", case
+    for key, val in {"SOFTARM_DATA_DIR": str(clean_dir / "data"), "SOFTARM_PORT": "19202",
+                     "SOFTARM_SEGMENT": segment, var: value}.items():  # fmt: skip
+        monkeypatch.setenv(key, val)
+    code = main(cmd)
+    out, err = capsys.readouterr()
+    assert code == 2, err
+    assert err.count("\n") == 1 and err.startswith(f"softarm: error: {var}: "), err
+    assert out == ""
+    assert not any(clean_dir.iterdir())
+    assert not shm.segment_path(segment).exists()
+
+
+def test_a_bad_setting_stops_each_installed_command_in_one_line(tmp_path: Path) -> None:
+    """The installed `softarm serve`, `run` and `api`, one real process each (at the same time)."""
+    segment = f"h2-settings-{uuid.uuid4().hex[:6]}"
+    procs = []
+    for (var, value), cmd in zip(BAD_SETTINGS[::3], COMMANDS, strict=True):
+        env = _env(SOFTARM_DATA_DIR=str(tmp_path / "data"), SOFTARM_PORT="19202", SOFTARM_SEGMENT=segment)
+        env[var] = value
+        proc = subprocess.Popen([SOFTARM, *cmd], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                                cwd=tmp_path)  # fmt: skip
+        procs.append((var, value, cmd, proc))
+    for var, value, cmd, proc in procs:
+        out, err = proc.communicate(timeout=120)
+        case = f"{var}={value} softarm {' '.join(cmd)}"
+        assert proc.returncode == 2, (case, err)
+        assert err.count("\n") == 1 and err.startswith(f"softarm: error: {var}: "), (case, err)
+        assert out == "", case
     assert not any(tmp_path.iterdir())
     assert not shm.segment_path(segment).exists()
 
 
-def test_dotenv_sets_the_data_dir_of_a_headless_experiment(tmp_path: Path) -> None:
+def test_dotenv_sets_the_data_dir_of_a_headless_experiment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for key in list(os.environ):
+        if key.startswith("SOFTARM_"):
+            monkeypatch.delenv(key)
+    monkeypatch.chdir(tmp_path)
     (tmp_path / ".env").write_text("SOFTARM_DATA_DIR=from-dotenv\n")
-    env = _env()
-    r = subprocess.run([SOFTARM, "experiment", "step", "--duration", "0.5", "--json"], capture_output=True,
-                       text=True, env=env, cwd=tmp_path, timeout=120)  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    path = Path(json.loads(r.stdout)["path"])
+    assert main(["experiment", "step", "--duration", "0.5", "--json"]) == 0
+    path = Path(json.loads(capsys.readouterr().out)["path"])
     assert path.is_relative_to(tmp_path / "from-dotenv" / "runs") and path.is_file()
-    listed = subprocess.run([SOFTARM, "runs", "list", "--json"], capture_output=True, text=True, env=env,
-                            cwd=tmp_path, check=True, timeout=120)  # fmt: skip
-    assert [row["path"] for row in json.loads(listed.stdout)] == [str(path)]
+    assert main(["runs", "list", "--json"]) == 0
+    assert [row["path"] for row in json.loads(capsys.readouterr().out)] == [str(path)]
 
 
 @pytest.mark.slow

@@ -439,13 +439,15 @@ def test_a_stopped_loop_ends_its_open_runs_as_aborted() -> None:
 def test_a_faster_loop_does_not_wait_for_a_dead_recorder() -> None:
     """At speed ≠ 1 the loop waits for a live recorder's cursor, but a cursor that stays put is given up."""
     name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0)
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_give_up_s=0.05)
     loop.open()
     try:
         assert loop.writer is not None
         loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder that died at the first sample
         t0 = time.monotonic()
         loop.run(duration_s=15.0, realtime=False)  # 30 000 ticks: past half the ring (16 384) behind it
-        assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0  # one second's wait, then no more
+        # One wait of 0.05 s, then no more (waiting on each of the ~13 600 later ticks would take 11 min).
+        assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0
+        assert loop._stale_cursor == 0  # it did wait for that cursor, and gave it up
     finally:
         loop.close()
