@@ -62,9 +62,9 @@ class Commands:
 
     def __init__(self, parser: argparse.ArgumentParser) -> None:
         self.parser = parser
-        self._subs: dict[tuple[str, ...], _AddParser] = {
-            (): parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
-        }
+        top = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser,
+                                    title="commands")  # fmt: skip
+        self._subs: dict[tuple[str, ...], _AddParser] = {(): top}
         self._paths: list[tuple[str, ...]] = []
 
     def add(self, path: str, help: str, **kwargs: Any) -> argparse.ArgumentParser:
@@ -83,7 +83,7 @@ class Commands:
         p = self.add(path, help, **kwargs)
         dest = "_".join(path.split()) + "_command"
         self._subs[tuple(path.split())] = p.add_subparsers(
-            dest=dest, required=True, metavar="COMMAND", parser_class=Parser
+            dest=dest, required=True, metavar="COMMAND", parser_class=Parser, title="commands"
         )
         return p
 

@@ -171,6 +171,9 @@ def test_every_help_of_every_level(capsys: pytest.CaptureFixture[str]) -> None:
         for leftover in ("{'", "%(", "%%", "option_strings", "Traceback"):
             assert leftover not in out, (shown, leftover)
         assert err == "", (shown, err)
+        listed = [p[-1] for p in paths if p and p[:-1] == path]  # its subcommands, each with its help line
+        assert all(f"\n    {name} " in out or f"\n    {name}\n" in out for name in listed), (shown, out)
+        assert not listed or "\ncommands:\n" in out, (shown, out)
 
 
 @pytest.mark.parametrize(
