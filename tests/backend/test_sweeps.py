@@ -13,8 +13,8 @@ import psutil
 import pytest
 from fastapi.testclient import TestClient
 
+from app.settings import Settings
 from backend.main import create_app
-from backend.settings import Settings
 from backend.sweeps import SweepJobs
 from tests.backend.conftest import AUTH, TOKEN
 from tests.system.procs import alive, wait_for
