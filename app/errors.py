@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection, Iterable, Mapping, Sequence
+from pathlib import PurePath
 from typing import Any
 
 from pydantic import ValidationError
@@ -22,6 +23,29 @@ def one_line(exc: BaseException) -> str:
     """An exception's message as one line (pydantic's and numpy's may take several)."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
+
+
+def json_safe(value: Any) -> Any:
+    """value as json.dumps(allow_nan=False) takes it: NaN and infinities become null.
+
+    JSON has neither (an analysis's infinite margin, a metric never reached); numpy scalars and
+    arrays become numbers and lists, keys and paths text, anything else its text. The one
+    sanitizer of the CLI's output, the server's responses and its 422 bodies.
+    """
+    if value is None or isinstance(value, bool | str | int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, PurePath):
+        return str(value)
+    tolist = getattr(value, "tolist", None)  # numpy scalars and arrays, without importing numpy
+    if callable(tolist):
+        return json_safe(tolist())
+    return str(value)
 
 
 # -- pydantic's errors as one line ----------------------------------------------------------

@@ -3,9 +3,11 @@
 Every route that carries gains to the loop (PUT /api/controller/gains, POST /api/experiments)
 calls `stability_gate`, so no route can bypass it. The gains judged are the ones the loop will
 run: the controller's current gains (what the loop holds for that preset) with the request's
-overrides, since the loop applies overrides on top of those. Unstable gains, or gains the
-analysis finds no verdict for, are refused with 409 and the analysis unless the request says
-`force`. Sweeps run on the simulator in a child process, never on the loop: they are not gated.
+overrides, every key of them, and the route sends exactly that vector to the loop (so two racing
+requests each apply a vector that was judged, never a mix of both). Unstable gains, and gains of
+a law other than off that the analysis finds no verdict for, are refused with 409 and the
+analysis unless the request says `force`. Sweeps run on the simulator in a child process, never
+on the loop: they are not gated.
 """
 
 from __future__ import annotations
@@ -13,13 +15,13 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-import numpy as np
 from fastapi import HTTPException
 from fastapi.concurrency import run_in_threadpool
 
-from app.analysis.summary import stability_of
+from app.analysis.summary import ANALYSIS_ERRORS, run_analysis, stability_of
 from app.control.gains import PRESETS, resolve
-from app.errors import one_line
+from app.control.layout import Law
+from app.errors import json_safe, one_line
 from app.rt.client import ControlClient
 from backend.control import all_gains
 from backend.deps import Services
@@ -28,41 +30,24 @@ from drivers.params import JointParams
 
 log = logging.getLogger(__name__)
 
-ANALYSIS_ERRORS = (ValueError, ArithmeticError, np.linalg.LinAlgError)
-"""What the numerics may raise on a valid but extreme model: a 422 or a verdict, never a 500."""
-
 
 def loop_model(client: ControlClient) -> JointParams:
     """The controller-side model the control process publishes (what the analysis judges with)."""
     return JointParams.model_validate(client.seg.info.get("model", {}))
 
 
-def finite(obj: Any) -> Any:
-    """JSON has no NaN or infinity: null instead (a verdict's infinite margin, say)."""
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [finite(v) for v in obj]
-    return obj
-
-
-def run_analysis(fn: Any, *args: Any) -> Any:
-    """fn(*args) with numpy's overflow and invalid results as errors: no verdict, not a number to trust.
-
-    (np.errstate is per thread, so this is safe in the thread pool; a division by zero stays an
-    infinite margin.)
-    """
-    with np.errstate(over="raise", invalid="raise"):
-        return fn(*args)
-
-
 def _verdict(mode: str, gains: dict[str, Any], model: JointParams) -> tuple[StabilityPublic | None, str]:
-    """(the verdict, "") or (None, why there is none); (None, "") for a law without a linear loop."""
+    """(the verdict, "") or (None, why there is none); (None, "") for off, which runs no loop.
+
+    An empty verdict for any other law is no verdict, not a pass: a law without an analysis
+    must not reach the loop unjudged.
+    """
+    law = PRESETS[mode].law
     try:
-        result = run_analysis(stability_of, PRESETS[mode].law, gains, model)
-        return (StabilityPublic.model_validate(finite(result)) if result else None), ""
+        result = run_analysis(stability_of, law, gains, model)
+        if result:
+            return StabilityPublic.model_validate(json_safe(result)), ""
+        return None, "" if law == Law.OFF else f"no analysis of the {law.name.lower()} law"
     except ANALYSIS_ERRORS as exc:  # pydantic's ValidationError is a ValueError too
         log.warning("no stability verdict for %s %s: %r", mode, gains, exc)
         return None, one_line(exc)

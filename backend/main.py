@@ -10,7 +10,6 @@ import asyncio
 import contextlib
 import functools
 import logging
-import math
 import sys
 from collections.abc import AsyncIterator
 from typing import Any
@@ -21,7 +20,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 
-from app.errors import error_line, safe_echo
+from app.errors import error_line, json_safe, safe_echo
 from app.experiments.audit import AuditLog
 from app.experiments.plans import PLAN_KINDS
 from app.rt import lifeline, shm
@@ -60,19 +59,6 @@ def _field_message(exc: RequestValidationError) -> str:
     return error_line(errors, tags=PLAN_KINDS, skip=_SOURCES)
 
 
-def _plain(value: Any) -> Any:
-    """A JSON value that json.dumps(allow_nan=False) takes: finite numbers, text for anything else."""
-    if value is None or isinstance(value, bool | str | int):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    return str(value)
-
-
 def jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     """pydantic's errors for a 422 body: loc, msg, type, ctx; the input only when safe to echo.
 
@@ -81,10 +67,10 @@ def jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     """
     out = []
     for e in errors:
-        item = {k: _plain(v) for k, v in e.items() if k in ("type", "loc", "msg", "ctx")}
+        item = {k: json_safe(v) for k, v in e.items() if k in ("type", "loc", "msg", "ctx")}
         got = safe_echo(e.get("input"))
         if got is not None:
-            item["input"] = _plain(e.get("input"))
+            item["input"] = json_safe(e.get("input"))
         out.append(item)
     return out
 

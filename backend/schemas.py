@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
-from app.analysis import Identification, RuleGains, UltimateGain
+from app.analysis import Identification, RuleGains, SampledStability, UltimateGain
 from app.analysis.stability import ComplexPair
 from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
 from app.experiments.plans import Plan, SinePlan
@@ -119,7 +119,9 @@ class AnalysisRequest(_In):
 
 class StabilityPublic(_Out):
     """The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
-    PID's poles and margins. Fields the law's analysis has not are null; a null margin is infinite."""
+    PID's poles and margins, the torque loop's poles; and the loop as sampled (the tick, the
+    cascade's outer hold `ratio`, the velocity observer `Tv`). `stable` only when both analyses
+    say so. Fields the law's analysis has not are null; a null margin is infinite."""
 
     stable: bool
     poles: list[ComplexPair]
@@ -131,6 +133,7 @@ class StabilityPublic(_Out):
     phase_margin_deg: float | None = None
     crossover_rad_s: float | None = None
     phase_crossover_rad_s: float | None = None
+    sampled: SampledStability | None = None
 
 
 class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an _Out

@@ -1,7 +1,9 @@
 """Linear analysis of the joint and its controllers: models, identification, stability, tuning.
 
 Everything takes a `drivers.params.JointParams` and returns frozen pydantic models that
-serialise to plain JSON (complex numbers as [re, im] pairs).
+serialise to plain JSON (complex numbers as [re, im] pairs). The torque loop alone is
+app.analysis.torque, the whole verdict and the one way to run it app.analysis.summary (both
+imported by name: they use app.experiments and app.control, which use this package).
 """
 
 from app.analysis.linear import (
@@ -16,18 +18,21 @@ from app.analysis.linear import (
     joint_tf,
     pcu_tf,
 )
+from app.analysis.sampled import SAMPLED_LAWS, SampledLoop, SampledStability, sampled_loop, sampled_stability
 from app.analysis.stability import (
     CascadeStability,
     PidStability,
     UltimateGain,
     cascade_closed_loop,
     cascade_stability,
+    damping_min,
     hurwitz_matrix,
     hurwitz_minors,
     pid_loop,
     pid_stability,
     pid_tf,
     plant_tf,
+    sorted_pairs,
     ultimate_gain_linear,
 )
 from app.analysis.tuning import (
@@ -45,6 +50,7 @@ from app.analysis.tuning import (
 __all__ = [
     "CRITERIA",
     "FORMS",
+    "SAMPLED_LAWS",
     "CascadeStability",
     "Controllability",
     "Criterion",
@@ -54,6 +60,8 @@ __all__ = [
     "InflectionTangent",
     "PidStability",
     "RuleGains",
+    "SampledLoop",
+    "SampledStability",
     "StepResponse",
     "UltimateGain",
     "all_rules",
@@ -61,6 +69,7 @@ __all__ = [
     "cascade_stability",
     "chien_hrones_reswick",
     "controllability_class",
+    "damping_min",
     "hurwitz_matrix",
     "hurwitz_minors",
     "identify",
@@ -72,6 +81,9 @@ __all__ = [
     "pid_stability",
     "pid_tf",
     "plant_tf",
+    "sampled_loop",
+    "sampled_stability",
+    "sorted_pairs",
     "ultimate_gain_linear",
     "ziegler_nichols",
 ]

@@ -60,7 +60,7 @@ class UltimateGain(BaseModel):
     omega_crit_rad_s: float
 
 
-def _sorted_pairs(values: npt.NDArray[np.complex128]) -> list[ComplexPair]:
+def sorted_pairs(values: npt.NDArray[np.complex128]) -> list[ComplexPair]:
     """Complex values as [re, im] pairs, most unstable first."""
     ordered = sorted((complex(v) for v in values), key=lambda z: (-z.real, z.imag))
     return [(z.real, z.imag) for z in ordered]
@@ -162,10 +162,11 @@ def hurwitz_minors(coeffs: npt.ArrayLike) -> list[float]:
     return [float(np.linalg.det(H[:k, :k])) for k in range(1, H.shape[0] + 1)]
 
 
-def _damping_ratios(poles: npt.NDArray[np.complex128]) -> npt.NDArray[np.float64]:
-    """ζ = −Re/|p| per pole; a pole at the origin counts as undamped (ζ = 0)."""
+def damping_min(poles: npt.NDArray[np.complex128]) -> float:
+    """The least ζ = −Re/|p| over the poles; a pole at the origin counts as undamped (ζ = 0)."""
     magnitude = np.abs(poles)
-    return np.where(magnitude > 0.0, -poles.real / np.where(magnitude > 0.0, magnitude, 1.0), 0.0)
+    ratios = np.where(magnitude > 0.0, -poles.real / np.where(magnitude > 0.0, magnitude, 1.0), 0.0)
+    return float(np.min(ratios))
 
 
 def cascade_stability(
@@ -183,8 +184,8 @@ def cascade_stability(
     return CascadeStability(
         char_poly=char_poly.tolist(),
         hurwitz_minors=minors,
-        poles=_sorted_pairs(poles),
-        damping_min=float(np.min(_damping_ratios(poles))),
+        poles=sorted_pairs(poles),
+        damping_min=damping_min(poles),
         stable=stable,
     )
 
@@ -220,8 +221,8 @@ def pid_stability(p: JointParams, Kp: float, Ki: float, Kd: float, Tf_s: float =
     if gain_margin is not None and gain_margin <= 0.0:
         gain_margin = None
     return PidStability(
-        poles=_sorted_pairs(poles),
-        damping_min=float(np.min(_damping_ratios(poles))),
+        poles=sorted_pairs(poles),
+        damping_min=damping_min(poles),
         stable=bool(np.all(poles.real < 0.0)),
         gain_margin=gain_margin,
         gain_margin_db=None if gain_margin is None else 20.0 * math.log10(gain_margin),

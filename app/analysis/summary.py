@@ -1,45 +1,79 @@
-"""Everything `softarm analyze` (and later the server's POST /api/analysis) reports for a controller.
+"""Everything `softarm analyze` and the server's POST /api/analysis report for a controller, and the
+verdict the stability gate judges gains by.
 
 Model numbers of eqs. 6–8, the tuning rules, and the stability verdict of the controller's
 linear loop with its gains: Hurwitz minors and poles for the cascades (Table 1), poles and
-margins for the PID.
+margins for the PID, the poles of the torque loop alone, and for each the loop as sampled
+(app.analysis.sampled: the tick, the outer loop's hold, the velocity observer).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
 
 from app.analysis.linear import identify
+from app.analysis.sampled import sampled_stability
 from app.analysis.stability import cascade_stability, pid_stability, ultimate_gain_linear
+from app.analysis.torque import torque_stability
 from app.analysis.tuning import all_rules
-from app.control.gains import resolve
+from app.control.gains import GAINS_MODEL, resolve
 from app.control.layout import LAW_NAMES, Law
 from drivers.params import JointParams
 
+T = TypeVar("T")
 
-def stability_of(law: Law, gains: dict[str, float], p: JointParams) -> dict[str, Any]:
-    """The linear loop's verdict for a law and its gains (empty for laws without a loop).
+ANALYSIS_ERRORS: tuple[type[Exception], ...] = (ValueError, ArithmeticError, np.linalg.LinAlgError)
+"""What the analysis may raise for valid but extreme values (no phase crossover, an overflow): the
+caller's one-line refusal naming the fields (CLI exit 2, REST 422, the gate's "no verdict")."""
 
-    Cached on the gains and the model: the panel analyses the gains an operator types, then
-    applies the same ones.
+
+def run_analysis(fn: Callable[..., T], *args: Any) -> T:
+    """fn(*args) with numpy's overflow, invalid results and divisions by zero as errors.
+
+    The one way every interface runs the analysis (CLI, REST, the gate), so the same gains get the
+    same answer everywhere; a number computed through an overflow is no verdict to trust.
+    (np.errstate is per thread: safe in the server's thread pool.)
     """
-    return _stability_cached(law, tuple(sorted((k, v) for k, v in gains.items() if not isinstance(v, str))), p)
+    with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+        return fn(*args)
+
+
+def runs_gains(law: Law) -> bool:
+    """Whether a law runs gains (off and the relay do not): such a law gets a verdict, or none is found."""
+    return bool(GAINS_MODEL[law].model_fields)
+
+
+def stability_of(law: Law, gains: dict[str, Any], p: JointParams) -> dict[str, Any]:
+    """The verdict on a law's linear loop with its gains (every key of its model); empty for a law
+    that runs none.
+
+    The continuous analysis and the loop as sampled; `stable` only when both are. Cached on the
+    gains and the model: the panel analyses the gains an operator types, then applies the same ones.
+    """
+    return _stability_cached(law, tuple(sorted(gains.items())), p)
 
 
 @lru_cache(maxsize=256)
-def _stability_cached(law: Law, items: tuple[tuple[str, float], ...], p: JointParams) -> dict[str, Any]:
+def _stability_cached(law: Law, items: tuple[tuple[str, Any], ...], p: JointParams) -> dict[str, Any]:
     gains = dict(items)
     if law in (Law.PI_PI, Law.PI_MBPI):
-        s = cascade_stability(
+        verdict = cascade_stability(
             p, gains["Kp_pos"], gains["Ki_pos"], gains["Kp_tau"], gains["Ki_tau"], gains.get("Kd_pos", 0.0)
-        )
-        return s.model_dump()
-    if law == Law.PID:
-        return pid_stability(p, gains["Kp"], gains["Ki"], gains["Kd"], gains.get("Tf", 0.005)).model_dump()
-    if law == Law.P_ONLY:
-        return pid_stability(p, gains["Kp"], 0.0, 0.0).model_dump()
-    return {}
+        ).model_dump()
+    elif law == Law.PID:
+        verdict = pid_stability(p, gains["Kp"], gains["Ki"], gains["Kd"], gains["Tf"]).model_dump()
+    elif law == Law.P_ONLY:
+        verdict = pid_stability(p, gains["Kp"], 0.0, 0.0).model_dump()
+    elif law == Law.TORQUE:
+        verdict = torque_stability(p, gains["Kp_tau"], gains["Ki_tau"]).model_dump()
+    else:
+        return {}
+    sampled = sampled_stability(law, gains, p)
+    return {**verdict, "stable": verdict["stable"] and sampled.stable, "sampled": sampled.model_dump()}
 
 
 @lru_cache(maxsize=64)

@@ -28,7 +28,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from app.control.gains import GAINS_MODEL, PRESETS
-from app.errors import UsageError, validation_message
+from app.errors import UsageError, json_safe, validation_message
 from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES, PLAN_KINDS
 from app.settings import Settings, load_settings
 
@@ -377,21 +377,6 @@ def new_file(given: str, option: str = "--out") -> Path:
 # -- output ----------------------------------------------------------------------------------
 
 
-def _finite(obj: Any) -> Any:
-    """JSON has no NaN or infinity: non-finite numbers become null; paths become text."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
-        return _finite(obj.item())
-    return obj
-
-
 def emit_json(obj: Any, indent: int | None = None) -> None:
     """The one JSON printer: one object on stdout, `allow_nan=False`, flushed.
 
@@ -399,7 +384,7 @@ def emit_json(obj: Any, indent: int | None = None) -> None:
     as BrokenPipeError now, which `app.cli.main` ends quietly, not at interpreter exit.
     """
     separators = None if indent else (",", ":")
-    sys.stdout.write(json.dumps(_finite(obj), indent=indent, separators=separators, allow_nan=False) + "\n")
+    sys.stdout.write(json.dumps(json_safe(obj), indent=indent, separators=separators, allow_nan=False) + "\n")
     sys.stdout.flush()
 
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-import numpy as np
-
 from app.cli import common
 from app.cli.common import UsageError
 from app.control.gains import PRESETS, resolve
 from app.control.layout import Law
+from app.errors import one_line
 from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, parse_plan, runs_controller
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
@@ -92,7 +91,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     """The linear analysis of a controller on the model; gains the analysis cannot take are refused."""
-    from app.analysis.summary import analyze
+    from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 
     common.check_controller(args.controller)
     gains, _ = common.split_settings(args.controller, common.parse_assignments(args.set, "--set"), set())
@@ -113,12 +112,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         critical = (found.K_crit, found.T_crit_s)
         extra["critical_gain_sim"] = {"K_crit": found.K_crit, "T_crit_s": found.T_crit_s, "trials": found.trials}
     try:
-        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
-            result = {**analyze(args.controller, gains, plant, critical), **extra}
-    except (np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
-        # Finite gains the gains model accepted, yet too large for the model's numbers.
+        result = {**run_analysis(analyze, args.controller, gains, plant, critical), **extra}
+    except ANALYSIS_ERRORS as exc:
+        # Values the models accept, yet beyond the numbers of the analysis (as the server's 422).
         named = ", ".join(gains) or "the gains"
-        raise UsageError(f"--set: {named}: too large for the linear analysis ({exc})") from None
+        raise UsageError(f"--set: {named}: no linear analysis for these values ({one_line(exc)})") from None
     if args.json:
         common.emit_json(result)
     else:

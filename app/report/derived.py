@@ -12,9 +12,6 @@ import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import control as ct
-import numpy as np
-
 from app.analysis import (
     CascadeStability,
     Gains,
@@ -24,13 +21,12 @@ from app.analysis import (
     cascade_stability,
     chien_hrones_reswick,
     identify,
-    pcu_tf,
     ultimate_gain_linear,
     ziegler_nichols,
 )
+from app.analysis.torque import InnerLoopLinear, inner_loop_linear
 from app.control.gains import resolve
 from app.experiments.critical import CriticalGain, find_critical_gain
-from app.experiments.metrics import REACHED_FRACTION, TIME_CONSTANT_FRACTION, reach_times_s
 from app.experiments.plans import CriticalGainPlan, SinePlan
 from app.experiments.service import run_experiment
 from app.paper import PAPER
@@ -68,15 +64,6 @@ class GridPoint:
 
 
 @dataclass(frozen=True)
-class InnerLoopLinear:
-    """The clamped inner loop as a linear system: PI torque → PCU (eq. 4) → B r, torque fed back."""
-
-    T_T_s: float
-    t90_s: float
-    overshoot_pct: float
-
-
-@dataclass(frozen=True)
 class Analysis:
     """Everything the report computes from the models rather than from a saved run."""
 
@@ -98,20 +85,6 @@ class Analysis:
     chatter_noise_free: dict[str, float]
     fit: BridgestoneFit
     plant: PlantParams
-
-
-def inner_loop_linear(p: JointParams, Kp_tau: float, Ki_tau: float) -> InnerLoopLinear:
-    """Step response of the linear clamped inner loop (no saturation): 63.2 % and 90 % times, overshoot."""
-    pi = ct.tf([Kp_tau, Ki_tau], [1.0, 0.0])
-    loop = ct.feedback(pi * pcu_tf(p) * p.torque_gain_nm_per_kgcm2, 1)
-    t = np.linspace(0.0, 1.0, 20001)
-    y = np.asarray(ct.step_response(loop, T=t).outputs, dtype=float).reshape(-1)
-    ones = np.ones_like(t)
-    (T_T,) = reach_times_s(t, y, ones, (0.0,), TIME_CONSTANT_FRACTION)
-    (t90,) = reach_times_s(t, y, ones, (0.0,), REACHED_FRACTION)
-    if T_T is None or t90 is None:
-        raise ValueError(f"the linear inner loop with K_P,T {Kp_tau}, K_I,T {Ki_tau} does not reach its step in 1 s")
-    return InnerLoopLinear(T_T_s=T_T, t90_s=t90, overshoot_pct=max(0.0, 100.0 * (float(y.max()) - 1.0)))
 
 
 def chatter_without_noise(controllers: Sequence[str], seed: int, done: Callable[[str], None]) -> dict[str, float]:

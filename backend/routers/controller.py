@@ -10,14 +10,14 @@ from fastapi import APIRouter, HTTPException
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
-from app.analysis.summary import analyze
+from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 from app.control.gains import PRESETS, resolve
 from app.control.layout import LAW_NAMES, Law
-from app.errors import one_line, validation_message
+from app.errors import json_safe, one_line, validation_message
 from backend.commands import audited
 from backend.control import all_gains
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.gate import ANALYSIS_ERRORS, finite, run_analysis, stability_gate
+from backend.gate import stability_gate
 from backend.schemas import (
     ERRORS,
     AnalysisPublic,
@@ -71,19 +71,23 @@ def _utc(wall_ns: int) -> str:
 
 @router.put("/controller/gains")
 async def set_gains(body: GainsUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
-    """Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force."""
+    """Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force.
+
+    The loop gets every key of the judged gains, not the request's overrides: what it applies is
+    exactly what the gate judged, whatever another request changed meanwhile.
+    """
     request = body.model_dump()
     full, verdict = await stability_gate(services, client, lease.holder, "gains", request, body.mode, body.gains,
                                          body.force)  # fmt: skip
     ack = await audited(services, lease.holder, "gains", request, client,
-                        lambda: client.gains_command(body.mode, body.gains))  # fmt: skip
+                        lambda: client.gains_command(body.mode, full))  # fmt: skip
     services.events.publish("gains", mode=body.mode, gains=full, who=lease.holder, forced=body.force)
     return AppliedPublic(applied=True, mode=body.mode, gains=full, applied_t_s=ack.t_s, applied_utc=_utc(ack.wall_ns),
                          analysis=verdict)  # fmt: skip
 
 
 def _analysis(mode: str, gains: dict[str, Any], model: JointParams) -> AnalysisPublic:
-    return AnalysisPublic.model_validate(finite(run_analysis(analyze, mode, gains, model)))
+    return AnalysisPublic.model_validate(json_safe(run_analysis(analyze, mode, gains, model)))
 
 
 @router.post("/analysis")

@@ -76,12 +76,13 @@ async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, 
     if PRESETS[body.controller].law == Law.OFF:
         raise HTTPException(status_code=422, detail="controller: a plan needs a controller, not off")
     request = body.model_dump(mode="json")
-    if body.gains:
-        await stability_gate(services, client, lease.holder, "experiment", request, body.controller, body.gains,
-                             body.force)  # fmt: skip
+    gains = None  # no gains given: the loop runs the ones it holds (each came through the gate)
+    if body.gains:  # every key of what was judged: a PUT racing this one cannot mix in unjudged values
+        gains, _ = await stability_gate(services, client, lease.holder, "experiment", request, body.controller,
+                                        body.gains, body.force)  # fmt: skip
     run_id = new_run_id()
     await audited(services, lease.holder, "experiment", request, client,
-                  lambda: client.plan_command(plan, body.controller, body.gains, run_id=run_id,
+                  lambda: client.plan_command(plan, body.controller, gains, run_id=run_id,
                                               meta={"who": lease.holder}))  # fmt: skip
     services.events.publish("run_started", run_id=run_id, plan=plan.kind, controller=body.controller)
     return _current(client)

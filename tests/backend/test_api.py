@@ -9,6 +9,7 @@ import h5py
 import pytest
 from fastapi.testclient import TestClient
 
+import backend.gate
 from app.experiments.plans import StepPlan
 from app.experiments.service import run_experiment
 from backend.main import create_app
@@ -155,6 +156,58 @@ def test_the_gate_judges_the_gains_the_loop_will_run(api: TestClient) -> None:
     back = {"mode": "pid", "gains": {"Kp": 0.4, "Ki": 7.0, "Kd": 0.08}}
     r = api.put("/api/controller/gains", headers=h, json=back)
     assert r.status_code == 200 and r.json()["analysis"]["stable"] is True
+
+
+def test_torque_gains_pass_the_stability_gate(api: TestClient) -> None:
+    """The torque loop is judged like the others: an observer faster than the tick can integrate
+    (Tv 0.1 ms at 2 kHz) makes the model torque it feeds back diverge."""
+    h = lease_headers(api)
+    r = api.put("/api/controller/gains", headers=h, json={"mode": "torque", "gains": {"Tv": 0.0001}})
+    assert r.status_code == 409, r.text
+    analysis = r.json()["detail"]["analysis"]
+    assert analysis["stable"] is False and analysis["sampled"]["spectral_radius"] > 1.0 and analysis["poles"]
+    assert api.get("/api/controller", headers=AUTH).json()["all_gains"]["torque"]["Tv"] == 0.003  # nothing changed
+    r = api.put("/api/controller/gains", headers=h, json={"mode": "torque", "gains": {"Kp_tau": 4.0}})
+    assert r.status_code == 200 and r.json()["analysis"]["stable"] is True, r.text
+    assert (
+        api.put("/api/controller/gains", headers=h, json={"mode": "torque", "gains": {"Kp_tau": 3.0}}).status_code
+        == 200
+    )
+
+
+def _judged_on(monkeypatch: pytest.MonkeyPatch, snapshot: dict) -> None:
+    """Make the gate read `snapshot` as the loop's gains: a request judged just before another landed."""
+    monkeypatch.setattr(backend.gate, "all_gains", lambda client: (snapshot["gains"], snapshot["all_gains"]))
+
+
+def test_the_loop_applies_exactly_the_gains_the_gate_judged(api: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two overlapping requests: B is judged on the gains before A landed. The loop gets B's judged
+    vector (every key), not B's override on top of A's unjudged gains."""
+    h = lease_headers(api)
+    before = api.get("/api/controller", headers=AUTH).json()
+    assert before["all_gains"]["pid"]["Kp"] == 0.4
+    forced = {"mode": "pid", "gains": {"Kp": 100, "Ki": 1000}, "force": True}
+    try:
+        assert api.put("/api/controller/gains", headers=h, json=forced).status_code == 200  # A lands
+        _judged_on(monkeypatch, before)
+        r = api.put("/api/controller/gains", headers=h, json={"mode": "pid", "gains": {"Kd": 0.08}})  # B
+        assert r.status_code == 200 and r.json()["analysis"]["stable"] is True, r.text
+        held = api.get("/api/controller", headers=AUTH).json()["all_gains"]["pid"]
+        assert held == r.json()["gains"] == {**before["all_gains"]["pid"], "Kd": 0.08}
+        # The same for a plan's gains: the loop runs the vector judged.
+        monkeypatch.undo()
+        assert api.put("/api/controller/gains", headers=h, json=forced).status_code == 200
+        _judged_on(monkeypatch, before)
+        sine = {"plan": {"kind": "sine", "duration_s": 2}, "controller": "pid", "gains": {"Kd": 0.08}}
+        r = api.post("/api/experiments", headers=h, json=sine)
+        assert r.status_code == 202, r.text
+        running = api.get("/api/controller", headers=AUTH).json()["gains"]
+        api.post(f"/api/experiments/{r.json()['run_id']}/abort", headers=h)
+        assert running == {**before["all_gains"]["pid"], "Kd": 0.08}
+    finally:
+        monkeypatch.undo()
+        back = {"mode": "pid", "gains": before["all_gains"]["pid"], "force": True}
+        assert api.put("/api/controller/gains", headers=h, json=back).status_code == 200
 
 
 def test_no_verdict_is_refused_unless_forced(api: TestClient) -> None:

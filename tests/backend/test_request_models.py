@@ -23,10 +23,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 
-from app.analysis.summary import analyze
+from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import N_GAINS
-from app.errors import validation_message
+from app.errors import json_safe, validation_message
 from app.experiments.plans import (
     PLAN_KINDS,
     CriticalGainPlan,
@@ -38,7 +38,6 @@ from app.experiments.plans import (
     TorqueStepPlan,
 )
 from backend import schemas
-from backend.gate import ANALYSIS_ERRORS, finite, run_analysis
 from backend.main import jsonable_errors
 from backend.schemas import AnalysisPublic, StabilityPublic
 from drivers.params import JointParams
@@ -196,7 +195,7 @@ def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: 
     model = JointParams.model_validate(data.draw(within(JointParams)))
     gains = data.draw(within(GAINS_MODEL[PRESETS[mode].law], skip=("feedback",)))
     try:
-        result = AnalysisPublic.model_validate(finite(run_analysis(analyze, mode, gains, model)))
+        result = AnalysisPublic.model_validate(json_safe(run_analysis(analyze, mode, gains, model)))
     except ValidationError:
         raise  # the wire type does not hold what the analysis says: a drift, not an input's fault
     except ANALYSIS_ERRORS:

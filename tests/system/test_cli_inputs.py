@@ -55,6 +55,7 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["experiment", "step", "--data-dir", FILE], "--data-dir"),
     (["experiment", "step", "--data-dir", FILE + "/sub"], "--data-dir"),
     (["analyze", "--controller", "pid", "--set", "Kp=1e300"], "Kp"),
+    (["analyze", "--controller", "p-only", "--set", "Kp=0"], "Kp"),  # the analysis's ValueError: no loop
     (["analyze", "--controller", "foo"], "--controller"),
     (["analyze", "--set", "Kp_pos=false"], "Kp_pos"),
     (["control", "--controller", "foo"], "--controller"),

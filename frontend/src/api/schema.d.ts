@@ -78,6 +78,9 @@ export interface paths {
         /**
          * Set Gains
          * @description Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force.
+         *
+         *     The loop gets every key of the judged gains, not the request's overrides: what it applies is
+         *     exactly what the gate judged, whatever another request changed meanwhile.
          */
         put: operations["set_gains_api_controller_gains_put"];
         post?: never;
@@ -514,6 +517,7 @@ export interface components {
                 number,
                 number
             ][];
+            sampled: components["schemas"]["SampledStability"] | null;
             /** Stable */
             stable: boolean | null;
             /** Tuning */
@@ -1229,6 +1233,18 @@ export interface components {
             run_id: string;
         };
         /**
+         * SampledStability
+         * @description The loop as run: the largest |eigenvalue| of its map over one period; < 1 is stable.
+         */
+        SampledStability: {
+            /** Period S */
+            period_s: number;
+            /** Spectral Radius */
+            spectral_radius: number;
+            /** Stable */
+            stable: boolean;
+        };
+        /**
          * SegmentMetrics
          * @description One step segment's metrics (app.experiments.metrics); the error keys end in the run's unit.
          */
@@ -1304,7 +1320,9 @@ export interface components {
         /**
          * StabilityPublic
          * @description The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
-         *     PID's poles and margins. Fields the law's analysis has not are null; a null margin is infinite.
+         *     PID's poles and margins, the torque loop's poles; and the loop as sampled (the tick, the
+         *     cascade's outer hold `ratio`, the velocity observer `Tv`). `stable` only when both analyses
+         *     say so. Fields the law's analysis has not are null; a null margin is infinite.
          */
         StabilityPublic: {
             /** Char Poly */
@@ -1328,6 +1346,7 @@ export interface components {
                 number,
                 number
             ][];
+            sampled: components["schemas"]["SampledStability"] | null;
             /** Stable */
             stable: boolean;
         };
