@@ -7,14 +7,11 @@ from typing import Any
 
 from app.cli import common
 from app.cli.common import UsageError
-from app.control.gains import PRESETS, resolve
-from app.control.layout import Law
+from app.control.gains import resolve
 from app.errors import one_line
-from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, parse_plan, runs_controller
+from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, check_plan_controller, parse_plan, runs_controller
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
-
-TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI)
 
 
 def register(commands: common.Commands) -> None:
@@ -66,13 +63,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         plan_values["duration_s"] = args.duration
     try:
         plan = parse_plan({"kind": kind, **plan_values})
+        check_plan_controller(plan, args.controller, field="--controller")
         resolve(args.controller, gains if closed_loop else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     plant = plant_from(args.plant)
     model = model_from(args.model)
-    if kind == "torque-step" and PRESETS[args.controller].law not in TORQUE_LAWS:
-        raise UsageError(f"--controller: {args.controller} has no torque loop; allowed: torque, pi-pi, pi-mbpi")
     root = None if args.no_save else common.data_root(args.data_dir)
     try:
         outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,

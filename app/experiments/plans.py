@@ -12,8 +12,8 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
-from app.control.gains import P_MAX
-from app.control.layout import N_REF
+from app.control.gains import P_MAX, PRESETS
+from app.control.layout import N_REF, Law
 from app.errors import validation_message
 from app.experiments.program import (
     MAX_STEPS,
@@ -22,6 +22,7 @@ from app.experiments.program import (
     Prog,
     ProgKind,
     new_program,
+    plan_law,
     reference_table,
     set_steps,
 )
@@ -264,6 +265,29 @@ def controller_of(plan: Plan, controller: str) -> str:
     """The controller a run of `plan` is catalogued under: the one named, or "off" for a plan that
     runs none (open-loop-step), whatever controller was named with it."""
     return controller if runs_controller(plan) else NO_CONTROLLER
+
+
+def check_plan_controller(plan: Plan, controller: str, live: bool = False, field: str = "controller") -> None:
+    """Whether `controller` may run `plan`; ValueError naming `field` (or plan.kind) and what is allowed.
+
+    The one rule of the CLI, REST and ControlClient, and through plan_law the loop's: a plan that
+    runs a controller needs one (not off), a torque plan one with a torque loop; a plan that drives
+    the valves itself (open-loop-step) runs none, so any controller goes with it. Live (`live`),
+    critical-gain is refused: it is a search over many runs, run headless.
+    """
+    if controller not in PRESETS:
+        raise ValueError(f"{field}: unknown {controller!r}; allowed: {', '.join(PRESETS)}")
+    if live and isinstance(plan, CriticalGainPlan):
+        raise ValueError("plan.kind: critical-gain runs headless only (softarm experiment): a search over many runs")
+    if not runs_controller(plan):
+        return
+    law = PRESETS[controller].law
+    if law == Law.OFF:
+        raise ValueError(f"{field}: a plan needs a controller, not off")
+    try:
+        plan_law(plan.program(), law)
+    except ValueError as exc:  # the loop's own rule, named as the caller names the controller
+        raise ValueError(f"{field}: {controller}: {str(exc).removeprefix('controller: ')}") from None
 
 
 def parse_plan(data: dict[str, Any]) -> Plan:

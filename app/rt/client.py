@@ -16,9 +16,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from app.control.gains import PRESETS, resolve
+from app.control.gains import resolve
 from app.control.layout import N_GAINS
-from app.experiments.plans import CriticalGainPlan, Plan, controller_of, runs_controller
+from app.experiments.plans import Plan, check_plan_controller, controller_of, runs_controller
 from app.experiments.runfile import new_run_id
 from app.rt import shm
 from app.rt.commands import REASON_TEXT, Cmd, Reason, pack_gains
@@ -201,11 +201,8 @@ class ControlClient:
         meta: dict[str, Any] | None = None,
     ) -> Command:
         """Run a plan live; its metadata (run id, plan, controller) goes with it for the recorder."""
-        if isinstance(plan, CriticalGainPlan):
-            raise ValueError("plan: critical-gain runs a search over many runs; it runs headless only")
-        self._index(controller)  # ValueError for an unknown one
-        if runs_controller(plan) and PRESETS[controller].law.name == "OFF":
-            raise ValueError("controller: a plan needs a controller, not off")
+        check_plan_controller(plan, controller, live=True)
+        self._index(controller)  # ValueError for one this loop does not run
         recorded = controller_of(plan, controller)  # "off" for a plan that drives the valves itself
         resolve(recorded, gains if runs_controller(plan) else None)  # ValueError naming the field
         payload = np.concatenate([plan.program(), self._gains_payload(controller, gains)])

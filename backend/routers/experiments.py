@@ -8,9 +8,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Path, status
 from pydantic import ValidationError
 
-from app.control.gains import PRESETS
-from app.control.layout import Law
-from app.experiments.plans import PLAN_ADAPTER, CriticalGainPlan, Plan
+from app.experiments.plans import PLAN_ADAPTER, Plan, check_plan_controller, runs_controller
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
@@ -71,10 +69,12 @@ async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, 
     analysis when unstable, unless force.
     """
     plan = body.plan
-    if isinstance(plan, CriticalGainPlan):
-        raise HTTPException(status_code=422, detail="plan.kind: critical-gain runs headless only (softarm experiment)")
-    if PRESETS[body.controller].law == Law.OFF:
-        raise HTTPException(status_code=422, detail="controller: a plan needs a controller, not off")
+    try:
+        check_plan_controller(plan, body.controller, live=True)
+    except ValueError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    if body.gains and not runs_controller(plan):
+        raise HTTPException(status_code=422, detail=f"gains: {plan.kind} runs no controller; it takes none")
     request = body.model_dump(mode="json")
     gains = None  # no gains given: the loop runs the ones it holds (each came through the gate)
     if body.gains:  # every key of what was judged: a PUT racing this one cannot mix in unjudged values

@@ -287,6 +287,22 @@ def test_experiment_lifecycle(api: TestClient) -> None:
     assert done["run_id"] == r.json()["run_id"] and done["t_s"] == 0.2 and done["progress"] == 1.0
 
 
+def test_plans_and_controllers_follow_the_one_rule(api: TestClient) -> None:
+    """check_plan_controller: open-loop-step runs no controller, so "off" goes with it (as with the
+    client and the CLI); a plan that runs one refuses off; a torque plan needs a torque loop."""
+    h = lease_headers(api)
+    r = api.post("/api/experiments", headers=h, json={"plan": {"kind": "open-loop-step"}, "controller": "off"})
+    assert r.status_code == 202 and r.json()["active"], r.text
+    api.post(f"/api/experiments/{r.json()['run_id']}/abort", headers=h)
+    for body, named in [
+        ({"plan": {"kind": "step"}, "controller": "off"}, "controller"),
+        ({"plan": {"kind": "torque-step"}, "controller": "pid-zn"}, "controller"),
+        ({"plan": {"kind": "open-loop-step"}, "controller": "pid", "gains": {"Kp": 1.0}}, "gains"),
+    ]:
+        r = api.post("/api/experiments", headers=h, json=body)
+        assert r.status_code == 422 and r.json()["detail"].startswith(f"{named}: "), r.text
+
+
 @pytest.mark.parametrize(
     ("plan", "field"),
     [
