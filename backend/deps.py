@@ -6,7 +6,9 @@ also need the control lease in `X-Lease`. The e-stop needs the token only.
 
 from __future__ import annotations
 
+import logging
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -53,6 +55,16 @@ async def get_services(request: Request) -> Services:
 ServicesDep = Annotated[Services, Depends(get_services)]
 
 
+log = logging.getLogger(__name__)
+
+TokenValidator = Callable[[str | None], bool]
+"""A token check, `(token) -> bool`: the server's is valid_token bound to its settings."""
+
+UNAUTHORIZED_DETAIL = f"token: missing or wrong (Bearer header, ?{TOKEN_QUERY}= or the {TOKEN_COOKIE} cookie)"
+WS_CLOSE_UNAUTHORIZED = 4401
+"""The close code of a WebSocket without a valid token (the browser sees it, unlike a refused handshake)."""
+
+
 def token_candidates(conn: HTTPConnection) -> list[str]:
     """Tokens a request or WebSocket carries: Bearer header, `token` query, `softarm_token` cookie."""
     found: list[str] = []
@@ -69,28 +81,64 @@ def valid_token(settings: Settings, token: str | None) -> bool:
     return token is not None and secrets.compare_digest(token.encode(), settings.token.encode())
 
 
-def set_token_cookie(response: Response, settings: Settings) -> None:
-    """The cookie that carries the token after a `?token=` (the panel, /docs, their fetches)."""
-    response.set_cookie(TOKEN_COOKIE, settings.token, httponly=True, samesite="strict")
+def server_token_check(conn: HTTPConnection) -> TokenValidator:
+    """The server's own token check, from the settings of the app the connection reached."""
+    settings: Settings = conn.app.state.services.settings
+    return lambda token: valid_token(settings, token)
+
+
+def accepts(valid: TokenValidator, token: str | None) -> bool:
+    """valid(token), failing closed: only True accepts; an exception rejects and is logged."""
+    try:
+        return valid(token) is True
+    except Exception:
+        log.exception("token check failed (treated as a wrong token)")
+        return False
+
+
+def authorized(conn: HTTPConnection, valid: TokenValidator | None = None) -> bool:
+    """Whether a token the request or WebSocket carries passes `valid` (the server's by default).
+
+    The one token check of every route, WebSocket and the viewer proxy; None is tried when the
+    connection carries no token (a validator may accept that; the server's never does).
+    """
+    check = valid or server_token_check(conn)
+    tokens: list[str | None] = [*token_candidates(conn)] or [None]
+    return any(accepts(check, token) for token in tokens)
+
+
+def unauthorized() -> HTTPException:
+    """The 401 of a request without a valid token."""
+    return HTTPException(status_code=401, detail=UNAUTHORIZED_DETAIL, headers={"WWW-Authenticate": "Bearer"})
+
+
+def set_token_cookie(response: Response, conn: HTTPConnection, token: str) -> None:
+    """The cookie that carries a valid token after a `?token=` (the panel, /docs, the 3D view and
+    their fetches and WebSockets, whose URLs drop the query): HttpOnly, SameSite strict, Secure
+    over https."""
+    response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict", secure=conn.url.scheme == "https")
 
 
 async def require_token(
+    request: Request,
     response: Response,
-    services: ServicesDep,
     bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     query: Annotated[str | None, Depends(_query)],
     cookie: Annotated[str | None, Depends(_cookie)],
 ) -> str:
-    """The token from the header, the query (then set as a cookie) or the cookie; else 401."""
-    settings = services.settings
-    if bearer is not None and valid_token(settings, bearer.credentials):
+    """How the request carried a valid token ("bearer", "query": then set as a cookie, "cookie"); else 401.
+
+    The three parameters document the ways in the schema; `authorized` decides.
+    """
+    if not authorized(request):
+        raise unauthorized()
+    check = server_token_check(request)
+    if bearer is not None and accepts(check, bearer.credentials):
         return "bearer"
-    if valid_token(settings, query):
-        set_token_cookie(response, settings)
+    if query is not None and accepts(check, query):
+        set_token_cookie(response, request, query)
         return "query"
-    if valid_token(settings, cookie):
-        return "cookie"
-    raise HTTPException(status_code=401, detail="token: missing or wrong (Bearer header, ?token= or cookie)")
+    return "cookie"
 
 
 TokenDep = Annotated[str, Depends(require_token)]

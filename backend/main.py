@@ -149,10 +149,10 @@ def _schema_routes(app: FastAPI, settings: Settings) -> None:
         return JSONResponse(app.openapi())
 
     @app.get("/docs", include_in_schema=False)
-    async def docs(how: TokenDep) -> HTMLResponse:
+    async def docs(how: TokenDep, request: Request) -> HTMLResponse:
         page = get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} API")
         if how == "query":  # the page's fetch of /openapi.json carries no query: the cookie does
-            set_token_cookie(page, settings)
+            set_token_cookie(page, request, settings.token)
         return page
 
 

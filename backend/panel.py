@@ -32,7 +32,7 @@ def mount_panel(app: FastAPI, settings: Settings) -> None:
         if token is not None:
             response: Response = RedirectResponse("/", status_code=303)
             if valid_token(settings, token):
-                set_token_cookie(response, settings)
+                set_token_cookie(response, request, token)
             return response
         page = root / "index.html"
         if not page.is_file():

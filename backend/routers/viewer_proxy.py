@@ -18,9 +18,9 @@ string and one trailing slash. A page loaded at `/viewer/?token=T` therefore ope
   `viser-v<version>` subprotocol does not match) and pumps frames both ways.
 
 The token check is one plain function, `valid_token(token: str | None) -> bool` (the server
-passes backend.deps.valid_token bound to its settings). The router reads the tokens a request
-or WebSocket carries itself (backend.deps.token_candidates), so HTTP and WebSocket take the
-same decision with the same function.
+passes backend.deps.valid_token bound to its settings), applied by the server's one
+backend.deps.authorized, so HTTP and WebSocket, here and on every other route, take the same
+decision with the same function; the cookie is backend.deps.set_token_cookie.
 
 Only True accepts: False, None or an exception rejects (fails closed; an exception is
 logged). A rejected WebSocket is accepted and closed with 4401 so the browser sees the code;
@@ -32,7 +32,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable
 from urllib.parse import urlencode, urlsplit, urlunsplit
 
 import httpx
@@ -45,45 +44,26 @@ from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketState
 from websockets.typing import Subprotocol
 
-from backend.deps import TOKEN_COOKIE, TOKEN_QUERY, token_candidates
+from backend.deps import (
+    TOKEN_COOKIE,
+    TOKEN_QUERY,
+    WS_CLOSE_UNAUTHORIZED,
+    TokenValidator,
+    accepts,
+    authorized,
+    set_token_cookie,
+    token_candidates,
+    unauthorized,
+)
 
 log = logging.getLogger(__name__)
 
-WS_CLOSE_UNAUTHORIZED = 4401
 WS_CLOSE_UPSTREAM_DOWN = 1011
 # Request headers worth passing to viser's static file server, and response headers back.
 FORWARD_REQUEST_HEADERS = ("accept", "accept-encoding", "accept-language", "user-agent")
 FORWARD_RESPONSE_HEADERS = ("content-type", "content-encoding", "cache-control", "etag", "last-modified")
 # Close codes a peer may not send (RFC 6455 §7.4.1): they mean "none given" or "abnormal".
 _RESERVED_CLOSE_CODES = {1005, 1006, 1015}
-
-TokenValidator = Callable[[str | None], bool]
-
-
-# -- the token check -------------------------------------------------------------------------
-
-
-def _accepts(valid_token: TokenValidator, token: str | None) -> bool:
-    """valid_token(token), failing closed: only True accepts; an exception rejects and is logged."""
-    try:
-        return valid_token(token) is True
-    except Exception:
-        log.exception("token check failed (treated as a wrong token)")
-        return False
-
-
-def _any_accepted(valid_token: TokenValidator, conn: HTTPConnection) -> bool:
-    """Whether any token the connection carries passes (None is tried when it carries none)."""
-    tokens: list[str | None] = [*token_candidates(conn)] or [None]
-    return any(_accepts(valid_token, token) for token in tokens)
-
-
-_UNAUTHORIZED = HTTPException(
-    status_code=401,
-    detail=f"token: missing or wrong (Bearer header, ?{TOKEN_QUERY}= or the {TOKEN_COOKIE} cookie)",
-    headers={"WWW-Authenticate": "Bearer"},
-)
-
 
 # -- URLs ------------------------------------------------------------------------------------
 
@@ -134,8 +114,8 @@ def viewer_router(
     prefix = "/" + prefix.strip("/")
 
     async def require_token(request: Request) -> None:
-        if not _any_accepted(valid_token, request):
-            raise _UNAUTHORIZED
+        if not authorized(request, valid_token):
+            raise unauthorized()
 
     guard = [Depends(require_token)]
     router = APIRouter(tags=["viewer"])
@@ -173,16 +153,14 @@ def viewer_router(
         out = {k: v for k in FORWARD_RESPONSE_HEADERS if (v := upstream.headers.get(k)) is not None}
         response = Response(content=body, status_code=upstream.status_code, headers=out)
         query_token = request.query_params.get(TOKEN_QUERY)
-        if query_token and _accepts(valid_token, query_token):
-            # The page's WebSocket URL drops the query string: the cookie carries the token.
-            response.set_cookie(TOKEN_COOKIE, query_token, httponly=True, samesite="strict",
-                                secure=request.url.scheme == "https")  # fmt: skip
+        if query_token and accepts(valid_token, query_token):
+            set_token_cookie(response, request, query_token)  # the page's WebSocket URL drops the query
         return response
 
     async def viewer_ws(websocket: WebSocket) -> None:
         """viser's WebSocket, pumped both ways; 4401 without a valid token, 1011 when viser is down."""
         requested = list(websocket.scope.get("subprotocols") or [])
-        if not _any_accepted(valid_token, websocket):
+        if not authorized(websocket, valid_token):
             await websocket.accept(subprotocol=requested[0] if requested else None)
             await websocket.close(code=WS_CLOSE_UNAUTHORIZED, reason="token: missing or wrong")
             return

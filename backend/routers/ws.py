@@ -8,15 +8,10 @@ from typing import Literal
 
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
-from backend.deps import token_candidates, valid_token
+from backend.deps import WS_CLOSE_UNAUTHORIZED, authorized
 from backend.telemetry import decimate_minmax, encode_binary, encode_json
 
 router = APIRouter(tags=["websockets"])
-
-
-def _authorized(ws: WebSocket) -> bool:
-    settings = ws.app.state.services.settings
-    return any(valid_token(settings, t) for t in token_candidates(ws))
 
 
 @router.websocket("/ws/telemetry")
@@ -27,8 +22,8 @@ async def telemetry(
     max_samples: int | None = Query(None, ge=2, le=100_000, description="Decimate to at most this many per channel."),
 ) -> None:
     """Frames of every sample since the last frame, at rate_hz; a slow client loses old samples."""
-    if not _authorized(ws):
-        await ws.close(code=4401, reason="token: missing or wrong")
+    if not authorized(ws):
+        await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason="token: missing or wrong")
         return
     await ws.accept()
     hub = ws.app.state.hub
@@ -67,8 +62,8 @@ async def telemetry(
 @router.websocket("/ws/events")
 async def events(ws: WebSocket) -> None:
     """Mode and gain changes, trips, runs started/progress/finished, lease changes."""
-    if not _authorized(ws):
-        await ws.close(code=4401, reason="token: missing or wrong")
+    if not authorized(ws):
+        await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason="token: missing or wrong")
         return
     await ws.accept()
     bus = ws.app.state.services.events

@@ -57,6 +57,23 @@ def test_token_by_query_once_then_cookie(api: TestClient) -> None:
     assert api.get("/api/health?token=wrong").status_code == 401
 
 
+@pytest.mark.parametrize("scheme", ["http", "https"])
+def test_every_token_cookie_is_the_one_cookie(segment: str, tmp_path: Path, scheme: str) -> None:
+    """A valid ?token= on a route, /docs or the panel's / sets the same cookie: HttpOnly, SameSite
+    strict, and Secure over https (one set_token_cookie; the viewer proxy's is it too)."""
+    settings = Settings(segment=segment, token=TOKEN, data_dir=tmp_path / "data")
+    with TestClient(create_app(settings), base_url=f"{scheme}://testserver") as client:
+        for path in ("/api/health", "/docs", "/"):
+            r = client.get(f"{path}?token={TOKEN}", follow_redirects=False)
+            assert r.status_code in (200, 303), (path, r.status_code)
+            cookie = r.headers["set-cookie"].lower()
+            assert cookie.startswith(f"softarm_token={TOKEN.lower()};") and "httponly" in cookie, (path, cookie)
+            assert "samesite=strict" in cookie and ("secure" in cookie) is (scheme == "https"), (path, cookie)
+            client.cookies.clear()
+        r = client.get("/api/health", headers={"Authorization": "Bearer wrong"})
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+
+
 @pytest.mark.parametrize(("method", "path", "body"), WRITES)
 def test_writes_need_the_lease(api: TestClient, method: str, path: str, body: dict | None) -> None:
     r = api.request(method, path, headers=AUTH, json=body)
