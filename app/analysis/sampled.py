@@ -14,7 +14,7 @@ the inner PI on the model's torque or the sensors'. That is linear while no limi
 The loop is stable iff its map over one period (one tick, or `ratio` ticks for a cascade) has
 every eigenvalue inside the unit circle (by a margin: MIN_DECAY_PER_S).
 
-An integrator whose gain is 0 is left out (its state never changes: no loop, as pid_tf adds no
+An integrator whose gain is 0 (below GAIN_RESOLUTION) is left out (its state never changes: no loop, as pid_tf adds no
 pole for an absent term), and so is the observer where the law never reads it.
 """
 
@@ -28,6 +28,7 @@ import numpy.typing as npt
 import scipy.linalg
 from pydantic import BaseModel, ConfigDict
 
+from app.analysis.stability import GAIN_RESOLUTION
 from app.channels import TICK_HZ
 from app.control.layout import Law
 from drivers.params import JointParams
@@ -89,6 +90,11 @@ def _plant(p: JointParams, clamped: bool, dt_s: float) -> tuple[Matrix, Matrix]:
     return e[:n, :n], e[:n, n]
 
 
+def _present(gain: float | int | str) -> bool:
+    """Whether an integral gain makes an integrator (as pid_tf: below GAIN_RESOLUTION it is absent)."""
+    return abs(float(gain)) >= GAIN_RESOLUTION
+
+
 def _states(law: Law, g: GainMap) -> tuple[str, ...]:
     """The loop's state: the plant's, then the controller's that take part."""
     clamped = law == Law.TORQUE
@@ -97,10 +103,10 @@ def _states(law: Law, g: GainMap) -> tuple[str, ...]:
     if reads_velocity:
         names += ["vel", "angle_hat"]
     if law == Law.PID:
-        names += ["angle_prev", "dterm"] + (["i_pid"] if g["Ki"] else [])
+        names += ["angle_prev", "dterm"] + (["i_pid"] if _present(g["Ki"]) else [])
     if law in _CASCADES:
-        names += ["tau_ref"] + (["i_pos"] if g["Ki_pos"] else [])
-    if law in (*_CASCADES, Law.TORQUE) and g["Ki_tau"]:
+        names += ["tau_ref"] + (["i_pos"] if _present(g["Ki_pos"]) else [])
+    if law in (*_CASCADES, Law.TORQUE) and _present(g["Ki_tau"]):
         names.append("i_tau")
     return tuple(names)
 

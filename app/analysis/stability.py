@@ -190,10 +190,16 @@ def cascade_stability(
     )
 
 
+GAIN_RESOLUTION = 1e-12
+"""A gain smaller than this is absent: its term moves Δp by less than 1e-15 kg/cm² per encoder step,
+and as a transfer function coefficient scipy reads it as a leading zero ("badly conditioned")."""
+
+
 def pid_tf(Kp: float, Ki: float, Kd: float, Tf_s: float = 0.005) -> ct.TransferFunction:
     """PID of eq. 9 with a filtered derivative: Kp + Ki/s + Kd s / (1 + Tf s); absent terms add no pole."""
     if Tf_s <= 0.0:
         raise ValueError("the derivative filter time Tf_s must be positive")
+    Kp, Ki, Kd = (0.0 if abs(k) < GAIN_RESOLUTION else k for k in (Kp, Ki, Kd))
     controller = ct.tf([Kp], [1.0])
     if Ki != 0.0:
         controller = controller + ct.tf([Ki], [1.0, 0.0])

@@ -100,3 +100,10 @@ def test_run_analysis_makes_numpy_trouble_an_analysis_error() -> None:
             run_analysis(trouble)
     with pytest.raises(ANALYSIS_ERRORS):  # no loop at all: the ValueError every interface reports
         _verdict("p-only", Kp=0.0)
+
+
+@pytest.mark.parametrize("overrides", [{"Kp": 0.0, "Ki": 1.0, "Kd": 1.9e-271}, {"Kp": 1.0, "Ki": 1e-200, "Kd": 0.0}])
+def test_a_vanishing_gain_is_an_absent_term_in_both_analyses(overrides: dict[str, float]) -> None:
+    """No "badly conditioned" warning from scipy (an error under pytest), and the same verdict as 0."""
+    zeroed = {k: (0.0 if abs(v) < 1e-12 else v) for k, v in overrides.items()}
+    assert _verdict("pid", **overrides)["stable"] is _verdict("pid", **zeroed)["stable"] is True
