@@ -17,11 +17,11 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any
 
-from annotated_types import Ge, Gt, Le, Lt
 from pydantic import Field, ValidationError, field_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict, SettingsError
 
+from app.bounds import field_bounds
 from app.errors import UsageError
 
 ENV_PREFIX = "SOFTARM_"
@@ -90,23 +90,9 @@ def env_name(field: str) -> str:
 
 
 def _allowed(info: FieldInfo | None) -> str:
-    """What a numeric setting allows ('an integer ≥ 1 and ≤ 65535'), or '' for other settings."""
-    if info is None:
-        return ""
-    bounds = []
-    for m in info.metadata:
-        if isinstance(m, Gt):
-            bounds.append(f"> {m.gt}")
-        elif isinstance(m, Ge):
-            bounds.append(f"≥ {m.ge}")
-        elif isinstance(m, Lt):
-            bounds.append(f"< {m.lt}")
-        elif isinstance(m, Le):
-            bounds.append(f"≤ {m.le}")
-    if not bounds:
-        return ""
-    kind = "an integer" if info.annotation is int else "a finite number"
-    return f"{kind} {' and '.join(bounds)}"
+    """What a numeric setting allows ('an integer from 1 to 65535'), or '' for other settings."""
+    bounds = field_bounds(info) if info is not None else None
+    return bounds.describe() if bounds is not None and bounds.bounded else ""
 
 
 def settings_error(exc: ValidationError | SettingsError) -> UsageError:

@@ -27,6 +27,7 @@ from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from app.bounds import Bounds
 from app.control.gains import GAINS_MODEL, PRESETS
 from app.errors import UsageError, json_safe, validation_message
 from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES, PLAN_KINDS
@@ -128,35 +129,16 @@ Register = Callable[[Commands], None]
 
 
 @dataclass(frozen=True)
-class Number:
+class Number(Bounds):
     """An argparse `type`: an integer or a finite number within a range, refused in one line otherwise."""
 
-    low: float | None = None
-    high: float | None = None
-    integer: bool = False
-    low_open: bool = False
-    high_open: bool = False
     unit: str = ""
     note: str = ""
     text: str = ""  # says it all, instead of the generated description
 
-    def describe(self) -> str:
+    def describe(self, unit: str = "", note: str = "") -> str:
         """What is allowed, e.g. 'an integer from 0 to 4294967295' or 'a number > 0 and ≤ 3600 s'."""
-        if self.text:
-            return self.text
-        if self.low is None and self.high is None:
-            return "an integer" if self.integer else "a finite number"
-        kind = "an integer" if self.integer else "a number"
-        unit = f" {self.unit}" if self.unit else ""
-        note = f" ({self.note})" if self.note else ""
-        if self.low is not None and self.high is not None and not (self.low_open or self.high_open):
-            return f"{kind} from {_num(self.low)} to {_num(self.high)}{unit}{note}"
-        parts = []
-        if self.low is not None:
-            parts.append(f"{'>' if self.low_open else '≥'} {_num(self.low)}")
-        if self.high is not None:
-            parts.append(f"{'<' if self.high_open else '≤'} {_num(self.high)}")
-        return f"{kind} {' and '.join(parts)}{unit}{note}"
+        return self.text or super().describe(unit or self.unit, note or self.note)
 
     def __call__(self, text: str) -> float:
         try:
@@ -166,15 +148,6 @@ class Number:
         if not math.isfinite(value) or not self.contains(value):
             raise argparse.ArgumentTypeError(f"{self.describe()} (got {text!r})")
         return value
-
-    def contains(self, value: float) -> bool:
-        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
-            return False
-        return not (self.high is not None and (value >= self.high if self.high_open else value > self.high))
-
-
-def _num(x: float) -> str:
-    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
 def number_help(help: str, kind: Number, default: Any = None) -> str:

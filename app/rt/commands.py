@@ -14,8 +14,8 @@ from functools import cache
 
 import numpy as np
 import numpy.typing as npt
-from annotated_types import Ge, Gt, Le, Lt
 
+from app.bounds import field_bounds
 from app.control.gains import GAINS_MODEL, encode_gain
 from app.control.layout import GAIN_INDEX, N_GAINS
 
@@ -90,16 +90,11 @@ def gain_bounds() -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt
             if name == "feedback":
                 lo[i], hi[i] = 0.0, 1.0
                 continue
-            for c in field.metadata:
-                if isinstance(c, Ge):
-                    lo[i] = max(lo[i], float(c.ge))  # type: ignore[arg-type]
-                elif isinstance(c, Gt):
-                    lo[i] = max(lo[i], float(c.gt))  # type: ignore[arg-type]
-                    strict_lo[i] = True
-                elif isinstance(c, Le):
-                    hi[i] = min(hi[i], float(c.le))  # type: ignore[arg-type]
-                elif isinstance(c, Lt):
-                    hi[i] = min(hi[i], float(c.lt))  # type: ignore[arg-type]
+            b = field_bounds(field)
+            if b.low is not None and (b.low > lo[i] or (b.low == lo[i] and b.low_open)):
+                lo[i], strict_lo[i] = b.low, b.low_open
+            if b.high is not None:
+                hi[i] = min(hi[i], b.high)
     return lo, hi, strict_lo
 
 

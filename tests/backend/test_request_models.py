@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from annotated_types import Ge, Gt, Le, Lt
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 
 from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
+from app.bounds import field_bounds
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import N_GAINS
 from app.errors import json_safe, validation_message
@@ -152,7 +152,7 @@ def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model:
     for name, field in model.model_fields.items():
         if name in ("feedback", "kind", "steps"):  # a text, a tag, a list checked item by item
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         assert math.isfinite(lo) and math.isfinite(hi), f"{model.__name__}.{name}: needs finite bounds"
         with pytest.raises(ValidationError):
             model.model_validate({name: True})
@@ -161,27 +161,13 @@ def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model:
 # -- what passes the models: the analysis of any valid model with any valid gains ------------
 
 
-def _bounds(field: Any) -> tuple[float, float]:
-    lo, hi = -math.inf, math.inf
-    for c in field.metadata:
-        if isinstance(c, Ge):
-            lo = float(c.ge)
-        elif isinstance(c, Gt):
-            lo = math.nextafter(float(c.gt), math.inf)
-        elif isinstance(c, Le):
-            hi = float(c.le)
-        elif isinstance(c, Lt):
-            hi = math.nextafter(float(c.lt), -math.inf)
-    return lo, hi
-
-
 def within(model: type[BaseModel], skip: tuple[str, ...] = ()) -> st.SearchStrategy[dict[str, Any]]:
     """Any subset of the model's fields, each anywhere in its range (hypothesis favours the edges)."""
     fields: dict[str, st.SearchStrategy[Any]] = {}
     for name, field in model.model_fields.items():
         if name in skip:
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         fields[name] = st.integers(int(lo), int(hi)) if field.annotation is int else st.floats(lo, hi, allow_nan=False)
     return st.fixed_dictionaries({}, optional=fields)
 
@@ -242,7 +228,7 @@ def test_the_loops_mailbox_check_and_the_models_agree_on_every_gains_bounds(gain
     for name, field in gains_model.model_fields.items():
         if name == "feedback":
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         past = math.nextafter(hi, math.inf) if field.annotation is float else hi + 1
         for value, ok in ((lo, True), (hi, True), (past, False)):
             pack_gains({name: value}, payload)
