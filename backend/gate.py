@@ -5,7 +5,7 @@ calls `stability_gate`, so no route can bypass it. The gains judged are the ones
 run: the controller's current gains (what the loop holds for that preset) with the request's
 overrides, every key of them, and the route sends exactly that vector to the loop (so two racing
 requests each apply a vector that was judged, never a mix of both). Unstable gains, and gains of
-a law other than off that the analysis finds no verdict for, are refused with 409 and the
+a law that runs gains but gets no verdict from the analysis, are refused with 409 and the
 analysis unless the request says `force`. Sweeps run on the simulator in a child process, never
 on the loop: they are not gated.
 """
@@ -18,10 +18,11 @@ from typing import Any
 from fastapi import HTTPException
 from fastapi.concurrency import run_in_threadpool
 
-from app.analysis.summary import ANALYSIS_ERRORS, run_analysis, stability_of
+from app.analysis.summary import ANALYSIS_ERRORS, run_analysis, runs_gains, stability_of
 from app.control.gains import PRESETS, resolve
 from app.control.layout import Law
 from app.errors import json_safe, one_line
+from app.experiments.plans import Plan, plan_loop
 from app.rt.client import ControlClient
 from backend.control import all_gains
 from backend.deps import Services
@@ -36,20 +37,20 @@ def loop_model(client: ControlClient) -> JointParams:
     return JointParams.model_validate(client.seg.info.get("model", {}))
 
 
-def _verdict(mode: str, gains: dict[str, Any], model: JointParams) -> tuple[StabilityPublic | None, str]:
-    """(the verdict, "") or (None, why there is none); (None, "") for off, which runs no loop.
+def _verdict(law: Law, gains: dict[str, Any], model: JointParams) -> tuple[StabilityPublic | None, str]:
+    """(the verdict, "") or (None, why there is none); (None, "") for a law that runs no gains (off,
+    the relay).
 
-    An empty verdict for any other law is no verdict, not a pass: a law without an analysis
-    must not reach the loop unjudged.
+    An empty verdict for a law that runs gains is no verdict, not a pass: a law without an
+    analysis must not reach the loop unjudged.
     """
-    law = PRESETS[mode].law
     try:
         result = run_analysis(stability_of, law, gains, model)
         if result:
             return StabilityPublic.model_validate(json_safe(result)), ""
-        return None, "" if law == Law.OFF else f"no analysis of the {law.name.lower()} law"
+        return None, f"no analysis of the {law.name.lower()} law" if runs_gains(law) else ""
     except ANALYSIS_ERRORS as exc:  # pydantic's ValidationError is a ValueError too
-        log.warning("no stability verdict for %s %s: %r", mode, gains, exc)
+        log.warning("no stability verdict for %s %s: %r", law.name.lower(), gains, exc)
         return None, one_line(exc)
 
 
@@ -67,11 +68,13 @@ async def stability_gate(
     mode: str,
     overrides: dict[str, Any],
     force: bool,
+    plan: Plan | None = None,
 ) -> tuple[dict[str, Any], StabilityPublic | None]:
-    """(the gains the loop will run, the verdict) if they may go to the loop; else 422 or 409.
+    """(the gains the loop will run, every key; the verdict) if they may go to the loop; else 422 or 409.
 
     422 (audited `invalid`) when a gain is unknown or out of its range; 409 (audited `refused`)
-    with the analysis when the loop would be unstable or there is no verdict, unless force.
+    with the analysis when the loop would be unstable or there is no verdict, unless force. With
+    a plan, the loop judged is the one the plan runs (a torque step: the inner loop alone).
     """
     _, every = all_gains(client)
     try:
@@ -79,7 +82,8 @@ async def stability_gate(
     except ValueError as exc:
         services.audit.record(who, action, request, "invalid", f"gains.{exc}")
         raise HTTPException(status_code=422, detail=f"gains.{exc}") from None
-    verdict, why = await run_in_threadpool(_verdict, mode, full, loop_model(client))  # numpy: off the event loop
+    law, judged = plan_loop(plan, PRESETS[mode].law, full) if plan is not None else (PRESETS[mode].law, full)
+    verdict, why = await run_in_threadpool(_verdict, law, judged, loop_model(client))  # numpy: off the event loop
     if force:
         return full, verdict
     if why:

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
-from app.control.gains import P_MAX, PRESETS
+from app.control.gains import GAINS_MODEL, P_MAX, PRESETS
 from app.control.layout import N_REF, Law
 from app.errors import validation_message
 from app.experiments.program import (
@@ -288,6 +288,23 @@ def check_plan_controller(plan: Plan, controller: str, live: bool = False, field
         plan_law(plan.program(), law)
     except ValueError as exc:  # the loop's own rule, named as the caller names the controller
         raise ValueError(f"{field}: {controller}: {str(exc).removeprefix('controller: ')}") from None
+
+
+def plan_loop(plan: Plan, law: Law, gains: dict[str, Any]) -> tuple[Law, dict[str, Any]]:
+    """The law and gains the loop runs for `plan` under a controller of `law` with `gains` (every
+    key of its model): what the stability gate judges.
+
+    plan_law's rule: a torque plan runs the inner loop alone (on the force sensors for PI-PI),
+    the relay and an open-loop step run no gains (empty), any other plan the controller as named.
+    """
+    run_law, sensors = plan_law(plan.program(), law)
+    if run_law == law:
+        return law, dict(gains)
+    if run_law != Law.TORQUE:
+        return run_law, {}
+    model = GAINS_MODEL[Law.TORQUE]
+    inner = {k: v for k, v in gains.items() if k in model.model_fields}
+    return run_law, model.model_validate({**inner, "feedback": "sensors" if sensors else "model"}).model_dump()
 
 
 def parse_plan(data: dict[str, Any]) -> Plan:

@@ -79,7 +79,7 @@ async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, 
     gains = None  # no gains given: the loop runs the ones it holds (each came through the gate)
     if body.gains:  # every key of what was judged: a PUT racing this one cannot mix in unjudged values
         gains, _ = await stability_gate(services, client, lease.holder, "experiment", request, body.controller,
-                                        body.gains, body.force)  # fmt: skip
+                                        body.gains, body.force, plan)  # fmt: skip
     run_id = new_run_id()
     await audited(services, lease.holder, "experiment", request, client,
                   lambda: client.plan_command(plan, body.controller, gains, run_id=run_id,

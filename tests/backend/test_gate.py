@@ -7,7 +7,9 @@ from typing import Any
 import pytest
 
 import backend.gate
-from app.control.gains import resolve
+from app.control.gains import PRESETS, resolve
+from app.control.layout import Law
+from app.experiments.plans import RelayPlan, TorqueStepPlan, plan_loop
 from drivers.params import JointParams
 
 
@@ -15,16 +17,31 @@ def test_an_empty_analysis_is_no_verdict_for_any_law_but_off(monkeypatch: pytest
     """A law the analysis has nothing for must not reach the loop unjudged (torque mode once did)."""
     monkeypatch.setattr(backend.gate, "stability_of", lambda law, gains, p: {})
     for mode in ("torque", "pid", "pi-mbpi", "p-only"):
-        verdict, why = backend.gate._verdict(mode, resolve(mode)[1].model_dump(), JointParams())
+        law = PRESETS[mode].law
+        verdict, why = backend.gate._verdict(law, resolve(mode)[1].model_dump(), JointParams())
         assert verdict is None and why, mode
-    assert backend.gate._verdict("off", {}, JointParams()) == (None, "")
+    for law in (Law.OFF, Law.RELAY):  # they run no gains: nothing to judge
+        assert backend.gate._verdict(law, {}, JointParams()) == (None, "")
 
 
 def test_torque_gains_get_a_verdict() -> None:
     def judged(**gains: Any) -> Any:
-        return backend.gate._verdict("torque", resolve("torque", gains)[1].model_dump(), JointParams())
+        return backend.gate._verdict(Law.TORQUE, resolve("torque", gains)[1].model_dump(), JointParams())
 
     verdict, why = judged()
     assert verdict is not None and verdict.stable and not why
     verdict, why = judged(Tv=1e-4)
     assert verdict is not None and not verdict.stable and verdict.sampled is not None
+
+
+def test_a_torque_plan_is_judged_as_the_inner_loop_it_runs() -> None:
+    """A torque step under a cascade runs its inner loop alone (PI-PI's on the sensors): that is judged."""
+    cascade = resolve("pi-pi", {"Tv": 1e-4})[1].model_dump()
+    law, judged = plan_loop(TorqueStepPlan(), Law.PI_PI, cascade)
+    assert law == Law.TORQUE and judged["feedback"] == "sensors" and judged["Kp_tau"] == cascade["Kp_tau"]
+    verdict, _ = backend.gate._verdict(law, judged, JointParams())
+    assert verdict is not None and verdict.stable  # on the sensors the observer is not in the loop
+    law, judged = plan_loop(TorqueStepPlan(), Law.PI_MBPI, resolve("pi-mbpi", {"Tv": 1e-4})[1].model_dump())
+    verdict, _ = backend.gate._verdict(law, judged, JointParams())
+    assert judged["feedback"] == "model" and verdict is not None and not verdict.stable
+    assert plan_loop(RelayPlan(), Law.PID, resolve("pid")[1].model_dump()) == (Law.RELAY, {})
