@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
 from pydantic_core import PydanticCustomError
 
-from app.analysis import Identification, RuleGains, UltimateGain
+from app.analysis import Identification, RuleGains, SampledStability, UltimateGain
 from app.analysis.stability import ComplexPair
 from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
 from app.experiments.plans import Plan, SinePlan
@@ -121,7 +121,9 @@ class AnalysisRequest(_In):
 
 class StabilityPublic(_Out):
     """The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
-    PID's poles and margins. Fields the law's analysis has not are null; a null margin is infinite."""
+    PID's poles and margins, the torque loop's poles; and the loop as sampled (the tick, the
+    cascade's outer hold `ratio`, the velocity observer `Tv`). `stable` only when both analyses
+    say so. Fields the law's analysis has not are null; a null margin is infinite."""
 
     stable: bool
     poles: list[ComplexPair]
@@ -133,6 +135,7 @@ class StabilityPublic(_Out):
     phase_margin_deg: float | None = None
     crossover_rad_s: float | None = None
     phase_crossover_rad_s: float | None = None
+    sampled: SampledStability | None = None
 
 
 class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an _Out

@@ -18,16 +18,16 @@ from typing import Any
 
 import numpy as np
 import pytest
-from annotated_types import Ge, Gt, Le, Lt
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 
-from app.analysis.summary import analyze
+from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
+from app.bounds import field_bounds
 from app.channels import K_T, N_CHANNELS
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import N_GAINS
-from app.errors import validation_message
+from app.errors import json_safe, validation_message
 from app.experiments.metrics import all_metric_keys, run_metric_keys
 from app.experiments.plans import (
     PLAN_KINDS,
@@ -41,7 +41,6 @@ from app.experiments.plans import (
 )
 from app.experiments.runner import relay_metrics
 from backend import schemas
-from backend.gate import ANALYSIS_ERRORS, finite, run_analysis
 from backend.main import jsonable_errors
 from backend.schemas import AnalysisPublic, StabilityPublic
 from drivers.params import JointParams
@@ -156,7 +155,7 @@ def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model:
     for name, field in model.model_fields.items():
         if name in ("feedback", "kind", "steps"):  # a text, a tag, a list checked item by item
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         assert math.isfinite(lo) and math.isfinite(hi), f"{model.__name__}.{name}: needs finite bounds"
         with pytest.raises(ValidationError):
             model.model_validate({name: True})
@@ -165,27 +164,13 @@ def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model:
 # -- what passes the models: the analysis of any valid model with any valid gains ------------
 
 
-def _bounds(field: Any) -> tuple[float, float]:
-    lo, hi = -math.inf, math.inf
-    for c in field.metadata:
-        if isinstance(c, Ge):
-            lo = float(c.ge)
-        elif isinstance(c, Gt):
-            lo = math.nextafter(float(c.gt), math.inf)
-        elif isinstance(c, Le):
-            hi = float(c.le)
-        elif isinstance(c, Lt):
-            hi = math.nextafter(float(c.lt), -math.inf)
-    return lo, hi
-
-
 def within(model: type[BaseModel], skip: tuple[str, ...] = ()) -> st.SearchStrategy[dict[str, Any]]:
     """Any subset of the model's fields, each anywhere in its range (hypothesis favours the edges)."""
     fields: dict[str, st.SearchStrategy[Any]] = {}
     for name, field in model.model_fields.items():
         if name in skip:
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         fields[name] = st.integers(int(lo), int(hi)) if field.annotation is int else st.floats(lo, hi, allow_nan=False)
     return st.fixed_dictionaries({}, optional=fields)
 
@@ -199,7 +184,7 @@ def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: 
     model = JointParams.model_validate(data.draw(within(JointParams)))
     gains = data.draw(within(GAINS_MODEL[PRESETS[mode].law], skip=("feedback",)))
     try:
-        result = AnalysisPublic.model_validate(finite(run_analysis(analyze, mode, gains, model)))
+        result = AnalysisPublic.model_validate(json_safe(run_analysis(analyze, mode, gains, model)))
     except ValidationError:
         raise  # the wire type does not hold what the analysis says: a drift, not an input's fault
     except ANALYSIS_ERRORS:
@@ -260,7 +245,7 @@ def test_the_loops_mailbox_check_and_the_models_agree_on_every_gains_bounds(gain
     for name, field in gains_model.model_fields.items():
         if name == "feedback":
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         past = math.nextafter(hi, math.inf) if field.annotation is float else hi + 1
         for value, ok in ((lo, True), (hi, True), (past, False)):
             pack_gains({name: value}, payload)
