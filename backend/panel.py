@@ -11,8 +11,8 @@ from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from app.settings import Settings
 from backend.deps import TOKEN_QUERY, set_token_cookie, valid_token
-from backend.settings import Settings
 
 NOT_BUILT = """<!doctype html><meta charset="utf-8"><title>softarm</title>
 <p>The operator panel is not built. <code>make run</code> builds it (npm ci, then the build);
@@ -32,7 +32,7 @@ def mount_panel(app: FastAPI, settings: Settings) -> None:
         if token is not None:
             response: Response = RedirectResponse("/", status_code=303)
             if valid_token(settings, token):
-                set_token_cookie(response, settings)
+                set_token_cookie(response, request, token)
             return response
         page = root / "index.html"
         if not page.is_file():

@@ -60,7 +60,7 @@ class UltimateGain(BaseModel):
     omega_crit_rad_s: float
 
 
-def _sorted_pairs(values: npt.NDArray[np.complex128]) -> list[ComplexPair]:
+def sorted_pairs(values: npt.NDArray[np.complex128]) -> list[ComplexPair]:
     """Complex values as [re, im] pairs, most unstable first."""
     ordered = sorted((complex(v) for v in values), key=lambda z: (-z.real, z.imag))
     return [(z.real, z.imag) for z in ordered]
@@ -162,10 +162,11 @@ def hurwitz_minors(coeffs: npt.ArrayLike) -> list[float]:
     return [float(np.linalg.det(H[:k, :k])) for k in range(1, H.shape[0] + 1)]
 
 
-def _damping_ratios(poles: npt.NDArray[np.complex128]) -> npt.NDArray[np.float64]:
-    """ζ = −Re/|p| per pole; a pole at the origin counts as undamped (ζ = 0)."""
+def damping_min(poles: npt.NDArray[np.complex128]) -> float:
+    """The least ζ = −Re/|p| over the poles; a pole at the origin counts as undamped (ζ = 0)."""
     magnitude = np.abs(poles)
-    return np.where(magnitude > 0.0, -poles.real / np.where(magnitude > 0.0, magnitude, 1.0), 0.0)
+    ratios = np.where(magnitude > 0.0, -poles.real / np.where(magnitude > 0.0, magnitude, 1.0), 0.0)
+    return float(np.min(ratios))
 
 
 def cascade_stability(
@@ -183,16 +184,22 @@ def cascade_stability(
     return CascadeStability(
         char_poly=char_poly.tolist(),
         hurwitz_minors=minors,
-        poles=_sorted_pairs(poles),
-        damping_min=float(np.min(_damping_ratios(poles))),
+        poles=sorted_pairs(poles),
+        damping_min=damping_min(poles),
         stable=stable,
     )
+
+
+GAIN_RESOLUTION = 1e-12
+"""A gain smaller than this is absent: its term moves Δp by less than 1e-15 kg/cm² per encoder step,
+and as a transfer function coefficient scipy reads it as a leading zero ("badly conditioned")."""
 
 
 def pid_tf(Kp: float, Ki: float, Kd: float, Tf_s: float = 0.005) -> ct.TransferFunction:
     """PID of eq. 9 with a filtered derivative: Kp + Ki/s + Kd s / (1 + Tf s); absent terms add no pole."""
     if Tf_s <= 0.0:
         raise ValueError("the derivative filter time Tf_s must be positive")
+    Kp, Ki, Kd = (0.0 if abs(k) < GAIN_RESOLUTION else k for k in (Kp, Ki, Kd))
     controller = ct.tf([Kp], [1.0])
     if Ki != 0.0:
         controller = controller + ct.tf([Ki], [1.0, 0.0])
@@ -220,8 +227,8 @@ def pid_stability(p: JointParams, Kp: float, Ki: float, Kd: float, Tf_s: float =
     if gain_margin is not None and gain_margin <= 0.0:
         gain_margin = None
     return PidStability(
-        poles=_sorted_pairs(poles),
-        damping_min=float(np.min(_damping_ratios(poles))),
+        poles=sorted_pairs(poles),
+        damping_min=damping_min(poles),
         stable=bool(np.all(poles.real < 0.0)),
         gain_margin=gain_margin,
         gain_margin_db=None if gain_margin is None else 20.0 * math.log10(gain_margin),

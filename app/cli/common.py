@@ -16,7 +16,6 @@ import argparse
 import json
 import math
 import os
-import re
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -27,10 +26,12 @@ from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from app.bounds import Bounds
 from app.control.gains import GAINS_MODEL, PRESETS
-from app.errors import UsageError, validation_message
-from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES, PLAN_KINDS
-from app.settings import Settings, load_settings
+from app.errors import UsageError, json_safe, validation_message
+from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES
+from app.settings import load_settings
+from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 
 PROG = "softarm"
 SEED_MAX = 2**32 - 1
@@ -40,34 +41,8 @@ M = TypeVar("M", bound=BaseModel)
 # -- the command tree -------------------------------------------------------------------------
 
 
-Build = Callable[[argparse.ArgumentParser], None]
-
-
 class Parser(argparse.ArgumentParser):
-    """argparse whose errors are UsageErrors (one line, status 2, no usage dump), and whose
-    options may be added when it is first used (`build`), so that a command whose options need
-    a heavy import (tune's table of controllers) costs nothing to the other commands."""
-
-    def __init__(self, *args: Any, build: Build | None = None, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._softarm_build = build
-
-    def _built(self) -> None:
-        build, self._softarm_build = self._softarm_build, None
-        if build is not None:
-            build(self)
-
-    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
-        self._built()
-        return super().parse_known_args(args, namespace)
-
-    def format_help(self) -> str:
-        self._built()
-        return super().format_help()
-
-    def format_usage(self) -> str:
-        self._built()
-        return super().format_usage()
+    """argparse whose errors are UsageErrors (one line, status 2, no usage dump)."""
 
     def error(self, message: str) -> NoReturn:
         raise UsageError(message)
@@ -88,16 +63,13 @@ class Commands:
 
     def __init__(self, parser: argparse.ArgumentParser) -> None:
         self.parser = parser
-        self._subs: dict[tuple[str, ...], _AddParser] = {
-            (): parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
-        }
+        top = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser,
+                                    title="commands")  # fmt: skip
+        self._subs: dict[tuple[str, ...], _AddParser] = {(): top}
         self._paths: list[tuple[str, ...]] = []
 
     def add(self, path: str, help: str, **kwargs: Any) -> argparse.ArgumentParser:
-        """The command at `path` (its group made first), with `help` in the listing and as its description.
-
-        `build=` (a function of the parser) adds its options when the command is used or its help shown.
-        """
+        """The command at `path` (its group made first), with `help` in the listing and as its description."""
         *group, name = path.split()
         if tuple(group) not in self._subs:
             raise KeyError(f"{' '.join(group)}: no such command group (register it first)")
@@ -112,7 +84,7 @@ class Commands:
         p = self.add(path, help, **kwargs)
         dest = "_".join(path.split()) + "_command"
         self._subs[tuple(path.split())] = p.add_subparsers(
-            dest=dest, required=True, metavar="COMMAND", parser_class=Parser
+            dest=dest, required=True, metavar="COMMAND", parser_class=Parser, title="commands"
         )
         return p
 
@@ -128,35 +100,16 @@ Register = Callable[[Commands], None]
 
 
 @dataclass(frozen=True)
-class Number:
+class Number(Bounds):
     """An argparse `type`: an integer or a finite number within a range, refused in one line otherwise."""
 
-    low: float | None = None
-    high: float | None = None
-    integer: bool = False
-    low_open: bool = False
-    high_open: bool = False
     unit: str = ""
     note: str = ""
     text: str = ""  # says it all, instead of the generated description
 
-    def describe(self) -> str:
+    def describe(self, unit: str = "", note: str = "") -> str:
         """What is allowed, e.g. 'an integer from 0 to 4294967295' or 'a number > 0 and ≤ 3600 s'."""
-        if self.text:
-            return self.text
-        if self.low is None and self.high is None:
-            return "an integer" if self.integer else "a finite number"
-        kind = "an integer" if self.integer else "a number"
-        unit = f" {self.unit}" if self.unit else ""
-        note = f" ({self.note})" if self.note else ""
-        if self.low is not None and self.high is not None and not (self.low_open or self.high_open):
-            return f"{kind} from {_num(self.low)} to {_num(self.high)}{unit}{note}"
-        parts = []
-        if self.low is not None:
-            parts.append(f"{'>' if self.low_open else '≥'} {_num(self.low)}")
-        if self.high is not None:
-            parts.append(f"{'<' if self.high_open else '≤'} {_num(self.high)}")
-        return f"{kind} {' and '.join(parts)}{unit}{note}"
+        return self.text or super().describe(unit or self.unit, note or self.note)
 
     def __call__(self, text: str) -> float:
         try:
@@ -166,15 +119,6 @@ class Number:
         if not math.isfinite(value) or not self.contains(value):
             raise argparse.ArgumentTypeError(f"{self.describe()} (got {text!r})")
         return value
-
-    def contains(self, value: float) -> bool:
-        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
-            return False
-        return not (self.high is not None and (value >= self.high if self.high_open else value > self.high))
-
-
-def _num(x: float) -> str:
-    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
 def number_help(help: str, kind: Number, default: Any = None) -> str:
@@ -192,11 +136,21 @@ def add_number(
 
 SEED = Number(0, SEED_MAX, integer=True)
 COUNT = Number(1, 1_000_000, integer=True)
+POINTS = Number(1, MAX_POINTS, integer=True)
 WORKERS = Number(1, 256, integer=True)
 DURATION = Number(MIN_DURATION_S, MAX_DURATION_S,
                   text=f"a number of seconds from {MIN_DURATION_S:g} (one tick of the 200 Hz outer loop) "
                        f"to {MAX_DURATION_S:g}")  # fmt: skip
 FINITE = Number()
+
+
+def executor(text: str) -> str:
+    """An argparse `type`: `local` or `dask://HOST:PORT` (the studies' one rule, parse_executor)."""
+    try:
+        parse_executor(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{EXECUTOR_RULE} (got {text[:60]!r})") from None
+    return text
 
 
 # -- parent parsers: the options several commands share --------------------------------------
@@ -217,7 +171,8 @@ SEED_PARENT = _parent()
 add_number(SEED_PARENT, "--seed", SEED, 0, "random seed (same seed, same result)")
 
 CONTROLLER = _parent()
-CONTROLLER.add_argument("--controller", default="pi-mbpi", help=f"one of: {', '.join(PRESETS)}")
+CONTROLLER.add_argument("--controller", default="pi-mbpi", choices=PRESETS, metavar="NAME",
+                        help=f"one of: {', '.join(PRESETS)}")  # fmt: skip
 
 SET = _parent()
 SET.add_argument("--set", action="append", metavar="KEY=VALUE", help="a gain (or a plan field, where a plan runs)")
@@ -235,7 +190,7 @@ PLAN_SET = _parent()
 PLAN_SET.add_argument("--plan-set", action="append", metavar="KEY=VALUE", help="a plan field, e.g. duration_s=5")
 
 EXECUTOR = _parent()
-EXECUTOR.add_argument("--executor", default="local", help="local (every core) or dask://HOST:PORT")
+EXECUTOR.add_argument("--executor", default="local", type=executor, help="local (every core) or dask://HOST:PORT")
 add_number(EXECUTOR, "--workers", WORKERS, None, "local: processes (default: one per core)")
 
 
@@ -315,34 +270,13 @@ def validate_model(model: type[M], values: dict[str, Any], option: str) -> M:
         raise UsageError(validation_message(exc)) from None
 
 
-def check_controller(name: str, option: str = "--controller") -> str:
-    if name not in PRESETS:
-        raise UsageError(f"{option}: unknown {name!r}; allowed: {', '.join(PRESETS)}")
-    return name
-
-
-def check_plan_kind(kind: str, option: str = "PLAN", exclude: Sequence[str] = ()) -> str:
-    allowed = [k for k in PLAN_KINDS if k not in exclude]
-    if kind not in allowed:
-        raise UsageError(f"{option}: unknown {kind!r}; allowed: {', '.join(allowed)}")
-    return kind
-
-
-def check_executor(text: str, option: str = "--executor") -> str:
-    """local, or dask://HOST:PORT (a running scheduler)."""
-    if text != "local" and not re.fullmatch(r"dask://[^\s:/]+:\d{1,5}", text):
-        raise UsageError(f"{option}: {text!r}; allowed: local, dask://HOST:PORT")
-    return text
-
-
 def plan_fields(kind: str) -> set[str]:
-    """The fields of the plan of `kind` (from the one kind → class table)."""
-    return set(PLAN_CLASSES[check_plan_kind(kind)].model_fields)
+    """The fields of the plan of `kind` (from the one kind → class table; the parser checked the kind)."""
+    return set(PLAN_CLASSES[kind].model_fields)
 
 
 def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str]) -> tuple[dict, dict]:
     """Route --set keys to the controller's gains or to the plan; anything else is an error."""
-    check_controller(controller)
     gain_fields = set(GAINS_MODEL[PRESETS[controller].law].model_fields)
     gains = {k: v for k, v in settings.items() if k in gain_fields}
     plan = {k: v for k, v in settings.items() if k in plan_keys and k not in gain_fields}
@@ -356,11 +290,6 @@ def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str
 # -- settings and the data directory ---------------------------------------------------------
 
 
-def settings() -> Settings:
-    """The settings, read now (environment and .env); UsageError naming the bad variable."""
-    return load_settings()
-
-
 def data_root(given: str | None, option: str = "--data-dir") -> Path:
     """The data directory: `given` (the option), else the settings' one; checked before anything is written.
 
@@ -368,7 +297,7 @@ def data_root(given: str | None, option: str = "--data-dir") -> Path:
     writable directory; a path that is a file, or under one, or unwritable is a UsageError.
     """
     name = option if given is not None else "SOFTARM_DATA_DIR"
-    path = Path(given).expanduser().resolve() if given is not None else settings().data_root
+    path = Path(given).expanduser().resolve() if given is not None else load_settings().data_root
     if path.exists() and not path.is_dir():
         raise UsageError(f"{name}: {path} is a file, not a directory")
     existing = path
@@ -398,21 +327,6 @@ def new_file(given: str, option: str = "--out") -> Path:
 # -- output ----------------------------------------------------------------------------------
 
 
-def _finite(obj: Any) -> Any:
-    """JSON has no NaN or infinity: non-finite numbers become null; paths become text."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
-        return _finite(obj.item())
-    return obj
-
-
 def emit_json(obj: Any, indent: int | None = None) -> None:
     """The one JSON printer: one object on stdout, `allow_nan=False`, flushed.
 
@@ -420,7 +334,7 @@ def emit_json(obj: Any, indent: int | None = None) -> None:
     as BrokenPipeError now, which `app.cli.main` ends quietly, not at interpreter exit.
     """
     separators = None if indent else (",", ":")
-    sys.stdout.write(json.dumps(_finite(obj), indent=indent, separators=separators, allow_nan=False) + "\n")
+    sys.stdout.write(json.dumps(json_safe(obj), indent=indent, separators=separators, allow_nan=False) + "\n")
     sys.stdout.flush()
 
 

@@ -5,17 +5,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-import numpy as np
-
 from app.cli import common
 from app.cli.common import UsageError
-from app.control.gains import PRESETS, resolve
-from app.control.layout import Law
-from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, parse_plan, runs_controller
+from app.control.gains import resolve
+from app.errors import one_line
+from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, check_plan_controller, parse_plan, runs_controller
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
-
-TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI)
 
 
 def register(commands: common.Commands) -> None:
@@ -24,7 +20,7 @@ def register(commands: common.Commands) -> None:
     e = commands.add("experiment", "run a plan headless on the simulator",
                      parents=[common.CONTROLLER, common.SET, common.PLANT, common.MODEL, CALIBRATION,
                               common.SEED_PARENT, common.JSON, common.DATA_DIR])  # fmt: skip
-    e.add_argument("plan", metavar="PLAN", help=f"one of: {', '.join(PLAN_KINDS)}")
+    e.add_argument("plan", metavar="PLAN", choices=PLAN_KINDS, help=f"one of: {', '.join(PLAN_KINDS)}")
     e.add_argument("--duration", type=common.FINITE, default=None,
                    help=f"run length ({common.DURATION.describe()}; default: the plan's)")  # fmt: skip
     e.add_argument("--no-save", action="store_true", help="do not write a run file")
@@ -63,8 +59,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     """Validate everything (plan, gains, plant, model, seed, data directory), then run and write."""
     from app.experiments.service import run_experiment
 
-    kind = common.check_plan_kind(args.plan)
-    common.check_controller(args.controller)
+    kind = args.plan
     settings = common.parse_assignments(args.set, "--set")
     plan_keys = common.plan_fields(kind)
     # A plan that runs no controller (open-loop-step) takes no gains: --set is the plan's alone.
@@ -76,6 +71,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         plan_values["duration_s"] = args.duration
     try:
         plan = parse_plan({"kind": kind, **plan_values})
+        check_plan_controller(plan, args.controller, field="--controller")
         resolve(args.controller, gains if closed_loop else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -83,8 +79,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     plant = plant_from(args.plant, args.plant_file)
     model = model_from(args.model, profile_model(args.calibration, args.data_dir))
-    if kind == "torque-step" and PRESETS[args.controller].law not in TORQUE_LAWS:
-        raise UsageError(f"--controller: {args.controller} has no torque loop; allowed: torque, pi-pi, pi-mbpi")
     root = None if args.no_save else common.data_root(args.data_dir)
     try:
         outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,
@@ -103,9 +97,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     """The linear analysis of a controller on the model; gains the analysis cannot take are refused."""
-    from app.analysis.summary import analyze
+    from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 
-    common.check_controller(args.controller)
     gains, _ = common.split_settings(args.controller, common.parse_assignments(args.set, "--set"), set())
     try:
         resolve(args.controller, gains)
@@ -127,12 +120,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         critical = (found.K_crit, found.T_crit_s)
         extra["critical_gain_sim"] = {"K_crit": found.K_crit, "T_crit_s": found.T_crit_s, "trials": found.trials}
     try:
-        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
-            result = {**analyze(args.controller, gains, plant, critical), **extra}
-    except (np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
-        # Finite gains the gains model accepted, yet too large for the model's numbers.
+        result = {**run_analysis(analyze, args.controller, gains, plant, critical), **extra}
+    except ANALYSIS_ERRORS as exc:
+        # Values the models accept, yet beyond the numbers of the analysis (as the server's 422).
         named = ", ".join(gains) or "the gains"
-        raise UsageError(f"--set: {named}: too large for the linear analysis ({exc})") from None
+        raise UsageError(f"--set: {named}: no linear analysis for these values ({one_line(exc)})") from None
     if args.json:
         common.emit_json(result)
     else:

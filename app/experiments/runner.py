@@ -20,7 +20,7 @@ from app.control.gains import ControllerSpec, model_vector, resolve
 from app.control.layout import N_REF
 from app.control.state import new_cstate, rest_measurement, switch
 from app.experiments._engine import simulate
-from app.experiments.metrics import compute_metrics, excitation_metrics
+from app.experiments.metrics import RELAY_KEYS, compute_metrics, excitation_metrics
 from app.experiments.plans import OpenLoopPlan, OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
 from app.experiments.program import (
     N_PROGRAM_OUT,
@@ -144,7 +144,7 @@ def relay_metrics(plan: RelayPlan, data: npt.NDArray[np.float64]) -> dict[str, A
     est = relay_estimate(data[:, K_T], data[:, K_REF], data[:, K_ANGLE], data[:, K_DP], plan.settle_s,
                          plan.hysteresis_rad)  # fmt: skip
     if est is None:
-        return {"K_crit": None, "T_crit_s": None, "relay_cycles": 0}
+        return {**dict.fromkeys(RELAY_KEYS), "relay_cycles": 0}  # every key, as a run's metrics always have
     return {"K_crit": est.K_crit, "T_crit_s": est.T_crit_s, "relay_amplitude_rad": est.amplitude_rad,
             "relay_dp_kgcm2": est.relay_dp_kgcm2, "relay_cycles": est.cycles, "zn_pid": est.zn_pid,
             "zn_pi": est.zn_pi}  # fmt: skip

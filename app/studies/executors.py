@@ -11,6 +11,8 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from app.rt import lifeline
+from app.studies.choices import parse_executor
 from app.studies.evaluate import Study, evaluate_chunk
 
 Progress = Callable[[int], None]  # called with the number of points just finished
@@ -20,6 +22,12 @@ def chunked(points: list[dict[str, Any]], workers: int, per_chunk: int | None = 
     """Chunks small enough to balance the workers and show progress, large enough to amortise a task."""
     size = per_chunk or max(1, min(200, len(points) // (8 * max(1, workers)) or 1))
     return [points[i : i + size] for i in range(0, len(points), size)]
+
+
+def _start_worker(parent_pid: int) -> None:
+    """A pool worker (forked): it dies with the process that runs the pool (app.rt.lifeline), warmed."""
+    lifeline.preexec(parent_pid)()
+    _warm_worker()
 
 
 def _warm_worker() -> None:
@@ -43,7 +51,7 @@ def run_local(study: Study, points: list[dict[str, Any]], workers: int | None = 
                 progress(len(c))
         return out
     results: list[list[dict[str, Any]] | None] = [None] * len(chunks)
-    with ProcessPoolExecutor(max_workers=workers, initializer=_warm_worker) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(evaluate_chunk, study, c): i for i, c in enumerate(chunks)}
         for fut in as_completed(futures):
             i = futures[fut]
@@ -76,9 +84,8 @@ def run_dask(study: Study, points: list[dict[str, Any]], address: str,
 
 def run_points(study: Study, points: list[dict[str, Any]], executor: str = "local",
                workers: int | None = None, progress: Progress | None = None) -> list[dict[str, Any]]:  # fmt: skip
-    """Dispatch on the executor: `local` or `dask://HOST:PORT`."""
-    if executor == "local":
+    """Dispatch on the executor: `local` or `dask://HOST:PORT` (ValueError naming it otherwise)."""
+    address = parse_executor(executor)
+    if address is None:
         return run_local(study, points, workers, progress)
-    if executor.startswith("dask://"):
-        return run_dask(study, points, "tcp://" + executor.removeprefix("dask://"), progress)
-    raise ValueError(f"executor: {executor!r}; allowed: local, dask://HOST:PORT")
+    return run_dask(study, points, address, progress)

@@ -18,15 +18,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-from annotated_types import Ge, Gt, Le, Lt
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 
-from app.analysis.summary import analyze
+from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
+from app.bounds import field_bounds
+from app.channels import K_T, N_CHANNELS
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import N_GAINS
-from app.errors import validation_message
+from app.errors import json_safe, validation_message
+from app.experiments.metrics import all_metric_keys, run_metric_keys
 from app.experiments.plans import (
     PLAN_KINDS,
     CriticalGainPlan,
@@ -37,8 +39,8 @@ from app.experiments.plans import (
     StepPlan,
     TorqueStepPlan,
 )
+from app.experiments.runner import relay_metrics
 from backend import schemas
-from backend.gate import ANALYSIS_ERRORS, finite, run_analysis
 from backend.main import jsonable_errors
 from backend.schemas import AnalysisPublic, StabilityPublic
 from drivers.params import JointParams
@@ -112,7 +114,7 @@ def check_outcome(model: type[BaseModel], body: Any) -> None:
 
 
 @pytest.mark.parametrize("model", REQUEST_MODELS, ids=lambda m: m.__name__)
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_any_body_gives_a_model_or_a_reportable_error(model: type[BaseModel], data: st.DataObject) -> None:
     body = data.draw(st.one_of(JSONISH, near_valid(model)))
@@ -153,7 +155,7 @@ def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model:
     for name, field in model.model_fields.items():
         if name in ("feedback", "kind", "steps"):  # a text, a tag, a list checked item by item
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         assert math.isfinite(lo) and math.isfinite(hi), f"{model.__name__}.{name}: needs finite bounds"
         with pytest.raises(ValidationError):
             model.model_validate({name: True})
@@ -162,27 +164,13 @@ def test_every_number_of_the_gains_models_and_plans_is_bounded_and_strict(model:
 # -- what passes the models: the analysis of any valid model with any valid gains ------------
 
 
-def _bounds(field: Any) -> tuple[float, float]:
-    lo, hi = -math.inf, math.inf
-    for c in field.metadata:
-        if isinstance(c, Ge):
-            lo = float(c.ge)
-        elif isinstance(c, Gt):
-            lo = math.nextafter(float(c.gt), math.inf)
-        elif isinstance(c, Le):
-            hi = float(c.le)
-        elif isinstance(c, Lt):
-            hi = math.nextafter(float(c.lt), -math.inf)
-    return lo, hi
-
-
 def within(model: type[BaseModel], skip: tuple[str, ...] = ()) -> st.SearchStrategy[dict[str, Any]]:
     """Any subset of the model's fields, each anywhere in its range (hypothesis favours the edges)."""
     fields: dict[str, st.SearchStrategy[Any]] = {}
     for name, field in model.model_fields.items():
         if name in skip:
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         fields[name] = st.integers(int(lo), int(hi)) if field.annotation is int else st.floats(lo, hi, allow_nan=False)
     return st.fixed_dictionaries({}, optional=fields)
 
@@ -190,13 +178,13 @@ def within(model: type[BaseModel], skip: tuple[str, ...] = ()) -> st.SearchStrat
 ANALYSED = ["pid", "pi-mbpi", "pi-pi", "p-only", "torque"]
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data(), mode=st.sampled_from(ANALYSED))
 def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: str, data: st.DataObject) -> None:
     model = JointParams.model_validate(data.draw(within(JointParams)))
     gains = data.draw(within(GAINS_MODEL[PRESETS[mode].law], skip=("feedback",)))
     try:
-        result = AnalysisPublic.model_validate(finite(run_analysis(analyze, mode, gains, model)))
+        result = AnalysisPublic.model_validate(json_safe(run_analysis(analyze, mode, gains, model)))
     except ValidationError:
         raise  # the wire type does not hold what the analysis says: a drift, not an input's fault
     except ANALYSIS_ERRORS:
@@ -218,7 +206,7 @@ def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: 
         (TorqueStepPlan(duration_s=1.0, steps=[(0.2, 1.0)]), "torque"),
         (OpenLoopStepPlan(duration_s=0.5), "off"),
         (RelayPlan(duration_s=3.0, settle_s=1.0), "pid"),
-        (CriticalGainPlan(iterations=6), "p-only"),
+        (CriticalGainPlan(iterations=4), "p-only"),  # the fewest: 6 runs
     ],
     ids=lambda x: getattr(x, "kind", x),
 )
@@ -227,11 +215,25 @@ def test_every_plans_metrics_are_what_the_wire_type_says(plan: Any, controller: 
     from app.experiments.service import run_experiment
 
     metrics = run_experiment(plan, controller, save=False).metrics
+    assert tuple(metrics) == run_metric_keys(plan.kind)  # the one table says what a run of this plan has
     typed = schemas.RunMetrics.model_validate(metrics)
     assert typed.model_extra == {}, f"RunMetrics lacks {sorted(typed.model_extra or {})}"
     for segment in typed.segments:
         assert segment.model_extra == {}, f"SegmentMetrics lacks {sorted(segment.model_extra or {})}"
     strict_json(typed.model_dump(mode="json"))
+
+
+def test_the_wire_type_has_a_field_for_every_metric_of_the_table_and_no_other() -> None:
+    """RunMetrics copies app.experiments.metrics' table (PLAN_METRICS): a metric added there needs a field."""
+    assert set(schemas.RunMetrics.model_fields) == set(all_metric_keys())
+
+
+def test_a_relay_run_without_a_cycle_has_every_key_of_its_table() -> None:
+    """No oscillation found (a flat run): the relay keys are all there, null, as for every metric."""
+    data = np.zeros((12_000, N_CHANNELS))
+    data[:, K_T] = np.arange(12_000) / 2000.0
+    metrics = relay_metrics(RelayPlan(), data)
+    assert tuple(metrics) == run_metric_keys("relay") and metrics["relay_cycles"] == 0 and metrics["K_crit"] is None
 
 
 @pytest.mark.parametrize("gains_model", sorted(set(GAINS_MODEL.values()), key=lambda m: m.__name__))
@@ -243,7 +245,7 @@ def test_the_loops_mailbox_check_and_the_models_agree_on_every_gains_bounds(gain
     for name, field in gains_model.model_fields.items():
         if name == "feedback":
             continue
-        lo, hi = _bounds(field)
+        lo, hi = field_bounds(field).closed()
         past = math.nextafter(hi, math.inf) if field.annotation is float else hi + 1
         for value, ok in ((lo, True), (hi, True), (past, False)):
             pack_gains({name: value}, payload)

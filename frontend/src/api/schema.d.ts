@@ -78,6 +78,9 @@ export interface paths {
         /**
          * Set Gains
          * @description Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force.
+         *
+         *     The loop gets every key of the judged gains, not the request's overrides: what it applies is
+         *     exactly what the gate judged, whatever another request changed meanwhile.
          */
         put: operations["set_gains_api_controller_gains_put"];
         post?: never;
@@ -514,6 +517,7 @@ export interface components {
                 number,
                 number
             ][];
+            sampled: components["schemas"]["SampledStability"] | null;
             /** Stable */
             stable: boolean | null;
             /** Tuning */
@@ -1227,10 +1231,18 @@ export interface components {
             T_crit_s: number | null;
             /** Amplitude Ratio */
             amplitude_ratio: number | null;
+            /** Angle Peak Rad */
+            angle_peak_rad: number | null;
+            /** Angle Std Rad */
+            angle_std_rad: number | null;
             /** Delay S */
             delay_s: number | null;
             /** Dp Chatter Kgcm2 */
             dp_chatter_kgcm2: number | null;
+            /** Dp Peak Kgcm2 */
+            dp_peak_kgcm2: number | null;
+            /** Dp Std Kgcm2 */
+            dp_std_kgcm2: number | null;
             /** Iae */
             iae: number | null;
             /** Ise */
@@ -1327,6 +1339,18 @@ export interface components {
             run_id: string;
         };
         /**
+         * SampledStability
+         * @description The loop as run: the largest |eigenvalue| of its map over one period; < 1 is stable.
+         */
+        SampledStability: {
+            /** Period S */
+            period_s: number;
+            /** Spectral Radius */
+            spectral_radius: number;
+            /** Stable */
+            stable: boolean;
+        };
+        /**
          * SegmentMetrics
          * @description One step segment's metrics (app.experiments.metrics); the error keys end in the run's unit.
          */
@@ -1402,7 +1426,9 @@ export interface components {
         /**
          * StabilityPublic
          * @description The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
-         *     PID's poles and margins. Fields the law's analysis has not are null; a null margin is infinite.
+         *     PID's poles and margins, the torque loop's poles; and the loop as sampled (the tick, the
+         *     cascade's outer hold `ratio`, the velocity observer `Tv`). `stable` only when both analyses
+         *     say so. Fields the law's analysis has not are null; a null margin is infinite.
          */
         StabilityPublic: {
             /** Char Poly */
@@ -1426,6 +1452,7 @@ export interface components {
                 number,
                 number
             ][];
+            sampled: components["schemas"]["SampledStability"] | null;
             /** Stable */
             stable: boolean;
         };
