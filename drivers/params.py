@@ -16,6 +16,10 @@ from pydantic_core import PydanticCustomError
 KGCM2_TO_PA = 98066.5
 """One kg/cm² (technical atmosphere) in pascal."""
 
+DP_LIMIT_KGCM2 = 2.0
+"""The hard ceiling of the Δp command, kg/cm²: the valves' range (the paper's ±2). No model's
+dp_max exceeds it, and the testbed driver clips every command to it."""
+
 Real = Annotated[float, Strict()]
 """A number: an int or a float, never a bool or a text (pydantic's lax mode takes `true` as 1.0)."""
 
@@ -50,7 +54,8 @@ class JointParams(BaseModel):
     T_C: Real = Field(0.17, ge=1e-3, le=10.0, description="Pressure control unit time constant of eq. 4, s.")
     K_C: Real = Field(1.0, ge=0.01, le=100.0, description="Pressure control unit gain of eq. 4.")
     p0: Real = Field(3.0, ge=0.1, le=10.0, description="Co-contraction (initial) pressure of both muscles, kg/cm².")
-    dp_max: Real = Field(2.0, ge=0.01, le=10.0, description="Δp command limit, kg/cm² (the valve's range).")
+    dp_max: Real = Field(DP_LIMIT_KGCM2, ge=0.01, le=DP_LIMIT_KGCM2,
+                         description="Δp command limit, kg/cm²: at most the valves' range, ±2.")  # fmt: skip
     l_max: Real = Field(0.210, ge=0.01, le=2.0, description="Muscle length at zero contraction, m.")
     pretension: Real = Field(0.15, ge=0.01, le=0.99,
                              description="Contraction ratio at rest (l_0 = (1 - pretension) l_max).")  # fmt: skip

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from drivers.params import DP_LIMIT_KGCM2
 from drivers.protocol import FaultKind, S, SensorFrame, Status
 from drivers.testbed.protocol import (
     COMMAND_SIZE,
@@ -291,12 +292,13 @@ class TestbedHardware:
         return Status.OK
 
     def write(self, t_s: float, period_s: float, dp_cmd_kgcm2: float) -> Status:
-        """Send the Δp command for the coming period (non-finite Δp: the safe state, and ERROR)."""
+        """Send the Δp command for the coming period, clipped to ±DP_LIMIT_KGCM2 whatever the caller
+        computed (non-finite Δp: 0 with the safe-state flag, and ERROR)."""
         if not self.active:
             self.last_fault = LinkFault.INACTIVE
             return Status.ERROR
         if math.isfinite(dp_cmd_kgcm2):
-            return self._send(dp_cmd_kgcm2, 0)
+            return self._send(min(max(dp_cmd_kgcm2, -DP_LIMIT_KGCM2), DP_LIMIT_KGCM2), 0)
         self._send(0.0, _SAFE)
         self.last_fault = LinkFault.BAD_COMMAND
         return Status.ERROR

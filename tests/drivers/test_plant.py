@@ -15,6 +15,7 @@ import pytest
 from pydantic import ValidationError
 
 from app.analysis.linear import joint_tf, pcu_tf
+from drivers.params import DP_LIMIT_KGCM2, JointParams
 from drivers.protocol import S
 from drivers.sim import _plant
 from drivers.sim.driver import SimHardware
@@ -483,3 +484,11 @@ def test_update_params_refuses_bad_values(sim_factory: Callable[..., SimHardware
     assert sim.params is old
     # Nothing half-applied: the plant runs on exactly as one that was never asked.
     np.testing.assert_array_equal(run_hw(sim, 1.0, 400), run_hw(twin, 1.0, 400))
+
+
+@pytest.mark.parametrize("dp_max", [2.01, 10.0])
+def test_no_model_commands_more_than_the_valves_range(dp_max: float) -> None:
+    """dp_max is bounded by the hard ceiling (the paper's ±2 kg/cm²): a model cannot raise the Δp limit."""
+    with pytest.raises(ValidationError, match="dp_max"):
+        JointParams(dp_max=dp_max)
+    assert JointParams(dp_max=DP_LIMIT_KGCM2).dp_max == 2.0

@@ -353,6 +353,13 @@ def test_non_finite_command_sends_the_safe_state(driver: TestbedHardware, peer: 
     assert cmd.dp_kgcm2 == 0.0 and cmd.flags & CommandFlag.SAFE_STATE
 
 
+@pytest.mark.parametrize(("dp", "sent"), [(5.0, 2.0), (-2.5, -2.0), (1.99, 1.99), (-math.inf, 0.0), (math.nan, 0.0)])
+def test_no_command_leaves_the_valves_range(driver: TestbedHardware, peer: FakeDevice, dp: float, sent: float) -> None:
+    """Whatever the caller computed, the device is sent at most ±2 kg/cm², and 0 for a non-finite Δp."""
+    driver.write(0.0, PERIOD_S, dp)
+    assert peer.recv_command().dp_kgcm2 == pytest.approx(sent)
+
+
 def test_deactivate_requests_and_confirms_the_safe_state(driver: TestbedHardware, peer: FakeDevice) -> None:
     th = peer.answer_handshakes(1)  # answers the first safe-state command
     assert driver.deactivate() == Status.OK
