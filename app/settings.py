@@ -23,18 +23,10 @@ from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict, SettingsError
 
 from app.errors import UsageError
+from app.rt.shm import DEFAULT_NAME, SEGMENT_RULE, check_segment_name
 
 ENV_PREFIX = "SOFTARM_"
-DEFAULT_SEGMENT = "softarm"
-SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
-SEGMENT_RULE = "a plain file name of 1–100 letters, digits, '.', '_' or '-', not starting with '.'"
-
-
-def check_segment_name(name: str, field: str = "name") -> str:
-    """The name of a shared-memory segment (/dev/shm/<name>); UsageError naming `field` otherwise."""
-    if not SEGMENT_NAME.fullmatch(name):
-        raise UsageError(f"{field}: {SEGMENT_RULE} (got {name!r})")
-    return name
+DEFAULT_SEGMENT = DEFAULT_NAME
 
 
 class Settings(BaseSettings):
@@ -61,9 +53,11 @@ class Settings(BaseSettings):
     @field_validator("segment")
     @classmethod
     def _plain_segment_name(cls, v: str) -> str:
-        if not SEGMENT_NAME.fullmatch(v):
-            raise ValueError(SEGMENT_RULE)
-        return v
+        """The one rule of app.rt.shm.segment_path (the message names the variable, not `name`)."""
+        try:
+            return check_segment_name(v)
+        except UsageError:
+            raise ValueError(SEGMENT_RULE) from None
 
     @field_validator("cors_origins", mode="before")
     @classmethod

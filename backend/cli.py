@@ -16,7 +16,8 @@ from pathlib import Path
 from app import cli as app_cli
 from app.cli import common
 from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, segment_name
-from app.settings import Settings, check_segment_name
+from app.rt.shm import check_segment_name
+from app.settings import Settings
 from backend.viewer._args import add_viewer_arguments
 
 CLIENTS = common.Number(1, 1000, integer=True)

@@ -10,7 +10,7 @@ import argparse
 
 from app.cli import common
 from app.rt.control_main import DRIVERS, TESTBED_TIMEOUT_MS
-from app.settings import check_segment_name
+from app.rt.shm import check_segment_name
 
 CONTROL_PROCESS = argparse.ArgumentParser(add_help=False)
 CONTROL_PROCESS.add_argument("--driver", default="sim", help=f"one of: {', '.join(DRIVERS)} (default: sim)")

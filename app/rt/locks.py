@@ -220,7 +220,8 @@ def rig_busy(rig: str, h: Holder) -> UsageError:
 def live_writer(name: str) -> Holder | None:
     """The live control process writing segment `name`, even one that holds no lock (older code).
 
-    Live means beating: a writer killed long ago whose pid another process now has is not one.
+    Live as shm's one predicate says (writer_running): a killed writer whose pid another process
+    now has is not one.
     """
     try:
         seg = shm.SegmentReader(name, writable=False)
@@ -228,7 +229,7 @@ def live_writer(name: str) -> Holder | None:
         return None
     try:
         pid = seg.writer_pid
-        alive = pid != os.getpid() and seg.writer_alive(max_age_s=2.0)
+        alive = pid != os.getpid() and seg.writer_running()
     finally:
         seg.close()
     return Holder(pid=pid, role=CONTROL, cmdline=cmdline_of(pid), segment=name) if alive else None

@@ -82,7 +82,7 @@ def _same_instance(src: dict[str, Any], seg: shm.SegmentReader) -> bool:
 
 def _writer_gone(seg: shm.SegmentReader) -> bool:
     """The control process of this mapping has exited (or its segment was replaced)."""
-    return seg.replaced() or not seg.header[shm.HeaderWord.ALIVE] or not shm.pid_alive(seg.writer_pid)
+    return seg.replaced() or not seg.writer_running()
 
 
 def _instance_live(src: dict[str, Any]) -> bool:

@@ -33,6 +33,7 @@ import json
 import logging
 import mmap
 import os
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.channels import CHANNELS, N_CHANNELS
+from app.errors import UsageError, safe_echo
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,8 @@ MAGIC = b"SOFTARM\x00"
 SCHEMA_VERSION = 3  # 2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains
 SHM_DIR = Path("/dev/shm")
 DEFAULT_NAME = "softarm"
+SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
+SEGMENT_RULE = "a plain file name of 1–100 letters, digits, '.', '_' or '-', not starting with '.'"
 CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz
 BUSY = -1.0
 
@@ -69,6 +73,7 @@ class HeaderWord(enum.IntEnum):
     LAYOUT_LEN = 8
     CMD_TAIL = 9  # number of commands written (by clients, under the lock)
     RECORDER_NEXT = 10  # the recorder's next ring index while it has runs open (−1: none)
+    WRITER_START = 11  # the writer's start time (clock ticks after boot, /proc/<pid>/stat); 0: unknown
 
 
 N_HEADER_WORDS = 16  # room to grow
@@ -411,11 +416,38 @@ def seqlock_read(seq: npt.NDArray[np.float64], read: Callable[[], _T], what: str
         time.sleep(0)
 
 
+def check_segment_name(name: str, field: str = "name") -> str:
+    """A segment's name, checked against THE rule (SEGMENT_RULE); UsageError naming `field` otherwise.
+
+    No path and no leading dot: a name never reaches beside the segments (the lock directory
+    .softarm-locks, a mailbox's .<name>.lock), whoever passes it (the CLI, a setting, a client).
+    """
+    if not isinstance(name, str) or not SEGMENT_NAME.fullmatch(name):
+        got = safe_echo(name)
+        raise UsageError(f"{field}: {SEGMENT_RULE}" + (f" (got {got})" if got is not None else ""))
+    return name
+
+
 def segment_path(name: str = DEFAULT_NAME) -> Path:
-    """Where the segment's file lives (/dev/shm/<name>)."""
-    if "/" in name or not name:
-        raise ValueError(f"name: a plain file name is required (got {name!r})")
-    return SHM_DIR / name
+    """Where the segment's file lives (/dev/shm/<name>); UsageError (a ValueError) for a name against the rule."""
+    return SHM_DIR / check_segment_name(name)
+
+
+def process_start_ticks(pid: int) -> int | None:
+    """When process `pid` started, in clock ticks after boot; 0 if there is no such process, None if unreadable.
+
+    With the pid it names one process for good: a pid is reused, a (pid, start) pair is not.
+    """
+    try:
+        raw = Path(f"/proc/{pid}/stat").read_bytes()
+    except (FileNotFoundError, ProcessLookupError):
+        return 0
+    except OSError:
+        return None
+    try:
+        return int(raw[raw.rindex(b")") + 2 :].split()[19])  # field 22, counted after the command's ')'
+    except (ValueError, IndexError):
+        return None
 
 
 def pid_alive(pid: int) -> bool:
@@ -512,6 +544,23 @@ class _Segment:
             view = np.frombuffer(buf, dtype=sec.dtype, count=int(np.prod(shape)), offset=lay.offset(sec))
             vars(self)[sec.name] = view.reshape(shape)  # shadows the class's Section: a plain attribute
 
+    @property
+    def writer_pid(self) -> int:
+        return int(self.header[HeaderWord.PID])
+
+    def writer_running(self) -> bool:
+        """THE test of whether this segment's writer still runs: it has not closed the segment,
+        and its pid still names the process that created it (a killed writer's pid may be
+        another process's by now; their start times tell them apart). No heartbeat: a writer
+        that is merely slow (loaded machine, stopped in a debugger) still runs.
+        """
+        h = self.header
+        if not h[HeaderWord.ALIVE]:
+            return False
+        pid, start = self.writer_pid, int(h[HeaderWord.WRITER_START])
+        now = process_start_ticks(pid) if start else None
+        return pid_alive(pid) if now is None else now == start
+
     def close(self) -> None:
         """Drop the views and the mapping (never unlinks the file)."""
         for sec in self.sections():
@@ -523,21 +572,15 @@ class _Segment:
 
 
 def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None, capacity: int = CAPACITY) -> Path:
-    """Create (or replace a stale) segment; refuses while another live writer owns it."""
+    """Create the segment, replacing whatever is at its path.
+
+    The caller holds the segment's control lock (app.rt.locks.claim_control, which refuses while
+    another control process runs it): that lock, not the old file's words, says who may write,
+    so a killed writer's leftover is replaced even when its pid now names another process.
+    """
     path = segment_path(name)
     if path.exists():
-        try:
-            old = _Segment(path, writable=False)
-            pid, alive = int(old.header[HeaderWord.PID]), int(old.header[HeaderWord.ALIVE])
-            old.close()
-            if alive and pid_alive(pid) and pid != os.getpid():
-                raise SegmentError(f"{path}: in use by a live control process (pid {pid})")
-            log.warning("replacing stale segment %s (writer pid %d is gone)", path, pid)
-        except SegmentError as exc:
-            if "in use" in str(exc):
-                raise
-            log.warning("replacing unreadable segment %s: %s", path, exc)
-        path.unlink(missing_ok=True)
+        _log_replaced(path)
     layout = Layout.build(capacity)
     blob = layout.to_json(extra or {})
     if LAYOUT_OFFSET + len(blob) > HEADER_BYTES:
@@ -551,6 +594,7 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
             header = np.frombuffer(mm, dtype="<i8", count=N_HEADER_WORDS)
             header[HeaderWord.VERSION] = SCHEMA_VERSION
             header[HeaderWord.PID] = os.getpid()
+            header[HeaderWord.WRITER_START] = process_start_ticks(os.getpid()) or 0
             header[HeaderWord.BOOT_NS] = time.time_ns()
             header[HeaderWord.LAYOUT_LEN] = len(blob)
             header[HeaderWord.ALIVE] = 1
@@ -561,8 +605,19 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
             mm[:8] = MAGIC  # last: a reader never sees a half-made segment
     finally:
         os.close(fd)
-    os.replace(tmp, path)
+    os.replace(tmp, path)  # atomic: a reader maps the old segment or the new one, never none
     return path
+
+
+def _log_replaced(path: Path) -> None:
+    try:
+        old = _Segment(path, writable=False)
+    except (SegmentError, OSError) as exc:
+        log.warning("replacing unreadable segment %s: %s", path, exc)
+        return
+    pid, running = old.writer_pid, old.writer_running()
+    old.close()
+    log.warning("replacing %s segment %s (writer pid %d)", "a live" if running else "stale", path, pid)
 
 
 class SegmentWriter(_Segment):
@@ -659,12 +714,14 @@ class SegmentWriter(_Segment):
             row[RunWord.STATUS] = float(status)
 
     def close(self, unlink: bool = True) -> None:
-        """Mark the segment cleanly closed and (by default) remove it."""
+        """Mark the segment cleanly closed and (by default) remove it, and its mailbox's lock file:
+        a clean stop leaves nothing in /dev/shm."""
         self.header[HeaderWord.ALIVE] = 0
         del self._head_word
         super().close()
         if unlink:
             self.path.unlink(missing_ok=True)
+            MailboxLock.path_of(self.name).unlink(missing_ok=True)  # no segment, so no client to serialise
 
 
 class SegmentReader(_Segment):
@@ -688,17 +745,14 @@ class SegmentReader(_Segment):
 
     # -- health ---------------------------------------------------------------------------
 
-    @property
-    def writer_pid(self) -> int:
-        return int(self.header[HeaderWord.PID])
-
     def heartbeat_age_s(self) -> float:
         """Seconds since the writer's last heartbeat (monotonic clock, same machine)."""
         last = int(self.header[HeaderWord.HEARTBEAT_NS])
         return (time.monotonic_ns() - last) / 1e9 if last else float("inf")
 
     def writer_alive(self, max_age_s: float = 0.5) -> bool:
-        return bool(self.header[HeaderWord.ALIVE]) and self.heartbeat_age_s() < max_age_s and pid_alive(self.writer_pid)
+        """The writer runs (writer_running) and beats: healthy enough to take commands."""
+        return self.heartbeat_age_s() < max_age_s and self.writer_running()
 
     def replaced(self) -> bool:
         """True when the path now holds another segment (the control process restarted).
@@ -828,10 +882,20 @@ def follow(reader: SegmentReader | None, name: str, writable: bool = False) -> S
 
 
 class MailboxLock:
-    """Serialises command writers (clients) with an flock on a lock file; the loop never takes it."""
+    """Serialises command writers (clients) with an flock on a lock file; the loop never takes it.
+
+    The file (/dev/shm/.<name>.lock) goes with its segment: the writer's clean close removes it
+    (the supervisor, for a writer that was killed). Each entry opens it afresh, so a client of a
+    restarted segment locks the new file.
+    """
 
     def __init__(self, name: str) -> None:
-        self._path = segment_path(name).with_name(f".{name}.lock")
+        self._path = self.path_of(name)
+
+    @staticmethod
+    def path_of(name: str) -> Path:
+        """The lock file of segment `name`'s mailbox."""
+        return segment_path(name).with_name(f".{name}.lock")
 
     def __enter__(self) -> MailboxLock:
         self._fd = os.open(self._path, os.O_CREAT | os.O_RDWR, 0o660)

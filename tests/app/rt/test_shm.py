@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import subprocess
 import time
 import uuid
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.channels import N_CHANNELS
+from app.errors import UsageError
 from app.rt import shm
 
 
@@ -52,21 +54,36 @@ def test_readers_never_unlink_the_segment(name: str) -> None:
     w.close()
 
 
-def test_a_live_writer_is_not_replaced(name: str) -> None:
+def test_a_live_writer_is_running_to_another_process(name: str) -> None:
     w = shm.SegmentWriter(name)
-    child = mp.get_context("spawn").Process(target=_try_create, args=(name,))
+    child = mp.get_context("spawn").Process(target=_report_running, args=(name,))
     child.start()
     child.join(30)
-    assert child.exitcode == 3  # refused: in use by a live control process
+    assert child.exitcode == 3  # seen running (and beating) from another process
     w.close()
 
 
-def _try_create(name: str) -> None:
-    try:
-        shm.SegmentWriter(name)
-    except shm.SegmentError as exc:
-        raise SystemExit(3 if "in use" in str(exc) else 4) from None
-    raise SystemExit(0)
+def _report_running(name: str) -> None:
+    seg = shm.SegmentReader(name, writable=False)
+    raise SystemExit(3 if seg.writer_running() and seg.writer_pid == os.getppid() else 4)
+
+
+def test_a_killed_writer_whose_pid_another_process_has_is_not_running(name: str) -> None:
+    """A pid is reused; (pid, start time) is not: the one writer-alive predicate tells them apart."""
+    w = shm.SegmentWriter(name)
+    w.beat(time.monotonic_ns())
+    with subprocess.Popen(["sleep", "30"]) as other:
+        try:
+            seg = shm.SegmentReader(name)
+            seg.header[shm.HeaderWord.PID] = other.pid  # as if the writer died and its pid went to `other`
+            assert shm.pid_alive(other.pid) and seg.header[shm.HeaderWord.ALIVE] == 1
+            assert not seg.writer_running() and not seg.writer_alive()
+            seg.header[shm.HeaderWord.PID] = os.getpid()
+            assert seg.writer_running() and seg.writer_alive()
+            seg.close()
+        finally:
+            other.kill()
+    w.close()
 
 
 def test_a_stale_segment_is_detected_and_replaced(name: str) -> None:
@@ -295,3 +312,21 @@ def test_a_reader_cannot_hide_a_section() -> None:
             @property
             def ring(self) -> np.ndarray:  # type: ignore[override]
                 return np.zeros(1)
+
+
+@pytest.mark.parametrize("bad", ["", ".", "..", "../x", "a/b", ".softarm-locks", ".hidden", "x" * 101, "a b", "é"])
+def test_no_segment_name_reaches_beside_the_segments(bad: str) -> None:
+    """One rule for every name, in segment_path: a reader, a writer, a client's mailbox lock all refuse it."""
+    for use in (shm.segment_path, shm.SegmentReader, shm.SegmentWriter, shm.MailboxLock):
+        with pytest.raises(UsageError, match=r"^name: a plain file name"):
+            use(bad)
+
+
+def test_a_clean_close_leaves_nothing_in_dev_shm(name: str) -> None:
+    w = shm.SegmentWriter(name)
+    with shm.MailboxLock(name):  # a client sent a command: its lock file exists
+        pass
+    lock_file = shm.SHM_DIR / f".{name}.lock"
+    assert lock_file.exists()
+    w.close()
+    assert not shm.segment_path(name).exists() and not lock_file.exists()
