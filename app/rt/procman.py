@@ -250,7 +250,7 @@ class Supervisor:
         if self._left_by_own_child():  # a control process that was killed cannot remove its own
             path.unlink(missing_ok=True)
         if not path.exists():  # no segment, so no client of it: its mailbox lock goes too
-            path.with_name(f".{self.segment}.lock").unlink(missing_ok=True)
+            shm.MailboxLock.path_of(self.segment).unlink(missing_ok=True)
 
     def _left_by_own_child(self) -> bool:
         """True if the segment at the path was written by one of this supervisor's control children."""
