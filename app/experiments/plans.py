@@ -6,30 +6,36 @@ A plan knows its reference trajectory and its events; the runner knows nothing o
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, ClassVar, Literal, Self, get_args
 
 import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from app.control.gains import P_MAX
 from app.control.layout import N_REF
 from app.errors import validation_message
 from app.experiments.program import (
+    MAX_LOAD_KG,
     MAX_STEPS,
     N_PROGRAM_OUT,
     OUT_DP,
     Prog,
     ProgKind,
+    angle_extent_rad,
     new_program,
     reference_table,
     set_steps,
 )
 from app.paper import PAPER
-from drivers.params import Count, Real
+from drivers.params import DP_LIMIT_KGCM2, Count, Real
 
 # Numbers are strict (`true` is no 1.0) and every one bounded, so no plan carries a value the
-# compiled program cannot hold; a step's target is an angle (±1.5 rad) or a torque (±50 N·m).
+# compiled program cannot hold; a step's target is an angle (±ANGLE_BOUND_RAD) or a torque (±50 N·m).
+ANGLE_BOUND_RAD = 1.5
+"""Every plan's reference angle (and clamp angle) stays within ±this: the joint limits (±1.658 rad
+for the paper's joint) less a margin. The loop also checks a plan against its own rig's limits."""
 MIN_DURATION_S = 0.005
 """The shortest run that means something: one tick of the 200 Hz outer loop (10 ticks at 2 kHz)."""
 MAX_DURATION_S = 3600.0
@@ -46,6 +52,30 @@ class _Plan(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     duration_s: Duration = 8.0
+
+    angle_fields: ClassVar[tuple[str, ...]] = ()
+    """The fields that set the reference angle (the first is named when it would leave the limits)."""
+
+    @model_validator(mode="after")
+    def _reference_within_the_bound(self) -> Self:
+        """However the fields combine (a sine's offset and amplitude), the reference stays within ±ANGLE_BOUND_RAD."""
+        problem = self.limits_error(ANGLE_BOUND_RAD, "the joint limits less a margin")
+        if problem is not None:
+            field, message = problem
+            error = InitErrorDetails(type=PydanticCustomError("value_error", "{message}", {"message": message}),
+                                     loc=(field,), input=getattr(self, field))  # fmt: skip
+            raise ValidationError.from_exception_data(type(self).__name__, [error])  # located at the field
+        return self
+
+    def limits_error(self, limit_rad: float, why: str) -> tuple[str, str] | None:
+        """Where the reference angle would leave ±limit_rad: (the field that sets it, one line), or None."""
+        extent = angle_extent_rad(self.program())
+        if extent <= limit_rad:
+            return None
+        fields = self.angle_fields or ("kind",)
+        also = f" (set by {' and '.join(fields)})" if len(fields) > 1 else ""
+        return fields[0], (f"the reference angle reaches ±{extent:.4g} rad{also}; "
+                           f"it must stay within ±{limit_rad:.4g} rad ({why})")  # fmt: skip
 
     def program(self) -> npt.NDArray[np.float64]:
         """The plan as the compiled reference program (app.experiments.program)."""
@@ -95,15 +125,8 @@ class StepPlan(_StepsPlan):
 
     kind: Literal["step"] = "step"
     steps: StepList = Field(default=[(0.5, 0.4), (3.0, -0.4), (5.5, 0.0)], description="(time_s, angle_rad) pairs.")
-    initial_rad: Real = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
-
-    @field_validator("steps")
-    @classmethod
-    def _targets_in_range(cls, steps: StepList) -> StepList:
-        for _, target in steps:
-            if abs(target) > 1.5:
-                raise ValueError("targets must lie within ±1.5 rad (the joint limits less a margin)")
-        return steps
+    initial_rad: Real = Field(0.0, ge=-ANGLE_BOUND_RAD, le=ANGLE_BOUND_RAD, allow_inf_nan=False)
+    angle_fields: ClassVar[tuple[str, ...]] = ("steps", "initial_rad")
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.ANGLE_STEPS, self.duration_s)
@@ -116,9 +139,11 @@ class SinePlan(_Plan):
 
     kind: Literal["sine"] = "sine"
     duration_s: Duration = 10.0
-    amplitude_rad: Real = Field(PAPER.sine_amplitude_rad.value, gt=0.0, le=1.5, allow_inf_nan=False)
+    amplitude_rad: Real = Field(PAPER.sine_amplitude_rad.value, gt=0.0, le=ANGLE_BOUND_RAD, allow_inf_nan=False)
     omega_rad_s: Real = Field(PAPER.sine_omega_rad_s.value, gt=0.0, le=200.0, allow_inf_nan=False)
-    offset_rad: Real = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False)
+    offset_rad: Real = Field(0.0, ge=-1.0, le=1.0, allow_inf_nan=False,
+                             description="Centre of the sine, rad (|offset_rad| + amplitude_rad ≤ 1.5).")  # fmt: skip
+    angle_fields: ClassVar[tuple[str, ...]] = ("amplitude_rad", "offset_rad")
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.SINE, self.duration_s)
@@ -136,7 +161,7 @@ class LoadPlan(StepPlan):
     """
 
     kind: Literal["load"] = "load"  # type: ignore[assignment]
-    mass_kg: Real = Field(PAPER.load_mass_kg.value, ge=0.0, le=5.0, allow_inf_nan=False)
+    mass_kg: Real = Field(PAPER.load_mass_kg.value, ge=0.0, le=MAX_LOAD_KG, allow_inf_nan=False)
     attach_at_s: Real = Field(0.0, ge=0.0, le=MAX_DURATION_S, allow_inf_nan=False)
 
     def program(self) -> npt.NDArray[np.float64]:
@@ -151,7 +176,8 @@ class TorqueStepPlan(_StepsPlan):
     kind: Literal["torque-step"] = "torque-step"
     duration_s: Duration = 3.0
     steps: StepList = Field(default=[(0.2, 1.0), (1.2, 2.0), (2.2, -1.0)], description="(time_s, torque_nm) pairs.")
-    clamp_angle_rad: Real = Field(0.0, ge=-1.5, le=1.5, allow_inf_nan=False)
+    clamp_angle_rad: Real = Field(0.0, ge=-ANGLE_BOUND_RAD, le=ANGLE_BOUND_RAD, allow_inf_nan=False)
+    angle_fields: ClassVar[tuple[str, ...]] = ("clamp_angle_rad",)
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.TORQUE_STEPS, self.duration_s)
@@ -165,7 +191,8 @@ class OpenLoopStepPlan(_Plan):
 
     kind: Literal["open-loop-step"] = "open-loop-step"
     duration_s: Duration = 1.5
-    dp_kgcm2: Real = Field(1.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="Δp step, kg/cm².")
+    dp_kgcm2: Real = Field(1.0, ge=-DP_LIMIT_KGCM2, le=DP_LIMIT_KGCM2, allow_inf_nan=False,
+                           description="Δp step, kg/cm².")  # fmt: skip
     step_at_s: Real = Field(0.1, ge=0.0, le=MAX_DURATION_S, allow_inf_nan=False)
 
     @model_validator(mode="after")
@@ -199,6 +226,7 @@ class CriticalGainPlan(_Plan):
                          description="Lower bracket of the search, (kg/cm²)/rad.")  # fmt: skip
     kp_high: Real = Field(50.0, gt=0.0, le=P_MAX, allow_inf_nan=False, description="Upper bracket of the search.")
     iterations: Count = Field(24, ge=4, le=60)
+    angle_fields: ClassVar[tuple[str, ...]] = ("step_rad",)
 
     @model_validator(mode="after")
     def _bracket_in_order(self) -> CriticalGainPlan:
@@ -229,6 +257,7 @@ class RelayPlan(_Plan):
                                  description="Relay hysteresis ε on the error, rad.")  # fmt: skip
     settle_s: Real = Field(2.0, ge=0.0, le=MAX_DURATION_S, allow_inf_nan=False,
                            description="Start-up left out of the estimate, s.")  # fmt: skip
+    angle_fields: ClassVar[tuple[str, ...]] = ("angle_rad",)
 
     @model_validator(mode="after")
     def _settle_before_the_end(self) -> RelayPlan:  # after: the defaults are checked too

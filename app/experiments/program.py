@@ -38,6 +38,8 @@ class Prog(enum.IntEnum):
 
 
 MAX_STEPS = 64
+MAX_LOAD_KG = 5.0
+"""The heaviest load a plan attaches (the simulator's), kg."""
 PROGRAM_LEN = Prog.STEPS + 2 * MAX_STEPS
 
 
@@ -105,6 +107,33 @@ def set_steps(prog: npt.NDArray[np.float64], steps: list[tuple[float, float]], i
     for k, (t, v) in enumerate(sorted(steps)):
         prog[Prog.STEPS + 2 * k] = t
         prog[Prog.STEPS + 2 * k + 1] = v
+
+
+def angle_extent_rad(prog: npt.NDArray[np.float64]) -> float:
+    """The largest |reference angle| the program can ask for, and its clamp angle: what must lie
+    within the joint limits. The same cases as reference_at, bounded over the whole run, so a
+    plan is checked once at its start (the model's bound, the rig's limit), never per tick.
+    A program with a non-finite number (other than CLAMP's NaN, the joint free) gives inf.
+    """
+    finite = np.isfinite(prog)
+    clamp = float(prog[Prog.CLAMP])
+    finite[Prog.CLAMP] = not math.isinf(clamp)
+    if not finite.all():
+        return math.inf
+    kind = int(prog[Prog.KIND])
+    n = min(max(int(prog[Prog.NSTEPS]), 0), MAX_STEPS)
+    if kind == ProgKind.ANGLE_STEPS:
+        targets = prog[Prog.STEPS + 1 : Prog.STEPS + 2 * n : 2]
+        extent = max(abs(float(prog[Prog.INITIAL])), float(np.max(np.abs(targets), initial=0.0)))
+    elif kind == ProgKind.SINE:
+        extent = abs(float(prog[Prog.OFFSET])) + abs(float(prog[Prog.AMP]))
+    elif kind == ProgKind.TORQUE_STEPS:
+        extent = abs(float(prog[Prog.HOLD]))
+    elif kind == ProgKind.DP_STEPS:
+        extent = 0.0  # open loop: no angle reference
+    else:
+        extent = abs(float(prog[Prog.INITIAL]))
+    return max(extent, abs(clamp)) if math.isfinite(clamp) else extent
 
 
 @jit

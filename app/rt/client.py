@@ -203,6 +203,10 @@ class ControlClient:
         """Run a plan live; its metadata (run id, plan, controller) goes with it for the recorder."""
         if isinstance(plan, CriticalGainPlan):
             raise ValueError("plan: critical-gain runs a search over many runs; it runs headless only")
+        limit_rad = self.seg.info.get("angle_limit_rad")  # this rig's (the loop refuses beyond it too)
+        problem = plan.limits_error(float(limit_rad), "this rig's joint limits") if limit_rad is not None else None
+        if problem is not None:
+            raise ValueError(f"plan.{problem[0]}: {problem[1]}")
         self._index(controller)  # ValueError for an unknown one
         if runs_controller(plan) and PRESETS[controller].law.name == "OFF":
             raise ValueError("controller: a plan needs a controller, not off")

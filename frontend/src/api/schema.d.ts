@@ -833,7 +833,7 @@ export interface components {
             T_C?: number;
             /**
              * Dp Max
-             * @description Δp command limit, kg/cm² (the valve's range).
+             * @description Δp command limit, kg/cm²: at most the valves' range, ±2.
              * @default 2
              */
             dp_max?: number;
@@ -1292,6 +1292,7 @@ export interface components {
             kind: "sine";
             /**
              * Offset Rad
+             * @description Centre of the sine, rad (|offset_rad| + amplitude_rad ≤ 1.5).
              * @default 0
              */
             offset_rad?: number;

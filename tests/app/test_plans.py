@@ -1,0 +1,37 @@
+"""The plan models keep every reference angle within the joint limits, however the fields combine."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from app.experiments.plans import ANGLE_BOUND_RAD, PLAN_KINDS, parse_plan
+from app.experiments.program import angle_extent_rad
+
+BEYOND_THE_BOUND: list[tuple[dict[str, Any], str]] = [
+    ({"kind": "sine", "offset_rad": 1.0, "amplitude_rad": 1.5}, "amplitude_rad"),  # 2.5 rad at its peak
+    ({"kind": "sine", "offset_rad": -0.6, "amplitude_rad": 0.91}, "amplitude_rad"),
+    ({"kind": "step", "steps": [[0.1, 0.2], [0.5, 1.6]]}, "steps"),
+    ({"kind": "load", "steps": [[0.1, -1.51]]}, "steps"),
+]
+
+
+@pytest.mark.parametrize(("data", "field"), BEYOND_THE_BOUND)
+def test_a_plan_whose_reference_leaves_the_bound_is_refused_naming_the_field(data: dict[str, Any], field: str) -> None:
+    with pytest.raises(ValueError, match=rf"^{field}: the reference angle reaches .* within ±1\.5 rad") as exc:
+        parse_plan(data)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        {"kind": "sine", "offset_rad": 1.0, "amplitude_rad": 0.5},  # exactly at the bound
+        {"kind": "sine", "offset_rad": -0.5, "amplitude_rad": 1.0},
+        {"kind": "step", "steps": [[0.1, -1.5]], "initial_rad": 1.5},
+        *({"kind": kind} for kind in PLAN_KINDS),  # every default
+    ],
+)
+def test_a_plan_within_the_bound_is_accepted(data: dict[str, Any]) -> None:
+    assert angle_extent_rad(parse_plan(data).program()) <= ANGLE_BOUND_RAD
