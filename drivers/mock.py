@@ -13,6 +13,9 @@ from drivers.protocol import FaultKind, S, SensorFrame, Status
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 
+# The members as module globals: read() and write() look up no enum attribute (~0.07 µs each).
+_ERROR, _NO_DATA = Status.ERROR, Status.NO_DATA
+
 
 @dataclass
 class FaultSchedule:
@@ -56,12 +59,12 @@ class MockHardware(SimHardware):
         f = self.faults
         if _due(f.error_at_s, t_s):
             self._fault_kind = f.error_kind
-            return Status.ERROR
+            return _ERROR
         if _due(f.missing_reads_at_s, t_s) and t_s < (f.missing_reads_at_s or 0.0) + f.missing_reads_for_s:
             self.reads_missed += 1
-            return Status.NO_DATA
+            return _NO_DATA
         status = super().read(t_s, period_s, out)
-        if status == Status.ERROR:
+        if status == _ERROR:
             self._fault_kind = FaultKind.DEVICE
         if _due(f.freeze_encoder_at_s, t_s):
             if self._frozen_angle is None:
@@ -80,8 +83,8 @@ class MockHardware(SimHardware):
     def write(self, t_s: float, period_s: float, dp_cmd_kgcm2: float) -> Status:
         if _due(self.faults.error_at_s, t_s):
             self._fault_kind = self.faults.error_kind
-            return Status.ERROR
+            return _ERROR
         status = super().write(t_s, period_s, dp_cmd_kgcm2)
-        if status == Status.ERROR:
+        if status == _ERROR:
             self._fault_kind = FaultKind.DEVICE
         return status

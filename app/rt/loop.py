@@ -17,7 +17,7 @@ import math
 import os
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,18 @@ from app.control._laws import bumpless, reset_fault, trip
 from app.control.gains import PRESETS, model_vector, resolve
 from app.control.layout import FAULT_NAMES, LAW_NAMES, N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from app.control.state import new_cstate
-from app.experiments.program import N_PROGRAM_OUT, PROGRAM_LEN, Prog, ProgKind, apply_plan_gains, plan_law, reference_at
+from app.experiments.program import (
+    MAX_LOAD_KG,
+    MAX_STEPS,
+    N_PROGRAM_OUT,
+    PROGRAM_LEN,
+    Prog,
+    ProgKind,
+    angle_extent_rad,
+    apply_plan_gains,
+    plan_law,
+    reference_at,
+)
 from app.rt import lifeline, locks, shm
 from app.rt.commands import REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
@@ -43,6 +54,8 @@ OUTER_RATIO = 10
 PRESET_NAMES: tuple[str, ...] = tuple(PRESETS)
 STATE_EVERY = 10  # ticks between state publications (200 Hz)
 STATS_EVERY = 200  # ticks between timing statistics (10 Hz)
+_ERROR = int(Status.ERROR)  # the tick compares a plain int: an IntEnum lookup costs ~0.07 µs
+_PROG_KINDS = frozenset(float(k) for k in ProgKind)
 
 # How a driver's ERROR trips the controller: a link that timed out is a sensor timeout.
 TRIP_FOR: dict[FaultKind, Fault] = {
@@ -91,12 +104,22 @@ def setup_realtime(priority: int = 50, cpu: int | None = None) -> RealtimeSetup:
     return rt
 
 
+def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
+    """Sleep until margin_ns before the deadline (perf_counter ns), then spin to it: a sleep alone wakes late."""
+    remaining = deadline_ns - time.perf_counter_ns() - margin_ns
+    if remaining > 0:
+        time.sleep(remaining * 1e-9)
+    while time.perf_counter_ns() < deadline_ns:
+        pass
+
+
 class ControlLoop:
     """Runs one Hardware at 2 kHz and publishes everything on a shared-memory segment.
 
     `speed` scales the clock: 1 is real time, X runs X times faster (simulator only),
     0 runs as fast as it can. Loop time (`t_s` in samples) is always simulated time.
     The driver's optional features are found once, here (`caps`); the tick only calls them.
+    Those only a simulation has (a load, plant changes, a clamp) count only on a simulated driver.
     """
 
     def __init__(
@@ -112,7 +135,8 @@ class ControlLoop:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
         self.hw = hw
-        self.caps = capabilities(hw)
+        caps = capabilities(hw)
+        self.caps = caps if hw.simulated else replace(caps, load=None, params=None, clamp=None)
         self.name = name
         self.model = model or JointParams()
         self.speed = speed
@@ -235,15 +259,27 @@ class ControlLoop:
         self._stop = True
 
     def close(self) -> None:
-        """End the open runs as aborted, ramp to the safe state, release the driver, remove the segment."""
-        if self.writer is not None:
+        """End the open runs as aborted, ramp to the safe state, release the driver, remove the segment.
+
+        The ramp's ticks keep the loop's period (a testbed sees Δp fall at the off rate, not a
+        step to 0); only a loop running as fast as it can (speed 0) ramps unpaced.
+        """
+        writer = self.writer
+        if writer is not None:
             self._end_runs()
         self.cs[C.LAW] = float(Law.OFF)
         t = self.ticks * self.dt
+        deadline = time.perf_counter_ns()
         for _ in range(int(TICK_HZ)):  # at most 1 s of ramp at the off rate
             if self.cs[C.DP] == 0.0:
                 break
+            if self.period_ns:
+                deadline += self.period_ns
+                _sleep_until(deadline, self.margin_ns)
             self._one_tick(t)
+            if writer is not None:  # readers see the ramp, and a heartbeat: stopping is not hanging
+                writer.publish(self.sample_row)
+                writer.beat(time.monotonic_ns())
             t += self.dt
         if getattr(self, "_active", False):
             self.hw.deactivate()
@@ -303,15 +339,13 @@ class ControlLoop:
         recorder_next, cmd_tail = int(shm.HeaderWord.RECORDER_NEXT), int(shm.HeaderWord.CMD_TAIL)
         pl_active, pl_done, pl_t, c_fault = int(PL.ACTIVE), int(PL.DONE), int(PL.T), int(C.FAULT)
         while not self._stop and k < n_end:
-            if faster and header[recorder_next] >= 0:
-                self._wait_for_recorder(writer, half_ring)
+            if faster:  # the lag checked here: the wait is called only when the recorder falls behind
+                cursor = header[recorder_next]
+                if cursor >= 0 and writer.head - cursor > half_ring:
+                    self._wait_for_recorder(writer, half_ring)
             deadline = start + (k - k0) * period if period else ns()
             if period:
-                remaining = deadline - ns() - margin
-                if remaining > 0:
-                    time.sleep(remaining * 1e-9)
-                while ns() < deadline:
-                    pass
+                _sleep_until(deadline, margin)
             wake = ns()
             t = k * self.dt
             self._one_tick(t)
@@ -354,7 +388,8 @@ class ControlLoop:
         """Let the recorder catch up (simulated time only), so no run loses a sample.
 
         A cursor that has not moved for a second is a dead or stuck recorder's: it is not waited
-        for again (a live recorder moves it; a restarted one publishes its own).
+        for again (a live recorder moves it; a restarted one publishes its own). The loop calls
+        this only once the recorder is more than half the ring behind.
         """
         header, word = writer.header, int(shm.HeaderWord.RECORDER_NEXT)
         cursor = header[word]
@@ -370,13 +405,13 @@ class ControlLoop:
 
     def _one_tick(self, t: float) -> None:
         status = int(self.hw.read(t, self.dt, self.frame))
-        if status == Status.ERROR:
+        if status == _ERROR:
             self._driver_fault(t)
         dp = rt_tick(
             self.cs, self.g, self.m, self.y, self.ref, self.frame, status, self.sup, self.supcfg,
             self.prog, self.plan, self.prog_out, t, self.dt, self.inertia_kgm2, self.sample,
         )  # fmt: skip
-        if self.hw.write(t, self.dt, dp) == Status.ERROR:
+        if self.hw.write(t, self.dt, dp) == _ERROR:
             trip(self.cs, int(Fault.DRIVER), t)
 
     def _driver_fault(self, t: float) -> None:
@@ -591,9 +626,9 @@ class ControlLoop:
 
     def _load(self, mass_kg: float) -> Reason:
         load = self.caps.load
-        if not self.hw.simulated or load is None:
+        if load is None:
             return Reason.NOT_SIMULATOR
-        if not (math.isfinite(mass_kg) and 0.0 <= mass_kg <= 5.0):
+        if not (math.isfinite(mass_kg) and 0.0 <= mass_kg <= MAX_LOAD_KG):
             return Reason.INVALID_VALUE
         load.attach_load(mass_kg)
         self.load_kg = mass_kg
@@ -602,7 +637,7 @@ class ControlLoop:
 
     def _plant(self, t_c: float, hysteresis: float) -> Reason:
         params = self.caps.params
-        if not self.hw.simulated or params is None:
+        if params is None:
             return Reason.NOT_SIMULATOR
         changes: dict[str, Any] = {}
         if math.isfinite(t_c):
@@ -631,25 +666,39 @@ class ControlLoop:
             self.writer.end_run(self.record_run, self.writer.head, shm.RunStatus.COMPLETED)
         return Reason.NONE
 
+    def _program_reason(self, prog: np.ndarray) -> Reason:
+        """Why a plan's program cannot run here (Reason.NONE if it can), checked once at its start.
+
+        Finite and well formed (the compiled code indexes by its step count), its reference
+        within this rig's joint limits, and the driver features it needs present.
+        """
+        finite = np.isfinite(prog)
+        finite[Prog.CLAMP] = not math.isinf(prog[Prog.CLAMP])  # NaN: the joint free
+        n_steps, load_kg = prog[Prog.NSTEPS], prog[Prog.LOAD_KG]
+        if not finite.all() or prog[Prog.DURATION] <= 0.0 or prog[Prog.KIND] not in _PROG_KINDS:
+            return Reason.INVALID_VALUE
+        if n_steps != int(n_steps) or not 0 <= n_steps <= MAX_STEPS or not 0.0 <= load_kg <= MAX_LOAD_KG:
+            return Reason.INVALID_VALUE
+        if angle_extent_rad(prog) > self.m[M.PHIMAX]:
+            return Reason.OUT_OF_LIMITS
+        if (math.isfinite(prog[Prog.CLAMP]) and self.caps.clamp is None) or (load_kg > 0.0 and self.caps.load is None):
+            return Reason.NOT_SIMULATOR
+        return Reason.NONE
+
     def _start_plan(self, idx: int, payload: np.ndarray, slot: int, t: float) -> Reason:
         assert self.writer is not None
         prog = payload[:PROGRAM_LEN]
-        if not np.all(np.isfinite(np.delete(prog, Prog.CLAMP))) or prog[Prog.DURATION] <= 0.0:
-            return Reason.INVALID_VALUE
+        reason = self._program_reason(prog)
+        if reason != Reason.NONE:
+            return reason
         name = PRESET_NAMES[idx]
         try:
             run_law, sensors = plan_law(prog, PRESETS[name].law)
         except ValueError:
             return Reason.NO_TORQUE_LOOP
-        torque_plan = np.isfinite(prog[Prog.CLAMP])
-        needs_sim = prog[Prog.LOAD_KG] > 0.0 or torque_plan
-        if needs_sim and not self.hw.simulated:
-            return Reason.NOT_SIMULATOR
-        clamp = self.caps.clamp
-        if torque_plan and clamp is None:
-            return Reason.NOT_SIMULATOR
         self.prog[:] = prog
-        if torque_plan and clamp is not None:
+        clamp = self.caps.clamp if math.isfinite(prog[Prog.CLAMP]) else None
+        if clamp is not None:
             clamp.clamp(float(prog[Prog.CLAMP]))
             self.supcfg[Q.CLAMPED] = 1.0
         g = self.gains[name].copy()

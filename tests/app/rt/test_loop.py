@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import time
 import uuid
 from collections.abc import Iterator
@@ -11,13 +13,15 @@ import pytest
 
 from app.channels import CH
 from app.control.layout import N_GAINS, C, Fault, G, Law
-from app.experiments.plans import LoadPlan, SinePlan, StepPlan, TorqueStepPlan
+from app.experiments.plans import LoadPlan, Plan, RelayPlan, SinePlan, StepPlan, TorqueStepPlan
+from app.experiments.program import Prog
 from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.commands import Cmd
 from app.rt.loop import ControlLoop
 from app.rt.shm import PlanStatus
 from drivers.mock import FaultSchedule, MockHardware
+from drivers.params import JointParams
 from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.sim.driver import SimHardware
 
@@ -448,4 +452,165 @@ def test_a_faster_loop_does_not_wait_for_a_dead_recorder() -> None:
         loop.run(duration_s=15.0, realtime=False)  # 30 000 ticks: past half the ring (16 384) behind it
         assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0  # one second's wait, then no more
     finally:
+        loop.close()
+
+
+# -- plans within the joint limits ---------------------------------------------------------
+
+SMALL_JOINT = JointParams(l_max=0.1)  # angle limit 0.15 · 0.1 / 0.019 = 0.79 rad (0.74 less the margin)
+BEYOND_A_SMALL_JOINT: list[tuple[Plan, str]] = [
+    (StepPlan(steps=[(0.1, 0.2), (0.3, -1.0)], duration_s=0.5), "plan.steps"),
+    (LoadPlan(steps=[(0.1, 0.9)], duration_s=0.5), "plan.steps"),
+    (SinePlan(offset_rad=0.5, amplitude_rad=0.5, duration_s=0.5), "plan.amplitude_rad"),
+    (TorqueStepPlan(clamp_angle_rad=1.0, duration_s=0.5), "plan.clamp_angle_rad"),
+    (RelayPlan(angle_rad=-0.9, duration_s=3.0, settle_s=1.0), "plan.angle_rad"),
+]
+
+
+@pytest.mark.parametrize(("plan", "field"), BEYOND_A_SMALL_JOINT, ids=lambda p: getattr(p, "kind", p))
+def test_a_plan_beyond_this_rigs_joint_limits_is_refused_naming_the_field(plan: Plan, field: str) -> None:
+    """Valid for the plan model (±1.5 rad), yet beyond this rig's limits: refused at its start,
+    by the client naming the field (the API's 422) and by the loop itself (a raw command)."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, model=SMALL_JOINT, speed=0.0)
+    loop.open()
+    client = ControlClient(name)
+    try:
+        controller = "pi-mbpi"
+        with pytest.raises(ValueError, match=rf"^{field}: the reference angle reaches .*\(this rig's joint limits\)$"):
+            client.plan_command(plan, controller)
+        ack = do(loop, client, Cmd.PLAN, client.presets.index(controller),
+                 payload=np.concatenate([plan.program(), NO_GAINS]))  # fmt: skip
+        assert not ack.applied and ack.reason == "outside the joint limits"
+        assert client.state()["plan_seq"] == 0 and client.state()["run_seq"] == 0  # nothing started
+        within = client.plan_command(StepPlan(steps=[(0.1, 0.7)], duration_s=0.2), controller)
+        assert do(loop, client, within.kind, *within.args, payload=within.payload, text=within.text).applied
+    finally:
+        client.close()
+        loop.close()
+
+
+def _program(plan: Plan, **words: float) -> np.ndarray:
+    prog = plan.program()
+    for word, value in words.items():
+        prog[Prog[word]] = value
+    return np.concatenate([prog, NO_GAINS])
+
+
+def test_the_loop_checks_a_raw_program_once_at_its_start(rig) -> None:
+    """A program that did not come through the plan models: beyond the limits, malformed, non-finite."""
+    loop, client = rig
+    pid = client.presets.index("pi-mbpi")
+    cases = [
+        (_program(SinePlan(), OFFSET=1.0, AMP=1.5), "outside the joint limits"),  # 2.5 rad at its peak
+        (_program(StepPlan(), INITIAL=-2.0), "outside the joint limits"),
+        (_program(TorqueStepPlan(), CLAMP=1.7, HOLD=0.0), "outside the joint limits"),
+        (_program(StepPlan(), NSTEPS=1e6), "invalid value"),  # the compiled code would read past the program
+        (_program(StepPlan(), NSTEPS=2.5), "invalid value"),
+        (_program(StepPlan(), KIND=42.0), "invalid value"),
+        (_program(StepPlan(), LOAD_KG=50.0), "invalid value"),
+        (_program(TorqueStepPlan(), CLAMP=float("inf")), "invalid value"),
+        (_program(SinePlan(), AMP=float("nan")), "invalid value"),
+    ]
+    for payload, reason in cases:
+        ack = do(loop, client, Cmd.PLAN, pid, payload=payload)
+        assert not ack.applied and ack.reason == reason, payload[:16]
+    assert client.state()["plan_seq"] == 0
+    assert do(loop, client, Cmd.PLAN, pid, payload=_program(SinePlan(), OFFSET=0.5, AMP=1.0)).applied
+
+
+# -- stopping --------------------------------------------------------------------------------
+
+
+class TimedSim(SimHardware):
+    """The simulator, noting when each command went out (perf_counter ns)."""
+
+    def __init__(self) -> None:
+        super().__init__(seed=1)
+        self.writes_ns: list[int] = []
+
+    def write(self, t_s: float, period_s: float, dp_cmd_kgcm2: float) -> Status:
+        self.writes_ns.append(time.perf_counter_ns())
+        return super().write(t_s, period_s, dp_cmd_kgcm2)
+
+
+def test_the_safe_stop_ramp_keeps_the_loops_period() -> None:
+    """In real time Δp falls at the off rate on the valves' clock: ~1000 commands over 0.25 s from
+    1 kg/cm², one per 0.5 ms, not a burst within milliseconds (a step to 0 on a testbed)."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    hw = TimedSim()
+    loop = ControlLoop(hw, name=name, speed=1.0)
+    loop.open()
+    loop.run(duration_s=0.01, realtime=False)
+    loop.cs[C.DP] = 1.0  # a command on the valves when the stop comes
+    hw.writes_ns.clear()
+    loop.close()
+    gaps_ms = np.diff(hw.writes_ns) / 1e6
+    assert 490 <= len(hw.writes_ns) <= 510  # 1 kg/cm² at 4 kg/cm²/s: 0.25 s of ticks
+    assert np.median(gaps_ms) == pytest.approx(0.5, abs=0.05)
+    assert (hw.writes_ns[-1] - hw.writes_ns[0]) / 1e9 >= 0.24
+
+
+def test_a_killed_writers_segment_is_replaced_though_its_pid_now_names_another_process() -> None:
+    """The control lock says who writes the segment: what a killed writer left is replaced,
+    even when its pid has gone to a live process meanwhile."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    left = shm.SegmentWriter(name)  # what a killed control process leaves: ALIVE set, never closed
+    with subprocess.Popen(["sleep", "30"]) as other:
+        try:
+            left.header[shm.HeaderWord.PID] = other.pid  # ...its pid reused
+            loop = ControlLoop(SimHardware(seed=1), name=name, speed=0.0)
+            loop.open()
+            seg = shm.SegmentReader(name)
+            assert seg.writer_pid == os.getpid() and seg.inode != left.inode
+            seg.close()
+            loop.close()
+        finally:
+            other.kill()
+            left.close(unlink=False)
+
+
+# -- the tick path ---------------------------------------------------------------------------
+
+
+def test_a_faster_loop_checks_the_recorders_lag_without_a_call_per_tick(monkeypatch: pytest.MonkeyPatch) -> None:
+    """At speed ≠ 1 a recorder that keeps up costs the tick one comparison, no wait call."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=0.0)
+    loop.open()
+    calls: list[int] = []
+    monkeypatch.setattr(loop, "_wait_for_recorder", lambda *_: calls.append(1))
+    try:
+        assert loop.writer is not None
+        loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder at the first sample...
+        loop.run(duration_s=1.0, realtime=False)  # ...2000 samples behind: less than half the ring
+        assert calls == []
+        loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0
+        loop.run(duration_s=8.0, realtime=False)  # 18 000 behind: now it is waited for
+        assert len(calls) > 0
+    finally:
+        loop.close()
+
+
+class _NoLookups:
+    def __getattr__(self, name: str) -> None:
+        raise AssertionError(f"an enum lookup on the tick path: Status.{name}")
+
+
+def test_the_tick_path_looks_up_no_status_member(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The loop's tick and the mock driver compare plain ints (an IntEnum lookup costs ~0.07 µs)."""
+    import app.rt.loop
+    import drivers.mock
+
+    loop, client = mock_rig(FaultSchedule(error_at_s=0.05))
+    try:
+        monkeypatch.setattr(app.rt.loop, "Status", _NoLookups())
+        monkeypatch.setattr(drivers.mock, "Status", _NoLookups(), raising=False)
+        for _ in range(200):  # before and after the driver's ERROR
+            loop._one_tick(loop.ticks * loop.dt)
+            loop.ticks += 1
+        assert loop.cs[C.FAULT] == Fault.DRIVER
+    finally:
+        monkeypatch.undo()
+        client.close()
         loop.close()
