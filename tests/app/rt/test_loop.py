@@ -535,7 +535,7 @@ class TimedSim(SimHardware):
 
 
 def test_the_safe_stop_ramp_keeps_the_loops_period() -> None:
-    """In real time Δp falls at the off rate on the valves' clock: ~1000 commands over 0.25 s from
+    """In real time Δp falls at the off rate on the valves' clock: ~500 commands over 0.25 s from
     1 kg/cm², one per 0.5 ms, not a burst within milliseconds (a step to 0 on a testbed)."""
     name = f"softarm-test-{uuid.uuid4().hex[:8]}"
     hw = TimedSim()
@@ -544,11 +544,13 @@ def test_the_safe_stop_ramp_keeps_the_loops_period() -> None:
     loop.run(duration_s=0.01, realtime=False)
     loop.cs[C.DP] = 1.0  # a command on the valves when the stop comes
     hw.writes_ns.clear()
+    t0_ns = time.perf_counter_ns()
     loop.close()
-    gaps_ms = np.diff(hw.writes_ns) / 1e6
-    assert 490 <= len(hw.writes_ns) <= 510  # 1 kg/cm² at 4 kg/cm²/s: 0.25 s of ticks
-    assert np.median(gaps_ms) == pytest.approx(0.5, abs=0.05)
-    assert (hw.writes_ns[-1] - hw.writes_ns[0]) / 1e9 >= 0.24
+    sent_ns = np.array(hw.writes_ns) - t0_ns
+    assert 490 <= sent_ns.size <= 510  # 1 kg/cm² at 4 kg/cm²/s: 0.25 s of ticks
+    # Command k goes out at its tick's deadline or later (a loaded machine is late), never ahead of it.
+    deadlines_ns = (np.arange(sent_ns.size) + 1) * loop.period_ns
+    assert np.all(sent_ns >= deadlines_ns), (sent_ns - deadlines_ns).min()
 
 
 def test_a_killed_writers_segment_is_replaced_though_its_pid_now_names_another_process() -> None:
