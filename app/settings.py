@@ -11,7 +11,6 @@ generated when unset, so a fresh `softarm run` is protected and prints its URL w
 from __future__ import annotations
 
 import json
-import re
 import secrets
 from functools import lru_cache
 from pathlib import Path
@@ -23,18 +22,10 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.bounds import field_bounds
 from app.errors import UsageError, error_line
+from app.rt.shm import DEFAULT_NAME, SEGMENT_RULE, check_segment_name
 
 ENV_PREFIX = "SOFTARM_"
-DEFAULT_SEGMENT = "softarm"
-SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
-SEGMENT_RULE = "a plain file name of 1–100 letters, digits, '.', '_' or '-', not starting with '.'"
-
-
-def check_segment_name(name: str, field: str = "name") -> str:
-    """The name of a shared-memory segment (/dev/shm/<name>); UsageError naming `field` otherwise."""
-    if not SEGMENT_NAME.fullmatch(name):
-        raise UsageError(f"{field}: {SEGMENT_RULE} (got {name!r})")
-    return name
+DEFAULT_SEGMENT = DEFAULT_NAME
 
 
 class Settings(BaseSettings):
@@ -61,9 +52,11 @@ class Settings(BaseSettings):
     @field_validator("segment")
     @classmethod
     def _plain_segment_name(cls, v: str) -> str:
-        if not SEGMENT_NAME.fullmatch(v):
-            raise ValueError(SEGMENT_RULE)
-        return v
+        """The one rule of app.rt.shm.segment_path (the message names the variable, not `name`)."""
+        try:
+            return check_segment_name(v)
+        except UsageError:
+            raise ValueError(SEGMENT_RULE) from None
 
     @field_validator("viser_port")
     @classmethod
