@@ -261,14 +261,17 @@ class ControlLoop:
         self._stop = True
 
     def close(self) -> None:
-        """End the open runs as aborted, ramp to the safe state, release the driver, remove the segment.
+        """Stop the plan, ramp to the safe state, end the open runs as aborted (their samples run
+        to the end of the ramp: a run shows the joint until it was safe), release the driver,
+        remove the segment.
 
         The ramp's ticks keep the loop's period (a testbed sees Δp fall at the off rate, not a
         step to 0); only a loop running as fast as it can (speed 0) ramps unpaced.
         """
         writer = self.writer
+        aborted: list[int] = []
         if writer is not None:
-            self._end_runs()
+            aborted = self._end_runs()
         self.cs[C.LAW] = float(Law.OFF)
         t = self.ticks * self.dt
         deadline = time.perf_counter_ns()
@@ -283,6 +286,13 @@ class ControlLoop:
                 writer.publish(self.sample_row)
                 writer.beat(time.monotonic_ns())
             t += self.dt
+        if writer is not None:
+            end = writer.head
+            for run in aborted:
+                writer.end_run(run, end, shm.RunStatus.ABORTED)
+            if aborted:  # what the state publishes: where the stopped runs ended
+                self.plan_end_index = end if self.plan_run in aborted else self.plan_end_index
+                self.record_end_index = end if self.record_run in aborted else self.record_end_index
         if getattr(self, "_active", False):
             self.hw.deactivate()
         if self.writer is not None:
@@ -291,16 +301,20 @@ class ControlLoop:
             self.writer = None
         locks.release_all(self._locks)
 
-    def _end_runs(self) -> None:
-        """A stopped loop leaves no run running: a plan (unless it just completed) and a free recording end aborted."""
+    def _end_runs(self) -> list[int]:
+        """A stopped loop leaves no run running: a plan that just completed ends completed; an
+        aborted plan and a free recording stop here, and their runs (returned) end after the ramp."""
         assert self.writer is not None
+        aborted: list[int] = []
         if self.plan[PL.ACTIVE] != 0.0:
             done = self.plan[PL.DONE] != 0.0
-            self._finish_plan(shm.PlanStatus.COMPLETED if done else shm.PlanStatus.ABORTED)
+            self._finish_plan(shm.PlanStatus.COMPLETED if done else shm.PlanStatus.ABORTED, end_run=done)
+            if not done:
+                aborted.append(self.plan_run)
         if self.recording:
             self.recording = False
-            self.record_end_index = self.writer.head
-            self.writer.end_run(self.record_run, self.writer.head, shm.RunStatus.ABORTED)
+            aborted.append(self.record_run)
+        return aborted
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -727,8 +741,11 @@ class ControlLoop:
             self._load_due = (load_kg, load_at)
         return Reason.NONE
 
-    def _finish_plan(self, status: shm.PlanStatus) -> None:
-        """End the plan: undo its clamp and load, hold a safe reference, restore the preset's gains."""
+    def _finish_plan(self, status: shm.PlanStatus, end_run: bool = True) -> None:
+        """End the plan: undo its clamp and load, hold a safe reference, restore the preset's gains.
+
+        end_run=False leaves its run open (close() ends it after the safe-stop ramp).
+        """
         assert self.writer is not None
         self.plan[PL.ACTIVE] = 0.0
         self.plan[PL.DONE] = 0.0
@@ -737,7 +754,8 @@ class ControlLoop:
         completed = status == shm.PlanStatus.COMPLETED
         self.plan_end_index = self.writer.head - (1 if completed else 0)
         run_status = shm.RunStatus.COMPLETED if completed else shm.RunStatus.ABORTED
-        self.writer.end_run(self.plan_run, self.plan_end_index, run_status)
+        if end_run:
+            self.writer.end_run(self.plan_run, self.plan_end_index, run_status)
         self._load_due = None
         if np.isfinite(self.prog[Prog.CLAMP]) and self.caps.clamp is not None:
             self.caps.clamp.clamp(None)

@@ -420,7 +420,8 @@ def test_acall_awaits_the_answer_on_an_event_loop(rig) -> None:
 
 
 def test_a_stopped_loop_ends_its_open_runs_as_aborted() -> None:
-    """Any stop (SIGTERM, the supervisor's death, a duration) leaves no run running in the runs table."""
+    """Any stop (SIGTERM, the supervisor's death, a duration) leaves no run running in the runs table;
+    the stopped runs hold the safe-stop ramp (the joint until it was safe), to Δp 0."""
     name = f"softarm-test-{uuid.uuid4().hex[:8]}"
     loop = ControlLoop(SimHardware(seed=1), name=name, speed=0.0)
     loop.open()
@@ -431,11 +432,15 @@ def test_a_stopped_loop_ends_its_open_runs_as_aborted() -> None:
     loop.run(duration_s=0.2, realtime=False)
     head = client.seg.head
     loop.close()  # the segment is gone; this mapping still reads it
+    end = client.seg.head
+    assert end > head  # the ramp ran: a sine under way leaves Δp off 0
     runs = [client.seg.read_run(seq) for seq in (1, 2)]
     assert [(r["kind"], r["status"], r["end"]) for r in runs if r] == [
-        ("plan", "aborted", head),
-        ("free", "aborted", head),
+        ("plan", "aborted", end),
+        ("free", "aborted", end),
     ]
+    last = client.latest()
+    assert last is not None and last["dp_cmd_kgcm2"] == 0.0
     assert client.state()["plan_status"] == PlanStatus.ABORTED and client.state()["recording"] == 0.0
     client.close()
 
