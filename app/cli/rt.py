@@ -10,7 +10,8 @@ import argparse
 
 from app.cli import common
 from app.rt.control_main import DRIVERS, TESTBED_TIMEOUT_MS
-from app.settings import check_segment_name, load_settings
+from app.rt.shm import check_segment_name
+from app.settings import load_settings
 
 CONTROL_PROCESS = argparse.ArgumentParser(add_help=False)
 CONTROL_PROCESS.add_argument("--driver", default="sim", help=f"one of: {', '.join(DRIVERS)} (default: sim)")

@@ -202,6 +202,10 @@ class ControlClient:
     ) -> Command:
         """Run a plan live; its metadata (run id, plan, controller) goes with it for the recorder."""
         check_plan_controller(plan, controller, live=True)
+        limit_rad = self.seg.info.get("angle_limit_rad")  # this rig's (the loop refuses beyond it too)
+        problem = plan.limits_error(float(limit_rad), "this rig's joint limits") if limit_rad is not None else None
+        if problem is not None:
+            raise ValueError(f"plan.{problem[0]}: {problem[1]}")
         self._index(controller)  # ValueError for one this loop does not run
         recorded = controller_of(plan, controller)  # "off" for a plan that drives the valves itself
         resolve(recorded, gains if runs_controller(plan) else None)  # ValueError naming the field
