@@ -41,6 +41,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         control_args += ["--testbed-addr", args.testbed_addr]
     if args.no_rt:
         control_args.append("--no-rt")
+    if args.calibration:  # checked above (check_control); the child reads the same profile
+        control_args += ["--calibration", args.calibration, "--data-dir", str(root)]
     env = server_env(args.name, root, settings)
     viewer = not getattr(args, "headless", False)
     base = f"http://{env['SOFTARM_HOST']}:{env['SOFTARM_PORT']}"

@@ -15,7 +15,8 @@ from app.control.gains import PRESETS, gains_from_vector
 from app.rt import shm
 from app.rt.client import Ack, ControlClient
 
-CONFLICT_REASONS = ("tripped", "plan is running", "no plan is running", "only on the simulator", "no torque loop")
+CONFLICT_REASONS = ("tripped", "plan is running", "no plan is running", "only on the simulator", "no torque loop",
+                    "runs on the model")  # fmt: skip
 
 
 class ControlDownError(HTTPException):

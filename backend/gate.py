@@ -33,8 +33,8 @@ log = logging.getLogger(__name__)
 
 
 def loop_model(client: ControlClient) -> JointParams:
-    """The controller-side model the control process publishes (what the analysis judges with)."""
-    return JointParams.model_validate(client.seg.info.get("model", {}))
+    """The controller-side model the control process runs on now (what the analysis judges with)."""
+    return client.model_in_force()[0]
 
 
 def _verdict(law: Law, gains: dict[str, Any], model: JointParams) -> tuple[StabilityPublic | None, str]:
@@ -69,12 +69,14 @@ async def stability_gate(
     overrides: dict[str, Any],
     force: bool,
     plan: Plan | None = None,
+    model: JointParams | None = None,
 ) -> tuple[dict[str, Any], StabilityPublic | None]:
     """(the gains the loop will run, every key; the verdict) if they may go to the loop; else 422 or 409.
 
     422 (audited `invalid`) when a gain is unknown or out of its range; 409 (audited `refused`)
     with the analysis when the loop would be unstable or there is no verdict, unless force. With
-    a plan, the loop judged is the one the plan runs (a torque step: the inner loop alone).
+    a plan, the loop judged is the one the plan runs (a torque step: the inner loop alone); with
+    a model, the loop is judged on it (a calibration about to be put in force) instead of the loop's.
     """
     _, every = all_gains(client)
     try:
@@ -83,7 +85,8 @@ async def stability_gate(
         services.audit.record(who, action, request, "invalid", f"gains.{exc}")
         raise HTTPException(status_code=422, detail=f"gains.{exc}") from None
     law, judged = plan_loop(plan, PRESETS[mode].law, full) if plan is not None else (PRESETS[mode].law, full)
-    verdict, why = await run_in_threadpool(_verdict, law, judged, loop_model(client))  # numpy: off the event loop
+    judge_on = model if model is not None else loop_model(client)
+    verdict, why = await run_in_threadpool(_verdict, law, judged, judge_on)  # numpy: off the event loop
     if force:
         return full, verdict
     if why:

@@ -31,7 +31,7 @@ from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
 from backend.panel import mount_panel
-from backend.routers import controller, experiments, lease, runs, sweeps, system, ws
+from backend.routers import calibration, controller, experiments, lease, runs, sweeps, system, ws
 from backend.routers.viewer_proxy import viewer_router
 from backend.sweeps import SweepJobs
 
@@ -128,7 +128,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _schema_routes(app, settings)
 
     for r in (system.router, controller.router, experiments.router, runs.router, sweeps.router, lease.router,
-              ws.router):  # fmt: skip
+              calibration.router, ws.router):  # fmt: skip
         app.include_router(r)
     # The 3D view (viser, localhost only) behind the token, from the same origin as the panel.
     viser_url = f"http://127.0.0.1:{settings.viser_port}"

@@ -16,6 +16,7 @@ from app.analysis import Identification, RuleGains, SampledStability, UltimateGa
 from app.analysis.stability import ComplexPair
 from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
 from app.experiments.plans import Plan, SinePlan
+from app.experiments.runfile import RUN_ID_PATTERN
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 from drivers.params import Count, JointParams, Real
 
@@ -400,3 +401,31 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     422: _err("Invalid input; `detail` names the field and what is allowed."),
     503: _err("The control process is down."),
 }
+
+
+class CalibrationSummary(_Out):
+    """A calibration profile as a listing shows it (GET /api/calibrations)."""
+
+    id: str
+    rig: str
+    created_utc: str
+    software_version: str
+    runs: list[str]
+    fit_pct: dict[str, float | None]
+    validation_fit_pct: dict[str, float | None] | None
+    path: str
+
+
+class CalibrationInForce(_Out):
+    """The controller-side model the control process runs on, and the profile it came from (None:
+    the model it started with, the paper's unless `--calibration`)."""
+
+    calibration: str | None
+    model: dict[str, float]
+
+
+class CalibrationSet(_In):
+    """Put a calibration profile's model in force (null: back to the paper's model)."""
+
+    profile_id: str | None = Field(pattern=RUN_ID_PATTERN, description="A profile id (GET /api/calibrations).")
+    force: bool = Field(False, description="Apply even when the analysis finds the controllers unstable on it.")

@@ -82,7 +82,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     root = None if args.no_save else common.data_root(args.data_dir)
     try:
         outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,
-                                 save=not args.no_save, data_dir=root)  # fmt: skip
+                                 save=not args.no_save, data_dir=root, calibration=args.calibration)  # fmt: skip
     except ValueError as exc:  # what only the run finds out (no oscillation up to kp_high); nothing written
         raise UsageError(str(exc)) from None
     summary = outcome.summary()

@@ -18,6 +18,8 @@ CONTROL_PROCESS.add_argument("--driver", default="sim", help=f"one of: {', '.joi
 CONTROL_PROCESS.add_argument("--testbed-addr", default=None, metavar="HOST:PORT", help="the testbed's UDP address")
 CONTROL_PROCESS.add_argument("--speed", default="1", help="simulator only: X times real time (> 0), or 'max'")
 CONTROL_PROCESS.add_argument("--no-rt", action="store_true", help="do not ask for SCHED_FIFO, affinity, mlock")
+CONTROL_PROCESS.add_argument("--calibration", default=None, metavar="ID",
+                             help="the model of this calibration profile in force from the start")  # fmt: skip
 
 SEGMENT_HELP = "shared-memory segment name, in /dev/shm (default: $SOFTARM_SEGMENT or softarm)"
 SEGMENT = argparse.ArgumentParser(add_help=False)
@@ -38,11 +40,15 @@ def check_control(args: argparse.Namespace) -> None:
 
     check_options(args.driver, args.testbed_addr, args.speed, getattr(args, "testbed_timeout_ms", 20.0),
                   getattr(args, "controller", "off"))  # fmt: skip
+    from app.cli.calibrations import profile_model
+
+    args.calibration_model = profile_model(args.calibration, getattr(args, "data_dir", None))
 
 
 def register(commands: common.Commands) -> None:
     c = commands.add("control", "the real-time control process (2 kHz) publishing on shared memory",
-                     parents=[CONTROL_PROCESS, SEGMENT, common.SEED_PARENT, common.PLANT])  # fmt: skip
+                     parents=[CONTROL_PROCESS, SEGMENT, common.SEED_PARENT, common.PLANT,
+                              common.DATA_DIR])  # fmt: skip
     common.add_number(c, "--testbed-timeout-ms", TIMEOUT_MS, 20.0, "sensor/acknowledge timeout of the link")
     common.add_number(c, "--duration", LOOP_DURATION, None, "stop after this much loop time (default: never)")
     c.add_argument("--controller", default="off", help="controller to start with (default: off)")

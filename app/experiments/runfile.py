@@ -115,6 +115,7 @@ class RunMeta(BaseModel):
     gains: dict[str, Any] = Field(default_factory=dict)
     plant: dict[str, Any] = Field(default_factory=dict)
     model: dict[str, Any] = Field(default_factory=dict)
+    calibration: str | None = Field(None, description="The calibration profile the run's model came from.")
     seed: int | None = None
     software_version: str = Field(default_factory=_software_version)
     started_utc: str

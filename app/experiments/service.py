@@ -111,10 +111,12 @@ def run_experiment(
     save: bool = True,
     data_dir: Path | None = None,
     keep_signals: bool = True,
+    calibration: str | None = None,
 ) -> Outcome:
     """Simulate `plan` headless, compute its metrics and (with save) write and catalogue it.
 
     A plan that runs no controller (open-loop-step) runs, and is catalogued, as "off".
+    `calibration` names the profile `model` came from, for the run file.
     """
     t0 = time.perf_counter()
     if not runs_controller(plan):
@@ -136,6 +138,7 @@ def run_experiment(
             gains=result.gains,
             plant=plant.model_dump(mode="json"),
             model=model.model_dump(mode="json"),
+            calibration=calibration,
             seed=seed,
             started_utc=started.isoformat(),
             duration_s=result.sim_s,

@@ -22,6 +22,7 @@ from app.experiments.plans import Plan, check_plan_controller, controller_of, ru
 from app.experiments.runfile import new_run_id
 from app.rt import shm
 from app.rt.commands import REASON_TEXT, Cmd, Reason, pack_gains
+from drivers.params import JointParams
 
 
 @dataclass(frozen=True)
@@ -245,6 +246,19 @@ class ControlClient:
 
     def set_plant(self, T_C: float | None = None, hysteresis: float | None = None, **kw: Any) -> Ack:
         return self.call(self.plant_command(T_C, hysteresis), **kw)
+
+    def model_command(self, model: JointParams, calibration: str | None = None) -> Command:
+        """Put a controller-side model in force (a calibration profile's, named by its id)."""
+        return Command(Cmd.MODEL, (), None, json.dumps({"model": model.model_dump(), "calibration": calibration}))
+
+    def set_model(self, model: JointParams, calibration: str | None = None, **kw: Any) -> Ack:
+        return self.call(self.model_command(model, calibration), **kw)
+
+    def model_in_force(self) -> tuple[JointParams, str | None]:
+        """The controller-side model the loop runs on now, and the calibration profile it came from."""
+        _, text = self.seg.read_doc(shm.DOC_MODEL)
+        doc = json.loads(text) if text else {"model": self.seg.info.get("model", {})}
+        return JointParams.model_validate(doc.get("model", {})), doc.get("calibration")
 
     def estop(self, **kw: Any) -> Ack:
         return self.call(Command(Cmd.ESTOP), **kw)

@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from app.bounds import field_bounds
 from app.control.gains import GAINS_MODEL, encode_gain
-from app.control.layout import GAIN_INDEX, N_GAINS
+from app.control.layout import GAIN_INDEX, N_GAINS, Law
 
 
 class Cmd(enum.IntEnum):
@@ -34,6 +34,7 @@ class Cmd(enum.IntEnum):
     RESET = 9
     RECORD = 10  # arg0 1 start / 0 stop free recording; text run id
     PLANT = 11  # arg0 T_C s, arg1 hysteresis N·m (NaN: unchanged); simulator only
+    MODEL = 12  # text {"model": JointParams, "calibration": id or null}: the controller-side model
 
 
 class Reason(enum.IntEnum):
@@ -49,6 +50,7 @@ class Reason(enum.IntEnum):
     OUT_OF_LIMITS = 7
     NO_TORQUE_LOOP = 8
     UNKNOWN_CONTROLLER = 9
+    MODEL_IN_USE = 10
 
 
 REASON_TEXT: dict[Reason, str] = {
@@ -62,7 +64,11 @@ REASON_TEXT: dict[Reason, str] = {
     Reason.OUT_OF_LIMITS: "outside the joint limits",
     Reason.NO_TORQUE_LOOP: "this controller has no torque loop",
     Reason.UNKNOWN_CONTROLLER: "unknown controller",
+    Reason.MODEL_IN_USE: "the active controller runs on the model: switch to off or a PID first",
 }
+
+MODEL_FREE_LAWS = (Law.OFF, Law.PID, Law.P_ONLY)
+"""Laws that do not use the controller-side model in their tick: the model may change under them."""
 
 
 def pack_gains(gains: dict[str, float], out: npt.NDArray[np.float64]) -> None:

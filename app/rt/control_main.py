@@ -106,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
                      getattr(args, "plant_params", None))  # fmt: skip
     speed = parse_speed(args.speed)
     loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller,
-                       rig=rig_of(args.driver, args.testbed_addr))  # fmt: skip
+                       rig=rig_of(args.driver, args.testbed_addr), model=getattr(args, "calibration_model", None),
+                       calibration=getattr(args, "calibration", None))  # fmt: skip
     loop.parent_pid = lifeline.supervisor_pid()  # stop (safely) when the supervisor dies
     loop.open()
     log.info("control loop on %s publishing /dev/shm/%s", hw.name, args.name)

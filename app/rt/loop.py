@@ -40,7 +40,7 @@ from app.experiments.program import (
     reference_at,
 )
 from app.rt import lifeline, locks, shm
-from app.rt.commands import REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
+from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.cpus import rt_cpu
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
@@ -132,6 +132,7 @@ class ControlLoop:
         margin_us: float = 400.0,
         rig: str | None = None,
         recorder_give_up_s: float = 1.0,
+        calibration: str | None = None,
     ) -> None:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
@@ -140,6 +141,7 @@ class ControlLoop:
         self.caps = caps if hw.simulated else replace(caps, load=None, params=None, clamp=None)
         self.name = name
         self.model = model or JointParams()
+        self.calibration = calibration  # the profile self.model came from (None: the paper's, or --model)
         self.speed = speed
         self.dt = 1.0 / TICK_HZ
         self.period_ns = 0 if speed == 0.0 else round(1e9 * self.dt / speed)
@@ -231,6 +233,7 @@ class ControlLoop:
         }
         self.writer = shm.SegmentWriter(self.name, extra)
         self.publish_plant()
+        self.publish_model()
         self.publish_gains()
         self._publish_state(0.0)
         self._active = False
@@ -557,6 +560,39 @@ class ControlLoop:
         doc["load_kg"] = self.load_kg
         self.writer.write_doc(shm.DOC_PLANT, json.dumps(doc).encode())
 
+    def publish_model(self) -> None:
+        """The controller-side model in force and its calibration profile (the gate and the recorder read it)."""
+        assert self.writer is not None
+        doc = {"model": self.model.model_dump(), "calibration": self.calibration}
+        self.writer.write_doc(shm.DOC_MODEL, json.dumps(doc).encode())
+
+    def _set_model(self, slot: int) -> Reason:
+        """Put a controller-side model in force (a calibration profile's): while no plan runs and the
+        active law does not run on the model, and with this rig's geometry (its joint limits)."""
+        assert self.writer is not None
+        text = self.writer.mailbox_text[slot]
+        end = int(np.argmin(text)) if text[-1] == 0 else text.size
+        try:
+            doc = json.loads(bytes(text[:end]).decode())
+            model = JointParams.model_validate(doc["model"])
+            calibration = doc.get("calibration")
+        except (ValueError, KeyError, TypeError):  # ValidationError and JSONDecodeError are ValueErrors
+            return Reason.INVALID_VALUE
+        if calibration is not None and (not isinstance(calibration, str) or len(calibration) > 128):
+            return Reason.INVALID_VALUE
+        if model.angle_limit_rad != self.model.angle_limit_rad or model.p0 != self.model.p0:
+            return Reason.INVALID_VALUE  # another rig's geometry: the published limits would be wrong
+        if int(self.cs[C.LAW]) not in MODEL_FREE_LAWS:
+            return Reason.MODEL_IN_USE
+        self.model = model
+        self.calibration = calibration
+        self.m[:] = model_vector(model)  # in place: the compiled tick holds this array
+        fresh = supervisor_config(model)
+        self.supcfg[Q.P_MAX], self.supcfg[Q.DP_MAX] = fresh[Q.P_MAX], fresh[Q.DP_MAX]
+        self._read_inertia()
+        self.publish_model()
+        return Reason.NONE
+
     def _apply(self, kind: int, row: np.ndarray, slot: int, t: float) -> Reason:
         a = row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS]
         payload = row[shm.MailWord.PAYLOAD :]
@@ -595,6 +631,8 @@ class ControlLoop:
             if idx == self.controller:
                 self._switch(idx, None)
             return Reason.NONE
+        if kind == Cmd.MODEL:
+            return Reason.PLAN_RUNNING if running else self._set_model(slot)
         if tripped:
             return Reason.TRIPPED
         if running and kind != Cmd.PLAN:

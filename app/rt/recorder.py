@@ -393,7 +393,10 @@ class Recorder:
         doc["started_utc_audit"] = utc_now()
         _, plant = self.seg.read_doc(shm.DOC_PLANT)
         doc["plant_doc"] = json.loads(plant) if plant else {}
-        doc["model"] = self.seg.info.get("model", {})
+        _, in_force = self.seg.read_doc(shm.DOC_MODEL)  # the controller-side model now, and its profile
+        model_doc = json.loads(in_force) if in_force else {"model": self.seg.info.get("model", {})}
+        doc["model"] = model_doc.get("model", {})
+        doc["calibration"] = model_doc.get("calibration")
         doc["driver"] = self.seg.info.get("driver", "")
         doc["source"] = _instance(self.seg, info["seq"], info["start"])
         doc.update(_ran_with(self.seg, info, doc.get("controller")))
@@ -471,6 +474,7 @@ class Recorder:
             gains=doc.get("gains", {}),
             plant={**plant.get("params", {}), "driver": doc.get("driver", "")},
             model=doc.get("model", {}),
+            calibration=doc.get("calibration"),
             seed=doc.get("seed"),
             started_utc=doc["started_utc"],
             duration_s=duration_s,

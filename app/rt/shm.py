@@ -197,6 +197,7 @@ class AckStatus(enum.IntEnum):
 
 # Documents the loop publishes for readers (JSON text): seq and length, then the bytes.
 DOC_PLANT = 0  # the driver's parameters (the simulator's plant)
+DOC_MODEL = 1  # the controller-side model in force and the calibration profile it came from
 N_DOCS = 2
 DOC_BYTES = 8192
 

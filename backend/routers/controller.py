@@ -98,7 +98,7 @@ async def analysis(body: AnalysisRequest, _: TokenDep, services: ServicesDep) ->
     fields the request changed.
     """
     client = services.link.peek()
-    base = client.seg.info.get("model", {}) if client is not None else {}
+    base = client.model_in_force()[0].model_dump() if client is not None else {}  # a calibration's, if in force
     try:
         model = JointParams.model_validate({**base, **body.plant})
     except ValidationError as exc:

@@ -47,6 +47,72 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/calibration": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Calibration
+         * @description The controller-side model the control process runs on now, and its profile.
+         */
+        get: operations["calibration_api_calibration_get"];
+        /**
+         * Set Calibration
+         * @description Put a profile's model in force (null: the paper's): the controllers judged on it first (409
+         *     with the analysis unless force), then the loop takes it while no plan runs and the active law
+         *     does not run on the model (409 otherwise). Leased and audited.
+         */
+        put: operations["set_calibration_api_calibration_put"];
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibrations": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Calibrations
+         * @description Every readable profile in the data directory, newest first.
+         */
+        get: operations["calibrations_api_calibrations_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibrations/{profile_id}": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Calibration Profile
+         * @description One profile whole: parameters with their intervals, fit figures, source runs, the model.
+         */
+        get: operations["calibration_profile_api_calibrations__profile_id__get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/controller": {
         parameters: {
             query?: never;
@@ -586,6 +652,114 @@ export interface components {
             utc: string;
             /** Who */
             who: string;
+        };
+        /**
+         * CalibrationInForce
+         * @description The controller-side model the control process runs on, and the profile it came from (None:
+         *     the model it started with, the paper's unless `--calibration`).
+         */
+        CalibrationInForce: {
+            /** Calibration */
+            calibration: string | null;
+            /** Model */
+            model: {
+                [key: string]: number;
+            };
+        };
+        /**
+         * CalibrationProfile
+         * @description A rig's identified model and where it came from.
+         */
+        CalibrationProfile: {
+            /** Created Utc */
+            created_utc: string;
+            /** Fit Pct */
+            fit_pct?: {
+                [key: string]: number | null;
+            };
+            /** Id */
+            id: string;
+            /**
+             * Joint Source
+             * @default
+             */
+            joint_source?: string;
+            /** @description The controller-side model this profile puts in force. */
+            model: components["schemas"]["JointParams"];
+            /** Params */
+            params: {
+                [key: string]: components["schemas"]["ProfileParam"];
+            };
+            /**
+             * Rig
+             * @description The rig's name (letters, digits, . _ -).
+             * @default rig
+             */
+            rig?: string;
+            /** Runs */
+            runs: string[];
+            /** Software Version */
+            software_version?: string;
+            /** Static Map */
+            static_map?: {
+                [key: string]: unknown;
+            } | null;
+            /** Validation Fit Pct */
+            validation_fit_pct?: {
+                [key: string]: number | null;
+            } | null;
+            /** Validation Runs */
+            validation_runs?: string[];
+            /**
+             * Version
+             * @default 1
+             */
+            version?: number;
+            /** Warnings */
+            warnings?: string[];
+        };
+        /**
+         * CalibrationSet
+         * @description Put a calibration profile's model in force (null: back to the paper's model).
+         */
+        CalibrationSet: {
+            /**
+             * Force
+             * @description Apply even when the analysis finds the controllers unstable on it.
+             * @default false
+             */
+            force?: boolean;
+            /**
+             * Profile Id
+             * @description A profile id (GET /api/calibrations).
+             */
+            profile_id: string | null;
+        };
+        /**
+         * CalibrationSummary
+         * @description A calibration profile as a listing shows it (GET /api/calibrations).
+         */
+        CalibrationSummary: {
+            /** Created Utc */
+            created_utc: string;
+            /** Fit Pct */
+            fit_pct: {
+                [key: string]: number | null;
+            };
+            /** Id */
+            id: string;
+            /** Path */
+            path: string;
+            /** Rig */
+            rig: string;
+            /** Runs */
+            runs: string[];
+            /** Software Version */
+            software_version: string;
+            /** Validation Fit Pct */
+            validation_fit_pct: {
+                [key: string]: number | null;
+            } | null;
         };
         /** ControllerPublic */
         ControllerPublic: {
@@ -1127,6 +1301,21 @@ export interface components {
              * @enum {string}
              */
             name: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+        };
+        /**
+         * ProfileParam
+         * @description One identified parameter: value, standard error, 95 % interval.
+         */
+        ProfileParam: {
+            /** Ci95 */
+            ci95?: [
+                number,
+                number
+            ] | null;
+            /** Stderr */
+            stderr?: number | null;
+            /** Value */
+            value: number;
         };
         /**
          * RelayPlan
@@ -1866,6 +2055,309 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["AuditEntry"][];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    calibration_api_calibration_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationInForce"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    set_calibration_api_calibration_put: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["CalibrationSet"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationInForce"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    calibrations_api_calibrations_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationSummary"][];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    calibration_profile_api_calibrations__profile_id__get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description A calibration profile's id. */
+                profile_id: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationProfile"];
                 };
             };
             /** @description Token missing or wrong. */

@@ -1,0 +1,96 @@
+"""Calibration profiles over REST: listed, shown, put in force (leased, audited, gated), refused cleanly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.ident.profiles import new_profile, save_profile
+from drivers.params import JointParams
+from tests.backend.conftest import AUTH, lease_headers
+
+CALIBRATED = JointParams(A=-21000.0, B=165.0, D=0.13, J=0.009, T_C=0.19)
+IDENTIFIED = {"params": {"B": {"value": 165.0, "stderr": 0.5, "ci95": [164.0, 166.0]}}, "runs": ["r1", "r2"],
+              "fit_pct": {"angle_rad": 99.0}, "validation_fit_pct": {"angle_rad": 98.5}, "warnings": []}  # fmt: skip
+
+
+def profile(data_dir: Path, model: JointParams = CALIBRATED, rig: str = "lab-2") -> str:
+    p = new_profile(IDENTIFIED, model, rig)
+    save_profile(data_dir, p)
+    return p.id
+
+
+@pytest.fixture
+def restore(api: TestClient):
+    yield
+    h = lease_headers(api, "cleanup")
+    api.put("/api/controller/mode", headers=h, json={"mode": "off"})
+    assert api.put("/api/calibration", headers=h, json={"profile_id": None}).status_code == 200
+
+
+def test_profiles_are_listed_and_shown(api: TestClient, data_dir: Path) -> None:
+    pid = profile(data_dir)
+    listed = api.get("/api/calibrations", headers=AUTH).json()
+    assert [p["id"] for p in listed] == [pid] and listed[0]["rig"] == "lab-2"
+    shown = api.get(f"/api/calibrations/{pid}", headers=AUTH).json()
+    assert shown["model"]["B"] == 165.0 and shown["params"]["B"]["ci95"] == [164.0, 166.0]
+    assert api.get("/api/calibrations/nope", headers=AUTH).status_code == 404
+    assert api.get("/api/calibrations/..", headers=AUTH).status_code in (404, 422)
+    (data_dir / "calibrations" / "broken.json").write_text('{"id": "broken", "model": {"A": 1e999}}')
+    assert [p["id"] for p in api.get("/api/calibrations", headers=AUTH).json()] == [pid]
+    assert api.get("/api/calibrations", headers={}).status_code == 401
+
+
+def test_a_profile_goes_in_force_leased_audited_and_back(api: TestClient, data_dir: Path, restore) -> None:
+    pid = profile(data_dir)
+    assert api.get("/api/calibration", headers=AUTH).json() == {"calibration": None,
+                                                                "model": JointParams().model_dump()}  # fmt: skip
+    assert api.put("/api/calibration", headers=AUTH, json={"profile_id": pid}).status_code in (401, 403, 428)
+    h = lease_headers(api)
+    r = api.put("/api/calibration", headers=h, json={"profile_id": pid})
+    assert r.status_code == 200, r.text
+    assert r.json() == {"calibration": pid, "model": CALIBRATED.model_dump()}
+    assert api.get("/api/calibration", headers=AUTH).json()["calibration"] == pid
+    audit = api.get("/api/audit", headers=AUTH).json()
+    assert any(e["action"] == "calibration" and e["outcome"] == "applied" and e["request"]["profile_id"] == pid
+               for e in audit)  # fmt: skip
+    # the gate and the analysis now judge on it
+    a = api.post("/api/analysis", headers=AUTH, json={"mode": "pi-mbpi"}).json()
+    assert a["model"]["B"] == pytest.approx(165.0) and a["model"]["J"] == pytest.approx(0.009)
+
+
+def test_the_model_is_not_changed_under_a_law_that_runs_on_it(api: TestClient, data_dir: Path, restore) -> None:
+    pid = profile(data_dir)
+    h = lease_headers(api)
+    assert api.put("/api/controller/mode", headers=h, json={"mode": "pi-mbpi"}).status_code == 200
+    r = api.put("/api/calibration", headers=h, json={"profile_id": pid})
+    assert r.status_code == 409 and "runs on the model" in r.json()["detail"]
+    assert api.get("/api/calibration", headers=AUTH).json()["calibration"] is None
+
+
+def test_a_model_the_controllers_are_unstable_on_is_refused_unless_forced(api, data_dir, restore) -> None:
+    pid = profile(data_dir, JointParams(T_C=2.0))  # the retuned PI-MBPI is unstable with a 2 s PCU lag
+    h = lease_headers(api)
+    r = api.put("/api/calibration", headers=h, json={"profile_id": pid})
+    assert r.status_code == 409 and r.json()["detail"]["analysis"]["stable"] is False
+    assert api.get("/api/calibration", headers=AUTH).json()["calibration"] is None
+    r = api.put("/api/calibration", headers=h, json={"profile_id": pid, "force": True})
+    assert r.status_code == 200 and r.json()["calibration"] == pid
+
+
+@pytest.mark.parametrize(
+    ("body", "named"),
+    [
+        ({"profile_id": "nope"}, "no profile 'nope'"),
+        ({"profile_id": "../etc"}, "profile_id"),
+        ({"profile_id": 7}, "profile_id"),
+        ({"profile_id": "x", "extra": 1}, "extra"),
+        ({}, "profile_id"),
+    ],
+)
+def test_bad_requests_are_422_naming_the_field(api: TestClient, body: dict, named: str) -> None:
+    r = api.put("/api/calibration", headers=lease_headers(api), json=body)
+    assert r.status_code == 422 and named in r.json()["detail"], r.text
+    assert api.get("/api/calibration", headers=AUTH).json()["calibration"] is None
