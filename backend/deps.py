@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import secrets
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Response
@@ -19,6 +19,7 @@ from starlette.requests import HTTPConnection
 from app.experiments.audit import AuditLog
 from app.rt.client import ControlClient
 from app.settings import Settings
+from backend.calibration_job import CalibrationJobs
 from backend.control import ControlLink
 from backend.events import EventBus
 from backend.lease import Lease, LeaseManager
@@ -42,6 +43,7 @@ class Services:
     audit: AuditLog
     events: EventBus
     sweeps: SweepJobs
+    calibration: CalibrationJobs = field(default_factory=CalibrationJobs)
 
 
 # Dependencies are async on purpose: a sync one is run in the thread pool, one thread hop

@@ -98,6 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             for t in tasks:
                 t.cancel()
             await asyncio.to_thread(services.sweeps.stop_all)  # no sweep outlives its server
+            await services.calibration.close()  # nor a calibration sequence its plan
             services.link.close()
 
     app = FastAPI(

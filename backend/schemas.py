@@ -429,3 +429,29 @@ class CalibrationSet(_In):
 
     profile_id: str | None = Field(pattern=RUN_ID_PATTERN, description="A profile id (GET /api/calibrations).")
     force: bool = Field(False, description="Apply even when the analysis finds the controllers unstable on it.")
+
+
+class CalibrationSequenceCreate(_In):
+    """Run the identification sequence live, fit, save a profile (and put it in force with apply)."""
+
+    rig: str = Field("rig", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$", description="The rig's name in the profile.")
+    apply: bool = Field(False, description="Put the new profile in force (through the stability gate).")
+    quick: bool = Field(False, description="A short sequence (about 20 s of rig time) instead of the full one (85 s).")
+
+
+class CalibrationJobPublic(_Out):
+    """Where the identification sequence is; at the end the profile and identify's answer, or the error."""
+
+    status: Literal["idle", "running", "completed", "failed", "aborted"]
+    stage: str
+    step: int
+    steps: int
+    progress: float
+    run_ids: list[str]
+    profile_id: str | None
+    result: dict[str, Any] | None
+    error: str | None
+    applied: bool
+    rig: str
+    quick: bool
+    holder: str | None

@@ -20,7 +20,7 @@ import traceback
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app.cli import bench, calibrations, common, experiment, identify, report, rt, runs, studies, tune
+from app.cli import bench, calibrate, calibrations, common, experiment, identify, report, rt, runs, studies, tune
 from app.cli.common import PROG, Commands, Parser, Register
 from app.errors import UsageError
 
@@ -34,6 +34,7 @@ GROUPS: tuple[Register, ...] = (
     tune.register,
     identify.register,
     calibrations.register,
+    calibrate.register,
 )
 """app/'s command groups, in the order `softarm --help` lists them (bench before what adds to it)."""
 

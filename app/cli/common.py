@@ -338,6 +338,11 @@ def emit_json(obj: Any, indent: int | None = None) -> None:
     sys.stdout.flush()
 
 
+def echo_err(text: str) -> None:
+    """A line on stderr (what went wrong, beside a --json stdout)."""
+    print(text, file=sys.stderr, flush=True)
+
+
 def echo(text: str) -> None:
     """A line of plain output on stdout (the CLI's print)."""
     print(text, flush=True)

@@ -88,7 +88,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.json:
         common.emit_json(out)
     else:
-        _print(out)
+        print_identification(out)
     return 0
 
 
@@ -113,7 +113,8 @@ UNITS = {"A": "N/m", "B": "N per kg/cm²", "C": "N·m·s³/rad³", "D": "N·m·s
          "K_C": "", "dead_time_s": "s", "hysteresis": "N·m", "hysteresis_stiffness": "N·m/rad"}  # fmt: skip
 
 
-def _print(out: dict[str, Any]) -> None:
+def print_identification(out: dict[str, Any]) -> None:
+    """identify's object as a table, the fits, the static map, the warnings (also softarm calibrate's)."""
     from rich.table import Table
 
     table = Table(title="identified model (eq. 3–5)")
@@ -137,7 +138,7 @@ def _print(out: dict[str, Any]) -> None:
                       f"{s['hysteresis_rad'] or 0:.4f} rad")  # fmt: skip
     for w in out["warnings"]:
         console.print(f"warning: {w}")
-    if out["png"]:
+    if out.get("png"):
         console.print(f"plot: {out['png']}")
-    if out["profile_id"]:
+    if out.get("profile_id"):
         console.print(f"calibration profile: {out['profile_id']} (softarm calibrations show {out['profile_id']})")

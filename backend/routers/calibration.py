@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Path
+from fastapi import APIRouter, HTTPException, Path, status
 
 from app.control.gains import PRESETS
 from app.control.layout import Law
 from app.experiments.runfile import RUN_ID_PATTERN
 from app.ident.profiles import CalibrationProfile, list_profiles, load_profile, profile_summary
+from app.rt.client import ControlClient
+from backend.calibration_job import IDLE
 from backend.commands import audited
-from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.deps import ControlDep, LeaseDep, Services, ServicesDep, TokenDep
 from backend.gate import stability_gate
-from backend.schemas import ERRORS, CalibrationInForce, CalibrationSet, CalibrationSummary
+from backend.schemas import (
+    ERRORS,
+    CalibrationInForce,
+    CalibrationJobPublic,
+    CalibrationSequenceCreate,
+    CalibrationSet,
+    CalibrationSummary,
+    Ok,
+)
 from drivers.params import JointParams
 
 router = APIRouter(prefix="/api", tags=["calibration"], responses=ERRORS)
@@ -53,21 +63,53 @@ async def set_calibration(body: CalibrationSet, lease: LeaseDep, services: Servi
     """Put a profile's model in force (null: the paper's): the controllers judged on it first (409
     with the analysis unless force), then the loop takes it while no plan runs and the active law
     does not run on the model (409 otherwise). Leased and audited."""
-    request = body.model_dump(mode="json")
     if body.profile_id is None:
         model = JointParams()
     else:
         try:
             model = load_profile(services.settings.data_root, body.profile_id, "profile_id").model
         except ValueError as exc:
-            services.audit.record(lease.holder, "calibration", request, "invalid", str(exc))
+            services.audit.record(lease.holder, "calibration", body.model_dump(mode="json"), "invalid", str(exc))
             raise HTTPException(status_code=422, detail=str(exc)) from None
+    await put_in_force(services, client, lease.holder, body.profile_id, model, body.force)
+    return _in_force(client)
+
+
+async def put_in_force(services: Services, client: ControlClient, who: str, profile_id: str | None,
+                       model: JointParams, force: bool) -> None:  # fmt: skip
+    """The gate on the controllers (the active one and the model-based cascade), then the loop's MODEL
+    command, audited: the one path a model goes in force by (PUT, and a sequence with apply)."""
+    request = {"profile_id": profile_id, "force": force}
     active = client.presets[int(client.state()["controller"])]
     for name in dict.fromkeys((active, *JUDGED_ON_CHANGE)):  # each once, in order
         if PRESETS[name].law != Law.OFF:
-            await stability_gate(services, client, lease.holder, "calibration", request, name, {}, body.force,
-                                 model=model)  # fmt: skip
-    await audited(services, lease.holder, "calibration", request, client,
-                  lambda: client.model_command(model, body.profile_id))  # fmt: skip
-    services.events.publish("calibration", calibration=body.profile_id)
-    return _in_force(client)
+            await stability_gate(services, client, who, "calibration", request, name, {}, force, model=model)
+    await audited(services, who, "calibration", request, client, lambda: client.model_command(model, profile_id))
+    services.events.publish("calibration", calibration=profile_id)
+
+
+@router.post("/calibration/sequence", status_code=status.HTTP_202_ACCEPTED)
+async def start_sequence(body: CalibrationSequenceCreate, lease: LeaseDep, services: ServicesDep,
+                         client: ControlDep) -> CalibrationJobPublic:  # fmt: skip
+    """Run the identification sequence live (pcu-steps, multisine, static-ladder, a held-out multisine;
+    `quick`: about 20 s), fit, save the profile and, with `apply`, put it in force. 409 while one
+    runs or a plan is under way."""
+    job = services.calibration.start(services, client, lease.holder, body.rig, body.apply, body.quick)
+    services.audit.record(lease.holder, "calibration.start", body.model_dump(mode="json"), "applied")
+    return CalibrationJobPublic.model_validate(job.public())
+
+
+@router.get("/calibration/sequence")
+def sequence_status(_: TokenDep, services: ServicesDep) -> CalibrationJobPublic:
+    """The running (or last) sequence: its stage, progress, runs, and at the end the profile or the error."""
+    job = services.calibration.current
+    return CalibrationJobPublic.model_validate(job.public() if job is not None else IDLE)
+
+
+@router.delete("/calibration/sequence")
+async def abort_sequence(lease: LeaseDep, services: ServicesDep) -> Ok:
+    """Abort the running sequence (its plan aborted, its runs kept, no profile)."""
+    if not services.calibration.abort():
+        raise HTTPException(status_code=409, detail="calibration: no sequence is running")
+    services.audit.record(lease.holder, "calibration.abort", {}, "applied")
+    return Ok(detail="calibration sequence aborting")

@@ -262,7 +262,17 @@ class TestbedEmulator:
         timeout_s = max(deadline - time.perf_counter_ns(), 0) * 1e-9
         readable, _, _ = select.select([sock], [], [], timeout_s)
         now_ns = time.perf_counter_ns()
-        if readable or now_ns >= next_ns + self._period_ns:
+        if readable:
+            # One plant period per command, in order: commands that queued up while the device
+            # was not scheduled are each a tick of the controller's clock, not one tick for all
+            # (coalescing them ran the plant slower than the controller's time base).
+            ticks = 0
+            while self._drain_commands(now_ns, limit=1):
+                self._tick(now_ns, drain=False)
+                ticks += 1
+            if ticks:
+                return now_ns + self._period_ns
+        if now_ns >= next_ns + self._period_ns:
             self._tick(now_ns)
             return now_ns + self._period_ns
         if self._queue:
@@ -271,9 +281,10 @@ class TestbedEmulator:
 
     # -- one device tick ---------------------------------------------------------------------
 
-    def _tick(self, now_ns: int) -> None:
+    def _tick(self, now_ns: int, drain: bool = True) -> None:
         """Apply the newest command, advance the plant one period, sample, send (faults applied)."""
-        self._drain_commands(now_ns)
+        if drain:
+            self._drain_commands(now_ns)
         flags = 0
         dp = self._cmd_dp
         if now_ns - self._last_cmd_ns > self._cmd_timeout_ns:
@@ -333,17 +344,23 @@ class TestbedEmulator:
         if self._queue:
             self._flush_due(now_ns)
 
-    def _drain_commands(self, now_ns: int) -> None:
-        """Take every pending COMMAND; the newest of the newest session wins."""
+    def _drain_commands(self, now_ns: int, limit: int = 10_000) -> int:
+        """Take pending COMMANDs (at most `limit` new ones); the newest of the newest session wins.
+
+        Returns how many were taken (stale and malformed ones are counted, not taken).
+        """
         sock = self._sock
         assert sock is not None
         buf = self._rx_buf
         c = self.counters
+        taken = 0
         for _ in range(10_000):  # bounded: a flood cannot stall the clock forever
+            if taken >= limit:
+                return taken
             try:
                 nbytes, addr = sock.recvfrom_into(buf)
             except BlockingIOError:
-                return
+                return taken
             except OSError:  # e.g. an ICMP error for an earlier send, reported once
                 c.send_errors += 1
                 continue
@@ -365,6 +382,7 @@ class TestbedEmulator:
                 c.stale_commands += 1
                 continue
             c.commands += 1
+            taken += 1
             self._client = addr
             self._cmd_seq = t[CM_SEQ]
             self._cmd_dp = t[CM_DP]
@@ -373,6 +391,7 @@ class TestbedEmulator:
             if self._in_timeout:
                 self._in_timeout = False
                 log.info("commands again: leaving the safe state")
+        return taken
 
     def _emit(self, now_ns: int) -> None:
         """Send the packed SENSOR datagram through the injected faults."""

@@ -73,6 +73,36 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/calibration/sequence": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Sequence Status
+         * @description The running (or last) sequence: its stage, progress, runs, and at the end the profile or the error.
+         */
+        get: operations["sequence_status_api_calibration_sequence_get"];
+        put?: never;
+        /**
+         * Start Sequence
+         * @description Run the identification sequence live (pcu-steps, multisine, static-ladder, a held-out multisine;
+         *     `quick`: about 20 s), fit, save the profile and, with `apply`, put it in force. 409 while one
+         *     runs or a plan is under way.
+         */
+        post: operations["start_sequence_api_calibration_sequence_post"];
+        /**
+         * Abort Sequence
+         * @description Abort the running sequence (its plan aborted, its runs kept, no profile).
+         */
+        delete: operations["abort_sequence_api_calibration_sequence_delete"];
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/calibrations": {
         parameters: {
             query?: never;
@@ -667,6 +697,43 @@ export interface components {
             };
         };
         /**
+         * CalibrationJobPublic
+         * @description Where the identification sequence is; at the end the profile and identify's answer, or the error.
+         */
+        CalibrationJobPublic: {
+            /** Applied */
+            applied: boolean;
+            /** Error */
+            error: string | null;
+            /** Holder */
+            holder: string | null;
+            /** Profile Id */
+            profile_id: string | null;
+            /** Progress */
+            progress: number;
+            /** Quick */
+            quick: boolean;
+            /** Result */
+            result: {
+                [key: string]: unknown;
+            } | null;
+            /** Rig */
+            rig: string;
+            /** Run Ids */
+            run_ids: string[];
+            /** Stage */
+            stage: string;
+            /**
+             * Status
+             * @enum {string}
+             */
+            status: "idle" | "running" | "completed" | "failed" | "aborted";
+            /** Step */
+            step: number;
+            /** Steps */
+            steps: number;
+        };
+        /**
          * CalibrationProfile
          * @description A rig's identified model and where it came from.
          */
@@ -717,6 +784,30 @@ export interface components {
             version?: number;
             /** Warnings */
             warnings?: string[];
+        };
+        /**
+         * CalibrationSequenceCreate
+         * @description Run the identification sequence live, fit, save a profile (and put it in force with apply).
+         */
+        CalibrationSequenceCreate: {
+            /**
+             * Apply
+             * @description Put the new profile in force (through the stability gate).
+             * @default false
+             */
+            apply?: boolean;
+            /**
+             * Quick
+             * @description A short sequence (about 20 s of rig time) instead of the full one (85 s).
+             * @default false
+             */
+            quick?: boolean;
+            /**
+             * Rig
+             * @description The rig's name in the profile.
+             * @default rig
+             */
+            rig?: string;
         };
         /**
          * CalibrationSet
@@ -2207,6 +2298,232 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["CalibrationInForce"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    sequence_status_api_calibration_sequence_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationJobPublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    start_sequence_api_calibration_sequence_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["CalibrationSequenceCreate"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            202: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationJobPublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    abort_sequence_api_calibration_sequence_delete: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Ok"];
                 };
             };
             /** @description Token missing or wrong. */

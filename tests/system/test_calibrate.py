@@ -1,0 +1,112 @@
+"""`softarm calibrate` on rigs nobody told softarm about: the sequence live through the server, the
+fit, the profile in force, the runs after it naming it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import uuid
+from pathlib import Path
+
+import httpx
+import pytest
+
+from app.experiments.catalog import Catalog
+from app.ident.bench import hidden_rig
+from tests.system.procs import SOFTARM, free_port, start_emulator, start_serve, stop, wait_for
+
+pytestmark = pytest.mark.system
+TOKEN = "calibrate-test-token-01"
+
+
+def calibrate(port: int, *args: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": TOKEN}
+    return subprocess.run([SOFTARM, "calibrate", *args], capture_output=True, text=True, env=env, timeout=300)
+
+
+def serve(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
+    os.environ["SOFTARM_TOKEN"] = TOKEN  # the supervisor's children share it
+    try:
+        name = f"cal-{uuid.uuid4().hex[:6]}"
+        proc = start_serve(name, tmp_path / "data", port, *extra)
+    finally:
+        del os.environ["SOFTARM_TOKEN"]
+    wait_for(lambda: _control_alive(port), timeout_s=60.0)
+    return proc
+
+
+def _control_alive(port: int) -> bool:
+    try:
+        r = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={"Authorization": f"Bearer {TOKEN}"})
+    except httpx.HTTPError:
+        return False
+    return bool(r.status_code == 200 and r.json().get("control_alive"))
+
+
+@pytest.mark.slow
+def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path) -> None:
+    """A, B, D, T_C, J drawn within ±30 %, behind the UDP protocol: A r², B r and T_C within 5 %,
+    D within 20 %, validation fit ≥ 90 % on the angle; the profile goes in force; later runs name it."""
+    plant = hidden_rig(7)
+    rig = tmp_path / "rig.json"
+    rig.write_text(json.dumps({k: getattr(plant, k) for k in ("A", "B", "D", "T_C", "J")}))
+    emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig))
+    port = free_port()
+    server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr)
+    try:
+        out = calibrate(port, "--quick", "--apply", "--rig", "hidden-7", "--json")
+        assert out.returncode == 0, out.stderr
+        doc = json.loads(out.stdout)
+        p, r = doc["params"], plant.r
+        assert p["A"]["value"] * r**2 == pytest.approx(plant.A * r**2, rel=0.05)
+        assert p["B"]["value"] * r == pytest.approx(plant.B * r, rel=0.05)
+        assert p["T_C"]["value"] == pytest.approx(plant.T_C, rel=0.05)
+        assert p["D"]["value"] == pytest.approx(plant.D, rel=0.2)
+        assert doc["validation_fit_pct"]["angle_rad"] >= 90.0
+        assert doc["applied"] and len(doc["run_ids"]) == 3
+        base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
+        assert httpx.get(f"{base}/api/calibration", headers=auth).json()["calibration"] == doc["profile_id"]
+        profile = json.loads((tmp_path / "data" / "calibrations" / f"{doc['profile_id']}.json").read_text())
+        assert profile["rig"] == "hidden-7" and profile["runs"] == doc["run_ids"][:2]
+        # a run after it names the profile its model came from
+        lease = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "t"}).json()["lease_id"]
+        started = httpx.post(f"{base}/api/experiments", headers={**auth, "X-Lease": lease},
+                             json={"plan": {"kind": "step", "duration_s": 0.5}, "controller": "pid-zn"})  # fmt: skip
+        assert started.status_code == 202, started.text
+        run_id = started.json()["run_id"]
+        catalog = Catalog(tmp_path / "data")
+        entry = wait_for(lambda: (e := catalog.get(run_id)) is not None and e.status == "completed" and e, 30.0)
+        assert entry.meta.calibration == doc["profile_id"]
+        assert entry.meta.model["B"] == pytest.approx(profile["model"]["B"])
+    finally:
+        stop(server)
+        emulator.kill()
+        emulator.wait(10)
+
+
+def test_calibrate_refuses_cleanly(tmp_path: Path) -> None:
+    """No server, a wrong token, a lease another operator holds: one line, exit 2; a sequence
+    already running: one line; nothing left behind."""
+    port = free_port()
+    out = calibrate(port, "--quick")
+    assert out.returncode == 2 and "no softarm server answers" in out.stderr and out.stderr.count("\n") == 1
+    server = serve(tmp_path, port, "--speed", "10")
+    try:
+        base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
+        env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": "not-the-token-9"}
+        wrong = subprocess.run([SOFTARM, "calibrate"], capture_output=True, text=True, env=env, timeout=60)
+        assert wrong.returncode == 2 and "refuses this token" in wrong.stderr
+        held = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "the operator"}).json()["lease_id"]
+        out = calibrate(port, "--quick")
+        assert out.returncode == 2 and "lease:" in out.stderr and "the operator" in out.stderr
+        httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": held})
+        # quick, on the simulator at 10× real time: the whole bring-up in a few seconds
+        out = calibrate(port, "--quick", "--json")
+        assert out.returncode == 0, out.stderr
+        doc = json.loads(out.stdout)
+        assert doc["profile_id"] and not doc["applied"]
+        assert httpx.get(f"{base}/api/calibration", headers=auth).json()["calibration"] is None
+        assert doc["profile_id"] in [p["id"] for p in httpx.get(f"{base}/api/calibrations", headers=auth).json()]
+    finally:
+        stop(server)
