@@ -47,8 +47,10 @@ MIN_DAMPING = common.Number(0.0, 1.0, high_open=True, note="0: refuse only unsta
 
 def register(commands: common.Commands) -> None:
     """`tune` on the `softarm` commands (its choices from app.studies.choices: the search is imported when it runs)."""
+    from app.cli.calibrations import CALIBRATION
+
     t = commands.add("tune", "search gains on the simulator against the paper's demands (load, ±20 % spread)",
-                     parents=[common.PLAN_SET, common.EXECUTOR, common.JSON])  # fmt: skip
+                     parents=[common.PLAN_SET, common.EXECUTOR, CALIBRATION, common.JSON, common.DATA_DIR])  # fmt: skip
     t.add_argument("--controller", default="pi-mbpi", choices=TUNABLE, metavar="NAME",
                    help=f"one of: {', '.join(TUNABLE)}")  # fmt: skip
     t.add_argument("--objective", default="iae", choices=OBJECTIVES, metavar="NAME",
@@ -68,9 +70,11 @@ def register(commands: common.Commands) -> None:
 
 def spec_from(args: argparse.Namespace) -> TuneSpec:
     """The tune's spec from the options (the parser checked the names); UsageError naming a field."""
+    from app.cli.calibrations import profile_model
     from app.studies.tune import TuneSpec, parse_demands
 
     fields = common.parse_assignments(args.plan_set, "--plan-set")
+    model = profile_model(args.calibration, args.data_dir)  # the scenarios' nominal and the controller's model
     try:
         spec = TuneSpec(
             controller=args.controller,
@@ -83,6 +87,8 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
             min_damping=args.min_damping,
             executor=args.executor,
             workers=args.workers,
+            model=model.model_dump() if model is not None else None,
+            calibration=args.calibration,
         )
         spec.validate()
     except ValueError as exc:

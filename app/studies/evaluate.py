@@ -29,6 +29,7 @@ class Study:
     plan: dict[str, Any]
     base_gains: dict[str, Any] = field(default_factory=dict)
     analysis: bool = False  # also the Hurwitz verdict on each point's plant
+    model: dict[str, Any] | None = None  # the controller-side model (a calibration's); None: the paper's
 
 
 def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float | None]:
@@ -60,7 +61,8 @@ def evaluate(study: Study, point: dict[str, Any]) -> dict[str, Any]:
     """Run one point: {"point", "gains", "metrics" (all, as a run of the plan has them), "stable",
     "damping_min", "sim_wall_s"}."""
     gains, plant, seed = point_setup(study, point)
-    result = simulate_plan(parse_plan(study.plan), study.controller, gains, plant=plant, seed=seed)
+    model = JointParams.model_validate(study.model) if study.model is not None else None
+    result = simulate_plan(parse_plan(study.plan), study.controller, gains, plant=plant, model=model, seed=seed)
     out: dict[str, Any] = {
         "point": point,
         "gains": result.gains,

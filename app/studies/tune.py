@@ -25,10 +25,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import ValidationError
 
 from app.analysis.summary import stability_of
 from app.control.gains import GAINS_MODEL, PRESETS, resolve
 from app.control.layout import Law
+from app.errors import validation_message
 from app.experiments.plans import parse_plan
 from app.paper import PAPER
 from app.studies.choices import (
@@ -44,6 +46,7 @@ from app.studies.choices import (
 )
 from app.studies.evaluate import Study, linear_model, scalar_metrics
 from app.studies.executors import run_points
+from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
 log = logging.getLogger(__name__)
@@ -142,11 +145,14 @@ def parse_demands(text: str) -> tuple[Demand, ...]:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One plant a candidate is scored on: an inertia and the actuator's A, B scaled."""
+    """One plant a candidate is scored on: an inertia and the actuator's A, B scaled (from the
+    nominal A0, B0: the paper's, or a calibration's)."""
 
     J: float
     A_scale: float = 1.0
     B_scale: float = 1.0
+    A0: float = PlantParams().A
+    B0: float = PlantParams().B
 
     @property
     def name(self) -> str:
@@ -156,23 +162,27 @@ class Scenario:
 
     def point(self) -> dict[str, float]:
         """The simulator parameters of this scenario, as a sweep point's keys."""
-        nominal = PlantParams()
-        return {"J": self.J, "A": nominal.A * self.A_scale, "B": nominal.B * self.B_scale}
+        return {"J": self.J, "A": self.A0 * self.A_scale, "B": self.B0 * self.B_scale}
 
     def plant(self) -> PlantParams:
         """The simulator's parameters of this scenario (the controller's model stays nominal)."""
         return PlantParams(**self.point())
 
 
-def scenarios(spread: float = 0.2) -> tuple[Scenario, ...]:
-    """Both inertias × (nominal and the four A, B corners at ±spread); spread 0: nominal only."""
+def scenarios(spread: float = 0.2, model: dict[str, Any] | None = None) -> tuple[Scenario, ...]:
+    """Both inertias × (nominal and the four A, B corners at ±spread); spread 0: nominal only.
+
+    The nominal is the paper's joint, or `model` (a calibration's: its A, B and J, the load added).
+    """
     if not 0.0 <= spread < 0.5:
         raise ValueError(f"spread: must lie within [0, 0.5) (got {spread})")
     corners = [(1.0, 1.0)]
     if spread > 0.0:
         lo, hi = 1.0 - spread, 1.0 + spread
         corners += [(lo, lo), (lo, hi), (hi, lo), (hi, hi)]
-    out = tuple(Scenario(J, a, b) for J in (J_NO_LOAD, J_LOAD) for a, b in corners)
+    base = PlantParams(**(model or {})) if model else PlantParams()
+    inertias = (base.J, base.inertia_with_load(PAPER.load_mass_kg.value)) if model else (J_NO_LOAD, J_LOAD)
+    out = tuple(Scenario(J, a, b, base.A, base.B) for J in inertias for a, b in corners)
     for s in out:
         s.plant().to_array()  # the muscle fit must exist at every corner (ValueError if not)
     return out
@@ -202,6 +212,8 @@ class TuneSpec:
     min_damping: float = 0.0  # reject when the least damped linear pole is below this (0: stable suffices)
     executor: str = "local"
     workers: int | None = None
+    model: dict[str, Any] | None = None  # the controller-side model and the scenarios' nominal (a calibration's)
+    calibration: str | None = None  # the profile `model` came from, for the result
 
     def validate(self) -> None:
         """ValueError naming the first bad field, before anything runs."""
@@ -216,7 +228,12 @@ class TuneSpec:
             parse_plan(plan)
         if self.budget < MIN_BUDGET:
             raise ValueError(f"budget: at least {MIN_BUDGET} candidates (got {self.budget})")
-        scenarios(self.spread)
+        if self.model is not None:
+            try:
+                JointParams.model_validate(self.model)
+            except ValidationError as exc:
+                raise ValueError(f"model.{validation_message(exc)}") from None
+        scenarios(self.spread, self.model)
         if not 0.0 <= self.min_damping < 1.0:
             raise ValueError(f"min_damping: must lie within [0, 1) (got {self.min_damping})")
         parse_executor(self.executor)
@@ -302,7 +319,8 @@ class TuneResult:
             "controller": self.spec.controller,
             "objective": self.spec.objective,
             "plans": [p.get("kind") for p in self.spec.plans],
-            "scenarios": [s.name for s in scenarios(self.spec.spread)],
+            "scenarios": [s.name for s in scenarios(self.spec.spread, self.spec.model)],
+            "calibration": self.spec.calibration,
             "score": self.best.score,
             "stable": self.best.stable,
             "damping_min": self.best.damping_min,
@@ -351,7 +369,7 @@ class Scorer:
         self.spec = spec
         self.law = PRESETS[spec.controller].law
         self.bounds = search_space(spec.controller)
-        self.scenarios = scenarios(spec.spread)
+        self.scenarios = scenarios(spec.spread, spec.model)
         self.models = [linear_model(s.plant()) for s in self.scenarios]
         self.plans = [str(p["kind"]) for p in spec.plans]
         if len(set(self.plans)) != len(self.plans):
@@ -387,7 +405,7 @@ class Scorer:
         per_candidate = len(self.scenarios) * len(self.plans)
         out: list[dict[str, list[dict[str, Any]]]] = [{} for _ in gain_sets]
         for plan, kind in zip(self.spec.plans, self.plans, strict=True):
-            study = Study(controller, plan)
+            study = Study(controller, plan, model=self.spec.model)
             points = [{**g, **s.point(), "seed": NOISE_SEED} for g in gain_sets for s in self.scenarios]
             tick = None if self.progress is None else (lambda n, p=self.progress: p(n / per_candidate))
             results = run_points(study, points, self.spec.executor, self.spec.workers, tick)

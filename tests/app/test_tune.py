@@ -237,3 +237,28 @@ def test_tune_bad_input_is_a_usage_error_and_prints_nothing(
     assert main(["tune", "--json", *option]) == 2
     out, err = capsys.readouterr()
     assert out == "" and err.startswith("softarm: error:") and named in err and len(err.splitlines()) == 1
+
+
+def test_a_calibration_centres_the_scenarios_and_is_the_controllers_model() -> None:
+    """tune --calibration: the scenarios spread about the profile's A, B and J (and J with the
+    paper's load), and every point runs the PI-MBPI on the profile's model."""
+    from app.studies.evaluate import Study, evaluate
+    from app.studies.tune import TuneSpec, scenarios
+    from drivers.params import JointParams
+    from drivers.sim.params import PlantParams
+
+    model = JointParams(A=-20000.0, B=150.0, J=0.011).model_dump()
+    out = scenarios(0.2, model)
+    nominal = [s for s in out if s.A_scale == s.B_scale == 1.0]
+    assert [s.point() for s in nominal] == [
+        {"J": 0.011, "A": -20000.0, "B": 150.0},
+        {"J": PlantParams(J=0.011).inertia_with_load(0.8), "A": -20000.0, "B": 150.0},
+    ]
+    assert {s.point()["A"] for s in out} == {-20000.0 * 0.8, -20000.0, -20000.0 * 1.2}
+    plan = {"kind": "step", "duration_s": 1.0, "steps": [[0.1, 0.3]]}
+    point = {"A": -20000.0, "B": 150.0, "J": 0.011, "seed": 1}
+    told = evaluate(Study("pi-mbpi", plan, model=model), point)["metrics"]
+    untold = evaluate(Study("pi-mbpi", plan), point)["metrics"]
+    assert told["iae"] != untold["iae"]  # the model the controller runs on is the calibration's
+    with pytest.raises(ValueError, match="model.A"):
+        TuneSpec("pi-mbpi", model={**model, "A": 5.0}).validate()
