@@ -260,5 +260,5 @@ def test_a_calibration_centres_the_scenarios_and_is_the_controllers_model() -> N
     told = evaluate(Study("pi-mbpi", plan, model=model), point)["metrics"]
     untold = evaluate(Study("pi-mbpi", plan), point)["metrics"]
     assert told["iae"] != untold["iae"]  # the model the controller runs on is the calibration's
-    with pytest.raises(ValueError, match="model.A"):
+    with pytest.raises(ValueError, match=r"model\.A"):
         TuneSpec("pi-mbpi", model={**model, "A": 5.0}).validate()
