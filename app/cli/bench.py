@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from app.cli import common
 from app.rt.control_main import DRIVERS
@@ -30,6 +31,11 @@ def register(commands: common.Commands) -> None:
     common.add_number(bi, "--rigs", RIGS, 3, "hidden rigs (A, B, D, T_C, J within ±30 %)")
     common.add_number(bi, "--repeat", RIGS, 3, "timed fits (the median is reported)")
     bi.set_defaults(func=cmd_bench_identify)
+    bb = commands.add("bench bringup", "hidden rigs: the paper's model against identify + tune, on the demands",
+                      parents=[common.JSON])  # fmt: skip
+    common.add_number(bb, "--rigs", RIGS, 3, "hidden rigs (A, B, D, T_C, J within ±30 %)")
+    common.add_number(bb, "--budget", common.Number(10, 100_000, integer=True), 400, "tune's candidates per rig")
+    bb.set_defaults(func=cmd_bench_bringup)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -84,4 +90,39 @@ def cmd_bench_identify(args: argparse.Namespace) -> int:
     console.print(table)
     console.print(f"fit of a 30 s multisine: {result['fit_30s_multisine_s']:.2f} s (median of {args.repeat}); "
                   f"the identification sequence takes {result['sequence_rig_time_s']:.1f} s of rig time")  # fmt: skip
+    return 0
+
+
+def cmd_bench_bringup(args: argparse.Namespace) -> int:
+    from app.ident.bench import bench_bringup
+
+    with common.progress_bar(disable=False) as bar:
+        task = bar.add_task("bench bringup", total=3 * args.rigs)
+
+        def step(what: str) -> None:
+            bar.update(task, advance=1, description=what)
+
+        result = bench_bringup(args.rigs, args.budget, progress=step)
+    if args.json:
+        common.emit_json(result)
+        return 0
+    from rich.table import Table
+
+    table = Table(title="the demands on hidden rigs: paper's model | identified model | identified and tuned")
+    for col in ("rig", "step overshoot %", "load overshoot %", "sine max error (PID-ZN/3), rad", "all met"):
+        table.add_column(col, justify="right")
+
+    setups = ("paper_model", "calibrated_preset", "calibrated")
+
+    def cell(row: dict[str, Any], key: str, digits: int) -> str:
+        values = [row[s][key] for s in setups]
+        if key == "meets_demands":
+            return " | ".join("yes" if v else "no" for v in values)
+        return " | ".join("—" if v is None else f"{v:.{digits}f}" for v in values)
+
+    for row in result["rigs"]:
+        third = f" ({row['calibrated']['sine_max_error_pid_zn_rad'] / 3:.4f})"
+        table.add_row(str(row["rig"]), cell(row, "step_overshoot_pct", 1), cell(row, "load_overshoot_pct", 1),
+                      cell(row, "sine_max_error_rad", 4) + third, cell(row, "meets_demands", 0))  # fmt: skip
+    common.console().print(table)
     return 0

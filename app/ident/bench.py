@@ -80,3 +80,54 @@ def bench_identify(rigs: int = 3, repeat: int = 3, progress: Callable[[str], Non
         "sequence_rig_time_s": sequence_s(),
         "rigs": rows,
     }
+
+
+def _demands(plant: PlantParams, controller: str, gains: dict[str, Any] | None, model: JointParams) -> dict[str, Any]:
+    """The paper's three demands on `plant`: step and load overshoot < 10 %, the sine's max error
+    at most a third of PID-ZN's on the same rig."""
+    from app.experiments.plans import LoadPlan, SinePlan, StepPlan
+    from app.experiments.runner import run_metrics
+
+    def run(plan: Plan, ctrl: str, g: dict[str, Any] | None, m: JointParams) -> dict[str, Any]:
+        return run_metrics(simulate_plan(plan, ctrl, g, plant=plant, model=m, seed=1))
+
+    step = run(StepPlan(), controller, gains, model)["overshoot_pct"]
+    load = run(LoadPlan(), controller, gains, model)["overshoot_pct"]
+    sine = run(SinePlan(), controller, gains, model)["max_abs_error_rad"]
+    sine_pid = run(SinePlan(), "pid-zn", None, JointParams())["max_abs_error_rad"]
+    met = step is not None and load is not None and step < 10.0 and load < 10.0 and sine <= sine_pid / 3.0
+    return {"step_overshoot_pct": step, "load_overshoot_pct": load, "sine_max_error_rad": sine,
+            "sine_max_error_pid_zn_rad": sine_pid, "meets_demands": bool(met)}  # fmt: skip
+
+
+TUNE_SPREAD = 0.05
+"""The A, B spread tune's scenarios take about an identified model (±10 % cost the load demand on rig 1)."""
+
+
+def bench_bringup(rigs: int = 3, budget: int = 400, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Per hidden rig, on the paper's three demands: the PI-MBPI on the paper's model (its preset
+    gains), on the identified model (pcu-steps + multisine) with the preset gains, and on the
+    identified model with gains from `softarm tune --calibration`'s search."""
+    from app.studies.tune import TuneSpec, tune
+
+    say = progress or (lambda _m: None)
+    rows: list[dict[str, Any]] = []
+    for seed in range(rigs):
+        say(f"rig {seed + 1} of {rigs}: identify")
+        plant = hidden_rig(seed)
+        runs = [run_signals(PcuStepsPlan(), plant, 3 * seed), run_signals(MultisinePlan(), plant, 3 * seed + 1)]
+        identified = identify(runs).joint_params(JointParams())
+        say(f"rig {seed + 1} of {rigs}: tune on the identified model")
+        # ±5 % about the identified model: the fit recovers A r², B r within about 1 %.
+        spec = TuneSpec("pi-mbpi", budget=budget, seed=0, spread=TUNE_SPREAD, min_damping=0.1,
+                        model=identified.model_dump())  # fmt: skip
+        tuned = tune(spec).gains
+        say(f"rig {seed + 1} of {rigs}: the demands")
+        rows.append({
+            "rig": seed,
+            "paper_model": _demands(plant, "pi-mbpi", None, JointParams()),
+            "calibrated_preset": _demands(plant, "pi-mbpi", None, identified),
+            "calibrated": _demands(plant, "pi-mbpi", tuned, identified),
+            "tuned_gains": tuned,
+        })  # fmt: skip
+    return {"rigs": rows, "budget": budget}

@@ -174,3 +174,17 @@ def test_a_damaged_profile_is_skipped_in_listings_and_named_when_asked_for(recor
     assert main(["calibrations", "show", "broken", "--data-dir", str(root)]) == 2
     assert "cannot be read" in capsys.readouterr().err
     (folder / "broken.json").unlink()
+
+
+def test_bench_bringup_prints_its_table(monkeypatch, capsys) -> None:
+    """The table of `softarm bench bringup` (the bench itself takes minutes: its figures are in the README)."""
+    import app.ident.bench as ib
+
+    row = {"step_overshoot_pct": 1.0, "load_overshoot_pct": None, "sine_max_error_rad": 0.02,
+           "sine_max_error_pid_zn_rad": 0.12, "meets_demands": True}  # fmt: skip
+    result = {"rigs": [{"rig": 0, "paper_model": {**row, "meets_demands": False}, "calibrated_preset": row,
+                        "calibrated": row, "tuned_gains": {}}], "budget": 10}  # fmt: skip
+    monkeypatch.setattr(ib, "bench_bringup", lambda *a, **k: result)
+    assert main(["bench", "bringup", "--rigs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "no | yes | yes" in out and "—" in out and "(0.0400)" in out
