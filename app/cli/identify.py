@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,9 @@ def register(commands: common.Commands) -> None:
     i.add_argument("--png", default=None, metavar="FILE",
                    help="the plot of measured against model (default: DATA_DIR/identify/<time>.png)")  # fmt: skip
     i.add_argument("--no-png", action="store_true", help="draw no plot")
+    i.add_argument("--added-inertia", action="append", default=[], metavar="RUN_ID=KGM2",
+                   help="a run made with a known inertia added to the joint (e.g. the 0.8 kg load: "
+                        "0.0275 kg·m²); beside a run without, it gives J on a rig without force sensors")  # fmt: skip
     i.add_argument("--save", action="store_true",
                    help="write the result as a calibration profile (DATA_DIR/calibrations/<id>.json)")  # fmt: skip
     i.add_argument("--rig", default="rig", help="the rig's name in the saved profile (letters, digits, . _ -)")
@@ -57,12 +61,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.save:
         _check_rig(args.rig)
     png = _png_path(args, root)
+    added = _added_inertia(args.added_inertia, [*args.run_ids, *args.validation])
     with Catalog(root) as catalog:
         try:
             runs = [load_signals(catalog, r) for r in args.run_ids]
             held_out = [load_signals(catalog, r) for r in args.validation]
         except ValueError as exc:
             raise UsageError(str(exc)) from None
+    runs = [replace(r, added_inertia_kgm2=added.get(r.run_id, 0.0)) for r in runs]
+    held_out = [replace(r, added_inertia_kgm2=added.get(r.run_id, 0.0)) for r in held_out]
     with common.progress_bar(disable=False) as bar:
         task = bar.add_task("identify", total=4)
 
@@ -90,6 +97,25 @@ def cmd_identify(args: argparse.Namespace) -> int:
     else:
         print_identification(out)
     return 0
+
+
+def _added_inertia(items: list[str], run_ids: list[str]) -> dict[str, float]:
+    """--added-inertia RUN_ID=KGM2: a run of this identification and a finite inertia > 0, ≤ 10 kg·m²."""
+    out: dict[str, float] = {}
+    for item in items:
+        run_id, sep, text = item.partition("=")
+        if not sep or run_id not in run_ids:
+            raise UsageError(
+                f"--added-inertia: RUN_ID=KGM2 with RUN_ID one of this identification's runs (got {item!r})"
+            )
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not 0.0 < value <= 10.0:  # NaN fails too
+            raise UsageError(f"--added-inertia {run_id}: an inertia in kg·m², > 0 and ≤ 10 (got {text!r})")
+        out[run_id] = value
+    return out
 
 
 def _check_rig(name: str) -> None:

@@ -324,6 +324,9 @@ class MultisinePlan(OpenLoopPlan):
     f_max_hz: Real = Field(6.0, gt=0.0, le=50.0, allow_inf_nan=False, description="Highest frequency, Hz.")
     n_freqs: Count = Field(20, ge=1, le=MAX_STEPS, description="Number of frequencies.")
     ramp_s: Real = Field(0.5, ge=0.0, le=10.0, allow_inf_nan=False, description="Fade in and out, s.")
+    load_kg: Real = Field(0.0, ge=0.0, le=MAX_LOAD_KG, allow_inf_nan=False,
+                          description="Simulator: a mass attached from the start (a second run for J; "
+                                      "on a rig, attach it by hand and give identify its inertia).")  # fmt: skip
 
     @model_validator(mode="after")
     def _in_range(self) -> MultisinePlan:
@@ -348,6 +351,7 @@ class MultisinePlan(OpenLoopPlan):
         omegas, phases = self.components()
         set_multisine(prog, omegas, phases)
         prog[Prog.RAMP] = self.ramp_s
+        prog[Prog.LOAD_KG], prog[Prog.LOAD_AT] = self.load_kg, 0.0
         prog[Prog.AMP] = 1.0
         t = np.arange(0.0, self.duration_s, 1.0 / 2000.0)
         out = np.empty((t.size, N_PROGRAM_OUT))

@@ -37,7 +37,8 @@ def run_signals(plan: Plan, plant: PlantParams, seed: int) -> RunSignals:
     """A headless run of an identification plan, as `softarm identify` reads a recorded one."""
     c = simulate_plan(plan, "off", plant=plant, seed=seed).channels()
     names = ("t_s", "dp_cmd_kgcm2", "p1_kgcm2", "p2_kgcm2", "angle_rad", "torque_meas_nm")
-    return RunSignals(f"{plan.kind}-{seed}", plan.kind, plan.model_dump(mode="json"), *(c[k].copy() for k in names))
+    t, dp, p1, p2, angle, tau = (c[k].copy() for k in names)
+    return RunSignals(f"{plan.kind}-{seed}", plan.kind, plan.model_dump(mode="json"), t, dp, p1, p2, angle, tau)
 
 
 def sequence_s() -> float:

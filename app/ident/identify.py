@@ -77,7 +77,7 @@ def _model_response(run: RunSignals, pcu: PcuFit, joint: JointFit) -> tuple[np.n
     """The identified model driven by the run's recorded Δp command: (Δp, angle) it predicts."""
     dp_hat = pcu.simulate(run.t_s, run.dp_cmd_kgcm2, float(run.dp_meas_kgcm2[0]))
     omega0 = float(smooth(run.angle_rad, run.dt_s, 1)[0])
-    angle_hat = joint.simulate(run.dt_s, dp_hat, float(run.angle_rad[0]), omega0)
+    angle_hat = joint.simulate(run.dt_s, dp_hat, float(run.angle_rad[0]), omega0, run.added_inertia_kgm2)
     return dp_hat, angle_hat
 
 

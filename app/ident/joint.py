@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 from app.ident.fit import Estimate, at_bound, estimates, long_run_factor
 from app.ident.signals import RunSignals, smooth
 from drivers._jit import jit
+from drivers.params import JointParams
 
 Vec = npt.NDArray[np.float64]
 
@@ -54,10 +55,11 @@ class JointFit:
     at_bound: tuple[str, ...] = ()
     residual_nm: Vec = field(default_factory=lambda: np.zeros(0), repr=False)
 
-    def simulate(self, dt_s: float, dp_kgcm2: Vec, angle0_rad: float, omega0_rad_s: float = 0.0) -> Vec:
+    def simulate(self, dt_s: float, dp_kgcm2: Vec, angle0_rad: float, omega0_rad_s: float = 0.0,
+                 added_inertia_kgm2: float = 0.0) -> Vec:  # fmt: skip
         """The angle this joint gives for the differential pressure dp_kgcm2 (one value per sample)."""
         return simulate_joint(np.ascontiguousarray(dp_kgcm2, dtype=np.float64), dt_s, angle0_rad, omega0_rad_s,
-                              self.J.value, self.k.value, self.g.value, self.C.value, self.D.value,
+                              self.J.value + added_inertia_kgm2, self.k.value, self.g.value, self.C.value, self.D.value,
                               self.hysteresis.value, self.hysteresis_stiffness.value)  # fmt: skip
 
 
@@ -148,11 +150,16 @@ def _projected(q: Vec, records: list[_Record]) -> tuple[Vec, Vec]:
     return lin, x @ lin - y
 
 
-def _output_error(theta: Vec, inputs: list[tuple[Vec, float, float, Vec]], J: float) -> Vec:
-    """The model's simulated angle minus the measured one, every run stacked (output error)."""
-    k, g, c, d, fc, sigma = theta
-    return np.concatenate([simulate_joint(dp, dt, float(angle[0]), 0.0, J, k, g, c, d, fc, sigma) - angle
-                           for dp, dt, _, angle in inputs])  # fmt: skip
+def _output_error(theta: Vec, inputs: list[tuple[Vec, float, float, Vec]], J: float | None) -> Vec:
+    """The model's simulated angle minus the measured one, every run stacked (output error).
+
+    Each input is (Δp, dt, the inertia added to the joint for that run, the angle); J None: J is
+    the last parameter of theta (estimated from runs with different known added inertias).
+    """
+    k, g, c, d, fc, sigma = theta[:6]
+    j = float(theta[6]) if J is None else J
+    return np.concatenate([simulate_joint(dp, dt, float(angle[0]), 0.0, j + dj, k, g, c, d, fc, sigma) - angle
+                           for dp, dt, dj, angle in inputs])  # fmt: skip
 
 
 def fit_joint(runs: list[RunSignals], J_kgm2: float | None) -> JointFit:
@@ -165,27 +172,41 @@ def fit_joint(runs: list[RunSignals], J_kgm2: float | None) -> JointFit:
     and the friction state follows their sign); the output error is not.
     """
     sensors = all(run.has_force_sensors for run in runs)
-    if not sensors and J_kgm2 is None:
-        raise ValueError("J: the rig has no force sensors, so the joint's inertia must be given (--model J=…)")
+    loaded = any(run.added_inertia_kgm2 > 0.0 for run in runs) and any(run.added_inertia_kgm2 == 0.0 for run in runs)
+    if not sensors and J_kgm2 is None and not loaded:
+        raise ValueError("J: no force sensors: give the joint's inertia (--model J=…), or a run with a known "
+                         "added inertia (--added-inertia RUN_ID=KGM2) beside one without")  # fmt: skip
     records = [_record(run, lambda tau, acc: tau) for run in runs]
+    estimate_j = False
     if sensors:
         inertia = _inertia(runs)
         source = "force sensors"
     else:
-        inertia = Estimate(float(J_kgm2), None)  # type: ignore[arg-type]
-        records = [_Record(r.dt_s, r.omega_full, r.x, r.acc, inertia.value * r.acc) for r in records]
-        source = "J given"
+        start_j = float(J_kgm2) if J_kgm2 is not None else JointParams().J
+        inertia = Estimate(start_j, None)
+        records = [_Record(r.dt_s, r.omega_full, r.x, r.acc, (start_j + run.added_inertia_kgm2) * r.acc)
+                   for r, run in zip(records, runs, strict=True)]  # fmt: skip
+        estimate_j = loaded
+        source = "added inertia" if loaded else "J given"
     search = least_squares(lambda q: _projected(q, records)[1], np.log([0.1, 50.0]),
                            bounds=(np.log([1e-4, 1.0]), np.log([10.0, 1e5])), method="trf")  # fmt: skip
     lin, _ = _projected(search.x, records)
     margin = 1e-6 * (UPPER - LOWER)
     x0 = np.clip(np.concatenate([lin, np.exp(search.x)]), LOWER + margin, UPPER - margin)
-    inputs = [(smooth(run.dp_meas_kgcm2, run.dt_s), run.dt_s, 0.0, run.angle_rad) for run in runs]
-    res = least_squares(_output_error, x0, args=(inputs, inertia.value), bounds=(LOWER, UPPER),
-                        x_scale=np.abs(x0) + 1e-6, method="trf", ftol=1e-7, xtol=1e-7)  # fmt: skip
-    est = estimates(res, NAMES)
-    bound = tuple(n for n in at_bound(res, NAMES) if n not in ("C", "hysteresis"))  # 0 is a valid C, F_c
-    torque_residual = _residuals(res.x, records)
+    inputs = [(smooth(run.dp_meas_kgcm2, run.dt_s), run.dt_s, run.added_inertia_kgm2, run.angle_rad) for run in runs]
+    names: tuple[str, ...] = NAMES
+    lower, upper = LOWER, UPPER
+    if estimate_j:  # J joins the output error: the runs' different inertias pin the scale of the rest
+        names, lower, upper = (*NAMES, "J"), np.append(LOWER, 1e-5), np.append(UPPER, 10.0)
+        x0 = np.append(x0, inertia.value)
+    res = least_squares(_output_error, x0, args=(inputs, None if estimate_j else inertia.value),
+                        bounds=(lower, upper), x_scale=np.abs(x0) + 1e-6, method="trf", ftol=1e-7,
+                        xtol=1e-7)  # fmt: skip
+    est = estimates(res, names)
+    if estimate_j:
+        inertia = est["J"]
+    bound = tuple(n for n in at_bound(res, names) if n not in ("C", "hysteresis"))  # 0 is a valid C, F_c
+    torque_residual = _residuals(res.x[:6], records)
     return JointFit(est["k_nm_per_rad"], est["g_nm_per_kgcm2"], est["C"], est["D"], est["hysteresis"],
                     est["hysteresis_stiffness"], inertia, source, bound, torque_residual)  # fmt: skip
 
@@ -198,7 +219,13 @@ aliases (J came out 8 % low at 4 ms, 0.3 % at 30 ms on the simulator)."""
 
 def _inertia(runs: list[RunSignals]) -> Estimate:
     """J from J φ̈ = τ, regressing φ̈ on τ (the measured torque is the clean variable: φ̈ from a
-    quantised encoder is noisy, and noise in a regressor would bias J low), with its error."""
+    quantised encoder is noisy, and noise in a regressor would bias J low), with its error.
+    Runs with an added inertia are each solved alone and that inertia taken off."""
+    if any(r.added_inertia_kgm2 for r in runs):
+        each = [(_inertia([replace(r, added_inertia_kgm2=0.0)]), r.added_inertia_kgm2) for r in runs]
+        weights = [1.0 / max(e.stderr or 1e-12, 1e-12) ** 2 for e, _ in each]
+        j = sum(w * (e.value - dj) for w, (e, dj) in zip(weights, each, strict=True)) / sum(weights)
+        return Estimate(j, math.sqrt(1.0 / sum(weights)))
     edge = int(4 * INERTIA_SIGMA_S / runs[0].dt_s)
     acc = np.concatenate([_trim(smooth(r.angle_rad, r.dt_s, 2, INERTIA_SIGMA_S), edge) for r in runs])
     tau = np.concatenate([_trim(smooth(r.torque_meas_nm, r.dt_s, 0, INERTIA_SIGMA_S), edge) for r in runs])

@@ -36,6 +36,7 @@ class RunSignals:
     p2_kgcm2: Vec
     angle_rad: Vec
     torque_meas_nm: Vec
+    added_inertia_kgm2: float = 0.0  # a known mass on the joint for this run (a second run for J)
 
     @property
     def dt_s(self) -> float:

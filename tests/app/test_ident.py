@@ -118,7 +118,7 @@ def test_identify_recovers_a_rig_nobody_told_softarm_about(seed: int) -> None:
 def test_without_force_sensors_J_must_be_given_and_the_rest_is_recovered() -> None:
     plant = hidden_rig(5)
     runs = [signals(MultisinePlan(), plant, 1, sensors=False)]
-    with pytest.raises(ValueError, match="J: the rig has no force sensors"):
+    with pytest.raises(ValueError, match="J: no force sensors"):
         fit_joint(runs, None)
     fit = fit_joint(runs, plant.J)
     assert fit.source == "J given" and fit.J.value == plant.J
@@ -183,3 +183,23 @@ def test_the_live_loop_runs_a_multisine_exactly_as_planned() -> None:
         client.close()
         loop.close()
         shm.segment_path(name).unlink(missing_ok=True)
+
+
+def test_without_force_sensors_a_run_with_a_known_added_inertia_gives_J() -> None:
+    """The paper's 0.8 kg load: a multisine with it beside one without pins J (and with it the scale
+    of A, B, C, D) on a rig without force sensors."""
+    plant = hidden_rig(9)
+    added = plant.inertia_with_load(0.8) - plant.J
+    free = signals(MultisinePlan(), plant, 1, sensors=False)
+    loaded = replace(signals(MultisinePlan(load_kg=0.8), plant, 2, sensors=False), added_inertia_kgm2=added)
+    fit = fit_joint([free, loaded], None)
+    assert fit.source == "added inertia"
+    assert fit.J.value == pytest.approx(plant.J, rel=0.05) and fit.J.stderr is not None
+    assert fit.k.value == pytest.approx(plant.A * plant.r**2, rel=0.05)
+    assert fit.g.value == pytest.approx(plant.B * plant.r, rel=0.05)
+    with pytest.raises(ValueError, match="added inertia"):
+        fit_joint([free], None)
+    # with force sensors, each run's J comes from its own torque, the added inertia taken off
+    fit = fit_joint([signals(MultisinePlan(), plant, 1), replace(signals(MultisinePlan(load_kg=0.8), plant, 2),
+                                                                added_inertia_kgm2=added)], None)  # fmt: skip
+    assert fit.J.value == pytest.approx(plant.J, rel=0.05)

@@ -188,3 +188,17 @@ def test_bench_bringup_prints_its_table(monkeypatch, capsys) -> None:
     assert main(["bench", "bringup", "--rigs", "1"]) == 0
     out = capsys.readouterr().out
     assert "no | yes | yes" in out and "—" in out and "(0.0400)" in out
+
+
+@pytest.mark.parametrize(
+    ("item", "named"),
+    [("nosuch=0.02", "--added-inertia"), ("{ms}=abc", "--added-inertia {ms}"), ("{ms}=-1", "> 0"),
+     ("{ms}=nan", "> 0"), ("{ms}", "RUN_ID=KGM2")],
+)  # fmt: skip
+def test_bad_added_inertia_is_one_line_exit_2(recorded, capsys, item, named) -> None:
+    root, ids = recorded
+    assert (
+        main(["identify", ids["ms"], "--added-inertia", item.format(**ids), "--no-png", "--data-dir", str(root)]) == 2
+    )
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and named.format(**ids) in err, err

@@ -1266,6 +1266,12 @@ export interface components {
              */
             kind: "multisine";
             /**
+             * Load Kg
+             * @description Simulator: a mass attached from the start (a second run for J; on a rig, attach it by hand and give identify its inertia).
+             * @default 0
+             */
+            load_kg?: number;
+            /**
              * N Freqs
              * @description Number of frequencies.
              * @default 20
