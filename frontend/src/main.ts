@@ -3,6 +3,7 @@
 import "./style.css";
 import { api, ApiError } from "./api/client";
 import { connectEvents, connectTelemetry } from "./api/telemetry";
+import { CalibrationPanel } from "./calibration";
 import { ControllerPanel } from "./controller";
 import { byId, fmt, toast } from "./dom";
 import { ExperimentPanel } from "./experiment";
@@ -34,6 +35,7 @@ const setpoint = new SetpointPanel(byId("setpoint"));
 const experiment = new ExperimentPanel(byId("experiment"));
 const runs = new RunsPanel(byId("runs"));
 const studies = new StudiesPanel(byId("studies"));
+const calibration = new CalibrationPanel(byId("calibration"));
 const lease = new LeaseBox();
 installEstop();
 
@@ -58,6 +60,7 @@ for (const tab of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
     }
     if (tab.dataset.tab === "runs") void runs.refresh();
     if (tab.dataset.tab === "studies") void studies.refresh();
+    if (tab.dataset.tab === "calibration") void calibration.refresh();
   });
 }
 
@@ -114,10 +117,12 @@ connectEvents((ev) => {
   if (["trip", "reset", "estop", "mode", "control"].includes(ev.type)) void pollState();
   if (ev.type === "gains") void controller.refresh();
   if (ev.type === "lease") void lease.refresh();
+  if (ev.type === "calibration" && !byId("tab-calibration").hidden) void calibration.refresh();
   if (ev.type.startsWith("run_")) void experiment.poll();
   if (ev.type === "run_finished") window.setTimeout(() => void runs.refresh(), 1500);
 });
 experiment.onStageGains = (mode, gains) => controller.stageGains(mode, gains);
+calibration.onInForce = () => void controller.analyse(); // the verdict is judged on the model in force
 experiment.onFinished = () => window.setTimeout(() => void runs.refresh(), 1500);
 
 byId<HTMLIFrameElement>("viewer").src = "/viewer/";

@@ -21,7 +21,9 @@ import httpx
 import pytest
 from playwright.sync_api import ConsoleMessage, Page, expect, sync_playwright
 
+from app.ident.profiles import new_profile, save_profile
 from app.rt import shm
+from drivers.params import JointParams
 from tests.system.procs import SOFTARM, free_port, stop, wait_for
 
 pytestmark = [pytest.mark.system, pytest.mark.browser]
@@ -43,6 +45,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     name = f"softarm-e2e-{uuid.uuid4().hex[:8]}"
     port, viser = free_port(), free_port()
     env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_VISER_PORT": str(viser), "SOFTARM_TOKEN": TOKEN}
+    PROFILES["near"] = _save_profile(data, "bench-a", A=-24000.0, B=180.0, C=0.003, D=0.15, J=0.009, T_C=0.2, K_C=0.98)
+    PROFILES["slow"] = _save_profile(data, "bench-slow", A=-23450.0, B=174.2, D=0.14, J=0.0085, T_C=3.0, K_C=1.0)
     log = (data / "run.log").open("wb")
     proc = subprocess.Popen([SOFTARM, "run", "--no-rt", "--name", name, "--data-dir", str(data)],
                             stdout=log, stderr=subprocess.STDOUT, env=env)  # fmt: skip
@@ -61,6 +65,22 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     stop(proc, timeout_s=30.0)
     log.close()
     shm.segment_path(name).unlink(missing_ok=True)
+
+
+def _save_profile(data: Path, rig: str, **model: float) -> str:
+    """A calibration profile on disk, as `softarm identify --save` writes one: its id."""
+    params = {k: {"value": v, "stderr": abs(v) * 0.02, "ci95": [v - abs(v) * 0.04, v + abs(v) * 0.04]}
+              for k, v in model.items()}  # fmt: skip
+    identified = {"params": params, "runs": ["20250101T000000Z-00000001"],
+                  "fit_pct": {"angle_rad": 96.5, "dp_kgcm2": 99.1},
+                  "validation_fit_pct": {"angle_rad": 93.2, "dp_kgcm2": None},
+                  "warnings": ["D: uncertain"]}  # fmt: skip
+    profile = new_profile(identified, JointParams(**model), rig)
+    save_profile(data, profile)
+    return profile.id
+
+
+PROFILES: dict[str, str] = {}  # the profiles the server starts with: "near" the paper's, "slow" PCU
 
 
 ERRORS: list[str] = []  # the browser console's errors and the page's uncaught exceptions
@@ -282,3 +302,57 @@ def test_estop_shows_the_trip_banner_and_reset_clears_it(page: Page, server: str
     expect(page.locator("#trip")).to_be_hidden(timeout=5_000)
     assert api(server, "/api/state")["trip"] is None
     shot(page, "07-reset")
+
+
+def test_a_calibration_profile_is_opened_compared_and_put_in_force(page: Page, server: str) -> None:
+    before = len(ERRORS)
+    if page.locator("#lease-take").is_visible():
+        page.click("#lease-take")
+    page.click("[data-mode='pi-mbpi']")
+    expect(page.locator("[data-mode='pi-mbpi']")).to_have_attribute("aria-pressed", "true")
+    page.click("[data-tab='calibration']")
+    expect(page.locator("#cal-in-force")).to_have_text("paper's model")
+    for pid in PROFILES.values():
+        expect(page.locator(f"#cal-table tr[data-profile='{pid}']")).to_be_visible()
+    near = PROFILES["near"]
+    page.click(f"[data-open='{near}']")
+    t_c = page.locator("#cal-params tr[data-param='T_C']")
+    expect(t_c.locator("[data-col='unit']")).to_have_text("s")
+    expect(t_c.locator("[data-col='value']")).to_have_text("0.2")
+    expect(t_c.locator("[data-col='in_force']")).to_have_text("0.17")
+    expect(t_c.locator("[data-col='diff_pct']")).to_have_text("+17.6 %")
+    expect(t_c.locator("[data-col='ci95']")).to_have_text("[0.192, 0.208]")
+    expect(page.locator("#cal-detail [data-fit='validation']")).to_have_text("validation fit: angle φ 93.2 %, Δp —")
+    expect(page.locator("#cal-detail")).not_to_contain_text("NaN")
+    # The cascade runs on the model: the server refuses, says why, and offers no force.
+    page.click("#cal-apply")
+    expect(page.locator("#cal-refusal-text")).to_contain_text("switch to off or a PID first")
+    expect(page.locator("#cal-force")).to_have_count(0)
+    page.click("[data-mode='pid-zn']")
+    expect(page.locator("[data-mode='pid-zn']")).to_have_attribute("aria-pressed", "true")
+    page.click("#cal-apply")
+    expect(page.locator("#cal-in-force")).to_have_text(near)
+    expect(page.locator("#cal-refusal")).to_be_hidden()
+    expect(page.locator(f"#cal-table tr[data-profile='{near}'] .badge")).to_have_text("in force")
+    expect(t_c.locator("[data-col='diff_pct']")).to_have_text("+0.0 %")
+    assert api(server, "/api/calibration")["calibration"] == near
+    shot(page, "11-calibration-in-force")
+    # A PCU this slow makes the PI-MBPI unstable: the verdict is shown, and only then "Apply anyway".
+    slow = PROFILES["slow"]
+    page.click(f"[data-open='{slow}']")
+    page.click("#cal-apply")
+    expect(page.locator("#cal-refusal-verdict")).to_contain_text("UNSTABLE")
+    assert api(server, "/api/calibration")["calibration"] == near
+    shot(page, "12-calibration-refused")
+    page.click("#cal-force")
+    expect(page.locator("#cal-in-force")).to_have_text(slow)
+    assert api(server, "/api/calibration")["calibration"] == slow
+    page.click("#cal-paper")  # back to the paper's model for whatever runs next
+    expect(page.locator("#cal-in-force")).to_have_text("paper's model")
+    assert api(server, "/api/calibration")["calibration"] is None
+    page.click("[data-tab='live']")
+    # The browser logs the two refusals this test provoked; nothing else may have gone wrong.
+    during = ERRORS[before:]
+    del ERRORS[before:]
+    assert [e for e in during if "status of 409" not in e] == [], during
+    assert len(during) == 2, during
