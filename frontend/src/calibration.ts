@@ -213,7 +213,7 @@ export class CalibrationPanel {
       this.refusal.replaceChildren(
         h("div", { id: "cal-refusal-text" }, `${what} not put in force (${status}): ${message}${lease}`),
         ...(typeof detail === "object" && detail
-          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `analysis on this model: ${verdictText(detail.analysis)}`),
+          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `analysis on this model (the active controller and pi-mbpi are judged): ${verdictText(detail.analysis)}`),
              h("button", { id: "cal-force", onclick: () => void this.apply(id, true) }, "Apply anyway")]
           : []),
       );
@@ -235,6 +235,7 @@ export class CalibrationPanel {
     if (!r.ok) return toast(`calibration sequence: ${r.error}`, "error");
     toast("calibration sequence started");
     this.seqResult.replaceChildren();
+    delete this.seqResult.dataset.profile;
     if (r.job) this.showSequence(r.job);
     this.scheduleSequencePoll();
   }
