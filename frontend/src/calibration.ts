@@ -23,18 +23,12 @@ export interface Fit {
   warnings?: string[];
 }
 
-/** The identification sequence's job (GET /api/calibration/sequence). */
-export interface SequenceJob {
-  status: "idle" | "running" | "completed" | "failed" | "aborted";
-  stage: string;
-  step: number;
-  steps: number;
-  progress: number;
-  run_ids: string[];
-  profile_id: string | null;
-  result: Fit | null;
-  error: string | null;
-  applied: boolean;
+type SequenceJob = Answer<Schemas["CalibrationJobPublic"]>;
+
+/** identify's answer in a finished sequence's job, as the parameter table reads it (null: none). */
+function asFit(result: Record<string, unknown> | null): Fit | null {
+  const params = result?.params;
+  return result && params && typeof params === "object" ? (result as unknown as Fit) : null;
 }
 
 /** The parameters compared with the model in force, in the paper's order, with their units. */
@@ -208,10 +202,9 @@ export class CalibrationPanel {
     if (r.error || !r.data) {
       const detail = r.error?.detail;
       const status = r.response.status;
-      const lease = status === 403 && !currentLeaseId() ? " (take control first: the lease)" : "";
       const message = typeof detail === "object" && detail ? detail.message : errorText(r.error);
       this.refusal.replaceChildren(
-        h("div", { id: "cal-refusal-text" }, `${what} not put in force (${status}): ${message}${lease}`),
+        h("div", { id: "cal-refusal-text" }, `${what} not put in force (${status}): ${message}${leaseHint(status)}`),
         ...(typeof detail === "object" && detail
           ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `analysis on this model (the active controller and pi-mbpi are judged): ${verdictText(detail.analysis)}`),
              h("button", { id: "cal-force", onclick: () => void this.apply(id, true) }, "Apply anyway")]
@@ -231,26 +224,26 @@ export class CalibrationPanel {
 
   private async startSequence(): Promise<void> {
     const body = { rig: this.rig.value.trim(), apply: this.seqApply.checked, quick: this.seqQuick.checked };
-    const r = await sequenceRequest("POST", body);
-    if (!r.ok) return toast(`calibration sequence: ${r.error}`, "error");
-    toast("calibration sequence started");
+    const r = await api.POST("/api/calibration/sequence", { body });
+    if (r.error || !r.data) return toast(`calibration sequence: ${errorText(r.error)}${leaseHint(r.response.status)}`, "error");
+    toast(`calibration sequence started (${r.data.steps} runs)`);
     this.seqResult.replaceChildren();
     delete this.seqResult.dataset.profile;
-    if (r.job) this.showSequence(r.job);
+    this.showSequence(r.data);
     this.scheduleSequencePoll();
   }
 
   private async abortSequence(): Promise<void> {
-    const r = await sequenceRequest("DELETE");
-    if (!r.ok) toast(`abort: ${r.error}`, "error");
+    const r = await api.DELETE("/api/calibration/sequence", {});
+    if (r.error) toast(`abort: ${errorText(r.error)}${leaseHint(r.response.status)}`, "error");
     await this.pollSequence();
   }
 
   /** The sequence's state; polled while it runs (and on every refresh). */
   async pollSequence(): Promise<void> {
-    const r = await sequenceRequest("GET");
-    if (r.job) this.showSequence(r.job);
-    else this.seqStatus.textContent = r.error ?? "idle";
+    const r = await api.GET("/api/calibration/sequence");
+    if (r.data) this.showSequence(r.data);
+    else if (r.error) this.seqStatus.textContent = `sequence: ${errorText(r.error)}`;
   }
 
   private scheduleSequencePoll(): void {
@@ -266,34 +259,24 @@ export class CalibrationPanel {
     this.seqProgress.value = Number.isFinite(job.progress) ? job.progress : 0;
     this.seqStatus.dataset.status = job.status;
     this.seqStatus.textContent = running
-      ? `${job.stage || "starting"} (step ${job.step} of ${job.steps}, ${fmt(100 * job.progress, 0, "%")})`
+      ? `${job.rig}: ${job.stage || "starting"} (step ${job.step} of ${job.steps}, ${fmt(100 * job.progress, 0, "%")})`
       : job.status === "idle" ? "idle"
       : job.status === "completed" ? `completed: profile ${job.profile_id ?? "—"}${job.applied ? ", in force" : ""} from runs ${job.run_ids.join(", ") || "—"}`
       : job.status === "failed" ? `failed at ${job.stage || "start"}: ${job.error ?? "no reason given"}`
       : `aborted at ${job.stage || "start"} (step ${job.step} of ${job.steps})`;
     if (running) this.scheduleSequencePoll();
-    if (job.status === "completed" && job.result && this.seqResult.dataset.profile !== (job.profile_id ?? "")) {
+    const result = asFit(job.result);
+    if (job.status === "completed" && result && this.seqResult.dataset.profile !== (job.profile_id ?? "")) {
       this.seqResult.dataset.profile = job.profile_id ?? "";
       this.seqResult.replaceChildren(h("h2", {}, `Result${job.profile_id ? `: profile ${job.profile_id}` : ""}`),
-        paramTable(job.result, this.inForce?.model ?? null, "cal-seq-params"),
+        paramTable(result, this.inForce?.model ?? null, "cal-seq-params"),
         ...(job.profile_id ? [h("button", { id: "cal-seq-open", onclick: () => void this.open(job.profile_id!) }, "Open the profile")] : []));
     }
     if (wasRunning && !running) void this.refresh(); // the new profile, and the model in force if applied
   }
 }
 
-type SequenceAnswer = { ok: boolean; job: SequenceJob | null; error: string | null };
-
-/** The sequence endpoints (leased writes carry X-Lease like every other request). */
-async function sequenceRequest(method: "GET" | "POST" | "DELETE", body?: object): Promise<SequenceAnswer> {
-  const headers: Record<string, string> = { "Content-Type": "application/json" };
-  const lease = currentLeaseId();
-  if (lease) headers["X-Lease"] = lease;
-  const r = await fetch("/api/calibration/sequence", { method, headers, credentials: "same-origin", body: body ? JSON.stringify(body) : undefined });
-  const doc: unknown = await r.json().catch(() => null);
-  if (!r.ok) {
-    const lease = r.status === 403 && !currentLeaseId() ? " (take control first: the lease)" : "";
-    return { ok: false, job: null, error: `${r.status}: ${errorText(doc)}${lease}` };
-  }
-  return { ok: true, job: doc && typeof doc === "object" && "status" in doc ? (doc as SequenceJob) : null, error: null };
+/** Why a leased write was refused when the panel holds no lease. */
+function leaseHint(status: number): string {
+  return status === 403 && !currentLeaseId() ? " (take control first: the lease)" : "";
 }

@@ -356,3 +356,25 @@ def test_a_calibration_profile_is_opened_compared_and_put_in_force(page: Page, s
     del ERRORS[before:]
     assert [e for e in during if "status of 409" not in e] == [], during
     assert len(during) == 2, during
+
+
+def test_the_calibration_sequence_shows_its_progress_and_aborts(page: Page, server: str) -> None:
+    if page.locator("#lease-take").is_visible():
+        page.click("#lease-take")
+    page.click("[data-tab='calibration']")
+    page.fill("#cal-rig", "bench-e2e")
+    page.check("#cal-seq-quick")
+    page.click("#cal-seq-start")
+    status = page.locator("#cal-seq-status")
+    expect(status).to_have_attribute("data-status", "running", timeout=5_000)
+    expect(status).to_contain_text(re.compile(r"bench-e2e: .+ \(step [1-9] of \d+, \d+ %\)"))
+    wait_for(lambda: float(page.locator("#cal-seq-progress").get_attribute("value") or 0) > 0.02, timeout_s=10)
+    job = api(server, "/api/calibration/sequence")
+    assert job["status"] == "running" and job["quick"] and job["rig"] == "bench-e2e"
+    shot(page, "13-calibration-sequence")
+    page.click("#cal-seq-abort")  # the whole quick sequence takes ~30 s here: too long for this suite
+    expect(status).to_have_attribute("data-status", "aborted", timeout=15_000)
+    expect(page.locator("#cal-seq-abort")).to_be_disabled()
+    assert api(server, "/api/calibration/sequence")["profile_id"] is None
+    wait_for(lambda: not api(server, "/api/state")["plan_active"], timeout_s=10)
+    page.click("[data-tab='live']")
