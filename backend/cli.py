@@ -38,7 +38,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     control_args = ["--driver", args.driver, "--speed", args.speed]
     if args.testbed_addr:
-        control_args += ["--testbed-addr", args.testbed_addr]
+        control_args += ["--testbed-addr", args.testbed_addr, "--testbed-timeout-ms", repr(args.testbed_timeout_ms)]
     if args.no_rt:
         control_args.append("--no-rt")
     if args.calibration:  # checked above (check_control); the child reads the same profile

@@ -26,6 +26,7 @@ SEGMENT = argparse.ArgumentParser(add_help=False)
 SEGMENT.add_argument("--name", default=None, help=SEGMENT_HELP)
 
 TIMEOUT_MS = common.Number(*TESTBED_TIMEOUT_MS, unit="ms")
+common.add_number(CONTROL_PROCESS, "--testbed-timeout-ms", TIMEOUT_MS, 20.0, "sensor/acknowledge timeout of the link")
 LOOP_DURATION = common.Number(0.0, 1e7, low_open=True, unit="s")
 
 
@@ -49,7 +50,6 @@ def register(commands: common.Commands) -> None:
     c = commands.add("control", "the real-time control process (2 kHz) publishing on shared memory",
                      parents=[CONTROL_PROCESS, SEGMENT, common.SEED_PARENT, common.PLANT,
                               common.DATA_DIR])  # fmt: skip
-    common.add_number(c, "--testbed-timeout-ms", TIMEOUT_MS, 20.0, "sensor/acknowledge timeout of the link")
     common.add_number(c, "--duration", LOOP_DURATION, None, "stop after this much loop time (default: never)")
     c.add_argument("--controller", default="off", help="controller to start with (default: off)")
     c.set_defaults(func=cmd_control)

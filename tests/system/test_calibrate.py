@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import time
 import uuid
 from pathlib import Path
 
@@ -36,6 +37,15 @@ def serve(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
     return proc
 
 
+def reset_a_startup_trip(port: int) -> None:
+    base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
+    time.sleep(2.0)  # the recorder, the API and the view have started by then
+    if httpx.get(f"{base}/api/state", headers=auth).json().get("trip"):
+        lease = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "test"}).json()["lease_id"]
+        httpx.post(f"{base}/api/reset", headers={**auth, "X-Lease": lease})
+        httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": lease})
+
+
 def _control_alive(port: int) -> bool:
     try:
         r = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={"Authorization": f"Bearer {TOKEN}"})
@@ -53,8 +63,12 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
     rig.write_text(json.dumps({k: getattr(plant, k) for k in ("A", "B", "D", "T_C", "J")}))
     emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig))
     port = free_port()
-    server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr)
+    # --no-rt (no SCHED_FIFO) on two shared cores: the start-up burst of the other processes can
+    # stall the loop past a 20 ms link timeout; the test gives the link 100 ms, and a trip at
+    # start-up latches (by design) until reset, as an operator would.
+    server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
     try:
+        reset_a_startup_trip(port)
         out = calibrate(port, "--quick", "--apply", "--rig", "hidden-7", "--json")
         assert out.returncode == 0, out.stderr
         doc = json.loads(out.stdout)
