@@ -65,12 +65,7 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
 def cmd_bench_identify(args: argparse.Namespace) -> int:
     from app.ident.bench import bench_identify
 
-    with common.progress_bar(disable=False) as bar:
-        task = bar.add_task("bench identify", total=args.rigs + 1)
-
-        def step(what: str) -> None:
-            bar.update(task, advance=1, description=what)
-
+    with common.steps("bench identify", args.rigs + 1) as step:
         result = bench_identify(args.rigs, args.repeat, progress=step)
     if args.json:
         common.emit_json(result)
@@ -96,12 +91,7 @@ def cmd_bench_identify(args: argparse.Namespace) -> int:
 def cmd_bench_bringup(args: argparse.Namespace) -> int:
     from app.ident.bench import bench_bringup
 
-    with common.progress_bar(disable=False) as bar:
-        task = bar.add_task("bench bringup", total=3 * args.rigs)
-
-        def step(what: str) -> None:
-            bar.update(task, advance=1, description=what)
-
+    with common.steps("bench bringup", 3 * args.rigs) as step:
         result = bench_bringup(args.rigs, args.budget, progress=step)
     if args.json:
         common.emit_json(result)

@@ -13,11 +13,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn, Protocol, TypeVar
@@ -359,6 +360,14 @@ class _Console(Console):
 def console() -> Console:
     """A rich console on stdout, for tables (made per call: stdout may be replaced, e.g. by tests)."""
     return _Console(file=sys.stdout)
+
+
+@contextlib.contextmanager
+def steps(title: str, total: int, disable: bool = False) -> Iterator[Callable[[str], None]]:
+    """A progress bar on stderr advanced one step per call of what it yields (with the step's name)."""
+    with progress_bar(disable) as bar:
+        task = bar.add_task(title, total=total)
+        yield lambda what: bar.update(task, advance=1, description=what)
 
 
 def progress_bar(disable: bool) -> Progress:

@@ -70,12 +70,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     runs = [replace(r, added_inertia_kgm2=added.get(r.run_id, 0.0)) for r in runs]
     held_out = [replace(r, added_inertia_kgm2=added.get(r.run_id, 0.0)) for r in held_out]
-    with common.progress_bar(disable=False) as bar:
-        task = bar.add_task("identify", total=4)
-
-        def step(what: str) -> None:
-            bar.update(task, advance=1, description=what)
-
+    with common.steps("identify", 4) as step:
         try:
             result = identify(runs, held_out, model=model, progress=step)
         except ValueError as exc:

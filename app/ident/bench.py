@@ -41,6 +41,11 @@ def run_signals(plan: Plan, plant: PlantParams, seed: int) -> RunSignals:
     return RunSignals(f"{plan.kind}-{seed}", plan.kind, plan.model_dump(mode="json"), t, dp, p1, p2, angle, tau)
 
 
+def fitting_runs(plant: PlantParams, seed: int) -> list[RunSignals]:
+    """A hidden rig's pcu-steps and 30 s multisine, headless (seeds 3·seed and 3·seed + 1)."""
+    return [run_signals(PcuStepsPlan(), plant, 3 * seed), run_signals(MultisinePlan(), plant, 3 * seed + 1)]
+
+
 def sequence_s() -> float:
     """Rig time of the identification sequence with its defaults: pcu-steps, multisine, static-ladder."""
     return PcuStepsPlan().duration_s + MultisinePlan().duration_s + StaticLadderPlan().duration_s
@@ -53,7 +58,7 @@ def bench_identify(rigs: int = 3, repeat: int = 3, progress: Callable[[str], Non
     for seed in range(rigs):
         say(f"rig {seed + 1} of {rigs}")
         plant = hidden_rig(seed)
-        fit_runs = [run_signals(PcuStepsPlan(), plant, 3 * seed), run_signals(MultisinePlan(), plant, 3 * seed + 1)]
+        fit_runs = fitting_runs(plant, seed)
         held_out = [run_signals(MultisinePlan(n_freqs=12, f_max_hz=8.0), plant, 3 * seed + 2)]
         result = identify(fit_runs, held_out)
         hidden = {"A_r2": plant.stiffness_nm_per_rad, "B_r": plant.torque_gain_nm_per_kgcm2, "D": plant.D,
@@ -116,8 +121,7 @@ def bench_bringup(rigs: int = 3, budget: int = 400, progress: Callable[[str], No
     for seed in range(rigs):
         say(f"rig {seed + 1} of {rigs}: identify")
         plant = hidden_rig(seed)
-        runs = [run_signals(PcuStepsPlan(), plant, 3 * seed), run_signals(MultisinePlan(), plant, 3 * seed + 1)]
-        identified = identify(runs).joint_params(JointParams())
+        identified = identify(fitting_runs(plant, seed)).joint_params(JointParams())
         say(f"rig {seed + 1} of {rigs}: tune on the identified model")
         # ±5 % about the identified model: the fit recovers A r², B r within about 1 %.
         spec = TuneSpec("pi-mbpi", budget=budget, seed=0, spread=TUNE_SPREAD, min_damping=0.1,
