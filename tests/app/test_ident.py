@@ -91,7 +91,7 @@ def test_the_pcu_fit_recovers_lag_gain_and_dead_time_with_honest_intervals() -> 
         assert lo <= true <= hi and abs(est.value - true) < 0.02 * max(true, 0.05)
 
 
-@pytest.mark.parametrize("seed", [3, 11])
+@pytest.mark.parametrize("seed", [3])  # another rig: tests/system/test_calibrate.py, over the testbed
 def test_identify_recovers_a_rig_nobody_told_softarm_about(seed: int) -> None:
     """A, B, D, T_C, J drawn within ±30 %: A r², B r, T_C, J within 5 %, D within 20 %, and the
     identified model reproduces a held-out run (validation fit ≥ 90 % on the angle)."""

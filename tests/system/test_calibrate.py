@@ -100,8 +100,8 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
 
 
 def test_calibrate_refuses_cleanly(tmp_path: Path) -> None:
-    """No server, a wrong token, a lease another operator holds: one line, exit 2; a sequence
-    already running: one line; nothing left behind."""
+    """No server, a wrong token, a lease another operator holds: one line, exit 2, no sequence
+    started (the sequence itself: the testbed test above)."""
     port = free_port()
     out = calibrate(port, "--quick")
     assert out.returncode == 2 and "no softarm server answers" in out.stderr and out.stderr.count("\n") == 1
@@ -115,12 +115,6 @@ def test_calibrate_refuses_cleanly(tmp_path: Path) -> None:
         out = calibrate(port, "--quick")
         assert out.returncode == 2 and "lease:" in out.stderr and "the operator" in out.stderr
         httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": held})
-        # quick, on the simulator at 10× real time: the whole bring-up in a few seconds
-        out = calibrate(port, "--quick", "--json")
-        assert out.returncode == 0, out.stderr
-        doc = json.loads(out.stdout)
-        assert doc["profile_id"] and not doc["applied"]
-        assert httpx.get(f"{base}/api/calibration", headers=auth).json()["calibration"] is None
-        assert doc["profile_id"] in [p["id"] for p in httpx.get(f"{base}/api/calibrations", headers=auth).json()]
+        assert httpx.get(f"{base}/api/calibration/sequence", headers=auth).json()["status"] == "idle"
     finally:
         stop(server)
