@@ -33,7 +33,11 @@ def serve(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
         proc = start_serve(name, tmp_path / "data", port, *extra)
     finally:
         del os.environ["SOFTARM_TOKEN"]
-    wait_for(lambda: _control_alive(port), timeout_s=60.0)
+    try:
+        wait_for(lambda: _control_alive(port), timeout_s=60.0)
+    except AssertionError:
+        stop(proc)  # a server that never came up is not left behind
+        raise
     return proc
 
 
@@ -63,11 +67,12 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
     rig.write_text(json.dumps({k: getattr(plant, k) for k in ("A", "B", "D", "T_C", "J")}))
     emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig))
     port = free_port()
+    server = None
     # --no-rt (no SCHED_FIFO) on two shared cores: the start-up burst of the other processes can
     # stall the loop past a 20 ms link timeout; the test gives the link 100 ms, and a trip at
     # start-up latches (by design) until reset, as an operator would.
-    server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
     try:
+        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
         reset_a_startup_trip(port)
         out = calibrate(port, "--quick", "--apply", "--rig", "hidden-7", "--json")
         assert out.returncode == 0, out.stderr
@@ -94,7 +99,8 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
         assert entry.meta.calibration == doc["profile_id"]
         assert entry.meta.model["B"] == pytest.approx(profile["model"]["B"])
     finally:
-        stop(server)
+        if server is not None:
+            stop(server)
         emulator.kill()
         emulator.wait(10)
 
