@@ -17,6 +17,7 @@ from app.analysis.stability import ComplexPair
 from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
 from app.experiments.plans import Plan, SinePlan
 from app.experiments.runfile import RUN_ID_PATTERN
+from app.ident.profiles import RIG_PATTERN
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 from drivers.params import Count, JointParams, Real
 
@@ -434,7 +435,7 @@ class CalibrationSet(_In):
 class CalibrationSequenceCreate(_In):
     """Run the identification sequence live, fit, save a profile (and put it in force with apply)."""
 
-    rig: str = Field("rig", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$", description="The rig's name in the profile.")
+    rig: str = Field("rig", pattern=RIG_PATTERN, description="The rig's name in the profile.")
     apply: bool = Field(False, description="Put the new profile in force (through the stability gate).")
     quick: bool = Field(False, description="A short sequence (about 20 s of rig time) instead of the full one (85 s).")
 

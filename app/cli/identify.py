@@ -114,14 +114,12 @@ def _added_inertia(items: list[str], run_ids: list[str]) -> dict[str, float]:
 
 
 def _check_rig(name: str) -> None:
-    import re
+    from app.ident.profiles import check_rig
 
-    from app.ident.profiles import RIG_PATTERN
-
-    if not re.match(RIG_PATTERN, name):
-        raise UsageError(
-            f"--rig: letters, digits, '.', '_' and '-', at most 64, not starting with . _ - (got {name!r})"
-        )
+    try:
+        check_rig(name)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _draw(result: Any, png: Path) -> Path:

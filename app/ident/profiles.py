@@ -58,6 +58,16 @@ class CalibrationProfile(BaseModel):
     joint_source: str = ""
 
 
+def check_rig(name: str, option: str = "--rig") -> str:
+    """A rig name as profiles hold it; ValueError naming option and what is allowed."""
+    import re
+
+    if not re.match(RIG_PATTERN, name):
+        raise ValueError(f"{option}: letters, digits, '.', '_' and '-', at most 64, not starting with . _ - "
+                         f"(got {name!r})")  # fmt: skip
+    return name
+
+
 def calibrations_dir(data_root: Path) -> Path:
     return data_root / "calibrations"
 

@@ -256,9 +256,8 @@ class ControlClient:
 
     def model_in_force(self) -> tuple[JointParams, str | None]:
         """The controller-side model the loop runs on now, and the calibration profile it came from."""
-        _, text = self.seg.read_doc(shm.DOC_MODEL)
-        doc = json.loads(text) if text else {"model": self.seg.info.get("model", {})}
-        return JointParams.model_validate(doc.get("model", {})), doc.get("calibration")
+        doc = self.seg.model_doc()
+        return JointParams.model_validate(doc["model"]), doc["calibration"]
 
     def estop(self, **kw: Any) -> Ack:
         return self.call(Command(Cmd.ESTOP), **kw)

@@ -540,10 +540,8 @@ class ControlLoop:
     def _begin_run(self, kind: shm.RunKind, slot: int) -> int:
         """Enter a run (its metadata is the command's text) in the segment's runs table."""
         assert self.writer is not None
-        text = self.writer.mailbox_text[slot]
-        end = int(np.argmin(text)) if text[-1] == 0 else text.size
         self.run_seq += 1
-        self.writer.begin_run(self.run_seq, kind, self.writer.head, text[:end], self.controller, self.g)
+        self.writer.begin_run(self.run_seq, kind, self.writer.head, self._text(slot), self.controller, self.g)
         return self.run_seq
 
     def publish_gains(self) -> None:
@@ -560,6 +558,12 @@ class ControlLoop:
         doc["load_kg"] = self.load_kg
         self.writer.write_doc(shm.DOC_PLANT, json.dumps(doc).encode())
 
+    def _text(self, slot: int) -> np.ndarray:
+        """A mailbox slot's text (its bytes up to the first NUL): a run's metadata, a model's JSON."""
+        assert self.writer is not None
+        text = self.writer.mailbox_text[slot]
+        return text[: int(np.argmin(text))] if text[-1] == 0 else text
+
     def publish_model(self) -> None:
         """The controller-side model in force and its calibration profile (the gate and the recorder read it)."""
         assert self.writer is not None
@@ -570,10 +574,8 @@ class ControlLoop:
         """Put a controller-side model in force (a calibration profile's): while no plan runs and the
         active law does not run on the model, and with this rig's geometry (its joint limits)."""
         assert self.writer is not None
-        text = self.writer.mailbox_text[slot]
-        end = int(np.argmin(text)) if text[-1] == 0 else text.size
         try:
-            doc = json.loads(bytes(text[:end]).decode())
+            doc = json.loads(bytes(self._text(slot)).decode())
             model = JointParams.model_validate(doc["model"])
             calibration = doc.get("calibration")
         except (ValueError, KeyError, TypeError):  # ValidationError and JSONDecodeError are ValueErrors

@@ -393,10 +393,7 @@ class Recorder:
         doc["started_utc_audit"] = utc_now()
         _, plant = self.seg.read_doc(shm.DOC_PLANT)
         doc["plant_doc"] = json.loads(plant) if plant else {}
-        _, in_force = self.seg.read_doc(shm.DOC_MODEL)  # the controller-side model now, and its profile
-        model_doc = json.loads(in_force) if in_force else {"model": self.seg.info.get("model", {})}
-        doc["model"] = model_doc.get("model", {})
-        doc["calibration"] = model_doc.get("calibration")
+        doc.update(self.seg.model_doc())  # the controller-side model now, and its calibration
         doc["driver"] = self.seg.info.get("driver", "")
         doc["source"] = _instance(self.seg, info["seq"], info["start"])
         doc.update(_ran_with(self.seg, info, doc.get("controller")))

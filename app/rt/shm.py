@@ -776,6 +776,13 @@ class SegmentReader(_Segment):
         rec = seqlock_read(self.stats[:1], self.stats.copy, "stats")
         return {name: float(rec[i]) for i, name in enumerate(STATS_FIELDS)}
 
+    def model_doc(self) -> dict[str, Any]:
+        """The controller-side model in force and its calibration ({"model", "calibration"}); a
+        segment whose loop has not published it yet gives the header's model, no calibration."""
+        _, text = self.read_doc(DOC_MODEL)
+        doc = json.loads(text) if text else {}
+        return {"model": doc.get("model", self.info.get("model", {})), "calibration": doc.get("calibration")}
+
     def read_doc(self, doc: int) -> tuple[int, str]:
         """A published document: (its sequence, the text); (0, "") before the first."""
         head = self.docs_head[doc]

@@ -6,7 +6,6 @@ import os
 import subprocess
 import time
 import uuid
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -26,18 +25,6 @@ from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.sim.driver import SimHardware
 
 NO_GAINS = np.zeros(2 * N_GAINS)  # a payload that overrides no gain
-
-
-@pytest.fixture
-def rig() -> Iterator[tuple[ControlLoop, ControlClient]]:
-    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    loop = ControlLoop(SimHardware(seed=1), name=name, speed=0.0)
-    loop.open()
-    client = ControlClient(name)
-    yield loop, client
-    client.close()
-    loop.close()
-    shm.segment_path(name).unlink(missing_ok=True)
 
 
 def mock_rig(faults: FaultSchedule) -> tuple[ControlLoop, ControlClient]:

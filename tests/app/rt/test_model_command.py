@@ -4,35 +4,19 @@ for the gate and the recorder, refused where changing it under a running law wou
 from __future__ import annotations
 
 import json
-import uuid
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from app.control.layout import N_GAINS, Law, M
 from app.experiments.plans import StepPlan
-from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.commands import REASON_TEXT, Cmd, Reason
 from app.rt.loop import ControlLoop
 from drivers.params import JointParams
-from drivers.sim.driver import SimHardware
 
 NO_GAINS = np.zeros(2 * N_GAINS)
 CALIBRATED = JointParams(A=-20000.0, B=160.0, D=0.12, J=0.0095, T_C=0.2)
-
-
-@pytest.fixture
-def rig() -> Iterator[tuple[ControlLoop, ControlClient]]:
-    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    loop = ControlLoop(SimHardware(seed=1), name=name, speed=0.0)
-    loop.open()
-    client = ControlClient(name)
-    yield loop, client
-    client.close()
-    loop.close()
-    shm.segment_path(name).unlink(missing_ok=True)
 
 
 def send(loop: ControlLoop, client: ControlClient, cmd) -> object:
