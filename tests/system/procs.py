@@ -136,13 +136,17 @@ def child_pid(data_dir: Path, child: str) -> int:
     return int(started[-1]["pid"])
 
 
-def start_serve(name: str, data_dir: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
-    """`softarm serve --headless` on segment `name`, returned once its API server has been started."""
+def start_serve(name: str, data_dir: Path, port: int, *extra: str, rt: bool = False) -> subprocess.Popen[bytes]:
+    """`softarm serve --headless` on segment `name`, returned once its API server has been started.
+
+    rt: the control process takes SCHED_FIFO and its own CPU (a test of the testbed link in real
+    time; otherwise --no-rt, so that the suite's other processes are not crowded off a core)."""
     env = {**os.environ, "SOFTARM_PORT": str(port)}
     before = len(events(data_dir))
     log = (LOG_DIR / f"{name}-serve.log").open("wb")
     proc = subprocess.Popen(
-        [SOFTARM, "serve", "--headless", "--name", name, "--no-rt", "--data-dir", str(data_dir), *extra],
+        [SOFTARM, "serve", "--headless", "--name", name, *([] if rt else ["--no-rt"]), "--data-dir", str(data_dir),
+         *extra],
         stdout=subprocess.DEVNULL, stderr=log, env=env,
     )  # fmt: skip
     log.close()

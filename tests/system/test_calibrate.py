@@ -26,11 +26,11 @@ def calibrate(port: int, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([SOFTARM, "calibrate", *args], capture_output=True, text=True, env=env, timeout=300)
 
 
-def serve(tmp_path: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
+def serve(tmp_path: Path, port: int, *extra: str, rt: bool = False) -> subprocess.Popen[bytes]:
     os.environ["SOFTARM_TOKEN"] = TOKEN  # the supervisor's children share it
     try:
         name = f"cal-{uuid.uuid4().hex[:6]}"
-        proc = start_serve(name, tmp_path / "data", port, *extra)
+        proc = start_serve(name, tmp_path / "data", port, *extra, rt=rt)
     finally:
         del os.environ["SOFTARM_TOKEN"]
     try:
@@ -68,11 +68,12 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
     emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig))
     port = free_port()
     server = None
-    # --no-rt (no SCHED_FIFO) on two shared cores: the start-up burst of the other processes can
-    # stall the loop past a 20 ms link timeout; the test gives the link 100 ms, and a trip at
-    # start-up latches (by design) until reset, as an operator would.
+    # A live sequence over the link runs the loop in real time (SCHED_FIFO, its own CPU): without
+    # it, two shared cores stalled the loop 50 ms (the device's command timeout) under the full
+    # suite. The link gets 100 ms, and a trip at start-up latches (by design) until reset.
     try:
-        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
+        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100",
+                       rt=True)  # fmt: skip
         reset_a_startup_trip(port)
         out = calibrate(port, "--quick", "--apply", "--rig", "hidden-7", "--json")
         assert out.returncode == 0, out.stderr
