@@ -104,7 +104,8 @@ def test_a_second_start_on_the_same_segment_is_refused(first: First) -> None:
 
 
 def test_a_second_start_on_a_port_in_use_is_refused(first: First, tmp_path: Path) -> None:
-    other = f"h1-other-{uuid.uuid4().hex[:6]}"
+    # Two names: run in parallel on one name, the two starts would race for its segment's claim.
+    other, another = (f"h1-{w}-{uuid.uuid4().hex[:6]}" for w in ("other", "another"))
     # The 3D view's port, where some other program listens: named by its pid (here: this test's).
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -113,12 +114,14 @@ def test_a_second_start_on_a_port_in_use_is_refused(first: First, tmp_path: Path
         serve, run = softarms(
             (["serve", "--headless", "--name", other, "--no-rt", "--data-dir", str(tmp_path)],
              {"SOFTARM_PORT": str(first.port)}),
-            (["run", "--name", other, "--no-rt", "--data-dir", str(tmp_path)],
+            (["run", "--name", another, "--no-rt", "--data-dir", str(tmp_path / "run")],
              {"SOFTARM_PORT": str(free_port()), "SOFTARM_VISER_PORT": str(busy)}),
         )  # fmt: skip
     refused(serve, f"SOFTARM_PORT {first.port}", f"pid {first.sup.pid}", "set another SOFTARM_PORT")
     refused(run, f"SOFTARM_VISER_PORT {busy}", f"pid {os.getpid()}")
-    assert not shm.segment_path(other).exists() and not (tmp_path / "supervisor.jsonl").exists()
+    for name in (other, another):
+        assert not shm.segment_path(name).exists()
+    assert not (tmp_path / "supervisor.jsonl").exists() and not (tmp_path / "run" / "supervisor.jsonl").exists()
     untouched(first)
 
 
