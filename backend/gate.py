@@ -90,10 +90,11 @@ async def stability_gate(
     if force:
         return full, verdict
     if why:
-        message = f"gains: no stability verdict for these values ({why}); force to apply"
+        message = f"gains: no stability verdict for {mode} with these values ({why}); force to apply"
     elif verdict is not None and not verdict.stable:
-        message = "gains: unstable by the analysis; force to apply"
+        message = f"gains: {mode} unstable by the analysis; force to apply"
     else:
         return full, verdict
     services.audit.record(who, action, request, "refused", "unstable" if not why else "no verdict")
-    raise HTTPException(status_code=409, detail=GateRefusal(message=message, analysis=verdict).model_dump())
+    refusal = GateRefusal(message=message, controller=mode, analysis=verdict)
+    raise HTTPException(status_code=409, detail=refusal.model_dump())

@@ -161,6 +161,7 @@ class GateRefusal(_Out):
     """A 409's detail when gains on their way to the loop fail the stability gate."""
 
     message: str
+    controller: str = Field(description="The controller (preset) judged: the gate names which one it refused.")
     analysis: StabilityPublic | None = Field(description="The verdict; null when the analysis found none.")
 
 
@@ -415,6 +416,30 @@ class CalibrationSummary(_Out):
     fit_pct: dict[str, float | None]
     validation_fit_pct: dict[str, float | None] | None
     path: str
+
+
+class FitCurvePublic(_Out):
+    """One run measured against a profile's model (the model driven by the run's recorded Δp
+    command), every trace decimated alike to a plot's worth of samples."""
+
+    run_id: str
+    role: Literal["fit", "validation"] = Field(description="A run the model was fitted on, or one held out.")
+    plan_kind: str
+    fit_pct: dict[str, float | None] = Field(description="NRMSE fit % of this run alone, per channel.")
+    t_s: list[float] = Field(description="Time from the run's start, s.")
+    angle_rad: list[float | None] = Field(description="Measured; null where not finite.")
+    angle_model_rad: list[float | None] = Field(description="The model's; null where it diverged.")
+    dp_kgcm2: list[float | None] = Field(description="The measured Δp, (p₂ − p₁)/2.")
+    dp_model_kgcm2: list[float | None]
+
+
+class CalibrationFit(_Out):
+    """A profile's model against each of its runs as they are recorded now (GET /api/calibrations/{id}/fit)."""
+
+    profile_id: str
+    runs: list[FitCurvePublic]
+    missing: list[str] = Field(description="One line per run of the profile that can no longer be read, and why.")
+    static_map: dict[str, Any] | None = Field(description="The static characteristic, if the profile has one.")
 
 
 class CalibrationInForce(_Out):

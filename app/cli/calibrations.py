@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from app.cli import common
 from app.cli.common import UsageError
@@ -23,6 +24,8 @@ def register(commands: common.Commands) -> None:
     cl.set_defaults(func=cmd_list)
     cs = commands.add("calibrations show", "one profile: parameters, fit, source runs", parents=[leaf, common.JSON])
     cs.add_argument("profile_id", metavar="ID")
+    cs.add_argument("--png", default=None, metavar="FILE",
+                    help="also draw the model against each of the profile's runs as recorded (a new file)")  # fmt: skip
     cs.set_defaults(func=cmd_show)
 
 
@@ -54,12 +57,30 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    root = common.data_root(args.data_dir)
+    png = common.new_file(args.png, "--png") if args.png is not None else None
     try:
-        profile: CalibrationProfile = load_profile(common.data_root(args.data_dir), args.profile_id, "ID")
+        profile: CalibrationProfile = load_profile(root, args.profile_id, "ID")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if png is not None:
+        _draw_profile(root, profile, png)
     if args.json:
         common.emit_json(profile.model_dump(mode="json"))
         return 0
     common.console().print_json(profile.model_dump_json())
     return 0
+
+
+def _draw_profile(root: Path, profile: CalibrationProfile, png: Path) -> None:
+    """The PNG of the profile's model against its runs; a run no longer readable is said on stderr."""
+    from app.ident.plot import write_png
+    from app.ident.response import profile_curves
+
+    curves, missing = profile_curves(root, profile)
+    for line in missing:
+        common.echo_err(f"softarm: warning: {line}")
+    if not curves:
+        raise UsageError(f"--png: none of profile {profile.id}'s runs can be read; nothing to draw")
+    write_png(curves, profile.static_map, png)
+    common.echo_err(f"plot: {png}")

@@ -125,7 +125,7 @@ def _check_rig(name: str) -> None:
 def _draw(result: Any, png: Path) -> Path:
     from app.ident.plot import write_png
 
-    return write_png(result, png)
+    return write_png(result.curves, result.static.as_dict() if result.static else None, png)
 
 
 UNITS = {"A": "N/m", "B": "N per kg/cm²", "C": "N·m·s³/rad³", "D": "N·m·s/rad", "J": "kg·m²", "T_C": "s",

@@ -13,12 +13,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from app.ident.fit import Estimate, fit_pct, whiteness
-from app.ident.joint import JointFit, fit_joint
-from app.ident.pcu import PcuFit, fit_pcu
-from app.ident.signals import RunSignals, smooth
+from app.ident.fit import Estimate, whiteness
+from app.ident.joint import fit_joint
+from app.ident.pcu import fit_pcu
+from app.ident.response import IdentifiedModel, curve, fit_table
+from app.ident.signals import RunSignals
 from app.ident.static import StaticMap, static_map
 from drivers.params import JointParams
 
@@ -44,6 +43,7 @@ class Identification:
     static: StaticMap | None
     joint_source: str
     r_m: float
+    added_inertia_kgm2: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     curves: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
@@ -69,34 +69,9 @@ class Identification:
             "whiteness": self.whiteness,
             "static_map": self.static.as_dict() if self.static else None,
             "joint_source": self.joint_source,
+            "added_inertia_kgm2": self.added_inertia_kgm2,
             "warnings": self.warnings,
         }
-
-
-def _model_response(run: RunSignals, pcu: PcuFit, joint: JointFit) -> tuple[np.ndarray, np.ndarray]:
-    """The identified model driven by the run's recorded Δp command: (Δp, angle) it predicts."""
-    dp_hat = pcu.simulate(run.t_s, run.dp_cmd_kgcm2, float(run.dp_meas_kgcm2[0]))
-    omega0 = float(smooth(run.angle_rad, run.dt_s, 1)[0])
-    angle_hat = joint.simulate(run.dt_s, dp_hat, float(run.angle_rad[0]), omega0, run.added_inertia_kgm2)
-    return dp_hat, angle_hat
-
-
-def _fit_table(runs: list[RunSignals], pcu: PcuFit, joint: JointFit, curves: list[dict[str, Any]],
-               role: str) -> dict[str, float | None]:  # fmt: skip
-    """Per channel, the fit % over the runs (their samples concatenated)."""
-    dp, dp_hat, angle, angle_hat = [], [], [], []
-    for run in runs:
-        d_hat, a_hat = _model_response(run, pcu, joint)
-        dp += [run.dp_meas_kgcm2]
-        dp_hat += [d_hat]
-        angle += [run.angle_rad]
-        angle_hat += [a_hat]
-        curves.append({"run_id": run.run_id, "role": role, "t_s": run.t_s - run.t_s[0], "angle_rad": run.angle_rad,
-                       "angle_model_rad": a_hat, "dp_kgcm2": run.dp_meas_kgcm2, "dp_model_kgcm2": d_hat})  # fmt: skip
-    return {
-        "angle_rad": fit_pct(np.concatenate(angle), np.concatenate(angle_hat)),
-        "dp_kgcm2": fit_pct(np.concatenate(dp), np.concatenate(dp_hat)),
-    }
 
 
 def _ladder(run: RunSignals) -> StaticMap:
@@ -150,9 +125,12 @@ def identify(
         say("static characteristic")
         static = _ladder(ladders[0])
     say("simulating the identified model on the recorded inputs")
-    curves: list[dict[str, Any]] = []
-    fits = _fit_table(runs, pcu, joint, curves, "fit")
-    val = _fit_table(validation, pcu, joint, curves, "validation") if validation else None
+    model_now = IdentifiedModel.of_fits(pcu, joint)
+    curves = [curve(r, model_now, "fit") for r in runs]
+    held = [curve(r, model_now, "validation") for r in validation]
+    fits = fit_table(curves)
+    val = fit_table(held) if held else None
+    curves += held
     white = {
         "torque_nm": whiteness(joint.residual_nm, dynamic[0].dt_s),
         "dp_kgcm2": whiteness(pcu.residual_kgcm2, runs[0].dt_s),
@@ -179,5 +157,6 @@ def identify(
             and stderr_name in ("A", "B", "D", "J", "T_C", "K_C")
         ):
             warnings.append(f"{stderr_name}: uncertain (standard error {100 * est.stderr / abs(est.value):.0f} %)")
+    added = {r.run_id: r.added_inertia_kgm2 for r in (*runs, *validation) if r.added_inertia_kgm2}
     return Identification(params, fits, val, [r.run_id for r in runs], [r.run_id for r in validation], white,
-                          static, joint.source, r_m, warnings, curves)  # fmt: skip
+                          static, joint.source, r_m, added, warnings, curves)  # fmt: skip

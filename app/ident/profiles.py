@@ -56,6 +56,9 @@ class CalibrationProfile(BaseModel):
     warnings: list[str] = Field(default_factory=list)
     static_map: dict[str, Any] | None = None
     joint_source: str = ""
+    added_inertia_kgm2: dict[str, float] = Field(
+        default_factory=dict, description="The inertia (kg·m²) added to the joint, by run id (a load run for J)."
+    )
 
 
 def check_rig(name: str, option: str = "--rig") -> str:
@@ -76,7 +79,7 @@ def new_profile(identified: dict[str, Any], model: JointParams, rig: str = DEFAU
     """A profile from `softarm identify`'s answer (Identification.as_dict) and the model it gives."""
     now = datetime.now(UTC)
     keys = ("params", "runs", "validation_runs", "fit_pct", "validation_fit_pct", "warnings", "static_map",
-            "joint_source")  # fmt: skip
+            "joint_source", "added_inertia_kgm2")  # fmt: skip
     try:
         return CalibrationProfile(id=new_run_id(now), rig=rig, created_utc=utc_now_iso(), model=model,
                                   **{k: identified[k] for k in keys if k in identified})  # fmt: skip

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Path, status
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Path, Query, status
+from starlette.concurrency import run_in_threadpool
 
 from app.control.gains import PRESETS
 from app.control.layout import Law
@@ -15,6 +18,7 @@ from backend.deps import ControlDep, LeaseDep, Services, ServicesDep, TokenDep
 from backend.gate import stability_gate
 from backend.schemas import (
     ERRORS,
+    CalibrationFit,
     CalibrationInForce,
     CalibrationJobPublic,
     CalibrationSequenceCreate,
@@ -49,6 +53,32 @@ def calibration_profile(_: TokenDep, services: ServicesDep, profile_id: str = Pr
         return load_profile(services.settings.data_root, profile_id, "profile_id")
     except ValueError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
+
+
+FIT_POINTS = 1500
+"""Samples per trace in a fit's answer by default: a plot's worth (a 30 s run holds 60 000)."""
+
+
+@router.get("/calibrations/{profile_id}/fit")
+async def calibration_fit(
+    _: TokenDep,
+    services: ServicesDep,
+    profile_id: str = ProfileId,
+    points: int = Query(FIT_POINTS, ge=50, le=20_000, description="Samples per trace at most."),
+) -> CalibrationFit:
+    """The profile's model against each of its runs (fitting, then held out): the model simulated
+    on the run's recorded Δp command, beside what the run measured, with each run's fit %."""
+    from app.ident.response import decimated, profile_curves
+
+    root = services.settings.data_root
+    try:
+        profile = load_profile(root, profile_id, "profile_id")
+    except ValueError as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
+    curves, missing = await run_in_threadpool(profile_curves, root, profile)  # numpy and files: off the loop
+    runs: list[dict[str, Any]] = [decimated(c, points) for c in curves]
+    return CalibrationFit.model_validate({"profile_id": profile.id, "runs": runs, "missing": missing,
+                                          "static_map": profile.static_map})  # fmt: skip
 
 
 @router.get("/calibration")

@@ -1,9 +1,10 @@
 // Calibration: the model in force and the profiles on disk; one profile's parameters with their
-// intervals and fit figures against the model in force; Apply (PUT /api/calibration, gated: an
+// intervals and fit figures against the model in force, and its model drawn against its runs; Apply (PUT /api/calibration, gated: an
 // unstable verdict can be forced, any other refusal is shown); the server-side identification
 // sequence with its progress, abort and result.
 import { type Answer, api, currentLeaseId, errorText, must, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
+import { FitPlots } from "./fitplot";
 
 type Summary = Schemas["CalibrationSummary"];
 type Profile = Answer<Schemas["CalibrationProfile"]>;
@@ -108,6 +109,7 @@ export class CalibrationPanel {
   private readonly inForceText = h("strong", { id: "cal-in-force" }, "…");
   private readonly table = h("table", { class: "runs", id: "cal-table" });
   private readonly detail = h("div", { id: "cal-detail", class: "card", hidden: true });
+  private readonly fitPlots = new FitPlots();
   private readonly refusal = h("div", { id: "cal-refusal", class: "refusal", role: "alert", hidden: true });
   private readonly rig = h("input", { id: "cal-rig", value: "rig", pattern: "[A-Za-z0-9][A-Za-z0-9._\\-]{0,63}", "aria-label": "rig name" });
   private readonly seqApply = h("input", { type: "checkbox", id: "cal-seq-apply" });
@@ -177,6 +179,11 @@ export class CalibrationPanel {
     this.refusal.hidden = true;
     this.renderTable();
     this.renderDetail();
+    this.fitPlots.clear("simulating the model on the profile's runs…");
+    const fit = await api.GET("/api/calibrations/{profile_id}/fit", { params: { path: { profile_id: id } } });
+    if (this.selected?.id !== id) return; // another profile was opened meanwhile
+    if (fit.data) this.fitPlots.show(fit.data);
+    else this.fitPlots.clear(`no fit to draw: ${errorText(fit.error)}`);
   }
 
   private renderDetail(): void {
@@ -189,6 +196,7 @@ export class CalibrationPanel {
       h("div", { class: "row" }, h("h2", {}, `Profile ${p.id}`),
         h("span", { class: "muted" }, `rig ${p.rig ?? "rig"} · softarm ${p.software_version ?? "?"} · runs ${p.runs.join(", ") || "—"}${p.validation_runs?.length ? ` · validation ${p.validation_runs.join(", ")}` : ""}`)),
       paramTable(p, this.inForce?.model ?? null, "cal-params"),
+      this.fitPlots.el,
       h("div", { class: "row" },
         h("button", { id: "cal-apply", class: "primary", disabled: inForce, onclick: () => void this.apply(p.id) }, inForce ? "In force" : "Apply"),
         h("span", { class: "muted" }, "compared with the model in force; Apply judges the controllers on this model first")),
@@ -206,7 +214,7 @@ export class CalibrationPanel {
       this.refusal.replaceChildren(
         h("div", { id: "cal-refusal-text" }, `${what} not put in force (${status}): ${message}${leaseHint(status)}`),
         ...(typeof detail === "object" && detail
-          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `analysis on this model (the active controller and pi-mbpi are judged): ${verdictText(detail.analysis)}`),
+          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `${detail.controller} on this model (the active controller and pi-mbpi are judged): ${verdictText(detail.analysis)}`),
              h("button", { id: "cal-force", onclick: () => void this.apply(id, true) }, "Apply anyway")]
           : []),
       );

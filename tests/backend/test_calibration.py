@@ -74,7 +74,10 @@ def test_a_model_the_controllers_are_unstable_on_is_refused_unless_forced(api, d
     pid = profile(data_dir, JointParams(T_C=2.0))  # the retuned PI-MBPI is unstable with a 2 s PCU lag
     h = lease_headers(api)
     r = api.put("/api/calibration", headers=h, json={"profile_id": pid})
-    assert r.status_code == 409 and r.json()["detail"]["analysis"]["stable"] is False
+    detail = r.json()["detail"]
+    assert r.status_code == 409 and detail["analysis"]["stable"] is False
+    # the gate names the controller it judged unstable (the active one is off: the cascade)
+    assert detail["controller"] == "pi-mbpi" and "pi-mbpi unstable" in detail["message"]
     assert api.get("/api/calibration", headers=AUTH).json()["calibration"] is None
     r = api.put("/api/calibration", headers=h, json={"profile_id": pid, "force": True})
     assert r.status_code == 200 and r.json()["calibration"] == pid
@@ -94,3 +97,35 @@ def test_bad_requests_are_422_naming_the_field(api: TestClient, body: dict, name
     r = api.put("/api/calibration", headers=lease_headers(api), json=body)
     assert r.status_code == 422 and named in r.json()["detail"], r.text
     assert api.get("/api/calibration", headers=AUTH).json()["calibration"] is None
+
+
+def test_a_profile_fit_is_served_as_its_model_against_its_runs(api: TestClient, data_dir: Path) -> None:
+    """GET /api/calibrations/{id}/fit: each run's measured traces beside the model's, decimated,
+    with that run's fit %; a run no longer readable is named in `missing`."""
+    from app.experiments.plans import MultisinePlan, PcuStepsPlan
+    from app.experiments.service import run_experiment
+    from app.ident.calibrate import fit_and_save
+
+    runs = [run_experiment(plan, "off", seed=i, data_dir=data_dir).run_id
+            for i, plan in enumerate((PcuStepsPlan(), MultisinePlan(duration_s=8.0)))]  # fmt: skip
+    _, saved = fit_and_save(data_dir, runs, [], JointParams(), "lab-3")
+    r = api.get(f"/api/calibrations/{saved.id}/fit", headers=AUTH, params={"points": 300})
+    assert r.status_code == 200, r.text
+    fit = r.json()
+    assert fit["profile_id"] == saved.id and fit["missing"] == []
+    assert [(c["run_id"], c["role"]) for c in fit["runs"]] == [(runs[0], "fit"), (runs[1], "fit")]
+    for c in fit["runs"]:
+        n = len(c["t_s"])
+        assert 150 <= n <= 300 and all(len(c[k]) == n for k in ("angle_rad", "angle_model_rad", "dp_kgcm2",
+                                                                  "dp_model_kgcm2"))  # fmt: skip
+        assert c["t_s"][0] == 0.0 and c["fit_pct"]["dp_kgcm2"] > 95.0
+    assert fit["runs"][1]["plan_kind"] == "multisine" and fit["runs"][1]["fit_pct"]["angle_rad"] > 90.0
+    # a profile whose run is gone: the rest is drawn, the gone one named
+    pid = profile(data_dir)  # its runs "r1", "r2" were never recorded
+    gone = api.get(f"/api/calibrations/{pid}/fit", headers=AUTH).json()
+    assert gone["runs"] == [] and len(gone["missing"]) == 2 and "'r1'" in gone["missing"][0]
+    assert api.get("/api/calibrations/nope/fit", headers=AUTH).status_code == 404
+    for bad in ({"points": 10}, {"points": "many"}):
+        r = api.get(f"/api/calibrations/{saved.id}/fit", headers=AUTH, params=bad)
+        assert r.status_code == 422 and "points" in str(r.json()["detail"])
+    assert api.get(f"/api/calibrations/{saved.id}/fit").status_code == 401

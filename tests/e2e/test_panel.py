@@ -47,6 +47,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_VISER_PORT": str(viser), "SOFTARM_TOKEN": TOKEN}
     PROFILES["near"] = _save_profile(data, "bench-a", A=-24000.0, B=180.0, C=0.003, D=0.15, J=0.009, T_C=0.2, K_C=0.98)
     PROFILES["slow"] = _save_profile(data, "bench-slow", A=-23450.0, B=174.2, D=0.14, J=0.0085, T_C=3.0, K_C=1.0)
+    PROFILES["fitted"] = _fitted_profile(data)
     log = (data / "run.log").open("wb")
     proc = subprocess.Popen([SOFTARM, "run", "--no-rt", "--name", name, "--data-dir", str(data)],
                             stdout=log, stderr=subprocess.STDOUT, env=env)  # fmt: skip
@@ -80,7 +81,18 @@ def _save_profile(data: Path, rig: str, **model: float) -> str:
     return profile.id
 
 
-PROFILES: dict[str, str] = {}  # the profiles the server starts with: "near" the paper's, "slow" PCU
+def _fitted_profile(data: Path) -> str:
+    """A profile identified from two short headless runs recorded in `data` (so its fit can be drawn)."""
+    from app.experiments.plans import MultisinePlan, PcuStepsPlan
+    from app.experiments.service import run_experiment
+    from app.ident.calibrate import fit_and_save
+
+    runs = [run_experiment(PcuStepsPlan(), "off", seed=1, data_dir=data).run_id,
+            run_experiment(MultisinePlan(duration_s=6.0), "off", seed=2, data_dir=data).run_id]  # fmt: skip
+    return fit_and_save(data, runs, [], JointParams(), "bench-fitted")[1].id
+
+
+PROFILES: dict[str, str] = {}  # the server's profiles: "near" the paper's, "slow" PCU (no runs), "fitted"
 
 
 ERRORS: list[str] = []  # the browser console's errors and the page's uncaught exceptions
@@ -324,6 +336,9 @@ def test_a_calibration_profile_is_opened_compared_and_put_in_force(page: Page, s
     expect(t_c.locator("[data-col='ci95']")).to_have_text("[0.192, 0.208]")
     expect(page.locator("#cal-detail [data-fit='validation']")).to_have_text("validation fit: angle φ 93.2 %, Δp —")
     expect(page.locator("#cal-detail")).not_to_contain_text("NaN")
+    # its run was never recorded here: nothing drawn, and the panel says which run and why
+    expect(page.locator("#cal-fitplot [data-fit-message]")).to_have_text("none of this profile's runs can be read")
+    expect(page.locator("#cal-fitplot .fit-missing")).to_contain_text("20250101T000000Z-00000001")
     # The cascade runs on the model: the server refuses, says why, and offers no force.
     page.click("#cal-apply")
     expect(page.locator("#cal-refusal-text")).to_contain_text("switch to off or a PID first")
@@ -342,6 +357,7 @@ def test_a_calibration_profile_is_opened_compared_and_put_in_force(page: Page, s
     page.click(f"[data-open='{slow}']")
     page.click("#cal-apply")
     expect(page.locator("#cal-refusal-verdict")).to_contain_text("UNSTABLE")
+    expect(page.locator("#cal-refusal-verdict")).to_contain_text("pi-mbpi on this model")
     assert api(server, "/api/calibration")["calibration"] == near
     shot(page, "12-calibration-refused")
     page.click("#cal-force")
@@ -356,6 +372,38 @@ def test_a_calibration_profile_is_opened_compared_and_put_in_force(page: Page, s
     del ERRORS[before:]
     assert [e for e in during if "status of 409" not in e] == [], during
     assert len(during) == 2, during
+
+
+def test_a_fitted_profile_is_drawn_against_its_runs(page: Page, server: str) -> None:
+    """Measured against model: two charts per run (angle, Δp) with the run's fit %, a run chooser;
+    the canvases really hold two curves (the model's red pixels beside the measured blue)."""
+    page.click("[data-tab='calibration']")
+    fitted = PROFILES["fitted"]
+    page.click(f"[data-open='{fitted}']")
+    plot = page.locator("#cal-fitplot")
+    fit = api(server, f"/api/calibrations/{fitted}/fit")
+    first, second = (c["run_id"] for c in fit["runs"])
+    expect(plot).to_have_attribute("data-run", first)
+    expect(plot.locator("[data-fit-chart]")).to_have_count(2)
+    angle_pct = fit["runs"][0]["fit_pct"]["angle_rad"]
+    expect(plot.locator("[data-fit-chart='angle'] .u-title")).to_have_text(f"angle φ (°) · fit {angle_pct:.1f} %")
+    expect(plot.locator(f"[data-fit-run='{first}']")).to_have_attribute("aria-pressed", "true")
+    page.click(f"[data-fit-run='{second}']")
+    expect(plot).to_have_attribute("data-run", second)
+    expect(plot).to_have_attribute("data-points", str(len(fit["runs"][1]["t_s"])))
+    colours = page.evaluate("""() => {
+      const c = document.querySelector("#cal-fitplot [data-fit-chart='angle'] canvas");
+      const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+      let blue = 0, red = 0;
+      for (let i = 0; i < d.length; i += 4) {
+        if (d[i + 2] > 180 && d[i] < 90) blue++;
+        if (d[i] > 180 && d[i + 1] < 90 && d[i + 2] < 90) red++;
+      }
+      return { blue, red };
+    }""")
+    assert colours["blue"] > 200 and colours["red"] > 100, colours
+    shot(page, "13-calibration-fit")
+    page.click("[data-tab='live']")
 
 
 def test_the_calibration_sequence_shows_its_progress_and_aborts(page: Page, server: str) -> None:

@@ -202,3 +202,37 @@ def test_bad_added_inertia_is_one_line_exit_2(recorded, capsys, item, named) -> 
     )
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and named.format(**ids) in err, err
+
+
+def test_a_profile_is_drawn_against_its_runs_as_identify_judged_it(recorded, capsys, tmp_path) -> None:
+    """The saved profile's model, simulated again on its runs, gives identify's fit % (one model
+    response); `calibrations show --png` draws it; a run gone from the catalog is named, not fatal."""
+    from app.ident.profiles import load_profile, new_profile, save_profile
+    from app.ident.response import fit_table, profile_curves
+
+    root, ids = recorded
+    assert main(["identify", ids["pcu"], ids["ms"], "--validation", ids["val"], "--save", "--no-png", "--json",
+                 "--data-dir", str(root)]) == 0  # fmt: skip
+    pid = json.loads(capsys.readouterr().out)["profile_id"]
+    profile = load_profile(root, pid)
+    curves, missing = profile_curves(root, profile)
+    assert missing == [] and [(c["run_id"], c["role"]) for c in curves] == [
+        (ids["pcu"], "fit"), (ids["ms"], "fit"), (ids["val"], "validation")]  # fmt: skip
+    for role, table in (("fit", profile.fit_pct), ("validation", profile.validation_fit_pct)):
+        again = fit_table([c for c in curves if c["role"] == role])
+        assert again == pytest.approx(table, abs=1e-6), role
+    png = tmp_path / "fit.png"
+    assert main(["calibrations", "show", pid, "--png", str(png), "--json", "--data-dir", str(root)]) == 0
+    assert json.loads(capsys.readouterr().out)["id"] == pid and png.stat().st_size > 10_000
+    # the same file again: refused, untouched; a profile whose run is gone: drawn from the rest, named
+    assert main(["calibrations", "show", pid, "--png", str(png), "--data-dir", str(root)]) == 2
+    assert "--png" in capsys.readouterr().err
+    gone = new_profile({**profile.model_dump(), "runs": [ids["ms"], "20250101T000000Z-00000001"]}, profile.model)
+    save_profile(root, gone)
+    curves, missing = profile_curves(root, gone)
+    assert [c["run_id"] for c in curves] == [ids["ms"], ids["val"]]
+    assert len(missing) == 1 and "20250101T000000Z-00000001" in missing[0]
+    assert main(["calibrations", "show", gone.id, "--png", str(tmp_path / "gone.png"), "--data-dir", str(root)]) == 0
+    assert "warning: RUN_ID: no run '20250101T000000Z-00000001'" in capsys.readouterr().err
+    (root / "calibrations" / f"{gone.id}.json").unlink()
+    (root / "calibrations" / f"{pid}.json").unlink()

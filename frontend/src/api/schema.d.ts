@@ -143,6 +143,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/calibrations/{profile_id}/fit": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Calibration Fit
+         * @description The profile's model against each of its runs (fitting, then held out): the model simulated
+         *     on the run's recorded Δp command, beside what the run measured, with each run's fit %.
+         */
+        get: operations["calibration_fit_api_calibrations__profile_id__fit_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/controller": {
         parameters: {
             query?: never;
@@ -684,6 +705,28 @@ export interface components {
             who: string;
         };
         /**
+         * CalibrationFit
+         * @description A profile's model against each of its runs as they are recorded now (GET /api/calibrations/{id}/fit).
+         */
+        CalibrationFit: {
+            /**
+             * Missing
+             * @description One line per run of the profile that can no longer be read, and why.
+             */
+            missing: string[];
+            /** Profile Id */
+            profile_id: string;
+            /** Runs */
+            runs: components["schemas"]["FitCurvePublic"][];
+            /**
+             * Static Map
+             * @description The static characteristic, if the profile has one.
+             */
+            static_map: {
+                [key: string]: unknown;
+            } | null;
+        };
+        /**
          * CalibrationInForce
          * @description The controller-side model the control process runs on, and the profile it came from (None:
          *     the model it started with, the paper's unless `--calibration`).
@@ -738,6 +781,13 @@ export interface components {
          * @description A rig's identified model and where it came from.
          */
         CalibrationProfile: {
+            /**
+             * Added Inertia Kgm2
+             * @description The inertia (kg·m²) added to the joint, by run id (a load run for J).
+             */
+            added_inertia_kgm2?: {
+                [key: string]: number;
+            };
             /** Created Utc */
             created_utc: string;
             /** Fit Pct */
@@ -988,6 +1038,52 @@ export interface components {
              */
             t_s: number;
         };
+        /**
+         * FitCurvePublic
+         * @description One run measured against a profile's model (the model driven by the run's recorded Δp
+         *     command), every trace decimated alike to a plot's worth of samples.
+         */
+        FitCurvePublic: {
+            /**
+             * Angle Model Rad
+             * @description The model's; null where it diverged.
+             */
+            angle_model_rad: (number | null)[];
+            /**
+             * Angle Rad
+             * @description Measured; null where not finite.
+             */
+            angle_rad: (number | null)[];
+            /**
+             * Dp Kgcm2
+             * @description The measured Δp, (p₂ − p₁)/2.
+             */
+            dp_kgcm2: (number | null)[];
+            /** Dp Model Kgcm2 */
+            dp_model_kgcm2: (number | null)[];
+            /**
+             * Fit Pct
+             * @description NRMSE fit % of this run alone, per channel.
+             */
+            fit_pct: {
+                [key: string]: number | null;
+            };
+            /** Plan Kind */
+            plan_kind: string;
+            /**
+             * Role
+             * @description A run the model was fitted on, or one held out.
+             * @enum {string}
+             */
+            role: "fit" | "validation";
+            /** Run Id */
+            run_id: string;
+            /**
+             * T S
+             * @description Time from the run's start, s.
+             */
+            t_s: number[];
+        };
         /** GainsUpdate */
         GainsUpdate: {
             /**
@@ -1016,6 +1112,11 @@ export interface components {
         GateRefusal: {
             /** @description The verdict; null when the analysis found none. */
             analysis: components["schemas"]["StabilityPublic"] | null;
+            /**
+             * Controller
+             * @description The controller (preset) judged: the gate names which one it refused.
+             */
+            controller: string;
             /** Message */
             message: string;
         };
@@ -2681,6 +2782,86 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["CalibrationProfile"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    calibration_fit_api_calibrations__profile_id__fit_get: {
+        parameters: {
+            query?: {
+                /** @description Samples per trace at most. */
+                points?: number;
+            };
+            header?: never;
+            path: {
+                /** @description A calibration profile's id. */
+                profile_id: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationFit"];
                 };
             };
             /** @description Token missing or wrong. */
