@@ -409,6 +409,8 @@ class Recorder:
         Samples the ring no longer holds (the recorder was down, or fell behind) become a gap
         in the run's metadata, saved before anything after them is written.
         """
+        if act.end >= 0 and act.next_index > act.end:
+            self._cut_past_end(act)
         h = seg.head
         stop = h if act.end < 0 else min(h, act.end)
         if stop > act.next_index:
@@ -423,6 +425,17 @@ class Recorder:
             act.next_index = stop
         if time.monotonic() - act.last_sync >= self.sync_s:
             self._sync(act)
+
+    @staticmethod
+    def _cut_past_end(act: _Active) -> None:
+        """Drop the samples copied past the run's end: the loop publishes the sample that ends a
+        plan before it writes the end, so a poll between the two copies one sample too many."""
+        extra = act.next_index - act.end
+        act.journal.flush()
+        act.rows -= extra
+        act.journal.truncate(act.rows * ROW_BYTES)
+        act.journal.seek(0, os.SEEK_END)
+        act.next_index = act.end
 
     def _gaps(
         self, act: _Active, rows: npt.NDArray[np.float64], idx: npt.NDArray[np.int64], stop: int

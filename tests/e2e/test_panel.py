@@ -209,6 +209,7 @@ def test_step_experiments_run_and_appear_in_the_runs_table_and_overlay(page: Pag
     wait_for(lambda: len(api(server, "/api/runs?plan=step")) >= 2 and all(
         r["metrics"].get("rise_time_s") for r in api(server, "/api/runs?plan=step")), timeout_s=30)  # fmt: skip
     page.click("#runs-refresh")
+    page.select_option("#runs-plan", "step")  # the two steps (the server holds a calibration's runs too)
     expect(rows).to_have_count(2, timeout=10_000)
     for controller in ("pi-mbpi", "pid-zn"):
         row = page.locator("#runs-table tbody tr", has=page.locator("td[data-col='controller']", has_text=controller))

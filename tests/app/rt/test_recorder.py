@@ -63,3 +63,34 @@ def test_a_malformed_journal_is_set_aside_and_the_others_are_recorded(
     _journal(runs, run_id, BAD[run_id])
     Recorder("r3-gone", tmp_path).recover()
     assert (runs / f"{run_id}.journal.json.bad.1").exists() and (runs / f"{run_id}.journal.json.bad").exists()
+
+
+def test_a_sample_copied_before_the_loop_wrote_the_runs_end_is_not_kept(tmp_path: Path) -> None:
+    """The loop publishes the tick that ends a plan, then writes the run's end: a recorder polling
+    between the two has copied that sample too; the run keeps exactly [start, end)."""
+    import uuid
+
+    from app.channels import N_CHANNELS as N
+    from app.rt import shm
+
+    name = f"rec-end-{uuid.uuid4().hex[:6]}"
+    w = shm.SegmentWriter(name)
+    try:
+        for i in range(5):
+            w.publish(np.full(N, float(i)))
+        doc = np.frombuffer(json.dumps({"run_id": "edge", "plan_kind": "step"}).encode(), dtype=np.uint8)
+        w.begin_run(1, shm.RunKind.PLAN, w.head, doc, 0, np.zeros(4))
+        w.state[shm.ST["run_seq"]] = 1.0
+        for i in range(5, 105):  # the run's 100 samples, then the tick that ends it
+            w.publish(np.full(N, float(i)))
+        w.publish(np.full(N, 105.0))
+        rec = Recorder(name, tmp_path)
+        rec.step()  # copies up to the head: 101 samples, the end not yet written
+        w.end_run(1, 105, shm.RunStatus.COMPLETED)
+        rec.step()
+        rec.step()
+        meta, ch = read_run(Catalog(tmp_path).get("edge").path)  # type: ignore[union-attr]
+        assert meta.status == "completed" and ch["t_s"].size == 100
+        np.testing.assert_array_equal(ch["angle_rad"], np.arange(5, 105, dtype=float))  # each sample, once
+    finally:
+        w.close()
