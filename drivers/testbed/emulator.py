@@ -129,9 +129,12 @@ class TestbedEmulator:
         period_s: float = DEVICE_PERIOD_S,
         spin_s: float = 0.0002,
         clock: str = "command",
+        cmd_timeout_s: float = DEVICE_CMD_TIMEOUT_S,
     ) -> None:
         if clock not in ("command", "free"):
             raise ValueError(f"clock: 'command' or 'free' (got {clock!r})")
+        if not 0.001 <= cmd_timeout_s <= 10.0:  # NaN fails too
+            raise ValueError(f"--cmd-timeout-ms: within 1 and 10000 ms (got {cmd_timeout_s * 1e3:g})")
         self.clock = clock
         self.host = host
         self.port = port
@@ -144,7 +147,7 @@ class TestbedEmulator:
             self.plant = SimHardware(plant, seed=seed)
         self._period_ns = round(period_s * 1e9)
         self._spin_ns = round(spin_s * 1e9)
-        self._cmd_timeout_ns = round(DEVICE_CMD_TIMEOUT_S * 1e9)
+        self._cmd_timeout_ns = round(cmd_timeout_s * 1e9)
         self._client_timeout_ns = round(DEVICE_CLIENT_TIMEOUT_S * 1e9)
         self._delay_ns = round(self.faults.delay_ms * 1e6)
         self._rng = np.random.default_rng([seed, 1])  # faults: independent of the plant's noise
@@ -291,7 +294,7 @@ class TestbedEmulator:
             if not self._in_timeout:
                 self._in_timeout = True
                 self.counters.cmd_timeouts += 1
-                log.warning("no command for %.0f ms: safe state (Δp = 0)", DEVICE_CMD_TIMEOUT_S * 1e3)
+                log.warning("no command for %.0f ms: safe state (Δp = 0)", self._cmd_timeout_ns * 1e-6)
             flags |= _SAFE | _CMD_TIMEOUT
             dp = 0.0
         elif self._cmd_flags & _SAFE_REQ:
@@ -480,6 +483,7 @@ def run_emulator(
     reorder_rate: float = 0.0,
     ready: Callable[[str, int], None] | None = None,
     clock: str = "command",
+    cmd_timeout_s: float = DEVICE_CMD_TIMEOUT_S,
 ) -> None:
     """Serve the emulated testbed until duration_s (None: until interrupted).
 
@@ -494,7 +498,7 @@ def run_emulator(
         freeze_encoder_at_s=freeze_encoder_at_s,
         die_at_s=die_at_s,
     )
-    emu = TestbedEmulator(host, port, faults, seed=seed, plant=plant, clock=clock)
+    emu = TestbedEmulator(host, port, faults, seed=seed, plant=plant, clock=clock, cmd_timeout_s=cmd_timeout_s)
     bound_host, bound_port = emu.bind()
     log.info("listening on %s:%d (faults: %s)", bound_host, bound_port, faults)
     if ready is not None:
@@ -530,6 +534,8 @@ def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.Ar
         choices=["command", "free"],
         help="command: tick on each command (sample on command); free: the device's own 2 kHz clock",
     )
+    p.add_argument("--cmd-timeout-ms", type=float, default=DEVICE_CMD_TIMEOUT_S * 1e3, metavar="MS",
+                   help="no command this long: the safe state (default: %(default)g, the device's)")  # fmt: skip
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 
@@ -571,6 +577,7 @@ def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
             ready=ready,
             clock=args.clock,
             plant=plant,
+            cmd_timeout_s=args.cmd_timeout_ms * 1e-3,
         )
     except ValueError as e:
         log.error("%s", e)

@@ -24,9 +24,10 @@ import pytest
 
 from drivers.protocol import N_SENSORS, FaultKind, Hardware, S, Status, capabilities, new_sensor_frame
 from drivers.testbed.driver import LINK_FAULT_KIND, LinkFault, TestbedHardware
-from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, build_parser
+from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, TestbedEmulator, build_parser
 from drivers.testbed.protocol import (
     COMMAND_SIZE,
+    DEVICE_CMD_TIMEOUT_S,
     DEVICE_PERIOD_S,
     Command,
     CommandFlag,
@@ -387,6 +388,23 @@ def test_emulator_options() -> None:
         EmulatorFaults(drop_rate=1.5)
     with pytest.raises(ValueError, match="die_at_s"):
         EmulatorFaults(die_at_s=-1.0)
+    assert build_parser().parse_args([]).cmd_timeout_ms == 50.0  # the device's
+    assert build_parser().parse_args(["--cmd-timeout-ms", "250"]).cmd_timeout_ms == 250.0
+    for bad in (0.0, float("nan"), 20_000.0):
+        with pytest.raises(ValueError, match="--cmd-timeout-ms"):
+            TestbedEmulator(port=0, cmd_timeout_s=bad * 1e-3)
+
+
+def test_the_devices_command_timeout_is_the_emulators_option() -> None:
+    """No command for 100 ms: the device's 50 ms timeout falls to the safe state; 250 ms holds on."""
+    for timeout_s, safe in ((DEVICE_CMD_TIMEOUT_S, True), (0.25, False)):
+        emu = TestbedEmulator(port=0, cmd_timeout_s=timeout_s)
+        emu.plant.configure()
+        emu.plant.activate()
+        emu._last_cmd_ns = 0  # the last command, 100 ms before this tick
+        emu._cmd_dp = 0.5
+        emu._tick(100_000_000, drain=False)
+        assert (emu.counters.cmd_timeouts == 1) is safe
 
 
 # -- against the emulator, in real time -----------------------------------------------------

@@ -42,12 +42,25 @@ def serve(tmp_path: Path, port: int, *extra: str, rt: bool = False) -> subproces
 
 
 def reset_a_startup_trip(port: int) -> None:
+    """Reset the trips of the start-up (a loop stall while the other processes start: issue 13)
+    until the loop has run 2 s without one; at most 20 s."""
     base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
-    time.sleep(2.0)  # the recorder, the API and the view have started by then
-    if httpx.get(f"{base}/api/state", headers=auth).json().get("trip"):
-        lease = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "test"}).json()["lease_id"]
-        httpx.post(f"{base}/api/reset", headers={**auth, "X-Lease": lease})
-        httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": lease})
+    quiet_since = time.monotonic()
+    deadline = quiet_since + 20.0
+    while time.monotonic() < deadline:
+        if httpx.get(f"{base}/api/state", headers=auth).json().get("trip"):
+            lease = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "test"}).json()["lease_id"]
+            httpx.post(f"{base}/api/reset", headers={**auth, "X-Lease": lease})
+            httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": lease})
+            quiet_since = time.monotonic()
+        elif time.monotonic() - quiet_since > 2.0:
+            return
+        time.sleep(0.2)
+
+
+def _state(port: int) -> dict:
+    """The server's /api/state (what a failure reports: the trip and its cause)."""
+    return dict(httpx.get(f"http://127.0.0.1:{port}/api/state", headers={"Authorization": f"Bearer {TOKEN}"}).json())
 
 
 def _control_alive(port: int) -> bool:
@@ -65,18 +78,20 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
     plant = hidden_rig(7)
     rig = tmp_path / "rig.json"
     rig.write_text(json.dumps({k: getattr(plant, k) for k in ("A", "B", "D", "T_C", "J")}))
-    emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig))
+    # The device's own command timeout is 50 ms; this test is about the fit, not a stall of a shared
+    # 2-core machine's scheduler (CI tripped the device mid-sequence): both ends give the link 250 ms.
+    emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig), "--cmd-timeout-ms", "250")
     port = free_port()
     server = None
     # A live sequence over the link runs the loop in real time (SCHED_FIFO, its own CPU): without
     # it, two shared cores stalled the loop 50 ms (the device's command timeout) under the full
-    # suite. The link gets 100 ms, and a trip at start-up latches (by design) until reset.
+    # suite. A trip at start-up latches (by design) until reset.
     try:
-        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100",
+        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "250",
                        rt=True)  # fmt: skip
         reset_a_startup_trip(port)
         out = calibrate(port, "--quick", "--apply", "--rig", "hidden-7", "--json")
-        assert out.returncode == 0, out.stderr
+        assert out.returncode == 0, (out.stderr, _state(port).get("trip"))
         doc = json.loads(out.stdout)
         p, r = doc["params"], plant.r
         assert p["A"]["value"] * r**2 == pytest.approx(plant.A * r**2, rel=0.05)
