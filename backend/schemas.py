@@ -121,6 +121,23 @@ class AnalysisRequest(_In):
     )
 
 
+class EstimatePoint(_Out):
+    """The sampled loop with the adaptive law's estimate frozen at one point of its range."""
+
+    A_ratio: float = Field(description="The estimate's A r² over the model's.")
+    spectral_radius: float
+    stable: bool
+
+
+class EstimateRange(_Out):
+    """Which loop the adaptive law's verdict checks: the cascade with the estimate frozen anywhere in
+    its admissible range (a grid over it), the model in force as the plant; stable only if at every point."""
+
+    loop: str
+    spread: float
+    points: list[EstimatePoint]
+
+
 class StabilityPublic(_Out):
     """The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
     PID's poles and margins, the torque loop's poles; and the loop as sampled (the tick, the
@@ -138,6 +155,9 @@ class StabilityPublic(_Out):
     crossover_rad_s: float | None = None
     phase_crossover_rad_s: float | None = None
     sampled: SampledStability | None = None
+    estimate_range: EstimateRange | None = Field(
+        None, description="The adaptive law's: the estimate's admissible range the sampled loop was judged over."
+    )
 
 
 class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an _Out

@@ -21,6 +21,7 @@ _COMPILED_MODULES = (
     "drivers/protocol.py",
     "drivers/params.py",
     "app/control/_laws.py",
+    "app/control/_adapt.py",
     "app/control/layout.py",
     "app/experiments/_engine.py",
     "app/control/_io.py",

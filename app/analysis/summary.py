@@ -60,7 +60,7 @@ def stability_of(law: Law, gains: dict[str, Any], p: JointParams) -> dict[str, A
 @lru_cache(maxsize=256)
 def _stability_cached(law: Law, items: tuple[tuple[str, Any], ...], p: JointParams) -> dict[str, Any]:
     gains = dict(items)
-    if law in (Law.PI_PI, Law.PI_MBPI):
+    if law in (Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE):
         verdict = cascade_stability(
             p, gains["Kp_pos"], gains["Ki_pos"], gains["Kp_tau"], gains["Ki_tau"], gains.get("Kd_pos", 0.0)
         ).model_dump()
@@ -72,8 +72,39 @@ def _stability_cached(law: Law, items: tuple[tuple[str, Any], ...], p: JointPara
         verdict = torque_stability(p, gains["Kp_tau"], gains["Ki_tau"]).model_dump()
     else:
         return {}
+    if law == Law.PI_MBPI_ADAPTIVE:
+        return {**verdict, **_over_the_estimates_range(gains, p, verdict["stable"])}
     sampled = sampled_stability(law, gains, p)
     return {**verdict, "stable": verdict["stable"] and sampled.stable, "sampled": sampled.model_dump()}
+
+
+ESTIMATE_POINTS = 5
+"""Points across the estimate's admissible range the adaptive loop is judged at (ends included)."""
+
+
+def estimate_points(spread: float) -> list[float]:
+    """The frozen estimates (A r² over the model's) the adaptive law's loop is judged at: evenly
+    across its admissible range, both ends and the model itself (1) included."""
+    if spread <= 0.0:
+        return [1.0]
+    return [float(a) for a in np.linspace(1.0 - spread, 1.0 + spread, ESTIMATE_POINTS)]
+
+
+def _over_the_estimates_range(gains: dict[str, Any], p: JointParams, continuous: bool) -> dict[str, Any]:
+    """The adaptive law's verdict: the sampled loop with the estimate frozen across its admissible
+    range (the torque estimate's A r² φ off by the estimate's ratio while the plant is p), at
+    estimate_points. `sampled` is the worst point; `estimate_range` says what was checked."""
+    spread = float(gains["adapt_spread"])
+    checked = []
+    for a in estimate_points(spread):
+        s = sampled_stability(Law.PI_MBPI_ADAPTIVE, gains, p, estimate=(a, 1.0))
+        checked.append({"A_ratio": a, "spectral_radius": s.spectral_radius, "stable": s.stable})
+    worst = max(checked, key=lambda c: c["spectral_radius"])
+    sampled = sampled_stability(Law.PI_MBPI_ADAPTIVE, gains, p, estimate=(worst["A_ratio"], 1.0))
+    stable = continuous and all(c["stable"] for c in checked)
+    range_doc = {"loop": "the cascade with the estimate of A r² frozen anywhere in its admissible range, on the "
+                         "model in force as the plant", "spread": spread, "points": checked}  # fmt: skip
+    return {"stable": stable, "sampled": sampled.model_dump(), "estimate_range": range_doc}
 
 
 @lru_cache(maxsize=64)

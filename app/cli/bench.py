@@ -20,7 +20,7 @@ def register(commands: common.Commands) -> None:
     common.add_number(bs, "--runs", common.COUNT, 1000, "varied-gain runs")
     bs.set_defaults(func=cmd_bench_sim)
     bl = commands.add("bench loop", "real-time loop timing, optionally with readers hammering the ring",
-                      parents=[common.JSON])  # fmt: skip
+                      parents=[common.JSON, common.CONTROLLER])  # fmt: skip
     common.add_number(bl, "--seconds", SECONDS, 60.0, "how long the loop runs")
     common.add_number(bl, "--readers", READERS, 0, "processes reading the ring meanwhile")
     bl.add_argument("--driver", default="sim", choices=[d for d in DRIVERS if d != "mock"])
@@ -36,6 +36,10 @@ def register(commands: common.Commands) -> None:
     common.add_number(bb, "--rigs", RIGS, 3, "hidden rigs (A, B, D, T_C, J within ±30 %)")
     common.add_number(bb, "--budget", common.Number(10, 100_000, integer=True), 400, "tune's candidates per rig")
     bb.set_defaults(func=cmd_bench_bringup)
+    ba = commands.add("bench adaptive", "the fixed and the adaptive PI-MBPI over tune's scenarios, on the demands",
+                      parents=[common.JSON])  # fmt: skip
+    common.add_number(ba, "--spread", common.Number(0.0, 0.45), 0.2, "the actuator's A, B spread (± fraction)")
+    ba.set_defaults(func=cmd_bench_adaptive)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -52,7 +56,7 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
     from app.rt.control_main import check_driver
 
     check_driver(args.driver, args.testbed_addr)
-    result = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr)
+    result = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr, controller=args.controller)
     if args.json:
         common.emit_json(result)
     else:
@@ -115,4 +119,37 @@ def cmd_bench_bringup(args: argparse.Namespace) -> int:
         table.add_row(str(row["rig"]), cell(row, "step_overshoot_pct", 1), cell(row, "load_overshoot_pct", 1),
                       cell(row, "sine_max_error_rad", 4) + third, cell(row, "meets_demands", 0))  # fmt: skip
     common.console().print(table)
+    return 0
+
+
+def cmd_bench_adaptive(args: argparse.Namespace) -> int:
+    from app.studies.adaptive import LAWS, bench_adaptive
+    from app.studies.tune import scenarios
+
+    with common.steps("bench adaptive", len(scenarios(args.spread))) as step:
+        result = bench_adaptive(args.spread, progress=step)
+    if args.json:
+        common.emit_json(result)
+        return 0
+    from rich.table import Table
+
+    table = Table(title=f"the demands over tune's scenarios (A, B ±{100 * args.spread:g} %): fixed | adaptive PI-MBPI")
+    for col in ("scenario", "plan", "overshoot %", "rise time s (bound)", "max error rad (bound)", "met"):
+        table.add_column(col, justify="right")
+
+    def num(v: float | None, digits: int) -> str:
+        return "—" if v is None else f"{v:.{digits}f}"
+
+    for row in result["rows"]:
+        a, b = (row[law] for law in LAWS)
+        bound = a.get("rise_bound_s") if row["plan"] != "sine" else a.get("bound_rad")
+        table.add_row(row["scenario"], row["plan"], f"{num(a['overshoot_pct'], 1)} | {num(b['overshoot_pct'], 1)}",
+                      f"{num(a['rise_time_s'], 3)} | {num(b['rise_time_s'], 3)}"
+                      + (f" ({num(bound, 3)})" if row["plan"] != "sine" else ""),
+                      f"{num(a['max_abs_error_rad'], 4)} | {num(b['max_abs_error_rad'], 4)}"
+                      + (f" ({num(bound, 4)})" if row["plan"] == "sine" else ""),
+                      f"{'yes' if a['met'] else 'no'} | {'yes' if b['met'] else 'no'}")  # fmt: skip
+    console = common.console()
+    console.print(table)
+    console.print(" · ".join(f"{law}: {result['met'][law]} of {result['cases']} met" for law in LAWS))
     return 0

@@ -1,4 +1,5 @@
-"""The control laws, compiled: PID (eq. 9), the PI-PI / PI-MBPI cascade, torque, P-only, off.
+"""The control laws, compiled: PID (eq. 9), the PI-PI / PI-MBPI cascade (and the PI-MBPI on an
+estimated model, app.control._adapt), torque, P-only, off.
 
 One implementation each, used unchanged by the headless runner and the real-time loop.
 No wall clock inside: every function takes dt. State lives in the caller's vectors
@@ -12,6 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from app.control._adapt import estimator_reset, estimator_step
 from app.control.layout import N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from drivers._jit import jit
 
@@ -48,7 +50,13 @@ def pi_step(integ: float, e: float, kp: float, ki: float, dt: float, limit: floa
 def model_torque(m: Vec, angle: float, vel: float, dp: float) -> float:
     """The actuator model of eq. 3, τ = A r² φ + B r Δp − C φ̇³ − D φ̇ (damping opposes motion)."""
     r = m[M.R]
-    return m[M.A] * r * r * angle + m[M.B] * r * dp - m[M.C] * vel * vel * vel - m[M.D] * vel
+    return actuator_torque(m[M.A] * r * r, m[M.B] * r, m[M.C], m[M.D], angle, vel, dp)
+
+
+@jit
+def actuator_torque(ar2: float, br: float, c: float, d: float, angle: float, vel: float, dp: float) -> float:
+    """Eq. 3 with its coefficients given (the model's, or the adaptive law's estimate)."""
+    return ar2 * angle + br * dp - c * vel * vel * vel - d * vel
 
 
 @jit
@@ -60,11 +68,12 @@ def feedforward(m: Vec, ref: Vec) -> tuple[float, float]:
     the reference alone, it leaves the closed loop's poles (the stability analysis) intact.
     """
     r = m[M.R]
-    ar2 = m[M.A] * r * r
-    br = m[M.B] * r
-    j = m[M.J]
-    c = m[M.C]
-    d = m[M.D]
+    return feedforward_of(m[M.A] * r * r, m[M.B] * r, m[M.J], m[M.C], m[M.D], m[M.TC], ref)
+
+
+@jit
+def feedforward_of(ar2: float, br: float, j: float, c: float, d: float, tc: float, ref: Vec) -> tuple[float, float]:
+    """feedforward with the model's coefficients given (the model's, or the adaptive law's)."""
     phi = ref[R.ANGLE]
     vel = ref[R.VEL]
     acc = ref[R.ACC]
@@ -72,7 +81,7 @@ def feedforward(m: Vec, ref: Vec) -> tuple[float, float]:
     tau = j * acc
     dp = (tau + c * vel * vel * vel + d * vel - ar2 * phi) / br
     ddp = (j * jerk + 3.0 * c * vel * vel * acc + d * acc - ar2 * vel) / br
-    return tau, dp + m[M.TC] * ddp
+    return tau, dp + tc * ddp
 
 
 @jit
@@ -102,21 +111,47 @@ def _outer_extra(cs: Vec, g: Vec, ref: Vec, tau_ff: float) -> float:
 
 
 @jit
-def _cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float, law: int) -> float:
-    """PI-PI or PI-MBPI: outer PI position → torque every `ratio` ticks, inner PI torque → Δp."""
-    tau_ff, dp_ff = feedforward(m, ref)
+def _cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float, tau_fb: float, tau_ff: float,
+             dp_ff: float) -> float:  # fmt: skip
+    """The cascade: outer PI position → torque every `ratio` ticks, inner PI torque → Δp, on the
+    torque fed back (measured, the model's or the estimate's) and the feedforward given."""
     ratio = max(int(g[G.RATIO]), 1)
     e = ref[R.ANGLE] - y[Y.ANGLE]
     extra = _outer_extra(cs, g, ref, tau_ff)
     i_pos = cs[C.I_POS]
     kp, ki, limit = g[G.KP_POS], g[G.KI_POS], g[G.TAU_LIMIT]
-    tau_meas = y[Y.TORQUE]
-    tau_est = cs[C.TAU_EST]
     ff = g[G.FF]
     if int(cs[C.TICK]) % ratio == 0:
         cs[C.TAU_REF], cs[C.I_POS] = pi_step(i_pos, e, kp, ki, dt * ratio, limit, extra)
-    tau_fb = tau_meas if law == Law.PI_PI else tau_est
     return _inner(cs, g, m, tau_fb, ff * dp_ff, dt)
+
+
+@jit
+def _fixed_cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float, law: int) -> float:
+    """PI-PI (the force sensors' torque) or PI-MBPI (the model's, eq. 3), the model's feedforward."""
+    tau_ff, dp_ff = feedforward(m, ref)
+    tau_meas = y[Y.TORQUE]
+    tau_est = cs[C.TAU_EST]
+    return _cascade(cs, g, m, y, ref, dt, tau_meas if law == Law.PI_PI else tau_est, tau_ff, dp_ff)
+
+
+@jit
+def estimated_model(cs: Vec, m: Vec) -> tuple[float, float, float, float]:
+    """The adaptive law's actuator (A r², B r, C, D): the model's with A r² estimated (app.control._adapt)."""
+    r = m[M.R]
+    return cs[C.TH_A] * m[M.A] * r * r, m[M.B] * r, m[M.C], m[M.D]
+
+
+@jit
+def _adaptive_cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float) -> float:
+    """PI-MBPI on the estimate: eq. 3's torque and the feedforward with A r² estimated."""
+    estimator_step(cs, g, m, y, dt)
+    ar2, br, c, d = estimated_model(cs, m)
+    tau = actuator_torque(ar2, br, c, d, y[Y.ANGLE], cs[C.VEL], cs[C.DP_MEAS])
+    if math.isfinite(tau):
+        cs[C.TAU_EST] = tau
+    tau_ff, dp_ff = feedforward_of(ar2, br, m[M.J], c, d, m[M.TC], ref)
+    return _cascade(cs, g, m, y, ref, dt, cs[C.TAU_EST], tau_ff, dp_ff)
 
 
 @jit
@@ -244,7 +279,9 @@ def tick(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, t: float, dt: float) -> floa
     if law == Law.PID:
         u = _pid(cs, g, m, y, ref, dt)
     elif law == Law.PI_PI or law == Law.PI_MBPI:
-        u = _cascade(cs, g, m, y, ref, dt, law)
+        u = _fixed_cascade(cs, g, m, y, ref, dt, law)
+    elif law == Law.PI_MBPI_ADAPTIVE:
+        u = _adaptive_cascade(cs, g, m, y, ref, dt)
     elif law == Law.TORQUE:
         u = _torque(cs, g, m, y, ref, dt)
     elif law == Law.P_ONLY:
@@ -289,8 +326,14 @@ def bumpless(cs: Vec, law: int, g: Vec, m: Vec, y: Vec, ref: Vec) -> None:
         if previous != Law.PID:
             cs[C.DTERM] = 0.0
         cs[C.I_PID] = _clip(dp - g[G.KP] * e - cs[C.DTERM], dpmax)
-    elif law == Law.PI_PI or law == Law.PI_MBPI or law == Law.TORQUE:
+    elif law == Law.PI_PI or law == Law.PI_MBPI or law == Law.TORQUE or law == Law.PI_MBPI_ADAPTIVE:
+        if law == Law.PI_MBPI_ADAPTIVE and previous != Law.PI_MBPI_ADAPTIVE:
+            estimator_reset(cs, y)  # a retune keeps the estimate; a switch starts at the model
         tau_ff, dp_ff = feedforward(m, ref)
+        if law == Law.PI_MBPI_ADAPTIVE:
+            ar2, br, c, d = estimated_model(cs, m)
+            tau_ff, dp_ff = feedforward_of(ar2, br, m[M.J], c, d, m[M.TC], ref)
+            cs[C.TAU_EST] = actuator_torque(ar2, br, c, d, angle, cs[C.VEL], cs[C.DP_MEAS])
         limit = g[G.TAU_LIMIT]
         if law == Law.TORQUE:
             tau_fb = y[Y.TORQUE] if g[G.TAU_SENSORS] != 0.0 else cs[C.TAU_EST]
@@ -298,7 +341,7 @@ def bumpless(cs: Vec, law: int, g: Vec, m: Vec, y: Vec, ref: Vec) -> None:
             ff = 0.0
         else:
             tau_fb = y[Y.TORQUE] if law == Law.PI_PI else cs[C.TAU_EST]
-            if previous != Law.PI_PI and previous != Law.PI_MBPI:
+            if previous != Law.PI_PI and previous != Law.PI_MBPI and previous != Law.PI_MBPI_ADAPTIVE:
                 cs[C.I_POS] = 0.0
             cs[C.I_POS] = _clip(cs[C.I_POS], limit)
             extra = _outer_extra(cs, g, ref, tau_ff)

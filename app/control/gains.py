@@ -65,6 +65,9 @@ class _Gains(BaseModel):
         v[G.TV] = 0.003
         v[G.RATIO] = 10
         v[G.TAU_LIMIT] = 10.0
+        v[G.FORGET_S] = ADAPT_DEFAULTS["forget_s"]
+        v[G.ADAPT_HZ] = ADAPT_DEFAULTS["adapt_hz"]
+        v[G.ADAPT_SPREAD] = ADAPT_DEFAULTS["adapt_spread"]
         for key, value in self.model_dump().items():
             v[GAIN_INDEX[key]] = encode_gain(key, value)
         return v
@@ -111,6 +114,24 @@ class CascadeGains(_InnerGains):
     ratio: Count = Field(10, ge=1, le=100, description="Inner ticks per outer tick (10: 2 kHz inner, 200 Hz outer).")
 
 
+ADAPT_DEFAULTS: dict[str, float] = {"forget_s": 2.0, "adapt_hz": 15.0, "adapt_spread": 0.5}
+"""The estimator's defaults: a 2 s memory (a drift over a minute is followed, noise is averaged
+over 4000 ticks), regressors filtered at 15 Hz, and A r² within ±50 % of the model's (the ±20 %
+spread of A and B makes the ratio 0.67–1.5)."""
+
+
+class AdaptiveGains(CascadeGains):
+    """The PI-MBPI on an estimated model: the cascade's gains and the estimator's settings."""
+
+    forget_s: Real = Field(ADAPT_DEFAULTS["forget_s"], ge=0.05, le=600.0, allow_inf_nan=False,
+                           description="Estimator memory (forgetting time constant), s.")  # fmt: skip
+    adapt_hz: Real = Field(ADAPT_DEFAULTS["adapt_hz"], ge=0.5, le=50.0, allow_inf_nan=False,
+                           description="Bandwidth of the estimator's regressor filter, Hz.")  # fmt: skip
+    adapt_spread: Real = Field(ADAPT_DEFAULTS["adapt_spread"], ge=0.0, le=0.8, allow_inf_nan=False,
+                               description="The estimate's admissible range: A r² within ± this fraction "
+                                           "of the model's.")  # fmt: skip
+
+
 class OffGains(_Gains):
     """The safe state has no gains."""
 
@@ -123,6 +144,7 @@ GAINS_MODEL: dict[Law, type[_Gains]] = {
     Law.TORQUE: TorqueGains,
     Law.P_ONLY: PGains,
     Law.RELAY: OffGains,  # the relay's amplitude and hysteresis are its plan's
+    Law.PI_MBPI_ADAPTIVE: AdaptiveGains,
 }
 
 
@@ -181,6 +203,12 @@ PRESETS: dict[str, ControllerSpec] = {
             law=Law.PI_MBPI,
             gains=RETUNED_CASCADE,
             description="Model-based cascade, retuned, with the model feedforward.",
+        ),
+        ControllerSpec(
+            name="pi-mbpi-adaptive",
+            law=Law.PI_MBPI_ADAPTIVE,
+            gains={**RETUNED_CASCADE, **ADAPT_DEFAULTS},
+            description="Model-based cascade on an actuator model estimated online (RLS), retuned.",
         ),
         ControllerSpec(
             name="pi-pi",

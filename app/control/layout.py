@@ -23,6 +23,7 @@ class Law(enum.IntEnum):
     TORQUE = 4  # the inner torque loop alone (passive movement)
     P_ONLY = 5  # proportional position control (the Ziegler–Nichols experiment)
     RELAY = 6  # Åström–Hägglund relay on the angle error (relay auto-tuning), a plan's law only
+    PI_MBPI_ADAPTIVE = 7  # PI-MBPI on an actuator model estimated online (RLS on eq. 3, 5)
 
 
 LAW_NAMES: dict[Law, str] = {
@@ -33,6 +34,7 @@ LAW_NAMES: dict[Law, str] = {
     Law.TORQUE: "torque",
     Law.P_ONLY: "p-only",
     Law.RELAY: "relay",
+    Law.PI_MBPI_ADAPTIVE: "pi-mbpi-adaptive",
 }
 
 
@@ -56,6 +58,9 @@ class G(enum.IntEnum):
     TAU_SENSORS = 13  # torque law: 1 feeds back the force sensors' torque, 0 the model's
     RELAY_DP = 14  # relay amplitude d around the static Δp, kg/cm² (set by a relay plan)
     RELAY_H = 15  # relay hysteresis on the angle error, rad (set by a relay plan)
+    FORGET_S = 16  # adaptive: the estimator's memory (forgetting time constant), s
+    ADAPT_HZ = 17  # adaptive: the regressors' filter bandwidth, Hz
+    ADAPT_SPREAD = 18  # adaptive: the estimate's admissible range, ± this fraction of the model's A r²
 
 
 N_GAINS = len(G)
@@ -75,6 +80,9 @@ GAIN_INDEX: dict[str, G] = {
     "Kd_pos": G.KD_POS,
     "Tv": G.TV,
     "feedback": G.TAU_SENSORS,
+    "forget_s": G.FORGET_S,
+    "adapt_hz": G.ADAPT_HZ,
+    "adapt_spread": G.ADAPT_SPREAD,
 }
 """The gains' public names (the pydantic models' fields); the relay's entries are set by its plan."""
 
@@ -147,9 +155,33 @@ class C(enum.IntEnum):
     DP_MEAS = 15  # measured Δp = (p₂ − p₁)/2, kg/cm²
     ANGLE_HAT = 16  # velocity observer's angle estimate, rad
     RELAY = 17  # relay output side, +1 or −1
+    # The adaptive law's estimator (app.control._adapt), N_THETA parameters, each a block in order:
+    # θ = (A r² over the model's, the tube's friction F_c in N·m), its covariance, the regressor
+    # filters' states, and scratch for the update (the tick allocates nothing).
+    TH_A = 18  # estimated A r² over the model's (B r, J, C, D stay the model's)
+    TH_F = 19  # estimated friction level F_c, N·m (the tube's Coulomb-like friction)
+    P_00 = 20  # the estimate's covariance P (2 × 2, row-major, normalised units)
+    P_01 = 21
+    P_10 = 22
+    P_11 = 23
+    F_PHI = 24  # the regressors' filter H = ω²/(s + ω)²: H φ
+    F_PHI_D = 25  # s H φ (the filtered velocity)
+    F_DP = 26  # H Δp_meas
+    F_DP_D = 27  # s H Δp_meas
+    F_V3 = 28  # H φ̇³ (the observer's velocity cubed)
+    F_V3_D = 29  # s H φ̇³
+    F_SGN = 30  # H sign(φ̇) (the friction's regressor)
+    F_SGN_D = 31  # s H sign(φ̇)
+    X_0 = 32  # scratch: the regressor vector
+    X_1 = 33
+    PX_0 = 34  # scratch: P times it
+    PX_1 = 35
+    ADAPT_N = 36  # estimator updates since the law started (it freezes without excitation)
 
 
 N_CSTATE = len(C)
+N_THETA = 2
+"""The adaptive law's estimated parameters (C.TH_A, C.TH_F, with their blocks in C)."""
 
 
 class Fault(enum.IntEnum):

@@ -65,7 +65,9 @@ OUT_DP = N_REF  # the program's output: the reference vector (layout R), then th
 N_PROGRAM_OUT = OUT_DP + 1
 
 
-TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI)
+TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE)
+"""The laws with an inner torque loop (the adaptive one's runs on the model when clamped: a joint
+that cannot move tells the estimator nothing)."""
 
 
 def plan_law(prog: npt.NDArray[np.float64], law: Law) -> tuple[Law, bool]:
@@ -77,7 +79,7 @@ def plan_law(prog: npt.NDArray[np.float64], law: Law) -> tuple[Law, bool]:
     """
     if math.isfinite(prog[Prog.CLAMP]):
         if law not in TORQUE_LAWS:
-            raise ValueError("controller: a torque plan needs a torque loop (torque, pi-pi or pi-mbpi)")
+            raise ValueError("controller: a torque plan needs a torque loop (torque, pi-pi, pi-mbpi, pi-mbpi-adaptive)")
         return Law.TORQUE, law == Law.PI_PI
     if is_open_loop(prog):
         return Law.OFF, False

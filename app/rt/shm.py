@@ -49,7 +49,9 @@ from app.errors import UsageError, safe_echo
 log = logging.getLogger(__name__)
 
 MAGIC = b"SOFTARM\x00"
-SCHEMA_VERSION = 3  # 2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains
+SCHEMA_VERSION = 4
+"""2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains; 4: gains
+vectors of 32 words (the adaptive law's estimator settings)."""
 SHM_DIR = Path("/dev/shm")
 DEFAULT_NAME = "softarm"
 SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
@@ -203,7 +205,7 @@ DOC_BYTES = 8192
 
 # Every preset's current gains (the loop keeps one vector per preset), and the active vector.
 MAX_PRESETS = 16
-N_GAIN_WORDS = 16  # ≥ N_GAINS; a longer gains vector changes the binary layout (a new SCHEMA_VERSION)
+N_GAIN_WORDS = 32  # ≥ N_GAINS; a longer gains vector changes the binary layout (a new SCHEMA_VERSION)
 
 # The runs table: the last N_RUNS runs (plans and free recordings) with their ring span, so a
 # recorder that polls slower than runs come and go still writes every one of them.

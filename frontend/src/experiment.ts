@@ -73,7 +73,7 @@ const PLANS: Partial<Record<PlanKind, { title: string; fields: Field[]; plan: (v
   },
 };
 const KINDS = Object.keys(PLANS).filter((k): k is PlanKind => k in PLANS);
-const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper", "pi-pi-paper", "torque"];
+const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-mbpi-adaptive", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper", "pi-pi-paper", "torque"];
 
 export class ExperimentPanel {
   private kind: PlanKind = "step";

@@ -36,6 +36,7 @@ def _gains(law: Law) -> np.ndarray:
         Law.PID: "pid-zn",
         Law.PI_PI: "pi-pi",
         Law.PI_MBPI: "pi-mbpi",
+        Law.PI_MBPI_ADAPTIVE: "pi-mbpi-adaptive",
         Law.TORQUE: "torque",
         Law.P_ONLY: "p-only",
         Law.OFF: "off",
@@ -67,7 +68,7 @@ def test_command_is_finite_and_bounded_whatever_the_inputs(
             assert cs[C.FAULT] != 0.0 and cs[C.LAW] == Law.OFF
 
 
-@pytest.mark.parametrize("law", [Law.PID, Law.PI_PI, Law.PI_MBPI, Law.TORQUE])
+@pytest.mark.parametrize("law", [Law.PID, Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE, Law.TORQUE])
 def test_a_nan_reading_trips_and_stays_latched(law: Law) -> None:
     cs = new_cstate()
     g = _gains(law)
@@ -120,7 +121,9 @@ def _hold(angle: float):
     return fn
 
 
-@pytest.mark.parametrize("target", ["pid-chr", "pi-pi", "pi-mbpi", "pi-mbpi-paper", "torque", "off", "pid-zn"])
+@pytest.mark.parametrize(
+    "target", ["pid-chr", "pi-pi", "pi-mbpi", "pi-mbpi-paper", "pi-mbpi-adaptive", "torque", "off", "pid-zn"]
+)
 def test_switching_at_rest_is_bumpless(target: str) -> None:
     # Noise-free sensors isolate the switch from the new law's own response to sensor noise.
     loop = Loop(SimHardware(QUIET, seed=3), "pid-zn")
@@ -264,3 +267,85 @@ def test_the_relay_switches_on_the_error_with_hysteresis_around_the_static_dp() 
         y[Y.ANGLE] = angle
         sides.append(round((tick(cs, g, M, y, ref, 0.0, DT) - dp_static) / d))
     assert sides == [1, 1, 1, -1, -1, 1]  # inside ±ε it keeps its side
+
+
+def _sine(t: float, ref: np.ndarray) -> None:
+    ref[:] = 0.0
+    ref[R.ANGLE] = 0.3 * math.sin(3 * t)
+    ref[R.VEL] = 0.9 * math.cos(3 * t)
+    ref[R.ACC] = -2.7 * math.sin(3 * t)
+    ref[R.JERK] = -8.1 * math.cos(3 * t)
+
+
+@pytest.mark.parametrize(
+    ("plant", "theta_a"),
+    [(PlantParams(), 1.0), (PlantParams(B=P.B * 1.2), 1 / 1.2), (PlantParams(A=P.A * 0.8, B=P.B * 1.2), 0.8 / 1.2),
+     (PlantParams(J=0.036), 1.0)],
+)  # fmt: skip
+def test_the_adaptive_law_estimates_the_actuators_ratio_and_friction(plant: PlantParams, theta_a: float) -> None:
+    """A r² over the model's, with B r the model's: the rig's A/B ratio (what the fixed law gets
+    wrong); and the tube's friction (0.15 N·m), even with the load's J unknown to it."""
+    loop = Loop(SimHardware(plant, seed=2), "pi-mbpi-adaptive")
+    assert (loop.cs[C.TH_A], loop.cs[C.TH_F]) == (1.0, 0.0)  # starts at the model, no friction
+    loop.run(8.0, _sine)
+    assert loop.cs[C.TH_A] == pytest.approx(theta_a, abs=0.04)
+    assert loop.cs[C.TH_F] == pytest.approx(plant.hysteresis, abs=0.05)  # B r off by 20 %: 0.11
+    assert loop.cs[C.ADAPT_N] > 8000
+
+
+def test_the_adaptive_estimate_holds_at_rest_and_stays_in_its_range() -> None:
+    loop = Loop(SimHardware(PlantParams(A=P.A * 0.8, B=P.B * 1.2), seed=2), "pi-mbpi-adaptive")
+    loop.use("pi-mbpi-adaptive", {"adapt_spread": 0.2})
+    loop.run(6.0, _sine)
+    assert loop.cs[C.TH_A] == pytest.approx(0.8)  # the rig's 0.67 lies outside ±20 %: held at the bound
+    loop.run(2.0, _hold(0.1))  # settle, then rest
+    held = loop.cs[[C.TH_A, C.TH_F, C.ADAPT_N, C.P_00, C.P_11]].copy()
+    loop.run(3.0, _hold(0.1))
+    np.testing.assert_array_equal(loop.cs[[C.TH_A, C.TH_F, C.ADAPT_N, C.P_00, C.P_11]], held)  # frozen at rest
+
+
+def test_the_adaptive_estimate_falls_back_to_the_model_on_a_non_finite_value() -> None:
+    from app.control._adapt import estimator_step
+
+    loop = Loop(SimHardware(QUIET, seed=1), "pi-mbpi-adaptive")
+    loop.run(0.5, _sine)
+    loop.cs[C.P_11] = math.inf  # a covariance gone bad (as no finite input makes it)
+    loop.cs[C.F_PHI_D] = 1.0  # the joint moving: the estimator updates this tick
+    estimator_step(loop.cs, loop.g, loop.m, loop.y, DT)
+    assert (loop.cs[C.TH_A], loop.cs[C.TH_F], loop.cs[C.P_00], loop.cs[C.P_11]) == (1.0, 0.0, 1.0, 1.0)
+    assert math.isfinite(loop.step(_sine))
+
+
+def test_a_retune_keeps_the_estimate_and_a_switch_starts_at_the_model() -> None:
+    loop = Loop(SimHardware(PlantParams(B=P.B * 1.2), seed=2), "pi-mbpi-adaptive")
+    loop.run(4.0, _sine)
+    learned = loop.cs[C.TH_A]
+    assert learned < 0.9
+    loop.use("pi-mbpi-adaptive", {"Kp_pos": 10.0})
+    assert loop.cs[C.TH_A] == learned
+    loop.use("pi-mbpi")
+    loop.use("pi-mbpi-adaptive")
+    assert loop.cs[C.TH_A] == 1.0
+
+
+def test_the_adaptive_laws_verdict_covers_its_estimates_range() -> None:
+    """The gate judges the loop with the estimate frozen anywhere in its range: gains stable on the
+    model but not at the range's edge are refused; a narrower range lets them through."""
+    from app.analysis.summary import stability_of
+
+    gains = resolve("pi-mbpi-adaptive")[1].model_dump()
+    verdict = stability_of(Law.PI_MBPI_ADAPTIVE, gains, P)
+    points = verdict["estimate_range"]["points"]
+    assert verdict["stable"] and [p["A_ratio"] for p in points] == pytest.approx([0.5, 0.75, 1.0, 1.25, 1.5])
+    # A r² estimated 80 % too stiff leaves a negative stiffness of 0.8 |A r²| ≈ 6.8 N·m/rad in the
+    # loop: an outer Kp_pos of 6 is stable on the model and over ±50 %, not over ±80 %.
+    cascade = {k: v for k, v in gains.items() if k not in ("forget_s", "adapt_hz", "adapt_spread")}
+    fast = {**gains, "Kp_pos": 6.0}
+    assert stability_of(Law.PI_MBPI, {**cascade, "Kp_pos": 6.0}, P)["stable"]
+    assert stability_of(Law.PI_MBPI_ADAPTIVE, fast, P)["stable"]
+    wide = stability_of(Law.PI_MBPI_ADAPTIVE, {**fast, "adapt_spread": 0.8}, P)
+    assert not wide["stable"]
+    narrow = stability_of(Law.PI_MBPI_ADAPTIVE, {**fast, "adapt_spread": 0.0}, P)
+    assert narrow["stable"]
+    worst = max(wide["estimate_range"]["points"], key=lambda p: p["spectral_radius"])
+    assert not worst["stable"] and wide["sampled"]["spectral_radius"] == worst["spectral_radius"]

@@ -236,3 +236,20 @@ def test_a_profile_is_drawn_against_its_runs_as_identify_judged_it(recorded, cap
     assert "warning: RUN_ID: no run '20250101T000000Z-00000001'" in capsys.readouterr().err
     (root / "calibrations" / f"{gone.id}.json").unlink()
     (root / "calibrations" / f"{pid}.json").unlink()
+
+
+def test_bench_adaptive_judges_both_laws_on_the_targets(capsys) -> None:
+    """`softarm bench adaptive` on the nominal scenarios (spread 0): both laws meet every target
+    there (the 10 scenarios take 12 s: their figures are in the README)."""
+    assert main(["bench", "adaptive", "--spread", "0", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [(r["scenario"], r["plan"]) for r in doc["rows"]] == [
+        ("J=0.0085 nominal", "step"), ("J=0.0085 nominal", "sine"), ("J=0.036 nominal", "step"),
+        ("J=0.036 nominal", "sine")]  # fmt: skip
+    assert doc["met"] == {"pi-mbpi": 4, "pi-mbpi-adaptive": 4} and doc["cases"] == 4
+    step = doc["rows"][0]
+    assert step["pi-mbpi"]["rise_bound_s"] == pytest.approx(1.2 * step["pi-mbpi"]["rise_time_s"])
+    assert main(["bench", "adaptive", "--spread", "0"]) == 0
+    assert "pi-mbpi-adaptive: 4 of 4 met" in capsys.readouterr().out
+    assert main(["bench", "adaptive", "--spread", "0.6"]) == 2
+    assert "--spread" in capsys.readouterr().err

@@ -612,6 +612,8 @@ export interface components {
             crossover_rad_s: number | null;
             /** Damping Min */
             damping_min: number | null;
+            /** @description The adaptive law's: the estimate's admissible range the sampled loop was judged over. */
+            estimate_range: components["schemas"]["EstimateRange"] | null;
             /** Gain Margin */
             gain_margin: number | null;
             /** Gain Margin Db */
@@ -658,7 +660,7 @@ export interface components {
              * Mode
              * @enum {string}
              */
-            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
              * Plant
              * @description Model parameters to analyse with (A, B, J, T_C, ...), each within its range (JointParams).
@@ -926,7 +928,7 @@ export interface components {
              * Mode
              * @enum {string}
              */
-            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /** Presets */
             presets: components["schemas"]["PresetPublic"][];
         };
@@ -985,13 +987,41 @@ export interface components {
                 [key: string]: unknown;
             }[] | null;
         };
+        /**
+         * EstimatePoint
+         * @description The sampled loop with the adaptive law's estimate frozen at one point of its range.
+         */
+        EstimatePoint: {
+            /**
+             * A Ratio
+             * @description The estimate's A r² over the model's.
+             */
+            A_ratio: number;
+            /** Spectral Radius */
+            spectral_radius: number;
+            /** Stable */
+            stable: boolean;
+        };
+        /**
+         * EstimateRange
+         * @description Which loop the adaptive law's verdict checks: the cascade with the estimate frozen anywhere in
+         *     its admissible range (a grid over it), the model in force as the plant; stable only if at every point.
+         */
+        EstimateRange: {
+            /** Loop */
+            loop: string;
+            /** Points */
+            points: components["schemas"]["EstimatePoint"][];
+            /** Spread */
+            spread: number;
+        };
         /** ExperimentCreate */
         ExperimentCreate: {
             /**
              * Controller
              * @enum {string}
              */
-            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
              * Force
              * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).
@@ -1103,7 +1133,7 @@ export interface components {
              * Mode
              * @enum {string}
              */
-            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
         };
         /**
          * GateRefusal
@@ -1328,7 +1358,7 @@ export interface components {
              * Mode
              * @enum {string}
              */
-            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
         };
         /**
          * MultisinePlan
@@ -1498,7 +1528,7 @@ export interface components {
              * Name
              * @enum {string}
              */
-            name: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            name: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
         };
         /**
          * ProfileParam
@@ -1825,6 +1855,8 @@ export interface components {
             crossover_rad_s: number | null;
             /** Damping Min */
             damping_min: number | null;
+            /** @description The adaptive law's: the estimate's admissible range the sampled loop was judged over. */
+            estimate_range: components["schemas"]["EstimateRange"] | null;
             /** Gain Margin */
             gain_margin: number | null;
             /** Gain Margin Db */
@@ -2000,7 +2032,7 @@ export interface components {
              * Controller
              * @enum {string}
              */
-            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
              * Executor
              * @description local (the server's CPUs, never the loop's) or dask://HOST:PORT.

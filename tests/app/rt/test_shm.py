@@ -205,15 +205,15 @@ SCHEMA_OFFSETS = {
     "runs": 4232256,
     "runs_docs": 4233280,
     "gains": 4364352,
-    "runs_gains": 4366656,
+    "runs_gains": 4368960,
 }
 
 
 def test_the_binary_layout_is_the_schemas() -> None:
     """A change of the binary layout must come with a new SCHEMA_VERSION (and its offsets here)."""
-    assert shm.SCHEMA_VERSION == 3
+    assert shm.SCHEMA_VERSION == 4
     layout = shm.Layout.build()
-    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4370432
+    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4374528
 
 
 def test_the_header_describes_every_section_and_code(name: str) -> None:

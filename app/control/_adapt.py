@@ -1,0 +1,171 @@
+"""The adaptive PI-MBPI's online estimate of the actuator: RLS with forgetting on eq. 3, 5.
+
+What the PI-MBPI's model gets wrong and costs it (measured, `softarm bench adaptive`) is the
+ratio of the muscles' stiffness to their pressure gain, A r² to B r: at rest eq. 3 balances
+A r² φ = −B r Δp, so a wrong ratio turns the torque estimate into a spurious torque
+proportional to the angle (A × 0.8, B × 1.2: a third of A r² φ, 1.1 N·m at 0.4 rad), which the
+outer integrator must work off, overshooting 29 %. A wrong scale (A and B off together) or a
+wrong J is a loop-gain error the cascade tolerates. So the estimate is θ_A, A r² over the
+model's, with B r, J, C and D the model's; and the tube's friction F_c (its Dahl friction, about
+F_c sign φ̇ while sliding), which is left out of the torque but has to be estimated: unmodelled,
+its ±0.15 N·m biases θ_A. The scale is not estimated because, from the encoder and the
+pressures, it is not identifiable at the paper's speeds: scaling A, B, C, D and J together
+changes no signal, and what fixes the scale, J φ̈, is about 1 % of A r² φ in the sine (b), below
+what eq. 3 gets wrong of the muscles' nonlinearity (an estimator of A, B and J together slid
+onto its bounds on the paper's own rig).
+
+Both sides of eq. 3 pass the same filter H = ω²/(s + ω)² (a state-variable filter: H φ, s H φ
+and s² H φ come from its two states, so no measured signal is differentiated):
+
+    J₀ s² H φ + D₀ s H φ + C₀ H φ̇³ − (B r)₀ H Δp = θ_A (A r²)₀ H φ − F_c H sign φ̇
+
+with Δp measured ((p₂ − p₁)/2). Recursive least squares with exponential forgetting (memory
+`forget_s`) tracks θ as the muscles drift. Guards, because the estimate feeds the loop: it
+updates only while the joint moves (|s H φ| above MIN_SPEED; at rest the equation says little,
+and forgetting would wind the covariance up), the covariance is bounded, θ_A stays within
+±`adapt_spread` of the model and F_c within FRICTION_RANGE, and a non-finite value restarts the
+estimate at the model. Compiled like the laws: the live loop and the headless runner run this.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from app.control.layout import N_THETA, C, G, M, Y
+from drivers._jit import jit
+
+Vec = npt.NDArray[np.float64]
+
+MIN_SPEED_RAD_S = 0.05
+"""Below this filtered speed the estimator holds (no update, no forgetting): the joint at rest."""
+P0 = 1.0
+"""The covariance the estimate starts with (normalised units: θ's plausible spread is ±1)."""
+P_MAX = 10.0
+"""A bound on the covariance's trace: forgetting stops winding it up past this."""
+FRICTION_RANGE = (0.0, 2.0)
+"""F_c's admissible range, N·m (the paper's tube: about 0.15)."""
+SIGN_WIDTH_RAD_S = 0.02
+"""The friction regressor's sign φ̇, smoothed over this speed (the encoder's noise at rest)."""
+_TH, _P, _X, _PX = int(C.TH_A), int(C.P_00), int(C.X_0), int(C.PX_0)
+
+
+@jit
+def estimator_reset(cs: Vec, y: Vec) -> None:
+    """Start at the model (θ_A = 1, no friction) with the initial covariance; the filters at the
+    current sample."""
+    for i in range(N_THETA):
+        cs[_TH + i] = 1.0 if i == 0 else 0.0
+        for j in range(N_THETA):
+            cs[_P + N_THETA * i + j] = P0 if i == j else 0.0
+    angle = y[Y.ANGLE]
+    dp_meas = cs[C.DP_MEAS]
+    vel = cs[C.VEL]
+    cs[C.F_PHI] = angle if math.isfinite(angle) else 0.0
+    cs[C.F_PHI_D] = 0.0
+    cs[C.F_DP] = dp_meas if math.isfinite(dp_meas) else 0.0
+    cs[C.F_DP_D] = 0.0
+    cs[C.F_V3] = vel * vel * vel if math.isfinite(vel) else 0.0
+    cs[C.F_V3_D] = 0.0
+    cs[C.F_SGN] = 0.0
+    cs[C.F_SGN_D] = 0.0
+    cs[C.ADAPT_N] = 0.0
+
+
+@jit
+def _filter(x: float, xd: float, u: float, w: float, dt: float) -> tuple[float, float, float]:
+    """One step of H = ω²/(s + ω)² driven by u: (H u, s H u, s² H u), semi-implicit Euler."""
+    xdd = w * w * (u - x) - 2.0 * w * xd
+    xd_new = xd + dt * xdd
+    return x + dt * xd_new, xd_new, xdd
+
+
+@jit
+def _bounds(i: int, spread: float) -> tuple[float, float]:
+    """θ_i's admissible range."""
+    if i == 0:
+        return 1.0 - spread, 1.0 + spread
+    return FRICTION_RANGE[0], FRICTION_RANGE[1]
+
+
+@jit
+def _rls_update(cs: Vec, target: float, lam: float, spread: float) -> bool:
+    """One RLS step on the regressor in cs[X…] toward target, forgetting λ, θ projected into its
+    box; False if anything came out non-finite (the caller restarts at the model)."""
+    n = N_THETA
+    pred = 0.0
+    for i in range(n):
+        pred += cs[_TH + i] * cs[_X + i]
+    err = target - pred
+    denom = lam
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += cs[_P + n * i + j] * cs[_X + j]
+        cs[_PX + i] = acc
+        denom += cs[_X + i] * acc
+    if not (math.isfinite(denom) and denom > 0.0):
+        return False
+    trace = 0.0
+    ok = True
+    for i in range(n):
+        k = cs[_PX + i] / denom
+        lo_i, hi_i = _bounds(i, spread)
+        cs[_TH + i] = min(max(cs[_TH + i] + k * err, lo_i), hi_i)
+        ok &= math.isfinite(cs[_TH + i])
+    inv = 1.0 / lam
+    for i in range(n):  # P ← (P − P x xᵀ P / denom) / λ  (P symmetric: xᵀ P = (P x)ᵀ)
+        for j in range(n):
+            v = (cs[_P + n * i + j] - cs[_PX + i] * cs[_PX + j] / denom) * inv
+            cs[_P + n * i + j] = v
+            ok &= math.isfinite(v)
+        trace += cs[_P + n * i + i]
+        ok &= cs[_P + n * i + i] > 0.0
+    return ok and trace > 0.0
+
+
+@jit
+def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
+    """One tick of the estimate from the encoder, the observer's velocity and the measured Δp."""
+    angle = y[Y.ANGLE]
+    dp_meas = cs[C.DP_MEAS]
+    vel = cs[C.VEL]
+    r = m[M.R]
+    w = 2.0 * math.pi * g[G.ADAPT_HZ]
+    spread = g[G.ADAPT_SPREAD]
+    forget_s = g[G.FORGET_S]
+    if not (math.isfinite(angle) and math.isfinite(dp_meas) and math.isfinite(vel)):
+        return  # a sensor fault: the supervisor trips, the estimate holds
+    f_phi, f_phi_d, f_phi_dd = _filter(cs[C.F_PHI], cs[C.F_PHI_D], angle, w, dt)
+    f_dp, f_dp_d, _ = _filter(cs[C.F_DP], cs[C.F_DP_D], dp_meas, w, dt)
+    f_v3, f_v3_d, _ = _filter(cs[C.F_V3], cs[C.F_V3_D], vel * vel * vel, w, dt)
+    f_sg, f_sg_d, _ = _filter(cs[C.F_SGN], cs[C.F_SGN_D], math.tanh(vel / SIGN_WIDTH_RAD_S), w, dt)
+    cs[C.F_PHI] = f_phi
+    cs[C.F_PHI_D] = f_phi_d
+    cs[C.F_DP] = f_dp
+    cs[C.F_DP_D] = f_dp_d
+    cs[C.F_V3] = f_v3
+    cs[C.F_V3_D] = f_v3_d
+    cs[C.F_SGN] = f_sg
+    cs[C.F_SGN_D] = f_sg_d
+    if abs(f_phi_d) < MIN_SPEED_RAD_S:
+        return  # no excitation: hold the estimate and its covariance
+    # the regressors (A r² scaled by the model's) and the target, the torque eq. 3 leaves for them
+    cs[_X] = m[M.A] * r * r * f_phi
+    cs[_X + 1] = -f_sg
+    target = m[M.J] * f_phi_dd + m[M.D] * f_phi_d + m[M.C] * f_v3 - m[M.B] * r * f_dp
+    trace = 0.0
+    for i in range(N_THETA):
+        trace += cs[_P + N_THETA * i + i]
+    lam = 1.0 if trace > P_MAX else math.exp(-dt / forget_s)  # bounded covariance: stop forgetting
+    if not _rls_update(cs, target, lam, spread):
+        estimator_reset(cs, y)  # back to the model in force
+        return
+    cs[C.ADAPT_N] += 1.0
+
+
+def estimate_of(cs: Vec) -> tuple[float, float]:
+    """(θ_A, F_c): A r² over the model's (1: the model in force), the friction level in N·m."""
+    return float(cs[C.TH_A]), float(cs[C.TH_F])
