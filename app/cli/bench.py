@@ -25,6 +25,8 @@ def register(commands: common.Commands) -> None:
     common.add_number(bl, "--readers", READERS, 0, "processes reading the ring meanwhile")
     bl.add_argument("--driver", default="sim", choices=[d for d in DRIVERS if d != "mock"])
     bl.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
+    bl.add_argument("--moving", action="store_true",
+                    help="the joint follows the paper's sine throughout (default: it holds its set-point)")  # fmt: skip
     bl.set_defaults(func=cmd_bench_loop)
     bi = commands.add("bench identify", "fit time of a 30 s multisine; hidden rigs recovered",
                       parents=[common.JSON])  # fmt: skip
@@ -56,7 +58,8 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
     from app.rt.control_main import check_driver
 
     check_driver(args.driver, args.testbed_addr)
-    result = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr, controller=args.controller)
+    result = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr, controller=args.controller,
+                        moving=args.moving)  # fmt: skip
     if args.json:
         common.emit_json(result)
     else:

@@ -64,8 +64,10 @@ def bench_loop(
     driver: str = "sim",
     testbed_addr: str | None = None,
     controller: str = "pi-mbpi",
+    moving: bool = False,
 ) -> dict[str, Any]:
-    """Run the loop and return the figures `--json` prints."""
+    """Run the loop and return the figures `--json` prints; `moving`: the joint follows the paper's
+    sine (b) throughout the timed run (an adaptive law estimates only while the joint moves)."""
     name = f"softarm-bench-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     hw = make_driver(driver, testbed_addr)
     loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, testbed_addr))  # one loop per rig
@@ -82,6 +84,13 @@ def bench_loop(
         h[:] = 0.0
     loop.overruns = loop.missed_outer = 0
     bare = bare_loop(min(10.0, seconds / 4))  # same process, same real-time settings
+    if moving:  # queued now, taken by the loop's first tick
+        from app.experiments.plans import MAX_DURATION_S, SinePlan
+        from app.rt.client import ControlClient
+
+        client = ControlClient(name)
+        client.send(*client.plan_command(SinePlan(duration_s=min(seconds + 1.0, MAX_DURATION_S)), controller))
+        client.close()
     ticks0 = loop.ticks
     loop.run(duration_s=seconds, realtime=True)
     stop.set()
@@ -102,6 +111,8 @@ def bench_loop(
         "reader_lost": [lost for _, lost in reads],
         "realtime": {"fifo": loop.rt.fifo, "affinity": loop.rt.affinity, "mlock": loop.rt.mlock},
         "driver": driver,
+        "controller": controller,
+        "moving": moving,
     }
     round_trips = loop.caps.round_trips
     if round_trips is not None:
