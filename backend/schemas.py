@@ -63,6 +63,16 @@ class HealthPublic(_Out):
     timing: dict[str, float] = Field(default_factory=dict, description="Loop timing statistics (µs, counts).")
 
 
+class EstimatePublic(_Out):
+    """The adaptive PI-MBPI's online estimate, against the model in force."""
+
+    A_ratio: float = Field(description="A r² estimated over the model's (1: the model in force).")
+    A_r2_nm_per_rad: float = Field(description="A r² estimated, N·m/rad.")
+    model_A_r2_nm_per_rad: float = Field(description="A r² of the model in force, N·m/rad.")
+    friction_nm: float = Field(description="The tube's friction level estimated, N·m.")
+    updates: int = Field(description="Estimator updates since the law started (it holds while the joint rests).")
+
+
 class StatePublic(_Out):
     t_s: float
     mode: str = Field(description="The active controller (preset name).")
@@ -80,6 +90,7 @@ class StatePublic(_Out):
     load_kg: float
     trip: Trip | None
     plan_active: bool
+    estimate: EstimatePublic | None = Field(description="The adaptive law's estimate; null under any other law.")
 
 
 class PresetPublic(_Out):

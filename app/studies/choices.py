@@ -39,6 +39,7 @@ def parse_executor(text: str, field: str = "executor") -> str | None:
 
 TUNABLE: dict[str, tuple[str, ...]] = {
     "pi-mbpi": ("pi-mbpi", "pi-mbpi-paper"),
+    "pi-mbpi-adaptive": ("pi-mbpi-adaptive", "pi-mbpi"),
     "pi-pi": ("pi-pi", "pi-pi-paper"),
     "pid": ("pid-zn", "pid-chr"),
 }

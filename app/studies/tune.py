@@ -60,6 +60,7 @@ _CASCADE_BOUNDS: dict[str, tuple[float, float]] = {
 }
 SEARCH_BOUNDS: dict[Law, dict[str, tuple[float, float]]] = {
     Law.PI_MBPI: _CASCADE_BOUNDS,
+    Law.PI_MBPI_ADAPTIVE: _CASCADE_BOUNDS,  # the cascade's gains; the estimator keeps its settings
     Law.PI_PI: _CASCADE_BOUNDS,
     # (kg/cm²)/rad, /(rad·s), ·s/rad; ZN 0.4/7/0.08, CHR 0.2/4/0.0014; K_crit ≈ 1.25 caps Kp.
     Law.PID: {"Kp": (0.02, 5.0), "Ki": (0.1, 100.0), "Kd": (1e-4, 1.0)},

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from importlib import metadata
 
 from fastapi import APIRouter, HTTPException, Query
@@ -12,7 +13,7 @@ from app.rt.client import Command
 from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.schemas import ERRORS, AuditEntry, HealthPublic, Ok, PlantUpdate, StatePublic, Trip
+from backend.schemas import ERRORS, AuditEntry, EstimatePublic, HealthPublic, Ok, PlantUpdate, StatePublic, Trip
 
 router = APIRouter(prefix="/api", tags=["system"], responses=ERRORS)
 
@@ -73,7 +74,19 @@ def state(_: TokenDep, client: ControlDep) -> StatePublic:
         load_kg=st["load_kg"],
         trip=Trip(cause=client.fault_name(fault), t_s=st["fault_t_s"]) if fault else None,
         plan_active=bool(st["plan_active"]),
+        estimate=_estimate(client, st),
     )
+
+
+def _estimate(client: ControlDep, st: dict[str, float]) -> EstimatePublic | None:
+    """The adaptive law's estimate from the state record (None under another law, or an older loop)."""
+    ratio = st.get("adapt_A_ratio", math.nan)
+    if not math.isfinite(ratio):
+        return None
+    model, _ = client.model_in_force()
+    return EstimatePublic(A_ratio=ratio, A_r2_nm_per_rad=ratio * model.stiffness_nm_per_rad,
+                          model_A_r2_nm_per_rad=model.stiffness_nm_per_rad, friction_nm=st["adapt_friction_nm"],
+                          updates=int(st["adapt_updates"]))  # fmt: skip
 
 
 @router.post("/estop")

@@ -50,16 +50,31 @@ def new_state(pp: npt.NDArray[np.float64], angle_rad: float = 0.0) -> npt.NDArra
 
 
 @jit
-def muscle_forces(phi: float, p1: float, p2: float, pp: npt.NDArray[np.float64]) -> tuple[float, float]:
-    """Eq. 1 for both muscles: F = D0² p [a (1 − ε)² − b], never pushing (F ≥ 0).
+def muscle_coefficients(pp: npt.NDArray[np.float64], t: float) -> tuple[float, float]:
+    """(a·D0², b·D0²) at plant time t: the drift moves them linearly over DRIFT_S, then holds."""
+    ad2 = pp[P.AD2]
+    bd2 = pp[P.BD2]
+    drift_s = pp[P.DRIFT_S]
+    ad2_end = pp[P.AD2_END]
+    bd2_end = pp[P.BD2_END]
+    if drift_s <= 0.0:
+        return ad2, bd2
+    share = min(max(t / drift_s, 0.0), 1.0)
+    return ad2 + (ad2_end - ad2) * share, bd2 + (bd2_end - bd2) * share
+
+
+@jit
+def muscle_forces(phi: float, p1: float, p2: float, pp: npt.NDArray[np.float64], t: float = 0.0) -> tuple[float, float]:
+    """Eq. 1 for both muscles at plant time t: F = D0² p [a (1 − ε)² − b], never pushing (F ≥ 0).
 
     Muscle 1 lengthens with φ (l₁ = l₀ + rφ), muscle 2 shortens (l₂ = l₀ − rφ).
     """
+    ad2, bd2 = muscle_coefficients(pp, t)
     x = pp[P.R] * phi / pp[P.LMAX]
     one_m_eps1 = 1.0 - (pp[P.EPS0] - x)
     one_m_eps2 = 1.0 - (pp[P.EPS0] + x)
-    f1 = p1 * KGCM2_TO_PA * (pp[P.AD2] * one_m_eps1 * one_m_eps1 - pp[P.BD2])
-    f2 = p2 * KGCM2_TO_PA * (pp[P.AD2] * one_m_eps2 * one_m_eps2 - pp[P.BD2])
+    f1 = p1 * KGCM2_TO_PA * (ad2 * one_m_eps1 * one_m_eps1 - bd2)
+    f2 = p2 * KGCM2_TO_PA * (ad2 * one_m_eps2 * one_m_eps2 - bd2)
     return max(f1, 0.0), max(f2, 0.0)
 
 
@@ -104,6 +119,7 @@ def advance(x: npt.NDArray[np.float64], pp: npt.NDArray[np.float64], dp_cmd: flo
     p1 = x[X.P1]
     p2 = x[X.P2]
     z = x[X.Z]
+    t = x[X.T]
     tau = 0.0
     for _ in range(n):
         # The forces use the pressures at mid-substep (their exact lag solution there), which
@@ -112,7 +128,8 @@ def advance(x: npt.NDArray[np.float64], pp: npt.NDArray[np.float64], dp_cmd: flo
         p2_mid = min(max(p2_ref + (p2 - p2_ref) * half_decay, pmin), pmax)
         p1 = min(max(p1_ref + (p1 - p1_ref) * decay, pmin), pmax)
         p2 = min(max(p2_ref + (p2 - p2_ref) * decay, pmin), pmax)
-        f1, f2 = muscle_forces(phi, p1_mid, p2_mid, pp)
+        f1, f2 = muscle_forces(phi, p1_mid, p2_mid, pp, t)
+        t += h
         tau = (f2 - f1) * r + dissipative_torque(omega, z, pp)
         if clamped:
             phi = clamp_angle
@@ -160,7 +177,7 @@ def sense(x: Vec, pp: Vec, noise: Vec, k: int, out: Vec) -> None:
     out[S.ANGLE_TRUE] = phi
     out[S.P1] = x[X.P1] + sp * noise[k]
     out[S.P2] = x[X.P2] + sp * noise[k + 1]
-    f1, f2 = muscle_forces(phi, x[X.P1], x[X.P2], pp)
+    f1, f2 = muscle_forces(phi, x[X.P1], x[X.P2], pp, x[X.T])
     half = 0.5 * dissipative_torque(x[X.OMEGA], x[X.Z], pp) / pp[P.R]
     out[S.F1] = f1 - half + sf * noise[k + 2]
     out[S.F2] = f2 + half + sf * noise[k + 3]
@@ -172,7 +189,7 @@ N_NOISE = 4
 
 
 @jit
-def static_torque(phi: float, dp: float, pp: npt.NDArray[np.float64]) -> float:
-    """Actuator torque at rest for a held Δp (both muscles settled): r (F₂ − F₁)."""
-    f1, f2 = muscle_forces(phi, pp[P.P0] - dp, pp[P.P0] + dp, pp)
+def static_torque(phi: float, dp: float, pp: npt.NDArray[np.float64], t: float = 0.0) -> float:
+    """Actuator torque at rest for a held Δp (both muscles settled) at plant time t: r (F₂ − F₁)."""
+    f1, f2 = muscle_forces(phi, pp[P.P0] - dp, pp[P.P0] + dp, pp, t)
     return (f2 - f1) * pp[P.R]

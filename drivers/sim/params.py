@@ -44,6 +44,9 @@ class P(enum.IntEnum):
     SUBSTEPS = 20
     CLAMPED = 21
     CLAMP_ANGLE = 22
+    AD2_END = 23  # a·D0² at the end of the drift, m² (= AD2 without one)
+    BD2_END = 24  # b·D0² at the end of the drift, m²
+    DRIFT_S = 25  # the drift's duration, s, from the plant's time 0 (0: none)
 
 
 N_PLANT_PARAMS = len(P)
@@ -112,6 +115,18 @@ class PlantParams(JointParams):
         description="Distance of an attached load from the axis, m (0.8 kg here turns J 0.0085 into 0.036).",
     )
     substeps: Count = Field(5, ge=5, le=1000, description="Integration steps per 2 kHz tick (5 → 10 kHz).")
+    drift_A_pct: Real = Field(0.0, ge=-50.0, le=50.0, description="A's change over the drift, % (a slow drift "
+                              "of the muscles: temperature, wear).")  # fmt: skip
+    drift_B_pct: Real = Field(0.0, ge=-50.0, le=50.0, description="B's change over the drift, % (a warming "
+                              "muscle: B −20 % over 60 s).")  # fmt: skip
+    drift_s: Real = Field(60.0, gt=0.0, le=86_400.0, description="The drift's duration from the simulator's "
+                          "start, s (linear; A and B hold their end values after it).")  # fmt: skip
+
+    def drifted(self) -> PlantParams:
+        """This joint at the end of its drift (A and B changed by drift_A_pct, drift_B_pct)."""
+        return self.model_copy(update={"A": self.A * (1.0 + self.drift_A_pct / 100.0),
+                                       "B": self.B * (1.0 + self.drift_B_pct / 100.0),
+                                       "drift_A_pct": 0.0, "drift_B_pct": 0.0})  # fmt: skip
 
     def inertia_with_load(self, load_kg: float) -> float:
         """J with a point mass attached at load_arm_m, kg·m²."""
@@ -144,4 +159,14 @@ class PlantParams(JointParams):
         v[P.SUBSTEPS] = self.substeps
         v[P.CLAMPED] = 0.0
         v[P.CLAMP_ANGLE] = 0.0
+        # A drift moves a·D0² and b·D0² linearly: eq. 3's A ∝ a·D0² and B ∝ a·D0²(1 − ε₀)² − b·D0²
+        # are linear in them, so A and B move linearly too, from their values to the drifted ones.
+        drifting = self.drift_A_pct != 0.0 or self.drift_B_pct != 0.0
+        try:
+            end = fit_bridgestone(self.drifted()) if drifting else fit
+        except ValueError as exc:
+            raise ValueError(f"drift_A_pct, drift_B_pct: the muscle at the drift's end is impossible ({exc})") from None
+        v[P.AD2_END] = end.a * end.D0_m**2
+        v[P.BD2_END] = end.b * end.D0_m**2
+        v[P.DRIFT_S] = self.drift_s if drifting else 0.0
         return v

@@ -8,7 +8,7 @@ import { GAIN_UNITS } from "./units";
 type Controller = Schemas["ControllerPublic"];
 type GainValue = Schemas["GainsUpdate"]["gains"][string];
 
-export const SWITCHABLE: ControllerName[] = ["pid-zn", "pid-chr", "pid", "pi-pi", "pi-mbpi", "torque", "off"];
+export const SWITCHABLE: ControllerName[] = ["pid-zn", "pid-chr", "pid", "pi-pi", "pi-mbpi", "pi-mbpi-adaptive", "torque", "off"];
 
 export class ControllerPanel {
   private state: Controller | null = null;
@@ -23,6 +23,7 @@ export class ControllerPanel {
   private readonly editorTitle = h("span", { class: "muted", id: "gains-title" });
   private readonly form = h("div", { class: "gains", id: "gain-form" });
   private readonly verdict = h("div", { class: "verdict", id: "verdict" });
+  private readonly estimate = h("div", { class: "estimate muted", id: "adapt-estimate", "aria-live": "polite", hidden: true });
   private readonly poles = document.createElementNS("http://www.w3.org/2000/svg", "svg");
   private readonly presetSelect = h("select", { id: "preset-select", "aria-label": "preset",
     onchange: () => this.loadPreset() });
@@ -47,7 +48,16 @@ export class ControllerPanel {
         h("button", { id: "preset-load", title: "stage the preset's gains (Apply sends them)", onclick: () => this.loadPreset() }, "Load"),
       ),
       h("div", { class: "analysis" }, this.poles, this.verdict),
+      this.estimate,
     );
+  }
+
+  /** The adaptive law's estimate against the model in force (hidden under any other law). */
+  showEstimate(e: Schemas["EstimatePublic"] | null | undefined): void {
+    this.estimate.hidden = !e;
+    if (!e) return;
+    this.estimate.dataset.ratio = String(e.A_ratio);
+    this.estimate.textContent = `estimate: A r² ${fmt(e.A_r2_nm_per_rad, 2, "N·m/rad")} (model ${fmt(e.model_A_r2_nm_per_rad, 2)}, ×${fmt(e.A_ratio, 3)}) · friction ${fmt(e.friction_nm, 3, "N·m")} · ${e.updates.toLocaleString("en")} updates`;
   }
 
   get mode(): ControllerName {

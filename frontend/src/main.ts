@@ -90,6 +90,7 @@ async function pollState(): Promise<void> {
     return;
   }
   showTrip(r.data.trip);
+  controller.showEstimate(r.data.estimate);
   setpoint.setTorqueMode(r.data.law === "torque");
   setpoint.follow(r.data.reference_rad);
   if (r.data.mode !== lastMode) {

@@ -78,7 +78,7 @@ def test_violation_is_relative_and_never_counts_as_the_cap() -> None:
 # -- search space and scenarios -----------------------------------------------------------------
 
 
-@pytest.mark.parametrize("controller", ["pi-mbpi", "pi-pi", "pid"])
+@pytest.mark.parametrize("controller", ["pi-mbpi", "pi-mbpi-adaptive", "pi-pi", "pid"])
 def test_search_ranges_are_positive_and_inside_the_gains_models(controller: str) -> None:
     bounds = search_space(controller)
     assert all(0.0 < lo < hi for lo, hi in bounds.values())
@@ -87,7 +87,7 @@ def test_search_ranges_are_positive_and_inside_the_gains_models(controller: str)
 
 
 def test_untunable_controller_names_the_allowed_ones() -> None:
-    with pytest.raises(ValueError, match=r"controller: 'torque'.*allowed: pi-mbpi, pi-pi, pid"):
+    with pytest.raises(ValueError, match=r"controller: 'torque'.*allowed: pi-mbpi, pi-mbpi-adaptive, pi-pi, pid"):
         search_space("torque")
 
 
@@ -173,6 +173,15 @@ def test_small_tune_finds_stable_gains_no_worse_than_the_preset() -> None:
     per_scenario = result.best.metrics["step"]["scenarios"].values()
     assert len(per_scenario) == 10
     assert worst["iae"] == pytest.approx(max(m["iae"] for m in per_scenario))
+
+
+def test_the_adaptive_law_meets_the_demands_over_the_spread_where_the_fixed_one_does_not() -> None:
+    """The paper's step over tune's ten scenarios, the default demands: the adaptive preset meets
+    them (worst overshoot 8.8 %, at J 0.036, A × 0.8, B × 1.2), the fixed PI-MBPI does not (29 %)."""
+    adaptive, fixed = Scorer(TuneSpec("pi-mbpi-adaptive", workers=1)).score_presets()
+    assert (adaptive.name, fixed.name) == ("pi-mbpi-adaptive", "pi-mbpi")
+    assert adaptive.meets_demands and adaptive.stable and not fixed.meets_demands
+    assert adaptive.worst("step", "overshoot_pct") < 10.0 < fixed.worst("step", "overshoot_pct")
 
 
 def test_same_seed_same_gains() -> None:

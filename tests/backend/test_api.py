@@ -423,3 +423,19 @@ def test_cors_opens_only_to_configured_origins(segment: str, tmp_path: Path) -> 
         assert ok.headers.get("access-control-allow-origin") == "http://lab.example"
         other = api.get("/api/health", headers={**AUTH, "Origin": "http://evil.example"})
         assert "access-control-allow-origin" not in {k.lower() for k in other.headers}
+
+
+def test_the_state_carries_the_adaptive_estimate_beside_the_model(api: TestClient) -> None:
+    from drivers.params import JointParams
+
+    h = lease_headers(api)
+    assert api.get("/api/state", headers=AUTH).json()["estimate"] is None
+    assert api.put("/api/controller/mode", headers=h, json={"mode": "pi-mbpi-adaptive"}).status_code == 200
+    try:
+        est = wait_for(lambda: api.get("/api/state", headers=AUTH).json()["estimate"], timeout_s=5.0)
+        model = JointParams().stiffness_nm_per_rad
+        assert est["A_ratio"] == 1.0 and est["model_A_r2_nm_per_rad"] == pytest.approx(model)  # at rest: the model
+        assert est["A_r2_nm_per_rad"] == pytest.approx(model) and est["updates"] == 0
+    finally:
+        assert api.put("/api/controller/mode", headers=h, json={"mode": "off"}).status_code == 200
+    wait_for(lambda: api.get("/api/state", headers=AUTH).json()["estimate"] is None, timeout_s=5.0)

@@ -492,3 +492,46 @@ def test_no_model_commands_more_than_the_valves_range(dp_max: float) -> None:
     with pytest.raises(ValidationError, match="dp_max"):
         JointParams(dp_max=dp_max)
     assert JointParams(dp_max=DP_LIMIT_KGCM2).dp_max == 2.0
+
+
+def test_a_drift_moves_the_muscles_b_linearly_over_its_duration_then_holds() -> None:
+    """drift_B_pct −20 over 60 s (a warming muscle): the pressure gain B r falls linearly to 0.8 ×
+    by 60 s and holds; the stiffness A r² stays; without a drift nothing moves."""
+    h = 1e-3
+    pp = PlantParams(drift_B_pct=-20.0, drift_s=60.0).to_array()
+
+    def gain(t: float) -> float:
+        return (_plant.static_torque(0.0, h, pp, t) - _plant.static_torque(0.0, -h, pp, t)) / (2 * h)
+
+    def stiffness(t: float) -> float:
+        return (_plant.static_torque(h, 0.0, pp, t) - _plant.static_torque(-h, 0.0, pp, t)) / (2 * h)
+
+    g0 = gain(0.0)
+    assert g0 == pytest.approx(PlantParams().torque_gain_nm_per_kgcm2, rel=1e-3)
+    assert [gain(t) / g0 for t in (30.0, 60.0, 600.0)] == pytest.approx([0.9, 0.8, 0.8], rel=1e-6)
+    assert stiffness(60.0) == pytest.approx(stiffness(0.0), rel=1e-9)
+    still = PlantParams().to_array()
+    assert _plant.static_torque(0.1, 0.5, still, 1e4) == _plant.static_torque(0.1, 0.5, still, 0.0)
+
+
+def test_a_drifting_plant_runs_headless_and_a_bad_drift_is_named() -> None:
+    """Δp held at 0.8 kg/cm² on a muscle losing 20 % of B over 2 s: the joint sinks from the
+    nominal joint's angle to the drifted one's (K_J ∝ B), and settles there once the drift is over."""
+    from app.channels import CH
+    from app.experiments.plans import OpenLoopStepPlan
+    from app.experiments.runner import simulate_plan
+
+    plan = OpenLoopStepPlan(duration_s=5.0, dp_kgcm2=0.8, step_at_s=0.05)
+    plant = PlantParams(drift_B_pct=-20.0, drift_s=2.0, hysteresis=0.0)
+
+    def angle(p: PlantParams) -> np.ndarray:
+        return simulate_plan(plan, "off", plant=p).data[:, CH["angle_true_rad"]]
+
+    drifting, start, end = angle(plant), angle(plant.model_copy(update={"drift_B_pct": 0.0})), angle(plant.drifted())
+    assert abs(end[-1]) == pytest.approx(0.8 * abs(start[-1]), rel=0.03)  # the static gain follows B
+    assert drifting[-1] == pytest.approx(end[-1], abs=1e-3)  # after the drift: the drifted joint
+    assert abs(drifting[1000] - start[1000]) < abs(drifting[1000] - end[1000])  # 0.5 s in: nearer the start
+    with pytest.raises(ValueError, match="drift_B_pct"):
+        PlantParams(drift_B_pct=60.0)
+    with pytest.raises(ValueError, match="drift_A_pct, drift_B_pct"):
+        PlantParams(drift_A_pct=-50.0, drift_B_pct=50.0).to_array()

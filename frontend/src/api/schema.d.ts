@@ -1003,6 +1003,37 @@ export interface components {
             stable: boolean;
         };
         /**
+         * EstimatePublic
+         * @description The adaptive PI-MBPI's online estimate, against the model in force.
+         */
+        EstimatePublic: {
+            /**
+             * A R2 Nm Per Rad
+             * @description A r² estimated, N·m/rad.
+             */
+            A_r2_nm_per_rad: number;
+            /**
+             * A Ratio
+             * @description A r² estimated over the model's (1: the model in force).
+             */
+            A_ratio: number;
+            /**
+             * Friction Nm
+             * @description The tube's friction level estimated, N·m.
+             */
+            friction_nm: number;
+            /**
+             * Model A R2 Nm Per Rad
+             * @description A r² of the model in force, N·m/rad.
+             */
+            model_A_r2_nm_per_rad: number;
+            /**
+             * Updates
+             * @description Estimator updates since the law started (it holds while the joint rests).
+             */
+            updates: number;
+        };
+        /**
          * EstimateRange
          * @description Which loop the adaptive law's verdict checks: the cascade with the estimate frozen anywhere in
          *     its admissible range (a grid over it), the model in force as the plant; stable only if at every point.
@@ -1882,6 +1913,8 @@ export interface components {
             angle_rad: number;
             /** Dp Cmd Kgcm2 */
             dp_cmd_kgcm2: number;
+            /** @description The adaptive law's estimate; null under any other law. */
+            estimate: components["schemas"]["EstimatePublic"] | null;
             /** Inertia Kgm2 */
             inertia_kgm2: number;
             /** Law */
