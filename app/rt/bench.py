@@ -113,6 +113,7 @@ def bench_loop(
         "driver": driver,
         "controller": controller,
         "moving": moving,
+        "plans_run": loop.plan_seq,
     }
     round_trips = loop.caps.round_trips
     if round_trips is not None:

@@ -211,6 +211,7 @@ WORK = (
     "app.studies.sweep.run_sweep",
     "app.studies.robustness.robustness_map",
     "app.studies.tune.tune",
+    "app.studies.adaptive.bench_adaptive",
     "app.experiments.service.run_experiment",
     "backend.bench.bench_api",
     "backend.main.serve",

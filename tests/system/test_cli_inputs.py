@@ -86,6 +86,8 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["bench", "loop", "--seconds", "0"], "--seconds"),
     (["bench", "loop", "--readers", "-1"], "--readers"),
     (["bench", "loop", "--driver", "testbed"], "--testbed-addr"),
+    (["bench", "loop", "--controller", "foo"], "--controller"),
+    (["bench", "adaptive", "--spread", "nan"], "--spread"),
     (["bench", "sweep", "--points", "0"], "--points"),
     (["bench", "api", "--clients", "0"], "--clients"),
     (["bench", "api", "--seconds", "inf"], "--seconds"),
