@@ -187,7 +187,7 @@ export class ControllerPanel {
     this.stagedStable = stable;
     this.verdict.dataset.kind = stable ? "good" : "bad";
     this.verdict.textContent = poles.length
-      ? `${stable ? "stable" : "UNSTABLE"} ${a.hurwitz_minors?.length ? `by Hurwitz (${a.hurwitz_minors.length} minors)` : "by the closed-loop poles"}; least damping ζ = ${fmt(a.damping_min, 3)}; ${poles.length} poles`
+      ? `${stable ? "stable" : "UNSTABLE"} ${a.hurwitz_minors?.length ? `by Hurwitz (${a.hurwitz_minors.length} minors)` : "by the closed-loop poles"}; least damping ζ = ${fmt(a.damping_min, 3)}; ${poles.length} poles${rangeText(a.estimate_range)}`
       : "no linear model for this controller";
   }
 
@@ -263,4 +263,12 @@ export class ControllerPanel {
     this.staged = {};
     await this.refresh();
   }
+}
+
+/** The adaptive law's verdict also covers its estimate's range: say so, and where it fails. */
+function rangeText(r: Schemas["EstimateRange"] | null | undefined): string {
+  if (!r) return "";
+  const xs = r.points.map((p) => p.A_ratio);
+  const bad = r.points.filter((p) => !p.stable).map((p) => `×${fmt(p.A_ratio, 2)}`);
+  return `; sampled loop judged with the A r² estimate across ×${fmt(Math.min(...xs), 2)}–${fmt(Math.max(...xs), 2)}${bad.length ? ` (unstable at ${bad.join(", ")})` : ""}`;
 }

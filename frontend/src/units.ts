@@ -15,6 +15,9 @@ export const GAIN_UNITS: Record<string, string> = {
   ff: "(0–1)",
   ratio: "inner ticks per outer",
   feedback: "",
+  forget_s: "s",
+  adapt_hz: "Hz",
+  adapt_spread: "± share of A r²",
 };
 
 /** A metric's unit from its name's suffix (the project names units in names). */

@@ -163,6 +163,20 @@ def test_take_the_lease_switch_controller_and_set_point(page: Page, server: str)
     wait_for(lambda: abs(api(server, "/api/state")["reference_rad"] - math.radians(10)) < 1e-6, timeout_s=5)
     wait_for(lambda: abs(api(server, "/api/state")["angle_rad"] - math.radians(10)) < 0.02, timeout_s=10)
     shot(page, "02-pi-mbpi-at-10deg")
+    # The adaptive law: its estimate against the model in force, shown only while it runs; a set-point
+    # step moves the joint, and the estimator counts its updates.
+    expect(page.locator("#adapt-estimate")).to_be_hidden()
+    page.click("[data-mode='pi-mbpi-adaptive']")
+    estimate = page.locator("#adapt-estimate")
+    expect(estimate).to_contain_text("estimate: A r² -8.47 N·m/rad (model -8.47, ×1.000)")
+    expect(page.locator("#verdict")).to_contain_text("judged with the A r² estimate across ×0.50–1.50")
+    page.fill("#sp-deg", "0")
+    page.press("#sp-deg", "Enter")
+    wait_for(lambda: (api(server, "/api/state")["estimate"] or {}).get("updates", 0) > 50, timeout_s=10)
+    expect(estimate).not_to_contain_text(" 0 updates")
+    shot(page, "02b-adaptive-estimate")
+    page.click("[data-mode='pi-mbpi']")
+    expect(estimate).to_be_hidden()
 
 
 def test_a_gain_change_takes_effect_and_unstable_gains_need_confirmation(page: Page, server: str) -> None:
