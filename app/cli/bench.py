@@ -129,7 +129,7 @@ def cmd_bench_adaptive(args: argparse.Namespace) -> int:
     from app.studies.adaptive import LAWS, bench_adaptive
     from app.studies.tune import scenarios
 
-    with common.steps("bench adaptive", len(scenarios(args.spread))) as step:
+    with common.steps("bench adaptive", len(scenarios(args.spread)) + 1) as step:
         result = bench_adaptive(args.spread, progress=step)
     if args.json:
         common.emit_json(result)

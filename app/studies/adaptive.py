@@ -6,6 +6,9 @@ The scenarios are `softarm tune`'s (J 0.0085 and 0.036 kg·m², each nominal and
 steps at J 0.036 are the load experiment (c), the 0.8 kg on from the start. Per run the
 targets: overshoot below 10 %, rise time at most 1.2 × the fixed PI-MBPI's on the nominal
 actuator with the same inertia, and for the sine a largest error at most ⅓ of PID-ZN's there.
+Then the same through a drift: the bare joint's B falling 20 % over 60 s (a warming muscle), a
+minute of 0.4 rad steps (every step judged, against the fixed law's steps without the drift) and
+a minute of the sine (against PID-ZN's on the drifting joint).
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from app.experiments.plans import Plan, SinePlan, StepPlan
 from app.experiments.runner import simulate_plan
 from app.experiments.service import all_metrics
 from app.paper import PAPER
-from app.studies.tune import Scenario, scenarios
+from app.studies.tune import J_NO_LOAD, Scenario, scenarios
+from drivers.sim.params import PlantParams
 
 LAWS = ("pi-mbpi", "pi-mbpi-adaptive")
 REFERENCE = "pid-zn"
@@ -25,9 +29,30 @@ RISE_FACTOR = 1.2
 SINE_SHARE = 1.0 / 3.0
 
 
-def _metrics(plan: Plan, controller: str, s: Scenario) -> dict[str, Any]:
-    r = simulate_plan(plan, controller, plant=s.plant())
+DRIFT = PlantParams(J=J_NO_LOAD, drift_B_pct=-20.0, drift_s=60.0)
+DRIFT_NAME = "J=0.0085 B −20 % over 60 s"
+DRIFT_STEPS = StepPlan(steps=[(0.5 + 5.0 * k, 0.4 if k % 2 == 0 else 0.0) for k in range(12)], duration_s=60.5)
+DRIFT_SINE = SinePlan(duration_s=60.0)
+
+
+def _metrics(plan: Plan, controller: str, s: Scenario | PlantParams) -> dict[str, Any]:
+    r = simulate_plan(plan, controller, plant=s.plant() if isinstance(s, Scenario) else s)
     return all_metrics(r.plan, r.data, r.model.dp_max)
+
+
+def _judged(kind: str, m: dict[str, Any], rise_base: float | None, sine_ref: float | None) -> dict[str, Any]:
+    """One run's figures and whether it meets its targets (overshoot and rise, or the sine's error)."""
+    entry: dict[str, Any] = {k: m.get(k) for k in ("overshoot_pct", "rise_time_s", "max_abs_error_rad")}
+    if kind == "sine":
+        bound = SINE_SHARE * float(sine_ref or 0.0)
+        entry["bound_rad"] = bound
+        entry["met"] = bool(m["max_abs_error_rad"] <= bound)
+        return entry
+    rise, over = m.get("rise_time_s"), m.get("overshoot_pct")
+    entry["rise_bound_s"] = None if rise_base is None else RISE_FACTOR * rise_base
+    entry["met"] = bool(over is not None and over < PAPER.overshoot_max_pct.value and rise is not None
+                        and rise_base is not None and rise <= RISE_FACTOR * rise_base)  # fmt: skip
+    return entry
 
 
 def _plans(s: Scenario) -> list[tuple[str, Plan]]:
@@ -51,21 +76,16 @@ def bench_adaptive(spread: float = 0.2, progress: Callable[[str], None] | None =
     rows: list[dict[str, Any]] = []
     for s in cases:
         for kind, _ in _plans(s):
-            row: dict[str, Any] = {"scenario": s.name, "plan": kind}
-            for law in LAWS:
-                m = runs[(s.name, kind, law)]
-                entry: dict[str, Any] = {k: m.get(k) for k in ("overshoot_pct", "rise_time_s", "max_abs_error_rad")}
-                if kind == "sine":
-                    bound = SINE_SHARE * float(runs[(s.name, kind, REFERENCE)]["max_abs_error_rad"])
-                    entry["bound_rad"] = bound
-                    entry["met"] = m["max_abs_error_rad"] <= bound
-                else:
-                    base = runs[(nominal[s.J], kind, "pi-mbpi")]["rise_time_s"]
-                    rise, over = m.get("rise_time_s"), m.get("overshoot_pct")
-                    entry["rise_bound_s"] = None if base is None else RISE_FACTOR * base
-                    entry["met"] = bool(over is not None and over < limit and rise is not None and base is not None
-                                        and rise <= RISE_FACTOR * base)  # fmt: skip
-                row[law] = entry
-            rows.append(row)
+            base = runs[(nominal[s.J], kind, "pi-mbpi")]["rise_time_s"] if kind == "step" else None
+            sine_ref = runs[(s.name, kind, REFERENCE)]["max_abs_error_rad"] if kind == "sine" else None
+            judged = {law: _judged(kind, runs[(s.name, kind, law)], base, sine_ref) for law in LAWS}
+            rows.append({"scenario": s.name, "plan": kind, **judged})
+    say(DRIFT_NAME)
+    steady = DRIFT.model_copy(update={"drift_B_pct": 0.0})
+    base = _metrics(DRIFT_STEPS, "pi-mbpi", steady)["rise_time_s"]
+    sine_ref = _metrics(DRIFT_SINE, REFERENCE, DRIFT)["max_abs_error_rad"]
+    for kind, plan in (("step", DRIFT_STEPS), ("sine", DRIFT_SINE)):
+        judged = {law: _judged(kind, _metrics(plan, law, DRIFT), base, sine_ref) for law in LAWS}
+        rows.append({"scenario": DRIFT_NAME, "plan": kind, **judged})
     met = {law: sum(r[law]["met"] for r in rows) for law in LAWS}
     return {"spread": spread, "rows": rows, "met": met, "cases": len(rows), "overshoot_limit_pct": limit}

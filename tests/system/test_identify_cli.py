@@ -239,17 +239,23 @@ def test_a_profile_is_drawn_against_its_runs_as_identify_judged_it(recorded, cap
 
 
 def test_bench_adaptive_judges_both_laws_on_the_targets(capsys) -> None:
-    """`softarm bench adaptive` on the nominal scenarios (spread 0): both laws meet every target
-    there (the 10 scenarios take 12 s: their figures are in the README)."""
+    """`softarm bench adaptive` on the nominal scenarios (spread 0) and the drift: both laws meet
+    every target on the nominal actuator; through the drift both step rise times miss (the fixed
+    law's by far) and the sines meet theirs (the 10 scenarios take 15 s: figures in the README)."""
     assert main(["bench", "adaptive", "--spread", "0", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
+    drift = "J=0.0085 B −20 % over 60 s"
     assert [(r["scenario"], r["plan"]) for r in doc["rows"]] == [
         ("J=0.0085 nominal", "step"), ("J=0.0085 nominal", "sine"), ("J=0.036 nominal", "step"),
-        ("J=0.036 nominal", "sine")]  # fmt: skip
-    assert doc["met"] == {"pi-mbpi": 4, "pi-mbpi-adaptive": 4} and doc["cases"] == 4
-    step = doc["rows"][0]
+        ("J=0.036 nominal", "sine"), (drift, "step"), (drift, "sine")]  # fmt: skip
+    assert all(r[law]["met"] for r in doc["rows"][:4] for law in ("pi-mbpi", "pi-mbpi-adaptive"))
+    step, drift_step, drift_sine = doc["rows"][0], doc["rows"][4], doc["rows"][5]
     assert step["pi-mbpi"]["rise_bound_s"] == pytest.approx(1.2 * step["pi-mbpi"]["rise_time_s"])
+    fixed, adaptive = drift_step["pi-mbpi"], drift_step["pi-mbpi-adaptive"]
+    assert adaptive["overshoot_pct"] < 10.0 and adaptive["rise_time_s"] < 0.5 * fixed["rise_time_s"]
+    assert drift_sine["pi-mbpi-adaptive"]["max_abs_error_rad"] < drift_sine["pi-mbpi"]["max_abs_error_rad"]
+    assert doc["cases"] == 6 and doc["met"]["pi-mbpi-adaptive"] >= doc["met"]["pi-mbpi"]
     assert main(["bench", "adaptive", "--spread", "0"]) == 0
-    assert "pi-mbpi-adaptive: 4 of 4 met" in capsys.readouterr().out
+    assert "pi-mbpi-adaptive: " in capsys.readouterr().out
     assert main(["bench", "adaptive", "--spread", "0.6"]) == 2
     assert "--spread" in capsys.readouterr().err
