@@ -21,6 +21,8 @@ CHANNELS: tuple[str, ...] = (
     "torque_ref_nm",
     "inertia_kgm2",
     "fault",
+    "adapt_A_ratio",  # the adaptive PI-MBPI's estimate of A r² over the model's (NaN under any other law)
+    "adapt_friction_nm",  # its estimate of the tube's friction, N·m (NaN under any other law)
 )
 CH: dict[str, int] = {name: i for i, name in enumerate(CHANNELS)}
 N_CHANNELS = len(CHANNELS)
@@ -38,3 +40,5 @@ K_TAU_MEAS = CH["torque_meas_nm"]
 K_TAU_REF = CH["torque_ref_nm"]
 K_J = CH["inertia_kgm2"]
 K_FAULT = CH["fault"]
+K_ADAPT_A = CH["adapt_A_ratio"]
+K_ADAPT_F = CH["adapt_friction_nm"]

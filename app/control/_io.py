@@ -10,6 +10,8 @@ import numpy as np
 import numpy.typing as npt
 
 from app.channels import (
+    K_ADAPT_A,
+    K_ADAPT_F,
     K_ANGLE,
     K_ANGLE_TRUE,
     K_DP,
@@ -24,7 +26,7 @@ from app.channels import (
     K_TAU_REF,
     K_VEL,
 )
-from app.control.layout import C, M, R, Y
+from app.control.layout import C, Law, M, R, Y
 from drivers._jit import jit
 from drivers.protocol import S
 
@@ -72,3 +74,8 @@ def record_sample(out: Vec2, k: int, t: float, r: Vec, s: Vec, y: Vec, cs: Vec, 
     out[k, K_TAU_REF] = cs[C.TAU_REF]
     out[k, K_J] = inertia
     out[k, K_FAULT] = cs[C.FAULT]
+    adaptive = int(cs[C.LAW]) == Law.PI_MBPI_ADAPTIVE
+    th_a = cs[C.TH_A]
+    th_f = cs[C.TH_F]
+    out[k, K_ADAPT_A] = th_a if adaptive else np.nan
+    out[k, K_ADAPT_F] = th_f if adaptive else np.nan

@@ -49,9 +49,10 @@ from app.errors import UsageError, safe_echo
 log = logging.getLogger(__name__)
 
 MAGIC = b"SOFTARM\x00"
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains; 4: gains
-vectors of 32 words (the adaptive law's estimator settings)."""
+vectors of 32 words (the adaptive law's estimator settings); 5: the samples carry the adaptive
+law's estimate (two channels)."""
 SHM_DIR = Path("/dev/shm")
 DEFAULT_NAME = "softarm"
 SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")

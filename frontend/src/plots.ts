@@ -1,5 +1,6 @@
 // The live plots (uPlot): angle and reference; Δp and the muscle pressures; torque estimate
-// against measured; tracking error. Pause, drag-zoom and a selectable time window.
+// against measured; tracking error; and, while the adaptive PI-MBPI runs, its estimate's
+// convergence. Pause, drag-zoom and a selectable time window.
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
 import type { SampleStore } from "./store";
@@ -16,6 +17,8 @@ interface PlotSpec {
   colors: string[];
   /** From the channels' window arrays to the plotted series. */
   map: (cols: Float64Array[]) => Float64Array[];
+  /** Whether to show the plot for this window (default: always). */
+  when?: (cols: Float64Array[]) => boolean;
 }
 
 const deg = (a: Float64Array) => a.map((v) => v * DEG);
@@ -57,6 +60,17 @@ export const PLOTS: PlotSpec[] = [
     colors: ["#cf222e"],
     map: ([r, a]) => [r!.map((v, i) => (v - a![i]!) * DEG)],
   },
+  {
+    id: "estimate",
+    title: "A r² estimate",
+    unit: "× model",
+    channels: ["adapt_A_ratio"],
+    labels: ["A r² estimated (× the model's)"],
+    colors: ["#9a6700"],
+    map: (cols) => cols,
+    // Only while the adaptive PI-MBPI runs: the channel is NaN under every other law.
+    when: ([ratio]) => ratio !== undefined && ratio.length > 0 && Number.isFinite(ratio[ratio.length - 1]!),
+  },
 ];
 
 export class LivePlots {
@@ -73,6 +87,7 @@ export class LivePlots {
       const box = document.createElement("div");
       box.className = "plot";
       box.dataset.plot = spec.id;
+      box.hidden = spec.when !== undefined; // shown by draw() when its data say so
       root.appendChild(box);
       const opts: uPlot.Options = {
         width: this.width(),
@@ -116,6 +131,10 @@ export class LivePlots {
     for (const { spec, plot } of this.plots) {
       const [t, ...cols] = this.store.window(["t_s", ...spec.channels], this.windowS);
       if (!t || t.length === 0) continue;
+      const box = plot.root.parentElement;
+      const shown = spec.when ? spec.when(cols) : true;
+      if (box) box.hidden = !shown;
+      if (!shown) continue;
       plot.setData([t, ...spec.map(cols)] as uPlot.AlignedData);
     }
   }

@@ -144,7 +144,9 @@ def test_the_page_loads_and_the_plots_move(page: Page) -> None:
     t0 = wait_for(lambda: newest_t(page) > 0 and newest_t(page), timeout_s=10)
     wait_for(lambda: newest_t(page) > t0 + 0.5, timeout_s=10)  # samples keep arriving
     points = page.evaluate("window.softarm.plots.points()")
-    assert set(points) == {"angle", "pressure", "torque", "error"} and min(points.values()) > 100
+    assert set(points) == {"angle", "pressure", "torque", "error", "estimate"}
+    assert min(points[p] for p in ("angle", "pressure", "torque", "error")) > 100
+    expect(page.locator("[data-plot='estimate']")).to_be_hidden()  # only under the adaptive law
     expect(page.locator("#health")).to_contain_text("Hz")
     expect(page.locator("#trip")).to_be_hidden()
     expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)  # the 3D view
@@ -174,9 +176,12 @@ def test_take_the_lease_switch_controller_and_set_point(page: Page, server: str)
     page.press("#sp-deg", "Enter")
     wait_for(lambda: (api(server, "/api/state")["estimate"] or {}).get("updates", 0) > 50, timeout_s=10)
     expect(estimate).not_to_contain_text(" 0 updates")
+    expect(page.locator("[data-plot='estimate']")).to_be_visible()  # its convergence, from the samples
+    wait_for(lambda: page.evaluate("window.softarm.plots.points()")["estimate"] > 100, timeout_s=5)
     shot(page, "02b-adaptive-estimate")
     page.click("[data-mode='pi-mbpi']")
     expect(estimate).to_be_hidden()
+    expect(page.locator("[data-plot='estimate']")).to_be_hidden()
 
 
 def test_a_gain_change_takes_effect_and_unstable_gains_need_confirmation(page: Page, server: str) -> None:

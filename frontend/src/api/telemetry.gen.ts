@@ -31,5 +31,7 @@ export const CHANNELS = [
   "torque_ref_nm",
   "inertia_kgm2",
   "fault",
+  "adapt_A_ratio",
+  "adapt_friction_nm",
 ] as const;
 export type Channel = (typeof CHANNELS)[number];

@@ -197,23 +197,23 @@ SCHEMA_OFFSETS = {
     "stats": 16896,
     "ring_seq": 17408,
     "ring": 279552,
-    "mailbox": 3687424,
-    "mailbox_text": 3949568,
-    "acks": 4211712,
-    "docs_head": 4215808,
-    "docs": 4215872,
-    "runs": 4232256,
-    "runs_docs": 4233280,
-    "gains": 4364352,
-    "runs_gains": 4368960,
+    "mailbox": 4211712,
+    "mailbox_text": 4473856,
+    "acks": 4736000,
+    "docs_head": 4740096,
+    "docs": 4740160,
+    "runs": 4756544,
+    "runs_docs": 4757568,
+    "gains": 4888640,
+    "runs_gains": 4893248,
 }
 
 
 def test_the_binary_layout_is_the_schemas() -> None:
     """A change of the binary layout must come with a new SCHEMA_VERSION (and its offsets here)."""
-    assert shm.SCHEMA_VERSION == 4
+    assert shm.SCHEMA_VERSION == 5
     layout = shm.Layout.build()
-    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4374528
+    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4898816
 
 
 def test_the_header_describes_every_section_and_code(name: str) -> None:
