@@ -175,6 +175,13 @@ RETUNED_CASCADE: dict[str, float] = {
     "ff": 1.0,
 }
 
+# The adaptive PI-MBPI's cascade: the retuned one with a stiffer outer P and inner P. On a model
+# right in A r² / B r the cascade can push harder without the overshoot a wrong ratio causes:
+# found by a screen of 144 stable candidates over the scenarios `softarm bench adaptive` judges
+# (every target met, worst overshoot 8.8 %, least damping 0.33), the lowest Δp noise at rest of
+# those (0.053 kg/cm² rms; a tuned Kp_tau of 11 met them too but chattered at 0.29).
+ADAPTIVE_CASCADE: dict[str, float] = {**RETUNED_CASCADE, "Kp_pos": 14.0, "Kp_tau": 4.5}
+
 # The paper's gains (section 4) and this project's retuned defaults.
 PRESETS: dict[str, ControllerSpec] = {
     s.name: s
@@ -207,7 +214,7 @@ PRESETS: dict[str, ControllerSpec] = {
         ControllerSpec(
             name="pi-mbpi-adaptive",
             law=Law.PI_MBPI_ADAPTIVE,
-            gains={**RETUNED_CASCADE, **ADAPT_DEFAULTS},
+            gains={**ADAPTIVE_CASCADE, **ADAPT_DEFAULTS},
             description="Model-based cascade on an actuator model estimated online (RLS), retuned.",
         ),
         ControllerSpec(
