@@ -26,7 +26,7 @@ def register(commands: common.Commands) -> None:
     bl.add_argument("--driver", default="sim", choices=[d for d in DRIVERS if d != "mock"])
     bl.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
     bl.add_argument("--moving", action="store_true",
-                    help="the joint follows the paper's sine throughout (default: it holds its set-point)")  # fmt: skip
+                    help="the joint follows the paper's sine, up to an hour (default: it rests)")  # fmt: skip
     bl.set_defaults(func=cmd_bench_loop)
     bi = commands.add("bench identify", "fit time of a 30 s multisine; hidden rigs recovered",
                       parents=[common.JSON])  # fmt: skip

@@ -23,7 +23,7 @@ with Δp measured ((p₂ − p₁)/2). Recursive least squares with exponential 
 `forget_s`) tracks θ as the muscles drift. Guards, because the estimate feeds the loop: it
 updates only while the joint moves (|s H φ| above MIN_SPEED; at rest the equation says little,
 and forgetting would wind the covariance up), the covariance is bounded, θ_A stays within
-±`adapt_spread` of the model and F_c within FRICTION_RANGE, and a non-finite value restarts the
+±`adapt_spread` of the model and F_c within FRICTION_RANGE_NM, and a non-finite value restarts the
 estimate at the model. Compiled like the laws: the live loop and the headless runner run this.
 """
 
@@ -45,7 +45,7 @@ P0 = 1.0
 """The covariance the estimate starts with (normalised units: θ's plausible spread is ±1)."""
 P_MAX = 10.0
 """A bound on the covariance's trace: forgetting stops winding it up past this."""
-FRICTION_RANGE = (0.0, 2.0)
+FRICTION_RANGE_NM = (0.0, 2.0)
 """F_c's admissible range, N·m (the paper's tube: about 0.15)."""
 SIGN_WIDTH_RAD_S = 0.02
 """The friction regressor's sign φ̇, smoothed over this speed (the encoder's noise at rest)."""
@@ -69,9 +69,19 @@ def estimator_reset(cs: Vec, y: Vec) -> None:
     cs[C.F_DP_D] = 0.0
     cs[C.F_V3] = vel * vel * vel if math.isfinite(vel) else 0.0
     cs[C.F_V3_D] = 0.0
-    cs[C.F_SGN] = 0.0
+    cs[C.F_SGN] = math.tanh(vel / SIGN_WIDTH_RAD_S) if math.isfinite(vel) else 0.0
     cs[C.F_SGN_D] = 0.0
     cs[C.ADAPT_N] = 0.0
+
+
+@jit
+def estimator_bound(cs: Vec, g: Vec) -> None:
+    """The estimate into its admissible range (a retune may have narrowed it): the loop never runs
+    on an estimate outside the range its gains were judged over."""
+    spread = g[G.ADAPT_SPREAD]
+    for i in range(N_THETA):
+        lo, hi = _bounds(i, spread)
+        cs[_TH + i] = min(max(cs[_TH + i], lo), hi)
 
 
 @jit
@@ -87,7 +97,7 @@ def _bounds(i: int, spread: float) -> tuple[float, float]:
     """θ_i's admissible range."""
     if i == 0:
         return 1.0 - spread, 1.0 + spread
-    return FRICTION_RANGE[0], FRICTION_RANGE[1]
+    return FRICTION_RANGE_NM[0], FRICTION_RANGE_NM[1]
 
 
 @jit
@@ -133,15 +143,23 @@ def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
     dp_meas = cs[C.DP_MEAS]
     vel = cs[C.VEL]
     r = m[M.R]
+    a0, b0, c0, d0, j0 = m[M.A] * r * r, m[M.B] * r, m[M.C], m[M.D], m[M.J]
     w = 2.0 * math.pi * g[G.ADAPT_HZ]
     spread = g[G.ADAPT_SPREAD]
     forget_s = g[G.FORGET_S]
+    phi_x, phi_xd = cs[C.F_PHI], cs[C.F_PHI_D]
+    dp_x, dp_xd = cs[C.F_DP], cs[C.F_DP_D]
+    v3_x, v3_xd = cs[C.F_V3], cs[C.F_V3_D]
+    sg_x, sg_xd = cs[C.F_SGN], cs[C.F_SGN_D]
+    trace = 0.0
+    for i in range(N_THETA):
+        trace += cs[_P + N_THETA * i + i]
     if not (math.isfinite(angle) and math.isfinite(dp_meas) and math.isfinite(vel)):
         return  # a sensor fault: the supervisor trips, the estimate holds
-    f_phi, f_phi_d, f_phi_dd = _filter(cs[C.F_PHI], cs[C.F_PHI_D], angle, w, dt)
-    f_dp, f_dp_d, _ = _filter(cs[C.F_DP], cs[C.F_DP_D], dp_meas, w, dt)
-    f_v3, f_v3_d, _ = _filter(cs[C.F_V3], cs[C.F_V3_D], vel * vel * vel, w, dt)
-    f_sg, f_sg_d, _ = _filter(cs[C.F_SGN], cs[C.F_SGN_D], math.tanh(vel / SIGN_WIDTH_RAD_S), w, dt)
+    f_phi, f_phi_d, f_phi_dd = _filter(phi_x, phi_xd, angle, w, dt)
+    f_dp, f_dp_d, _ = _filter(dp_x, dp_xd, dp_meas, w, dt)
+    f_v3, f_v3_d, _ = _filter(v3_x, v3_xd, vel * vel * vel, w, dt)
+    f_sg, f_sg_d, _ = _filter(sg_x, sg_xd, math.tanh(vel / SIGN_WIDTH_RAD_S), w, dt)
     cs[C.F_PHI] = f_phi
     cs[C.F_PHI_D] = f_phi_d
     cs[C.F_DP] = f_dp
@@ -153,19 +171,11 @@ def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
     if abs(f_phi_d) < MIN_SPEED_RAD_S:
         return  # no excitation: hold the estimate and its covariance
     # the regressors (A r² scaled by the model's) and the target, the torque eq. 3 leaves for them
-    cs[_X] = m[M.A] * r * r * f_phi
+    cs[_X] = a0 * f_phi
     cs[_X + 1] = -f_sg
-    target = m[M.J] * f_phi_dd + m[M.D] * f_phi_d + m[M.C] * f_v3 - m[M.B] * r * f_dp
-    trace = 0.0
-    for i in range(N_THETA):
-        trace += cs[_P + N_THETA * i + i]
+    target = j0 * f_phi_dd + d0 * f_phi_d + c0 * f_v3 - b0 * f_dp
     lam = 1.0 if trace > P_MAX else math.exp(-dt / forget_s)  # bounded covariance: stop forgetting
     if not _rls_update(cs, target, lam, spread):
         estimator_reset(cs, y)  # back to the model in force
         return
     cs[C.ADAPT_N] += 1.0
-
-
-def estimate_of(cs: Vec) -> tuple[float, float]:
-    """(θ_A, F_c): A r² over the model's (1: the model in force), the friction level in N·m."""
-    return float(cs[C.TH_A]), float(cs[C.TH_F])

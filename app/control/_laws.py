@@ -13,7 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from app.control._adapt import estimator_reset, estimator_step
+from app.control._adapt import estimator_bound, estimator_reset, estimator_step
 from app.control.layout import N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from drivers._jit import jit
 
@@ -328,12 +328,16 @@ def bumpless(cs: Vec, law: int, g: Vec, m: Vec, y: Vec, ref: Vec) -> None:
         cs[C.I_PID] = _clip(dp - g[G.KP] * e - cs[C.DTERM], dpmax)
     elif law == Law.PI_PI or law == Law.PI_MBPI or law == Law.TORQUE or law == Law.PI_MBPI_ADAPTIVE:
         if law == Law.PI_MBPI_ADAPTIVE and previous != Law.PI_MBPI_ADAPTIVE:
-            estimator_reset(cs, y)  # a retune keeps the estimate; a switch starts at the model
+            estimator_reset(cs, y)  # a switch starts at the model
+        elif law == Law.PI_MBPI_ADAPTIVE:
+            estimator_bound(cs, g)  # a retune keeps the estimate, within the range judged now
         tau_ff, dp_ff = feedforward(m, ref)
         if law == Law.PI_MBPI_ADAPTIVE:
             ar2, br, c, d = estimated_model(cs, m)
             tau_ff, dp_ff = feedforward_of(ar2, br, m[M.J], c, d, m[M.TC], ref)
             cs[C.TAU_EST] = actuator_torque(ar2, br, c, d, angle, cs[C.VEL], cs[C.DP_MEAS])
+        else:  # the model's torque, as the next tick computes it (not an estimate's, left from before)
+            cs[C.TAU_EST] = model_torque(m, angle, cs[C.VEL], cs[C.DP_MEAS])
         limit = g[G.TAU_LIMIT]
         if law == Law.TORQUE:
             tau_fb = y[Y.TORQUE] if g[G.TAU_SENSORS] != 0.0 else cs[C.TAU_EST]

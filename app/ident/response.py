@@ -114,7 +114,7 @@ def decimated(c: dict[str, Any], max_points: int) -> dict[str, Any]:
 
 def profile_curves(data_root: Path, profile: CalibrationProfile) -> tuple[list[dict[str, Any]], list[str]]:
     """A saved profile's model against each of its runs (fitting, then held out) as recorded now;
-    and one line per run that can no longer be read (deleted, damaged), naming it and why."""
+    and one line per run that can no longer be drawn (deleted, damaged), naming it and why."""
     from dataclasses import replace
 
     from app.experiments.catalog import Catalog
@@ -128,9 +128,8 @@ def profile_curves(data_root: Path, profile: CalibrationProfile) -> tuple[list[d
             for run_id in ids:
                 try:
                     run = load_signals(catalog, run_id)
-                except ValueError as exc:
+                    run = replace(run, added_inertia_kgm2=profile.added_inertia_kgm2.get(run_id, 0.0))
+                    curves.append(curve(run, model, role))
+                except (ValueError, ArithmeticError) as exc:  # a run gone, damaged, or too short to filter
                     missing.append(str(exc).splitlines()[0])
-                    continue
-                run = replace(run, added_inertia_kgm2=profile.added_inertia_kgm2.get(run_id, 0.0))
-                curves.append(curve(run, model, role))
     return curves, missing

@@ -38,7 +38,12 @@ def load_signals(catalog: Catalog, run_id: str) -> RunSignals:
         raise ValueError(f"RUN_ID {run_id}: its run file lacks {', '.join(missing)}")
     n = ch["t_s"].size
     torque = ch.get("torque_meas_nm", np.full(n, np.nan))
+    short = [name for name in (*need, "torque_meas_nm") if name in ch and ch[name].size != n]
+    if short:
+        raise ValueError(f"RUN_ID {run_id}: its run file's {', '.join(short)} differ in length from t_s ({n})")
     t, dp, p1, p2, angle = (np.asarray(ch[k], dtype=np.float64) for k in need)
+    if n and not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0.0)):
+        raise ValueError(f"RUN_ID {run_id}: its run file's t_s is not finite and increasing")
     signals = RunSignals(run_id, meta.plan_kind, dict(meta.plan), t, dp, p1, p2, angle,
                          np.asarray(torque, dtype=np.float64))  # fmt: skip
     check_excitation(signals)

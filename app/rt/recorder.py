@@ -52,6 +52,8 @@ JOURNAL_SUFFIX = ".journal"
 META_SUFFIX = ".journal.json"
 BAD_SUFFIX = ".bad"  # a journal set aside: its metadata did not validate
 ROW_BYTES = 8 * N_CHANNELS
+LEGACY_CHANNELS = CHANNELS[: CHANNELS.index("fault") + 1]
+"""A journal's columns when its metadata names none (written before journals said: segment schema ≤ 4)."""
 
 
 class JournalSource(BaseModel):
@@ -82,6 +84,7 @@ class JournalMeta(BaseModel):
     gaps: list[RunGap] = Field(default_factory=list)
     plant_doc: _PlantDoc = Field(default_factory=_PlantDoc)
     model: dict[str, Any] = Field(default_factory=dict)
+    channels: list[str] = Field(default_factory=lambda: list(LEGACY_CHANNELS), min_length=2)
 
 
 @dataclass
@@ -201,7 +204,8 @@ class Recorder:
             self._drop_journal(run_id, journal)
             return False
         src = meta.get("source")
-        if src is not None and self.seg is not None and _same_instance(src, self.seg):
+        same_columns = meta["channels"] == list(CHANNELS)  # else the ring's rows would not fit its rows
+        if src is not None and self.seg is not None and _same_instance(src, self.seg) and same_columns:
             info = self.seg.read_run(src["seq"])
             if info is not None and info["start"] == src["start_index"]:
                 self._resume(run_id, meta, info, journal)
@@ -221,7 +225,7 @@ class Recorder:
         checked = JournalMeta.model_validate(meta)
         if checked.run_id != run_id:
             raise ValueError(f"journal metadata of run {run_id} names run {checked.run_id!r}")
-        meta.update(checked.model_dump(include={"gaps", "source"}))  # as validated (a gap's "3" is 3)
+        meta.update(checked.model_dump(include={"gaps", "source", "channels"}))  # as validated (a gap's "3" is 3)
         self._meta(meta, "aborted", {}, 0.0)  # and the run file's metadata would validate
         return meta
 
@@ -396,6 +400,7 @@ class Recorder:
         doc.update(self.seg.model_doc())  # the controller-side model now, and its calibration
         doc["driver"] = self.seg.info.get("driver", "")
         doc["source"] = _instance(self.seg, info["seq"], info["start"])
+        doc["channels"] = list(CHANNELS)  # the journal's columns: a later softarm reads them by name
         doc.update(_ran_with(self.seg, info, doc.get("controller")))
         _atomic_json(self.runs_dir / f"{run_id}{META_SUFFIX}", doc)
         act = _Active(run_id, doc, info["start"], info["start"], info["end"], journal)
@@ -499,8 +504,7 @@ class Recorder:
         """Turn a journal into the run's HDF5 file and catalog entry, then drop the journal."""
         journal = self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}"
         raw = journal.read_bytes() if journal.exists() else b""
-        whole = len(raw) // ROW_BYTES * ROW_BYTES  # a torn last row is dropped
-        data = np.frombuffer(raw[:whole], dtype="<f8").reshape(-1, N_CHANNELS).copy()
+        data = _columns(raw, list(doc.get("channels") or CHANNELS))
         plan: Plan | None = None
         if doc.get("plan"):
             try:
@@ -545,3 +549,16 @@ def main(name: str = shm.DEFAULT_NAME, data_dir: Path | None = None) -> int:
     finally:
         claim.release()
     return 0
+
+
+def _columns(raw: bytes, channels: list[str]) -> npt.NDArray[np.float64]:
+    """A journal's whole rows (a torn last row dropped) as this softarm's channels: each column
+    found by its name in the journal's `channels`, one it lacks NaN (a journal of an older one)."""
+    width = len(channels)
+    rows = len(raw) // (8 * width)
+    journaled = np.frombuffer(raw[: rows * 8 * width], dtype="<f8").reshape(rows, width)
+    data = np.full((rows, N_CHANNELS), np.nan)
+    for i, name in enumerate(CHANNELS):
+        if name in channels:
+            data[:, i] = journaled[:, channels.index(name)]
+    return data

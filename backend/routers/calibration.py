@@ -30,9 +30,9 @@ from drivers.params import JointParams
 
 router = APIRouter(prefix="/api", tags=["calibration"], responses=ERRORS)
 ProfileId = Path(pattern=RUN_ID_PATTERN, description="A calibration profile's id.")
-JUDGED_ON_CHANGE = ("pi-mbpi",)
+JUDGED_ON_CHANGE = ("pi-mbpi", "pi-mbpi-adaptive")
 """Besides the active controller, the presets judged on a model before it goes in force (the
-model-based cascade, which an operator switches to after a calibration)."""
+model-based cascades, which an operator switches to after a calibration)."""
 
 
 def _in_force(client: ControlDep) -> CalibrationInForce:

@@ -214,7 +214,7 @@ export class CalibrationPanel {
       this.refusal.replaceChildren(
         h("div", { id: "cal-refusal-text" }, `${what} not put in force (${status}): ${message}${leaseHint(status)}`),
         ...(typeof detail === "object" && detail
-          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `${detail.controller} on this model (the active controller and pi-mbpi are judged): ${verdictText(detail.analysis)}`),
+          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `${detail.controller} on this model (the active controller, pi-mbpi and pi-mbpi-adaptive are judged): ${verdictText(detail.analysis)}`),
              h("button", { id: "cal-force", onclick: () => void this.apply(id, true) }, "Apply anyway")]
           : []),
       );

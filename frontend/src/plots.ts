@@ -15,8 +15,8 @@ interface PlotSpec {
   channels: string[];
   labels: string[];
   colors: string[];
-  /** From the channels' window arrays to the plotted series. */
-  map: (cols: Float64Array[]) => Float64Array[];
+  /** From the channels' window arrays to the plotted series (null: a gap). */
+  map: (cols: Float64Array[]) => (Float64Array | (number | null)[])[];
   /** Whether to show the plot for this window (default: always). */
   when?: (cols: Float64Array[]) => boolean;
 }
@@ -67,7 +67,8 @@ export const PLOTS: PlotSpec[] = [
     channels: ["adapt_A_ratio"],
     labels: ["A r² estimated (× the model's)"],
     colors: ["#9a6700"],
-    map: (cols) => cols,
+    // NaN (the samples from before the switch) as a gap: uPlot's range would be NaN otherwise.
+    map: (cols) => cols.map((c) => Array.from(c, (v) => (Number.isFinite(v) ? v : null))),
     // Only while the adaptive PI-MBPI runs: the channel is NaN under every other law.
     when: ([ratio]) => ratio !== undefined && ratio.length > 0 && Number.isFinite(ratio[ratio.length - 1]!),
   },

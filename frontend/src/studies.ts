@@ -8,7 +8,7 @@ import { metricUnit } from "./units";
 
 type Row = Record<string, number | boolean | null>;
 
-const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper"];
+const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-mbpi-adaptive", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper"];
 const KINDS: PlanKind[] = ["sine", "step", "load"];
 
 const AXIS_DEFAULTS: Record<string, [number, number, number]> = {

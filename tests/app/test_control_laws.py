@@ -349,3 +349,27 @@ def test_the_adaptive_laws_verdict_covers_its_estimates_range() -> None:
     assert narrow["stable"]
     worst = max(wide["estimate_range"]["points"], key=lambda p: p["spectral_radius"])
     assert not worst["stable"] and wide["sampled"]["spectral_radius"] == worst["spectral_radius"]
+
+
+@pytest.mark.parametrize("target", ["pi-mbpi", "torque", "pi-pi"])
+def test_switching_away_from_a_converged_estimate_is_bumpless(target: str) -> None:
+    """The adaptive law's torque estimate differs from the model's once it has learnt: leaving it
+    balances the next law on the torque that law computes, not on the estimate's."""
+    loop = Loop(SimHardware(PlantParams(B=P.B * 1.2, pressure_noise=0.0, force_noise=0.0), seed=2), "pi-mbpi-adaptive")
+    loop.run(6.0, _sine)
+    assert loop.cs[C.TH_A] < 0.9  # learnt: its torque estimate is off the model's by 10 % of A r² φ
+    loop.run(1.0, _hold(0.3))
+    before = loop.dp
+    loop.use(target)
+    after = loop.step(_hold(0.3))
+    assert abs(after - before) < 0.03, (before, after)
+
+
+def test_a_retune_that_narrows_the_range_brings_the_estimate_into_it() -> None:
+    loop = Loop(SimHardware(PlantParams(A=P.A * 0.8, B=P.B * 1.2), seed=2), "pi-mbpi-adaptive")
+    loop.run(6.0, _sine)
+    assert loop.cs[C.TH_A] < 0.75  # the rig's 0.67
+    loop.use("pi-mbpi-adaptive", {"adapt_spread": 0.1})
+    assert loop.cs[C.TH_A] == pytest.approx(0.9)  # at once, the joint at rest or not
+    loop.run(1.0, _hold(0.0))
+    assert loop.cs[C.TH_A] >= 0.9 - 1e-12

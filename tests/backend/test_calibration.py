@@ -129,3 +129,19 @@ def test_a_profile_fit_is_served_as_its_model_against_its_runs(api: TestClient, 
         r = api.get(f"/api/calibrations/{saved.id}/fit", headers=AUTH, params=bad)
         assert r.status_code == 422 and "points" in str(r.json()["detail"])
     assert api.get(f"/api/calibrations/{saved.id}/fit").status_code == 401
+    # a run damaged on disk (a channel cut short, a time gone NaN): named, never a 500
+    import h5py
+
+    from app.experiments.catalog import Catalog
+
+    paths = [Catalog(data_dir).get(r).path for r in runs]  # type: ignore[union-attr]
+    with h5py.File(paths[0], "r+") as f:
+        p1 = f["signals/p1_kgcm2"][:]
+        del f["signals/p1_kgcm2"]
+        f["signals/p1_kgcm2"] = p1[:-10]
+    with h5py.File(paths[1], "r+") as f:
+        f["signals/t_s"][5] = float("nan")
+    damaged = api.get(f"/api/calibrations/{saved.id}/fit", headers=AUTH)
+    assert damaged.status_code == 200 and damaged.json()["runs"] == []
+    missing = damaged.json()["missing"]
+    assert "p1_kgcm2 differ in length" in missing[0] and "t_s is not finite and increasing" in missing[1]

@@ -178,6 +178,15 @@ def test_take_the_lease_switch_controller_and_set_point(page: Page, server: str)
     expect(estimate).not_to_contain_text(" 0 updates")
     expect(page.locator("[data-plot='estimate']")).to_be_visible()  # its convergence, from the samples
     wait_for(lambda: page.evaluate("window.softarm.plots.points()")["estimate"] > 100, timeout_s=5)
+    drawn = """() => {  // the estimate's own colour (#9a6700) on its canvas: a curve, not an empty frame
+      const c = document.querySelector("[data-plot='estimate'] canvas");
+      const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+      let n = 0;
+      for (let i = 0; i < d.length; i += 4)
+        if (Math.abs(d[i] - 154) < 30 && Math.abs(d[i + 1] - 103) < 30 && d[i + 2] < 60) n++;
+      return n;
+    }"""
+    wait_for(lambda: page.evaluate(drawn) > 100, timeout_s=5)
     shot(page, "02b-adaptive-estimate")
     page.click("[data-mode='pi-mbpi']")
     expect(estimate).to_be_hidden()

@@ -10,12 +10,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.channels import K_T, N_CHANNELS, TICK_HZ
+from app.channels import CHANNELS, K_T, N_CHANNELS, TICK_HZ
 from app.experiments.catalog import Catalog
 from app.experiments.runfile import read_run
 from app.rt.recorder import Recorder
 
-GOOD = {"run_id": "good", "started_utc": "2024-01-01T00:00:00Z", "plan_kind": "free", "controller": "pid"}
+GOOD = {"run_id": "good", "started_utc": "2024-01-01T00:00:00Z", "plan_kind": "free", "controller": "pid",
+        "channels": list(CHANNELS)}  # fmt: skip
 SOURCE = {"segment": "r3-gone", "writer_pid": 1, "boot_ns": 5, "seq": 1, "start_index": 0}
 
 BAD: dict[str, Any] = {
@@ -28,6 +29,7 @@ BAD: dict[str, Any] = {
     "other-run": {**GOOD, "run_id": "someone-else"},
     "bad-status-fields": {**GOOD, "run_id": "bad-status-fields", "plan_kind": 3},
     "not-json": "{",
+    "channels-not-a-list": {**GOOD, "run_id": "channels-not-a-list", "channels": "t_s"},
 }
 
 
@@ -94,3 +96,23 @@ def test_a_sample_copied_before_the_loop_wrote_the_runs_end_is_not_kept(tmp_path
         np.testing.assert_array_equal(ch["angle_rad"], np.arange(5, 105, dtype=float))  # each sample, once
     finally:
         w.close()
+
+
+def test_a_journal_of_an_older_softarm_is_read_by_its_channels(tmp_path: Path) -> None:
+    """A journal written before journals named their columns (13 channels, segment schema 4) is
+    finished with its samples in the right columns, and NaN in the channels it did not have."""
+    from app.rt.recorder import LEGACY_CHANNELS
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    rows = 50
+    data = np.zeros((rows, len(LEGACY_CHANNELS)))
+    data[:, LEGACY_CHANNELS.index("t_s")] = np.arange(rows) / TICK_HZ
+    data[:, LEGACY_CHANNELS.index("angle_rad")] = 0.25
+    (runs / "old.journal").write_bytes(data.tobytes())
+    meta = {k: v for k, v in GOOD.items() if k != "channels"} | {"run_id": "old", "source": SOURCE}
+    (runs / "old.journal.json").write_text(json.dumps(meta))
+    assert Recorder("r3-gone", tmp_path).recover() == ["old"]
+    _, ch = read_run(Catalog(tmp_path).get("old").path)  # type: ignore[union-attr]
+    assert ch["t_s"].size == rows and np.all(np.diff(ch["t_s"]) > 0) and np.all(ch["angle_rad"] == 0.25)
+    assert np.all(np.isnan(ch["adapt_A_ratio"])) and set(ch) == set(CHANNELS)
