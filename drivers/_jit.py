@@ -30,6 +30,7 @@ _COMPILED_MODULES = (
     "app/rt/safety.py",
     "app/rt/core.py",
     "app/channels.py",
+    "app/ident/joint.py",
 )
 
 
