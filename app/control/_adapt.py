@@ -19,6 +19,9 @@ and s² H φ come from its two states, so no measured signal is differentiated):
 
     J₀ s² H φ + D₀ s H φ + C₀ H φ̇³ − (B r)₀ H Δp = θ_A (A r²)₀ H φ − F_c H sign φ̇
 
+or, on a rig with force sensors and `adapt_sensors` 1, with the measured net torque (F₂ − F₁) r
+through H in place of J₀ s² H φ: then no J is assumed (the load's inertia biases nothing).
+
 with Δp measured ((p₂ − p₁)/2). Recursive least squares with exponential forgetting (memory
 `forget_s`) tracks θ as the muscles drift. Guards, because the estimate feeds the loop: it
 updates only while the joint moves (|s H φ| above MIN_SPEED; at rest the equation says little,
@@ -71,6 +74,9 @@ def estimator_reset(cs: Vec, y: Vec) -> None:
     cs[C.F_V3_D] = 0.0
     cs[C.F_SGN] = math.tanh(vel / SIGN_WIDTH_RAD_S) if math.isfinite(vel) else 0.0
     cs[C.F_SGN_D] = 0.0
+    tq = y[Y.TORQUE]
+    cs[C.F_TQ] = tq if math.isfinite(tq) else 0.0
+    cs[C.F_TQ_D] = 0.0
     cs[C.ADAPT_N] = 0.0
 
 
@@ -151,11 +157,16 @@ def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
     dp_x, dp_xd = cs[C.F_DP], cs[C.F_DP_D]
     v3_x, v3_xd = cs[C.F_V3], cs[C.F_V3_D]
     sg_x, sg_xd = cs[C.F_SGN], cs[C.F_SGN_D]
+    tq_x, tq_xd = cs[C.F_TQ], cs[C.F_TQ_D]
+    tau_meas = y[Y.TORQUE]
+    sensors = g[G.ADAPT_SENSORS] != 0.0
     trace = 0.0
     for i in range(N_THETA):
         trace += cs[_P + N_THETA * i + i]
     if not (math.isfinite(angle) and math.isfinite(dp_meas) and math.isfinite(vel)):
         return  # a sensor fault: the supervisor trips, the estimate holds
+    if sensors and not math.isfinite(tau_meas):
+        return  # no torque measured (a rig without force sensors): the estimate holds
     f_phi, f_phi_d, f_phi_dd = _filter(phi_x, phi_xd, angle, w, dt)
     f_dp, f_dp_d, _ = _filter(dp_x, dp_xd, dp_meas, w, dt)
     f_v3, f_v3_d, _ = _filter(v3_x, v3_xd, vel * vel * vel, w, dt)
@@ -168,12 +179,20 @@ def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
     cs[C.F_V3_D] = f_v3_d
     cs[C.F_SGN] = f_sg
     cs[C.F_SGN_D] = f_sg_d
+    if sensors:
+        f_tq, f_tq_d, _ = _filter(tq_x, tq_xd, tau_meas, w, dt)
+        cs[C.F_TQ] = f_tq
+        cs[C.F_TQ_D] = f_tq_d
+    else:
+        f_tq = 0.0
     if abs(f_phi_d) < MIN_SPEED_RAD_S:
         return  # no excitation: hold the estimate and its covariance
     # the regressors (A r² scaled by the model's) and the target, the torque eq. 3 leaves for them
     cs[_X] = a0 * f_phi
     cs[_X + 1] = -f_sg
-    target = j0 * f_phi_dd + d0 * f_phi_d + c0 * f_v3 - b0 * f_dp
+    # the joint's net torque: measured (F₂ − F₁) r where asked (no J needed), else J₀ φ̈
+    net = f_tq if sensors else j0 * f_phi_dd
+    target = net + d0 * f_phi_d + c0 * f_v3 - b0 * f_dp
     lam = 1.0 if trace > P_MAX else math.exp(-dt / forget_s)  # bounded covariance: stop forgetting
     if not _rls_update(cs, target, lam, spread):
         estimator_reset(cs, y)  # back to the model in force

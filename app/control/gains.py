@@ -127,6 +127,8 @@ class AdaptiveGains(CascadeGains):
                            description="Estimator memory (forgetting time constant), s.")  # fmt: skip
     adapt_hz: Real = Field(ADAPT_DEFAULTS["adapt_hz"], ge=0.5, le=50.0, allow_inf_nan=False,
                            description="Bandwidth of the estimator's regressor filter, Hz.")  # fmt: skip
+    adapt_sensors: Count = Field(0, ge=0, le=1, description="1: the estimator regresses on the force sensors' "
+                                 "torque (a rig with them), 0: on the encoder's J₀ φ̈ (the paper's rig).")  # fmt: skip
     adapt_spread: Real = Field(ADAPT_DEFAULTS["adapt_spread"], ge=0.0, le=0.8, allow_inf_nan=False,
                                description="The estimate's admissible range: A r² within ± this fraction "
                                            "of the model's.")  # fmt: skip

@@ -61,6 +61,7 @@ class G(enum.IntEnum):
     FORGET_S = 16  # adaptive: the estimator's memory (forgetting time constant), s
     ADAPT_HZ = 17  # adaptive: the regressors' filter bandwidth, Hz
     ADAPT_SPREAD = 18  # adaptive: the estimate's admissible range, ± this fraction of the model's A r²
+    ADAPT_SENSORS = 19  # adaptive: 1 regresses on the force sensors' torque (where the rig has them), 0 on J₀ φ̈
 
 
 N_GAINS = len(G)
@@ -83,6 +84,7 @@ GAIN_INDEX: dict[str, G] = {
     "forget_s": G.FORGET_S,
     "adapt_hz": G.ADAPT_HZ,
     "adapt_spread": G.ADAPT_SPREAD,
+    "adapt_sensors": G.ADAPT_SENSORS,
 }
 """The gains' public names (the pydantic models' fields); the relay's entries are set by its plan."""
 
@@ -177,6 +179,8 @@ class C(enum.IntEnum):
     PX_0 = 34  # scratch: P times it
     PX_1 = 35
     ADAPT_N = 36  # estimator updates since the law started (it freezes without excitation)
+    F_TQ = 37  # H τ_meas (the force sensors' torque, where the estimator regresses on it)
+    F_TQ_D = 38  # s H τ_meas
 
 
 N_CSTATE = len(C)

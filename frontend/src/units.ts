@@ -18,6 +18,7 @@ export const GAIN_UNITS: Record<string, string> = {
   forget_s: "s",
   adapt_hz: "Hz",
   adapt_spread: "± share of A r²",
+  adapt_sensors: "0 encoder, 1 force sensors",
 };
 
 /** A metric's unit from its name's suffix (the project names units in names). */

@@ -373,3 +373,23 @@ def test_a_retune_that_narrows_the_range_brings_the_estimate_into_it() -> None:
     assert loop.cs[C.TH_A] == pytest.approx(0.9)  # at once, the joint at rest or not
     loop.run(1.0, _hold(0.0))
     assert loop.cs[C.TH_A] >= 0.9 - 1e-12
+
+
+def test_on_a_rig_with_force_sensors_the_estimate_needs_no_inertia() -> None:
+    """adapt_sensors 1: the measured net torque replaces J₀ φ̈, so the 0.8 kg load (J 4.2 × the
+    model's) biases nothing: right within the first second, where the encoder's regression is
+    still 20 % off; without torque measured (NaN) the estimate holds."""
+    plant = PlantParams(B=P.B * 1.2, J=0.036)
+    errors = {}
+    for sensors in (0, 1):
+        loop = Loop(SimHardware(plant, seed=2), "pi-mbpi-adaptive")
+        loop.use("pi-mbpi-adaptive", {"adapt_sensors": sensors})
+        loop.run(1.0, _sine)
+        errors[sensors] = abs(loop.cs[C.TH_A] - 1 / 1.2)
+    assert errors[1] < 0.01 < 0.1 < errors[0], errors
+    from app.control._adapt import estimator_step
+
+    before = loop.cs[[C.TH_A, C.ADAPT_N]].copy()
+    loop.y[Y.TORQUE] = math.nan
+    estimator_step(loop.cs, loop.g, loop.m, loop.y, DT)
+    np.testing.assert_array_equal(loop.cs[[C.TH_A, C.ADAPT_N]], before)
