@@ -43,6 +43,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         control_args.append("--no-rt")
     if args.calibration:  # checked above (check_control); the child reads the same profile
         control_args += ["--calibration", args.calibration, "--data-dir", str(root)]
+    control_args += plant_args(args)
     env = server_env(args.name, root, settings)
     viewer = not getattr(args, "headless", False)
     base = f"http://{env['SOFTARM_HOST']}:{env['SOFTARM_PORT']}"
@@ -55,6 +56,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"softarm: API docs at {base}/docs?token={env['SOFTARM_TOKEN']}; data in {root}; Ctrl-C stops", flush=True)
     sup.run()
     return 0
+
+
+def plant_args(args: argparse.Namespace) -> list[str]:
+    """--plant / --plant-file for the control child (the simulator's rig: a drift, a hidden rig),
+    checked here first: a bad one is one line before anything starts."""
+    if not (args.plant or args.plant_file):
+        return []
+    if args.driver != "sim":
+        raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
+    from app.cli.experiment import plant_from
+
+    plant_from(args.plant, args.plant_file)  # UsageError naming the field
+    out = ["--plant-file", str(Path(args.plant_file).resolve())] if args.plant_file else []
+    return out + [item for value in args.plant or [] for item in ("--plant", value)]
 
 
 def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str, str]:
@@ -100,7 +115,7 @@ def register(commands: common.Commands) -> None:
         ("run", "the main job: control process, recorder, API server and 3D view, supervised"),
         ("serve", "control process, recorder and API server (--headless: no 3D view)"),
     ):
-        run = commands.add(cmd, help_text, parents=[CONTROL_PROCESS, SEGMENT, common.DATA_DIR])
+        run = commands.add(cmd, help_text, parents=[CONTROL_PROCESS, SEGMENT, common.DATA_DIR, common.PLANT])
         if cmd == "serve":
             run.add_argument("--headless", action="store_true", help="without the 3D view (the test mode)")
         run.set_defaults(func=cmd_run)

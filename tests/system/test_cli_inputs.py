@@ -116,6 +116,8 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["tune", "--controller", "torque"], "--controller"),
     (["serve", "--speed", "abc"], "--speed"),
     (["serve", "--driver", "foo"], "--driver"),
+    (["serve", "--plant", "drift_B_pct=200"], "drift_B_pct"),
+    (["run", "--driver", "mock", "--plant", "J=0.01"], "only the simulator"),
     (["serve", "--name", "../x"], "--name"),
     (["serve", "--headless", "--data-dir", FILE], "--data-dir"),
     (["run", "--driver", "testbed", "--testbed-addr", "nohost"], "--testbed-addr"),
@@ -228,3 +230,25 @@ def test_the_readmes_relay_runs_and_open_loop_is_catalogued_as_off(
     assert main(["runs", "list", "--plan", "open-loop-step", "--json"]) == 0
     listed = capsys.readouterr().out.splitlines()[-1]
     assert '"controller":"off"' in listed
+
+
+def test_run_and_serve_pass_the_simulators_rig_to_their_control_process(monkeypatch, tmp_path, capsys) -> None:
+    """`softarm serve --plant drift_B_pct=-20` (a warming muscle, live): the control child gets the
+    same --plant (and a --plant-file by its absolute path)."""
+    import uuid
+
+    from app.rt import procman
+    from backend.cli import main
+
+    seen: dict[str, list[str]] = {}
+    monkeypatch.setattr(procman.Supervisor, "run", lambda self: seen.update({c.name: c.argv for c in self.children}))
+    rig = tmp_path / "rig.json"
+    rig.write_text('{"B": 180.0}')
+    monkeypatch.chdir(tmp_path)
+    argv = ["serve", "--headless", "--no-rt", "--name", f"plant-{uuid.uuid4().hex[:6]}", "--data-dir", str(tmp_path),
+            "--plant-file", "rig.json", "--plant", "drift_B_pct=-20", "--plant", "drift_s=60"]  # fmt: skip
+    assert main(argv) == 0
+    capsys.readouterr()
+    control = seen["control"]
+    i = control.index("--plant-file")
+    assert control[i + 1] == str(rig) and control[-4:] == ["--plant", "drift_B_pct=-20", "--plant", "drift_s=60"]
