@@ -127,10 +127,8 @@ def peer() -> Iterator[FakeDevice]:
     dev.close()
 
 
-@pytest.fixture
-def driver(peer: FakeDevice) -> Iterator[TestbedHardware]:
-    """A TestbedHardware connected to the scripted peer, configured and active (5 ms timeout)."""
-    hw = TestbedHardware(peer.addr, timeout_s=0.005, connect_timeout_s=2.0)
+def _connected(peer: FakeDevice, timeout_s: float) -> Iterator[TestbedHardware]:
+    hw = TestbedHardware(peer.addr, timeout_s=timeout_s, connect_timeout_s=2.0)
     th = peer.answer_handshakes(2)
     assert hw.configure() == Status.OK
     assert hw.activate() == Status.OK
@@ -138,6 +136,19 @@ def driver(peer: FakeDevice) -> Iterator[TestbedHardware]:
     assert not th.is_alive()
     yield hw
     hw.close()
+
+
+@pytest.fixture
+def driver(peer: FakeDevice) -> Iterator[TestbedHardware]:
+    """A TestbedHardware connected to the scripted peer, configured and active (5 ms timeout)."""
+    yield from _connected(peer, 0.005)
+
+
+@pytest.fixture
+def patient_driver(peer: FakeDevice) -> Iterator[TestbedHardware]:
+    """The same with a 1 s link timeout: for tests about what is read, not when (a shared machine
+    can stall a test longer than 5 ms between its sends and its read)."""
+    yield from _connected(peer, 1.0)
 
 
 # -- the Protocol and the lifecycle -------------------------------------------------------
@@ -250,7 +261,8 @@ def test_gaps_duplicates_and_reordering_are_counted(driver: TestbedHardware, pee
     assert (s.lost, s.out_of_order) == (0, 3)
 
 
-def test_malformed_foreign_and_strangers_are_ignored(driver: TestbedHardware, peer: FakeDevice) -> None:
+def test_malformed_foreign_and_strangers_are_ignored(patient_driver: TestbedHardware, peer: FakeDevice) -> None:
+    driver = patient_driver
     out = new_sensor_frame()
     good = peer.sensor(3, 2, counts=3)
     peer.send(good[:-1])  # short
