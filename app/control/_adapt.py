@@ -37,7 +37,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from app.control.layout import N_THETA, C, G, M, Y
+from app.control.layout import C, G, M, Y
 from drivers._jit import jit
 
 Vec = npt.NDArray[np.float64]
@@ -52,17 +52,17 @@ FRICTION_RANGE_NM = (0.0, 2.0)
 """F_c's admissible range, N·m (the paper's tube: about 0.15)."""
 SIGN_WIDTH_RAD_S = 0.02
 """The friction regressor's sign φ̇, smoothed over this speed (the encoder's noise at rest)."""
-_TH, _P, _X, _PX = int(C.TH_A), int(C.P_00), int(C.X_0), int(C.PX_0)
 
 
 @jit
 def estimator_reset(cs: Vec, y: Vec) -> None:
     """Start at the model (θ_A = 1, no friction) with the initial covariance; the filters at the
     current sample."""
-    for i in range(N_THETA):
-        cs[_TH + i] = 1.0 if i == 0 else 0.0
-        for j in range(N_THETA):
-            cs[_P + N_THETA * i + j] = P0 if i == j else 0.0
+    cs[C.TH_A] = 1.0
+    cs[C.TH_F] = 0.0
+    cs[C.P_AA] = P0
+    cs[C.P_AF] = 0.0
+    cs[C.P_FF] = P0
     angle = y[Y.ANGLE]
     dp_meas = cs[C.DP_MEAS]
     vel = cs[C.VEL]
@@ -81,13 +81,16 @@ def estimator_reset(cs: Vec, y: Vec) -> None:
 
 
 @jit
+def _bounded(th_a: float, th_f: float, spread: float) -> tuple[float, float]:
+    """(θ_A, F_c) projected into their admissible box."""
+    return min(max(th_a, 1.0 - spread), 1.0 + spread), min(max(th_f, FRICTION_RANGE_NM[0]), FRICTION_RANGE_NM[1])
+
+
+@jit
 def estimator_bound(cs: Vec, g: Vec) -> None:
     """The estimate into its admissible range (a retune may have narrowed it): the loop never runs
     on an estimate outside the range its gains were judged over."""
-    spread = g[G.ADAPT_SPREAD]
-    for i in range(N_THETA):
-        lo, hi = _bounds(i, spread)
-        cs[_TH + i] = min(max(cs[_TH + i], lo), hi)
+    cs[C.TH_A], cs[C.TH_F] = _bounded(cs[C.TH_A], cs[C.TH_F], g[G.ADAPT_SPREAD])
 
 
 @jit
@@ -99,47 +102,27 @@ def _filter(x: float, xd: float, u: float, w: float, dt: float) -> tuple[float, 
 
 
 @jit
-def _bounds(i: int, spread: float) -> tuple[float, float]:
-    """θ_i's admissible range."""
-    if i == 0:
-        return 1.0 - spread, 1.0 + spread
-    return FRICTION_RANGE_NM[0], FRICTION_RANGE_NM[1]
-
-
-@jit
-def _rls_update(cs: Vec, target: float, lam: float, spread: float) -> bool:
-    """One RLS step on the regressor in cs[X…] toward target, forgetting λ, θ projected into its
+def _rls_update(cs: Vec, x_a: float, x_f: float, target: float, lam: float, spread: float) -> bool:
+    """One RLS step on the regressor (x_a, x_f) toward target, forgetting λ, θ projected into its
     box; False if anything came out non-finite (the caller restarts at the model)."""
-    n = N_THETA
-    pred = 0.0
-    for i in range(n):
-        pred += cs[_TH + i] * cs[_X + i]
-    err = target - pred
-    denom = lam
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += cs[_P + n * i + j] * cs[_X + j]
-        cs[_PX + i] = acc
-        denom += cs[_X + i] * acc
+    th_a, th_f = cs[C.TH_A], cs[C.TH_F]
+    p_aa, p_af, p_ff = cs[C.P_AA], cs[C.P_AF], cs[C.P_FF]
+    err = target - (th_a * x_a + th_f * x_f)
+    px_a = p_aa * x_a + p_af * x_f  # P x (P symmetric)
+    px_f = p_af * x_a + p_ff * x_f
+    denom = lam + x_a * px_a + x_f * px_f
     if not (math.isfinite(denom) and denom > 0.0):
         return False
-    trace = 0.0
-    ok = True
-    for i in range(n):
-        k = cs[_PX + i] / denom
-        lo_i, hi_i = _bounds(i, spread)
-        cs[_TH + i] = min(max(cs[_TH + i] + k * err, lo_i), hi_i)
-        ok &= math.isfinite(cs[_TH + i])
-    inv = 1.0 / lam
-    for i in range(n):  # P ← (P − P x xᵀ P / denom) / λ  (P symmetric: xᵀ P = (P x)ᵀ)
-        for j in range(n):
-            v = (cs[_P + n * i + j] - cs[_PX + i] * cs[_PX + j] / denom) * inv
-            cs[_P + n * i + j] = v
-            ok &= math.isfinite(v)
-        trace += cs[_P + n * i + i]
-        ok &= cs[_P + n * i + i] > 0.0
-    return ok and trace > 0.0
+    th_a, th_f = _bounded(th_a + px_a / denom * err, th_f + px_f / denom * err, spread)
+    inv = 1.0 / lam  # P ← (P − P x xᵀ P / denom) / λ
+    p_aa = (p_aa - px_a * px_a / denom) * inv
+    p_af = (p_af - px_a * px_f / denom) * inv
+    p_ff = (p_ff - px_f * px_f / denom) * inv
+    ok = math.isfinite(th_a) and math.isfinite(th_f) and math.isfinite(p_af) and p_aa > 0.0 and p_ff > 0.0
+    ok = ok and math.isfinite(p_aa) and math.isfinite(p_ff)
+    cs[C.TH_A], cs[C.TH_F] = th_a, th_f
+    cs[C.P_AA], cs[C.P_AF], cs[C.P_FF] = p_aa, p_af, p_ff
+    return ok
 
 
 @jit
@@ -160,9 +143,7 @@ def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
     tq_x, tq_xd = cs[C.F_TQ], cs[C.F_TQ_D]
     tau_meas = y[Y.TORQUE]
     sensors = g[G.ADAPT_SENSORS] != 0.0
-    trace = 0.0
-    for i in range(N_THETA):
-        trace += cs[_P + N_THETA * i + i]
+    trace = cs[C.P_AA] + cs[C.P_FF]
     if not (math.isfinite(angle) and math.isfinite(dp_meas) and math.isfinite(vel)):
         return  # a sensor fault: the supervisor trips, the estimate holds
     if sensors and not math.isfinite(tau_meas):
@@ -187,14 +168,12 @@ def estimator_step(cs: Vec, g: Vec, m: Vec, y: Vec, dt: float) -> None:
         f_tq = 0.0
     if abs(f_phi_d) < MIN_SPEED_RAD_S:
         return  # no excitation: hold the estimate and its covariance
-    # the regressors (A r² scaled by the model's) and the target, the torque eq. 3 leaves for them
-    cs[_X] = a0 * f_phi
-    cs[_X + 1] = -f_sg
-    # the joint's net torque: measured (F₂ − F₁) r where asked (no J needed), else J₀ φ̈
+    # the regressors (A r² scaled by the model's; the friction's sign) and the target, the torque
+    # eq. 3 leaves for them. The joint's net torque: measured (F₂ − F₁) r where asked (no J needed), else J₀ φ̈
     net = f_tq if sensors else j0 * f_phi_dd
     target = net + d0 * f_phi_d + c0 * f_v3 - b0 * f_dp
     lam = 1.0 if trace > P_MAX else math.exp(-dt / forget_s)  # bounded covariance: stop forgetting
-    if not _rls_update(cs, target, lam, spread):
+    if not _rls_update(cs, a0 * f_phi, -f_sg, target, lam, spread):
         estimator_reset(cs, y)  # back to the model in force
         return
     cs[C.ADAPT_N] += 1.0

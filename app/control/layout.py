@@ -157,35 +157,27 @@ class C(enum.IntEnum):
     DP_MEAS = 15  # measured Δp = (p₂ − p₁)/2, kg/cm²
     ANGLE_HAT = 16  # velocity observer's angle estimate, rad
     RELAY = 17  # relay output side, +1 or −1
-    # The adaptive law's estimator (app.control._adapt), N_THETA parameters, each a block in order:
-    # θ = (A r² over the model's, the tube's friction F_c in N·m), its covariance, the regressor
-    # filters' states, and scratch for the update (the tick allocates nothing).
+    # The adaptive law's estimator (app.control._adapt): θ = (A r² over the model's, the tube's
+    # friction F_c in N·m), its covariance, and the regressor filters' states.
     TH_A = 18  # estimated A r² over the model's (B r, J, C, D stay the model's)
     TH_F = 19  # estimated friction level F_c, N·m (the tube's Coulomb-like friction)
-    P_00 = 20  # the estimate's covariance P (2 × 2, row-major, normalised units)
-    P_01 = 21
-    P_10 = 22
-    P_11 = 23
-    F_PHI = 24  # the regressors' filter H = ω²/(s + ω)²: H φ
-    F_PHI_D = 25  # s H φ (the filtered velocity)
-    F_DP = 26  # H Δp_meas
-    F_DP_D = 27  # s H Δp_meas
-    F_V3 = 28  # H φ̇³ (the observer's velocity cubed)
-    F_V3_D = 29  # s H φ̇³
-    F_SGN = 30  # H sign(φ̇) (the friction's regressor)
-    F_SGN_D = 31  # s H sign(φ̇)
-    X_0 = 32  # scratch: the regressor vector
-    X_1 = 33
-    PX_0 = 34  # scratch: P times it
-    PX_1 = 35
-    ADAPT_N = 36  # estimator updates since the law started (it freezes without excitation)
-    F_TQ = 37  # H τ_meas (the force sensors' torque, where the estimator regresses on it)
-    F_TQ_D = 38  # s H τ_meas
+    P_AA = 20  # the estimate's covariance (symmetric 2 × 2, normalised units)
+    P_AF = 21
+    P_FF = 22
+    F_PHI = 23  # the regressors' filter H = ω²/(s + ω)²: H φ
+    F_PHI_D = 24  # s H φ (the filtered velocity)
+    F_DP = 25  # H Δp_meas
+    F_DP_D = 26  # s H Δp_meas
+    F_V3 = 27  # H φ̇³ (the observer's velocity cubed)
+    F_V3_D = 28  # s H φ̇³
+    F_SGN = 29  # H sign(φ̇) (the friction's regressor)
+    F_SGN_D = 30  # s H sign(φ̇)
+    ADAPT_N = 31  # estimator updates since the law started (it freezes without excitation)
+    F_TQ = 32  # H τ_meas (the force sensors' torque, where the estimator regresses on it)
+    F_TQ_D = 33  # s H τ_meas
 
 
 N_CSTATE = len(C)
-N_THETA = 2
-"""The adaptive law's estimated parameters (C.TH_A, C.TH_F, with their blocks in C)."""
 
 
 class Fault(enum.IntEnum):

@@ -299,9 +299,9 @@ def test_the_adaptive_estimate_holds_at_rest_and_stays_in_its_range() -> None:
     loop.run(6.0, _sine)
     assert loop.cs[C.TH_A] == pytest.approx(0.8)  # the rig's 0.67 lies outside ±20 %: held at the bound
     loop.run(2.0, _hold(0.1))  # settle, then rest
-    held = loop.cs[[C.TH_A, C.TH_F, C.ADAPT_N, C.P_00, C.P_11]].copy()
+    held = loop.cs[[C.TH_A, C.TH_F, C.ADAPT_N, C.P_AA, C.P_FF]].copy()
     loop.run(3.0, _hold(0.1))
-    np.testing.assert_array_equal(loop.cs[[C.TH_A, C.TH_F, C.ADAPT_N, C.P_00, C.P_11]], held)  # frozen at rest
+    np.testing.assert_array_equal(loop.cs[[C.TH_A, C.TH_F, C.ADAPT_N, C.P_AA, C.P_FF]], held)  # frozen at rest
 
 
 def test_the_adaptive_estimate_falls_back_to_the_model_on_a_non_finite_value() -> None:
@@ -309,10 +309,10 @@ def test_the_adaptive_estimate_falls_back_to_the_model_on_a_non_finite_value() -
 
     loop = Loop(SimHardware(QUIET, seed=1), "pi-mbpi-adaptive")
     loop.run(0.5, _sine)
-    loop.cs[C.P_11] = math.inf  # a covariance gone bad (as no finite input makes it)
+    loop.cs[C.P_FF] = math.inf  # a covariance gone bad (as no finite input makes it)
     loop.cs[C.F_PHI_D] = 1.0  # the joint moving: the estimator updates this tick
     estimator_step(loop.cs, loop.g, loop.m, loop.y, DT)
-    assert (loop.cs[C.TH_A], loop.cs[C.TH_F], loop.cs[C.P_00], loop.cs[C.P_11]) == (1.0, 0.0, 1.0, 1.0)
+    assert (loop.cs[C.TH_A], loop.cs[C.TH_F], loop.cs[C.P_AA], loop.cs[C.P_FF]) == (1.0, 0.0, 1.0, 1.0)
     assert math.isfinite(loop.step(_sine))
 
 
