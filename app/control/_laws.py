@@ -136,17 +136,19 @@ def _fixed_cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float, law: in
 
 
 @jit
-def estimated_model(cs: Vec, m: Vec) -> tuple[float, float, float, float]:
-    """The adaptive law's actuator (A r², B r, C, D): the model's with A r² estimated (app.control._adapt)."""
+def estimated_model(cs: Vec, m: Vec, adaptive: bool) -> tuple[float, float, float, float]:
+    """The actuator (A r², B r, C, D) a law runs on: the model's, with A r² estimated under the
+    adaptive law (app.control._adapt)."""
     r = m[M.R]
-    return cs[C.TH_A] * m[M.A] * r * r, m[M.B] * r, m[M.C], m[M.D]
+    th_a = cs[C.TH_A]
+    return (th_a if adaptive else 1.0) * m[M.A] * r * r, m[M.B] * r, m[M.C], m[M.D]
 
 
 @jit
 def _adaptive_cascade(cs: Vec, g: Vec, m: Vec, y: Vec, ref: Vec, dt: float) -> float:
     """PI-MBPI on the estimate: eq. 3's torque and the feedforward with A r² estimated."""
     estimator_step(cs, g, m, y, dt)
-    ar2, br, c, d = estimated_model(cs, m)
+    ar2, br, c, d = estimated_model(cs, m, True)
     tau = actuator_torque(ar2, br, c, d, y[Y.ANGLE], cs[C.VEL], cs[C.DP_MEAS])
     if math.isfinite(tau):
         cs[C.TAU_EST] = tau
@@ -331,13 +333,11 @@ def bumpless(cs: Vec, law: int, g: Vec, m: Vec, y: Vec, ref: Vec) -> None:
             estimator_reset(cs, y)  # a switch starts at the model
         elif law == Law.PI_MBPI_ADAPTIVE:
             estimator_bound(cs, g)  # a retune keeps the estimate, within the range judged now
-        tau_ff, dp_ff = feedforward(m, ref)
-        if law == Law.PI_MBPI_ADAPTIVE:
-            ar2, br, c, d = estimated_model(cs, m)
-            tau_ff, dp_ff = feedforward_of(ar2, br, m[M.J], c, d, m[M.TC], ref)
-            cs[C.TAU_EST] = actuator_torque(ar2, br, c, d, angle, cs[C.VEL], cs[C.DP_MEAS])
-        else:  # the model's torque, as the next tick computes it (not an estimate's, left from before)
-            cs[C.TAU_EST] = model_torque(m, angle, cs[C.VEL], cs[C.DP_MEAS])
+        # The torque the law's next tick computes: the estimate's under the adaptive law, else the
+        # model's (not an estimate's left from before); its feedforward likewise.
+        ar2, br, c, d = estimated_model(cs, m, law == Law.PI_MBPI_ADAPTIVE)
+        tau_ff, dp_ff = feedforward_of(ar2, br, m[M.J], c, d, m[M.TC], ref)
+        cs[C.TAU_EST] = actuator_torque(ar2, br, c, d, angle, cs[C.VEL], cs[C.DP_MEAS])
         limit = g[G.TAU_LIMIT]
         if law == Law.TORQUE:
             tau_fb = y[Y.TORQUE] if g[G.TAU_SENSORS] != 0.0 else cs[C.TAU_EST]
