@@ -475,9 +475,7 @@ class ControlLoop:
         v[st["dp_max_kgcm2"]] = self.model.dp_max
         v[st["angle_limit_rad"]] = self.m[M.PHIMAX]
         v[st["plan_run"]] = self.plan_run
-        adaptive = int(self.cs[C.LAW]) == Law.PI_MBPI_ADAPTIVE
-        v[st["adapt_A_ratio"]] = self.cs[C.TH_A] if adaptive else math.nan
-        v[st["adapt_friction_nm"]] = self.cs[C.TH_F] if adaptive else math.nan
+        adaptive = int(self.cs[C.LAW]) == Law.PI_MBPI_ADAPTIVE  # (the estimate: in the samples)
         v[st["adapt_updates"]] = self.cs[C.ADAPT_N] if adaptive else math.nan
         self.writer.write_record(self.writer.state, v)
 

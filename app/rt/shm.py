@@ -112,9 +112,8 @@ STATE_FIELDS: tuple[str, ...] = (
     "dp_max_kgcm2",
     "angle_limit_rad",
     "plan_run",  # the runs-table number of the running (or last) plan, 0 before the first
-    "adapt_A_ratio",  # the adaptive law's estimate of A r² over the model's (NaN under any other law)
-    "adapt_friction_nm",  # its estimate of the tube's friction, N·m (NaN under any other law)
-    "adapt_updates",  # its estimator's updates since the law started (NaN under any other law)
+    "adapt_updates",  # the adaptive PI-MBPI's estimator updates (NaN under any other law; the
+    # estimate itself is in every sample: channels adapt_A_ratio, adapt_friction_nm)
 )
 ST: dict[str, int] = {n: i for i, n in enumerate(STATE_FIELDS)}
 N_STATE = 64  # room to grow

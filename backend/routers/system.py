@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from importlib import metadata
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Query
 
 from app.channels import CH
@@ -74,19 +75,20 @@ def state(_: TokenDep, client: ControlDep) -> StatePublic:
         load_kg=st["load_kg"],
         trip=Trip(cause=client.fault_name(fault), t_s=st["fault_t_s"]) if fault else None,
         plan_active=bool(st["plan_active"]),
-        estimate=_estimate(client, st),
+        estimate=_estimate(client, row, st["adapt_updates"]),
     )
 
 
-def _estimate(client: ControlDep, st: dict[str, float]) -> EstimatePublic | None:
-    """The adaptive law's estimate from the state record (None under another law, or an older loop)."""
-    ratio = st.get("adapt_A_ratio", math.nan)
+def _estimate(client: ControlDep, row: np.ndarray, updates: float) -> EstimatePublic | None:
+    """The adaptive law's estimate from the latest sample (None under another law: NaN there)."""
+    ratio = float(row[CH["adapt_A_ratio"]])
     if not math.isfinite(ratio):
         return None
     model, _ = client.model_in_force()
     return EstimatePublic(A_ratio=ratio, A_r2_nm_per_rad=ratio * model.stiffness_nm_per_rad,
-                          model_A_r2_nm_per_rad=model.stiffness_nm_per_rad, friction_nm=st["adapt_friction_nm"],
-                          updates=int(st["adapt_updates"]))  # fmt: skip
+                          model_A_r2_nm_per_rad=model.stiffness_nm_per_rad,
+                          friction_nm=float(row[CH["adapt_friction_nm"]]),
+                          updates=int(updates) if math.isfinite(updates) else 0)  # fmt: skip
 
 
 @router.post("/estop")

@@ -10,18 +10,23 @@ from app.rt.loop import ControlLoop
 from tests.app.rt.test_model_command import send
 
 
+def published(client: ControlClient) -> dict[str, float]:
+    """What the loop publishes of the estimate: the latest sample's channels and the state record's count."""
+    return {**client.state(), **(client.latest() or {})}
+
+
 def test_the_live_loop_publishes_the_adaptive_estimate_and_only_under_that_law(rig) -> None:
     loop, client = rig
     loop: ControlLoop
     client: ControlClient
     assert send(loop, client, client.controller_command("pi-mbpi")).applied
-    st = client.state()
+    st = published(client)
     assert all(math.isnan(st[k]) for k in ("adapt_A_ratio", "adapt_friction_nm", "adapt_updates"))
     assert send(loop, client, client.plan_command(SinePlan(duration_s=4.0), "pi-mbpi-adaptive")).applied
-    st = client.state()
+    st = published(client)
     assert (st["adapt_A_ratio"], st["adapt_friction_nm"], st["adapt_updates"]) == (1.0, 0.0, 0.0)  # the model
     loop.run(duration_s=4.0, realtime=False)
-    st = client.state()
+    st = published(client)
     assert abs(st["adapt_A_ratio"] - 1.0) < 0.05 and 0.08 < st["adapt_friction_nm"] < 0.25  # the paper's rig
     assert st["adapt_updates"] > 4000
     held = client.state()["adapt_updates"]
