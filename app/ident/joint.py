@@ -55,13 +55,6 @@ class JointFit:
     at_bound: tuple[str, ...] = ()
     residual_nm: Vec = field(default_factory=lambda: np.zeros(0), repr=False)
 
-    def simulate(self, dt_s: float, dp_kgcm2: Vec, angle0_rad: float, omega0_rad_s: float = 0.0,
-                 added_inertia_kgm2: float = 0.0) -> Vec:  # fmt: skip
-        """The angle this joint gives for the differential pressure dp_kgcm2 (one value per sample)."""
-        return simulate_joint(np.ascontiguousarray(dp_kgcm2, dtype=np.float64), dt_s, angle0_rad, omega0_rad_s,
-                              self.J.value + added_inertia_kgm2, self.k.value, self.g.value, self.C.value, self.D.value,
-                              self.hysteresis.value, self.hysteresis_stiffness.value)  # fmt: skip
-
 
 @jit
 def _dahl_step(z: float, omega: float, fc: float, sigma: float, h: float) -> float:

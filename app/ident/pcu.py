@@ -34,10 +34,6 @@ class PcuFit:
     at_bound: tuple[str, ...] = ()
     residual_kgcm2: Vec = field(default_factory=lambda: np.zeros(0), repr=False)
 
-    def simulate(self, t_s: Vec, dp_cmd: Vec, dp0: float) -> Vec:
-        """The measured Δp this PCU gives for the commanded Δp (starting from dp0)."""
-        return simulate_pcu(t_s, dp_cmd, dp0, self.T_C.value, self.K_C.value, self.dead_time_s.value)
-
 
 def simulate_pcu(t_s: Vec, dp_cmd: Vec, dp0: float, T_C: float, K_C: float, dead_time_s: float) -> Vec:
     """Eq. 4 discretised exactly for a held input: y[k+1] = a y[k] + (1 − a) K_C u(t_k − θ)."""

@@ -28,8 +28,9 @@ if TYPE_CHECKING:
 
 Vec = npt.NDArray[np.float64]
 
-CHANNELS = ("angle_rad", "dp_kgcm2")
-"""The channels a fit is judged on: the measured angle and the measured Δp, (p₂ − p₁)/2."""
+MODEL_OF = {"angle_rad": "angle_model_rad", "dp_kgcm2": "dp_model_kgcm2"}
+"""The channels a fit is judged on (the measured angle and Δp, (p₂ − p₁)/2), and the key of the
+model's trace beside each."""
 
 
 @dataclass(frozen=True)
@@ -81,20 +82,14 @@ def curve(run: RunSignals, model: IdentifiedModel, role: str) -> dict[str, Any]:
     c: dict[str, Any] = {"run_id": run.run_id, "role": role, "plan_kind": run.plan_kind,
                          "t_s": run.t_s - run.t_s[0], "angle_rad": run.angle_rad, "angle_model_rad": angle_hat,
                          "dp_kgcm2": run.dp_meas_kgcm2, "dp_model_kgcm2": dp_hat}  # fmt: skip
-    c["fit_pct"] = {ch: fit_pct(c[ch], c[model_key(ch)]) for ch in CHANNELS}
+    c["fit_pct"] = {ch: fit_pct(c[ch], c[model]) for ch, model in MODEL_OF.items()}
     return c
-
-
-def model_key(channel: str) -> str:
-    """The key of the model's trace beside a measured channel ("angle_rad" → "angle_model_rad")."""
-    name, unit = channel.split("_", 1)
-    return f"{name}_model_{unit}"
 
 
 def fit_table(curves: list[dict[str, Any]]) -> dict[str, float | None]:
     """Per channel, the fit % over the runs' samples concatenated (the convention identify reports)."""
-    return {ch: fit_pct(np.concatenate([c[ch] for c in curves]), np.concatenate([c[model_key(ch)] for c in curves]))
-            for ch in CHANNELS}  # fmt: skip
+    return {ch: fit_pct(np.concatenate([c[ch] for c in curves]), np.concatenate([c[model] for c in curves]))
+            for ch, model in MODEL_OF.items()}  # fmt: skip
 
 
 def decimated(c: dict[str, Any], max_points: int) -> dict[str, Any]:
