@@ -112,17 +112,17 @@ def _states(law: Law, g: GainMap) -> tuple[str, ...]:
 
 
 def _tick(law: Law, g: GainMap, p: JointParams, states: tuple[str, ...], dt_s: float,
-          estimate: tuple[float, float]) -> Callable[..., Matrix]:  # fmt: skip
+          a_ratio: float) -> Callable[..., Matrix]:  # fmt: skip
     """One tick of the law on the plant, as a function of the state (linear: read as a matrix).
 
-    estimate: the controller's A r² and B r over the plant's (an adaptive law's frozen estimate;
-    (1, 1) for every other law, whose model is the plant's).
+    a_ratio: the controller's A r² over the plant's (an adaptive law's frozen estimate; 1 for
+    every other law, whose model is the plant's).
     """
     ix = {name: i for i, name in enumerate(states)}
     clamped = law == Law.TORQUE
     plant = ("dp",) if clamped else ("dp", "phi", "omega")
     ad, bd = _plant(p, clamped, dt_s)
-    ar2, br = p.stiffness_nm_per_rad * estimate[0], p.torque_gain_nm_per_kgcm2 * estimate[1]
+    ar2, br = p.stiffness_nm_per_rad * a_ratio, p.torque_gain_nm_per_kgcm2
     ratio = int(g["ratio"]) if law in _CASCADES else 1
     sensors = law == Law.PI_PI or (law == Law.TORQUE and g["feedback"] == "sensors")
 
@@ -176,14 +176,14 @@ def _tick(law: Law, g: GainMap, p: JointParams, states: tuple[str, ...], dt_s: f
 
 
 def sampled_loop(law: Law, gains: GainMap, p: JointParams, tick_hz: float = TICK_HZ,
-                 estimate: tuple[float, float] = (1.0, 1.0)) -> SampledLoop:  # fmt: skip
+                 a_ratio: float = 1.0) -> SampledLoop:  # fmt: skip
     """The per-tick maps of `law` with `gains` (every key of its gains model) on the joint p (with
-    the controller's torque estimate off by `estimate`, as in _tick)."""
+    the controller's A r² off by `a_ratio`, as in _tick)."""
     if law not in SAMPLED_LAWS:
         raise ValueError(f"law {law.name.lower()}: no linear loop to analyse")
     dt_s = 1.0 / tick_hz
     states = _states(law, gains)
-    step = _tick(law, gains, p, states, dt_s, estimate)
+    step = _tick(law, gains, p, states, dt_s, a_ratio)
     basis = np.eye(len(states))
     outer = np.column_stack([step(basis[:, i], True) for i in range(len(states))])
     inner = np.column_stack([step(basis[:, i], False) for i in range(len(states))])
@@ -192,9 +192,9 @@ def sampled_loop(law: Law, gains: GainMap, p: JointParams, tick_hz: float = TICK
 
 
 def sampled_stability(law: Law, gains: GainMap, p: JointParams, tick_hz: float = TICK_HZ,
-                      estimate: tuple[float, float] = (1.0, 1.0)) -> SampledStability:  # fmt: skip
+                      a_ratio: float = 1.0) -> SampledStability:  # fmt: skip
     """Whether the loop, as the controller runs it at tick_hz, is stable: spectral radius < 1."""
-    loop = sampled_loop(law, gains, p, tick_hz, estimate)
+    loop = sampled_loop(law, gains, p, tick_hz, a_ratio)
     period_s = loop.ratio * loop.dt_s
     radius = float(np.max(np.abs(np.linalg.eigvals(loop.period_map()))))
     stable = radius < np.exp(-MIN_DECAY_PER_S * period_s)

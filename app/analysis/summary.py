@@ -95,13 +95,10 @@ def _over_the_estimates_range(gains: dict[str, Any], p: JointParams, continuous:
     range (the torque estimate's A r² φ off by the estimate's ratio while the plant is p), at
     estimate_points. `sampled` is the worst point; `estimate_range` says what was checked."""
     spread = float(gains["adapt_spread"])
-    checked = []
-    for a in estimate_points(spread):
-        s = sampled_stability(Law.PI_MBPI_ADAPTIVE, gains, p, estimate=(a, 1.0))
-        checked.append({"A_ratio": a, "spectral_radius": s.spectral_radius, "stable": s.stable})
-    worst = max(checked, key=lambda c: c["spectral_radius"])
-    sampled = sampled_stability(Law.PI_MBPI_ADAPTIVE, gains, p, estimate=(worst["A_ratio"], 1.0))
-    stable = continuous and all(c["stable"] for c in checked)
+    judged = {a: sampled_stability(Law.PI_MBPI_ADAPTIVE, gains, p, a_ratio=a) for a in estimate_points(spread)}
+    checked = [{"A_ratio": a, "spectral_radius": s.spectral_radius, "stable": s.stable} for a, s in judged.items()]
+    sampled = max(judged.values(), key=lambda s: s.spectral_radius)
+    stable = continuous and all(s.stable for s in judged.values())
     range_doc = {"loop": "the cascade with the estimate of A r² frozen anywhere in its admissible range, on the "
                          "model in force as the plant", "spread": spread, "points": checked}  # fmt: skip
     return {"stable": stable, "sampled": sampled.model_dump(), "estimate_range": range_doc}
