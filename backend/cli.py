@@ -15,7 +15,7 @@ from pathlib import Path
 
 from app import cli as app_cli
 from app.cli import common
-from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, segment_name
+from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, plant_of, segment_name
 from app.rt.shm import check_segment_name
 from app.settings import Settings, load_settings
 from backend.viewer._args import add_viewer_arguments
@@ -63,11 +63,7 @@ def plant_args(args: argparse.Namespace) -> list[str]:
     checked here first: a bad one is one line before anything starts."""
     if not (args.plant or args.plant_file):
         return []
-    if args.driver != "sim":
-        raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
-    from app.cli.experiment import plant_from
-
-    plant_from(args.plant, args.plant_file)  # UsageError naming the field
+    plant_of(args)  # UsageError naming the field
     out = ["--plant-file", str(Path(args.plant_file).resolve())] if args.plant_file else []
     return out + [item for value in args.plant or [] for item in ("--plant", value)]
 

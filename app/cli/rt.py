@@ -7,11 +7,15 @@ them on to their control child, after `check_control` has refused any bad one in
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from app.cli import common
 from app.rt.control_main import DRIVERS, TESTBED_TIMEOUT_MS
 from app.rt.shm import check_segment_name
 from app.settings import load_settings
+
+if TYPE_CHECKING:
+    from drivers.sim.params import PlantParams
 
 CONTROL_PROCESS = argparse.ArgumentParser(add_help=False)
 CONTROL_PROCESS.add_argument("--driver", default="sim", help=f"one of: {', '.join(DRIVERS)} (default: sim)")
@@ -64,15 +68,22 @@ def register(commands: common.Commands) -> None:
     em.set_defaults(func=cmd_emulate_testbed)
 
 
-def cmd_control(args: argparse.Namespace) -> int:
+def plant_of(args: argparse.Namespace) -> PlantParams:
+    """The simulator's rig from --plant-file and --plant (the paper's without); UsageError naming
+    the field, or the driver when it is not the simulator."""
     from app.cli.experiment import plant_from
+
+    if (args.plant or args.plant_file) and args.driver != "sim":
+        raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
+    return plant_from(args.plant, args.plant_file)
+
+
+def cmd_control(args: argparse.Namespace) -> int:
     from app.rt import control_main
 
     check_control(args)
     args.name = segment_name(args.name)
-    if (args.plant or args.plant_file) and args.driver != "sim":
-        raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
-    args.plant_params = plant_from(args.plant, args.plant_file)
+    args.plant_params = plant_of(args)
     try:
         return control_main.run(args)
     except ValueError as exc:  # the driver's or the segment's refusal, naming the option

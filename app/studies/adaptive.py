@@ -17,8 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 from app.experiments.plans import Plan, SinePlan, StepPlan
-from app.experiments.runner import simulate_plan
-from app.experiments.service import all_metrics
+from app.experiments.runner import run_metrics, simulate_plan
 from app.paper import PAPER
 from app.studies.tune import J_NO_LOAD, Scenario, scenarios
 from drivers.sim.params import PlantParams
@@ -36,8 +35,7 @@ DRIFT_SINE = SinePlan(duration_s=60.0)
 
 
 def _metrics(plan: Plan, controller: str, s: Scenario | PlantParams) -> dict[str, Any]:
-    r = simulate_plan(plan, controller, plant=s.plant() if isinstance(s, Scenario) else s)
-    return all_metrics(r.plan, r.data, r.model.dp_max)
+    return run_metrics(simulate_plan(plan, controller, plant=s.plant() if isinstance(s, Scenario) else s))
 
 
 def _judged(kind: str, m: dict[str, Any], rise_base: float | None, sine_ref: float | None) -> dict[str, Any]:
@@ -55,19 +53,18 @@ def _judged(kind: str, m: dict[str, Any], rise_base: float | None, sine_ref: flo
     return entry
 
 
-def _plans(s: Scenario) -> list[tuple[str, Plan]]:
-    return [("step", StepPlan()), ("sine", SinePlan())]
+PLANS: tuple[tuple[str, Plan], ...] = (("step", StepPlan()), ("sine", SinePlan()))
+"""The paper's experiments (a) and (b) on every scenario (the J 0.036 steps are (c))."""
 
 
 def bench_adaptive(spread: float = 0.2, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every scenario × plan for both laws (and PID-ZN's sine), the targets judged: JSON-ready."""
     say = progress or (lambda _m: None)
-    limit = PAPER.overshoot_max_pct.value
     cases = scenarios(spread)
     runs: dict[tuple[str, str, str], dict[str, Any]] = {}
     for s in cases:
         say(s.name)
-        for kind, plan in _plans(s):
+        for kind, plan in PLANS:
             for law in LAWS:
                 runs[(s.name, kind, law)] = _metrics(plan, law, s)
             if kind == "sine":
@@ -75,7 +72,7 @@ def bench_adaptive(spread: float = 0.2, progress: Callable[[str], None] | None =
     nominal = {s.J: s.name for s in cases if s.A_scale == s.B_scale == 1.0}
     rows: list[dict[str, Any]] = []
     for s in cases:
-        for kind, _ in _plans(s):
+        for kind, _ in PLANS:
             base = runs[(nominal[s.J], kind, "pi-mbpi")]["rise_time_s"] if kind == "step" else None
             sine_ref = runs[(s.name, kind, REFERENCE)]["max_abs_error_rad"] if kind == "sine" else None
             judged = {law: _judged(kind, runs[(s.name, kind, law)], base, sine_ref) for law in LAWS}
@@ -88,4 +85,10 @@ def bench_adaptive(spread: float = 0.2, progress: Callable[[str], None] | None =
         judged = {law: _judged(kind, _metrics(plan, law, DRIFT), base, sine_ref) for law in LAWS}
         rows.append({"scenario": DRIFT_NAME, "plan": kind, **judged})
     met = {law: sum(r[law]["met"] for r in rows) for law in LAWS}
-    return {"spread": spread, "rows": rows, "met": met, "cases": len(rows), "overshoot_limit_pct": limit}
+    return {
+        "spread": spread,
+        "rows": rows,
+        "met": met,
+        "cases": len(rows),
+        "overshoot_limit_pct": PAPER.overshoot_max_pct.value,
+    }
