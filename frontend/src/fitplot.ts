@@ -4,11 +4,11 @@
 import uPlot from "uplot";
 import { type Answer, type Schemas } from "./api/client";
 import { fmt, h } from "./dom";
+import { DEG } from "./units";
 
 type Fit = Answer<Schemas["CalibrationFit"]>;
 type Curve = Fit["runs"][number];
 
-const DEG = 180 / Math.PI;
 const HEIGHT = 170;
 const MEASURED = "#1f6feb";
 const MODEL = "#d1242f";
@@ -43,10 +43,15 @@ export class FitPlots {
 
   /** A message in place of the charts (loading, or why there is none). */
   clear(message: string): void {
+    this.destroy();
+    this.charts.replaceChildren(h("p", { class: "muted", "data-fit-message": "" }, message));
+  }
+
+  private destroy(): void {
     this.plots.forEach((p) => p.destroy());
     this.plots = [];
     delete this.el.dataset.run;
-    this.charts.replaceChildren(h("p", { class: "muted", "data-fit-message": "" }, message));
+    this.charts.replaceChildren();
   }
 
   private width(): number {
@@ -56,8 +61,7 @@ export class FitPlots {
   private draw(i: number): void {
     const c: Curve | undefined = this.fit?.runs[i];
     if (!c) return;
-    this.clear("");
-    this.charts.replaceChildren();
+    this.destroy();
     for (const b of this.chooser.querySelectorAll("button")) b.setAttribute("aria-pressed", String(b.dataset.fitRun === c.run_id));
     this.el.dataset.run = c.run_id;
     this.el.dataset.points = String(c.t_s.length);

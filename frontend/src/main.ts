@@ -13,6 +13,7 @@ import { SetpointPanel } from "./setpoint";
 import { StudiesPanel } from "./studies";
 import { installEstop, LeaseBox, showHealth, showTrip } from "./status";
 import { SampleStore } from "./store";
+import { DEG } from "./units";
 
 // A request that fails because the server is unreachable (fetch's TypeError) is expected
 // while it restarts: the connection state says so and the next poll retries. A refusal by
@@ -78,7 +79,7 @@ connectTelemetry({
 });
 window.setInterval(() => {
   const l = store.latest;
-  readout.textContent = `φ ${fmt((l.angle_rad ?? NaN) * (180 / Math.PI), 2, "°")} · ref ${fmt((l.reference_rad ?? NaN) * (180 / Math.PI), 2, "°")} · Δp ${fmt(l.dp_cmd_kgcm2, 3, "kg/cm²")} · τ ${fmt(l.torque_est_nm, 2, "N·m")}`;
+  readout.textContent = `φ ${fmt((l.angle_rad ?? NaN) * DEG, 2, "°")} · ref ${fmt((l.reference_rad ?? NaN) * DEG, 2, "°")} · Δp ${fmt(l.dp_cmd_kgcm2, 3, "kg/cm²")} · τ ${fmt(l.torque_est_nm, 2, "N·m")}`;
 }, 200);
 
 // State, health, lease: polled; events make the changes immediate.

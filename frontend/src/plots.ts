@@ -4,8 +4,8 @@
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
 import type { SampleStore } from "./store";
+import { DEG } from "./units";
 
-const DEG = 180 / Math.PI;
 const PLOT_HEIGHT = 128; // four plots and their legends fit a 1280×800 screen
 
 interface PlotSpec {

@@ -3,10 +3,9 @@
 import uPlot from "uplot";
 import { api, must, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
-import { metricUnit } from "./units";
+import { DEG, metricUnit } from "./units";
 
 type Run = Schemas["RunPublic"];
-const DEG = 180 / Math.PI;
 const COLORS = ["#1f6feb", "#d1242f", "#2da44e", "#8250df", "#bf8700", "#0a3069"];
 
 interface Column {

@@ -2,8 +2,8 @@
 // in torque mode, a torque reference instead.
 import { api, errorText } from "./api/client";
 import { fmt, h, toast } from "./dom";
+import { DEG } from "./units";
 
-const DEG = 180 / Math.PI;
 
 export class SetpointPanel {
   private limitRad = 1.6;

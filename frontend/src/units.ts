@@ -1,5 +1,8 @@
 // Units of gains and metrics, for labels: every number on the panel carries its unit.
 
+/** Degrees per radian: the panel shows angles in °, the server sends them in rad. */
+export const DEG = 180 / Math.PI;
+
 export const GAIN_UNITS: Record<string, string> = {
   Kp: "(kg/cm²)/rad",
   Ki: "(kg/cm²)/(rad·s)",
