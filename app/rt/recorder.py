@@ -52,8 +52,11 @@ JOURNAL_SUFFIX = ".journal"
 META_SUFFIX = ".journal.json"
 BAD_SUFFIX = ".bad"  # a journal set aside: its metadata did not validate
 ROW_BYTES = 8 * N_CHANNELS
-LEGACY_CHANNELS = CHANNELS[: CHANNELS.index("fault") + 1]
-"""A journal's columns when its metadata names none (written before journals said: segment schema ≤ 4)."""
+LEGACY_CHANNELS = ("t_s", "reference_rad", "angle_rad", "angle_true_rad", "velocity_rad_s", "dp_cmd_kgcm2",
+                   "p1_kgcm2", "p2_kgcm2", "torque_est_nm", "torque_meas_nm", "torque_ref_nm", "inertia_kgm2",
+                   "fault")  # fmt: skip
+"""A journal's columns when its metadata names none (written before journals said: segment schema
+≤ 4). A record of what was, so spelled out: not derived from today's CHANNELS."""
 
 
 class JournalSource(BaseModel):
