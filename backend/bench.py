@@ -83,10 +83,32 @@ async def _gain_latency(base: str, token: str, ws_url: str, n: int) -> tuple[lis
     return put, lat
 
 
+LOOP_FIGURES = (
+    "lateness_p99_us",
+    "lateness_p999_us",
+    "lateness_max_us",
+    "compute_p50_us",
+    "compute_p999_us",
+    "compute_max_us",
+    "publish_p99_us",
+    "steady",
+    "startup_lateness_max_us",
+    "startup_compute_max_us",
+    "service_count",
+    "service_p99_us",
+    "service_max_us",
+)
+"""The loop's statistics the bench reports (steady state's once `steady` is 1; start-up's worst apart)."""
+
+
 def bench_api(
     clients: int = 50, seconds: float = 20.0, rate_hz: float = 50.0, gain_changes: int = 200
 ) -> dict[str, Any]:
-    """Start `softarm serve --headless`, load it, and report the figures."""
+    """Start `softarm serve --headless`, load it, and report the figures (and, first, the bare loop's
+    lateness on this machine in the same run: the baseline the loop's is judged against)."""
+    from app.rt.bench import bare_baseline
+
+    bare = bare_baseline(min(10.0, seconds))
     name = f"softarm-bench-api-{uuid.uuid4().hex[:6]}"
     port = _free_port()
     token = uuid.uuid4().hex
@@ -139,6 +161,7 @@ def bench_api(
         "frames_fraction_min": min(o["frames"] for o in outs) / expected,
         "frames_fraction_median": float(np.median([o["frames"] for o in outs])) / expected,
         "latency_ms": {"p50": _pct(ages, 50), "p95": _pct(ages, 95), "max": max(ages) if ages else float("nan")},
-        "loop": {k: after[k] for k in ("lateness_p99_us", "lateness_p999_us", "lateness_max_us")}
+        "loop": {k: after[k] for k in LOOP_FIGURES}
         | {"overruns_during": after["overruns"] - before["overruns"], "ticks_during": after["ticks"] - before["ticks"]},
+        "bare_loop_lateness_us": bare,
     }

@@ -145,8 +145,11 @@ def cmd_bench_api(args: argparse.Namespace) -> int:
                 f"{100 * result['frames_fraction_min']:.1f} % (target ≥ 95 %), sample-to-client latency "
                 f"p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms (target ≤ 30)")  # fmt: skip
     loop = result["loop"]
+    bare = result["bare_loop_lateness_us"]
     common.echo(f"loop meanwhile: lateness p99 {loop['lateness_p99_us']:.0f} µs, "
-                f"p99.9 {loop['lateness_p999_us']:.0f} µs, {loop['overruns_during']:.0f} overruns in "
+                f"p99.9 {loop['lateness_p999_us']:.0f} µs (bare loop {bare['p999']:.0f} µs: target ≤ bare + 50), "
+                f"compute p99.9 {loop['compute_p999_us']:.1f} µs (target ≤ 50), publish p99 "
+                f"{loop['publish_p99_us']:.2f} µs (target ≤ 5), {loop['overruns_during']:.0f} overruns in "
                 f"{loop['ticks_during']:.0f} ticks")  # fmt: skip
     return 0
 

@@ -29,6 +29,10 @@ _COMPILED_MODULES = (
     "app/rt/timing.py",
     "app/rt/safety.py",
     "app/rt/core.py",
+    "app/rt/native.py",
+    "app/rt/fastloop.py",
+    "app/rt/ring.py",
+    "app/rt/shm.py",
     "app/channels.py",
     "app/ident/joint.py",
 )

@@ -188,6 +188,28 @@ class Clamps(Protocol):
     def clamp(self, angle_rad: float | None) -> None: ...
 
 
+@dataclass
+class CompiledPlant:
+    """A simulated joint's arrays, for the compiled loop to read and write itself (no interpreter
+    per tick): plant state, parameters, the noise block with its cursor, and its generator."""
+
+    x: npt.NDArray[np.float64]
+    pp: npt.NDArray[np.float64]
+    noise: npt.NDArray[np.float64]
+    rng: np.random.Generator
+
+
+@runtime_checkable
+class RunsCompiled(Protocol):
+    """The driver's read and write are compiled plant code (the simulator's): the compiled loop
+    calls that code itself. `compiled_plant` gives its arrays as they are now (None: its I/O is
+    Python after all, e.g. a subclass that overrides read or write); `noise_k` is the block's cursor."""
+
+    noise_k: int
+
+    def compiled_plant(self) -> CompiledPlant | None: ...
+
+
 @dataclass(frozen=True)
 class Capabilities:
     """A driver's optional features, each the driver itself typed as that feature, or None."""
@@ -201,6 +223,7 @@ class Capabilities:
     load: AttachesLoad | None = None
     params: UpdatesParams | None = None
     clamp: Clamps | None = None
+    compiled: RunsCompiled | None = None
 
     def names(self) -> list[str]:
         """The features present (for logs and the published layout)."""
@@ -219,4 +242,5 @@ def capabilities(hw: object) -> Capabilities:
         load=hw if isinstance(hw, AttachesLoad) else None,
         params=hw if isinstance(hw, UpdatesParams) else None,
         clamp=hw if isinstance(hw, Clamps) else None,
+        compiled=hw if isinstance(hw, RunsCompiled) and hw.compiled_plant() is not None else None,
     )

@@ -41,21 +41,33 @@ def _reader(name: str, rate_hz: float, stop: Any, out: Any) -> None:
 
 
 def bare_loop(seconds: float, period_ns: int = 500_000, margin_ns: int = 400_000) -> dict[str, float]:
-    """The same sleep-then-spin wait with no work per tick: what the OS gives any loop here."""
-    from app.rt.timing import new_histogram, record
+    """The loop's own wait (compiled, the same code) with no work per tick: what the OS gives any loop here."""
+    from app.rt.fastloop import bare_ticks
+    from app.rt.timing import new_histogram
 
-    ns = time.perf_counter_ns
     h = new_histogram()
-    start = ns() + 1_000_000
-    for k in range(round(seconds * 1e9 / period_ns)):
-        deadline = start + k * period_ns
-        remaining = deadline - ns() - margin_ns
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
-        while ns() < deadline:
-            pass
-        record(h, float(ns() - deadline))
+    bare_ticks(0, period_ns, margin_ns, h)  # compiled (or loaded) before the timed ticks
+    bare_ticks(round(seconds * 1e9 / period_ns), period_ns, margin_ns, h)
     return summary_us(h)
+
+
+def _bare_child(seconds: float, out: Any) -> None:
+    from app.rt.loop import setup_realtime
+
+    setup_realtime()
+    out.put(bare_loop(seconds))
+
+
+def bare_baseline(seconds: float = 10.0) -> dict[str, float]:
+    """The bare loop in a process of its own with the loop's real-time settings (its CPU, SCHED_FIFO):
+    the machine's tail, for a bench whose loop runs in another process (`softarm bench api`)."""
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    proc = ctx.Process(target=_bare_child, args=(seconds, out), daemon=True)
+    proc.start()
+    result: dict[str, float] = out.get(timeout=seconds + 60)
+    proc.join(10)
+    return result
 
 
 def bench_loop(

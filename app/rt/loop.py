@@ -2,6 +2,9 @@
 
 Absolute deadlines; sleep until shortly before each, then spin. Where the OS lets it,
 SCHED_FIFO, CPU affinity and locked memory; where not, it says so once and goes on.
+On the simulator the loop itself is compiled (app.rt.fastloop.run_sim): Python runs only
+for commands, plan events and a 10 Hz service. A driver whose I/O is Python (the testbed,
+the mock) runs the same compiled pieces around its read and write, one call each per tick.
 After start-up the garbage collector is run and frozen, and a tick allocates no
 containers. Overruns are counted, never absorbed: a late tick still runs, and the plant
 behind a simulated driver advances by exactly each tick's period.
@@ -39,21 +42,20 @@ from app.experiments.program import (
     plan_law,
     reference_at,
 )
-from app.rt import lifeline, locks, shm
+from app.rt import fastloop, lifeline, locks, shm
 from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.cpus import rt_cpu
+from app.rt.fastloop import LF, LI, Ev
+from app.rt.native import orphaned, signalled, wait_until
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
-from app.rt.timing import new_histogram, percentile, record, record_tick
 from drivers.params import JointParams
-from drivers.protocol import FaultKind, Hardware, Status, capabilities, new_sensor_frame
+from drivers.protocol import FaultKind, Hardware, RunsCompiled, Status, capabilities, new_sensor_frame
 
 log = logging.getLogger(__name__)
 
-OUTER_RATIO = 10
+OUTER_RATIO = fastloop.OUTER_RATIO
 PRESET_NAMES: tuple[str, ...] = tuple(PRESETS)
-STATE_EVERY = 10  # ticks between state publications (200 Hz)
-STATS_EVERY = 200  # ticks between timing statistics (10 Hz)
 _ERROR = int(Status.ERROR)  # the tick compares a plain int: an IntEnum lookup costs ~0.07 µs
 _PROG_KINDS = frozenset(float(k) for k in ProgKind)
 
@@ -104,13 +106,17 @@ def setup_realtime(priority: int = 50, cpu: int | None = None) -> RealtimeSetup:
     return rt
 
 
-def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
-    """Sleep until margin_ns before the deadline (perf_counter ns), then spin to it: a sleep alone wakes late."""
-    remaining = deadline_ns - time.perf_counter_ns() - margin_ns
-    if remaining > 0:
-        time.sleep(remaining * 1e-9)
-    while time.perf_counter_ns() < deadline_ns:
-        pass
+class _LoopWord:
+    """A ControlLoop attribute that is a word of its int64 loop vector (`li`), which the compiled loop keeps."""
+
+    def __init__(self, word: LI) -> None:
+        self.word = int(word)
+
+    def __get__(self, loop: ControlLoop, owner: type | None = None) -> int:
+        return int(loop.li[self.word])
+
+    def __set__(self, loop: ControlLoop, value: int) -> None:
+        loop.li[self.word] = value
 
 
 class ControlLoop:
@@ -164,14 +170,16 @@ class ControlLoop:
         self.gains = {n: resolve(n)[1].to_vector() for n in PRESET_NAMES}
         self.controller = PRESET_NAMES.index(controller)
         self.g = self.gains[controller].copy()
-        self.hist_late = new_histogram()
-        self.hist_compute = new_histogram()
-        self.hist_period = new_histogram()
-        self.hist_publish = new_histogram()
-        self.ticks = 0
-        self.overruns = 0
-        self.missed_outer = 0
-        self.cmd_done = 0
+        # The loop's counters and deadlines (LI) and its floats (LF): shared with the compiled loop.
+        self.li, self.lf = fastloop.new_loop_vectors(self.period_ns, self.margin_ns, self.dt, self.model.J)
+        self.hists = fastloop.new_histograms()
+        self.hist_late = self.hists[fastloop.H_LATE]
+        self.hist_compute = self.hists[fastloop.H_COMPUTE]
+        self.hist_period = self.hists[fastloop.H_PERIOD]
+        self.hist_publish = self.hists[fastloop.H_PUBLISH]
+        self.hist_service = self.hists[fastloop.H_SERVICE]
+        self._state_idx = np.array([shm.ST[n] for n in fastloop.STATE_DYNAMIC], dtype=np.int64)
+        self._stats_idx = np.array([shm.SS[n] for n in fastloop.STATS_COMPILED], dtype=np.int64)
         self.plan_seq = 0
         self.plan_status = shm.PlanStatus.IDLE
         self.plan_start_index = -1
@@ -181,7 +189,6 @@ class ControlLoop:
         self.record_start_index = -1
         self.record_end_index = -1
         self.load_kg = 0.0
-        self.inertia_kgm2 = self.model.J  # what the samples record; read from the driver where it changes
         self.run_seq = 0
         self.plan_run = 0
         self.record_run = 0
@@ -190,12 +197,38 @@ class ControlLoop:
         self.rig = rig  # the device this loop drives (app.rt.locks.rig_of), held for its lifetime
         self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
         self._locks: list[locks.Lock] = []
-        self._stale_cursor = -2.0  # a recorder cursor given up on (a dead recorder is not waited for)
         self.recorder_give_up_ns = round(recorder_give_up_s * 1e9)  # a recorder's cursor may stay put this long
         self._state_buf = np.zeros(shm.N_STATE)
         self._stats_buf = np.zeros(shm.N_STATS)
         self.writer: shm.SegmentWriter | None = None
-        self._load_due: tuple[float, float] | None = None  # (kg, plan time) of a pending load
+        self._load_kg_due = 0.0  # a pending load's mass (due at plan time lf[LOAD_AT])
+
+    # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
+
+    ticks = _LoopWord(LI.K)
+    overruns = _LoopWord(LI.OVERRUNS)
+    missed_outer = _LoopWord(LI.MISSED_OUTER)
+    cmd_done = _LoopWord(LI.CMD_DONE)
+    _stale_cursor = _LoopWord(LI.STALE_CURSOR)  # a recorder cursor given up on (a dead recorder is not waited for)
+
+    @property
+    def inertia_kgm2(self) -> float:
+        """What the samples record as the joint's inertia; read from the driver where it changes."""
+        return float(self.lf[LF.INERTIA])
+
+    @inertia_kgm2.setter
+    def inertia_kgm2(self, j: float) -> None:
+        self.lf[LF.INERTIA] = j
+
+    @property
+    def _load_due(self) -> tuple[float, float] | None:
+        """(kg, plan time) of a pending load."""
+        at = float(self.lf[LF.LOAD_AT])
+        return None if math.isinf(at) else (self._load_kg_due, at)
+
+    @_load_due.setter
+    def _load_due(self, due: tuple[float, float] | None) -> None:
+        self._load_kg_due, self.lf[LF.LOAD_AT] = due if due is not None else (0.0, math.inf)
 
     # -- lifecycle -----------------------------------------------------------------------
 
@@ -255,10 +288,36 @@ class ControlLoop:
         bumpless(cs, int(Law.PID), self.g.copy(), self.m, y, ref)
         trip(cs, int(Fault.ESTOP), 0.0)
         reference_at(self.prog, 0.0, self.prog_out.copy())
-        h = new_histogram()
-        record(h, 1.0)
-        record_tick(h, h, h, h, 1.0, 1.0, 1.0, 1.0)
-        percentile(h, 0.5)
+        self._warm_up_loop()
+
+    def _warm_up_loop(self) -> None:
+        """Every piece of the compiled loop once, on a scratch ring and scratch vectors."""
+        li, lf = fastloop.new_loop_vectors(self.period_ns, 0, self.dt, self.model.J)
+        hists = fastloop.new_histograms()
+        header = np.zeros(shm.N_HEADER_WORDS, dtype=np.int64)
+        ring_seq, ring = np.zeros(4), np.zeros((4, N_CHANNELS))
+        state, stats = np.zeros(shm.N_STATE), np.zeros(shm.N_STATS)
+        li[LI.N_END] = 2
+        sidx, tidx = self._state_idx, self._stats_idx
+        state_buf, stats_buf = state.copy(), stats.copy()
+        fastloop.tick_wait(li)
+        fastloop.tick_end(li, lf, header, ring_seq, ring, self.sample_row, self.cs.copy(), self.ref, self.plan,
+                          self.prog, state, state_buf, sidx, stats, stats_buf, tidx, hists)  # fmt: skip
+        fastloop.tick_done(li, hists, stats, self._stats_idx)
+        signalled(-1)
+        orphaned(0)
+        fastloop.recorder_behind(li, header, 4)
+        fastloop.publish_state(state, state.copy(), self._state_idx, 0.0, self.cs, self.ref, self.plan, self.prog)
+        fastloop.publish_stats(stats, stats.copy(), self._stats_idx, li, hists)
+        wait_until(0, 0)
+        plant = self.caps.compiled.compiled_plant() if self.caps.compiled is not None else None
+        if plant is not None:
+            li[LI.K] = 0
+            fastloop.run_sim(li, lf, self.cs.copy(), self.g.copy(), self.m, self.y.copy(), self.ref.copy(),
+                             self.frame.copy(), self.sup.copy(), self.supcfg, self.prog, self.plan.copy(),
+                             self.prog_out.copy(), self.sample.copy(), plant.x.copy(), plant.pp.copy(),
+                             plant.noise.copy(), np.random.default_rng(0), header, ring_seq, ring, state, state_buf,
+                             sidx, stats, stats_buf, tidx, hists)  # fmt: skip
 
     def request_stop(self, *_: object) -> None:
         self._stop = True
@@ -283,7 +342,7 @@ class ControlLoop:
                 break
             if self.period_ns:
                 deadline += self.period_ns
-                _sleep_until(deadline, self.margin_ns)
+                wait_until(deadline, self.margin_ns)
             self._one_tick(t)
             if writer is not None:  # readers see the ramp, and a heartbeat: stopping is not hanging
                 writer.publish(self.sample_row)
@@ -335,73 +394,115 @@ class ControlLoop:
         gc.disable()
         if not self._active:
             self._activate()
+        # A signal's byte on this pipe (written by Python's C handler) is what the compiled loop sees.
+        wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        old_wake = signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
+        self.li[LI.WAKE_FD] = wake_r
+        self.li[LI.PARENT_PID] = self.parent_pid or 0
         try:
             self._run(n_end)
         finally:
+            signal.set_wakeup_fd(old_wake)
+            self.li[LI.WAKE_FD] = -1
+            os.close(wake_r)
+            os.close(wake_w)
             gc.enable()
             gc.unfreeze()
 
     def _run(self, n_end: float) -> None:
-        ns = time.perf_counter_ns
-        period = self.period_ns
-        margin = self.margin_ns
-        start = ns() + 1_000_000
-        prev_wake = start
-        writer = self.writer
-        assert writer is not None
-        header = writer.header
-        k = k0 = self.ticks
-        half_ring = writer.capacity // 2
-        faster = self.speed != 1.0  # simulated time only: may wait for the recorder, never in real time
+        li = self.li
+        li[LI.N_END] = fastloop.NEVER if math.isinf(n_end) else int(n_end)
+        li[LI.START_NS] = time.perf_counter_ns() + 1_000_000
+        li[LI.PREV_WAKE] = li[LI.START_NS]
+        li[LI.K0] = li[LI.K]
+        li[LI.FASTER] = int(self.speed != 1.0)  # simulated time only: may wait for the recorder, never in real time
+        self._publish_stats()  # what the OS granted, in the record the compiled loop rewrites
+        plant = self.caps.compiled
+        try:
+            if plant is not None:
+                self._run_compiled(plant)
+            else:
+                self._run_python()
+        finally:
+            fastloop.tick_done(li, self.hists, self._stats_buf, self._stats_idx)
+            self._publish_stats()
+
+    def _ring_args(self) -> tuple[Any, ...]:
+        """What tick_end and run_sim take after the tick's vectors: the segment and the statistics."""
+        w = self.writer
+        assert w is not None
+        return (w.header, w.ring_seq, w.ring, w.state, self._state_buf, self._state_idx, w.stats, self._stats_buf,
+                self._stats_idx, self.hists)  # fmt: skip
+
+    def _run_compiled(self, driver: RunsCompiled) -> None:
+        """The simulator: the whole loop in machine code, Python only for the events it returns."""
+        li = self.li
+        ring = self._ring_args()
+        while not self._stop:
+            plant = driver.compiled_plant()  # afresh: configure and update_params replace its arrays
+            assert plant is not None
+            li[LI.NOISE_K] = driver.noise_k
+            ev = fastloop.run_sim(li, self.lf, self.cs, self.g, self.m, self.y, self.ref, self.frame, self.sup,
+                                  self.supcfg, self.prog, self.plan, self.prog_out, self.sample, plant.x, plant.pp,
+                                  plant.noise, plant.rng, *ring)  # fmt: skip
+            driver.noise_k = int(li[LI.NOISE_K])
+            if ev & Ev.END:
+                break
+            self._service(ev)
+
+    def _run_python(self) -> None:
+        """A driver whose I/O is Python: the same compiled pieces, one call each, around its read and write."""
+        li, lf, hists = self.li, self.lf, self.hists
+        w = self.writer
+        assert w is not None
+        header = w.header
+        cs, ref, plan, prog, row = self.cs, self.ref, self.plan, self.prog, self.sample_row
+        ring = self._ring_args()
+        tick_wait, tick_end, tick_done = fastloop.tick_wait, fastloop.tick_end, fastloop.tick_done
+        stats_buf, stats_idx = self._stats_buf, self._stats_idx
+        k_end = int(li[LI.N_END])
+        dt = self.dt
+        while not self._stop:
+            tick_done(li, hists, stats_buf, stats_idx)
+            if li[LI.K] >= k_end:
+                break
+            k = tick_wait(li)
+            self._one_tick(k * dt)
+            ev = tick_end(li, lf, header, ring[1], ring[2], row, cs, ref, plan, prog, *ring[3:])
+            if ev:
+                self._service(ev)
+
+    def _service(self, ev: int) -> None:
+        """What Python does between two ticks: commands, a plan's events, the lifeline; a signal's
+        handler has run by now (the interpreter ran it on the compiled loop's return)."""
+        self.li[LI.SERVICED] = 1  # this time is the loop's service (published apart from compute)
+        t = (self.ticks - 1) * self.dt  # the tick just run
+        if ev & Ev.COMMAND:
+            self._handle_commands(t)
+        if ev & Ev.PLAN:
+            self._plan_events()
+        if ev & (Ev.COMMAND | Ev.PLAN):
+            self._publish_state(t)
+        if ev & Ev.RECORDER:
+            assert self.writer is not None
+            self._wait_for_recorder(self.writer, self.writer.capacity // 2)
+        if ev & Ev.STATS and self.caps.link_counters is not None:
+            self._publish_stats()  # the link's counters are Python's to read
+        if ev & (Ev.STATS | Ev.SIGNAL) and lifeline.orphaned(self.parent_pid):
+            log.warning("the supervisor (pid %s) is gone: stopping", self.parent_pid)
+            self._stop = True
+
+    def _plan_events(self) -> None:
+        """The plan's time is up, it tripped, or its load is due (what tick_end flagged)."""
         plan, cs = self.plan, self.cs
-        # Indices as plain ints, looked up once: an IntEnum member costs ~0.1 µs per lookup.
-        recorder_next, cmd_tail = int(shm.HeaderWord.RECORDER_NEXT), int(shm.HeaderWord.CMD_TAIL)
-        pl_active, pl_done, pl_t, c_fault = int(PL.ACTIVE), int(PL.DONE), int(PL.T), int(C.FAULT)
-        while not self._stop and k < n_end:
-            if faster:  # the lag checked here: the wait is called only when the recorder falls behind
-                cursor = header[recorder_next]
-                if cursor >= 0 and writer.head - cursor > half_ring:
-                    self._wait_for_recorder(writer, half_ring)
-            deadline = start + (k - k0) * period if period else ns()
-            if period:
-                _sleep_until(deadline, margin)
-            wake = ns()
-            t = k * self.dt
-            self._one_tick(t)
-            p0 = ns()
-            writer.publish(self.sample_row)
-            p1 = ns()
-            if k % OUTER_RATIO == 0:
-                writer.beat(time.monotonic_ns())  # 200 Hz is plenty for health checks
-            if header[cmd_tail] > self.cmd_done:
-                self._handle_commands(t)
-            if plan[pl_done] != 0.0 and plan[pl_active] != 0.0:
-                self._finish_plan(shm.PlanStatus.COMPLETED)
-            if plan[pl_active] != 0.0 and cs[c_fault] != 0.0:
-                self._finish_plan(shm.PlanStatus.ABORTED)
-            if self._load_due is not None and plan[pl_t] >= self._load_due[1]:
-                self._load(self._load_due[0])
-                self._load_due = None
-            if k % STATE_EVERY == 0:
-                self._publish_state(t)
-            done = ns()
-            late = wake - deadline
-            if period:
-                if done > deadline + period:
-                    self.overruns += 1
-                if k % OUTER_RATIO == 0 and late > period:
-                    self.missed_outer += 1
-            record_tick(self.hist_late, self.hist_period, self.hist_compute, self.hist_publish,
-                        float(late), float(wake - prev_wake), float(done - wake), float(p1 - p0))  # fmt: skip
-            prev_wake = wake
-            k += 1
-            self.ticks = k
-            if k % STATS_EVERY == 0:
-                self._publish_stats()
-                if lifeline.orphaned(self.parent_pid):
-                    log.warning("the supervisor (pid %s) is gone: stopping", self.parent_pid)
-                    self._stop = True
-        self._publish_stats()
+        if plan[PL.DONE] != 0.0 and plan[PL.ACTIVE] != 0.0:
+            self._finish_plan(shm.PlanStatus.COMPLETED)
+        if plan[PL.ACTIVE] != 0.0 and cs[C.FAULT] != 0.0:
+            self._finish_plan(shm.PlanStatus.ABORTED)
+        due = self._load_due
+        if due is not None and plan[PL.T] >= due[1]:
+            self._load(due[0])
+            self._load_due = None
 
     def _wait_for_recorder(self, writer: shm.SegmentWriter, half_ring: int) -> None:
         """Let the recorder catch up (simulated time only), so no run loses a sample.
@@ -418,7 +519,7 @@ class ControlLoop:
         while writer.head - header[word] > half_ring and not self._stop:
             if time.perf_counter_ns() > give_up:
                 if header[word] == cursor:
-                    self._stale_cursor = cursor
+                    self.li[LI.STALE_CURSOR] = cursor
                 return
             time.sleep(0.0005)
 
@@ -446,19 +547,12 @@ class ControlLoop:
     # -- publication ---------------------------------------------------------------------
 
     def _publish_state(self, t: float) -> None:
+        """The state record: Python's fields here, the tick's own (fastloop.STATE_DYNAMIC) by the
+        compiled code, which also republishes it at 200 Hz from this buffer."""
         assert self.writer is not None
         v = self._state_buf
         st = shm.ST
-        v[st["t_s"]] = t
-        v[st["law"]] = self.cs[C.LAW]
         v[st["controller"]] = self.controller
-        v[st["fault"]] = self.cs[C.FAULT]
-        v[st["fault_t_s"]] = self.cs[C.FAULT_T]
-        v[st["reference_rad"]] = self.ref[R.ANGLE]
-        v[st["torque_ref_nm"]] = self.cs[C.TAU_REF]
-        v[st["plan_active"]] = self.plan[PL.ACTIVE]
-        v[st["plan_t_s"]] = self.plan[PL.T]
-        v[st["plan_duration_s"]] = self.prog[Prog.DURATION]
         v[st["plan_seq"]] = self.plan_seq
         v[st["plan_status"]] = self.plan_status
         v[st["plan_start_index"]] = self.plan_start_index
@@ -475,27 +569,14 @@ class ControlLoop:
         v[st["dp_max_kgcm2"]] = self.model.dp_max
         v[st["angle_limit_rad"]] = self.m[M.PHIMAX]
         v[st["plan_run"]] = self.plan_run
-        adaptive = int(self.cs[C.LAW]) == Law.PI_MBPI_ADAPTIVE  # (the estimate: in the samples)
-        v[st["adapt_updates"]] = self.cs[C.ADAPT_N] if adaptive else math.nan
-        self.writer.write_record(self.writer.state, v)
+        fastloop.publish_state(self.writer.state, v, self._state_idx, t, self.cs, self.ref, self.plan, self.prog)
 
     def _publish_stats(self) -> None:
+        """The statistics record: what the OS granted and the link's counters here, the timings
+        (fastloop.STATS_COMPILED) by the compiled code, which also republishes it at 10 Hz."""
         assert self.writer is not None
         v = self._stats_buf
         ss = shm.SS
-        v[ss["ticks"]] = self.ticks
-        v[ss["overruns"]] = self.overruns
-        v[ss["missed_outer"]] = self.missed_outer
-        for prefix, h in (("lateness", self.hist_late), ("compute", self.hist_compute), ("period", self.hist_period)):
-            v[ss[f"{prefix}_p50_us"]] = percentile(h, 0.5) / 1e3
-            v[ss[f"{prefix}_p99_us"]] = percentile(h, 0.99) / 1e3
-            v[ss[f"{prefix}_p999_us"]] = percentile(h, 0.999) / 1e3
-            v[ss[f"{prefix}_max_us"]] = h[1] / 1e3
-        v[ss["publish_p50_us"]] = percentile(self.hist_publish, 0.5) / 1e3
-        v[ss["publish_p99_us"]] = percentile(self.hist_publish, 0.99) / 1e3
-        v[ss["publish_max_us"]] = self.hist_publish[1] / 1e3
-        p50 = percentile(self.hist_period, 0.5)
-        v[ss["rate_hz"]] = 1e9 / p50 if p50 > 0 else 0.0
         v[ss["rt_fifo"]] = float(self.rt.fifo)
         v[ss["rt_affinity"]] = float(self.rt.affinity)
         v[ss["rt_mlock"]] = float(self.rt.mlock)
@@ -506,7 +587,7 @@ class ControlLoop:
             v[ss["driver_late"]] = c.late
             v[ss["driver_dup"]] = c.duplicate
             v[ss["driver_misses"]] = c.no_data_reads
-        self.writer.write_record(self.writer.stats, v)
+        fastloop.publish_stats(self.writer.stats, v, self._stats_idx, self.li, self.hists)
 
     # -- commands ------------------------------------------------------------------------
 

@@ -129,8 +129,9 @@ class PlanStatus(enum.IntEnum):
     ABORTED = 3
 
 
-STATS_FIELDS: tuple[str, ...] = (
-    "seq",
+# Statistics record (float64), under a seqlock: the loop's timings (written by its compiled code,
+# app.rt.fastloop, by position in these groups), what the OS granted, the driver's link counters.
+LOOP_STATS: tuple[str, ...] = (
     "ticks",
     "overruns",
     "missed_outer",
@@ -150,6 +151,20 @@ STATS_FIELDS: tuple[str, ...] = (
     "publish_p99_us",
     "publish_max_us",
     "rate_hz",
+)
+# Start-up (the first app.rt.fastloop.STARTUP_TICKS) apart: LOOP_STATS are steady state's once
+# `steady` is 1; start-up's worst is kept here.
+STARTUP_STATS: tuple[str, ...] = (
+    "steady",
+    "startup_ticks",
+    "startup_overruns",
+    "startup_missed_outer",
+    "startup_lateness_max_us",
+    "startup_compute_max_us",
+)
+# Python's time between two ticks (commands, a plan's start and end), apart from the ticks' compute.
+SERVICE_STATS: tuple[str, ...] = ("service_count", "service_p50_us", "service_p99_us", "service_max_us")
+HOST_STATS: tuple[str, ...] = (
     "rt_fifo",
     "rt_affinity",
     "rt_mlock",
@@ -158,6 +173,7 @@ STATS_FIELDS: tuple[str, ...] = (
     "driver_dup",
     "driver_misses",
 )
+STATS_FIELDS: tuple[str, ...] = ("seq", *LOOP_STATS, *HOST_STATS, *STARTUP_STATS, *SERVICE_STATS)
 SS: dict[str, int] = {n: i for i, n in enumerate(STATS_FIELDS)}
 N_STATS = 64
 
@@ -633,21 +649,18 @@ class SegmentWriter(_Segment):
         self.name = name
         super().__init__(create_segment(name, extra), writable=True)
         self.capacity = self.layout.capacity
-        self._mask = self.capacity - 1
-        self.head = 0
-        # The head word on its own: publish() runs every tick, and an enum lookup would double its cost.
-        self._head_word = self.header[HeaderWord.HEAD : HeaderWord.HEAD + 1]
+        from app.rt import ring  # compiled: only the writer loads numba
+
+        self._ring = ring
+
+    @property
+    def head(self) -> int:
+        """Samples published so far (the header's HEAD word, which the compiled loop advances)."""
+        return int(self.header[HeaderWord.HEAD])
 
     def publish(self, sample: npt.NDArray[np.float64]) -> int:
         """Append one sample to the ring (BUSY, data, sequence, head: in this order)."""
-        i = self.head
-        j = i & self._mask
-        self.ring_seq[j] = BUSY
-        self.ring[j] = sample
-        self.ring_seq[j] = i
-        self.head = i + 1
-        self._head_word[0] = i + 1
-        return i
+        return int(self._ring.ring_publish(self.header, self.ring_seq, self.ring, sample))
 
     def beat(self, now_ns: int) -> None:
         """The heartbeat readers judge the writer's health by."""
@@ -656,10 +669,7 @@ class SegmentWriter(_Segment):
 
     def write_record(self, record: npt.NDArray[np.float64], values: npt.NDArray[np.float64]) -> None:
         """Seqlock write: odd sequence, values, even sequence."""
-        s = record[0]
-        record[0] = s + 1.0
-        record[1 : values.size] = values[1:]
-        record[0] = s + 2.0
+        self._ring.write_record(record, values)
 
     def write_doc(self, doc: int, data: bytes | npt.NDArray[np.uint8]) -> None:
         """Publish a document (seqlock: odd sequence while the bytes change)."""
@@ -723,7 +733,6 @@ class SegmentWriter(_Segment):
         """Mark the segment cleanly closed and (by default) remove it, and its mailbox's lock file:
         a clean stop leaves nothing in /dev/shm."""
         self.header[HeaderWord.ALIVE] = 0
-        del self._head_word
         super().close()
         if unlink:
             self.path.unlink(missing_ok=True)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.protocol import SensorFrame, Status
+from drivers.protocol import CompiledPlant, SensorFrame, Status
 from drivers.sim import _plant
 from drivers.sim.params import P, PlantParams
 
@@ -39,7 +39,7 @@ class SimHardware:
         self._x = _plant.new_state(self._pp, angle_rad)
         self._rng = np.random.default_rng(seed)
         self._noise = np.empty(_plant.N_NOISE * NOISE_BLOCK)
-        self._noise_k = self._noise.size
+        self.noise_k = self._noise.size
         self._load_kg = 0.0
         self.active = False
         self.last_dp_kgcm2 = 0.0
@@ -52,7 +52,7 @@ class SimHardware:
         self._pp[P.J] = self.params.inertia_with_load(self._load_kg)
         self._x = _plant.new_state(self._pp, self._angle0)
         self._rng = np.random.default_rng(self.seed)
-        self._noise_k = self._noise.size
+        self.noise_k = self._noise.size
         return Status.OK
 
     def activate(self) -> Status:
@@ -62,13 +62,13 @@ class SimHardware:
     def read(self, t_s: float, period_s: float, out: SensorFrame) -> Status:
         if not self.active:
             return Status.ERROR
-        if self._noise_k == self._noise.size:
+        if self.noise_k == self._noise.size:
             # Draw noise in blocks: the same stream as one draw per sample, at a fraction
             # of the cost of handing the generator to compiled code every tick.
             self._rng.standard_normal(out=self._noise)
-            self._noise_k = 0
-        _plant.sense(self._x, self._pp, self._noise, self._noise_k, out)
-        self._noise_k += _plant.N_NOISE
+            self.noise_k = 0
+        _plant.sense(self._x, self._pp, self._noise, self.noise_k, out)
+        self.noise_k += _plant.N_NOISE
         return Status.OK
 
     def write(self, t_s: float, period_s: float, dp_cmd_kgcm2: float) -> Status:
@@ -91,6 +91,15 @@ class SimHardware:
         self.last_dp_kgcm2 = 0.0
         self.active = False
         return Status.OK
+
+    def compiled_plant(self) -> CompiledPlant | None:
+        """The arrays read() and write() work on, as they are now (configure and update_params
+        replace them), for the compiled loop (app.rt.fastloop.run_sim) to run the same plant code.
+        None when a subclass overrides read or write: its own I/O must run."""
+        cls = type(self)
+        if cls.read is not SimHardware.read or cls.write is not SimHardware.write:
+            return None
+        return CompiledPlant(self._x, self._pp, self._noise, self._rng)
 
     # -- simulation only --------------------------------------------------------------------
 

@@ -40,6 +40,14 @@ export function showTrip(trip: Schemas["Trip"] | null | undefined): void {
   if (trip) byId("trip-text").textContent = `TRIPPED: ${trip.cause} at t = ${fmt(trip.t_s, 3, "s")} — the joint is in the safe state (Δp ramped to 0). Reset clears the latch.`;
 }
 
+/** What the loop's figures cover: steady state once the start-up's first ticks are past (their
+ * worst is kept apart, so a maximum here is steady state's). */
+function steadiness(t: Record<string, number>): string {
+  if (!t.steady) return "; start-up (the first 2 s of ticks)";
+  return `; steady state — start-up's worst: lateness ${micros(t.startup_lateness_max_us)}, ` +
+    `tick ${micros(t.startup_compute_max_us)}, ${fmt(t.startup_overruns, 0)} overruns`;
+}
+
 export function showHealth(hl: Schemas["HealthPublic"] | null): void {
   const el = byId("health");
   if (!hl) {
@@ -51,8 +59,11 @@ export function showHealth(hl: Schemas["HealthPublic"] | null): void {
   el.dataset.status = hl.status;
   el.replaceChildren(
     h("span", { title: "loop rate (median period)" }, `loop ${fmt(t.rate_hz, 0, "Hz")}`),
-    h("span", { title: "wake-up lateness p99" }, `late p99 ${micros(t.lateness_p99_us)}`),
-    h("span", { title: "ticks that overran their period" }, `overruns ${fmt(t.overruns, 0)}`),
+    h("span", { title: `wake-up lateness p99 (max ${micros(t.lateness_max_us)})${steadiness(t)}` },
+      `late p99 ${micros(t.lateness_p99_us)}`),
+    h("span", { title: `the tick's own work, p99.9 (max ${micros(t.compute_max_us)})${steadiness(t)}` },
+      `tick p99.9 ${micros(t.compute_p999_us)}`),
+    h("span", { title: `ticks that overran their period${steadiness(t)}` }, `overruns ${fmt(t.overruns, 0)}`),
     h("span", { title: "heartbeat age" }, `heartbeat ${fmt(hl.heartbeat_age_s === null || hl.heartbeat_age_s === undefined ? null : hl.heartbeat_age_s * 1e3, 0, "ms")}`),
     h("span", { class: "muted" }, `${hl.driver ?? "no control process"}${hl.simulated ? " (sim)" : ""}`),
   );

@@ -92,7 +92,9 @@ SIM_CAPABILITIES = ["plant", "inertia", "load", "params", "clamp"]
 
 
 @pytest.mark.parametrize(
-    ("factory", "expected"), [(SimHardware, SIM_CAPABILITIES), (MockHardware, ["faults", *SIM_CAPABILITIES])]
+    ("factory", "expected"),
+    # The mock's read and write are Python (its faults): the compiled loop must not run the plant for it.
+    [(SimHardware, [*SIM_CAPABILITIES, "compiled"]), (MockHardware, ["faults", *SIM_CAPABILITIES])],
 )
 def test_capabilities_are_found_once_and_typed(factory: Callable[[], SimHardware], expected: list[str]) -> None:
     hw = factory()

@@ -26,13 +26,12 @@ TOKEN = "serve-test-token-0123"
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture
-def stack(tmp_path: Path) -> Iterator[tuple[str, Path, str]]:
+def _start(data_dir: Path) -> tuple[subprocess.Popen[bytes], str, str]:
     name = f"softarm-serve-{uuid.uuid4().hex[:8]}"
     port = free_port()
     env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": TOKEN}
     proc = subprocess.Popen(
-        [SOFTARM, "serve", "--headless", "--speed", "max", "--no-rt", "--name", name, "--data-dir", str(tmp_path)],
+        [SOFTARM, "serve", "--headless", "--speed", "max", "--no-rt", "--name", name, "--data-dir", str(data_dir)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
@@ -44,13 +43,49 @@ def stack(tmp_path: Path) -> Iterator[tuple[str, Path, str]]:
             return False
 
     wait_for(up, timeout_s=60.0)
-    yield url, tmp_path, name
+    return proc, url, name
+
+
+def _stop(proc: subprocess.Popen[bytes], name: str) -> None:
     stop(proc, timeout_s=30.0)
     shm.segment_path(name).unlink(missing_ok=True)
 
 
-def test_telemetry_over_a_real_websocket(stack) -> None:
-    url, _, _ = stack
+@pytest.fixture
+def stack(tmp_path: Path) -> Iterator[tuple[str, Path, str]]:
+    """A server of its own (for a test that kills part of it)."""
+    proc, url, name = _start(tmp_path)
+    yield url, tmp_path, name
+    _stop(proc, name)
+
+
+@pytest.fixture(scope="module")
+def _shared(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path, str]]:
+    data_dir = tmp_path_factory.mktemp("serve")
+    proc, url, name = _start(data_dir)
+    yield url, data_dir, name
+    _stop(proc, name)
+
+
+@pytest.fixture
+def shared(_shared: tuple[str, Path, str]) -> Iterator[tuple[str, Path, str]]:
+    """One server for the tests that leave it as they found it: after each, no plan runs, no trip
+    is latched and nobody holds the lease (each server start costs 5–7 s of the suite)."""
+    yield _shared
+    url = _shared[0]
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    lease = httpx.post(f"{url}/api/lease", headers=auth, json={"holder": "teardown", "force": True}).json()
+    h = {**auth, "X-Lease": lease["lease_id"]}
+    current = httpx.get(f"{url}/api/experiments/current", headers=auth).json()
+    if current.get("active"):
+        httpx.post(f"{url}/api/experiments/{current['run_id']}/abort", headers=h)
+    wait_for(lambda: not httpx.get(f"{url}/api/state", headers=auth).json()["plan_active"], timeout_s=30.0)
+    httpx.post(f"{url}/api/reset", headers=h)
+    assert httpx.delete(f"{url}/api/lease", headers=h).status_code == 200
+
+
+def test_telemetry_over_a_real_websocket(shared) -> None:
+    url, _, _ = shared
     ws_url = url.replace("http", "ws") + f"/ws/telemetry?token={TOKEN}&rate_hz=50"
 
     async def read() -> list[dict]:
@@ -66,8 +101,8 @@ def test_telemetry_over_a_real_websocket(stack) -> None:
     assert t[-1] > t[0]
 
 
-def test_the_lease_between_two_clients(stack) -> None:
-    url, _, _ = stack
+def test_the_lease_between_two_clients(shared) -> None:
+    url, _, _ = shared
     auth = {"Authorization": f"Bearer {TOKEN}"}
     with httpx.Client(base_url=url, headers=auth) as a, httpx.Client(base_url=url, headers=auth) as b:
         la = a.post("/api/lease", json={"holder": "a"}).json()["lease_id"]
@@ -77,8 +112,8 @@ def test_the_lease_between_two_clients(stack) -> None:
         assert b.post("/api/estop").status_code == 200  # anyone who can see can stop
 
 
-def test_the_scripted_example_runs_the_papers_experiments(stack, tmp_path: Path) -> None:
-    url, _, _ = stack
+def test_the_scripted_example_runs_the_papers_experiments(shared, tmp_path: Path) -> None:
+    url, _, _ = shared
     out = tmp_path / "downloads"
     r = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "scripted_experiments.py"), "--url", url, "--token", TOKEN,
@@ -121,8 +156,8 @@ def test_killing_the_api_server_mid_run_loses_nothing(stack) -> None:
     assert run["metrics"]["phase_lag_deg"] is not None
 
 
-def test_a_runs_file_lists_the_commands_of_its_time(stack) -> None:
-    url, _, _ = stack
+def test_a_runs_file_lists_the_commands_of_its_time(shared) -> None:
+    url, _, _ = shared
     auth = {"Authorization": f"Bearer {TOKEN}"}
     lease = httpx.post(f"{url}/api/lease", headers=auth, json={"holder": "cmd"}).json()["lease_id"]
     h = {**auth, "X-Lease": lease}
@@ -140,8 +175,8 @@ def test_a_runs_file_lists_the_commands_of_its_time(stack) -> None:
     assert "estop" in actions
 
 
-def test_a_sweep_from_the_server_runs_off_the_loop_and_is_listed(stack) -> None:
-    url, _, _ = stack
+def test_a_sweep_from_the_server_runs_off_the_loop_and_is_listed(shared) -> None:
+    url, _, _ = shared
     auth = {"Authorization": f"Bearer {TOKEN}"}
     body = {"controller": "pid-zn", "plan": {"kind": "sine", "duration_s": 1.0}, "grid": ["Kp=0.3:0.5:3"],
             "analysis": True}  # fmt: skip
@@ -162,12 +197,12 @@ def test_a_sweep_from_the_server_runs_off_the_loop_and_is_listed(stack) -> None:
     assert httpx.get(f"{url}/api/sweeps/20990101T000000Z-000000", headers=auth).status_code == 404
 
 
-def test_relay_auto_tuning_live_proposes_gains(stack) -> None:
+def test_relay_auto_tuning_live_proposes_gains(shared) -> None:
     """The relay experiment on the running process: K_crit, T_crit and ZN gains in the run's metrics."""
     from app.experiments.plans import RelayPlan
     from app.experiments.runner import run_metrics, simulate_plan
 
-    url, _, _ = stack
+    url, _, _ = shared
     auth = {"Authorization": f"Bearer {TOKEN}"}
     lease = httpx.post(f"{url}/api/lease", headers=auth, json={"holder": "relay", "force": True}).json()["lease_id"]
     h = {**auth, "X-Lease": lease}

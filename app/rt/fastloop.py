@@ -1,0 +1,396 @@
+"""The 2 kHz loop compiled: wait, driver I/O, tick, ring publish, state, statistics, in machine code.
+
+`run_sim` runs tick after tick with no interpreter in between (the simulator's plant is compiled
+code, so its read and write are too) and returns to Python only for what Python must do: a
+command in the mailbox, a plan's event (its end, a trip during it, its load), a signal or the
+supervisor's death (both seen from compiled code: the wake-up byte Python's C signal handler
+writes, getppid) and, faster than real time, a recorder fallen behind. Idle, the loop never
+enters the interpreter.
+Drivers whose I/O is Python (the testbed's socket, the mock) run the same pieces one call each
+per tick from `ControlLoop._run_python`: `tick_wait`, their read, `rt_tick`, their write,
+`tick_end`, `tick_done`. One implementation of the wait, the ring publish, the state and the
+statistics serves both.
+
+The loop's bookkeeping is one int64 vector (LI: tick count, deadlines, counters) and one float64
+vector (LF), shared with Python by reference. A tick's compute is its own work, wake to the
+end of its publication (the driver's I/O included); Python's work between two ticks (a command,
+a plan's start) is published apart as the loop's service time, and both count towards an overrun.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from app.control._laws import trip
+from app.control.layout import C, Fault, Law
+from app.experiments.program import Prog
+from app.rt import shm
+from app.rt.core import PL, rt_tick
+from app.rt.native import monotonic_ns, orphaned, signalled, wait_until
+from app.rt.ring import (
+    CMD_TAIL_WORD,
+    HEAD_WORD,
+    HEARTBEAT_NS_WORD,
+    HEARTBEAT_WORD,
+    RECORDER_NEXT_WORD,
+    ring_publish,
+    write_record,
+)
+from app.rt.timing import T_MAX, new_histogram, percentile, record, record_tick
+from drivers._jit import jit
+from drivers.sim._plant import N_NOISE, advance, sense
+
+Vec = npt.NDArray[np.float64]
+IVec = npt.NDArray[np.int64]
+
+OUTER_RATIO = 10  # inner ticks per outer tick (200 Hz)
+STATE_EVERY = 10  # ticks between state publications (200 Hz)
+STATS_EVERY = 200  # ticks between statistics and the Python service (10 Hz)
+STARTUP_TICKS = 4000  # the first 2 s of ticks are start-up: their figures are published apart
+NEVER = 1 << 62  # a tick count no loop reaches
+_DRIVER_FAULT = int(Fault.DRIVER)  # what a non-finite command on the simulated valves trips with
+
+
+class Ev(enum.IntFlag):
+    """Why the compiled loop handed back to Python (flags: one return may carry several)."""
+
+    COMMAND = 1  # the mailbox holds a command not yet done
+    PLAN = 2  # the plan's time is up, it tripped, or its load is due
+    STATS = 4  # 10 Hz: the statistics were published (Python's path refreshes its driver's counters)
+    END = 8  # the requested number of ticks ran
+    RECORDER = 16  # faster than real time: the recorder is more than half the ring behind
+    SIGNAL = 32  # a signal arrived (Python's handler runs on return) or the supervisor is gone
+
+
+@enum.unique
+class LI(enum.IntEnum):
+    """The loop's int64 vector."""
+
+    K = 0  # ticks run so far: the next tick's number
+    K0 = 1  # the tick whose deadline is START_NS
+    N_END = 2  # stop before this tick
+    START_NS = 3  # deadline of tick K0, CLOCK_MONOTONIC ns
+    PERIOD_NS = 4  # 0: as fast as it can (no deadlines)
+    MARGIN_NS = 5  # spin this long before each deadline (sleep before that)
+    PREV_WAKE = 6
+    WAKE = 7  # the last tick's wake, ns
+    LATE = 8  # the last tick's lateness, ns
+    PERIOD_LAST = 9  # the last tick's wake minus the one before, ns
+    PUBLISH = 10  # the last tick's ring publish, ns
+    PENDING = 11  # 1: the last tick's compute and overrun are not recorded yet
+    OVERRUNS = 12
+    MISSED_OUTER = 13
+    CMD_DONE = 14  # commands done (the mailbox holds more while CMD_TAIL is larger)
+    STALE_CURSOR = 15  # a recorder cursor given up on (−2: none)
+    NOISE_K = 16  # the simulator's next noise sample
+    FASTER = 17  # 1: simulated time runs faster than real time (the recorder may be waited for)
+    STEADY_AT = 18  # the tick at which start-up ends and the statistics start afresh
+    STEADY = 19  # 1 once in steady state
+    WAKE_FD = 20  # the signal wake-up pipe's read end (−1: none)
+    PARENT_PID = 21  # the supervisor to stop with (0: none)
+    TICK_END = 22  # when the last tick's own work ended, ns
+    SERVICED = 23  # 1: Python ran after the last tick (its time counts as service, not compute)
+
+
+N_LI = len(LI)
+
+
+@enum.unique
+class LF(enum.IntEnum):
+    """The loop's float64 vector."""
+
+    DT = 0  # tick period of loop time, s
+    INERTIA = 1  # the joint's inertia the samples record, kg·m²
+    LOAD_AT = 2  # plan time a pending load is due (inf: none)
+
+
+N_LF = len(LF)
+
+STATE_DYNAMIC: tuple[str, ...] = (
+    "t_s",
+    "law",
+    "fault",
+    "fault_t_s",
+    "reference_rad",
+    "torque_ref_nm",
+    "plan_active",
+    "plan_t_s",
+    "plan_duration_s",
+    "adapt_updates",
+)
+"""State fields the compiled code writes (in this order of `state_idx`); Python writes the rest."""
+
+STATS_COMPILED: tuple[str, ...] = (*shm.LOOP_STATS, *shm.STARTUP_STATS, *shm.SERVICE_STATS)
+"""Statistics the compiled code writes (in this order of `stats_idx`); Python writes the rest."""
+
+
+def new_loop_vectors(period_ns: int, margin_ns: int, dt: float, inertia: float) -> tuple[IVec, Vec]:
+    li = np.zeros(N_LI, dtype=np.int64)
+    li[LI.PERIOD_NS] = period_ns
+    li[LI.MARGIN_NS] = margin_ns
+    li[LI.STALE_CURSOR] = -2
+    li[LI.N_END] = NEVER
+    li[LI.STEADY_AT] = STARTUP_TICKS
+    li[LI.WAKE_FD] = -1
+    lf = np.zeros(N_LF)
+    lf[LF.DT] = dt
+    lf[LF.INERTIA] = inertia
+    lf[LF.LOAD_AT] = math.inf
+    return li, lf
+
+
+def new_histograms() -> npt.NDArray[np.float64]:
+    """The timing histograms, one row each: lateness, period, compute, publish, service."""
+    return np.stack([new_histogram() for _ in range(5)])
+
+
+H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE = 0, 1, 2, 3, 4
+
+
+# -- the pieces both paths share ---------------------------------------------------------------
+
+
+@jit
+def publish_state(rec: Vec, buf: Vec, idx: IVec, t: float, cs: Vec, ref: Vec, plan: Vec, prog: Vec) -> None:
+    """The state record: the dynamic fields (STATE_DYNAMIC) from the tick's vectors, the rest as
+    Python left them in buf."""
+    law = cs[C.LAW]
+    adapt_n = cs[C.ADAPT_N]
+    buf[idx[0]] = t
+    buf[idx[1]] = law
+    buf[idx[2]] = cs[C.FAULT]
+    buf[idx[3]] = cs[C.FAULT_T]
+    buf[idx[4]] = ref[0]
+    buf[idx[5]] = cs[C.TAU_REF]
+    buf[idx[6]] = plan[PL.ACTIVE]
+    buf[idx[7]] = plan[PL.T]
+    buf[idx[8]] = prog[Prog.DURATION]
+    buf[idx[9]] = adapt_n if int(law) == Law.PI_MBPI_ADAPTIVE else math.nan
+    write_record(rec, buf)
+
+
+@jit
+def publish_stats(rec: Vec, buf: Vec, idx: IVec, li: IVec, hists: Vec) -> None:
+    """The statistics record: STATS_COMPILED from the histograms and counters, the rest as Python
+    left them in buf (the driver's link counters, what the OS granted)."""
+    buf[idx[0]] = li[LI.K]
+    buf[idx[1]] = li[LI.OVERRUNS]
+    buf[idx[2]] = li[LI.MISSED_OUTER]
+    for h in range(3):  # lateness, compute, period: p50, p99, p99.9, max
+        row = hists[(H_LATE, H_COMPUTE, H_PERIOD)[h]]
+        buf[idx[3 + 4 * h]] = percentile(row, 0.5) / 1e3
+        buf[idx[4 + 4 * h]] = percentile(row, 0.99) / 1e3
+        buf[idx[5 + 4 * h]] = percentile(row, 0.999) / 1e3
+        buf[idx[6 + 4 * h]] = row[T_MAX] / 1e3
+    pub = hists[H_PUBLISH]
+    buf[idx[15]] = percentile(pub, 0.5) / 1e3
+    buf[idx[16]] = percentile(pub, 0.99) / 1e3
+    buf[idx[17]] = pub[T_MAX] / 1e3
+    p50 = percentile(hists[H_PERIOD], 0.5)
+    buf[idx[18]] = 1e9 / p50 if p50 > 0.0 else 0.0
+    buf[idx[19]] = li[LI.STEADY]
+    service = hists[H_SERVICE]
+    buf[idx[25]] = service[0]  # T_COUNT
+    buf[idx[26]] = percentile(service, 0.5) / 1e3
+    buf[idx[27]] = percentile(service, 0.99) / 1e3
+    buf[idx[28]] = service[T_MAX] / 1e3
+    write_record(rec, buf)
+
+
+@jit
+def recorder_behind(li: IVec, header: IVec, capacity: int) -> bool:
+    """Faster than real time: the recorder's cursor more than half the ring behind (and not given up)."""
+    if li[LI.FASTER] == 0:
+        return False
+    cursor = header[RECORDER_NEXT_WORD]
+    return cursor >= 0 and header[HEAD_WORD] - cursor > capacity // 2 and cursor != li[LI.STALE_CURSOR]
+
+
+@jit
+def tick_wait(li: IVec) -> int:
+    """Wait for tick K's deadline (none at speed 0); note its wake, lateness and period. Returns K."""
+    k = li[LI.K]
+    period = li[LI.PERIOD_NS]
+    if period > 0:
+        deadline = li[LI.START_NS] + (k - li[LI.K0]) * period
+        wake = wait_until(deadline, li[LI.MARGIN_NS])
+    else:
+        wake = monotonic_ns()
+        deadline = wake
+    li[LI.WAKE] = wake
+    li[LI.LATE] = wake - deadline
+    li[LI.PERIOD_LAST] = wake - li[LI.PREV_WAKE]
+    li[LI.PREV_WAKE] = wake
+    return k
+
+
+@jit
+def tick_end(
+    li: IVec,
+    lf: Vec,
+    header: IVec,
+    ring_seq: Vec,
+    ring: Vec,
+    row: Vec,
+    cs: Vec,
+    ref: Vec,
+    plan: Vec,
+    prog: Vec,
+    state_rec: Vec,
+    state_buf: Vec,
+    state_idx: IVec,
+    stats_rec: Vec,
+    stats_buf: Vec,
+    stats_idx: IVec,
+    hists: Vec,
+) -> int:
+    """After the tick's I/O: publish its sample, beat, publish state (200 Hz) and statistics
+    (10 Hz), count the tick; returns the events (Ev) Python must see before the next tick."""
+    k = li[LI.K]
+    t = k * lf[LF.DT]
+    p0 = monotonic_ns()
+    ring_publish(header, ring_seq, ring, row)
+    p1 = monotonic_ns()
+    li[LI.PUBLISH] = p1 - p0
+    period = li[LI.PERIOD_NS]
+    ev = 0
+    if k % OUTER_RATIO == 0:
+        header[HEARTBEAT_WORD] += 1  # 200 Hz is plenty for health checks
+        header[HEARTBEAT_NS_WORD] = p1
+        if period > 0 and li[LI.LATE] > period:
+            li[LI.MISSED_OUTER] += 1
+    if header[CMD_TAIL_WORD] > li[LI.CMD_DONE]:
+        ev |= 1  # Ev.COMMAND
+    active = plan[PL.ACTIVE] != 0.0
+    if active and (plan[PL.DONE] != 0.0 or cs[C.FAULT] != 0.0 or plan[PL.T] >= lf[LF.LOAD_AT]):
+        ev |= 2  # Ev.PLAN
+    if k % STATE_EVERY == 0:
+        publish_state(state_rec, state_buf, state_idx, t, cs, ref, plan, prog)
+    if recorder_behind(li, header, ring.shape[0]):
+        ev |= 16  # Ev.RECORDER: waited for before the next tick
+    li[LI.K] = k + 1
+    li[LI.PENDING] = 1
+    li[LI.TICK_END] = monotonic_ns()
+    if (k + 1) % STATS_EVERY == 0:
+        publish_stats(stats_rec, stats_buf, stats_idx, li, hists)
+        ev |= 4  # Ev.STATS
+    return ev
+
+
+@jit
+def tick_done(li: IVec, hists: Vec, stats_buf: Vec, stats_idx: IVec) -> None:
+    """Record the last tick's timings: compute is its own work (wake to tick_end, the driver's I/O
+    included); Python's work after it, if any ran (SERVICED), is its service time. An overrun is
+    the two together passing the next deadline.
+
+    At STEADY_AT the start-up's figures move to the startup_* statistics and the histograms and
+    counters start afresh: a published maximum then means steady state's maximum."""
+    if li[LI.PENDING] == 0:
+        return
+    li[LI.PENDING] = 0
+    done = monotonic_ns()
+    wake = li[LI.WAKE]
+    late = li[LI.LATE]
+    period = li[LI.PERIOD_NS]
+    end = li[LI.TICK_END]
+    if period > 0 and done > wake - late + period:
+        li[LI.OVERRUNS] += 1
+    record_tick(hists[H_LATE], hists[H_PERIOD], hists[H_COMPUTE], hists[H_PUBLISH],
+                float(late), float(li[LI.PERIOD_LAST]), float(end - wake), float(li[LI.PUBLISH]))  # fmt: skip
+    if li[LI.SERVICED] != 0:
+        li[LI.SERVICED] = 0
+        record(hists[H_SERVICE], float(done - end))
+    if li[LI.K] == li[LI.STEADY_AT] and li[LI.STEADY] == 0:
+        stats_buf[stats_idx[20]] = li[LI.K]
+        stats_buf[stats_idx[21]] = li[LI.OVERRUNS]
+        stats_buf[stats_idx[22]] = li[LI.MISSED_OUTER]
+        stats_buf[stats_idx[23]] = hists[H_LATE, T_MAX] / 1e3
+        stats_buf[stats_idx[24]] = hists[H_COMPUTE, T_MAX] / 1e3
+        hists[:, :] = 0.0
+        li[LI.OVERRUNS] = 0
+        li[LI.MISSED_OUTER] = 0
+        li[LI.STEADY] = 1
+
+
+# -- the whole loop, for the simulator ---------------------------------------------------------
+
+
+@jit
+def run_sim(
+    li: IVec,
+    lf: Vec,
+    cs: Vec,
+    g: Vec,
+    m: Vec,
+    y: Vec,
+    ref: Vec,
+    frame: Vec,
+    sup: Vec,
+    supcfg: Vec,
+    prog: Vec,
+    plan: Vec,
+    prog_out: Vec,
+    sample: Vec,
+    x: Vec,
+    pp: Vec,
+    noise: Vec,
+    rng: np.random.Generator,
+    header: IVec,
+    ring_seq: Vec,
+    ring: Vec,
+    state_rec: Vec,
+    state_buf: Vec,
+    state_idx: IVec,
+    stats_rec: Vec,
+    stats_buf: Vec,
+    stats_idx: IVec,
+    hists: Vec,
+) -> int:
+    """Tick the simulated joint until an event needs Python; returns the events (Ev).
+
+    The simulator's read and write are its compiled plant (drivers.sim._plant), as SimHardware
+    calls them: noise drawn in blocks from the driver's generator (the same stream), the plant
+    advanced by exactly the tick's period with the command held.
+    """
+    dt = lf[LF.DT]
+    row = sample[0]
+    while True:
+        tick_done(li, hists, stats_buf, stats_idx)
+        if li[LI.K] >= li[LI.N_END]:
+            return 8  # Ev.END
+        k = tick_wait(li)
+        t = k * dt
+        nk = li[LI.NOISE_K]
+        if nk + N_NOISE > noise.shape[0]:
+            for i in range(noise.shape[0]):
+                noise[i] = rng.standard_normal()
+            nk = 0
+        sense(x, pp, noise, nk, frame)
+        li[LI.NOISE_K] = nk + N_NOISE
+        dp = rt_tick(cs, g, m, y, ref, frame, 0, sup, supcfg, prog, plan, prog_out, t, dt, lf[LF.INERTIA], sample)
+        advance(x, pp, dp, dt)  # the valves see 0 for a NaN
+        if not math.isfinite(dp):
+            trip(cs, _DRIVER_FAULT, t)
+        ev = tick_end(li, lf, header, ring_seq, ring, row, cs, ref, plan, prog, state_rec, state_buf, state_idx,
+                      stats_rec, stats_buf, stats_idx, hists)  # fmt: skip
+        if ev & 4:  # Ev.STATS: Python is needed only for a signal or a lost supervisor
+            ev &= ~4
+            if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):
+                ev |= 32  # Ev.SIGNAL
+        if ev != 0:
+            return ev
+
+
+@jit
+def bare_ticks(n: int, period_ns: int, margin_ns: int, hist: Vec) -> None:
+    """n ticks of the loop's own wait with no work: the lateness this machine gives any loop
+    (the baseline `softarm bench loop` measures the loop against, in the same run)."""
+    start = monotonic_ns() + 1_000_000
+    for k in range(n):
+        deadline = start + k * period_ns
+        wake = wait_until(deadline, margin_ns)
+        record(hist, float(wake - deadline))

@@ -1,0 +1,159 @@
+"""The compiled loop: the simulator's ticks run in machine code, the same as the interpreted path,
+with Python entered only for events, and statistics that keep start-up apart."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from app.channels import CH
+from app.experiments.plans import LoadPlan, SinePlan
+from app.rt import fastloop, shm
+from app.rt.client import ControlClient
+from app.rt.commands import Cmd
+from app.rt.loop import ControlLoop
+from app.rt.native import now_ns, wait_until
+from drivers.protocol import SensorFrame, Status
+from drivers.sim.driver import SimHardware
+
+
+class PythonSim(SimHardware):
+    """The same simulator with its read in Python: the loop must take the interpreted path."""
+
+    def read(self, t_s: float, period_s: float, out: SensorFrame) -> Status:
+        return super().read(t_s, period_s, out)
+
+
+def _loop(hw: SimHardware, speed: float = 0.0) -> tuple[ControlLoop, ControlClient]:
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(hw, name=name, speed=speed)
+    loop.open()
+    return loop, ControlClient(name)
+
+
+def _samples(loop: ControlLoop, client: ControlClient, plan, seconds: float) -> np.ndarray:
+    seq = client.send(*client.plan_command(plan, "pi-mbpi"))
+    loop.run(duration_s=seconds, realtime=False)
+    assert client.wait(seq, 0.1).applied
+    reader = shm.SegmentReader(client.name)
+    reader.next_index = 0
+    rows, _, lost = reader.read_new()
+    reader.close()
+    assert lost == 0
+    return rows
+
+
+def test_the_compiled_loop_runs_the_simulator_sample_for_sample_as_the_interpreted_path() -> None:
+    """Same seed, same plan (a sine with a load attached mid-way): every channel of every sample equal,
+    so the compiled read, tick, write and noise stream are the interpreted ones."""
+    plan = LoadPlan(duration_s=1.5)
+    runs = []
+    for hw in (SimHardware(seed=3), PythonSim(seed=3)):
+        loop, client = _loop(hw)
+        assert (loop.caps.compiled is not None) == (type(hw) is SimHardware)
+        try:
+            runs.append(_samples(loop, client, plan, 2.0))
+        finally:
+            client.close()
+            loop.close()
+    compiled, interpreted = runs
+    assert compiled.shape == interpreted.shape and compiled.shape[0] == 4000
+    np.testing.assert_array_equal(compiled, interpreted)
+    assert np.ptp(compiled[:, CH["angle_rad"]]) > 0.1  # the joint moved
+
+
+def test_the_compiled_loop_enters_python_only_for_events(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Idle, the loop never returns to Python before its end; a command costs one return, and so
+    does a signal (its Python handler then runs: SIGTERM stops the loop)."""
+    loop, client = _loop(SimHardware(seed=1))
+    returns: list[int] = []
+    real = fastloop.run_sim
+
+    def counted(*args: object) -> int:
+        ev = real(*args)
+        returns.append(ev)
+        return ev
+
+    monkeypatch.setattr(fastloop, "run_sim", counted)
+    try:
+        loop.run(duration_s=1.0, realtime=False)  # 2000 ticks
+        assert returns == [fastloop.Ev.END] and loop.ticks == 2000
+        assert client.seg.read_stats()["ticks"] == 2000  # the statistics published all along, compiled
+        returns.clear()
+        client.send(*client.setpoint_command(0.1))
+        loop.run(duration_s=0.05, realtime=False)
+        assert returns == [fastloop.Ev.COMMAND, fastloop.Ev.END] and client.state()["reference_rad"] == 0.1
+        st = client.seg.read_stats()  # Python's time for it is service, published apart from compute
+        assert st["service_count"] == 1 and st["service_max_us"] > 0.0
+        returns.clear()
+        timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM))
+        timer.start()
+        k0 = loop.ticks
+        loop.run(duration_s=3600.0, realtime=False)  # an hour of loop time: SIGTERM stops it long before
+        timer.join()
+        assert returns == [fastloop.Ev.SIGNAL] and loop._stop and loop.ticks - k0 < 3600 * 2000
+    finally:
+        client.close()
+        loop.close()
+
+
+def test_a_trip_during_a_plan_ends_it_on_the_compiled_path() -> None:
+    """A plan's events come back to Python: an E-stop mid-plan aborts it, and the state says so."""
+    loop, client = _loop(SimHardware(seed=1))
+    try:
+        seq = client.send(*client.plan_command(SinePlan(duration_s=5.0), "pi-mbpi"))
+        loop.run(duration_s=0.1, realtime=False)
+        assert client.wait(seq, 0.1).applied
+        client.send(Cmd.ESTOP, ())
+        loop.run(duration_s=0.1, realtime=False)
+        st = client.state()
+        assert st["plan_status"] == shm.PlanStatus.ABORTED and st["fault"] != 0.0 and st["plan_active"] == 0.0
+    finally:
+        client.close()
+        loop.close()
+
+
+class StallingSim(PythonSim):
+    """One read, at loop time 0.5 s (start-up), takes 20 ms."""
+
+    def read(self, t_s: float, period_s: float, out: SensorFrame) -> Status:
+        if t_s == 0.5:
+            time.sleep(0.02)
+        return super().read(t_s, period_s, out)
+
+
+def test_start_up_is_published_apart_from_steady_state() -> None:
+    """The first STARTUP_TICKS count as start-up: their worst is kept in startup_*, and the
+    histograms and counters then start afresh, so a published maximum is steady state's."""
+    loop, client = _loop(StallingSim(seed=1))
+    try:
+        loop.run(duration_s=1.0, realtime=False)
+        st = client.seg.read_stats()
+        assert st["steady"] == 0.0 and st["ticks"] == 2000 and st["compute_max_us"] >= 20_000.0
+        loop.run(duration_s=1.5, realtime=False)
+        st = client.seg.read_stats()
+        assert st["steady"] == 1.0 and st["startup_ticks"] == fastloop.STARTUP_TICKS
+        assert st["startup_compute_max_us"] >= 20_000.0
+        assert st["compute_max_us"] < 20_000.0  # steady state's maximum, not start-up's
+        assert loop.hist_compute[0] == loop.ticks - fastloop.STARTUP_TICKS  # counted afresh
+    finally:
+        client.close()
+        loop.close()
+
+
+def test_the_native_clock_is_pythons_monotonic_clock_and_waits_to_its_deadline() -> None:
+    before = time.perf_counter_ns()
+    mid = now_ns()
+    after = time.perf_counter_ns()
+    assert before <= mid <= after
+    for margin_ns in (0, 200_000):
+        deadline = time.perf_counter_ns() + 2_000_000
+        wake = wait_until(deadline, margin_ns)
+        assert wake >= deadline and time.perf_counter_ns() >= deadline
+    assert wait_until(0, 0) >= 0  # a deadline in the past returns at once
