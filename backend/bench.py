@@ -101,6 +101,14 @@ LOOP_FIGURES = (
 """The loop's statistics the bench reports (steady state's once `steady` is 1; start-up's worst apart)."""
 
 
+def _overruns_between(before: dict[str, float], after: dict[str, float]) -> float:
+    """Overruns between two reads of the statistics; across the end of start-up (when the counters
+    restart), start-up's own count makes up the difference."""
+    if before.get("steady", 1.0) == 0.0 and after.get("steady", 0.0) == 1.0:
+        return after["startup_overruns"] - before["overruns"] + after["overruns"]
+    return after["overruns"] - before["overruns"]
+
+
 def bench_api(
     clients: int = 50, seconds: float = 20.0, rate_hz: float = 50.0, gain_changes: int = 200
 ) -> dict[str, Any]:
@@ -162,6 +170,6 @@ def bench_api(
         "frames_fraction_median": float(np.median([o["frames"] for o in outs])) / expected,
         "latency_ms": {"p50": _pct(ages, 50), "p95": _pct(ages, 95), "max": max(ages) if ages else float("nan")},
         "loop": {k: after[k] for k in LOOP_FIGURES}
-        | {"overruns_during": after["overruns"] - before["overruns"], "ticks_during": after["ticks"] - before["ticks"]},
+        | {"overruns_during": _overruns_between(before, after), "ticks_during": after["ticks"] - before["ticks"]},
         "bare_loop_lateness_us": bare,
     }

@@ -17,6 +17,7 @@ import numpy as np
 
 from app.rt import shm
 from app.rt.control_main import make_driver
+from app.rt.fastloop import LI
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop
 from app.rt.timing import summary_us
@@ -95,6 +96,7 @@ def bench_loop(
     for h in (loop.hist_late, loop.hist_compute, loop.hist_period, loop.hist_publish):
         h[:] = 0.0
     loop.overruns = loop.missed_outer = 0
+    loop.li[LI.STEADY] = 1  # the bench's own warm-up is the start-up: no reset inside the timed run
     bare = bare_loop(min(10.0, seconds / 4))  # same process, same real-time settings
     if moving:  # queued now, taken by the loop's first tick
         from app.experiments.plans import MAX_DURATION_S, SinePlan

@@ -12,6 +12,7 @@ behind a simulated driver advances by exactly each tick's period.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import gc
 import json
@@ -202,6 +203,7 @@ class ControlLoop:
         self._stats_buf = np.zeros(shm.N_STATS)
         self.writer: shm.SegmentWriter | None = None
         self._load_kg_due = 0.0  # a pending load's mass (due at plan time lf[LOAD_AT])
+        self._wake_w: int | None = None  # the signal wake-up pipe's write end while run() runs
 
     # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
 
@@ -320,7 +322,12 @@ class ControlLoop:
                              sidx, stats, stats_buf, tidx, hists)  # fmt: skip
 
     def request_stop(self, *_: object) -> None:
+        """Stop at the next 10 Hz check: as a signal handler, or called from code (another thread):
+        then its byte on the wake-up pipe is what the compiled loop sees."""
         self._stop = True
+        if self._wake_w is not None:
+            with contextlib.suppress(OSError):  # full (a stop is pending anyway) or closed meanwhile
+                os.write(self._wake_w, b"\0")
 
     def close(self) -> None:
         """Stop the plan, ramp to the safe state, end the open runs as aborted (their samples run
@@ -392,20 +399,24 @@ class ControlLoop:
         gc.collect()
         gc.freeze()
         gc.disable()
-        if not self._active:
-            self._activate()
-        # A signal's byte on this pipe (written by Python's C handler) is what the compiled loop sees.
-        wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
-        old_wake = signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
-        self.li[LI.WAKE_FD] = wake_r
-        self.li[LI.PARENT_PID] = self.parent_pid or 0
+        wake_r, wake_w, old_wake = -1, -1, -1
         try:
+            if not self._active:
+                self._activate()
+            # A signal's byte on this pipe (written by Python's C handler) is what the compiled loop sees.
+            wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+            old_wake = signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
+            self._wake_w = wake_w
+            self.li[LI.WAKE_FD] = wake_r
+            self.li[LI.PARENT_PID] = self.parent_pid or 0
             self._run(n_end)
         finally:
-            signal.set_wakeup_fd(old_wake)
-            self.li[LI.WAKE_FD] = -1
-            os.close(wake_r)
-            os.close(wake_w)
+            if wake_w >= 0:
+                signal.set_wakeup_fd(old_wake)
+                self._wake_w = None
+                self.li[LI.WAKE_FD] = -1
+                os.close(wake_r)
+                os.close(wake_w)
             gc.enable()
             gc.unfreeze()
 
@@ -475,7 +486,8 @@ class ControlLoop:
     def _service(self, ev: int) -> None:
         """What Python does between two ticks: commands, a plan's events, the lifeline; a signal's
         handler has run by now (the interpreter ran it on the compiled loop's return)."""
-        self.li[LI.SERVICED] = 1  # this time is the loop's service (published apart from compute)
+        if ev & (Ev.COMMAND | Ev.PLAN | Ev.RECORDER):
+            self.li[LI.SERVICED] = 1  # this time is the loop's service (published apart from compute)
         t = (self.ticks - 1) * self.dt  # the tick just run
         if ev & Ev.COMMAND:
             self._handle_commands(t)

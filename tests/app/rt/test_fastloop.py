@@ -16,9 +16,9 @@ from app.channels import CH
 from app.experiments.plans import LoadPlan, SinePlan
 from app.rt import fastloop, shm
 from app.rt.client import ControlClient
-from app.rt.commands import Cmd
 from app.rt.loop import ControlLoop
 from app.rt.native import now_ns, wait_until
+from app.rt.safety import Q
 from drivers.protocol import SensorFrame, Status
 from drivers.sim.driver import SimHardware
 
@@ -38,9 +38,16 @@ def _loop(hw: SimHardware, speed: float = 0.0) -> tuple[ControlLoop, ControlClie
 
 
 def _samples(loop: ControlLoop, client: ControlClient, plan, seconds: float) -> np.ndarray:
+    """The plant's PCU slowed first (update_params gives the simulator new arrays), then the plan
+    for `seconds` of loop time; every sample since the start."""
+    changed = client.send(*client.plant_command(T_C=0.2))
+    loop.run(duration_s=0.1, realtime=False)
+    assert client.wait(changed, 0.1).applied
     seq = client.send(*client.plan_command(plan, "pi-mbpi"))
     loop.run(duration_s=seconds, realtime=False)
     assert client.wait(seq, 0.1).applied
+    st = client.state()
+    assert st["plan_status"] == shm.PlanStatus.COMPLETED and st["plan_end_index"] == st["plan_start_index"] + 3000
     reader = shm.SegmentReader(client.name)
     reader.next_index = 0
     rows, _, lost = reader.read_new()
@@ -50,9 +57,10 @@ def _samples(loop: ControlLoop, client: ControlClient, plan, seconds: float) -> 
 
 
 def test_the_compiled_loop_runs_the_simulator_sample_for_sample_as_the_interpreted_path() -> None:
-    """Same seed, same plan (a sine with a load attached mid-way): every channel of every sample equal,
-    so the compiled read, tick, write and noise stream are the interpreted ones."""
-    plan = LoadPlan(duration_s=1.5)
+    """Same seed, same plan (steps with a load attached mid-way, the plant changed before): every
+    channel of every sample equal, so the compiled read, tick, write, noise stream and events are
+    the interpreted ones."""
+    plan = LoadPlan(duration_s=1.5, attach_at_s=0.5)
     runs = []
     for hw in (SimHardware(seed=3), PythonSim(seed=3)):
         loop, client = _loop(hw)
@@ -63,9 +71,11 @@ def test_the_compiled_loop_runs_the_simulator_sample_for_sample_as_the_interpret
             client.close()
             loop.close()
     compiled, interpreted = runs
-    assert compiled.shape == interpreted.shape and compiled.shape[0] == 4000
+    assert compiled.shape == interpreted.shape and compiled.shape[0] == 4200
     np.testing.assert_array_equal(compiled, interpreted)
     assert np.ptp(compiled[:, CH["angle_rad"]]) > 0.1  # the joint moved
+    inertia = compiled[:, CH["inertia_kgm2"]]  # the load came on at plan time 0.5 s and went with the plan
+    assert inertia[1400] > 3 * inertia[0] and inertia[-1] == inertia[0]
 
 
 def test_the_compiled_loop_enters_python_only_for_events(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -92,11 +102,17 @@ def test_the_compiled_loop_enters_python_only_for_events(monkeypatch: pytest.Mon
         st = client.seg.read_stats()  # Python's time for it is service, published apart from compute
         assert st["service_count"] == 1 and st["service_max_us"] > 0.0
         returns.clear()
-        timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM))
-        timer.start()
+        timers: list[threading.Timer] = []
+
+        def signalled_inside(*args: object) -> int:  # SIGTERM while the compiled loop runs
+            timers.append(threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM)))
+            timers[-1].start()
+            return counted(*args)
+
+        monkeypatch.setattr(fastloop, "run_sim", signalled_inside)
         k0 = loop.ticks
         loop.run(duration_s=3600.0, realtime=False)  # an hour of loop time: SIGTERM stops it long before
-        timer.join()
+        timers[0].join()
         assert returns == [fastloop.Ev.SIGNAL] and loop._stop and loop.ticks - k0 < 3600 * 2000
     finally:
         client.close()
@@ -104,13 +120,14 @@ def test_the_compiled_loop_enters_python_only_for_events(monkeypatch: pytest.Mon
 
 
 def test_a_trip_during_a_plan_ends_it_on_the_compiled_path() -> None:
-    """A plan's events come back to Python: an E-stop mid-plan aborts it, and the state says so."""
+    """A trip inside the compiled tick (the supervisor's pressure limit) comes back to Python as
+    the plan's event: the plan is aborted, and the state says so."""
     loop, client = _loop(SimHardware(seed=1))
     try:
         seq = client.send(*client.plan_command(SinePlan(duration_s=5.0), "pi-mbpi"))
         loop.run(duration_s=0.1, realtime=False)
         assert client.wait(seq, 0.1).applied
-        client.send(Cmd.ESTOP, ())
+        loop.supcfg[Q.P_MAX] = 0.1  # in place, as the loop holds it: every pressure is now too high
         loop.run(duration_s=0.1, realtime=False)
         st = client.state()
         assert st["plan_status"] == shm.PlanStatus.ABORTED and st["fault"] != 0.0 and st["plan_active"] == 0.0
@@ -157,3 +174,18 @@ def test_the_native_clock_is_pythons_monotonic_clock_and_waits_to_its_deadline()
         wake = wait_until(deadline, margin_ns)
         assert wake >= deadline and time.perf_counter_ns() >= deadline
     assert wait_until(0, 0) >= 0  # a deadline in the past returns at once
+
+
+def test_a_stop_requested_from_another_thread_reaches_the_compiled_loop() -> None:
+    """request_stop() from code (not a signal) writes the wake-up byte the compiled loop reads."""
+    loop, client = _loop(SimHardware(seed=1))
+    try:
+        timer = threading.Timer(0.2, loop.request_stop)
+        timer.start()
+        t0 = time.monotonic()
+        loop.run(duration_s=3600.0, realtime=False)  # an hour of loop time at speed 0: ~20 s if never stopped
+        timer.join()
+        assert loop._stop and time.monotonic() - t0 < 5.0 and loop.ticks < 3600 * 2000
+    finally:
+        client.close()
+        loop.close()
