@@ -7,9 +7,9 @@ supervisor's death (both seen from compiled code: the wake-up byte Python's C si
 writes, getppid) and, faster than real time, a recorder fallen behind. Idle, the loop never
 enters the interpreter.
 Drivers whose I/O is Python (the testbed's socket, the mock) run the same pieces one call each
-per tick from `ControlLoop._run_python`: `tick_wait`, their read, `rt_tick`, their write,
-`tick_end`, `tick_done`. One implementation of the wait, the ring publish, the state and the
-statistics serves both.
+per tick from `ControlLoop._run_python`: their read, `rt_tick`, their write, `tick_end`,
+`tick_done` (the wait there is the interpreter's: see `ControlLoop._wait_interpreted`). One
+implementation of the ring publish, the state and the statistics serves both.
 
 The loop's bookkeeping is one int64 vector (LI: tick count, deadlines, counters) and one float64
 vector (LF), shared with Python by reference. A tick's compute is its own work, wake to the

@@ -462,14 +462,15 @@ class ControlLoop:
             self._service(ev)
 
     def _run_python(self) -> None:
-        """A driver whose I/O is Python: the same compiled pieces, one call each, around its read and write."""
+        """A driver whose I/O is Python: the compiled pieces after its read and write (tick, publish,
+        state, statistics), one call each; the wait is the interpreter's (`_wait_interpreted`)."""
         li, lf, hists = self.li, self.lf, self.hists
         w = self.writer
         assert w is not None
         header = w.header
         cs, ref, plan, prog, row = self.cs, self.ref, self.plan, self.prog, self.sample_row
         ring = self._ring_args()
-        tick_wait, tick_end, tick_done = fastloop.tick_wait, fastloop.tick_end, fastloop.tick_done
+        tick_end, tick_done = fastloop.tick_end, fastloop.tick_done
         stats_buf, stats_idx = self._stats_buf, self._stats_idx
         k_end = int(li[LI.N_END])
         dt = self.dt
@@ -477,11 +478,36 @@ class ControlLoop:
             tick_done(li, hists, stats_buf, stats_idx)
             if li[LI.K] >= k_end:
                 break
-            k = tick_wait(li)
+            k = self._wait_interpreted()
             self._one_tick(k * dt)
             ev = tick_end(li, lf, header, ring[1], ring[2], row, cs, ref, plan, prog, *ring[3:])
             if ev:
                 self._service(ev)
+
+    def _wait_interpreted(self) -> int:
+        """Wait for tick K's deadline as `fastloop.tick_wait` does (its li fields), but sleeping and
+        spinning in the interpreter. Measured on the testbed path with two CPU burners beside it: the
+        compiled spin let the kernel hold the loop's own command datagrams for 250 ms (4–5 times in
+        a 60 s calibration; the device tripped to its safe state), this wait never. Returns K."""
+        li = self.li
+        k = int(li[LI.K])
+        period = int(li[LI.PERIOD_NS])
+        ns = time.perf_counter_ns
+        if period > 0:
+            deadline = int(li[LI.START_NS]) + (k - int(li[LI.K0])) * period
+            remaining = deadline - ns() - self.margin_ns
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
+            while ns() < deadline:
+                pass
+            wake = ns()
+        else:
+            wake = deadline = ns()
+        li[LI.WAKE] = wake
+        li[LI.LATE] = wake - deadline
+        li[LI.PERIOD_LAST] = wake - li[LI.PREV_WAKE]
+        li[LI.PREV_WAKE] = wake
+        return k
 
     def _service(self, ev: int) -> None:
         """What Python does between two ticks: commands, a plan's events, the lifeline; a signal's
