@@ -17,7 +17,6 @@ import numpy as np
 
 from app.rt import shm
 from app.rt.control_main import make_driver
-from app.rt.fastloop import LI
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop
 from app.rt.timing import summary_us
@@ -93,10 +92,7 @@ def bench_loop(
         p.start()
     # Readers importing numpy and mapping the segment first: the loop idles meanwhile.
     loop.run(duration_s=min(2.0, seconds), realtime=True)
-    for h in (loop.hist_late, loop.hist_compute, loop.hist_period, loop.hist_publish):
-        h[:] = 0.0
-    loop.overruns = loop.missed_outer = 0
-    loop.li[LI.STEADY] = 1  # the bench's own warm-up is the start-up: no reset inside the timed run
+    loop.end_startup()  # the bench's own warm-up is the start-up: the timed run's figures start afresh
     bare = bare_loop(min(10.0, seconds / 4))  # same process, same real-time settings
     if moving:  # queued now, taken by the loop's first tick
         from app.experiments.plans import MAX_DURATION_S, SinePlan

@@ -98,6 +98,10 @@ class LI(enum.IntEnum):
 
 N_LI = len(LI)
 
+# The events as plain ints for compiled code (numba does not compile IntFlag members).
+_EV_COMMAND, _EV_PLAN, _EV_STATS = int(Ev.COMMAND), int(Ev.PLAN), int(Ev.STATS)
+_EV_END, _EV_RECORDER, _EV_SIGNAL = int(Ev.END), int(Ev.RECORDER), int(Ev.SIGNAL)
+
 
 @enum.unique
 class LF(enum.IntEnum):
@@ -264,20 +268,20 @@ def tick_end(
         if period > 0 and li[LI.LATE] > period:
             li[LI.MISSED_OUTER] += 1
     if header[CMD_TAIL_WORD] > li[LI.CMD_DONE]:
-        ev |= 1  # Ev.COMMAND
+        ev |= _EV_COMMAND
     active = plan[PL.ACTIVE] != 0.0
     if active and (plan[PL.DONE] != 0.0 or cs[C.FAULT] != 0.0 or plan[PL.T] >= lf[LF.LOAD_AT]):
-        ev |= 2  # Ev.PLAN
+        ev |= _EV_PLAN
     if k % STATE_EVERY == 0:
         publish_state(state_rec, state_buf, state_idx, t, cs, ref, plan, prog)
     if recorder_behind(li, header, ring.shape[0]):
-        ev |= 16  # Ev.RECORDER: waited for before the next tick
+        ev |= _EV_RECORDER  # waited for before the next tick
     li[LI.K] = k + 1
     li[LI.PENDING] = 1
     li[LI.TICK_END] = monotonic_ns()
     if (k + 1) % STATS_EVERY == 0:
         publish_stats(stats_rec, stats_buf, stats_idx, li, hists)
-        ev |= 4  # Ev.STATS
+        ev |= _EV_STATS
     return ev
 
 
@@ -305,15 +309,22 @@ def tick_done(li: IVec, hists: Vec, stats_buf: Vec, stats_idx: IVec) -> None:
         li[LI.SERVICED] = 0
         record(hists[H_SERVICE], float(done - end))
     if li[LI.K] == li[LI.STEADY_AT] and li[LI.STEADY] == 0:
-        stats_buf[stats_idx[20]] = li[LI.K]
-        stats_buf[stats_idx[21]] = li[LI.OVERRUNS]
-        stats_buf[stats_idx[22]] = li[LI.MISSED_OUTER]
-        stats_buf[stats_idx[23]] = hists[H_LATE, T_MAX] / 1e3
-        stats_buf[stats_idx[24]] = hists[H_COMPUTE, T_MAX] / 1e3
-        hists[:, :] = 0.0
-        li[LI.OVERRUNS] = 0
-        li[LI.MISSED_OUTER] = 0
-        li[LI.STEADY] = 1
+        end_startup(li, hists, stats_buf, stats_idx)
+
+
+@jit
+def end_startup(li: IVec, hists: Vec, stats_buf: Vec, stats_idx: IVec) -> None:
+    """Start-up ends here: its figures move to the startup_* statistics, the histograms and
+    counters start afresh (tick_done at STEADY_AT; a bench after its own warm-up)."""
+    stats_buf[stats_idx[20]] = li[LI.K]
+    stats_buf[stats_idx[21]] = li[LI.OVERRUNS]
+    stats_buf[stats_idx[22]] = li[LI.MISSED_OUTER]
+    stats_buf[stats_idx[23]] = hists[H_LATE, T_MAX] / 1e3
+    stats_buf[stats_idx[24]] = hists[H_COMPUTE, T_MAX] / 1e3
+    hists[:, :] = 0.0
+    li[LI.OVERRUNS] = 0
+    li[LI.MISSED_OUTER] = 0
+    li[LI.STEADY] = 1
 
 
 # -- the whole loop, for the simulator ---------------------------------------------------------
@@ -361,7 +372,7 @@ def run_sim(
     while True:
         tick_done(li, hists, stats_buf, stats_idx)
         if li[LI.K] >= li[LI.N_END]:
-            return 8  # Ev.END
+            return _EV_END
         k = tick_wait(li)
         t = k * dt
         nk = li[LI.NOISE_K]
@@ -377,10 +388,10 @@ def run_sim(
             trip(cs, _DRIVER_FAULT, t)
         ev = tick_end(li, lf, header, ring_seq, ring, row, cs, ref, plan, prog, state_rec, state_buf, state_idx,
                       stats_rec, stats_buf, stats_idx, hists)  # fmt: skip
-        if ev & 4:  # Ev.STATS: Python is needed only for a signal or a lost supervisor
-            ev &= ~4
+        if ev & _EV_STATS:  # Python is needed only for a signal or a lost supervisor
+            ev &= ~_EV_STATS
             if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):
-                ev |= 32  # Ev.SIGNAL
+                ev |= _EV_SIGNAL
         if ev != 0:
             return ev
 

@@ -48,7 +48,7 @@ from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gai
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.cpus import rt_cpu
 from app.rt.fastloop import LF, LI, Ev
-from app.rt.native import orphaned, signalled, wait_until
+from app.rt.native import orphaned, signalled
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
 from drivers.params import JointParams
 from drivers.protocol import FaultKind, Hardware, RunsCompiled, Status, capabilities, new_sensor_frame
@@ -105,6 +105,16 @@ def setup_realtime(priority: int = 50, cpu: int | None = None) -> RealtimeSetup:
     for note in rt.notes:
         log.warning("real-time: %s", note)
     return rt
+
+
+def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
+    """Sleep until margin_ns before the deadline (perf_counter ns), then spin to it, in the interpreter:
+    the wait of every tick that talks to a socket (see ControlLoop._wait_interpreted)."""
+    remaining = deadline_ns - time.perf_counter_ns() - margin_ns
+    if remaining > 0:
+        time.sleep(remaining * 1e-9)
+    while time.perf_counter_ns() < deadline_ns:
+        pass
 
 
 class _LoopWord:
@@ -306,12 +316,12 @@ class ControlLoop:
         fastloop.tick_end(li, lf, header, ring_seq, ring, self.sample_row, self.cs.copy(), self.ref, self.plan,
                           self.prog, state, state_buf, sidx, stats, stats_buf, tidx, hists)  # fmt: skip
         fastloop.tick_done(li, hists, stats, self._stats_idx)
+        fastloop.end_startup(li, hists, stats, self._stats_idx)
         signalled(-1)
         orphaned(0)
         fastloop.recorder_behind(li, header, 4)
         fastloop.publish_state(state, state.copy(), self._state_idx, 0.0, self.cs, self.ref, self.plan, self.prog)
         fastloop.publish_stats(stats, stats.copy(), self._stats_idx, li, hists)
-        wait_until(0, 0)
         plant = self.caps.compiled.compiled_plant() if self.caps.compiled is not None else None
         if plant is not None:
             li[LI.K] = 0
@@ -320,6 +330,10 @@ class ControlLoop:
                              self.prog_out.copy(), self.sample.copy(), plant.x.copy(), plant.pp.copy(),
                              plant.noise.copy(), np.random.default_rng(0), header, ring_seq, ring, state, state_buf,
                              sidx, stats, stats_buf, tidx, hists)  # fmt: skip
+
+    def end_startup(self) -> None:
+        """End start-up now (fastloop.end_startup): what a bench calls after its own warm-up."""
+        fastloop.end_startup(self.li, self.hists, self._stats_buf, self._stats_idx)
 
     def request_stop(self, *_: object) -> None:
         """Stop at the next 10 Hz check: as a signal handler, or called from code (another thread):
@@ -349,7 +363,7 @@ class ControlLoop:
                 break
             if self.period_ns:
                 deadline += self.period_ns
-                wait_until(deadline, self.margin_ns)
+                _sleep_until(deadline, self.margin_ns)
             self._one_tick(t)
             if writer is not None:  # readers see the ramp, and a heartbeat: stopping is not hanging
                 writer.publish(self.sample_row)
@@ -495,11 +509,7 @@ class ControlLoop:
         ns = time.perf_counter_ns
         if period > 0:
             deadline = int(li[LI.START_NS]) + (k - int(li[LI.K0])) * period
-            remaining = deadline - ns() - self.margin_ns
-            if remaining > 0:
-                time.sleep(remaining * 1e-9)
-            while ns() < deadline:
-                pass
+            _sleep_until(deadline, self.margin_ns)
             wake = ns()
         else:
             wake = deadline = ns()
