@@ -126,10 +126,16 @@ STATE_DYNAMIC: tuple[str, ...] = (
     "plan_duration_s",
     "adapt_updates",
 )
-"""State fields the compiled code writes (in this order of `state_idx`); Python writes the rest."""
+"""State fields the compiled code writes; Python writes the rest."""
 
 STATS_COMPILED: tuple[str, ...] = (*shm.LOOP_STATS, *shm.STARTUP_STATS, *shm.SERVICE_STATS)
-"""Statistics the compiled code writes (in this order of `stats_idx`); Python writes the rest."""
+"""Statistics the compiled code writes; Python writes the rest."""
+
+# Where those fields sit in their records: tuples of ints, frozen into the machine code.
+_ST_AT = tuple(shm.ST[n] for n in STATE_DYNAMIC)
+_LOOP_AT = tuple(shm.SS[n] for n in shm.LOOP_STATS)
+_STARTUP_AT = tuple(shm.SS[n] for n in shm.STARTUP_STATS)
+_SERVICE_AT = tuple(shm.SS[n] for n in shm.SERVICE_STATS)
 
 
 def new_loop_vectors(period_ns: int, margin_ns: int, dt: float, inertia: float) -> tuple[IVec, Vec]:
@@ -159,49 +165,49 @@ H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE = 0, 1, 2, 3, 4
 
 
 @jit
-def publish_state(rec: Vec, buf: Vec, idx: IVec, t: float, cs: Vec, ref: Vec, plan: Vec, prog: Vec) -> None:
+def publish_state(rec: Vec, buf: Vec, t: float, cs: Vec, ref: Vec, plan: Vec, prog: Vec) -> None:
     """The state record: the dynamic fields (STATE_DYNAMIC) from the tick's vectors, the rest as
     Python left them in buf."""
     law = cs[C.LAW]
     adapt_n = cs[C.ADAPT_N]
-    buf[idx[0]] = t
-    buf[idx[1]] = law
-    buf[idx[2]] = cs[C.FAULT]
-    buf[idx[3]] = cs[C.FAULT_T]
-    buf[idx[4]] = ref[0]
-    buf[idx[5]] = cs[C.TAU_REF]
-    buf[idx[6]] = plan[PL.ACTIVE]
-    buf[idx[7]] = plan[PL.T]
-    buf[idx[8]] = prog[Prog.DURATION]
-    buf[idx[9]] = adapt_n if int(law) == Law.PI_MBPI_ADAPTIVE else math.nan
+    buf[_ST_AT[0]] = t
+    buf[_ST_AT[1]] = law
+    buf[_ST_AT[2]] = cs[C.FAULT]
+    buf[_ST_AT[3]] = cs[C.FAULT_T]
+    buf[_ST_AT[4]] = ref[0]
+    buf[_ST_AT[5]] = cs[C.TAU_REF]
+    buf[_ST_AT[6]] = plan[PL.ACTIVE]
+    buf[_ST_AT[7]] = plan[PL.T]
+    buf[_ST_AT[8]] = prog[Prog.DURATION]
+    buf[_ST_AT[9]] = adapt_n if int(law) == Law.PI_MBPI_ADAPTIVE else math.nan
     write_record(rec, buf)
 
 
 @jit
-def publish_stats(rec: Vec, buf: Vec, idx: IVec, li: IVec, hists: Vec) -> None:
+def publish_stats(rec: Vec, buf: Vec, li: IVec, hists: Vec) -> None:
     """The statistics record: STATS_COMPILED from the histograms and counters, the rest as Python
     left them in buf (the driver's link counters, what the OS granted)."""
-    buf[idx[0]] = li[LI.K]
-    buf[idx[1]] = li[LI.OVERRUNS]
-    buf[idx[2]] = li[LI.MISSED_OUTER]
+    buf[_LOOP_AT[0]] = li[LI.K]
+    buf[_LOOP_AT[1]] = li[LI.OVERRUNS]
+    buf[_LOOP_AT[2]] = li[LI.MISSED_OUTER]
     for h in range(3):  # lateness, compute, period: p50, p99, p99.9, max
         row = hists[(H_LATE, H_COMPUTE, H_PERIOD)[h]]
-        buf[idx[3 + 4 * h]] = percentile(row, 0.5) / 1e3
-        buf[idx[4 + 4 * h]] = percentile(row, 0.99) / 1e3
-        buf[idx[5 + 4 * h]] = percentile(row, 0.999) / 1e3
-        buf[idx[6 + 4 * h]] = row[T_MAX] / 1e3
+        buf[_LOOP_AT[3 + 4 * h]] = percentile(row, 0.5) / 1e3
+        buf[_LOOP_AT[4 + 4 * h]] = percentile(row, 0.99) / 1e3
+        buf[_LOOP_AT[5 + 4 * h]] = percentile(row, 0.999) / 1e3
+        buf[_LOOP_AT[6 + 4 * h]] = row[T_MAX] / 1e3
     pub = hists[H_PUBLISH]
-    buf[idx[15]] = percentile(pub, 0.5) / 1e3
-    buf[idx[16]] = percentile(pub, 0.99) / 1e3
-    buf[idx[17]] = pub[T_MAX] / 1e3
+    buf[_LOOP_AT[15]] = percentile(pub, 0.5) / 1e3
+    buf[_LOOP_AT[16]] = percentile(pub, 0.99) / 1e3
+    buf[_LOOP_AT[17]] = pub[T_MAX] / 1e3
     p50 = percentile(hists[H_PERIOD], 0.5)
-    buf[idx[18]] = 1e9 / p50 if p50 > 0.0 else 0.0
-    buf[idx[19]] = li[LI.STEADY]
+    buf[_LOOP_AT[18]] = 1e9 / p50 if p50 > 0.0 else 0.0
+    buf[_STARTUP_AT[0]] = li[LI.STEADY]
     service = hists[H_SERVICE]
-    buf[idx[25]] = service[0]  # T_COUNT
-    buf[idx[26]] = percentile(service, 0.5) / 1e3
-    buf[idx[27]] = percentile(service, 0.99) / 1e3
-    buf[idx[28]] = service[T_MAX] / 1e3
+    buf[_SERVICE_AT[0]] = service[0]  # T_COUNT
+    buf[_SERVICE_AT[1]] = percentile(service, 0.5) / 1e3
+    buf[_SERVICE_AT[2]] = percentile(service, 0.99) / 1e3
+    buf[_SERVICE_AT[3]] = service[T_MAX] / 1e3
     write_record(rec, buf)
 
 
@@ -236,20 +242,18 @@ def tick_wait(li: IVec) -> int:
 def tick_end(
     li: IVec,
     lf: Vec,
-    header: IVec,
-    ring_seq: Vec,
-    ring: Vec,
     row: Vec,
     cs: Vec,
     ref: Vec,
     plan: Vec,
     prog: Vec,
+    header: IVec,
+    ring_seq: Vec,
+    ring: Vec,
     state_rec: Vec,
     state_buf: Vec,
-    state_idx: IVec,
     stats_rec: Vec,
     stats_buf: Vec,
-    stats_idx: IVec,
     hists: Vec,
 ) -> int:
     """After the tick's I/O: publish its sample, beat, publish state (200 Hz) and statistics
@@ -273,20 +277,20 @@ def tick_end(
     if active and (plan[PL.DONE] != 0.0 or cs[C.FAULT] != 0.0 or plan[PL.T] >= lf[LF.LOAD_AT]):
         ev |= _EV_PLAN
     if k % STATE_EVERY == 0:
-        publish_state(state_rec, state_buf, state_idx, t, cs, ref, plan, prog)
+        publish_state(state_rec, state_buf, t, cs, ref, plan, prog)
     if recorder_behind(li, header, ring.shape[0]):
         ev |= _EV_RECORDER  # waited for before the next tick
     li[LI.K] = k + 1
     li[LI.PENDING] = 1
     li[LI.TICK_END] = monotonic_ns()
     if (k + 1) % STATS_EVERY == 0:
-        publish_stats(stats_rec, stats_buf, stats_idx, li, hists)
+        publish_stats(stats_rec, stats_buf, li, hists)
         ev |= _EV_STATS
     return ev
 
 
 @jit
-def tick_done(li: IVec, hists: Vec, stats_buf: Vec, stats_idx: IVec) -> None:
+def tick_done(li: IVec, hists: Vec, stats_buf: Vec) -> None:
     """Record the last tick's timings: compute is its own work (wake to tick_end, the driver's I/O
     included); Python's work after it, if any ran (SERVICED), is its service time. An overrun is
     the two together passing the next deadline.
@@ -309,18 +313,18 @@ def tick_done(li: IVec, hists: Vec, stats_buf: Vec, stats_idx: IVec) -> None:
         li[LI.SERVICED] = 0
         record(hists[H_SERVICE], float(done - end))
     if li[LI.K] == li[LI.STEADY_AT] and li[LI.STEADY] == 0:
-        end_startup(li, hists, stats_buf, stats_idx)
+        end_startup(li, hists, stats_buf)
 
 
 @jit
-def end_startup(li: IVec, hists: Vec, stats_buf: Vec, stats_idx: IVec) -> None:
+def end_startup(li: IVec, hists: Vec, stats_buf: Vec) -> None:
     """Start-up ends here: its figures move to the startup_* statistics, the histograms and
     counters start afresh (tick_done at STEADY_AT; a bench after its own warm-up)."""
-    stats_buf[stats_idx[20]] = li[LI.K]
-    stats_buf[stats_idx[21]] = li[LI.OVERRUNS]
-    stats_buf[stats_idx[22]] = li[LI.MISSED_OUTER]
-    stats_buf[stats_idx[23]] = hists[H_LATE, T_MAX] / 1e3
-    stats_buf[stats_idx[24]] = hists[H_COMPUTE, T_MAX] / 1e3
+    stats_buf[_STARTUP_AT[1]] = li[LI.K]
+    stats_buf[_STARTUP_AT[2]] = li[LI.OVERRUNS]
+    stats_buf[_STARTUP_AT[3]] = li[LI.MISSED_OUTER]
+    stats_buf[_STARTUP_AT[4]] = hists[H_LATE, T_MAX] / 1e3
+    stats_buf[_STARTUP_AT[5]] = hists[H_COMPUTE, T_MAX] / 1e3
     hists[:, :] = 0.0
     li[LI.OVERRUNS] = 0
     li[LI.MISSED_OUTER] = 0
@@ -355,10 +359,8 @@ def run_sim(
     ring: Vec,
     state_rec: Vec,
     state_buf: Vec,
-    state_idx: IVec,
     stats_rec: Vec,
     stats_buf: Vec,
-    stats_idx: IVec,
     hists: Vec,
 ) -> int:
     """Tick the simulated joint until an event needs Python; returns the events (Ev).
@@ -370,7 +372,7 @@ def run_sim(
     dt = lf[LF.DT]
     row = sample[0]
     while True:
-        tick_done(li, hists, stats_buf, stats_idx)
+        tick_done(li, hists, stats_buf)
         if li[LI.K] >= li[LI.N_END]:
             return _EV_END
         k = tick_wait(li)
@@ -386,8 +388,8 @@ def run_sim(
         advance(x, pp, dp, dt)  # the valves see 0 for a NaN
         if not math.isfinite(dp):
             trip(cs, _DRIVER_FAULT, t)
-        ev = tick_end(li, lf, header, ring_seq, ring, row, cs, ref, plan, prog, state_rec, state_buf, state_idx,
-                      stats_rec, stats_buf, stats_idx, hists)  # fmt: skip
+        ev = tick_end(li, lf, row, cs, ref, plan, prog, header, ring_seq, ring, state_rec, state_buf, stats_rec,
+                      stats_buf, hists)  # fmt: skip
         if ev & _EV_STATS:  # Python is needed only for a signal or a lost supervisor
             ev &= ~_EV_STATS
             if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):

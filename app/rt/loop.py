@@ -189,8 +189,6 @@ class ControlLoop:
         self.hist_period = self.hists[fastloop.H_PERIOD]
         self.hist_publish = self.hists[fastloop.H_PUBLISH]
         self.hist_service = self.hists[fastloop.H_SERVICE]
-        self._state_idx = np.array([shm.ST[n] for n in fastloop.STATE_DYNAMIC], dtype=np.int64)
-        self._stats_idx = np.array([shm.SS[n] for n in fastloop.STATS_COMPILED], dtype=np.int64)
         self.plan_seq = 0
         self.plan_status = shm.PlanStatus.IDLE
         self.plan_start_index = -1
@@ -310,30 +308,27 @@ class ControlLoop:
         ring_seq, ring = np.zeros(4), np.zeros((4, N_CHANNELS))
         state, stats = np.zeros(shm.N_STATE), np.zeros(shm.N_STATS)
         li[LI.N_END] = 2
-        sidx, tidx = self._state_idx, self._stats_idx
-        state_buf, stats_buf = state.copy(), stats.copy()
+        seg = (header, ring_seq, ring, state, state.copy(), stats, stats.copy(), hists)
         fastloop.tick_wait(li)
-        fastloop.tick_end(li, lf, header, ring_seq, ring, self.sample_row, self.cs.copy(), self.ref, self.plan,
-                          self.prog, state, state_buf, sidx, stats, stats_buf, tidx, hists)  # fmt: skip
-        fastloop.tick_done(li, hists, stats, self._stats_idx)
-        fastloop.end_startup(li, hists, stats, self._stats_idx)
+        fastloop.tick_end(li, lf, self.sample_row, self.cs.copy(), self.ref, self.plan, self.prog, *seg)
+        fastloop.tick_done(li, hists, stats)
+        fastloop.end_startup(li, hists, stats)
         signalled(-1)
         orphaned(0)
         fastloop.recorder_behind(li, header, 4)
-        fastloop.publish_state(state, state.copy(), self._state_idx, 0.0, self.cs, self.ref, self.plan, self.prog)
-        fastloop.publish_stats(stats, stats.copy(), self._stats_idx, li, hists)
+        fastloop.publish_state(state, state.copy(), 0.0, self.cs, self.ref, self.plan, self.prog)
+        fastloop.publish_stats(stats, stats.copy(), li, hists)
         plant = self.caps.compiled.compiled_plant() if self.caps.compiled is not None else None
         if plant is not None:
             li[LI.K] = 0
             fastloop.run_sim(li, lf, self.cs.copy(), self.g.copy(), self.m, self.y.copy(), self.ref.copy(),
                              self.frame.copy(), self.sup.copy(), self.supcfg, self.prog, self.plan.copy(),
                              self.prog_out.copy(), self.sample.copy(), plant.x.copy(), plant.pp.copy(),
-                             plant.noise.copy(), np.random.default_rng(0), header, ring_seq, ring, state, state_buf,
-                             sidx, stats, stats_buf, tidx, hists)  # fmt: skip
+                             plant.noise.copy(), np.random.default_rng(0), *seg)  # fmt: skip
 
     def end_startup(self) -> None:
         """End start-up now (fastloop.end_startup): what a bench calls after its own warm-up."""
-        fastloop.end_startup(self.li, self.hists, self._stats_buf, self._stats_idx)
+        fastloop.end_startup(self.li, self.hists, self._stats_buf)
 
     def request_stop(self, *_: object) -> None:
         """Stop at the next 10 Hz check: as a signal handler, or called from code (another thread):
@@ -449,27 +444,27 @@ class ControlLoop:
             else:
                 self._run_python()
         finally:
-            fastloop.tick_done(li, self.hists, self._stats_buf, self._stats_idx)
+            fastloop.tick_done(li, self.hists, self._stats_buf)
             self._publish_stats()
 
-    def _ring_args(self) -> tuple[Any, ...]:
-        """What tick_end and run_sim take after the tick's vectors: the segment and the statistics."""
+    def _segment_args(self) -> tuple[Any, ...]:
+        """What tick_end and run_sim take after the tick's vectors: the segment's ring and records,
+        their buffers, the histograms."""
         w = self.writer
         assert w is not None
-        return (w.header, w.ring_seq, w.ring, w.state, self._state_buf, self._state_idx, w.stats, self._stats_buf,
-                self._stats_idx, self.hists)  # fmt: skip
+        return (w.header, w.ring_seq, w.ring, w.state, self._state_buf, w.stats, self._stats_buf, self.hists)
 
     def _run_compiled(self, driver: RunsCompiled) -> None:
         """The simulator: the whole loop in machine code, Python only for the events it returns."""
         li = self.li
-        ring = self._ring_args()
+        seg = self._segment_args()
         while not self._stop:
             plant = driver.compiled_plant()  # afresh: configure and update_params replace its arrays
             assert plant is not None
             li[LI.NOISE_K] = driver.noise_k
             ev = fastloop.run_sim(li, self.lf, self.cs, self.g, self.m, self.y, self.ref, self.frame, self.sup,
                                   self.supcfg, self.prog, self.plan, self.prog_out, self.sample, plant.x, plant.pp,
-                                  plant.noise, plant.rng, *ring)  # fmt: skip
+                                  plant.noise, plant.rng, *seg)  # fmt: skip
             driver.noise_k = int(li[LI.NOISE_K])
             if ev & Ev.END:
                 break
@@ -479,22 +474,19 @@ class ControlLoop:
         """A driver whose I/O is Python: the compiled pieces after its read and write (tick, publish,
         state, statistics), one call each; the wait is the interpreter's (`_wait_interpreted`)."""
         li, lf, hists = self.li, self.lf, self.hists
-        w = self.writer
-        assert w is not None
-        header = w.header
         cs, ref, plan, prog, row = self.cs, self.ref, self.plan, self.prog, self.sample_row
-        ring = self._ring_args()
+        seg = self._segment_args()
         tick_end, tick_done = fastloop.tick_end, fastloop.tick_done
-        stats_buf, stats_idx = self._stats_buf, self._stats_idx
+        stats_buf = self._stats_buf
         k_end = int(li[LI.N_END])
         dt = self.dt
         while not self._stop:
-            tick_done(li, hists, stats_buf, stats_idx)
+            tick_done(li, hists, stats_buf)
             if li[LI.K] >= k_end:
                 break
             k = self._wait_interpreted()
             self._one_tick(k * dt)
-            ev = tick_end(li, lf, header, ring[1], ring[2], row, cs, ref, plan, prog, *ring[3:])
+            ev = tick_end(li, lf, row, cs, ref, plan, prog, *seg)
             if ev:
                 self._service(ev)
 
@@ -617,7 +609,7 @@ class ControlLoop:
         v[st["dp_max_kgcm2"]] = self.model.dp_max
         v[st["angle_limit_rad"]] = self.m[M.PHIMAX]
         v[st["plan_run"]] = self.plan_run
-        fastloop.publish_state(self.writer.state, v, self._state_idx, t, self.cs, self.ref, self.plan, self.prog)
+        fastloop.publish_state(self.writer.state, v, t, self.cs, self.ref, self.plan, self.prog)
 
     def _publish_stats(self) -> None:
         """The statistics record: what the OS granted and the link's counters here, the timings
@@ -635,7 +627,7 @@ class ControlLoop:
             v[ss["driver_late"]] = c.late
             v[ss["driver_dup"]] = c.duplicate
             v[ss["driver_misses"]] = c.no_data_reads
-        fastloop.publish_stats(self.writer.stats, v, self._stats_idx, self.li, self.hists)
+        fastloop.publish_stats(self.writer.stats, v, self.li, self.hists)
 
     # -- commands ------------------------------------------------------------------------
 
