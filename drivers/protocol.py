@@ -210,6 +210,19 @@ class RunsCompiled(Protocol):
     def compiled_plant(self) -> CompiledPlant | None: ...
 
 
+@runtime_checkable
+class RunsCompiledLink(Protocol):
+    """The driver's read and write are a compiled link (the testbed's datagram socket,
+    drivers/testbed/_link.py): the compiled loop calls it itself. `compiled_link` gives the
+    link's state (None: its I/O is Python after all, e.g. a subclass that overrides read or write);
+    `link_fault_kinds` reads each of the link's fault codes (as `fault_kind` reads the last)."""
+
+    @property
+    def link_fault_kinds(self) -> tuple[FaultKind, ...]: ...
+
+    def compiled_link(self) -> tuple[Any, ...] | None: ...
+
+
 @dataclass(frozen=True)
 class Capabilities:
     """A driver's optional features, each the driver itself typed as that feature, or None."""
@@ -224,6 +237,7 @@ class Capabilities:
     params: UpdatesParams | None = None
     clamp: Clamps | None = None
     compiled: RunsCompiled | None = None
+    compiled_link: RunsCompiledLink | None = None
 
     def names(self) -> list[str]:
         """The features present (for logs and the published layout)."""
@@ -243,4 +257,5 @@ def capabilities(hw: object) -> Capabilities:
         params=hw if isinstance(hw, UpdatesParams) else None,
         clamp=hw if isinstance(hw, Clamps) else None,
         compiled=hw if isinstance(hw, RunsCompiled) and hw.compiled_plant() is not None else None,
+        compiled_link=hw if isinstance(hw, RunsCompiledLink) and hw.compiled_link() is not None else None,
     )

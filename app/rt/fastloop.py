@@ -6,10 +6,12 @@ command in the mailbox, a plan's event (its end, a trip during it, its load), a 
 supervisor's death (both seen from compiled code: the wake-up byte Python's C signal handler
 writes, getppid) and, faster than real time, a recorder fallen behind. Idle, the loop never
 enters the interpreter.
-Drivers whose I/O is Python (the testbed's socket, the mock) run the same pieces one call each
-per tick from `ControlLoop._run_python`: their read, `rt_tick`, their write, `tick_end`,
-`tick_done` (the wait there is the interpreter's: see `ControlLoop._wait_interpreted`). One
-implementation of the ring publish, the state and the statistics serves both.
+`run_link` is the same loop over the testbed's datagram link (drivers.testbed._link: send,
+recvmsg with the kernel's stamps, the sequence and round-trip books, all compiled code).
+Drivers whose I/O is Python (the mock, a subclass overriding read or write) run the same pieces
+one call each per tick from `ControlLoop._run_python`: their read, `rt_tick`, their write,
+`tick_end`, `tick_done` (the wait there is the interpreter's: see `ControlLoop._wait_interpreted`).
+One implementation of the ring publish, the state and the statistics serves all three.
 
 The loop's bookkeeping is one int64 vector (LI: tick count, deadlines, counters) and one float64
 vector (LF), shared with Python by reference. A tick's compute is its own work, wake to the
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +33,6 @@ from app.control.layout import C, Fault, Law
 from app.experiments.program import Prog
 from app.rt import shm
 from app.rt.core import PL, rt_tick
-from app.rt.native import monotonic_ns, orphaned, signalled, wait_until
 from app.rt.ring import (
     CMD_TAIL_WORD,
     HEAD_WORD,
@@ -42,7 +44,10 @@ from app.rt.ring import (
 )
 from app.rt.timing import T_MAX, new_histogram, percentile, record, record_tick
 from drivers._jit import jit
+from drivers._native import monotonic_ns, orphaned, signalled, wait_until
+from drivers.protocol import Status
 from drivers.sim._plant import N_NOISE, advance, sense
+from drivers.testbed._link import LK, Link, link_read, link_write
 
 Vec = npt.NDArray[np.float64]
 IVec = npt.NDArray[np.int64]
@@ -53,6 +58,7 @@ STATS_EVERY = 200  # ticks between statistics and the Python service (10 Hz)
 STARTUP_TICKS = 4000  # the first 2 s of ticks are start-up: their figures are published apart
 NEVER = 1 << 62  # a tick count no loop reaches
 _DRIVER_FAULT = int(Fault.DRIVER)  # what a non-finite command on the simulated valves trips with
+_ERROR = int(Status.ERROR)
 
 
 class Ev(enum.IntFlag):
@@ -136,6 +142,7 @@ _ST_AT = tuple(shm.ST[n] for n in STATE_DYNAMIC)
 _LOOP_AT = tuple(shm.SS[n] for n in shm.LOOP_STATS)
 _STARTUP_AT = tuple(shm.SS[n] for n in shm.STARTUP_STATS)
 _SERVICE_AT = tuple(shm.SS[n] for n in shm.SERVICE_STATS)
+_LINK_AT = tuple(shm.SS[n] for n in ("driver_lost", "driver_late", "driver_dup", "driver_misses"))
 
 
 def new_loop_vectors(period_ns: int, margin_ns: int, dt: float, inertia: float) -> tuple[IVec, Vec]:
@@ -159,6 +166,36 @@ def new_histograms() -> npt.NDArray[np.float64]:
 
 
 H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE = 0, 1, 2, 3, 4
+
+
+class Tick(NamedTuple):
+    """The tick's vectors, as app.rt.core.rt_tick takes them (the loop's own, by reference)."""
+
+    cs: Vec
+    g: Vec
+    m: Vec
+    y: Vec
+    ref: Vec
+    frame: Vec
+    sup: Vec
+    supcfg: Vec
+    prog: Vec
+    plan: Vec
+    prog_out: Vec
+    sample: Vec  # the tick's sample as a one-row table
+
+
+class Seg(NamedTuple):
+    """What a tick publishes to: the segment's ring and records with their buffers, the histograms."""
+
+    header: IVec
+    ring_seq: Vec
+    ring: Vec
+    state_rec: Vec
+    state_buf: Vec
+    stats_rec: Vec
+    stats_buf: Vec
+    hists: Vec
 
 
 # -- the pieces both paths share ---------------------------------------------------------------
@@ -239,29 +276,14 @@ def tick_wait(li: IVec) -> int:
 
 
 @jit
-def tick_end(
-    li: IVec,
-    lf: Vec,
-    row: Vec,
-    cs: Vec,
-    ref: Vec,
-    plan: Vec,
-    prog: Vec,
-    header: IVec,
-    ring_seq: Vec,
-    ring: Vec,
-    state_rec: Vec,
-    state_buf: Vec,
-    stats_rec: Vec,
-    stats_buf: Vec,
-    hists: Vec,
-) -> int:
+def tick_end(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
     """After the tick's I/O: publish its sample, beat, publish state (200 Hz) and statistics
     (10 Hz), count the tick; returns the events (Ev) Python must see before the next tick."""
     k = li[LI.K]
     t = k * lf[LF.DT]
+    header, ring, cs, plan = seg.header, seg.ring, tv.cs, tv.plan
     p0 = monotonic_ns()
-    ring_publish(header, ring_seq, ring, row)
+    ring_publish(header, seg.ring_seq, ring, tv.sample[0])
     p1 = monotonic_ns()
     li[LI.PUBLISH] = p1 - p0
     period = li[LI.PERIOD_NS]
@@ -277,14 +299,14 @@ def tick_end(
     if active and (plan[PL.DONE] != 0.0 or cs[C.FAULT] != 0.0 or plan[PL.T] >= lf[LF.LOAD_AT]):
         ev |= _EV_PLAN
     if k % STATE_EVERY == 0:
-        publish_state(state_rec, state_buf, t, cs, ref, plan, prog)
+        publish_state(seg.state_rec, seg.state_buf, t, cs, tv.ref, plan, tv.prog)
     if recorder_behind(li, header, ring.shape[0]):
         ev |= _EV_RECORDER  # waited for before the next tick
     li[LI.K] = k + 1
     li[LI.PENDING] = 1
     li[LI.TICK_END] = monotonic_ns()
     if (k + 1) % STATS_EVERY == 0:
-        publish_stats(stats_rec, stats_buf, li, hists)
+        publish_stats(seg.stats_rec, seg.stats_buf, li, seg.hists)
         ev |= _EV_STATS
     return ev
 
@@ -331,38 +353,39 @@ def end_startup(li: IVec, hists: Vec, stats_buf: Vec) -> None:
     li[LI.STEADY] = 1
 
 
+@jit
+def next_tick(li: IVec, seg: Seg) -> int:
+    """Record the last tick's timings, then wait for the next: its number, or −1 at the run's end."""
+    tick_done(li, seg.hists, seg.stats_buf)
+    if li[LI.K] >= li[LI.N_END]:
+        return -1
+    return tick_wait(li)
+
+
+@jit
+def control(tv: Tick, status: int, t: float, dt: float, inertia: float) -> float:
+    """The tick's safety, law and plan (rt_tick) on its vectors: the Δp command."""
+    return rt_tick(tv.cs, tv.g, tv.m, tv.y, tv.ref, tv.frame, status, tv.sup, tv.supcfg, tv.prog, tv.plan,
+                   tv.prog_out, t, dt, inertia, tv.sample)  # fmt: skip
+
+
+@jit
+def finish_tick(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
+    """tick_end, and at its 10 Hz a look for what only Python can handle (a signal, the supervisor
+    gone); the events a compiled loop returns for (0: go on)."""
+    ev = tick_end(li, lf, tv, seg)
+    if ev & _EV_STATS:
+        ev &= ~_EV_STATS
+        if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):
+            ev |= _EV_SIGNAL
+    return ev
+
+
 # -- the whole loop, for the simulator ---------------------------------------------------------
 
 
 @jit
-def run_sim(
-    li: IVec,
-    lf: Vec,
-    cs: Vec,
-    g: Vec,
-    m: Vec,
-    y: Vec,
-    ref: Vec,
-    frame: Vec,
-    sup: Vec,
-    supcfg: Vec,
-    prog: Vec,
-    plan: Vec,
-    prog_out: Vec,
-    sample: Vec,
-    x: Vec,
-    pp: Vec,
-    noise: Vec,
-    rng: np.random.Generator,
-    header: IVec,
-    ring_seq: Vec,
-    ring: Vec,
-    state_rec: Vec,
-    state_buf: Vec,
-    stats_rec: Vec,
-    stats_buf: Vec,
-    hists: Vec,
-) -> int:
+def run_sim(li: IVec, lf: Vec, tv: Tick, x: Vec, pp: Vec, noise: Vec, rng: np.random.Generator, seg: Seg) -> int:
     """Tick the simulated joint until an event needs Python; returns the events (Ev).
 
     The simulator's read and write are its compiled plant (drivers.sim._plant), as SimHardware
@@ -370,30 +393,57 @@ def run_sim(
     advanced by exactly the tick's period with the command held.
     """
     dt = lf[LF.DT]
-    row = sample[0]
     while True:
-        tick_done(li, hists, stats_buf)
-        if li[LI.K] >= li[LI.N_END]:
+        k = next_tick(li, seg)
+        if k < 0:
             return _EV_END
-        k = tick_wait(li)
         t = k * dt
         nk = li[LI.NOISE_K]
         if nk + N_NOISE > noise.shape[0]:
             for i in range(noise.shape[0]):
                 noise[i] = rng.standard_normal()
             nk = 0
-        sense(x, pp, noise, nk, frame)
+        sense(x, pp, noise, nk, tv.frame)
         li[LI.NOISE_K] = nk + N_NOISE
-        dp = rt_tick(cs, g, m, y, ref, frame, 0, sup, supcfg, prog, plan, prog_out, t, dt, lf[LF.INERTIA], sample)
+        dp = control(tv, 0, t, dt, lf[LF.INERTIA])
         advance(x, pp, dp, dt)  # the valves see 0 for a NaN
         if not math.isfinite(dp):
-            trip(cs, _DRIVER_FAULT, t)
-        ev = tick_end(li, lf, row, cs, ref, plan, prog, header, ring_seq, ring, state_rec, state_buf, stats_rec,
-                      stats_buf, hists)  # fmt: skip
-        if ev & _EV_STATS:  # Python is needed only for a signal or a lost supervisor
-            ev &= ~_EV_STATS
-            if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):
-                ev |= _EV_SIGNAL
+            trip(tv.cs, _DRIVER_FAULT, t)
+        ev = finish_tick(li, lf, tv, seg)
+        if ev != 0:
+            return ev
+
+
+# -- the whole loop, for a compiled link (the testbed) ------------------------------------------
+
+
+@jit
+def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg) -> int:
+    """Tick the joint over the testbed's link until an event needs Python; returns the events (Ev).
+
+    The link's read and write are drivers.testbed._link's, as TestbedHardware calls them; a read's
+    ERROR trips with link_trips[its LinkFault] (the loop's reading of each fault), a write's with
+    a driver fault. The statistics carry the link's counters, as Python's publication does.
+    """
+    dt = lf[LF.DT]
+    while True:
+        k = next_tick(li, seg)
+        if k < 0:
+            return _EV_END
+        t = k * dt
+        status = link_read(link, tv.frame)
+        if status == _ERROR:
+            trip(tv.cs, link_trips[link.lk[LK.LAST_FAULT]], t)
+        dp = control(tv, status, t, dt, lf[LF.INERTIA])
+        if link_write(link, dp) == _ERROR:
+            trip(tv.cs, _DRIVER_FAULT, t)
+        if (k + 1) % STATS_EVERY == 0:  # the statistics tick_end publishes carry the link's counters
+            lk, buf = link.lk, seg.stats_buf
+            buf[_LINK_AT[0]] = lk[LK.LOST]
+            buf[_LINK_AT[1]] = lk[LK.LATE]
+            buf[_LINK_AT[2]] = lk[LK.DUPLICATE]
+            buf[_LINK_AT[3]] = lk[LK.NO_DATA_READS]
+        ev = finish_tick(li, lf, tv, seg)
         if ev != 0:
             return ev
 

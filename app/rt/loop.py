@@ -2,9 +2,11 @@
 
 Absolute deadlines; sleep until shortly before each, then spin. Where the OS lets it,
 SCHED_FIFO, CPU affinity and locked memory; where not, it says so once and goes on.
-On the simulator the loop itself is compiled (app.rt.fastloop.run_sim): Python runs only
-for commands, plan events and a 10 Hz service. A driver whose I/O is Python (the testbed,
-the mock) runs the same compiled pieces around its read and write, one call each per tick.
+On the simulator and on the testbed the loop itself is compiled (app.rt.fastloop.run_sim,
+run_link: the plant, or the link's socket, called from machine code): Python runs only for
+commands, plan events, a signal and the supervisor's death. A driver whose I/O is Python (the
+mock, any subclass overriding read or write) runs the same compiled pieces around its read and
+write, one call each per tick.
 After start-up the garbage collector is run and frozen, and a tick allocates no
 containers. Overruns are counted, never absorbed: a late tick still runs, and the plant
 behind a simulated driver advances by exactly each tick's period.
@@ -48,10 +50,19 @@ from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gai
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.cpus import rt_cpu
 from app.rt.fastloop import LF, LI, Ev
-from app.rt.native import orphaned, signalled
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
+from drivers._native import orphaned, signalled
 from drivers.params import JointParams
-from drivers.protocol import FaultKind, Hardware, RunsCompiled, Status, capabilities, new_sensor_frame
+from drivers.protocol import (
+    FaultKind,
+    Hardware,
+    RunsCompiled,
+    RunsCompiledLink,
+    Status,
+    capabilities,
+    new_sensor_frame,
+)
+from drivers.testbed._link import Link, new_link
 
 log = logging.getLogger(__name__)
 
@@ -308,23 +319,26 @@ class ControlLoop:
         ring_seq, ring = np.zeros(4), np.zeros((4, N_CHANNELS))
         state, stats = np.zeros(shm.N_STATE), np.zeros(shm.N_STATS)
         li[LI.N_END] = 2
-        seg = (header, ring_seq, ring, state, state.copy(), stats, stats.copy(), hists)
+        seg = fastloop.Seg(header, ring_seq, ring, state, state.copy(), stats, stats.copy(), hists)
+        tv = fastloop.Tick(*(v.copy() for v in self._tick_vectors()))
         fastloop.tick_wait(li)
-        fastloop.tick_end(li, lf, self.sample_row, self.cs.copy(), self.ref, self.plan, self.prog, *seg)
+        fastloop.tick_end(li, lf, tv, seg)
         fastloop.tick_done(li, hists, stats)
         fastloop.end_startup(li, hists, stats)
         signalled(-1)
         orphaned(0)
         fastloop.recorder_behind(li, header, 4)
-        fastloop.publish_state(state, state.copy(), 0.0, self.cs, self.ref, self.plan, self.prog)
+        fastloop.publish_state(state, state.copy(), 0.0, tv.cs, tv.ref, tv.plan, tv.prog)
         fastloop.publish_stats(stats, stats.copy(), li, hists)
         plant = self.caps.compiled.compiled_plant() if self.caps.compiled is not None else None
         if plant is not None:
             li[LI.K] = 0
-            fastloop.run_sim(li, lf, self.cs.copy(), self.g.copy(), self.m, self.y.copy(), self.ref.copy(),
-                             self.frame.copy(), self.sup.copy(), self.supcfg, self.prog, self.plan.copy(),
-                             self.prog_out.copy(), self.sample.copy(), plant.x.copy(), plant.pp.copy(),
-                             plant.noise.copy(), np.random.default_rng(0), *seg)  # fmt: skip
+            fastloop.run_sim(li, lf, tv, plant.x.copy(), plant.pp.copy(), plant.noise.copy(),
+                             np.random.default_rng(0), seg)  # fmt: skip
+        if self.caps.compiled_link is not None:  # a link with no socket: every read is an ERROR
+            li[LI.K] = 0
+            trips = np.zeros(len(self.caps.compiled_link.link_fault_kinds), dtype=np.int64)
+            fastloop.run_link(li, lf, tv, new_link(8, 2, 1, 1.0), trips, seg)
 
     def end_startup(self) -> None:
         """End start-up now (fastloop.end_startup): what a bench calls after its own warm-up."""
@@ -437,35 +451,52 @@ class ControlLoop:
         li[LI.K0] = li[LI.K]
         li[LI.FASTER] = int(self.speed != 1.0)  # simulated time only: may wait for the recorder, never in real time
         self._publish_stats()  # what the OS granted, in the record the compiled loop rewrites
-        plant = self.caps.compiled
+        caps = self.caps
         try:
-            if plant is not None:
-                self._run_compiled(plant)
+            if caps.compiled is not None:
+                self._run_compiled(caps.compiled)
+            elif caps.compiled_link is not None:
+                self._run_link(caps.compiled_link)
             else:
                 self._run_python()
         finally:
             fastloop.tick_done(li, self.hists, self._stats_buf)
             self._publish_stats()
 
-    def _segment_args(self) -> tuple[Any, ...]:
-        """What tick_end and run_sim take after the tick's vectors: the segment's ring and records,
-        their buffers, the histograms."""
+    def _tick_vectors(self) -> fastloop.Tick:
+        """The tick's vectors for the compiled code (the loop's own arrays, by reference)."""
+        return fastloop.Tick(self.cs, self.g, self.m, self.y, self.ref, self.frame, self.sup, self.supcfg,
+                             self.prog, self.plan, self.prog_out, self.sample)  # fmt: skip
+
+    def _segment(self) -> fastloop.Seg:
+        """What a tick publishes to: the segment's ring and records, their buffers, the histograms."""
         w = self.writer
         assert w is not None
-        return (w.header, w.ring_seq, w.ring, w.state, self._state_buf, w.stats, self._stats_buf, self.hists)
+        return fastloop.Seg(w.header, w.ring_seq, w.ring, w.state, self._state_buf, w.stats, self._stats_buf,
+                            self.hists)  # fmt: skip
 
     def _run_compiled(self, driver: RunsCompiled) -> None:
         """The simulator: the whole loop in machine code, Python only for the events it returns."""
-        li = self.li
-        seg = self._segment_args()
+        li, tv, seg = self.li, self._tick_vectors(), self._segment()
         while not self._stop:
             plant = driver.compiled_plant()  # afresh: configure and update_params replace its arrays
             assert plant is not None
             li[LI.NOISE_K] = driver.noise_k
-            ev = fastloop.run_sim(li, self.lf, self.cs, self.g, self.m, self.y, self.ref, self.frame, self.sup,
-                                  self.supcfg, self.prog, self.plan, self.prog_out, self.sample, plant.x, plant.pp,
-                                  plant.noise, plant.rng, *seg)  # fmt: skip
+            ev = fastloop.run_sim(li, self.lf, tv, plant.x, plant.pp, plant.noise, plant.rng, seg)
             driver.noise_k = int(li[LI.NOISE_K])
+            if ev & Ev.END:
+                break
+            self._service(ev)
+
+    def _run_link(self, driver: RunsCompiledLink) -> None:
+        """The testbed: the whole loop in machine code, its link's I/O included; Python only for
+        the events it returns."""
+        trips = np.array([int(TRIP_FOR[kind]) for kind in driver.link_fault_kinds], dtype=np.int64)
+        tv, seg = self._tick_vectors(), self._segment()
+        while not self._stop:
+            link = driver.compiled_link()
+            assert isinstance(link, Link)
+            ev = fastloop.run_link(self.li, self.lf, tv, link, trips, seg)
             if ev & Ev.END:
                 break
             self._service(ev)
@@ -474,8 +505,7 @@ class ControlLoop:
         """A driver whose I/O is Python: the compiled pieces after its read and write (tick, publish,
         state, statistics), one call each; the wait is the interpreter's (`_wait_interpreted`)."""
         li, lf, hists = self.li, self.lf, self.hists
-        cs, ref, plan, prog, row = self.cs, self.ref, self.plan, self.prog, self.sample_row
-        seg = self._segment_args()
+        tv, seg = self._tick_vectors(), self._segment()
         tick_end, tick_done = fastloop.tick_end, fastloop.tick_done
         stats_buf = self._stats_buf
         k_end = int(li[LI.N_END])
@@ -486,15 +516,16 @@ class ControlLoop:
                 break
             k = self._wait_interpreted()
             self._one_tick(k * dt)
-            ev = tick_end(li, lf, row, cs, ref, plan, prog, *seg)
+            ev = tick_end(li, lf, tv, seg)
             if ev:
                 self._service(ev)
 
     def _wait_interpreted(self) -> int:
         """Wait for tick K's deadline as `fastloop.tick_wait` does (its li fields), but sleeping and
-        spinning in the interpreter. Measured on the testbed path with two CPU burners beside it: the
-        compiled spin let the kernel hold the loop's own command datagrams for 250 ms (4–5 times in
-        a 60 s calibration; the device tripped to its safe state), this wait never. Returns K."""
+        spinning in the interpreter: the wait of a driver whose I/O is Python. With the testbed's
+        I/O in Python and this wait compiled, two CPU burners beside a 60 s calibration over the
+        emulator let it go 250 ms without the loop's commands 4–5 times; with this wait, never
+        (the testbed now runs `run_link`, its I/O and wait both compiled: see the README). Returns K."""
         li = self.li
         k = int(li[LI.K])
         period = int(li[LI.PERIOD_NS])

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from app.rt.native import store_fence
 from app.rt.shm import BUSY, HeaderWord
 from drivers._jit import jit
+from drivers._native import store_fence
 
 Vec = npt.NDArray[np.float64]
 IVec = npt.NDArray[np.int64]

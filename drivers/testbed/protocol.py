@@ -29,6 +29,27 @@ COMMAND_SIZE: Final = 40
 SENSOR_SIZE: Final = 88
 assert COMMAND.size == COMMAND_SIZE and SENSOR.size == SENSOR_SIZE
 
+
+def _offsets(st: struct.Struct) -> tuple[int, ...]:
+    """Each field's byte offset in a layout (what compiled code reads and writes by)."""
+    fmt, codes, out = st.format[0], st.format[1:], []
+    i = 0
+    while i < len(codes):
+        j = i
+        while codes[j].isdigit():
+            j += 1
+        out.append(struct.calcsize(fmt + codes[:i]))
+        i = j + 1
+    return tuple(out)
+
+
+COMMAND_AT: Final = _offsets(COMMAND)
+"""COMMAND's field offsets, bytes (in the order of the CM_ positions below)."""
+SENSOR_AT: Final = _offsets(SENSOR)
+"""SENSOR's field offsets, bytes (in the order of the SN_ positions below)."""
+MAGIC_COMMAND_U32: Final = int.from_bytes(MAGIC_COMMAND, "little")
+MAGIC_SENSOR_U32: Final = int.from_bytes(MAGIC_SENSOR, "little")
+
 # Field positions in the tuples COMMAND.unpack / SENSOR.unpack return (for the per-tick path,
 # which indexes the raw tuple instead of building a named tuple).
 CM_MAGIC, CM_VERSION, CM_FLAGS, CM_RESERVED, CM_SESSION, CM_SEQ, CM_DP, CM_HOST_T = range(8)

@@ -163,7 +163,7 @@ def test_satisfies_the_protocol() -> None:
 def test_capabilities_are_the_links_not_the_simulators() -> None:
     hw = TestbedHardware(("127.0.0.1", 9), timeout_s=0.02)
     caps = capabilities(hw)
-    assert caps.names() == ["link_timeout", "faults", "link_counters", "round_trips"]
+    assert caps.names() == ["link_timeout", "faults", "link_counters", "round_trips", "compiled_link"]
     assert caps.link_timeout is not None and caps.link_timeout.timeout_s == 0.02
     assert caps.faults is not None and caps.faults.fault_kind == FaultKind.NONE
 

@@ -5,22 +5,28 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.channels import CH
+from app.control.layout import C, Fault, Law
 from app.experiments.plans import LoadPlan, SinePlan
 from app.rt import fastloop, shm
 from app.rt.client import ControlClient
 from app.rt.loop import ControlLoop
-from app.rt.native import now_ns, wait_until
 from app.rt.safety import Q
-from drivers.protocol import SensorFrame, Status
+from drivers._native import now_ns, wait_until
+from drivers.protocol import S, SensorFrame, Status
 from drivers.sim.driver import SimHardware
+from drivers.testbed import LinkFault, TestbedHardware
 
 
 class PythonSim(SimHardware):
@@ -186,6 +192,75 @@ def test_a_stop_requested_from_another_thread_reaches_the_compiled_loop() -> Non
         loop.run(duration_s=3600.0, realtime=False)  # an hour of loop time at speed 0: ~20 s if never stopped
         timer.join()
         assert loop._stop and time.monotonic() - t0 < 5.0 and loop.ticks < 3600 * 2000
+    finally:
+        client.close()
+        loop.close()
+
+
+# -- the testbed's link, compiled ----------------------------------------------------------------
+
+
+@pytest.fixture
+def emulator(tmp_path: Path) -> Iterator[Callable[..., tuple[str, int]]]:
+    """start(*options): the testbed emulator as a subprocess on a free loopback port; its address."""
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(*options: str) -> tuple[str, int]:
+        port_file = tmp_path / f"port{len(procs)}"
+        cmd = [sys.executable, "-m", "drivers.testbed.emulator", "--port", "0", "--port-file", str(port_file)]
+        procs.append(subprocess.Popen([*cmd, "--duration", "60", *options], stdout=subprocess.DEVNULL))
+        deadline = time.monotonic() + 60.0  # a cold numba cache compiles the plant first
+        while not (port_file.exists() and port_file.read_text().strip()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return ("127.0.0.1", int(port_file.read_text()))
+
+    yield start
+    for p in procs:
+        p.kill()
+        p.wait(10)
+
+
+def test_the_compiled_loop_runs_the_testbed_link_without_python(
+    emulator: Callable[..., tuple[str, int]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Over the emulator the whole loop, the link's I/O included, is machine code: one return (its
+    end) in 2000 ticks, one command sent per tick, and the link's counters published by it."""
+    hw = TestbedHardware(emulator(), timeout_s=0.1)
+    loop, client = _loop(hw, speed=1.0)
+    returns: list[int] = []
+    real = fastloop.run_link
+
+    def counted(*args: object) -> int:
+        returns.append(real(*args))
+        return returns[-1]
+
+    monkeypatch.setattr(fastloop, "run_link", counted)
+    try:
+        loop.run(duration_s=1.0, realtime=False)
+        link = hw.stats()  # counted from activate(), at the run's start
+        assert returns == [fastloop.Ev.END] and loop.ticks == 2000
+        assert link.tx == 2000 and link.ok_reads + link.no_data_reads == 2000 and link.ok_reads > 1000
+        assert loop.cs[C.FAULT] == 0.0 and link.rtt_count > 1000
+        st = client.seg.read_stats()
+        assert st["ticks"] == 2000 and st["driver_misses"] == link.no_data_reads
+        assert np.isfinite(client.state()["t_s"]) and abs(loop.frame[S.ANGLE]) < 0.5  # angles from the device
+    finally:
+        client.close()
+        loop.close()
+
+
+def test_a_dead_device_trips_the_compiled_link_loop_as_a_sensor_timeout(
+    emulator: Callable[..., tuple[str, int]],
+) -> None:
+    """The device stops answering mid-run: the compiled read's ERROR trips with the link fault's
+    kind (a sensor timeout) within the timeout, and the joint is left in the safe state."""
+    hw = TestbedHardware(emulator("--die-at", "1.0"), timeout_s=0.02)
+    loop, client = _loop(hw, speed=1.0)
+    try:
+        loop.run(duration_s=3.0, realtime=False)
+        assert loop.cs[C.FAULT] == Fault.SENSOR_TIMEOUT and hw.last_fault == LinkFault.RX_TIMEOUT
+        assert client.state()["fault"] == Fault.SENSOR_TIMEOUT
+        assert loop.cs[C.LAW] == Law.OFF
     finally:
         client.close()
         loop.close()
