@@ -105,6 +105,7 @@ class LK(enum.IntEnum):
     OK_READS = 21
     NO_DATA_READS = 22
     ERROR_READS = 23
+    LAST_ERRNO = 24  # errno of the last failed send or receive (0: none)
 
 
 @enum.unique
@@ -176,7 +177,9 @@ _SN_SESSION, _SN_SEQ, _SN_ACK, _SN_DEVICE_T = (SENSOR_AT[i] // 8 for i in (SN_SE
 _SN_P1, _SN_P2, _SN_F1, _SN_F2, _SN_DP = (SENSOR_AT[i] // 8 for i in (SN_P1, SN_P2, SN_F1, SN_F2, SN_DP_APPLIED))
 _SN_ENCODER = SENSOR_AT[SN_ENCODER] // 4
 assert all(COMMAND_AT[i] % 8 == 0 for i in (CM_SESSION, CM_SEQ, CM_DP, CM_HOST_T))
-assert all(SENSOR_AT[i] % 8 == 0 for i in (SN_SESSION, SN_SEQ, SN_ACK, SN_DEVICE_T, SN_P1, SN_F2, SN_DP_APPLIED))
+assert all(SENSOR_AT[i] % 8 == 0 for i in (SN_SESSION, SN_SEQ, SN_ACK, SN_DEVICE_T, SN_P1, SN_P2, SN_F1, SN_F2,
+                                           SN_DP_APPLIED))  # fmt: skip
+assert [int(f) for f in LinkFault] == list(range(len(LinkFault)))  # the loop indexes its trips by code
 assert SENSOR_AT[SN_ENCODER] % 4 == 0
 
 
@@ -200,8 +203,12 @@ def link_send(link: Link, dp_kgcm2: float, flags: int) -> int:
     link.send_t_ns[slot] = now
     link.send_wall_ns[slot] = realtime_ns()
     lk[LK.SENT_SEQ] = seq  # a command that failed to go out is still owed an acknowledgement
-    if send_bytes(lk[LK.FD], tx) < 0:
+    n = send_bytes(lk[LK.FD], tx)
+    while n == -EINTR:  # a signal before anything was sent: send again, as Python's socket does
+        n = send_bytes(lk[LK.FD], tx)
+    if n < 0:
         lk[LK.LINK_ERRORS] += 1
+        lk[LK.LAST_ERRNO] = -n
         lk[LK.LAST_FAULT] = _F_SEND
         return _ERROR
     lk[LK.TX] += 1
@@ -289,6 +296,7 @@ def link_poll(link: Link) -> int:
             if n == -EAGAIN:
                 break
             lk[LK.LINK_ERRORS] += 1
+            lk[LK.LAST_ERRNO] = -n
             if n == -ECONNREFUSED:  # an ICMP error from an earlier send, reported once
                 continue
             break

@@ -22,6 +22,7 @@ from types import TracebackType
 import numpy as np
 import numpy.typing as npt
 
+from drivers._native import SO_TIMESTAMPNS
 from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.testbed import _link
 from drivers.testbed._link import LK, LKF, Link, LinkFault
@@ -31,7 +32,6 @@ log = logging.getLogger(__name__)
 
 _MIN_SEND_RING = 8192  # host send times kept per command seq: at least 4 s at 2 kHz
 _MAX_WRITE_RATE_HZ = 20_000  # the ring also spans timeout_s at up to this write rate
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; the kernel's receive time stamp
 _HANDSHAKE_RESEND_S = 0.010
 _SAFE = int(CommandFlag.SAFE_STATE)
 _DEVICE_SAFE = int(DeviceFlag.SAFE_STATE)
@@ -89,6 +89,7 @@ class LinkStats:
     acked_seq: int  # the newest command sequence number the device has acknowledged
     device_flags: int  # DeviceFlag bits of the newest sensor datagram
     last_fault: str  # LinkFault name of the last ERROR
+    last_errno: int  # errno of the last failed send or receive (0: none)
     rtt_count: int  # round-trip samples recorded (the array keeps the newest ones)
     rtt_last_s: float  # the last round trip, s (NaN before the first)
 
@@ -188,7 +189,7 @@ class TestbedHardware:
             return Status.ERROR
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
-            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # the kernel's receive stamps
             if self.bind_addr is not None:
                 sock.bind(self.bind_addr)
             sock.connect(sockaddr)  # the kernel then drops datagrams from any other peer
@@ -261,8 +262,9 @@ class TestbedHardware:
     def poll(self) -> int:
         """Receive every pending sensor datagram (no waiting); the number of new newest ones.
 
-        read() calls it; a benchmark may also call it between ticks so that arrival times
-        (and so the round trips) are resolved finer than the control period.
+        read() does the same (compiled: drivers/testbed/_link.py); a benchmark may call it
+        between reads so that arrival times are resolved finer than the control period (the
+        round trips use the kernel's receive stamps either way).
         """
         return int(_link.link_poll(self.link))
 
@@ -273,10 +275,11 @@ class TestbedHardware:
 
     def compiled_link(self) -> Link | None:
         """The link's state for the compiled real-time loop, which then does read() and write()
-        itself (drivers/testbed/_link.py); None for a subclass that overrides either."""
-        cls = type(self)
-        if cls.read is not TestbedHardware.read or cls.write is not TestbedHardware.write:
-            return None
+        itself (drivers/testbed/_link.py); None when read, write or poll is overridden (by a
+        subclass or on the instance): the loop then calls them, so an override is never bypassed."""
+        for name in ("read", "write", "poll"):
+            if getattr(type(self), name) is not getattr(TestbedHardware, name) or name in vars(self):
+                return None
         return self.link
 
     def stats(self) -> LinkStats:
@@ -299,6 +302,7 @@ class TestbedHardware:
             acked_seq=int(lk[LK.ACKED_SEQ]),
             device_flags=int(lk[LK.NEWEST_FLAGS]),
             last_fault=self.last_fault.name,
+            last_errno=int(lk[LK.LAST_ERRNO]),
             rtt_count=int(lk[LK.RTT_COUNT]),
             rtt_last_s=float(self.link.lkf[LKF.RTT_LAST_S]),
         )

@@ -50,8 +50,8 @@ SENSOR_AT: Final = _offsets(SENSOR)
 MAGIC_COMMAND_U32: Final = int.from_bytes(MAGIC_COMMAND, "little")
 MAGIC_SENSOR_U32: Final = int.from_bytes(MAGIC_SENSOR, "little")
 
-# Field positions in the tuples COMMAND.unpack / SENSOR.unpack return (for the per-tick path,
-# which indexes the raw tuple instead of building a named tuple).
+# Field positions in the tuples COMMAND.unpack / SENSOR.unpack return (the emulator indexes the
+# raw tuple instead of building a named tuple), and in COMMAND_AT / SENSOR_AT.
 CM_MAGIC, CM_VERSION, CM_FLAGS, CM_RESERVED, CM_SESSION, CM_SEQ, CM_DP, CM_HOST_T = range(8)
 (
     SN_MAGIC,
@@ -139,7 +139,8 @@ def pack_command(cmd: Command) -> bytes:
 def pack_command_into(
     buf: bytearray | memoryview, session: int, seq: int, dp_kgcm2: float, flags: int, host_t_ns: int
 ) -> None:
-    """Encode a COMMAND into a preallocated buffer (the driver's per-tick path)."""
+    """Encode a COMMAND into a preallocated buffer (tests and tools; the driver's per-tick path is
+    drivers/testbed/_link.py, by COMMAND_AT)."""
     COMMAND.pack_into(buf, 0, MAGIC_COMMAND, VERSION, flags, 0, session, seq, dp_kgcm2, host_t_ns)
 
 

@@ -104,7 +104,27 @@ def control_and_lease() -> Iterator[None]:
     shutil.rmtree(DATA_DIR, ignore_errors=True)
 
 
+def _leave_idle(method: str, path: str) -> None:
+    """Stop what a case started before the next case runs: a sweep's workers (a generated grid of
+    long plans is hours of CPU on two cores), a running plan (a generated 2158 s multisine once
+    ran on under every later case) and a calibration sequence."""
+    if method.upper() != "POST":
+        return
+    if path.startswith("/api/sweeps"):
+        APP.state.services.sweeps.stop_all(timeout_s=1.0)
+    elif path.startswith("/api/experiments") or path.startswith("/api/calibration"):
+        headers = {**AUTH, "X-Lease": LEASE["id"]}
+        client = TestClient(APP)  # as schemathesis calls it (the module fixture runs the lifespan)
+        cur = client.get("/api/experiments/current", headers=headers).json()
+        if cur.get("active"):
+            client.post(f"/api/experiments/{cur['run_id']}/abort", headers=headers)
+        client.delete("/api/calibration/sequence", headers=headers)
+
+
 @schema.parametrize()
 @settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_error(case) -> None:  # type: ignore[no-untyped-def]
-    case.call_and_validate(headers={**AUTH, "X-Lease": LEASE["id"]}, checks=[not_a_server_error])
+    try:
+        case.call_and_validate(headers={**AUTH, "X-Lease": LEASE["id"]}, checks=[not_a_server_error])
+    finally:
+        _leave_idle(case.method, case.path)

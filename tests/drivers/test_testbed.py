@@ -7,6 +7,7 @@ noisy: they assert what the protocol promises with generous bounds, and print th
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import socket
@@ -23,6 +24,7 @@ import numpy.typing as npt
 import pytest
 
 from drivers.protocol import N_SENSORS, FaultKind, Hardware, S, Status, capabilities, new_sensor_frame
+from drivers.testbed._link import warm_up
 from drivers.testbed.driver import LINK_FAULT_KIND, LinkFault, TestbedHardware
 from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, TestbedEmulator, build_parser
 from drivers.testbed.protocol import (
@@ -120,6 +122,12 @@ class FakeDevice:
         self.sock.close()
 
 
+@pytest.fixture(scope="module", autouse=True)
+def compiled_link() -> None:
+    """The link's machine code compiled (or loaded) before any test times a handshake."""
+    warm_up()
+
+
 @pytest.fixture
 def peer() -> Iterator[FakeDevice]:
     dev = FakeDevice()
@@ -158,6 +166,46 @@ def test_satisfies_the_protocol() -> None:
     hw = TestbedHardware(("127.0.0.1", 9))
     assert isinstance(hw, Hardware)
     assert hw.name == "testbed" and hw.simulated is False
+
+
+def test_an_override_of_the_links_io_is_never_bypassed_by_the_compiled_loop() -> None:
+    """The compiled loop calls the link's compiled read and write itself, so a driver whose read,
+    write or poll is overridden (a subclass, or patched on the instance) is not offered to it."""
+
+    class LoggedRead(TestbedHardware):
+        def read(self, t_s: float, period_s: float, out: npt.NDArray[np.float64]) -> Status:
+            return super().read(t_s, period_s, out)
+
+    class Polled(TestbedHardware):
+        def poll(self) -> int:
+            return super().poll()
+
+    addr = ("127.0.0.1", 9)
+    plain = TestbedHardware(addr)
+    assert plain.compiled_link() is plain.link and capabilities(plain).compiled_link is plain
+    assert capabilities(LoggedRead(addr)).compiled_link is None and Polled(addr).compiled_link() is None
+    patched = TestbedHardware(addr)
+    patched.write = lambda t_s, period_s, dp: Status.OK  # type: ignore[method-assign]
+    assert patched.compiled_link() is None
+    assert len(plain.link_fault_kinds) == len(LinkFault)
+
+
+def test_a_refused_send_is_counted_with_its_errno(peer: FakeDevice) -> None:
+    """The device's port closed: the kernel's ICMP error comes back on the socket, and the link
+    counts it with the errno (ECONNREFUSED), as it once logged it."""
+    hw = TestbedHardware(peer.addr, timeout_s=0.05)
+    answering = threading.Thread(target=lambda: peer.answer(peer.recv_command(60.0)))  # a cold cache compiles first
+    answering.start()
+    assert hw.configure() == Status.OK
+    answering.join()
+    peer.sock.close()
+    for _ in range(3):
+        hw._send(0.0, 0)
+        time.sleep(0.005)
+        hw.poll()
+    stats = hw.stats()
+    hw.close()
+    assert stats.link_errors >= 1 and stats.last_errno == errno.ECONNREFUSED, stats
 
 
 def test_capabilities_are_the_links_not_the_simulators() -> None:
