@@ -14,11 +14,12 @@ from pydantic_core import PydanticCustomError
 
 from app.analysis import Identification, RuleGains, SampledStability, UltimateGain
 from app.analysis.stability import ComplexPair
-from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM
+from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM, Offer
 from app.experiments.plans import Plan, SinePlan
 from app.experiments.runfile import RUN_ID_PATTERN
 from app.ident.profiles import RIG_PATTERN
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
+from app.units import annotate_properties
 from drivers.params import Count, JointParams, Real
 
 ControllerName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
@@ -36,14 +37,14 @@ GainValue = int | float | str
 class _In(BaseModel):
     """Every request: unknown fields refused, numbers finite (`1e400` parses as inf: refused)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra=annotate_properties)
 
 
 class _Out(BaseModel):
     """Every answer. A field with a default is always sent, so the schema calls it required: the
     generated types then need no `?? default` on an answer, while a request leaves defaults out."""
 
-    model_config = ConfigDict(json_schema_serialization_defaults_required=True)
+    model_config = ConfigDict(json_schema_serialization_defaults_required=True, json_schema_extra=annotate_properties)
 
 
 class Trip(_Out):
@@ -98,6 +99,8 @@ class PresetPublic(_Out):
     law: str
     description: str
     defaults: dict[str, GainValue]
+    offered: list[Offer] = Field(description="Where the interfaces offer it: the mode switch, the launcher, a sweep.")
+    units: dict[str, str] = Field(description="Each gain's unit (app/units.py).")
 
 
 class ControllerPublic(_Out):
@@ -213,7 +216,9 @@ class SetpointUpdate(_In):
 
 class ExperimentCreate(_In):
     plan: Plan = Field(description='A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.')
-    controller: ControllerName  # type: ignore[valid-type]
+    controller: ControllerName = Field(  # type: ignore[valid-type]
+        "pi-mbpi", description="The preset that runs it (the paper's proposed controller unless said)."
+    )
     gains: Gains | None = None
     force: StrictBool = Field(False, description=FORCE_DESCRIPTION)
 
@@ -403,6 +408,26 @@ class SweepDoc(_Out):
     points: int
     wall_s: float
     per_point_ms: float | None = None
+
+
+class SweepAxisPublic(_Out):
+    """A key a sweep of the controller can span, with a range to start from (START:STOP:N)."""
+
+    key: str
+    kind: Literal["plant", "gain"]
+    label: str
+    unit: str
+    start: float
+    stop: float
+    n: int
+
+
+class SweepSummary(_Out):
+    """A finished sweep's summary as JSON: its columns, and one row per point."""
+
+    sweep_id: str
+    columns: list[str]
+    rows: list[dict[str, float | bool | str | None]]
 
 
 class SweepPublic(_Out):

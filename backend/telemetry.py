@@ -2,11 +2,16 @@
 
 Binary frame (little-endian), documented in docs/telemetry.md:
 
-    header  <4sHHHHIQQII  magic b"SATF", version, flags (bit 0: decimated), n_channels,
-                          reserved, n_samples, first_index (ring index of the first sample),
-                          frame_seq, lost (samples lost since the last frame), reserved
-    data    float32[n_channels][n_samples], channel-major, in the order of the hello message
+    header  <4sHHHHIQQIId magic b"SATF", version, flags (bit 0: decimated), n_channels,
+                          t_channel (the time channel's index), n_samples, first_index (ring
+                          index of the first sample), frame_seq, lost (samples lost since the
+                          last frame), reserved, t0_s (the first sample's time, float64)
+    data    float32[n_channels][n_samples], channel-major, in the order of the hello message;
+            the time channel as offsets from t0_s
 
+Time goes as a float64 start and float32 offsets: float32 times alone step by 0.98 ms at
+8192 s of uptime (the 0.5 ms sample period is lost after 68 minutes); offsets within one frame
+are exact to well under a microsecond.
 A client first receives one JSON text message {"type": "hello", "channels": [...], ...}.
 """
 
@@ -19,9 +24,10 @@ import numpy as np
 import numpy.typing as npt
 
 MAGIC = b"SATF"
-VERSION = 1
-HEADER = struct.Struct("<4sHHHHIQQII")
+VERSION = 2
+HEADER = struct.Struct("<4sHHHHIQQIId")
 FLAG_DECIMATED = 1
+NO_TIME_CHANNEL = 0xFFFF
 
 
 def decimate_minmax(rows: npt.NDArray[np.float64], max_samples: int, t_col: int = 0) -> npt.NDArray[np.float64]:
@@ -51,19 +57,31 @@ def decimate_minmax(rows: npt.NDArray[np.float64], max_samples: int, t_col: int 
     return out
 
 
-def encode_binary(rows: npt.NDArray[np.float64], first_index: int, seq: int, lost: int, decimated: bool) -> bytes:
-    """One binary frame (header + float32 channel-major arrays)."""
+def encode_binary(
+    rows: npt.NDArray[np.float64], first_index: int, seq: int, lost: int, decimated: bool, t_col: int | None = 0
+) -> bytes:
+    """One binary frame: the header, then float32 channel-major arrays, the time channel (t_col;
+    None: none) as offsets from the header's float64 t0_s."""
     n, n_ch = rows.shape if rows.size else (0, rows.shape[1] if rows.ndim == 2 else 0)
-    head = HEADER.pack(MAGIC, VERSION, FLAG_DECIMATED if decimated else 0, n_ch, 0, n, first_index, seq, lost, 0)
-    return head + np.ascontiguousarray(rows.T, dtype="<f4").tobytes()
+    data = np.ascontiguousarray(rows.T, dtype=np.float64)
+    t0 = 0.0
+    if t_col is not None and n:
+        t0 = float(data[t_col, 0])
+        data[t_col] -= t0
+    head = HEADER.pack(MAGIC, VERSION, FLAG_DECIMATED if decimated else 0, n_ch,
+                       NO_TIME_CHANNEL if t_col is None else t_col, n, first_index, seq, lost, 0, t0)  # fmt: skip
+    return head + data.astype("<f4").tobytes()
 
 
 def decode_binary(data: bytes) -> dict[str, Any]:
-    """The inverse of encode_binary (for clients in Python and the tests)."""
-    magic, version, flags, n_ch, _, n, first, seq, lost, _ = HEADER.unpack_from(data)
+    """The inverse of encode_binary (for clients in Python and the tests): the channels as float64,
+    the time channel t0_s + its offsets."""
+    magic, version, flags, n_ch, t_col, n, first, seq, lost, _, t0 = HEADER.unpack_from(data)
     if magic != MAGIC or version != VERSION:
-        raise ValueError("not a softarm telemetry frame")
-    arr = np.frombuffer(data, dtype="<f4", offset=HEADER.size, count=n_ch * n).reshape(n_ch, n)
+        raise ValueError("not a softarm telemetry frame of this version")
+    arr = np.frombuffer(data, dtype="<f4", offset=HEADER.size, count=n_ch * n).reshape(n_ch, n).astype(np.float64)
+    if t_col != NO_TIME_CHANNEL and t_col < n_ch:
+        arr[t_col] += t0
     return {"first_index": first, "seq": seq, "lost": lost, "decimated": bool(flags & FLAG_DECIMATED), "data": arr}
 
 

@@ -32,10 +32,10 @@ def openapi_text() -> str:
 
 def telemetry_ts() -> str:
     """TypeScript constants for the binary frames (docs/telemetry.md) and the channel order."""
-    fields = ["magic", "version", "flags", "n_channels", "reserved0", "n_samples", "first_index", "frame_seq",
-              "lost", "reserved1"]  # fmt: skip
-    sizes = {"4s": 4, "H": 2, "I": 4, "Q": 8}
-    codes = ["4s", "H", "H", "H", "H", "I", "Q", "Q", "I", "I"]
+    fields = ["magic", "version", "flags", "n_channels", "t_channel", "n_samples", "first_index", "frame_seq",
+              "lost", "reserved1", "t0_s"]  # fmt: skip
+    sizes = {"4s": 4, "H": 2, "I": 4, "Q": 8, "d": 8}
+    codes = ["4s", "H", "H", "H", "H", "I", "Q", "Q", "I", "I", "d"]
     assert telemetry.HEADER.format == "<" + "".join(codes), "update typegen with the header"
     offsets, off = {}, 0
     for name, code in zip(fields, codes, strict=True):
@@ -50,6 +50,8 @@ def telemetry_ts() -> str:
         f"export const FRAME_VERSION = {telemetry.VERSION};",
         f"export const FRAME_HEADER_BYTES = {telemetry.HEADER.size};",
         f"export const FLAG_DECIMATED = {telemetry.FLAG_DECIMATED};",
+        "/** t_channel when a frame has no time channel. */",
+        f"export const NO_TIME_CHANNEL = {telemetry.NO_TIME_CHANNEL};",
         "/** Byte offsets of the header's fields (little-endian). */",
         "export const FRAME_OFFSETS = {",
         *[f"  {name}: {o}," for name, o in offsets.items() if not name.startswith("reserved")],

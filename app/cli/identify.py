@@ -10,6 +10,7 @@ from typing import Any
 
 from app.cli import common
 from app.cli.common import UsageError
+from app.units import unit_of
 
 
 def register(commands: common.Commands) -> None:
@@ -128,10 +129,6 @@ def _draw(result: Any, png: Path) -> Path:
     return write_png(result.curves, result.static.as_dict() if result.static else None, png)
 
 
-UNITS = {"A": "N/m", "B": "N per kg/cm²", "C": "N·m·s³/rad³", "D": "N·m·s/rad", "J": "kg·m²", "T_C": "s",
-         "K_C": "", "dead_time_s": "s", "hysteresis": "N·m", "hysteresis_stiffness": "N·m/rad"}  # fmt: skip
-
-
 def print_identification(out: dict[str, Any]) -> None:
     """identify's object as a table, the fits, the static map, the warnings (also softarm calibrate's)."""
     from rich.table import Table
@@ -143,7 +140,7 @@ def print_identification(out: dict[str, Any]) -> None:
         se = p["stderr"]
         ci = p["ci95"]
         table.add_row(name, f"{p['value']:.5g}", "—" if se is None else f"{se:.2g}",
-                      "—" if ci is None else f"{ci[0]:.5g} … {ci[1]:.5g}", UNITS.get(name, ""))  # fmt: skip
+                      "—" if ci is None else f"{ci[0]:.5g} … {ci[1]:.5g}", unit_of(name))  # fmt: skip
     console = common.console()
     console.print(table)
     fits = ", ".join(f"{k} {v:.1f} %" for k, v in out["fit_pct"].items() if v is not None)

@@ -150,8 +150,14 @@ GAINS_MODEL: dict[Law, type[_Gains]] = {
 }
 
 
+Offer = Literal["switch", "experiment", "sweep"]
+"""Where an interface offers a preset: the operator's mode switch, the experiment launcher, a sweep."""
+EVERYWHERE: tuple[Offer, ...] = ("switch", "experiment", "sweep")
+
+
 class ControllerSpec(BaseModel):
-    """A named controller: its law and gains."""
+    """A named controller: its law and gains, and where the interfaces offer it (a preset that
+    only a plan runs, the critical-gain search's P-only, is offered nowhere)."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -159,6 +165,7 @@ class ControllerSpec(BaseModel):
     law: Law
     gains: dict[str, float]
     description: str = ""
+    offered: tuple[Offer, ...] = EVERYWHERE
 
     def validated_gains(self) -> _Gains:
         return GAINS_MODEL[self.law].model_validate(self.gains)
@@ -188,7 +195,9 @@ ADAPTIVE_CASCADE: dict[str, float] = {**RETUNED_CASCADE, "Kp_pos": 14.0, "Kp_tau
 PRESETS: dict[str, ControllerSpec] = {
     s.name: s
     for s in (
-        ControllerSpec(name="off", law=Law.OFF, gains={}, description="Safe state: Δp ramped to 0."),
+        ControllerSpec(
+            name="off", law=Law.OFF, gains={}, description="Safe state: Δp ramped to 0.", offered=("switch",)
+        ),
         ControllerSpec(
             name="pid-zn",
             law=Law.PID,
@@ -230,20 +239,25 @@ PRESETS: dict[str, ControllerSpec] = {
             law=Law.PI_MBPI,
             gains=PAPER.cascade_gains,
             description="Model-based cascade with the paper's gains.",
+            offered=("experiment", "sweep"),
         ),
         ControllerSpec(
             name="pi-pi-paper",
             law=Law.PI_PI,
             gains=PAPER.cascade_gains,
             description="Cascade on the force sensors with the paper's gains.",
+            offered=("experiment",),
         ),
         ControllerSpec(
             name="torque",
             law=Law.TORQUE,
             gains={"Kp_tau": RETUNED_CASCADE["Kp_tau"], "Ki_tau": RETUNED_CASCADE["Ki_tau"]},
             description="Inner torque loop alone (passive movement).",
+            offered=("switch", "experiment"),
         ),
-        ControllerSpec(name="p-only", law=Law.P_ONLY, gains={"Kp": 1.0}, description="P-only (critical gain)."),
+        ControllerSpec(
+            name="p-only", law=Law.P_ONLY, gains={"Kp": 1.0}, description="P-only (critical gain).", offered=()
+        ),
     )
 }
 

@@ -31,6 +31,7 @@ from app.experiments.program import (
     set_steps,
 )
 from app.paper import PAPER
+from app.units import annotate_properties
 from drivers.params import DP_LIMIT_KGCM2, Count, Real
 
 # Numbers are strict (`true` is no 1.0) and every one bounded, so no plan carries a value the
@@ -51,7 +52,7 @@ StepList = list[tuple[At, Annotated[Real, Field(ge=-50.0, le=50.0, allow_inf_nan
 
 
 class _Plan(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, json_schema_extra=annotate_properties)
 
     duration_s: Duration = 8.0
 
@@ -126,7 +127,8 @@ class StepPlan(_StepsPlan):
     """Experiment (a): reference steps (time_s, angle_rad); three steps as in Fig. 12."""
 
     kind: Literal["step"] = "step"
-    steps: StepList = Field(default=[(0.5, 0.4), (3.0, -0.4), (5.5, 0.0)], description="(time_s, angle_rad) pairs.")
+    steps: StepList = Field(default=[(0.5, 0.4), (3.0, -0.4), (5.5, 0.0)], description="(time_s, angle_rad) pairs.",
+                            json_schema_extra={"x-unit": "t (s) : angle (rad)"})  # fmt: skip
     initial_rad: Real = Field(0.0, ge=-ANGLE_BOUND_RAD, le=ANGLE_BOUND_RAD, allow_inf_nan=False)
     angle_fields: ClassVar[tuple[str, ...]] = ("steps", "initial_rad")
 
@@ -177,7 +179,8 @@ class TorqueStepPlan(_StepsPlan):
 
     kind: Literal["torque-step"] = "torque-step"
     duration_s: Duration = 3.0
-    steps: StepList = Field(default=[(0.2, 1.0), (1.2, 2.0), (2.2, -1.0)], description="(time_s, torque_nm) pairs.")
+    steps: StepList = Field(default=[(0.2, 1.0), (1.2, 2.0), (2.2, -1.0)], description="(time_s, torque_nm) pairs.",
+                            json_schema_extra={"x-unit": "t (s) : torque (N·m)"})  # fmt: skip
     clamp_angle_rad: Real = Field(0.0, ge=-ANGLE_BOUND_RAD, le=ANGLE_BOUND_RAD, allow_inf_nan=False)
     angle_fields: ClassVar[tuple[str, ...]] = ("clamp_angle_rad",)
 

@@ -130,3 +130,38 @@ def split_point(controller: str, point: dict[str, Any]) -> tuple[dict[str, float
         else:
             seed = int(value)
     return gains, plant, load_kg, seed
+
+
+@dataclass(frozen=True)
+class SuggestedAxis:
+    """A key a sweep of this controller can span, with a range to start from (START:STOP:N)."""
+
+    key: str
+    kind: str  # 'plant' or 'gain'
+    start: float
+    stop: float
+    n: int
+
+
+# The plant's spans: J from the bare bar to past the 0.8 kg load (NOTES: 0.0085 → 0.036 kg·m²),
+# the PCU's lag over the range the paper's rigs showed, A and B ±20 % of the simulator's.
+_PLANT_SPANS: dict[str, tuple[float, float, int]] = {"J": (0.005, 0.045, 9), "T_C": (0.05, 0.4, 9)}
+_RELATIVE_SPANS: dict[str, tuple[float, float, int]] = {"A": (0.8, 1.2, 5), "B": (0.8, 1.2, 5)}
+_GAIN_SPAN = (0.5, 2.0, 7)  # a gain from half to twice its preset's value
+
+
+def suggested_axes(controller: str) -> list[SuggestedAxis]:
+    """The plant's parameters and the controller's gains (every K…, its preset's value halved to
+    doubled), each with a range: what an interface offers before the operator edits it."""
+    key_kind(controller, "J")  # names an unknown controller
+    plant = PlantParams()
+    axes = [SuggestedAxis(k, "plant", a, b, n) for k, (a, b, n) in _PLANT_SPANS.items()]
+    for k, (lo, hi, n) in _RELATIVE_SPANS.items():
+        v = float(getattr(plant, k))
+        a, b = sorted((round(v * lo, 6), round(v * hi, 6)))
+        axes.append(SuggestedAxis(k, "plant", a, b, n))
+    for k, v in PRESETS[controller].validated_gains().model_dump().items():
+        if k.startswith("K") and isinstance(v, int | float) and v > 0:
+            lo, hi, n = _GAIN_SPAN
+            axes.append(SuggestedAxis(k, "gain", round(v * lo, 6), round(v * hi, 6), n))
+    return axes

@@ -22,11 +22,9 @@ from app.studies.evaluate import Study
 from app.studies.executors import Progress
 from app.studies.points import Axis, grid_points, key_kind
 from app.studies.sweep import SweepResult, check_metric, run_sweep
+from app.units import unit_of
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
-
-UNITS = {"J": "kg·m²", "T_C": "s", "A": "N/m", "B": "N/(kg/cm²)", "C": "N·m·s³/rad³", "D": "N·m·s/rad",
-         "K_C": "", "hysteresis": "N·m", "load_kg": "kg", "p0": "kg/cm²"}  # fmt: skip
 
 
 @dataclass
@@ -134,8 +132,8 @@ def plot_map(m: RobustnessMap, path: Path, title: str = "") -> Path:
     if nx is not None and ny is not None:
         ax.plot([nx], [ny], marker="*", color="white", markersize=12, markeredgecolor="black", label="nominal")
         ax.legend(loc="lower right", fontsize=8)
-    ax.set_xlabel(f"{m.x.key} ({UNITS.get(m.x.key, '')})")
-    ax.set_ylabel(f"{m.y.key} ({UNITS.get(m.y.key, '')})")
+    ax.set_xlabel(f"{m.x.key} ({unit_of(m.x.key)})")
+    ax.set_ylabel(f"{m.y.key} ({unit_of(m.y.key)})")
     ax.set_title(title or f"{m.metric} over {m.x.key} × {m.y.key}", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png")

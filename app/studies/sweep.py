@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -115,6 +116,28 @@ def _csv(rows: list[dict[str, Any]]) -> str:
     w.writeheader()
     w.writerows({k: ("" if v is None else v) for k, v in row.items()} for row in rows)
     return buf.getvalue()
+
+
+def _cell(text: str) -> float | bool | str | None:
+    """One summary cell as written by _csv: empty is None, True/False booleans, else a number
+    (a non-finite one is None: it did not happen) or the text itself."""
+    if text == "":
+        return None
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        v = float(text)
+    except ValueError:
+        return text
+    return v if math.isfinite(v) else None
+
+
+def read_summary(path: Path) -> tuple[list[str], list[dict[str, float | bool | str | None]]]:
+    """A sweep's summary.csv read back: its columns and one typed dict per point."""
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        rows = [{k: _cell(v) for k, v in row.items()} for row in reader]
+        return list(reader.fieldnames or []), rows
 
 
 def run_sweep(

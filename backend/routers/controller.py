@@ -14,6 +14,7 @@ from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 from app.control.gains import PRESETS, resolve
 from app.control.layout import LAW_NAMES, Law
 from app.errors import json_safe, one_line, validation_message
+from app.units import unit_of
 from backend.commands import audited
 from backend.control import all_gains
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
@@ -39,7 +40,12 @@ router = APIRouter(prefix="/api", tags=["controller"], responses=ERRORS)
 def _presets() -> list[PresetPublic]:
     return [
         PresetPublic(
-            name=s.name, law=LAW_NAMES[s.law], description=s.description, defaults=s.validated_gains().model_dump()
+            name=s.name,
+            law=LAW_NAMES[s.law],
+            description=s.description,
+            defaults=s.validated_gains().model_dump(),
+            offered=list(s.offered),
+            units={k: unit_of(k) for k in s.validated_gains().model_dump()},
         )
         for s in PRESETS.values()
     ]

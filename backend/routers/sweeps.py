@@ -7,7 +7,7 @@ gate (the verdict on each point is in its summary, with `analysis`); every value
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
@@ -17,10 +17,11 @@ from pydantic import ValidationError
 from app.errors import one_line
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
 from app.studies.evaluate import Study
-from app.studies.points import points_from
-from app.studies.sweep import validate
+from app.studies.points import points_from, suggested_axes
+from app.studies.sweep import read_summary, validate
+from app.units import label_of, unit_of
 from backend.deps import ServicesDep, TokenDep
-from backend.schemas import ERRORS, SweepCreate, SweepPublic
+from backend.schemas import ERRORS, ControllerName, SweepAxisPublic, SweepCreate, SweepPublic, SweepSummary
 
 router = APIRouter(prefix="/api/sweeps", tags=["sweeps"], responses=ERRORS)
 SweepId = Path(pattern=RUN_ID_PATTERN, description="A sweep id, as POST /api/sweeps returned it.")
@@ -75,6 +76,14 @@ async def start(body: SweepCreate, who: TokenDep, services: ServicesDep) -> Swee
     return SweepPublic(sweep_id=sweep_id, status="running", points=len(points))
 
 
+@router.get("/axes")
+def axes(_: TokenDep, controller: ControllerName = "pi-mbpi") -> list[SweepAxisPublic]:  # type: ignore[valid-type]
+    """What a sweep of this controller can span, each with a range to start from: the plant's
+    parameters and the controller's gains (its preset's value halved to doubled)."""
+    return [SweepAxisPublic(key=a.key, kind=a.kind, label=label_of(a.key), unit=unit_of(a.key), start=a.start,  # type: ignore[arg-type]
+                            stop=a.stop, n=a.n) for a in suggested_axes(controller)]  # fmt: skip
+
+
 @router.get("")
 def list_sweeps(_: TokenDep, services: ServicesDep) -> list[SweepPublic]:
     """Every sweep on disk or running, newest first."""
@@ -95,10 +104,16 @@ def get_sweep(_: TokenDep, services: ServicesDep, sweep_id: str = SweepId) -> Sw
     return _public(st)
 
 
-@router.get("/{sweep_id}/summary", response_model=None)
-def summary(_: TokenDep, services: ServicesDep, sweep_id: str = SweepId) -> FileResponse:
-    """The summary table: one CSV row per point (its values, stability, metrics)."""
+@router.get("/{sweep_id}/summary", response_model=None, responses={200: {"model": SweepSummary}})
+def summary(
+    _: TokenDep, services: ServicesDep, sweep_id: str = SweepId, format: Literal["csv", "json"] = "csv"
+) -> FileResponse | SweepSummary:
+    """The summary table: one row per point (its values, stability, metrics), as CSV or as JSON
+    (typed cells: numbers, booleans, null where a metric did not happen)."""
     path = services.sweeps.summary(sweep_id)
     if path is None:
         raise HTTPException(status_code=404, detail=f"sweep_id: no finished sweep {sweep_id!r}")
+    if format == "json":
+        columns, rows = read_summary(path)
+        return SweepSummary(sweep_id=sweep_id, columns=columns, rows=rows)
     return FileResponse(path, media_type="text/csv", filename=f"sweep-{sweep_id}.csv")

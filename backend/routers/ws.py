@@ -31,6 +31,8 @@ async def telemetry(
     sub = hub.subscribe(max_rows=max(4000, int(4 * 2000 / rate)))
     await ws.send_json({"type": "hello", "channels": list(hub.channel_names()), "format": format, "rate_hz": rate,
                         "layout": "docs/telemetry.md"})  # fmt: skip
+    names = hub.channel_names()
+    t_col = names.index("t_s") if "t_s" in names else None
     seq = 0
     loop = asyncio.get_running_loop()
     period = 1.0 / rate
@@ -48,9 +50,9 @@ async def telemetry(
                 rows = decimate_minmax(rows, max_samples)  # type: ignore[arg-type]
             seq += 1
             if format == "binary":
-                await ws.send_bytes(encode_binary(rows, first, seq, lost, decimated))
+                await ws.send_bytes(encode_binary(rows, first, seq, lost, decimated, t_col))
             else:
-                await ws.send_json(encode_json(rows, hub.channel_names(), first, seq, lost, decimated))
+                await ws.send_json(encode_json(rows, names, first, seq, lost, decimated))
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:

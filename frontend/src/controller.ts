@@ -3,12 +3,16 @@
 // Apply sends them (unstable gains need an explicit confirmation), Revert drops them.
 import { api, chosen, type ControllerName, errorText, must, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
-import { GAIN_UNITS } from "./units";
 
 type Controller = Schemas["ControllerPublic"];
 type GainValue = Schemas["GainsUpdate"]["gains"][string];
 
-export const SWITCHABLE: ControllerName[] = ["pid-zn", "pid-chr", "pid", "pi-pi", "pi-mbpi", "pi-mbpi-adaptive", "torque", "off"];
+type Offer = Schemas["PresetPublic"]["offered"][number];
+
+/** The presets the server offers for `use`, in its order (a fact of app/control/gains.py). */
+export function offeredFor(presets: readonly Schemas["PresetPublic"][], use: Offer): ControllerName[] {
+  return presets.filter((p) => p.offered.includes(use)).map((p) => p.name);
+}
 
 export class ControllerPanel {
   private state: Controller | null = null;
@@ -64,13 +68,22 @@ export class ControllerPanel {
     return this.state?.mode ?? "off";
   }
 
+  /** A gain's unit, as the server's preset states it. */
+  private unitOf(key: string): string {
+    return this.state?.presets.find((p) => p.name === this.editing)?.units[key] ?? "";
+  }
+
   /** Every controller the server has. */
   private names(): ControllerName[] {
     return this.state?.presets.map((p) => p.name) ?? [];
   }
 
+  /** The server's presets, each time they are read (the launcher and the studies offer theirs). */
+  onPresets: (presets: readonly Schemas["PresetPublic"][]) => void = () => {};
+
   async refresh(): Promise<void> {
     this.state = must(await api.GET("/api/controller"));
+    this.onPresets(this.state.presets);
     if (!Object.keys(this.staged).length && this.mode !== "off" && this.mode in this.state.all_gains) this.editing = this.mode;
     this.render();
   }
@@ -79,7 +92,7 @@ export class ControllerPanel {
     const s = this.state;
     if (!s) return;
     this.modes.replaceChildren(
-      ...SWITCHABLE.filter((m) => s.presets.some((p) => p.name === m)).map((m) =>
+      ...offeredFor(s.presets, "switch").map((m) =>
         h("button", {
           class: m === s.mode ? "mode active" : "mode",
           "data-mode": m,
@@ -111,7 +124,7 @@ export class ControllerPanel {
             oninput: (ev: Event) => this.stage(key, (ev.target as HTMLInputElement).value) })
         : h("input", { type: "text", value: String(v), name: key, "data-gain": key,
             oninput: (ev: Event) => this.stage(key, (ev.target as HTMLInputElement).value, false) });
-      return h("label", { class: "gain" }, h("span", { class: "key" }, key), input, h("span", { class: "unit" }, GAIN_UNITS[key] ?? ""));
+      return h("label", { class: "gain" }, h("span", { class: "key" }, key), input, h("span", { class: "unit" }, this.unitOf(key)));
     });
     this.form.replaceChildren(...rows);
     if (!rows.length) this.form.append(h("p", { class: "muted" }, "off: no gains"));

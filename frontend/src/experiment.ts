@@ -1,79 +1,41 @@
 // Experiment launcher: the paper's step, sine, load and torque-step experiments with their
 // parameters and defaults; progress and abort.
 import { type Answer, api, chosen, type ControllerName, errorText, type PlanIn, type PlanKind, type Schemas } from "./api/client";
+import { fieldDefault, loadFacts, type PlanField, planFields } from "./api/facts";
+import { offeredFor } from "./controller";
 import { fmt, h, toast } from "./dom";
 
-interface Field {
-  key: string;
-  label: string;
-  unit: string;
-  value: number | string;
-}
-
-/** What the form holds: numbers by key, and step lists as "time_s:value" pairs. */
-interface Values {
-  num(key: string): number;
-  steps(key: string): [number, number][];
-}
-
-const ANGLE_STEPS: Field = { key: "steps", label: "steps", unit: "t (s) : angle (rad)", value: "0.5:0.4, 3.0:-0.4, 5.5:0.0" };
-const EIGHT_S: Field = { key: "duration_s", label: "duration", unit: "s", value: 8 };
-
-/** The plans' defaults (app/experiments/plans.py) and how the form's values make the plan the
- * server takes (typed: a field the plan does not have fails to compile). */
-const PLANS: Partial<Record<PlanKind, { title: string; fields: Field[]; plan: (v: Values) => PlanIn }>> = {
-  step: {
-    title: "Steps (paper's a)",
-    fields: [ANGLE_STEPS, EIGHT_S],
-    plan: (v) => ({ kind: "step", steps: v.steps("steps"), duration_s: v.num("duration_s") }),
-  },
-  sine: {
-    title: "Sine (paper's b)",
-    fields: [
-      { key: "amplitude_rad", label: "amplitude", unit: "rad", value: 0.15 },
-      { key: "omega_rad_s", label: "ω", unit: "rad/s", value: 2.0 },
-      { key: "offset_rad", label: "offset", unit: "rad", value: 0.0 },
-      { key: "duration_s", label: "duration", unit: "s", value: 10 },
-    ],
-    plan: (v) => ({ kind: "sine", amplitude_rad: v.num("amplitude_rad"), omega_rad_s: v.num("omega_rad_s"),
-      offset_rad: v.num("offset_rad"), duration_s: v.num("duration_s") }),
-  },
-  load: {
-    title: "Steps with the 0.8 kg load (paper's c)",
-    fields: [
-      ANGLE_STEPS,
-      { key: "mass_kg", label: "load", unit: "kg", value: 0.8 },
-      { key: "attach_at_s", label: "attach at", unit: "s", value: 0.0 },
-      EIGHT_S,
-    ],
-    plan: (v) => ({ kind: "load", steps: v.steps("steps"), mass_kg: v.num("mass_kg"), attach_at_s: v.num("attach_at_s"),
-      duration_s: v.num("duration_s") }),
-  },
-  relay: {
-    title: "Relay auto-tuning (K_crit, T_crit → ZN gains)",
-    fields: [
-      { key: "angle_rad", label: "about", unit: "rad", value: 0.0 },
-      { key: "relay_dp_kgcm2", label: "relay d", unit: "kg/cm² (≤ 1)", value: 0.5 },
-      { key: "hysteresis_rad", label: "hysteresis", unit: "rad", value: 0.002 },
-      { key: "settle_s", label: "settle", unit: "s", value: 2 },
-      { key: "duration_s", label: "duration", unit: "s", value: 6 },
-    ],
-    plan: (v) => ({ kind: "relay", angle_rad: v.num("angle_rad"), relay_dp_kgcm2: v.num("relay_dp_kgcm2"),
-      hysteresis_rad: v.num("hysteresis_rad"), settle_s: v.num("settle_s"), duration_s: v.num("duration_s") }),
-  },
-  "torque-step": {
-    title: "Torque steps (joint clamped)",
-    fields: [
-      { key: "steps", label: "steps", unit: "t (s) : torque (N·m)", value: "0.2:1.0, 1.2:2.0, 2.2:-1.0" },
-      { key: "clamp_angle_rad", label: "clamp at", unit: "rad", value: 0.0 },
-      { key: "duration_s", label: "duration", unit: "s", value: 3 },
-    ],
-    plan: (v) => ({ kind: "torque-step", steps: v.steps("steps"), clamp_angle_rad: v.num("clamp_angle_rad"),
-      duration_s: v.num("duration_s") }),
-  },
+/** The plans the launcher offers and their titles; their fields, units and defaults are the
+ * server's (its plan models, through the OpenAPI schema: app/experiments/plans.py). */
+const PLANS: Partial<Record<PlanKind, string>> = {
+  step: "Steps (paper's a)",
+  sine: "Sine (paper's b)",
+  load: "Steps with the 0.8 kg load (paper's c)",
+  relay: "Relay auto-tuning (K_crit, T_crit → ZN gains)",
+  "torque-step": "Torque steps (joint clamped)",
 };
 const KINDS = Object.keys(PLANS).filter((k): k is PlanKind => k in PLANS);
-const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-mbpi-adaptive", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper", "pi-pi-paper", "torque"];
+
+const isPairs = (v: unknown): v is [number, number][] => Array.isArray(v) && v.every((x) => Array.isArray(x));
+
+/** A default as the form shows it: pairs as "t:v, t:v", lists as "a, b", numbers as they are. */
+function shown(v: unknown): string {
+  if (isPairs(v)) return v.map(([t, x]) => `${t}:${x}`).join(", ");
+  if (Array.isArray(v)) return v.join(", ");
+  return v === undefined || v === null ? "" : String(v);
+}
+
+/** The form's text as the field's type: pairs, a list, or a number. What does not parse stays NaN,
+ * and the server's 422 names the field. */
+function parsed(f: PlanField, text: string): unknown {
+  const num = (x: string) => (x.trim() === "" ? NaN : Number(x.trim()));
+  if (isPairs(f.default)) return text.split(",").map((pair) => {
+    const [t = "", v = ""] = pair.split(":");
+    return [num(t), num(v)];
+  });
+  if (Array.isArray(f.default)) return text.split(",").map(num);
+  return num(text);
+}
 
 export class ExperimentPanel {
   private kind: PlanKind = "step";
@@ -90,12 +52,11 @@ export class ExperimentPanel {
   onStageGains: (mode: ControllerName, gains: Record<string, number>) => void = () => {};
 
   constructor(root: HTMLElement) {
-    for (const k of KINDS) this.kindSelect.append(h("option", { value: k }, PLANS[k]?.title ?? k));
+    for (const k of KINDS) this.kindSelect.append(h("option", { value: k }, PLANS[k] ?? k));
     this.kindSelect.addEventListener("change", () => {
       this.kind = chosen(this.kindSelect, KINDS);
       this.renderFields();
     });
-    for (const c of CONTROLLERS) this.controller.append(h("option", { value: c }, c));
     root.append(
       h("h2", {}, "Experiment"),
       h("div", { class: "row" }, this.kindSelect, h("label", {}, "with ", this.controller)),
@@ -104,33 +65,48 @@ export class ExperimentPanel {
         this.abortBtn, this.progress, this.status),
       this.relayBox,
     );
-    this.renderFields();
+    void loadFacts().then(() => this.renderFields());
+  }
+
+  private planFields: PlanField[] = [];
+  private controllers: ControllerName[] = [];
+
+  /** The controllers the server offers for experiments (its presets, as /api/controller lists them). */
+  setPresets(presets: readonly Schemas["PresetPublic"][]): void {
+    const names = offeredFor(presets, "experiment");
+    if (names.join() === this.controllers.join()) return;
+    const keep = this.controller.value;
+    this.controllers = names;
+    this.controller.replaceChildren(...names.map((c) => h("option", { value: c, selected: c === keep }, c)));
+    this.pickController();
+  }
+
+  /** A torque plan runs the torque loop; any other plan a position controller. */
+  private pickController(): void {
+    const preferred = fieldDefault("ExperimentCreate", "controller");
+    const position = this.controllers.find((c) => c === preferred) ?? this.controllers.find((c) => c !== "torque") ?? "";
+    if (this.kind === "torque-step" && this.controllers.includes("torque")) this.controller.value = "torque";
+    else if (this.controller.value === "torque" || !this.controller.value) this.controller.value = position;
   }
 
   private renderFields(): void {
-    this.fields.replaceChildren(...PLANS[this.kind]!.fields.map((f) =>
+    this.planFields = planFields(this.kind);
+    this.fields.replaceChildren(...this.planFields.map((f) =>
       h("label", { class: "gain" }, h("span", { class: "key" }, f.label),
-        h("input", { type: typeof f.value === "number" ? "number" : "text", step: "any", value: String(f.value), "data-field": f.key }),
+        h("input", { type: typeof f.default === "number" ? "number" : "text", step: "any", value: shown(f.default), "data-field": f.key }),
         h("span", { class: "unit" }, f.unit))));
-    if (this.kind === "torque-step") this.controller.value = "torque";
-    else if (this.controller.value === "torque") this.controller.value = "pi-mbpi";
+    this.pickController();
   }
 
   private plan(): PlanIn {
     const text = (key: string) => this.fields.querySelector<HTMLInputElement>(`input[data-field="${key}"]`)?.value ?? "";
-    const values: Values = {
-      num: (key) => Number(text(key)),
-      // A pair the server refuses (one number, a word) stays a pair of NaN: the 422 names the step.
-      steps: (key) => text(key).split(",").map((pair) => {
-        const [t = NaN, v = NaN] = pair.split(":").map((x) => Number(x.trim()));
-        return [t, v];
-      }),
-    };
-    return PLANS[this.kind]!.plan(values);
+    const plan: Record<string, unknown> = { kind: this.kind };
+    for (const f of this.planFields) plan[f.key] = parsed(f, text(f.key));
+    return plan as PlanIn;
   }
 
   private async start(): Promise<void> {
-    const body = { plan: this.plan(), controller: chosen(this.controller, CONTROLLERS) };
+    const body = { plan: this.plan(), controller: chosen(this.controller, this.controllers) };
     const r = await api.POST("/api/experiments", { body });
     if (r.error || !r.data) {
       toast(`experiment: ${errorText(r.error)}`, "error");

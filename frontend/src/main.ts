@@ -37,6 +37,11 @@ const experiment = new ExperimentPanel(byId("experiment"));
 const runs = new RunsPanel(byId("runs"));
 const studies = new StudiesPanel(byId("studies"));
 const calibration = new CalibrationPanel(byId("calibration"));
+// The controllers each panel offers are the server's presets (where each is offered: a fact of the server).
+controller.onPresets = (presets) => {
+  experiment.setPresets(presets);
+  studies.setPresets(presets);
+};
 const lease = new LeaseBox();
 installEstop();
 

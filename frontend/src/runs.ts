@@ -2,8 +2,9 @@
 // runs on one plot (as the paper's Figs. 12 and 18); download CSV or HDF5.
 import uPlot from "uplot";
 import { api, must, type Schemas } from "./api/client";
+import { fieldLabel, loadFacts } from "./api/facts";
 import { fmt, h, toast } from "./dom";
-import { DEG, metricUnit } from "./units";
+import { DEG } from "./units";
 
 type Run = Schemas["RunPublic"];
 const COLORS = ["#1f6feb", "#d1242f", "#2da44e", "#8250df", "#bf8700", "#0a3069"];
@@ -15,29 +16,33 @@ interface Column {
   show: (r: Run) => string;
 }
 
-const metric = (name: string, scale = 1, unit?: string, digits = 3): Column => {
+/** A metric's column, labelled from the server's schema ("rise time (s)"); `scale` and `unit`
+ * show it in another unit (an angle in °). A metric the run lacks shows "—", never a blank. */
+const metric = (name: string, digits = 3, scale = 1, unit?: string): Column => {
   const value = (r: Run): number | null => {
     const v = r.metrics[name];
     return typeof v === "number" ? v * scale : null;
   };
-  return { key: name, label: `${name} (${unit ?? metricUnit(name)})`, get: value, show: (r) => fmt(value(r), digits) };
+  return { key: name, label: fieldLabel("RunMetrics", name, unit), get: value, show: (r) => fmt(value(r), digits) };
 };
 
-const COLUMNS: Column[] = [
+/** The table's columns (built once the schema's facts are loaded). */
+const columns = (): Column[] => [
   { key: "run_id", label: "run", get: (r) => r.run_id, show: (r) => r.run_id },
   { key: "plan_kind", label: "plan", get: (r) => r.plan_kind, show: (r) => r.plan_kind },
   { key: "controller", label: "controller", get: (r) => r.controller, show: (r) => r.controller },
   { key: "status", label: "status", get: (r) => r.status, show: (r) => r.status },
-  { key: "duration_s", label: "duration (s)", get: (r) => r.duration_s ?? null, show: (r) => fmt(r.duration_s, 2) },
+  { key: "duration_s", label: fieldLabel("RunPublic", "duration_s"), get: (r) => r.duration_s ?? null, show: (r) => fmt(r.duration_s, 2) },
   metric("rise_time_s"),
-  metric("overshoot_pct", 1, "%", 1),
+  metric("overshoot_pct", 1),
   metric("settling_time_s"),
-  { ...metric("max_abs_error_rad", DEG, "°", 2), label: "max |error| (°)" },
-  metric("iae", 1, "rad·s", 4),
+  metric("max_abs_error_rad", 2, DEG, "°"),
+  metric("iae", 4),
 ];
 
 export class RunsPanel {
   private runs: Run[] = [];
+  private cols: Column[] = columns();
   private sortKey = "run_id";
   private sortAsc = false;
   private readonly selected = new Set<string>();
@@ -61,6 +66,8 @@ export class RunsPanel {
   }
 
   async refresh(): Promise<void> {
+    await loadFacts();
+    this.cols = columns();
     this.runs = must(await api.GET("/api/runs", { params: { query: { limit: 500 } } }));
     const fill = (sel: HTMLSelectElement, values: string[], all: string) => {
       const keep = sel.value;
@@ -73,11 +80,11 @@ export class RunsPanel {
 
   private visible(): Run[] {
     const text = this.filterText.value.trim().toLowerCase();
-    const col = COLUMNS.find((c) => c.key === this.sortKey) ?? COLUMNS[0]!;
+    const col = this.cols.find((c) => c.key === this.sortKey) ?? this.cols[0]!;
     return this.runs
       .filter((r) => !this.filterPlan.value || r.plan_kind === this.filterPlan.value)
       .filter((r) => !this.filterController.value || r.controller === this.filterController.value)
-      .filter((r) => !text || COLUMNS.some((c) => c.show(r).toLowerCase().includes(text)))
+      .filter((r) => !text || this.cols.some((c) => c.show(r).toLowerCase().includes(text)))
       .sort((a, b) => {
         const x = col.get(a);
         const y = col.get(b);
@@ -89,18 +96,21 @@ export class RunsPanel {
   }
 
   private render(): void {
-    const head = h("tr", {}, h("th", {}, "overlay"),
-      ...COLUMNS.map((c) => h("th", { "data-sort": c.key, class: c.key === this.sortKey ? (this.sortAsc ? "asc" : "desc") : "",
+    const head = h("tr", {},
+      ...this.cols.map((c) => h("th", { "data-sort": c.key, class: c.key === this.sortKey ? (this.sortAsc ? "asc" : "desc") : "",
         onclick: () => {
           this.sortAsc = c.key === this.sortKey ? !this.sortAsc : true;
           this.sortKey = c.key;
           this.render();
         } }, c.label)),
       h("th", {}, "data"));
+    // The run's cell holds its overlay box and stays pinned while the table scrolls sideways.
     const rows = this.visible().map((r) => h("tr", { "data-run": r.run_id },
-      h("td", {}, h("input", { type: "checkbox", checked: this.selected.has(r.run_id), "aria-label": `overlay ${r.run_id}`,
-        onchange: (ev: Event) => ((ev.target as HTMLInputElement).checked ? this.selected.add(r.run_id) : this.selected.delete(r.run_id)) })),
-      ...COLUMNS.map((c) => h("td", { "data-col": c.key }, c.show(r))),
+      ...this.cols.map((c) => c.key !== "run_id" ? h("td", { "data-col": c.key }, c.show(r))
+        : h("td", { "data-col": c.key }, h("input", { type: "checkbox", checked: this.selected.has(r.run_id),
+          "aria-label": `overlay ${r.run_id}`, title: "overlay this run",
+          onchange: (ev: Event) => ((ev.target as HTMLInputElement).checked ? this.selected.add(r.run_id) : this.selected.delete(r.run_id)) }),
+          " ", r.run_id)),
       h("td", {}, h("a", { href: `/api/runs/${r.run_id}/data?format=csv`, download: `${r.run_id}.csv` }, "CSV"), " ",
         h("a", { href: `/api/runs/${r.run_id}/data?format=hdf5`, download: `${r.run_id}.h5` }, "HDF5"))));
     this.table.replaceChildren(h("thead", {}, head), h("tbody", {}, ...rows));

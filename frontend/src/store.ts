@@ -9,7 +9,7 @@ export class SampleStore {
 
   constructor(readonly capacity: number) {}
 
-  push(channels: readonly string[], data: Float32Array[], lost: number): void {
+  push(channels: readonly string[], data: ArrayLike<number>[], lost: number): void {
     this.framesReceived += 1;
     this.lost += lost;
     const n = data[0]?.length ?? 0;

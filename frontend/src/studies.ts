@@ -3,43 +3,20 @@
 // analysis calls unstable crossed out (hover for the numbers), or a line over one axis.
 import uPlot from "uplot";
 import { api, chosen, type ControllerName, errorText, must, type PlanKind, type Schemas } from "./api/client";
+import { fieldFacts, loadFacts } from "./api/facts";
+import { offeredFor } from "./controller";
 import { fmt, h, toast } from "./dom";
-import { metricUnit } from "./units";
 
-type Row = Record<string, number | boolean | null>;
+type Row = Record<string, number | boolean | string | null>;
+type Axis = Schemas["SweepAxisPublic"];
 
-const CONTROLLERS: ControllerName[] = ["pi-mbpi", "pi-mbpi-adaptive", "pi-pi", "pid-zn", "pid-chr", "pid", "pi-mbpi-paper"];
 const KINDS: PlanKind[] = ["sine", "step", "load"];
-
-const AXIS_DEFAULTS: Record<string, [number, number, number]> = {
-  J: [0.005, 0.045, 9],
-  T_C: [0.05, 0.4, 9],
-  A: [-28140, -18760, 5], // ±20 % of the actuator's stiffness (N/m)
-  B: [139.4, 209.0, 5], // ±20 % of its pressure gain (N per kg/cm²)
-  Kp_pos: [6, 18, 9],
-  Ki_pos: [0.5, 4, 8],
-  Kp_tau: [1, 6, 6],
-  Ki_tau: [5, 30, 6],
-  Kp: [0.2, 0.8, 7],
-  Ki: [2, 12, 6],
-};
 
 /** viridis, sampled: low values dark blue, high values yellow. */
 const VIRIDIS = ["#440154", "#482878", "#3e4989", "#31688e", "#26828e", "#1f9e89", "#35b779", "#6ece58", "#b5de2b", "#fde725"];
 
-export function parseSummary(text: string): Row[] {
-  const [head, ...lines] = text.trim().split(/\r?\n/);
-  const cols = (head ?? "").split(",");
-  return lines.map((line) => {
-    const cells = line.split(",");
-    const row: Row = {};
-    cols.forEach((c, i) => {
-      const v = cells[i] ?? "";
-      row[c] = v === "" ? null : v === "True" ? true : v === "False" ? false : Number(v);
-    });
-    return row;
-  });
-}
+/** A summary column's unit: a run metric's, as the server's schema states it. */
+const metricUnit = (name: string): string => fieldFacts("RunMetrics", name).unit;
 
 export class StudiesPanel {
   private readonly controller = h("select", { id: "st-controller", "aria-label": "controller" });
@@ -56,18 +33,19 @@ export class StudiesPanel {
   private readonly hover = h("div", { class: "muted", id: "sweep-hover" });
   private rows: Row[] = [];
   private axes: string[] = [];
+  private controllers: ControllerName[] = [];
+  private suggested: Axis[] = [];
   private current: string | null = null;
   private line: uPlot | null = null;
 
   constructor(root: HTMLElement) {
-    for (const c of CONTROLLERS) this.controller.append(h("option", { value: c }, c));
     for (const p of KINDS) this.plan.append(h("option", { value: p }, p));
-    this.controller.addEventListener("change", () => this.fillKeys());
+    this.controller.addEventListener("change", () => void this.fillKeys());
     this.xKey.addEventListener("change", () => (this.xRange.value = this.defaultRange(this.xKey.value)));
     this.yKey.addEventListener("change", () => (this.yRange.value = this.defaultRange(this.yKey.value)));
     this.metric.addEventListener("change", () => this.draw());
     this.canvas.addEventListener("mousemove", (ev) => this.onHover(ev));
-    this.fillKeys();
+    void loadFacts();
     root.append(
       h("h2", {}, "Studies: sweeps and robustness maps"),
       h("div", { class: "row" }, h("label", {}, "controller ", this.controller), h("label", {}, "plan ", this.plan),
@@ -81,21 +59,33 @@ export class StudiesPanel {
     );
   }
 
-  private fillKeys(): void {
-    const cascade = this.controller.value.startsWith("pi-");
-    const gains = cascade ? ["Kp_pos", "Ki_pos", "Kp_tau", "Ki_tau"] : ["Kp", "Ki"];
-    const keys = ["J", "T_C", "A", "B", ...gains];
-    for (const [sel, pick] of [[this.xKey, "J"], [this.yKey, "T_C"]] as const) {
-      sel.replaceChildren(...keys.map((k) => h("option", { value: k, selected: k === pick }, k)));
-    }
-    this.yKey.prepend(h("option", { value: "" }, "(none)"));
+  /** The controllers the server offers for sweeps (its presets, as /api/controller lists them). */
+  setPresets(presets: readonly Schemas["PresetPublic"][]): void {
+    const names = offeredFor(presets, "sweep");
+    if (names.join() === this.controllers.join()) return;
+    const keep = this.controller.value || "pi-mbpi";
+    this.controllers = names;
+    this.controller.replaceChildren(...names.map((c) => h("option", { value: c, selected: c === keep }, c)));
+    void this.fillKeys();
+  }
+
+  /** The axes the server suggests for this controller (the plant's parameters, its gains), with their ranges. */
+  private async fillKeys(): Promise<void> {
+    const controller = chosen(this.controller, this.controllers);
+    this.suggested = must(await api.GET("/api/sweeps/axes", { params: { query: { controller } } }));
+    const option = (a: Axis, pick: string) =>
+      h("option", { value: a.key, selected: a.key === pick, title: `${a.label} (${a.unit || "no unit"})` }, a.unit ? `${a.key} (${a.unit})` : a.key);
+    const plant = this.suggested.filter((a) => a.kind === "plant");
+    const [x = "", y = ""] = plant.map((a) => a.key);
+    this.xKey.replaceChildren(...this.suggested.map((a) => option(a, x)));
+    this.yKey.replaceChildren(h("option", { value: "" }, "(none)"), ...this.suggested.map((a) => option(a, y)));
     this.xRange.value = this.defaultRange(this.xKey.value);
     this.yRange.value = this.defaultRange(this.yKey.value);
   }
 
   private defaultRange(key: string): string {
-    const d = AXIS_DEFAULTS[key];
-    return d ? `${d[0]}:${d[1]}:${d[2]}` : "";
+    const a = this.suggested.find((s) => s.key === key);
+    return a ? `${a.start}:${a.stop}:${a.n}` : "";
   }
 
   private async start(): Promise<void> {
@@ -105,7 +95,7 @@ export class StudiesPanel {
     const current = must(await api.GET("/api/controller")).all_gains[this.controller.value] ?? {};
     const gains = Object.fromEntries(Object.entries(current).filter((e): e is [string, number] => typeof e[1] === "number"));
     const body: Schemas["SweepCreate"] = {
-      controller: chosen(this.controller, CONTROLLERS),
+      controller: chosen(this.controller, this.controllers),
       plan: { kind: chosen(this.plan, KINDS), duration_s: Number(this.duration.value) },
       gains,
       grid,
@@ -135,9 +125,9 @@ export class StudiesPanel {
   }
 
   async open(sweepId: string): Promise<void> {
-    const r = await fetch(`/api/sweeps/${sweepId}/summary`, { credentials: "same-origin" });
-    if (!r.ok) return toast(`sweep ${sweepId}: ${r.status}`, "error");
-    this.rows = parseSummary(await r.text());
+    const r = await api.GET("/api/sweeps/{sweep_id}/summary", { params: { path: { sweep_id: sweepId }, query: { format: "json" } } });
+    if (r.error || !r.data || !("rows" in r.data)) return toast(`sweep ${sweepId}: ${errorText(r.error)}`, "error");
+    this.rows = r.data.rows;
     const info = must(await api.GET("/api/sweeps/{sweep_id}", { params: { path: { sweep_id: sweepId } } }));
     const grid = (info.spec?.spec.grid ?? []).map((g) => g.split("=")[0]!);
     this.axes = grid;

@@ -57,6 +57,22 @@ def test_binary_layout_round_trip() -> None:
     f = decode_binary(encode_binary(rows, first_index=7, seq=3, lost=2, decimated=True))
     assert (f["first_index"], f["seq"], f["lost"], f["decimated"]) == (7, 3, 2, True)
     np.testing.assert_array_equal(f["data"], rows.T.astype(np.float32))
+    no_time = decode_binary(encode_binary(rows + 0.25, 0, 1, 0, False, t_col=None))["data"]
+    np.testing.assert_array_equal(no_time, (rows + 0.25).T.astype(np.float32))
+
+
+@pytest.mark.parametrize("uptime_s", [0.0, 2000.0, 8192.0, 86_400.0, 30 * 86_400.0])
+def test_time_on_the_wire_keeps_the_sample_period_at_any_uptime(uptime_s: float) -> None:
+    """A frame of 2 kHz samples after a day or a month of uptime: every time as the loop wrote it,
+    to a microsecond, and consecutive samples 0.5 ms apart (float32 times would step by 0.98 ms
+    at 8192 s, and repeat)."""
+    k0 = round(uptime_s * 2000)
+    t = (k0 + np.arange(400)) * 0.0005  # as the loop computes a sample's time: k · dt
+    rows = np.column_stack([t, np.sin(t), np.full(t.size, 0.3)])
+    got = decode_binary(encode_binary(rows, first_index=k0, seq=1, lost=0, decimated=False, t_col=0))["data"]
+    assert np.max(np.abs(got[0] - t)) < 1e-6
+    assert np.max(np.abs(np.diff(got[0]) - 0.0005)) < 1e-7
+    np.testing.assert_allclose(got[1], np.sin(t), atol=1e-7)  # the others as float32
 
 
 def test_a_wrong_token_is_refused(api: TestClient) -> None:

@@ -150,6 +150,12 @@ def test_the_page_loads_and_the_plots_move(page: Page) -> None:
     expect(page.locator("#health")).to_contain_text("Hz")
     expect(page.locator("#trip")).to_be_hidden()
     expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)  # the 3D view
+    # Time exact on the wire: every sample's time a whole number of 0.5 ms periods (float32 times
+    # were off by up to a µs, 0.2 % of a period, seconds after start-up, and shared values by 68 min).
+    n, worst = page.evaluate("""(() => { const [t] = window.softarm.store.window(["t_s"], 2); let worst = 0;
+        for (const v of t) worst = Math.max(worst, Math.abs(v / 0.0005 - Math.round(v / 0.0005)));
+        return [t.length, worst]; })()""")
+    assert n > 100 and worst < 1e-4, (n, worst)
     shot(page, "01-loaded")
 
 
@@ -229,6 +235,11 @@ def _run_step(page: Page, controller: str) -> None:
 
 
 def test_step_experiments_run_and_appear_in_the_runs_table_and_overlay(page: Page, server: str) -> None:
+    # The launcher's fields, units and defaults are the server's plan models (its OpenAPI schema).
+    page.select_option("#exp-kind", "sine")
+    expect(page.locator("[data-field='amplitude_rad']")).to_have_value("0.15")
+    omega = page.locator("label.gain", has=page.locator("[data-field='omega_rad_s']"))
+    expect(omega.locator(".unit")).to_have_text("rad/s")
     _run_step(page, "pi-mbpi")
     shot(page, "04-step-done")
     _run_step(page, "pid-zn")
@@ -242,6 +253,8 @@ def test_step_experiments_run_and_appear_in_the_runs_table_and_overlay(page: Pag
     for controller in ("pi-mbpi", "pid-zn"):
         row = page.locator("#runs-table tbody tr", has=page.locator("td[data-col='controller']", has_text=controller))
         expect(row.locator("td[data-col='rise_time_s']")).to_have_text(re.compile(r"^\d+\.\d{3}$"))
+    expect(page.locator("th[data-sort='rise_time_s']")).to_have_text("rise time (s)")  # labels from the schema
+    expect(page.locator("th[data-sort='overshoot_pct']")).to_have_text("overshoot (%)")
     page.click("th[data-sort='rise_time_s']")  # sortable: fastest first
     first = page.locator("#runs-table tbody tr").first.locator("td[data-col='controller']")
     expect(first).to_have_text("pi-mbpi")

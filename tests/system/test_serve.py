@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 import websockets
 
@@ -99,6 +100,10 @@ def test_telemetry_over_a_real_websocket(shared) -> None:
     assert n > 1000  # --speed max: far more than 2 kHz worth of samples per second
     t = frames[-1]["data"][0]
     assert t[-1] > t[0]
+    # Each sample's time exact on the wire: within a frame consecutive samples are one period
+    # apart to 0.1 µs (float32 times already miss that by ~1 µs at 10 s of uptime).
+    steps = np.concatenate([np.diff(f["data"][0]) for f in frames if f["data"].shape[1] > 1])
+    assert np.max(np.abs(steps - 0.0005)) < 1e-7, (t[0], np.unique(steps))
 
 
 def test_the_lease_between_two_clients(shared) -> None:

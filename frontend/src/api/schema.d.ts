@@ -539,6 +539,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/sweeps/axes": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Axes
+         * @description What a sweep of this controller can span, each with a range to start from: the plant's
+         *     parameters and the controller's gains (its preset's value halved to doubled).
+         */
+        get: operations["axes_api_sweeps_axes_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/sweeps/{sweep_id}": {
         parameters: {
             query?: never;
@@ -568,7 +589,8 @@ export interface paths {
         };
         /**
          * Summary
-         * @description The summary table: one CSV row per point (its values, stability, metrics).
+         * @description The summary table: one row per point (its values, stability, metrics), as CSV or as JSON
+         *     (typed cells: numbers, booleans, null where a metric did not happen).
          */
         get: operations["summary_api_sweeps__sweep_id__summary_get"];
         put?: never;
@@ -591,78 +613,84 @@ export interface components {
         AnalysisPublic: {
             /** K J */
             K_J: number;
-            /** Tl Over Ta */
+            /** T_L / T_A */
             TL_over_TA: number;
-            /** T A S */
+            /** T_A */
             T_A_s: number;
-            /** T J S */
+            /** T J */
             T_J_s: number;
-            /** T L S */
+            /** T_L */
             T_L_s: number;
-            /** Char Poly */
+            /** char poly */
             char_poly: number[] | null;
             /**
-             * Controllability
+             * controllability
              * @enum {string}
              */
             controllability: "easy" | "controllable" | "controllable, high effort" | "hardly controllable";
-            /** Controller */
+            /** controller */
             controller: string;
-            /** Crossover Rad S */
+            /** crossover */
             crossover_rad_s: number | null;
-            /** Damping Min */
+            /** damping min */
             damping_min: number | null;
-            /** @description The adaptive law's: the estimate's admissible range the sampled loop was judged over. */
+            /**
+             * estimate range
+             * @description The adaptive law's: the estimate's admissible range the sampled loop was judged over.
+             */
             estimate_range: components["schemas"]["EstimateRange"] | null;
-            /** Gain Margin */
+            /** gain margin */
             gain_margin: number | null;
-            /** Gain Margin Db */
+            /** gain margin db */
             gain_margin_db: number | null;
-            /** Gains */
+            /** gains */
             gains: {
                 [key: string]: number | string;
             };
-            /** Hurwitz Minors */
+            /** hurwitz minors */
             hurwitz_minors: number[] | null;
-            /** Law */
+            /** law */
             law: string;
+            /** model */
             model: components["schemas"]["JointParams"];
-            /** Phase Crossover Rad S */
+            /** phase crossover */
             phase_crossover_rad_s: number | null;
-            /** Phase Margin Deg */
+            /** phase margin */
             phase_margin_deg: number | null;
-            /** Poles */
+            /** poles */
             poles: [
                 number,
                 number
             ][];
+            /** sampled */
             sampled: components["schemas"]["SampledStability"] | null;
-            /** Stable */
+            /** stable */
             stable: boolean | null;
-            /** Tuning */
+            /** tuning */
             tuning: {
                 [key: string]: components["schemas"]["RuleGains"];
             };
+            /** ultimate gain linear */
             ultimate_gain_linear: components["schemas"]["UltimateGain"];
-            /** Zeta */
+            /** zeta */
             zeta: number;
         };
         /** AnalysisRequest */
         AnalysisRequest: {
             /**
-             * Gains
+             * gains
              * @description Gains by key (Kp, Ki, Kd, Kp_pos, ...).
              */
             gains?: {
                 [key: string]: number | string;
             };
             /**
-             * Mode
+             * mode
              * @enum {string}
              */
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
-             * Plant
+             * plant
              * @description Model parameters to analyse with (A, B, J, T_C, ...), each within its range (JointParams).
              */
             plant?: {
@@ -671,39 +699,42 @@ export interface components {
         };
         /** AppliedPublic */
         AppliedPublic: {
-            /** @description The stability gate's verdict (null: none). */
+            /**
+             * analysis
+             * @description The stability gate's verdict (null: none).
+             */
             analysis: components["schemas"]["StabilityPublic"] | null;
-            /** Applied */
+            /** applied */
             applied: boolean;
             /**
-             * Applied T S
+             * applied t
              * @description Loop time at which the loop applied it, s.
              */
             applied_t_s: number;
-            /** Applied Utc */
+            /** applied utc */
             applied_utc: string;
-            /** Gains */
+            /** gains */
             gains: {
                 [key: string]: number | string;
             };
-            /** Mode */
+            /** mode */
             mode: string;
         };
         /** AuditEntry */
         AuditEntry: {
-            /** Action */
+            /** action */
             action: string;
-            /** Detail */
+            /** detail */
             detail: string;
-            /** Id */
+            /** id */
             id: number;
-            /** Outcome */
+            /** outcome */
             outcome: string;
-            /** Request */
+            /** request */
             request: unknown;
-            /** Utc */
+            /** utc */
             utc: string;
-            /** Who */
+            /** who */
             who: string;
         };
         /**
@@ -712,16 +743,16 @@ export interface components {
          */
         CalibrationFit: {
             /**
-             * Missing
+             * missing
              * @description One line per run of the profile that can no longer be read, and why.
              */
             missing: string[];
-            /** Profile Id */
+            /** profile id */
             profile_id: string;
-            /** Runs */
+            /** runs */
             runs: components["schemas"]["FitCurvePublic"][];
             /**
-             * Static Map
+             * static map
              * @description The static characteristic, if the profile has one.
              */
             static_map: {
@@ -734,9 +765,9 @@ export interface components {
          *     the model it started with, the paper's unless `--calibration`).
          */
         CalibrationInForce: {
-            /** Calibration */
+            /** calibration */
             calibration: string | null;
-            /** Model */
+            /** model */
             model: {
                 [key: string]: number;
             };
@@ -746,36 +777,36 @@ export interface components {
          * @description Where the identification sequence is; at the end the profile and identify's answer, or the error.
          */
         CalibrationJobPublic: {
-            /** Applied */
+            /** applied */
             applied: boolean;
-            /** Error */
+            /** error */
             error: string | null;
-            /** Holder */
+            /** holder */
             holder: string | null;
-            /** Profile Id */
+            /** profile id */
             profile_id: string | null;
-            /** Progress */
+            /** progress */
             progress: number;
-            /** Quick */
+            /** quick */
             quick: boolean;
-            /** Result */
+            /** result */
             result: {
                 [key: string]: unknown;
             } | null;
-            /** Rig */
+            /** rig */
             rig: string;
-            /** Run Ids */
+            /** run ids */
             run_ids: string[];
-            /** Stage */
+            /** stage */
             stage: string;
             /**
-             * Status
+             * status
              * @enum {string}
              */
             status: "idle" | "running" | "completed" | "failed" | "aborted";
-            /** Step */
+            /** step */
             step: number;
-            /** Steps */
+            /** steps */
             steps: number;
         };
         /**
@@ -843,19 +874,19 @@ export interface components {
          */
         CalibrationSequenceCreate: {
             /**
-             * Apply
+             * apply
              * @description Put the new profile in force (through the stability gate).
              * @default false
              */
             apply?: boolean;
             /**
-             * Quick
+             * quick
              * @description A short sequence (about 20 s of rig time) instead of the full one (85 s).
              * @default false
              */
             quick?: boolean;
             /**
-             * Rig
+             * rig
              * @description The rig's name in the profile.
              * @default rig
              */
@@ -867,13 +898,13 @@ export interface components {
          */
         CalibrationSet: {
             /**
-             * Force
+             * force
              * @description Apply even when the analysis finds the controllers unstable on it.
              * @default false
              */
             force?: boolean;
             /**
-             * Profile Id
+             * profile id
              * @description A profile id (GET /api/calibrations).
              */
             profile_id: string | null;
@@ -883,23 +914,23 @@ export interface components {
          * @description A calibration profile as a listing shows it (GET /api/calibrations).
          */
         CalibrationSummary: {
-            /** Created Utc */
+            /** created utc */
             created_utc: string;
-            /** Fit Pct */
+            /** fit */
             fit_pct: {
                 [key: string]: number | null;
             };
-            /** Id */
+            /** id */
             id: string;
-            /** Path */
+            /** path */
             path: string;
-            /** Rig */
+            /** rig */
             rig: string;
-            /** Runs */
+            /** runs */
             runs: string[];
-            /** Software Version */
+            /** software version */
             software_version: string;
-            /** Validation Fit Pct */
+            /** validation fit */
             validation_fit_pct: {
                 [key: string]: number | null;
             } | null;
@@ -907,7 +938,7 @@ export interface components {
         /** ControllerPublic */
         ControllerPublic: {
             /**
-             * All Gains
+             * all gains
              * @description Every controller's current gains.
              */
             all_gains: {
@@ -916,20 +947,20 @@ export interface components {
                 };
             };
             /**
-             * Gains
+             * gains
              * @description The active controller's gains.
              */
             gains: {
                 [key: string]: number | string;
             };
-            /** Law */
+            /** law */
             law: string;
             /**
-             * Mode
+             * mode
              * @enum {string}
              */
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
-            /** Presets */
+            /** presets */
             presets: components["schemas"]["PresetPublic"][];
         };
         /**
@@ -938,13 +969,13 @@ export interface components {
          */
         CriticalGainPlan: {
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 4
              */
             duration_s?: number;
             /**
-             * Iterations
+             * iterations
              * @default 24
              */
             iterations?: number;
@@ -954,19 +985,19 @@ export interface components {
              */
             kind: "critical-gain";
             /**
-             * Kp High
+             * kp high
              * @description Upper bracket of the search.
              * @default 50
              */
             kp_high?: number;
             /**
-             * Kp Low
+             * kp low
              * @description Lower bracket of the search, (kg/cm²)/rad.
              * @default 0.05
              */
             kp_low?: number;
             /**
-             * Step Rad
+             * step
              * @description Small step that starts the oscillation.
              * @default 0.05
              */
@@ -977,10 +1008,10 @@ export interface components {
          * @description Every error: `detail` names the field and what is allowed, or the conflict.
          */
         ErrorPublic: {
-            /** Detail */
+            /** detail */
             detail: string | components["schemas"]["GateRefusal"];
             /**
-             * Errors
+             * errors
              * @description On 422: every invalid field.
              */
             errors: {
@@ -993,13 +1024,13 @@ export interface components {
          */
         EstimatePoint: {
             /**
-             * A Ratio
+             * A ratio
              * @description The estimate's A r² over the model's.
              */
             A_ratio: number;
-            /** Spectral Radius */
+            /** spectral radius */
             spectral_radius: number;
-            /** Stable */
+            /** stable */
             stable: boolean;
         };
         /**
@@ -1008,27 +1039,27 @@ export interface components {
          */
         EstimatePublic: {
             /**
-             * A R2 Nm Per Rad
+             * A r2 nm per
              * @description A r² estimated, N·m/rad.
              */
             A_r2_nm_per_rad: number;
             /**
-             * A Ratio
+             * A ratio
              * @description A r² estimated over the model's (1: the model in force).
              */
             A_ratio: number;
             /**
-             * Friction Nm
+             * friction
              * @description The tube's friction level estimated, N·m.
              */
             friction_nm: number;
             /**
-             * Model A R2 Nm Per Rad
+             * model A r2 nm per
              * @description A r² of the model in force, N·m/rad.
              */
             model_A_r2_nm_per_rad: number;
             /**
-             * Updates
+             * updates
              * @description Estimator updates since the law started (it holds while the joint rests).
              */
             updates: number;
@@ -1039,61 +1070,63 @@ export interface components {
          *     its admissible range (a grid over it), the model in force as the plant; stable only if at every point.
          */
         EstimateRange: {
-            /** Loop */
+            /** loop */
             loop: string;
-            /** Points */
+            /** points */
             points: components["schemas"]["EstimatePoint"][];
-            /** Spread */
+            /** spread */
             spread: number;
         };
         /** ExperimentCreate */
         ExperimentCreate: {
             /**
-             * Controller
+             * controller
+             * @description The preset that runs it (the paper's proposed controller unless said).
+             * @default pi-mbpi
              * @enum {string}
              */
-            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            controller?: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
-             * Force
+             * force
              * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).
              * @default false
              */
             force?: boolean;
-            /** Gains */
+            /** gains */
             gains?: {
                 [key: string]: number | string;
             } | null;
             /**
-             * Plan
+             * plan
              * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
              */
             plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
         };
         /** ExperimentPublic */
         ExperimentPublic: {
-            /** Active */
+            /** active */
             active: boolean;
-            /** Controller */
+            /** controller */
             controller: string | null;
             /**
-             * Duration S
+             * duration
              * @default 0
              */
             duration_s: number;
-            /** Plan */
+            /** plan */
             plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"]) | null;
             /**
-             * Progress
+             * progress
              * @description t_s / duration_s.
              * @default 0
              */
             progress: number;
-            /** Run Id */
+            /** run id */
             run_id: string | null;
-            /** Status */
+            /** status */
             status: string;
             /**
-             * T S
+             * t
              * @description Plan time reached (an aborted run: where it stopped), s.
              * @default 0
              */
@@ -1106,41 +1139,41 @@ export interface components {
          */
         FitCurvePublic: {
             /**
-             * Angle Model Rad
+             * angle model
              * @description The model's; null where it diverged.
              */
             angle_model_rad: (number | null)[];
             /**
-             * Angle Rad
+             * angle
              * @description Measured; null where not finite.
              */
             angle_rad: (number | null)[];
             /**
-             * Dp Kgcm2
+             * Δp
              * @description The measured Δp, (p₂ − p₁)/2.
              */
             dp_kgcm2: (number | null)[];
-            /** Dp Model Kgcm2 */
+            /** Δp model */
             dp_model_kgcm2: (number | null)[];
             /**
-             * Fit Pct
+             * fit
              * @description NRMSE fit % of this run alone, per channel.
              */
             fit_pct: {
                 [key: string]: number | null;
             };
-            /** Plan Kind */
+            /** plan kind */
             plan_kind: string;
             /**
-             * Role
+             * role
              * @description A run the model was fitted on, or one held out.
              * @enum {string}
              */
             role: "fit" | "validation";
-            /** Run Id */
+            /** run id */
             run_id: string;
             /**
-             * T S
+             * t
              * @description Time from the run's start, s.
              */
             t_s: number[];
@@ -1148,20 +1181,20 @@ export interface components {
         /** GainsUpdate */
         GainsUpdate: {
             /**
-             * Force
+             * force
              * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).
              * @default false
              */
             force?: boolean;
             /**
-             * Gains
+             * gains
              * @description Gains by key (Kp, Ki, Kd, Kp_pos, ...).
              */
             gains: {
                 [key: string]: number | string;
             };
             /**
-             * Mode
+             * mode
              * @enum {string}
              */
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
@@ -1171,46 +1204,49 @@ export interface components {
          * @description A 409's detail when gains on their way to the loop fail the stability gate.
          */
         GateRefusal: {
-            /** @description The verdict; null when the analysis found none. */
+            /**
+             * analysis
+             * @description The verdict; null when the analysis found none.
+             */
             analysis: components["schemas"]["StabilityPublic"] | null;
             /**
-             * Controller
+             * controller
              * @description The controller (preset) judged: the gate names which one it refused.
              */
             controller: string;
-            /** Message */
+            /** message */
             message: string;
         };
         /** HealthPublic */
         HealthPublic: {
             /**
-             * Angle Limit Rad
+             * angle limit
              * @description The joint's limit: set-points lie within ±this.
              */
             angle_limit_rad: number | null;
-            /** Control Alive */
+            /** control alive */
             control_alive: boolean;
-            /** Control Pid */
+            /** control pid */
             control_pid: number | null;
-            /** Driver */
+            /** driver */
             driver: string | null;
-            /** Heartbeat Age S */
+            /** heartbeat age */
             heartbeat_age_s: number | null;
-            /** Simulated */
+            /** simulated */
             simulated: boolean | null;
             /**
-             * Status
+             * status
              * @enum {string}
              */
             status: "ok" | "degraded" | "down";
             /**
-             * Timing
+             * timing
              * @description Loop timing statistics (µs, counts).
              */
             timing: {
                 [key: string]: number;
             };
-            /** Version */
+            /** version */
             version: string;
         };
         /**
@@ -1302,29 +1338,29 @@ export interface components {
         /** LeaseCreate */
         LeaseCreate: {
             /**
-             * Force
+             * force
              * @default false
              */
             force?: boolean;
-            /** Holder */
+            /** holder */
             holder: string;
         };
         /** LeasePublic */
         LeasePublic: {
-            /** Expires S */
+            /** expires */
             expires_s: number;
-            /** Holder */
+            /** holder */
             holder: string;
-            /** Lease Id */
+            /** lease id */
             lease_id: string;
         };
         /** LeaseStatus */
         LeaseStatus: {
-            /** Expires S */
+            /** expires */
             expires_s: number | null;
-            /** Held */
+            /** held */
             held: boolean;
-            /** Holder */
+            /** holder */
             holder: string | null;
         };
         /**
@@ -1335,18 +1371,18 @@ export interface components {
          */
         LoadPlan: {
             /**
-             * Attach At S
+             * attach at
              * @default 0
              */
             attach_at_s?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 8
              */
             duration_s?: number;
             /**
-             * Initial Rad
+             * initial
              * @default 0
              */
             initial_rad?: number;
@@ -1356,12 +1392,12 @@ export interface components {
              */
             kind: "load";
             /**
-             * Mass Kg
+             * mass
              * @default 0.8
              */
             mass_kg?: number;
             /**
-             * Steps
+             * steps
              * @description (time_s, angle_rad) pairs.
              * @default [
              *       [
@@ -1386,7 +1422,7 @@ export interface components {
         /** ModeUpdate */
         ModeUpdate: {
             /**
-             * Mode
+             * mode
              * @enum {string}
              */
             mode: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
@@ -1399,25 +1435,25 @@ export interface components {
          */
         MultisinePlan: {
             /**
-             * Amplitude Kgcm2
+             * amplitude
              * @description Peak |Δp|, kg/cm².
              * @default 1
              */
             amplitude_kgcm2?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 30
              */
             duration_s?: number;
             /**
-             * F Max Hz
+             * f max
              * @description Highest frequency, Hz.
              * @default 6
              */
             f_max_hz?: number;
             /**
-             * F Min Hz
+             * f min
              * @description Lowest frequency, Hz.
              * @default 0.2
              */
@@ -1428,25 +1464,25 @@ export interface components {
              */
             kind: "multisine";
             /**
-             * Load Kg
+             * load
              * @description Simulator: a mass attached from the start (a second run for J; on a rig, attach it by hand and give identify its inertia).
              * @default 0
              */
             load_kg?: number;
             /**
-             * N Freqs
+             * n freqs
              * @description Number of frequencies.
              * @default 20
              */
             n_freqs?: number;
             /**
-             * Offset Kgcm2
+             * offset
              * @description Mean Δp, kg/cm².
              * @default 0
              */
             offset_kgcm2?: number;
             /**
-             * Ramp S
+             * ramp
              * @description Fade in and out, s.
              * @default 0.5
              */
@@ -1455,12 +1491,12 @@ export interface components {
         /** Ok */
         Ok: {
             /**
-             * Detail
+             * detail
              * @default
              */
             detail: string;
             /**
-             * Ok
+             * ok
              * @default true
              */
             ok: boolean;
@@ -1471,13 +1507,13 @@ export interface components {
          */
         OpenLoopStepPlan: {
             /**
-             * Dp Kgcm2
+             * Δp
              * @description Δp step, kg/cm².
              * @default 1
              */
             dp_kgcm2?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 1.5
              */
@@ -1488,7 +1524,7 @@ export interface components {
              */
             kind: "open-loop-step";
             /**
-             * Step At S
+             * step at
              * @default 0.1
              */
             step_at_s?: number;
@@ -1500,13 +1536,13 @@ export interface components {
          */
         PcuStepsPlan: {
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 7.5
              */
             duration_s?: number;
             /**
-             * Hold S
+             * hold
              * @description Time each level is held, s.
              * @default 0.6
              */
@@ -1517,13 +1553,13 @@ export interface components {
              */
             kind: "pcu-steps";
             /**
-             * Lead S
+             * lead
              * @description Δp 0 before the first level, s.
              * @default 0.2
              */
             lead_s?: number;
             /**
-             * Levels Kgcm2
+             * levels
              * @description Δp step sizes, kg/cm².
              * @default [
              *       0.5,
@@ -1538,28 +1574,40 @@ export interface components {
         };
         /** PlantUpdate */
         PlantUpdate: {
-            /** T C */
+            /** T_C */
             T_C?: number | null;
-            /** Hysteresis */
+            /** hysteresis */
             hysteresis?: number | null;
-            /** Load Kg */
+            /** load */
             load_kg?: number | null;
         };
         /** PresetPublic */
         PresetPublic: {
-            /** Defaults */
+            /** defaults */
             defaults: {
                 [key: string]: number | string;
             };
-            /** Description */
+            /** description */
             description: string;
-            /** Law */
+            /** law */
             law: string;
             /**
-             * Name
+             * name
              * @enum {string}
              */
             name: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            /**
+             * offered
+             * @description Where the interfaces offer it: the mode switch, the launcher, a sweep.
+             */
+            offered: ("switch" | "experiment" | "sweep")[];
+            /**
+             * units
+             * @description Each gain's unit (app/units.py).
+             */
+            units: {
+                [key: string]: string;
+            };
         };
         /**
          * ProfileParam
@@ -1586,19 +1634,19 @@ export interface components {
          */
         RelayPlan: {
             /**
-             * Angle Rad
+             * angle
              * @description Angle the cycle is about, rad.
              * @default 0
              */
             angle_rad?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 6
              */
             duration_s?: number;
             /**
-             * Hysteresis Rad
+             * hysteresis
              * @description Relay hysteresis ε on the error, rad.
              * @default 0.002
              */
@@ -1609,13 +1657,13 @@ export interface components {
              */
             kind: "relay";
             /**
-             * Relay Dp Kgcm2
+             * relay Δp
              * @description Relay amplitude d around the static Δp, kg/cm².
              * @default 0.5
              */
             relay_dp_kgcm2?: number;
             /**
-             * Settle S
+             * settle
              * @description Start-up left out of the estimate, s.
              * @default 2
              */
@@ -1661,87 +1709,87 @@ export interface components {
          *     metric does not apply; a catalog from another version may carry more keys.
          */
         RunMetrics: {
-            /** K Crit */
+            /** K_crit */
             K_crit: number | null;
-            /** K Rad Per Kgcm2 */
+            /** K */
             K_rad_per_kgcm2: number | null;
-            /** Tl Over Ta */
+            /** T_L / T_A */
             TL_over_TA: number | null;
-            /** T A S */
+            /** T_A */
             T_A_s: number | null;
-            /** T L S */
+            /** T_L */
             T_L_s: number | null;
-            /** T T Per Step S */
+            /** T_T per step */
             T_T_per_step_s: (number | null)[] | null;
-            /** T T S */
+            /** T_T */
             T_T_s: number | null;
-            /** T Crit S */
+            /** T_crit */
             T_crit_s: number | null;
-            /** Amplitude Ratio */
+            /** amplitude ratio */
             amplitude_ratio: number | null;
-            /** Angle Peak Rad */
+            /** angle peak */
             angle_peak_rad: number | null;
-            /** Angle Std Rad */
+            /** angle std */
             angle_std_rad: number | null;
-            /** Delay S */
+            /** delay */
             delay_s: number | null;
-            /** Dp Chatter Kgcm2 */
+            /** Δp chatter */
             dp_chatter_kgcm2: number | null;
-            /** Dp Peak Kgcm2 */
+            /** Δp peak */
             dp_peak_kgcm2: number | null;
-            /** Dp Std Kgcm2 */
+            /** Δp std */
             dp_std_kgcm2: number | null;
-            /** Iae */
+            /** IAE */
             iae: number | null;
-            /** Ise */
+            /** ISE */
             ise: number | null;
-            /** Itae */
+            /** ITAE */
             itae: number | null;
-            /** Max Abs Error Nm */
+            /** max |error| */
             max_abs_error_nm: number | null;
-            /** Max Abs Error Rad */
+            /** max |error| */
             max_abs_error_rad: number | null;
-            /** Overshoot Pct */
+            /** overshoot */
             overshoot_pct: number | null;
-            /** Phase Lag Deg */
+            /** phase lag */
             phase_lag_deg: number | null;
-            /** Relay Amplitude Rad */
+            /** relay amplitude */
             relay_amplitude_rad: number | null;
-            /** Relay Cycles */
+            /** relay cycles */
             relay_cycles: number | null;
-            /** Relay Dp Kgcm2 */
+            /** relay Δp */
             relay_dp_kgcm2: number | null;
-            /** Rise Time S */
+            /** rise time */
             rise_time_s: number | null;
-            /** Rms Error Nm */
+            /** RMS error */
             rms_error_nm: number | null;
-            /** Rms Error Rad */
+            /** RMS error */
             rms_error_rad: number | null;
-            /** Saturation Fraction */
+            /** time at the Δp limit */
             saturation_fraction: number | null;
-            /** Segments */
+            /** segments */
             segments: components["schemas"]["SegmentMetrics"][];
-            /** Settling Time S */
+            /** settling time */
             settling_time_s: number | null;
-            /** Steady State Error Nm */
+            /** steady state error */
             steady_state_error_nm: number | null;
-            /** Steady State Error Rad */
+            /** steady state error */
             steady_state_error_rad: number | null;
-            /** T90 Per Step S */
+            /** t90 per step */
             t90_per_step_s: (number | null)[] | null;
-            /** Torque Model Error Rms Nm */
+            /** torque model RMS error */
             torque_model_error_rms_nm: number | null;
-            /** Trials */
+            /** trials */
             trials: number | null;
-            /** Zn Gains */
+            /** Ziegler–Nichols gains */
             zn_gains: {
                 [key: string]: number;
             } | null;
-            /** Zn Pi */
+            /** Ziegler–Nichols PI */
             zn_pi: {
                 [key: string]: number;
             } | null;
-            /** Zn Pid */
+            /** Ziegler–Nichols PID */
             zn_pid: {
                 [key: string]: number;
             } | null;
@@ -1750,40 +1798,41 @@ export interface components {
         };
         /** RunPublic */
         RunPublic: {
-            /** Controller */
+            /** controller */
             controller: string;
-            /** Duration S */
+            /** duration */
             duration_s: number | null;
-            /** Meta */
+            /** meta */
             meta: {
                 [key: string]: unknown;
             } | null;
+            /** metrics */
             metrics: components["schemas"]["RunMetrics"];
-            /** Plan Kind */
+            /** plan kind */
             plan_kind: string;
-            /** Run Id */
+            /** run id */
             run_id: string;
-            /** Seed */
+            /** seed */
             seed: number | null;
-            /** Started Utc */
+            /** started utc */
             started_utc: string;
-            /** Status */
+            /** status */
             status: string;
         };
         /** RunSignals */
         RunSignals: {
             /**
-             * Channels
+             * channels
              * @description t_s and the asked channels, equal lengths.
              */
             channels: {
                 [key: string]: (number | null)[];
             };
-            /** Decimated */
+            /** decimated */
             decimated: boolean;
-            /** N */
+            /** n */
             n: number;
-            /** Run Id */
+            /** run id */
             run_id: string;
         };
         /**
@@ -1803,25 +1852,25 @@ export interface components {
          * @description One step segment's metrics (app.experiments.metrics); the error keys end in the run's unit.
          */
         SegmentMetrics: {
-            /** Iae */
+            /** IAE */
             iae: number | null;
-            /** Max Abs Error Nm */
+            /** max |error| */
             max_abs_error_nm: number | null;
-            /** Max Abs Error Rad */
+            /** max |error| */
             max_abs_error_rad: number | null;
-            /** Overshoot Pct */
+            /** overshoot */
             overshoot_pct: number | null;
-            /** Rise Time S */
+            /** rise time */
             rise_time_s: number | null;
-            /** Settling Time S */
+            /** settling time */
             settling_time_s: number | null;
-            /** Steady State Error Nm */
+            /** steady state error */
             steady_state_error_nm: number | null;
-            /** Steady State Error Rad */
+            /** steady state error */
             steady_state_error_rad: number | null;
-            /** T Start S */
+            /** t start */
             t_start_s: number;
-            /** Target */
+            /** target */
             target: number | null;
         } & {
             [key: string]: unknown;
@@ -1829,12 +1878,12 @@ export interface components {
         /** SetpointUpdate */
         SetpointUpdate: {
             /**
-             * Angle Rad
+             * angle
              * @description Within the joint's limits.
              */
             angle_rad?: number | null;
             /**
-             * Torque Nm
+             * torque
              * @description Within the torque loop's tau_limit (torque mode).
              */
             torque_nm?: number | null;
@@ -1845,12 +1894,12 @@ export interface components {
          */
         SinePlan: {
             /**
-             * Amplitude Rad
+             * amplitude
              * @default 0.15
              */
             amplitude_rad?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 10
              */
@@ -1861,13 +1910,13 @@ export interface components {
              */
             kind: "sine";
             /**
-             * Offset Rad
+             * offset
              * @description Centre of the sine, rad (|offset_rad| + amplitude_rad ≤ 1.5).
              * @default 0
              */
             offset_rad?: number;
             /**
-             * Omega Rad S
+             * omega
              * @default 2
              */
             omega_rad_s?: number;
@@ -1880,70 +1929,78 @@ export interface components {
          *     say so. Fields the law's analysis has not are null; a null margin is infinite.
          */
         StabilityPublic: {
-            /** Char Poly */
+            /** char poly */
             char_poly: number[] | null;
-            /** Crossover Rad S */
+            /** crossover */
             crossover_rad_s: number | null;
-            /** Damping Min */
+            /** damping min */
             damping_min: number | null;
-            /** @description The adaptive law's: the estimate's admissible range the sampled loop was judged over. */
+            /**
+             * estimate range
+             * @description The adaptive law's: the estimate's admissible range the sampled loop was judged over.
+             */
             estimate_range: components["schemas"]["EstimateRange"] | null;
-            /** Gain Margin */
+            /** gain margin */
             gain_margin: number | null;
-            /** Gain Margin Db */
+            /** gain margin db */
             gain_margin_db: number | null;
-            /** Hurwitz Minors */
+            /** hurwitz minors */
             hurwitz_minors: number[] | null;
-            /** Phase Crossover Rad S */
+            /** phase crossover */
             phase_crossover_rad_s: number | null;
-            /** Phase Margin Deg */
+            /** phase margin */
             phase_margin_deg: number | null;
-            /** Poles */
+            /** poles */
             poles: [
                 number,
                 number
             ][];
+            /** sampled */
             sampled: components["schemas"]["SampledStability"] | null;
-            /** Stable */
+            /** stable */
             stable: boolean;
         };
         /** StatePublic */
         StatePublic: {
-            /** Angle Rad */
+            /** angle */
             angle_rad: number;
-            /** Dp Cmd Kgcm2 */
+            /** Δp cmd */
             dp_cmd_kgcm2: number;
-            /** @description The adaptive law's estimate; null under any other law. */
+            /**
+             * estimate
+             * @description The adaptive law's estimate; null under any other law.
+             */
             estimate: components["schemas"]["EstimatePublic"] | null;
-            /** Inertia Kgm2 */
+            /** inertia */
             inertia_kgm2: number;
-            /** Law */
+            /** law */
             law: string;
-            /** Load Kg */
+            /** load */
             load_kg: number;
             /**
-             * Mode
+             * mode
              * @description The active controller (preset name).
              */
             mode: string;
-            /** P1 Kgcm2 */
+            /** p1 */
             p1_kgcm2: number;
-            /** P2 Kgcm2 */
+            /** p2 */
             p2_kgcm2: number;
-            /** Plan Active */
+            /** plan active */
             plan_active: boolean;
-            /** Reference Rad */
+            /** reference */
             reference_rad: number;
-            /** T S */
+            /** t */
             t_s: number;
-            /** Torque Est Nm */
+            /** torque est */
             torque_est_nm: number;
-            /** Torque Meas Nm */
+            /** torque meas */
             torque_meas_nm: number;
-            /** Torque Ref Nm */
+            /** torque ref */
             torque_ref_nm: number;
+            /** trip */
             trip: components["schemas"]["Trip"] | null;
-            /** Velocity Rad S */
+            /** velocity */
             velocity_rad_s: number;
         };
         /**
@@ -1953,19 +2010,19 @@ export interface components {
          */
         StaticLadderPlan: {
             /**
-             * Dp Peak Kgcm2
+             * Δp peak
              * @description The ladder's top and bottom level, kg/cm².
              * @default 1.6
              */
             dp_peak_kgcm2?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 32.3
              */
             duration_s?: number;
             /**
-             * Hold S
+             * hold
              * @description Time each level is held, s.
              * @default 2
              */
@@ -1976,13 +2033,13 @@ export interface components {
              */
             kind: "static-ladder";
             /**
-             * Lead S
+             * lead
              * @description Δp 0 before the first level, s.
              * @default 0.2
              */
             lead_s?: number;
             /**
-             * Levels Per Side
+             * levels per side
              * @description Levels between 0 and dp_peak.
              * @default 4
              */
@@ -1994,13 +2051,13 @@ export interface components {
          */
         StepPlan: {
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 8
              */
             duration_s?: number;
             /**
-             * Initial Rad
+             * initial
              * @default 0
              */
             initial_rad?: number;
@@ -2010,7 +2067,7 @@ export interface components {
              */
             kind: "step";
             /**
-             * Steps
+             * steps
              * @description (time_s, angle_rad) pairs.
              * @default [
              *       [
@@ -2037,17 +2094,40 @@ export interface components {
          * @description What was swept: the grid texts, or a random sample of that many points in their ranges.
          */
         SweepAxes: {
-            /** Grid */
+            /** grid */
             grid: string[];
-            /** Random */
+            /** random */
             random: number | null;
             /**
-             * Seed
+             * seed
              * @default 0
              */
             seed: number;
         } & {
             [key: string]: unknown;
+        };
+        /**
+         * SweepAxisPublic
+         * @description A key a sweep of the controller can span, with a range to start from (START:STOP:N).
+         */
+        SweepAxisPublic: {
+            /** key */
+            key: string;
+            /**
+             * kind
+             * @enum {string}
+             */
+            kind: "plant" | "gain";
+            /** label */
+            label: string;
+            /** n */
+            n: number;
+            /** start */
+            start: number;
+            /** stop */
+            stop: number;
+            /** unit */
+            unit: string;
         };
         /**
          * SweepCreate
@@ -2056,46 +2136,46 @@ export interface components {
          */
         SweepCreate: {
             /**
-             * Analysis
+             * analysis
              * @description Also the Hurwitz verdict on each point's plant.
              * @default false
              */
             analysis?: boolean;
             /**
-             * Controller
+             * controller
              * @enum {string}
              */
             controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
-             * Executor
+             * executor
              * @description local (the server's CPUs, never the loop's) or dask://HOST:PORT.
              * @default local
              */
             executor?: string;
             /**
-             * Gains
+             * gains
              * @description Fixed gains for every point.
              */
             gains?: {
                 [key: string]: number;
             };
             /**
-             * Grid
+             * grid
              * @description Axes: KEY=START:STOP:N or KEY=a,b,c.
              */
             grid: string[];
             /**
-             * Plan
+             * plan
              * @description The plan every point runs.
              */
             plan?: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
             /**
-             * Random
+             * random
              * @description Sample this many points in the ranges.
              */
             random?: number | null;
             /**
-             * Seed
+             * seed
              * @description Seed of the random sample.
              * @default 0
              */
@@ -2106,24 +2186,25 @@ export interface components {
          * @description A finished sweep's `sweep.json`: what was swept, how, and how long it took.
          */
         SweepDoc: {
-            /** Executor */
+            /** executor */
             executor: string | null;
-            /** Finished Utc */
+            /** finished utc */
             finished_utc: string | null;
-            /** Per Point Ms */
+            /** per point */
             per_point_ms: number | null;
-            /** Points */
+            /** points */
             points: number;
+            /** spec */
             spec: components["schemas"]["SweepAxes"];
-            /** Started Utc */
+            /** started utc */
             started_utc: string | null;
-            /** Study */
+            /** study */
             study: {
                 [key: string]: unknown;
             };
-            /** Sweep Id */
+            /** sweep id */
             sweep_id: string;
-            /** Wall S */
+            /** wall */
             wall_s: number;
         } & {
             [key: string]: unknown;
@@ -2131,24 +2212,39 @@ export interface components {
         /** SweepPublic */
         SweepPublic: {
             /**
-             * Detail
+             * detail
              * @default
              */
             detail: string;
-            /** Points */
+            /** points */
             points: number | null;
+            /** spec */
             spec: components["schemas"]["SweepDoc"] | null;
             /**
-             * Status
+             * status
              * @enum {string}
              */
             status: "running" | "completed" | "failed";
-            /** Summary Url */
+            /** summary url */
             summary_url: string | null;
-            /** Sweep Id */
+            /** sweep id */
             sweep_id: string;
-            /** Wall S */
+            /** wall */
             wall_s: number | null;
+        };
+        /**
+         * SweepSummary
+         * @description A finished sweep's summary as JSON: its columns, and one row per point.
+         */
+        SweepSummary: {
+            /** columns */
+            columns: string[];
+            /** rows */
+            rows: {
+                [key: string]: number | boolean | string | null;
+            }[];
+            /** sweep id */
+            sweep_id: string;
         };
         /**
          * TorqueStepPlan
@@ -2156,12 +2252,12 @@ export interface components {
          */
         TorqueStepPlan: {
             /**
-             * Clamp Angle Rad
+             * clamp angle
              * @default 0
              */
             clamp_angle_rad?: number;
             /**
-             * Duration S
+             * duration
              * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
              * @default 3
              */
@@ -2172,7 +2268,7 @@ export interface components {
              */
             kind: "torque-step";
             /**
-             * Steps
+             * steps
              * @description (time_s, torque_nm) pairs.
              * @default [
              *       [
@@ -2196,9 +2292,9 @@ export interface components {
         };
         /** Trip */
         Trip: {
-            /** Cause */
+            /** cause */
             cause: string;
-            /** T S */
+            /** t */
             t_s: number;
         };
         /**
@@ -4594,6 +4690,82 @@ export interface operations {
             };
         };
     };
+    axes_api_sweeps_axes_get: {
+        parameters: {
+            query?: {
+                controller?: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            };
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["SweepAxisPublic"][];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
     get_sweep_api_sweeps__sweep_id__get: {
         parameters: {
             query?: never;
@@ -4673,7 +4845,9 @@ export interface operations {
     };
     summary_api_sweeps__sweep_id__summary_get: {
         parameters: {
-            query?: never;
+            query?: {
+                format?: "csv" | "json";
+            };
             header?: never;
             path: {
                 /** @description A sweep id, as POST /api/sweeps returned it. */
@@ -4689,7 +4863,7 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content: {
-                    "application/json": unknown;
+                    "application/json": components["schemas"]["SweepSummary"];
                 };
             };
             /** @description Token missing or wrong. */

@@ -2,19 +2,23 @@
 // Do not edit: a test fails when this differs from what the server sends.
 
 export const FRAME_MAGIC = "SATF";
-export const FRAME_VERSION = 1;
-export const FRAME_HEADER_BYTES = 40;
+export const FRAME_VERSION = 2;
+export const FRAME_HEADER_BYTES = 48;
 export const FLAG_DECIMATED = 1;
+/** t_channel when a frame has no time channel. */
+export const NO_TIME_CHANNEL = 65535;
 /** Byte offsets of the header's fields (little-endian). */
 export const FRAME_OFFSETS = {
   magic: 0,
   version: 4,
   flags: 6,
   n_channels: 8,
+  t_channel: 10,
   n_samples: 12,
   first_index: 16,
   frame_seq: 24,
   lost: 32,
+  t0_s: 40,
 } as const;
 /** The channels of every frame, in order (the hello message repeats them). */
 export const CHANNELS = [

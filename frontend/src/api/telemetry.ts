@@ -1,6 +1,14 @@
 // The telemetry WebSocket: binary frames (layout generated from the server, telemetry.gen.ts)
 // decoded into channel arrays, with automatic reconnect.
-import { CHANNELS, FLAG_DECIMATED, FRAME_HEADER_BYTES, FRAME_MAGIC, FRAME_OFFSETS, FRAME_VERSION } from "./telemetry.gen";
+import {
+  CHANNELS,
+  FLAG_DECIMATED,
+  FRAME_HEADER_BYTES,
+  FRAME_MAGIC,
+  FRAME_OFFSETS,
+  FRAME_VERSION,
+  NO_TIME_CHANNEL,
+} from "./telemetry.gen";
 
 export interface Frame {
   seq: number;
@@ -8,8 +16,8 @@ export interface Frame {
   lost: number;
   decimated: boolean;
   n: number;
-  /** One Float32Array per channel, in the hello message's order. */
-  data: Float32Array[];
+  /** One array per channel, in the hello message's order; the time channel exact (float64). */
+  data: (Float32Array | Float64Array)[];
 }
 
 export function decodeFrame(buf: ArrayBuffer): Frame {
@@ -20,8 +28,15 @@ export function decodeFrame(buf: ArrayBuffer): Frame {
   }
   const nCh = view.getUint16(FRAME_OFFSETS.n_channels, true);
   const n = view.getUint32(FRAME_OFFSETS.n_samples, true);
-  const data: Float32Array[] = [];
-  for (let c = 0; c < nCh; c++) data.push(new Float32Array(buf, FRAME_HEADER_BYTES + c * n * 4, n));
+  const tChannel = view.getUint16(FRAME_OFFSETS.t_channel, true);
+  const t0 = view.getFloat64(FRAME_OFFSETS.t0_s, true);
+  const data: (Float32Array | Float64Array)[] = [];
+  for (let c = 0; c < nCh; c++) {
+    const values = new Float32Array(buf, FRAME_HEADER_BYTES + c * n * 4, n);
+    // Time comes as a float64 start and float32 offsets: float32 times alone lose the 0.5 ms
+    // sample period after 68 minutes of uptime.
+    data.push(c === tChannel && tChannel !== NO_TIME_CHANNEL ? Float64Array.from(values, (dt) => t0 + dt) : values);
+  }
   return {
     seq: Number(view.getBigUint64(FRAME_OFFSETS.frame_seq, true)),
     firstIndex: Number(view.getBigUint64(FRAME_OFFSETS.first_index, true)),
