@@ -31,15 +31,17 @@ COLOR_P_LOW: RGB = (30, 80, 255)
 COLOR_P_HIGH: RGB = (255, 30, 30)
 COLOR_UNKNOWN: RGB = (128, 128, 128)  # a pressure that is NaN (no sample)
 
-COLOR_FRAME: RGB = (150, 155, 165)
-COLOR_WHEEL: RGB = (70, 72, 80)
-COLOR_BAR: RGB = (195, 200, 210)
-COLOR_GHOST: RGB = (90, 210, 120)
+# Mid-tones that read on viser's light and dark backgrounds alike (the bar, the thing that moves,
+# in a saturated orange no pressure colour takes; the frame a slate that is neither).
+COLOR_FRAME: RGB = (96, 108, 128)
+COLOR_WHEEL: RGB = (52, 56, 66)
+COLOR_BAR: RGB = (240, 140, 20)
+COLOR_GHOST: RGB = (40, 200, 90)
 COLOR_LOAD: RGB = (60, 60, 66)
-COLOR_CHAIN: RGB = (35, 35, 35)
+COLOR_CHAIN: RGB = (25, 25, 25)
 COLOR_TRIP: RGB = (230, 25, 25)
 TRIP_TINT = 0.6  # share of COLOR_TRIP mixed into the structure's colours while a trip is latched
-GHOST_OPACITY = 0.35
+GHOST_OPACITY = 0.45
 
 STEEL_DENSITY_KG_M3 = 7850.0  # the load is drawn as a steel cube of its mass
 
@@ -185,6 +187,24 @@ def pressure_color(p_kgcm2: float, p_max_kgcm2: float = P_COLOR_MAX_KGCM2) -> RG
         return COLOR_UNKNOWN
     s = min(max(p_kgcm2 / p_max_kgcm2, 0.0), 1.0)
     return _lerp_rgb(COLOR_P_LOW, COLOR_P_HIGH, s)
+
+
+def pressure_legend_html(p_max_kgcm2: float = P_COLOR_MAX_KGCM2, steps: int = 4) -> str:
+    """The muscles' colour scale as HTML: a swatch per pressure, kg/cm² (the view's legend)."""
+    cells = []
+    for k in range(steps + 1):
+        p = p_max_kgcm2 * k / steps
+        r, g, b = pressure_color(p, p_max_kgcm2)
+        cells.append(f'<span style="color:rgb({r},{g},{b});font-size:1.3em">■</span>&nbsp;{p:.1f}')
+    return '<div style="font-size:0.85em"><b>Muscle pressure (kg/cm²)</b><br>' + " ".join(cells) + "</div>"
+
+
+def scene_caption(sample: Mapping[str, float]) -> str:
+    """The in-scene label: the angle and the reference in degrees, the Δp command in kg/cm²."""
+    angle = math.degrees(sample.get("angle_rad", math.nan))
+    reference = math.degrees(sample.get("reference_rad", math.nan))
+    dp = sample.get("dp_cmd_kgcm2", math.nan)
+    return f"φ {angle:+.1f}° (ref {reference:+.1f}°) · Δp {dp:+.2f} kg/cm²"
 
 
 def trip_tint(color: RGB, tripped: bool = True) -> RGB:

@@ -25,7 +25,9 @@ from backend.viewer._geometry import (
     ScenePose,
     TestbedGeometry,
     frame_boxes,
+    pressure_legend_html,
     readout,
+    scene_caption,
     scene_pose,
     trip_tint,
 )
@@ -34,6 +36,9 @@ from backend.viewer._source import Snapshot
 log = logging.getLogger(__name__)
 
 ROOT = "/testbed"
+# The default view: the whole rig from the front right and above, the joint at the centre.
+CAMERA_POSITION = (0.20, -0.46, 0.36)
+CAMERA_LOOK_AT = (-0.04, 0.0, 0.17)
 
 
 class TestbedView:
@@ -47,8 +52,13 @@ class TestbedView:
         self._generation = -1
         self._tripped: bool | None = None
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = (0.35, -0.55, 0.45)
-        server.initial_camera.look_at = (-0.05, 0.0, 0.18)
+        server.initial_camera.position = CAMERA_POSITION
+        server.initial_camera.look_at = CAMERA_LOOK_AT
+        # Lights for shading (the faces of a box differ), a floor for depth; no environment map
+        # (its images come from the network, which a lab's rig may not have).
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        server.scene.add_light_ambient("/light/ambient", intensity=0.6)
+        server.scene.add_light_directional("/light/key", intensity=1.6, position=(0.5, -0.8, 1.0))
         self._build_gui()
         self._build_scene(TestbedGeometry.from_params())
 
@@ -64,6 +74,10 @@ class TestbedView:
         self.estop_button = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP,
                                            hint="Trip the loop: Δp ramps to the safe state.")  # fmt: skip
         self.estop_button.on_click(self._estop_clicked)
+        self.reset_camera = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED,
+                                           hint="Back to the default camera.")  # fmt: skip
+        self.reset_camera.on_click(self._reset_camera)
+        self.legend = gui.add_html(pressure_legend_html())
         with gui.add_folder("Joint (read-only)"):
             self.t_controller = gui.add_text("Controller", "", disabled=True)
             self.t_law = gui.add_text("Law", "", disabled=True)
@@ -110,12 +124,21 @@ class TestbedView:
         self.ghost = scene.add_frame(f"{ROOT}/ghost", show_axes=False, position=(0.0, 0.0, g.bar_z_m))
         self.ghost_bar = scene.add_box(
             f"{ROOT}/ghost/bar", color=COLOR_GHOST, opacity=GHOST_OPACITY, cast_shadow=False,
-            dimensions=(g.bar_length_m, g.bar_width_m * 1.15, g.bar_thickness_m * 1.3),
-            position=(g.bar_length_m / 2.0, 0.0, 0.0),
+            # a slimmer bar just above the real one: at the reference both colours stay visible
+            dimensions=(g.bar_length_m, g.bar_width_m * 0.6, g.bar_thickness_m * 0.8),
+            position=(g.bar_length_m / 2.0, 0.0, g.bar_thickness_m * 1.1),
         )  # fmt: skip
         self.label = scene.add_label(
             f"{ROOT}/status", "", position=(g.anchor_x_m / 2.0, 0.0, g.bar_z_m + 0.12), anchor="bottom-center",
             font_screen_scale=1.4, visible=False,
+        )  # fmt: skip
+        # The numbers in the scene: the angle, its reference and the Δp command, over the axis.
+        self.caption = scene.add_label(
+            f"{ROOT}/caption", "", position=(0.0, 0.0, g.bar_z_m + 0.06), anchor="bottom-center", font_screen_scale=1.1,
+        )  # fmt: skip
+        scene.add_grid(
+            "/floor", width=0.8, height=0.4, plane="xy", cell_size=0.05, section_size=0.25,
+            cell_color=(175, 180, 190), section_color=(115, 120, 130), position=(-0.05, 0.0, 0.0),
         )  # fmt: skip
         self._tripped = None
 
@@ -132,6 +155,9 @@ class TestbedView:
                 pose = scene_pose(snap.sample, snap.state, self.geometry)
                 self._apply_pose(pose)
                 self._apply_readout(readout(snap.sample, snap.state, snap.info))
+                caption = scene_caption(snap.sample)
+                if self.caption.text != caption:
+                    self.caption.text = caption
                 self._set_banner(pose, snap)
             else:
                 self._set_down(snap.message)
@@ -185,6 +211,8 @@ class TestbedView:
         text = message if message.startswith("control process") else f"control process down: {message}"
         self._set_markdown(f"**{text.upper()}**  \nThe view reattaches when it restarts.")
         self._set_label(text.upper())
+        if self.caption.text:
+            self.caption.text = ""
         for t in (self.t_angle, self.t_reference, self.t_pressures):
             self._set_text(t, "—")
         for node in self.muscles:  # no pressure reading: grey, not the last colour
@@ -205,7 +233,13 @@ class TestbedView:
         self.label.text = text
         self.label.visible = True
 
-    # -- the button ----------------------------------------------------------------------
+    # -- the buttons ---------------------------------------------------------------------
+
+    def _reset_camera(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        """The clicking client's camera back to the default view."""
+        if event.client is not None:
+            event.client.camera.position = CAMERA_POSITION
+            event.client.camera.look_at = CAMERA_LOOK_AT
 
     def _estop_clicked(self, event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
         """Runs on viser's thread pool: send the e-stop, tell whoever clicked how it went."""

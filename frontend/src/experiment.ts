@@ -78,15 +78,16 @@ export class ExperimentPanel {
     const keep = this.controller.value;
     this.controllers = names;
     this.controller.replaceChildren(...names.map((c) => h("option", { value: c, selected: c === keep }, c)));
-    this.pickController();
+    void loadFacts().then(() => this.pickController(!keep)); // the preferred one is the schema's default
   }
 
-  /** A torque plan runs the torque loop; any other plan a position controller. */
-  private pickController(): void {
+  /** A torque plan runs the torque loop; any other plan a position controller (the server's
+   * default one the first time, or when leaving a torque plan). */
+  private pickController(first = false): void {
     const preferred = fieldDefault("ExperimentCreate", "controller");
     const position = this.controllers.find((c) => c === preferred) ?? this.controllers.find((c) => c !== "torque") ?? "";
     if (this.kind === "torque-step" && this.controllers.includes("torque")) this.controller.value = "torque";
-    else if (this.controller.value === "torque" || !this.controller.value) this.controller.value = position;
+    else if (first || this.controller.value === "torque" || !this.controller.value) this.controller.value = position;
   }
 
   private renderFields(): void {

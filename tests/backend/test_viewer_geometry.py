@@ -10,6 +10,7 @@ import pytest
 from backend.viewer._geometry import (
     COLOR_GHOST,
     COLOR_TRIP,
+    P_COLOR_MAX_KGCM2,
     TestbedGeometry,
     contraction,
     frame_boxes,
@@ -17,7 +18,9 @@ from backend.viewer._geometry import (
     muscle_diameter_m,
     muscle_lengths_m,
     pressure_color,
+    pressure_legend_html,
     readout,
+    scene_caption,
     scene_pose,
     yaw_of,
     yaw_wxyz,
@@ -157,3 +160,17 @@ def test_readout_names_the_controller_law_and_trip_cause() -> None:
     assert r.angle_deg == "+10.00" and r.reference_deg == "-5.00"
     assert r.trip.startswith("estop")
     assert readout(sample(), state(), info).trip == "none"
+
+
+def test_the_scene_caption_and_the_legend_carry_their_units() -> None:
+    """What the operator reads in the view: angle and reference in degrees, Δp in kg/cm², and the
+    muscles' colour scale from 0 to its top in kg/cm² with the colours the muscles take."""
+    text = scene_caption(
+        {"angle_rad": math.radians(12.34), "reference_rad": math.radians(15.0), "dp_cmd_kgcm2": -0.456}
+    )
+    assert text == "φ +12.3° (ref +15.0°) · Δp -0.46 kg/cm²"
+    assert "nan" in scene_caption({}).lower()  # no sample: said, not invented
+    legend = pressure_legend_html()
+    assert "kg/cm²" in legend and f"{P_COLOR_MAX_KGCM2:.1f}" in legend and "0.0" in legend
+    r, g, b = pressure_color(P_COLOR_MAX_KGCM2)
+    assert f"rgb({r},{g},{b})" in legend

@@ -6,6 +6,7 @@ Screenshots go to test-artifacts/panel/ (or $SOFTARM_ARTIFACTS).
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -18,7 +19,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
+from PIL import Image
 from playwright.sync_api import ConsoleMessage, Page, expect, sync_playwright
 
 from app.ident.profiles import new_profile, save_profile
@@ -197,6 +200,43 @@ def test_take_the_lease_switch_controller_and_set_point(page: Page, server: str)
     page.click("[data-mode='pi-mbpi']")
     expect(estimate).to_be_hidden()
     expect(page.locator("[data-plot='estimate']")).to_be_hidden()
+
+
+def _view_pixels(page: Page) -> np.ndarray:
+    """The 3D view as the operator sees it: an RGB array of the iframe's pixels."""
+    return np.asarray(Image.open(io.BytesIO(page.locator("#viewer").screenshot())).convert("RGB"), dtype=np.int16)
+
+
+def _saturated_share(rgb: np.ndarray) -> float:
+    """Share of pixels in strong colour: the bar (orange), the muscles (blue to red), the ghost
+    (green); the background, the floor and the grey frame are not."""
+    return float(np.mean(rgb.max(axis=2) - rgb.min(axis=2) > 80))
+
+
+def test_the_3d_view_takes_the_tab_and_its_pixels_follow_the_joint(page: Page, server: str) -> None:
+    """Looked at in pixels, not the DOM: the view fills most of the tab, the joint's coloured parts
+    take a fair share of it, and its pixels change when the joint moves (a set-point step live)."""
+    if page.locator("#lease-take").is_visible():
+        page.click("#lease-take")
+    page.click("[data-mode='pi-mbpi']")
+    page.click("[data-tab='view3d']")
+    box = page.locator("#viewer").bounding_box()
+    assert box is not None and box["width"] >= 700 and box["height"] >= 550, box  # most of 1280×800
+    expect(page.frame_locator("#viewer").locator("canvas").first).to_be_visible(timeout=20_000)
+    wait_for(lambda: _saturated_share(_view_pixels(page)) > 0.01, timeout_s=20)  # the scene drawn
+    before = _view_pixels(page)
+    assert _saturated_share(before) > 0.01
+    page.fill("#sp-deg", "-25")
+    page.press("#sp-deg", "Enter")
+    wait_for(lambda: abs(api(server, "/api/state")["angle_rad"] - math.radians(-25)) < 0.03, timeout_s=10)
+    page.wait_for_timeout(500)  # the view's next frames (it draws at its own rate)
+    after = _view_pixels(page)
+    moved = float(np.mean(np.abs(after - before).max(axis=2) > 40))
+    assert moved > 0.005, moved  # the bar, the muscles and the caption moved
+    shot(page, "02b-view3d")
+    page.fill("#sp-deg", "10")
+    page.press("#sp-deg", "Enter")
+    page.click("[data-tab='live']")
 
 
 def test_a_gain_change_takes_effect_and_unstable_gains_need_confirmation(page: Page, server: str) -> None:
