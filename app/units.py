@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
-# Longest suffix first: "_rad_s" before "_s", "_kgm2" before "_m".
+# Longest suffix first: "_rad_s" before "_s", "_nm_per_rad" before "_rad", "_kgm2" before "_m".
 SUFFIX_UNITS: tuple[tuple[str, str], ...] = (
+    ("_nm_per_rad", "N·m/rad"),
     ("_kgcm2", "kg/cm²"),
     ("_rad_s", "rad/s"),
     ("_nm_s", "N·m·s"),
@@ -37,6 +38,8 @@ NAMED: dict[str, tuple[str, str]] = {
     "amplitude_ratio": ("amplitude ratio", ""),
     "dp_chatter_kgcm2": ("Δp chatter", "kg/cm²"),
     "max_abs_error_rad": ("max |error|", "rad"),
+    "A_r2_nm_per_rad": ("A r²", "N·m/rad"),
+    "model_A_r2_nm_per_rad": ("model's A r²", "N·m/rad"),
     "max_abs_error_nm": ("max |error|", "N·m"),
     "rms_error_rad": ("RMS error", "rad"),
     "rms_error_nm": ("RMS error", "N·m"),
@@ -113,5 +116,6 @@ def annotate_properties(schema: dict[str, Any]) -> None:
     json_schema_extra hook: the OpenAPI then carries what the panel shows). A field's own
     `x-unit` or `x-label` (its json_schema_extra) wins over the name's."""
     for name, prop in schema.get("properties", {}).items():
+        # pydantic titles every field from its name ("Rise Time S"): the label replaces that
         prop["title"] = prop.pop("x-label", None) or label_of(name)
         prop.setdefault("x-unit", unit_of(name))

@@ -217,7 +217,8 @@ class SetpointUpdate(_In):
 class ExperimentCreate(_In):
     plan: Plan = Field(description='A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.')
     controller: ControllerName = Field(  # type: ignore[valid-type]
-        "pi-mbpi", description="The preset that runs it (the paper's proposed controller unless said)."
+        description="The preset that runs it (required: an experiment never picks its own).",
+        json_schema_extra={"x-preferred": "pi-mbpi"},  # what an interface proposes: the paper's proposal
     )
     gains: Gains | None = None
     force: StrictBool = Field(False, description=FORCE_DESCRIPTION)

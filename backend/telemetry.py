@@ -10,7 +10,7 @@ Binary frame (little-endian), documented in docs/telemetry.md:
             the time channel as offsets from t0_s
 
 Time goes as a float64 start and float32 offsets: float32 times alone step by 0.98 ms at
-8192 s of uptime (the 0.5 ms sample period is lost after 68 minutes); offsets within one frame
+8192 s of uptime (they jitter the 0.5 ms sample period from about an hour); offsets within one frame
 are exact to well under a microsecond.
 A client first receives one JSON text message {"type": "hello", "channels": [...], ...}.
 """

@@ -580,7 +580,9 @@ class ControlLoop:
 
         A cursor that has not moved for a second is a dead or stuck recorder's: it is not waited
         for again (a live recorder moves it; a restarted one publishes its own). The loop calls
-        this only once the recorder is more than half the ring behind.
+        this only once the recorder is more than half the ring behind. It beats its heartbeat
+        while it waits: it is alive, only pacing simulated time (a silent second of waiting was
+        taken for a hung loop by the supervisor, whose limit is the same second, and killed).
         """
         header, word = writer.header, int(shm.HeaderWord.RECORDER_NEXT)
         cursor = header[word]
@@ -588,7 +590,9 @@ class ControlLoop:
             return
         give_up = time.perf_counter_ns() + self.recorder_give_up_ns
         while writer.head - header[word] > half_ring and not self._stop:
-            if time.perf_counter_ns() > give_up:
+            now = time.perf_counter_ns()
+            writer.beat(now)  # CLOCK_MONOTONIC, as the compiled loop's beat
+            if now > give_up:
                 if header[word] == cursor:
                     self.li[LI.STALE_CURSOR] = cursor
                 return

@@ -47,7 +47,7 @@ async def telemetry(
                 continue
             decimated = max_samples is not None and rows.shape[0] > max_samples
             if decimated:
-                rows = decimate_minmax(rows, max_samples)  # type: ignore[arg-type]
+                rows = decimate_minmax(rows, max_samples, t_col=t_col or 0)  # type: ignore[arg-type]
             seq += 1
             if format == "binary":
                 await ws.send_bytes(encode_binary(rows, first, seq, lost, decimated, t_col))

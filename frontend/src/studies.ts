@@ -71,8 +71,12 @@ export class StudiesPanel {
 
   /** The axes the server suggests for this controller (the plant's parameters, its gains), with their ranges. */
   private async fillKeys(): Promise<void> {
+    if (!this.controllers.length) return;
     const controller = chosen(this.controller, this.controllers);
-    this.suggested = must(await api.GET("/api/sweeps/axes", { params: { query: { controller } } }));
+    const r = await api.GET("/api/sweeps/axes", { params: { query: { controller } } });
+    if (r.error || !r.data) return toast(`sweep axes: ${errorText(r.error)}`, "error");
+    if (this.controller.value !== controller) return; // changed meanwhile: that answer fills them
+    this.suggested = r.data;
     const option = (a: Axis, pick: string) =>
       h("option", { value: a.key, selected: a.key === pick, title: `${a.label} (${a.unit || "no unit"})` }, a.unit ? `${a.key} (${a.unit})` : a.key);
     const plant = this.suggested.filter((a) => a.kind === "plant");

@@ -35,7 +35,8 @@ def test_the_schema_carries_each_fields_label_unit_and_default() -> None:
     assert (sine["amplitude_rad"]["x-unit"], sine["amplitude_rad"]["default"]) == ("rad", 0.15)
     assert schemas["StepPlan"]["properties"]["steps"]["x-unit"] == "t (s) : angle (rad)"  # a field's own wins
     assert schemas["TorqueStepPlan"]["properties"]["steps"]["x-unit"] == "t (s) : torque (N·m)"
-    assert schemas["ExperimentCreate"]["properties"]["controller"]["default"] == "pi-mbpi"
+    controller = schemas["ExperimentCreate"]["properties"]["controller"]
+    assert "default" not in controller and controller["x-preferred"] == "pi-mbpi"  # required; proposed
 
 
 def test_presets_say_where_they_are_offered_and_their_gains_units(api: TestClient) -> None:

@@ -154,7 +154,7 @@ def test_the_page_loads_and_the_plots_move(page: Page) -> None:
     expect(page.locator("#trip")).to_be_hidden()
     expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)  # the 3D view
     # Time exact on the wire: every sample's time a whole number of 0.5 ms periods (float32 times
-    # were off by up to a µs, 0.2 % of a period, seconds after start-up, and shared values by 68 min).
+    # were off by up to a µs, 0.2 % of a period, seconds after start-up, and repeated after 2 h).
     n, worst = page.evaluate("""(() => { const [t] = window.softarm.store.window(["t_s"], 2); let worst = 0;
         for (const v of t) worst = Math.max(worst, Math.abs(v / 0.0005 - Math.round(v / 0.0005)));
         return [t.length, worst]; })()""")
@@ -207,6 +207,13 @@ def _view_pixels(page: Page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(page.locator("#viewer").screenshot())).convert("RGB"), dtype=np.int16)
 
 
+def _bar_mask(rgb: np.ndarray) -> np.ndarray:
+    """The pixels of the bar's orange (COLOR_BAR, lit or shaded): red high, green between a third
+    and three quarters of it, little blue. Nothing else in the scene is orange."""
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return (r > 110) & (g > 0.35 * r) & (g < 0.75 * r) & (b < 0.3 * r)
+
+
 def _saturated_share(rgb: np.ndarray) -> float:
     """Share of pixels in strong colour: the bar (orange), the muscles (blue to red), the ghost
     (green); the background, the floor and the grey frame are not."""
@@ -225,7 +232,7 @@ def test_the_3d_view_takes_the_tab_and_its_pixels_follow_the_joint(page: Page, s
     expect(page.frame_locator("#viewer").locator("canvas").first).to_be_visible(timeout=20_000)
     wait_for(lambda: _saturated_share(_view_pixels(page)) > 0.01, timeout_s=20)  # the scene drawn
     before = _view_pixels(page)
-    assert _saturated_share(before) > 0.01
+    assert _saturated_share(before) > 0.01 and _bar_mask(before).mean() > 0.002  # the bar drawn, orange
     page.fill("#sp-deg", "-25")
     page.press("#sp-deg", "Enter")
     wait_for(lambda: abs(api(server, "/api/state")["angle_rad"] - math.radians(-25)) < 0.03, timeout_s=10)
@@ -233,6 +240,8 @@ def test_the_3d_view_takes_the_tab_and_its_pixels_follow_the_joint(page: Page, s
     after = _view_pixels(page)
     moved = float(np.mean(np.abs(after - before).max(axis=2) > 40))
     assert moved > 0.005, moved  # the bar, the muscles and the caption moved
+    swept = float(np.mean(_bar_mask(after) != _bar_mask(before)))
+    assert swept > 0.002, swept  # the bar itself turned: its orange left some pixels and took others
     shot(page, "02b-view3d")
     page.fill("#sp-deg", "10")
     page.press("#sp-deg", "Enter")

@@ -100,10 +100,15 @@ def test_telemetry_over_a_real_websocket(shared) -> None:
     assert n > 1000  # --speed max: far more than 2 kHz worth of samples per second
     t = frames[-1]["data"][0]
     assert t[-1] > t[0]
-    # Each sample's time exact on the wire: within a frame consecutive samples are one period
-    # apart to 0.1 µs (float32 times already miss that by ~1 µs at 10 s of uptime).
-    steps = np.concatenate([np.diff(f["data"][0]) for f in frames if f["data"].shape[1] > 1])
-    assert np.max(np.abs(steps - 0.0005)) < 1e-7, (t[0], np.unique(steps))
+    # Each sample's time exact on the wire: a whole number of 0.5 ms periods (gaps of lost samples
+    # are whole periods too) to the float32 resolution of its offset in the frame, ~0.1 µs; float32
+    # times alone miss by ~1 µs at 10 s of uptime and by 0.25 ms at 4096 s.
+    for f in frames:
+        times = f["data"][0]
+        if times.size:
+            tol = 2.0 * float(np.spacing(np.float32(times[-1] - times[0]))) + 1e-9
+            off = np.abs(times / 0.0005 - np.round(times / 0.0005)) * 0.0005
+            assert np.max(off) <= tol, (times[0], np.max(off), tol)
 
 
 def test_the_lease_between_two_clients(shared) -> None:

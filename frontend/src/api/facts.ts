@@ -4,7 +4,9 @@
 interface Property {
   title?: string;
   "x-unit"?: string;
+  "x-preferred"?: unknown;
   default?: unknown;
+  const?: unknown;
 }
 interface Component {
   properties?: Record<string, Property>;
@@ -18,9 +20,10 @@ export function loadFacts(): Promise<void> {
   loading ??= (async () => {
     try {
       const r = await fetch("/openapi.json", { credentials: "same-origin" });
-      if (r.ok) components = ((await r.json()) as { components?: { schemas?: Record<string, Component> } }).components?.schemas ?? {};
+      if (!r.ok) throw new Error(String(r.status));
+      components = ((await r.json()) as { components?: { schemas?: Record<string, Component> } }).components?.schemas ?? {};
     } catch {
-      /* the server is down: the names stand in until the next page load */
+      loading = null; // the server was down: the next call tries again
     }
   })();
   return loading;
@@ -52,13 +55,20 @@ export interface PlanField extends FieldFacts {
 
 /** A plan kind's fields (all but `kind`), as the server's plan model states them; duration last. */
 export function planFields(kind: string): PlanField[] {
-  const model = Object.values(components).find((c) => (c.properties?.kind as { const?: unknown; default?: unknown } | undefined)?.default === kind);
+  const model = Object.values(components).find((c) => c.properties?.kind?.const === kind || c.properties?.kind?.default === kind);
   const props = Object.entries(model?.properties ?? {}).filter(([key]) => key !== "kind");
   props.sort(([a], [b]) => Number(a === "duration_s") - Number(b === "duration_s"));
   return props.map(([key, p]) => ({ key, label: p.title ?? key, unit: p["x-unit"] ?? "", default: p.default }));
 }
 
-/** A field's default as the server's schema states it (undefined: none). */
+/** A field's default as the server's schema states it, or the value it proposes for a required
+ * field (`x-preferred`); undefined: neither. */
 export function fieldDefault(model: string, field: string): unknown {
-  return components[model]?.properties?.[field]?.default;
+  const p = components[model]?.properties?.[field];
+  return p?.default ?? p?.["x-preferred"];
+}
+
+/** Whether the schema has loaded (the forms built from it are empty until it has). */
+export function factsLoaded(): boolean {
+  return Object.keys(components).length > 0;
 }

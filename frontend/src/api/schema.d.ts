@@ -1039,7 +1039,7 @@ export interface components {
          */
         EstimatePublic: {
             /**
-             * A r2 nm per
+             * A r²
              * @description A r² estimated, N·m/rad.
              */
             A_r2_nm_per_rad: number;
@@ -1054,7 +1054,7 @@ export interface components {
              */
             friction_nm: number;
             /**
-             * model A r2 nm per
+             * model's A r²
              * @description A r² of the model in force, N·m/rad.
              */
             model_A_r2_nm_per_rad: number;
@@ -1081,11 +1081,10 @@ export interface components {
         ExperimentCreate: {
             /**
              * controller
-             * @description The preset that runs it (the paper's proposed controller unless said).
-             * @default pi-mbpi
+             * @description The preset that runs it (required: an experiment never picks its own).
              * @enum {string}
              */
-            controller?: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
             /**
              * force
              * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).

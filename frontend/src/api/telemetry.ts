@@ -33,8 +33,8 @@ export function decodeFrame(buf: ArrayBuffer): Frame {
   const data: (Float32Array | Float64Array)[] = [];
   for (let c = 0; c < nCh; c++) {
     const values = new Float32Array(buf, FRAME_HEADER_BYTES + c * n * 4, n);
-    // Time comes as a float64 start and float32 offsets: float32 times alone lose the 0.5 ms
-    // sample period after 68 minutes of uptime.
+    // Time comes as a float64 start and float32 offsets: float32 times alone jitter the 0.5 ms
+    // period after an hour of uptime and repeat after two.
     data.push(c === tChannel && tChannel !== NO_TIME_CHANNEL ? Float64Array.from(values, (dt) => t0 + dt) : values);
   }
   return {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import threading
 import time
 import uuid
 
@@ -446,6 +447,39 @@ def test_a_faster_loop_does_not_wait_for_a_dead_recorder() -> None:
         assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0
         assert loop._stale_cursor == 0  # it did wait for that cursor, and gave it up
     finally:
+        loop.close()
+
+
+def test_a_loop_waiting_for_its_recorder_keeps_beating() -> None:
+    """Waiting for a slow recorder is the loop pacing simulated time, not a hang: its heartbeat
+    goes on (the supervisor restarts a loop whose heartbeat is a second old, and a run in
+    progress would be cut)."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_give_up_s=1.5)
+    loop.open()
+    reader = shm.SegmentReader(name)
+    ages: list[float] = []
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            ages.append(reader.heartbeat_age_s())
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=watch)
+    try:
+        assert loop.writer is not None
+        loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder stuck at the first sample
+        watcher.start()
+        loop.run(duration_s=15.0, realtime=False)  # past half the ring behind it: 1.5 s of waiting
+        done.set()
+        watcher.join()
+        assert loop._stale_cursor == 0  # it did wait the 1.5 s for that cursor
+        beating = [a for a in ages if a != float("inf")]  # from its first beat on
+        assert len(beating) > 50 and max(beating) < 0.5, max(beating)
+    finally:
+        done.set()
+        reader.close()
         loop.close()
 
 
