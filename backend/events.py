@@ -1,19 +1,25 @@
 """Events for `/ws/events`: mode and gain changes, trips, runs, leases.
 
 The server publishes what it does (gains, leases) and a watcher turns the control
-process's state into events (mode changes, trips, run started/progress/finished). Each
-subscriber has a bounded queue: a slow client loses its oldest events, never delays others.
+process's state into events (mode changes, trips, run started/progress/finished) and the
+catalog into `run_saved` (the recorder has written the run's file). One event per fact: a run
+started by this server, another client or the CLI is announced once, by the watcher, with
+what its command said (run_id, plan, controller). Each subscriber has a bounded queue: a slow
+client loses its oldest events, never delays others.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
+from app.experiments.catalog import Catalog
 from app.rt.shm import PlanStatus
 
 log = logging.getLogger(__name__)
@@ -60,12 +66,66 @@ class EventBus:
             q.put_nowait(event)
 
 
-async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05) -> None:
-    """Turn the control process's state into events (mode, trip, run, process up/down)."""
+SAVED_WAIT_S = 120.0
+"""How long a finished run is looked for in the catalog (a recorder that is down saves it later)."""
+
+
+def _run_started(info: dict[str, Any], presets: list[str]) -> dict[str, Any]:
+    """A run_started event's fields from the segment's runs table (its command's text as JSON)."""
+    try:
+        doc = json.loads(info["doc"]) if info["doc"] else {}
+    except ValueError:
+        doc = {}
+    doc = doc if isinstance(doc, dict) else {}
+    plan = doc.get("plan")
+    idx = int(info["controller"])
+    return {
+        "run_seq": info["seq"],
+        "kind": info["kind"],
+        "run_id": doc.get("run_id"),
+        "plan": plan.get("kind") if isinstance(plan, dict) else None,
+        "controller": presets[idx] if 0 <= idx < len(presets) else None,
+    }
+
+
+class SavedWatch:
+    """Finished runs looked for in the catalog until the recorder has saved them: then one
+    `run_saved` each (the panel's tables refresh on it, not on a guess of the recorder's pace)."""
+
+    def __init__(self, data_root: Path | None) -> None:
+        self.catalog = Catalog(data_root) if data_root is not None else None
+        self.pending: dict[str, float] = {}  # run_id → when it is no longer looked for
+
+    def expect(self, run_id: str | None) -> None:
+        if run_id and self.catalog is not None:
+            self.pending[run_id] = time.monotonic() + SAVED_WAIT_S
+
+    def saved(self) -> list[tuple[str, str]]:
+        """The pending runs the catalog now holds as finished: (run_id, status); they are done."""
+        if not self.pending or self.catalog is None:
+            return []
+        out = []
+        now = time.monotonic()
+        for run_id, until in list(self.pending.items()):
+            entry = self.catalog.get(run_id)
+            if entry is not None and entry.status != "running":
+                out.append((run_id, entry.status))
+                del self.pending[run_id]
+            elif now > until:
+                del self.pending[run_id]
+        return out
+
+
+async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05, data_root: Path | None = None) -> None:
+    """Turn the control process's state into events (mode, trip, run, process up/down), and the
+    catalog into run_saved."""
     last: dict[str, Any] = {}
+    saved = SavedWatch(data_root)
     while True:
         await asyncio.sleep(period_s)
         try:
+            for saved_id, saved_status in await asyncio.to_thread(saved.saved):
+                bus.publish("run_saved", run_id=saved_id, status=saved_status)
             client = link.peek()
             alive = client is not None and client.seg.writer_alive(1.0)
             if last.get("alive") != alive:
@@ -90,7 +150,7 @@ async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05) -> None:
             if last.get("run_seq", run_seq) != run_seq:
                 info = client.seg.read_run(run_seq)
                 if info is not None:
-                    bus.publish("run_started", run_seq=run_seq, kind=info["kind"])
+                    bus.publish("run_started", **_run_started(info, list(presets)))
             last["run_seq"] = run_seq
             status = int(st["plan_status"])
             if st["plan_active"]:
@@ -99,9 +159,23 @@ async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05) -> None:
                 if last.get("progress") != progress:
                     bus.publish("run_progress", progress=progress, t_s=st["plan_t_s"])
                     last["progress"] = progress
-            elif last.get("plan_status") == PlanStatus.RUNNING and status in (PlanStatus.COMPLETED, PlanStatus.ABORTED):
-                bus.publish("run_finished", status=PlanStatus(status).name.lower())
+            # A plan's end is a new (plan_seq, status) that is final: seen even when the plan ran
+            # between two polls (faster than real time a 3 s plan takes 10 ms).
+            plan_key = (int(st["plan_seq"]), status)
+            if "plan_key" in last and last["plan_key"] != plan_key and status in (PlanStatus.COMPLETED,
+                                                                                   PlanStatus.ABORTED):  # fmt: skip
+                run_id = _plan_run_id(client, st)
+                bus.publish("run_finished", run_id=run_id, status=PlanStatus(status).name.lower())
+                saved.expect(run_id)
                 last.pop("progress", None)
-            last["plan_status"] = status
+            last["plan_key"] = plan_key
         except Exception:  # the watcher must outlive a bad read
             log.exception("event watcher")
+
+
+def _plan_run_id(client: Any, st: dict[str, Any]) -> str | None:
+    """The run_id of the plan that just ended (its run in the segment's runs table)."""
+    info = client.seg.read_run(int(st.get("plan_run", 0)))
+    if info is None:
+        return None
+    return _run_started(info, list(client.presets))["run_id"]

@@ -91,7 +91,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         services.events.bind(asyncio.get_running_loop())
-        tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watch_state(services.events, services.link))]
+        watcher = watch_state(services.events, services.link, data_root=services.settings.data_root)
+        tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher)]
         try:
             yield
         finally:

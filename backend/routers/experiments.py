@@ -84,7 +84,6 @@ async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, 
     await audited(services, lease.holder, "experiment", request, client,
                   lambda: client.plan_command(plan, body.controller, gains, run_id=run_id,
                                               meta={"who": lease.holder}))  # fmt: skip
-    services.events.publish("run_started", run_id=run_id, plan=plan.kind, controller=body.controller)
     return _current(client)
 
 
@@ -101,5 +100,4 @@ async def abort(lease: LeaseDep, services: ServicesDep, client: ControlDep, run_
     if not cur.active or cur.run_id != run_id:
         raise HTTPException(status_code=409, detail=f"run_id: {run_id} is not the running experiment")
     await audited(services, lease.holder, "abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
-    services.events.publish("run_finished", run_id=run_id, status="aborted")
     return Ok(detail=f"{run_id} aborted")

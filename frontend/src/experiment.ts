@@ -47,7 +47,6 @@ export class ExperimentPanel {
   private readonly abortBtn = h("button", { id: "exp-abort", disabled: true, onclick: () => void this.abort() }, "Abort");
   private runId: string | null = null;
   private readonly relayBox = h("div", { id: "relay-result", class: "relay", hidden: true });
-  onFinished: () => void = () => {};
   /** Stage proposed gains in the controller editor (wired by main). */
   onStageGains: (mode: ControllerName, gains: Record<string, number>) => void = () => {};
 
@@ -139,9 +138,8 @@ export class ExperimentPanel {
       ? `${cur.run_id}: ${fmt(cur.t_s, 1, "s")} of ${fmt(cur.duration_s, 1, "s")}`
       : cur.run_id ? `${cur.run_id}: ${cur.status}` : "idle";
     this.status.dataset.status = cur.status;
-    if (wasActive && !cur.active) {
-      this.onFinished();
-      if (cur.plan?.kind === "relay" && cur.status === "completed" && cur.run_id) void this.showRelay(cur.run_id, cur.controller ?? "pid");
+    if (wasActive && !cur.active && cur.plan?.kind === "relay" && cur.status === "completed" && cur.run_id) {
+      void this.showRelay(cur.run_id, cur.controller ?? "pid");
     }
   }
 

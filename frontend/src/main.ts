@@ -126,11 +126,10 @@ connectEvents((ev) => {
   if (ev.type === "lease") void lease.refresh();
   if (ev.type === "calibration" && !byId("tab-calibration").hidden) void calibration.refresh();
   if (ev.type.startsWith("run_")) void experiment.poll();
-  if (ev.type === "run_finished") window.setTimeout(() => void runs.refresh(), 1500);
+  if (ev.type === "run_saved") void runs.refresh(); // the recorder has written it: the table lists it now
 });
 experiment.onStageGains = (mode, gains) => controller.stageGains(mode, gains);
 calibration.onInForce = () => void controller.analyse(); // the verdict is judged on the model in force
-experiment.onFinished = () => window.setTimeout(() => void runs.refresh(), 1500);
 
 byId<HTMLIFrameElement>("viewer").src = "/viewer/";
 

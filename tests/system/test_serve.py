@@ -185,6 +185,33 @@ def test_a_runs_file_lists_the_commands_of_its_time(shared) -> None:
     assert "estop" in actions
 
 
+def test_a_run_is_one_event_per_fact_and_saved_is_said(shared) -> None:
+    """One run_started (with its run_id, plan and controller), one run_finished and, once the
+    recorder has written it, one run_saved: by then the catalog lists the run as finished."""
+    url, _, _ = shared
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    lease = httpx.post(f"{url}/api/lease", headers=auth, json={"holder": "events"}).json()["lease_id"]
+    h = {**auth, "X-Lease": lease}
+
+    async def watch() -> tuple[str, list[dict], dict]:
+        async with websockets.connect(url.replace("http", "ws") + f"/ws/events?token={TOKEN}") as ws:
+            plan = {"plan": {"kind": "sine", "duration_s": 3.0}, "controller": "pid-zn"}
+            run_id = httpx.post(f"{url}/api/experiments", headers=h, json=plan).json()["run_id"]
+            events: list[dict] = []
+            while not any(e["type"] == "run_saved" and e.get("run_id") == run_id for e in events):
+                events.append(json.loads(await asyncio.wait_for(ws.recv(), timeout=60.0)))
+            listed = httpx.get(f"{url}/api/runs/{run_id}", headers=auth).json()  # at once, no waiting
+            return run_id, events, listed
+
+    run_id, events, listed = asyncio.run(watch())
+    mine = [e for e in events if e.get("run_id") == run_id]
+    assert [e["type"] for e in mine] == ["run_started", "run_finished", "run_saved"], mine
+    started = mine[0]
+    assert (started["plan"], started["controller"], started["kind"]) == ("sine", "pid-zn", "plan")
+    assert mine[1]["status"] == "completed" and mine[2]["status"] == "completed"
+    assert listed["status"] == "completed" and listed["run_id"] == run_id
+
+
 def test_a_sweep_from_the_server_runs_off_the_loop_and_is_listed(shared) -> None:
     url, _, _ = shared
     auth = {"Authorization": f"Bearer {TOKEN}"}
