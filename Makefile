@@ -53,6 +53,7 @@ test: $(STAMP) $(FE_DIST) $(CHROMIUM)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy app drivers backend
+	$(BIN)/python -m app.warm
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
