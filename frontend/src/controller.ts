@@ -207,8 +207,8 @@ export class ControllerPanel {
   private drawPoles(poles: number[][]): void {
     const svg = this.poles;
     const ns = "http://www.w3.org/2000/svg";
-    const maxRe = Math.max(1, ...poles.map(([re]) => Math.abs(re)));
-    const maxIm = Math.max(1, ...poles.map(([, im]) => Math.abs(im)));
+    const maxRe = Math.max(1, ...poles.map(([re = 0]) => Math.abs(re)));
+    const maxIm = Math.max(1, ...poles.map(([, im = 0]) => Math.abs(im)));
     // The imaginary axis at x = 180: the left half-plane gets 170 px, the right 18 px.
     const x = (re: number) => 180 + (re / maxRe) * (re < 0 ? 170 : 18);
     const y = (im: number) => 60 - (im / maxIm) * 50;
