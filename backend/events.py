@@ -124,8 +124,9 @@ async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05, data_roo
     while True:
         await asyncio.sleep(period_s)
         try:
-            for saved_id, saved_status in await asyncio.to_thread(saved.saved):
-                bus.publish("run_saved", run_id=saved_id, status=saved_status)
+            if saved.pending:  # a catalog query off the event loop, only while a run awaits its file
+                for saved_id, saved_status in await asyncio.to_thread(saved.saved):
+                    bus.publish("run_saved", run_id=saved_id, status=saved_status)
             client = link.peek()
             alive = client is not None and client.seg.writer_alive(1.0)
             if last.get("alive") != alive:

@@ -52,6 +52,7 @@ from app.rt.cpus import rt_cpu
 from app.rt.fastloop import LF, LI, Ev
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
 from drivers._native import orphaned, signalled
+from drivers._words import VectorWord
 from drivers.params import JointParams
 from drivers.protocol import (
     FaultKind,
@@ -126,19 +127,6 @@ def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
         time.sleep(remaining * 1e-9)
     while time.perf_counter_ns() < deadline_ns:
         pass
-
-
-class _LoopWord:
-    """A ControlLoop attribute that is a word of its int64 loop vector (`li`), which the compiled loop keeps."""
-
-    def __init__(self, word: LI) -> None:
-        self.word = int(word)
-
-    def __get__(self, loop: ControlLoop, owner: type | None = None) -> int:
-        return int(loop.li[self.word])
-
-    def __set__(self, loop: ControlLoop, value: int) -> None:
-        loop.li[self.word] = value
 
 
 class ControlLoop:
@@ -226,11 +214,12 @@ class ControlLoop:
 
     # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
 
-    ticks = _LoopWord(LI.K)
-    overruns = _LoopWord(LI.OVERRUNS)
-    missed_outer = _LoopWord(LI.MISSED_OUTER)
-    cmd_done = _LoopWord(LI.CMD_DONE)
-    _stale_cursor = _LoopWord(LI.STALE_CURSOR)  # a recorder cursor given up on (a dead recorder is not waited for)
+    # Words of the loop vector the compiled loop keeps.
+    ticks = VectorWord(LI.K, "li")
+    overruns = VectorWord(LI.OVERRUNS, "li")
+    missed_outer = VectorWord(LI.MISSED_OUTER, "li")
+    cmd_done = VectorWord(LI.CMD_DONE, "li")
+    _stale_cursor = VectorWord(LI.STALE_CURSOR, "li")  # a recorder cursor given up on (a dead one is not waited for)
 
     @property
     def inertia_kgm2(self) -> float:

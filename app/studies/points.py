@@ -37,10 +37,15 @@ class Axis:
         return max(self.values)
 
 
-def key_kind(controller: str, key: str) -> str:
-    """'gain', 'plant' or 'extra'; ValueError naming the key and what is allowed."""
+def check_controller(controller: str) -> None:
+    """ValueError naming an unknown controller and the allowed ones."""
     if controller not in PRESETS:
         raise ValueError(f"controller: unknown {controller!r}; allowed: {', '.join(PRESETS)}")
+
+
+def key_kind(controller: str, key: str) -> str:
+    """'gain', 'plant' or 'extra'; ValueError naming the key and what is allowed."""
+    check_controller(controller)
     gains = GAINS_MODEL[PRESETS[controller].law].model_fields
     if key in gains:
         return "gain"
@@ -153,7 +158,7 @@ _GAIN_SPAN = (0.5, 2.0, 7)  # a gain from half to twice its preset's value
 def suggested_axes(controller: str) -> list[SuggestedAxis]:
     """The plant's parameters and the controller's gains (every K…, its preset's value halved to
     doubled), each with a range: what an interface offers before the operator edits it."""
-    key_kind(controller, "J")  # names an unknown controller
+    check_controller(controller)
     plant = PlantParams()
     axes = [SuggestedAxis(k, "plant", a, b, n) for k, (a, b, n) in _PLANT_SPANS.items()]
     for k, (lo, hi, n) in _RELATIVE_SPANS.items():

@@ -11,7 +11,7 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
-from app.control.gains import PRESETS, resolve
+from app.control.gains import PRESETS, ControllerSpec, resolve
 from app.control.layout import LAW_NAMES, Law
 from app.errors import json_safe, one_line, validation_message
 from app.units import unit_of
@@ -37,18 +37,14 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", tags=["controller"], responses=ERRORS)
 
 
+def _preset(s: ControllerSpec) -> PresetPublic:
+    defaults = s.validated_gains().model_dump()
+    return PresetPublic(name=s.name, law=LAW_NAMES[s.law], description=s.description, defaults=defaults,
+                        offered=list(s.offered), units={k: unit_of(k) for k in defaults})  # fmt: skip
+
+
 def _presets() -> list[PresetPublic]:
-    return [
-        PresetPublic(
-            name=s.name,
-            law=LAW_NAMES[s.law],
-            description=s.description,
-            defaults=s.validated_gains().model_dump(),
-            offered=list(s.offered),
-            units={k: unit_of(k) for k in s.validated_gains().model_dump()},
-        )
-        for s in PRESETS.values()
-    ]
+    return [_preset(s) for s in PRESETS.values()]
 
 
 @router.get("/controller")

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers._native import SO_TIMESTAMPNS
+from drivers._words import VectorWord
 from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.testbed import _link
 from drivers.testbed._link import LK, LKF, Link, LinkFault
@@ -36,19 +37,6 @@ _HANDSHAKE_RESEND_S = 0.010
 _SAFE = int(CommandFlag.SAFE_STATE)
 _DEVICE_SAFE = int(DeviceFlag.SAFE_STATE)
 _U64 = 1 << 64
-
-
-class _Word:
-    """A TestbedHardware attribute that is a word of its link's int64 vector (the compiled code keeps it)."""
-
-    def __init__(self, word: LK) -> None:
-        self.word = int(word)
-
-    def __get__(self, hw: TestbedHardware, owner: type | None = None) -> int:
-        return int(hw.link.lk[self.word])
-
-    def __set__(self, hw: TestbedHardware, value: int) -> None:
-        hw.link.lk[self.word] = value
 
 
 LINK_FAULT_KIND: dict[LinkFault, FaultKind] = {
@@ -162,9 +150,9 @@ class TestbedHardware:
     def active(self, on: bool) -> None:
         self.link.lk[LK.ACTIVE] = int(on)
 
-    _sent_seq = _Word(LK.SENT_SEQ)
-    _acked_seq = _Word(LK.ACKED_SEQ)
-    _newest_flags = _Word(LK.NEWEST_FLAGS)
+    _sent_seq = VectorWord(LK.SENT_SEQ, "link.lk")
+    _acked_seq = VectorWord(LK.ACKED_SEQ, "link.lk")
+    _newest_flags = VectorWord(LK.NEWEST_FLAGS, "link.lk")
 
     @property
     def last_fault(self) -> LinkFault:

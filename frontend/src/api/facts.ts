@@ -67,8 +67,3 @@ export function fieldDefault(model: string, field: string): unknown {
   const p = components[model]?.properties?.[field];
   return p?.default ?? p?.["x-preferred"];
 }
-
-/** Whether the schema has loaded (the forms built from it are empty until it has). */
-export function factsLoaded(): boolean {
-  return Object.keys(components).length > 0;
-}
