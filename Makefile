@@ -53,14 +53,16 @@ test: $(STAMP) $(FE_DIST) $(CHROMIUM)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy app drivers backend
+	cd $(FE) && npm run lint && npm run format:check
 	$(BIN)/python -m app.warm
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
+lint: $(STAMP) $(FE_DEPS)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy app drivers backend
+	cd $(FE) && npm run lint && npm run format:check
 
 bench: $(STAMP)
 	$(BIN)/softarm bench sim

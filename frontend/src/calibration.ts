@@ -66,29 +66,51 @@ function fits(table: Record<string, number | null> | null | undefined): string {
 /** The parameters of a fit: value, standard error, 95 % interval, and against the model in force. */
 export function paramTable(fit: Fit, inForce: Record<string, number> | null, id: string): HTMLElement {
   const known = new Set<string>(MODEL_KEYS);
-  const names = [...MODEL_KEYS.filter((k) => k in fit.params), ...Object.keys(fit.params).filter((k) => !known.has(k))];
-  const head = h("tr", {}, ...["parameter", "unit", "value", "std. error", "95 % interval", "in force", "difference"]
-    .map((c) => h("th", { scope: "col" }, c)));
-  const rows = names.map((name) => {
-    const p = fit.params[name]!;
+  // The model's first, in the paper's order, then the others as the fit gives them (sort is stable).
+  const rank = (k: string) => (known.has(k) ? MODEL_KEYS.findIndex((m) => m === k) : MODEL_KEYS.length);
+  const params = Object.entries(fit.params).sort(([a], [b]) => rank(a) - rank(b));
+  const head = h(
+    "tr",
+    {},
+    ...["parameter", "unit", "value", "std. error", "95 % interval", "in force", "difference"].map((c) =>
+      h("th", { scope: "col" }, c),
+    ),
+  );
+  const rows = params.map(([name, p]) => {
     const ref = known.has(name) ? inForce?.[name] : undefined;
     const diffPct = ref !== undefined && ref !== 0 ? (100 * (p.value - ref)) / Math.abs(ref) : null;
     const ci = p.ci95?.length === 2 ? `[${sig(p.ci95[0], 4)}, ${sig(p.ci95[1], 4)}]` : "—";
-    return h("tr", { "data-param": name },
+    return h(
+      "tr",
+      { "data-param": name },
       h("th", { scope: "row", class: "key" }, name),
       h("td", { "data-col": "unit", class: "unit" }, PARAM_UNITS[name] ?? "—"),
       h("td", { "data-col": "value" }, sig(p.value, 4)),
       h("td", { "data-col": "stderr" }, sig(p.stderr, 2)),
       h("td", { "data-col": "ci95" }, ci),
       h("td", { "data-col": "in_force" }, sig(ref, 4)),
-      h("td", { "data-col": "diff_pct", class: diffPct !== null && Math.abs(diffPct) >= 10 ? "big-diff" : "" },
-        diffPct === null ? "—" : `${diffPct >= 0 ? "+" : ""}${fmt(diffPct, 1, "%")}`));
+      h(
+        "td",
+        { "data-col": "diff_pct", class: diffPct !== null && Math.abs(diffPct) >= 10 ? "big-diff" : "" },
+        diffPct === null ? "—" : `${diffPct >= 0 ? "+" : ""}${fmt(diffPct, 1, "%")}`,
+      ),
+    );
   });
   const warnings = fit.warnings ?? [];
-  return h("div", { class: "cal-fit", id },
-    h("div", { class: "row" }, h("span", { "data-fit": "fit" }, `fit: ${fits(fit.fit_pct)}`),
-      h("span", { "data-fit": "validation" }, `validation fit: ${fits(fit.validation_fit_pct)}`)),
-    h("div", { class: "table-wrap" }, h("table", { class: "runs cal-params" }, h("thead", {}, head), h("tbody", {}, ...rows))),
+  return h(
+    "div",
+    { class: "cal-fit", id },
+    h(
+      "div",
+      { class: "row" },
+      h("span", { "data-fit": "fit" }, `fit: ${fits(fit.fit_pct)}`),
+      h("span", { "data-fit": "validation" }, `validation fit: ${fits(fit.validation_fit_pct)}`),
+    ),
+    h(
+      "div",
+      { class: "table-wrap" },
+      h("table", { class: "runs cal-params" }, h("thead", {}, head), h("tbody", {}, ...rows)),
+    ),
     warnings.length
       ? h("ul", { class: "warnings", "aria-label": "warnings" }, ...warnings.map((w) => h("li", {}, w)))
       : h("p", { class: "muted" }, "no warnings"),
@@ -111,12 +133,30 @@ export class CalibrationPanel {
   private readonly detail = h("div", { id: "cal-detail", class: "card", hidden: true });
   private readonly fitPlots = new FitPlots();
   private readonly refusal = h("div", { id: "cal-refusal", class: "refusal", role: "alert", hidden: true });
-  private readonly rig = h("input", { id: "cal-rig", value: "rig", pattern: "[A-Za-z0-9][A-Za-z0-9._\\-]{0,63}", "aria-label": "rig name" });
+  private readonly rig = h("input", {
+    id: "cal-rig",
+    value: "rig",
+    pattern: "[A-Za-z0-9][A-Za-z0-9._\\-]{0,63}",
+    "aria-label": "rig name",
+  });
   private readonly seqApply = h("input", { type: "checkbox", id: "cal-seq-apply" });
   private readonly seqQuick = h("input", { type: "checkbox", id: "cal-seq-quick" });
-  private readonly seqStart = h("button", { id: "cal-seq-start", class: "primary", onclick: () => void this.startSequence() }, "Run calibration sequence");
-  private readonly seqAbort = h("button", { id: "cal-seq-abort", disabled: true, onclick: () => void this.abortSequence() }, "Abort");
-  private readonly seqProgress = h("progress", { id: "cal-seq-progress", max: 1, value: 0, "aria-label": "sequence progress" });
+  private readonly seqStart = h(
+    "button",
+    { id: "cal-seq-start", class: "primary", onclick: () => void this.startSequence() },
+    "Run calibration sequence",
+  );
+  private readonly seqAbort = h(
+    "button",
+    { id: "cal-seq-abort", disabled: true, onclick: () => void this.abortSequence() },
+    "Abort",
+  );
+  private readonly seqProgress = h("progress", {
+    id: "cal-seq-progress",
+    max: 1,
+    value: 0,
+    "aria-label": "sequence progress",
+  });
   private readonly seqStatus = h("span", { id: "cal-seq-status", class: "muted", "aria-live": "polite" }, "idle");
   private readonly seqResult = h("div", { id: "cal-seq-result" });
   /** Called when the model in force changes (main refreshes what depends on it). */
@@ -124,19 +164,40 @@ export class CalibrationPanel {
 
   constructor(root: HTMLElement) {
     root.append(
-      h("div", { class: "row" }, h("h2", {}, "Calibration"), h("span", {}, "in force: ", this.inForceText),
-        h("button", { id: "cal-paper", title: "put the paper's model back in force", onclick: () => void this.apply(null) }, "Use the paper's model"),
-        h("button", { id: "cal-refresh", onclick: () => void this.refresh() }, "Refresh")),
+      h(
+        "div",
+        { class: "row" },
+        h("h2", {}, "Calibration"),
+        h("span", {}, "in force: ", this.inForceText),
+        h(
+          "button",
+          { id: "cal-paper", title: "put the paper's model back in force", onclick: () => void this.apply(null) },
+          "Use the paper's model",
+        ),
+        h("button", { id: "cal-refresh", onclick: () => void this.refresh() }, "Refresh"),
+      ),
       h("div", { class: "table-wrap short" }, this.table),
       this.refusal,
       this.detail,
-      h("div", { class: "card", id: "cal-sequence" },
+      h(
+        "div",
+        { class: "card", id: "cal-sequence" },
         h("h2", {}, "Identification sequence"),
-        h("p", { class: "muted" }, "Runs the identification plans on the rig live (PCU steps, multisine, static ladder), fits the model and writes a profile. Needs the lease; the joint moves."),
-        h("div", { class: "row" }, h("label", {}, "rig ", this.rig), h("label", {}, this.seqApply, " apply when done"),
-          h("label", { title: "shorter plans: a try-out, less accurate" }, this.seqQuick, " quick")),
+        h(
+          "p",
+          { class: "muted" },
+          "Runs the identification plans on the rig live (PCU steps, multisine, static ladder), fits the model and writes a profile. Needs the lease; the joint moves.",
+        ),
+        h(
+          "div",
+          { class: "row" },
+          h("label", {}, "rig ", this.rig),
+          h("label", {}, this.seqApply, " apply when done"),
+          h("label", { title: "shorter plans: a try-out, less accurate" }, this.seqQuick, " quick"),
+        ),
         h("div", { class: "row" }, this.seqStart, this.seqAbort, this.seqProgress, this.seqStatus),
-        this.seqResult),
+        this.seqResult,
+      ),
     );
   }
 
@@ -159,19 +220,63 @@ export class CalibrationPanel {
 
   private renderTable(): void {
     const current = this.inForce?.calibration ?? null;
-    const head = h("tr", {}, ...["profile (created, UTC)", "rig", "runs", "fit φ (%)", "validation φ (%)", "fit Δp (%)", ""]
-      .map((c) => h("th", { scope: "col" }, c)));
-    const rows = this.profiles.map((p) => h("tr", { "data-profile": p.id, "aria-selected": String(p.id === this.selected?.id), class: p.id === current ? "in-force" : "" },
-      h("td", { "data-col": "id", title: `created ${p.created_utc}, softarm ${p.software_version}` }, p.id,
-        p.id === current ? h("span", { class: "badge" }, "in force") : null),
-      h("td", { "data-col": "rig" }, p.rig),
-      h("td", {}, String(p.runs.length)),
-      h("td", {}, fmt(p.fit_pct.angle_rad, 1)),
-      h("td", {}, fmt(p.validation_fit_pct?.angle_rad, 1)),
-      h("td", {}, fmt(p.fit_pct.dp_kgcm2, 1)),
-      h("td", {}, h("button", { "data-open": p.id, "aria-label": `open profile ${p.id}`, onclick: () => void this.open(p.id) }, "Open"))));
-    this.table.replaceChildren(h("thead", {}, head),
-      h("tbody", {}, ...(rows.length ? rows : [h("tr", {}, h("td", { colspan: 7, class: "muted" }, "no profiles yet: run the sequence below, or `softarm calibrate`"))])));
+    const head = h(
+      "tr",
+      {},
+      ...["profile (created, UTC)", "rig", "runs", "fit φ (%)", "validation φ (%)", "fit Δp (%)", ""].map((c) =>
+        h("th", { scope: "col" }, c),
+      ),
+    );
+    const rows = this.profiles.map((p) =>
+      h(
+        "tr",
+        {
+          "data-profile": p.id,
+          "aria-selected": String(p.id === this.selected?.id),
+          class: p.id === current ? "in-force" : "",
+        },
+        h(
+          "td",
+          { "data-col": "id", title: `created ${p.created_utc}, softarm ${p.software_version}` },
+          p.id,
+          p.id === current ? h("span", { class: "badge" }, "in force") : null,
+        ),
+        h("td", { "data-col": "rig" }, p.rig),
+        h("td", {}, String(p.runs.length)),
+        h("td", {}, fmt(p.fit_pct.angle_rad, 1)),
+        h("td", {}, fmt(p.validation_fit_pct?.angle_rad, 1)),
+        h("td", {}, fmt(p.fit_pct.dp_kgcm2, 1)),
+        h(
+          "td",
+          {},
+          h(
+            "button",
+            { "data-open": p.id, "aria-label": `open profile ${p.id}`, onclick: () => void this.open(p.id) },
+            "Open",
+          ),
+        ),
+      ),
+    );
+    this.table.replaceChildren(
+      h("thead", {}, head),
+      h(
+        "tbody",
+        {},
+        ...(rows.length
+          ? rows
+          : [
+              h(
+                "tr",
+                {},
+                h(
+                  "td",
+                  { colspan: 7, class: "muted" },
+                  "no profiles yet: run the sequence below, or `softarm calibrate`",
+                ),
+              ),
+            ]),
+      ),
+    );
   }
 
   async open(id: string): Promise<void> {
@@ -193,13 +298,32 @@ export class CalibrationPanel {
     this.detail.hidden = false;
     this.detail.dataset.profile = p.id;
     this.detail.replaceChildren(
-      h("div", { class: "row" }, h("h2", {}, `Profile ${p.id}`),
-        h("span", { class: "muted" }, `rig ${p.rig ?? "rig"} · softarm ${p.software_version ?? "?"} · runs ${p.runs.join(", ") || "—"}${p.validation_runs?.length ? ` · validation ${p.validation_runs.join(", ")}` : ""}`)),
+      h(
+        "div",
+        { class: "row" },
+        h("h2", {}, `Profile ${p.id}`),
+        h(
+          "span",
+          { class: "muted" },
+          `rig ${p.rig ?? "rig"} · softarm ${p.software_version ?? "?"} · runs ${p.runs.join(", ") || "—"}${p.validation_runs?.length ? ` · validation ${p.validation_runs.join(", ")}` : ""}`,
+        ),
+      ),
       paramTable(p, this.inForce?.model ?? null, "cal-params"),
       this.fitPlots.el,
-      h("div", { class: "row" },
-        h("button", { id: "cal-apply", class: "primary", disabled: inForce, onclick: () => void this.apply(p.id) }, inForce ? "In force" : "Apply"),
-        h("span", { class: "muted" }, "compared with the model in force; Apply judges the controllers on this model first")),
+      h(
+        "div",
+        { class: "row" },
+        h(
+          "button",
+          { id: "cal-apply", class: "primary", disabled: inForce, onclick: () => void this.apply(p.id) },
+          inForce ? "In force" : "Apply",
+        ),
+        h(
+          "span",
+          { class: "muted" },
+          "compared with the model in force; Apply judges the controllers on this model first",
+        ),
+      ),
     );
   }
 
@@ -214,8 +338,14 @@ export class CalibrationPanel {
       this.refusal.replaceChildren(
         h("div", { id: "cal-refusal-text" }, `${what} not put in force (${status}): ${message}${leaseHint(status)}`),
         ...(typeof detail === "object" && detail
-          ? [h("div", { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" }, `${detail.controller} on this model (the active controller, pi-mbpi and pi-mbpi-adaptive are judged): ${verdictText(detail.analysis)}`),
-             h("button", { id: "cal-force", onclick: () => void this.apply(id, true) }, "Apply anyway")]
+          ? [
+              h(
+                "div",
+                { id: "cal-refusal-verdict", class: "verdict", "data-kind": "bad" },
+                `${detail.controller} on this model (the active controller, pi-mbpi and pi-mbpi-adaptive are judged): ${verdictText(detail.analysis)}`,
+              ),
+              h("button", { id: "cal-force", onclick: () => void this.apply(id, true) }, "Apply anyway"),
+            ]
           : []),
       );
       this.refusal.hidden = false;
@@ -233,7 +363,8 @@ export class CalibrationPanel {
   private async startSequence(): Promise<void> {
     const body = { rig: this.rig.value.trim(), apply: this.seqApply.checked, quick: this.seqQuick.checked };
     const r = await api.POST("/api/calibration/sequence", { body });
-    if (r.error || !r.data) return toast(`calibration sequence: ${errorText(r.error)}${leaseHint(r.response.status)}`, "error");
+    if (r.error || !r.data)
+      return toast(`calibration sequence: ${errorText(r.error)}${leaseHint(r.response.status)}`, "error");
     toast(`calibration sequence started (${r.data.steps} runs)`);
     this.seqResult.replaceChildren();
     delete this.seqResult.dataset.profile;
@@ -268,17 +399,25 @@ export class CalibrationPanel {
     this.seqStatus.dataset.status = job.status;
     this.seqStatus.textContent = running
       ? `${job.rig}: ${job.stage || "starting"} (step ${job.step} of ${job.steps}, ${fmt(100 * job.progress, 0, "%")})`
-      : job.status === "idle" ? "idle"
-      : job.status === "completed" ? `completed: profile ${job.profile_id ?? "—"}${job.applied ? ", in force" : ""} from runs ${job.run_ids.join(", ") || "—"}`
-      : job.status === "failed" ? `failed at ${job.stage || "start"}: ${job.error ?? "no reason given"}`
-      : `aborted at ${job.stage || "start"} (step ${job.step} of ${job.steps})`;
+      : job.status === "idle"
+        ? "idle"
+        : job.status === "completed"
+          ? `completed: profile ${job.profile_id ?? "—"}${job.applied ? ", in force" : ""} from runs ${job.run_ids.join(", ") || "—"}`
+          : job.status === "failed"
+            ? `failed at ${job.stage || "start"}: ${job.error ?? "no reason given"}`
+            : `aborted at ${job.stage || "start"} (step ${job.step} of ${job.steps})`;
     if (running) this.scheduleSequencePoll();
     const result = asFit(job.result);
     if (job.status === "completed" && result && this.seqResult.dataset.profile !== (job.profile_id ?? "")) {
       this.seqResult.dataset.profile = job.profile_id ?? "";
-      this.seqResult.replaceChildren(h("h2", {}, `Result${job.profile_id ? `: profile ${job.profile_id}` : ""}`),
+      const profileId = job.profile_id; // a const: its narrowing holds in the button's closure
+      this.seqResult.replaceChildren(
+        h("h2", {}, `Result${job.profile_id ? `: profile ${job.profile_id}` : ""}`),
         paramTable(result, this.inForce?.model ?? null, "cal-seq-params"),
-        ...(job.profile_id ? [h("button", { id: "cal-seq-open", onclick: () => void this.open(job.profile_id!) }, "Open the profile")] : []));
+        ...(profileId
+          ? [h("button", { id: "cal-seq-open", onclick: () => void this.open(profileId) }, "Open the profile")]
+          : []),
+      );
     }
     if (wasRunning && !running) void this.refresh(); // the new profile, and the model in force if applied
   }

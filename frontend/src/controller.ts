@@ -27,12 +27,23 @@ export class ControllerPanel {
   private readonly editorTitle = h("span", { class: "muted", id: "gains-title" });
   private readonly form = h("div", { class: "gains", id: "gain-form" });
   private readonly verdict = h("div", { class: "verdict", id: "verdict" });
-  private readonly estimate = h("div", { class: "estimate muted", id: "adapt-estimate", "aria-live": "polite", hidden: true });
+  private readonly estimate = h("div", {
+    class: "estimate muted",
+    id: "adapt-estimate",
+    "aria-live": "polite",
+    hidden: true,
+  });
   private readonly poles = document.createElementNS("http://www.w3.org/2000/svg", "svg");
-  private readonly presetSelect = h("select", { id: "preset-select", "aria-label": "preset",
-    onchange: () => this.loadPreset() });
-  private readonly editSelect = h("select", { id: "edit-select", "aria-label": "gains of",
-    onchange: () => this.edit(chosen(this.editSelect, this.names())) });
+  private readonly presetSelect = h("select", {
+    id: "preset-select",
+    "aria-label": "preset",
+    onchange: () => this.loadPreset(),
+  });
+  private readonly editSelect = h("select", {
+    id: "edit-select",
+    "aria-label": "gains of",
+    onchange: () => this.edit(chosen(this.editSelect, this.names())),
+  });
 
   constructor(root: HTMLElement) {
     this.poles.setAttribute("viewBox", "0 0 200 120");
@@ -45,11 +56,17 @@ export class ControllerPanel {
       this.applied,
       h("div", { class: "row" }, h("label", {}, "edit gains of ", this.editSelect), this.editorTitle),
       this.form,
-      h("div", { class: "row" },
+      h(
+        "div",
+        { class: "row" },
         h("button", { id: "gains-apply", class: "primary", onclick: () => void this.apply() }, "Apply"),
         h("button", { id: "gains-revert", onclick: () => this.revert() }, "Revert"),
         h("label", {}, "preset ", this.presetSelect),
-        h("button", { id: "preset-load", title: "stage the preset's gains (Apply sends them)", onclick: () => this.loadPreset() }, "Load"),
+        h(
+          "button",
+          { id: "preset-load", title: "stage the preset's gains (Apply sends them)", onclick: () => this.loadPreset() },
+          "Load",
+        ),
       ),
       h("div", { class: "analysis" }, this.poles, this.verdict),
       this.estimate,
@@ -84,7 +101,8 @@ export class ControllerPanel {
   async refresh(): Promise<void> {
     this.state = must(await api.GET("/api/controller"));
     this.onPresets(this.state.presets);
-    if (!Object.keys(this.staged).length && this.mode !== "off" && this.mode in this.state.all_gains) this.editing = this.mode;
+    if (!Object.keys(this.staged).length && this.mode !== "off" && this.mode in this.state.all_gains)
+      this.editing = this.mode;
     this.render();
   }
 
@@ -93,19 +111,29 @@ export class ControllerPanel {
     if (!s) return;
     this.modes.replaceChildren(
       ...offeredFor(s.presets, "switch").map((m) =>
-        h("button", {
-          class: m === s.mode ? "mode active" : "mode",
-          "data-mode": m,
-          "aria-pressed": String(m === s.mode),
-          title: s.presets.find((p) => p.name === m)?.description ?? m,
-          onclick: () => void this.switchTo(m),
-        }, m),
+        h(
+          "button",
+          {
+            class: m === s.mode ? "mode active" : "mode",
+            "data-mode": m,
+            "aria-pressed": String(m === s.mode),
+            title: s.presets.find((p) => p.name === m)?.description ?? m,
+            onclick: () => void this.switchTo(m),
+          },
+          m,
+        ),
       ),
     );
-    this.editSelect.replaceChildren(...this.names().filter((m) => Object.keys(s.all_gains[m] ?? {}).length)
-      .map((m) => h("option", { value: m, selected: m === this.editing }, m)));
-    this.presetSelect.replaceChildren(...s.presets.filter((p) => p.law === s.presets.find((q) => q.name === this.editing)?.law)
-      .map((p) => h("option", { value: p.name, selected: p.name === this.editing }, p.name)));
+    this.editSelect.replaceChildren(
+      ...this.names()
+        .filter((m) => Object.keys(s.all_gains[m] ?? {}).length)
+        .map((m) => h("option", { value: m, selected: m === this.editing }, m)),
+    );
+    this.presetSelect.replaceChildren(
+      ...s.presets
+        .filter((p) => p.law === s.presets.find((q) => q.name === this.editing)?.law)
+        .map((p) => h("option", { value: p.name, selected: p.name === this.editing }, p.name)),
+    );
     this.renderForm();
   }
 
@@ -117,14 +145,32 @@ export class ControllerPanel {
     const gains = this.current();
     this.editorTitle.textContent = Object.keys(this.staged).length ? "edited, not applied" : "as applied";
     const rows = Object.entries(gains).map(([key, value]) => {
-      const v = key in this.staged ? this.staged[key]! : value;
-      const input = typeof value === "number"
-        ? h("input", { type: "number", step: "any", value: String(v), name: key, "data-gain": key,
-            class: key in this.staged ? "staged" : "",
-            oninput: (ev: Event) => this.stage(key, (ev.target as HTMLInputElement).value) })
-        : h("input", { type: "text", value: String(v), name: key, "data-gain": key,
-            oninput: (ev: Event) => this.stage(key, (ev.target as HTMLInputElement).value, false) });
-      return h("label", { class: "gain" }, h("span", { class: "key" }, key), input, h("span", { class: "unit" }, this.unitOf(key)));
+      const v = this.staged[key] ?? value;
+      const input =
+        typeof value === "number"
+          ? h("input", {
+              type: "number",
+              step: "any",
+              value: String(v),
+              name: key,
+              "data-gain": key,
+              class: key in this.staged ? "staged" : "",
+              oninput: (ev: Event) => this.stage(key, (ev.target as HTMLInputElement).value),
+            })
+          : h("input", {
+              type: "text",
+              value: String(v),
+              name: key,
+              "data-gain": key,
+              oninput: (ev: Event) => this.stage(key, (ev.target as HTMLInputElement).value, false),
+            });
+      return h(
+        "label",
+        { class: "gain" },
+        h("span", { class: "key" }, key),
+        input,
+        h("span", { class: "unit" }, this.unitOf(key)),
+      );
     });
     this.form.replaceChildren(...rows);
     if (!rows.length) this.form.append(h("p", { class: "muted" }, "off: no gains"));
@@ -214,14 +260,18 @@ export class ControllerPanel {
     const y = (im: number) => 60 - (im / maxIm) * 50;
     const line = (x1: number, y1: number, x2: number, y2: number, cls: string) => {
       const l = document.createElementNS(ns, "line");
-      l.setAttribute("x1", String(x1)); l.setAttribute("y1", String(y1));
-      l.setAttribute("x2", String(x2)); l.setAttribute("y2", String(y2));
+      l.setAttribute("x1", String(x1));
+      l.setAttribute("y1", String(y1));
+      l.setAttribute("x2", String(x2));
+      l.setAttribute("y2", String(y2));
       l.setAttribute("class", cls);
       return l;
     };
     const label = (tx: number, ty: number, text: string) => {
       const t = document.createElementNS(ns, "text");
-      t.setAttribute("x", String(tx)); t.setAttribute("y", String(ty)); t.setAttribute("class", "axis-label");
+      t.setAttribute("x", String(tx));
+      t.setAttribute("y", String(ty));
+      t.setAttribute("class", "axis-label");
       t.textContent = text;
       return t;
     };
@@ -232,7 +282,8 @@ export class ControllerPanel {
       label(140, 10, `Im ±${maxIm.toFixed(0)} s⁻¹`),
       ...poles.map(([re = 0, im = 0]) => {
         const g = document.createElementNS(ns, "text");
-        g.setAttribute("x", String(x(re) - 3)); g.setAttribute("y", String(y(im) + 3));
+        g.setAttribute("x", String(x(re) - 3));
+        g.setAttribute("y", String(y(im) + 3));
         g.setAttribute("class", re < 0 ? "pole" : "pole unstable");
         g.textContent = "×";
         return g;

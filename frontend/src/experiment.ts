@@ -1,6 +1,15 @@
 // Experiment launcher: the paper's step, sine, load and torque-step experiments with their
 // parameters and defaults; progress and abort.
-import { type Answer, api, chosen, type ControllerName, errorText, type PlanIn, type PlanKind, type Schemas } from "./api/client";
+import {
+  type Answer,
+  api,
+  chosen,
+  type ControllerName,
+  errorText,
+  type PlanIn,
+  type PlanKind,
+  type Schemas,
+} from "./api/client";
 import { fieldDefault, loadFacts, type PlanField, planFields } from "./api/facts";
 import { offeredFor } from "./controller";
 import { fmt, h, toast } from "./dom";
@@ -22,6 +31,7 @@ const isPairs = (v: unknown): v is [number, number][] => Array.isArray(v) && v.e
 function shown(v: unknown): string {
   if (isPairs(v)) return v.map(([t, x]) => `${t}:${x}`).join(", ");
   if (Array.isArray(v)) return v.join(", ");
+  // eslint-disable-next-line @typescript-eslint/no-base-to-string -- a scalar by now (a number, a string, a bool)
   return v === undefined || v === null ? "" : String(v);
 }
 
@@ -29,10 +39,11 @@ function shown(v: unknown): string {
  * and the server's 422 names the field. */
 function parsed(f: PlanField, text: string): unknown {
   const num = (x: string) => (x.trim() === "" ? NaN : Number(x.trim()));
-  if (isPairs(f.default)) return text.split(",").map((pair) => {
-    const [t = "", v = ""] = pair.split(":");
-    return [num(t), num(v)];
-  });
+  if (isPairs(f.default))
+    return text.split(",").map((pair) => {
+      const [t = "", v = ""] = pair.split(":");
+      return [num(t), num(v)];
+    });
   if (Array.isArray(f.default)) return text.split(",").map(num);
   return num(text);
 }
@@ -44,7 +55,11 @@ export class ExperimentPanel {
   private readonly fields = h("div", { class: "gains", id: "exp-fields" });
   private readonly progress = h("progress", { id: "exp-progress", max: 1, value: 0 });
   private readonly status = h("span", { id: "exp-status", class: "muted" }, "idle");
-  private readonly abortBtn = h("button", { id: "exp-abort", disabled: true, onclick: () => void this.abort() }, "Abort");
+  private readonly abortBtn = h(
+    "button",
+    { id: "exp-abort", disabled: true, onclick: () => void this.abort() },
+    "Abort",
+  );
   private runId: string | null = null;
   private readonly relayBox = h("div", { id: "relay-result", class: "relay", hidden: true });
   /** Stage proposed gains in the controller editor (wired by main). */
@@ -60,8 +75,14 @@ export class ExperimentPanel {
       h("h2", {}, "Experiment"),
       h("div", { class: "row" }, this.kindSelect, h("label", {}, "with ", this.controller)),
       this.fields,
-      h("div", { class: "row" }, h("button", { id: "exp-start", class: "primary", onclick: () => void this.start() }, "Start"),
-        this.abortBtn, this.progress, this.status),
+      h(
+        "div",
+        { class: "row" },
+        h("button", { id: "exp-start", class: "primary", onclick: () => void this.start() }, "Start"),
+        this.abortBtn,
+        this.progress,
+        this.status,
+      ),
       this.relayBox,
     );
     void loadFacts().then(() => this.renderFields());
@@ -84,22 +105,36 @@ export class ExperimentPanel {
    * default one the first time, or when leaving a torque plan). */
   private pickController(first = false): void {
     const preferred = fieldDefault("ExperimentCreate", "controller");
-    const position = this.controllers.find((c) => c === preferred) ?? this.controllers.find((c) => c !== "torque") ?? "";
+    const position =
+      this.controllers.find((c) => c === preferred) ?? this.controllers.find((c) => c !== "torque") ?? "";
     if (this.kind === "torque-step" && this.controllers.includes("torque")) this.controller.value = "torque";
     else if (first || this.controller.value === "torque" || !this.controller.value) this.controller.value = position;
   }
 
   private renderFields(): void {
     this.planFields = planFields(this.kind);
-    this.fields.replaceChildren(...this.planFields.map((f) =>
-      h("label", { class: "gain" }, h("span", { class: "key" }, f.label),
-        h("input", { type: typeof f.default === "number" ? "number" : "text", step: "any", value: shown(f.default), "data-field": f.key }),
-        h("span", { class: "unit" }, f.unit))));
+    this.fields.replaceChildren(
+      ...this.planFields.map((f) =>
+        h(
+          "label",
+          { class: "gain" },
+          h("span", { class: "key" }, f.label),
+          h("input", {
+            type: typeof f.default === "number" ? "number" : "text",
+            step: "any",
+            value: shown(f.default),
+            "data-field": f.key,
+          }),
+          h("span", { class: "unit" }, f.unit),
+        ),
+      ),
+    );
     this.pickController();
   }
 
   private plan(): PlanIn {
-    const text = (key: string) => this.fields.querySelector<HTMLInputElement>(`input[data-field="${key}"]`)?.value ?? "";
+    const text = (key: string) =>
+      this.fields.querySelector<HTMLInputElement>(`input[data-field="${key}"]`)?.value ?? "";
     const plan: Record<string, unknown> = { kind: this.kind };
     for (const f of this.planFields) plan[f.key] = parsed(f, text(f.key));
     return plan as PlanIn;
@@ -136,7 +171,9 @@ export class ExperimentPanel {
     if (cur.run_id) this.runId = cur.run_id;
     this.status.textContent = cur.active
       ? `${cur.run_id}: ${fmt(cur.t_s, 1, "s")} of ${fmt(cur.duration_s, 1, "s")}`
-      : cur.run_id ? `${cur.run_id}: ${cur.status}` : "idle";
+      : cur.run_id
+        ? `${cur.run_id}: ${cur.status}`
+        : "idle";
     this.status.dataset.status = cur.status;
     if (wasActive && !cur.active && cur.plan?.kind === "relay" && cur.status === "completed" && cur.run_id) {
       void this.showRelay(cur.run_id, cur.controller ?? "pid");
@@ -154,8 +191,20 @@ export class ExperimentPanel {
         } else {
           const pid = m.zn_pid;
           this.relayBox.replaceChildren(
-            h("span", { id: "relay-kcrit" }, `K_crit ${fmt(m.K_crit, 2, "(kg/cm²)/rad")}, T_crit ${fmt(m.T_crit_s, 3, "s")} from ${m.relay_cycles} cycles → ZN PID: Kp ${fmt(pid.Kp, 3)}, Ki ${fmt(pid.Ki, 2)}, Kd ${fmt(pid.Kd, 4)}`),
-            h("button", { id: "relay-stage", title: `proposed for ${controller}'s loop; Apply in the editor sends them`, onclick: () => this.onStageGains("pid", pid) }, "Stage in the pid editor"),
+            h(
+              "span",
+              { id: "relay-kcrit" },
+              `K_crit ${fmt(m.K_crit, 2, "(kg/cm²)/rad")}, T_crit ${fmt(m.T_crit_s, 3, "s")} from ${m.relay_cycles} cycles → ZN PID: Kp ${fmt(pid.Kp, 3)}, Ki ${fmt(pid.Ki, 2)}, Kd ${fmt(pid.Kd, 4)}`,
+            ),
+            h(
+              "button",
+              {
+                id: "relay-stage",
+                title: `proposed for ${controller}'s loop; Apply in the editor sends them`,
+                onclick: () => this.onStageGains("pid", pid),
+              },
+              "Stage in the pid editor",
+            ),
           );
         }
         this.relayBox.hidden = false;

@@ -26,16 +26,24 @@ export class FitPlots {
 
   constructor() {
     this.el.append(h("h3", {}, "Measured against model"), this.chooser, this.charts, this.notes);
-    window.addEventListener("resize", () => this.plots.forEach((p) => p.setSize({ width: this.width(), height: HEIGHT })));
+    window.addEventListener("resize", () =>
+      this.plots.forEach((p) => p.setSize({ width: this.width(), height: HEIGHT })),
+    );
   }
 
   /** Show a profile's fit (its first run); a message instead when there is nothing to draw. */
   show(fit: Fit): void {
     this.fit = fit;
     this.el.dataset.profile = fit.profile_id;
-    this.chooser.replaceChildren(...fit.runs.map((c, i) =>
-      h("button", { "data-fit-run": c.run_id, "aria-pressed": "false", title: `run ${c.run_id}`, onclick: () => this.draw(i) },
-        `${c.plan_kind} (${c.role === "fit" ? "fit" : "held out"}) · φ ${fmt(c.fit_pct.angle_rad, 1, "%")}`)));
+    this.chooser.replaceChildren(
+      ...fit.runs.map((c, i) =>
+        h(
+          "button",
+          { "data-fit-run": c.run_id, "aria-pressed": "false", title: `run ${c.run_id}`, onclick: () => this.draw(i) },
+          `${c.plan_kind} (${c.role === "fit" ? "fit" : "held out"}) · φ ${fmt(c.fit_pct.angle_rad, 1, "%")}`,
+        ),
+      ),
+    );
     this.notes.replaceChildren(...fit.missing.map((m) => h("div", { class: "fit-missing" }, `not drawn: ${m}`)));
     if (fit.runs.length) this.draw(0);
     else this.clear("none of this profile's runs can be read");
@@ -62,12 +70,23 @@ export class FitPlots {
     const c: Curve | undefined = this.fit?.runs[i];
     if (!c) return;
     this.destroy();
-    for (const b of this.chooser.querySelectorAll("button")) b.setAttribute("aria-pressed", String(b.dataset.fitRun === c.run_id));
+    for (const b of this.chooser.querySelectorAll("button"))
+      b.setAttribute("aria-pressed", String(b.dataset.fitRun === c.run_id));
     this.el.dataset.run = c.run_id;
     this.el.dataset.points = String(c.t_s.length);
     const specs = [
-      { id: "angle", title: `angle φ (°) · fit ${fmt(c.fit_pct.angle_rad, 1, "%")}`, y: deg(c.angle_rad), model: deg(c.angle_model_rad) },
-      { id: "dp", title: `Δp (kg/cm²) · fit ${fmt(c.fit_pct.dp_kgcm2, 1, "%")}`, y: c.dp_kgcm2, model: c.dp_model_kgcm2 },
+      {
+        id: "angle",
+        title: `angle φ (°) · fit ${fmt(c.fit_pct.angle_rad, 1, "%")}`,
+        y: deg(c.angle_rad),
+        model: deg(c.angle_model_rad),
+      },
+      {
+        id: "dp",
+        title: `Δp (kg/cm²) · fit ${fmt(c.fit_pct.dp_kgcm2, 1, "%")}`,
+        y: c.dp_kgcm2,
+        model: c.dp_model_kgcm2,
+      },
     ];
     for (const s of specs) {
       const box = h("div", { class: "plot", "data-fit-chart": s.id });
@@ -78,8 +97,11 @@ export class FitPlots {
         height: HEIGHT,
         scales: { x: { time: false } },
         axes: [{ label: "t (s)", size: 36 }, { size: 56 }],
-        series: [{ label: "t (s)" }, { label: "measured", stroke: MEASURED, width: 1.2 },
-          { label: "model", stroke: MODEL, width: 1.2, dash: [6, 4] }],
+        series: [
+          { label: "t (s)" },
+          { label: "measured", stroke: MEASURED, width: 1.2 },
+          { label: "model", stroke: MODEL, width: 1.2, dash: [6, 4] },
+        ],
       };
       this.plots.push(new uPlot(opts, [c.t_s, s.y, s.model] as uPlot.AlignedData, box));
     }

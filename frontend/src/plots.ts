@@ -23,6 +23,13 @@ interface PlotSpec {
 
 const deg = (a: Float64Array) => a.map((v) => v * DEG);
 
+/** A plot's i-th channel window (the store gives one per channel asked: a missing one is a bug). */
+function column(cols: Float64Array[], i: number): Float64Array {
+  const c = cols[i];
+  if (!c) throw new Error(`plot: no window for channel ${i}`);
+  return c;
+}
+
 export const PLOTS: PlotSpec[] = [
   {
     id: "angle",
@@ -31,7 +38,7 @@ export const PLOTS: PlotSpec[] = [
     channels: ["reference_rad", "angle_rad"],
     labels: ["reference (°)", "angle φ (°)"],
     colors: ["#888", "#1f6feb"],
-    map: ([r, a]) => [deg(r!), deg(a!)],
+    map: (cols) => [deg(column(cols, 0)), deg(column(cols, 1))],
   },
   {
     id: "pressure",
@@ -58,7 +65,10 @@ export const PLOTS: PlotSpec[] = [
     channels: ["reference_rad", "angle_rad"],
     labels: ["reference − angle (°)"],
     colors: ["#cf222e"],
-    map: ([r, a]) => [r!.map((v, i) => (v - a![i]!) * DEG)],
+    map: (cols) => {
+      const a = column(cols, 1);
+      return [column(cols, 0).map((v, i) => (v - (a[i] ?? NaN)) * DEG)];
+    },
   },
   {
     id: "estimate",
@@ -70,7 +80,7 @@ export const PLOTS: PlotSpec[] = [
     // NaN (the samples from before the switch) as a gap: uPlot's range would be NaN otherwise.
     map: (cols) => cols.map((c) => Array.from(c, (v) => (Number.isFinite(v) ? v : null))),
     // Only while the adaptive PI-MBPI runs: the channel is NaN under every other law.
-    when: ([ratio]) => ratio !== undefined && ratio.length > 0 && Number.isFinite(ratio[ratio.length - 1]!),
+    when: ([ratio]) => ratio !== undefined && ratio.length > 0 && Number.isFinite(ratio[ratio.length - 1]),
   },
 ];
 
@@ -106,7 +116,9 @@ export class LivePlots {
       box.addEventListener("dblclick", () => this.setPaused(false));
       this.plots.push({ spec, plot });
     }
-    window.addEventListener("resize", () => this.plots.forEach(({ plot }) => plot.setSize({ width: this.width(), height: PLOT_HEIGHT })));
+    window.addEventListener("resize", () =>
+      this.plots.forEach(({ plot }) => plot.setSize({ width: this.width(), height: PLOT_HEIGHT })),
+    );
     const frame = () => {
       if (!this.paused) this.draw();
       requestAnimationFrame(frame);

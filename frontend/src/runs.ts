@@ -27,12 +27,17 @@ const metric = (name: string, digits = 3, scale = 1, unit?: string): Column => {
 };
 
 /** The table's columns (built once the schema's facts are loaded). */
-const columns = (): Column[] => [
+const columns = (): [Column, ...Column[]] => [
   { key: "run_id", label: "run", get: (r) => r.run_id, show: (r) => r.run_id },
   { key: "plan_kind", label: "plan", get: (r) => r.plan_kind, show: (r) => r.plan_kind },
   { key: "controller", label: "controller", get: (r) => r.controller, show: (r) => r.controller },
   { key: "status", label: "status", get: (r) => r.status, show: (r) => r.status },
-  { key: "duration_s", label: fieldLabel("RunPublic", "duration_s"), get: (r) => r.duration_s ?? null, show: (r) => fmt(r.duration_s, 2) },
+  {
+    key: "duration_s",
+    label: fieldLabel("RunPublic", "duration_s"),
+    get: (r) => r.duration_s ?? null,
+    show: (r) => fmt(r.duration_s, 2),
+  },
   metric("rise_time_s"),
   metric("overshoot_pct", 1),
   metric("settling_time_s"),
@@ -40,15 +45,27 @@ const columns = (): Column[] => [
   metric("iae", 4),
 ];
 
+/** A channel of a run's signals (the server gives t_s and every one asked: a missing one is a bug). */
+function channel(sig: Schemas["RunSignals"], name: string): (number | null)[] {
+  const values = sig.channels[name];
+  if (!values) throw new Error(`run ${sig.run_id}: no ${name} in its signals`);
+  return values;
+}
+
 export class RunsPanel {
   private runs: Run[] = [];
-  private cols: Column[] = columns();
+  private cols: [Column, ...Column[]] = columns();
   private sortKey = "run_id";
   private sortAsc = false;
   private readonly selected = new Set<string>();
   private readonly filterPlan = h("select", { id: "runs-plan", "aria-label": "plan filter" });
   private readonly filterController = h("select", { id: "runs-controller", "aria-label": "controller filter" });
-  private readonly filterText = h("input", { type: "search", id: "runs-search", placeholder: "filter…", "aria-label": "filter runs" });
+  private readonly filterText = h("input", {
+    type: "search",
+    id: "runs-search",
+    placeholder: "filter…",
+    "aria-label": "filter runs",
+  });
   private readonly table = h("table", { class: "runs", id: "runs-table" });
   private readonly overlayBox = h("div", { class: "overlay", id: "overlay" });
   private overlay: uPlot | null = null;
@@ -57,9 +74,20 @@ export class RunsPanel {
     for (const el of [this.filterPlan, this.filterController]) el.addEventListener("change", () => this.render());
     this.filterText.addEventListener("input", () => this.render());
     root.append(
-      h("div", { class: "row" }, h("h2", {}, "Runs"), this.filterPlan, this.filterController, this.filterText,
+      h(
+        "div",
+        { class: "row" },
+        h("h2", {}, "Runs"),
+        this.filterPlan,
+        this.filterController,
+        this.filterText,
         h("button", { id: "runs-refresh", onclick: () => void this.refresh() }, "Refresh"),
-        h("button", { id: "runs-overlay", class: "primary", onclick: () => void this.drawOverlay() }, "Overlay selected")),
+        h(
+          "button",
+          { id: "runs-overlay", class: "primary", onclick: () => void this.drawOverlay() },
+          "Overlay selected",
+        ),
+      ),
       h("div", { class: "table-wrap" }, this.table),
       this.overlayBox,
     );
@@ -71,7 +99,10 @@ export class RunsPanel {
     this.runs = must(await api.GET("/api/runs", { params: { query: { limit: 500 } } }));
     const fill = (sel: HTMLSelectElement, values: string[], all: string) => {
       const keep = sel.value;
-      sel.replaceChildren(h("option", { value: "" }, all), ...values.map((v) => h("option", { value: v, selected: v === keep }, v)));
+      sel.replaceChildren(
+        h("option", { value: "" }, all),
+        ...values.map((v) => h("option", { value: v, selected: v === keep }, v)),
+      );
     };
     fill(this.filterPlan, [...new Set(this.runs.map((r) => r.plan_kind))].sort(), "all plans");
     fill(this.filterController, [...new Set(this.runs.map((r) => r.controller))].sort(), "all controllers");
@@ -80,7 +111,7 @@ export class RunsPanel {
 
   private visible(): Run[] {
     const text = this.filterText.value.trim().toLowerCase();
-    const col = this.cols.find((c) => c.key === this.sortKey) ?? this.cols[0]!;
+    const col = this.cols.find((c) => c.key === this.sortKey) ?? this.cols[0];
     return this.runs
       .filter((r) => !this.filterPlan.value || r.plan_kind === this.filterPlan.value)
       .filter((r) => !this.filterController.value || r.controller === this.filterController.value)
@@ -96,23 +127,60 @@ export class RunsPanel {
   }
 
   private render(): void {
-    const head = h("tr", {},
-      ...this.cols.map((c) => h("th", { "data-sort": c.key, class: c.key === this.sortKey ? (this.sortAsc ? "asc" : "desc") : "",
-        onclick: () => {
-          this.sortAsc = c.key === this.sortKey ? !this.sortAsc : true;
-          this.sortKey = c.key;
-          this.render();
-        } }, c.label)),
-      h("th", {}, "data"));
+    const head = h(
+      "tr",
+      {},
+      ...this.cols.map((c) =>
+        h(
+          "th",
+          {
+            "data-sort": c.key,
+            class: c.key === this.sortKey ? (this.sortAsc ? "asc" : "desc") : "",
+            onclick: () => {
+              this.sortAsc = c.key === this.sortKey ? !this.sortAsc : true;
+              this.sortKey = c.key;
+              this.render();
+            },
+          },
+          c.label,
+        ),
+      ),
+      h("th", {}, "data"),
+    );
     // The run's cell holds its overlay box and stays pinned while the table scrolls sideways.
-    const rows = this.visible().map((r) => h("tr", { "data-run": r.run_id },
-      ...this.cols.map((c) => c.key !== "run_id" ? h("td", { "data-col": c.key }, c.show(r))
-        : h("td", { "data-col": c.key }, h("input", { type: "checkbox", checked: this.selected.has(r.run_id),
-          "aria-label": `overlay ${r.run_id}`, title: "overlay this run",
-          onchange: (ev: Event) => ((ev.target as HTMLInputElement).checked ? this.selected.add(r.run_id) : this.selected.delete(r.run_id)) }),
-          " ", r.run_id)),
-      h("td", {}, h("a", { href: `/api/runs/${r.run_id}/data?format=csv`, download: `${r.run_id}.csv` }, "CSV"), " ",
-        h("a", { href: `/api/runs/${r.run_id}/data?format=hdf5`, download: `${r.run_id}.h5` }, "HDF5"))));
+    const rows = this.visible().map((r) =>
+      h(
+        "tr",
+        { "data-run": r.run_id },
+        ...this.cols.map((c) =>
+          c.key !== "run_id"
+            ? h("td", { "data-col": c.key }, c.show(r))
+            : h(
+                "td",
+                { "data-col": c.key },
+                h("input", {
+                  type: "checkbox",
+                  checked: this.selected.has(r.run_id),
+                  "aria-label": `overlay ${r.run_id}`,
+                  title: "overlay this run",
+                  onchange: (ev: Event) =>
+                    (ev.target as HTMLInputElement).checked
+                      ? this.selected.add(r.run_id)
+                      : this.selected.delete(r.run_id),
+                }),
+                " ",
+                r.run_id,
+              ),
+        ),
+        h(
+          "td",
+          {},
+          h("a", { href: `/api/runs/${r.run_id}/data?format=csv`, download: `${r.run_id}.csv` }, "CSV"),
+          " ",
+          h("a", { href: `/api/runs/${r.run_id}/data?format=hdf5`, download: `${r.run_id}.h5` }, "HDF5"),
+        ),
+      ),
+    );
     this.table.replaceChildren(h("thead", {}, head), h("tbody", {}, ...rows));
   }
 
@@ -120,26 +188,55 @@ export class RunsPanel {
   async drawOverlay(): Promise<void> {
     const ids = [...this.selected];
     if (ids.length < 1) return toast("overlay: select runs in the table first", "error");
-    const signals = await Promise.all(ids.map(async (id) =>
-      must(await api.GET("/api/runs/{run_id}/signals", { params: { path: { run_id: id }, query: { channels: "reference_rad,angle_rad", max_samples: 3000 } } }))));
+    const signals = await Promise.all(
+      ids.map(async (id) =>
+        must(
+          await api.GET("/api/runs/{run_id}/signals", {
+            params: { path: { run_id: id }, query: { channels: "reference_rad,angle_rad", max_samples: 3000 } },
+          }),
+        ),
+      ),
+    );
+    const [first] = signals;
+    if (!first) return; // none selected: returned above
     // Put every run on the first run's time base (they share the 2 kHz clock from their start).
-    const base = signals[0]!.channels.t_s!.map((v) => v ?? NaN);
+    const base = channel(first, "t_s").map((v) => v ?? NaN);
     const at = (sig: Schemas["RunSignals"], name: string) => {
-      const t = sig.channels.t_s!.map((v) => v ?? NaN);
-      const y = sig.channels[name]!.map((v) => (v ?? NaN) * DEG);
+      const t = channel(sig, "t_s").map((v) => v ?? NaN);
+      const y = channel(sig, name).map((v) => (v ?? NaN) * DEG);
+      // A run without samples: every point a gap (NaN compares false).
+      const start = t[0] ?? NaN;
+      const end = t[t.length - 1] ?? NaN;
       let j = 0;
       return base.map((tb) => {
-        while (j < t.length - 1 && t[j + 1]! <= tb) j++;
-        return tb >= t[0]! && tb <= t[t.length - 1]! ? y[j]! : null;
+        while (j < t.length - 1 && (t[j + 1] ?? Infinity) <= tb) j++;
+        return tb >= start && tb <= end ? (y[j] ?? null) : null;
       });
     };
     const runsById = new Map(this.runs.map((r) => [r.run_id, r]));
-    const series: uPlot.Series[] = [{ label: "t (s)" }, { label: "reference (°)", stroke: "#999", dash: [4, 4] },
-      ...ids.map((id, i) => ({ label: `${runsById.get(id)?.controller ?? ""} ${id} (°)`, stroke: COLORS[i % COLORS.length], width: 1.5 }))];
-    const data = [base, at(signals[0]!, "reference_rad"), ...signals.map((s) => at(s, "angle_rad"))] as uPlot.AlignedData;
+    const series: uPlot.Series[] = [
+      { label: "t (s)" },
+      { label: "reference (°)", stroke: "#999", dash: [4, 4] },
+      ...ids.map((id, i) => ({
+        label: `${runsById.get(id)?.controller ?? ""} ${id} (°)`,
+        stroke: COLORS[i % COLORS.length],
+        width: 1.5,
+      })),
+    ];
+    const data = [base, at(first, "reference_rad"), ...signals.map((s) => at(s, "angle_rad"))] as uPlot.AlignedData;
     this.overlay?.destroy();
-    this.overlay = new uPlot({ title: "Runs overlaid: angle (°)", width: Math.max(400, this.overlayBox.clientWidth - 8), height: 260,
-      scales: { x: { time: false } }, axes: [{ label: "run time (s)" }, { label: "°" }], series }, data, this.overlayBox);
+    this.overlay = new uPlot(
+      {
+        title: "Runs overlaid: angle (°)",
+        width: Math.max(400, this.overlayBox.clientWidth - 8),
+        height: 260,
+        scales: { x: { time: false } },
+        axes: [{ label: "run time (s)" }, { label: "°" }],
+        series,
+      },
+      data,
+      this.overlayBox,
+    );
     this.overlayBox.dataset.series = String(ids.length);
   }
 }

@@ -4,14 +4,39 @@ import { api, errorText } from "./api/client";
 import { fmt, h, toast } from "./dom";
 import { DEG } from "./units";
 
-
 export class SetpointPanel {
   private limitRad = 1.6;
   private torqueMode = false;
-  private readonly slider = h("input", { type: "range", id: "sp-slider", min: "-90", max: "90", step: "0.5", value: "0", "aria-label": "set-point (°)" });
-  private readonly deg = h("input", { type: "number", id: "sp-deg", step: "0.5", value: "0", "aria-label": "set-point (°)" });
-  private readonly rad = h("input", { type: "number", id: "sp-rad", step: "0.005", value: "0", "aria-label": "set-point (rad)" });
-  private readonly torque = h("input", { type: "number", id: "sp-torque", step: "0.1", value: "0", "aria-label": "torque reference (N·m)" });
+  private readonly slider = h("input", {
+    type: "range",
+    id: "sp-slider",
+    min: "-90",
+    max: "90",
+    step: "0.5",
+    value: "0",
+    "aria-label": "set-point (°)",
+  });
+  private readonly deg = h("input", {
+    type: "number",
+    id: "sp-deg",
+    step: "0.5",
+    value: "0",
+    "aria-label": "set-point (°)",
+  });
+  private readonly rad = h("input", {
+    type: "number",
+    id: "sp-rad",
+    step: "0.005",
+    value: "0",
+    "aria-label": "set-point (rad)",
+  });
+  private readonly torque = h("input", {
+    type: "number",
+    id: "sp-torque",
+    step: "0.1",
+    value: "0",
+    "aria-label": "torque reference (N·m)",
+  });
   private readonly angleRow = h("div", { class: "row" });
   private readonly torqueRow = h("div", { class: "row", hidden: true });
   private readonly note = h("div", { class: "muted", id: "sp-note" });
@@ -22,8 +47,10 @@ export class SetpointPanel {
     this.deg.addEventListener("change", () => void this.send(Number(this.deg.value) / DEG));
     this.rad.addEventListener("change", () => void this.send(Number(this.rad.value)));
     this.angleRow.append(this.slider, h("label", {}, this.deg, " °"), h("label", {}, this.rad, " rad"));
-    this.torqueRow.append(h("label", {}, "torque reference ", this.torque, " N·m"),
-      h("button", { id: "sp-torque-send", onclick: () => void this.sendTorque() }, "Send"));
+    this.torqueRow.append(
+      h("label", {}, "torque reference ", this.torque, " N·m"),
+      h("button", { id: "sp-torque-send", onclick: () => void this.sendTorque() }, "Send"),
+    );
     root.append(h("h2", {}, "Set-point"), this.angleRow, this.torqueRow, this.note);
   }
 
@@ -43,7 +70,12 @@ export class SetpointPanel {
 
   /** The reference the loop is using, unless the operator is dragging. */
   follow(referenceRad: number): void {
-    if (document.activeElement === this.slider || document.activeElement === this.deg || document.activeElement === this.rad) return;
+    if (
+      document.activeElement === this.slider ||
+      document.activeElement === this.deg ||
+      document.activeElement === this.rad
+    )
+      return;
     if (!this.torqueMode) this.show(referenceRad);
   }
 

@@ -19,6 +19,12 @@ export async function estop(): Promise<void> {
   if (r.error) toast(`e-stop: ${errorText(r.error)}`, "error");
 }
 
+async function tripReset(): Promise<void> {
+  const r = await api.POST("/api/reset", {});
+  if (r.error)
+    toast(`reset: ${errorText(r.error)}${r.response.status === 403 ? " (take the lease first)" : ""}`, "error");
+}
+
 export function installEstop(): void {
   byId("estop").addEventListener("click", () => void estop());
   window.addEventListener("keydown", (ev) => {
@@ -27,25 +33,26 @@ export function installEstop(): void {
       void estop();
     }
   });
-  byId("trip-reset").addEventListener("click", async () => {
-    const r = await api.POST("/api/reset", {});
-    if (r.error) toast(`reset: ${errorText(r.error)}${r.response.status === 403 ? " (take the lease first)" : ""}`, "error");
-  });
+  byId("trip-reset").addEventListener("click", () => void tripReset());
 }
 
 export function showTrip(trip: Schemas["Trip"] | null | undefined): void {
   const banner = byId("trip");
   banner.hidden = !trip;
   document.body.classList.toggle("tripped", Boolean(trip));
-  if (trip) byId("trip-text").textContent = `TRIPPED: ${trip.cause} at t = ${fmt(trip.t_s, 3, "s")} — the joint is in the safe state (Δp ramped to 0). Reset clears the latch.`;
+  if (trip)
+    byId("trip-text").textContent =
+      `TRIPPED: ${trip.cause} at t = ${fmt(trip.t_s, 3, "s")} — the joint is in the safe state (Δp ramped to 0). Reset clears the latch.`;
 }
 
 /** What the loop's figures cover: steady state once the start-up's first ticks are past (their
  * worst is kept apart, so a maximum here is steady state's). */
 function steadiness(t: Record<string, number>): string {
   if (!t.steady) return "; start-up (the first 2 s of ticks)";
-  return `; steady state — start-up's worst: lateness ${micros(t.startup_lateness_max_us)}, ` +
-    `tick ${micros(t.startup_compute_max_us)}, ${fmt(t.startup_overruns, 0)} overruns`;
+  return (
+    `; steady state — start-up's worst: lateness ${micros(t.startup_lateness_max_us)}, ` +
+    `tick ${micros(t.startup_compute_max_us)}, ${fmt(t.startup_overruns, 0)} overruns`
+  );
 }
 
 export function showHealth(hl: Schemas["HealthPublic"] | null): void {
@@ -59,12 +66,22 @@ export function showHealth(hl: Schemas["HealthPublic"] | null): void {
   el.dataset.status = hl.status;
   el.replaceChildren(
     h("span", { title: "loop rate (median period)" }, `loop ${fmt(t.rate_hz, 0, "Hz")}`),
-    h("span", { title: `wake-up lateness p99 (max ${micros(t.lateness_max_us)})${steadiness(t)}` },
-      `late p99 ${micros(t.lateness_p99_us)}`),
-    h("span", { title: `the tick's own work, p99.9 (max ${micros(t.compute_max_us)})${steadiness(t)}` },
-      `tick p99.9 ${micros(t.compute_p999_us)}`),
+    h(
+      "span",
+      { title: `wake-up lateness p99 (max ${micros(t.lateness_max_us)})${steadiness(t)}` },
+      `late p99 ${micros(t.lateness_p99_us)}`,
+    ),
+    h(
+      "span",
+      { title: `the tick's own work, p99.9 (max ${micros(t.compute_max_us)})${steadiness(t)}` },
+      `tick p99.9 ${micros(t.compute_p999_us)}`,
+    ),
     h("span", { title: `ticks that overran their period${steadiness(t)}` }, `overruns ${fmt(t.overruns, 0)}`),
-    h("span", { title: "heartbeat age" }, `heartbeat ${fmt(hl.heartbeat_age_s === null || hl.heartbeat_age_s === undefined ? null : hl.heartbeat_age_s * 1e3, 0, "ms")}`),
+    h(
+      "span",
+      { title: "heartbeat age" },
+      `heartbeat ${fmt(hl.heartbeat_age_s === null || hl.heartbeat_age_s === undefined ? null : hl.heartbeat_age_s * 1e3, 0, "ms")}`,
+    ),
     h("span", { class: "muted" }, `${hl.driver ?? "no control process"}${hl.simulated ? " (sim)" : ""}`),
   );
 }
@@ -86,8 +103,10 @@ export class LeaseBox {
     const r = await api.GET("/api/lease");
     if (!r.data) return;
     this.status = r.data;
-    if (this.mine && (r.data.expires_s ?? 0) < 12) await this.take(false, true); // renew before it lapses
-    else if (!r.data.held && currentLeaseId()) await this.take(false, true); // a restarted server forgot it: nobody else has it
+    if (this.mine && (r.data.expires_s ?? 0) < 12)
+      await this.take(false, true); // renew before it lapses
+    else if (!r.data.held && currentLeaseId())
+      await this.take(false, true); // a restarted server forgot it: nobody else has it
     else if (r.data.holder !== holderName() && currentLeaseId()) setLeaseId(null); // taken over
     this.render();
   }
@@ -99,7 +118,11 @@ export class LeaseBox {
       h("span", { id: "lease-holder", "data-mine": String(this.mine) }, text),
       this.mine
         ? h("button", { id: "lease-release", onclick: () => void this.release() }, "Release")
-        : h("button", { id: "lease-take", class: "primary", onclick: () => void this.take(Boolean(s?.held)) }, "Take control"),
+        : h(
+            "button",
+            { id: "lease-take", class: "primary", onclick: () => void this.take(Boolean(s?.held)) },
+            "Take control",
+          ),
     );
   }
 

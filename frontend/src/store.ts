@@ -19,9 +19,10 @@ export class SampleStore {
         ring = new Float64Array(this.capacity);
         this.rings.set(name, ring);
       }
-      const src = data[c]!;
-      for (let i = 0; i < n; i++) ring[(this.head + i) % this.capacity] = src[i]!;
-      if (n) this.latest[name] = src[n - 1]!;
+      const src = data[c];
+      if (!src) throw new Error(`telemetry: a frame without channel ${name}'s data`);
+      for (let i = 0; i < n; i++) ring[(this.head + i) % this.capacity] = src[i] ?? NaN;
+      if (n) this.latest[name] = src[n - 1] ?? NaN;
     });
     this.head += n;
   }
@@ -35,23 +36,28 @@ export class SampleStore {
     const t = this.rings.get("t_s");
     const size = this.size;
     if (!t || size === 0) return names.map(() => new Float64Array(0));
-    const newest = t[(this.head - 1) % this.capacity]!;
+    const newest = this.at(t, this.head - 1);
     // Binary search for the first sample inside the window (t is increasing in the ring).
     let lo = 0;
     let hi = size;
     const start = this.head - size;
     while (lo < hi) {
       const mid = (lo + hi) >> 1;
-      if (t[(start + mid) % this.capacity]! < newest - windowS) lo = mid + 1;
+      if (this.at(t, start + mid) < newest - windowS) lo = mid + 1;
       else hi = mid;
     }
     const count = size - lo;
     return names.map((name) => {
       const ring = this.rings.get(name);
       const out = new Float64Array(count);
-      if (ring) for (let i = 0; i < count; i++) out[i] = ring[(start + lo + i) % this.capacity]!;
+      if (ring) for (let i = 0; i < count; i++) out[i] = this.at(ring, start + lo + i);
       return out;
     });
+  }
+
+  /** A ring's sample by its running index (every slot holds a number: the NaN never shows). */
+  private at(ring: Float64Array, i: number): number {
+    return ring[i % this.capacity] ?? NaN;
   }
 
   clear(): void {

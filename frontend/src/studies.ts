@@ -13,7 +13,18 @@ type Axis = Schemas["SweepAxisPublic"];
 const KINDS: PlanKind[] = ["sine", "step", "load"];
 
 /** viridis, sampled: low values dark blue, high values yellow. */
-const VIRIDIS = ["#440154", "#482878", "#3e4989", "#31688e", "#26828e", "#1f9e89", "#35b779", "#6ece58", "#b5de2b", "#fde725"];
+const VIRIDIS = [
+  "#440154",
+  "#482878",
+  "#3e4989",
+  "#31688e",
+  "#26828e",
+  "#1f9e89",
+  "#35b779",
+  "#6ece58",
+  "#b5de2b",
+  "#fde725",
+];
 
 /** A summary column's unit: a run metric's, as the server's schema states it. */
 const metricUnit = (name: string): string => fieldFacts("RunMetrics", name).unit;
@@ -25,7 +36,13 @@ export class StudiesPanel {
   private readonly yKey = h("select", { id: "st-y", "aria-label": "y axis" });
   private readonly xRange = h("input", { id: "st-x-range", "aria-label": "x range START:STOP:N" });
   private readonly yRange = h("input", { id: "st-y-range", "aria-label": "y range START:STOP:N" });
-  private readonly duration = h("input", { id: "st-duration", type: "number", value: "5", step: "any", "aria-label": "run length (s)" });
+  private readonly duration = h("input", {
+    id: "st-duration",
+    type: "number",
+    value: "5",
+    step: "any",
+    "aria-label": "run length (s)",
+  });
   private readonly list = h("table", { class: "runs", id: "sweeps-table" });
   private readonly metric = h("select", { id: "st-metric", "aria-label": "metric" });
   private readonly view = h("div", { class: "sweep-view", id: "sweep-view" });
@@ -48,11 +65,27 @@ export class StudiesPanel {
     void loadFacts();
     root.append(
       h("h2", {}, "Studies: sweeps and robustness maps"),
-      h("div", { class: "row" }, h("label", {}, "controller ", this.controller), h("label", {}, "plan ", this.plan),
-        h("label", {}, "run length ", this.duration, " s")),
-      h("div", { class: "row" }, h("label", {}, "x ", this.xKey), this.xRange, h("label", {}, "y ", this.yKey), this.yRange,
-        h("button", { id: "st-start", class: "primary", onclick: () => void this.start() }, "Start sweep")),
-      h("p", { class: "muted" }, "Ranges as START:STOP:N, with the controller's current gains. Plant parameters change the simulated joint, not the controller's model. Runs on the server's CPUs, never the loop's."),
+      h(
+        "div",
+        { class: "row" },
+        h("label", {}, "controller ", this.controller),
+        h("label", {}, "plan ", this.plan),
+        h("label", {}, "run length ", this.duration, " s"),
+      ),
+      h(
+        "div",
+        { class: "row" },
+        h("label", {}, "x ", this.xKey),
+        this.xRange,
+        h("label", {}, "y ", this.yKey),
+        this.yRange,
+        h("button", { id: "st-start", class: "primary", onclick: () => void this.start() }, "Start sweep"),
+      ),
+      h(
+        "p",
+        { class: "muted" },
+        "Ranges as START:STOP:N, with the controller's current gains. Plant parameters change the simulated joint, not the controller's model. Runs on the server's CPUs, never the loop's.",
+      ),
       h("div", { class: "table-wrap short" }, this.list),
       h("div", { class: "row" }, h("label", {}, "metric ", this.metric), this.hover),
       this.view,
@@ -78,7 +111,11 @@ export class StudiesPanel {
     if (this.controller.value !== controller) return; // changed meanwhile: that answer fills them
     this.suggested = r.data;
     const option = (a: Axis, pick: string) =>
-      h("option", { value: a.key, selected: a.key === pick, title: `${a.label} (${a.unit || "no unit"})` }, a.unit ? `${a.key} (${a.unit})` : a.key);
+      h(
+        "option",
+        { value: a.key, selected: a.key === pick, title: `${a.label} (${a.unit || "no unit"})` },
+        a.unit ? `${a.key} (${a.unit})` : a.key,
+      );
     const plant = this.suggested.filter((a) => a.kind === "plant");
     const [x = "", y = ""] = plant.map((a) => a.key);
     this.xKey.replaceChildren(...this.suggested.map((a) => option(a, x)));
@@ -97,7 +134,9 @@ export class StudiesPanel {
     if (this.yKey.value) grid.unshift(`${this.yKey.value}=${this.yRange.value}`);
     // For the gains the controller runs with now (retuned ones included); a swept gain overrides its own.
     const current = must(await api.GET("/api/controller")).all_gains[this.controller.value] ?? {};
-    const gains = Object.fromEntries(Object.entries(current).filter((e): e is [string, number] => typeof e[1] === "number"));
+    const gains = Object.fromEntries(
+      Object.entries(current).filter((e): e is [string, number] => typeof e[1] === "number"),
+    );
     const body: Schemas["SweepCreate"] = {
       controller: chosen(this.controller, this.controllers),
       plan: { kind: chosen(this.plan, KINDS), duration_s: Number(this.duration.value) },
@@ -118,9 +157,25 @@ export class StudiesPanel {
     const sweeps = must(await api.GET("/api/sweeps"));
     this.list.replaceChildren(
       h("thead", {}, h("tr", {}, ...["sweep", "status", "points", "wall (s)", ""].map((c) => h("th", {}, c)))),
-      h("tbody", {}, ...sweeps.map((s) => h("tr", { "data-sweep": s.sweep_id, "data-status": s.status },
-        h("td", {}, s.sweep_id), h("td", {}, s.status), h("td", {}, String(s.points ?? "—")), h("td", {}, fmt(s.wall_s, 1)),
-        h("td", {}, s.status === "completed" ? h("button", { onclick: () => void this.open(s.sweep_id) }, "Show") : s.detail)))),
+      h(
+        "tbody",
+        {},
+        ...sweeps.map((s) =>
+          h(
+            "tr",
+            { "data-sweep": s.sweep_id, "data-status": s.status },
+            h("td", {}, s.sweep_id),
+            h("td", {}, s.status),
+            h("td", {}, String(s.points ?? "—")),
+            h("td", {}, fmt(s.wall_s, 1)),
+            h(
+              "td",
+              {},
+              s.status === "completed" ? h("button", { onclick: () => void this.open(s.sweep_id) }, "Show") : s.detail,
+            ),
+          ),
+        ),
+      ),
     );
     const mine = sweeps.find((s) => s.sweep_id === this.current);
     if (mine?.status === "running") window.setTimeout(() => void this.refresh(), 1000);
@@ -129,16 +184,22 @@ export class StudiesPanel {
   }
 
   async open(sweepId: string): Promise<void> {
-    const r = await api.GET("/api/sweeps/{sweep_id}/summary", { params: { path: { sweep_id: sweepId }, query: { format: "json" } } });
+    const r = await api.GET("/api/sweeps/{sweep_id}/summary", {
+      params: { path: { sweep_id: sweepId }, query: { format: "json" } },
+    });
     if (r.error || !r.data || !("rows" in r.data)) return toast(`sweep ${sweepId}: ${errorText(r.error)}`, "error");
     this.rows = r.data.rows;
     const info = must(await api.GET("/api/sweeps/{sweep_id}", { params: { path: { sweep_id: sweepId } } }));
-    const grid = (info.spec?.spec.grid ?? []).map((g) => g.split("=")[0]!);
+    const grid = (info.spec?.spec.grid ?? []).map((g) => g.split("=")[0] ?? g);
     this.axes = grid;
     const skip = new Set(["index", "stable", ...grid]);
-    const metrics = Object.keys(this.rows[0] ?? {}).filter((k) => !skip.has(k) && this.rows.some((row) => typeof row[k] === "number"));
+    const metrics = Object.keys(this.rows[0] ?? {}).filter(
+      (k) => !skip.has(k) && this.rows.some((row) => typeof row[k] === "number"),
+    );
     const keep = this.metric.value;
-    this.metric.replaceChildren(...metrics.map((m) => h("option", { value: m, selected: m === (keep || "max_abs_error_rad") }, m)));
+    this.metric.replaceChildren(
+      ...metrics.map((m) => h("option", { value: m, selected: m === (keep || "max_abs_error_rad") }, m)),
+    );
     this.view.dataset.sweep = sweepId;
     this.draw();
   }
@@ -151,16 +212,25 @@ export class StudiesPanel {
     const metric = this.metric.value;
     this.line?.destroy();
     this.line = null;
-    if (this.axes.length >= 2) {
+    const [first, second] = this.axes;
+    if (first !== undefined && second !== undefined) {
       this.view.replaceChildren(this.canvas);
-      this.drawMap(this.axes[1]!, this.axes[0]!, metric);
-    } else if (this.axes.length === 1) {
-      const x = this.axes[0]!;
+      this.drawMap(second, first, metric);
+    } else if (first !== undefined) {
+      const x = first;
       const rows = [...this.rows].sort((a, b) => (a[x] as number) - (b[x] as number));
       this.view.replaceChildren();
-      this.line = new uPlot({ width: 640, height: 300, scales: { x: { time: false } }, axes: [{ label: x }, { label: `${metric} (${metricUnit(metric)})` }],
-        series: [{ label: x }, { label: metric, stroke: "#1f6feb", width: 2 }] },
-        [rows.map((r) => r[x] as number), rows.map((r) => r[metric] as number | null)] as uPlot.AlignedData, this.view);
+      this.line = new uPlot(
+        {
+          width: 640,
+          height: 300,
+          scales: { x: { time: false } },
+          axes: [{ label: x }, { label: `${metric} (${metricUnit(metric)})` }],
+          series: [{ label: x }, { label: metric, stroke: "#1f6feb", width: 2 }],
+        },
+        [rows.map((r) => r[x] as number), rows.map((r) => r[metric] as number | null)] as uPlot.AlignedData,
+        this.view,
+      );
     }
     this.view.dataset.metric = metric;
   }
@@ -168,7 +238,8 @@ export class StudiesPanel {
   private drawMap(xKey: string, yKey: string, metric: string): void {
     const xs = this.values(xKey);
     const ys = this.values(yKey);
-    const ctx = this.canvas.getContext("2d")!;
+    const ctx = this.canvas.getContext("2d");
+    if (!ctx) return; // no 2D canvas in this browser: nothing to draw on
     const W = this.canvas.width;
     const H = this.canvas.height;
     const pad = { l: 60, r: 120, t: 10, b: 40 };
@@ -185,19 +256,26 @@ export class StudiesPanel {
       const v = r[metric];
       const x0 = pad.l + i * cw;
       const y0 = H - pad.b - (j + 1) * ch;
-      ctx.fillStyle = typeof v === "number" ? VIRIDIS[Math.min(9, Math.floor(((v - lo) / (hi - lo || 1)) * 9.999))]! : "#ccc";
+      ctx.fillStyle =
+        typeof v === "number"
+          ? (VIRIDIS[Math.min(9, Math.floor(((v - lo) / (hi - lo || 1)) * 9.999))] ?? "#ccc")
+          : "#ccc";
       ctx.fillRect(x0, y0, cw + 0.5, ch + 0.5);
       if (r.stable === false) {
         ctx.strokeStyle = "#d1242f";
         ctx.lineWidth = 2;
         ctx.beginPath();
-        ctx.moveTo(x0 + 3, y0 + 3); ctx.lineTo(x0 + cw - 3, y0 + ch - 3);
-        ctx.moveTo(x0 + cw - 3, y0 + 3); ctx.lineTo(x0 + 3, y0 + ch - 3);
+        ctx.moveTo(x0 + 3, y0 + 3);
+        ctx.lineTo(x0 + cw - 3, y0 + ch - 3);
+        ctx.moveTo(x0 + cw - 3, y0 + 3);
+        ctx.lineTo(x0 + 3, y0 + ch - 3);
         ctx.stroke();
       }
     }
     // The analysis's boundary: a red edge between every stable and unstable pair of cells.
-    const stableAt = new Map(this.rows.map((r) => [`${xs.indexOf(r[xKey] as number)},${ys.indexOf(r[yKey] as number)}`, r.stable]));
+    const stableAt = new Map(
+      this.rows.map((r) => [`${xs.indexOf(r[xKey] as number)},${ys.indexOf(r[yKey] as number)}`, r.stable]),
+    );
     ctx.strokeStyle = "#ff2d2d";
     ctx.lineWidth = 3;
     let edges = 0;
@@ -209,10 +287,18 @@ export class StudiesPanel {
         const x1 = pad.l + (i + 1) * cw;
         const y1 = H - pad.b - (j + 1) * ch;
         if (typeof here === "boolean" && typeof right === "boolean" && here !== right) {
-          ctx.beginPath(); ctx.moveTo(x1, y1); ctx.lineTo(x1, y1 + ch); ctx.stroke(); edges++;
+          ctx.beginPath();
+          ctx.moveTo(x1, y1);
+          ctx.lineTo(x1, y1 + ch);
+          ctx.stroke();
+          edges++;
         }
         if (typeof here === "boolean" && typeof up === "boolean" && here !== up) {
-          ctx.beginPath(); ctx.moveTo(x1 - cw, y1); ctx.lineTo(x1, y1); ctx.stroke(); edges++;
+          ctx.beginPath();
+          ctx.moveTo(x1 - cw, y1);
+          ctx.lineTo(x1, y1);
+          ctx.stroke();
+          edges++;
         }
       }
     }
@@ -221,10 +307,22 @@ export class StudiesPanel {
     ctx.fillText(`${xKey} →`, pad.l + (W - pad.l - pad.r) / 2 - 20, H - 8);
     ctx.fillText(fmt(xs[0], 3), pad.l, H - pad.b + 14);
     ctx.fillText(fmt(xs[xs.length - 1], 3), W - pad.r - 30, H - pad.b + 14);
-    ctx.save(); ctx.translate(14, H / 2 + 20); ctx.rotate(-Math.PI / 2); ctx.fillText(`${yKey} →`, 0, 0); ctx.restore();
+    ctx.save();
+    ctx.translate(14, H / 2 + 20);
+    ctx.rotate(-Math.PI / 2);
+    ctx.fillText(`${yKey} →`, 0, 0);
+    ctx.restore();
     ctx.fillText(fmt(ys[0], 3), 20, H - pad.b - 2);
     ctx.fillText(fmt(ys[ys.length - 1], 3), 20, pad.t + 10);
-    VIRIDIS.forEach((c, k) => { ctx.fillStyle = c; ctx.fillRect(W - pad.r + 20, H - pad.b - (k + 1) * ((H - pad.t - pad.b) / 10), 16, (H - pad.t - pad.b) / 10 + 0.5); });
+    VIRIDIS.forEach((c, k) => {
+      ctx.fillStyle = c;
+      ctx.fillRect(
+        W - pad.r + 20,
+        H - pad.b - (k + 1) * ((H - pad.t - pad.b) / 10),
+        16,
+        (H - pad.t - pad.b) / 10 + 0.5,
+      );
+    });
     ctx.fillStyle = "#1f2328";
     const unit = metricUnit(metric);
     ctx.fillText(`${fmt(hi, 3)} ${unit}`, W - pad.r + 40, pad.t + 10);
@@ -237,7 +335,15 @@ export class StudiesPanel {
     this.mapGeom = { xs, ys, pad, cw, ch, xKey, yKey };
   }
 
-  private mapGeom: { xs: number[]; ys: number[]; pad: { l: number; b: number }; cw: number; ch: number; xKey: string; yKey: string } | null = null;
+  private mapGeom: {
+    xs: number[];
+    ys: number[];
+    pad: { l: number; b: number };
+    cw: number;
+    ch: number;
+    xKey: string;
+    yKey: string;
+  } | null = null;
 
   private onHover(ev: MouseEvent): void {
     const g = this.mapGeom;

@@ -21,7 +21,8 @@ export function loadFacts(): Promise<void> {
     try {
       const r = await fetch("/openapi.json", { credentials: "same-origin" });
       if (!r.ok) throw new Error(String(r.status));
-      components = ((await r.json()) as { components?: { schemas?: Record<string, Component> } }).components?.schemas ?? {};
+      components =
+        ((await r.json()) as { components?: { schemas?: Record<string, Component> } }).components?.schemas ?? {};
     } catch {
       loading = null; // the server was down: the next call tries again
     }
@@ -55,7 +56,9 @@ export interface PlanField extends FieldFacts {
 
 /** A plan kind's fields (all but `kind`), as the server's plan model states them; duration last. */
 export function planFields(kind: string): PlanField[] {
-  const model = Object.values(components).find((c) => c.properties?.kind?.const === kind || c.properties?.kind?.default === kind);
+  const model = Object.values(components).find(
+    (c) => c.properties?.kind?.const === kind || c.properties?.kind?.default === kind,
+  );
   const props = Object.entries(model?.properties ?? {}).filter(([key]) => key !== "kind");
   props.sort(([a], [b]) => Number(a === "duration_s") - Number(b === "duration_s"));
   return props.map(([key, p]) => ({ key, label: p.title ?? key, unit: p["x-unit"] ?? "", default: p.default }));

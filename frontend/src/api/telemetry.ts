@@ -64,7 +64,9 @@ export function connectTelemetry(opts: TelemetryOptions): () => void {
   let stopped = false;
   const open = () => {
     const proto = location.protocol === "https:" ? "wss" : "ws";
-    ws = new WebSocket(`${proto}://${location.host}/ws/telemetry?rate_hz=${opts.rateHz}&format=binary&max_samples=${opts.maxSamples}`);
+    ws = new WebSocket(
+      `${proto}://${location.host}/ws/telemetry?rate_hz=${opts.rateHz}&format=binary&max_samples=${opts.maxSamples}`,
+    );
     ws.binaryType = "arraybuffer";
     ws.onmessage = (ev) => {
       if (typeof ev.data === "string") {
@@ -91,14 +93,17 @@ export function connectTelemetry(opts: TelemetryOptions): () => void {
   };
 }
 
+/** One message of the events WebSocket: every one names its type. */
+type ServerEvent = Record<string, unknown> & { type: string };
+
 /** The events WebSocket (mode, gains, trips, runs, lease), reconnecting like telemetry. */
-export function connectEvents(onEvent: (ev: Record<string, unknown> & { type: string }) => void): void {
+export function connectEvents(onEvent: (ev: ServerEvent) => void): void {
   let backoff = 500;
   const open = () => {
     const proto = location.protocol === "https:" ? "wss" : "ws";
     const ws = new WebSocket(`${proto}://${location.host}/ws/events`);
     ws.onopen = () => (backoff = 500);
-    ws.onmessage = (ev) => onEvent(JSON.parse(ev.data as string));
+    ws.onmessage = (ev) => onEvent(JSON.parse(ev.data as string) as ServerEvent);
     ws.onclose = () => {
       setTimeout(open, backoff);
       backoff = Math.min(5000, backoff * 2);
