@@ -23,6 +23,7 @@ from backend.calibration_job import CalibrationJobs
 from backend.control import ControlLink
 from backend.events import EventBus
 from backend.lease import Lease, LeaseManager
+from backend.replay import Replay
 from backend.sweeps import SweepJobs
 
 TOKEN_COOKIE = "softarm_token"
@@ -44,6 +45,7 @@ class Services:
     events: EventBus
     sweeps: SweepJobs
     calibration: CalibrationJobs = field(default_factory=CalibrationJobs)
+    replay: Replay = field(default_factory=Replay)
 
 
 # Dependencies are async on purpose: a sync one is run in the thread pool, one thread hop

@@ -16,6 +16,7 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -116,9 +117,15 @@ class SavedWatch:
         return out
 
 
-async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05, data_root: Path | None = None) -> None:
+async def watch_state(
+    bus: EventBus,
+    link: Any,
+    period_s: float = 0.05,
+    data_root: Path | None = None,
+    on_trip: Callable[[], None] | None = None,
+) -> None:
     """Turn the control process's state into events (mode, trip, run, process up/down), and the
-    catalog into run_saved."""
+    catalog into run_saved; `on_trip` runs after each trip's event (it ends a replay)."""
     last: dict[str, Any] = {}
     saved = SavedWatch(data_root)
     while True:
@@ -144,6 +151,8 @@ async def watch_state(bus: EventBus, link: Any, period_s: float = 0.05, data_roo
             if last.get("fault") != fault:
                 if fault:
                     bus.publish("trip", cause=client.fault_name(fault), t_s=st["fault_t_s"])
+                    if on_trip is not None:
+                        on_trip()
                 elif "fault" in last:
                     bus.publish("reset")
                 last["fault"] = fault

@@ -31,8 +31,9 @@ from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
 from backend.panel import mount_panel
-from backend.routers import calibration, controller, experiments, lease, runs, sweeps, system, ws
+from backend.routers import calibration, controller, experiments, lease, replay, runs, sweeps, system, ws
 from backend.routers.viewer_proxy import viewer_router
+from backend.status import watch_status
 from backend.sweeps import SweepJobs
 
 log = logging.getLogger(__name__)
@@ -75,6 +76,12 @@ def jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     return out
 
 
+def _end_replay(services: Services) -> None:
+    """A trip ends a replay: every 3D view shows the live joint in a fault."""
+    if services.replay.stop():
+        replay.publish(services, services.replay.state())
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The API server for one control process (settings.segment)."""
     settings = settings or get_settings()
@@ -91,8 +98,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         services.events.bind(asyncio.get_running_loop())
-        watcher = watch_state(services.events, services.link, data_root=services.settings.data_root)
-        tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher)]
+        watcher = watch_state(
+            services.events,
+            services.link,
+            data_root=services.settings.data_root,
+            on_trip=functools.partial(_end_replay, services),
+        )
+        status = watch_status(services.events, services.link, services.leases)
+        tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher), asyncio.create_task(status)]
         try:
             yield
         finally:
@@ -130,7 +143,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _schema_routes(app, settings)
 
     for r in (system.router, controller.router, experiments.router, runs.router, sweeps.router, lease.router,
-              calibration.router, ws.router):  # fmt: skip
+              calibration.router, replay.router, ws.router):  # fmt: skip
         app.include_router(r)
     # The 3D view (viser, localhost only) behind the token, from the same origin as the panel.
     viser_url = f"http://127.0.0.1:{settings.viser_port}"

@@ -1,8 +1,9 @@
 """Stability of the linearised PI-PI cascade (Table 1, eqs. 12–16) and of the PID loop (eq. 9).
 
-The cascade is assembled from its blocks with python-control, so its characteristic polynomial
-is a result, not a transcription of eq. 15 (whose printed s¹ term is wrong, NOTES item 3); the
-Hurwitz determinants of eq. 16's coefficients are then checked against the poles.
+The cascade is assembled from its blocks (each a line of the paper's equations), so its
+characteristic polynomial is a result, not a transcription of eq. 15 (whose printed s¹ term is
+wrong, NOTES item 3); the tests check the assembly's poles against python-control's interconnect
+of the same blocks, and the Hurwitz determinants of eq. 16's coefficients against the poles.
 """
 
 from __future__ import annotations
@@ -72,44 +73,40 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _pi_block(Kp: float, Ki: float, inputs: str, outputs: str, name: str) -> ct.StateSpace:
-    """PI controller Kp + Ki/s (eqs. 10–11 read as the usual PI) with exactly one state."""
-    return ct.ss([[0.0]], [[1.0]], [[Ki]], [[Kp]], inputs=inputs, outputs=outputs, name=name)
+CASCADE_STATES = ("z_pos", "z_tau", "dp", "phi", "phi_dot")
+"""The closed cascade's states: the two PI integrators, the PCU's Δp (eq. 4), the joint's φ, φ̇."""
 
 
-def _position_block(Kp_pos: float, Ki_pos: float, Kd_pos: float) -> ct.StateSpace:
-    """Outer loop: PI on the angle error (eq. 11) minus velocity feedback Kd_pos φ̇, one state.
+def cascade_matrices(
+    p: JointParams, Kp_pos: float, Ki_pos: float, Kp_tau: float, Ki_tau: float, Kd_pos: float = 0.0
+) -> tuple[npt.NDArray[np.float64], ...]:
+    """(A, B, C, D) of the closed PI-PI cascade of Fig. 15 / Table 1, φ_ref to (φ, τ_a, Δp).
 
-    Kd_pos = 0 is the paper's controller; the retuned defaults add the rate term for damping.
+    Written from the blocks, one signal each (damping ignored, as in the paper's proof):
+    outer PI on the angle error minus rate feedback (eq. 11), τ_ref = Ki_pos z_pos + Kp_pos e_φ − Kd_pos φ̇;
+    torque feedback τ_a = A r² φ + B r Δp (eq. 3); inner PI (eq. 10), u = Ki_tau z_tau + Kp_tau e_τ;
+    PCU T_C Δṗ = K_C u − Δp (eq. 4); joint J φ̈ = τ_a (eq. 5). numpy, not python-control's
+    interconnect (the test's oracle, with which its poles agree): a robustness map's boundary
+    takes 1600 of these, which interconnect's numerical linearisation made 14 s.
     """
-    return ct.ss(
-        [[0.0]],
-        [[1.0, 0.0]],
-        [[Ki_pos]],
-        [[Kp_pos, -Kd_pos]],
-        inputs=["e_phi", "phi_dot"],
-        outputs="tau_ref",
-        name="position_pi",
+    Ar2, Br, J, K_C, T_C = p.stiffness_nm_per_rad, p.torque_gain_nm_per_kgcm2, p.J, p.K_C, p.T_C
+    # e_τ = τ_ref − τ_a as a row over the states, and its φ_ref input.
+    e_tau = np.array([Ki_pos, 0.0, -Br, -(Kp_pos + Ar2), -Kd_pos])
+    e_tau_ref = Kp_pos
+    u = Kp_tau * e_tau + np.array([0.0, Ki_tau, 0.0, 0.0, 0.0])
+    A = np.array(
+        [
+            [0.0, 0.0, 0.0, -1.0, 0.0],  # ż_pos = φ_ref − φ
+            e_tau,  # ż_tau = e_τ
+            K_C / T_C * u - np.array([0.0, 0.0, 1.0 / T_C, 0.0, 0.0]),  # PCU, eq. 4
+            [0.0, 0.0, 0.0, 0.0, 1.0],
+            [0.0, 0.0, Br / J, Ar2 / J, 0.0],  # eq. 5
+        ]
     )
-
-
-def _cascade_joint_block(p: JointParams) -> ct.StateSpace:
-    """Joint of Table 1 without damping: J φ̈ = τ_a, τ_a = A r² φ + B r Δp (eqs. 3, 5).
-
-    States φ, φ̇; outputs φ, φ̇ and the torque feedback τ_a, which has a direct Δp feed-through.
-    """
-    Ar2 = p.stiffness_nm_per_rad
-    Br = p.torque_gain_nm_per_kgcm2
-    return ct.ss(
-        [[0.0, 1.0], [Ar2 / p.J, 0.0]],
-        [[0.0], [Br / p.J]],
-        [[1.0, 0.0], [Ar2, 0.0], [0.0, 1.0]],
-        [[0.0], [Br], [0.0]],
-        inputs="dp",
-        outputs=["phi", "tau_a", "phi_dot"],
-        states=["phi", "phi_dot"],
-        name="joint",
-    )
+    B = np.array([[1.0], [e_tau_ref], [K_C / T_C * Kp_tau * e_tau_ref], [0.0], [0.0]])
+    C = np.array([[0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 0.0, Br, Ar2, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0]])
+    D = np.zeros((3, 1))
+    return A, B, C, D
 
 
 def cascade_closed_loop(
@@ -120,27 +117,8 @@ def cascade_closed_loop(
     Outer loop: φ_ref − φ → position PI → τ_ref; inner loop: τ_ref − τ_a → torque PI → PCU (eq. 4)
     → Δp → joint. Damping is ignored, as in the paper's proof.
     """
-    position = _position_block(Kp_pos, Ki_pos, Kd_pos)
-    torque = _pi_block(Kp_tau, Ki_tau, "e_tau", "u", "torque_pi")
-    pcu = ct.ss(pcu_tf(p), inputs="u", outputs="dp", name="pcu")
-    joint = _cascade_joint_block(p)
-    # Explicit connections (summing points with signs) instead of summing-junction blocks: the
-    # same loop, in half the time.
-    return ct.interconnect(
-        [position, torque, pcu, joint],
-        connections=[
-            ["position_pi.e_phi", "-joint.phi"],
-            ["position_pi.phi_dot", "joint.phi_dot"],
-            ["torque_pi.e_tau", "position_pi.tau_ref", "-joint.tau_a"],
-            ["pcu.u", "torque_pi.u"],
-            ["joint.dp", "pcu.dp"],
-        ],
-        inplist=["position_pi.e_phi"],
-        outlist=["joint.phi", "joint.tau_a", "pcu.dp"],
-        inputs="phi_ref",
-        outputs=["phi", "tau_a", "dp"],
-        name="cascade",
-    )
+    return ct.ss(*cascade_matrices(p, Kp_pos, Ki_pos, Kp_tau, Ki_tau, Kd_pos), inputs="phi_ref",
+                 outputs=["phi", "tau_a", "dp"], states=list(CASCADE_STATES), name="cascade")  # fmt: skip
 
 
 def hurwitz_matrix(coeffs: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -176,8 +154,8 @@ def cascade_stability(
 
     The characteristic polynomial is the closed loop's, scaled so a0 = J T_C as in eq. 15.
     """
-    loop = cascade_closed_loop(p, Kp_pos, Ki_pos, Kp_tau, Ki_tau, Kd_pos)
-    poles = np.linalg.eigvals(loop.A)
+    A, _, _, _ = cascade_matrices(p, Kp_pos, Ki_pos, Kp_tau, Ki_tau, Kd_pos)
+    poles = np.linalg.eigvals(A).astype(np.complex128)
     char_poly = np.real(np.poly(poles)) * (p.J * p.T_C)
     minors = hurwitz_minors(char_poly)
     stable = bool(np.all(char_poly > 0.0) and all(h > 0.0 for h in minors))

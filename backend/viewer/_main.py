@@ -22,7 +22,8 @@ import viser
 from app.rt import lifeline, shm
 from backend.viewer._args import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_RATE_HZ, add_viewer_arguments
 from backend.viewer._estop import send_estop
-from backend.viewer._source import SegmentSource
+from backend.viewer._replay import ReplayFollower
+from backend.viewer._source import SegmentSource, Snapshot
 from backend.viewer._view import TestbedView
 
 log = logging.getLogger(__name__)
@@ -51,7 +52,8 @@ def run_viewer(
         host: address viser listens on; keep it on localhost and reach it through the proxy.
         port: viser's port; 0 picks a free one. A busy port raises PortBusyError (viser itself
             would move to the next free port, where the proxy would not find it).
-        api_url: the API server; the E-STOP button posts to {api_url}/api/estop (audited).
+        api_url: the API server; the E-STOP button posts to {api_url}/api/estop (audited), and the
+            view follows its replay transport (/api/viewer/replay).
         token: the API server's access token (Bearer), with api_url.
         rate_hz: view updates per second (30–60 is smooth; the loop's 2 kHz is never needed).
         stop: set it to stop the viewer (from another thread or a signal handler).
@@ -66,19 +68,29 @@ def run_viewer(
         server.stop()
         raise PortBusyError(f"port {port} on {host} is busy (viser would have moved to {bound})")
     source = SegmentSource(segment)
+    replay = ReplayFollower(api_url, token).start() if api_url else None
     try:
         view = TestbedView(server, functools.partial(send_estop, segment, api_url, token))
         log.info("3D view of /dev/shm/%s at http://%s:%d (%.0f Hz)", segment, host, bound, rate_hz)
         if on_ready is not None:
             on_ready(bound)
-        _loop(view, source, rate_hz, stop)
+        _loop(view, functools.partial(_frame, source, replay), rate_hz, stop)
     finally:
+        if replay is not None:
+            replay.close()
         source.close()
         server.stop()
         log.info("viewer stopped")
 
 
-def _loop(view: TestbedView, source: SegmentSource, rate_hz: float, stop: threading.Event) -> None:
+def _frame(source: SegmentSource, replay: ReplayFollower | None) -> Snapshot:
+    """What to draw now: the replayed run's frame while the API server's transport says so, else live."""
+    live = source.poll()
+    frame = replay.frame(live.info) if replay is not None else None
+    return frame if frame is not None else live
+
+
+def _loop(view: TestbedView, frame: Callable[[], Snapshot], rate_hz: float, stop: threading.Event) -> None:
     """Fixed-rate updates (absolute deadlines, no drift); reports the achieved rate every few seconds."""
     period_s = 1.0 / rate_hz
     next_s = time.monotonic()
@@ -89,7 +101,7 @@ def _loop(view: TestbedView, source: SegmentSource, rate_hz: float, stop: thread
     while not stop.is_set():
         t0 = time.monotonic()
         try:
-            view.update(source.poll(), rate)
+            view.update(frame(), rate)
         except Exception as exc:  # one bad frame must not take the view down; say so once per kind
             if repr(exc) != last_error:
                 last_error = repr(exc)

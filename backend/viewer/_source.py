@@ -19,7 +19,7 @@ from backend.viewer._geometry import TestbedGeometry
 
 log = logging.getLogger(__name__)
 
-Status = Literal["live", "down"]
+Status = Literal["live", "down", "replay"]
 
 
 @dataclass(frozen=True)
@@ -27,13 +27,14 @@ class Snapshot:
     """What the view shows for one frame.
 
     Attributes:
-        status: "live" while a writer publishes, else "down".
+        status: "live" while a writer publishes, "replay" for a recorded run's frame, else "down".
         message: why it is down (or which driver is live), for the operator.
         sample: the newest sample, channel name → value (None when down or before the first).
         state: the loop's state record (None when down).
         info: the segment's published extras (presets, laws, faults, ...).
         geometry: the testbed drawn, from the segment's plant document.
         generation: increments on every (re)attach, so the view knows to redraw the frame.
+        recorded: a replay's (run_id, controller).
     """
 
     status: Status
@@ -43,6 +44,7 @@ class Snapshot:
     info: Mapping[str, Any] = field(default_factory=dict)
     geometry: TestbedGeometry = field(default_factory=TestbedGeometry.from_params)
     generation: int = 0
+    recorded: tuple[str, str] | None = None
 
 
 class SegmentSource:

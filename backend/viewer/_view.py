@@ -6,7 +6,9 @@ assigns their props each frame (viser skips props that did not change).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -49,7 +51,6 @@ class TestbedView:
     def __init__(self, server: viser.ViserServer, on_estop: Callable[[], EstopResult]) -> None:
         self.server = server
         self._on_estop = on_estop
-        self._generation = -1
         self._tripped: bool | None = None
         server.scene.set_up_direction("+z")
         server.initial_camera.position = CAMERA_POSITION
@@ -146,16 +147,18 @@ class TestbedView:
 
     def update(self, snap: Snapshot, rate_hz: float | None = None) -> None:
         """Apply one frame: the pose when live, else the 'down' state (the last pose stays)."""
-        if snap.generation != self._generation:
-            self._generation = snap.generation
-            if snap.geometry != self.geometry:
-                self._build_scene(snap.geometry)
+        if snap.geometry != self.geometry:  # a new control process's plant, or a replayed run's
+            self._build_scene(snap.geometry)
         with self.server.atomic():
-            if snap.status == "live" and snap.sample is not None and snap.state is not None:
+            if snap.status in ("live", "replay") and snap.sample is not None and snap.state is not None:
                 pose = scene_pose(snap.sample, snap.state, self.geometry)
                 self._apply_pose(pose)
-                self._apply_readout(readout(snap.sample, snap.state, snap.info))
+                r = readout(snap.sample, snap.state, snap.info)
                 caption = scene_caption(snap.sample)
+                if snap.recorded is not None:  # a replay never passes for the live joint
+                    r = dataclasses.replace(r, controller=snap.recorded[1], law="(recorded)")
+                    caption = f"REPLAY t {snap.sample.get('t_s', math.nan):.2f} s · {caption}"
+                self._apply_readout(r)
                 if self.caption.text != caption:
                     self.caption.text = caption
                 self._set_banner(pose, snap)
@@ -199,7 +202,11 @@ class TestbedView:
         self._set_text(self.t_load, r.load)
 
     def _set_banner(self, pose: ScenePose, snap: Snapshot) -> None:
-        if pose.tripped:
+        if snap.recorded is not None:
+            trip = f" · tripped: {self.t_trip.value}" if pose.tripped else ""
+            self._set_markdown(f"**REPLAY of run {snap.recorded[0]}** — not the live joint  \n{snap.message}{trip}")
+            self._set_label(f"REPLAY {snap.recorded[0]}{trip}")
+        elif pose.tripped:
             cause = self.t_trip.value
             self._set_markdown(f"**TRIPPED: {cause}**  \nReset from the operator panel.")
             self._set_label(f"TRIPPED: {cause}")

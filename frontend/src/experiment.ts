@@ -61,6 +61,8 @@ export class ExperimentPanel {
     "Abort",
   );
   private runId: string | null = null;
+  private relayPending: { runId: string; controller: string } | null = null;
+  private readonly savedRuns = new Set<string>();
   private readonly relayBox = h("div", { id: "relay-result", class: "relay", hidden: true });
   /** Stage proposed gains in the controller editor (wired by main). */
   onStageGains: (mode: ControllerName, gains: Record<string, number>) => void = () => {};
@@ -158,7 +160,7 @@ export class ExperimentPanel {
     if (r.error) toast(`abort: ${errorText(r.error)}`, "error");
   }
 
-  /** Called on run events and by a slow poll: progress bar and status. */
+  /** Called when the events socket opens and on run events: progress bar and status. */
   async poll(): Promise<void> {
     const r = await api.GET("/api/experiments/current");
     if (r.data) this.update(r.data);
@@ -176,41 +178,46 @@ export class ExperimentPanel {
         : "idle";
     this.status.dataset.status = cur.status;
     if (wasActive && !cur.active && cur.plan?.kind === "relay" && cur.status === "completed" && cur.run_id) {
-      void this.showRelay(cur.run_id, cur.controller ?? "pid");
+      this.relayPending = { runId: cur.run_id, controller: cur.controller ?? "pid" };
+      if (this.savedRuns.has(cur.run_id)) this.saved(cur.run_id); // its file came first
     }
   }
 
-  /** The relay run's estimate once the recorder has written it: K_crit, T_crit and the ZN gains. */
+  /** A run's file is written (the `run_saved` event): a relay run's estimate can be shown. */
+  saved(runId: string): void {
+    this.savedRuns.add(runId);
+    const pending = this.relayPending;
+    if (pending?.runId !== runId) return;
+    this.relayPending = null;
+    void this.showRelay(pending.runId, pending.controller);
+  }
+
+  /** The relay run's estimate from its catalogued metrics: K_crit, T_crit and the ZN gains. */
   private async showRelay(runId: string, controller: string): Promise<void> {
-    for (let i = 0; i < 40; i++) {
-      const r = await api.GET("/api/runs/{run_id}", { params: { path: { run_id: runId } } });
-      const m = r.data?.metrics;
-      if (r.data?.status === "completed" && m) {
-        if (!m.K_crit || !m.zn_pid) {
-          this.relayBox.replaceChildren(h("span", {}, "relay: no steady limit cycle (raise d or the duration)"));
-        } else {
-          const pid = m.zn_pid;
-          this.relayBox.replaceChildren(
-            h(
-              "span",
-              { id: "relay-kcrit" },
-              `K_crit ${fmt(m.K_crit, 2, "(kg/cm²)/rad")}, T_crit ${fmt(m.T_crit_s, 3, "s")} from ${m.relay_cycles} cycles → ZN PID: Kp ${fmt(pid.Kp, 3)}, Ki ${fmt(pid.Ki, 2)}, Kd ${fmt(pid.Kd, 4)}`,
-            ),
-            h(
-              "button",
-              {
-                id: "relay-stage",
-                title: `proposed for ${controller}'s loop; Apply in the editor sends them`,
-                onclick: () => this.onStageGains("pid", pid),
-              },
-              "Stage in the pid editor",
-            ),
-          );
-        }
-        this.relayBox.hidden = false;
-        return;
-      }
-      await new Promise((res) => setTimeout(res, 500));
+    const r = await api.GET("/api/runs/{run_id}", { params: { path: { run_id: runId } } });
+    const m = r.data?.metrics;
+    if (!m) return;
+    const pid = m.zn_pid;
+    if (!m.K_crit || !pid) {
+      this.relayBox.replaceChildren(h("span", {}, "relay: no steady limit cycle (raise d or the duration)"));
+    } else {
+      this.relayBox.replaceChildren(
+        h(
+          "span",
+          { id: "relay-kcrit" },
+          `K_crit ${fmt(m.K_crit, 2, "(kg/cm²)/rad")}, T_crit ${fmt(m.T_crit_s, 3, "s")} from ${m.relay_cycles} cycles → ZN PID: Kp ${fmt(pid.Kp, 3)}, Ki ${fmt(pid.Ki, 2)}, Kd ${fmt(pid.Kd, 4)}`,
+        ),
+        h(
+          "button",
+          {
+            id: "relay-stage",
+            title: `proposed for ${controller}'s loop; Apply in the editor sends them`,
+            onclick: () => this.onStageGains("pid", pid),
+          },
+          "Stage in the pid editor",
+        ),
+      );
     }
+    this.relayBox.hidden = false;
   }
 }

@@ -1,13 +1,14 @@
 // The operator panel: wires the live plots, the 3D view, the controller, set-point,
 // experiments and runs to the API and the telemetry and events WebSockets.
 import "./style.css";
-import { api, ApiError } from "./api/client";
+import { api, ApiError, type Answer, type Schemas } from "./api/client";
 import { connectEvents, connectTelemetry } from "./api/telemetry";
 import { CalibrationPanel } from "./calibration";
 import { ControllerPanel } from "./controller";
 import { byId, fmt, toast } from "./dom";
 import { ExperimentPanel } from "./experiment";
 import { LivePlots } from "./plots";
+import { ReplayPanel } from "./replay";
 import { RunsPanel } from "./runs";
 import { SetpointPanel } from "./setpoint";
 import { StudiesPanel } from "./studies";
@@ -58,17 +59,23 @@ byId<HTMLSelectElement>("window").addEventListener("change", (ev) => {
 });
 
 // Tabs of the left column.
-for (const tab of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
-  tab.addEventListener("click", () => {
-    for (const t of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
-      t.setAttribute("aria-selected", String(t === tab));
-      byId(`tab-${t.dataset.tab}`).hidden = t !== tab;
-    }
-    if (tab.dataset.tab === "runs") void runs.refresh();
-    if (tab.dataset.tab === "studies") void studies.refresh();
-    if (tab.dataset.tab === "calibration") void calibration.refresh();
-  });
+function showTab(name: string): void {
+  for (const t of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
+    t.setAttribute("aria-selected", String(t.dataset.tab === name));
+    byId(`tab-${t.dataset.tab}`).hidden = t.dataset.tab !== name;
+  }
+  if (name === "runs") void runs.refresh();
+  if (name === "studies") void studies.refresh();
+  if (name === "calibration") void calibration.refresh();
 }
+for (const tab of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
+  tab.addEventListener("click", () => showTab(tab.dataset.tab ?? "live"));
+}
+
+// Replays in the 3D view: started from the Runs tab, driven from the 3D tab.
+const replay = new ReplayPanel(byId("tab-view3d"), byId("view3d-toolbar"), byId("viewer-box"));
+runs.onReplay = (runId) => void replay.start(runId);
+replay.onStart = () => showTab("view3d");
 
 // Telemetry.
 const conn = byId("conn");
@@ -87,31 +94,46 @@ window.setInterval(() => {
   readout.textContent = `φ ${fmt((l.angle_rad ?? NaN) * DEG, 2, "°")} · ref ${fmt((l.reference_rad ?? NaN) * DEG, 2, "°")} · Δp ${fmt(l.dp_cmd_kgcm2, 3, "kg/cm²")} · τ ${fmt(l.torque_est_nm, 2, "N·m")}`;
 }, 200);
 
-// State, health, lease: polled; events make the changes immediate.
+// State, health, lease, the experiment and the replay: one snapshot when the events socket
+// opens, then the events (the server pushes `state` on a change and `health` every second).
 let lastMode = "";
-async function pollState(): Promise<void> {
-  const r = await api.GET("/api/state");
-  if (!r.data) {
-    if (r.response.status === 401) showTokenNeeded();
-    return;
-  }
-  showTrip(r.data.trip);
-  controller.showEstimate(r.data.estimate);
-  setpoint.setTorqueMode(r.data.law === "torque");
-  setpoint.follow(r.data.reference_rad);
-  if (r.data.mode !== lastMode) {
-    lastMode = r.data.mode;
-    await controller.refresh();
+function showState(st: Answer<Schemas["StatePublic"]>): void {
+  showTrip(st.trip);
+  controller.showEstimate(st.estimate);
+  setpoint.setTorqueMode(st.law === "torque");
+  setpoint.follow(st.reference_rad);
+  if (st.mode !== lastMode) {
+    lastMode = st.mode;
+    void controller.refresh();
   }
 }
 
-async function pollHealth(): Promise<void> {
+function showServerHealth(hl: Answer<Schemas["HealthPublic"]> | null): void {
+  showHealth(hl);
+  if (hl?.angle_limit_rad) setpoint.setLimit(hl.angle_limit_rad);
+}
+
+async function fetchState(): Promise<void> {
+  const r = await api.GET("/api/state");
+  if (r.data) showState(r.data);
+  else if (r.response.status === 401) showTokenNeeded();
+}
+
+async function fetchHealth(): Promise<void> {
+  const r = await api.GET("/api/health");
+  showServerHealth(r.data ?? null);
+}
+
+/** Everything the events keep current, read once (on open: events sent while away are gone). */
+async function snapshot(): Promise<void> {
+  await Promise.all([fetchHealth(), lease.refresh(), experiment.poll(), replay.refresh()]);
   try {
-    const r = await api.GET("/api/health");
-    showHealth(r.data ?? null);
-    if (r.data?.angle_limit_rad) setpoint.setLimit(r.data.angle_limit_rad);
+    await controller.refresh();
+    lastMode = "";
+    await fetchState();
+    void controller.analyse();
   } catch {
-    showHealth(null);
+    /* the control process is down: health says so; its `control` event brings the next snapshot */
   }
 }
 
@@ -120,34 +142,29 @@ function showTokenNeeded(): void {
   conn.textContent = "no token: open the URL softarm printed (…/?token=…)";
 }
 
-connectEvents((ev) => {
-  if (["trip", "reset", "estop", "mode", "control"].includes(ev.type)) void pollState();
-  if (ev.type === "gains") void controller.refresh();
-  if (ev.type === "lease") void lease.refresh();
-  if (ev.type === "calibration" && !byId("tab-calibration").hidden) void calibration.refresh();
-  if (ev.type.startsWith("run_")) void experiment.poll();
-  if (ev.type === "run_saved") void runs.refresh(); // the recorder has written it: the table lists it now
+connectEvents({
+  onOpen: () => void snapshot(),
+  onClose: (code) => (code === 4401 ? showTokenNeeded() : showServerHealth(null)),
+  onEvent: (ev) => {
+    if (ev.type === "state") showState(ev as unknown as Answer<Schemas["StatePublic"]>);
+    if (ev.type === "health") showServerHealth(ev as unknown as Answer<Schemas["HealthPublic"]>);
+    if (ev.type === "control" && ev.alive) void snapshot(); // a (re)started control process
+    if (ev.type === "gains") void controller.refresh();
+    if (ev.type === "lease") void lease.refresh();
+    if (ev.type === "replay") replay.apply(ev as unknown as Answer<Schemas["ReplayState"]>);
+    if (ev.type === "calibration" && !byId("tab-calibration").hidden) void calibration.refresh();
+    if (ev.type.startsWith("run_")) void experiment.poll();
+    if (ev.type === "run_saved") {
+      // the recorder has written it: the table lists it now, a relay's estimate can be read
+      if (typeof ev.run_id === "string") experiment.saved(ev.run_id);
+      void runs.refresh();
+    }
+  },
 });
 experiment.onStageGains = (mode, gains) => controller.stageGains(mode, gains);
 calibration.onInForce = () => void controller.analyse(); // the verdict is judged on the model in force
 
 byId<HTMLIFrameElement>("viewer").src = "/viewer/";
 
-async function start(): Promise<void> {
-  await Promise.all([pollHealth(), lease.refresh()]);
-  try {
-    await controller.refresh();
-    void controller.analyse();
-  } catch {
-    /* the control process is down: health says so; the next poll retries */
-  }
-  await pollState();
-  window.setInterval(() => void pollState(), 500);
-  window.setInterval(() => void pollHealth(), 1000);
-  window.setInterval(() => void lease.refresh(), 2000);
-  window.setInterval(() => void experiment.poll(), 1000);
-}
-void start();
-
 // For the end-to-end tests and curious operators: what the plots drew last.
-Object.assign(window, { softarm: { plots, store } });
+Object.assign(window, { softarm: { plots, store, replay } });

@@ -1,5 +1,5 @@
 // Runs: a sortable, filterable table of the catalog with the metrics; overlay two or more
-// runs on one plot (as the paper's Figs. 12 and 18); download CSV or HDF5.
+// runs on one plot (as the paper's Figs. 12 and 18); download CSV or HDF5; replay one in 3D.
 import uPlot from "uplot";
 import { api, must, type Schemas } from "./api/client";
 import { fieldLabel, loadFacts } from "./api/facts";
@@ -69,6 +69,8 @@ export class RunsPanel {
   private readonly table = h("table", { class: "runs", id: "runs-table" });
   private readonly overlayBox = h("div", { class: "overlay", id: "overlay" });
   private overlay: uPlot | null = null;
+  /** A run's "Replay 3D" was clicked. */
+  onReplay: (runId: string) => void = () => undefined;
 
   constructor(root: HTMLElement) {
     for (const el of [this.filterPlan, this.filterController]) el.addEventListener("change", () => this.render());
@@ -178,6 +180,19 @@ export class RunsPanel {
           h("a", { href: `/api/runs/${r.run_id}/data?format=csv`, download: `${r.run_id}.csv` }, "CSV"),
           " ",
           h("a", { href: `/api/runs/${r.run_id}/data?format=hdf5`, download: `${r.run_id}.h5` }, "HDF5"),
+          " ",
+          r.status === "running"
+            ? null
+            : h(
+                "button",
+                {
+                  class: "link",
+                  "data-replay": r.run_id,
+                  title: "watch this run in the 3D view: time slider, play/pause, speed",
+                  onclick: () => this.onReplay(r.run_id),
+                },
+                "Replay 3D",
+              ),
         ),
       ),
     );

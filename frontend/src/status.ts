@@ -91,9 +91,15 @@ function micros(us: number | undefined): string {
   return us !== undefined && us >= 10_000 ? fmt(us / 1e3, 1, "ms") : fmt(us, 0, "µs");
 }
 
+/** Renew a held lease this long before it would lapse. */
+const RENEW_BEFORE_S = 10;
+
+/** The lease box follows `lease` events (take, release, takeover, lapse) and renews its own lease
+ * on a timer of its own (a keep-alive, not a poll). */
 export class LeaseBox {
   private status: Schemas["LeaseStatus"] | null = null;
   private readonly el = byId("lease");
+  private renewTimer: number | undefined;
 
   get mine(): boolean {
     return Boolean(this.status?.held && this.status.holder === holderName() && currentLeaseId());
@@ -103,7 +109,7 @@ export class LeaseBox {
     const r = await api.GET("/api/lease");
     if (!r.data) return;
     this.status = r.data;
-    if (this.mine && (r.data.expires_s ?? 0) < 12)
+    if (this.mine && (r.data.expires_s ?? 0) < RENEW_BEFORE_S + 2)
       await this.take(false, true); // renew before it lapses
     else if (!r.data.held && currentLeaseId())
       await this.take(false, true); // a restarted server forgot it: nobody else has it
@@ -136,9 +142,13 @@ export class LeaseBox {
     setLeaseId(r.data.lease_id);
     this.status = { held: true, holder: r.data.holder, expires_s: r.data.expires_s };
     this.render();
+    window.clearTimeout(this.renewTimer);
+    const inMs = Math.max(r.data.expires_s / 2, r.data.expires_s - RENEW_BEFORE_S) * 1000;
+    this.renewTimer = window.setTimeout(() => void (this.mine ? this.take(false, true) : undefined), inMs);
   }
 
   private async release(): Promise<void> {
+    window.clearTimeout(this.renewTimer);
     await api.DELETE("/api/lease", {});
     setLeaseId(null);
     await this.refresh();

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import control as ct
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
@@ -14,6 +15,7 @@ from app.analysis import (
     cascade_stability,
     hurwitz_matrix,
     hurwitz_minors,
+    pcu_tf,
     pid_loop,
     pid_stability,
     ultimate_gain_linear,
@@ -80,6 +82,44 @@ def test_hurwitz_criterion_agrees_with_the_roots(roots_re: list[float]) -> None:
 
 
 # --- The cascade of Table 1 -----------------------------------------------------------------
+
+
+def _interconnected(p: JointParams, Kp_pos: float, Ki_pos: float, Kp_tau: float, Ki_tau: float,
+                    Kd_pos: float = 0.0) -> ct.StateSpace:  # fmt: skip
+    """The oracle: the same cascade assembled by python-control from its blocks (eqs. 3–5, 10–11)."""
+    position = ct.ss([[0.0]], [[1.0, 0.0]], [[Ki_pos]], [[Kp_pos, -Kd_pos]], inputs=["e_phi", "phi_dot"],
+                     outputs="tau_ref", name="position_pi")  # fmt: skip
+    torque = ct.ss([[0.0]], [[1.0]], [[Ki_tau]], [[Kp_tau]], inputs="e_tau", outputs="u", name="torque_pi")
+    pcu = ct.ss(pcu_tf(p), inputs="u", outputs="dp", name="pcu")
+    Ar2, Br = p.stiffness_nm_per_rad, p.torque_gain_nm_per_kgcm2
+    joint = ct.ss([[0.0, 1.0], [Ar2 / p.J, 0.0]], [[0.0], [Br / p.J]], [[1.0, 0.0], [Ar2, 0.0], [0.0, 1.0]],
+                  [[0.0], [Br], [0.0]], inputs="dp", outputs=["phi", "tau_a", "phi_dot"], name="joint")  # fmt: skip
+    return ct.interconnect(
+        [position, torque, pcu, joint],
+        connections=[["position_pi.e_phi", "-joint.phi"], ["position_pi.phi_dot", "joint.phi_dot"],
+                     ["torque_pi.e_tau", "position_pi.tau_ref", "-joint.tau_a"], ["pcu.u", "torque_pi.u"],
+                     ["joint.dp", "pcu.dp"]],
+        inplist=["position_pi.e_phi"], outlist=["joint.phi", "joint.tau_a", "pcu.dp"],
+    )  # fmt: skip
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.floats(0.005, 0.2), st.floats(0.02, 0.5), st.floats(0.5, 2.0), st.floats(-40.0, -0.5),
+    st.floats(0.0, 30.0), st.floats(0.0, 200.0), st.floats(0.0, 3.0), st.floats(0.0, 50.0), st.floats(0.0, 1.0),
+)  # fmt: skip
+def test_the_cascades_assembly_agrees_with_python_controls_interconnect(
+    J: float, T_C: float, K_C: float, A_scale: float, Kp_pos: float, Ki_pos: float, Kp_tau: float, Ki_tau: float,
+    Kd_pos: float,
+) -> None:  # fmt: skip
+    """Same poles and the same transfer from φ_ref to φ, τ_a and Δp, over plants and gains."""
+    p = _variant(J=J, T_C=T_C, K_C=K_C, A=P.A * -A_scale / 20.0)
+    ours = cascade_closed_loop(p, Kp_pos, Ki_pos, Kp_tau, Ki_tau, Kd_pos)
+    oracle = _interconnected(p, Kp_pos, Ki_pos, Kp_tau, Ki_tau, Kd_pos)
+    np.testing.assert_allclose(np.poly(np.linalg.eigvals(ours.A)), np.poly(np.linalg.eigvals(oracle.A)),
+                               rtol=1e-7, atol=1e-7 * np.abs(np.poly(np.linalg.eigvals(oracle.A))).max())  # fmt: skip
+    for s in (0.3j, 2.0 + 1.0j, 17.0j):
+        np.testing.assert_allclose(ours(s), oracle(s), rtol=1e-7, atol=1e-9)
 
 
 def test_cascade_has_five_states_and_tracks_steps() -> None:

@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -22,7 +21,6 @@ from typing import Annotated
 import httpx
 import msgspec
 import pytest
-import uvicorn
 import viser
 import zstandard
 from fastapi import FastAPI, Header, HTTPException
@@ -35,7 +33,7 @@ from app.rt import shm
 from app.rt.client import ControlClient
 from backend.routers.viewer_proxy import TOKEN_COOKIE, viewer_router
 from backend.viewer import send_estop
-from tests.system.procs import LOG_DIR, start_control, stop, wait_for
+from tests.system.procs import LOG_DIR, ServedApp, start_control, stop, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -57,11 +55,10 @@ def valid_token(token: str | None) -> bool:
     return token == TOKEN
 
 
-class Api:
+class Api(ServedApp):
     """The proxy mounted in a small FastAPI app under uvicorn, in a thread; records e-stops."""
 
     def __init__(self, port: int, viser_port: int, segment: str) -> None:
-        self.port = port
         self.estops: list[str | None] = []
         app = FastAPI()
         viser_url = f"http://127.0.0.1:{viser_port}"
@@ -79,22 +76,7 @@ class Api:
                 client.close()
             return {"detail": "tripped"}
 
-        config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def __enter__(self) -> Api:
-        self.thread.start()
-        wait_for(lambda: self.server.started, timeout_s=10.0)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(10.0)
+        super().__init__(app, lifespan="off", port=port)
 
 
 class Control:

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import itertools
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from app.channels import CHANNELS
+from app.settings import Settings
+from backend.main import create_app
 from backend.telemetry import decimate_minmax, decode_binary, encode_binary
 from tests.backend.conftest import AUTH, TOKEN, lease_headers
 
@@ -100,3 +105,34 @@ def test_events_report_mode_lease_and_trip(api: TestClient) -> None:
     assert seen("mode", mode="pid-chr")
     assert seen("trip", cause="estop")
     assert [e["seq"] for e in events] == sorted(e["seq"] for e in events)
+
+
+def test_the_panels_state_health_and_lease_lapse_come_as_events(segment: str, data_dir: Path) -> None:
+    """What the panel used to poll for is pushed: health every second, the state when what the
+    panel shows of it changes (a set-point here), and a lease that runs out."""
+    settings = Settings(segment=segment, token=TOKEN, data_dir=data_dir, lease_s=1.0)
+    with TestClient(create_app(settings)) as client, client.websocket_connect(f"/ws/events?token={TOKEN}") as ws:
+        h = lease_headers(client, "lapsing")
+        client.put("/api/controller/mode", headers=h, json={"mode": "pi-mbpi"})
+        assert client.put("/api/setpoint", headers=h, json={"angle_rad": 0.123}).status_code == 200
+        events: list[dict] = []
+
+        def first(kind: str, **match: object) -> dict | None:
+            return next((e for e in events if e["type"] == kind and all(e.get(k) == v for k, v in match.items())), None)
+
+        for _ in range(400):
+            events.append(ws.receive_json())
+            state = next((e for e in events if e["type"] == "state" and abs(e["reference_rad"] - 0.123) < 1e-9), None)
+            if first("health") and state and first("lease", holder=None, lapsed="lapsing"):
+                break
+        health = first("health")
+        assert health is not None and health["control_alive"] is True and health["timing"]["rate_hz"] > 0
+        assert state is not None and state["mode"] == "pi-mbpi" and state["trip"] is None
+        assert first("lease", holder=None, lapsed="lapsing") is not None  # nobody released it: it lapsed
+        assert client.get("/api/lease", headers=AUTH).json()["held"] is False
+        # Only a change is an event: no two consecutive state events show the same thing.
+        keys = ("mode", "law", "reference_rad", "trip", "plan_active", "load_kg", "estimate")
+        shown = [[e[k] for k in keys] for e in events if e["type"] == "state"]
+        assert shown and all(a != b for a, b in itertools.pairwise(shown))
+        lease = client.post("/api/lease", headers=AUTH, json={"holder": "cleanup", "force": True}).json()["lease_id"]
+        client.put("/api/setpoint", headers={**AUTH, "X-Lease": lease}, json={"angle_rad": 0.0})

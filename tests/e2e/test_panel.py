@@ -323,6 +323,57 @@ def test_step_experiments_run_and_appear_in_the_runs_table_and_overlay(page: Pag
     page.click("[data-tab='live']")
 
 
+def _seek(page: Page, t_s: float) -> None:
+    """Drag the replay's slider to t_s (a range input takes no typing)."""
+    page.locator("#replay-slider").evaluate(
+        "(el, v) => { el.value = String(v); el.dispatchEvent(new Event('input'));"
+        " el.dispatchEvent(new Event('change')); }",
+        t_s,
+    )
+
+
+def test_a_run_replays_in_3d_with_a_slider_the_plot_cursor_follows(page: Page, server: str) -> None:
+    """A step run from the table replays in the 3D view: the view's pixels follow the slider (the bar
+    at the step's start, then at its end), the run's plot has a cursor at the view's time, and Back
+    to live ends it for every client (the server's transport says so)."""
+    page.click("[data-tab='runs']")
+    page.select_option("#runs-plan", "step")
+    replay_btn = page.locator("#runs-table tbody tr").first.locator("[data-replay]")
+    run_id = replay_btn.get_attribute("data-replay")
+    replay_btn.click()
+    expect(page.locator("#tab-view3d")).to_be_visible()
+    expect(page.locator("#replay-bar")).to_be_visible()
+    expect(page.locator("#replay-title")).to_have_text(f"REPLAY {run_id}")
+    expect(page.locator("#replay-plot canvas")).to_be_visible(timeout=10_000)
+    assert api(server, "/api/viewer/replay")["run_id"] == run_id
+    page.click("#replay-play")  # pause
+    expect(page.locator("#replay-play")).to_have_text("Play")
+    wait_for(lambda: not api(server, "/api/viewer/replay")["playing"], timeout_s=5)
+    _seek(page, 0.05)
+    wait_for(lambda: abs(api(server, "/api/viewer/replay")["t_s"] - 0.05) < 1e-6, timeout_s=5)
+    page.wait_for_timeout(800)  # the viewer's next frames
+    start = _view_pixels(page)
+    x_start = page.locator("#replay-cursor").bounding_box()
+    _seek(page, 1.9)
+    wait_for(lambda: abs(api(server, "/api/viewer/replay")["t_s"] - 1.9) < 1e-6, timeout_s=5)
+    page.wait_for_timeout(800)
+    end = _view_pixels(page)
+    x_end = page.locator("#replay-cursor").bounding_box()
+    assert x_start is not None and x_end is not None and x_end["x"] > x_start["x"] + 100  # the cursor went right
+    expect(page.locator("#replay-cursor")).to_have_attribute("data-t", "1.9000")
+    moved = float(np.mean(np.abs(end - start).max(axis=2) > 40))
+    assert moved > 0.005, moved
+    swept = float(np.mean(_bar_mask(end) != _bar_mask(start)))
+    assert swept > 0.002, swept  # the bar turned with the recorded angle
+    shot(page, "05b-replay")
+    page.click("#replay-play")  # play from 1.9 s: it advances
+    wait_for(lambda: api(server, "/api/viewer/replay")["t_s"] > 1.9, timeout_s=5)
+    page.click("#replay-live")
+    expect(page.locator("#replay-bar")).to_be_hidden()
+    assert api(server, "/api/viewer/replay")["active"] is False
+    page.click("[data-tab='live']")
+
+
 def test_a_sweep_from_the_studies_tab_shows_its_map(page: Page, server: str) -> None:
     page.click("[data-tab='studies']")
     page.select_option("#st-controller", "pi-mbpi")

@@ -227,3 +227,33 @@ def trap_the_work(monkeypatch: Any) -> None:
     """Replace every WORK function with one that fails the test (a pytest MonkeyPatch undoes it)."""
     for target in WORK:
         monkeypatch.setattr(target, _trap)
+
+
+class ServedApp:
+    """An ASGI app under uvicorn in a thread of the test, on a free port (real sockets, in-process).
+
+    `lifespan` as uvicorn takes it: "on" runs the app's start-up (the API server's watchers).
+    """
+
+    def __init__(self, app: Any, lifespan: str = "on", port: int | None = None) -> None:
+        import threading
+
+        import uvicorn
+
+        self.port = port if port is not None else free_port()
+        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning", lifespan=lifespan)
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def __enter__(self) -> ServedApp:
+        self.thread.start()
+        wait_for(lambda: self.server.started, timeout_s=10.0)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(10.0)

@@ -13,9 +13,13 @@ from pathlib import Path
 import httpx
 import pytest
 
+from app import cli
 from app.experiments.catalog import Catalog
 from app.ident.bench import hidden_rig
-from tests.system.procs import SOFTARM, free_port, start_emulator, start_serve, stop, wait_for
+from app.rt import shm
+from app.settings import Settings
+from backend.main import create_app
+from tests.system.procs import SOFTARM, ServedApp, free_port, start_control, start_emulator, start_serve, stop, wait_for
 
 pytestmark = pytest.mark.system
 TOKEN = "calibrate-test-token-01"
@@ -121,22 +125,34 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
         emulator.wait(10)
 
 
-def test_calibrate_refuses_cleanly(tmp_path: Path) -> None:
+def test_calibrate_refuses_cleanly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     """No server, a wrong token, a lease another operator holds: one line, exit 2, no sequence
-    started (the sequence itself: the testbed test above)."""
+    started (the sequence itself: the testbed test above). The command runs in this process (its
+    main, as the console script calls it) against a real API server and control process."""
     port = free_port()
-    out = calibrate(port, "--quick")
-    assert out.returncode == 2 and "no softarm server answers" in out.stderr and out.stderr.count("\n") == 1
-    server = serve(tmp_path, port, "--speed", "10")
+
+    def calibrate_here(*args: str, token: str = TOKEN) -> tuple[int, str]:
+        monkeypatch.setenv("SOFTARM_PORT", str(port))
+        monkeypatch.setenv("SOFTARM_TOKEN", token)
+        code = cli.main(["calibrate", *args])
+        return code, capsys.readouterr().err
+
+    code, err = calibrate_here("--quick")
+    assert code == 2 and "no softarm server answers" in err and err.count("\n") == 1
+    name = f"cal-{uuid.uuid4().hex[:6]}"
+    control = start_control(name, "--speed", "10")
     try:
-        base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
-        env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": "not-the-token-9"}
-        wrong = subprocess.run([SOFTARM, "calibrate"], capture_output=True, text=True, env=env, timeout=60)
-        assert wrong.returncode == 2 and "refuses this token" in wrong.stderr
-        held = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "the operator"}).json()["lease_id"]
-        out = calibrate(port, "--quick")
-        assert out.returncode == 2 and "lease:" in out.stderr and "the operator" in out.stderr
-        httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": held})
-        assert httpx.get(f"{base}/api/calibration/sequence", headers=auth).json()["status"] == "idle"
+        settings = Settings(segment=name, token=TOKEN, data_dir=tmp_path / "data")
+        with ServedApp(create_app(settings), port=port) as served:
+            base, auth = served.url, {"Authorization": f"Bearer {TOKEN}"}
+            code, err = calibrate_here(token="not-the-token-9")
+            assert code == 2 and "refuses this token" in err and err.count("\n") == 1
+            held = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "the operator"}).json()["lease_id"]
+            code, err = calibrate_here("--quick")
+            assert code == 2 and "lease:" in err and "the operator" in err and err.count("\n") == 1
+            httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": held})
+            assert httpx.get(f"{base}/api/calibration/sequence", headers=auth).json()["status"] == "idle"
     finally:
-        stop(server)
+        stop(control)
+        shm.segment_path(name).unlink(missing_ok=True)

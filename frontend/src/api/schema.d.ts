@@ -601,6 +601,35 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/viewer/replay": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Replay State
+         * @description What the 3D view shows: live, or a run at a time.
+         */
+        get: operations["replay_state_api_viewer_replay_get"];
+        /**
+         * Replay Set
+         * @description Replay a run in the 3D view (start, seek, play/pause, speed): 404 for no such run, 409 for
+         *     one without signals (a sweep's point, or one still being recorded).
+         */
+        put: operations["replay_set_api_viewer_replay_put"];
+        post?: never;
+        /**
+         * Replay Stop
+         * @description Back to the live joint.
+         */
+        delete: operations["replay_stop_api_viewer_replay_delete"];
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
 }
 export type webhooks = Record<string, never>;
 export interface components {
@@ -1667,6 +1696,76 @@ export interface components {
              * @default 2
              */
             settle_s?: number;
+        };
+        /**
+         * ReplayRequest
+         * @description Show run `run_id` in the 3D view from `t_s`, playing or paused, at `speed` × real time.
+         */
+        ReplayRequest: {
+            /**
+             * playing
+             * @description Advance the time at `speed`, or hold it.
+             * @default true
+             */
+            playing?: boolean;
+            /**
+             * run id
+             * @description The run to replay (one with signals).
+             */
+            run_id: string;
+            /**
+             * speed
+             * @description Replay rate over real time.
+             * @default 1
+             */
+            speed?: number;
+            /**
+             * t
+             * @description Run time to show (clamped to the run's length).
+             * @default 0
+             */
+            t_s?: number;
+        };
+        /**
+         * ReplayState
+         * @description What the 3D view shows: live (active false) or a run at `t_s`, advancing at `speed` when playing.
+         */
+        ReplayState: {
+            /**
+             * active
+             * @description A replay is shown (else the view is live).
+             */
+            active: boolean;
+            /**
+             * duration
+             * @description The run's length.
+             * @default 0
+             */
+            duration_s: number;
+            /**
+             * playing
+             * @default false
+             */
+            playing: boolean;
+            /** run id */
+            run_id: string | null;
+            /**
+             * seq
+             * @description Increments on every change (seek, pause, speed, start, stop).
+             * @default 0
+             */
+            seq: number;
+            /**
+             * speed
+             * @default 1
+             */
+            speed: number;
+            /**
+             * t
+             * @description Run time shown now.
+             * @default 0
+             */
+            t_s: number;
         };
         /**
          * RuleGains
@@ -4863,6 +4962,232 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["SweepSummary"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    replay_state_api_viewer_replay_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReplayState"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    replay_set_api_viewer_replay_put: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["ReplayRequest"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReplayState"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    replay_stop_api_viewer_replay_delete: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReplayState"];
                 };
             };
             /** @description Token missing or wrong. */

@@ -96,15 +96,27 @@ export function connectTelemetry(opts: TelemetryOptions): () => void {
 /** One message of the events WebSocket: every one names its type. */
 type ServerEvent = Record<string, unknown> & { type: string };
 
-/** The events WebSocket (mode, gains, trips, runs, lease), reconnecting like telemetry. */
-export function connectEvents(onEvent: (ev: ServerEvent) => void): void {
+export interface EventsOptions {
+  /** The socket opened: take a snapshot of what the events keep current (missed ones are gone). */
+  onOpen: () => void;
+  /** It closed (4401: no valid token); it reconnects by itself. */
+  onClose: (code: number) => void;
+  onEvent: (ev: ServerEvent) => void;
+}
+
+/** The events WebSocket (docs/telemetry.md lists them), reconnecting like telemetry. */
+export function connectEvents(opts: EventsOptions): void {
   let backoff = 500;
   const open = () => {
     const proto = location.protocol === "https:" ? "wss" : "ws";
     const ws = new WebSocket(`${proto}://${location.host}/ws/events`);
-    ws.onopen = () => (backoff = 500);
-    ws.onmessage = (ev) => onEvent(JSON.parse(ev.data as string) as ServerEvent);
-    ws.onclose = () => {
+    ws.onopen = () => {
+      backoff = 500;
+      opts.onOpen();
+    };
+    ws.onmessage = (ev) => opts.onEvent(JSON.parse(ev.data as string) as ServerEvent);
+    ws.onclose = (ev) => {
+      opts.onClose(ev.code);
       setTimeout(open, backoff);
       backoff = Math.min(5000, backoff * 2);
     };

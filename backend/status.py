@@ -1,0 +1,138 @@
+"""What the panel shows of the server and its control process, as one function each, pushed as events.
+
+`health_of` and `state_of` answer GET /api/health and GET /api/state, and `watch_status`
+publishes the same models on `/ws/events` (`health` every second, `state` when what the panel
+shows of it changes, at most STATE_PERIOD_S apart; `lease` when a lease lapses), so a panel
+needs no timers: it takes one snapshot when its events socket opens and then follows events.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+from app.channels import CH
+from app.control.layout import LAW_NAMES, Law
+from app.errors import json_safe
+from app.rt import shm
+from app.rt.client import ControlClient
+from backend.control import ControlLink
+from backend.events import EventBus
+from backend.lease import LeaseManager
+from backend.schemas import EstimatePublic, HealthPublic, StatePublic, Trip
+
+log = logging.getLogger(__name__)
+
+STATE_PERIOD_S = 0.25
+HEALTH_PERIOD_S = 1.0
+
+
+def _version() -> str:
+    try:
+        return metadata.version("softarm")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def health_of(link: ControlLink) -> HealthPublic:
+    """Whether the control process is alive, its heartbeat's age and the loop's timing."""
+    client = link.peek()
+    if client is None:
+        return HealthPublic(status="down", version=_version(), control_alive=False, control_pid=None,
+                            heartbeat_age_s=None, driver=None, simulated=None)  # fmt: skip
+    alive = client.seg.writer_alive(1.0)
+    stats = client.stats()
+    timing = {k: v for k, v in stats.items() if k != "seq"}
+    return HealthPublic(
+        status="ok" if alive else "degraded",
+        version=_version(),
+        control_alive=alive,
+        control_pid=client.seg.writer_pid,
+        heartbeat_age_s=round(client.seg.heartbeat_age_s(), 4),
+        driver=client.seg.info.get("driver"),
+        simulated=client.seg.info.get("simulated"),
+        angle_limit_rad=client.seg.info.get("angle_limit_rad"),
+        timing=timing,
+    )
+
+
+def _estimate(client: ControlClient, row: np.ndarray, updates: float) -> EstimatePublic | None:
+    """The adaptive law's estimate from the latest sample (None under another law: NaN there)."""
+    ratio = float(row[CH["adapt_A_ratio"]])
+    if not math.isfinite(ratio):
+        return None
+    model, _ = client.model_in_force()
+    return EstimatePublic(A_ratio=ratio, A_r2_nm_per_rad=ratio * model.stiffness_nm_per_rad,
+                          model_A_r2_nm_per_rad=model.stiffness_nm_per_rad,
+                          friction_nm=float(row[CH["adapt_friction_nm"]]),
+                          updates=int(updates) if math.isfinite(updates) else 0)  # fmt: skip
+
+
+def state_of(client: ControlClient) -> StatePublic | None:
+    """The latest sample and the controller's status (None before the first sample)."""
+    st = client.state()
+    row = client.seg.latest()
+    if row is None:
+        return None
+    presets = client.presets
+    fault = int(st["fault"])
+    return StatePublic(
+        t_s=float(row[CH["t_s"]]),
+        mode=presets[int(st["controller"])],
+        law=LAW_NAMES.get(Law(int(st["law"])), "unknown"),
+        angle_rad=float(row[CH["angle_rad"]]),
+        velocity_rad_s=float(row[CH["velocity_rad_s"]]),
+        reference_rad=float(row[CH["reference_rad"]]),
+        dp_cmd_kgcm2=float(row[CH["dp_cmd_kgcm2"]]),
+        p1_kgcm2=float(row[CH["p1_kgcm2"]]),
+        p2_kgcm2=float(row[CH["p2_kgcm2"]]),
+        torque_est_nm=float(row[CH["torque_est_nm"]]),
+        torque_meas_nm=float(row[CH["torque_meas_nm"]]),
+        torque_ref_nm=float(row[CH["torque_ref_nm"]]),
+        inertia_kgm2=float(row[CH["inertia_kgm2"]]),
+        load_kg=st["load_kg"],
+        trip=Trip(cause=client.fault_name(fault), t_s=st["fault_t_s"]) if fault else None,
+        plan_active=bool(st["plan_active"]),
+        estimate=_estimate(client, row, st["adapt_updates"]),
+    )
+
+
+def shown(state: StatePublic) -> tuple[Any, ...]:
+    """What the panel shows of the state (the rest it draws from telemetry): a change is an event."""
+    est = state.estimate
+    return (state.mode, state.law, round(state.reference_rad, 6), state.trip, state.plan_active, state.load_kg,
+            None if est is None else (round(est.A_ratio, 4), round(est.friction_nm, 4), est.updates))  # fmt: skip
+
+
+async def watch_status(bus: EventBus, link: ControlLink, leases: LeaseManager) -> None:
+    """Publish `state` on a change of what the panel shows, `health` every second and `lease` when
+    one lapses (a take, renewal or release is announced by its route)."""
+    last_shown: tuple[Any, ...] | None = None
+    holder: str | None = None
+    ticks_per_health = max(1, round(HEALTH_PERIOD_S / STATE_PERIOD_S))
+    n = 0
+    while True:
+        try:
+            if n % ticks_per_health == 0:
+                bus.publish("health", **json_safe(health_of(link).model_dump(mode="json")))
+            n += 1
+            client = link.peek()
+            state = state_of(client) if client is not None and client.seg.writer_alive(1.0) else None
+            if state is not None and shown(state) != last_shown:
+                last_shown = shown(state)
+                bus.publish("state", **json_safe(state.model_dump(mode="json")))
+            lease = leases.current()
+            now_holder = lease.holder if lease is not None else None
+            if holder is not None and now_holder is None:
+                bus.publish("lease", holder=None, lapsed=holder)
+            holder = now_holder
+        except (shm.SegmentError, OSError, ValueError):
+            log.debug("status watcher: control process unavailable", exc_info=True)
+        except Exception:  # the watcher must outlive a bad read
+            log.exception("status watcher")
+        await asyncio.sleep(STATE_PERIOD_S)
