@@ -55,7 +55,7 @@ class EventBus:
         """
         with self._lock:
             self.seq += 1
-            event = {"type": event_type, "seq": self.seq, "wall_s": time.time(), **data}
+            event = {**data, "type": event_type, "seq": self.seq, "wall_s": time.time()}  # the bus's keys win
             if self._loop is not None:
                 self._loop.call_soon_threadsafe(self._deliver, event)
 
@@ -122,7 +122,7 @@ async def watch_state(
     link: Any,
     period_s: float = 0.05,
     data_root: Path | None = None,
-    on_trip: Callable[[], None] | None = None,
+    on_trip: Callable[[], object] | None = None,
 ) -> None:
     """Turn the control process's state into events (mode, trip, run, process up/down), and the
     catalog into run_saved; `on_trip` runs after each trip's event (it ends a replay)."""

@@ -76,12 +76,6 @@ def jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     return out
 
 
-def _end_replay(services: Services) -> None:
-    """A trip ends a replay: every 3D view shows the live joint in a fault."""
-    if services.replay.stop():
-        replay.publish(services, services.replay.state())
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The API server for one control process (settings.segment)."""
     settings = settings or get_settings()
@@ -94,6 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         sweeps=SweepJobs(settings.data_root),
     )
     hub = TelemetryHub(settings.segment)
+    services.replay.on_change = lambda state: services.events.publish("replay", **state.model_dump())
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -102,7 +97,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             services.events,
             services.link,
             data_root=services.settings.data_root,
-            on_trip=functools.partial(_end_replay, services),
+            on_trip=services.replay.stop,  # a trip ends a replay: every view shows the live joint in its fault
         )
         status = watch_status(services.events, services.link, services.leases)
         tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher), asyncio.create_task(status)]

@@ -44,7 +44,7 @@ class ReplayState(_Out):
     duration_s: float = Field(0.0, description="The run's length.")
     playing: bool = False
     speed: float = 1.0
-    seq: int = Field(0, description="Increments on every change (seek, pause, speed, start, stop).")
+    version: int = Field(0, description="Increments on every change (seek, pause, speed, start, stop).")
 
 
 @dataclass
@@ -58,20 +58,29 @@ class _Anchor:
 
 
 class Replay:
-    """The transport, thread-safe (sync routes run in a thread pool, the watcher on the loop)."""
+    """The transport, thread-safe (sync routes run in a thread pool, the watcher on the loop).
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+    Each change is published (`on_change`, the `replay` event) under the transport's lock, so
+    the events leave in the order of the changes and a follower never ends on an older one.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic,
+                 on_change: Callable[[ReplayState], None] | None = None) -> None:  # fmt: skip
         self._clock = clock
+        self.on_change = on_change
         self._lock = threading.Lock()
         self._anchor: _Anchor | None = None
-        self._seq = 0
+        self._version = 0
 
     def state(self) -> ReplayState:
         """The state now: a playing replay's time advanced from its anchor, held at the run's end."""
         with self._lock:
-            a, seq = self._anchor, self._seq
+            return self._state()
+
+    def _state(self) -> ReplayState:
+        a, version = self._anchor, self._version
         if a is None:
-            return ReplayState(active=False, seq=seq)
+            return ReplayState(active=False, version=version)
         t = a.t_s + (a.speed * (self._clock() - a.at_s) if a.playing else 0.0)
         at_end = t >= a.duration_s
         return ReplayState(
@@ -81,16 +90,22 @@ class Replay:
             duration_s=a.duration_s,
             playing=a.playing and not at_end,
             speed=a.speed,
-            seq=seq,
+            version=version,
         )
+
+    def _changed(self) -> ReplayState:
+        self._version += 1
+        state = self._state()
+        if self.on_change is not None:
+            self.on_change(state)
+        return state
 
     def set(self, req: ReplayRequest, duration_s: float) -> ReplayState:
         """Start, seek, pause/play or change speed (the whole transport in one request)."""
         with self._lock:
-            self._seq += 1
             t = min(req.t_s, duration_s)
             self._anchor = _Anchor(req.run_id, duration_s, t, self._clock(), req.playing, req.speed)
-        return self.state()
+            return self._changed()
 
     def stop(self) -> bool:
         """Back to live; False if no replay was shown."""
@@ -98,5 +113,5 @@ class Replay:
             if self._anchor is None:
                 return False
             self._anchor = None
-            self._seq += 1
+            self._changed()
         return True

@@ -14,30 +14,25 @@ from pydantic_core import PydanticCustomError
 
 from app.analysis import Identification, RuleGains, SampledStability, UltimateGain
 from app.analysis.stability import ComplexPair
-from app.control.gains import PRESETS, TAU_LIMIT_MAX_NM, Offer
+from app.control.gains import TAU_LIMIT_MAX_NM, Offer
 from app.experiments.plans import Plan, SinePlan
+from app.experiments.request import (
+    FORCE_DESCRIPTION,
+    ControllerName,
+    Gains,
+    StrictIn,
+)
 from app.experiments.runfile import RUN_ID_PATTERN
 from app.ident.profiles import RIG_PATTERN
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 from app.units import annotate_properties
 from drivers.params import Count, JointParams, Real
 
-ControllerName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
-
-GainIn = Real | Annotated[str, Field(max_length=32)]
-"""A gain as a client sends it: a number (never a bool), or a text (the torque loop's feedback).
-
-Finite (every request model refuses inf and NaN); each key's range is its gains model's
-(app.control.gains), checked with the preset so the 422 names the key and its bounds.
-"""
 GainValue = int | float | str
 """A gain as the server reports it (ratio is an int, feedback a text)."""
 
 
-class _In(BaseModel):
-    """Every request: unknown fields refused, numbers finite (`1e400` parses as inf: refused)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra=annotate_properties)
+_In = StrictIn
 
 
 class _Out(BaseModel):
@@ -95,7 +90,7 @@ class StatePublic(_Out):
 
 
 class PresetPublic(_Out):
-    name: ControllerName  # type: ignore[valid-type]
+    name: ControllerName
     law: str
     description: str
     defaults: dict[str, GainValue]
@@ -104,7 +99,7 @@ class PresetPublic(_Out):
 
 
 class ControllerPublic(_Out):
-    mode: ControllerName  # type: ignore[valid-type]
+    mode: ControllerName
     law: str
     gains: dict[str, GainValue] = Field(description="The active controller's gains.")
     all_gains: dict[str, dict[str, GainValue]] = Field(description="Every controller's current gains.")
@@ -112,21 +107,17 @@ class ControllerPublic(_Out):
 
 
 class ModeUpdate(_In):
-    mode: ControllerName  # type: ignore[valid-type]
-
-
-Gains = Annotated[dict[str, GainIn], Field(max_length=32, description="Gains by key (Kp, Ki, Kd, Kp_pos, ...).")]
-FORCE_DESCRIPTION = "Apply even if the stability analysis calls the gains unstable (or finds no verdict)."
+    mode: ControllerName
 
 
 class GainsUpdate(_In):
-    mode: ControllerName  # type: ignore[valid-type]
+    mode: ControllerName
     gains: Gains
     force: StrictBool = Field(False, description=FORCE_DESCRIPTION)
 
 
 class AnalysisRequest(_In):
-    mode: ControllerName  # type: ignore[valid-type]
+    mode: ControllerName
     gains: Gains = Field(default_factory=dict)
     plant: dict[str, Real] = Field(
         default_factory=dict,
@@ -212,16 +203,6 @@ class SetpointUpdate(_In):
     angle_rad: Real | None = Field(None, ge=-math.pi, le=math.pi, description="Within the joint's limits.")
     torque_nm: Real | None = Field(None, ge=-TAU_LIMIT_MAX_NM, le=TAU_LIMIT_MAX_NM,
                                    description="Within the torque loop's tau_limit (torque mode).")  # fmt: skip
-
-
-class ExperimentCreate(_In):
-    plan: Plan = Field(description='A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.')
-    controller: ControllerName = Field(  # type: ignore[valid-type]
-        description="The preset that runs it (required: an experiment never picks its own).",
-        json_schema_extra={"x-preferred": "pi-mbpi"},  # what an interface proposes: the paper's proposal
-    )
-    gains: Gains | None = None
-    force: StrictBool = Field(False, description=FORCE_DESCRIPTION)
 
 
 class ExperimentPublic(_Out):
@@ -373,7 +354,7 @@ class SweepCreate(_In):
     """A sweep: simulated points in a child process, never the live loop, so its gains pass no
     stability gate; every value is bounded all the same (each gain, plant key and count)."""
 
-    controller: ControllerName  # type: ignore[valid-type]
+    controller: ControllerName
     plan: Plan = Field(default_factory=SinePlan, description="The plan every point runs.")
     grid: list[Annotated[str, Field(max_length=256)]] = Field(
         min_length=1, max_length=8, description="Axes: KEY=START:STOP:N or KEY=a,b,c."

@@ -1,9 +1,10 @@
 """What the panel shows of the server and its control process, as one function each, pushed as events.
 
 `health_of` and `state_of` answer GET /api/health and GET /api/state, and `watch_status`
-publishes the same models on `/ws/events` (`health` every second, `state` when what the panel
-shows of it changes, at most STATE_PERIOD_S apart; `lease` when a lease lapses), so a panel
-needs no timers: it takes one snapshot when its events socket opens and then follows events.
+publishes the same models on `/ws/events` (`health` every second; `state` when what the panel
+shows of it changes, checked every STATE_PERIOD_S, and with each health, so a client that lost
+an event is right again within a second; `lease` when a lease lapses), so a panel needs no
+timers: it takes one snapshot when its events socket opens and then follows events.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ HEALTH_PERIOD_S = 1.0
 
 
 def _version() -> str:
+    """The installed softarm's version ("unknown" from a source tree that was never installed)."""
     try:
         return metadata.version("softarm")
     except metadata.PackageNotFoundError:
@@ -102,28 +104,34 @@ def state_of(client: ControlClient) -> StatePublic | None:
     )
 
 
-def shown(state: StatePublic) -> tuple[Any, ...]:
-    """What the panel shows of the state (the rest it draws from telemetry): a change is an event."""
+def shown(state: StatePublic) -> Any:
+    """What the panel shows of the state (the rest it draws from telemetry): a change is an event.
+
+    JSON-safe, so a NaN (which equals nothing, itself included) is not a change every time.
+    """
     est = state.estimate
-    return (state.mode, state.law, round(state.reference_rad, 6), state.trip, state.plan_active, state.load_kg,
-            None if est is None else (round(est.A_ratio, 4), round(est.friction_nm, 4), est.updates))  # fmt: skip
+    estimate = None if est is None else [round(est.A_ratio, 4), round(est.friction_nm, 4), est.updates]
+    trip = state.trip.model_dump() if state.trip else None
+    return json_safe([state.mode, state.law, round(state.reference_rad, 6), trip, state.plan_active, state.load_kg,
+                      estimate])  # fmt: skip
 
 
 async def watch_status(bus: EventBus, link: ControlLink, leases: LeaseManager) -> None:
     """Publish `state` on a change of what the panel shows, `health` every second and `lease` when
     one lapses (a take, renewal or release is announced by its route)."""
-    last_shown: tuple[Any, ...] | None = None
+    last_shown: Any = None
     holder: str | None = None
     ticks_per_health = max(1, round(HEALTH_PERIOD_S / STATE_PERIOD_S))
     n = 0
     while True:
         try:
-            if n % ticks_per_health == 0:
-                bus.publish("health", **json_safe(health_of(link).model_dump(mode="json")))
+            health_tick = n % ticks_per_health == 0
             n += 1
+            if health_tick:
+                bus.publish("health", **json_safe(health_of(link).model_dump(mode="json")))
             client = link.peek()
             state = state_of(client) if client is not None and client.seg.writer_alive(1.0) else None
-            if state is not None and shown(state) != last_shown:
+            if state is not None and (health_tick or shown(state) != last_shown):
                 last_shown = shown(state)
                 bus.publish("state", **json_safe(state.model_dump(mode="json")))
             lease = leases.current()

@@ -12,20 +12,16 @@ Paths are stored relative to the data directory and never leave it.
 from __future__ import annotations
 
 import builtins
-import contextlib
 import json
 import logging
 import math
 import os
 import sqlite3
-import threading
-import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
+from app.experiments._sqlite import SqliteStore
 from app.experiments.runfile import RunMeta, RunStatus
 from app.settings import load_settings
 
@@ -34,8 +30,6 @@ logger = logging.getLogger(__name__)
 CATALOG_FILENAME = "catalog.sqlite"
 SCHEMA_VERSION = 2
 """Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep)."""
-
-BUSY_TIMEOUT_S = 30.0
 
 HEADLINE_METRICS: tuple[str, ...] = (
     "rise_time_s",
@@ -164,7 +158,7 @@ def _row_values(meta: RunMeta, relpath: str) -> tuple[Any, ...]:
     )
 
 
-class Catalog:
+class Catalog(SqliteStore):
     """The runs of one data directory; safe to use from several threads and processes at once.
 
     Usable as a context manager (``with Catalog(d) as cat:``) to close its connections.
@@ -178,84 +172,11 @@ class Catalog:
         """
         root = Path(data_dir).expanduser().resolve() if data_dir is not None else load_settings().data_root
         self.root: Path = root
-        self.db_path: Path = root / CATALOG_FILENAME
-        self._local = threading.local()
-        self._lock = threading.Lock()
-        self._conns: builtins.list[tuple[int, sqlite3.Connection]] = []
         runs_dir(root).mkdir(parents=True, exist_ok=True)
+        super().__init__(root / CATALOG_FILENAME)
         self._init_schema()
 
-    # -- connections ------------------------------------------------------------------------
-
-    def _connect(self) -> sqlite3.Connection:
-        # check_same_thread=False only so that close() may close every thread's connection;
-        # each connection is otherwise used by the thread that opened it.
-        conn = sqlite3.connect(self.db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None, check_same_thread=False)
-        conn.row_factory = sqlite3.Row
-        conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
-        # WAL + NORMAL: a commit survives a process crash; a power cut may lose the last few
-        # commits but never corrupts the database. The run files are the record, not this index.
-        conn.execute("PRAGMA synchronous = NORMAL")
-        return conn
-
-    def _conn(self) -> sqlite3.Connection:
-        """This thread's connection; a new one after a fork (never share one across processes)."""
-        pid = os.getpid()
-        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
-        if conn is None or getattr(self._local, "pid", None) != pid:
-            conn = self._connect()
-            self._local.conn, self._local.pid = conn, pid
-            with self._lock:
-                self._conns.append((pid, conn))
-        return conn
-
-    def close(self) -> None:
-        """Close this process's connections (the catalog reopens them on the next call)."""
-        pid = os.getpid()
-        with self._lock:
-            mine = [c for p, c in self._conns if p == pid]
-            self._conns = []
-            self._local = threading.local()
-        for conn in mine:
-            conn.close()
-
-    def __enter__(self) -> Catalog:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-    def __del__(self) -> None:
-        with contextlib.suppress(Exception):  # interpreter shutdown: nothing useful left to do
-            self.close()
-
-    @contextlib.contextmanager
-    def _write(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction that takes the write lock up front (no deadlock on upgrade)."""
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
-        try:
-            yield conn
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
-        conn.execute("COMMIT")
-
     def _init_schema(self) -> None:
-        # WAL lets readers run while a writer commits; the mode is stored in the database file.
-        # Switching to it needs an exclusive lock and SQLite may refuse at once (no busy wait)
-        # while another process is creating the same catalog, so retry until the timeout.
-        deadline = time.monotonic() + BUSY_TIMEOUT_S
-        while True:
-            try:
-                self._conn().execute("PRAGMA journal_mode = WAL")
-                break
-            except sqlite3.OperationalError as exc:
-                if "locked" not in str(exc) or time.monotonic() > deadline:
-                    raise
-                time.sleep(0.01)
         with self._write() as conn:
             version = int(conn.execute("PRAGMA user_version").fetchone()[0])
             if version > SCHEMA_VERSION:

@@ -9,13 +9,14 @@ from fastapi import APIRouter, HTTPException, Path, status
 from pydantic import ValidationError
 
 from app.experiments.plans import PLAN_ADAPTER, Plan, check_plan_controller, runs_controller
+from app.experiments.request import ExperimentCreate
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
-from backend.schemas import ERRORS, ExperimentCreate, ExperimentPublic, Ok
+from backend.schemas import ERRORS, ExperimentPublic, Ok
 
 router = APIRouter(prefix="/api/experiments", tags=["experiments"], responses=ERRORS)
 

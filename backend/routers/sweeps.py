@@ -77,7 +77,7 @@ async def start(body: SweepCreate, who: TokenDep, services: ServicesDep) -> Swee
 
 
 @router.get("/axes")
-def axes(_: TokenDep, controller: ControllerName = "pi-mbpi") -> list[SweepAxisPublic]:  # type: ignore[valid-type]
+def axes(_: TokenDep, controller: ControllerName = "pi-mbpi") -> list[SweepAxisPublic]:
     """What a sweep of this controller can span, each with a range to start from: the plant's
     parameters and the controller's gains (its preset's value halved to doubled)."""
     return [SweepAxisPublic(key=a.key, kind=a.kind, label=label_of(a.key), unit=unit_of(a.key), start=a.start,  # type: ignore[arg-type]

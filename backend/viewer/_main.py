@@ -84,9 +84,12 @@ def run_viewer(
 
 
 def _frame(source: SegmentSource, replay: ReplayFollower | None) -> Snapshot:
-    """What to draw now: the replayed run's frame while the API server's transport says so, else live."""
+    """What to draw now: the replayed run's frame while the API server's transport says so, else
+    live; live whatever the transport says when the control process is down or tripped."""
     live = source.poll()
-    frame = replay.frame(live.info) if replay is not None else None
+    if replay is None or live.status != "live" or (live.state or {}).get("fault", 0.0):
+        return live
+    frame = replay.frame(live.info)
     return frame if frame is not None else live
 
 

@@ -32,6 +32,8 @@ from backend.viewer._source import Snapshot
 log = logging.getLogger(__name__)
 
 FETCH_TIMEOUT_S = 30.0
+VIEW_CHANNELS = ("angle_rad", "reference_rad", "dp_cmd_kgcm2", "p1_kgcm2", "p2_kgcm2", "fault")
+"""What a frame draws (scene_pose, scene_caption, readout): the run's other channels are not kept."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,7 @@ class RecordedRun:
 
     @classmethod
     def from_file(cls, path: str | Path) -> RecordedRun:
+        """The run in the file at `path` (ValueError for one with no samples)."""
         meta, data = read_run(path)
         t = np.asarray(data["t_s"], dtype=np.float64)
         if t.size == 0:
@@ -59,7 +62,7 @@ class RecordedRun:
         return cls(
             meta=meta,
             t_s=t,
-            channels={k: np.asarray(v, dtype=np.float64) for k, v in data.items()},
+            channels={k: np.asarray(v, dtype=np.float64) for k, v in data.items() if k in VIEW_CHANNELS},
             geometry=TestbedGeometry.from_plant_doc(meta.plant) if meta.plant else TestbedGeometry.from_params(),
             load_kg=load_kg,
             load_at_s=float(plan.get("attach_at_s", 0.0) or 0.0),
@@ -68,6 +71,7 @@ class RecordedRun:
 
     @property
     def duration_s(self) -> float:
+        """Run time of the last sample."""
         return float(self.t_s[-1])
 
     def index_at(self, t_s: float) -> int:
@@ -122,14 +126,18 @@ class ReplayFollower:
         self._lock = threading.Lock()
         self._transport: _Transport | None = None
         self._run: RecordedRun | None = None
+        self._version = -1  # the newest transport state taken (a reconnect starts again)
+        self._failed: str | None = None  # a run that could not be loaded (not fetched again until another is asked)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._follow, name="replay-follower", daemon=True)
 
     def start(self) -> ReplayFollower:
+        """Follow in a thread of its own (a daemon: it never holds the viewer's exit)."""
         self._thread.start()
         return self
 
     def close(self) -> None:
+        """Stop following (within half a second)."""
         self._stop.set()
 
     def frame(self, info: Mapping[str, Any]) -> Snapshot | None:
@@ -144,7 +152,15 @@ class ReplayFollower:
     # -- the thread ----------------------------------------------------------------------
 
     def apply(self, state: Mapping[str, Any]) -> None:
-        """Take a transport state (GET /api/viewer/replay or a `replay` event); loads a new run."""
+        """Take a transport state (GET /api/viewer/replay or a `replay` event); loads a new run.
+
+        An older state than one taken (by its version) is dropped. While a new run loads, and if
+        it cannot be loaded, the view is live, never the previous run under the new one's name.
+        """
+        version = int(state.get("version", 0))
+        if version <= self._version:
+            return
+        self._version = version
         if not state.get("active"):
             with self._lock:
                 self._transport = None
@@ -153,9 +169,15 @@ class ReplayFollower:
         with self._lock:
             run = self._run
         if run is None or run.meta.run_id != run_id:
+            with self._lock:
+                self._transport = None
+            if run_id == self._failed:
+                return
             run = self._fetch(run_id)
             if run is None:
+                self._failed = run_id
                 return
+            self._failed = None
         duration_s = min(float(state["duration_s"]) or run.duration_s, run.duration_s)
         tr = _Transport(run_id, float(state["t_s"]), time.monotonic(), bool(state["playing"]), float(state["speed"]),
                         duration_s)  # fmt: skip
@@ -181,7 +203,7 @@ class ReplayFollower:
             return None
 
     def _follow(self) -> None:
-        backoff = 0.5
+        backoff_s = 0.5
         ws_url = "ws" + self.api_url[4:] + "/ws/events" if self.api_url.startswith("http") else self.api_url
         while not self._stop.is_set():
             try:
@@ -189,8 +211,9 @@ class ReplayFollower:
                     r = httpx.get(f"{self.api_url}/api/viewer/replay", headers=self.headers, timeout=5.0,
                                   trust_env=False)  # fmt: skip
                     r.raise_for_status()
+                    self._version = -1  # a restarted server counts its versions from 0 again
                     self.apply(r.json())
-                    backoff = 0.5
+                    backoff_s = 0.5
                     while not self._stop.is_set():
                         try:
                             text = ws.recv(timeout=0.5)
@@ -200,6 +223,8 @@ class ReplayFollower:
                         if isinstance(event, dict) and event.get("type") == "replay":
                             self.apply(event)
             except (OSError, websockets.exceptions.WebSocketException, httpx.HTTPError, ValueError) as exc:
-                log.debug("replay follower: %s; retrying in %.1f s", exc, backoff)
-            self._stop.wait(backoff)
-            backoff = min(backoff * 2.0, 5.0)
+                log.debug("replay follower: %s; retrying in %.1f s", exc, backoff_s)
+            except Exception:  # the follower must outlive any one bad state or file
+                log.exception("replay follower (retrying in %.1f s)", backoff_s)
+            self._stop.wait(backoff_s)
+            backoff_s = min(backoff_s * 2.0, 5.0)

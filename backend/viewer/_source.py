@@ -33,7 +33,7 @@ class Snapshot:
         state: the loop's state record (None when down).
         info: the segment's published extras (presets, laws, faults, ...).
         geometry: the testbed drawn, from the segment's plant document.
-        generation: increments on every (re)attach, so the view knows to redraw the frame.
+        generation: counts the (re)attaches to a control process (1 for the first).
         recorded: a replay's (run_id, controller).
     """
 

@@ -97,7 +97,10 @@ window.setInterval(() => {
 // State, health, lease, the experiment and the replay: one snapshot when the events socket
 // opens, then the events (the server pushes `state` on a change and `health` every second).
 let lastMode = "";
+let lastStateT = -Infinity; // an answer older than the newest state shown is dropped
 function showState(st: Answer<Schemas["StatePublic"]>): void {
+  if (st.t_s < lastStateT) return;
+  lastStateT = st.t_s;
   showTrip(st.trip);
   controller.showEstimate(st.estimate);
   setpoint.setTorqueMode(st.law === "torque");
@@ -120,8 +123,12 @@ async function fetchState(): Promise<void> {
 }
 
 async function fetchHealth(): Promise<void> {
-  const r = await api.GET("/api/health");
-  showServerHealth(r.data ?? null);
+  try {
+    const r = await api.GET("/api/health");
+    showServerHealth(r.data ?? null);
+  } catch {
+    showServerHealth(null); // unreachable: the events socket's reconnect brings the next snapshot
+  }
 }
 
 /** Everything the events keep current, read once (on open: events sent while away are gone). */
@@ -130,6 +137,7 @@ async function snapshot(): Promise<void> {
   try {
     await controller.refresh();
     lastMode = "";
+    lastStateT = -Infinity; // a restarted control process counts its time from 0 again
     await fetchState();
     void controller.analyse();
   } catch {
@@ -147,8 +155,13 @@ connectEvents({
   onClose: (code) => (code === 4401 ? showTokenNeeded() : showServerHealth(null)),
   onEvent: (ev) => {
     if (ev.type === "state") showState(ev as unknown as Answer<Schemas["StatePublic"]>);
+    if (ev.type === "trip") showTrip({ cause: String(ev.cause), t_s: Number(ev.t_s) }); // at once, not at the next state
+    if (ev.type === "reset") showTrip(null);
     if (ev.type === "health") showServerHealth(ev as unknown as Answer<Schemas["HealthPublic"]>);
-    if (ev.type === "control" && ev.alive) void snapshot(); // a (re)started control process
+    if (ev.type === "control" && ev.alive) {
+      lastStateT = -Infinity; // a (re)started control process: its time starts again
+      void snapshot();
+    }
     if (ev.type === "gains") void controller.refresh();
     if (ev.type === "lease") void lease.refresh();
     if (ev.type === "replay") replay.apply(ev as unknown as Answer<Schemas["ReplayState"]>);

@@ -3,12 +3,12 @@
 // angle and Δp plotted with a cursor at the time the 3D view shows. The clock runs here from the
 // last state (an answer or a `replay` event): only a seek, a pause or a change of speed is sent.
 import uPlot from "uplot";
-import { api, errorText, must, type Answer, type Schemas } from "./api/client";
+import { api, errorText, type Answer, type Schemas } from "./api/client";
 import { fmt, h, toast } from "./dom";
 import { DEG } from "./units";
 
 type State = Answer<Schemas["ReplayState"]>;
-const LIVE: State = { active: false, run_id: null, t_s: 0, duration_s: 0, playing: false, speed: 1, seq: 0 };
+const LIVE: State = { active: false, run_id: null, t_s: 0, duration_s: 0, playing: false, speed: 1, version: 0 };
 const SPEEDS = [0.25, 0.5, 1, 2, 4, 8];
 /** While the slider is dragged, seeks are sent at most this often. */
 const SEEK_EVERY_MS = 100;
@@ -94,10 +94,10 @@ export class ReplayPanel {
     return this.state.playing && this.nowS() < this.state.duration_s;
   }
 
-  /** A state from the server (its answer or a `replay` event); `fresh` takes it whatever its seq
-   * (a restarted server counts from 0 again). */
+  /** A state from the server (its answer or a `replay` event); `fresh` takes it whatever its
+   * version (a restarted server counts from 0 again). */
   apply(s: State, fresh = false): void {
-    if (!fresh && s.seq < this.state.seq) return; // an older answer overtaken by an event
+    if (!fresh && s.version < this.state.version) return; // an older answer overtaken by an event
     this.state = s;
     this.anchorMs = performance.now();
     this.tab.classList.toggle("replaying", s.active);
@@ -109,6 +109,8 @@ export class ReplayPanel {
     }
     this.title.textContent = `REPLAY ${s.run_id ?? ""}`;
     this.slider.max = String(s.duration_s);
+    if (![...this.speedSel.options].some((o) => Number(o.value) === s.speed))
+      this.speedSel.append(h("option", { value: s.speed }, `${s.speed}×`)); // another client's speed
     this.speedSel.value = String(s.speed);
     if (s.run_id && s.run_id !== this.plotRun) void this.loadPlot(s.run_id);
     window.cancelAnimationFrame(this.frame);
@@ -176,15 +178,22 @@ export class ReplayPanel {
   /** The run's reference, angle (°) and Δp (kg/cm²) against run time, the cursor over them. */
   private async loadPlot(runId: string): Promise<void> {
     this.plotRun = runId;
-    const sig = must(
-      await api.GET("/api/runs/{run_id}/signals", {
-        params: {
-          path: { run_id: runId },
-          query: { channels: "reference_rad,angle_rad,dp_cmd_kgcm2", max_samples: 3000 },
-        },
-      }),
-    );
+    this.plot?.destroy();
+    this.plot = null; // never the previous run's plot under this one's title
+    const r = await api.GET("/api/runs/{run_id}/signals", {
+      params: {
+        path: { run_id: runId },
+        query: { channels: "reference_rad,angle_rad,dp_cmd_kgcm2", max_samples: 3000 },
+      },
+    });
     if (this.plotRun !== runId) return; // another run was picked meanwhile
+    if (!r.data) {
+      this.plotRun = null;
+      this.plotBox.replaceChildren(h("p", { class: "muted" }, `the run's signals: ${errorText(r.error)}`));
+      return;
+    }
+    const sig = r.data;
+    this.plotBox.replaceChildren();
     const col = (name: string, scale = 1): number[] => (sig.channels[name] ?? []).map((v) => (v ?? NaN) * scale);
     const t = col("t_s");
     const t0 = t[0] ?? 0;
@@ -194,7 +203,6 @@ export class ReplayPanel {
       col("angle_rad", DEG),
       col("dp_cmd_kgcm2"),
     ];
-    this.plot?.destroy();
     this.plot = new uPlot(
       {
         title: `${runId}: angle (°) and Δp (kg/cm²)`,

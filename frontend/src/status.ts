@@ -111,6 +111,8 @@ export class LeaseBox {
     this.status = r.data;
     if (this.mine && (r.data.expires_s ?? 0) < RENEW_BEFORE_S + 2)
       await this.take(false, true); // renew before it lapses
+    else if (this.mine)
+      this.renewIn(r.data.expires_s ?? 0); // a reloaded page keeps renewing its lease
     else if (!r.data.held && currentLeaseId())
       await this.take(false, true); // a restarted server forgot it: nobody else has it
     else if (r.data.holder !== holderName() && currentLeaseId()) setLeaseId(null); // taken over
@@ -134,7 +136,13 @@ export class LeaseBox {
 
   async take(force: boolean, quiet = false): Promise<void> {
     if (force && !quiet && !window.confirm(`${this.status?.holder} holds the lease. Take it over?`)) return;
-    const r = await api.POST("/api/lease", { body: { holder: holderName(), force } });
+    let r;
+    try {
+      r = await api.POST("/api/lease", { body: { holder: holderName(), force } });
+    } catch {
+      if (quiet && this.mine) this.retryRenewal(); // the server is restarting: try again soon
+      return;
+    }
     if (r.error || !r.data) {
       toast(`lease: ${errorText(r.error)}`, "error");
       return;
@@ -142,9 +150,19 @@ export class LeaseBox {
     setLeaseId(r.data.lease_id);
     this.status = { held: true, holder: r.data.holder, expires_s: r.data.expires_s };
     this.render();
+    this.renewIn(r.data.expires_s);
+  }
+
+  /** Renew a lease of `expiresS` left before it lapses. */
+  private renewIn(expiresS: number): void {
     window.clearTimeout(this.renewTimer);
-    const inMs = Math.max(r.data.expires_s / 2, r.data.expires_s - RENEW_BEFORE_S) * 1000;
+    const inMs = Math.max(expiresS / 2, expiresS - RENEW_BEFORE_S) * 1000;
     this.renewTimer = window.setTimeout(() => void (this.mine ? this.take(false, true) : undefined), inMs);
+  }
+
+  private retryRenewal(): void {
+    window.clearTimeout(this.renewTimer);
+    this.renewTimer = window.setTimeout(() => void (this.mine ? this.take(false, true) : undefined), 2000);
   }
 
   private async release(): Promise<void> {

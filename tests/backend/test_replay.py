@@ -47,7 +47,7 @@ def test_the_transport_plays_at_its_speed_holds_when_paused_and_stops_at_the_end
     clock.now += 3.0
     assert (replay.state().t_s, replay.state().playing) == (2.5, False)
     assert replay.set(ReplayRequest(run_id="r1", t_s=99.0), duration_s=5.0).t_s == 5.0  # a seek past the end
-    assert paused.seq < replay.state().seq
+    assert paused.version < replay.state().version
     assert replay.stop() and not replay.stop()
     assert not replay.state().active
 
@@ -78,6 +78,15 @@ def step_run(data_dir: Path) -> str:
     return run_experiment(StepPlan(duration_s=1.0), "pi-mbpi", data_dir=data_dir).run_id
 
 
+def test_the_transport_publishes_each_change_in_order_under_its_lock() -> None:
+    seen: list[tuple[int, bool]] = []
+    replay = Replay(on_change=lambda s: seen.append((s.version, s.active)))
+    replay.set(ReplayRequest(run_id="r1"), duration_s=5.0)
+    replay.set(ReplayRequest(run_id="r1", t_s=2.0), duration_s=5.0)
+    assert replay.stop() and not replay.stop()
+    assert seen == [(1, True), (2, True), (3, False)]  # a stop of nothing is no change
+
+
 def test_the_routes_start_seek_and_stop_a_replay_and_announce_each_change(api: TestClient, step_run: str) -> None:
     assert api.get("/api/viewer/replay", headers=AUTH).json()["active"] is False
     assert api.put("/api/viewer/replay", json={"run_id": step_run}).status_code == 401
@@ -96,6 +105,7 @@ def test_the_routes_start_seek_and_stop_a_replay_and_announce_each_change(api: T
         assert s["duration_s"] == pytest.approx(1.0, abs=1e-3)
         event = ws.receive_json()
         assert event["type"] == "replay" and event["run_id"] == step_run and event["t_s"] == 0.5
+        assert (event["version"] == s["version"] and event["seq"] != s["version"]) or event["seq"] > 0
         assert api.delete("/api/viewer/replay", headers=AUTH).json()["active"] is False
         assert ws.receive_json()["type"] == "replay"
 

@@ -130,9 +130,18 @@ def test_the_panels_state_health_and_lease_lapse_come_as_events(segment: str, da
         assert state is not None and state["mode"] == "pi-mbpi" and state["trip"] is None
         assert first("lease", holder=None, lapsed="lapsing") is not None  # nobody released it: it lapsed
         assert client.get("/api/lease", headers=AUTH).json()["held"] is False
-        # Only a change is an event: no two consecutive state events show the same thing.
+        # A state event is a change, or the once-a-second repeat beside a health event (which heals
+        # a client that lost one): never two alike without a health event between them.
         keys = ("mode", "law", "reference_rad", "trip", "plan_active", "load_kg", "estimate")
-        shown = [[e[k] for k in keys] for e in events if e["type"] == "state"]
-        assert shown and all(a != b for a, b in itertools.pairwise(shown))
+        runs: list[list[dict]] = [[]]
+        for e in events:
+            if e["type"] == "health":
+                runs.append([])
+            elif e["type"] == "state":
+                runs[-1].append(e)
+        assert any(runs)
+        for run in runs:
+            shown = [[e[k] for k in keys] for e in run]
+            assert all(a != b for a, b in itertools.pairwise(shown)), shown
         lease = client.post("/api/lease", headers=AUTH, json={"holder": "cleanup", "force": True}).json()["lease_id"]
         client.put("/api/setpoint", headers={**AUTH, "X-Lease": lease}, json={"angle_rad": 0.0})

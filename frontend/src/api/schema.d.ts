@@ -615,8 +615,9 @@ export interface paths {
         get: operations["replay_state_api_viewer_replay_get"];
         /**
          * Replay Set
-         * @description Replay a run in the 3D view (start, seek, play/pause, speed): 404 for no such run, 409 for
-         *     one without signals (a sweep's point, or one still being recorded).
+         * @description Replay a run in the 3D view (start, seek, play/pause, speed): 404 for no such run (or its file
+         *     gone), 409 for one without signals (a sweep's point, one still being recorded) or while the
+         *     loop is tripped (the view must show the live joint in its fault).
          */
         put: operations["replay_set_api_viewer_replay_put"];
         post?: never;
@@ -1750,12 +1751,6 @@ export interface components {
             /** run id */
             run_id: string | null;
             /**
-             * seq
-             * @description Increments on every change (seek, pause, speed, start, stop).
-             * @default 0
-             */
-            seq: number;
-            /**
              * speed
              * @default 1
              */
@@ -1766,6 +1761,12 @@ export interface components {
              * @default 0
              */
             t_s: number;
+            /**
+             * version
+             * @description Increments on every change (seek, pause, speed, start, stop).
+             * @default 0
+             */
+            version: number;
         };
         /**
          * RuleGains

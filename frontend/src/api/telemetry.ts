@@ -104,18 +104,32 @@ export interface EventsOptions {
   onEvent: (ev: ServerEvent) => void;
 }
 
+/** The server sends `health` every second: a socket silent this long is dead (a half-open
+ * connection never closes by itself), so it is closed and opened again. */
+const SILENT_MS = 3500;
+
 /** The events WebSocket (docs/telemetry.md lists them), reconnecting like telemetry. */
 export function connectEvents(opts: EventsOptions): void {
   let backoff = 500;
   const open = () => {
     const proto = location.protocol === "https:" ? "wss" : "ws";
     const ws = new WebSocket(`${proto}://${location.host}/ws/events`);
+    let watchdog: number | undefined;
+    const listen = () => {
+      window.clearTimeout(watchdog);
+      watchdog = window.setTimeout(() => ws.close(), SILENT_MS);
+    };
     ws.onopen = () => {
       backoff = 500;
+      listen();
       opts.onOpen();
     };
-    ws.onmessage = (ev) => opts.onEvent(JSON.parse(ev.data as string) as ServerEvent);
+    ws.onmessage = (ev) => {
+      listen();
+      opts.onEvent(JSON.parse(ev.data as string) as ServerEvent);
+    };
     ws.onclose = (ev) => {
+      window.clearTimeout(watchdog);
       opts.onClose(ev.code);
       setTimeout(open, backoff);
       backoff = Math.min(5000, backoff * 2);
