@@ -16,12 +16,8 @@ from app.analysis import Identification, RuleGains, SampledStability, UltimateGa
 from app.analysis.stability import ComplexPair
 from app.control.gains import TAU_LIMIT_MAX_NM, Offer
 from app.experiments.plans import Plan, SinePlan
-from app.experiments.request import (
-    FORCE_DESCRIPTION,
-    ControllerName,
-    Gains,
-    StrictIn,
-)
+from app.experiments.request import FORCE_DESCRIPTION, ControllerName, Gains, StrictIn
+from app.experiments.request import ExperimentCreate as ExperimentCreate  # a request of this API, made in app
 from app.experiments.runfile import RUN_ID_PATTERN
 from app.ident.profiles import RIG_PATTERN
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
