@@ -10,7 +10,7 @@ import logging
 import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 from fastapi import Depends, HTTPException, Request, Response
 from fastapi.security import APIKeyCookie, APIKeyHeader, APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
@@ -25,6 +25,9 @@ from backend.events import EventBus
 from backend.lease import Lease, LeaseManager
 from backend.replay import Replay
 from backend.sweeps import SweepJobs
+
+if TYPE_CHECKING:
+    from backend.queue import QueueRunner
 
 TOKEN_COOKIE = "softarm_token"
 TOKEN_QUERY = "token"
@@ -46,6 +49,7 @@ class Services:
     sweeps: SweepJobs
     calibration: CalibrationJobs = field(default_factory=CalibrationJobs)
     replay: Replay = field(default_factory=Replay)
+    queue: QueueRunner | None = None  # set by create_app (it needs the rest)
 
 
 # Dependencies are async on purpose: a sync one is run in the thread pool, one thread hop

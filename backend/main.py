@@ -31,7 +31,8 @@ from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
 from backend.panel import mount_panel
-from backend.routers import calibration, controller, experiments, lease, replay, runs, sweeps, system, ws
+from backend.queue import QueueRunner
+from backend.routers import calibration, controller, experiments, lease, queue, replay, runs, sweeps, system, ws
 from backend.routers.viewer_proxy import viewer_router
 from backend.status import watch_status
 from backend.sweeps import SweepJobs
@@ -89,6 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     hub = TelemetryHub(settings.segment)
     services.replay.on_change = lambda state: services.events.publish("replay", **state.model_dump())
+    runner = services.queue = QueueRunner(services)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -100,7 +102,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             on_trip=services.replay.stop,  # a trip ends a replay: every view shows the live joint in its fault
         )
         status = watch_status(services.events, services.link, services.leases)
-        tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher), asyncio.create_task(status)]
+        tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher), asyncio.create_task(status),
+                 asyncio.create_task(runner.run())]  # fmt: skip
         try:
             yield
         finally:
@@ -108,6 +111,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 t.cancel()
             await asyncio.to_thread(services.sweeps.stop_all)  # no sweep outlives its server
             await services.calibration.close()  # nor a calibration sequence its plan
+            await runner.close()
             services.link.close()
 
     app = FastAPI(
@@ -138,7 +142,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _schema_routes(app, settings)
 
     for r in (system.router, controller.router, experiments.router, runs.router, sweeps.router, lease.router,
-              calibration.router, replay.router, ws.router):  # fmt: skip
+              calibration.router, replay.router, queue.router, ws.router):  # fmt: skip
         app.include_router(r)
     # The 3D view (viser, localhost only) behind the token, from the same origin as the panel.
     viser_url = f"http://127.0.0.1:{settings.viser_port}"

@@ -308,6 +308,8 @@ class RunPublic(_Out):
     status: str
     duration_s: float | None
     seed: int | None
+    campaign_id: str | None = Field(None, description="The campaign whose queue ran it.")
+    campaign_item: int | None = Field(None, description="Its item in the campaign (from 0).")
     metrics: RunMetrics
     meta: dict[str, Any] | None = None
 
@@ -515,3 +517,75 @@ class CalibrationJobPublic(_Out):
     rig: str
     quick: bool
     holder: str | None
+
+
+class QueueEntryPublic(_Out):
+    """One run a campaign asked for: where it is in the queue and how it went."""
+
+    entry_id: int
+    campaign_id: str
+    campaign: str = Field(description="The campaign's name.")
+    item: int = Field(description="Its item in the campaign (from 0).")
+    repeat: int = Field(description="Which repeat of the item (from 0).")
+    repeats: int
+    status: Literal["queued", "starting", "running", "completed", "aborted", "failed", "removed"]
+    run_id: str | None
+    detail: str | None = Field(description="Why it ended as it did (aborted, failed, removed).")
+    plan: str
+    controller: str
+    duration_s: float
+    settle_s: float
+    queued_utc: str
+    started_utc: str | None
+    finished_utc: str | None
+
+
+class QueuePublic(_Out):
+    """The queue: whether it runs, what it waits for, the active entry and what is queued."""
+
+    paused: bool
+    stopped: str | None = Field(description="Why it stopped (latched until resume): a trip, an abort, a refusal.")
+    status: str = Field(description="What the runner does or waits for, in words.")
+    allowed_by: str | None = Field(description="The lease holder the queue runs under besides its own lease.")
+    active: QueueEntryPublic | None
+    queued: list[QueueEntryPublic]
+    eta_s: float = Field(description="Until the last queued entry ends (plans and settling), s.")
+
+
+class CampaignAdded(_Out):
+    campaign_id: str
+    entries: list[QueueEntryPublic]
+
+
+class QueueMove(_In):
+    index: int = Field(ge=0, le=100_000, strict=True, description="Its place among the queued (0: next).")
+
+
+class CampaignItemSummary(_Out):
+    """An item's runs: their statuses, and each headline metric as mean and spread over the completed."""
+
+    item: int
+    plan: str
+    controller: str
+    repeats: int
+    runs: list[QueueEntryPublic]
+    metrics: dict[str, dict[str, float | int | None]] = Field(
+        description="metric → {mean, std, min, max, n} over the completed runs (std null for one)."
+    )
+
+
+class CampaignSummary(_Out):
+    campaign_id: str
+    name: str
+    added_utc: str
+    added_by: str
+    entries: dict[str, int] = Field(description="Entries by status.")
+    items: list[CampaignItemSummary]
+
+
+class CampaignListed(_Out):
+    campaign_id: str
+    name: str
+    added_utc: str
+    added_by: str
+    entries: dict[str, int]

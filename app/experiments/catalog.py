@@ -28,8 +28,8 @@ from app.settings import load_settings
 logger = logging.getLogger(__name__)
 
 CATALOG_FILENAME = "catalog.sqlite"
-SCHEMA_VERSION = 2
-"""Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep)."""
+SCHEMA_VERSION = 3
+"""Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep), 3 ``campaign_id``."""
 
 HEADLINE_METRICS: tuple[str, ...] = (
     "rise_time_s",
@@ -63,15 +63,20 @@ CREATE TABLE IF NOT EXISTS runs (
     {", ".join(f"{m} REAL" for m in HEADLINE_METRICS)},
     metrics_json TEXT NOT NULL,
     meta_json TEXT NOT NULL,
-    sweep_id TEXT
+    sweep_id TEXT,
+    campaign_id TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_started ON runs (started_utc);
 CREATE INDEX IF NOT EXISTS runs_plan_kind ON runs (plan_kind, started_utc);
 CREATE INDEX IF NOT EXISTS runs_controller ON runs (controller, started_utc);
 CREATE INDEX IF NOT EXISTS runs_status ON runs (status, started_utc);
 CREATE INDEX IF NOT EXISTS runs_sweep ON runs (sweep_id);
+CREATE INDEX IF NOT EXISTS runs_campaign ON runs (campaign_id, started_utc);
 """
-_MIGRATIONS = {1: "ALTER TABLE runs ADD COLUMN sweep_id TEXT"}  # from version N to N + 1
+_MIGRATIONS = {  # from version N to N + 1
+    1: "ALTER TABLE runs ADD COLUMN sweep_id TEXT",
+    2: "ALTER TABLE runs ADD COLUMN campaign_id TEXT",
+}
 
 _COLUMNS = (
     "run_id",
@@ -86,6 +91,7 @@ _COLUMNS = (
     "metrics_json",
     "meta_json",
     "sweep_id",
+    "campaign_id",
 )
 
 
@@ -155,6 +161,7 @@ def _row_values(meta: RunMeta, relpath: str) -> tuple[Any, ...]:
         json.dumps(metrics),
         meta_json,
         meta.sweep_id,
+        meta.campaign_id,
     )
 
 
@@ -308,6 +315,7 @@ class Catalog(SqliteStore):
         *,
         sweep_id: str | None = None,
         with_sweeps: bool = False,
+        campaign_id: str | None = None,
         order_by: str = "started_utc",
         descending: bool = True,
     ) -> builtins.list[CatalogEntry]:
@@ -317,6 +325,7 @@ class Catalog(SqliteStore):
             plan_kind, controller, status: Exact-match filters; None matches anything.
             sweep_id: Only the points of this sweep. Without it, sweep points are left out
                 unless ``with_sweeps`` (a 10 000-point sweep would bury the experiments).
+            campaign_id: Only the runs of this campaign (its queue's).
             limit: At most this many runs.
             order_by: A column of ``SORTABLE_COLUMNS``, e.g. ``"overshoot_pct"``; NULLs come last.
             descending: Sort direction; ties are broken by run_id in the same direction.
@@ -334,6 +343,9 @@ class Catalog(SqliteStore):
             args.append(sweep_id)
         elif not with_sweeps:
             where.append("sweep_id IS NULL")
+        if campaign_id is not None:
+            where.append("campaign_id = ?")
+            args.append(campaign_id)
         direction = "DESC" if descending else "ASC"
         sql = "SELECT * FROM runs"
         if where:

@@ -126,6 +126,8 @@ class RunMeta(BaseModel):
     sample_rate_hz: float = Field(gt=0.0)
     sweep_id: str | None = Field(None, description="The sweep this run is a point of (no signals kept).")
     gaps: list[RunGap] = Field(default_factory=list, description="Spans of samples the recorder could not read.")
+    campaign_id: str | None = Field(None, description="The campaign whose queue ran it.")
+    campaign_item: int | None = Field(None, ge=0, description="Its item in the campaign (from 0).")
 
     @field_validator("started_utc")
     @classmethod

@@ -501,6 +501,8 @@ class Recorder:
             commands=doc.get("commands", []),
             sample_rate_hz=TICK_HZ,
             gaps=doc.get("gaps", []),
+            campaign_id=(doc.get("campaign") or {}).get("id"),
+            campaign_item=(doc.get("campaign") or {}).get("item"),
         )
 
     def _finalize(self, run_id: str, doc: dict[str, Any], status: str) -> None:

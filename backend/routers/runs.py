@@ -40,6 +40,8 @@ def _public(e: CatalogEntry, meta: bool = False) -> RunPublic:
         status=e.status,
         duration_s=e.duration_s,
         seed=e.seed,
+        campaign_id=e.meta.campaign_id,
+        campaign_item=e.meta.campaign_item,
         metrics=_metrics(e.run_id, e.metrics),
         meta=e.meta.model_dump(mode="json") if meta else None,
     )
@@ -68,11 +70,12 @@ def list_runs(
     controller: str | None = Query(None, max_length=64),
     status: str | None = Query(None, max_length=16),
     sweep: str | None = Query(None, max_length=128, description="Only the points of this sweep (left out otherwise)."),
+    campaign: str | None = Query(None, max_length=128, description="Only the runs of this campaign."),
     limit: int = Query(200, ge=1, le=10_000),
 ) -> list[RunPublic]:
-    """Runs newest first, filtered by plan kind, controller and status; sweep points only by sweep id."""
+    """Runs newest first, filtered by plan kind, controller, status and campaign; sweep points only by sweep id."""
     entries = Catalog(services.settings.data_root).list(
-        plan_kind=plan, controller=controller, status=status, limit=limit, sweep_id=sweep
+        plan_kind=plan, controller=controller, status=status, limit=limit, sweep_id=sweep, campaign_id=campaign
     )
     return [_public(e) for e in entries]
 

@@ -63,12 +63,12 @@ def test_schema(tmp_path: Path) -> None:
     assert (tmp_path / "runs").is_dir()
     with sqlite3.connect(tmp_path / CATALOG_FILENAME) as conn:
         assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == 2
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == 3
         columns = {row[1]: row[2] for row in conn.execute("PRAGMA table_info(runs)")}
     for c in ("run_id", "started_utc", "plan_kind", "controller", "status", "duration_s", "seed", "path"):
         assert c in columns
     assert all(columns[m] == "REAL" for m in HEADLINE_METRICS)
-    assert {"metrics_json", "meta_json", "sweep_id"} <= set(columns)
+    assert {"metrics_json", "meta_json", "sweep_id", "campaign_id"} <= set(columns)
 
 
 def test_a_version_1_catalog_is_migrated_and_keeps_its_runs(tmp_path: Path) -> None:
@@ -77,7 +77,9 @@ def test_a_version_1_catalog_is_migrated_and_keeps_its_runs(tmp_path: Path) -> N
     cat.close()
     with sqlite3.connect(tmp_path / CATALOG_FILENAME) as conn:  # back to what version 1 had
         conn.execute("DROP INDEX runs_sweep")
+        conn.execute("DROP INDEX runs_campaign")
         conn.execute("ALTER TABLE runs DROP COLUMN sweep_id")
+        conn.execute("ALTER TABLE runs DROP COLUMN campaign_id")
         conn.execute("PRAGMA user_version = 1")
     cat = Catalog(tmp_path)
     assert [e.run_id for e in cat.list()] == ["old"]
@@ -88,6 +90,8 @@ def test_a_version_1_catalog_is_migrated_and_keeps_its_runs(tmp_path: Path) -> N
     assert [e.run_id for e in cat.list()] == ["old"]  # sweep points stay out of the runs list
     assert sorted(e.run_id for e in cat.list(sweep_id="sw")) == ["sw-0", "sw-1", "sw-2"]
     assert len(cat.list(with_sweeps=True)) == 4
+    cat.add(make_meta("queued", "2025-01-03T10:00:00Z", campaign_id="C1", campaign_item=2), tmp_path / "runs" / "q.h5")
+    assert [(e.run_id, e.meta.campaign_item) for e in cat.list(campaign_id="C1")] == [("queued", 2)]
 
 
 def test_round_trip_with_files(tmp_path: Path) -> None:

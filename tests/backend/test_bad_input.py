@@ -99,6 +99,31 @@ CASES: list[tuple[str, str, str, str | None, str]] = [
     ("run id path", "get", "/api/runs/..%20etc", None, "run_id"),
     ("abort run id path", "post", "/api/experiments/not%20a%20run/abort", None, "run_id"),
     ("sweep id path", "get", "/api/sweeps/%2E%2E", None, "sweep_id"),
+    ("replay speed huge", "put", "/api/viewer/replay", f'{{"run_id": "{RUN}", "speed": 1e300}}', "speed"),
+    ("replay time non-finite", "put", "/api/viewer/replay", f'{{"run_id": "{RUN}", "t_s": 1e400}}', "t_s"),
+    ("replay run id", "put", "/api/viewer/replay", '{"run_id": "../etc"}', "run_id"),
+    ("replay no such run", "put", "/api/viewer/replay", '{"run_id": "no-such-run"}', "run_id"),
+    ("campaign unknown plan", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "stepp"}, "controller": "pid"}]}', "items.0.plan"),
+    ("campaign unknown key", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pid", "colour": 1}]}', "items.0.colour"),
+    ("campaign repeat negative", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pid", "repeat": -1}]}', "items.0.repeat"),
+    ("campaign repeat bool", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pid", "repeat": true}]}', "items.0.repeat"),
+    ("campaign settle non-finite", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pid", "settle_s": 1e400}]}', "settle_s"),
+    ("campaign off runs no step", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "off"}]}', "controller"),
+    ("campaign unstable gains", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pi-mbpi"},'
+     ' {"plan": {"kind": "step"}, "controller": "pid", "gains": {"Kp": 100, "Ki": 1000}}]}', "items.1.gains"),
+    ("campaign name path", "post", "/api/queue", '{"name": "../x", "items": []}', "name"),
+    ("queue entry path", "delete", "/api/queue/entries/0", None, "entry_id"),
+    ("queue entry none", "delete", "/api/queue/entries/99999", None, "entry_id"),
+    ("queue move index", "put", "/api/queue/entries/1", '{"index": -1}', "index"),
+    ("queue history limit", "get", "/api/queue/history?limit=1e400", None, "limit"),
+    ("campaign id path", "get", "/api/queue/campaigns/..%20x", None, "campaign_id"),
 ]  # fmt: skip
 
 
@@ -116,6 +141,8 @@ def _snapshot(api: TestClient) -> dict[str, Any]:
         "state": {k: state[k] for k in ("reference_rad", "load_kg", "plan_active", "trip", "law")},
         "run": api.get("/api/experiments/current", headers=AUTH).json()["run_id"],
         "sweeps": [s["sweep_id"] for s in api.get("/api/sweeps", headers=AUTH).json()],
+        "queue": api.get("/api/queue", headers=AUTH).json()["queued"],
+        "replay": api.get("/api/viewer/replay", headers=AUTH).json()["active"],
     }
 
 

@@ -72,6 +72,22 @@ def start_recorder(name: str, data_dir: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen([SOFTARM, "-v", "record", "--name", name, "--data-dir", str(data_dir)], stderr=err)
 
 
+def wait_attached(proc: subprocess.Popen[bytes], name: str, timeout_s: float = 60.0) -> None:
+    """Until `proc` has segment `name` mapped (a recorder that has started reading it: a run before
+    that, at a fast simulator, could leave the ring before the recorder sees it)."""
+    path = str(shm.segment_path(name))
+
+    def mapped() -> bool:
+        if proc.poll() is not None:
+            raise RuntimeError(f"process {proc.pid} exited with {proc.returncode}")
+        try:
+            return path in Path(f"/proc/{proc.pid}/maps").read_text()
+        except OSError:
+            return False
+
+    wait_for(mapped, timeout_s=timeout_s)
+
+
 SPARE_RECORDER = """
 import sys
 from pathlib import Path

@@ -372,6 +372,195 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/queue": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Queue
+         * @description Whether the queue runs, what it waits for, the active entry and the queued ones in order.
+         */
+        get: operations["queue_api_queue_get"];
+        put?: never;
+        /**
+         * Add
+         * @description Queue a campaign (every item × repeat) after what is queued. Refused whole, nothing queued,
+         *     when an item's gains are unstable by the analysis (409 naming the item) unless its `force`.
+         */
+        post: operations["add_api_queue_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/abort": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Abort
+         * @description Abort the running entry's run (kept, marked aborted); the queue stops until resumed.
+         */
+        post: operations["abort_api_queue_abort_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/campaigns": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Campaigns
+         * @description Every campaign added, newest first, its entries counted by status.
+         */
+        get: operations["campaigns_api_queue_campaigns_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/campaigns/{campaign_id}": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Campaign
+         * @description A campaign's results: each item's runs and each headline metric over its completed repeats.
+         */
+        get: operations["campaign_api_queue_campaigns__campaign_id__get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/clear": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Clear
+         * @description Remove every queued entry (kept in the history as removed); the running one goes on.
+         */
+        post: operations["clear_api_queue_clear_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/entries/{entry_id}": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        /**
+         * Move
+         * @description Move a queued entry to `index` among the queued (0: next).
+         */
+        put: operations["move_api_queue_entries__entry_id__put"];
+        post?: never;
+        /**
+         * Remove
+         * @description Take a queued entry out; 404 for none, 409 for one not queued (running or finished).
+         */
+        delete: operations["remove_api_queue_entries__entry_id__delete"];
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/history": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * History
+         * @description Finished entries, newest first: completed, aborted, failed, removed.
+         */
+        get: operations["history_api_queue_history_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/pause": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Pause
+         * @description Start no new entry (the running one finishes).
+         */
+        post: operations["pause_api_queue_pause_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/queue/resume": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Resume
+         * @description Go on with the next entry: clears a pause and a latched stop; 409 while the loop is tripped.
+         */
+        post: operations["resume_api_queue_resume_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/reset": {
         parameters: {
             query?: never;
@@ -401,7 +590,7 @@ export interface paths {
         };
         /**
          * List Runs
-         * @description Runs newest first, filtered by plan kind, controller and status; sweep points only by sweep id.
+         * @description Runs newest first, filtered by plan kind, controller, status and campaign; sweep points only by sweep id.
          */
         get: operations["list_runs_api_runs_get"];
         put?: never;
@@ -964,6 +1153,137 @@ export interface components {
             validation_fit_pct: {
                 [key: string]: number | null;
             } | null;
+        };
+        /**
+         * Campaign
+         * @description A named list of items, queued as one (items × repeats entries, in order).
+         */
+        Campaign: {
+            /** items */
+            items: components["schemas"]["CampaignItem"][];
+            /**
+             * name
+             * @description Letters, digits, space . _ -; at most 64.
+             */
+            name: string;
+            /**
+             * requeue interrupted
+             * @description Run again an item a restart of the whole rig interrupted (its aborted run is kept).
+             * @default false
+             */
+            requeue_interrupted?: boolean;
+        };
+        /** CampaignAdded */
+        CampaignAdded: {
+            /** campaign id */
+            campaign_id: string;
+            /** entries */
+            entries: components["schemas"]["QueueEntryPublic"][];
+        };
+        /**
+         * CampaignItem
+         * @description One experiment of a campaign, run `repeat` times, each from `rest_rad` after `settle_s` there.
+         */
+        CampaignItem: {
+            /**
+             * controller
+             * @description The preset that runs it (required: an experiment never picks its own).
+             * @enum {string}
+             */
+            controller: "off" | "pid-zn" | "pid-chr" | "pid" | "pi-mbpi" | "pi-mbpi-adaptive" | "pi-pi" | "pi-mbpi-paper" | "pi-pi-paper" | "torque" | "p-only";
+            /**
+             * force
+             * @description Apply even if the stability analysis calls the gains unstable (or finds no verdict).
+             * @default false
+             */
+            force?: boolean;
+            /** gains */
+            gains?: {
+                [key: string]: number | string;
+            } | null;
+            /**
+             * plan
+             * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
+             */
+            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
+            /**
+             * repeat
+             * @description How many runs of this item.
+             * @default 1
+             */
+            repeat?: number;
+            /**
+             * rest
+             * @description The set-point to settle at before each run.
+             * @default 0
+             */
+            rest_rad?: number;
+            /**
+             * settle
+             * @description Time at rest_rad before each run, s.
+             * @default 2
+             */
+            settle_s?: number;
+        };
+        /**
+         * CampaignItemSummary
+         * @description An item's runs: their statuses, and each headline metric as mean and spread over the completed.
+         */
+        CampaignItemSummary: {
+            /** controller */
+            controller: string;
+            /** item */
+            item: number;
+            /**
+             * metrics
+             * @description metric → {mean, std, min, max, n} over the completed runs (std null for one).
+             */
+            metrics: {
+                [key: string]: {
+                    [key: string]: number | null;
+                };
+            };
+            /** plan */
+            plan: string;
+            /** repeats */
+            repeats: number;
+            /** runs */
+            runs: components["schemas"]["QueueEntryPublic"][];
+        };
+        /** CampaignListed */
+        CampaignListed: {
+            /** added by */
+            added_by: string;
+            /** added utc */
+            added_utc: string;
+            /** campaign id */
+            campaign_id: string;
+            /** entries */
+            entries: {
+                [key: string]: number;
+            };
+            /** name */
+            name: string;
+        };
+        /** CampaignSummary */
+        CampaignSummary: {
+            /** added by */
+            added_by: string;
+            /** added utc */
+            added_utc: string;
+            /** campaign id */
+            campaign_id: string;
+            /**
+             * entries
+             * @description Entries by status.
+             */
+            entries: {
+                [key: string]: number;
+            };
+            /** items */
+            items: components["schemas"]["CampaignItemSummary"][];
+            /** name */
+            name: string;
         };
         /** ControllerPublic */
         ControllerPublic: {
@@ -1654,6 +1974,99 @@ export interface components {
             value: number;
         };
         /**
+         * QueueEntryPublic
+         * @description One run a campaign asked for: where it is in the queue and how it went.
+         */
+        QueueEntryPublic: {
+            /**
+             * campaign
+             * @description The campaign's name.
+             */
+            campaign: string;
+            /** campaign id */
+            campaign_id: string;
+            /** controller */
+            controller: string;
+            /**
+             * detail
+             * @description Why it ended as it did (aborted, failed, removed).
+             */
+            detail: string | null;
+            /** duration */
+            duration_s: number;
+            /** entry id */
+            entry_id: number;
+            /** finished utc */
+            finished_utc: string | null;
+            /**
+             * item
+             * @description Its item in the campaign (from 0).
+             */
+            item: number;
+            /** plan */
+            plan: string;
+            /** queued utc */
+            queued_utc: string;
+            /**
+             * repeat
+             * @description Which repeat of the item (from 0).
+             */
+            repeat: number;
+            /** repeats */
+            repeats: number;
+            /** run id */
+            run_id: string | null;
+            /** settle */
+            settle_s: number;
+            /** started utc */
+            started_utc: string | null;
+            /**
+             * status
+             * @enum {string}
+             */
+            status: "queued" | "starting" | "running" | "completed" | "aborted" | "failed" | "removed";
+        };
+        /** QueueMove */
+        QueueMove: {
+            /**
+             * index
+             * @description Its place among the queued (0: next).
+             */
+            index: number;
+        };
+        /**
+         * QueuePublic
+         * @description The queue: whether it runs, what it waits for, the active entry and what is queued.
+         */
+        QueuePublic: {
+            /** active */
+            active: components["schemas"]["QueueEntryPublic"] | null;
+            /**
+             * allowed by
+             * @description The lease holder the queue runs under besides its own lease.
+             */
+            allowed_by: string | null;
+            /**
+             * eta
+             * @description Until the last queued entry ends (plans and settling), s.
+             */
+            eta_s: number;
+            /** paused */
+            paused: boolean;
+            /** queued */
+            queued: components["schemas"]["QueueEntryPublic"][];
+            /**
+             * status
+             * @description What the runner does or waits for, in words.
+             */
+            status: string;
+            /**
+             * stopped
+             * @description Why it stopped (latched until resume): a trip, an abort, a refusal.
+             */
+            stopped: string | null;
+        };
+        /**
          * RelayPlan
          * @description Relay auto-tuning (Åström–Hägglund): a bounded relay on Δp holds the joint in a small
          *     limit cycle about angle_rad, which gives K_crit and T_crit without approaching instability.
@@ -1897,6 +2310,16 @@ export interface components {
         };
         /** RunPublic */
         RunPublic: {
+            /**
+             * campaign id
+             * @description The campaign whose queue ran it.
+             */
+            campaign_id: string | null;
+            /**
+             * campaign item
+             * @description Its item in the campaign (from 0).
+             */
+            campaign_item: number | null;
             /** controller */
             controller: string;
             /** duration */
@@ -4091,6 +4514,841 @@ export interface operations {
             };
         };
     };
+    queue_api_queue_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    add_api_queue_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["Campaign"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            201: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CampaignAdded"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    abort_api_queue_abort_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    campaigns_api_queue_campaigns_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CampaignListed"][];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    campaign_api_queue_campaigns__campaign_id__get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description A campaign id (C<time>-<hex>). */
+                campaign_id: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CampaignSummary"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    clear_api_queue_clear_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    move_api_queue_entries__entry_id__put: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description An entry id, as GET /api/queue lists it. */
+                entry_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["QueueMove"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    remove_api_queue_entries__entry_id__delete: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description An entry id, as GET /api/queue lists it. */
+                entry_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    history_api_queue_history_get: {
+        parameters: {
+            query?: {
+                /** @description Only this campaign's entries. */
+                campaign?: string | null;
+                limit?: number;
+            };
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueueEntryPublic"][];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    pause_api_queue_pause_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    resume_api_queue_resume_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
     reset_api_reset_post: {
         parameters: {
             query?: never;
@@ -4174,6 +5432,8 @@ export interface operations {
                 status?: string | null;
                 /** @description Only the points of this sweep (left out otherwise). */
                 sweep?: string | null;
+                /** @description Only the runs of this campaign. */
+                campaign?: string | null;
                 limit?: number;
             };
             header?: never;

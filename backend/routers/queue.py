@@ -1,0 +1,191 @@
+"""The experiment queue: campaigns added, paused, resumed, aborted, reordered; their history and results.
+
+Writes need the lease and are audited like every command; each change is a `queue` event. The
+runner (backend/queue.py) starts the entries; these routes only change what it reads.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Path, Query, status
+
+from app.campaigns.model import Campaign
+from app.campaigns.summary import campaign_summary
+from backend.deps import LeaseDep, ServicesDep, TokenDep
+from backend.gate import stability_gate
+from backend.queue import QueueRunner
+from backend.schemas import (
+    ERRORS,
+    CampaignAdded,
+    CampaignListed,
+    CampaignSummary,
+    QueueEntryPublic,
+    QueueMove,
+    QueuePublic,
+)
+
+router = APIRouter(prefix="/api/queue", tags=["queue"], responses=ERRORS)
+EntryId = Path(ge=1, le=2**62, description="An entry id, as GET /api/queue lists it.")
+CampaignId = Path(pattern=r"^C[0-9]{8}T[0-9]{6}Z-[0-9a-f]{8}$", description="A campaign id (C<time>-<hex>).")
+
+
+def _runner(services: ServicesDep) -> QueueRunner:
+    runner = services.queue
+    if runner is None:
+        raise HTTPException(status_code=503, detail="queue: this server runs no queue")
+    return runner
+
+
+def _public(services: ServicesDep) -> QueuePublic:
+    return QueuePublic.model_validate(_runner(services).public())
+
+
+def _audit(services: ServicesDep, who: str, action: str, request: Any, outcome: str = "applied",
+           detail: str = "") -> None:  # fmt: skip
+    services.audit.record(who, action, request, outcome, detail)
+
+
+@router.get("")
+def queue(_: TokenDep, services: ServicesDep) -> QueuePublic:
+    """Whether the queue runs, what it waits for, the active entry and the queued ones in order."""
+    return _public(services)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+async def add(body: Campaign, lease: LeaseDep, services: ServicesDep) -> CampaignAdded:
+    """Queue a campaign (every item × repeat) after what is queued. Refused whole, nothing queued,
+    when an item's gains are unstable by the analysis (409 naming the item) unless its `force`."""
+    runner = _runner(services)
+    client = services.link.peek()
+    request = body.model_dump(mode="json")
+    for i, item in enumerate(body.items):
+        if not item.gains:
+            continue
+        if client is None:
+            raise HTTPException(
+                status_code=503, detail="queue: the control process is down; its gains cannot be judged"
+            )
+        try:
+            await stability_gate(services, client, lease.holder, "queue.add", request, item.controller, item.gains,
+                                 item.force, item.plan)  # fmt: skip
+        except HTTPException as exc:
+            detail = exc.detail
+            if isinstance(detail, dict):
+                detail = {**detail, "message": f"items.{i}.{detail.get('message', '')}"}
+            else:
+                detail = f"items.{i}.{detail}"
+            raise HTTPException(status_code=exc.status_code, detail=detail) from None
+    campaign_id, entries = runner.store.add(body, lease.holder)
+    runner.store.set_state(allowed_by=lease.holder)
+    _audit(services, lease.holder, "queue.add", {"campaign_id": campaign_id, "name": body.name,
+                                                 "entries": len(entries)})  # fmt: skip
+    runner.publish("added", campaign_id=campaign_id)
+    return CampaignAdded(
+        campaign_id=campaign_id, entries=[QueueEntryPublic.model_validate(e.public()) for e in entries]
+    )
+
+
+@router.post("/pause")
+def pause(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
+    """Start no new entry (the running one finishes)."""
+    runner = _runner(services)
+    runner.store.set_state(paused=True)
+    _audit(services, lease.holder, "queue.pause", {})
+    runner.publish("paused")
+    return _public(services)
+
+
+@router.post("/resume")
+def resume(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
+    """Go on with the next entry: clears a pause and a latched stop; 409 while the loop is tripped."""
+    runner = _runner(services)
+    client = services.link.peek()
+    if client is not None and client.seg.writer_alive(1.0) and client.state()["fault"]:
+        raise HTTPException(status_code=409, detail="queue: the loop is tripped; reset it, then resume")
+    was = runner.store.state()
+    runner.store.set_state(paused=False, stopped=None, allowed_by=lease.holder)
+    _audit(services, lease.holder, "queue.resume", {"stopped": was.stopped, "paused": was.paused})
+    runner.publish("resumed")
+    return _public(services)
+
+
+@router.post("/abort")
+def abort(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
+    """Abort the running entry's run (kept, marked aborted); the queue stops until resumed."""
+    runner = _runner(services)
+    entry = runner.request_abort()
+    if entry is None:
+        raise HTTPException(status_code=409, detail="queue: no entry is running")
+    runner.store.set_state(stopped=f"aborted by {lease.holder}")
+    _audit(services, lease.holder, "queue.abort", {"entry_id": entry.entry_id, "run_id": entry.run_id})
+    runner.publish("aborting", entry)
+    return _public(services)
+
+
+@router.post("/clear")
+def clear(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
+    """Remove every queued entry (kept in the history as removed); the running one goes on."""
+    runner = _runner(services)
+    n = runner.store.clear()
+    _audit(services, lease.holder, "queue.clear", {"removed": n})
+    runner.publish("cleared", removed=n)
+    return _public(services)
+
+
+@router.delete("/entries/{entry_id}")
+def remove(lease: LeaseDep, services: ServicesDep, entry_id: int = EntryId) -> QueuePublic:
+    """Take a queued entry out; 404 for none, 409 for one not queued (running or finished)."""
+    runner = _runner(services)
+    entry = runner.store.get(entry_id)
+    if entry is None:
+        raise HTTPException(status_code=404, detail=f"entry_id: no entry {entry_id}")
+    if not runner.store.remove(entry_id):
+        raise HTTPException(status_code=409, detail=f"entry_id: entry {entry_id} is {entry.status}, not queued")
+    _audit(services, lease.holder, "queue.remove", {"entry_id": entry_id})
+    runner.publish("removed", runner.store.get(entry_id))
+    return _public(services)
+
+
+@router.put("/entries/{entry_id}")
+def move(body: QueueMove, lease: LeaseDep, services: ServicesDep, entry_id: int = EntryId) -> QueuePublic:
+    """Move a queued entry to `index` among the queued (0: next)."""
+    runner = _runner(services)
+    entry = runner.store.get(entry_id)
+    if entry is None:
+        raise HTTPException(status_code=404, detail=f"entry_id: no entry {entry_id}")
+    if not runner.store.move(entry_id, body.index):
+        raise HTTPException(status_code=409, detail=f"entry_id: entry {entry_id} is {entry.status}, not queued")
+    _audit(services, lease.holder, "queue.move", {"entry_id": entry_id, "index": body.index})
+    runner.publish("moved", runner.store.get(entry_id))
+    return _public(services)
+
+
+@router.get("/history")
+def history(
+    _: TokenDep,
+    services: ServicesDep,
+    campaign: str | None = Query(None, max_length=64, description="Only this campaign's entries."),
+    limit: int = Query(200, ge=1, le=100_000),
+) -> list[QueueEntryPublic]:
+    """Finished entries, newest first: completed, aborted, failed, removed."""
+    runner = _runner(services)
+    done = runner.store.entries(("completed", "aborted", "failed", "removed"), campaign_id=campaign,
+                                newest_first=True, limit=limit)  # fmt: skip
+    return [QueueEntryPublic.model_validate(e.public()) for e in done]
+
+
+@router.get("/campaigns")
+def campaigns(_: TokenDep, services: ServicesDep) -> list[CampaignListed]:
+    """Every campaign added, newest first, its entries counted by status."""
+    return [CampaignListed.model_validate(c) for c in _runner(services).store.campaigns()]
+
+
+@router.get("/campaigns/{campaign_id}")
+def campaign(_: TokenDep, services: ServicesDep, campaign_id: str = CampaignId) -> CampaignSummary:
+    """A campaign's results: each item's runs and each headline metric over its completed repeats."""
+    runner = _runner(services)
+    summary = campaign_summary(runner.store, runner.catalog, campaign_id)
+    if summary is None:
+        raise HTTPException(status_code=404, detail=f"campaign_id: no campaign {campaign_id!r}")
+    return CampaignSummary.model_validate(summary)

@@ -1,0 +1,222 @@
+"""The experiment queue with real processes: campaigns run in order under the lease, a trip stops
+the queue until an operator resumes it, and a campaign survives kill -9 of the API server and of
+the whole `softarm serve` with every item's run recorded exactly once."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from app import cli
+from app.experiments.catalog import Catalog
+from app.rt import shm
+from app.settings import Settings
+from backend.main import create_app
+from tests.system.procs import (
+    ServedApp,
+    child_pid,
+    free_port,
+    start_control,
+    start_recorder,
+    start_serve,
+    stop,
+    wait_attached,
+    wait_for,
+)
+
+pytestmark = pytest.mark.system
+TOKEN = "queue-test-token-0123"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def _items(*plans: dict[str, Any], controller: str = "pi-mbpi", **extra: Any) -> list[dict[str, Any]]:
+    return [{"plan": p, "controller": controller, "settle_s": 0.1} | extra for p in plans]
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[tuple[str, Path]]:
+    """A control process (10× real time) and its recorder, the API server in this process (its
+    queue runner running), on real shared memory and sockets."""
+    name = f"queue-{uuid.uuid4().hex[:6]}"
+    data = tmp_path / "data"
+    control = start_control(name, "--speed", "10")
+    recorder = start_recorder(name, data)
+    try:
+        wait_attached(recorder, name)
+        with ServedApp(create_app(Settings(segment=name, token=TOKEN, data_dir=data, lease_s=30.0))) as api:
+            yield api.url, data
+    finally:
+        stop(recorder)
+        stop(control)
+        shm.segment_path(name).unlink(missing_ok=True)
+
+
+def _lease(url: str, holder: str) -> dict[str, str]:
+    r = httpx.post(f"{url}/api/lease", headers=AUTH, json={"holder": holder, "force": True})
+    assert r.status_code == 200, r.text
+    return {**AUTH, "X-Lease": r.json()["lease_id"]}
+
+
+def _queue(url: str) -> dict[str, Any]:
+    return httpx.get(f"{url}/api/queue", headers=AUTH).json()
+
+
+def _history(url: str, campaign_id: str) -> list[dict[str, Any]]:
+    return httpx.get(f"{url}/api/queue/history", headers=AUTH, params={"campaign": campaign_id}).json()
+
+
+def test_a_campaign_runs_in_order_under_the_lease_and_its_runs_name_it(served: tuple[str, Path]) -> None:
+    url, data = served
+    other = _lease(url, "an operator")  # someone holds the lease: the queue waits for it
+    # Each step from rest: settled 0.5 s (5 s of the loop's time at 10×) at 0 rad before it.
+    campaign = {"name": "basics", "items": _items({"kind": "step", "duration_s": 2.0}, repeat=2, settle_s=0.5)
+                + _items({"kind": "sine", "duration_s": 1.0}, controller="pid-zn")}  # fmt: skip
+    alice = _lease(url, "alice")  # alice queues it: it may run under her lease, or a free one
+    r = httpx.post(f"{url}/api/queue", headers=alice, json=campaign)
+    assert r.status_code == 201, r.text
+    cid = r.json()["campaign_id"]
+    assert [(e["item"], e["repeat"], e["status"]) for e in r.json()["entries"]] == [(0, 0, "queued"), (0, 1, "queued"),
+                                                                                  (1, 0, "queued")]  # fmt: skip
+    _lease(url, "bob")  # bob takes it over: the queue must not start under his lease
+    wait_for(lambda: "waiting for the lease (bob holds it)" in _queue(url)["status"], timeout_s=10)
+    assert _queue(url)["active"] is None
+    httpx.delete(f"{url}/api/lease", headers=_lease(url, "bob"))  # free: the queue takes it as "queue"
+    done = wait_for(lambda: len(h := _history(url, cid)) == 3 and h, timeout_s=60)
+    assert [e["status"] for e in done] == ["completed"] * 3
+    by_start = sorted(done, key=lambda e: e["started_utc"])
+    assert [(e["item"], e["repeat"]) for e in by_start] == [(0, 0), (0, 1), (1, 0)]  # in queue order
+    catalog = Catalog(data)
+    runs = wait_for(lambda: len(rs := catalog.list(campaign_id=cid)) == 3 and all(r.status == "completed"
+                                                                                  for r in rs) and rs)  # fmt: skip
+    assert {r.run_id for r in runs} == {e["run_id"] for e in done}  # each entry's run, once
+    assert sorted((r.meta.campaign_item, r.controller) for r in runs) == [(0, "pi-mbpi"), (0, "pi-mbpi"),
+                                                                         (1, "pid-zn")]  # fmt: skip
+    listed = httpx.get(f"{url}/api/runs", headers=AUTH, params={"campaign": cid}).json()
+    assert {r["run_id"] for r in listed} == {r.run_id for r in runs} and all(r["campaign_id"] == cid for r in listed)
+    summary = httpx.get(f"{url}/api/queue/campaigns/{cid}", headers=AUTH).json()
+    step = summary["items"][0]["metrics"]["rise_time_s"]
+    assert step["n"] == 2 and step["std"] is not None and step["min"] <= step["mean"] <= step["max"]
+    assert summary["entries"] == {"completed": 3}
+    audit = httpx.get(f"{url}/api/audit", headers=AUTH, params={"limit": 200}).json()
+    assert sum(1 for a in audit if a["action"] == "queue.experiment" and a["outcome"] == "applied") == 3
+    del other
+
+
+def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(served: tuple[str, Path]) -> None:
+    url, _ = served
+    campaign = {"name": "trips", "items": _items(*({"kind": "sine", "duration_s": 30.0} for _ in range(2)))
+                + _items({"kind": "step", "duration_s": 1.0})}  # fmt: skip
+    ops = _lease(url, "ops")
+    cid = httpx.post(f"{url}/api/queue", headers=ops, json=campaign).json()["campaign_id"]
+    httpx.delete(f"{url}/api/lease", headers=ops)
+    first = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a)
+    assert httpx.post(f"{url}/api/estop", headers=AUTH).status_code == 200  # the trip, mid-item
+    q = wait_for(lambda: (q := _queue(url))["stopped"] and q, timeout_s=10)
+    assert "tripped: estop" in q["stopped"] and f"item {first['item']}" in q["stopped"]
+    failed = _history(url, cid)
+    assert [(e["entry_id"], e["status"]) for e in failed] == [(first["entry_id"], "failed")]
+    ops = _lease(url, "ops")
+    r = httpx.post(f"{url}/api/queue/resume", headers=ops)
+    assert r.status_code == 409 and "reset" in r.json()["detail"]  # not while tripped
+    assert httpx.post(f"{url}/api/reset", headers=ops).status_code == 200
+    assert len(_queue(url)["queued"]) == 2 and _queue(url)["active"] is None  # latched: nothing ran meanwhile
+    assert httpx.post(f"{url}/api/queue/resume", headers=ops).status_code == 200
+    httpx.delete(f"{url}/api/lease", headers=ops)
+    second = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a)
+    assert second["item"] == 1
+    ops = _lease(url, "ops")  # an abort: the run is kept, the queue stops again
+    assert httpx.post(f"{url}/api/queue/abort", headers=ops).json()["stopped"] == "aborted by ops"
+    wait_for(lambda: any(e["status"] == "aborted" for e in _history(url, cid)), timeout_s=10)
+    assert httpx.post(f"{url}/api/queue/abort", headers=ops).status_code == 409  # nothing runs
+    assert httpx.post(f"{url}/api/queue/clear", headers=ops).json()["queued"] == []
+
+
+def test_the_cli_queues_lists_and_refuses_cleanly(served: tuple[str, Path], tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    url, _ = served
+    monkeypatch.setenv("SOFTARM_TOKEN", TOKEN)
+    good = tmp_path / "c.yaml"
+    good.write_text("name: cli\nitems:\n  - {plan: {kind: step, duration_s: 0.5}, controller: pi-mbpi, repeat: 2,"
+                    " settle_s: 0}\n")  # fmt: skip
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: cli\nitems:\n  - {plan: {kind: step}, controller: pi-mbpi, repeat: -1}\n")
+    assert cli.main(["queue", "add", str(bad), "--url", url]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "items.0.repeat" in err
+    assert _queue(url)["queued"] == [] and _queue(url)["active"] is None  # nothing queued
+    assert cli.main(["queue", "pause", "--url", url]) == 0  # queued while paused: it waits
+    capsys.readouterr()
+    assert cli.main(["queue", "add", str(good), "--url", url, "--json"]) == 0
+    added = json.loads(capsys.readouterr().out)
+    assert len(added["entries"]) == 2
+    assert cli.main(["queue", "ls", "--url", url, "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert listed["paused"] and len(listed["queued"]) == 2 and listed["eta_s"] == pytest.approx(1.0)
+    assert cli.main(["queue", "remove", "999999", "--url", url]) == 2
+    assert "no entry 999999" in capsys.readouterr().err
+    assert cli.main(["queue", "move", str(added["entries"][1]["entry_id"]), "0", "--url", url]) == 0
+    assert cli.main(["queue", "resume", "--url", url]) == 0
+    capsys.readouterr()
+    wait_for(lambda: len(_history(url, added["campaign_id"])) == 2, timeout_s=30)
+    assert cli.main(["queue", "show", added["campaign_id"], "--url", url]) == 0
+    assert "item 0: step with pi-mbpi, 2/2 completed" in capsys.readouterr().out
+    assert cli.main(["queue", "history", "--url", url, "--limit", "0"]) == 2
+
+
+@pytest.mark.slow
+def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp_path: Path) -> None:
+    """20 items at 10× real time: kill -9 of the API server (the supervisor restarts it), then of the
+    supervisor (every child goes; a new `softarm serve` starts): the campaign completes, each item's
+    run recorded exactly once, the interrupted one as aborted with its data."""
+    data, port, name = tmp_path / "data", free_port(), f"qkill-{uuid.uuid4().hex[:6]}"
+    url = f"http://127.0.0.1:{port}"
+    os.environ["SOFTARM_TOKEN"] = TOKEN
+    try:
+        serve = start_serve(name, data, port, "--speed", "10")
+        wait_for(lambda: _up(url), timeout_s=60)
+        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 4.0} for _ in range(20)),
+                                                          settle_s=0.0)}  # fmt: skip
+        ops = _lease(url, "ops")
+        cid = httpx.post(f"{url}/api/queue", headers=ops, json=campaign).json()["campaign_id"]
+        httpx.delete(f"{url}/api/lease", headers=ops)
+        wait_for(lambda: len(_history(url, cid)) >= 4, timeout_s=60)
+        os.kill(child_pid(data, "api"), signal.SIGKILL)  # the API server, mid-campaign
+        wait_for(lambda: _up(url) and len(_history(url, cid)) >= 10, timeout_s=90)
+        wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running", timeout_s=30)
+        serve.send_signal(signal.SIGKILL)  # the whole serve: its children follow it down
+        serve.wait(10)
+        wait_for(lambda: not _up(url), timeout_s=30)
+        serve = start_serve(name, data, port, "--speed", "10")
+        done = wait_for(lambda: _up(url) and len(h := _history(url, cid)) == 20 and h, timeout_s=180)
+    finally:
+        del os.environ["SOFTARM_TOKEN"]
+        if "serve" in locals():
+            stop(serve)
+    statuses = sorted(e["status"] for e in done)
+    assert statuses.count("completed") >= 18 and set(statuses) <= {"completed", "aborted"}, statuses
+    assert sorted(e["item"] for e in done) == list(range(20))  # every item once (none re-queued: not asked)
+    interrupted = [e for e in done if e["status"] == "aborted"]
+    assert all("interrupted" in (e["detail"] or "") for e in interrupted)
+    catalog = Catalog(data)
+    runs = catalog.list(campaign_id=cid)
+    assert sorted(r.run_id for r in runs) == sorted(e["run_id"] for e in done)  # each once, none missing or extra
+    for r in runs:
+        entry = next(e for e in done if e["run_id"] == r.run_id)
+        assert r.status == entry["status"] and r.meta.campaign_item == entry["item"]
+        assert r.path.is_file()  # its data kept, the interrupted one's too
+
+
+def _up(url: str) -> bool:
+    try:
+        return httpx.get(f"{url}/api/health", headers=AUTH, timeout=2.0).json().get("control_alive") is True
+    except (httpx.HTTPError, ValueError):
+        return False
