@@ -557,6 +557,13 @@ class CampaignAdded(_Out):
     entries: list[QueueEntryPublic]
 
 
+class CampaignFile(_In):
+    """A campaign file's text as it was picked (YAML or JSON), parsed and checked by the server."""
+
+    text: str = Field(max_length=1_000_000, description="The file's content.")
+    filename: str = Field("campaign", max_length=255, description="Its name (in an error, and .json picks JSON).")
+
+
 class QueueMove(_In):
     index: int = Field(ge=0, le=100_000, strict=True, description="Its place among the queued (0: next).")
 

@@ -86,10 +86,26 @@ def _yaml_loader() -> type:
     return Loader
 
 
-def load_campaign(path: str | Path) -> Campaign:
-    """A campaign from a YAML or JSON file (JSON is YAML); ValueError naming the file's problem."""
+def parse_campaign_text(text: str, source: str = "campaign", json_only: bool = False) -> Campaign:
+    """A campaign from a file's text (YAML, of which JSON is a part); ValueError as one line, the
+    file's problems prefixed with `source` (its name), the fields' with items.N.field."""
     import yaml
 
+    if len(text.encode("utf-8")) > MAX_FILE_BYTES:
+        raise ValueError(f"{source}: larger than {MAX_FILE_BYTES // 1000} kB; a campaign is a short list")
+    try:
+        doc = json.loads(text) if json_only else yaml.load(text, Loader=_yaml_loader())
+    except (yaml.YAMLError, ValueError) as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise ValueError(f"{source}: not valid {'JSON' if json_only else 'YAML'}{at}") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{source}: a campaign is a mapping with name and items (got {type(doc).__name__})")
+    return parse_campaign(doc)
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """A campaign from a YAML or JSON file; ValueError naming the file's problem."""
     p = Path(path)
     try:
         if p.stat().st_size > MAX_FILE_BYTES:
@@ -99,12 +115,4 @@ def load_campaign(path: str | Path) -> Campaign:
         raise ValueError(f"{p}: cannot be read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise ValueError(f"{p}: not UTF-8 text") from None
-    try:
-        doc = json.loads(text) if p.suffix.lower() == ".json" else yaml.load(text, Loader=_yaml_loader())
-    except (yaml.YAMLError, ValueError) as exc:
-        where = getattr(exc, "problem_mark", None)
-        at = f" at line {where.line + 1}" if where is not None else ""
-        raise ValueError(f"{p}: not valid {'JSON' if p.suffix.lower() == '.json' else 'YAML'}{at}") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{p}: a campaign is a mapping with name and items (got {type(doc).__name__})")
-    return parse_campaign(doc)
+    return parse_campaign_text(text, str(p), json_only=p.suffix.lower() == ".json")

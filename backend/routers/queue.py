@@ -10,7 +10,7 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Path, Query, status
 
-from app.campaigns.model import Campaign
+from app.campaigns.model import Campaign, parse_campaign_text
 from app.campaigns.summary import campaign_summary
 from backend.deps import LeaseDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
@@ -18,6 +18,7 @@ from backend.queue import QueueRunner
 from backend.schemas import (
     ERRORS,
     CampaignAdded,
+    CampaignFile,
     CampaignListed,
     CampaignSummary,
     QueueEntryPublic,
@@ -56,6 +57,21 @@ def queue(_: TokenDep, services: ServicesDep) -> QueuePublic:
 async def add(body: Campaign, lease: LeaseDep, services: ServicesDep) -> CampaignAdded:
     """Queue a campaign (every item × repeat) after what is queued. Refused whole, nothing queued,
     when an item's gains are unstable by the analysis (409 naming the item) unless its `force`."""
+    return await _add(services, lease.holder, body)
+
+
+@router.post("/file", status_code=status.HTTP_201_CREATED)
+async def add_file(body: CampaignFile, lease: LeaseDep, services: ServicesDep) -> CampaignAdded:
+    """Queue a campaign file's text (YAML or JSON, as `softarm queue add` reads it): the panel's
+    file picker. 422 with one line naming the file's problem or items.N.field; nothing queued."""
+    try:
+        campaign = parse_campaign_text(body.text, body.filename, json_only=body.filename.lower().endswith(".json"))
+    except ValueError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    return await _add(services, lease.holder, campaign)
+
+
+async def _add(services: ServicesDep, holder: str, body: Campaign) -> CampaignAdded:
     runner = _runner(services)
     client = services.link.peek()
     request = body.model_dump(mode="json")
@@ -67,7 +83,7 @@ async def add(body: Campaign, lease: LeaseDep, services: ServicesDep) -> Campaig
                 status_code=503, detail="queue: the control process is down; its gains cannot be judged"
             )
         try:
-            await stability_gate(services, client, lease.holder, "queue.add", request, item.controller, item.gains,
+            await stability_gate(services, client, holder, "queue.add", request, item.controller, item.gains,
                                  item.force, item.plan)  # fmt: skip
         except HTTPException as exc:
             detail = exc.detail
@@ -76,9 +92,9 @@ async def add(body: Campaign, lease: LeaseDep, services: ServicesDep) -> Campaig
             else:
                 detail = f"items.{i}.{detail}"
             raise HTTPException(status_code=exc.status_code, detail=detail) from None
-    campaign_id, entries = runner.store.add(body, lease.holder)
-    runner.store.set_state(allowed_by=lease.holder)
-    _audit(services, lease.holder, "queue.add", {"campaign_id": campaign_id, "name": body.name,
+    campaign_id, entries = runner.store.add(body, holder)
+    runner.store.set_state(allowed_by=holder)
+    _audit(services, holder, "queue.add", {"campaign_id": campaign_id, "name": body.name,
                                                  "entries": len(entries)})  # fmt: skip
     runner.publish("added", campaign_id=campaign_id)
     return CampaignAdded(

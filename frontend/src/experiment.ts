@@ -64,6 +64,17 @@ export class ExperimentPanel {
   private relayPending: { runId: string; controller: string } | null = null;
   private readonly savedRuns = new Set<string>();
   private readonly relayBox = h("div", { id: "relay-result", class: "relay", hidden: true });
+  private readonly repeat = h("input", {
+    id: "exp-repeat",
+    type: "number",
+    min: 1,
+    max: 1000,
+    step: 1,
+    value: "1",
+    "aria-label": "repeats when queued",
+  });
+  /** Queue the launcher's experiment (wired by main to the Queue tab). */
+  onQueue: (item: Schemas["CampaignItem"], name: string) => void = () => {};
   /** Stage proposed gains in the controller editor (wired by main). */
   onStageGains: (mode: ControllerName, gains: Record<string, number>) => void = () => {};
 
@@ -81,6 +92,16 @@ export class ExperimentPanel {
         "div",
         { class: "row" },
         h("button", { id: "exp-start", class: "primary", onclick: () => void this.start() }, "Start"),
+        h(
+          "button",
+          {
+            id: "exp-queue",
+            title: "add it to the queue (it runs when the loop and the lease are free)",
+            onclick: () => this.queue(),
+          },
+          "Queue",
+        ),
+        h("label", {}, "×", this.repeat),
         this.abortBtn,
         this.progress,
         this.status,
@@ -140,6 +161,16 @@ export class ExperimentPanel {
     const plan: Record<string, unknown> = { kind: this.kind };
     for (const f of this.planFields) plan[f.key] = parsed(f, text(f.key));
     return plan as PlanIn;
+  }
+
+  private queue(): void {
+    const repeat = Math.round(Number(this.repeat.value));
+    if (!Number.isFinite(repeat) || repeat < 1 || repeat > 1000)
+      return toast("repeats: a whole number from 1 to 1000", "error");
+    this.onQueue(
+      { plan: this.plan(), controller: chosen(this.controller, this.controllers), repeat },
+      `panel ${this.kind}`,
+    );
   }
 
   private async start(): Promise<void> {

@@ -8,6 +8,7 @@ import { ControllerPanel } from "./controller";
 import { byId, fmt, toast } from "./dom";
 import { ExperimentPanel } from "./experiment";
 import { LivePlots } from "./plots";
+import { QueuePanel } from "./queue";
 import { ReplayPanel } from "./replay";
 import { RunsPanel } from "./runs";
 import { SetpointPanel } from "./setpoint";
@@ -38,6 +39,7 @@ const experiment = new ExperimentPanel(byId("experiment"));
 const runs = new RunsPanel(byId("runs"));
 const studies = new StudiesPanel(byId("studies"));
 const calibration = new CalibrationPanel(byId("calibration"));
+const queue = new QueuePanel(byId("queue"));
 // The controllers each panel offers are the server's presets (where each is offered: a fact of the server).
 controller.onPresets = (presets) => {
   experiment.setPresets(presets);
@@ -67,6 +69,7 @@ function showTab(name: string): void {
   if (name === "runs") void runs.refresh();
   if (name === "studies") void studies.refresh();
   if (name === "calibration") void calibration.refresh();
+  if (name === "queue") void queue.refresh();
 }
 for (const tab of document.querySelectorAll<HTMLButtonElement>("[role=tab]")) {
   tab.addEventListener("click", () => showTab(tab.dataset.tab ?? "live"));
@@ -165,6 +168,7 @@ connectEvents({
     if (ev.type === "gains") void controller.refresh();
     if (ev.type === "lease") void lease.refresh();
     if (ev.type === "replay") replay.apply(ev as unknown as Answer<Schemas["ReplayState"]>);
+    if (ev.type === "queue" && !byId("tab-queue").hidden) void queue.refresh();
     if (ev.type === "calibration" && !byId("tab-calibration").hidden) void calibration.refresh();
     if (ev.type.startsWith("run_")) void experiment.poll();
     if (ev.type === "run_saved") {
@@ -175,6 +179,7 @@ connectEvents({
   },
 });
 experiment.onStageGains = (mode, gains) => controller.stageGains(mode, gains);
+experiment.onQueue = (item, name) => void queue.addExperiment(item, name);
 calibration.onInForce = () => void controller.analyse(); // the verdict is judged on the model in force
 
 byId<HTMLIFrameElement>("viewer").src = "/viewer/";

@@ -60,6 +60,7 @@ export class RunsPanel {
   private readonly selected = new Set<string>();
   private readonly filterPlan = h("select", { id: "runs-plan", "aria-label": "plan filter" });
   private readonly filterController = h("select", { id: "runs-controller", "aria-label": "controller filter" });
+  private readonly filterCampaign = h("select", { id: "runs-campaign", "aria-label": "campaign filter" });
   private readonly filterText = h("input", {
     type: "search",
     id: "runs-search",
@@ -73,7 +74,8 @@ export class RunsPanel {
   onReplay: (runId: string) => void = () => undefined;
 
   constructor(root: HTMLElement) {
-    for (const el of [this.filterPlan, this.filterController]) el.addEventListener("change", () => this.render());
+    for (const el of [this.filterPlan, this.filterController, this.filterCampaign])
+      el.addEventListener("change", () => this.render());
     this.filterText.addEventListener("input", () => this.render());
     root.append(
       h(
@@ -82,6 +84,7 @@ export class RunsPanel {
         h("h2", {}, "Runs"),
         this.filterPlan,
         this.filterController,
+        this.filterCampaign,
         this.filterText,
         h("button", { id: "runs-refresh", onclick: () => void this.refresh() }, "Refresh"),
         h(
@@ -108,6 +111,11 @@ export class RunsPanel {
     };
     fill(this.filterPlan, [...new Set(this.runs.map((r) => r.plan_kind))].sort(), "all plans");
     fill(this.filterController, [...new Set(this.runs.map((r) => r.controller))].sort(), "all controllers");
+    fill(
+      this.filterCampaign,
+      [...new Set(this.runs.flatMap((r) => (r.campaign_id ? [r.campaign_id] : [])))].sort().reverse(),
+      "all campaigns",
+    );
     this.render();
   }
 
@@ -117,6 +125,7 @@ export class RunsPanel {
     return this.runs
       .filter((r) => !this.filterPlan.value || r.plan_kind === this.filterPlan.value)
       .filter((r) => !this.filterController.value || r.controller === this.filterController.value)
+      .filter((r) => !this.filterCampaign.value || r.campaign_id === this.filterCampaign.value)
       .filter((r) => !text || this.cols.some((c) => c.show(r).toLowerCase().includes(text)))
       .sort((a, b) => {
         const x = col.get(a);

@@ -568,3 +568,45 @@ def test_the_calibration_sequence_shows_its_progress_and_aborts(page: Page, serv
     assert api(server, "/api/calibration/sequence")["profile_id"] is None
     wait_for(lambda: not api(server, "/api/state")["plan_active"], timeout_s=10)
     page.click("[data-tab='live']")
+
+
+def test_the_queue_tab_adds_a_campaign_file_reorders_runs_it_and_shows_its_results(page: Page, server: str) -> None:
+    """The Queue tab: a bad file is refused naming the item and field (nothing queued), a good one
+    is queued while the queue is paused, an entry moves up and one is removed, Resume runs the rest
+    under the operator's lease, the history lists them and the campaign's results show its metrics."""
+    before = len(ERRORS)
+    if page.locator("#lease-take").is_visible():
+        page.click("#lease-take")
+    page.click("[data-tab='queue']")
+    expect(page.locator("#queue-state")).to_have_text("running")
+    page.click("#queue-pause")
+    expect(page.locator("#queue-state")).to_have_text("paused")
+    bad = b"name: bad\nitems:\n  - {plan: {kind: step}, controller: pi-mbpi, repeat: -1}\n"
+    page.set_input_files("#queue-file", files=[{"name": "bad.yaml", "mimeType": "text/yaml", "buffer": bad}])
+    expect(page.locator("#toast")).to_contain_text("items.0.repeat")
+    assert api(server, "/api/queue")["queued"] == []
+    provoked = ERRORS[before:]  # the browser logs the refusal it was sent to provoke, and nothing else
+    del ERRORS[before:]
+    assert len(provoked) == 1 and "422" in provoked[0], provoked
+    good = (b"name: e2e\nitems:\n  - {plan: {kind: step, duration_s: 1}, controller: pi-mbpi, repeat: 2, settle_s: 0}\n"
+            b"  - {plan: {kind: sine, duration_s: 1}, controller: pid-zn, settle_s: 0}\n")  # fmt: skip
+    page.set_input_files("#queue-file", files=[{"name": "e2e.yaml", "mimeType": "text/yaml", "buffer": good}])
+    rows = page.locator("#queue-table tbody tr")
+    expect(rows).to_have_count(3)
+    expect(page.locator("#queue-eta")).to_contain_text("3 queued")
+    last = rows.nth(2).get_attribute("data-entry")
+    rows.nth(2).locator("button[title='run it earlier']").click()
+    expect(rows.nth(1)).to_have_attribute("data-entry", str(last))  # the sine moved up
+    rows.nth(0).locator("[data-remove]").click()
+    expect(rows).to_have_count(2)
+    shot(page, "13-queue")
+    page.click("#queue-resume")
+    done = page.locator("#queue-history tbody tr[data-status='completed']")
+    expect(done).to_have_count(2, timeout=30_000)
+    expect(page.locator("#queue-history tbody tr[data-status='removed']")).to_have_count(1)
+    campaign = api(server, "/api/queue/campaigns")[0]["campaign_id"]
+    page.select_option("#queue-campaign", campaign)
+    expect(page.locator("#queue-summary-table tr[data-item='0'] td[data-metric='rise_time_s']")).to_have_text(
+        re.compile(r"^\d+\.\d{3}$")
+    )  # one completed step: its value, no spread
+    page.click("[data-tab='live']")

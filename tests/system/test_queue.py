@@ -73,7 +73,9 @@ def _history(url: str, campaign_id: str) -> list[dict[str, Any]]:
     return httpx.get(f"{url}/api/queue/history", headers=AUTH, params={"campaign": campaign_id}).json()
 
 
-def test_a_campaign_runs_in_order_under_the_lease_and_its_runs_name_it(served: tuple[str, Path]) -> None:
+def test_a_campaign_runs_in_order_under_the_lease_and_its_runs_name_it(
+    served: tuple[str, Path], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     url, data = served
     other = _lease(url, "an operator")  # someone holds the lease: the queue waits for it
     # Each step from rest: settled 0.5 s (5 s of the loop's time at 10×) at 0 rad before it.
@@ -108,6 +110,18 @@ def test_a_campaign_runs_in_order_under_the_lease_and_its_runs_name_it(served: t
     audit = httpx.get(f"{url}/api/audit", headers=AUTH, params={"limit": 200}).json()
     assert sum(1 for a in audit if a["action"] == "queue.experiment" and a["outcome"] == "applied") == 3
     del other
+    # The campaign's report, from the data directory alone.
+    monkeypatch.setenv("SOFTARM_DATA_DIR", str(data))
+    assert cli.main(["report", "--campaign", cid]) == 0
+    out = data / "report" / f"campaign-{cid}"
+    text = (out / "report.md").read_text()
+    assert "| 0 | step | pi-mbpi | 2/2 |" in text and "| 1 | sine | pid-zn | 1/1 |" in text
+    assert f"{step['mean']:.3g}"[:4] in text  # the same mean as the API's summary
+    assert (out / "overlay-step.png").read_bytes()[:4] == b"\x89PNG" and (out / "overlay-sine.png").is_file()
+    capsys.readouterr()
+    assert cli.main(["report", "--campaign", "C20990101T000000Z-00000000"]) == 2
+    assert "no campaign" in capsys.readouterr().err
+    assert cli.main(["report", "--campaign", "../x"]) == 2
 
 
 def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(served: tuple[str, Path]) -> None:

@@ -501,6 +501,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/queue/file": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Add File
+         * @description Queue a campaign file's text (YAML or JSON, as `softarm queue add` reads it): the panel's
+         *     file picker. 422 with one line naming the file's problem or items.N.field; nothing queued.
+         */
+        post: operations["add_file_api_queue_file_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/queue/history": {
         parameters: {
             query?: never;
@@ -1179,6 +1200,23 @@ export interface components {
             campaign_id: string;
             /** entries */
             entries: components["schemas"]["QueueEntryPublic"][];
+        };
+        /**
+         * CampaignFile
+         * @description A campaign file's text as it was picked (YAML or JSON), parsed and checked by the server.
+         */
+        CampaignFile: {
+            /**
+             * filename
+             * @description Its name (in an error, and .json picks JSON).
+             * @default campaign
+             */
+            filename?: string;
+            /**
+             * text
+             * @description The file's content.
+             */
+            text: string;
         };
         /**
          * CampaignItem
@@ -5065,6 +5103,84 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["QueuePublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
+    add_file_api_queue_file_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["CampaignFile"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            201: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CampaignAdded"];
                 };
             };
             /** @description Token missing or wrong. */
