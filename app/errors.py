@@ -73,8 +73,8 @@ def field_path(loc: Iterable[int | str], tags: Collection[str] = (), skip: Colle
 def field_name(part: int | str) -> str:
     """A loc part as text on one line: a client's key may be empty, long or hold a newline."""
     text = str(part)
-    if not text or not text.isprintable():
-        text = repr(text)
+    if not text or not text.isprintable() or ":" in text or text != text.strip():
+        text = repr(text)  # quoted: an empty, blank or ":" key would read as no field at all
     return text if len(text) <= _MAX_ECHO_CHARS else text[: _MAX_ECHO_CHARS - 1] + "…"
 
 

@@ -112,6 +112,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await asyncio.to_thread(services.sweeps.stop_all)  # no sweep outlives its server
             await services.calibration.close()  # nor a calibration sequence its plan
             await runner.close()
+            services.audit.close()  # every thread's connection: a server made and stopped leaves no file open
             services.link.close()
 
     app = FastAPI(

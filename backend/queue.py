@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 from fastapi import HTTPException
 
 from app.campaigns.store import Entry, QueueState, QueueStore
+from app.channels import CH
 from app.errors import one_line
 from app.experiments.catalog import Catalog
 from app.experiments.plans import runs_controller
@@ -47,9 +48,33 @@ log = logging.getLogger(__name__)
 
 HOLDER = "queue"
 POLL_S = 0.1
+REST_TOLERANCE_RAD = 0.02
+"""How close to rest_rad the joint must be (and REST_SPEED_RAD_S how still) before a run starts."""
+REST_SPEED_RAD_S = 0.05
+REST_GRACE_S = 10.0
+"""Beyond settle_s, how long the joint may take to come to rest before the queue stops: did not settle."""
+TAKE_GRACE_S = 2.0
+"""How long a command the same control process has not entered may still be in its mailbox."""
 QUEUE_LOCK = "queue.lock"
 RECORDER_WAIT_S = 30.0
 """How long an interrupted run may take to appear in the catalog (the restarted recorder closes it)."""
+
+
+def _doc_run_id(info: dict[str, Any]) -> str | None:
+    """The run id a runs-table row's command gave it (None for a row without one)."""
+    try:
+        doc = json.loads(info["doc"]) if info.get("doc") else {}
+    except ValueError:
+        return None
+    return doc.get("run_id") if isinstance(doc, dict) else None
+
+
+async def audited_abort(services: Services, client: ControlClient, run_id: str) -> None:
+    """Abort the running plan as the queue, through the audited command path (its ack recorded)."""
+    from backend.commands import audited
+
+    with contextlib.suppress(HTTPException):  # refused: the plan ended meanwhile; its end is followed
+        await audited(services, HOLDER, "queue.abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
 
 
 def _detail(exc: HTTPException) -> str:
@@ -68,24 +93,31 @@ class QueueRunner:
         self.status = "idle"
         self.lease_id: str | None = None
         self._settle: tuple[int, float] | None = None  # (entry_id, when its settle ends, monotonic)
-        self._missing_since: dict[int, float] = {}  # an entry whose run neither the loop nor the catalog has
-        self._abort_requested: int | None = None
+        self._missing_since_s: dict[int, float] = {}  # an entry whose run neither the loop nor the catalog has
+        self._seen_boot: dict[int, int] = {}  # the control process this runner saw an entry running in
         self._lock_fd: int | None = None
+        self.allowed_lease: str | None = None  # the lease of whoever added or resumed the queue (this server's)
 
     # -- what the routes call --------------------------------------------------------------
 
     def publish(self, what: str, entry: Entry | None = None, **extra: Any) -> None:
+        """A `queue` event: what happened, to which entry, and the queue's state after it."""
         st = self.store.state()
         self.services.events.publish("queue", what=what, entry=entry.public() if entry else None,
                                      paused=st.paused, stopped=st.stopped, status=self.status, **extra)  # fmt: skip
 
-    def request_abort(self) -> Entry | None:
-        """Abort the active entry's run (kept, marked aborted) and stop the queue; None if none is active."""
+    def request_abort(self, stop: str) -> Entry | None:
+        """Abort the active entry's run (kept, marked aborted) and stop the queue with `stop`; None if
+        none is active. The request is stored, so a runner that restarts still carries it out."""
         entry = self.store.active()
         if entry is None:
             return None
-        self._abort_requested = entry.entry_id
+        self.store.set_state(stopped=stop, abort_entry=entry.entry_id)
         return entry
+
+    def allow(self, lease_id: str) -> None:
+        """The queue may run under this lease (its holder added or resumed it) while it is current."""
+        self.allowed_lease = lease_id
 
     # -- the task --------------------------------------------------------------------------
 
@@ -114,8 +146,11 @@ class QueueRunner:
         if self._lock_fd is not None:
             os.close(self._lock_fd)
             self._lock_fd = None
+        self.store.close()  # every thread's SQLite connections (a server made per test would keep them)
+        self.catalog.close()
 
     def _wait(self, why: str) -> None:
+        """Say what the runner waits for (a `queue` event when it changes)."""
         if why != self.status:
             self.status = why
             self.publish("waiting")
@@ -124,6 +159,7 @@ class QueueRunner:
         """One look at the queue: follow the active entry, or start the next."""
         client = self.services.link.peek()
         if client is None or not client.seg.writer_alive(1.0):
+            self._settle = None  # a rest is taken again, on the next control process
             self._wait("waiting for the control process")
             return
         active = self.store.active()
@@ -146,60 +182,88 @@ class QueueRunner:
     # -- following a run -------------------------------------------------------------------
 
     @staticmethod
-    def _run_in_loop(client: ControlClient, run_id: str) -> dict[str, Any] | None:
-        """The control process's runs-table row of run_id (its status), if it still holds it."""
-        newest = int(client.state()["run_seq"])
-        for seq in range(newest, max(0, newest - 16), -1):
-            info = client.seg.read_run(seq)
-            if info is None or not info["doc"]:
-                continue
-            try:
-                doc = json.loads(info["doc"])
-            except ValueError:
-                continue
-            if isinstance(doc, dict) and doc.get("run_id") == run_id:
-                return info
-        return None
+    def _row_of(client: ControlClient, seq: int | None, run_id: str) -> dict[str, Any] | None:
+        """Row `seq` of the control process's runs table if it is still run_id's (16 rows are kept)."""
+        if not seq:
+            return None
+        info = client.seg.read_run(int(seq))
+        return info if info is not None and _doc_run_id(info) == run_id else None
 
     async def _follow(self, client: ControlClient, entry: Entry) -> None:
+        """The active entry: in the control process it was sent to, or after that process is gone."""
         assert entry.run_id is not None, entry
         self._renew()
-        info = self._run_in_loop(client, entry.run_id)
-        if info is not None:
-            self._missing_since.pop(entry.entry_id, None)
-            if entry.status == "starting":  # the loop took it (a server killed between send and ack)
-                self.store.mark_running(entry.entry_id)
-            if info["status"] == "running":
-                if self._abort_requested == entry.entry_id:
-                    self._abort_requested = None
-                    await client.acall(Command(Cmd.ABORT), check=False)
-                    self.services.audit.record(HOLDER, "queue.abort", {"run_id": entry.run_id}, "applied")
-                self._wait(f"running {entry.campaign_name} item {entry.item_index} ({entry.run_id})")
+        if entry.control_boot_ns == client.seg.boot_ns:
+            await self._follow_here(client, entry)
+        else:
+            self._follow_gone(entry)
+
+    async def _follow_here(self, client: ControlClient, entry: Entry) -> None:
+        run_id = str(entry.run_id)
+        st = client.state()
+        current = int(st["plan_run"])
+        if entry.status == "starting":
+            info = self._row_of(client, current, run_id)
+            if info is None:  # not yet in the loop's table: still in its mailbox, or never sent
+                first = self._missing_since_s.setdefault(entry.entry_id, time.monotonic())
+                if time.monotonic() - first >= TAKE_GRACE_S:
+                    self._missing_since_s.pop(entry.entry_id, None)
+                    self.store.unstart(entry.entry_id)  # it never ran: it runs when its turn comes again
+                    self.publish("requeued", self.store.get(entry.entry_id))
                 return
+            self.store.mark_running(entry.entry_id, current)  # a server killed between send and ack
+            entry = self.store.get(entry.entry_id) or entry
+        self._missing_since_s.pop(entry.entry_id, None)
+        self._seen_boot[entry.entry_id] = client.seg.boot_ns
+        running = bool(st["plan_active"]) and current == entry.plan_run
+        if running:
+            if self.store.state().abort_entry == entry.entry_id:
+                await audited_abort(self.services, client, run_id)
+                self.store.set_state(abort_entry=None)
+            self._wait(f"running {entry.campaign_name} item {entry.item_index} ({run_id})")
+            return
+        info = self._row_of(client, entry.plan_run, run_id)
+        if info is not None and info["status"] != "running":
             self._ended(client, entry, str(info["status"]))
             return
-        # Not in the loop's table: a control process that restarted under the run, or a command
-        # that never reached the loop. The catalog tells (the recorder closes an interrupted run).
-        cat = self.catalog.get(entry.run_id)
+        # Its row is gone (16 newer rows: free recordings during it): the catalog has its end.
+        cat = self.catalog.get(run_id)
         if cat is not None and cat.status != "running":
-            self._missing_since.pop(entry.entry_id, None)
-            self._interrupted(entry, cat.status)
+            self._ended(client, entry, cat.status)
+        else:
+            self._wait(f"waiting for the recorder to close run {run_id}")
+
+    def _follow_gone(self, entry: Entry) -> None:
+        """The control process the entry was sent to is gone: its run, if a recorder saw it, is kept
+        and closed as aborted by the (restarted) recorder; else it never ran."""
+        run_id = str(entry.run_id)
+        cat = self.catalog.get(run_id)
+        journal = (self.catalog.root / "runs").glob(f"{run_id}.*")
+        first = self._missing_since_s.setdefault(entry.entry_id, time.monotonic())
+        waited = time.monotonic() - first >= RECORDER_WAIT_S
+        if cat is None and not any(journal):
+            if entry.status == "starting" or waited:
+                self._missing_since_s.pop(entry.entry_id, None)
+                if entry.status == "starting":
+                    self.store.unstart(entry.entry_id)
+                    self.publish("requeued", self.store.get(entry.entry_id))
+                else:
+                    self._interrupted(entry, recorded=False)
+                return
+        elif cat is not None and cat.status != "running":
+            self._missing_since_s.pop(entry.entry_id, None)
+            if cat.status == "completed":  # it ended before the restart; the loop's table is gone
+                self.store.finish(entry.entry_id, "completed")
+                self.publish("completed", self.store.get(entry.entry_id))
+            else:
+                self._interrupted(entry)
             return
-        first = self._missing_since.setdefault(entry.entry_id, time.monotonic())
-        if cat is None and entry.status == "starting":
-            self._missing_since.pop(entry.entry_id, None)
-            self.store.unstart(entry.entry_id)  # it never ran: it runs when its turn comes again
-            self.publish("requeued", self.store.get(entry.entry_id))
-            return
-        if time.monotonic() - first < RECORDER_WAIT_S:
-            self._wait(f"waiting for the recorder to close run {entry.run_id}")
-            return
-        self._missing_since.pop(entry.entry_id, None)
-        self._interrupted(entry, "aborted", recorded=cat is not None)
+        self._wait(f"waiting for the recorder to close run {run_id}")
 
     def _ended(self, client: ControlClient, entry: Entry, status: str) -> None:
         """The loop ended the entry's plan: completed, or aborted (a trip, an abort) → the queue stops."""
         self._settle = None
+        self._seen_boot.pop(entry.entry_id, None)
         if status == "completed":
             self.store.finish(entry.entry_id, "completed")
             self.publish("completed", self.store.get(entry.entry_id))
@@ -207,41 +271,62 @@ class QueueRunner:
         st = client.state()
         fault = client.fault_name(st["fault"]) if st["fault"] else None
         why = f"tripped: {fault}" if fault else "aborted"
-        self.store.finish(entry.entry_id, "failed" if fault else "aborted", why)
-        self._stop(f"{entry.campaign_name} item {entry.item_index} (run {entry.run_id}) {why}")
+        held = self.store.state().stopped  # an operator's abort has said why already
+        reason = held or f"{entry.campaign_name} item {entry.item_index} (run {entry.run_id}) {why}"
+        self.store.finish(entry.entry_id, "failed" if fault else "aborted", why, stop=reason)
+        self.store.set_state(abort_entry=None)
+        self._halted(reason)
         self.publish("stopped", self.store.get(entry.entry_id))
 
-    def _interrupted(self, entry: Entry, status: str, recorded: bool = True) -> None:
-        """The control process restarted under the run: its run is kept (aborted) and the queue goes
-        on; the entry runs again only if its campaign asks for it."""
+    def _interrupted(self, entry: Entry, recorded: bool = True) -> None:
+        """The control process died under the run: its run is kept (aborted). After a restart of the
+        whole rig the queue goes on (the entry again if its campaign asks); a control process that
+        died under this running server stops it."""
         self._settle = None
-        if status == "completed":  # it ended before the restart; the loop's table is gone
-            self.store.finish(entry.entry_id, "completed")
-            self.publish("completed", self.store.get(entry.entry_id))
-            return
+        under_us = entry.entry_id in self._seen_boot
+        self._seen_boot.pop(entry.entry_id, None)
         why = "interrupted by a restart of the control process" + ("" if recorded else " (no data recorded)")
-        self.store.finish(entry.entry_id, "aborted", why)
-        again = self.store.requeue(entry) if entry.requeue_interrupted else None
+        stop = (
+            f"{entry.campaign_name} item {entry.item_index}: the control process died during it" if under_us else None
+        )
+        again = self.store.finish(entry.entry_id, "aborted", why, stop=stop, requeue=entry.requeue_interrupted)
+        self.store.set_state(abort_entry=None)
+        if stop is not None:
+            self._halted(stop)
         self.publish("interrupted", self.store.get(entry.entry_id), requeued=again.entry_id if again else None)
 
-    def _stop(self, reason: str) -> None:
-        self.store.set_state(stopped=reason)
+    def _halted(self, reason: str) -> None:
+        """The queue stopped (its store says so already): release the rig, say why."""
+        self._settle = None
         self.status = f"stopped: {reason}"
         self._release()
         log.warning("queue stopped: %s", reason)
 
+    def _stop(self, reason: str) -> None:
+        self.store.set_state(stopped=reason)
+        self._halted(reason)
+
     # -- starting the next -----------------------------------------------------------------
 
-    def _take_lease(self, state: QueueState) -> bool:
-        """The queue may command the loop: the lease is free (it takes it as "queue") or its own, or
-        the operator who added or resumed the queue holds it (it runs under theirs)."""
+    def _may_command(self) -> bool:
+        """Whether the queue may send a command now (checked right before each send, no await between):
+        the lease is its own, or the current lease is the one it was allowed to run under."""
         cur = self.services.leases.current()
-        if cur is not None and cur.holder != HOLDER and cur.holder == state.allowed_by:
+        if cur is None:
+            return False
+        return cur.lease_id == self.lease_id or (self.allowed_lease is not None and cur.lease_id == self.allowed_lease)
+
+    def _take_lease(self) -> bool:
+        """Have the right to command: the lease free (taken as "queue") or the queue's own, or the
+        lease of whoever added or resumed the queue (it runs under theirs while it is current)."""
+        cur = self.services.leases.current()
+        if cur is not None and self.allowed_lease is not None and cur.lease_id == self.allowed_lease:
             self.lease_id = None
             return True
         try:
             lease, _ = self.services.leases.acquire(HOLDER, False, self.lease_id)
         except LeaseHeldError:
+            self._settle = None  # a rest is taken again when the lease comes back
             self._wait(f"waiting for the lease ({cur.holder if cur else '?'} holds it)")
             self.lease_id = None
             return False
@@ -252,45 +337,75 @@ class QueueRunner:
         return True
 
     def _renew(self) -> None:
+        """Keep the queue's own lease while its run goes on (never re-take one an operator took)."""
         if self.lease_id is not None:
-            try:
-                lease, _ = self.services.leases.acquire(HOLDER, False, self.lease_id)
-                self.lease_id = lease.lease_id
-            except LeaseHeldError:  # an operator took it over: the run goes on; the next waits
+            cur = self.services.leases.current()
+            if cur is None or cur.lease_id != self.lease_id:  # taken over, or lapsed: the next entry waits
                 self.lease_id = None
+                return
+            lease, _ = self.services.leases.acquire(HOLDER, False, self.lease_id)
+            self.lease_id = lease.lease_id
 
     def _release(self) -> None:
+        """Give the queue's own lease back (an idle, paused or stopped queue holds no rig)."""
         if self.lease_id is not None:
             self.services.leases.release(self.lease_id)
             self.services.events.publish("lease", holder=None)
             self.lease_id = None
 
+    def _at_rest(self, client: ControlClient, item: Any) -> bool:
+        """The joint within REST_TOLERANCE_RAD of rest_rad and slower than REST_SPEED_RAD_S."""
+        row = client.seg.latest()
+        if row is None:
+            return False
+        angle, speed = float(row[CH["angle_rad"]]), float(row[CH["velocity_rad_s"]])
+        return abs(angle - float(item.rest_rad)) <= REST_TOLERANCE_RAD and abs(speed) <= REST_SPEED_RAD_S
+
     async def _start(self, client: ControlClient, entry: Entry, state: QueueState) -> None:
+        """Rest, settle, gate, send: each step a poll, so a pause, a trip or a lost lease is seen."""
         from backend.commands import audited
         from backend.gate import stability_gate
 
         st = client.state()
+        settling = self._settle is not None and self._settle[0] == entry.entry_id
         if st["fault"]:
-            self._wait(f"waiting: the loop is tripped ({client.fault_name(st['fault'])}); reset it")
+            if settling:  # the queue had the rig: a trip while it rested it is the campaign's
+                self._stop(f"{entry.campaign_name} item {entry.item_index}: tripped "
+                           f"({client.fault_name(st['fault'])}) while settling before it")  # fmt: skip
+                self.publish("stopped", entry)
+            else:
+                self._wait(f"waiting: the loop is tripped ({client.fault_name(st['fault'])}); reset it")
             return
         if st["plan_active"] or self.services.calibration.running():
+            self._settle = None
             self._wait("waiting: another experiment is running")
             return
-        if not self._take_lease(state):
+        if not self._take_lease():
             return
         item = entry.item
+        closed_loop = runs_controller(item.plan)
         try:
-            if self._settle is None or self._settle[0] != entry.entry_id:
+            if not settling:
                 # Rest at the item's set-point under its controller, then settle there.
-                if runs_controller(item.plan):
-                    if client.presets[int(st["controller"])] != item.controller:
+                if closed_loop:
+                    if client.presets[int(st["controller"])] != item.controller and self._may_command():
                         await audited(self.services, HOLDER, "mode", {"mode": item.controller}, client,
                                       lambda: client.controller_command(item.controller))  # fmt: skip
-                    await audited(self.services, HOLDER, "setpoint", {"angle_rad": item.rest_rad}, client,
-                                  lambda: client.setpoint_command(item.rest_rad), "angle_rad")  # fmt: skip
+                    if self._may_command():
+                        await audited(self.services, HOLDER, "setpoint", {"angle_rad": item.rest_rad}, client,
+                                      lambda: client.setpoint_command(item.rest_rad), "angle_rad")  # fmt: skip
                 self._settle = (entry.entry_id, time.monotonic() + float(item.settle_s))
                 self._wait(f"settling before {entry.campaign_name} item {entry.item_index}")
-            if time.monotonic() < self._settle[1]:
+            assert self._settle is not None
+            now = time.monotonic()
+            if now < self._settle[1]:
+                return
+            if closed_loop and not self._at_rest(client, item):
+                if now < self._settle[1] + REST_GRACE_S:
+                    self._wait(f"settling before {entry.campaign_name} item {entry.item_index}: not at rest yet")
+                    return
+                self._refused(entry, f"the joint did not come to rest at {item.rest_rad:g} rad "
+                                     f"(within {REST_TOLERANCE_RAD} rad, {REST_SPEED_RAD_S} rad/s)")  # fmt: skip
                 return
             request = item.model_dump(mode="json", include={"plan", "controller", "gains", "force"})
             gains = None
@@ -308,23 +423,36 @@ class QueueRunner:
         except ValueError as exc:  # the plan does not fit this rig (its joint limits)
             self._refused(entry, one_line(exc))
             return
-        self.store.mark_starting(entry.entry_id, run_id)  # before the send: a restart looks for this run
+        # Just before the send, nothing awaited in between: still allowed, still runs, still queued.
+        if not self._may_command() or not self.store.state().runs:
+            self._settle = None
+            return
+        if not self.store.mark_starting(entry.entry_id, run_id, client.seg.boot_ns):  # removed meanwhile
+            self._settle = None
+            return
         self._settle = None
         try:
-            await audited(self.services, HOLDER, "queue.experiment", {**request, "campaign": campaign}, client,
-                          lambda: command)  # fmt: skip
+            ack = await audited(self.services, HOLDER, "queue.experiment", {**request, "campaign": campaign}, client,
+                                lambda: command)  # fmt: skip
         except HTTPException as exc:
-            self.store.finish(entry.entry_id, "failed", _detail(exc))
-            self._stop(f"{entry.campaign_name} item {entry.item_index} refused: {_detail(exc)}")
+            if exc.status_code == 503:  # no answer in time: the loop may have it; _follow finds out
+                self._wait(f"waiting: the loop did not answer the start of {entry.campaign_name} item "
+                           f"{entry.item_index} ({_detail(exc)})")  # fmt: skip
+                return
+            # The loop refused it: it never ran, so it stays queued, and the queue stops.
+            reason = f"{entry.campaign_name} item {entry.item_index} refused: {_detail(exc)}"
+            self.store.unstart(entry.entry_id, stop=reason)
+            self._halted(reason)
             self.publish("stopped", self.store.get(entry.entry_id))
             return
-        self.store.mark_running(entry.entry_id)
+        del ack
+        self.store.mark_running(entry.entry_id, int(client.state()["plan_run"]))
+        self._seen_boot[entry.entry_id] = client.seg.boot_ns
         self._wait(f"running {entry.campaign_name} item {entry.item_index} ({run_id})")
         self.publish("started", self.store.get(entry.entry_id))
 
     def _refused(self, entry: Entry, why: str) -> None:
-        """The entry cannot start (the gate, a refusal of the loop): it stays queued, the queue stops."""
-        self._settle = None
+        """The entry cannot start (the gate, the rig's limits, no rest): it stays queued, the queue stops."""
         self._stop(f"{entry.campaign_name} item {entry.item_index} cannot start: {why}")
         self.publish("stopped", entry)
 

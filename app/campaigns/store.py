@@ -1,11 +1,12 @@
 """The experiment queue and its history, in SQLite beside the catalog (``<data_dir>/queue.sqlite``).
 
 A campaign added is one row of ``campaigns`` and one ``entries`` row per run it asks for (items ×
-repeats), in queue order (``position``). An entry goes queued → starting (its run id chosen and
-written *before* the command is sent, so a restart can tell whether the loop took it) → running
-→ completed | aborted | failed; an operator may remove a queued one. The queue's own state (paused,
-or stopped with a latched reason) is a row of ``state``. Every change is one transaction, so a
-process killed at any point leaves the queue where it was.
+repeats), in queue order (``position``). An entry goes queued → starting (its run id and the
+control process's boot stamp written *before* the command is sent, so a restart can tell whether
+that loop took it) → running (the runs-table row the loop gave it) → completed | aborted |
+failed; an operator may remove a queued one. At most one entry is active (a unique index). The
+queue's own state (paused, or stopped with a latched reason) is a row of ``state``. Every change
+is one transaction, so a process killed at any point leaves the queue where it was.
 """
 
 from __future__ import annotations
@@ -46,9 +47,13 @@ CREATE TABLE IF NOT EXISTS entries (
     detail TEXT,
     queued_utc TEXT NOT NULL,
     started_utc TEXT,
-    finished_utc TEXT
+    finished_utc TEXT,
+    control_boot_ns INTEGER,
+    plan_run INTEGER
 );
 CREATE INDEX IF NOT EXISTS entries_status ON entries (status, position);
+CREATE UNIQUE INDEX IF NOT EXISTS entries_one_active ON entries ((status IN ('starting', 'running')))
+    WHERE status IN ('starting', 'running');
 CREATE INDEX IF NOT EXISTS entries_campaign ON entries (campaign_id, entry_id);
 CREATE TABLE IF NOT EXISTS state (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 """
@@ -82,6 +87,8 @@ class Entry:
     finished_utc: str | None
     item: CampaignItem
     requeue_interrupted: bool
+    control_boot_ns: int | None = None  # the control process it was sent to (its segment's boot stamp)
+    plan_run: int | None = None  # its row in that process's runs table
 
     def public(self) -> dict[str, Any]:
         """As the API and the CLI show it."""
@@ -112,6 +119,7 @@ class QueueState:
     paused: bool
     stopped: str | None  # why it stopped (an item tripped, a refusal); only resume clears it
     allowed_by: str | None = None  # the lease holder who added or resumed it: the queue may run under their lease
+    abort_entry: int | None = None  # an operator asked to abort this entry's run (kept across a restart)
 
     @property
     def runs(self) -> bool:
@@ -209,6 +217,8 @@ class QueueStore(SqliteStore):
             finished_utc=row["finished_utc"],
             item=item,
             requeue_interrupted=campaign.requeue_interrupted,
+            control_boot_ns=row["control_boot_ns"],
+            plan_run=row["plan_run"],
         )
 
     def entries(self, statuses: tuple[str, ...] | None = None, campaign_id: str | None = None,
@@ -227,6 +237,7 @@ class QueueStore(SqliteStore):
         return [self._entry(r) for r in self._conn().execute(sql, (*args, limit)).fetchall()]
 
     def get(self, entry_id: int) -> Entry | None:
+        """Entry `entry_id`, whatever its status; None if there is none."""
         row = self._conn().execute("SELECT * FROM entries WHERE entry_id = ?", (entry_id,)).fetchone()
         return None if row is None else self._entry(row)
 
@@ -236,6 +247,7 @@ class QueueStore(SqliteStore):
         return found[0] if found else None
 
     def next_queued(self) -> Entry | None:
+        """The entry the queue runs next (the first queued by position)."""
         found = self.entries(("queued",), limit=1)
         return found[0] if found else None
 
@@ -249,36 +261,53 @@ class QueueStore(SqliteStore):
             )
             return cur.rowcount == 1
 
-    def mark_starting(self, entry_id: int, run_id: str) -> bool:
-        """The run id chosen, before the command is sent (a restart then looks for this run)."""
-        return self._set(entry_id, ("queued",), status="starting", run_id=run_id, started_utc=_now())
+    def mark_starting(self, entry_id: int, run_id: str, control_boot_ns: int) -> bool:
+        """The run id chosen and the control process named, before the command is sent (a restart
+        then looks for this run in that process); False if the entry is no longer queued."""
+        return self._set(entry_id, ("queued",), status="starting", run_id=run_id, started_utc=_now(),
+                         control_boot_ns=control_boot_ns)  # fmt: skip
 
-    def mark_running(self, entry_id: int) -> bool:
-        return self._set(entry_id, ("starting",), status="running")
+    def mark_running(self, entry_id: int, plan_run: int | None = None) -> bool:
+        """The loop took it, as row `plan_run` of its runs table (None: not known yet)."""
+        return self._set(entry_id, ("starting", "running"), status="running", plan_run=plan_run)
 
-    def finish(self, entry_id: int, status: EntryStatus, detail: str | None = None) -> bool:
-        """An active entry's end: completed, aborted (its run kept) or failed (never ran, or tripped)."""
-        return self._set(entry_id, ACTIVE, status=status, detail=detail, finished_utc=_now())
-
-    def unstart(self, entry_id: int) -> bool:
-        """Back to queued: its command never reached the loop (a refusal before the loop took it)."""
-        return self._set(entry_id, ("starting",), status="queued", run_id=None, started_utc=None)
-
-    def requeue(self, entry: Entry) -> Entry:
-        """Queue `entry`'s run again at the head of the queue (an interrupted item the campaign
-        asks to run again); the interrupted entry stays in the history."""
+    def finish(self, entry_id: int, status: EntryStatus, detail: str | None = None, *, stop: str | None = None,
+               requeue: bool = False) -> Entry | None:  # fmt: skip
+        """An active entry's end in one transaction with what follows from it: the queue's latched
+        stop (`stop`, its reason) and the entry queued again at the head (`requeue`). The new entry,
+        if any; None also when the entry was not active."""
         with self._write() as conn:
-            first = conn.execute("SELECT MIN(position) FROM entries WHERE status = 'queued'").fetchone()[0]
-            position = float(first) - 1.0 if first is not None else entry.position
             cur = conn.execute(
-                "INSERT INTO entries (campaign_id, item_index, repeat_index, position, status, queued_utc)"
-                " VALUES (?, ?, ?, ?, 'queued', ?)",
-                (entry.campaign_id, entry.item_index, entry.repeat_index, position, _now()),
+                f"UPDATE entries SET status = ?, detail = ?, finished_utc = ? WHERE entry_id = ?"
+                f" AND status IN ({', '.join('?' * len(ACTIVE))})",
+                (status, detail, _now(), entry_id, *ACTIVE),
             )
-            new_id = cur.lastrowid
-        found = self.get(int(new_id or 0))
-        assert found is not None
-        return found
+            if cur.rowcount != 1:
+                return None
+            if stop is not None:
+                conn.execute("INSERT OR REPLACE INTO state VALUES ('stopped', ?)", (json.dumps(stop),))
+            new_id = None
+            if requeue:
+                row = conn.execute("SELECT * FROM entries WHERE entry_id = ?", (entry_id,)).fetchone()
+                first = conn.execute("SELECT MIN(position) FROM entries WHERE status = 'queued'").fetchone()[0]
+                position = float(first) - 1.0 if first is not None else float(row["position"])
+                new_id = conn.execute(
+                    "INSERT INTO entries (campaign_id, item_index, repeat_index, position, status, queued_utc)"
+                    " VALUES (?, ?, ?, ?, 'queued', ?)",
+                    (row["campaign_id"], row["item_index"], row["repeat_index"], position, _now()),
+                ).lastrowid
+        return self.get(int(new_id)) if new_id else None
+
+    def unstart(self, entry_id: int, stop: str | None = None) -> bool:
+        """Back to queued: its command never reached the loop (or the loop refused it), with the
+        queue's latched stop (`stop`) in the same transaction."""
+        with self._write() as conn:
+            cur = conn.execute("UPDATE entries SET status = 'queued', run_id = NULL, started_utc = NULL,"
+                               " control_boot_ns = NULL, plan_run = NULL WHERE entry_id = ? AND status = 'starting'",
+                               (entry_id,))  # fmt: skip
+            if cur.rowcount == 1 and stop is not None:
+                conn.execute("INSERT OR REPLACE INTO state VALUES ('stopped', ?)", (json.dumps(stop),))
+            return cur.rowcount == 1
 
     def remove(self, entry_id: int) -> bool:
         """Take a queued entry out (kept in the history as removed); False if it is not queued."""
@@ -293,27 +322,34 @@ class QueueStore(SqliteStore):
 
     def move(self, entry_id: int, index: int) -> bool:
         """Put a queued entry at `index` (0: next) among the queued; False if it is not queued."""
-        entry = self.get(entry_id)
-        if entry is None or entry.status != "queued":
-            return False
-        queued = [e for e in self.entries(("queued",)) if e.entry_id != entry_id]
-        index = max(0, min(index, len(queued)))
-        before = queued[index - 1].position if index > 0 else (queued[0].position - 2.0 if queued else 0.0)
-        after = queued[index].position if index < len(queued) else before + 2.0
-        return self._set(entry_id, ("queued",), position=(before + after) / 2.0)
+        with self._write() as conn:  # read and renumber in one transaction: the queue is whole-number spaced
+            rows = conn.execute("SELECT entry_id FROM entries WHERE status = 'queued' ORDER BY position, entry_id"
+                                ).fetchall()  # fmt: skip
+            order = [int(r[0]) for r in rows]
+            if entry_id not in order:
+                return False
+            order.remove(entry_id)
+            order.insert(max(0, min(index, len(order))), entry_id)
+            base = conn.execute("SELECT MIN(position) FROM entries WHERE status = 'queued'").fetchone()[0]
+            for i, eid in enumerate(order):
+                conn.execute("UPDATE entries SET position = ? WHERE entry_id = ?", (float(base) + i, eid))
+            return True
 
     # -- the queue's state -----------------------------------------------------------------
 
     def state(self) -> QueueState:
+        """Paused, stopped (why), under whose lease it may run, and an abort asked for (an entry id)."""
         rows = dict(self._conn().execute("SELECT key, value FROM state").fetchall())
         return QueueState(
             paused=json.loads(rows.get("paused", "false")),
             stopped=json.loads(rows.get("stopped", "null")),
             allowed_by=json.loads(rows.get("allowed_by", "null")),
+            abort_entry=json.loads(rows.get("abort_entry", "null")),
         )
 
     def set_state(self, *, paused: bool | None = None, stopped: str | Literal[False] | None = False,
-                  allowed_by: str | Literal[False] | None = False) -> QueueState:  # fmt: skip
+                  allowed_by: str | Literal[False] | None = False,
+                  abort_entry: int | Literal[False] | None = False) -> QueueState:  # fmt: skip
         """Pause/unpause, latch a stop (a reason) or clear it (None), say under whose lease it may run;
         False leaves `stopped` and `allowed_by` as they are."""
         with self._write() as conn:
@@ -323,4 +359,6 @@ class QueueStore(SqliteStore):
                 conn.execute("INSERT OR REPLACE INTO state VALUES ('stopped', ?)", (json.dumps(stopped),))
             if allowed_by is not False:
                 conn.execute("INSERT OR REPLACE INTO state VALUES ('allowed_by', ?)", (json.dumps(allowed_by),))
+            if abort_entry is not False:
+                conn.execute("INSERT OR REPLACE INTO state VALUES ('abort_entry', ?)", (json.dumps(abort_entry),))
         return self.state()

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import json
 import sqlite3
-import threading
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+from app.experiments._sqlite import SqliteStore
 
 AUDIT_FILENAME = "audit.sqlite"
 _SCHEMA = """
@@ -36,30 +37,22 @@ def utc_now() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
-class AuditLog:
-    """Append-only; safe from several threads (one connection per thread).
+class AuditLog(SqliteStore):
+    """Append-only; safe from several threads and processes (one connection per thread; `close`
+    closes them all: a server closes its log when it stops).
 
     `segment`: the control process this log's writer sends commands to (recorded with each entry).
     """
 
     def __init__(self, data_dir: Path, segment: str = "") -> None:
-        data_dir.mkdir(parents=True, exist_ok=True)
         self.path = data_dir / AUDIT_FILENAME
         self.segment = segment
-        self._local = threading.local()
-        with self._conn() as conn:
-            conn.executescript(_SCHEMA)
+        super().__init__(self.path)
+        with self._write() as conn:
+            for statement in _SCHEMA.split(";"):
+                if statement.strip():
+                    conn.execute(statement)
             _migrate(conn)
-
-    def _conn(self) -> sqlite3.Connection:
-        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
-        if conn is None:
-            conn = sqlite3.connect(self.path, timeout=30.0)
-            conn.execute("PRAGMA journal_mode = WAL")
-            conn.execute("PRAGMA synchronous = NORMAL")  # WAL: a commit survives a process crash
-            conn.row_factory = sqlite3.Row
-            self._local.conn = conn
-        return conn
 
     def record(self, who: str, action: str, request: Any, outcome: str, detail: str = "") -> dict[str, Any]:
         """Append one entry; returns it."""
@@ -72,7 +65,7 @@ class AuditLog:
             "detail": detail,
             "segment": self.segment,
         }
-        with self._conn() as conn:
+        with self._write() as conn:
             cur = conn.execute(
                 "INSERT INTO audit (utc, who, action, request_json, outcome, detail, segment)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -133,4 +126,5 @@ def commands_between(
     path = data_dir / AUDIT_FILENAME
     if not path.exists():
         return []
-    return AuditLog(data_dir).list(limit=10_000, since_utc=since_utc, until_utc=until_utc, segment=segment)
+    with AuditLog(data_dir) as log:
+        return log.list(limit=10_000, since_utc=since_utc, until_utc=until_utc, segment=segment)

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException
 
 from backend.deps import ServicesDep, TokenDep, _lease_header
 from backend.lease import LeaseHeldError
+from backend.queue import HOLDER as QUEUE_HOLDER
 from backend.schemas import ERRORS, LeaseCreate, LeasePublic, LeaseStatus, Ok
 
 router = APIRouter(prefix="/api/lease", tags=["lease"], responses=ERRORS)
@@ -25,6 +26,8 @@ def lease_status(_: TokenDep, services: ServicesDep) -> LeaseStatus:
 @router.post("")
 def take(body: LeaseCreate, _: TokenDep, services: ServicesDep, lease_id: LeaseHeader) -> LeasePublic:
     """Take the lease, or renew it (same holder or X-Lease); from another holder only with force."""
+    if body.holder == QUEUE_HOLDER:
+        raise HTTPException(status_code=422, detail=f"holder: {QUEUE_HOLDER!r} is the experiment queue's own name")
     try:
         lease, taken = services.leases.acquire(body.holder, body.force, lease_id)
     except LeaseHeldError as exc:

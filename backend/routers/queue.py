@@ -6,12 +6,16 @@ runner (backend/queue.py) starts the entries; these routes only change what it r
 
 from __future__ import annotations
 
+import asyncio
+import math
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Path, Query, status
 
 from app.campaigns.model import Campaign, parse_campaign_text
+from app.campaigns.store import FINISHED
 from app.campaigns.summary import campaign_summary
+from app.errors import one_line
 from backend.deps import LeaseDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
 from backend.queue import QueueRunner
@@ -57,7 +61,7 @@ def queue(_: TokenDep, services: ServicesDep) -> QueuePublic:
 async def add(body: Campaign, lease: LeaseDep, services: ServicesDep) -> CampaignAdded:
     """Queue a campaign (every item × repeat) after what is queued. Refused whole, nothing queued,
     when an item's gains are unstable by the analysis (409 naming the item) unless its `force`."""
-    return await _add(services, lease.holder, body)
+    return await _add(services, lease.holder, lease.lease_id, body)
 
 
 @router.post("/file", status_code=status.HTTP_201_CREATED)
@@ -68,14 +72,22 @@ async def add_file(body: CampaignFile, lease: LeaseDep, services: ServicesDep) -
         campaign = parse_campaign_text(body.text, body.filename, json_only=body.filename.lower().endswith(".json"))
     except ValueError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
-    return await _add(services, lease.holder, campaign)
+    return await _add(services, lease.holder, lease.lease_id, campaign)
 
 
-async def _add(services: ServicesDep, holder: str, body: Campaign) -> CampaignAdded:
+async def _add(services: ServicesDep, holder: str, lease_id: str, body: Campaign) -> CampaignAdded:
     runner = _runner(services)
     client = services.link.peek()
     request = body.model_dump(mode="json")
     for i, item in enumerate(body.items):
+        if client is not None and client.seg.writer_alive(1.0):  # this rig's limits and controllers, now
+            limit = float(client.seg.info.get("angle_limit_rad", math.pi))
+            if abs(item.rest_rad) > limit:
+                raise HTTPException(status_code=422, detail=f"items.{i}.rest_rad: within ±{limit:.3f} rad on this rig")
+            try:
+                client.plan_command(item.plan, item.controller, None)
+            except ValueError as exc:
+                raise HTTPException(status_code=422, detail=f"items.{i}.{one_line(exc)}") from None
         if not item.gains:
             continue
         if client is None:
@@ -92,8 +104,9 @@ async def _add(services: ServicesDep, holder: str, body: Campaign) -> CampaignAd
             else:
                 detail = f"items.{i}.{detail}"
             raise HTTPException(status_code=exc.status_code, detail=detail) from None
-    campaign_id, entries = runner.store.add(body, holder)
+    campaign_id, entries = await asyncio.to_thread(runner.store.add, body, holder)  # 10 000 rows: off the loop
     runner.store.set_state(allowed_by=holder)
+    runner.allow(lease_id)
     _audit(services, holder, "queue.add", {"campaign_id": campaign_id, "name": body.name,
                                                  "entries": len(entries)})  # fmt: skip
     runner.publish("added", campaign_id=campaign_id)
@@ -121,6 +134,7 @@ def resume(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
         raise HTTPException(status_code=409, detail="queue: the loop is tripped; reset it, then resume")
     was = runner.store.state()
     runner.store.set_state(paused=False, stopped=None, allowed_by=lease.holder)
+    runner.allow(lease.lease_id)
     _audit(services, lease.holder, "queue.resume", {"stopped": was.stopped, "paused": was.paused})
     runner.publish("resumed")
     return _public(services)
@@ -130,10 +144,9 @@ def resume(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
 def abort(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
     """Abort the running entry's run (kept, marked aborted); the queue stops until resumed."""
     runner = _runner(services)
-    entry = runner.request_abort()
+    entry = runner.request_abort(f"aborted by {lease.holder}")
     if entry is None:
         raise HTTPException(status_code=409, detail="queue: no entry is running")
-    runner.store.set_state(stopped=f"aborted by {lease.holder}")
     _audit(services, lease.holder, "queue.abort", {"entry_id": entry.entry_id, "run_id": entry.run_id})
     runner.publish("aborting", entry)
     return _public(services)
@@ -186,7 +199,7 @@ def history(
 ) -> list[QueueEntryPublic]:
     """Finished entries, newest first: completed, aborted, failed, removed."""
     runner = _runner(services)
-    done = runner.store.entries(("completed", "aborted", "failed", "removed"), campaign_id=campaign,
+    done = runner.store.entries(FINISHED, campaign_id=campaign,
                                 newest_first=True, limit=limit)  # fmt: skip
     return [QueueEntryPublic.model_validate(e.public()) for e in done]
 

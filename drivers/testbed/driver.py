@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import secrets
-import select
 import socket
 import time
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ from drivers._words import VectorWord
 from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.testbed import _link
 from drivers.testbed._link import LK, LKF, Link, LinkFault
-from drivers.testbed.protocol import DEFAULT_STEPS_PER_TURN, CommandFlag, DeviceFlag
+from drivers.testbed.protocol import DEFAULT_STEPS_PER_TURN, CommandFlag, DeviceFlag, wait_readable
 
 log = logging.getLogger(__name__)
 
@@ -374,8 +373,9 @@ class TestbedHardware:
                 return True
 
     def _wait_readable(self, timeout_s: float) -> None:
+        """Until the socket has a datagram or timeout_s passed."""
         if self._sock is not None:
-            select.select([self._sock], [], [], max(timeout_s, 0.0))
+            wait_readable(self._sock, timeout_s)
 
     def _reset_link(self) -> None:
         """Per-session state: sequence numbers, the newest datagram, and every counter."""

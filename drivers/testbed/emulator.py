@@ -18,7 +18,6 @@ import collections
 import logging
 import math
 import os
-import select
 import signal
 import socket
 import sys
@@ -53,6 +52,7 @@ from drivers.testbed.protocol import (
     VERSION,
     CommandFlag,
     DeviceFlag,
+    wait_readable,
 )
 
 log = logging.getLogger("drivers.testbed.emulator")  # the same name when run as __main__
@@ -221,8 +221,7 @@ class TestbedEmulator:
                     break
                 if next_ns is None:
                     wait_s = 0.1 if end_ns is None else min(0.1, (end_ns - now_ns) * 1e-9)
-                    readable, _, _ = select.select([sock], [], [], max(wait_s, 0.0))
-                    if readable:
+                    if wait_readable(sock, wait_s):
                         self._drain_commands(time.perf_counter_ns())
                         if self._client is not None:
                             log.info("client %s:%d: streaming", *self._client[:2])
@@ -263,7 +262,7 @@ class TestbedEmulator:
         if self._queue:
             deadline = min(deadline, self._queue[0][0])
         timeout_s = max(deadline - time.perf_counter_ns(), 0) * 1e-9
-        readable, _, _ = select.select([sock], [], [], timeout_s)
+        readable = wait_readable(sock, timeout_s)
         now_ns = time.perf_counter_ns()
         if readable:
             # One plant period per command, in order: commands that queued up while the device

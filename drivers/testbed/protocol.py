@@ -9,6 +9,8 @@ that is not on the per-tick path (tests, logging, the emulator's bookkeeping).
 from __future__ import annotations
 
 import enum
+import select
+import socket
 import struct
 from typing import Final, NamedTuple
 
@@ -209,3 +211,11 @@ def _check(magic: bytes, version: int, expected: bytes) -> None:
         raise ProtocolError(f"magic {magic!r}, expected {expected!r}")
     if version != VERSION:
         raise ProtocolError(f"version {version}, this side speaks {VERSION}")
+
+
+def wait_readable(sock: socket.socket, timeout_s: float) -> bool:
+    """Whether `sock` has a datagram within timeout_s (s). poll(2), not select(2): select fails for
+    a descriptor above 1023, which a process with many files open (a server, a test run) may get."""
+    waiter = select.poll()
+    waiter.register(sock, select.POLLIN)
+    return bool(waiter.poll(max(timeout_s, 0.0) * 1e3))

@@ -3,6 +3,7 @@ its latched stop and its history, kept across processes (a new store on the same
 
 from __future__ import annotations
 
+import sqlite3
 from pathlib import Path
 
 import pytest
@@ -87,13 +88,17 @@ def test_the_store_queues_items_times_repeats_in_order_and_keeps_it_across_proce
     order = [(e.campaign_id, e.item_index) for e in store.entries(("queued",))]
     assert order == [(cid, 0), (cid, 0), (cid, 1), (cid2, 0)]  # a later campaign after what is queued
     first = store.next_queued()
-    assert first is not None and store.mark_starting(first.entry_id, "run-1")
-    assert not store.mark_starting(first.entry_id, "run-2")  # once only
+    assert first is not None and store.mark_starting(first.entry_id, "run-1", 111)
+    assert not store.mark_starting(first.entry_id, "run-2", 111)  # once only
+    second = store.entries(("queued",))[0]
+    with pytest.raises(sqlite3.IntegrityError):  # at most one entry is active
+        store._set(second.entry_id, ("queued",), status="running")
     again = QueueStore(tmp_path)  # another process: the same queue
     active = again.active()
-    assert active is not None and (active.entry_id, active.status, active.run_id) == (first.entry_id, "starting",
-                                                                                     "run-1")  # fmt: skip
-    assert again.mark_running(first.entry_id) and again.finish(first.entry_id, "completed")
+    assert active is not None and (active.entry_id, active.status, active.run_id, active.control_boot_ns) == (
+        first.entry_id, "starting", "run-1", 111)  # fmt: skip
+    assert again.mark_running(first.entry_id, plan_run=7) and again.get(first.entry_id).plan_run == 7  # type: ignore[union-attr]
+    assert again.finish(first.entry_id, "completed") is None and again.get(first.entry_id).status == "completed"  # type: ignore[union-attr]
     assert store.get(first.entry_id).status == "completed"  # type: ignore[union-attr]
     assert store.active() is None
 
@@ -109,10 +114,10 @@ def test_move_remove_clear_and_requeue(tmp_path: Path) -> None:
     assert store.get(a).status == "removed"  # type: ignore[union-attr]
     first = store.next_queued()
     assert first is not None and first.entry_id == b
-    store.mark_starting(b, "r-b")
+    store.mark_starting(b, "r-b", 1)
     store.mark_running(b)
-    store.finish(b, "aborted", "interrupted")
-    again = store.requeue(store.get(b))  # type: ignore[arg-type]
+    again = store.finish(b, "aborted", "interrupted", stop="a reason", requeue=True)
+    assert again is not None and store.state().stopped == "a reason"  # one transaction
     assert [e.entry_id for e in store.entries(("queued",))] == [again.entry_id, c]  # it runs next
     assert (again.item_index, again.repeat_index, again.run_id) == (1, 0, None)
     assert store.clear() == 2 and store.next_queued() is None

@@ -119,6 +119,11 @@ CASES: list[tuple[str, str, str, str | None, str]] = [
      '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pi-mbpi"},'
      ' {"plan": {"kind": "step"}, "controller": "pid", "gains": {"Kp": 100, "Ki": 1000}}]}', "items.1.gains"),
     ("campaign name path", "post", "/api/queue", '{"name": "../x", "items": []}', "name"),
+    ("campaign rest beyond the rig", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step"}, "controller": "pid", "rest_rad": 3.0}]}', "items.0.rest_rad"),
+    ("campaign step beyond the rig", "post", "/api/queue",
+     '{"name": "c", "items": [{"plan": {"kind": "step", "steps": [[0.5, 3.0]]}, "controller": "pid"}]}', "items.0"),
+    ("lease as the queue", "post", "/api/lease", '{"holder": "queue"}', "holder"),
     ("queue entry path", "delete", "/api/queue/entries/0", None, "entry_id"),
     ("queue entry none", "delete", "/api/queue/entries/99999", None, "entry_id"),
     ("queue move index", "put", "/api/queue/entries/1", '{"index": -1}', "index"),

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -141,7 +142,11 @@ def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(serv
     r = httpx.post(f"{url}/api/queue/resume", headers=ops)
     assert r.status_code == 409 and "reset" in r.json()["detail"]  # not while tripped
     assert httpx.post(f"{url}/api/reset", headers=ops).status_code == 200
-    assert len(_queue(url)["queued"]) == 2 and _queue(url)["active"] is None  # latched: nothing ran meanwhile
+    httpx.delete(f"{url}/api/lease", headers=ops)  # the lease free, the loop reset: only the latch holds it
+    time.sleep(1.5)  # ten of the runner's polls
+    q = _queue(url)
+    assert q["stopped"] and len(q["queued"]) == 2 and q["active"] is None  # latched: nothing ran meanwhile
+    ops = _lease(url, "ops")
     assert httpx.post(f"{url}/api/queue/resume", headers=ops).status_code == 200
     httpx.delete(f"{url}/api/lease", headers=ops)
     second = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a)
@@ -197,15 +202,16 @@ def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp
     try:
         serve = start_serve(name, data, port, "--speed", "10")
         wait_for(lambda: _up(url), timeout_s=60)
-        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 4.0} for _ in range(20)),
+        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 8.0} for _ in range(20)),
                                                           settle_s=0.0)}  # fmt: skip
         ops = _lease(url, "ops")
         cid = httpx.post(f"{url}/api/queue", headers=ops, json=campaign).json()["campaign_id"]
         httpx.delete(f"{url}/api/lease", headers=ops)
-        wait_for(lambda: len(_history(url, cid)) >= 4, timeout_s=60)
-        os.kill(child_pid(data, "api"), signal.SIGKILL)  # the API server, mid-campaign
-        wait_for(lambda: _up(url) and len(_history(url, cid)) >= 10, timeout_s=90)
-        wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running", timeout_s=30)
+        wait_for(lambda: len(_history(url, cid)) >= 3, timeout_s=60)
+        during_api = _running(url)  # early in a run (0.8 s of wall time each at 10×)
+        os.kill(child_pid(data, "api"), signal.SIGKILL)  # the API server, mid-run
+        wait_for(lambda: _up(url) and len(_history(url, cid)) >= 8, timeout_s=90)
+        during_serve = _running(url)
         serve.send_signal(signal.SIGKILL)  # the whole serve: its children follow it down
         serve.wait(10)
         wait_for(lambda: not _up(url), timeout_s=30)
@@ -215,11 +221,12 @@ def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp
         del os.environ["SOFTARM_TOKEN"]
         if "serve" in locals():
             stop(serve)
-    statuses = sorted(e["status"] for e in done)
-    assert statuses.count("completed") >= 18 and set(statuses) <= {"completed", "aborted"}, statuses
+    by_entry = {e["entry_id"]: e for e in done}
+    assert by_entry[during_api]["status"] == "completed"  # the loop ran it on; the new server followed it
+    interrupted = [e for e in done if e["status"] != "completed"]
+    assert [e["entry_id"] for e in interrupted] == [during_serve], interrupted  # only the one the rig's kill cut
+    assert interrupted[0]["status"] == "aborted" and "interrupted" in interrupted[0]["detail"]
     assert sorted(e["item"] for e in done) == list(range(20))  # every item once (none re-queued: not asked)
-    interrupted = [e for e in done if e["status"] == "aborted"]
-    assert all("interrupted" in (e["detail"] or "") for e in interrupted)
     catalog = Catalog(data)
     runs = catalog.list(campaign_id=cid)
     assert sorted(r.run_id for r in runs) == sorted(e["run_id"] for e in done)  # each once, none missing or extra
@@ -227,6 +234,19 @@ def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp
         entry = next(e for e in done if e["run_id"] == r.run_id)
         assert r.status == entry["status"] and r.meta.campaign_item == entry["item"]
         assert r.path.is_file()  # its data kept, the interrupted one's too
+
+
+def _running(url: str) -> int:
+    """The entry id of the run in progress, caught in the first half of it."""
+
+    def early() -> int | None:
+        a = _queue(url)["active"]
+        if a is None or a["status"] != "running":
+            return None
+        st = httpx.get(f"{url}/api/experiments/current", headers=AUTH).json()
+        return int(a["entry_id"]) if st["active"] and st["run_id"] == a["run_id"] and st["progress"] < 0.5 else None
+
+    return wait_for(early, timeout_s=30, poll_s=0.01)
 
 
 def _up(url: str) -> bool:
