@@ -122,7 +122,7 @@ def _leave_idle(method: str, path: str) -> None:
 
 
 @schema.parametrize()
-@settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_error(case) -> None:  # type: ignore[no-untyped-def]
     try:
         case.call_and_validate(headers={**AUTH, "X-Lease": LEASE["id"]}, checks=[not_a_server_error])

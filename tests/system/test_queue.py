@@ -42,12 +42,12 @@ def _items(*plans: dict[str, Any], controller: str = "pi-mbpi", **extra: Any) ->
     return [{"plan": p, "controller": controller, "settle_s": 0.1} | extra for p in plans]
 
 
-@pytest.fixture
-def served(tmp_path: Path) -> Iterator[tuple[str, Path]]:
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
     """A control process (10× real time) and its recorder, the API server in this process (its
-    queue runner running), on real shared memory and sockets."""
+    queue runner running), on real shared memory and sockets; shared by the tests of this module."""
     name = f"queue-{uuid.uuid4().hex[:6]}"
-    data = tmp_path / "data"
+    data = tmp_path_factory.mktemp("queue") / "data"
     control = start_control(name, "--speed", "10")
     recorder = start_recorder(name, data)
     try:
@@ -58,6 +58,22 @@ def served(tmp_path: Path) -> Iterator[tuple[str, Path]]:
         stop(recorder)
         stop(control)
         shm.segment_path(name).unlink(missing_ok=True)
+
+
+@pytest.fixture
+def served(stack: tuple[str, Path]) -> tuple[str, Path]:
+    """The module's stack with its queue as a new one: the loop reset, nothing queued, running."""
+    url, _ = stack
+    h = _lease(url, "fresh")
+    httpx.post(f"{url}/api/reset", headers=h)
+    httpx.post(f"{url}/api/queue/clear", headers=h)
+    if _queue(url)["active"] is not None:
+        httpx.post(f"{url}/api/queue/abort", headers=h)
+        wait_for(lambda: _queue(url)["active"] is None, timeout_s=30)
+    httpx.post(f"{url}/api/reset", headers=h)
+    assert httpx.post(f"{url}/api/queue/resume", headers=h).status_code == 200
+    httpx.delete(f"{url}/api/lease", headers=h)
+    return stack
 
 
 def _lease(url: str, holder: str) -> dict[str, str]:
@@ -109,7 +125,8 @@ def test_a_campaign_runs_in_order_under_the_lease_and_its_runs_name_it(
     assert step["n"] == 2 and step["std"] is not None and step["min"] <= step["mean"] <= step["max"]
     assert summary["entries"] == {"completed": 3}
     audit = httpx.get(f"{url}/api/audit", headers=AUTH, params={"limit": 200}).json()
-    assert sum(1 for a in audit if a["action"] == "queue.experiment" and a["outcome"] == "applied") == 3
+    assert sum(1 for a in audit if a["action"] == "queue.experiment" and a["outcome"] == "applied"
+               and a["request"]["campaign"]["id"] == cid) == 3  # fmt: skip
     del other
     # The campaign's report, from the data directory alone.
     monkeypatch.setenv("SOFTARM_DATA_DIR", str(data))
@@ -202,13 +219,13 @@ def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp
     try:
         serve = start_serve(name, data, port, "--speed", "10")
         wait_for(lambda: _up(url), timeout_s=60)
-        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 8.0} for _ in range(20)),
+        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 5.0} for _ in range(20)),
                                                           settle_s=0.0)}  # fmt: skip
         ops = _lease(url, "ops")
         cid = httpx.post(f"{url}/api/queue", headers=ops, json=campaign).json()["campaign_id"]
         httpx.delete(f"{url}/api/lease", headers=ops)
         wait_for(lambda: len(_history(url, cid)) >= 3, timeout_s=60)
-        during_api = _running(url)  # early in a run (0.8 s of wall time each at 10×)
+        during_api = _running(url)  # early in a run (0.5 s of wall time each at 10×)
         os.kill(child_pid(data, "api"), signal.SIGKILL)  # the API server, mid-run
         wait_for(lambda: _up(url) and len(_history(url, cid)) >= 8, timeout_s=90)
         during_serve = _running(url)
