@@ -169,6 +169,7 @@ connectEvents({
     if (ev.type === "lease") void lease.refresh();
     if (ev.type === "replay") replay.apply(ev as unknown as Answer<Schemas["ReplayState"]>);
     if (ev.type === "queue" && !byId("tab-queue").hidden) void queue.refresh();
+    if (ev.type === "run_progress" && typeof ev.progress === "number") queue.showProgress(ev.progress);
     if (ev.type === "calibration" && !byId("tab-calibration").hidden) void calibration.refresh();
     if (ev.type.startsWith("run_")) void experiment.poll();
     if (ev.type === "run_saved") {

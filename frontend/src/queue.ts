@@ -4,7 +4,9 @@
 // results (each item's metrics over its repeats, mean ± spread). It refreshes on `queue` events.
 import { api, errorText, must, type Answer, type Schemas } from "./api/client";
 import { fieldLabel, loadFacts } from "./api/facts";
+import uPlot from "uplot";
 import { fmt, h, toast } from "./dom";
+import { overlayRuns } from "./overlay";
 
 type Entry = Answer<Schemas["QueueEntryPublic"]>;
 type Queue = Answer<Schemas["QueuePublic"]>;
@@ -29,8 +31,11 @@ export class QueuePanel {
   private readonly history = h("table", { class: "runs", id: "queue-history" });
   private readonly campaigns = h("select", { id: "queue-campaign", "aria-label": "campaign" });
   private readonly summary = h("div", { id: "queue-summary" });
+  private readonly overlays = h("div", { id: "queue-overlays" });
+  private plots: uPlot[] = [];
   private readonly file = h("input", { type: "file", id: "queue-file", accept: ".yaml,.yml,.json", hidden: true });
   private current: Queue | null = null;
+  private readonly progress = h("progress", { id: "queue-progress", max: 1, value: 0 });
 
   constructor(root: HTMLElement) {
     this.file.addEventListener("change", () => void this.addFile());
@@ -58,7 +63,13 @@ export class QueuePanel {
       h("h3", {}, "Campaign results"),
       h("div", { class: "row" }, this.campaigns),
       this.summary,
+      this.overlays,
     );
+  }
+
+  /** The active entry's run progressing (a `run_progress` event: its share done, 0–1). */
+  showProgress(run: number): void {
+    this.progress.value = run;
   }
 
   async refresh(): Promise<void> {
@@ -141,7 +152,12 @@ export class QueuePanel {
       h("td", {}, `${e.item} [${e.repeat + 1}/${e.repeats}]`),
       h("td", {}, `${e.plan} with ${e.controller}`),
       h("td", {}, fmt(e.duration_s, 1, "s")),
-      h("td", { "data-col": "status" }, e.run_id ? `${e.status} (${e.run_id})` : e.status),
+      h(
+        "td",
+        { "data-col": "status" },
+        e.run_id ? `${e.status} (${e.run_id})` : e.status,
+        e.status === "running" ? this.progress : null,
+      ),
       h(
         "td",
         {},
@@ -222,6 +238,28 @@ export class QueuePanel {
     if (!r.data) return void this.summary.replaceChildren(h("p", { class: "muted" }, errorText(r.error)));
     await loadFacts();
     this.summary.replaceChildren(this.summaryTable(r.data));
+    await this.drawOverlays(r.data);
+  }
+
+  /** One overlay per plan kind: every completed run of the campaign's items of that kind. */
+  private async drawOverlays(s: Summary): Promise<void> {
+    for (const p of this.plots) p.destroy();
+    this.plots = [];
+    this.overlays.replaceChildren();
+    const byPlan = new Map<string, { runId: string; label: string }[]>();
+    for (const it of s.items)
+      for (const r of it.runs)
+        if (r.status === "completed" && r.run_id)
+          byPlan.set(it.plan, [
+            ...(byPlan.get(it.plan) ?? []),
+            { runId: r.run_id, label: `${it.controller} item ${it.item}` },
+          ]);
+    for (const [plan, runs] of byPlan) {
+      const box = h("div", { class: "overlay", "data-plan": plan });
+      this.overlays.append(box);
+      const plot = await overlayRuns(box, runs, `${s.name}: every completed ${plan} run, angle (°)`, null);
+      if (plot) this.plots.push(plot);
+    }
   }
 
   private summaryTable(s: Summary): HTMLTableElement {

@@ -4,11 +4,10 @@ import uPlot from "uplot";
 import { api, must, type Schemas } from "./api/client";
 import { fieldLabel, loadFacts } from "./api/facts";
 import { fmt, h, toast } from "./dom";
+import { overlayRuns } from "./overlay";
 import { DEG } from "./units";
 
 type Run = Schemas["RunPublic"];
-const COLORS = ["#1f6feb", "#d1242f", "#2da44e", "#8250df", "#bf8700", "#0a3069"];
-
 interface Column {
   key: string;
   label: string;
@@ -46,12 +45,6 @@ const columns = (): [Column, ...Column[]] => [
 ];
 
 /** A channel of a run's signals (the server gives t_s and every one asked: a missing one is a bug). */
-function channel(sig: Schemas["RunSignals"], name: string): (number | null)[] {
-  const values = sig.channels[name];
-  if (!values) throw new Error(`run ${sig.run_id}: no ${name} in its signals`);
-  return values;
-}
-
 export class RunsPanel {
   private runs: Run[] = [];
   private cols: [Column, ...Column[]] = columns();
@@ -212,55 +205,8 @@ export class RunsPanel {
   async drawOverlay(): Promise<void> {
     const ids = [...this.selected];
     if (ids.length < 1) return toast("overlay: select runs in the table first", "error");
-    const signals = await Promise.all(
-      ids.map(async (id) =>
-        must(
-          await api.GET("/api/runs/{run_id}/signals", {
-            params: { path: { run_id: id }, query: { channels: "reference_rad,angle_rad", max_samples: 3000 } },
-          }),
-        ),
-      ),
-    );
-    const [first] = signals;
-    if (!first) return; // none selected: returned above
-    // Put every run on the first run's time base (they share the 2 kHz clock from their start).
-    const base = channel(first, "t_s").map((v) => v ?? NaN);
-    const at = (sig: Schemas["RunSignals"], name: string) => {
-      const t = channel(sig, "t_s").map((v) => v ?? NaN);
-      const y = channel(sig, name).map((v) => (v ?? NaN) * DEG);
-      // A run without samples: every point a gap (NaN compares false).
-      const start = t[0] ?? NaN;
-      const end = t[t.length - 1] ?? NaN;
-      let j = 0;
-      return base.map((tb) => {
-        while (j < t.length - 1 && (t[j + 1] ?? Infinity) <= tb) j++;
-        return tb >= start && tb <= end ? (y[j] ?? null) : null;
-      });
-    };
     const runsById = new Map(this.runs.map((r) => [r.run_id, r]));
-    const series: uPlot.Series[] = [
-      { label: "t (s)" },
-      { label: "reference (°)", stroke: "#999", dash: [4, 4] },
-      ...ids.map((id, i) => ({
-        label: `${runsById.get(id)?.controller ?? ""} ${id} (°)`,
-        stroke: COLORS[i % COLORS.length],
-        width: 1.5,
-      })),
-    ];
-    const data = [base, at(first, "reference_rad"), ...signals.map((s) => at(s, "angle_rad"))] as uPlot.AlignedData;
-    this.overlay?.destroy();
-    this.overlay = new uPlot(
-      {
-        title: "Runs overlaid: angle (°)",
-        width: Math.max(400, this.overlayBox.clientWidth - 8),
-        height: 260,
-        scales: { x: { time: false } },
-        axes: [{ label: "run time (s)" }, { label: "°" }],
-        series,
-      },
-      data,
-      this.overlayBox,
-    );
-    this.overlayBox.dataset.series = String(ids.length);
+    const runs = ids.map((id) => ({ runId: id, label: `${runsById.get(id)?.controller ?? ""} ${id}` }));
+    this.overlay = await overlayRuns(this.overlayBox, runs, "Runs overlaid: angle (°)", this.overlay);
   }
 }

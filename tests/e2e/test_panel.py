@@ -573,7 +573,8 @@ def test_the_calibration_sequence_shows_its_progress_and_aborts(page: Page, serv
 def test_the_queue_tab_adds_a_campaign_file_reorders_runs_it_and_shows_its_results(page: Page, server: str) -> None:
     """The Queue tab: a bad file is refused naming the item and field (nothing queued), a good one
     is queued while the queue is paused, an entry moves up and one is removed, Resume runs the rest
-    under the operator's lease, the history lists them and the campaign's results show its metrics."""
+    under the operator's lease, the history lists them and the campaign's results show its metrics
+    and an overlay per plan."""
     before = len(ERRORS)
     if page.locator("#lease-take").is_visible():
         page.click("#lease-take")
@@ -609,4 +610,7 @@ def test_the_queue_tab_adds_a_campaign_file_reorders_runs_it_and_shows_its_resul
     expect(page.locator("#queue-summary-table tr[data-item='0'] td[data-metric='rise_time_s']")).to_have_text(
         re.compile(r"^\d+\.\d{3}$")
     )  # one completed step: its value, no spread
+    for plan in ("step", "sine"):  # an overlay per plan of its completed runs
+        expect(page.locator(f"#queue-overlays [data-plan='{plan}'] canvas").first).to_be_visible()
+        expect(page.locator(f"#queue-overlays [data-plan='{plan}']")).to_have_attribute("data-series", "1")
     page.click("[data-tab='live']")
