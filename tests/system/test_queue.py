@@ -26,6 +26,7 @@ from tests.system.procs import (
     child_pid,
     free_port,
     start_control,
+    start_emulator,
     start_recorder,
     start_serve,
     stop,
@@ -173,6 +174,34 @@ def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(serv
     wait_for(lambda: any(e["status"] == "aborted" for e in _history(url, cid)), timeout_s=10)
     assert httpx.post(f"{url}/api/queue/abort", headers=ops).status_code == 409  # nothing runs
     assert httpx.post(f"{url}/api/queue/clear", headers=ops).json()["queued"] == []
+
+
+def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_path: Path) -> None:
+    """The testbed behind its UDP protocol (the emulator), whose encoder freezes 15 s into its life:
+    the loop trips in the item's motion, the item fails with the fault, the next stays queued."""
+    emulator, addr = start_emulator(tmp_path, "--freeze-encoder-at", "15")
+    name, data = f"qrig-{uuid.uuid4().hex[:6]}", tmp_path / "data"
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
+    recorder = start_recorder(name, data)
+    try:
+        wait_attached(recorder, name)
+        with ServedApp(create_app(Settings(segment=name, token=TOKEN, data_dir=data, lease_s=30.0))) as api:
+            url = api.url
+            sine = {"kind": "sine", "duration_s": 40.0, "amplitude_rad": 0.3, "omega_rad_s": 3.0}
+            ops = _lease(url, "ops")
+            cid = httpx.post(f"{url}/api/queue", headers=ops, json={"name": "rig", "items": _items(sine, sine)}
+                             ).json()["campaign_id"]  # fmt: skip
+            httpx.delete(f"{url}/api/lease", headers=ops)
+            first = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a,
+                             timeout_s=12)  # before the freeze: the start-up takes 5–8 s  # fmt: skip
+            q = wait_for(lambda: (q := _queue(url))["stopped"] and q, timeout_s=30)
+            assert "tripped: frozen-encoder" in q["stopped"], q["stopped"]
+            assert [(e["entry_id"], e["status"]) for e in _history(url, cid)] == [(first["entry_id"], "failed")]
+            assert len(q["queued"]) == 1 and q["active"] is None
+    finally:
+        for proc in (recorder, control, emulator):
+            stop(proc)
+        shm.segment_path(name).unlink(missing_ok=True)
 
 
 def test_the_cli_queues_lists_and_refuses_cleanly(served: tuple[str, Path], tmp_path: Path,
