@@ -177,9 +177,9 @@ def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(serv
 
 
 def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_path: Path) -> None:
-    """The testbed behind its UDP protocol (the emulator), whose encoder freezes 15 s into its life:
+    """The testbed behind its UDP protocol (the emulator), whose encoder freezes 25 s into its life:
     the loop trips in the item's motion, the item fails with the fault, the next stays queued."""
-    emulator, addr = start_emulator(tmp_path, "--freeze-encoder-at", "15")
+    emulator, addr = start_emulator(tmp_path, "--freeze-encoder-at", "25")
     name, data = f"qrig-{uuid.uuid4().hex[:6]}", tmp_path / "data"
     control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
     recorder = start_recorder(name, data)
@@ -193,7 +193,7 @@ def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_pa
                              ).json()["campaign_id"]  # fmt: skip
             httpx.delete(f"{url}/api/lease", headers=ops)
             first = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a,
-                             timeout_s=12)  # before the freeze: the start-up takes 5–8 s  # fmt: skip
+                             timeout_s=22)  # before the freeze: the start-up takes 5–8 s, 15 under load  # fmt: skip
             q = wait_for(lambda: (q := _queue(url))["stopped"] and q, timeout_s=30)
             assert "tripped: frozen-encoder" in q["stopped"], q["stopped"]
             assert [(e["entry_id"], e["status"]) for e in _history(url, cid)] == [(first["entry_id"], "failed")]
