@@ -155,8 +155,9 @@ class CalibrationJobs:
         except SequenceAbortedError:
             job.status, job.error = "aborted", "aborted by the operator"
         except HTTPException as exc:  # a refusal on the way (the gate, the loop, a run not recorded)
-            detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail.get("message", exc.detail))
-            job.status, job.error = "failed", detail.splitlines()[0] if detail else "refused"
+            from backend.commands import refusal_text
+
+            job.status, job.error = "failed", refusal_text(exc)
         except ValueError as exc:  # the fit's refusal: too little excitation, a value out of range
             job.status, job.error = "failed", one_line(exc)
         except Exception as exc:

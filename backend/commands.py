@@ -37,3 +37,11 @@ async def audited(
         raise HTTPException(status_code=503, detail=str(exc)) from None
     services.audit.record(who, action, request, "applied" if ack.applied else "refused", ack.reason)
     return raise_for(ack, field)
+
+
+def refusal_text(exc: HTTPException) -> str:
+    """A refusal (an HTTPException on its way to a client) as one line: its detail's text, or a
+    structured detail's message (the gate's), for a job or the queue that reports it instead."""
+    d = exc.detail
+    text = d if isinstance(d, str) else str(d.get("message", d)) if isinstance(d, dict) else str(d)
+    return text.splitlines()[0] if text else f"HTTP {exc.status_code}"

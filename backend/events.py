@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import threading
 import time
@@ -21,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from app.experiments.catalog import Catalog
-from app.rt.shm import PlanStatus
+from app.rt.shm import PlanStatus, run_doc
 
 log = logging.getLogger(__name__)
 
@@ -73,11 +72,7 @@ SAVED_WAIT_S = 120.0
 
 def _run_started(info: dict[str, Any], presets: list[str]) -> dict[str, Any]:
     """A run_started event's fields from the segment's runs table (its command's text as JSON)."""
-    try:
-        doc = json.loads(info["doc"]) if info["doc"] else {}
-    except ValueError:
-        doc = {}
-    doc = doc if isinstance(doc, dict) else {}
+    doc = run_doc(info)
     plan = doc.get("plan")
     idx = int(info["controller"])
     return {

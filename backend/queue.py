@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import os
 import time
@@ -39,6 +38,8 @@ from app.experiments.runfile import new_run_id
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.locks import open_locked
+from app.rt.shm import run_doc
+from backend.commands import refusal_text
 from backend.lease import LeaseHeldError
 
 if TYPE_CHECKING:
@@ -60,27 +61,12 @@ RECORDER_WAIT_S = 30.0
 """How long an interrupted run may take to appear in the catalog (the restarted recorder closes it)."""
 
 
-def _doc_run_id(info: dict[str, Any]) -> str | None:
-    """The run id a runs-table row's command gave it (None for a row without one)."""
-    try:
-        doc = json.loads(info["doc"]) if info.get("doc") else {}
-    except ValueError:
-        return None
-    return doc.get("run_id") if isinstance(doc, dict) else None
-
-
 async def audited_abort(services: Services, client: ControlClient, run_id: str) -> None:
     """Abort the running plan as the queue, through the audited command path (its ack recorded)."""
     from backend.commands import audited
 
     with contextlib.suppress(HTTPException):  # refused: the plan ended meanwhile; its end is followed
         await audited(services, HOLDER, "queue.abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
-
-
-def _detail(exc: HTTPException) -> str:
-    d = exc.detail
-    text = d if isinstance(d, str) else str(d.get("message", d)) if isinstance(d, dict) else str(d)
-    return text.splitlines()[0] if text else f"HTTP {exc.status_code}"
 
 
 class QueueRunner:
@@ -187,7 +173,7 @@ class QueueRunner:
         if not seq:
             return None
         info = client.seg.read_run(int(seq))
-        return info if info is not None and _doc_run_id(info) == run_id else None
+        return info if info is not None and run_doc(info).get("run_id") == run_id else None
 
     async def _follow(self, client: ControlClient, entry: Entry) -> None:
         """The active entry: in the control process it was sent to, or after that process is gone."""
@@ -418,7 +404,7 @@ class QueueRunner:
             command = client.plan_command(item.plan, item.controller, gains, run_id=run_id,
                                           meta={"who": HOLDER, "campaign": campaign})  # fmt: skip
         except HTTPException as exc:
-            self._refused(entry, _detail(exc))
+            self._refused(entry, refusal_text(exc))
             return
         except ValueError as exc:  # the plan does not fit this rig (its joint limits)
             self._refused(entry, one_line(exc))
@@ -437,10 +423,10 @@ class QueueRunner:
         except HTTPException as exc:
             if exc.status_code == 503:  # no answer in time: the loop may have it; _follow finds out
                 self._wait(f"waiting: the loop did not answer the start of {entry.campaign_name} item "
-                           f"{entry.item_index} ({_detail(exc)})")  # fmt: skip
+                           f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
                 return
             # The loop refused it: it never ran, so it stays queued, and the queue stops.
-            reason = f"{entry.campaign_name} item {entry.item_index} refused: {_detail(exc)}"
+            reason = f"{entry.campaign_name} item {entry.item_index} refused: {refusal_text(exc)}"
             self.store.unstart(entry.entry_id, stop=reason)
             self._halted(reason)
             self.publish("stopped", self.store.get(entry.entry_id))

@@ -35,7 +35,7 @@ import mmap
 import os
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, TypeVar, overload
@@ -927,3 +927,13 @@ class MailboxLock:
     def __exit__(self, *exc: object) -> None:
         fcntl.flock(self._fd, fcntl.LOCK_UN)
         os.close(self._fd)
+
+
+def run_doc(info: Mapping[str, Any]) -> dict[str, Any]:
+    """A runs-table row's command text (read_run's "doc") as the JSON object it was sent as; {} when
+    the row has none or it is not one (the recorder keeps its own copy of a malformed text)."""
+    try:
+        doc = json.loads(info["doc"]) if info.get("doc") else {}
+    except ValueError:
+        return {}
+    return doc if isinstance(doc, dict) else {}

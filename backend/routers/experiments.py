@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Path, status
@@ -13,6 +12,7 @@ from app.experiments.request import ExperimentCreate
 from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
+from app.rt.shm import run_doc
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
@@ -45,7 +45,7 @@ def _current(client: ControlClient) -> ExperimentPublic:
     info = _plan_run(client, st)
     if info is None:
         return ExperimentPublic(run_id=None, active=False, status="idle")
-    doc = json.loads(info["doc"]) if info["doc"] else {}
+    doc = run_doc(info)
     active = bool(st["plan_active"]) and info["status"] == "running"
     duration = float(st["plan_duration_s"])
     # plan_t_s is the plan time of the plan's last tick; it stays there once the plan ends.

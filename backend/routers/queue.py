@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from typing import Any
 
 from fastapi import APIRouter, HTTPException, Path, Query, status
 
@@ -44,11 +43,6 @@ def _runner(services: ServicesDep) -> QueueRunner:
 
 def _public(services: ServicesDep) -> QueuePublic:
     return QueuePublic.model_validate(_runner(services).public())
-
-
-def _audit(services: ServicesDep, who: str, action: str, request: Any, outcome: str = "applied",
-           detail: str = "") -> None:  # fmt: skip
-    services.audit.record(who, action, request, outcome, detail)
 
 
 @router.get("")
@@ -107,8 +101,8 @@ async def _add(services: ServicesDep, holder: str, lease_id: str, body: Campaign
     campaign_id, entries = await asyncio.to_thread(runner.store.add, body, holder)  # 10 000 rows: off the loop
     runner.store.set_state(allowed_by=holder)
     runner.allow(lease_id)
-    _audit(services, holder, "queue.add", {"campaign_id": campaign_id, "name": body.name,
-                                                 "entries": len(entries)})  # fmt: skip
+    added = {"campaign_id": campaign_id, "name": body.name, "entries": len(entries)}
+    services.audit.record(holder, "queue.add", added, "applied")
     runner.publish("added", campaign_id=campaign_id)
     return CampaignAdded(
         campaign_id=campaign_id, entries=[QueueEntryPublic.model_validate(e.public()) for e in entries]
@@ -120,7 +114,7 @@ def pause(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
     """Start no new entry (the running one finishes)."""
     runner = _runner(services)
     runner.store.set_state(paused=True)
-    _audit(services, lease.holder, "queue.pause", {})
+    services.audit.record(lease.holder, "queue.pause", {}, "applied")
     runner.publish("paused")
     return _public(services)
 
@@ -135,7 +129,7 @@ def resume(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
     was = runner.store.state()
     runner.store.set_state(paused=False, stopped=None, allowed_by=lease.holder)
     runner.allow(lease.lease_id)
-    _audit(services, lease.holder, "queue.resume", {"stopped": was.stopped, "paused": was.paused})
+    services.audit.record(lease.holder, "queue.resume", {"stopped": was.stopped, "paused": was.paused}, "applied")
     runner.publish("resumed")
     return _public(services)
 
@@ -147,7 +141,7 @@ def abort(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
     entry = runner.request_abort(f"aborted by {lease.holder}")
     if entry is None:
         raise HTTPException(status_code=409, detail="queue: no entry is running")
-    _audit(services, lease.holder, "queue.abort", {"entry_id": entry.entry_id, "run_id": entry.run_id})
+    services.audit.record(lease.holder, "queue.abort", {"entry_id": entry.entry_id, "run_id": entry.run_id}, "applied")
     runner.publish("aborting", entry)
     return _public(services)
 
@@ -157,7 +151,7 @@ def clear(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
     """Remove every queued entry (kept in the history as removed); the running one goes on."""
     runner = _runner(services)
     n = runner.store.clear()
-    _audit(services, lease.holder, "queue.clear", {"removed": n})
+    services.audit.record(lease.holder, "queue.clear", {"removed": n}, "applied")
     runner.publish("cleared", removed=n)
     return _public(services)
 
@@ -171,7 +165,7 @@ def remove(lease: LeaseDep, services: ServicesDep, entry_id: int = EntryId) -> Q
         raise HTTPException(status_code=404, detail=f"entry_id: no entry {entry_id}")
     if not runner.store.remove(entry_id):
         raise HTTPException(status_code=409, detail=f"entry_id: entry {entry_id} is {entry.status}, not queued")
-    _audit(services, lease.holder, "queue.remove", {"entry_id": entry_id})
+    services.audit.record(lease.holder, "queue.remove", {"entry_id": entry_id}, "applied")
     runner.publish("removed", runner.store.get(entry_id))
     return _public(services)
 
@@ -185,7 +179,7 @@ def move(body: QueueMove, lease: LeaseDep, services: ServicesDep, entry_id: int 
         raise HTTPException(status_code=404, detail=f"entry_id: no entry {entry_id}")
     if not runner.store.move(entry_id, body.index):
         raise HTTPException(status_code=409, detail=f"entry_id: entry {entry_id} is {entry.status}, not queued")
-    _audit(services, lease.holder, "queue.move", {"entry_id": entry_id, "index": body.index})
+    services.audit.record(lease.holder, "queue.move", {"entry_id": entry_id, "index": body.index}, "applied")
     runner.publish("moved", runner.store.get(entry_id))
     return _public(services)
 

@@ -21,6 +21,16 @@ export function clock(seconds: number): string {
   return hh ? `${hh}:${String(mm).padStart(2, "0")}:${ss}` : `${mm}:${ss}`;
 }
 
+/** The cells the queue's table and its history share: entry, campaign, item [repeat/of], plan. */
+function entryCells(e: Entry): HTMLTableCellElement[] {
+  return [
+    h("td", {}, String(e.entry_id)),
+    h("td", {}, e.campaign),
+    h("td", {}, `${e.item} [${e.repeat + 1}/${e.repeats}]`),
+    h("td", {}, `${e.plan} with ${e.controller}`),
+  ];
+}
+
 const SUMMARY_METRICS = ["rise_time_s", "overshoot_pct", "settling_time_s", "iae", "max_abs_error_rad"];
 
 export class QueuePanel {
@@ -95,10 +105,7 @@ export class QueuePanel {
           h(
             "tr",
             { "data-entry": e.entry_id, "data-status": e.status },
-            h("td", {}, String(e.entry_id)),
-            h("td", {}, e.campaign),
-            h("td", {}, `${e.item} [${e.repeat + 1}/${e.repeats}]`),
-            h("td", {}, `${e.plan} with ${e.controller}`),
+            ...entryCells(e),
             h("td", { "data-col": "status" }, e.status),
             h("td", {}, e.run_id ?? "—"),
             h("td", {}, e.detail ?? ""),
@@ -147,10 +154,7 @@ export class QueuePanel {
     return h(
       "tr",
       { "data-entry": e.entry_id, "data-status": e.status },
-      h("td", {}, String(e.entry_id)),
-      h("td", {}, e.campaign),
-      h("td", {}, `${e.item} [${e.repeat + 1}/${e.repeats}]`),
-      h("td", {}, `${e.plan} with ${e.controller}`),
+      ...entryCells(e),
       h("td", {}, fmt(e.duration_s, 1, "s")),
       h(
         "td",
