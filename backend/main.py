@@ -11,6 +11,7 @@ import contextlib
 import functools
 import logging
 import sys
+import threading
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -92,8 +93,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     services.replay.on_change = lambda state: services.events.publish("replay", **state.model_dump())
     runner = services.queue = QueueRunner(services)
 
+    running = threading.Lock()  # held by the lifespan that runs the background tasks
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # One app, one set of background tasks: a second lifespan entered while one runs (a test
+        # client beside another, each on its own event loop) shares them and tears nothing down,
+        # or two queue runners would step one queue and the second's shutdown close the first's store.
+        if not running.acquire(blocking=False):
+            log.warning("a second lifespan of this app: it shares the running one's tasks")
+            yield
+            return
+        try:
+            async with _tasks():
+                yield
+        finally:
+            running.release()
+
+    @contextlib.asynccontextmanager
+    async def _tasks() -> AsyncIterator[None]:
+        """The server's background tasks, from start-up to shutdown."""
         services.events.bind(asyncio.get_running_loop())
         watcher = watch_state(
             services.events,

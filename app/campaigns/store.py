@@ -167,8 +167,7 @@ class QueueStore(SqliteStore):
     def campaign(self, campaign_id: str) -> tuple[str, Campaign] | None:
         """(name, campaign) as it was added; None if there is no such campaign."""
         if campaign_id not in self._campaigns:
-            row = self._conn().execute("SELECT name, doc_json FROM campaigns WHERE campaign_id = ?",
-                                       (campaign_id,)).fetchone()  # fmt: skip
+            row = self._row("SELECT name, doc_json FROM campaigns WHERE campaign_id = ?", (campaign_id,))
             if row is None:
                 return None
             self._campaigns[campaign_id] = (str(row["name"]), Campaign.model_validate_json(row["doc_json"]))
@@ -176,14 +175,10 @@ class QueueStore(SqliteStore):
 
     def campaigns(self) -> list[dict[str, Any]]:
         """Every campaign added, newest first, with its entries counted by status."""
-        rows = (
-            self._conn()
-            .execute(
-                "SELECT c.campaign_id, c.name, c.added_utc, c.added_by, e.status, COUNT(e.entry_id) AS n"
-                " FROM campaigns c LEFT JOIN entries e ON e.campaign_id = c.campaign_id"
-                " GROUP BY c.campaign_id, e.status ORDER BY c.added_utc DESC"
-            )
-            .fetchall()
+        rows = self._rows(
+            "SELECT c.campaign_id, c.name, c.added_utc, c.added_by, e.status, COUNT(e.entry_id) AS n"
+            " FROM campaigns c LEFT JOIN entries e ON e.campaign_id = c.campaign_id"
+            " GROUP BY c.campaign_id, e.status ORDER BY c.added_utc DESC"
         )
         out: dict[str, dict[str, Any]] = {}
         for r in rows:
@@ -234,11 +229,11 @@ class QueueStore(SqliteStore):
             args.append(campaign_id)
         order = "COALESCE(finished_utc, queued_utc) DESC, entry_id DESC" if newest_first else "position, entry_id"
         sql = f"SELECT * FROM entries {'WHERE ' + ' AND '.join(where) if where else ''} ORDER BY {order} LIMIT ?"
-        return [self._entry(r) for r in self._conn().execute(sql, (*args, limit)).fetchall()]
+        return [self._entry(r) for r in self._rows(sql, (*args, limit))]
 
     def get(self, entry_id: int) -> Entry | None:
         """Entry `entry_id`, whatever its status; None if there is none."""
-        row = self._conn().execute("SELECT * FROM entries WHERE entry_id = ?", (entry_id,)).fetchone()
+        row = self._row("SELECT * FROM entries WHERE entry_id = ?", (entry_id,))
         return None if row is None else self._entry(row)
 
     def active(self) -> Entry | None:
@@ -339,7 +334,7 @@ class QueueStore(SqliteStore):
 
     def state(self) -> QueueState:
         """Paused, stopped (why), under whose lease it may run, and an abort asked for (an entry id)."""
-        rows = dict(self._conn().execute("SELECT key, value FROM state").fetchall())
+        rows: dict[str, str] = {r["key"]: r["value"] for r in self._rows("SELECT key, value FROM state")}
         return QueueState(
             paused=json.loads(rows.get("paused", "false")),
             stopped=json.loads(rows.get("stopped", "null")),

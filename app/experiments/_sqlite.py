@@ -1,8 +1,9 @@
 """One SQLite database file shared by threads and processes: the catalog's and the queue's plumbing.
 
 Each thread (and each forked process) gets its own connection, opened lazily and kept (closing
-the last connection to a WAL database checkpoints it, ~1 ms); WAL mode, a long busy timeout and
-``BEGIN IMMEDIATE`` write transactions let several processes write at once.
+the last connection to a WAL database checkpoints it, ~1 ms) and held under its own lock while
+used, so close() on any thread waits for a statement instead of freeing it; WAL mode, a long busy
+timeout and ``BEGIN IMMEDIATE`` write transactions let several processes write at once.
 """
 
 from __future__ import annotations
@@ -12,12 +13,30 @@ import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+import weakref
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import Any, Self
 
 BUSY_TIMEOUT_S = 30.0
+
+_INHERITED: list[_Slot] = []
+"""Connections a forked process found open: its parent's, kept (never closed or freed here, as
+SQLite asks: closing one in the child could checkpoint or unlock what the parent still uses)."""
+
+
+class _Slot:
+    """One thread's connection and the lock it holds while using it (so another thread's close()
+    waits for its statement or transaction to end: closing under a query frees memory the query
+    uses, a segfault seen when two lifespans of one app shared a store)."""
+
+    __slots__ = ("__weakref__", "conn", "lock", "pid")
+
+    def __init__(self) -> None:
+        self.conn: sqlite3.Connection | None = None
+        self.lock = threading.RLock()
+        self.pid = os.getpid()
 
 
 class SqliteStore:
@@ -26,16 +45,16 @@ class SqliteStore:
     def __init__(self, db_path: Path) -> None:
         self.db_path: Path = db_path
         self._local = threading.local()
-        self._lock = threading.Lock()
-        self._conns: list[tuple[int, sqlite3.Connection]] = []
+        self._slots: weakref.WeakSet[_Slot] = weakref.WeakSet()  # every live thread's (a dead one's goes)
+        self._slots_lock = threading.Lock()
         db_path.parent.mkdir(parents=True, exist_ok=True)
         self._enable_wal()
 
     # -- connections ------------------------------------------------------------------------
 
     def _connect(self) -> sqlite3.Connection:
-        # check_same_thread=False only so that close() may close every thread's connection;
-        # each connection is otherwise used by the thread that opened it.
+        # check_same_thread=False only so that close() may close an idle thread's connection (under
+        # its lock); each connection is otherwise used by the thread that opened it.
         conn = sqlite3.connect(self.db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None, check_same_thread=False)
         conn.row_factory = sqlite3.Row
         conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
@@ -44,26 +63,44 @@ class SqliteStore:
         conn.execute("PRAGMA synchronous = NORMAL")
         return conn
 
-    def _conn(self) -> sqlite3.Connection:
-        """This thread's connection; a new one after a fork (never share one across processes)."""
-        pid = os.getpid()
-        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
-        if conn is None or getattr(self._local, "pid", None) != pid:
-            conn = self._connect()
-            self._local.conn, self._local.pid = conn, pid
-            with self._lock:
-                self._conns.append((pid, conn))
-        return conn
+    @contextlib.contextmanager
+    def _use(self) -> Iterator[sqlite3.Connection]:
+        """This thread's connection, held for the block (opened on first use, and again after a
+        fork or a close(): a connection is never shared across processes)."""
+        slot: _Slot | None = getattr(self._local, "slot", None)
+        if slot is None or slot.pid != os.getpid():
+            if slot is not None:
+                _INHERITED.append(slot)
+            slot = self._local.slot = _Slot()
+            with self._slots_lock:
+                self._slots.add(slot)
+        with slot.lock:
+            if slot.conn is None:
+                slot.conn = self._connect()
+            yield slot.conn
+
+    def _rows(self, sql: str, args: Sequence[Any] = ()) -> list[sqlite3.Row]:
+        """The rows of one query."""
+        with self._use() as conn:
+            return conn.execute(sql, args).fetchall()
+
+    def _row(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Row | None:
+        """The first row of one query, None if it has none."""
+        with self._use() as conn:
+            row: sqlite3.Row | None = conn.execute(sql, args).fetchone()
+            return row
 
     def close(self) -> None:
-        """Close this process's connections (the catalog reopens them on the next call)."""
+        """Close this process's connections, each once its thread is done with it (the next use
+        on a thread opens a new one)."""
         pid = os.getpid()
-        with self._lock:
-            mine = [c for p, c in self._conns if p == pid]
-            self._conns = []
-            self._local = threading.local()
-        for conn in mine:
-            conn.close()
+        with self._slots_lock:
+            slots = [s for s in self._slots if s.pid == pid]
+        for slot in slots:
+            with slot.lock:
+                if slot.conn is not None:
+                    slot.conn.close()
+                    slot.conn = None
 
     def __enter__(self) -> Self:
         return self
@@ -80,14 +117,14 @@ class SqliteStore:
     @contextlib.contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
         """A write transaction that takes the write lock up front (no deadlock on upgrade)."""
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
-        try:
-            yield conn
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
-        conn.execute("COMMIT")
+        with self._use() as conn:
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield conn
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            conn.execute("COMMIT")
 
     def _enable_wal(self) -> None:
         # WAL lets readers run while a writer commits; the mode is stored in the database file.
@@ -96,7 +133,8 @@ class SqliteStore:
         deadline = time.monotonic() + BUSY_TIMEOUT_S
         while True:
             try:
-                self._conn().execute("PRAGMA journal_mode = WAL")
+                with self._use() as conn:
+                    conn.execute("PRAGMA journal_mode = WAL")
                 break
             except sqlite3.OperationalError as exc:
                 if "locked" not in str(exc) or time.monotonic() > deadline:

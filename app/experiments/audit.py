@@ -91,7 +91,7 @@ class AuditLog(SqliteStore):
         sql += " ORDER BY id ASC" if window else " ORDER BY id DESC"
         sql += " LIMIT ?"
         args.append(limit)
-        rows = self._conn().execute(sql, args).fetchall()
+        rows = self._rows(sql, args)
         return [
             {
                 "id": r["id"],

@@ -303,7 +303,7 @@ class Catalog(SqliteStore):
 
     def get(self, run_id: str) -> CatalogEntry | None:
         """The catalogued run, or None if there is none with this id."""
-        row = self._conn().execute("SELECT * FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+        row = self._row("SELECT * FROM runs WHERE run_id = ?", (run_id,))
         return None if row is None else self._entry(row)
 
     def list(
@@ -354,7 +354,7 @@ class Catalog(SqliteStore):
         if limit is not None:
             sql += " LIMIT ?"
             args.append(int(limit))
-        rows = self._conn().execute(sql, args).fetchall()
+        rows = self._rows(sql, args)
         return [self._entry(r) for r in rows]
 
     def remove(self, run_id: str, *, delete_file: bool = False) -> bool:
@@ -372,4 +372,4 @@ class Catalog(SqliteStore):
 
     def __len__(self) -> int:
         """Number of catalogued runs."""
-        return int(self._conn().execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+        return int(self._rows("SELECT COUNT(*) FROM runs")[0][0])

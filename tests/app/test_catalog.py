@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import sqlite3
+import subprocess
+import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -209,3 +213,70 @@ def test_concurrent_writers_lose_nothing(tmp_path: Path) -> None:
     assert {e.run_id for e in entries} == {f"{p}-{i:04d}" for p in prefixes for i in range(n)}
     assert all(e.status == "completed" and e.metrics["iae"] == float(e.run_id[-4:]) for e in entries)
     assert not any(name.endswith("-journal") for name in os.listdir(root))
+
+
+_CLOSE_UNDER_QUERIES = """
+import sys, threading, time
+from pathlib import Path
+from app.experiments.catalog import Catalog
+cat = Catalog(Path(sys.argv[1]))
+errors = []
+def reader():
+    try:
+        for _ in range(400):
+            cat.list()
+    except Exception as exc:
+        errors.append(repr(exc))
+t = threading.Thread(target=reader)
+t.start()
+while t.is_alive():
+    cat.close()
+    time.sleep(0.0001)  # let the reader's thread have the GIL back
+t.join()
+sys.exit(errors[0] if errors else 0)
+"""
+
+
+def test_closing_a_store_never_pulls_a_connection_from_under_another_threads_query(tmp_path: Path) -> None:
+    """close() on one thread while another queries: that thread's query ends (once a segfault, when
+    two lifespans of one app shared a store); a child process so that a crash fails only this test."""
+    cat = Catalog(tmp_path)
+    for i in range(50):
+        cat.add(make_meta(f"r{i}", "2025-01-01T10:00:00Z"), tmp_path / "runs" / f"r{i}.h5")
+    cat.close()
+    out = subprocess.run([sys.executable, "-c", _CLOSE_UNDER_QUERIES, str(tmp_path)], capture_output=True,
+                         text=True, timeout=120, cwd=Path(__file__).parents[2])  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+
+
+def _open_db_fds(path: Path) -> int:
+    fds = Path("/proc/self/fd")
+    n = 0
+    for fd in fds.iterdir():
+        with contextlib.suppress(OSError):
+            n += os.readlink(fd) == str(path)
+    return n
+
+
+def test_close_lets_go_of_an_idle_threads_connection(tmp_path: Path) -> None:
+    """A server made and stopped leaves no database file open, though its worker threads live on."""
+    cat = Catalog(tmp_path)
+    cat.close()
+    db = (tmp_path / CATALOG_FILENAME).resolve()
+    opened, done = threading.Event(), threading.Event()
+
+    def worker() -> None:
+        len(cat)
+        opened.set()
+        done.wait(10)
+        len(cat)  # after close: a new connection, no error
+
+    t = threading.Thread(target=worker)
+    t.start()
+    assert opened.wait(10)
+    assert _open_db_fds(db) == 1
+    cat.close()
+    assert _open_db_fds(db) == 0
+    done.set()
+    t.join(10)
+    cat.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -12,8 +13,10 @@ from fastapi.testclient import TestClient
 import backend.gate
 from app.experiments.plans import StepPlan
 from app.experiments.service import run_experiment
+from app.rt.locks import open_locked
 from app.settings import Settings
 from backend.main import create_app
+from backend.queue import QUEUE_LOCK
 from tests.backend.conftest import AUTH, TOKEN, lease_headers
 from tests.system.procs import wait_for
 
@@ -439,3 +442,19 @@ def test_the_state_carries_the_adaptive_estimate_beside_the_model(api: TestClien
     finally:
         assert api.put("/api/controller/mode", headers=h, json={"mode": "off"}).status_code == 200
     wait_for(lambda: api.get("/api/state", headers=AUTH).json()["estimate"] is None, timeout_s=5.0)
+
+
+def test_a_second_lifespan_of_one_app_shares_the_first_ones_tasks(segment: str, data_dir: Path) -> None:
+    """Two test clients of one app (each its own event loop, as schemathesis runs one beside a
+    fixture's): the queue is stepped by one runner, and the second's end closes nothing of the first."""
+    app = create_app(Settings(segment=segment, token=TOKEN, data_dir=data_dir, lease_s=30.0))
+    lock = data_dir / QUEUE_LOCK
+    with TestClient(app) as first:
+        wait_for(lambda: app.state.services.queue._lock_fd is not None, timeout_s=10)
+        with TestClient(app) as second:
+            assert second.get("/api/queue", headers=AUTH).status_code == 200
+        assert open_locked(lock) is None  # still held: the first's runner steps the queue
+        assert first.get("/api/queue", headers=AUTH).status_code == 200
+    fd = open_locked(lock)  # the last lifespan's end let go of it
+    assert fd is not None
+    os.close(fd)
