@@ -41,6 +41,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         control_args += ["--testbed-addr", args.testbed_addr, "--testbed-timeout-ms", repr(args.testbed_timeout_ms)]
     if args.no_rt:
         control_args.append("--no-rt")
+    if args.spin_us is not None:
+        control_args += ["--spin-us", repr(args.spin_us)]
     if args.calibration:  # checked above (check_control); the child reads the same profile
         control_args += ["--calibration", args.calibration, "--data-dir", str(root)]
     control_args += plant_args(args)

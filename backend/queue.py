@@ -21,6 +21,7 @@ an operator resumes it: a campaign never goes on silently past a fault.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import os
@@ -53,12 +54,39 @@ REST_TOLERANCE_RAD = 0.02
 """How close to rest_rad the joint must be (and REST_SPEED_RAD_S how still) before a run starts."""
 REST_SPEED_RAD_S = 0.05
 REST_GRACE_S = 10.0
-"""Beyond settle_s, how long the joint may take to come to rest before the queue stops: did not settle."""
+"""Beyond settle_s, how long the joint may take to come to rest before the queue stops: did not settle.
+Both are in the loop's time (a rig's settling is physics: at --speed max it takes less wall time)."""
 TAKE_GRACE_S = 2.0
 """How long a command the same control process has not entered may still be in its mailbox."""
 QUEUE_LOCK = "queue.lock"
 RECORDER_WAIT_S = 30.0
 """How long an interrupted run may take to appear in the catalog (the restarted recorder closes it)."""
+PACE_WINDOW_S = 5.0
+
+
+class LoopPace:
+    """The loop's seconds per wall second: its --speed, or at --speed max (speed 0) as measured
+    from its samples' times over the last PACE_WINDOW_S of wall time. The ETA's divisor."""
+
+    def __init__(self) -> None:
+        self._seen: collections.deque[tuple[float, float]] = collections.deque()
+
+    def observe(self, wall_s: float, loop_s: float) -> None:
+        if self._seen and loop_s < self._seen[-1][1]:  # a new control process: its clock starts again
+            self._seen.clear()
+        self._seen.append((wall_s, loop_s))
+        while wall_s - self._seen[0][0] > PACE_WINDOW_S:
+            self._seen.popleft()
+
+    def rate(self, speed: float) -> float:
+        if speed > 0:
+            return speed
+        if not self._seen:
+            return 1.0
+        (w0, t0), (w1, t1) = self._seen[0], self._seen[-1]
+        if w1 - w0 < 0.5 or t1 <= t0:
+            return 1.0  # not measured yet: as in real time
+        return (t1 - t0) / (w1 - w0)
 
 
 async def audited_abort(services: Services, client: ControlClient, run_id: str) -> None:
@@ -78,7 +106,9 @@ class QueueRunner:
         self.catalog = Catalog(services.settings.data_root)
         self.status = "idle"
         self.lease_id: str | None = None
-        self._settle: tuple[int, float] | None = None  # (entry_id, when its settle ends, monotonic)
+        # (entry_id, the control process's boot stamp, when its settle ends in that loop's time)
+        self._settle: tuple[int, int, float] | None = None
+        self._pace = LoopPace()
         self._missing_since_s: dict[int, float] = {}  # an entry whose run neither the loop nor the catalog has
         self._seen_boot: dict[int, int] = {}  # the control process this runner saw an entry running in
         self._lock_fd: int | None = None
@@ -148,6 +178,9 @@ class QueueRunner:
             self._settle = None  # a rest is taken again, on the next control process
             self._wait("waiting for the control process")
             return
+        now = self._loop_s(client)
+        if now is not None:
+            self._pace.observe(time.monotonic(), now)
         active = self.store.active()
         if active is not None:
             await self._follow(client, active)
@@ -339,6 +372,12 @@ class QueueRunner:
             self.services.events.publish("lease", holder=None)
             self.lease_id = None
 
+    @staticmethod
+    def _loop_s(client: ControlClient) -> float | None:
+        """The loop's time: its last sample's t_s (None before its first)."""
+        row = client.seg.latest()
+        return None if row is None else float(row[CH["t_s"]])
+
     def _at_rest(self, client: ControlClient, item: Any) -> bool:
         """The joint within REST_TOLERANCE_RAD of rest_rad and slower than REST_SPEED_RAD_S."""
         row = client.seg.latest()
@@ -353,7 +392,7 @@ class QueueRunner:
         from backend.gate import stability_gate
 
         st = client.state()
-        settling = self._settle is not None and self._settle[0] == entry.entry_id
+        settling = self._settle is not None and self._settle[:2] == (entry.entry_id, client.seg.boot_ns)
         if st["fault"]:
             if settling:  # the queue had the rig: a trip while it rested it is the campaign's
                 self._stop(f"{entry.campaign_name} item {entry.item_index}: tripped "
@@ -380,14 +419,18 @@ class QueueRunner:
                     if self._may_command():
                         await audited(self.services, HOLDER, "setpoint", {"angle_rad": item.rest_rad}, client,
                                       lambda: client.setpoint_command(item.rest_rad), "angle_rad")  # fmt: skip
-                self._settle = (entry.entry_id, time.monotonic() + float(item.settle_s))
+                start = self._loop_s(client)
+                if start is None:
+                    self._wait("waiting for the loop's first sample")
+                    return
+                self._settle = (entry.entry_id, client.seg.boot_ns, start + float(item.settle_s))
                 self._wait(f"settling before {entry.campaign_name} item {entry.item_index}")
             assert self._settle is not None
-            now = time.monotonic()
-            if now < self._settle[1]:
+            now = self._loop_s(client)
+            if now is None or now < self._settle[2]:
                 return
             if closed_loop and not self._at_rest(client, item):
-                if now < self._settle[1] + REST_GRACE_S:
+                if now < self._settle[2] + REST_GRACE_S:
                     self._wait(f"settling before {entry.campaign_name} item {entry.item_index}: not at rest yet")
                     return
                 self._refused(entry, f"the joint did not come to rest at {item.rest_rad:g} rad "
@@ -449,9 +492,19 @@ class QueueRunner:
         st = self.store.state()
         active = self.store.active()
         queued = self.store.entries(("queued",))
-        eta = sum(float(e.item.plan.duration_s) + float(e.item.settle_s) for e in queued)
-        if active is not None:
-            eta += float(active.item.plan.duration_s)  # at most: the loop's plan time is not asked here
         return {"paused": st.paused, "stopped": st.stopped, "status": self.status, "allowed_by": st.allowed_by,
                 "active": active.public() if active else None, "queued": [e.public() for e in queued],
-                "eta_s": round(eta, 3)}  # fmt: skip
+                "eta_s": round(self._eta_s(active, queued), 3)}  # fmt: skip
+
+    def _eta_s(self, active: Entry | None, queued: list[Entry]) -> float:
+        """Wall seconds until the last queued entry ends: the plans and settles left, in the loop's
+        time, at the loop's pace (so a campaign at --speed max says how long it really takes)."""
+        loop_s = sum(float(e.item.plan.duration_s) + float(e.item.settle_s) for e in queued)
+        client = self.services.link.peek()
+        st = client.state() if client is not None else None
+        if active is not None:
+            left = float(active.item.plan.duration_s)
+            if st is not None and st["plan_active"] and int(st["plan_run"]) == active.plan_run:
+                left = max(0.0, float(st["plan_duration_s"]) - float(st["plan_t_s"]))
+            loop_s += left
+        return loop_s / self._pace.rate(float(st["speed"]) if st is not None else 1.0)

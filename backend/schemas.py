@@ -549,7 +549,10 @@ class QueuePublic(_Out):
     allowed_by: str | None = Field(description="The lease holder the queue runs under besides its own lease.")
     active: QueueEntryPublic | None
     queued: list[QueueEntryPublic]
-    eta_s: float = Field(description="Until the last queued entry ends (plans and settling), s.")
+    eta_s: float = Field(
+        description="Wall-clock seconds until the last queued entry ends: its plans and settling in the loop's "
+        "time, at the loop's pace (its --speed, or as measured at --speed max)."
+    )
 
 
 class CampaignAdded(_Out):

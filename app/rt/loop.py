@@ -273,6 +273,7 @@ class ControlLoop:
             "outer_ratio": OUTER_RATIO,
             "model": self.model.model_dump(),
             "angle_limit_rad": float(self.m[M.PHIMAX]),
+            "spin_us": self.margin_ns / 1e3,
         }
         self.writer = shm.SegmentWriter(self.name, extra)
         self.publish_plant()

@@ -201,6 +201,11 @@ class TestbedEmulator:
         """Ask serve() to return after the current tick (from another thread or a signal handler)."""
         self._stop = True
 
+    def freeze_encoder_now(self) -> None:
+        """The encoder freezes from the next tick on (SIGUSR1: a fault injected when it is wanted,
+        where --freeze-encoder-at must guess how long a start-up takes)."""
+        self._freeze_at_ns = 0
+
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
@@ -498,6 +503,8 @@ def run_emulator(
         die_at_s=die_at_s,
     )
     emu = TestbedEmulator(host, port, faults, seed=seed, plant=plant, clock=clock, cmd_timeout_s=cmd_timeout_s)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGUSR1, lambda signum, frame: emu.freeze_encoder_now())
     bound_host, bound_port = emu.bind()
     log.info("listening on %s:%d (faults: %s)", bound_host, bound_port, faults)
     if ready is not None:
@@ -523,7 +530,8 @@ def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.Ar
     p.add_argument("--delay-ms", type=float, default=0.0, help="delay of every sensor datagram, ms")
     p.add_argument("--duplicate-rate", type=float, default=0.0, help="probability a sensor datagram is sent twice")
     p.add_argument("--reorder-rate", type=float, default=0.0, help="probability a sensor datagram is overtaken")
-    p.add_argument("--freeze-encoder-at", type=float, metavar="S", help="device time at which the encoder freezes")
+    p.add_argument("--freeze-encoder-at", type=float, metavar="S",
+                   help="device time at which the encoder freezes (SIGUSR1 freezes it at once)")  # fmt: skip
     p.add_argument("--die-at", type=float, metavar="S", help="device time at which the emulator exits abruptly")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the injected faults")
     p.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds (default: never)")

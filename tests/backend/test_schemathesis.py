@@ -40,6 +40,7 @@ DATA_DIR = Path(tempfile.mkdtemp(prefix="softarm-fuzz-"))
 APP = create_app(Settings(segment=SEGMENT, token=TOKEN, data_dir=DATA_DIR, lease_s=3600.0))
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers=AUTH)
 LEASE: dict[str, str] = {}
+CLIENT: list[TestClient] = []
 
 EXTREMES = ("1e400", "-1e400", "NaN", "Infinity", "-Infinity", "1e300", "-1e300", "1.7976931348623157e308",
             "5e-324", "true", "false", "null", '"1.5"', "[]", "{}")  # fmt: skip
@@ -96,9 +97,11 @@ def test_the_extremes_are_put_where_the_numbers_were() -> None:
 @pytest.fixture(scope="module", autouse=True)
 def control_and_lease() -> Iterator[None]:
     proc = start_control(SEGMENT)
-    with TestClient(APP) as client:  # runs the lifespan (telemetry hub, event watcher)
+    with TestClient(APP) as client:  # runs the lifespan (telemetry hub, event watcher, queue runner)
         LEASE["id"] = client.post("/api/lease", headers=AUTH, json={"holder": "schemathesis"}).json()["lease_id"]
+        CLIENT.append(client)
         yield
+        CLIENT.clear()
     stop(proc)
     shm.segment_path(SEGMENT).unlink(missing_ok=True)
     shutil.rmtree(DATA_DIR, ignore_errors=True)
@@ -107,14 +110,19 @@ def control_and_lease() -> Iterator[None]:
 def _leave_idle(method: str, path: str) -> None:
     """Stop what a case started before the next case runs: a sweep's workers (a generated grid of
     long plans is hours of CPU on two cores), a running plan (a generated 2158 s multisine once
-    ran on under every later case) and a calibration sequence."""
+    ran on under every later case), a calibration sequence and a queued campaign (the coverage
+    phase adds hundreds of them, up to 10 000 runs each: left queued, every later look at the
+    queue reads them all, and the suite's time once went from 40 s to 470 s)."""
     if method.upper() != "POST":
         return
     if path.startswith("/api/sweeps"):
         APP.state.services.sweeps.stop_all(timeout_s=1.0)
-    elif path.startswith("/api/experiments") or path.startswith("/api/calibration"):
-        headers = {**AUTH, "X-Lease": LEASE["id"]}
-        client = TestClient(APP)  # as schemathesis calls it (the module fixture runs the lifespan)
+        return
+    headers = {**AUTH, "X-Lease": LEASE["id"]}
+    client = CLIENT[0]  # the module fixture's (one portal; a client per case would start a thread each)
+    if path.startswith("/api/queue"):
+        client.post("/api/queue/clear", headers=headers)
+    if path.startswith(("/api/experiments", "/api/calibration", "/api/queue")):
         cur = client.get("/api/experiments/current", headers=headers).json()
         if cur.get("active"):
             client.post(f"/api/experiments/{cur['run_id']}/abort", headers=headers)

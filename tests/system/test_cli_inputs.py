@@ -68,6 +68,8 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["control", "--driver", "testbed"], "--testbed-addr"),
     (["control", "--driver", "testbed", "--testbed-addr", "localhost:99999"], "--testbed-addr"),
     (["control", "--testbed-timeout-ms", "0"], "--testbed-timeout-ms"),
+    (["control", "--spin-us", "451"], "--spin-us"),
+    (["serve", "--headless", "--spin-us", "-1"], "--spin-us"),
     (["control", "--duration", "nan"], "--duration"),
     (["control", "--seed", "-5"], "--seed"),
     (["control", "--name", "../x"], "--name"),

@@ -96,12 +96,14 @@ def test_a_killed_control_process_leaves_a_stale_segment_that_a_new_one_replaces
     proc.wait(10)
     stale = shm.SegmentReader(name)
     assert not stale.writer_alive()
+    assert stale.info["spin_us"] == 100.0  # --no-rt's default: the loop spins the last 0.1 ms only
     stale.close()
-    proc2 = start_control(name)
+    proc2 = start_control(name, "--spin-us", "30")
     try:
         fresh = shm.SegmentReader(name)
         assert fresh.writer_pid == proc2.pid and fresh.writer_alive()
         assert fresh.read_state()["law"] == Law.OFF  # restarted in the safe state
+        assert fresh.info["spin_us"] == 30.0
         fresh.close()
     finally:
         stop(proc2)

@@ -177,9 +177,9 @@ def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(serv
 
 
 def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_path: Path) -> None:
-    """The testbed behind its UDP protocol (the emulator), whose encoder freezes 25 s into its life:
-    the loop trips in the item's motion, the item fails with the fault, the next stays queued."""
-    emulator, addr = start_emulator(tmp_path, "--freeze-encoder-at", "25")
+    """The testbed behind its UDP protocol (the emulator), whose encoder freezes (SIGUSR1) while an
+    item runs: the loop trips in the item's motion, the item fails with the fault, the next stays queued."""
+    emulator, addr = start_emulator(tmp_path)
     name, data = f"qrig-{uuid.uuid4().hex[:6]}", tmp_path / "data"
     control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
     recorder = start_recorder(name, data)
@@ -193,7 +193,8 @@ def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_pa
                              ).json()["campaign_id"]  # fmt: skip
             httpx.delete(f"{url}/api/lease", headers=ops)
             first = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a,
-                             timeout_s=22)  # before the freeze: the start-up takes 5–8 s, 15 under load  # fmt: skip
+                             timeout_s=30)  # fmt: skip
+            emulator.send_signal(signal.SIGUSR1)  # the encoder freezes in the item's motion
             q = wait_for(lambda: (q := _queue(url))["stopped"] and q, timeout_s=30)
             assert "tripped: frozen-encoder" in q["stopped"], q["stopped"]
             assert [(e["entry_id"], e["status"]) for e in _history(url, cid)] == [(first["entry_id"], "failed")]
@@ -225,7 +226,8 @@ def test_the_cli_queues_lists_and_refuses_cleanly(served: tuple[str, Path], tmp_
     assert len(added["entries"]) == 2
     assert cli.main(["queue", "ls", "--url", url, "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)
-    assert listed["paused"] and len(listed["queued"]) == 2 and listed["eta_s"] == pytest.approx(1.0)
+    assert listed["paused"] and len(listed["queued"]) == 2
+    assert listed["eta_s"] == pytest.approx(0.1)  # 1 s of plans in the loop's time, at 10× real time
     assert cli.main(["queue", "remove", "999999", "--url", url]) == 2
     assert "no entry 999999" in capsys.readouterr().err
     assert cli.main(["queue", "move", str(added["entries"][1]["entry_id"]), "0", "--url", url]) == 0

@@ -2086,7 +2086,7 @@ export interface components {
             allowed_by: string | null;
             /**
              * eta
-             * @description Until the last queued entry ends (plans and settling), s.
+             * @description Wall-clock seconds until the last queued entry ends: its plans and settling in the loop's time, at the loop's pace (its --speed, or as measured at --speed max).
              */
             eta_s: number;
             /** paused */
