@@ -11,7 +11,7 @@ FE_SRC := $(shell find $(FE)/src -type f 2>/dev/null) $(FE)/index.html $(FE)/pac
           $(FE)/tsconfig.json $(FE)/vite.config.ts
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: run report test lint bench types frontend chromium clean
+.PHONY: run report test fuzz lint bench types frontend chromium clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -55,7 +55,12 @@ test: $(STAMP) $(FE_DIST) $(CHROMIUM)
 	$(BIN)/mypy app drivers backend
 	cd $(FE) && npm run lint && npm run format:check
 	$(BIN)/python -m app.warm
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -q -m serial
+
+# The API fuzz with schemathesis' coverage phase too (every boundary value of every field, ~2 min).
+fuzz: $(STAMP)
+	SOFTARM_FUZZ_COVERAGE=1 $(BIN)/python -m pytest -q tests/backend/test_schemathesis.py
 
 lint: $(STAMP) $(FE_DEPS)
 	$(BIN)/ruff check .

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import shutil
 import tempfile
 import uuid
@@ -33,12 +34,18 @@ from backend.main import create_app
 from tests.backend.conftest import AUTH, TOKEN
 from tests.system.procs import start_control, stop
 
-pytestmark = pytest.mark.system
+# Serial: its cases share one node id per test, which pytest-xdist's scheduler cannot tell apart.
+pytestmark = [pytest.mark.system, pytest.mark.serial]
 
 SEGMENT = f"softarm-fuzz-{uuid.uuid4().hex[:8]}"
 DATA_DIR = Path(tempfile.mkdtemp(prefix="softarm-fuzz-"))
 APP = create_app(Settings(segment=SEGMENT, token=TOKEN, data_dir=DATA_DIR, lease_s=3600.0))
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers=AUTH)
+# schemathesis' coverage phase (every boundary value of every field: ~4 000 requests, 70 % of this
+# test's time) runs with `make fuzz`; `make test` runs its examples and 12 fuzzed cases per route.
+schema.config.phases.update(
+    phases=["examples", "fuzzing", *(["coverage"] if os.environ.get("SOFTARM_FUZZ_COVERAGE") else [])]
+)
 LEASE: dict[str, str] = {}
 CLIENT: list[TestClient] = []
 

@@ -76,6 +76,7 @@ def _control_alive(port: int) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # the loop at SCHED_FIFO on its own CPU and the emulator on the other: nothing else beside
 def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path) -> None:
     """A, B, D, T_C, J drawn within ±30 %, behind the UDP protocol: A r², B r and T_C within 5 %,
     D within 20 %, validation fit ≥ 90 % on the angle; the profile goes in force; later runs name it."""

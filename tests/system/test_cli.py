@@ -68,31 +68,6 @@ def test_set_takes_gains_and_plan_fields(tmp_path: Path) -> None:
     assert len(out["metrics"]["segments"]) == 1
 
 
-@pytest.mark.parametrize(
-    ("args", "field"),
-    [
-        (["experiment", "zigzag"], "PLAN"),
-        (["experiment", "sine", "--controller", "lqr"], "--controller"),
-        (["experiment", "sine", "--controller", "pid", "--set", "Kp=abc"], "Kp"),
-        (["experiment", "sine", "--controller", "pid", "--set", "Kp=nan"], "Kp"),
-        (["experiment", "sine", "--controller", "pid", "--set", "Ki=inf"], "Ki"),
-        (["experiment", "sine", "--duration", "-3"], "duration_s"),
-        (["experiment", "sine", "--set", "colour=red"], "colour"),
-        (["experiment", "sine", "--plant", "J=-1"], "J"),
-        (["experiment", "sine", "--plant", "mass=2"], "mass"),
-        (["experiment", "torque-step", "--controller", "pid-zn"], "--controller"),
-        (["analyze", "--controller", "pid", "--set", "Kd=-0.1"], "Kd"),
-    ],
-)
-def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path: Path, args: list[str], field: str) -> None:
-    r = softarm(*args, data_dir=tmp_path)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and field in lines[0], r.stderr
-    assert r.stdout == ""
-    assert not any(tmp_path.iterdir())  # nothing written, not even an empty catalog
-
-
 def test_analyze_reproduces_the_papers_hurwitz_matrix(tmp_path: Path) -> None:
     """NOTES item 4: with B r ≈ 2.54 the paper's own coefficients and H2, H3."""
     r = softarm("analyze", "--controller", "pi-mbpi-paper", "--plant", "B=133.6", "--json", data_dir=tmp_path)

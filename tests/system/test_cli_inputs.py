@@ -129,6 +129,15 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["viewer", "--segment", "../x"], "--segment"),
     (["emulate-testbed", "--port", "abc"], "--port"),
     (["-v", "emulate-testbed", "--bogus"], "--bogus"),
+    (["experiment", "sine", "--controller", "pid", "--set", "Kp=abc"], "Kp"),
+    (["experiment", "sine", "--controller", "pid", "--set", "Kp=nan"], "Kp"),
+    (["experiment", "sine", "--controller", "pid", "--set", "Ki=inf"], "Ki"),
+    (["experiment", "sine", "--duration", "-3"], "duration_s"),
+    (["experiment", "sine", "--set", "colour=red"], "colour"),
+    (["experiment", "sine", "--plant", "J=-1"], "J"),
+    (["experiment", "sine", "--plant", "mass=2"], "mass"),
+    (["experiment", "torque-step", "--controller", "pid-zn"], "--controller"),
+    (["analyze", "--controller", "pid", "--set", "Kd=-0.1"], "Kd"),
 ]
 
 

@@ -250,13 +250,13 @@ def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp
     try:
         serve = start_serve(name, data, port, "--speed", "10")
         wait_for(lambda: _up(url), timeout_s=60)
-        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 5.0} for _ in range(20)),
+        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 8.0} for _ in range(20)),
                                                           settle_s=0.0)}  # fmt: skip
         ops = _lease(url, "ops")
         cid = httpx.post(f"{url}/api/queue", headers=ops, json=campaign).json()["campaign_id"]
         httpx.delete(f"{url}/api/lease", headers=ops)
         wait_for(lambda: len(_history(url, cid)) >= 3, timeout_s=60)
-        during_api = _running(url)  # early in a run (0.5 s of wall time each at 10×)
+        during_api = _running(url)  # early in a run (0.8 s of wall time each at 10×: a loaded machine's polls catch it)
         os.kill(child_pid(data, "api"), signal.SIGKILL)  # the API server, mid-run
         wait_for(lambda: _up(url) and len(_history(url, cid)) >= 8, timeout_s=90)
         during_serve = _running(url)
@@ -294,7 +294,10 @@ def _running(url: str) -> int:
         st = httpx.get(f"{url}/api/experiments/current", headers=AUTH).json()
         return int(a["entry_id"]) if st["active"] and st["run_id"] == a["run_id"] and st["progress"] < 0.5 else None
 
-    return wait_for(early, timeout_s=30, poll_s=0.01)
+    try:
+        return wait_for(early, timeout_s=30, poll_s=0.01)
+    except AssertionError:
+        raise AssertionError(f"no run caught early in 30 s; the queue: {_queue(url)}") from None
 
 
 def _up(url: str) -> bool:

@@ -220,6 +220,7 @@ def emulator(tmp_path: Path) -> Iterator[Callable[..., tuple[str, int]]]:
         p.wait(10)
 
 
+@pytest.mark.serial  # how many reads find a fresh datagram is the machine's timing: alone, not beside a worker
 def test_the_compiled_loop_runs_the_testbed_link_without_python(
     emulator: Callable[..., tuple[str, int]], monkeypatch: pytest.MonkeyPatch
 ) -> None:
