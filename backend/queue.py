@@ -70,10 +70,12 @@ class LoopPace:
 
     def __init__(self) -> None:
         self._seen: collections.deque[tuple[float, float]] = collections.deque()
+        self._boot_ns = 0
 
-    def observe(self, wall_s: float, loop_s: float) -> None:
-        if self._seen and loop_s < self._seen[-1][1]:  # a new control process: its clock starts again
+    def observe(self, wall_s: float, loop_s: float, boot_ns: int = 0) -> None:
+        if boot_ns != self._boot_ns or (self._seen and loop_s < self._seen[-1][1]):  # a new control process
             self._seen.clear()
+            self._boot_ns = boot_ns
         self._seen.append((wall_s, loop_s))
         while wall_s - self._seen[0][0] > PACE_WINDOW_S:
             self._seen.popleft()
@@ -180,7 +182,7 @@ class QueueRunner:
             return
         now = self._loop_s(client)
         if now is not None:
-            self._pace.observe(time.monotonic(), now)
+            self._pace.observe(time.monotonic(), now, client.seg.boot_ns)
         active = self.store.active()
         if active is not None:
             await self._follow(client, active)

@@ -39,6 +39,24 @@ class _Slot:
         self.pid = os.getpid()
 
 
+_LIVE: weakref.WeakSet[_Slot] = weakref.WeakSet()  # every slot of every store in this process
+_AT_FORK: list[_Slot] = []
+
+
+def _before_fork() -> None:
+    # A fork frees the other threads' states in the child, and with them the slots only their
+    # thread-locals held (SQLite would close the parent's connections there): hold them all first.
+    _AT_FORK[:] = list(_LIVE)
+
+
+def _after_fork_in_child() -> None:
+    _INHERITED.extend(_AT_FORK)
+    _AT_FORK.clear()
+
+
+os.register_at_fork(before=_before_fork, after_in_parent=_AT_FORK.clear, after_in_child=_after_fork_in_child)
+
+
 class SqliteStore:
     """The connections to `db_path` (created on first use, in WAL mode); subclasses add the tables."""
 
@@ -74,6 +92,7 @@ class SqliteStore:
             slot = self._local.slot = _Slot()
             with self._slots_lock:
                 self._slots.add(slot)
+            _LIVE.add(slot)
         with slot.lock:
             if slot.conn is None:
                 slot.conn = self._connect()

@@ -503,16 +503,18 @@ def run_emulator(
         die_at_s=die_at_s,
     )
     emu = TestbedEmulator(host, port, faults, seed=seed, plant=plant, clock=clock, cmd_timeout_s=cmd_timeout_s)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGUSR1, lambda signum, frame: emu.freeze_encoder_now())
-    bound_host, bound_port = emu.bind()
-    log.info("listening on %s:%d (faults: %s)", bound_host, bound_port, faults)
-    if ready is not None:
-        ready(bound_host, bound_port)
+    on_main = threading.current_thread() is threading.main_thread()
+    old_usr1 = signal.signal(signal.SIGUSR1, lambda signum, frame: emu.freeze_encoder_now()) if on_main else None
     try:
+        bound_host, bound_port = emu.bind()
+        log.info("listening on %s:%d (faults: %s)", bound_host, bound_port, faults)
+        if ready is not None:
+            ready(bound_host, bound_port)
         emu.serve(duration_s)
     finally:
         emu.close()
+        if on_main:
+            signal.signal(signal.SIGUSR1, old_usr1)  # an in-process emulator leaves the process as it was
 
 
 def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.ArgumentParser:

@@ -280,3 +280,41 @@ def test_close_lets_go_of_an_idle_threads_connection(tmp_path: Path) -> None:
     done.set()
     t.join(10)
     cat.close()
+
+
+def test_a_fork_leaves_the_parents_connections_alone_in_the_child(tmp_path: Path) -> None:
+    """A forked child (a sweep's pool worker) never closes a connection of its parent's: not the
+    forking thread's, not another thread's (whose state the fork frees in the child)."""
+    cat = Catalog(tmp_path)
+    db = (tmp_path / CATALOG_FILENAME).resolve()
+    opened, done = threading.Event(), threading.Event()
+
+    def worker() -> None:
+        len(cat)
+        opened.set()
+        done.wait(10)
+
+    t = threading.Thread(target=worker)
+    t.start()
+    assert opened.wait(10)
+    len(cat)
+    before = _open_db_fds(db)
+    assert before == 2
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: what a pool worker would see
+        import gc
+
+        gc.collect()  # a connection left without an owner is freed (closed) here, if at all
+        os.write(write, f"{_open_db_fds(db)} {len(cat._slots)}".encode())
+        os._exit(0)
+    os.waitpid(pid, 0)
+    fds, slots = map(int, os.read(read, 32).split())
+    os.close(read)
+    os.close(write)
+    done.set()
+    t.join(10)
+    # Both threads' connections still held in the child (SQLite may keep a closed one's fd open
+    # while another connection of the process holds locks on the file: the count alone can't tell).
+    assert (fds, slots) == (before, 2)
+    cat.close()

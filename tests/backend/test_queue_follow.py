@@ -244,6 +244,10 @@ def test_the_loops_pace_is_its_speed_or_what_its_clock_shows() -> None:
     assert pace.rate(0.0) == pytest.approx(25.0)
     pace.observe(101.1, 0.01)  # a new control process: its clock starts again
     assert pace.rate(0.0) == 1.0
+    for i in range(11):
+        pace.observe(200.0 + 0.1 * i, 10.0 * i, boot_ns=7)
+    pace.observe(201.1, 500.0, boot_ns=8)  # another one, whose clock is already past the last: told by its boot
+    assert pace.rate(0.0) == 1.0
 
 
 def test_the_eta_is_the_loop_time_left_at_the_loops_pace(runner: QueueRunner,
