@@ -39,6 +39,10 @@ from drivers.testbed.protocol import (
     unpack_command,
 )
 
+# Serial (make test): the driver at 2 kHz against the emulator over loopback is this machine's timing,
+# asserted with bounds that hold on two cores, not beside a second pytest worker.
+pytestmark = pytest.mark.serial
+
 REPO = Path(__file__).resolve().parents[2]
 PERIOD_S = 0.0005  # the paper's 2 kHz control period
 PERIOD_NS = 500_000
