@@ -90,7 +90,9 @@ def test_telemetry_over_a_real_websocket(shared) -> None:
     ws_url = url.replace("http", "ws") + f"/ws/telemetry?token={TOKEN}&rate_hz=50"
 
     async def read() -> list[dict]:
-        async with websockets.connect(ws_url) as ws:
+        # A frame holds every sample since the last one, up to the subscription's 4000 rows (~1 MiB binary):
+        # a client starved for 2 s (a loaded machine) gets one past websockets' default 1 MiB limit.
+        async with websockets.connect(ws_url, max_size=2**23) as ws:
             hello = json.loads(await ws.recv())
             assert hello["type"] == "hello"
             return [decode_binary(await ws.recv()) for _ in range(20)]
