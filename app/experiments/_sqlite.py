@@ -31,30 +31,39 @@ class _Slot:
     waits for its statement or transaction to end: closing under a query frees memory the query
     uses, a segfault seen when two lifespans of one app shared a store)."""
 
-    __slots__ = ("__weakref__", "conn", "lock", "pid")
+    __slots__ = ("__weakref__", "conn", "lock", "owner", "pid")
 
-    def __init__(self) -> None:
+    def __init__(self, owner: int) -> None:
         self.conn: sqlite3.Connection | None = None
         self.lock = threading.RLock()
+        self.owner = owner  # id() of its store (which outlives it: the store's thread-local holds it)
         self.pid = os.getpid()
 
 
-_LIVE: weakref.WeakSet[_Slot] = weakref.WeakSet()  # every slot of every store in this process
+_SLOTS: weakref.WeakSet[_Slot] = weakref.WeakSet()  # every live thread's slot of every store (a dead one's goes)
+_SLOTS_LOCK = threading.Lock()
 _AT_FORK: list[_Slot] = []
 
 
 def _before_fork() -> None:
     # A fork frees the other threads' states in the child, and with them the slots only their
     # thread-locals held (SQLite would close the parent's connections there): hold them all first.
-    _AT_FORK[:] = list(_LIVE)
+    _SLOTS_LOCK.acquire()
+    _AT_FORK[:] = list(_SLOTS)
+
+
+def _after_fork_in_parent() -> None:
+    _AT_FORK.clear()
+    _SLOTS_LOCK.release()
 
 
 def _after_fork_in_child() -> None:
     _INHERITED.extend(_AT_FORK)
     _AT_FORK.clear()
+    _SLOTS_LOCK.release()
 
 
-os.register_at_fork(before=_before_fork, after_in_parent=_AT_FORK.clear, after_in_child=_after_fork_in_child)
+os.register_at_fork(before=_before_fork, after_in_parent=_after_fork_in_parent, after_in_child=_after_fork_in_child)
 
 
 class SqliteStore:
@@ -63,8 +72,6 @@ class SqliteStore:
     def __init__(self, db_path: Path) -> None:
         self.db_path: Path = db_path
         self._local = threading.local()
-        self._slots: weakref.WeakSet[_Slot] = weakref.WeakSet()  # every live thread's (a dead one's goes)
-        self._slots_lock = threading.Lock()
         db_path.parent.mkdir(parents=True, exist_ok=True)
         self._enable_wal()
 
@@ -89,10 +96,9 @@ class SqliteStore:
         if slot is None or slot.pid != os.getpid():
             if slot is not None:
                 _INHERITED.append(slot)
-            slot = self._local.slot = _Slot()
-            with self._slots_lock:
-                self._slots.add(slot)
-            _LIVE.add(slot)
+            slot = self._local.slot = _Slot(id(self))
+            with _SLOTS_LOCK:
+                _SLOTS.add(slot)
         with slot.lock:
             if slot.conn is None:
                 slot.conn = self._connect()
@@ -112,9 +118,9 @@ class SqliteStore:
     def close(self) -> None:
         """Close this process's connections, each once its thread is done with it (the next use
         on a thread opens a new one)."""
-        pid = os.getpid()
-        with self._slots_lock:
-            slots = [s for s in self._slots if s.pid == pid]
+        pid, me = os.getpid(), id(self)
+        with _SLOTS_LOCK:
+            slots = [s for s in _SLOTS if s.owner == me and s.pid == pid]
         for slot in slots:
             with slot.lock:
                 if slot.conn is not None:

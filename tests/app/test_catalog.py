@@ -9,12 +9,14 @@ import sqlite3
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from app.experiments import _sqlite
 from app.experiments.catalog import (
     CATALOG_FILENAME,
     HEADLINE_METRICS,
@@ -258,27 +260,37 @@ def _open_db_fds(path: Path) -> int:
     return n
 
 
-def test_close_lets_go_of_an_idle_threads_connection(tmp_path: Path) -> None:
-    """A server made and stopped leaves no database file open, though its worker threads live on."""
-    cat = Catalog(tmp_path)
-    cat.close()
-    db = (tmp_path / CATALOG_FILENAME).resolve()
+@contextlib.contextmanager
+def _idle_thread_with_a_connection(cat: Catalog) -> Iterator[None]:
+    """A live thread that has opened its connection to `cat` and waits (a server's worker thread);
+    at the block's end it uses the catalog once more (a new connection after a close) and ends."""
     opened, done = threading.Event(), threading.Event()
 
     def worker() -> None:
         len(cat)
         opened.set()
         done.wait(10)
-        len(cat)  # after close: a new connection, no error
+        len(cat)
 
     t = threading.Thread(target=worker)
     t.start()
     assert opened.wait(10)
-    assert _open_db_fds(db) == 1
+    try:
+        yield
+    finally:
+        done.set()
+        t.join(10)
+
+
+def test_close_lets_go_of_an_idle_threads_connection(tmp_path: Path) -> None:
+    """A server made and stopped leaves no database file open, though its worker threads live on."""
+    cat = Catalog(tmp_path)
     cat.close()
-    assert _open_db_fds(db) == 0
-    done.set()
-    t.join(10)
+    db = (tmp_path / CATALOG_FILENAME).resolve()
+    with _idle_thread_with_a_connection(cat):
+        assert _open_db_fds(db) == 1
+        cat.close()
+        assert _open_db_fds(db) == 0
     cat.close()
 
 
@@ -287,33 +299,23 @@ def test_a_fork_leaves_the_parents_connections_alone_in_the_child(tmp_path: Path
     forking thread's, not another thread's (whose state the fork frees in the child)."""
     cat = Catalog(tmp_path)
     db = (tmp_path / CATALOG_FILENAME).resolve()
-    opened, done = threading.Event(), threading.Event()
-
-    def worker() -> None:
+    with _idle_thread_with_a_connection(cat):
         len(cat)
-        opened.set()
-        done.wait(10)
+        before = _open_db_fds(db)
+        assert before == 2
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: what a pool worker would see
+            import gc
 
-    t = threading.Thread(target=worker)
-    t.start()
-    assert opened.wait(10)
-    len(cat)
-    before = _open_db_fds(db)
-    assert before == 2
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: what a pool worker would see
-        import gc
-
-        gc.collect()  # a connection left without an owner is freed (closed) here, if at all
-        os.write(write, f"{_open_db_fds(db)} {len(cat._slots)}".encode())
-        os._exit(0)
-    os.waitpid(pid, 0)
-    fds, slots = map(int, os.read(read, 32).split())
-    os.close(read)
-    os.close(write)
-    done.set()
-    t.join(10)
+            gc.collect()  # a connection left without an owner is freed (closed) here, if at all
+            held = sum(s.owner == id(cat) for s in _sqlite._SLOTS)
+            os.write(write, f"{_open_db_fds(db)} {held}".encode())
+            os._exit(0)
+        os.waitpid(pid, 0)
+        fds, slots = map(int, os.read(read, 32).split())
+        os.close(read)
+        os.close(write)
     # Both threads' connections still held in the child (SQLite may keep a closed one's fd open
     # while another connection of the process holds locks on the file: the count alone can't tell).
     assert (fds, slots) == (before, 2)

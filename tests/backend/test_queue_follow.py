@@ -125,22 +125,18 @@ def test_a_completed_plan_completes_its_entry_and_the_queue_goes_on(runner: Queu
     assert runner.store.state().stopped is None and runner.store.next_queued() is not None
 
 
-def test_a_trip_fails_the_entry_and_stops_the_queue_with_the_fault(runner: QueueRunner) -> None:
+@pytest.mark.parametrize(
+    ("fault", "status", "why"), [(4, "failed", "tripped: encoder_frozen"), (0, "aborted", "aborted")]
+)
+def test_a_plan_ended_short_ends_its_entry_and_stops_the_queue_saying_why(runner: QueueRunner, fault: int,
+                                                                           status: str, why: str) -> None:  # fmt: skip
+    """A trip fails the entry with the fault; an abort without one aborts it."""
     client = FakeClient()
-    client.st.update(plan_run=3, fault=4)
+    client.st.update(plan_run=3, fault=fault)
     client.row(3, "run-a", "aborted")
     entry = follow(runner, client, _sent(runner))
-    assert entry.status == "failed" and entry.detail == "tripped: encoder_frozen"
-    assert runner.store.state().stopped == "c item 0 (run run-a) tripped: encoder_frozen"
-
-
-def test_an_abort_without_a_fault_aborts_the_entry_and_stops_the_queue(runner: QueueRunner) -> None:
-    client = FakeClient()
-    client.st.update(plan_run=3)
-    client.row(3, "run-a", "aborted")
-    entry = follow(runner, client, _sent(runner))
-    assert entry.status == "aborted"
-    assert runner.store.state().stopped == "c item 0 (run run-a) aborted"
+    assert entry.status == status and entry.detail == why
+    assert runner.store.state().stopped == f"c item 0 (run run-a) {why}"
 
 
 def test_an_operators_stop_reason_is_kept_over_the_runs_end(runner: QueueRunner) -> None:
