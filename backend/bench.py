@@ -24,8 +24,8 @@ import numpy as np
 import websockets
 
 from app.rt import shm
-from app.rt.cpus import housekeeping_cpus, pin
 from backend.telemetry import decode_binary
+from drivers.realtime import housekeeping_cpus, pin
 
 
 def _free_port() -> int:

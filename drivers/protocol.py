@@ -124,6 +124,15 @@ class ReportsFaults(Protocol):
     def fault_kind(self) -> FaultKind: ...
 
 
+@runtime_checkable
+class ExplainsFaults(Protocol):
+    """A driver that says in words what its last failure was (a configure, activate, read or write
+    that failed): what an operator reads, where `fault_kind` is what the loop trips on."""
+
+    @property
+    def fault_detail(self) -> str: ...
+
+
 class LinkCounters(Protocol):
     """The link counters the loop publishes (a snapshot; see the testbed's LinkStats)."""
 
@@ -229,6 +238,7 @@ class Capabilities:
 
     link_timeout: LinkTimeout | None = None
     faults: ReportsFaults | None = None
+    explains: ExplainsFaults | None = None
     link_counters: CountsLink | None = None
     round_trips: RecordsRoundTrips | None = None
     plant: DescribesPlant | None = None
@@ -249,6 +259,7 @@ def capabilities(hw: object) -> Capabilities:
     return Capabilities(
         link_timeout=hw if isinstance(hw, LinkTimeout) else None,
         faults=hw if isinstance(hw, ReportsFaults) else None,
+        explains=hw if isinstance(hw, ExplainsFaults) else None,
         link_counters=hw if isinstance(hw, CountsLink) else None,
         round_trips=hw if isinstance(hw, RecordsRoundTrips) else None,
         plant=hw if isinstance(hw, DescribesPlant) else None,

@@ -24,7 +24,9 @@ def register(commands: common.Commands) -> None:
     common.add_number(bl, "--seconds", SECONDS, 60.0, "how long the loop runs")
     common.add_number(bl, "--readers", READERS, 0, "processes reading the ring meanwhile")
     bl.add_argument("--driver", default="sim", choices=[d for d in DRIVERS if d != "mock"])
-    bl.add_argument("--testbed-addr", default=None, metavar="HOST:PORT")
+    bl.add_argument("--testbed-addr", default=None, metavar="HOST:PORT",
+                    help="the testbed's address (default with --driver testbed: an emulator the bench starts, "
+                         "which reports what the device saw)")  # fmt: skip
     bl.add_argument("--moving", action="store_true",
                     help="the joint follows the paper's sine, up to an hour (default: it rests)")  # fmt: skip
     bl.set_defaults(func=cmd_bench_loop)
@@ -57,7 +59,8 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
     from app.rt.bench import bench_loop
     from app.rt.control_main import check_driver
 
-    check_driver(args.driver, args.testbed_addr)
+    if args.driver != "testbed" or args.testbed_addr is not None:
+        check_driver(args.driver, args.testbed_addr)
     result = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr, controller=args.controller,
                         moving=args.moving)  # fmt: skip
     if args.json:

@@ -10,9 +10,10 @@ import argparse
 from typing import TYPE_CHECKING
 
 from app.cli import common
-from app.rt.control_main import DRIVERS, NO_RT_SPIN_US, RT_SPIN_US, SPIN_US, TESTBED_TIMEOUT_MS
+from app.rt.control_main import DRIVERS, SPIN_US, TESTBED_TIMEOUT_MS
 from app.rt.shm import check_segment_name
 from app.settings import load_settings
+from drivers.realtime import NO_RT_SPIN_US, RT_SPIN_US
 
 if TYPE_CHECKING:
     from drivers.sim.params import PlantParams
@@ -32,8 +33,8 @@ SEGMENT.add_argument("--name", default=None, help=SEGMENT_HELP)
 TIMEOUT_MS = common.Number(*TESTBED_TIMEOUT_MS, unit="ms")
 common.add_number(CONTROL_PROCESS, "--testbed-timeout-ms", TIMEOUT_MS, 20.0, "sensor/acknowledge timeout of the link")
 common.add_number(CONTROL_PROCESS, "--spin-us", common.Number(*SPIN_US, unit="µs"), None,
-                  f"how long before each tick the loop stops sleeping and spins (default: {RT_SPIN_US:g}, "
-                  f"{NO_RT_SPIN_US:g} with --no-rt)")  # fmt: skip
+                  f"how long before each tick the loop stops sleeping and spins (default: {RT_SPIN_US:g} at "
+                  f"SCHED_FIFO, {NO_RT_SPIN_US:g} at a normal priority: --no-rt, or SCHED_FIFO refused)")  # fmt: skip
 LOOP_DURATION = common.Number(0.0, 1e7, low_open=True, unit="s")
 
 

@@ -135,9 +135,17 @@ def print_bench_loop(r: dict[str, Any], console: Console | None = None) -> None:
     table.add_row("publish p50 / p99 µs", f"{pub['p50']:.2f} / {pub['p99']:.2f}", "p99 ≤ 5")
     if "roundtrip_us" in r:
         rt = r["roundtrip_us"]
-        table.add_row(
-            "round trip p50 / p99 / max µs", f"{rt['p50']:.0f} / {rt['p99']:.0f} / {rt['max']:.0f}", "p99 ≤ 250"
-        )
+        table.add_row("link round trip p50 / p99 / max µs", f"{rt['p50']:.0f} / {rt['p99']:.0f} / {rt['max']:.0f}",
+                      "p99 ≤ 250, max ≤ 5000")  # fmt: skip
+    device = r.get("device")
+    if device is not None and device["emulated"]:
+        table.add_row("device: longest gap between commands ms", f"{device['cmd_gap_max_ms']:.2f}", "< 20")
+        table.add_row("device: gaps ≥ 5 / ≥ 20 ms", f"{device['cmd_gaps_5ms']} / {device['cmd_gaps_20ms']}", "— / 0")
+        table.add_row("device: command timeouts (safe state)", str(device["cmd_timeouts"]), "0")
+        table.add_row("device: longest wait of a command for the device ms", f"{device['service_late_max_ms']:.2f}", "")
+    elif device is not None:
+        table.add_row("device's own figures", "not reported (not the emulator)", "")
+    table.add_row("trip", r.get("trip") or "none", "none")
     rt_flags = ", ".join(k for k, v in r["realtime"].items() if v) or "none"
-    table.add_row("real-time settings granted", rt_flags, "")
+    table.add_row("real-time settings granted", f"{rt_flags} (spin {r.get('spin_us', 0):g} µs)", "")
     (console or Console()).print(table)

@@ -13,18 +13,19 @@ import time
 import uuid
 from typing import Any
 
-import numpy as np
-
+from app.channels import TICK_HZ
 from app.rt import shm
 from app.rt.control_main import make_driver
+from app.rt.fastloop import STARTUP_TICKS
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop
 from app.rt.timing import summary_us
 
 
-def _reader(name: str, rate_hz: float, stop: Any, out: Any) -> None:
+def _reader(name: str, rate_hz: float, ready: Any, stop: Any, out: Any) -> None:
     """Poll the ring like a telemetry client: read what is new, count samples and losses."""
     seg = shm.SegmentReader(name)
+    ready.put(os.getpid())
     period = 1.0 / rate_hz
     n = lost = 0
     nxt = time.monotonic()
@@ -40,6 +41,9 @@ def _reader(name: str, rate_hz: float, stop: Any, out: Any) -> None:
     seg.close()
 
 
+STARTUP_S = STARTUP_TICKS / TICK_HZ  # the loop's start-up, published apart: the bench's timed run follows it
+
+
 def bare_loop(seconds: float, period_ns: int = 500_000, margin_ns: int = 400_000) -> dict[str, float]:
     """The loop's own wait (compiled, the same code) with no work per tick: what the OS gives any loop here."""
     from app.rt.fastloop import bare_ticks
@@ -52,7 +56,7 @@ def bare_loop(seconds: float, period_ns: int = 500_000, margin_ns: int = 400_000
 
 
 def _bare_child(seconds: float, out: Any) -> None:
-    from app.rt.loop import setup_realtime
+    from drivers.realtime import setup_realtime
 
     setup_realtime()
     out.put(bare_loop(seconds))
@@ -79,57 +83,85 @@ def bench_loop(
     moving: bool = False,
 ) -> dict[str, Any]:
     """Run the loop and return the figures `--json` prints; `moving`: the joint follows the paper's
-    sine (b) throughout the timed run (an adaptive law estimates only while the joint moves)."""
-    name = f"softarm-bench-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-    hw = make_driver(driver, testbed_addr)
-    loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, testbed_addr))  # one loop per rig
-    loop.open()
-    ctx = mp.get_context("spawn")
-    stop = ctx.Event()
-    results = ctx.Queue()
-    procs = [ctx.Process(target=_reader, args=(name, 1000.0, stop, results), daemon=True) for _ in range(readers)]
-    for p in procs:
-        p.start()
-    # Readers importing numpy and mapping the segment first: the loop idles meanwhile.
-    loop.run(duration_s=min(2.0, seconds), realtime=True)
-    loop.end_startup()  # the bench's own warm-up is the start-up: the timed run's figures start afresh
-    bare = bare_loop(min(10.0, seconds / 4))  # same process, same real-time settings
-    if moving:  # queued now, taken by the loop's first tick
-        from app.experiments.plans import MAX_DURATION_S, SinePlan
-        from app.rt.client import ControlClient
+    sine (b) throughout the timed run (an adaptive law estimates only while the joint moves).
 
-        client = ControlClient(name)
-        client.send(*client.plan_command(SinePlan(duration_s=min(seconds + 1.0, MAX_DURATION_S)), controller))
-        client.close()
-    ticks0 = loop.ticks
-    loop.run(duration_s=seconds, realtime=True)
-    stop.set()
+    One run, as `softarm control` runs: the loop's own start-up (its first 2 s, published apart)
+    and then `seconds` of steady state, whose figures these are. The bare loop runs first, in
+    this process with the same real-time settings, before the driver is brought up. On the
+    testbed driver without an address the bench starts the emulator itself (at its real-time
+    settings, as a lab's device keeps its 2 kHz) and reports what the device saw: the gaps
+    between the loop's commands at its socket, its command timeouts, how late it took them.
+    """
+    from drivers.testbed.process import EmulatorProcess
+
+    name = f"softarm-bench-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    device = EmulatorProcess() if driver == "testbed" and testbed_addr is None else None
+    addr = device.addr if device is not None else testbed_addr
+    ctx = mp.get_context("spawn")
+    stop, ready, results = ctx.Event(), ctx.Queue(), ctx.Queue()
+    procs = []
+    try:
+        hw = make_driver(driver, addr)
+        loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, addr))  # one loop per rig
+        loop.open(realtime=True)
+        bare = bare_loop(min(10.0, seconds / 4))  # same process, same real-time settings, no driver yet
+        procs = [ctx.Process(target=_reader, args=(name, 1000.0, ready, stop, results), daemon=True)
+                 for _ in range(readers)]  # fmt: skip
+        for p in procs:
+            p.start()
+        for _ in procs:  # each has imported numpy and mapped the segment before the loop starts
+            ready.get(timeout=120)
+        if moving:  # queued now, taken by the loop's first tick
+            from app.experiments.plans import MAX_DURATION_S, SinePlan
+            from app.rt.client import ControlClient
+
+            client = ControlClient(name)
+            duration_s = min(STARTUP_S + seconds + 1.0, MAX_DURATION_S)
+            client.send(*client.plan_command(SinePlan(duration_s=duration_s), controller))
+            client.close()
+        try:
+            loop.run(duration_s=STARTUP_S + seconds)
+        finally:
+            loop.close()
+    finally:
+        stop.set()
+        device_counters = device.stop() if device is not None else None
     reads = [results.get(timeout=30) for _ in procs]
     for p in procs:
         p.join(10)
     late, pub = summary_us(loop.hist_late), summary_us(loop.hist_publish)
+    st = loop.stats_snapshot()
     out: dict[str, Any] = {
         "lateness_us": late,
         "bare_loop_lateness_us": bare,
         "compute_us": summary_us(loop.hist_compute),
         "overruns": loop.overruns,
-        "ticks": loop.ticks - ticks0,
+        "ticks": loop.ticks - STARTUP_TICKS,
         "missed_outer": loop.missed_outer,
         "publish_us": {"p50": pub["p50"], "p99": pub["p99"]},
+        "startup": {k: st[k] for k in shm.STARTUP_STATS if k != "steady"},
         "readers": readers,
         "reader_samples": [n for n, _ in reads],
         "reader_lost": [lost for _, lost in reads],
         "realtime": {"fifo": loop.rt.fifo, "affinity": loop.rt.affinity, "mlock": loop.rt.mlock},
+        "spin_us": loop.margin_ns / 1e3,
         "driver": driver,
         "controller": controller,
         "moving": moving,
         "plans_run": loop.plan_seq,
+        "trip": loop.fault_name(),
     }
-    round_trips = loop.caps.round_trips
-    if round_trips is not None:
-        rt = np.asarray(round_trips.round_trips_s()) * 1e6
-        if rt.size:
-            p50, p99 = np.percentile(rt, [50, 99])
-            out["roundtrip_us"] = {"p50": float(p50), "p99": float(p99), "max": float(rt.max())}
-    loop.close()
+    if loop.caps.compiled_link is not None:  # steady state's round trips, by the kernel's receive stamps
+        out["roundtrip_us"] = {"count": int(loop.hist_rtt[0]), **summary_us(loop.hist_rtt)}
+    if driver == "testbed":
+        out["device"] = _device_figures(device_counters)
     return out
+
+
+def _device_figures(counters: dict[str, Any] | None) -> dict[str, Any]:
+    """What the emulated device saw (None: a device of the lab's, which does not say)."""
+    if counters is None:
+        return {"emulated": False}
+    keys = ("commands", "cmd_gap_max_ms", "cmd_gaps_5ms", "cmd_gaps_20ms", "cmd_gaps_50ms", "cmd_timeouts",
+            "service_late_max_ms", "service_late_5ms", "sessions")  # fmt: skip
+    return {"emulated": True, **{k: counters[k] for k in keys}}

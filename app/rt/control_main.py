@@ -69,13 +69,6 @@ def make_driver(
     return TestbedHardware(testbed_address(testbed_addr), timeout_s=testbed_timeout_ms / 1000.0)
 
 
-RT_SPIN_US = 400.0
-"""How long before each tick the loop stops sleeping and spins, at SCHED_FIFO (the default): a
-wake-up's tail never makes a tick late, at the price of most of a CPU (which the loop has to itself)."""
-NO_RT_SPIN_US = 100.0
-"""The same with --no-rt: on a normal priority the spin is what makes the loop cost a core (72 %
-of one at 400 µs, 9 % at 100 µs, measured here with the same p99 lateness, 22–25 µs), and the
-machine's other processes are the ones it would take it from."""
 SPIN_US = (0.0, 450.0)
 
 
@@ -107,23 +100,25 @@ def check_options(
 
 
 def run(args: argparse.Namespace) -> int:
-    """The control process: refuses a segment or a rig another process holds (UsageError)."""
+    """The control process: refuses a segment or a rig another process holds, and a driver that
+    does not come up (a device that does not answer), in one line (UsageError)."""
     from app.rt import lifeline
     from app.rt.locks import rig_of
-    from app.rt.loop import ControlLoop
+    from app.rt.loop import ControlLoop, DriverError
 
     hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms,
                      getattr(args, "plant_params", None))  # fmt: skip
     speed = parse_speed(args.speed)
-    spin_us = args.spin_us if args.spin_us is not None else (NO_RT_SPIN_US if args.no_rt else RT_SPIN_US)
-    loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller, margin_us=spin_us,
+    loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller, margin_us=args.spin_us,
                        rig=rig_of(args.driver, args.testbed_addr), model=getattr(args, "calibration_model", None),
                        calibration=getattr(args, "calibration", None))  # fmt: skip
     loop.parent_pid = lifeline.supervisor_pid()  # stop (safely) when the supervisor dies
-    loop.open()
-    log.info("control loop on %s publishing /dev/shm/%s", hw.name, args.name)
+    loop.open(realtime=not args.no_rt)
+    log.info("control loop on %s publishing /dev/shm/%s (spin %g µs)", hw.name, args.name, loop.margin_ns / 1e3)
     try:
-        loop.run(duration_s=args.duration, realtime=not args.no_rt)
+        loop.run(duration_s=args.duration)
+    except DriverError as exc:
+        raise UsageError(str(exc)) from None
     finally:
         loop.close()
     return 0

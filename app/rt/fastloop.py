@@ -100,6 +100,7 @@ class LI(enum.IntEnum):
     PARENT_PID = 21  # the supervisor to stop with (0: none)
     TICK_END = 22  # when the last tick's own work ended, ns
     SERVICED = 23  # 1: Python ran after the last tick (its time counts as service, not compute)
+    RTT_SEEN = 24  # the link's round trips recorded in the histogram so far (its RTT_COUNT then)
 
 
 N_LI = len(LI)
@@ -134,7 +135,7 @@ STATE_DYNAMIC: tuple[str, ...] = (
 )
 """State fields the compiled code writes; Python writes the rest."""
 
-STATS_COMPILED: tuple[str, ...] = (*shm.LOOP_STATS, *shm.STARTUP_STATS, *shm.SERVICE_STATS)
+STATS_COMPILED: tuple[str, ...] = (*shm.LOOP_STATS, *shm.STARTUP_STATS, *shm.SERVICE_STATS, *shm.LINK_STATS)
 """Statistics the compiled code writes; Python writes the rest."""
 
 # Where those fields sit in their records: tuples of ints, frozen into the machine code.
@@ -142,6 +143,7 @@ _ST_AT = tuple(shm.ST[n] for n in STATE_DYNAMIC)
 _LOOP_AT = tuple(shm.SS[n] for n in shm.LOOP_STATS)
 _STARTUP_AT = tuple(shm.SS[n] for n in shm.STARTUP_STATS)
 _SERVICE_AT = tuple(shm.SS[n] for n in shm.SERVICE_STATS)
+_RTT_AT = tuple(shm.SS[n] for n in shm.LINK_STATS)
 _LINK_AT = tuple(shm.SS[n] for n in ("driver_lost", "driver_late", "driver_dup", "driver_misses"))
 
 
@@ -161,11 +163,11 @@ def new_loop_vectors(period_ns: int, margin_ns: int, dt: float, inertia: float) 
 
 
 def new_histograms() -> npt.NDArray[np.float64]:
-    """The timing histograms, one row each: lateness, period, compute, publish, service."""
-    return np.stack([new_histogram() for _ in range(5)])
+    """The timing histograms, one row each: lateness, period, compute, publish, service, link round trip."""
+    return np.stack([new_histogram() for _ in range(6)])
 
 
-H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE = 0, 1, 2, 3, 4
+H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE, H_RTT = 0, 1, 2, 3, 4, 5
 
 
 class Tick(NamedTuple):
@@ -245,6 +247,12 @@ def publish_stats(rec: Vec, buf: Vec, li: IVec, hists: Vec) -> None:
     buf[_SERVICE_AT[1]] = percentile(service, 0.5) / 1e3
     buf[_SERVICE_AT[2]] = percentile(service, 0.99) / 1e3
     buf[_SERVICE_AT[3]] = service[T_MAX] / 1e3
+    rtt = hists[H_RTT]
+    buf[_RTT_AT[0]] = rtt[0]  # T_COUNT
+    buf[_RTT_AT[1]] = percentile(rtt, 0.5) / 1e3
+    buf[_RTT_AT[2]] = percentile(rtt, 0.99) / 1e3
+    buf[_RTT_AT[3]] = percentile(rtt, 0.999) / 1e3
+    buf[_RTT_AT[4]] = rtt[T_MAX] / 1e3
     write_record(rec, buf)
 
 
@@ -434,6 +442,7 @@ def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg
         status = link_read(link, tv.frame)
         if status == _ERROR:
             trip(tv.cs, link_trips[link.lk[LK.LAST_FAULT]], t)
+        record_round_trips(li, link, seg.hists[H_RTT])
         dp = control(tv, status, t, dt, lf[LF.INERTIA])
         if link_write(link, dp) == _ERROR:
             trip(tv.cs, _DRIVER_FAULT, t)
@@ -446,6 +455,19 @@ def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg
         ev = finish_tick(li, lf, tv, seg)
         if ev != 0:
             return ev
+
+
+@jit
+def record_round_trips(li: IVec, link: Link, hist: Vec) -> None:
+    """The link's round trips recorded since the last call (its ring holds them), into the histogram."""
+    n = link.lk[LK.RTT_COUNT]
+    cap = link.rtt_s.shape[0]
+    seen = max(li[LI.RTT_SEEN], n - cap)
+    if seen > n:  # the link's counters started afresh (activate)
+        seen = 0
+    for i in range(seen, n):
+        record(hist, link.rtt_s[i % cap] * 1e9)
+    li[LI.RTT_SEEN] = n
 
 
 @jit

@@ -15,7 +15,6 @@ behind a simulated driver advances by exactly each tick's period.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import gc
 import json
 import logging
@@ -23,7 +22,7 @@ import math
 import os
 import signal
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -48,7 +47,6 @@ from app.experiments.program import (
 from app.rt import fastloop, lifeline, locks, shm
 from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
-from app.rt.cpus import rt_cpu
 from app.rt.fastloop import LF, LI, Ev
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
 from drivers._native import orphaned, signalled
@@ -63,6 +61,7 @@ from drivers.protocol import (
     capabilities,
     new_sensor_frame,
 )
+from drivers.realtime import RealtimeSetup, setup_realtime, spin_us
 from drivers.testbed._link import Link, new_link
 
 log = logging.getLogger(__name__)
@@ -80,45 +79,6 @@ TRIP_FOR: dict[FaultKind, Fault] = {
 }
 
 
-@dataclass
-class RealtimeSetup:
-    """What the OS granted: each a flag, and a note for what it refused."""
-
-    fifo: bool = False
-    affinity: bool = False
-    mlock: bool = False
-    timer_slack: bool = False
-    notes: list[str] = field(default_factory=list)
-
-
-def setup_realtime(priority: int = 50, cpu: int | None = None) -> RealtimeSetup:
-    """Timer slack 1 ns, SCHED_FIFO, pinning to one CPU and mlockall, as far as permitted."""
-    rt = RealtimeSetup()
-    libc = ctypes.CDLL("libc.so.6", use_errno=True)
-    pr_set_timerslack = 29
-    rt.timer_slack = libc.prctl(pr_set_timerslack, 1, 0, 0, 0) == 0
-    if not rt.timer_slack:
-        rt.notes.append("timer slack unchanged (prctl refused)")
-    try:
-        target = cpu if cpu is not None else rt_cpu()
-        os.sched_setaffinity(0, {target})
-        rt.affinity = True
-    except OSError as exc:
-        rt.notes.append(f"no CPU affinity ({exc})")
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        rt.fifo = True
-    except (OSError, PermissionError) as exc:
-        rt.notes.append(f"no SCHED_FIFO ({exc}); running at normal priority")
-    mcl_current, mcl_future = 1, 2
-    rt.mlock = libc.mlockall(mcl_current | mcl_future) == 0
-    if not rt.mlock:
-        rt.notes.append(f"memory not locked (mlockall: {os.strerror(ctypes.get_errno())})")
-    for note in rt.notes:
-        log.warning("real-time: %s", note)
-    return rt
-
-
 def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
     """Sleep until margin_ns before the deadline (perf_counter ns), then spin to it, in the interpreter:
     the wait of every tick that talks to a socket (see ControlLoop._wait_interpreted)."""
@@ -127,6 +87,11 @@ def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
         time.sleep(remaining * 1e-9)
     while time.perf_counter_ns() < deadline_ns:
         pass
+
+
+class DriverError(RuntimeError):
+    """The driver refused to come up (a device that does not answer): its message is one line for
+    the operator, naming the driver and what it said."""
 
 
 class ControlLoop:
@@ -145,7 +110,7 @@ class ControlLoop:
         model: JointParams | None = None,
         speed: float = 1.0,
         controller: str = "off",
-        margin_us: float = 400.0,
+        margin_us: float | None = None,
         rig: str | None = None,
         recorder_give_up_s: float = 1.0,
         calibration: str | None = None,
@@ -161,7 +126,8 @@ class ControlLoop:
         self.speed = speed
         self.dt = 1.0 / TICK_HZ
         self.period_ns = 0 if speed == 0.0 else round(1e9 * self.dt / speed)
-        self.margin_ns = round(margin_us * 1e3)
+        self.margin_us = margin_us  # None: the spin for the priority open() gets (drivers.realtime.spin_us)
+        self.margin_ns = round((margin_us if margin_us is not None else spin_us(RealtimeSetup())) * 1e3)
         self.m = model_vector(self.model)
         self.cs = new_cstate()
         self.y = np.zeros(N_MEAS)
@@ -188,6 +154,7 @@ class ControlLoop:
         self.hist_period = self.hists[fastloop.H_PERIOD]
         self.hist_publish = self.hists[fastloop.H_PUBLISH]
         self.hist_service = self.hists[fastloop.H_SERVICE]
+        self.hist_rtt = self.hists[fastloop.H_RTT]
         self.plan_seq = 0
         self.plan_status = shm.PlanStatus.IDLE
         self.plan_start_index = -1
@@ -211,6 +178,8 @@ class ControlLoop:
         self.writer: shm.SegmentWriter | None = None
         self._load_kg_due = 0.0  # a pending load's mass (due at plan time lf[LOAD_AT])
         self._wake_w: int | None = None  # the signal wake-up pipe's write end while run() runs
+        self._configured = False  # the driver configured (run() brings it up: see open)
+        self._active = False  # ...and activated
 
     # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
 
@@ -242,24 +211,31 @@ class ControlLoop:
 
     # -- lifecycle -----------------------------------------------------------------------
 
-    def open(self) -> None:
-        """Compile everything the loop calls, create the segment, configure the driver.
+    def open(self, realtime: bool = False) -> None:
+        """Claim the segment and the rig, compile everything the loop calls, take the OS's real-time
+        settings (`realtime`, in real time only), create the segment.
 
-        The driver is activated by run(), right before the first tick: a device that
-        streams (the testbed) would otherwise time out while start-up work runs. First of all
-        it claims the segment and the rig (app.rt.locks): UsageError if another process has them.
+        The driver is neither configured nor activated here: run() brings it up right before
+        the first tick, once everything the loop needs before it is live (compiling, locking
+        memory, the segment, the collector) has happened. A device that streams (the testbed)
+        is asked to expect commands only when they start: any gap before them is a command
+        timeout at the device (50 ms), a safe-state episode nobody asked for. First of all it
+        claims the segment and the rig (app.rt.locks): UsageError if another process has them.
         """
         self._locks = locks.claim_control(self.name, self.rig)
         try:
-            self._open()
+            self._open(realtime)
         except BaseException:
             locks.release_all(self._locks)
             raise
 
-    def _open(self) -> None:
+    def _open(self, realtime: bool) -> None:
         self._warm_up()
-        if self.hw.configure() != Status.OK:
-            raise RuntimeError(f"driver {self.hw.name}: configure failed")
+        if realtime and self.speed == 1.0:
+            self.rt = setup_realtime()
+        if self.margin_us is None:  # the spin for the priority granted, not for the one asked for
+            self.margin_ns = round(spin_us(self.rt) * 1e3)
+            self.li[LI.MARGIN_NS] = self.margin_ns
         self._read_inertia()
         log.info("driver %s: %s", self.hw.name, ", ".join(self.caps.names()) or "no optional features")
         extra = {
@@ -280,12 +256,23 @@ class ControlLoop:
         self.publish_model()
         self.publish_gains()
         self._publish_state(0.0)
-        self._active = False
 
-    def _activate(self) -> None:
+    def _bring_up(self) -> None:
+        """Configure and activate the driver, back to back, right before the first tick (see open).
+
+        DriverError if the driver refuses (a device that does not answer): one line, naming it."""
+        if self.hw.configure() != Status.OK:
+            raise DriverError(f"driver {self.hw.name}: {self._driver_fault_text('configure')}")
+        self._configured = True
+        self._read_inertia()
         if self.hw.activate() != Status.OK:
-            raise RuntimeError(f"driver {self.hw.name}: activate failed")
+            raise DriverError(f"driver {self.hw.name}: {self._driver_fault_text('activate')}")
         self._active = True
+
+    def _driver_fault_text(self, step: str) -> str:
+        """Why a driver's configure or activate failed, in its own words where it has them."""
+        explains = self.caps.explains
+        return explains.fault_detail if explains is not None else f"{step} failed"
 
     def _warm_up(self) -> None:
         """Call every compiled function once on scratch copies: no JIT or cache load in a tick."""
@@ -330,9 +317,14 @@ class ControlLoop:
             trips = np.zeros(len(self.caps.compiled_link.link_fault_kinds), dtype=np.int64)
             fastloop.run_link(li, lf, tv, new_link(8, 2, 1, 1.0), trips, seg)
 
-    def end_startup(self) -> None:
-        """End start-up now (fastloop.end_startup): what a bench calls after its own warm-up."""
-        fastloop.end_startup(self.li, self.hists, self._stats_buf)
+    def stats_snapshot(self) -> dict[str, float]:
+        """The statistics as last published (shm.STATS_FIELDS by name), from the loop's own buffer."""
+        return {n: float(self._stats_buf[i]) for n, i in shm.SS.items()}
+
+    def fault_name(self) -> str | None:
+        """The latched trip's cause (None: none)."""
+        fault = int(self.cs[C.FAULT])
+        return FAULT_NAMES.get(Fault(fault), str(fault)) if fault else None
 
     def request_stop(self, *_: object) -> None:
         """Stop at the next 10 Hz check: as a signal handler, or called from code (another thread):
@@ -375,7 +367,7 @@ class ControlLoop:
             if aborted:  # what the state publishes: where the stopped runs ended
                 self.plan_end_index = end if self.plan_run in aborted else self.plan_end_index
                 self.record_end_index = end if self.record_run in aborted else self.record_end_index
-        if getattr(self, "_active", False):
+        if self._configured:  # activated, or configured and then refused: the device is released either way
             self.hw.deactivate()
         if self.writer is not None:
             self._publish_state(t)
@@ -400,12 +392,13 @@ class ControlLoop:
 
     # -- the loop ------------------------------------------------------------------------
 
-    def run(self, duration_s: float | None = None, realtime: bool = True) -> None:
-        """Tick until stopped (SIGINT/SIGTERM, request_stop) or for duration_s of loop time."""
+    def run(self, duration_s: float | None = None) -> None:
+        """Tick until stopped (SIGINT/SIGTERM, request_stop) or for duration_s of loop time.
+
+        The first run brings the driver up right before its first tick; a later run goes on
+        with it (a device that streams saw no commands meanwhile, and says so)."""
         if self.writer is None:
             self.open()
-        if realtime and self.speed == 1.0 and not self.rt.notes and not self.rt.fifo:
-            self.rt = setup_realtime()
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
         n_end = math.inf if duration_s is None else self.ticks + round(duration_s * TICK_HZ)
@@ -414,14 +407,14 @@ class ControlLoop:
         gc.disable()
         wake_r, wake_w, old_wake = -1, -1, -1
         try:
-            if not self._active:
-                self._activate()
             # A signal's byte on this pipe (written by Python's C handler) is what the compiled loop sees.
             wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
             old_wake = signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
             self._wake_w = wake_w
             self.li[LI.WAKE_FD] = wake_r
             self.li[LI.PARENT_PID] = self.parent_pid or 0
+            if not self._active:
+                self._bring_up()  # the last thing before the first tick (open's docstring says why)
             self._run(n_end)
         finally:
             if wake_w >= 0:
@@ -961,4 +954,4 @@ class ControlLoop:
         self.publish_gains()
 
 
-__all__ = ["ControlLoop", "RealtimeSetup", "setup_realtime"]
+__all__ = ["ControlLoop", "DriverError"]

@@ -32,8 +32,9 @@ from typing import Any
 
 from app.errors import UsageError
 from app.rt import lifeline, locks, shm
-from app.rt.cpus import housekeeping_cpus, pin
 from app.settings import Settings, load_settings
+from drivers._process import terminate
+from drivers.realtime import housekeeping_cpus, pin
 
 log = logging.getLogger(__name__)
 
@@ -253,12 +254,7 @@ class Supervisor:
         ordered = [c for c in self.children if c.control] + [c for c in self.children if not c.control]
         for child in ordered:
             if child.alive() and child.proc is not None:
-                child.proc.send_signal(signal.SIGTERM)
-                try:
-                    child.proc.wait(timeout_s)
-                except subprocess.TimeoutExpired:
-                    child.proc.kill()
-                    child.proc.wait(10)
+                terminate(child.proc, timeout_s)
                 self.report("stopped", child.name, returncode=child.proc.returncode)
         path = shm.segment_path(self.segment)
         if self._left_by_own_child():  # a control process that was killed cannot remove its own

@@ -164,6 +164,10 @@ STARTUP_STATS: tuple[str, ...] = (
 )
 # Python's time between two ticks (commands, a plan's start and end), apart from the ticks' compute.
 SERVICE_STATS: tuple[str, ...] = ("service_count", "service_p50_us", "service_p99_us", "service_max_us")
+# The link's round trips (the testbed: command sent → the first sensor datagram acknowledging it,
+# by the kernel's receive stamps), steady state's like LOOP_STATS; 0 without a link.
+LINK_STATS: tuple[str, ...] = ("link_rtt_count", "link_rtt_p50_us", "link_rtt_p99_us", "link_rtt_p999_us",
+                               "link_rtt_max_us")  # fmt: skip
 HOST_STATS: tuple[str, ...] = (
     "rt_fifo",
     "rt_affinity",
@@ -173,7 +177,7 @@ HOST_STATS: tuple[str, ...] = (
     "driver_dup",
     "driver_misses",
 )
-STATS_FIELDS: tuple[str, ...] = ("seq", *LOOP_STATS, *HOST_STATS, *STARTUP_STATS, *SERVICE_STATS)
+STATS_FIELDS: tuple[str, ...] = ("seq", *LOOP_STATS, *HOST_STATS, *STARTUP_STATS, *SERVICE_STATS, *LINK_STATS)
 SS: dict[str, int] = {n: i for i, n in enumerate(STATS_FIELDS)}
 N_STATS = 64
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import secrets
 import socket
 import time
@@ -138,6 +139,7 @@ class TestbedHardware:
         self.rtt_s: npt.NDArray[np.float64] = self.link.rtt_s
         """Recent round trips, s, as a ring (newest at (rtt_count - 1) % len); see round_trips_s()."""
         self._sock: socket.socket | None = None
+        self._detail = ""  # why configure() or activate() failed, in words (fault_detail)
         self._reset_link()
 
     @property
@@ -167,13 +169,13 @@ class TestbedHardware:
     def configure(self) -> Status:
         """Open the socket and check the device answers: a safe-state command must be acknowledged."""
         self.close()
+        self._detail = ""
         _link.warm_up()  # compiled (or loaded) now, not during the handshake's first timeout
         try:
             family, _, _, _, sockaddr = socket.getaddrinfo(self.addr[0], self.addr[1], type=socket.SOCK_DGRAM)[0]
             sock = socket.socket(family, socket.SOCK_DGRAM)
         except OSError as e:
-            log.error("testbed %s: cannot open a socket: %s", self.addr, e)
-            return Status.ERROR
+            return self._refused(f"cannot open a socket to {self._where}: {e}")
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
             sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # the kernel's receive stamps
@@ -183,29 +185,27 @@ class TestbedHardware:
             sock.setblocking(False)
         except OSError as e:
             sock.close()
-            log.error("testbed %s: cannot connect: %s", self.addr, e)
-            return Status.ERROR
+            return self._refused(f"cannot connect to {self._where}: {e}")
         self._sock = sock
         self._reset_link()
         session = secrets.randbits(64) or 1
         self.link.lk[LK.SESSION] = session - _U64 if session >= _U64 >> 1 else session  # the u64's bits
         self.link.lk[LK.FD] = sock.fileno()
         if not self._handshake(self.connect_timeout_s):
-            log.error("testbed %s: no answer within %.3f s", self.addr, self.connect_timeout_s)
             self.close()
-            return Status.ERROR
+            return self._refused(self._no_answer())
         log.info("testbed %s: answering (session %016x)", self.addr, self.session)
         return Status.OK
 
     def activate(self) -> Status:
         """Start the exchange at Δp = 0: a fresh acknowledged handshake, then counters from zero."""
+        self._detail = ""
         if self._sock is None:
             self.last_fault = LinkFault.INACTIVE
-            return Status.ERROR
+            return self._refused("activate() before configure()")
         self.poll()  # whatever queued up since configure()
         if not self._handshake(self.connect_timeout_s):
-            log.error("testbed %s: no answer on activate", self.addr)
-            return Status.ERROR
+            return self._refused(self._no_answer())
         self._reset_counters()
         lk = self.link.lk
         lk[LK.FRESH] = 0
@@ -295,6 +295,23 @@ class TestbedHardware:
         )
 
     @property
+    def fault_detail(self) -> str:
+        """The last failure in words: why configure() or activate() failed, else the link's last fault."""
+        if self._detail:
+            return self._detail
+        fault = self.last_fault
+        timeout_ms = self.timeout_s * 1e3
+        return {
+            LinkFault.NONE: "no fault",
+            LinkFault.INACTIVE: "the link is not active",
+            LinkFault.RX_TIMEOUT: f"no sensor datagram from {self._where} for more than {timeout_ms:g} ms",
+            LinkFault.ACK_TIMEOUT: f"a command to {self._where} unacknowledged for more than {timeout_ms:g} ms",
+            LinkFault.DEVICE_SAFE_STATE: f"{self._where} went to its safe state by itself (no command for too long)",
+            LinkFault.SEND_FAILED: f"sending to {self._where} failed ({os.strerror(int(self.link.lk[LK.LAST_ERRNO]))})",
+            LinkFault.BAD_COMMAND: "a non-finite Δp command (Δp = 0 with the safe-state flag was sent)",
+        }[fault]
+
+    @property
     def fault_kind(self) -> FaultKind:
         """What the last ERROR was, for the loop: a link timeout or a driver error."""
         return LINK_FAULT_KIND[self.last_fault]
@@ -341,6 +358,20 @@ class TestbedHardware:
         self.close()
 
     # -- internals --------------------------------------------------------------------------
+
+    @property
+    def _where(self) -> str:
+        return f"{self.addr[0]}:{self.addr[1]}"
+
+    def _no_answer(self) -> str:
+        return (f"no answer from {self._where} within {self.connect_timeout_s:g} s (no sensor datagram acknowledged "
+                "a safe-state command): is the device on, and listening on that port?")  # fmt: skip
+
+    def _refused(self, detail: str) -> Status:
+        """configure() or activate() refused: ERROR, with the reason logged once and kept (fault_detail)."""
+        self._detail = detail
+        log.error("testbed: %s", detail)
+        return Status.ERROR
 
     def _send(self, dp_kgcm2: float, flags: int) -> Status:
         return Status(_link.link_send(self.link, dp_kgcm2, flags))

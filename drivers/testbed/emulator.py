@@ -15,11 +15,15 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
+import gc
+import json
 import logging
 import math
 import os
 import signal
 import socket
+import struct
 import sys
 import threading
 import time
@@ -29,7 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers._native import SCM_TIMESTAMPNS, SO_TIMESTAMPNS
 from drivers.protocol import S, new_sensor_frame
+from drivers.realtime import DEVICE_PRIORITY, housekeeping_cpus, setup_realtime
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 from drivers.testbed.protocol import (
@@ -60,6 +66,7 @@ log = logging.getLogger("drivers.testbed.emulator")  # the same name when run as
 DIE_EXIT_CODE = 3
 """The exit status of an emulator that died on schedule (die_at_s)."""
 
+_TIMESPEC = struct.Struct("qq")  # struct timespec on 64-bit Linux
 _MAX_LAG_TICKS = 20  # further behind than this (10 ms), the clock is re-based instead of caught up
 _SAFE_REQ = int(CommandFlag.SAFE_STATE)
 _SAFE = int(DeviceFlag.SAFE_STATE)
@@ -106,7 +113,14 @@ class EmulatorCounters:
     duplicated: int = 0
     reordered: int = 0
     send_errors: int = 0
-    cmd_timeouts: int = 0  # times the device fell back to its safe state for lack of commands
+    cmd_timeouts: int = 0  # times the device fell back to its safe state for lack of commands while commanded
+    idle_timeouts: int = 0  # ...after the host had asked for the safe state (a host that stopped, or paused)
+    cmd_gaps_5ms: int = 0  # gaps between two commands of a session, by their arrival: ≥ 5 ms
+    cmd_gaps_20ms: int = 0  # ≥ 20 ms (the host's default link timeout)
+    cmd_gaps_50ms: int = 0  # ≥ 50 ms (the device's command timeout)
+    cmd_gap_max_ms: float = 0.0  # the longest (the end of a session is no gap: no command follows it)
+    service_late_max_ms: float = 0.0  # the longest a command waited in the socket for the device to take it
+    service_late_5ms: int = 0  # commands taken ≥ 5 ms after they arrived (the device's own scheduling)
 
 
 class TestbedEmulator:
@@ -155,6 +169,8 @@ class TestbedEmulator:
         self._dp_max = self.plant.params.dp_max
         self._sock: socket.socket | None = None
         self._rx_buf = bytearray(2048)
+        self._rx_view = [memoryview(self._rx_buf)]
+        self._cmsg_bytes = socket.CMSG_SPACE(16)  # one struct timespec
         self._tx_buf = bytearray(SENSOR_SIZE)
         self._frame = new_sensor_frame()
         self._queue: collections.deque[tuple[int, bytes]] = collections.deque()  # (due ns, datagram)
@@ -167,6 +183,7 @@ class TestbedEmulator:
         self._cmd_dp = 0.0
         self._cmd_flags = _SAFE_REQ
         self._last_cmd_ns = 0
+        self._last_arrival_ns = 0  # the newest command's arrival (the kernel's stamp, CLOCK_REALTIME)
         self._in_timeout = False
         self._seq = 0
         self._frozen_counts: int | None = None
@@ -192,6 +209,7 @@ class TestbedEmulator:
             except OSError:
                 sock.close()
                 raise
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # each command's arrival, stamped by the kernel
             sock.setblocking(False)
             self._sock = sock
         host, port = self._sock.getsockname()[:2]
@@ -297,8 +315,14 @@ class TestbedEmulator:
         if now_ns - self._last_cmd_ns > self._cmd_timeout_ns:
             if not self._in_timeout:
                 self._in_timeout = True
-                self.counters.cmd_timeouts += 1
-                log.warning("no command for %.0f ms: safe state (Δp = 0)", self._cmd_timeout_ns * 1e-6)
+                if self._cmd_flags & _SAFE_REQ:  # the host parked it there: nothing changes on the valves
+                    self.counters.idle_timeouts += 1
+                    log.info(
+                        "no command for %.0f ms after a safe-state request: holding it", self._cmd_timeout_ns * 1e-6
+                    )
+                else:
+                    self.counters.cmd_timeouts += 1
+                    log.warning("no command for %.0f ms: safe state (Δp = 0)", self._cmd_timeout_ns * 1e-6)
             flags |= _SAFE | _CMD_TIMEOUT
             dp = 0.0
         elif self._cmd_flags & _SAFE_REQ:
@@ -365,7 +389,7 @@ class TestbedEmulator:
             if taken >= limit:
                 return taken
             try:
-                nbytes, addr = sock.recvfrom_into(buf)
+                nbytes, ancdata, _, addr = sock.recvmsg_into(self._rx_view, self._cmsg_bytes)
             except BlockingIOError:
                 return taken
             except OSError:  # e.g. an ICMP error for an earlier send, reported once
@@ -379,15 +403,18 @@ class TestbedEmulator:
             if t[CM_MAGIC] != MAGIC_COMMAND or t[CM_VERSION] != VERSION or session == 0:
                 c.bad_commands += 1
                 continue
+            arrival_ns = _stamp_ns(ancdata)
             if session != self._session:
                 # A new session takes over: a restarted controller starts its seq at 1 again.
                 c.sessions += 1
                 log.info("session %016x from %s:%d", session, *addr[:2])
                 self._session = session
                 self._cmd_seq = 0
+                self._last_arrival_ns = 0
             elif t[CM_SEQ] <= self._cmd_seq:
                 c.stale_commands += 1
                 continue
+            self._count_gap(arrival_ns)
             c.commands += 1
             taken += 1
             self._client = addr
@@ -399,6 +426,24 @@ class TestbedEmulator:
                 self._in_timeout = False
                 log.info("commands again: leaving the safe state")
         return taken
+
+    def _count_gap(self, arrival_ns: int) -> None:
+        """A command's gap since the session's previous one (by the kernel's arrival stamps: what the
+        host and the wire did), and how long it waited for the device to take it (the device's own
+        scheduling): the two causes of a command timeout, told apart."""
+        c = self.counters
+        if arrival_ns == 0:  # no stamp: cannot tell (the kernel always gives one on Linux)
+            return
+        if self._last_arrival_ns:
+            gap_ms = (arrival_ns - self._last_arrival_ns) * 1e-6
+            c.cmd_gap_max_ms = max(c.cmd_gap_max_ms, gap_ms)
+            c.cmd_gaps_5ms += gap_ms >= 5.0
+            c.cmd_gaps_20ms += gap_ms >= 20.0
+            c.cmd_gaps_50ms += gap_ms >= 50.0
+        self._last_arrival_ns = arrival_ns
+        late_ms = (time.time_ns() - arrival_ns) * 1e-6
+        c.service_late_max_ms = max(c.service_late_max_ms, late_ms)
+        c.service_late_5ms += late_ms >= 5.0
 
     def _emit(self, now_ns: int) -> None:
         """Send the packed SENSOR datagram through the injected faults."""
@@ -455,6 +500,15 @@ class TestbedEmulator:
                 time.sleep((remaining_ns - self._spin_ns) * 1e-9)
 
 
+def _stamp_ns(ancdata: list[tuple[int, int, bytes]]) -> int:
+    """The kernel's receive stamp of a datagram (SCM_TIMESTAMPNS, CLOCK_REALTIME ns), 0 without one."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == SCM_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return int(sec * 1_000_000_000 + nsec)
+    return 0
+
+
 def _warm_up(params: PlantParams) -> None:
     """Compile (or load) the plant's machine code before the clock starts, on a throwaway plant."""
     sim = SimHardware(params)
@@ -462,6 +516,13 @@ def _warm_up(params: PlantParams) -> None:
     sim.activate()
     sim.write(0.0, DEVICE_PERIOD_S, 0.0)
     sim.read(0.0, DEVICE_PERIOD_S, new_sensor_frame())
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Write a small file whole: a reader never sees half of it."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _die(device_t_s: float) -> None:
@@ -488,11 +549,16 @@ def run_emulator(
     ready: Callable[[str, int], None] | None = None,
     clock: str = "command",
     cmd_timeout_s: float = DEVICE_CMD_TIMEOUT_S,
+    realtime: bool = False,
+    stats_file: Path | None = None,
 ) -> None:
     """Serve the emulated testbed until duration_s (None: until interrupted).
 
     `ready(host, port)` is called once the socket is bound (port 0 picks a free one); the
     emulator also logs `listening on HOST:PORT`. die_at_s ends the whole process.
+    `realtime`: the device keeps its 2 kHz as a device does, at SCHED_FIFO below the loop, off
+    the loop's CPU, memory locked and the collector frozen (a whole process's settings: the CLI's
+    emulator, not one in a thread of a test). `stats_file`: the counters as JSON when it stops.
     """
     faults = EmulatorFaults(
         drop_rate=drop_rate,
@@ -506,13 +572,22 @@ def run_emulator(
     on_main = threading.current_thread() is threading.main_thread()
     old_usr1 = signal.signal(signal.SIGUSR1, lambda signum, frame: emu.freeze_encoder_now()) if on_main else None
     try:
-        bound_host, bound_port = emu.bind()
+        bound_host, bound_port = emu.bind()  # the plant compiled (or loaded) first
+        if realtime:
+            setup_realtime(DEVICE_PRIORITY, housekeeping_cpus(), who="emulator")
+            gc.collect()
+            gc.freeze()  # what start-up made is never scanned again; the device's tick allocates no cycles
+            gc.disable()
         log.info("listening on %s:%d (faults: %s)", bound_host, bound_port, faults)
         if ready is not None:
             ready(bound_host, bound_port)
         emu.serve(duration_s)
     finally:
         emu.close()
+        if realtime:
+            gc.enable()
+        if stats_file is not None:
+            _write_atomically(stats_file, json.dumps(dataclasses.asdict(emu.counters)) + "\n")
         if on_main:
             signal.signal(signal.SIGUSR1, old_usr1)  # an in-process emulator leaves the process as it was
 
@@ -545,6 +620,15 @@ def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.Ar
     )
     p.add_argument("--cmd-timeout-ms", type=float, default=DEVICE_CMD_TIMEOUT_S * 1e3, metavar="MS",
                    help="no command this long: the safe state (default: %(default)g, the device's)")  # fmt: skip
+    p.add_argument("--no-rt", action="store_true",
+                   help="do not ask for SCHED_FIFO, the CPUs off the loop's, mlock (a device keeps its 2 kHz: "
+                        "without them the machine's other processes delay its answers)")  # fmt: skip
+    p.add_argument(
+        "--stats-file",
+        type=Path,
+        metavar="PATH",
+        help="on stopping, write the counters here as JSON (commands, the gaps between them, timeouts)",
+    )
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
 
@@ -562,9 +646,7 @@ def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
         sys.stdout.write(f"listening on {host}:{port}\n")
         sys.stdout.flush()
         if args.port_file is not None:
-            tmp = args.port_file.with_name(args.port_file.name + ".tmp")
-            tmp.write_text(f"{port}\n")
-            os.replace(tmp, args.port_file)  # atomic: a reader never sees half a number
+            _write_atomically(args.port_file, f"{port}\n")
 
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # SIGTERM stops as Ctrl-C does: the socket closes, the counters are logged
@@ -587,6 +669,8 @@ def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
             clock=args.clock,
             plant=plant,
             cmd_timeout_s=args.cmd_timeout_ms * 1e-3,
+            realtime=not args.no_rt,
+            stats_file=args.stats_file,
         )
     except ValueError as e:
         log.error("%s", e)

@@ -168,9 +168,9 @@ def test_the_live_loop_runs_a_multisine_exactly_as_planned() -> None:
         reader = shm.SegmentReader(name)
         seq = client.send(Cmd.PLAN, (client.presets.index("pi-mbpi"),),
                           np.concatenate([plan.program(), np.zeros(2 * N_GAINS)]))  # fmt: skip
-        loop.run(duration_s=0.01, realtime=False)
+        loop.run(duration_s=0.01)
         assert client.wait(seq, 0.1).applied
-        loop.run(duration_s=2.1, realtime=False)
+        loop.run(duration_s=2.1)
         st = client.state()
         reader.next_index = int(st["plan_start_index"])
         rows, idx, _ = reader.read_new()

@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import errno
 import math
-import os
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +24,7 @@ from drivers.protocol import N_SENSORS, FaultKind, Hardware, S, Status, capabili
 from drivers.testbed._link import warm_up
 from drivers.testbed.driver import LINK_FAULT_KIND, LinkFault, TestbedHardware
 from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, TestbedEmulator, build_parser
+from drivers.testbed.process import EmulatorProcess
 from drivers.testbed.protocol import (
     COMMAND_SIZE,
     DEVICE_CMD_TIMEOUT_S,
@@ -35,6 +33,7 @@ from drivers.testbed.protocol import (
     CommandFlag,
     DeviceFlag,
     Sensor,
+    pack_command,
     pack_sensor,
     unpack_command,
 )
@@ -215,7 +214,7 @@ def test_a_refused_send_is_counted_with_its_errno(peer: FakeDevice) -> None:
 def test_capabilities_are_the_links_not_the_simulators() -> None:
     hw = TestbedHardware(("127.0.0.1", 9), timeout_s=0.02)
     caps = capabilities(hw)
-    assert caps.names() == ["link_timeout", "faults", "link_counters", "round_trips", "compiled_link"]
+    assert caps.names() == ["link_timeout", "faults", "explains", "link_counters", "round_trips", "compiled_link"]
     assert caps.link_timeout is not None and caps.link_timeout.timeout_s == 0.02
     assert caps.faults is not None and caps.faults.fault_kind == FaultKind.NONE
 
@@ -459,16 +458,46 @@ def test_emulator_options() -> None:
             TestbedEmulator(port=0, cmd_timeout_s=bad * 1e-3)
 
 
+def test_the_emulator_counts_the_gaps_between_commands_by_their_arrival(emulator: EmulatorFactory) -> None:
+    """What the device saw, by the kernel's arrival stamps: a 40 ms silence between two commands of
+    a session is a gap (≥ 5 and ≥ 20 ms, not ≥ 50), below the device's timeout (no safe state); the
+    silence after the session's last command is its end, no gap; its counters come on stopping."""
+    emu = emulator()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.connect(emu.addr)
+        seq = 0
+
+        def burst(n: int, flags: int = 0) -> None:
+            nonlocal seq
+            for _ in range(n):
+                seq += 1
+                sock.send(pack_command(Command(session=7, seq=seq, dp_kgcm2=0.1, flags=flags)))
+                time.sleep(0.0005)
+
+        burst(20)
+        time.sleep(0.040)
+        burst(20, int(CommandFlag.SAFE_STATE))  # the host parks the device, as deactivate() does
+        time.sleep(0.300)  # the end of the session: no command follows
+    counters = emu.proc.stop()
+    assert counters is not None and counters["sessions"] == 1 and counters["commands"] == 40
+    assert counters["cmd_gaps_20ms"] >= 1 and counters["cmd_gaps_50ms"] == 0, counters
+    assert 40.0 <= counters["cmd_gap_max_ms"] < 50.0, counters  # a sender stalled 10 ms more would fail this
+    assert counters["cmd_timeouts"] == 0 and counters["idle_timeouts"] == 1, counters  # parked, then silent
+
+
 def test_the_devices_command_timeout_is_the_emulators_option() -> None:
-    """No command for 100 ms: the device's 50 ms timeout falls to the safe state; 250 ms holds on."""
+    """No command for 100 ms: the device's 50 ms timeout falls to the safe state; 250 ms holds on.
+    After the host's own safe-state request the same silence is a parked device, counted apart."""
     for timeout_s, safe in ((DEVICE_CMD_TIMEOUT_S, True), (0.25, False)):
-        emu = TestbedEmulator(port=0, cmd_timeout_s=timeout_s)
-        emu.plant.configure()
-        emu.plant.activate()
-        emu._last_cmd_ns = 0  # the last command, 100 ms before this tick
-        emu._cmd_dp = 0.5
-        emu._tick(100_000_000, drain=False)
-        assert (emu.counters.cmd_timeouts == 1) is safe
+        for parked in (False, True):
+            emu = TestbedEmulator(port=0, cmd_timeout_s=timeout_s)
+            emu.plant.configure()
+            emu.plant.activate()
+            emu._last_cmd_ns = 0  # the last command, 100 ms before this tick
+            emu._cmd_dp, emu._cmd_flags = 0.5, int(CommandFlag.SAFE_STATE) if parked else 0
+            emu._tick(100_000_000, drain=False)
+            c = emu.counters
+            assert (c.cmd_timeouts, c.idle_timeouts) == ((0, int(safe)) if parked else (int(safe), 0))
 
 
 # -- against the emulator, in real time -----------------------------------------------------
@@ -476,14 +505,14 @@ def test_the_devices_command_timeout_is_the_emulators_option() -> None:
 
 @dataclass
 class Emulator:
-    proc: subprocess.Popen[bytes]
-    port: int
+    proc: EmulatorProcess
     log_path: Path
     drivers: list[TestbedHardware]
 
     @property
     def addr(self) -> tuple[str, int]:
-        return ("127.0.0.1", self.port)
+        host, _, port = self.proc.addr.rpartition(":")
+        return (host, int(port))
 
     def log(self) -> str:
         return self.log_path.read_text(encoding="utf-8", errors="replace")
@@ -495,35 +524,21 @@ EmulatorFactory = Callable[..., Emulator]
 @pytest.fixture
 def emulator(tmp_path: Path) -> Iterator[EmulatorFactory]:
     """start(*options): an emulator subprocess on a free loopback port, stopped at teardown."""
-    procs: list[subprocess.Popen[bytes]] = []
+    procs: list[EmulatorProcess] = []
     drivers: list[TestbedHardware] = []  # closed at teardown, whatever a failing test left open
 
     def start(*options: str) -> Emulator:
-        n = len(procs)
-        port_file, log_path = tmp_path / f"port{n}", tmp_path / f"emulator{n}.log"
-        cmd = [sys.executable, "-m", "drivers.testbed.emulator", "--port", "0", "--port-file", str(port_file)]
-        cmd += ["--duration", "60", *options]  # never outlives a broken test for long
-        with log_path.open("wb") as log:
-            proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=log, env={**os.environ})
+        log_path = tmp_path / f"emulator{len(procs)}.log"
+        with log_path.open("wb") as log:  # --duration: never outlives a broken test for long
+            proc = EmulatorProcess("--duration", "60", *options, log=log)
         procs.append(proc)
-        deadline = time.monotonic() + 60.0  # a cold numba cache compiles the plant first
-        while not port_file.exists():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"the emulator did not start:\n{log_path.read_text()}")
-            time.sleep(0.02)
-        return Emulator(proc, int(port_file.read_text()), log_path, drivers)
+        return Emulator(proc, log_path, drivers)
 
     yield start
     for hw in drivers:
         hw.close()
     for proc in procs:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        proc.stop(5.0)
 
 
 @dataclass

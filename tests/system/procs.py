@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -14,6 +13,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from app.rt import shm
+from drivers._process import terminate
+from drivers.testbed.process import EmulatorProcess
 
 SOFTARM = str(Path(sys.executable).parent / "softarm")
 LOG_DIR = Path(os.environ.get("SOFTARM_TEST_LOGS", "/tmp"))
@@ -40,11 +41,15 @@ def wait_for(predicate: Callable[[], T], timeout_s: float = 30.0, poll_s: float 
     raise AssertionError(f"timed out after {timeout_s} s")
 
 
-def start_control(name: str, *extra: str) -> subprocess.Popen[bytes]:
-    """`softarm control` on segment `name`, returned once it publishes samples."""
+def start_control(name: str, *extra: str, rt: bool = False) -> subprocess.Popen[bytes]:
+    """`softarm control` on segment `name`, returned once it publishes samples.
+
+    rt: at its real-time settings, as `softarm control` starts by default (SCHED_FIFO, its own CPU:
+    the testbed's tests, in the serial pass); otherwise --no-rt, beside the suite's other processes."""
     log = LOG_DIR / f"{name}.log"
     with log.open("wb") as err:
-        proc = subprocess.Popen([SOFTARM, "control", "--name", name, "--no-rt", *extra], stderr=err)
+        proc = subprocess.Popen([SOFTARM, "control", "--name", name, *([] if rt else ["--no-rt"]), *extra],
+                                stderr=err)  # fmt: skip
 
     def publishing() -> bool:
         if proc.poll() is not None:
@@ -117,15 +122,12 @@ def go(proc: subprocess.Popen[bytes]) -> None:
     proc.stdin.close()
 
 
-def stop(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> None:
+def stop(proc: subprocess.Popen[bytes] | EmulatorProcess, timeout_s: float = 20.0) -> None:
     """SIGTERM and wait (kill if it does not stop)."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(10)
+    if isinstance(proc, EmulatorProcess):
+        proc.stop(timeout_s)
+    else:
+        terminate(proc, timeout_s)
 
 
 def alive(pid: int) -> bool:
@@ -194,23 +196,12 @@ def softarms(*commands: tuple[list[str], dict[str, str]]) -> list[subprocess.Com
     return done
 
 
-def start_emulator(tmp_path: Path, *faults: str, log_path: Path | None = None) -> tuple[subprocess.Popen[bytes], str]:
-    """`softarm emulate-testbed` on a free port: the process and its HOST:PORT."""
-    port_file = tmp_path / f"port-{uuid.uuid4().hex[:6]}"
-    log = (log_path or LOG_DIR / f"emulator-{port_file.name}.log").open("wb")
-    proc = subprocess.Popen(
-        [SOFTARM, "emulate-testbed", "--port", "0", "--port-file", str(port_file), *faults],
-        stdout=subprocess.DEVNULL, stderr=log,
-    )  # fmt: skip
-    log.close()
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        if port_file.exists() and port_file.read_text().strip():
-            text = port_file.read_text().strip()
-            return proc, text if ":" in text else f"127.0.0.1:{text}"
-        time.sleep(0.05)
-    proc.kill()
-    raise RuntimeError("emulator did not start")
+def start_emulator(tmp_path: Path, *faults: str, log_path: Path | None = None) -> tuple[EmulatorProcess, str]:
+    """`softarm emulate-testbed` on a free port, as a lab starts it (its real-time settings: a device
+    keeps its 2 kHz): the process and its HOST:PORT; `stop()` on it gives its counters."""
+    with (log_path or LOG_DIR / f"emulator-{uuid.uuid4().hex[:6]}.log").open("wb") as log:
+        emulator = EmulatorProcess(*faults, log=log, command=(SOFTARM, "emulate-testbed"))
+    return emulator, emulator.addr
 
 
 # The work a valid `softarm` command would start (a server, a loop, a benchmark, a run): a test

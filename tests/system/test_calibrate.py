@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import time
 import uuid
 from pathlib import Path
 
@@ -45,23 +44,6 @@ def serve(tmp_path: Path, port: int, *extra: str, rt: bool = False) -> subproces
     return proc
 
 
-def reset_a_startup_trip(port: int) -> None:
-    """Reset the trips of the start-up (a loop stall while the other processes start: issue 13)
-    until the loop has run 2 s without one; at most 20 s."""
-    base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
-    quiet_since = time.monotonic()
-    deadline = quiet_since + 20.0
-    while time.monotonic() < deadline:
-        if httpx.get(f"{base}/api/state", headers=auth).json().get("trip"):
-            lease = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "test"}).json()["lease_id"]
-            httpx.post(f"{base}/api/reset", headers={**auth, "X-Lease": lease})
-            httpx.delete(f"{base}/api/lease", headers={**auth, "X-Lease": lease})
-            quiet_since = time.monotonic()
-        elif time.monotonic() - quiet_since > 2.0:
-            return
-        time.sleep(0.2)
-
-
 def _state(port: int) -> dict:
     """The server's /api/state (what a failure reports: the trip and its cause)."""
     return dict(httpx.get(f"http://127.0.0.1:{port}/api/state", headers={"Authorization": f"Bearer {TOKEN}"}).json())
@@ -78,24 +60,21 @@ def _control_alive(port: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.serial  # the loop at SCHED_FIFO on its own CPU and the emulator on the other: nothing else beside
 def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path) -> None:
-    """A, B, D, T_C, J drawn within ±30 %, behind the UDP protocol: A r², B r and T_C within 5 %,
-    D within 20 %, validation fit ≥ 90 % on the angle; the profile goes in force; later runs name it."""
+    """From a cold start of the emulator and of `softarm serve` on the testbed driver, as a lab brings
+    its rig up: no trip, no reset, the full sequence (85 s of rig time). A, B, D, T_C, J drawn within
+    ±30 %, behind the UDP protocol: A r², B r and T_C within 5 %, D within 20 %, validation fit ≥ 90 %
+    on the angle; the profile goes in force; later runs name it. At the device, no command timeout
+    and no gap of 20 ms between two commands in all that time (the link's defaults at both ends)."""
     plant = hidden_rig(7)
     rig = tmp_path / "rig.json"
     rig.write_text(json.dumps({k: getattr(plant, k) for k in ("A", "B", "D", "T_C", "J")}))
-    # The device's own command timeout is 50 ms; this test is about the fit, not a stall of a shared
-    # 2-core machine's scheduler (CI tripped the device mid-sequence): both ends give the link 250 ms.
-    emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig), "--cmd-timeout-ms", "250")
+    emulator, addr = start_emulator(tmp_path, "--plant-file", str(rig))
     port = free_port()
     server = None
-    # A live sequence over the link runs the loop in real time (SCHED_FIFO, its own CPU): without
-    # it, two shared cores stalled the loop 50 ms (the device's command timeout) under the full
-    # suite. A trip at start-up latches (by design) until reset.
     try:
-        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "250",
-                       rt=True)  # fmt: skip
-        reset_a_startup_trip(port)
-        out = calibrate(port, "--quick", "--apply", "--rig", "hidden-7", "--json")
+        server = serve(tmp_path, port, "--driver", "testbed", "--testbed-addr", addr, rt=True)
+        assert _state(port).get("trip") is None  # the bring-up tripped nothing: no reset before the sequence
+        out = calibrate(port, "--apply", "--rig", "hidden-7", "--json")
         assert out.returncode == 0, (out.stderr, _state(port).get("trip"))
         doc = json.loads(out.stdout)
         p, r = doc["params"], plant.r
@@ -104,11 +83,11 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
         assert p["T_C"]["value"] == pytest.approx(plant.T_C, rel=0.05)
         assert p["D"]["value"] == pytest.approx(plant.D, rel=0.2)
         assert doc["validation_fit_pct"]["angle_rad"] >= 90.0
-        assert doc["applied"] and len(doc["run_ids"]) == 3
+        assert doc["applied"] and len(doc["run_ids"]) == 4
         base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {TOKEN}"}
         assert httpx.get(f"{base}/api/calibration", headers=auth).json()["calibration"] == doc["profile_id"]
         profile = json.loads((tmp_path / "data" / "calibrations" / f"{doc['profile_id']}.json").read_text())
-        assert profile["rig"] == "hidden-7" and profile["runs"] == doc["run_ids"][:2]
+        assert profile["rig"] == "hidden-7" and profile["runs"] == doc["run_ids"][:3]
         # a run after it names the profile its model came from
         lease = httpx.post(f"{base}/api/lease", headers=auth, json={"holder": "t"}).json()["lease_id"]
         started = httpx.post(f"{base}/api/experiments", headers={**auth, "X-Lease": lease},
@@ -119,11 +98,13 @@ def test_calibrate_over_the_testbed_driver_recovers_a_hidden_rig(tmp_path: Path)
         entry = wait_for(lambda: (e := catalog.get(run_id)) is not None and e.status == "completed" and e, 30.0)
         assert entry.meta.calibration == doc["profile_id"]
         assert entry.meta.model["B"] == pytest.approx(profile["model"]["B"])
+        assert _state(port).get("trip") is None
     finally:
         if server is not None:
             stop(server)
-        emulator.kill()
-        emulator.wait(10)
+        counters = emulator.stop()
+    assert counters is not None and counters["sessions"] == 1
+    assert counters["cmd_timeouts"] == 0 and counters["cmd_gaps_20ms"] == 0, counters
 
 
 def test_calibrate_refuses_cleanly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

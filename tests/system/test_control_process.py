@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,7 +16,8 @@ import pytest
 from app.control.layout import Fault, Law
 from app.rt import shm
 from app.rt.client import ControlClient
-from tests.system.procs import start_control, stop, wait_for
+from drivers.realtime import NO_RT_SPIN_US
+from tests.system.procs import SOFTARM, start_control, stop, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -118,3 +120,41 @@ def test_sigterm_stops_cleanly_in_the_safe_state(control) -> None:
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(20) == 0
     assert not shm.segment_path(client.name).exists()
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None, reason="needs root and util-linux's setpriv")
+def test_where_sched_fifo_is_refused_the_loop_says_so_once_and_spins_for_a_normal_priority(tmp_path) -> None:
+    """`softarm control` asked for its real-time settings (the default) in a process without
+    CAP_SYS_NICE (a container without it, a user without rtprio): SCHED_FIFO is refused, the
+    log says so in one line, and the loop spins for the priority it got (100 µs), not for the one
+    it asked for (400 µs: most of a core, taken from the machine's other processes)."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    log = tmp_path / "control.log"
+    with log.open("wb") as err:
+        proc = subprocess.Popen(["setpriv", "--bounding-set=-sys_nice", SOFTARM, "control", "--name", name],
+                                stderr=err)  # fmt: skip
+    try:
+        seg = wait_for(lambda: _segment_of(name, proc), timeout_s=60.0)
+        wait_for(lambda: seg.read_stats()["ticks"] > 2000, timeout_s=30.0)
+        assert seg.info["spin_us"] == NO_RT_SPIN_US
+        stats = seg.read_stats()
+        assert stats["rt_fifo"] == 0.0 and stats["rt_affinity"] == 1.0 and stats["rt_mlock"] == 1.0
+        seg.close()
+    finally:
+        stop(proc)
+    lines = log.read_text().splitlines()
+    refused = [line for line in lines if "SCHED_FIFO" in line]
+    assert len(refused) == 1 and "normal priority" in refused[0], lines
+
+
+def _segment_of(name: str, proc: subprocess.Popen[bytes]) -> shm.SegmentReader | None:
+    """The segment `proc` publishes, once it does (None before)."""
+    assert proc.poll() is None, "the control process died"
+    try:
+        seg = shm.SegmentReader(name)
+    except shm.SegmentError:
+        return None
+    if seg.writer_pid != proc.pid:
+        seg.close()
+        return None
+    return seg

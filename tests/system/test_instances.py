@@ -161,7 +161,7 @@ def test_a_control_process_holds_its_segment_and_its_testbed(tmp_path: Path) -> 
     emulator_log = tmp_path / "emulator.log"
     emulator, addr = start_emulator(tmp_path, "--log-level", "INFO", log_path=emulator_log)
     name = f"h1-rig-{uuid.uuid4().hex[:6]}"
-    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr)
     try:
         inode = os.stat(shm.segment_path(name)).st_ino
         port = addr.rpartition(":")[2]

@@ -176,12 +176,14 @@ def test_a_trip_during_an_item_stops_the_queue_until_an_operator_resumes_it(serv
     assert httpx.post(f"{url}/api/queue/clear", headers=ops).json()["queued"] == []
 
 
+@pytest.mark.serial  # the loop at its real-time settings, as on a lab's rig: the machine to itself
 def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_path: Path) -> None:
-    """The testbed behind its UDP protocol (the emulator), whose encoder freezes (SIGUSR1) while an
-    item runs: the loop trips in the item's motion, the item fails with the fault, the next stays queued."""
+    """The testbed behind its UDP protocol (the emulator), from a cold start with the link's defaults:
+    the campaign's first item starts with no reset; the encoder freezes (SIGUSR1) while it runs: the
+    loop trips in the item's motion on the frozen encoder, the item fails with it, the next stays queued."""
     emulator, addr = start_emulator(tmp_path)
     name, data = f"qrig-{uuid.uuid4().hex[:6]}", tmp_path / "data"
-    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", "100")
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, rt=True)
     recorder = start_recorder(name, data)
     try:
         wait_attached(recorder, name)

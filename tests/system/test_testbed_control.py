@@ -1,8 +1,12 @@
-"""The hardware path end to end: the control process on the testbed driver, against the emulator."""
+"""The hardware path end to end: the control process on the testbed driver, against the emulator.
+
+As a lab runs it: the loop at its real-time settings (SCHED_FIFO, its own CPU), the emulator at
+its own (a device keeps its 2 kHz, off the loop's CPU), the link's default timeouts (20 ms at
+the host, 50 ms at the device). So these run in the serial pass, with the machine to themselves.
+"""
 
 from __future__ import annotations
 
-import subprocess
 import time
 import uuid
 from collections.abc import Iterator
@@ -14,27 +18,53 @@ from app.control.layout import Fault, Law
 from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.shm import PlanStatus
+from drivers.realtime import RT_SPIN_US
+from drivers.testbed.process import EmulatorProcess
 from tests.system.procs import start_control, start_emulator, stop, wait_for
 
-pytestmark = pytest.mark.system
+pytestmark = [pytest.mark.system, pytest.mark.serial]
 
 
 @pytest.fixture
-def stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[ControlClient, subprocess.Popen[bytes]]]:
+def stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[ControlClient, EmulatorProcess]]:
     faults = tuple(getattr(request, "param", ()))
-    # A link timeout is the cause under test only for link faults; otherwise a generous one keeps
-    # this shared machine's scheduling tails from tripping the loop first.
-    link_fault = any(f in faults for f in ("--drop-rate", "--delay-ms", "--die-at"))
-    timeout_ms = "20" if link_fault or not faults else "100"
     emulator, addr = start_emulator(tmp_path, *faults)
     name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, "--testbed-timeout-ms", timeout_ms)
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, rt=True)
     client = ControlClient(name)
     yield client, emulator
     client.close()
     for proc in (control, emulator):
         stop(proc)
     shm.segment_path(name).unlink(missing_ok=True)
+
+
+def test_a_cold_bring_up_never_trips_and_never_leaves_the_device_waiting(tmp_path: Path) -> None:
+    """From a cold start of the emulator and of `softarm control`: no trip, and at the device no
+    gap between two commands of 20 ms or more, no command timeout (its safe state), one session.
+
+    The loop compiles, locks memory and builds its segment before it sends the device a first
+    command: a handshake followed by 150 ms of start-up was the device's 50 ms timeout, each time."""
+    emulator, addr = start_emulator(tmp_path)
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, rt=True)
+    client = ControlClient(name)
+    try:
+        wait_for(lambda: client.stats()["steady"] == 1.0, timeout_s=10.0)  # the loop's 2 s start-up is over
+        assert client.set_controller("pi-mbpi").applied
+        assert client.set_setpoint(0.2).applied
+        time.sleep(1.0)
+        st = client.state()
+        assert st["fault"] == 0.0, client.fault_name(st["fault"])
+        assert client.seg.info["spin_us"] == RT_SPIN_US and client.stats()["rt_fifo"] == 1.0
+    finally:
+        client.close()
+        stop(control)
+        counters = emulator.stop()
+        shm.segment_path(name).unlink(missing_ok=True)
+    assert counters is not None
+    assert counters["sessions"] == 1 and counters["commands"] > 6000
+    assert counters["cmd_timeouts"] == 0 and counters["cmd_gaps_20ms"] == 0, counters
 
 
 def test_the_loop_controls_the_emulated_testbed(stack) -> None:

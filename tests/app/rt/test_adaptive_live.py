@@ -25,12 +25,12 @@ def test_the_live_loop_publishes_the_adaptive_estimate_and_only_under_that_law(r
     assert send(loop, client, client.plan_command(SinePlan(duration_s=4.0), "pi-mbpi-adaptive")).applied
     st = published(client)
     assert (st["adapt_A_ratio"], st["adapt_friction_nm"], st["adapt_updates"]) == (1.0, 0.0, 0.0)  # the model
-    loop.run(duration_s=4.0, realtime=False)
+    loop.run(duration_s=4.0)
     st = published(client)
     assert abs(st["adapt_A_ratio"] - 1.0) < 0.05 and 0.08 < st["adapt_friction_nm"] < 0.25  # the paper's rig
     assert st["adapt_updates"] > 4000
     held = client.state()["adapt_updates"]
-    loop.run(duration_s=1.0, realtime=False)  # the plan over: the joint holds its last target
+    loop.run(duration_s=1.0)  # the plan over: the joint holds its last target
     assert client.state()["adapt_updates"] - held < 200  # the estimator holds while the joint rests
 
 

@@ -5,13 +5,10 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +24,7 @@ from drivers._native import now_ns, wait_until
 from drivers.protocol import S, SensorFrame, Status
 from drivers.sim.driver import SimHardware
 from drivers.testbed import LinkFault, TestbedHardware
+from drivers.testbed.process import EmulatorProcess
 
 
 class PythonSim(SimHardware):
@@ -47,10 +45,10 @@ def _samples(loop: ControlLoop, client: ControlClient, plan, seconds: float) -> 
     """The plant's PCU slowed first (update_params gives the simulator new arrays), then the plan
     for `seconds` of loop time; every sample since the start."""
     changed = client.send(*client.plant_command(T_C=0.2))
-    loop.run(duration_s=0.1, realtime=False)
+    loop.run(duration_s=0.1)
     assert client.wait(changed, 0.1).applied
     seq = client.send(*client.plan_command(plan, "pi-mbpi"))
-    loop.run(duration_s=seconds, realtime=False)
+    loop.run(duration_s=seconds)
     assert client.wait(seq, 0.1).applied
     st = client.state()
     assert st["plan_status"] == shm.PlanStatus.COMPLETED and st["plan_end_index"] == st["plan_start_index"] + 3000
@@ -98,12 +96,12 @@ def test_the_compiled_loop_enters_python_only_for_events(monkeypatch: pytest.Mon
 
     monkeypatch.setattr(fastloop, "run_sim", counted)
     try:
-        loop.run(duration_s=1.0, realtime=False)  # 2000 ticks
+        loop.run(duration_s=1.0)  # 2000 ticks
         assert returns == [fastloop.Ev.END] and loop.ticks == 2000
         assert client.seg.read_stats()["ticks"] == 2000  # the statistics published all along, compiled
         returns.clear()
         client.send(*client.setpoint_command(0.1))
-        loop.run(duration_s=0.05, realtime=False)
+        loop.run(duration_s=0.05)
         assert returns == [fastloop.Ev.COMMAND, fastloop.Ev.END] and client.state()["reference_rad"] == 0.1
         st = client.seg.read_stats()  # Python's time for it is service, published apart from compute
         assert st["service_count"] == 1 and st["service_max_us"] > 0.0
@@ -117,7 +115,7 @@ def test_the_compiled_loop_enters_python_only_for_events(monkeypatch: pytest.Mon
 
         monkeypatch.setattr(fastloop, "run_sim", signalled_inside)
         k0 = loop.ticks
-        loop.run(duration_s=3600.0, realtime=False)  # an hour of loop time: SIGTERM stops it long before
+        loop.run(duration_s=3600.0)  # an hour of loop time: SIGTERM stops it long before
         timers[0].join()
         assert returns == [fastloop.Ev.SIGNAL] and loop._stop and loop.ticks - k0 < 3600 * 2000
     finally:
@@ -131,10 +129,10 @@ def test_a_trip_during_a_plan_ends_it_on_the_compiled_path() -> None:
     loop, client = _loop(SimHardware(seed=1))
     try:
         seq = client.send(*client.plan_command(SinePlan(duration_s=5.0), "pi-mbpi"))
-        loop.run(duration_s=0.1, realtime=False)
+        loop.run(duration_s=0.1)
         assert client.wait(seq, 0.1).applied
         loop.supcfg[Q.P_MAX] = 0.1  # in place, as the loop holds it: every pressure is now too high
-        loop.run(duration_s=0.1, realtime=False)
+        loop.run(duration_s=0.1)
         st = client.state()
         assert st["plan_status"] == shm.PlanStatus.ABORTED and st["fault"] != 0.0 and st["plan_active"] == 0.0
     finally:
@@ -156,10 +154,10 @@ def test_start_up_is_published_apart_from_steady_state() -> None:
     histograms and counters then start afresh, so a published maximum is steady state's."""
     loop, client = _loop(StallingSim(seed=1))
     try:
-        loop.run(duration_s=1.0, realtime=False)
+        loop.run(duration_s=1.0)
         st = client.seg.read_stats()
         assert st["steady"] == 0.0 and st["ticks"] == 2000 and st["compute_max_us"] >= 20_000.0
-        loop.run(duration_s=1.5, realtime=False)
+        loop.run(duration_s=1.5)
         st = client.seg.read_stats()
         assert st["steady"] == 1.0 and st["startup_ticks"] == fastloop.STARTUP_TICKS
         assert st["startup_compute_max_us"] >= 20_000.0
@@ -189,7 +187,7 @@ def test_a_stop_requested_from_another_thread_reaches_the_compiled_loop() -> Non
         timer = threading.Timer(0.2, loop.request_stop)
         timer.start()
         t0 = time.monotonic()
-        loop.run(duration_s=3600.0, realtime=False)  # an hour of loop time at speed 0: ~20 s if never stopped
+        loop.run(duration_s=3600.0)  # an hour of loop time at speed 0: ~20 s if never stopped
         timer.join()
         assert loop._stop and time.monotonic() - t0 < 5.0 and loop.ticks < 3600 * 2000
     finally:
@@ -201,23 +199,18 @@ def test_a_stop_requested_from_another_thread_reaches_the_compiled_loop() -> Non
 
 
 @pytest.fixture
-def emulator(tmp_path: Path) -> Iterator[Callable[..., tuple[str, int]]]:
+def emulator() -> Iterator[Callable[..., tuple[str, int]]]:
     """start(*options): the testbed emulator as a subprocess on a free loopback port; its address."""
-    procs: list[subprocess.Popen[bytes]] = []
+    procs: list[EmulatorProcess] = []
 
     def start(*options: str) -> tuple[str, int]:
-        port_file = tmp_path / f"port{len(procs)}"
-        cmd = [sys.executable, "-m", "drivers.testbed.emulator", "--port", "0", "--port-file", str(port_file)]
-        procs.append(subprocess.Popen([*cmd, "--duration", "60", *options], stdout=subprocess.DEVNULL))
-        deadline = time.monotonic() + 60.0  # a cold numba cache compiles the plant first
-        while not (port_file.exists() and port_file.read_text().strip()) and time.monotonic() < deadline:
-            time.sleep(0.02)
-        return ("127.0.0.1", int(port_file.read_text()))
+        procs.append(EmulatorProcess("--duration", "60", *options))
+        host, _, port = procs[-1].addr.rpartition(":")
+        return (host, int(port))
 
     yield start
     for p in procs:
         p.kill()
-        p.wait(10)
 
 
 @pytest.mark.serial  # how many reads find a fresh datagram is the machine's timing: alone, not beside a worker
@@ -237,13 +230,15 @@ def test_the_compiled_loop_runs_the_testbed_link_without_python(
 
     monkeypatch.setattr(fastloop, "run_link", counted)
     try:
-        loop.run(duration_s=1.0, realtime=False)
+        loop.run(duration_s=1.0)
         link = hw.stats()  # counted from activate(), at the run's start
         assert returns == [fastloop.Ev.END] and loop.ticks == 2000
         assert link.tx == 2000 and link.ok_reads + link.no_data_reads == 2000 and link.ok_reads > 1000
         assert loop.cs[C.FAULT] == 0.0 and link.rtt_count > 1000
         st = client.seg.read_stats()
         assert st["ticks"] == 2000 and st["driver_misses"] == link.no_data_reads
+        # the round trips' histogram, by the kernel's stamps, in the statistics the loop publishes
+        assert st["link_rtt_count"] == link.rtt_count and 0.0 < st["link_rtt_p50_us"] <= st["link_rtt_max_us"]
         assert np.isfinite(client.state()["t_s"]) and abs(loop.frame[S.ANGLE]) < 0.5  # angles from the device
     finally:
         client.close()
@@ -258,7 +253,7 @@ def test_a_dead_device_trips_the_compiled_link_loop_as_a_sensor_timeout(
     hw = TestbedHardware(emulator("--die-at", "1.0"), timeout_s=0.02)
     loop, client = _loop(hw, speed=1.0)
     try:
-        loop.run(duration_s=3.0, realtime=False)
+        loop.run(duration_s=3.0)
         assert loop.cs[C.FAULT] == Fault.SENSOR_TIMEOUT and hw.last_fault == LinkFault.RX_TIMEOUT
         assert client.state()["fault"] == Fault.SENSOR_TIMEOUT
         assert loop.cs[C.LAW] == Law.OFF

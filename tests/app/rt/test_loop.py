@@ -38,14 +38,14 @@ def mock_rig(faults: FaultSchedule) -> tuple[ControlLoop, ControlClient]:
 def do(loop: ControlLoop, client: ControlClient, kind: Cmd, *args: float, payload=None, text: str = ""):
     """Send a command, run one outer tick, return the loop's answer."""
     seq = client.send(kind, args, payload, text)
-    loop.run(duration_s=0.005, realtime=False)
+    loop.run(duration_s=0.005)
     return client.wait(seq, timeout_s=0.1)
 
 
 def test_every_command_is_acknowledged_within_one_outer_tick(rig) -> None:
     loop, client = rig
     seq = client.send(Cmd.CONTROLLER, (client.presets.index("pi-mbpi"),), NO_GAINS)
-    loop.run(duration_s=0.005, realtime=False)  # one outer tick: 10 inner ticks
+    loop.run(duration_s=0.005)  # one outer tick: 10 inner ticks
     ack = client.wait(seq, timeout_s=0.01)
     assert ack.applied and ack.t_s <= 0.005
     assert client.state()["law"] == Law.PI_MBPI
@@ -63,14 +63,14 @@ def test_controller_gains_setpoint_and_torque(rig) -> None:
     loop, client = rig
     assert do(loop, client, Cmd.CONTROLLER, client.presets.index("pid-zn"), payload=NO_GAINS).applied
     assert do(loop, client, Cmd.SETPOINT, 0.3).applied
-    loop.run(duration_s=3.0, realtime=False)
+    loop.run(duration_s=3.0)
     latest = client.latest()
     assert latest is not None and latest["reference_rad"] == 0.3
     assert latest["angle_rad"] == pytest.approx(0.3, abs=0.03)
     # Retune the active controller: its gains change, the command stays continuous.
     client.send(Cmd.GAINS, (client.presets.index("pid-zn"),), _gains({"Kp": 0.8}))
     before = loop.cs[C.DP]
-    loop.run(duration_s=0.0005, realtime=False)
+    loop.run(duration_s=0.0005)
     assert loop.g[G.KP] == 0.8 and abs(loop.cs[C.DP] - before) < 0.05
     # Out of the joint limits: refused, nothing changes.
     ack = do(loop, client, Cmd.SETPOINT, 3.0)
@@ -79,7 +79,7 @@ def test_controller_gains_setpoint_and_torque(rig) -> None:
     # Torque mode.
     assert do(loop, client, Cmd.CONTROLLER, client.presets.index("torque"), payload=NO_GAINS).applied
     assert do(loop, client, Cmd.TORQUE, 0.5).applied
-    loop.run(duration_s=0.5, realtime=False)
+    loop.run(duration_s=0.5)
     assert client.latest()["torque_ref_nm"] == 0.5
 
 
@@ -120,13 +120,13 @@ def test_a_step_plan_runs_to_completion_and_matches_the_headless_run(rig) -> Non
     plan = StepPlan(steps=[(0.2, 0.3)], duration_s=1.5)
     seq = client.send(Cmd.PLAN, (client.presets.index("pi-mbpi"),), np.concatenate([plan.program(), NO_GAINS]),
                       text="run-1")  # fmt: skip
-    loop.run(duration_s=0.01, realtime=False)
+    loop.run(duration_s=0.01)
     assert client.wait(seq, 0.1).applied
     st = client.state()
     assert st["plan_active"] == 1.0 and st["plan_status"] == PlanStatus.RUNNING
     run = client.seg.read_run(int(st["run_seq"]))
     assert run is not None and run["doc"] == "run-1" and run["kind"] == "plan" and run["status"] == "running"
-    loop.run(duration_s=1.6, realtime=False)
+    loop.run(duration_s=1.6)
     st = client.state()
     assert st["plan_status"] == PlanStatus.COMPLETED and st["plan_active"] == 0.0
     start, end = int(st["plan_start_index"]), int(st["plan_end_index"])
@@ -159,7 +159,7 @@ def test_a_plan_can_be_aborted_and_a_second_plan_is_refused_while_one_runs(rig) 
     loop, client = rig
     payload = np.concatenate([SinePlan().program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
-    loop.run(duration_s=0.5, realtime=False)
+    loop.run(duration_s=0.5)
     ack = do(loop, client, Cmd.PLAN, client.presets.index("pid-zn"), payload=payload)
     assert not ack.applied and "plan is running" in ack.reason
     ack = do(loop, client, Cmd.SETPOINT, 0.1)
@@ -174,15 +174,15 @@ def test_load_plans_attach_and_detach_the_load(rig) -> None:
     loop, client = rig
     payload = np.concatenate([LoadPlan(steps=[(0.1, 0.2)], duration_s=0.5, attach_at_s=0.2).program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
-    loop.run(duration_s=0.1, realtime=False)
+    loop.run(duration_s=0.1)
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.0085)
-    loop.run(duration_s=0.2, realtime=False)
+    loop.run(duration_s=0.2)
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.036, rel=1e-3)
-    loop.run(duration_s=0.3, realtime=False)
+    loop.run(duration_s=0.3)
     assert client.state()["plan_status"] == PlanStatus.COMPLETED
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.0085)
     assert do(loop, client, Cmd.LOAD, 0.8).applied
-    loop.run(duration_s=0.01, realtime=False)
+    loop.run(duration_s=0.01)
     assert client.latest()["inertia_kgm2"] == pytest.approx(0.036, rel=1e-3)
     assert not do(loop, client, Cmd.LOAD, -1.0).applied
 
@@ -194,7 +194,7 @@ def test_the_plan_run_is_published(rig) -> None:
     payload = np.concatenate([StepPlan(steps=[(0.1, 0.1)], duration_s=0.2).program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload, text="p").applied
     assert do(loop, client, Cmd.RECORD, 1.0, text="f").applied
-    loop.run(duration_s=0.3, realtime=False)
+    loop.run(duration_s=0.3)
     st = client.state()
     assert st["run_seq"] == 2 and st["plan_run"] == 1 and st["plan_status"] == PlanStatus.COMPLETED
     run = client.seg.read_run(int(st["plan_run"]))
@@ -240,7 +240,7 @@ def test_a_driver_without_capabilities_runs_and_refuses_what_it_cannot_do() -> N
         payload = np.concatenate([TorqueStepPlan(duration_s=0.5).program(), NO_GAINS])
         ack = do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload)
         assert not ack.applied and ack.reason == "only on the simulator"  # nothing to clamp the joint with
-        loop.run(duration_s=0.1, realtime=False)
+        loop.run(duration_s=0.1)
         assert client.latest()["inertia_kgm2"] == loop.model.J  # the model's, as the driver cannot tell
         assert client.state()["fault"] == 0.0
         _, plant = client.seg.read_doc(shm.DOC_PLANT)
@@ -254,7 +254,7 @@ def test_a_torque_plan_clamps_the_joint(rig) -> None:
     loop, client = rig
     payload = np.concatenate([TorqueStepPlan(duration_s=1.0).program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
-    loop.run(duration_s=1.1, realtime=False)
+    loop.run(duration_s=1.1)
     assert client.state()["plan_status"] == PlanStatus.COMPLETED
     assert loop.cs[C.LAW] == Law.PI_MBPI  # back to the cascade after the torque plan
 
@@ -263,12 +263,12 @@ def test_estop_trips_latches_and_reset_clears(rig) -> None:
     loop, client = rig
     do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS)
     do(loop, client, Cmd.SETPOINT, 0.4)
-    loop.run(duration_s=1.0, realtime=False)
+    loop.run(duration_s=1.0)
     assert abs(client.latest()["dp_cmd_kgcm2"]) > 0.5
     assert do(loop, client, Cmd.ESTOP).applied
     st = client.state()
     assert st["fault"] == Fault.ESTOP and st["law"] == Law.OFF and st["fault_t_s"] > 0.9
-    loop.run(duration_s=1.0, realtime=False)
+    loop.run(duration_s=1.0)
     assert client.latest()["dp_cmd_kgcm2"] == 0.0  # ramped to the safe state
     for kind, args in ((Cmd.CONTROLLER, (1.0,)), (Cmd.SETPOINT, (0.1,))):
         ack = do(loop, client, kind, *args, payload=NO_GAINS)
@@ -283,7 +283,7 @@ def test_record_and_plant_commands(rig) -> None:
     assert do(loop, client, Cmd.RECORD, 1.0, text="free-1").applied
     st = client.state()
     assert st["recording"] == 1.0 and st["record_start_index"] >= 0
-    loop.run(duration_s=0.2, realtime=False)
+    loop.run(duration_s=0.2)
     assert do(loop, client, Cmd.RECORD, 0.0).applied
     st = client.state()
     assert st["recording"] == 0.0 and st["record_end_index"] - st["record_start_index"] >= 400
@@ -312,9 +312,9 @@ def test_sensor_faults_trip_to_the_safe_state_in_bounded_time(
         do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS)
         # A motion the frozen-encoder check can see: Δp has to change by more than 0.4.
         do(loop, client, Cmd.SETPOINT, 0.0)
-        loop.run(duration_s=0.45, realtime=False)
+        loop.run(duration_s=0.45)
         client.send(Cmd.SETPOINT, (0.6,))
-        loop.run(duration_s=1.5, realtime=False)
+        loop.run(duration_s=1.5)
         st = client.state()
         assert st["fault"] == expected, client.fault_name(st["fault"])
         assert 0.5 <= st["fault_t_s"] <= by_s
@@ -330,7 +330,7 @@ def test_no_fault_without_faults() -> None:
     try:
         do(loop, client, Cmd.CONTROLLER, client.presets.index("pi-mbpi"), payload=NO_GAINS)
         do(loop, client, Cmd.SETPOINT, 0.6)
-        loop.run(duration_s=2.0, realtime=False)
+        loop.run(duration_s=2.0)
         assert client.state()["fault"] == 0.0
     finally:
         client.close()
@@ -353,7 +353,7 @@ def test_a_trip_during_an_open_loop_plan_ramps_from_the_command_on_the_valves() 
             client.presets.index("pid-zn"),
             payload=np.concatenate([plan.program(), NO_GAINS]),
         )
-        loop.run(duration_s=1.2, realtime=False)
+        loop.run(duration_s=1.2)
         rows, _, _ = reader.read_new()
         dp = rows[:, CH["dp_cmd_kgcm2"]]
         assert dp.max() == pytest.approx(1.0)
@@ -386,7 +386,7 @@ def test_acall_awaits_the_answer_on_an_event_loop(rig) -> None:
         pending = asyncio.create_task(client.acall(client.controller_command("pi-mbpi")))
         await asyncio.sleep(0.01)  # sent; the loop has not run yet
         assert not pending.done()
-        loop.run(duration_s=0.005, realtime=False)  # (it installs signal handlers: main thread only)
+        loop.run(duration_s=0.005)  # (it installs signal handlers: main thread only)
         ack = await pending
         bystander.cancel()
         return ack.applied, ticks
@@ -395,12 +395,12 @@ def test_acall_awaits_the_answer_on_an_event_loop(rig) -> None:
     assert applied and client.state()["law"] == Law.PI_MBPI and ticks > 10
     with pytest.raises(TimeoutError, match="no answer"):  # nobody runs the loop now
         asyncio.run(client.acall(client.setpoint_command(0.1), timeout_s=0.05))
-    loop.run(duration_s=0.005, realtime=False)  # drain that command
+    loop.run(duration_s=0.005)  # drain that command
 
     async def refused() -> None:
         pending = asyncio.create_task(client.acall(client.setpoint_command(9.0)))  # beyond the joint limits
         await asyncio.sleep(0)
-        loop.run(duration_s=0.005, realtime=False)
+        loop.run(duration_s=0.005)
         await pending
 
     with pytest.raises(CommandRefusedError, match="setpoint: refused"):
@@ -417,7 +417,7 @@ def test_a_stopped_loop_ends_its_open_runs_as_aborted() -> None:
     payload = np.concatenate([SinePlan().program(), NO_GAINS])
     assert do(loop, client, Cmd.PLAN, client.presets.index("pi-mbpi"), payload=payload).applied
     assert do(loop, client, Cmd.RECORD, 1.0, text="free").applied
-    loop.run(duration_s=0.2, realtime=False)
+    loop.run(duration_s=0.2)
     head = client.seg.head
     loop.close()  # the segment is gone; this mapping still reads it
     end = client.seg.head
@@ -442,7 +442,7 @@ def test_a_faster_loop_does_not_wait_for_a_dead_recorder() -> None:
         assert loop.writer is not None
         loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder that died at the first sample
         t0 = time.monotonic()
-        loop.run(duration_s=15.0, realtime=False)  # 30 000 ticks: past half the ring (16 384) behind it
+        loop.run(duration_s=15.0)  # 30 000 ticks: past half the ring (16 384) behind it
         # One wait of 0.05 s, then no more (waiting on each of the ~13 600 later ticks would take 11 min).
         assert loop.ticks == 30_000 and time.monotonic() - t0 < 6.0
         assert loop._stale_cursor == 0  # it did wait for that cursor, and gave it up
@@ -471,7 +471,7 @@ def test_a_loop_waiting_for_its_recorder_keeps_beating() -> None:
         assert loop.writer is not None
         loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder stuck at the first sample
         watcher.start()
-        loop.run(duration_s=15.0, realtime=False)  # past half the ring behind it: 1.5 s of waiting
+        loop.run(duration_s=15.0)  # past half the ring behind it: 1.5 s of waiting
         done.set()
         watcher.join()
         assert loop._stale_cursor == 0  # it did wait the 1.5 s for that cursor
@@ -569,7 +569,7 @@ def test_the_safe_stop_ramp_keeps_the_loops_period() -> None:
     hw = TimedSim()
     loop = ControlLoop(hw, name=name, speed=1.0)
     loop.open()
-    loop.run(duration_s=0.01, realtime=False)
+    loop.run(duration_s=0.01)
     loop.cs[C.DP] = 1.0  # a command on the valves when the stop comes
     hw.writes_ns.clear()
     t0_ns = time.perf_counter_ns()
@@ -613,10 +613,10 @@ def test_a_faster_loop_checks_the_recorders_lag_without_a_call_per_tick(monkeypa
     try:
         assert loop.writer is not None
         loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0  # a recorder at the first sample...
-        loop.run(duration_s=1.0, realtime=False)  # ...2000 samples behind: less than half the ring
+        loop.run(duration_s=1.0)  # ...2000 samples behind: less than half the ring
         assert calls == []
         loop.writer.header[shm.HeaderWord.RECORDER_NEXT] = 0
-        loop.run(duration_s=8.0, realtime=False)  # 18 000 behind: now it is waited for
+        loop.run(duration_s=8.0)  # 18 000 behind: now it is waited for
         assert len(calls) > 0
     finally:
         loop.close()

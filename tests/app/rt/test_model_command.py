@@ -21,7 +21,7 @@ CALIBRATED = JointParams(A=-20000.0, B=160.0, D=0.12, J=0.0095, T_C=0.2)
 
 def send(loop: ControlLoop, client: ControlClient, cmd) -> object:
     seq = client.send(*cmd)
-    loop.run(duration_s=0.005, realtime=False)
+    loop.run(duration_s=0.005)
     return client.wait(seq, 0.1)
 
 
@@ -36,7 +36,7 @@ def test_a_model_goes_in_force_and_is_published(rig) -> None:
     # the PI-MBPI then runs on it: switching is bumpless and the joint follows a set-point
     assert send(loop, client, client.controller_command("pi-mbpi")).applied
     assert send(loop, client, client.setpoint_command(0.3)).applied
-    loop.run(duration_s=2.0, realtime=False)
+    loop.run(duration_s=2.0)
     assert abs(client.latest()["angle_rad"] - 0.3) < 0.02
 
 
@@ -51,7 +51,7 @@ def test_the_model_cannot_change_under_a_law_that_runs_on_it_nor_during_a_plan(r
     assert send(loop, client, client.plan_command(plan, "pid-zn")).applied
     ack = send(loop, client, client.model_command(CALIBRATED, "x"))
     assert not ack.applied and ack.reason == REASON_TEXT[Reason.PLAN_RUNNING]
-    loop.run(duration_s=1.1, realtime=False)
+    loop.run(duration_s=1.1)
     assert send(loop, client, client.model_command(CALIBRATED, "x")).applied
     assert int(client.state()["law"]) == Law.PID
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from app.rt.cpus import housekeeping_cpus, pin, rt_cpu
+from drivers.realtime import housekeeping_cpus, pin, rt_cpu
 
 
 def test_the_loop_takes_the_highest_cpu_and_the_rest_keep_off_it() -> None:

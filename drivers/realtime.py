@@ -1,0 +1,118 @@
+"""What a real-time process asks of the OS, and which CPU each side of the link takes.
+
+The control loop and the testbed's emulator (the stand-in for a lab's device, which must keep
+its own 2 kHz) both ask for the same things: timer slack 1 ns, SCHED_FIFO, CPUs of their own and
+locked memory (`setup_realtime`). Each is granted or refused on its own, said once, and what was
+granted decides how long the loop spins before each tick (`spin_us`): at SCHED_FIFO a spin on a
+CPU of its own costs nothing anyone else wanted; at a normal priority it is what makes a loop
+cost a core, and what it takes from the machine's other processes.
+
+The loop takes the highest CPU (CPU 0 takes most interrupts); everything else, the emulator
+included, keeps to the others (the usual "housekeeping CPUs" split of real-time Linux). A normal
+process the scheduler placed on the loop's CPU waits for the gaps of its spin: measured here, the
+emulator placed there got 6 ms of CPU in 60 ms, fell behind the loop's commands and tripped it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+from dataclasses import dataclass, field
+
+log = logging.getLogger(__name__)
+
+LOOP_PRIORITY = 50
+"""SCHED_FIFO priority of the control loop."""
+DEVICE_PRIORITY = 40
+"""SCHED_FIFO priority of the emulated device: below the loop, should the two ever share a CPU."""
+
+RT_SPIN_US = 400.0
+"""How long before each tick the loop stops sleeping and spins, at SCHED_FIFO: a wake-up's tail
+never makes a tick late, at the price of most of a CPU (which the loop has to itself)."""
+NO_RT_SPIN_US = 100.0
+"""The same at a normal priority (--no-rt, or SCHED_FIFO refused): there the spin is what makes the
+loop cost a core (72 % of one at 400 µs, 9 % at 100 µs, measured here with the same p99 lateness,
+22–25 µs), and the machine's other processes are the ones it would take it from."""
+
+
+@dataclass
+class RealtimeSetup:
+    """What the OS granted: each a flag, and a note for what it refused."""
+
+    fifo: bool = False
+    affinity: bool = False
+    mlock: bool = False
+    timer_slack: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def rt_cpu(allowed: set[int] | None = None) -> int:
+    """The loop's CPU: the highest one allowed (CPU 0 takes most interrupts)."""
+    return max(allowed if allowed is not None else os.sched_getaffinity(0))
+
+
+def housekeeping_cpus(allowed: set[int] | None = None) -> set[int]:
+    """Every allowed CPU but the loop's; all of them on a one-CPU machine."""
+    cpus = set(allowed if allowed is not None else os.sched_getaffinity(0))
+    rest = cpus - {rt_cpu(cpus)}
+    return rest or cpus
+
+
+def pin(pid: int, cpus: set[int]) -> bool:
+    """Restrict a process to `cpus` (threads it starts later inherit it); False if refused."""
+    try:
+        os.sched_setaffinity(pid, cpus)
+    except OSError as exc:  # the process is gone, or the mask is not permitted here
+        log.warning("could not pin pid %d to CPUs %s: %s", pid, sorted(cpus), exc)
+        return False
+    return True
+
+
+def setup_realtime(
+    priority: int = LOOP_PRIORITY, cpus: set[int] | None = None, who: str = "real-time"
+) -> RealtimeSetup:
+    """Timer slack 1 ns, SCHED_FIFO at `priority`, the calling thread on `cpus` (default: the loop's
+    CPU) and mlockall, as far as permitted; each refusal is logged once, naming `who` asked."""
+    rt = RealtimeSetup()
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    pr_set_timerslack = 29
+    rt.timer_slack = libc.prctl(pr_set_timerslack, 1, 0, 0, 0) == 0
+    if not rt.timer_slack:
+        rt.notes.append("timer slack unchanged (prctl refused)")
+    try:
+        os.sched_setaffinity(0, cpus if cpus is not None else {rt_cpu()})
+        rt.affinity = True
+    except OSError as exc:
+        rt.notes.append(f"no CPU affinity ({exc})")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        rt.fifo = True
+    except (OSError, PermissionError) as exc:
+        rt.notes.append(f"no SCHED_FIFO ({exc}); running at normal priority")
+    mcl_current, mcl_future = 1, 2
+    rt.mlock = libc.mlockall(mcl_current | mcl_future) == 0
+    if not rt.mlock:
+        rt.notes.append(f"memory not locked (mlockall: {os.strerror(ctypes.get_errno())})")
+    for note in rt.notes:
+        log.warning("%s: %s", who, note)
+    return rt
+
+
+def spin_us(rt: RealtimeSetup) -> float:
+    """The loop's spin for the priority it got (not for the one it asked for)."""
+    return RT_SPIN_US if rt.fifo else NO_RT_SPIN_US
+
+
+__all__ = [
+    "DEVICE_PRIORITY",
+    "LOOP_PRIORITY",
+    "NO_RT_SPIN_US",
+    "RT_SPIN_US",
+    "RealtimeSetup",
+    "housekeeping_cpus",
+    "pin",
+    "rt_cpu",
+    "setup_realtime",
+    "spin_us",
+]
