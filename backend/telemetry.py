@@ -23,11 +23,23 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+FRAME_MAX_BYTES = 512 * 1024
+"""The most a frame takes on the wire: half of the 1 MiB a WebSocket client accepts by default
+(websockets' max_size, browsers' comfort), whatever the backlog. More samples go in several frames."""
+_JSON_VALUE_BYTES = 25  # the longest float repr ("-1.2345678901234567e-05") and its ", "
+
 MAGIC = b"SATF"
 VERSION = 2
 HEADER = struct.Struct("<4sHHHHIQQIId")
 FLAG_DECIMATED = 1
 NO_TIME_CHANNEL = 0xFFFF
+
+
+def frame_rows(n_channels: int, fmt: str) -> int:
+    """How many samples of n_channels fit in one frame of FRAME_MAX_BYTES (binary: float32 each;
+    JSON: each value at its longest)."""
+    per_row = n_channels * (4 if fmt == "binary" else _JSON_VALUE_BYTES)
+    return max(1, (FRAME_MAX_BYTES - 4096) // max(per_row, 1))  # 4 KiB for the header and the keys
 
 
 def decimate_minmax(rows: npt.NDArray[np.float64], max_samples: int, t_col: int = 0) -> npt.NDArray[np.float64]:

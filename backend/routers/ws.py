@@ -9,7 +9,7 @@ from typing import Literal
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
 from backend.deps import WS_CLOSE_UNAUTHORIZED, authorized
-from backend.telemetry import decimate_minmax, encode_binary, encode_json
+from backend.telemetry import decimate_minmax, encode_binary, encode_json, frame_rows
 
 router = APIRouter(tags=["websockets"])
 
@@ -33,6 +33,8 @@ async def telemetry(
                         "layout": "docs/telemetry.md"})  # fmt: skip
     names = hub.channel_names()
     t_col = names.index("t_s") if "t_s" in names else None
+    per_frame = frame_rows(len(names), format)  # a frame stays under 1 MiB whatever the backlog
+    decimate_to = None if max_samples is None else min(max_samples, per_frame)  # "at most": what fits in one
     seq = 0
     loop = asyncio.get_running_loop()
     period = 1.0 / rate
@@ -45,14 +47,18 @@ async def telemetry(
             rows, first, lost = sub.take()
             if rows is None:
                 continue
-            decimated = max_samples is not None and rows.shape[0] > max_samples
+            decimated = decimate_to is not None and rows.shape[0] > decimate_to
             if decimated:
-                rows = decimate_minmax(rows, max_samples, t_col=t_col or 0)  # type: ignore[arg-type]
-            seq += 1
-            if format == "binary":
-                await ws.send_bytes(encode_binary(rows, first, seq, lost, decimated, t_col))
-            else:
-                await ws.send_json(encode_json(rows, names, first, seq, lost, decimated))
+                rows = decimate_minmax(rows, decimate_to, t_col=t_col or 0)  # type: ignore[arg-type]
+            # A backlog (a slow client, a low rate) goes in consecutive frames, each continuing the last.
+            for start in range(0, rows.shape[0], per_frame):
+                part = rows[start : start + per_frame]
+                seq += 1
+                if format == "binary":
+                    await ws.send_bytes(encode_binary(part, first + start, seq, lost, decimated, t_col))
+                else:
+                    await ws.send_json(encode_json(part, names, first + start, seq, lost, decimated))
+                lost = 0  # told once, in the first frame after the loss
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:

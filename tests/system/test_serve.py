@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ import pytest
 import websockets
 
 from app.rt import shm
-from backend.telemetry import decode_binary
+from backend.telemetry import FRAME_MAX_BYTES, decode_binary
 from tests.system.procs import SOFTARM, free_port, stop, wait_for
 
 pytestmark = pytest.mark.system
@@ -90,9 +91,8 @@ def test_telemetry_over_a_real_websocket(shared) -> None:
     ws_url = url.replace("http", "ws") + f"/ws/telemetry?token={TOKEN}&rate_hz=50"
 
     async def read() -> list[dict]:
-        # A frame holds every sample since the last one, up to the subscription's 4000 rows (~1 MiB binary):
-        # a client starved for 2 s (a loaded machine) gets one past websockets' default 1 MiB limit.
-        async with websockets.connect(ws_url, max_size=2**23) as ws:
+        # websockets' default max_size (1 MiB): a frame never passes it, whatever the client's backlog
+        async with websockets.connect(ws_url) as ws:
             hello = json.loads(await ws.recv())
             assert hello["type"] == "hello"
             return [decode_binary(await ws.recv()) for _ in range(20)]
@@ -111,6 +111,29 @@ def test_telemetry_over_a_real_websocket(shared) -> None:
             tol = 2.0 * float(np.spacing(np.float32(times[-1] - times[0]))) + 1e-9
             off = np.abs(times / 0.0005 - np.round(times / 0.0005)) * 0.0005
             assert np.max(off) <= tol, (times[0], np.max(off), tol)
+
+
+def test_a_backlog_goes_in_frames_under_1_mib_that_continue_each_other(shared) -> None:
+    """A JSON client at 0.5 Hz (its buffer holds 16 000 samples: ~6 MB of JSON at once, before):
+    every frame stays within FRAME_MAX_BYTES, and the frames of one backlog continue each other
+    (each starts at the ring index where the last ended); a decimated client gets at most what fits."""
+    url, _, _ = shared
+    base = url.replace("http", "ws") + f"/ws/telemetry?token={TOKEN}"
+
+    async def read(query: str, n: int) -> list[str | bytes]:
+        async with websockets.connect(base + query) as ws:  # the default max_size: 1 MiB
+            assert json.loads(await ws.recv())["type"] == "hello"
+            return [await asyncio.wait_for(ws.recv(), timeout=10.0) for _ in range(n)]
+
+    raw = asyncio.run(read("&format=json&rate_hz=0.5", 8))
+    frames = [json.loads(m) for m in raw]
+    assert all(len(m) <= FRAME_MAX_BYTES for m in raw)
+    assert max(f["n"] for f in frames) > 1000  # --speed max: each backlog is thousands of samples
+    for a, b in itertools.pairwise(frames):
+        if b["lost"] == 0:
+            assert b["first_index"] == a["first_index"] + a["n"]
+    big = asyncio.run(read("&format=json&rate_hz=1&max_samples=100000", 2))
+    assert all(len(m) <= FRAME_MAX_BYTES and json.loads(m)["decimated"] for m in big)
 
 
 def test_the_lease_between_two_clients(shared) -> None:
