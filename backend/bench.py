@@ -97,68 +97,117 @@ LOOP_FIGURES = (
     "service_count",
     "service_p99_us",
     "service_max_us",
+    "link_rtt_count",
+    "link_rtt_p50_us",
+    "link_rtt_p99_us",
+    "link_rtt_p999_us",
+    "link_rtt_max_us",
 )
 """The loop's statistics the bench reports (steady state's once `steady` is 1; start-up's worst apart)."""
 
 
-def _overruns_between(before: dict[str, float], after: dict[str, float]) -> float:
-    """Overruns between two reads of the statistics; across the end of start-up (when the counters
-    restart), start-up's own count makes up the difference."""
+def _count_between(before: dict[str, float], after: dict[str, float], key: str) -> float:
+    """A counter's increase between two reads of the statistics (`overruns`, `missed_outer`); across
+    the end of start-up (when the counters restart), start-up's own count makes up the difference."""
     if before.get("steady", 1.0) == 0.0 and after.get("steady", 0.0) == 1.0:
-        return after["startup_overruns"] - before["overruns"] + after["overruns"]
-    return after["overruns"] - before["overruns"]
+        return after[f"startup_{key}"] - before[key] + after[key]
+    return after[key] - before[key]
+
+
+def _burner() -> subprocess.Popen[bytes]:
+    """A CPU burner at a normal priority on the CPUs other than the loop's: the load a lab's other work puts there."""
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    pin(proc.pid, housekeeping_cpus())
+    return proc
 
 
 def bench_api(
-    clients: int = 50, seconds: float = 20.0, rate_hz: float = 50.0, gain_changes: int = 200
+    clients: int = 50,
+    seconds: float = 20.0,
+    rate_hz: float = 50.0,
+    gain_changes: int = 200,
+    driver: str = "sim",
+    viewer: bool = False,
+    burner: bool = False,
 ) -> dict[str, Any]:
-    """Start `softarm serve --headless`, load it, and report the figures (and, first, the bare loop's
-    lateness on this machine in the same run: the baseline the loop's is judged against)."""
-    from app.rt.bench import bare_baseline
+    """Start `softarm serve` (--headless unless `viewer`), load it, and report the figures (and, first,
+    the bare loop's lateness on this machine in the same run and under the same burner: the baseline
+    the loop's is judged against).
 
-    bare = bare_baseline(min(10.0, seconds))
-    name = f"softarm-bench-api-{uuid.uuid4().hex[:6]}"
-    port = _free_port()
-    token = uuid.uuid4().hex
-    data_dir = Path(tempfile.mkdtemp(prefix="softarm-bench-api-"))
-    env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": token}
-    softarm = str(Path(sys.executable).parent / "softarm")
-    proc = subprocess.Popen([softarm, "serve", "--headless", "--name", name, "--data-dir", str(data_dir)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+    `driver` "testbed": the serve drives the emulated testbed over UDP (the emulator at its real-time
+    settings, as a lab's device keeps its 2 kHz), and the figures add the link's round trips and what
+    the device saw. `burner`: a CPU burner on the other CPUs throughout, baseline included."""
+    from app.rt.bench import bare_baseline, device_figures
+    from drivers.testbed.process import EmulatorProcess
+
+    burning = _burner() if burner else None
+    device: EmulatorProcess | None = None
+    proc: subprocess.Popen[bytes] | None = None
+    try:
+        bare = bare_baseline(min(10.0, seconds))
+        name = f"softarm-bench-api-{uuid.uuid4().hex[:6]}"
+        port = _free_port()
+        token = uuid.uuid4().hex
+        data_dir = Path(tempfile.mkdtemp(prefix="softarm-bench-api-"))
+        env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": token}
+        softarm = str(Path(sys.executable).parent / "softarm")
+        extra = [] if viewer else ["--headless"]
+        if driver == "testbed":
+            with (data_dir / "emulator.log").open("wb") as log:  # its warnings say when a gap came
+                device = EmulatorProcess(log=log)
+            extra += ["--driver", "testbed", "--testbed-addr", device.addr]
+        proc = subprocess.Popen([softarm, "serve", *extra, "--name", name, "--data-dir", str(data_dir)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+        result = _load(proc, name, port, token, clients, seconds, rate_hz, gain_changes)
+    finally:
+        if proc is not None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(60)
+        device_counters = device.stop() if device is not None else None
+        if burning is not None:
+            burning.kill()
+            burning.wait(10)
+    result["bare_loop_lateness_us"] = bare
+    result |= {"driver": driver, "viewer": viewer, "burner": burner, "data_dir": str(data_dir)}
+    if driver == "testbed":
+        result["device"] = device_figures(device_counters)
+    return result
+
+
+def _load(
+    proc: subprocess.Popen[bytes], name: str, port: int, token: str, clients: int, seconds: float, rate_hz: float,
+    gain_changes: int,
+) -> dict[str, Any]:  # fmt: skip
+    """The gain changes, then the clients, against the serve `proc` on `port`: the figures."""
     # Like every process of softarm but the loop, the clients keep off the loop's CPU.
     pin(os.getpid(), housekeeping_cpus())
     base = f"http://127.0.0.1:{port}"
     ws_url = f"ws://127.0.0.1:{port}/ws/telemetry?token={token}&rate_hz={rate_hz}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if (
-                    httpx.get(f"{base}/api/health", headers={"Authorization": f"Bearer {token}"}).json()["status"]
-                    == "ok"
-                ):
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("softarm serve did not come up")
-            time.sleep(0.2)
-        seg = shm.SegmentReader(name, writable=False)
-        fast_ws = ws_url.replace(f"rate_hz={rate_hz}", "rate_hz=500")  # the fastest client: latency, not frame rate
-        put, gain = asyncio.run(_gain_latency(base, token, fast_ws, gain_changes))
-        before = seg.read_stats()
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(f"{base}/api/health", headers={"Authorization": f"Bearer {token}"}).json()["status"] == "ok":
+                break
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline:
+            raise RuntimeError("softarm serve did not come up")
+        time.sleep(0.2)
+    seg = shm.SegmentReader(name, writable=False)
+    fast_ws = ws_url.replace(f"rate_hz={rate_hz}", "rate_hz=500")  # the fastest client: latency, not frame rate
+    put, gain = asyncio.run(_gain_latency(base, token, fast_ws, gain_changes))
+    before = seg.read_stats()
 
-        async def load() -> list[dict[str, Any]]:
-            outs: list[dict[str, Any]] = [{} for _ in range(clients)]
-            await asyncio.gather(*(_client(ws_url, seconds, seg, o) for o in outs))
-            return outs
+    async def load() -> list[dict[str, Any]]:
+        outs: list[dict[str, Any]] = [{} for _ in range(clients)]
+        await asyncio.gather(*(_client(ws_url, seconds, seg, o) for o in outs))
+        return outs
 
-        outs = asyncio.run(load())
-        after = seg.read_stats()
-        seg.close()
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(60)
+    outs = asyncio.run(load())
+    after = seg.read_stats()
+    state = seg.read_state()
+    trip = None if state["fault"] == 0.0 else seg.info["faults"].get(str(int(state["fault"])), "fault")
+    seg.close()
     expected = seconds * rate_hz
     ages = [a for o in outs for a in o["ages_ms"]]
     return {
@@ -170,6 +219,8 @@ def bench_api(
         "frames_fraction_median": float(np.median([o["frames"] for o in outs])) / expected,
         "latency_ms": {"p50": _pct(ages, 50), "p95": _pct(ages, 95), "max": max(ages) if ages else float("nan")},
         "loop": {k: after[k] for k in LOOP_FIGURES}
-        | {"overruns_during": _overruns_between(before, after), "ticks_during": after["ticks"] - before["ticks"]},
-        "bare_loop_lateness_us": bare,
-    }
+        | {"overruns_during": _count_between(before, after, "overruns"),
+           "missed_outer_during": _count_between(before, after, "missed_outer"),
+           "ticks_during": after["ticks"] - before["ticks"]},
+        "trip": trip,
+    }  # fmt: skip

@@ -130,13 +130,26 @@ def register_bench(commands: common.Commands) -> None:
                       parents=[common.JSON])  # fmt: skip
     common.add_number(ba, "--clients", CLIENTS, 50, "WebSocket clients")
     common.add_number(ba, "--seconds", SECONDS, 20.0, "how long they listen")
+    ba.add_argument(
+        "--driver",
+        default="sim",
+        choices=["sim", "testbed"],
+        help="sim, or testbed: the emulated testbed over UDP, which the bench starts (default: sim)",
+    )
+    ba.add_argument("--viewer", action="store_true", help="the 3D view runs too (softarm serve without --headless)")
+    ba.add_argument(
+        "--burner",
+        action="store_true",
+        help="a CPU burner on the CPUs other than the loop's throughout, the baseline included",
+    )
     ba.set_defaults(func=cmd_bench_api)
 
 
 def cmd_bench_api(args: argparse.Namespace) -> int:
     from backend.bench import bench_api
 
-    result = bench_api(clients=args.clients, seconds=args.seconds)
+    result = bench_api(clients=args.clients, seconds=args.seconds, driver=args.driver, viewer=args.viewer,
+                       burner=args.burner)  # fmt: skip
     if args.json:
         common.emit_json(result)
         return 0
@@ -151,8 +164,20 @@ def cmd_bench_api(args: argparse.Namespace) -> int:
     common.echo(f"loop meanwhile: lateness p99 {loop['lateness_p99_us']:.0f} µs, "
                 f"p99.9 {loop['lateness_p999_us']:.0f} µs (bare loop {bare['p999']:.0f} µs: target ≤ bare + 50), "
                 f"compute p99.9 {loop['compute_p999_us']:.1f} µs (target ≤ 50), publish p99 "
-                f"{loop['publish_p99_us']:.2f} µs (target ≤ 5), {loop['overruns_during']:.0f} overruns in "
-                f"{loop['ticks_during']:.0f} ticks")  # fmt: skip
+                f"{loop['publish_p99_us']:.2f} µs (target ≤ 5), {loop['overruns_during']:.0f} overruns and "
+                f"{loop['missed_outer_during']:.0f} missed outer ticks in {loop['ticks_during']:.0f} ticks (bare loop: "
+                f"{bare['late_over_period']:.0f} of {bare['ticks']:.0f} ticks over a period late), "
+                f"trip: {result['trip'] or 'none'}")  # fmt: skip
+    if loop["link_rtt_count"]:
+        common.echo(f"link round trip p50 {loop['link_rtt_p50_us']:.0f} µs, p99 {loop['link_rtt_p99_us']:.0f} µs "
+                    f"(target ≤ 250), max {loop['link_rtt_max_us']:.0f} µs (target ≤ 5000)")  # fmt: skip
+    device = result.get("device")
+    if device is not None and device["emulated"]:
+        common.echo(
+            f"device: longest gap between commands {device['cmd_gap_max_ms']:.2f} ms, "
+            f"{device['cmd_gaps_20ms']} of 20 ms or more (target 0), {device['cmd_timeouts']} command "
+            f"timeouts, a command waited {device['service_late_max_ms']:.2f} ms at most for the device"
+        )
     return 0
 
 

@@ -85,8 +85,8 @@ def setup_realtime(
         rt.affinity = True
     except OSError as exc:
         rt.notes.append(f"no CPU affinity ({exc})")
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    try:  # children (a bench's readers) start at a normal priority: the priority is this process's alone
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
         rt.fifo = True
     except (OSError, PermissionError) as exc:
         rt.notes.append(f"no SCHED_FIFO ({exc}); running at normal priority")

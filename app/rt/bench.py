@@ -20,10 +20,13 @@ from app.rt.fastloop import STARTUP_TICKS
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop
 from app.rt.timing import summary_us
+from drivers.realtime import housekeeping_cpus, pin
 
 
 def _reader(name: str, rate_hz: float, ready: Any, stop: Any, out: Any) -> None:
-    """Poll the ring like a telemetry client: read what is new, count samples and losses."""
+    """Poll the ring like a telemetry client: read what is new, count samples and losses. Off the
+    loop's CPU, as `softarm run` keeps its readers (the bench's process, whose CPU it is, started it)."""
+    pin(os.getpid(), housekeeping_cpus())
     seg = shm.SegmentReader(name)
     ready.put(os.getpid())
     period = 1.0 / rate_hz
@@ -47,12 +50,14 @@ STARTUP_S = STARTUP_TICKS / TICK_HZ  # the loop's start-up, published apart: the
 def bare_loop(seconds: float, period_ns: int = 500_000, margin_ns: int = 400_000) -> dict[str, float]:
     """The loop's own wait (compiled, the same code) with no work per tick: what the OS gives any loop here."""
     from app.rt.fastloop import bare_ticks
-    from app.rt.timing import new_histogram
+    from app.rt.timing import count_above, new_histogram
 
     h = new_histogram()
     bare_ticks(0, period_ns, margin_ns, h)  # compiled (or loaded) before the timed ticks
-    bare_ticks(round(seconds * 1e9 / period_ns), period_ns, margin_ns, h)
-    return summary_us(h)
+    n = round(seconds * 1e9 / period_ns)
+    bare_ticks(n, period_ns, margin_ns, h)
+    # ticks later than a period: what the loop would count as missed at an outer tick (1 in 10)
+    return {**summary_us(h), "ticks": float(n), "late_over_period": count_above(h, period_ns)}
 
 
 def _bare_child(seconds: float, out: Any) -> None:
@@ -154,11 +159,11 @@ def bench_loop(
     if loop.caps.compiled_link is not None:  # steady state's round trips, by the kernel's receive stamps
         out["roundtrip_us"] = {"count": int(loop.hist_rtt[0]), **summary_us(loop.hist_rtt)}
     if driver == "testbed":
-        out["device"] = _device_figures(device_counters)
+        out["device"] = device_figures(device_counters)
     return out
 
 
-def _device_figures(counters: dict[str, Any] | None) -> dict[str, Any]:
+def device_figures(counters: dict[str, Any] | None) -> dict[str, Any]:
     """What the emulated device saw (None: a device of the lab's, which does not say)."""
     if counters is None:
         return {"emulated": False}

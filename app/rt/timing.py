@@ -58,6 +58,12 @@ def percentile(h: npt.NDArray[np.float64], q: float) -> float:
     return h[T_MAX]
 
 
+def count_above(h: npt.NDArray[np.float64], value_ns: float) -> float:
+    """How many values were above value_ns (to the bins' 2 % resolution: the bins above its bin)."""
+    k = 0 if value_ns <= FLOOR_NS else min(int(math.log(value_ns / FLOOR_NS) / _LOG_RATIO) + 1, N_BINS - 1)
+    return float(h[T_BINS + k + 1 :].sum())
+
+
 def summary_us(h: npt.NDArray[np.float64]) -> dict[str, float]:
     """p50, p99, p99.9 and max in µs."""
     return {

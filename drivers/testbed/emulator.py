@@ -440,6 +440,8 @@ class TestbedEmulator:
             c.cmd_gaps_5ms += gap_ms >= 5.0
             c.cmd_gaps_20ms += gap_ms >= 20.0
             c.cmd_gaps_50ms += gap_ms >= 50.0
+            if gap_ms >= 20.0:  # the host's default link timeout: an anomaly a lab wants to see when it happened
+                log.warning("%.1f ms between two commands, at device time %.3f s", gap_ms, self._device_t_ns * 1e-9)
         self._last_arrival_ns = arrival_ns
         late_ms = (time.time_ns() - arrival_ns) * 1e-6
         c.service_late_max_ms = max(c.service_late_max_ms, late_ms)
