@@ -8,14 +8,16 @@ latency T_L and adjustment time T_A (section 3.3) that the CHR tuning rule needs
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import control as ct
 import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict
 
 from drivers.params import JointParams
+
+if TYPE_CHECKING:  # python-control (and the matplotlib it imports) loads on first use: 2.5 s off every server start
+    import control as ct
 
 Controllability = Literal["easy", "controllable", "controllable, high effort", "hardly controllable"]
 """Classes of the T_L/T_A ratio (section 3.3, after the paper's reference [14])."""
@@ -62,6 +64,8 @@ class Identification(BaseModel):
 
 def pcu_tf(p: JointParams) -> ct.TransferFunction:
     """Pressure control unit, eq. 4: K_C / (1 + T_C s), commanded to actual Δp (kg/cm²)."""
+    import control as ct
+
     return ct.tf([p.K_C], [p.T_C, 1.0], inputs="u", outputs="dp", name="pcu")
 
 
@@ -70,6 +74,8 @@ def joint_tf(p: JointParams) -> ct.TransferFunction:
 
     ζ is the physical, positive damping (NOTES item 1); this equals B r / (J s² + D s − A r²).
     """
+    import control as ct
+
     T_J = p.T_J_s
     return ct.tf([p.K_J], [T_J**2, 2.0 * p.zeta * T_J, 1.0], inputs="dp", outputs="phi", name="joint")
 
@@ -78,6 +84,8 @@ def _step_arrays(
     p: JointParams, dp_kgcm2: float, t_end_s: float, n: int
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Times and angles of eq. 8's response to a Δp step of dp_kgcm2."""
+    import control as ct
+
     if t_end_s <= 0.0 or n < 3:
         raise ValueError("need t_end_s > 0 and n >= 3")
     t = np.linspace(0.0, t_end_s, n)

@@ -9,14 +9,17 @@ of the same blocks, and the Hurwitz determinants of eq. 16's coefficients agains
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-import control as ct
 import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict
 
 from app.analysis.linear import joint_tf, pcu_tf
 from drivers.params import JointParams
+
+if TYPE_CHECKING:  # python-control (and the matplotlib it imports) loads on first use: 2.5 s off every server start
+    import control as ct
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 
@@ -117,6 +120,8 @@ def cascade_closed_loop(
     Outer loop: φ_ref − φ → position PI → τ_ref; inner loop: τ_ref − τ_a → torque PI → PCU (eq. 4)
     → Δp → joint. Damping is ignored, as in the paper's proof.
     """
+    import control as ct
+
     return ct.ss(*cascade_matrices(p, Kp_pos, Ki_pos, Kp_tau, Ki_tau, Kd_pos), inputs="phi_ref",
                  outputs=["phi", "tau_a", "dp"], states=list(CASCADE_STATES), name="cascade")  # fmt: skip
 
@@ -175,6 +180,8 @@ and as a transfer function coefficient scipy reads it as a leading zero ("badly 
 
 def pid_tf(Kp: float, Ki: float, Kd: float, Tf_s: float = 0.005) -> ct.TransferFunction:
     """PID of eq. 9 with a filtered derivative: Kp + Ki/s + Kd s / (1 + Tf s); absent terms add no pole."""
+    import control as ct
+
     if Tf_s <= 0.0:
         raise ValueError("the derivative filter time Tf_s must be positive")
     Kp, Ki, Kd = (0.0 if abs(k) < GAIN_RESOLUTION else k for k in (Kp, Ki, Kd))
@@ -193,11 +200,15 @@ def plant_tf(p: JointParams) -> ct.TransferFunction:
 
 def pid_loop(p: JointParams, Kp: float, Ki: float, Kd: float, Tf_s: float = 0.005) -> ct.TransferFunction:
     """Closed PID loop φ_ref → φ with unity feedback of the encoder angle (Fig. 11)."""
+    import control as ct
+
     return ct.feedback(pid_tf(Kp, Ki, Kd, Tf_s) * plant_tf(p), 1)
 
 
 def pid_stability(p: JointParams, Kp: float, Ki: float, Kd: float, Tf_s: float = 0.005) -> PidStability:
     """Closed-loop poles and ct.stability_margins of the PID loop's open loop."""
+    import control as ct
+
     open_loop = pid_tf(Kp, Ki, Kd, Tf_s) * plant_tf(p)
     poles = np.asarray(ct.feedback(open_loop, 1).poles(), dtype=complex)
     gm, pm, _sm, wpc, wgc, _wms = ct.stability_margins(open_loop)
@@ -218,6 +229,8 @@ def pid_stability(p: JointParams, Kp: float, Ki: float, Kd: float, Tf_s: float =
 
 def ultimate_gain_linear(p: JointParams) -> UltimateGain:
     """P-only ultimate gain (the gain margin) and period 2π/ω₁₈₀ of the linear PCU × joint plant."""
+    import control as ct
+
     gm, _pm, _sm, wpc, _wgc, _wms = ct.stability_margins(plant_tf(p))
     if not (math.isfinite(gm) and math.isfinite(wpc) and wpc > 0.0):
         raise ValueError("the linear plant has no phase crossover: no finite ultimate gain")

@@ -8,7 +8,8 @@ app.experiments.metrics, which uses app.analysis.)
 
 from __future__ import annotations
 
-import control as ct
+from typing import TYPE_CHECKING
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
@@ -16,6 +17,9 @@ from app.analysis.linear import pcu_tf
 from app.analysis.stability import ComplexPair, damping_min, pid_tf, sorted_pairs
 from app.experiments.metrics import REACHED_FRACTION, TIME_CONSTANT_FRACTION, reach_times_s
 from drivers.params import JointParams
+
+if TYPE_CHECKING:  # python-control (and the matplotlib it imports) loads on first use: 2.5 s off every server start
+    import control as ct
 
 _FROZEN = ConfigDict(frozen=True, extra="forbid")
 
@@ -42,6 +46,8 @@ class InnerLoopLinear(BaseModel):
 
 def torque_loop(p: JointParams, Kp_tau: float, Ki_tau: float) -> ct.TransferFunction:
     """The closed torque loop τ_ref → τ with the joint clamped: PI → PCU → B r, τ fed back."""
+    import control as ct
+
     return ct.feedback(pid_tf(Kp_tau, Ki_tau, 0.0) * pcu_tf(p) * p.torque_gain_nm_per_kgcm2, 1)
 
 
@@ -54,6 +60,8 @@ def torque_stability(p: JointParams, Kp_tau: float, Ki_tau: float) -> TorqueStab
 
 def inner_loop_linear(p: JointParams, Kp_tau: float, Ki_tau: float) -> InnerLoopLinear:
     """Step response of the linear clamped torque loop (no saturation): 63.2 % and 90 % times, overshoot."""
+    import control as ct
+
     t = np.linspace(0.0, 1.0, 20001)
     y = np.asarray(ct.step_response(torque_loop(p, Kp_tau, Ki_tau), T=t).outputs, dtype=float).reshape(-1)
     ones = np.ones_like(t)

@@ -45,7 +45,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import control as ct
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -194,6 +193,8 @@ def _step_segment(
     if float(yn.max()) < RISE_TIME_LIMITS[1]:
         # Never reaches 90 %: no rise time, no overshoot; step_info would raise here.
         return None, 0.0, _settling_time_direct(yn, T_s, settle_band)
+    import control as ct  # loaded on first use (with matplotlib): not at every server's start
+
     info = ct.step_info(
         yn,
         T_s,

@@ -87,7 +87,7 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["bench", "loop", "--seconds", "nan"], "--seconds"),
     (["bench", "loop", "--seconds", "0"], "--seconds"),
     (["bench", "loop", "--readers", "-1"], "--readers"),
-    (["bench", "loop", "--driver", "testbed"], "--testbed-addr"),
+    (["bench", "loop", "--driver", "testbed", "--testbed-addr", "nohost"], "--testbed-addr"),  # none: its emulator
     (["bench", "loop", "--controller", "foo"], "--controller"),
     (["bench", "adaptive", "--spread", "nan"], "--spread"),
     (["bench", "sweep", "--points", "0"], "--points"),

@@ -189,17 +189,22 @@ def test_a_fault_of_the_rig_during_an_item_stops_the_queue_with_its_cause(tmp_pa
         wait_attached(recorder, name)
         with ServedApp(create_app(Settings(segment=name, token=TOKEN, data_dir=data, lease_s=30.0))) as api:
             url = api.url
+            step = {"kind": "step", "duration_s": 1.0}
             sine = {"kind": "sine", "duration_s": 40.0, "amplitude_rad": 0.3, "omega_rad_s": 3.0}
             ops = _lease(url, "ops")
-            cid = httpx.post(f"{url}/api/queue", headers=ops, json={"name": "rig", "items": _items(sine, sine)}
+            cid = httpx.post(f"{url}/api/queue", headers=ops, json={"name": "rig", "items": _items(step, sine, sine)}
                              ).json()["campaign_id"]  # fmt: skip
             httpx.delete(f"{url}/api/lease", headers=ops)
-            first = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a,
-                             timeout_s=30)  # fmt: skip
+            # the first item runs from the cold start to its end: no trip, no reset
+            done = wait_for(lambda: (h := _history(url, cid)) and h, timeout_s=30)
+            assert [e["status"] for e in done] == ["completed"], (done, _queue(url)["stopped"])
+            second = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a,
+                              timeout_s=30)  # fmt: skip
             emulator.send_signal(signal.SIGUSR1)  # the encoder freezes in the item's motion
             q = wait_for(lambda: (q := _queue(url))["stopped"] and q, timeout_s=30)
             assert "tripped: frozen-encoder" in q["stopped"], q["stopped"]
-            assert [(e["entry_id"], e["status"]) for e in _history(url, cid)] == [(first["entry_id"], "failed")]
+            newest = _history(url, cid)[0]  # newest first
+            assert (newest["entry_id"], newest["status"]) == (second["entry_id"], "failed")
             assert len(q["queued"]) == 1 and q["active"] is None
     finally:
         for proc in (recorder, control, emulator):
