@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import importlib
 import logging
 import sys
 import threading
@@ -78,6 +79,17 @@ def jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     return out
 
 
+WARM_IMPORTS: tuple[str, ...] = ("control", "app.ident.response")
+"""What the server's first analysis and first calibration fit need and its start does not load
+(python-control with matplotlib, SciPy's signal package: 2.5 s and 0.8 s): loaded in a thread once
+it serves, so neither a start nor a first request waits for them (the import lock orders the two)."""
+
+
+def _warm_imports() -> None:
+    for name in WARM_IMPORTS:
+        importlib.import_module(name)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The API server for one control process (settings.segment)."""
     settings = settings or get_settings()
@@ -114,6 +126,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def _tasks() -> AsyncIterator[None]:
         """The server's background tasks, from start-up to shutdown."""
         services.events.bind(asyncio.get_running_loop())
+        threading.Thread(target=_warm_imports, name="warm-imports", daemon=True).start()
         watcher = watch_state(
             services.events,
             services.link,

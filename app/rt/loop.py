@@ -114,6 +114,7 @@ class ControlLoop:
         rig: str | None = None,
         recorder_give_up_s: float = 1.0,
         calibration: str | None = None,
+        recorder_stuck_s: float = 10.0,
     ) -> None:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
@@ -172,7 +173,8 @@ class ControlLoop:
         self.rig = rig  # the device this loop drives (app.rt.locks.rig_of), held for its lifetime
         self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
         self._locks: list[locks.Lock] = []
-        self.recorder_give_up_ns = round(recorder_give_up_s * 1e9)  # a recorder's cursor may stay put this long
+        self.recorder_give_up_ns = round(recorder_give_up_s * 1e9)  # a dead recorder's cursor: waited this long
+        self.recorder_stuck_ns = round(recorder_stuck_s * 1e9)  # a live one's: this long (it may be writing a file)
         self._state_buf = np.zeros(shm.N_STATE)
         self._stats_buf = np.zeros(shm.N_STATS)
         self.writer: shm.SegmentWriter | None = None
@@ -561,23 +563,27 @@ class ControlLoop:
     def _wait_for_recorder(self, writer: shm.SegmentWriter, half_ring: int) -> None:
         """Let the recorder catch up (simulated time only), so no run loses a sample.
 
-        A cursor that has not moved for a second is a dead or stuck recorder's: it is not waited
-        for again (a live recorder moves it; a restarted one publishes its own). The loop calls
-        this only once the recorder is more than half the ring behind. It beats its heartbeat
-        while it waits: it is alive, only pacing simulated time (a silent second of waiting was
-        taken for a hung loop by the supervisor, whose limit is the same second, and killed).
+        A cursor that has not moved for recorder_give_up_s is a dead recorder's when its process
+        is gone (or none was named), for recorder_stuck_s a stuck one's while it lives (finishing
+        a run's file under a loaded machine took 1.6 s): it is not waited for again (a live
+        recorder moves it; a restarted one publishes its own). The loop calls this only once the
+        recorder is more than half the ring behind. It beats its heartbeat while it waits: it is
+        alive, only pacing simulated time (a silent second of waiting was taken for a hung loop by
+        the supervisor, whose limit is the same second, and killed).
         """
         header, word = writer.header, int(shm.HeaderWord.RECORDER_NEXT)
-        cursor = header[word]
+        cursor = int(header[word])
         if cursor == self._stale_cursor:
             return
-        give_up = time.perf_counter_ns() + self.recorder_give_up_ns
+        moved_ns = time.perf_counter_ns()
         while writer.head - header[word] > half_ring and not self._stop:
             now = time.perf_counter_ns()
             writer.beat(now)  # CLOCK_MONOTONIC, as the compiled loop's beat
-            if now > give_up:
-                if header[word] == cursor:
-                    self.li[LI.STALE_CURSOR] = cursor
+            if header[word] != cursor:  # it reads on: wait on for it
+                cursor, moved_ns = int(header[word]), now
+            alive = shm.pid_alive(int(header[shm.HeaderWord.RECORDER_PID]))
+            if now - moved_ns > (self.recorder_stuck_ns if alive else self.recorder_give_up_ns):
+                self.li[LI.STALE_CURSOR] = cursor
                 return
             time.sleep(0.0005)
 

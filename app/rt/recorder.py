@@ -169,6 +169,7 @@ class Recorder:
         self.stop_wait_s = stop_wait_s  # on stop, how long the loop may take to end the open runs
         self.seg: shm.SegmentReader | None = None
         self.active: dict[int, _Active] = {}
+        self._seen_head = -1  # the ring head at the last step's start (−1: none yet)
         self.last_seq = 0
         self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
         self._stop = False
@@ -288,7 +289,7 @@ class Recorder:
             log.warning("run %s is still running: left journaled for the next recorder", act.run_id)
             self._sync(act)
             act.journal.close()
-        self._publish_cursor()
+        self._publish_cursor(leaving=True)
 
     # -- one poll ------------------------------------------------------------------------
 
@@ -310,6 +311,7 @@ class Recorder:
             return
         seg = self.seg
         assert seg is not None
+        self._seen_head = seg.head  # first: a run the table does not list yet starts here or later
         run_seq = int(seg.read_state()["run_seq"])
         for seq in range(self.last_seq + 1, run_seq + 1):
             info = seg.read_run(seq)
@@ -341,12 +343,22 @@ class Recorder:
                 self._close(seq, "aborted")
         return gone
 
-    def _publish_cursor(self) -> None:
-        """Tell a faster-than-real-time loop how far the recorder has read (it waits for it)."""
+    def _publish_cursor(self, leaving: bool = False) -> None:
+        """Tell a faster-than-real-time loop how far the recorder has read (it waits for it): the
+        oldest sample an open run still needs, else the head it last looked at, since a run the
+        loop starts meanwhile is one it has yet to see (finishing the last one took 1.6 s under a
+        loaded suite, the ring's span at 10×, and a new run's samples left the ring unseen).
+        Its pid beside it: a live recorder is waited for, a dead one is not. `leaving`: neither."""
         if self.seg is None or not self.seg.writable:
             return
-        nxt = min((a.next_index for a in self.active.values()), default=-1)
-        self.seg.header[shm.HeaderWord.RECORDER_NEXT] = nxt
+        header = self.seg.header
+        if leaving:
+            header[shm.HeaderWord.RECORDER_NEXT] = -1
+            header[shm.HeaderWord.RECORDER_PID] = 0
+            return
+        header[shm.HeaderWord.RECORDER_PID] = os.getpid()
+        header[shm.HeaderWord.RECORDER_NEXT] = min((a.next_index for a in self.active.values()),
+                                                   default=self._seen_head)  # fmt: skip
 
     # -- journals ------------------------------------------------------------------------
 

@@ -75,8 +75,10 @@ class HeaderWord(enum.IntEnum):
     HEAD = 7  # index of the next ring sample (samples written so far)
     LAYOUT_LEN = 8
     CMD_TAIL = 9  # number of commands written (by clients, under the lock)
-    RECORDER_NEXT = 10  # the recorder's next ring index while it has runs open (−1: none)
+    RECORDER_NEXT = 10  # the oldest ring index the recorder still needs: an open run's next, else the head
+    #                     it last looked at (a run it has yet to see starts there or later); −1: no recorder
     WRITER_START = 11  # the writer's start time (clock ticks after boot, /proc/<pid>/stat); 0: unknown
+    RECORDER_PID = 12  # the recorder following this segment (0: none): a live one is waited for longer
 
 
 N_HEADER_WORDS = 16  # room to grow

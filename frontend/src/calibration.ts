@@ -127,6 +127,7 @@ export class CalibrationPanel {
   private profiles: Summary[] = [];
   private inForce: Schemas["CalibrationInForce"] | null = null;
   private selected: Profile | null = null;
+  private opening = 0; // open() calls so far: an answer to an older one is not shown
   private sequenceTimer: number | undefined;
   private readonly inForceText = h("strong", { id: "cal-in-force" }, "…");
   private readonly table = h("table", { class: "runs", id: "cal-table" });
@@ -280,13 +281,16 @@ export class CalibrationPanel {
   }
 
   async open(id: string): Promise<void> {
-    this.selected = must(await api.GET("/api/calibrations/{profile_id}", { params: { path: { profile_id: id } } }));
+    const opening = ++this.opening; // the newest click wins, whichever answer comes back first
+    const profile = must(await api.GET("/api/calibrations/{profile_id}", { params: { path: { profile_id: id } } }));
+    if (opening !== this.opening) return; // another profile was opened meanwhile
+    this.selected = profile;
     this.refusal.hidden = true;
     this.renderTable();
     this.renderDetail();
     this.fitPlots.clear("simulating the model on the profile's runs…");
     const fit = await api.GET("/api/calibrations/{profile_id}/fit", { params: { path: { profile_id: id } } });
-    if (this.selected?.id !== id) return; // another profile was opened meanwhile
+    if (opening !== this.opening) return;
     if (fit.data) this.fitPlots.show(fit.data);
     else this.fitPlots.clear(`no fit to draw: ${errorText(fit.error)}`);
   }

@@ -52,6 +52,7 @@ export class FitPlots {
   /** A message in place of the charts (loading, or why there is none). */
   clear(message: string): void {
     this.destroy();
+    this.notes.replaceChildren(); // the runs another profile could not draw are not this one's
     this.charts.replaceChildren(h("p", { class: "muted", "data-fit-message": "" }, message));
   }
 

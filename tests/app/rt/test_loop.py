@@ -24,6 +24,7 @@ from drivers.mock import FaultSchedule, MockHardware
 from drivers.params import JointParams
 from drivers.protocol import FaultKind, SensorFrame, Status
 from drivers.sim.driver import SimHardware
+from tests.system.procs import wait_for
 
 NO_GAINS = np.zeros(2 * N_GAINS)  # a payload that overrides no gain
 
@@ -481,6 +482,67 @@ def test_a_loop_waiting_for_its_recorder_keeps_beating() -> None:
         done.set()
         reader.close()
         loop.close()
+
+
+def test_a_live_recorder_slow_to_finish_a_run_loses_no_sample_of_the_next(tmp_path) -> None:
+    """Faster than real time the loop paces itself to a live recorder, however long it takes to
+    finish a run's file (under a loaded suite, longer than the 1 s a dead one is given, and the
+    next run's samples left the ring unseen), and a run the recorder has yet to see is covered
+    by its cursor: at 1000x, two plans back to back, the first's file taking 1.5 s, both whole."""
+    from app.experiments.catalog import Catalog
+    from app.experiments.runfile import read_run
+    from app.rt.recorder import Recorder
+
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_give_up_s=0.2)
+    loop.open()
+    rec = Recorder(name, tmp_path)
+    finish = rec._close
+
+    def slow_finish(seq: int, status: str) -> None:
+        time.sleep(1.5)  # a loaded machine writing the run's HDF5 file
+        finish(seq, status)
+
+    rec._close = slow_finish  # type: ignore[method-assign]
+    done = threading.Event()
+
+    def follow() -> None:  # the recorder's poll, slower than its 10 ms: a run it has yet to see
+        while not done.is_set():
+            rec.step()
+            time.sleep(0.05)
+
+    client = ControlClient(name)
+    plans = [StepPlan(duration_s=0.5), StepPlan(duration_s=2.0)]
+
+    def operate() -> None:  # the second plan sent once the first is over, as the queue does
+        for n, plan in enumerate(plans, start=1):
+            client.send(*client.plan_command(plan, "pi-mbpi"))
+            wait_for(lambda n=n: _plan_over(client, n), timeout_s=60.0)
+        wait_for(lambda: len(Catalog(tmp_path).list()) == 2, timeout_s=60.0)  # both files written
+        loop.request_stop()
+
+    threads = [threading.Thread(target=follow), threading.Thread(target=operate)]
+    try:
+        for th in threads:
+            th.start()
+        loop.run(duration_s=3600.0)  # until operate() stops it
+    finally:
+        threads[1].join(60)
+        done.set()
+        threads[0].join(60)
+        rec.drain()
+        client.close()
+        loop.close()
+    entries = sorted(Catalog(tmp_path).list(), key=lambda e: e.started_utc)
+    assert [e.status for e in entries] == ["completed", "completed"]
+    samples = [read_run(e.path)[1]["t_s"].size for e in entries]
+    assert samples == [1000, 4000] and not any(e.meta.gaps for e in entries), samples  # every tick of each run
+
+
+def _plan_over(client: ControlClient, n: int) -> bool:
+    """Whether the loop's n-th plan has started and is over."""
+    st = client.state()
+    return bool(st["plan_seq"] == n and st["plan_status"] != PlanStatus.RUNNING)
 
 
 # -- plans within the joint limits ---------------------------------------------------------
