@@ -301,6 +301,10 @@ class Recorder:
             # Runs still listed by this control process are picked up from the start of its table.
             self.last_seq = max(0, int(seg.read_state()["run_seq"]) - shm.N_RUNS)
             self.seg = seg
+            # Before anything else, a cursor that holds a faster loop until the first step has looked:
+            # the oldest sample the ring keeps (a run it lists may have started there).
+            self._seen_head = max(0, seg.head - seg.capacity)
+            self._publish_cursor()
             self.recover()  # this instance's journals resume first, so no run starts twice
         self.seg = seg
         return seg is not None

@@ -46,14 +46,18 @@ export class FitPlots {
     );
     this.notes.replaceChildren(...fit.missing.map((m) => h("div", { class: "fit-missing" }, `not drawn: ${m}`)));
     if (fit.runs.length) this.draw(0);
-    else this.clear("none of this profile's runs can be read");
+    else this.message("none of this profile's runs can be read");
   }
 
-  /** A message in place of the charts (loading, or why there is none). */
+  /** Nothing of the last profile: a message in place of the charts (loading, or why there is none). */
   clear(message: string): void {
-    this.destroy();
     this.notes.replaceChildren(); // the runs another profile could not draw are not this one's
-    this.charts.replaceChildren(h("p", { class: "muted", "data-fit-message": "" }, message));
+    this.message(message);
+  }
+
+  private message(text: string): void {
+    this.destroy();
+    this.charts.replaceChildren(h("p", { class: "muted", "data-fit-message": "" }, text));
   }
 
   private destroy(): void {

@@ -522,6 +522,9 @@ def test_a_live_recorder_slow_to_finish_a_run_loses_no_sample_of_the_next(tmp_pa
         loop.request_stop()
 
     threads = [threading.Thread(target=follow), threading.Thread(target=operate)]
+    # Attached before the loop runs, as `softarm run` starts it: in this process, the compiled loop
+    # holds the interpreter while it ticks, so a recorder thread's first look could come any time.
+    rec.step()
     try:
         for th in threads:
             th.start()
