@@ -446,6 +446,9 @@ class TestbedEmulator:
         late_ms = (time.time_ns() - arrival_ns) * 1e-6
         c.service_late_max_ms = max(c.service_late_max_ms, late_ms)
         c.service_late_5ms += late_ms >= 5.0
+        if late_ms >= 5.0:  # the device's own scheduling held a command: when, for whoever looks into it
+            log.warning("a command waited %.1f ms for the device, at device time %.3f s", late_ms,
+                        self._device_t_ns * 1e-9)  # fmt: skip
 
     def _emit(self, now_ns: int) -> None:
         """Send the packed SENSOR datagram through the injected faults."""
