@@ -89,7 +89,10 @@ def setup_realtime(
         os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
         rt.fifo = True
     except (OSError, PermissionError) as exc:
-        rt.notes.append(f"no SCHED_FIFO ({exc}); running at normal priority")
+        rt.notes.append(
+            f"no SCHED_FIFO ({exc}); running at normal priority, where other processes delay its "
+            "ticks by milliseconds (grant CAP_SYS_NICE, or an rtprio limit, for real-time deadlines)"
+        )
     mcl_current, mcl_future = 1, 2
     rt.mlock = libc.mlockall(mcl_current | mcl_future) == 0
     if not rt.mlock:

@@ -40,8 +40,9 @@ def stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[Cont
 
 
 def test_a_cold_bring_up_never_trips_and_never_leaves_the_device_waiting(tmp_path: Path) -> None:
-    """From a cold start of the emulator and of `softarm control`: no trip, and at the device no
-    gap between two commands of 20 ms or more, no command timeout (its safe state), one session.
+    """From a cold start of the emulator and of `softarm control`, the loop controls the joint (a
+    set-point reached) with no trip, and at the device no gap between two commands of 20 ms or
+    more, no command timeout (its safe state), one session.
 
     The loop compiles, locks memory and builds its segment before it sends the device a first
     command: a handshake followed by 150 ms of start-up was the device's 50 ms timeout, each time."""
@@ -50,13 +51,17 @@ def test_a_cold_bring_up_never_trips_and_never_leaves_the_device_waiting(tmp_pat
     control = start_control(name, "--driver", "testbed", "--testbed-addr", addr, rt=True)
     client = ControlClient(name)
     try:
+        assert client.seg.info["driver"] == "testbed" and client.seg.info["simulated"] is False
         wait_for(lambda: client.stats()["steady"] == 1.0, timeout_s=10.0)  # the loop's 2 s start-up is over
         assert client.set_controller("pi-mbpi").applied
-        assert client.set_setpoint(0.2).applied
-        time.sleep(1.0)
+        assert client.set_setpoint(0.25).applied
+        wait_for(lambda: abs(client.latest()["angle_rad"] - 0.25) < 0.05, timeout_s=10.0)  # type: ignore[index]
+        time.sleep(0.5)
         st = client.state()
         assert st["fault"] == 0.0, client.fault_name(st["fault"])
         assert client.seg.info["spin_us"] == RT_SPIN_US and client.stats()["rt_fifo"] == 1.0
+        refused = client.attach_load(0.8, check=False)  # a simulator's load: not on a rig
+        assert not refused.applied and "simulator" in refused.reason
     finally:
         client.close()
         stop(control)
@@ -65,17 +70,6 @@ def test_a_cold_bring_up_never_trips_and_never_leaves_the_device_waiting(tmp_pat
     assert counters is not None
     assert counters["sessions"] == 1 and counters["commands"] > 6000
     assert counters["cmd_timeouts"] == 0 and counters["cmd_gaps_20ms"] == 0, counters
-
-
-def test_the_loop_controls_the_emulated_testbed(stack) -> None:
-    client, _ = stack
-    assert client.seg.info["driver"] == "testbed" and client.seg.info["simulated"] is False
-    assert client.set_controller("pi-mbpi").applied
-    assert client.set_setpoint(0.25).applied
-    wait_for(lambda: abs(client.latest()["angle_rad"] - 0.25) < 0.05, timeout_s=10.0)  # type: ignore[index]
-    assert client.state()["fault"] == 0.0
-    refused = client.attach_load(0.8, check=False)
-    assert not refused.applied and "simulator" in refused.reason
 
 
 def _trip_after_motion(client: ControlClient, wait_s: float) -> dict[str, float]:
