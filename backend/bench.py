@@ -8,8 +8,8 @@ is watched.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -25,6 +25,7 @@ import websockets
 
 from app.rt import shm
 from backend.telemetry import decode_binary
+from drivers._process import die_with_parent, terminate
 from drivers.realtime import housekeeping_cpus, pin
 
 
@@ -115,8 +116,9 @@ def _count_between(before: dict[str, float], after: dict[str, float], key: str) 
 
 
 def _burner() -> subprocess.Popen[bytes]:
-    """A CPU burner at a normal priority on the CPUs other than the loop's: the load a lab's other work puts there."""
-    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    """A CPU burner at a normal priority on the CPUs other than the loop's: the load a lab's other
+    work puts there. It dies with the bench, however the bench ends."""
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=die_with_parent)
     pin(proc.pid, housekeeping_cpus())
     return proc
 
@@ -140,10 +142,9 @@ def bench_api(
     from app.rt.bench import bare_baseline, device_figures
     from drivers.testbed.process import EmulatorProcess
 
-    burning = _burner() if burner else None
-    device: EmulatorProcess | None = None
-    proc: subprocess.Popen[bytes] | None = None
-    try:
+    with contextlib.ExitStack() as stack:  # each child stopped whatever fails, the burner last
+        if burner:
+            stack.callback(terminate, _burner(), 5.0)
         bare = bare_baseline(min(10.0, seconds))
         name = f"softarm-bench-api-{uuid.uuid4().hex[:6]}"
         port = _free_port()
@@ -152,21 +153,18 @@ def bench_api(
         env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": token}
         softarm = str(Path(sys.executable).parent / "softarm")
         extra = [] if viewer else ["--headless"]
+        device: EmulatorProcess | None = None
         if driver == "testbed":
             with (data_dir / "emulator.log").open("wb") as log:  # its warnings say when a gap came
                 device = EmulatorProcess(log=log)
+            stack.callback(device.stop)
             extra += ["--driver", "testbed", "--testbed-addr", device.addr]
         proc = subprocess.Popen([softarm, "serve", *extra, "--name", name, "--data-dir", str(data_dir)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)  # fmt: skip
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                                preexec_fn=die_with_parent)  # fmt: skip
+        stack.callback(terminate, proc, 60.0)
         result = _load(proc, name, port, token, clients, seconds, rate_hz, gain_changes)
-    finally:
-        if proc is not None:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(60)
-        device_counters = device.stop() if device is not None else None
-        if burning is not None:
-            burning.kill()
-            burning.wait(10)
+    device_counters = device.counters() if device is not None else None  # stopped by the stack
     result["bare_loop_lateness_us"] = bare
     result |= {"driver": driver, "viewer": viewer, "burner": burner, "data_dir": str(data_dir)}
     if driver == "testbed":

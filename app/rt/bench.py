@@ -14,11 +14,12 @@ import uuid
 from typing import Any
 
 from app.channels import TICK_HZ
+from app.errors import UsageError
 from app.rt import shm
 from app.rt.control_main import make_driver
 from app.rt.fastloop import STARTUP_TICKS
 from app.rt.locks import rig_of
-from app.rt.loop import ControlLoop
+from app.rt.loop import ControlLoop, DriverError
 from app.rt.timing import summary_us
 from drivers.realtime import housekeeping_cpus, pin
 
@@ -61,10 +62,10 @@ def bare_loop(seconds: float, period_ns: int = 500_000, margin_ns: int = 400_000
 
 
 def _bare_child(seconds: float, out: Any) -> None:
-    from drivers.realtime import setup_realtime
+    from drivers.realtime import setup_realtime, spin_us
 
-    setup_realtime()
-    out.put(bare_loop(seconds))
+    rt = setup_realtime()
+    out.put(bare_loop(seconds, margin_ns=round(spin_us(rt) * 1e3)))  # the spin the loop would get
 
 
 def bare_baseline(seconds: float = 10.0) -> dict[str, float]:
@@ -109,25 +110,28 @@ def bench_loop(
         hw = make_driver(driver, addr)
         loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, addr))  # one loop per rig
         loop.open(realtime=True)
-        bare = bare_loop(min(10.0, seconds / 4))  # same process, same real-time settings, no driver yet
-        procs = [ctx.Process(target=_reader, args=(name, 1000.0, ready, stop, results), daemon=True)
-                 for _ in range(readers)]  # fmt: skip
-        for p in procs:
-            p.start()
-        for _ in procs:  # each has imported numpy and mapped the segment before the loop starts
-            ready.get(timeout=120)
-        if moving:  # queued now, taken by the loop's first tick
-            from app.experiments.plans import MAX_DURATION_S, SinePlan
-            from app.rt.client import ControlClient
-
-            client = ControlClient(name)
-            duration_s = min(STARTUP_S + seconds + 1.0, MAX_DURATION_S)
-            client.send(*client.plan_command(SinePlan(duration_s=duration_s), controller))
-            client.close()
         try:
+            # same process, same real-time settings and spin, no driver yet
+            bare = bare_loop(min(10.0, seconds / 4), margin_ns=loop.margin_ns)
+            procs = [ctx.Process(target=_reader, args=(name, 1000.0, ready, stop, results), daemon=True)
+                     for _ in range(readers)]  # fmt: skip
+            for p in procs:
+                p.start()
+            for _ in procs:  # each has imported numpy and mapped the segment before the loop starts
+                ready.get(timeout=120)
+            if moving:  # queued now, taken by the loop's first tick
+                from app.experiments.plans import MAX_DURATION_S, SinePlan
+                from app.rt.client import ControlClient
+
+                client = ControlClient(name)
+                duration_s = min(STARTUP_S + seconds + 1.0, MAX_DURATION_S)
+                client.send(*client.plan_command(SinePlan(duration_s=duration_s), controller))
+                client.close()
             loop.run(duration_s=STARTUP_S + seconds)
         finally:
-            loop.close()
+            loop.close()  # whatever failed: the segment and the rig are released
+    except DriverError as exc:
+        raise UsageError(str(exc)) from None
     finally:
         stop.set()
         device_counters = device.stop() if device is not None else None

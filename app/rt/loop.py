@@ -576,7 +576,7 @@ class ControlLoop:
         if cursor == self._stale_cursor:
             return
         moved_ns = time.perf_counter_ns()
-        while writer.head - header[word] > half_ring and not self._stop:
+        while header[word] >= 0 and writer.head - header[word] > half_ring and not self._stop:  # −1: it left
             now = time.perf_counter_ns()
             writer.beat(now)  # CLOCK_MONOTONIC, as the compiled loop's beat
             if header[word] != cursor:  # it reads on: wait on for it

@@ -368,9 +368,10 @@ class TestbedHardware:
                 "a safe-state command): is the device on, and listening on that port?")  # fmt: skip
 
     def _refused(self, detail: str) -> Status:
-        """configure() or activate() refused: ERROR, with the reason logged once and kept (fault_detail)."""
+        """configure() or activate() refused: ERROR, with the reason kept (fault_detail: the loop's one
+        line says it; logged here only at INFO, so a command line does not say it twice)."""
         self._detail = detail
-        log.error("testbed: %s", detail)
+        log.info("testbed: %s", detail)
         return Status.ERROR
 
     def _send(self, dp_kgcm2: float, flags: int) -> Status:

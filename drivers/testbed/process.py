@@ -19,7 +19,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
-from drivers._process import terminate
+from drivers._process import die_with_parent, terminate
 
 
 class EmulatorProcess:
@@ -46,7 +46,12 @@ class EmulatorProcess:
         self._counters: dict[str, Any] | None = None
         cmd = [*command, "--port", "0", "--port-file", str(self.port_file), "--stats-file", str(self.stats_file),
                *options]  # fmt: skip
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log or subprocess.DEVNULL)
+        try:  # it dies with whoever started it: a device stand-in left at SCHED_FIFO would hold a CPU's share
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log or subprocess.DEVNULL,
+                                         preexec_fn=die_with_parent)  # fmt: skip
+        except BaseException:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            raise
         self.addr = self._wait_listening(start_timeout_s)
 
     def _wait_listening(self, timeout_s: float) -> str:

@@ -158,3 +158,22 @@ def _segment_of(name: str, proc: subprocess.Popen[bytes]) -> shm.SegmentReader |
         seg.close()
         return None
     return seg
+
+
+def test_a_device_that_does_not_answer_is_one_line_exit_2_and_leaves_nothing() -> None:
+    """`softarm control --driver testbed` where nothing answers: one line naming the address and
+    what to check, exit status 2, no segment left and its lock free (the same start works again
+    once a device answers)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:  # a UDP port nobody reads
+        sock.bind(("127.0.0.1", 0))
+        addr = f"127.0.0.1:{sock.getsockname()[1]}"
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    for _ in range(2):  # the second start is not refused as holding the segment or the rig
+        out = subprocess.run([SOFTARM, "control", "--no-rt", "--name", name, "--driver", "testbed",
+                              "--testbed-addr", addr], capture_output=True, text=True, timeout=120)  # fmt: skip
+        lines = out.stderr.splitlines()
+        assert out.returncode == 2 and len(lines) == 1, out.stderr
+        assert lines[0].startswith(f"softarm: error: driver testbed: no answer from {addr} within 1 s"), lines
+        assert not shm.segment_path(name).exists()

@@ -7,6 +7,7 @@ the host, 50 ms at the device). So these run in the serial pass, with the machin
 
 from __future__ import annotations
 
+import os
 import time
 import uuid
 from collections.abc import Iterator
@@ -18,7 +19,7 @@ from app.control.layout import Fault, Law
 from app.rt import shm
 from app.rt.client import ControlClient
 from app.rt.shm import PlanStatus
-from drivers.realtime import RT_SPIN_US
+from drivers.realtime import NO_RT_SPIN_US, RT_SPIN_US
 from drivers.testbed.process import EmulatorProcess
 from tests.system.procs import start_control, start_emulator, stop, wait_for
 
@@ -59,7 +60,9 @@ def test_a_cold_bring_up_never_trips_and_never_leaves_the_device_waiting(tmp_pat
         time.sleep(0.5)
         st = client.state()
         assert st["fault"] == 0.0, client.fault_name(st["fault"])
-        assert client.seg.info["spin_us"] == RT_SPIN_US and client.stats()["rt_fifo"] == 1.0
+        fifo = os.geteuid() == 0  # as root the loop gets SCHED_FIFO, and spins for it
+        assert client.seg.info["spin_us"] == (RT_SPIN_US if fifo else NO_RT_SPIN_US)
+        assert client.stats()["rt_fifo"] == float(fifo)
         refused = client.attach_load(0.8, check=False)  # a simulator's load: not on a rig
         assert not refused.applied and "simulator" in refused.reason
     finally:

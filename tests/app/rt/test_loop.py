@@ -542,6 +542,29 @@ def test_a_live_recorder_slow_to_finish_a_run_loses_no_sample_of_the_next(tmp_pa
     assert samples == [1000, 4000] and not any(e.meta.gaps for e in entries), samples  # every tick of each run
 
 
+def test_a_recorder_that_leaves_is_not_waited_for() -> None:
+    """A live recorder's cursor holds a faster loop; once it leaves (cursor −1, no pid) the loop goes
+    on at once, not after the seconds a dead recorder is given."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_give_up_s=5.0)
+    loop.open()
+    try:
+        assert loop.writer is not None
+        header = loop.writer.header
+        header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = 0, os.getpid()
+
+        def leave() -> None:
+            time.sleep(0.3)
+            header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = -1, 0
+
+        threading.Thread(target=leave).start()
+        t0 = time.monotonic()
+        loop.run(duration_s=15.0)  # past half the ring behind the cursor: it waits, until the recorder leaves
+        assert loop.ticks == 30_000 and time.monotonic() - t0 < 4.0  # not the 5 s of a dead one
+    finally:
+        loop.close()
+
+
 def _plan_over(client: ControlClient, n: int) -> bool:
     """Whether the loop's n-th plan has started and is over."""
     st = client.state()
