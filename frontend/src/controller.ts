@@ -103,10 +103,11 @@ export class ControllerPanel {
     this.onPresets(this.state.presets);
     if (!Object.keys(this.staged).length && this.mode !== "off" && this.mode in this.state.all_gains)
       this.editing = this.mode;
-    this.render();
+    this.render(true);
   }
 
-  private render(): void {
+  /** Everything from the state; `keepTyped`: a field with the cursor in it keeps what is typed. */
+  private render(keepTyped = false): void {
     const s = this.state;
     if (!s) return;
     this.modes.replaceChildren(
@@ -134,16 +135,33 @@ export class ControllerPanel {
         .filter((p) => p.law === s.presets.find((q) => q.name === this.editing)?.law)
         .map((p) => h("option", { value: p.name, selected: p.name === this.editing }, p.name)),
     );
-    this.renderForm();
+    this.renderForm(keepTyped);
   }
 
   private current(): Record<string, GainValue> {
     return this.state?.all_gains[this.editing] ?? {};
   }
 
-  private renderForm(): void {
+  /** The controller and keys the form's inputs were built for ("" before the first render). */
+  private formShape = "";
+
+  /** The form, updated in place when it already shows this controller's keys: a refresh that lands
+   * while one types (the gains event after an Apply, another operator's change) never replaces the
+   * input under the cursor, so no keystroke is lost; a field being edited keeps what was typed. */
+  private renderForm(keepTyped = false): void {
     const gains = this.current();
     this.editorTitle.textContent = Object.keys(this.staged).length ? "edited, not applied" : "as applied";
+    const shape = JSON.stringify([this.editing, Object.entries(gains).map(([k, v]) => [k, typeof v])]);
+    if (shape === this.formShape) {
+      for (const input of this.form.querySelectorAll<HTMLInputElement>("input[data-gain]")) {
+        const key = input.dataset.gain ?? "";
+        input.classList.toggle("staged", key in this.staged);
+        if (keepTyped && input === document.activeElement) continue; // what is being typed stays
+        input.value = String(this.staged[key] ?? gains[key]);
+      }
+      return;
+    }
+    this.formShape = shape;
     const rows = Object.entries(gains).map(([key, value]) => {
       const v = this.staged[key] ?? value;
       const input =

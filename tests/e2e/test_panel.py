@@ -256,8 +256,19 @@ def test_a_gain_change_takes_effect_and_unstable_gains_need_confirmation(page: P
     page.click("#gains-apply")
     expect(page.locator("#toast")).to_contain_text("gains of pi-mbpi applied")
     assert api(server, "/api/controller")["all_gains"]["pi-mbpi"]["Kp_pos"] == 10.0
-    # Unstable: the verdict says so while typing, Apply asks, and dismissing changes nothing.
-    page.fill("[data-gain='Kp_pos']", "200")
+    # Unstable: the verdict says so while typing, Apply asks, and dismissing changes nothing. A change
+    # made elsewhere (a script on this lease) lands mid-typing: the field keeps its cursor and what
+    # was typed, the other field shows the new value.
+    kp = page.locator("[data-gain='Kp_pos']")
+    kp.click()
+    page.keyboard.press("Control+A")
+    page.keyboard.type("2")
+    lease_id = page.evaluate("sessionStorage.getItem('softarm.lease')")
+    httpx.put(f"{server}/api/controller/gains", json={"mode": "pi-mbpi", "gains": {"Ki_pos": 2.5}},
+              headers={"Authorization": f"Bearer {TOKEN}", "X-Lease": lease_id}).raise_for_status()  # fmt: skip
+    expect(page.locator("[data-gain='Ki_pos']")).to_have_value("2.5")
+    page.keyboard.type("00")
+    expect(kp).to_have_value("200")
     expect(page.locator("#verdict")).to_contain_text("UNSTABLE")
     shot(page, "03-unstable-gains")
     page.click("#gains-apply")
