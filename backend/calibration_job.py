@@ -26,6 +26,7 @@ from app.ident.sequence import Stage, sequence
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.shm import PlanStatus
+from app.rt.trips import HOW_TO_RESET
 
 if TYPE_CHECKING:
     from backend.deps import Services
@@ -95,6 +96,9 @@ class CalibrationJobs:
             raise HTTPException(status_code=409, detail="calibration: a sequence is running; abort it first")
         if client.state()["plan_active"]:
             raise HTTPException(status_code=409, detail="calibration: a plan is running")
+        trip = client.trip()
+        if trip is not None:  # refused now, not accepted and failed at its first plan
+            raise HTTPException(status_code=409, detail=f"calibration: tripped ({trip.sentence()}); {HOW_TO_RESET}")
         job = CalibrationJob(holder, rig, apply, quick, sequence(quick))
         self.current = job
         job.task = asyncio.get_running_loop().create_task(self._run(services, client, job))

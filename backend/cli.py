@@ -87,12 +87,16 @@ def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str,
 def cmd_api(args: argparse.Namespace) -> int:
     """`softarm api`: the API server alone (settings from the environment and .env, checked first)."""
     settings = load_settings()
-    from app.rt.locks import check_host
+    from app.rt.locks import check_host, claim_data_dir
     from backend.main import serve
 
     check_host("SOFTARM_HOST", settings.host)  # one line (exit 2), not uvicorn's error
-
-    serve(settings)
+    claim = claim_data_dir(str(settings.data_root), settings.port)  # none: its supervisor holds it
+    try:
+        serve(settings)
+    finally:
+        if claim is not None:
+            claim.release()
     return 0
 
 

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Annotated
 
-from fastapi import Depends, HTTPException, Request, Response
+from fastapi import Depends, HTTPException, Request, Response, WebSocket
 from fastapi.security import APIKeyCookie, APIKeyHeader, APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
@@ -71,6 +71,17 @@ TokenValidator = Callable[[str | None], bool]
 UNAUTHORIZED_DETAIL = f"token: missing or wrong (Bearer header, ?{TOKEN_QUERY}= or the {TOKEN_COOKIE} cookie)"
 WS_CLOSE_UNAUTHORIZED = 4401
 """The close code of a WebSocket without a valid token (the browser sees it, unlike a refused handshake)."""
+WS_CLOSE_INVALID = 4422
+"""The close code of a WebSocket with a bad query parameter (the reason names it and what is allowed)."""
+WS_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes, 2 of them the code
+
+
+async def close_with(ws: WebSocket, code: int, reason: str) -> None:
+    """Accept, then close with `code` and `reason` (cut to what a close frame carries): a handshake
+    refused before accepting is a bare HTTP 403 to the client, without the code or the reason."""
+    raw = reason.encode()[:WS_REASON_BYTES].decode("utf-8", "ignore")
+    await ws.accept()
+    await ws.close(code=code, reason=raw)
 
 
 def token_candidates(conn: HTTPConnection) -> list[str]:
@@ -165,6 +176,52 @@ async def require_lease(
 
 
 LeaseDep = Annotated[Lease, Depends(require_lease)]
+
+_operator_header = APIKeyHeader(name="X-Operator", auto_error=False,
+                                description="Who acts, for the audit log, when no lease names them (the CLI sends "
+                                            "`softarm queue (user@host)`).")  # fmt: skip
+OPERATOR_RULE = "1 to 64 printable characters"
+
+
+@dataclass(frozen=True)
+class Actor:
+    """Who acts on the queue or stops the rig: the lease's holder when the request carries the current
+    lease, else the X-Operator name (or the token's way in). `other` is a lease someone else holds."""
+
+    who: str
+    lease: Lease | None
+    other: Lease | None
+
+    def require_lease_free(self, force_hint: str = "take it with force (POST /api/lease, `--force`)") -> None:
+        """Refuse (409) a change while another operator holds the lease (pause and abort never are)."""
+        if self.other is not None:
+            raise HTTPException(status_code=409, detail=f"lease: held by {self.other.holder!r} for "
+                                                        f"{self.other.expires_s:.0f} s more; {force_hint}")  # fmt: skip
+
+
+async def require_actor(
+    how: TokenDep,
+    services: ServicesDep,
+    lease_id: Annotated[str | None, Depends(_lease_header)],
+    operator: Annotated[str | None, Depends(_operator_header)],
+) -> Actor:
+    """The caller (token checked), its lease if it carries the current one, and anyone else's lease.
+
+    The queue's own lease (its runner's, "queue") is nobody's: it never stands in an operator's way.
+    """
+    from backend.queue import HOLDER as QUEUE_HOLDER
+
+    if operator is not None and not (0 < len(operator) <= 64 and operator.isprintable()):
+        raise HTTPException(status_code=422, detail=f"X-Operator: {OPERATOR_RULE} (got {operator[:80]!r})")
+    lease = services.leases.check(lease_id)
+    if lease is not None:
+        return Actor(lease.holder, lease, None)
+    cur = services.leases.current()
+    other = cur if cur is not None and cur.holder != QUEUE_HOLDER else None
+    return Actor(operator or f"token ({how})", None, other)
+
+
+ActorDep = Annotated[Actor, Depends(require_actor)]
 
 
 async def require_control(services: ServicesDep) -> ControlClient:

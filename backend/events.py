@@ -19,7 +19,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from app.experiments.audit import AuditLog
 from app.experiments.catalog import Catalog
+from app.rt.client import Trip
 from app.rt.shm import PlanStatus, run_doc
 
 log = logging.getLogger(__name__)
@@ -112,15 +114,44 @@ class SavedWatch:
         return out
 
 
+TRIP_DETAIL_WAIT_S = 0.5
+"""How long a trip's event waits for the loop's description of it (it describes each at its next
+10 Hz service); past this it goes out with the cause alone."""
+
+
+def _described_trip(client: Any, last: dict[str, Any]) -> Trip | None:
+    """The latched trip once the loop has described it (or TRIP_DETAIL_WAIT_S after first seeing
+    it); None while its description is on its way."""
+    trip: Trip | None = client.trip()
+    if trip is None:
+        return None
+    seen = last.setdefault("trip_seen_s", time.monotonic())
+    if trip.detail is None and time.monotonic() - seen < TRIP_DETAIL_WAIT_S:
+        return None
+    last.pop("trip_seen_s", None)
+    return trip
+
+
+def _audit_trip(audit: AuditLog, trip: Trip, boot_ns: int) -> None:
+    """The trip in the audit log, once per trip of a control process (a restarted server seeing
+    the same latched trip again does not record it twice)."""
+    request = {"cause": trip.cause, "t_s": trip.t_s, "control_boot_ns": boot_ns}
+    if any(e["action"] == "trip" and e["request"] == request for e in audit.list(limit=50, segment=audit.segment)):
+        return
+    audit.record("control loop", "trip", request, "tripped", trip.sentence())
+
+
 async def watch_state(
     bus: EventBus,
     link: Any,
     period_s: float = 0.05,
     data_root: Path | None = None,
     on_trip: Callable[[], object] | None = None,
+    audit: AuditLog | None = None,
 ) -> None:
     """Turn the control process's state into events (mode, trip, run, process up/down), and the
-    catalog into run_saved; `on_trip` runs after each trip's event (it ends a replay)."""
+    catalog into run_saved; `on_trip` runs after each trip's event (it ends a replay). Each trip
+    is also an `audit` entry (who: the control loop), with what the loop says it saw."""
     last: dict[str, Any] = {}
     saved = SavedWatch(data_root)
     while True:
@@ -144,13 +175,18 @@ async def watch_state(
                 last["mode"] = mode
             fault = int(st["fault"])
             if last.get("fault") != fault:
-                if fault:
-                    bus.publish("trip", cause=client.fault_name(fault), t_s=st["fault_t_s"])
+                if not fault:
+                    if "fault" in last:
+                        bus.publish("reset")
+                    last["fault"] = fault
+                    last.pop("trip_seen_s", None)
+                elif (trip := _described_trip(client, last)) is not None:
+                    bus.publish("trip", cause=trip.cause, t_s=trip.t_s, detail=trip.detail)
+                    if audit is not None:
+                        _audit_trip(audit, trip, client.seg.boot_ns)
                     if on_trip is not None:
                         on_trip()
-                elif "fault" in last:
-                    bus.publish("reset")
-                last["fault"] = fault
+                    last["fault"] = fault
             run_seq = int(st["run_seq"])
             if last.get("run_seq", run_seq) != run_seq:
                 info = client.seg.read_run(run_seq)

@@ -16,8 +16,8 @@ import threading
 from collections.abc import AsyncIterator
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
+from fastapi import FastAPI, Request, WebSocket
+from fastapi.exceptions import RequestValidationError, WebSocketRequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
@@ -28,7 +28,7 @@ from app.experiments.plans import PLAN_KINDS
 from app.rt import lifeline, shm
 from app.settings import Settings, get_settings
 from backend.control import ControlLink
-from backend.deps import Services, TokenDep, set_token_cookie, valid_token
+from backend.deps import WS_CLOSE_INVALID, Services, TokenDep, close_with, set_token_cookie, valid_token
 from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
@@ -55,7 +55,7 @@ on the simulator in a child process and never reach the loop: they are bounded, 
 _SOURCES = ("body", "query", "path", "header", "cookie")  # where FastAPI says a value came from
 
 
-def _field_message(exc: RequestValidationError) -> str:
+def _field_message(exc: RequestValidationError | WebSocketRequestValidationError) -> str:
     """One line naming the first bad field and what is allowed (the value only when safe to echo)."""
     errors = exc.errors()
     if errors and errors[0].get("type") == "json_invalid":
@@ -132,6 +132,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             services.link,
             data_root=services.settings.data_root,
             on_trip=services.replay.stop,  # a trip ends a replay: every view shows the live joint in its fault
+            audit=services.audit,
         )
         status = watch_status(services.events, services.link, services.leases)
         tasks = [asyncio.create_task(hub.run()), asyncio.create_task(watcher), asyncio.create_task(status),
@@ -171,6 +172,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": _field_message(exc),
                                                       "errors": jsonable_errors(exc.errors())})  # fmt: skip
+
+    @app.exception_handler(WebSocketRequestValidationError)
+    async def ws_validation(ws: WebSocket, exc: WebSocketRequestValidationError) -> None:
+        """A WebSocket's bad query: accepted, then closed with WS_CLOSE_INVALID and the one line naming
+        the field (closed before accepting, a browser would see a bare HTTP 403 and no reason)."""
+        await close_with(ws, WS_CLOSE_INVALID, _field_message(exc))
 
     _schema_routes(app, settings)
 

@@ -133,7 +133,7 @@ class QueueRunner:
         self.store.set_state(stopped=stop, abort_entry=entry.entry_id)
         return entry
 
-    def allow(self, lease_id: str) -> None:
+    def allow(self, lease_id: str | None) -> None:
         """The queue may run under this lease (its holder added or resumed it) while it is current."""
         self.allowed_lease = lease_id
 

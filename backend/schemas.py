@@ -39,8 +39,13 @@ class _Out(BaseModel):
 
 
 class Trip(_Out):
-    cause: str
-    t_s: float
+    cause: str = Field(description="The fault latched: sensor-timeout, driver-error, angle-limit, estop, ...")
+    t_s: float = Field(description="When, in the loop's time (s).")
+    detail: str | None = Field(
+        None,
+        description="What the check saw, with its threshold, or the driver's own "
+        "words (null for the moment, under 0.1 s, before the loop has described it).",
+    )
 
 
 class HealthPublic(_Out):
@@ -490,15 +495,15 @@ class CalibrationSet(_In):
     """Put a calibration profile's model in force (null: back to the paper's model)."""
 
     profile_id: str | None = Field(pattern=RUN_ID_PATTERN, description="A profile id (GET /api/calibrations).")
-    force: bool = Field(False, description="Apply even when the analysis finds the controllers unstable on it.")
+    force: StrictBool = Field(False, description="Apply even when the analysis finds the controllers unstable on it.")
 
 
 class CalibrationSequenceCreate(_In):
     """Run the identification sequence live, fit, save a profile (and put it in force with apply)."""
 
     rig: str = Field("rig", pattern=RIG_PATTERN, description="The rig's name in the profile.")
-    apply: bool = Field(False, description="Put the new profile in force (through the stability gate).")
-    quick: bool = Field(False, description="A short sequence (about 20 s of rig time) instead of the full one (85 s).")
+    apply: StrictBool = Field(False, description="Put the new profile in force (through the stability gate).")
+    quick: StrictBool = Field(False, description="A short sequence (about 20 s of rig time), not the full one (85 s).")
 
 
 class CalibrationJobPublic(_Out):

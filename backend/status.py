@@ -75,6 +75,11 @@ def _estimate(client: ControlClient, row: np.ndarray, updates: float) -> Estimat
                           updates=int(updates) if math.isfinite(updates) else 0)  # fmt: skip
 
 
+def _trip(client: ControlClient) -> Trip | None:
+    trip = client.trip()
+    return None if trip is None else Trip(cause=trip.cause, t_s=trip.t_s, detail=trip.detail)
+
+
 def state_of(client: ControlClient) -> StatePublic | None:
     """The latest sample and the controller's status (None before the first sample)."""
     st = client.state()
@@ -98,7 +103,7 @@ def state_of(client: ControlClient) -> StatePublic | None:
         torque_ref_nm=float(row[CH["torque_ref_nm"]]),
         inertia_kgm2=float(row[CH["inertia_kgm2"]]),
         load_kg=st["load_kg"],
-        trip=Trip(cause=client.fault_name(fault), t_s=st["fault_t_s"]) if fault else None,
+        trip=_trip(client) if fault else None,
         plan_active=bool(st["plan_active"]),
         estimate=_estimate(client, row, st["adapt_updates"]),
     )

@@ -20,7 +20,21 @@ import traceback
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app.cli import bench, calibrate, calibrations, common, experiment, identify, queue, report, rt, runs, studies, tune
+from app.cli import (
+    bench,
+    calibrate,
+    calibrations,
+    common,
+    experiment,
+    identify,
+    operator,
+    queue,
+    report,
+    rt,
+    runs,
+    studies,
+    tune,
+)
 from app.cli.common import PROG, Commands, Parser, Register
 from app.errors import UsageError
 
@@ -36,6 +50,7 @@ GROUPS: tuple[Register, ...] = (
     calibrations.register,
     calibrate.register,
     queue.register,
+    operator.register,
 )
 """app/'s command groups, in the order `softarm --help` lists them (bench before what adds to it)."""
 

@@ -2,25 +2,27 @@
 
 `add FILE` checks the campaign file here first (one line naming the item and field, nothing
 sent) and then queues it through POST /api/queue; the other subcommands are the queue's routes.
-Writes take the lease for the one request (as "softarm queue") and give it back, so the queue
-runs under its own lease afterwards.
+Writes act as `softarm queue (user@host)` (the audit log's who) without taking the lease: the
+server lets anyone with the token act on the queue while no other operator holds the lease, and
+never refuses a pause or an abort. `--force` takes the lease first (audited as a takeover).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 from app.cli import common, server
 from app.cli.common import UsageError
 
-HOLDER = "softarm queue"
-
 
 def register(commands: common.Commands) -> None:
     commands.add_group("queue", "the server's experiment queue: campaigns run in order, unattended")
     talk = [common.JSON, server.URL]
-    add = commands.add("queue add", "queue a campaign file (YAML or JSON: name, items)", parents=talk)
+    acts = [*talk, server.FORCE]
+    add = commands.add("queue add", "queue a campaign file (YAML or JSON: name, items)", parents=acts)
     add.add_argument("file", metavar="FILE", help="the campaign: {name, items: [{plan, controller, repeat, ...}]}")
     add.add_argument("--check", action="store_true", help="only check the file; queue nothing")
     add.set_defaults(func=cmd_add)
@@ -31,12 +33,12 @@ def register(commands: common.Commands) -> None:
                             ("resume", "go on: clears a pause and a latched stop (a trip, an abort)"),
                             ("abort", "abort the running entry (its run is kept) and stop the queue"),
                             ("clear", "remove every queued entry (kept in the history)")):  # fmt: skip
-        c = commands.add(f"queue {name}", help_text, parents=talk)
+        c = commands.add(f"queue {name}", help_text, parents=talk if name in ("pause", "abort") else acts)
         c.set_defaults(func=cmd_action, action=name)
-    rm = commands.add("queue remove", "take a queued entry out", parents=talk)
+    rm = commands.add("queue remove", "take a queued entry out", parents=acts)
     rm.add_argument("entry", type=ENTRY, metavar="ENTRY", help="its entry id (queue ls)")
     rm.set_defaults(func=cmd_remove)
-    mv = commands.add("queue move", "put a queued entry at a place in the queue (0: next)", parents=talk)
+    mv = commands.add("queue move", "put a queued entry at a place in the queue (0: next)", parents=acts)
     mv.add_argument("entry", type=ENTRY, metavar="ENTRY", help="its entry id (queue ls)")
     mv.add_argument("index", type=INDEX, metavar="INDEX", help="its place among the queued, from 0")
     mv.set_defaults(func=cmd_move)
@@ -61,6 +63,18 @@ def _answer(r: Any, what: str) -> Any:
     return r.json()
 
 
+@contextlib.contextmanager
+def _acting(args: argparse.Namespace, command: str) -> Iterator[tuple[Any, dict[str, str]]]:
+    """The server and the headers a write sends: who acts, and with --force the lease taken."""
+    who = server.operator(command)
+    with server.connect(args.url, command) as http:
+        if getattr(args, "force", False):
+            with server.leased(http, who, force=True) as lease:
+                yield http, {"X-Operator": who, **lease}
+        else:
+            yield http, {"X-Operator": who}
+
+
 def _line(e: dict[str, Any]) -> str:
     run = f" run {e['run_id']}" if e.get("run_id") else ""
     why = f" ({e['detail']})" if e.get("detail") else ""
@@ -72,8 +86,11 @@ def _show_queue(q: dict[str, Any], as_json: bool) -> int:
     if as_json:
         common.emit_json(q)
         return 0
-    state = "stopped: " + q["stopped"] if q["stopped"] else "paused" if q["paused"] else "running"
-    common.echo(f"queue {state}; {q['status']}; {len(q['queued'])} queued, ETA {q['eta_s']:.0f} s")
+    state = "stopped: " + q["stopped"] if q["stopped"] else "paused" if q["paused"] else None
+    status = q["status"]  # "idle", "paused", or what it waits for
+    if state is not None and not status.startswith(state):
+        status = f"{state}; {status}"
+    common.echo(f"queue {status}; {len(q['queued'])} queued, ETA {q['eta_s']:.0f} s")
     if q["active"]:
         common.echo(_line(q["active"]))
     for e in q["queued"]:
@@ -96,8 +113,8 @@ def cmd_add(args: argparse.Namespace) -> int:
         else:
             common.echo(f"{args.file}: campaign {campaign.name!r}, {len(campaign.items)} items, {runs} runs: valid")
         return 0
-    with server.connect(args.url, "queue add") as http, server.leased(http, HOLDER) as lease:
-        added = _answer(http.post("/api/queue", headers=lease, json=campaign.model_dump(mode="json",
+    with _acting(args, "queue add") as (http, headers):
+        added = _answer(http.post("/api/queue", headers=headers, json=campaign.model_dump(mode="json",
                                                                                          exclude_unset=True)),
                         "queue")  # fmt: skip
     if args.json:
@@ -113,21 +130,22 @@ def cmd_ls(args: argparse.Namespace) -> int:
 
 
 def cmd_action(args: argparse.Namespace) -> int:
-    with server.connect(args.url, f"queue {args.action}") as http, server.leased(http, HOLDER) as lease:
-        q = _answer(http.post(f"/api/queue/{args.action}", headers=lease), f"queue {args.action}")
+    with _acting(args, f"queue {args.action}") as (http, headers):
+        q = _answer(http.post(f"/api/queue/{args.action}", headers=headers), f"queue {args.action}")
     return _show_queue(q, args.json)
 
 
 def cmd_remove(args: argparse.Namespace) -> int:
-    with server.connect(args.url, "queue remove") as http, server.leased(http, HOLDER) as lease:
-        q = _answer(http.delete(f"/api/queue/entries/{int(args.entry)}", headers=lease), "ENTRY")
+    with _acting(args, "queue remove") as (http, headers):
+        q = _answer(http.delete(f"/api/queue/entries/{int(args.entry)}", headers=headers), "ENTRY")
     return _show_queue(q, args.json)
 
 
 def cmd_move(args: argparse.Namespace) -> int:
-    with server.connect(args.url, "queue move") as http, server.leased(http, HOLDER) as lease:
+    with _acting(args, "queue move") as (http, headers):
         q = _answer(
-            http.put(f"/api/queue/entries/{int(args.entry)}", headers=lease, json={"index": int(args.index)}), "ENTRY"
+            http.put(f"/api/queue/entries/{int(args.entry)}", headers=headers, json={"index": int(args.index)}),
+            "ENTRY",
         )
     return _show_queue(q, args.json)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 from collections.abc import Iterator
 from typing import Any
 
@@ -18,6 +19,23 @@ URL = argparse.ArgumentParser(add_help=False)
 """The parent parser of a command that talks to the server: --url."""
 URL.add_argument("--url", default=None, metavar="URL",
                  help="the server (default: http://SOFTARM_HOST:SOFTARM_PORT of the settings)")  # fmt: skip
+
+FORCE = argparse.ArgumentParser(add_help=False)
+"""The parent parser of a command that takes the lease: --force."""
+FORCE.add_argument("--force", action="store_true",
+                   help="take the lease from whoever holds it (audited as a takeover)")  # fmt: skip
+
+
+def operator(command: str) -> str:
+    """Who this command acts as, for the lease and the audit log: `softarm queue (user@host)`."""
+    import getpass
+    import socket
+
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no name for this uid (a container's)
+        user = f"uid {os.getuid()}"
+    return f"softarm {command} ({user}@{socket.gethostname()})"[:64]
 
 
 def base_url(url: str | None, host: str, port: int) -> str:
@@ -66,11 +84,14 @@ def connect(url: str | None, command: str) -> Iterator[Any]:
 
 
 @contextlib.contextmanager
-def leased(http: Any, holder: str) -> Iterator[dict[str, str]]:
-    """The lease taken as `holder` for the block (released after): the X-Lease header to send."""
-    r = http.post("/api/lease", json={"holder": holder})
+def leased(http: Any, holder: str, force: bool = False) -> Iterator[dict[str, str]]:
+    """The lease taken as `holder` for the block (released after): the X-Lease header to send.
+
+    Held by someone else: one line naming them (the server's), and that --force takes it."""
+    r = http.post("/api/lease", json={"holder": holder, "force": force})
     if r.status_code != 200:
-        raise UsageError(f"lease: {detail(r)} (the panel's operator holds it: release it, or wait)")
+        hint = " (--force, audited), or wait for it" if r.status_code == 409 else ""
+        raise UsageError(f"{detail(r)}{hint}")
     lease = {"X-Lease": r.json()["lease_id"]}
     try:
         yield lease

@@ -20,7 +20,7 @@ from app.control.gains import resolve
 from app.control.layout import N_GAINS
 from app.experiments.plans import Plan, check_plan_controller, controller_of, runs_controller
 from app.experiments.runfile import new_run_id
-from app.rt import shm
+from app.rt import shm, trips
 from app.rt.commands import REASON_TEXT, Cmd, Reason, pack_gains
 from drivers.params import JointParams
 
@@ -34,6 +34,19 @@ class Ack:
     reason: str
     t_s: float
     wall_ns: int
+
+
+@dataclass(frozen=True)
+class Trip:
+    """A latched trip as the loop published it: fault code, cause name, time, and what the check saw."""
+
+    fault: int
+    cause: str
+    t_s: float
+    detail: str | None
+
+    def sentence(self) -> str:
+        return trips.sentence(self.fault, self.t_s, self.detail)
 
 
 class CommandRefusedError(RuntimeError):
@@ -52,7 +65,13 @@ class Command(NamedTuple):
 class ControlClient:
     """Talks to the control process publishing segment `name`."""
 
-    def __init__(self, name: str = shm.DEFAULT_NAME) -> None:
+    def __init__(self, name: str | None = None) -> None:
+        """The client of segment `name`; None: the settings' (SOFTARM_SEGMENT, .env), as every
+        entry point reads it."""
+        if name is None:
+            from app.settings import load_settings
+
+            name = load_settings().segment
         self.seg = shm.SegmentReader(name, writable=True)
         self.name = name
         self.lock = shm.MailboxLock(name)
@@ -75,6 +94,25 @@ class ControlClient:
 
     def fault_name(self, code: float) -> str:
         return str(self.seg.info["faults"].get(str(int(code)), f"fault {int(code)}"))
+
+    def trip(self) -> Trip | None:
+        """The latched trip (None: none): its cause, time and detail (None for the moment, under
+        100 ms, before the loop has described it)."""
+        st = self.state()
+        fault = int(st["fault"])
+        if not fault:
+            return None
+        _, text = self.seg.read_doc(shm.DOC_TRIP)
+        t_s = float(st["fault_t_s"])
+        return Trip(fault, self.fault_name(fault), t_s, trips.decode(text, fault, t_s))
+
+    def reason_text(self, reason: Reason) -> str:
+        """A refusal in words; a tripped loop's names its trip and how to reset it."""
+        if reason != Reason.TRIPPED:
+            return REASON_TEXT[reason]
+        trip = self.trip()
+        what = f" ({trip.sentence()})" if trip is not None else ""
+        return f"{REASON_TEXT[reason]}{what}: {trips.HOW_TO_RESET}"
 
     # -- commands ------------------------------------------------------------------------
 
@@ -116,7 +154,7 @@ class ControlClient:
                 return Ack(
                     seq,
                     status == shm.AckStatus.APPLIED,
-                    REASON_TEXT[reason],
+                    self.reason_text(reason),
                     float(ack[shm.AckWord.T_S]),
                     int(ack[shm.AckWord.WALL_NS]),
                 )

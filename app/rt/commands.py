@@ -56,7 +56,7 @@ class Reason(enum.IntEnum):
 REASON_TEXT: dict[Reason, str] = {
     Reason.NONE: "",
     Reason.UNKNOWN_COMMAND: "unknown command",
-    Reason.TRIPPED: "tripped: reset first",
+    Reason.TRIPPED: "tripped",  # the client adds which trip and how to reset (ControlClient.reason_text)
     Reason.INVALID_VALUE: "invalid value",
     Reason.NOT_SIMULATOR: "only on the simulator",
     Reason.PLAN_RUNNING: "a plan is running",

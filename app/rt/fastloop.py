@@ -70,6 +70,7 @@ class Ev(enum.IntFlag):
     END = 8  # the requested number of ticks ran
     RECORDER = 16  # faster than real time: the recorder is more than half the ring behind
     SIGNAL = 32  # a signal arrived (Python's handler runs on return) or the supervisor is gone
+    TRIP = 64  # at 10 Hz: a trip latched since the last look (Python describes it: app/rt/trips.py)
 
 
 @enum.unique
@@ -101,6 +102,7 @@ class LI(enum.IntEnum):
     TICK_END = 22  # when the last tick's own work ended, ns
     SERVICED = 23  # 1: Python ran after the last tick (its time counts as service, not compute)
     RTT_SEEN = 24  # the link's round trips recorded in the histogram so far (its RTT_COUNT then)
+    TRIP_TOLD = 25  # 1 once the latched trip was handed to Python (Ev.TRIP); 0 while untripped
 
 
 N_LI = len(LI)
@@ -108,6 +110,7 @@ N_LI = len(LI)
 # The events as plain ints for compiled code (numba does not compile IntFlag members).
 _EV_COMMAND, _EV_PLAN, _EV_STATS = int(Ev.COMMAND), int(Ev.PLAN), int(Ev.STATS)
 _EV_END, _EV_RECORDER, _EV_SIGNAL = int(Ev.END), int(Ev.RECORDER), int(Ev.SIGNAL)
+_EV_TRIP = int(Ev.TRIP)
 
 
 @enum.unique
@@ -380,12 +383,17 @@ def control(tv: Tick, status: int, t: float, dt: float, inertia: float) -> float
 @jit
 def finish_tick(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
     """tick_end, and at its 10 Hz a look for what only Python can handle (a signal, the supervisor
-    gone); the events a compiled loop returns for (0: go on)."""
+    gone, a trip to describe); the events a compiled loop returns for (0: go on)."""
     ev = tick_end(li, lf, tv, seg)
     if ev & _EV_STATS:
         ev &= ~_EV_STATS
         if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):
             ev |= _EV_SIGNAL
+        if tv.cs[C.FAULT] == 0.0:
+            li[LI.TRIP_TOLD] = 0
+        elif li[LI.TRIP_TOLD] == 0:
+            li[LI.TRIP_TOLD] = 1
+            ev |= _EV_TRIP
     return ev
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import hashlib
 import json
 import logging
 import os
@@ -51,6 +52,13 @@ def segment_lock_path(name: str, role: str) -> Path:
 
 def rig_lock_path(rig: str) -> Path:
     return lock_dir() / f"rig-{rig}"
+
+
+def data_lock_path(data_dir: str | Path) -> Path:
+    """The lock of a data directory's one server, keyed by its resolved path (a symlink or a
+    relative spelling of the same directory is the same key)."""
+    real = os.path.realpath(data_dir)
+    return lock_dir() / f"data-{hashlib.sha1(real.encode()).hexdigest()[:16]}"
 
 
 def rig_key(testbed_addr: str) -> str:
@@ -242,6 +250,30 @@ def rig_busy(rig: str, h: Holder) -> UsageError:
                       f"{_stop_hint(h, '')} first")  # fmt: skip
 
 
+def data_busy(data_dir: str, h: Holder) -> UsageError:
+    return UsageError(f"--data-dir {data_dir}: served by {h.describe()}; one data directory has one server "
+                      f"(its queue, runs and calibrations are that server's): "
+                      f"{_stop_hint(h, 'give this one another --data-dir')}")  # fmt: skip
+
+
+def claim_data_dir(data_dir: str, port: int) -> Lock | None:
+    """What a lone API server (`softarm api`) holds for its lifetime: its data directory.
+
+    None when this process's parent, a `softarm run`/`serve`, holds it already (it claimed it for
+    its API server); UsageError (nothing taken) when another server serves the directory.
+    """
+    prune()
+    path = data_lock_path(data_dir)
+    h = holder_of(path)
+    if h is not None and h.pid == os.getppid():
+        return None
+    me = Holder(pid=os.getpid(), role="api", cmdline=own_cmdline(), ports={"SOFTARM_PORT": port}, data_dir=data_dir)
+    got = Lock.acquire(path, me)
+    if isinstance(got, Holder):
+        raise data_busy(data_dir, got)
+    return got
+
+
 def live_writer(name: str) -> Holder | None:
     """The live control process writing segment `name`, even one that holds no lock (older code).
 
@@ -322,11 +354,15 @@ def release_all(locks: list[Lock]) -> None:
     locks.clear()
 
 
-def claim_supervisor(name: str, ports: dict[str, tuple[str, int]], rig: str | None = None, data_dir: str = "") -> Lock:
-    """What `softarm run`/`serve` holds for its lifetime: its segment, checked free with its ports and rig.
+def claim_supervisor(
+    name: str, ports: dict[str, tuple[str, int]], rig: str | None = None, data_dir: str = ""
+) -> list[Lock]:
+    """What `softarm run`/`serve` holds for its lifetime: its segment and (with an API server, a
+    SOFTARM_PORT in `ports`) its data directory, checked free with its ports and rig.
 
     `ports` maps each setting (SOFTARM_PORT, ...) to the (host, port) a child will listen on.
-    Refuses (UsageError, nothing taken, nothing changed) when any of them is taken.
+    Refuses (UsageError, nothing taken, nothing changed) when any of them is taken: a second
+    server on one data directory would accept campaigns the first one's queue then runs.
     """
     prune()
     me = Holder(pid=os.getpid(), role=SUPERVISOR, cmdline=own_cmdline(), segment=name,
@@ -334,11 +370,17 @@ def claim_supervisor(name: str, ports: dict[str, tuple[str, int]], rig: str | No
     got = Lock.acquire(segment_lock_path(name, SUPERVISOR), me)
     if isinstance(got, Holder):
         raise segment_busy(name, got)
+    held = [got]
     try:
         children = (holder_of(segment_lock_path(name, role)) for role in (CONTROL, RECORDER))
         for h in (*children, live_writer(name)):
             if h is not None:
                 raise segment_busy(name, h)
+        if data_dir and "SOFTARM_PORT" in ports:
+            data = Lock.acquire(data_lock_path(data_dir), me)
+            if isinstance(data, Holder):
+                raise data_busy(data_dir, data)
+            held.append(data)
         for setting, (host, port) in ports.items():
             check_port_free(setting, host, port)
         if rig:
@@ -346,9 +388,9 @@ def claim_supervisor(name: str, ports: dict[str, tuple[str, int]], rig: str | No
             if h is not None:
                 raise rig_busy(rig, h)
     except BaseException:
-        got.release()
+        release_all(held)
         raise
-    return got
+    return held
 
 
 # -- ports -------------------------------------------------------------------------------

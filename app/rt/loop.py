@@ -44,7 +44,7 @@ from app.experiments.program import (
     plan_law,
     reference_at,
 )
-from app.rt import fastloop, lifeline, locks, shm
+from app.rt import fastloop, lifeline, locks, shm, trips
 from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.fastloop import LF, LI, Ev
@@ -182,6 +182,7 @@ class ControlLoop:
         self._wake_w: int | None = None  # the signal wake-up pipe's write end while run() runs
         self._configured = False  # the driver configured (run() brings it up: see open)
         self._active = False  # ...and activated
+        self._described: tuple[int, float] = (0, 0.0)  # the trip last described (_describe_trip)
 
     # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
 
@@ -316,8 +317,8 @@ class ControlLoop:
                              np.random.default_rng(0), seg)  # fmt: skip
         if self.caps.compiled_link is not None:  # a link with no socket: every read is an ERROR
             li[LI.K] = 0
-            trips = np.zeros(len(self.caps.compiled_link.link_fault_kinds), dtype=np.int64)
-            fastloop.run_link(li, lf, tv, new_link(8, 2, 1, 1.0), trips, seg)
+            link_trips = np.zeros(len(self.caps.compiled_link.link_fault_kinds), dtype=np.int64)
+            fastloop.run_link(li, lf, tv, new_link(8, 2, 1, 1.0), link_trips, seg)
 
     def stats_snapshot(self) -> dict[str, float]:
         """The statistics as last published (shm.STATS_FIELDS by name), from the loop's own buffer."""
@@ -447,6 +448,8 @@ class ControlLoop:
         finally:
             fastloop.tick_done(li, self.hists, self._stats_buf)
             self._publish_stats()
+            if self.cs[C.FAULT] != 0.0:
+                self._describe_trip()  # a trip in the last ticks of a run
 
     def _tick_vectors(self) -> fastloop.Tick:
         """The tick's vectors for the compiled code (the loop's own arrays, by reference)."""
@@ -476,12 +479,12 @@ class ControlLoop:
     def _run_link(self, driver: RunsCompiledLink) -> None:
         """The testbed: the whole loop in machine code, its link's I/O included; Python only for
         the events it returns."""
-        trips = np.array([int(TRIP_FOR[kind]) for kind in driver.link_fault_kinds], dtype=np.int64)
+        link_trips = np.array([int(TRIP_FOR[kind]) for kind in driver.link_fault_kinds], dtype=np.int64)
         tv, seg = self._tick_vectors(), self._segment()
         while not self._stop:
             link = driver.compiled_link()
             assert isinstance(link, Link)
-            ev = fastloop.run_link(self.li, self.lf, tv, link, trips, seg)
+            ev = fastloop.run_link(self.li, self.lf, tv, link, link_trips, seg)
             if ev & Ev.END:
                 break
             self._service(ev)
@@ -530,7 +533,7 @@ class ControlLoop:
     def _service(self, ev: int) -> None:
         """What Python does between two ticks: commands, a plan's events, the lifeline; a signal's
         handler has run by now (the interpreter ran it on the compiled loop's return)."""
-        if ev & (Ev.COMMAND | Ev.PLAN | Ev.RECORDER):
+        if ev & (Ev.COMMAND | Ev.PLAN | Ev.RECORDER | Ev.TRIP):
             self.li[LI.SERVICED] = 1  # this time is the loop's service (published apart from compute)
         t = (self.ticks - 1) * self.dt  # the tick just run
         if ev & Ev.COMMAND:
@@ -544,6 +547,8 @@ class ControlLoop:
             self._wait_for_recorder(self.writer, self.writer.capacity // 2)
         if ev & Ev.STATS and self.caps.link_counters is not None:
             self._publish_stats()  # the link's counters are Python's to read
+        if self.cs[C.FAULT] != 0.0:
+            self._describe_trip()
         if ev & (Ev.STATS | Ev.SIGNAL) and lifeline.orphaned(self.parent_pid):
             log.warning("the supervisor (pid %s) is gone: stopping", self.parent_pid)
             self._stop = True
@@ -597,6 +602,24 @@ class ControlLoop:
         )  # fmt: skip
         if self.hw.write(t, self.dt, dp) == _ERROR:
             trip(self.cs, int(Fault.DRIVER), t)
+
+    def _describe_trip(self) -> None:
+        """Say once what the latched trip is (shm.DOC_TRIP, and a warning in the log): the cause,
+        its threshold, and the driver's own words for a trip its ERROR caused."""
+        fault, t = int(self.cs[C.FAULT]), float(self.cs[C.FAULT_T])
+        if (fault, t) == self._described:
+            return
+        self._described = (fault, t)
+        detail = None
+        reports, explains = self.caps.faults, self.caps.explains
+        if reports is not None and explains is not None:
+            kind = reports.fault_kind
+            if kind != FaultKind.NONE and int(TRIP_FOR[kind]) == fault:
+                detail = explains.fault_detail
+        text = trips.describe(fault, self.m, self.supcfg, detail, self.hw.simulated)
+        if self.writer is not None:
+            self.writer.write_doc(shm.DOC_TRIP, trips.encode(fault, t, text))
+        log.warning("tripped: %s", trips.sentence(fault, t, text))
 
     def _driver_fault(self, t: float) -> None:
         """Name a driver's ERROR by the kind it reports: a link that timed out is a sensor timeout."""
@@ -754,6 +777,7 @@ class ControlLoop:
             return Reason.NONE
         if kind == Cmd.RESET:
             reset_fault(self.cs)
+            self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
             reset_supervisor(self.sup)
             self.controller = PRESET_NAMES.index("off")
             self.ref[:] = 0.0

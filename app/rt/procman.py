@@ -84,7 +84,7 @@ class Supervisor:
     isolate_rt_cpu: bool = False  # keep the readers (and this process) off the loop's CPU
     _stop: bool = False
     _all_cpus: set[int] = field(default_factory=lambda: set(os.sched_getaffinity(0)))
-    _claim: locks.Lock | None = None
+    _claim: list[locks.Lock] | None = None
     _control_pids: set[int] = field(default_factory=set)  # every control child's pid: whose segment is ours
 
     def __post_init__(self) -> None:
@@ -128,9 +128,9 @@ class Supervisor:
         self._claim = locks.claim_supervisor(self.segment, ports, rig, str(s.data_root))
 
     def release(self) -> None:
-        """Give the segment up (after shutdown)."""
+        """Give the segment and the data directory up (after shutdown)."""
         if self._claim is not None:
-            self._claim.release()
+            locks.release_all(self._claim)
             self._claim = None
 
     # -- children ------------------------------------------------------------------------

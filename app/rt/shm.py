@@ -49,7 +49,7 @@ from app.errors import UsageError, safe_echo
 log = logging.getLogger(__name__)
 
 MAGIC = b"SOFTARM\x00"
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 """2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains; 4: gains
 vectors of 32 words (the adaptive law's estimator settings); 5: the samples carry the adaptive
 law's estimate (two channels)."""
@@ -225,7 +225,8 @@ class AckStatus(enum.IntEnum):
 # Documents the loop publishes for readers (JSON text): seq and length, then the bytes.
 DOC_PLANT = 0  # the driver's parameters (the simulator's plant)
 DOC_MODEL = 1  # the controller-side model in force and the calibration profile it came from
-N_DOCS = 2
+DOC_TRIP = 2  # the latched trip in words (app/rt/trips.py): its fault, time and detail
+N_DOCS = 3
 DOC_BYTES = 8192
 
 # Every preset's current gains (the loop keeps one vector per preset), and the active vector.

@@ -43,8 +43,9 @@ def take(body: LeaseCreate, _: TokenDep, services: ServicesDep, lease_id: LeaseH
 
 @router.delete("")
 def release(_: TokenDep, services: ServicesDep, lease_id: LeaseHeader) -> Ok:
-    if lease_id is None or not services.leases.release(lease_id):
+    held = services.leases.check(lease_id)
+    if held is None or lease_id is None or not services.leases.release(lease_id):
         raise HTTPException(status_code=403, detail="X-Lease: not the current lease")
-    services.audit.record("lease", "lease.release", {}, "applied")
+    services.audit.record(held.holder, "lease.release", {}, "applied")
     services.events.publish("lease", holder=None)
     return Ok(detail="released")

@@ -1,7 +1,10 @@
 """The experiment queue: campaigns added, paused, resumed, aborted, reordered; their history and results.
 
-Writes need the lease and are audited like every command; each change is a `queue` event. The
-runner (backend/queue.py) starts the entries; these routes only change what it reads.
+Who may act: anyone with the token while the lease is free or the queue's runner holds it (its
+lease is nobody's), the holder of the current lease, and no one else, except that a pause and an
+abort are never refused (like the e-stop: whoever sees a campaign go wrong can stop it). Every
+change is audited with who made it (the lease's holder, else the X-Operator name) and is a
+`queue` event. The runner (backend/queue.py) starts the entries; these routes only change what it reads.
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from app.campaigns.model import Campaign, parse_campaign_text
 from app.campaigns.store import FINISHED
 from app.campaigns.summary import campaign_summary
 from app.errors import one_line
-from backend.deps import LeaseDep, ServicesDep, TokenDep
+from app.rt.trips import HOW_TO_RESET
+from backend.deps import Actor, ActorDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
 from backend.queue import QueueRunner
 from backend.schemas import (
@@ -52,25 +56,28 @@ def queue(_: TokenDep, services: ServicesDep) -> QueuePublic:
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
-async def add(body: Campaign, lease: LeaseDep, services: ServicesDep) -> CampaignAdded:
+async def add(body: Campaign, actor: ActorDep, services: ServicesDep) -> CampaignAdded:
     """Queue a campaign (every item × repeat) after what is queued. Refused whole, nothing queued,
-    when an item's gains are unstable by the analysis (409 naming the item) unless its `force`."""
-    return await _add(services, lease.holder, lease.lease_id, body)
+    when an item's gains are unstable by the analysis (409 naming the item) unless its `force`,
+    or while another operator holds the lease (409)."""
+    return await _add(services, actor, body)
 
 
 @router.post("/file", status_code=status.HTTP_201_CREATED)
-async def add_file(body: CampaignFile, lease: LeaseDep, services: ServicesDep) -> CampaignAdded:
+async def add_file(body: CampaignFile, actor: ActorDep, services: ServicesDep) -> CampaignAdded:
     """Queue a campaign file's text (YAML or JSON, as `softarm queue add` reads it): the panel's
     file picker. 422 with one line naming the file's problem or items.N.field; nothing queued."""
     try:
         campaign = parse_campaign_text(body.text, body.filename, json_only=body.filename.lower().endswith(".json"))
     except ValueError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
-    return await _add(services, lease.holder, lease.lease_id, campaign)
+    return await _add(services, actor, campaign)
 
 
-async def _add(services: ServicesDep, holder: str, lease_id: str, body: Campaign) -> CampaignAdded:
+async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignAdded:
     runner = _runner(services)
+    actor.require_lease_free()
+    holder = actor.who
     client = services.link.peek()
     request = body.model_dump(mode="json")
     for i, item in enumerate(body.items):
@@ -100,7 +107,7 @@ async def _add(services: ServicesDep, holder: str, lease_id: str, body: Campaign
             raise HTTPException(status_code=exc.status_code, detail=detail) from None
     campaign_id, entries = await asyncio.to_thread(runner.store.add, body, holder)  # 10 000 rows: off the loop
     runner.store.set_state(allowed_by=holder)
-    runner.allow(lease_id)
+    runner.allow(actor.lease.lease_id if actor.lease is not None else None)
     added = {"campaign_id": campaign_id, "name": body.name, "entries": len(entries)}
     services.audit.record(holder, "queue.add", added, "applied")
     runner.publish("added", campaign_id=campaign_id)
@@ -110,76 +117,84 @@ async def _add(services: ServicesDep, holder: str, lease_id: str, body: Campaign
 
 
 @router.post("/pause")
-def pause(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
-    """Start no new entry (the running one finishes)."""
+def pause(actor: ActorDep, services: ServicesDep) -> QueuePublic:
+    """Start no new entry (the running one finishes). Never refused for the lease."""
     runner = _runner(services)
     runner.store.set_state(paused=True)
-    services.audit.record(lease.holder, "queue.pause", {}, "applied")
+    services.audit.record(actor.who, "queue.pause", {}, "applied")
     runner.publish("paused")
     return _public(services)
 
 
 @router.post("/resume")
-def resume(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
-    """Go on with the next entry: clears a pause and a latched stop; 409 while the loop is tripped."""
+def resume(actor: ActorDep, services: ServicesDep) -> QueuePublic:
+    """Go on with the next entry: clears a pause and a latched stop; 409 while the loop is tripped
+    (naming the trip) or another operator holds the lease."""
     runner = _runner(services)
+    actor.require_lease_free()
     client = services.link.peek()
-    if client is not None and client.seg.writer_alive(1.0) and client.state()["fault"]:
-        raise HTTPException(status_code=409, detail="queue: the loop is tripped; reset it, then resume")
+    trip = client.trip() if client is not None and client.seg.writer_alive(1.0) else None
+    if trip is not None:
+        raise HTTPException(status_code=409, detail=f"queue: the loop is tripped ({trip.sentence()}); "
+                                                    f"{HOW_TO_RESET}, then resume")  # fmt: skip
     was = runner.store.state()
-    runner.store.set_state(paused=False, stopped=None, allowed_by=lease.holder)
-    runner.allow(lease.lease_id)
-    services.audit.record(lease.holder, "queue.resume", {"stopped": was.stopped, "paused": was.paused}, "applied")
+    runner.store.set_state(paused=False, stopped=None, allowed_by=actor.who)
+    runner.allow(actor.lease.lease_id if actor.lease is not None else None)
+    services.audit.record(actor.who, "queue.resume", {"stopped": was.stopped, "paused": was.paused}, "applied")
     runner.publish("resumed")
     return _public(services)
 
 
 @router.post("/abort")
-def abort(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
-    """Abort the running entry's run (kept, marked aborted); the queue stops until resumed."""
+def abort(actor: ActorDep, services: ServicesDep) -> QueuePublic:
+    """Abort the running entry's run (kept, marked aborted); the queue stops until resumed. Never
+    refused for the lease: like the e-stop, whoever can see may stop."""
     runner = _runner(services)
-    entry = runner.request_abort(f"aborted by {lease.holder}")
+    entry = runner.request_abort(f"aborted by {actor.who}")
     if entry is None:
         raise HTTPException(status_code=409, detail="queue: no entry is running")
-    services.audit.record(lease.holder, "queue.abort", {"entry_id": entry.entry_id, "run_id": entry.run_id}, "applied")
+    services.audit.record(actor.who, "queue.abort", {"entry_id": entry.entry_id, "run_id": entry.run_id}, "applied")
     runner.publish("aborting", entry)
     return _public(services)
 
 
 @router.post("/clear")
-def clear(lease: LeaseDep, services: ServicesDep) -> QueuePublic:
+def clear(actor: ActorDep, services: ServicesDep) -> QueuePublic:
     """Remove every queued entry (kept in the history as removed); the running one goes on."""
     runner = _runner(services)
+    actor.require_lease_free()
     n = runner.store.clear()
-    services.audit.record(lease.holder, "queue.clear", {"removed": n}, "applied")
+    services.audit.record(actor.who, "queue.clear", {"removed": n}, "applied")
     runner.publish("cleared", removed=n)
     return _public(services)
 
 
 @router.delete("/entries/{entry_id}")
-def remove(lease: LeaseDep, services: ServicesDep, entry_id: int = EntryId) -> QueuePublic:
+def remove(actor: ActorDep, services: ServicesDep, entry_id: int = EntryId) -> QueuePublic:
     """Take a queued entry out; 404 for none, 409 for one not queued (running or finished)."""
     runner = _runner(services)
     entry = runner.store.get(entry_id)
     if entry is None:
         raise HTTPException(status_code=404, detail=f"entry_id: no entry {entry_id}")
+    actor.require_lease_free()
     if not runner.store.remove(entry_id):
         raise HTTPException(status_code=409, detail=f"entry_id: entry {entry_id} is {entry.status}, not queued")
-    services.audit.record(lease.holder, "queue.remove", {"entry_id": entry_id}, "applied")
+    services.audit.record(actor.who, "queue.remove", {"entry_id": entry_id}, "applied")
     runner.publish("removed", runner.store.get(entry_id))
     return _public(services)
 
 
 @router.put("/entries/{entry_id}")
-def move(body: QueueMove, lease: LeaseDep, services: ServicesDep, entry_id: int = EntryId) -> QueuePublic:
+def move(body: QueueMove, actor: ActorDep, services: ServicesDep, entry_id: int = EntryId) -> QueuePublic:
     """Move a queued entry to `index` among the queued (0: next)."""
     runner = _runner(services)
     entry = runner.store.get(entry_id)
     if entry is None:
         raise HTTPException(status_code=404, detail=f"entry_id: no entry {entry_id}")
+    actor.require_lease_free()
     if not runner.store.move(entry_id, body.index):
         raise HTTPException(status_code=409, detail=f"entry_id: entry {entry_id} is {entry.status}, not queued")
-    services.audit.record(lease.holder, "queue.move", {"entry_id": entry_id, "index": body.index}, "applied")
+    services.audit.record(actor.who, "queue.move", {"entry_id": entry_id, "index": body.index}, "applied")
     runner.publish("moved", runner.store.get(entry_id))
     return _public(services)
 

@@ -7,7 +7,7 @@ from fastapi import APIRouter, HTTPException, Query
 from app.rt.client import Command
 from app.rt.commands import Cmd
 from backend.commands import audited
-from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.deps import ActorDep, ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.schemas import ERRORS, AuditEntry, HealthPublic, Ok, PlantUpdate, StatePublic
 from backend.status import health_of, state_of
 
@@ -30,10 +30,10 @@ def state(_: TokenDep, client: ControlDep) -> StatePublic:
 
 
 @router.post("/estop")
-async def estop(who: TokenDep, services: ServicesDep, client: ControlDep) -> Ok:
-    """Emergency stop: needs the token, not the lease (anyone who can see can stop)."""
-    lease = services.leases.current()
-    name = lease.holder if lease is not None else f"token ({who})"
+async def estop(actor: ActorDep, services: ServicesDep, client: ControlDep) -> Ok:
+    """Emergency stop: needs the token, not the lease (anyone who can see can stop); audited as the
+    caller (its lease's holder, else its X-Operator name)."""
+    name = actor.who
     await audited(services, name, "estop", {}, client, lambda: Command(Cmd.ESTOP))
     services.events.publish("estop", who=name)
     return Ok(detail="tripped: the joint ramps to the safe state")

@@ -8,7 +8,7 @@ from typing import Literal
 
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
-from backend.deps import WS_CLOSE_UNAUTHORIZED, authorized
+from backend.deps import WS_CLOSE_UNAUTHORIZED, authorized, close_with
 from backend.telemetry import decimate_minmax, encode_binary, encode_json, frame_rows
 
 router = APIRouter(tags=["websockets"])
@@ -23,7 +23,7 @@ async def telemetry(
 ) -> None:
     """Frames of every sample since the last frame, at rate_hz; a slow client loses old samples."""
     if not authorized(ws):
-        await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason="token: missing or wrong")
+        await close_with(ws, WS_CLOSE_UNAUTHORIZED, "token: missing or wrong")
         return
     await ws.accept()
     hub = ws.app.state.hub
@@ -71,7 +71,7 @@ async def telemetry(
 async def events(ws: WebSocket) -> None:
     """Mode and gain changes, trips, runs started/progress/finished, lease changes."""
     if not authorized(ws):
-        await ws.close(code=WS_CLOSE_UNAUTHORIZED, reason="token: missing or wrong")
+        await close_with(ws, WS_CLOSE_UNAUTHORIZED, "token: missing or wrong")
         return
     await ws.accept()
     bus = ws.app.state.services.events

@@ -158,7 +158,12 @@ connectEvents({
   onClose: (code) => (code === 4401 ? showTokenNeeded() : showServerHealth(null)),
   onEvent: (ev) => {
     if (ev.type === "state") showState(ev as unknown as Answer<Schemas["StatePublic"]>);
-    if (ev.type === "trip") showTrip({ cause: String(ev.cause), t_s: Number(ev.t_s) }); // at once, not at the next state
+    if (ev.type === "trip")
+      showTrip({
+        cause: String(ev.cause),
+        t_s: Number(ev.t_s),
+        detail: typeof ev.detail === "string" ? ev.detail : null,
+      }); // at once, not at the next state
     if (ev.type === "reset") showTrip(null);
     if (ev.type === "health") showServerHealth(ev as unknown as Answer<Schemas["HealthPublic"]>);
     if (ev.type === "control" && ev.alive) {

@@ -42,7 +42,8 @@ export function showTrip(trip: Schemas["Trip"] | null | undefined): void {
   document.body.classList.toggle("tripped", Boolean(trip));
   if (trip)
     byId("trip-text").textContent =
-      `TRIPPED: ${trip.cause} at t = ${fmt(trip.t_s, 3, "s")} — the joint is in the safe state (Δp ramped to 0). Reset clears the latch.`;
+      `TRIPPED: ${trip.cause} at t = ${fmt(trip.t_s, 3, "s")}${trip.detail ? `: ${trip.detail}` : ""} — the joint is ` +
+      "in the safe state (Δp ramped to 0). Reset clears the latch.";
 }
 
 /** What the loop's figures cover: steady state once the start-up's first ticks are past (their

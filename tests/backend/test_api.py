@@ -392,6 +392,21 @@ def test_estop_needs_only_the_token_and_reset_needs_the_lease(api: TestClient) -
     assert ("estop", "applied") in actions and ("mode", "refused") in actions and ("reset", "applied") in actions
 
 
+def test_the_estop_is_audited_as_its_sender_not_as_the_lease_holder(api: TestClient) -> None:
+    """Another's lease does not make the e-stop theirs: X-Operator names who pressed it; a bad name
+    is 422 naming the header, and nothing is stopped."""
+    lease_headers(api, "alice")
+    r = api.post("/api/estop", headers={**AUTH, "X-Operator": "x" * 65})
+    assert r.status_code == 422 and r.json()["detail"].startswith("X-Operator: 1 to 64 printable characters")
+    assert api.get("/api/state", headers=AUTH).json()["trip"] is None
+    assert api.post("/api/estop", headers={**AUTH, "X-Operator": "bob at the rig"}).status_code == 200
+    entry = next(e for e in api.get("/api/audit", headers=AUTH).json() if e["action"] == "estop")
+    assert entry["who"] == "bob at the rig"
+    assert api.post("/api/estop", headers=AUTH).status_code == 200
+    entry = next(e for e in api.get("/api/audit", headers=AUTH).json() if e["action"] == "estop")
+    assert entry["who"] == "token (bearer)"
+
+
 def test_plant_on_the_simulator(api: TestClient) -> None:
     h = lease_headers(api)
     assert api.put("/api/plant", headers=h, json={"load_kg": 0.8}).status_code == 200

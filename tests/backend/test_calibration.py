@@ -145,3 +145,20 @@ def test_a_profile_fit_is_served_as_its_model_against_its_runs(api: TestClient, 
     assert damaged.status_code == 200 and damaged.json()["runs"] == []
     missing = damaged.json()["missing"]
     assert "p1_kgcm2 differ in length" in missing[0] and "t_s is not finite and increasing" in missing[1]
+
+
+@pytest.mark.parametrize(("field", "value"), [("quick", "yes"), ("apply", 1), ("quick", "true")])
+def test_a_sequence_takes_booleans_only_as_booleans(api: TestClient, field: str, value: object) -> None:
+    """One strictness for booleans across the API (`force` at /api/lease refuses "yes" too)."""
+    r = api.post("/api/calibration/sequence", headers=lease_headers(api), json={field: value})
+    assert r.status_code == 422 and r.json()["detail"].startswith(field), r.text
+    assert api.get("/api/calibration/sequence", headers=AUTH).json()["status"] == "idle"
+
+
+def test_a_sequence_is_refused_while_tripped_naming_the_trip(api: TestClient) -> None:
+    h = lease_headers(api)
+    assert api.post("/api/estop", headers=h).status_code == 200
+    r = api.post("/api/calibration/sequence", headers=h, json={"quick": True})
+    assert r.status_code == 409, r.text
+    assert r.json()["detail"].startswith("calibration: tripped (estop at ") and "softarm reset" in r.json()["detail"]
+    assert api.get("/api/calibration/sequence", headers=AUTH).json()["status"] == "idle"  # nothing started

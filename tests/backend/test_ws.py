@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -145,3 +146,42 @@ def test_the_panels_state_health_and_lease_lapse_come_as_events(segment: str, da
             assert all(a != b for a, b in itertools.pairwise(shown)), shown
         lease = client.post("/api/lease", headers=AUTH, json={"holder": "cleanup", "force": True}).json()["lease_id"]
         client.put("/api/setpoint", headers={**AUTH, "X-Lease": lease}, json={"angle_rad": 0.0})
+
+
+@pytest.mark.parametrize(
+    ("query", "code", "named"),
+    [
+        ("rate_hz=0", 4422, "rate_hz"),
+        ("rate_hz=1e400", 4422, "rate_hz"),
+        ("rate_hz=nan", 4422, "rate_hz"),
+        ("format=xml", 4422, "format"),
+        ("max_samples=-1", 4422, "max_samples"),
+        ("", 4401, "token"),
+        ("token=wrong", 4401, "token"),
+    ],
+)
+def test_a_real_client_sees_the_documented_close_code_and_reason(
+    served_app: str, query: str, code: int, named: str
+) -> None:
+    """Over real sockets (uvicorn, a WebSocket client), not the in-process client: a refusal before
+    the handshake's accept would be a bare HTTP 403; each is a close code with its one-line reason."""
+    import websockets.sync.client
+    from websockets.exceptions import ConnectionClosed
+
+    token = "" if "token" in query or named == "token" else f"token={TOKEN}&"
+    for path in ("/ws/telemetry",) if named != "token" else ("/ws/telemetry", "/ws/events"):
+        url = f"{served_app}{path}?{token}{query}"
+        with websockets.sync.client.connect(url, open_timeout=10) as ws, pytest.raises(ConnectionClosed) as exc:
+            ws.recv(timeout=10)
+        assert exc.value.rcvd is not None and exc.value.rcvd.code == code, (path, exc.value)
+        assert exc.value.rcvd.reason.startswith(named), exc.value.rcvd.reason
+
+
+@pytest.fixture(scope="module")
+def served_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """The API server under uvicorn (no control process needed for a refused handshake)."""
+    from tests.system.procs import ServedApp
+
+    data = tmp_path_factory.mktemp("ws") / "data"
+    with ServedApp(create_app(Settings(segment="softarm-ws-none", token=TOKEN, data_dir=data))) as app:
+        yield app.url.replace("http://", "ws://")

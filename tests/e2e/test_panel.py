@@ -461,6 +461,7 @@ def test_estop_shows_the_trip_banner_and_reset_clears_it(page: Page, server: str
     page.locator("body").press("Escape")
     expect(page.locator("#trip")).to_be_visible(timeout=5_000)
     expect(page.locator("#trip-text")).to_contain_text("estop")
+    expect(page.locator("#trip-text")).to_contain_text("an emergency stop was commanded")  # what tripped, in words
     assert api(server, "/api/state")["trip"]["cause"] == "estop"
     shot(page, "06-tripped")
     page.click("#trip-reset")

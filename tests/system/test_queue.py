@@ -312,3 +312,90 @@ def _up(url: str) -> bool:
         return httpx.get(f"{url}/api/health", headers=AUTH, timeout=2.0).json().get("control_alive") is True
     except (httpx.HTTPError, ValueError):
         return False
+
+
+def _audit(url: str, limit: int = 30) -> list[dict[str, Any]]:
+    return httpx.get(f"{url}/api/audit", headers=AUTH, params={"limit": limit}).json()
+
+
+def test_an_operator_can_always_pause_and_abort_what_the_queue_runs(
+    served: tuple[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """While a campaign runs under the queue's own lease, the CLI pauses it without taking a lease;
+    another operator's lease refuses the changes (one line naming them and --force) but never a
+    pause or an abort; --force takes the lease; the audit log names who did each."""
+    url, _ = served
+    monkeypatch.setenv("SOFTARM_TOKEN", TOKEN)
+    f = tmp_path / "long.yaml"
+    f.write_text("name: long\nitems:\n  - {plan: {kind: sine, duration_s: 60}, controller: pi-mbpi, repeat: 3,"
+                 " settle_s: 0.1}\n")  # fmt: skip
+    capsys.readouterr()
+    assert cli.main(["queue", "add", str(f), "--url", url, "--json"]) == 0
+    cid = json.loads(capsys.readouterr().out)["campaign_id"]
+    first = wait_for(lambda: (a := _queue(url)["active"]) is not None and a["status"] == "running" and a)
+    assert httpx.get(f"{url}/api/lease", headers=AUTH).json()["holder"] == "queue"
+    assert cli.main(["queue", "pause", "--url", url]) == 0  # the queue's own lease is nobody's
+    assert _queue(url)["paused"]
+    for argv in (["queue", "move", "999", "0"], ["queue", "remove", "999"]):
+        assert cli.main([*argv, "--url", url]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "no entry 999" in err, err
+    alice = _lease(url, "alice")  # another operator takes the lease
+    assert cli.main(["queue", "clear", "--url", url]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "held by 'alice'" in err and "--force" in err and "lease: lease" not in err, err
+    assert len(_queue(url)["queued"]) == 2  # nothing changed
+    assert cli.main(["queue", "abort", "--url", url]) == 0  # never refused
+    capsys.readouterr()
+    done = wait_for(lambda: (h := _history(url, cid)) and h, timeout_s=30)
+    assert [(e["entry_id"], e["status"]) for e in done] == [(first["entry_id"], "aborted")]
+    assert _queue(url)["stopped"].startswith("aborted by softarm queue abort (")
+    assert httpx.get(f"{url}/api/lease", headers=AUTH).json()["holder"] == "alice"  # hers still
+    assert cli.main(["queue", "clear", "--url", url, "--force"]) == 0
+    assert _queue(url)["queued"] == []
+    entries = _audit(url)
+    acts = {(e["action"], e["who"].split(" (")[0]) for e in entries}
+    wanted = {("queue.pause", "softarm queue pause"), ("queue.abort", "softarm queue abort"),
+              ("lease.takeover", "softarm queue clear"), ("queue.clear", "softarm queue clear")}  # fmt: skip
+    assert wanted <= acts, acts
+    takeover = next(e for e in entries if e["action"] == "lease.takeover")
+    assert takeover["request"] == {"from": "alice"}
+    httpx.delete(f"{url}/api/lease", headers=alice)  # no longer hers: refused, nothing changes
+    assert httpx.get(f"{url}/api/lease", headers=AUTH).json()["held"] is False  # the CLI gave it back
+
+
+def test_status_estop_and_reset_from_the_cli(served: tuple[str, Path], monkeypatch: pytest.MonkeyPatch,
+                                             capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """The operator's buttons without a browser: the e-stop trips (the trip says what and who is in
+    the audit), a refusal while tripped names the trip and how to reset, status shows it, reset
+    clears it (leased: another's lease refuses it, --force takes it)."""
+    url, _ = served
+    monkeypatch.setenv("SOFTARM_TOKEN", TOKEN)
+    capsys.readouterr()
+    assert cli.main(["status", "--url", url]) == 0
+    out = capsys.readouterr().out
+    assert "control  up" in out and "trip     none" in out and "lease    free" in out, out
+    assert cli.main(["estop", "--url", url]) == 0
+    assert "trip: estop at t = " in capsys.readouterr().out
+    state = httpx.get(f"{url}/api/state", headers=AUTH).json()
+    assert state["trip"]["cause"] == "estop" and "emergency stop" in state["trip"]["detail"]
+    ops = _lease(url, "ops")
+    r = httpx.put(f"{url}/api/setpoint", headers=ops, json={"angle_rad": 0.1})
+    assert r.status_code == 409
+    assert "tripped (estop at " in r.json()["detail"] and "softarm reset" in r.json()["detail"], r.json()
+    assert cli.main(["status", "--url", url, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["state"]["trip"]["cause"] == "estop"
+    assert cli.main(["reset", "--url", url]) == 2  # ops holds the lease
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "held by 'ops'" in err and "--force" in err, err
+    assert httpx.get(f"{url}/api/state", headers=AUTH).json()["trip"] is not None  # nothing changed
+    assert cli.main(["reset", "--url", url, "--force"]) == 0
+    assert "cleared estop at t = " in capsys.readouterr().out
+    assert httpx.get(f"{url}/api/state", headers=AUTH).json()["trip"] is None
+    entries = _audit(url)
+    who: dict[str, str] = {}
+    for e in entries:  # newest first: each action's latest
+        who.setdefault(e["action"], e["who"])
+    assert who["estop"].startswith("softarm estop (") and who["reset"].startswith("softarm reset (")
+    trip = next(e for e in entries if e["action"] == "trip")
+    assert trip["who"] == "control loop" and trip["detail"].startswith("estop at ")

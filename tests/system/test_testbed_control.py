@@ -117,6 +117,9 @@ def test_a_dead_device_trips_within_the_timeout(stack) -> None:
     st = client.state()
     assert st["fault"] == Fault.SENSOR_TIMEOUT
     assert time.monotonic() - died < 0.5  # the link's timeout (20 ms) plus this test's polling, generously
+    # The trip says what the link saw, and where it looked (the driver's own words).
+    trip = wait_for(lambda: (t := client.trip()) is not None and t.detail is not None and t, timeout_s=2)
+    assert trip.detail == f"no sensor datagram from {emulator.addr} for more than 20 ms", trip
 
 
 def test_relay_auto_tuning_runs_on_the_testbed_path(stack) -> None:

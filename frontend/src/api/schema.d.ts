@@ -238,7 +238,8 @@ export interface paths {
         put?: never;
         /**
          * Estop
-         * @description Emergency stop: needs the token, not the lease (anyone who can see can stop).
+         * @description Emergency stop: needs the token, not the lease (anyone who can see can stop); audited as the
+         *     caller (its lease's holder, else its X-Operator name).
          */
         post: operations["estop_api_estop_post"];
         delete?: never;
@@ -388,7 +389,8 @@ export interface paths {
         /**
          * Add
          * @description Queue a campaign (every item × repeat) after what is queued. Refused whole, nothing queued,
-         *     when an item's gains are unstable by the analysis (409 naming the item) unless its `force`.
+         *     when an item's gains are unstable by the analysis (409 naming the item) unless its `force`,
+         *     or while another operator holds the lease (409).
          */
         post: operations["add_api_queue_post"];
         delete?: never;
@@ -408,7 +410,8 @@ export interface paths {
         put?: never;
         /**
          * Abort
-         * @description Abort the running entry's run (kept, marked aborted); the queue stops until resumed.
+         * @description Abort the running entry's run (kept, marked aborted); the queue stops until resumed. Never
+         *     refused for the lease: like the e-stop, whoever can see may stop.
          */
         post: operations["abort_api_queue_abort_post"];
         delete?: never;
@@ -553,7 +556,7 @@ export interface paths {
         put?: never;
         /**
          * Pause
-         * @description Start no new entry (the running one finishes).
+         * @description Start no new entry (the running one finishes). Never refused for the lease.
          */
         post: operations["pause_api_queue_pause_post"];
         delete?: never;
@@ -573,7 +576,8 @@ export interface paths {
         put?: never;
         /**
          * Resume
-         * @description Go on with the next entry: clears a pause and a latched stop; 409 while the loop is tripped.
+         * @description Go on with the next entry: clears a pause and a latched stop; 409 while the loop is tripped
+         *     (naming the trip) or another operator holds the lease.
          */
         post: operations["resume_api_queue_resume_post"];
         delete?: never;
@@ -1121,7 +1125,7 @@ export interface components {
             apply?: boolean;
             /**
              * quick
-             * @description A short sequence (about 20 s of rig time) instead of the full one (85 s).
+             * @description A short sequence (about 20 s of rig time), not the full one (85 s).
              * @default false
              */
             quick?: boolean;
@@ -2852,9 +2856,20 @@ export interface components {
         };
         /** Trip */
         Trip: {
-            /** cause */
+            /**
+             * cause
+             * @description The fault latched: sensor-timeout, driver-error, angle-limit, estop, ...
+             */
             cause: string;
-            /** t */
+            /**
+             * detail
+             * @description What the check saw, with its threshold, or the driver's own words (null for the moment, under 0.1 s, before the loop has described it).
+             */
+            detail: string | null;
+            /**
+             * t
+             * @description When, in the loop's time (s).
+             */
             t_s: number;
         };
         /**

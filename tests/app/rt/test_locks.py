@@ -63,7 +63,7 @@ def test_a_supervised_segment_refuses_any_control_process_but_its_child() -> Non
         )  # fmt: skip
         assert child.stdout.strip() == "ok", child.stderr
     finally:
-        sup.release()
+        locks.release_all(sup)
 
 
 def test_a_control_claim_holds_its_own_lock_before_it_looks_at_the_supervisors(
@@ -164,4 +164,39 @@ def test_a_port_in_use_is_refused_naming_who_listens() -> None:
         )  # fmt: skip
         assert child.returncode != 0 and f"SOFTARM_PORT {port}" in child.stderr and f"pid {os.getpid()}" in child.stderr
     finally:
-        first.release()
+        locks.release_all(first)
+
+
+def test_one_server_per_data_directory_however_it_is_spelt(tmp_path: Path) -> None:
+    """A second `softarm serve` on the data directory another serves (another segment, another
+    port) is refused in one line naming the first; a lone `softarm api` too, but not the API server
+    its own supervisor started; the directory is free again once the first lets go."""
+    data = tmp_path / "data"
+    data.mkdir()
+    (tmp_path / "alias").symlink_to(data)
+    a_port, b_port = _free_port(), _free_port()
+    first = locks.claim_supervisor(_name(), {"SOFTARM_PORT": ("127.0.0.1", a_port)}, data_dir=str(data))
+    try:
+        for spelt in (str(data), str(tmp_path / "alias"), f"{data}/../data"):
+            with pytest.raises(UsageError) as exc:
+                locks.claim_supervisor(_name(), {"SOFTARM_PORT": ("127.0.0.1", b_port)}, data_dir=spelt)
+            msg = str(exc.value)
+            assert msg.startswith(f"--data-dir {spelt}: served by") and f"kill {os.getpid()}" in msg, msg
+            assert f"SOFTARM_PORT {a_port}" in msg and "\n" not in msg
+        locks.release_all(locks.claim_supervisor(_name(), {}, data_dir=str(data)))  # no API server: no claim
+        claim = f"from app.rt import locks; print(locks.claim_data_dir({str(data)!r}, {b_port}))"
+        child = subprocess.run([sys.executable, "-c", claim], capture_output=True, text=True, timeout=60)
+        assert child.returncode == 0 and child.stdout.strip() == "None"  # its supervisor's API server
+        lone = subprocess.run([sys.executable, "-c", f"import subprocess, sys; sys.exit(subprocess.run("
+                               f"[sys.executable, '-c', {claim!r}]).returncode)"],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert lone.returncode != 0 and f"--data-dir {data}: served by" in lone.stderr  # a grandchild: refused
+    finally:
+        locks.release_all(first)
+    locks.release_all(locks.claim_supervisor(_name(), {"SOFTARM_PORT": ("127.0.0.1", b_port)}, data_dir=str(data)))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

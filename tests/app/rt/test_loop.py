@@ -271,10 +271,15 @@ def test_estop_trips_latches_and_reset_clears(rig) -> None:
     assert st["fault"] == Fault.ESTOP and st["law"] == Law.OFF and st["fault_t_s"] > 0.9
     loop.run(duration_s=1.0)
     assert client.latest()["dp_cmd_kgcm2"] == 0.0  # ramped to the safe state
+    trip = client.trip()  # described: what tripped, when, in words
+    assert trip is not None and (trip.cause, trip.t_s) == ("estop", st["fault_t_s"])
+    assert trip.detail == "an emergency stop was commanded (the audit log says by whom)"
     for kind, args in ((Cmd.CONTROLLER, (1.0,)), (Cmd.SETPOINT, (0.1,))):
         ack = do(loop, client, kind, *args, payload=NO_GAINS)
-        assert not ack.applied and "tripped" in ack.reason
+        assert not ack.applied and ack.reason.startswith(f"tripped (estop at {st['fault_t_s']:.3f} s: an emergency")
+        assert ack.reason.endswith("reset with `softarm reset`, the panel's Reset or POST /api/reset"), ack.reason
     assert do(loop, client, Cmd.RESET).applied
+    assert client.trip() is None
     st = client.state()
     assert st["fault"] == 0.0 and st["law"] == Law.OFF  # nothing resumes by itself
 

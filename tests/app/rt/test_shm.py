@@ -202,18 +202,18 @@ SCHEMA_OFFSETS = {
     "acks": 4736000,
     "docs_head": 4740096,
     "docs": 4740160,
-    "runs": 4756544,
-    "runs_docs": 4757568,
-    "gains": 4888640,
-    "runs_gains": 4893248,
+    "runs": 4764736,
+    "runs_docs": 4765760,
+    "gains": 4896832,
+    "runs_gains": 4901440,
 }
 
 
 def test_the_binary_layout_is_the_schemas() -> None:
     """A change of the binary layout must come with a new SCHEMA_VERSION (and its offsets here)."""
-    assert shm.SCHEMA_VERSION == 5
+    assert shm.SCHEMA_VERSION == 6
     layout = shm.Layout.build()
-    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4898816
+    assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4907008
 
 
 def test_the_header_describes_every_section_and_code(name: str) -> None:
