@@ -51,11 +51,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     base = f"http://{env['SOFTARM_HOST']}:{env['SOFTARM_PORT']}"
     viewer_args = ("--host", VIEWER_HOST, "--port", env["SOFTARM_VISER_PORT"], "--api-url", base)
     children = default_children(args.name, root, control_args, api=True, viewer=viewer, viewer_args=viewer_args)
+
+    def served() -> None:  # said once the server answers: the URL works when it is shown
+        print(f"softarm: operator panel at {base}/?token={env['SOFTARM_TOKEN']}", flush=True)
+        print(f"softarm: API docs at {base}/docs?token={env['SOFTARM_TOKEN']}; data in {root}; Ctrl-C stops",
+              flush=True)  # fmt: skip
+
     sup = Supervisor(args.name, children, events_path=root / "supervisor.jsonl", log_dir=root / "logs", env=env,
-                     settings=settings, isolate_rt_cpu=not args.no_rt)  # fmt: skip
+                     settings=settings, isolate_rt_cpu=not args.no_rt, ready_url=f"{base}/api/health",
+                     on_ready=served)  # fmt: skip
     sup.claim(rig_of(args.driver, args.testbed_addr))  # refuses (exit 2) before anything starts or prints
-    print(f"softarm: operator panel at {base}/?token={env['SOFTARM_TOKEN']}", flush=True)
-    print(f"softarm: API docs at {base}/docs?token={env['SOFTARM_TOKEN']}; data in {root}; Ctrl-C stops", flush=True)
     sup.run()
     return 0
 
@@ -91,7 +96,8 @@ def cmd_api(args: argparse.Namespace) -> int:
     from backend.main import serve
 
     check_host("SOFTARM_HOST", settings.host)  # one line (exit 2), not uvicorn's error
-    claim = claim_data_dir(str(settings.data_root), settings.port)  # none: its supervisor holds it
+    root = common.data_root(None)  # SOFTARM_DATA_DIR usable, or one line
+    claim = claim_data_dir(str(root), settings.port)  # none: its supervisor holds it
     try:
         serve(settings)
     finally:

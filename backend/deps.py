@@ -179,7 +179,7 @@ LeaseDep = Annotated[Lease, Depends(require_lease)]
 
 _operator_header = APIKeyHeader(name="X-Operator", auto_error=False,
                                 description="Who acts, for the audit log, when no lease names them (the CLI sends "
-                                            "`softarm queue (user@host)`).")  # fmt: skip
+                                            "`softarm queue pause (user@host)` and the like).")  # fmt: skip
 OPERATOR_RULE = "1 to 64 printable characters"
 
 
@@ -192,11 +192,38 @@ class Actor:
     lease: Lease | None
     other: Lease | None
 
-    def require_lease_free(self, force_hint: str = "take it with force (POST /api/lease, `--force`)") -> None:
-        """Refuse (409) a change while another operator holds the lease (pause and abort never are)."""
-        if self.other is not None:
-            raise HTTPException(status_code=409, detail=f"lease: held by {self.other.holder!r} for "
-                                                        f"{self.other.expires_s:.0f} s more; {force_hint}")  # fmt: skip
+    def require_lease_free(self, leases: LeaseManager | None = None) -> None:
+        """Refuse (409) a change while another operator holds the lease (pause and abort never are);
+        with `leases`, as the lease stands now (a check again after an await)."""
+        other = self.other if leases is None else _others_lease(leases, self.lease)
+        if other is not None:
+            held = f"lease: held by {other.holder!r} for {other.expires_s:.0f} s more"
+            raise HTTPException(status_code=409, detail=f"{held}; take it with force (POST /api/lease, `--force`)")
+
+
+def _others_lease(leases: LeaseManager, mine: Lease | None) -> Lease | None:
+    """The current lease when it is another operator's: not the caller's, not the queue runner's
+    (its own lease is nobody's: it never stands in an operator's way)."""
+    from backend.queue import HOLDER as QUEUE_HOLDER
+
+    cur = leases.current()
+    if cur is None or cur.holder == QUEUE_HOLDER or (mine is not None and cur.lease_id == mine.lease_id):
+        return None
+    return cur
+
+
+def operator_name(raw: str) -> str:
+    """An X-Operator name as the audit records it: printable, at most 64 characters (a stop is never
+    refused over how its sender is named)."""
+    clean = "".join(c if c.isprintable() else "?" for c in raw).strip()[:64]
+    return clean or "?"
+
+
+def _actor(how: str, services: Services, lease_id: str | None, operator: str | None) -> Actor:
+    lease = services.leases.check(lease_id)
+    if lease is not None:
+        return Actor(lease.holder, lease, None)
+    return Actor(operator_name(operator) if operator else f"token ({how})", None, _others_lease(services.leases, None))
 
 
 async def require_actor(
@@ -205,23 +232,26 @@ async def require_actor(
     lease_id: Annotated[str | None, Depends(_lease_header)],
     operator: Annotated[str | None, Depends(_operator_header)],
 ) -> Actor:
-    """The caller (token checked), its lease if it carries the current one, and anyone else's lease.
-
-    The queue's own lease (its runner's, "queue") is nobody's: it never stands in an operator's way.
-    """
-    from backend.queue import HOLDER as QUEUE_HOLDER
-
+    """The caller (token checked), its lease if it carries the current one, and anyone else's lease;
+    a bad X-Operator is 422 naming it (it changes nothing)."""
     if operator is not None and not (0 < len(operator) <= 64 and operator.isprintable()):
         raise HTTPException(status_code=422, detail=f"X-Operator: {OPERATOR_RULE} (got {operator[:80]!r})")
-    lease = services.leases.check(lease_id)
-    if lease is not None:
-        return Actor(lease.holder, lease, None)
-    cur = services.leases.current()
-    other = cur if cur is not None and cur.holder != QUEUE_HOLDER else None
-    return Actor(operator or f"token ({how})", None, other)
+    return _actor(how, services, lease_id, operator)
+
+
+async def require_stopper(
+    how: TokenDep,
+    services: ServicesDep,
+    lease_id: Annotated[str | None, Depends(_lease_header)],
+    operator: Annotated[str | None, Depends(_operator_header)],
+) -> Actor:
+    """The caller of a stop (the e-stop, the queue's pause and abort): never refused for its name, which
+    the audit records cleaned (operator_name)."""
+    return _actor(how, services, lease_id, operator)
 
 
 ActorDep = Annotated[Actor, Depends(require_actor)]
+StopperDep = Annotated[Actor, Depends(require_stopper)]
 
 
 async def require_control(services: ServicesDep) -> ControlClient:

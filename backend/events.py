@@ -119,16 +119,18 @@ TRIP_DETAIL_WAIT_S = 0.5
 10 Hz service); past this it goes out with the cause alone."""
 
 
-def _described_trip(client: Any, last: dict[str, Any]) -> Trip | None:
-    """The latched trip once the loop has described it (or TRIP_DETAIL_WAIT_S after first seeing
-    it); None while its description is on its way."""
+def _described_trip(client: Any, key: tuple[int, float, int], last: dict[str, Any]) -> Trip | None:
+    """The latched trip `key` once the loop has described it (or TRIP_DETAIL_WAIT_S after first
+    seeing it); None while its description is on its way."""
     trip: Trip | None = client.trip()
     if trip is None:
         return None
-    seen = last.setdefault("trip_seen_s", time.monotonic())
-    if trip.detail is None and time.monotonic() - seen < TRIP_DETAIL_WAIT_S:
+    seen_key, seen_s = last.get("trip_seen", (None, 0.0))
+    if seen_key != key:
+        seen_s = time.monotonic()
+        last["trip_seen"] = (key, seen_s)
+    if trip.detail is None and time.monotonic() - seen_s < TRIP_DETAIL_WAIT_S:
         return None
-    last.pop("trip_seen_s", None)
     return trip
 
 
@@ -136,7 +138,7 @@ def _audit_trip(audit: AuditLog, trip: Trip, boot_ns: int) -> None:
     """The trip in the audit log, once per trip of a control process (a restarted server seeing
     the same latched trip again does not record it twice)."""
     request = {"cause": trip.cause, "t_s": trip.t_s, "control_boot_ns": boot_ns}
-    if any(e["action"] == "trip" and e["request"] == request for e in audit.list(limit=50, segment=audit.segment)):
+    if any(e["request"] == request for e in audit.list(limit=20, segment=audit.segment, action="trip")):
         return
     audit.record("control loop", "trip", request, "tripped", trip.sentence())
 
@@ -173,20 +175,24 @@ async def watch_state(
             if last.get("mode") != mode:
                 bus.publish("mode", mode=mode)
                 last["mode"] = mode
+            # A trip is its (fault, time): a reset and a new trip between two polls (a dead device
+            # trips again on the tick after its reset) is a reset and another trip, not no change.
             fault = int(st["fault"])
-            if last.get("fault") != fault:
-                if not fault:
-                    if "fault" in last:
+            key = (fault, float(st["fault_t_s"]), client.seg.boot_ns) if fault else None
+            if last.get("trip", "unseen") != key:
+                if key is None:
+                    if last.get("trip", "unseen") != "unseen":
                         bus.publish("reset")
-                    last["fault"] = fault
-                    last.pop("trip_seen_s", None)
-                elif (trip := _described_trip(client, last)) is not None:
+                    last["trip"] = None
+                elif (trip := _described_trip(client, key, last)) is not None:
+                    if last.get("trip") not in (None, "unseen"):
+                        bus.publish("reset")  # the last one was reset unseen
                     bus.publish("trip", cause=trip.cause, t_s=trip.t_s, detail=trip.detail)
                     if audit is not None:
                         _audit_trip(audit, trip, client.seg.boot_ns)
                     if on_trip is not None:
                         on_trip()
-                    last["fault"] = fault
+                    last["trip"] = key
             run_seq = int(st["run_seq"])
             if last.get("run_seq", run_seq) != run_seq:
                 info = client.seg.read_run(run_seq)

@@ -12,51 +12,24 @@ on the loop: they are not gated.
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 from fastapi import HTTPException
 from fastapi.concurrency import run_in_threadpool
 
-from app.analysis.summary import ANALYSIS_ERRORS, run_analysis, runs_gains, stability_of
-from app.control.gains import PRESETS, resolve
-from app.control.layout import Law
-from app.errors import json_safe, one_line
-from app.experiments.plans import Plan, plan_loop
+from app.analysis.gate import judge
+from app.errors import json_safe
+from app.experiments.plans import Plan
 from app.rt.client import ControlClient
 from backend.control import all_gains
 from backend.deps import Services
 from backend.schemas import GateRefusal, StabilityPublic
 from drivers.params import JointParams
 
-log = logging.getLogger(__name__)
-
 
 def loop_model(client: ControlClient) -> JointParams:
     """The controller-side model the control process runs on now (what the analysis judges with)."""
     return client.model_in_force()[0]
-
-
-def _verdict(law: Law, gains: dict[str, Any], model: JointParams) -> tuple[StabilityPublic | None, str]:
-    """(the verdict, "") or (None, why there is none); (None, "") for a law that runs no gains (off,
-    the relay).
-
-    An empty verdict for a law that runs gains is no verdict, not a pass: a law without an
-    analysis must not reach the loop unjudged.
-    """
-    try:
-        result = run_analysis(stability_of, law, gains, model)
-        if result:
-            return StabilityPublic.model_validate(json_safe(result)), ""
-        return None, f"no analysis of the {law.name.lower()} law" if runs_gains(law) else ""
-    except ANALYSIS_ERRORS as exc:  # pydantic's ValidationError is a ValueError too
-        log.warning("no stability verdict for %s %s: %r", law.name.lower(), gains, exc)
-        return None, one_line(exc)
-
-
-def _validated(mode: str, gains: dict[str, Any]) -> dict[str, Any]:
-    """The preset's gains with these, validated; ValueError naming the field and what is allowed."""
-    return resolve(mode, gains)[1].model_dump()
 
 
 async def stability_gate(
@@ -77,24 +50,18 @@ async def stability_gate(
     with the analysis when the loop would be unstable or there is no verdict, unless force. With
     a plan, the loop judged is the one the plan runs (a torque step: the inner loop alone); with
     a model, the loop is judged on it (a calibration about to be put in force) instead of the loop's.
+    The judgement is app.analysis.gate's, the one `softarm queue add --check` runs offline.
     """
     _, every = all_gains(client)
-    try:
-        full = _validated(mode, {**every.get(mode, {}), **overrides})
+    judge_on = model if model is not None else loop_model(client)
+    try:  # numpy: off the event loop
+        judged = await run_in_threadpool(judge, mode, every.get(mode, {}), overrides, judge_on, plan)
     except ValueError as exc:
         services.audit.record(who, action, request, "invalid", f"gains.{exc}")
         raise HTTPException(status_code=422, detail=f"gains.{exc}") from None
-    law, judged = plan_loop(plan, PRESETS[mode].law, full) if plan is not None else (PRESETS[mode].law, full)
-    judge_on = model if model is not None else loop_model(client)
-    verdict, why = await run_in_threadpool(_verdict, law, judged, judge_on)  # numpy: off the event loop
-    if force:
-        return full, verdict
-    if why:
-        message = f"gains: no stability verdict for {mode} with these values ({why}); force to apply"
-    elif verdict is not None and not verdict.stable:
-        message = f"gains: {mode} unstable by the analysis; force to apply"
-    else:
-        return full, verdict
-    services.audit.record(who, action, request, "refused", "unstable" if not why else "no verdict")
-    refusal = GateRefusal(message=message, controller=mode, analysis=verdict)
+    verdict = StabilityPublic.model_validate(json_safe(judged.verdict)) if judged.verdict else None
+    if force or judged.refusal is None:
+        return judged.gains, verdict
+    services.audit.record(who, action, request, "refused", "no verdict" if verdict is None else "unstable")
+    refusal = GateRefusal(message=judged.refusal, controller=mode, analysis=verdict)
     raise HTTPException(status_code=409, detail=refusal.model_dump())

@@ -40,6 +40,7 @@ from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.locks import open_locked
 from app.rt.shm import run_doc
+from app.rt.trips import HOW_TO_RESET
 from backend.commands import refusal_text
 from backend.lease import LeaseHeldError
 
@@ -289,9 +290,9 @@ class QueueRunner:
             self.store.finish(entry.entry_id, "completed")
             self.publish("completed", self.store.get(entry.entry_id))
             return
-        st = client.state()
-        fault = client.fault_name(st["fault"]) if st["fault"] else None
-        why = f"tripped: {fault}" if fault else "aborted"
+        trip = client.trip()
+        fault = trip.cause if trip is not None else None
+        why = f"tripped: {trip.sentence()}" if trip is not None else "aborted"
         held = self.store.state().stopped  # an operator's abort has said why already
         reason = held or f"{entry.campaign_name} item {entry.item_index} (run {entry.run_id}) {why}"
         self.store.finish(entry.entry_id, "failed" if fault else "aborted", why, stop=reason)
@@ -395,13 +396,14 @@ class QueueRunner:
 
         st = client.state()
         settling = self._settle is not None and self._settle[:2] == (entry.entry_id, client.seg.boot_ns)
-        if st["fault"]:
+        trip = client.trip()
+        if trip is not None:
             if settling:  # the queue had the rig: a trip while it rested it is the campaign's
                 self._stop(f"{entry.campaign_name} item {entry.item_index}: tripped "
-                           f"({client.fault_name(st['fault'])}) while settling before it")  # fmt: skip
+                           f"({trip.sentence()}) while settling before it")  # fmt: skip
                 self.publish("stopped", entry)
             else:
-                self._wait(f"waiting: the loop is tripped ({client.fault_name(st['fault'])}); reset it")
+                self._wait(f"waiting: the loop is tripped ({trip.sentence()}); {HOW_TO_RESET}")
             return
         if st["plan_active"] or self.services.calibration.running():
             self._settle = None

@@ -565,6 +565,14 @@ class CampaignAdded(_Out):
     entries: list[QueueEntryPublic]
 
 
+class CampaignChecked(_Out):
+    """A campaign the server would queue as it stands (POST /api/queue/check): nothing was queued."""
+
+    name: str
+    items: int
+    runs: int = Field(description="Entries it would queue (items × repeat).")
+
+
 class CampaignFile(_In):
     """A campaign file's text as it was picked (YAML or JSON), parsed and checked by the server."""
 

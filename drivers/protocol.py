@@ -132,6 +132,11 @@ class ExplainsFaults(Protocol):
     @property
     def fault_detail(self) -> str: ...
 
+    def fault_text(self, code: int) -> str:
+        """The words for this driver's fault `code` (a compiled link's record of the fault it
+        tripped on: later errors of the tripped loop replace its last one)."""
+        ...
+
 
 class LinkCounters(Protocol):
     """The link counters the loop publishes (a snapshot; see the testbed's LinkStats)."""

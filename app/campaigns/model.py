@@ -83,7 +83,34 @@ def _yaml_loader() -> type:
         for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
     }
     Loader.add_implicit_resolver(bool_tag, re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
+
+    def mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        """A mapping whose keys are unique: a repeated key is the file's error, not the last one silently."""
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"the key {key!r} is given twice", key_node.start_mark
+                )
+            seen.add(key)
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
     return Loader
+
+
+class _RepeatedKeyError(Exception):
+    """A JSON object gives one key twice (json keeps the last one silently)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    seen: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in seen:
+            raise _RepeatedKeyError(f"the key {key!r} is given twice")
+        seen[key] = value
+    return seen
 
 
 def parse_campaign_text(text: str, source: str = "campaign", json_only: bool = False) -> Campaign:
@@ -94,11 +121,15 @@ def parse_campaign_text(text: str, source: str = "campaign", json_only: bool = F
     if len(text.encode("utf-8")) > MAX_FILE_BYTES:
         raise ValueError(f"{source}: larger than {MAX_FILE_BYTES // 1000} kB; a campaign is a short list")
     try:
-        doc = json.loads(text) if json_only else yaml.load(text, Loader=_yaml_loader())
+        doc = json.loads(text, object_pairs_hook=_unique_keys) if json_only else yaml.load(text, Loader=_yaml_loader())
+    except _RepeatedKeyError as exc:
+        raise ValueError(f"{source}: not valid JSON: {exc}") from None
     except (yaml.YAMLError, ValueError) as exc:
         where = getattr(exc, "problem_mark", None)
         at = f" at line {where.line + 1}" if where is not None else ""
-        raise ValueError(f"{source}: not valid {'JSON' if json_only else 'YAML'}{at}") from None
+        problem = getattr(exc, "problem", None)
+        why = f": {problem}" if isinstance(problem, str) and "twice" in problem else ""
+        raise ValueError(f"{source}: not valid {'JSON' if json_only else 'YAML'}{at}{why}") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{source}: a campaign is a mapping with name and items (got {type(doc).__name__})")
     return parse_campaign(doc)

@@ -103,7 +103,10 @@ def _run(argv: list[str], groups: Sequence[Register]) -> int:
         parser = emulator.build_parser(parents=[common.PLANT])
         parser.error = _usage_error  # type: ignore[method-assign]  # one line, as every softarm command
         args = parser.parse_args(argv[first + 1 :])
-        return emulator.serve(args, plant_from(args.plant, args.plant_file))
+        try:
+            return emulator.serve(args, plant_from(args.plant, args.plant_file))
+        except emulator.EmulatorStartError as exc:  # an address it cannot bind: one line, as a usage error
+            raise UsageError(str(exc)) from None
     args = build_parser(groups).parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"

@@ -20,7 +20,7 @@ POLL_S = 0.25
 
 def register(commands: common.Commands) -> None:
     c = commands.add("calibrate", "run the identification sequence live, fit the model, save a profile",
-                     parents=[common.JSON, server.URL])  # fmt: skip
+                     parents=[common.JSON, server.URL, server.FORCE])  # fmt: skip
     c.add_argument("--rig", default="rig", help="the rig's name in the profile (letters, digits, . _ -)")
     c.add_argument("--apply", action="store_true", help="put the new profile in force (through the stability gate)")
     c.add_argument("--quick", action="store_true", help="a short sequence (about 20 s of rig time, not 85 s)")
@@ -38,7 +38,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         )
     from app.settings import load_settings
 
-    with server.connect(args.url, "calibrate") as http, server.leased(http, HOLDER) as lease:
+    with server.connect(args.url, "calibrate") as http, server.leased(http, HOLDER, force=args.force) as lease:
         return _follow(http, lease, args, load_settings().lease_s)
 
 

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -308,7 +309,18 @@ def data_root(given: str | None, option: str = "--data-dir") -> Path:
         raise UsageError(f"{name}: {path} lies under the file {existing}")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise UsageError(f"{name}: {existing} is not writable")
+    _probe(existing, name, path)
     return path
+
+
+def _probe(directory: Path, name: str, wanted: Path) -> None:
+    """Make and remove a directory in `directory`: root passes every access check, but /proc, /sys or
+    a read-only mount refuse the write itself, which must be said now, not by the first run file."""
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".softarm-probe-", dir=directory))
+    except OSError as exc:
+        where = f"{directory} (the nearest existing directory of {wanted})" if directory != wanted else str(directory)
+        raise UsageError(f"{name}: cannot write in {where}: {exc.strerror or exc}") from None
 
 
 def new_file(given: str, option: str = "--out") -> Path:

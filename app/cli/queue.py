@@ -1,7 +1,9 @@
 """`softarm queue`: campaigns added to the running server's experiment queue, and the queue driven.
 
-`add FILE` checks the campaign file here first (one line naming the item and field, nothing
-sent) and then queues it through POST /api/queue; the other subcommands are the queue's routes.
+`add FILE` reads the campaign file here first (one line naming the item and field, nothing
+sent) and then queues it through POST /api/queue; `add FILE --check` runs the server's own checks
+(POST /api/queue/check), or the same gate offline when no server answers. The other subcommands
+are the queue's routes.
 Writes act as `softarm queue (user@host)` (the audit log's who) without taking the lease: the
 server lets anyone with the token act on the queue while no other operator holds the lease, and
 never refuses a pause or an abort. `--force` takes the lease first (audited as a takeover).
@@ -24,7 +26,8 @@ def register(commands: common.Commands) -> None:
     acts = [*talk, server.FORCE]
     add = commands.add("queue add", "queue a campaign file (YAML or JSON: name, items)", parents=acts)
     add.add_argument("file", metavar="FILE", help="the campaign: {name, items: [{plan, controller, repeat, ...}]}")
-    add.add_argument("--check", action="store_true", help="only check the file; queue nothing")
+    add.add_argument("--check", action="store_true",
+                     help="only check it as the server would (offline with none); queue nothing")  # fmt: skip
     add.set_defaults(func=cmd_add)
     ls = commands.add("queue ls", "what runs, what waits and why, what is queued (with the ETA)",
                       parents=talk)  # fmt: skip
@@ -106,17 +109,29 @@ def cmd_add(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     runs = sum(i.repeat for i in campaign.items)
+    body = campaign.model_dump(mode="json", exclude_unset=True)
     if args.check:
-        out = {"name": campaign.name, "items": len(campaign.items), "runs": runs, "checked": True}
+        try:  # the server's own checks: its rig's limits and controllers, the gate on its model in force
+            with server.connect(args.url, "queue add --check") as http:
+                _answer(http.post("/api/queue/check", json=body), "queue")
+            on = "by the server"
+        except server.NoServerError:  # none answers: the same gate, on the paper's model
+            from app.campaigns.check import check_offline
+
+            try:
+                check_offline(campaign)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+            on = "offline, on the paper's model (no server answers: its rig's limits wait until it is queued)"
+        out = {"name": campaign.name, "items": len(campaign.items), "runs": runs, "checked": on}
         if args.json:
             common.emit_json(out)
         else:
-            common.echo(f"{args.file}: campaign {campaign.name!r}, {len(campaign.items)} items, {runs} runs: valid")
+            common.echo(f"{args.file}: campaign {campaign.name!r}, {len(campaign.items)} items, {runs} runs: "
+                        f"valid, checked {on}")  # fmt: skip
         return 0
     with _acting(args, "queue add") as (http, headers):
-        added = _answer(http.post("/api/queue", headers=headers, json=campaign.model_dump(mode="json",
-                                                                                         exclude_unset=True)),
-                        "queue")  # fmt: skip
+        added = _answer(http.post("/api/queue", headers=headers, json=body), "queue")
     if args.json:
         common.emit_json(added)
     else:

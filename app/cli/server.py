@@ -26,6 +26,10 @@ FORCE.add_argument("--force", action="store_true",
                    help="take the lease from whoever holds it (audited as a takeover)")  # fmt: skip
 
 
+class NoServerError(UsageError):
+    """No softarm server answers where the settings point (or no token to ask it with)."""
+
+
 def operator(command: str) -> str:
     """Who this command acts as, for the lease and the audit log: `softarm queue (user@host)`."""
     import getpass
@@ -35,7 +39,10 @@ def operator(command: str) -> str:
         user = getpass.getuser()
     except (KeyError, OSError):  # no name for this uid (a container's)
         user = f"uid {os.getuid()}"
-    return f"softarm {command} ({user}@{socket.gethostname()})"[:64]
+    name = f"softarm {command} ({user}@{socket.gethostname()})"
+    # A header carries ASCII: a user or host named in another script is spelt with '?' rather than
+    # failing the request (an e-stop above all).
+    return "".join(c if c.isascii() and c.isprintable() else "?" for c in name)[:64]
 
 
 def base_url(url: str | None, host: str, port: int) -> str:
@@ -50,7 +57,8 @@ def base_url(url: str | None, host: str, port: int) -> str:
 def detail(r: Any) -> str:
     """A refusal's detail as one line (the server names the field and what is allowed)."""
     try:
-        text = r.json().get("detail", r.text)
+        body = r.json()
+        text = body.get("detail", r.text) if isinstance(body, dict) else r.text
     except ValueError:
         text = r.text
     if isinstance(text, dict):
@@ -67,7 +75,7 @@ def connect(url: str | None, command: str) -> Iterator[Any]:
 
     settings = load_settings()
     if "token" not in settings.model_fields_set:
-        raise UsageError(f"SOFTARM_TOKEN: softarm {command} needs the server's token (the one in its panel URL); "
+        raise NoServerError(f"SOFTARM_TOKEN: softarm {command} needs the server's token (the one in its panel URL); "
                          "set SOFTARM_TOKEN in the environment or .env")  # fmt: skip
     base = base_url(url, settings.host, settings.port)
     with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {settings.token}"}, timeout=10.0,
@@ -76,11 +84,18 @@ def connect(url: str | None, command: str) -> Iterator[Any]:
             health = http.get("/api/health")
         except httpx.HTTPError as exc:
             where = "--url" if url is not None else "SOFTARM_HOST, SOFTARM_PORT"
-            raise UsageError(f"{where}: no softarm server answers at {base} ({one_line(exc)}); start `softarm run` "
+            raise NoServerError(f"{where}: no softarm server answers at {base} ({one_line(exc)}); start `softarm run` "
                              "or `softarm serve --headless`") from None  # fmt: skip
         if health.status_code == 401:
             raise UsageError(f"SOFTARM_TOKEN: the server at {base} refuses this token")
-        yield http
+        try:
+            yield http
+        except UsageError:  # the command's own one line (a refusal the server explained)
+            raise
+        except httpx.HTTPError as exc:  # it stopped answering, or timed out, after the health check
+            raise UsageError(f"{base}: the server did not answer softarm {command} ({one_line(exc)})") from None
+        except ValueError as exc:  # an answer that is not softarm's JSON (another server on that port)
+            raise UsageError(f"{base}: not a softarm server's answer to softarm {command} ({one_line(exc)})") from None
 
 
 @contextlib.contextmanager

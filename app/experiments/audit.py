@@ -75,14 +75,23 @@ class AuditLog(SqliteStore):
         return entry
 
     def list(
-        self, limit: int = 100, since_utc: str | None = None, until_utc: str | None = None, segment: str | None = None
+        self,
+        limit: int = 100,
+        since_utc: str | None = None,
+        until_utc: str | None = None,
+        segment: str | None = None,
+        action: str | None = None,
     ) -> list[dict[str, Any]]:
-        """Entries newest first (or, with a time window, oldest first within it); of one segment if given."""
+        """Entries newest first (or, with a time window, oldest first within it); of one segment and
+        one action if given."""
         where: list[str] = []
         args: list[Any] = []
         if segment is not None:
             where.append("segment = ?")
             args.append(segment)
+        if action is not None:
+            where.append("action = ?")
+            args.append(action)
         window = bool(since_utc or until_utc)
         if window:
             where.append("utc >= ? AND utc <= ?")

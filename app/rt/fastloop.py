@@ -103,6 +103,7 @@ class LI(enum.IntEnum):
     SERVICED = 23  # 1: Python ran after the last tick (its time counts as service, not compute)
     RTT_SEEN = 24  # the link's round trips recorded in the histogram so far (its RTT_COUNT then)
     TRIP_TOLD = 25  # 1 once the latched trip was handed to Python (Ev.TRIP); 0 while untripped
+    TRIP_LINK_FAULT = 26  # the link's fault the trip latched on, + 1 (0: the trip was not the link's)
 
 
 N_LI = len(LI)
@@ -391,6 +392,7 @@ def finish_tick(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
             ev |= _EV_SIGNAL
         if tv.cs[C.FAULT] == 0.0:
             li[LI.TRIP_TOLD] = 0
+            li[LI.TRIP_LINK_FAULT] = 0
         elif li[LI.TRIP_TOLD] == 0:
             li[LI.TRIP_TOLD] = 1
             ev |= _EV_TRIP
@@ -434,6 +436,14 @@ def run_sim(li: IVec, lf: Vec, tv: Tick, x: Vec, pp: Vec, noise: Vec, rng: np.ra
 
 
 @jit
+def _latch_link_fault(li: IVec, cs: Vec, link: Link) -> None:
+    """Keep the link's fault a trip latches on (its words are described later, at 10 Hz, when later
+    errors of the tripped loop have replaced the link's last fault)."""
+    if cs[C.FAULT] == 0.0:
+        li[LI.TRIP_LINK_FAULT] = link.lk[LK.LAST_FAULT] + 1
+
+
+@jit
 def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg) -> int:
     """Tick the joint over the testbed's link until an event needs Python; returns the events (Ev).
 
@@ -449,10 +459,12 @@ def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg
         t = k * dt
         status = link_read(link, tv.frame)
         if status == _ERROR:
+            _latch_link_fault(li, tv.cs, link)
             trip(tv.cs, link_trips[link.lk[LK.LAST_FAULT]], t)
         record_round_trips(li, link, seg.hists[H_RTT])
         dp = control(tv, status, t, dt, lf[LF.INERTIA])
         if link_write(link, dp) == _ERROR:
+            _latch_link_fault(li, tv.cs, link)
             trip(tv.cs, _DRIVER_FAULT, t)
         if (k + 1) % STATS_EVERY == 0:  # the statistics tick_end publishes carry the link's counters
             lk, buf = link.lk, seg.stats_buf

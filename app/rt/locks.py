@@ -250,10 +250,10 @@ def rig_busy(rig: str, h: Holder) -> UsageError:
                       f"{_stop_hint(h, '')} first")  # fmt: skip
 
 
-def data_busy(data_dir: str, h: Holder) -> UsageError:
-    return UsageError(f"--data-dir {data_dir}: served by {h.describe()}; one data directory has one server "
+def data_busy(data_dir: str, h: Holder, setting: str = "--data-dir") -> UsageError:
+    return UsageError(f"{setting} {data_dir}: served by {h.describe()}; one data directory has one server "
                       f"(its queue, runs and calibrations are that server's): "
-                      f"{_stop_hint(h, 'give this one another --data-dir')}")  # fmt: skip
+                      f"{_stop_hint(h, f'give this one another {setting}')}")  # fmt: skip
 
 
 def claim_data_dir(data_dir: str, port: int) -> Lock | None:
@@ -270,7 +270,7 @@ def claim_data_dir(data_dir: str, port: int) -> Lock | None:
     me = Holder(pid=os.getpid(), role="api", cmdline=own_cmdline(), ports={"SOFTARM_PORT": port}, data_dir=data_dir)
     got = Lock.acquire(path, me)
     if isinstance(got, Holder):
-        raise data_busy(data_dir, got)
+        raise data_busy(data_dir, got, "SOFTARM_DATA_DIR")  # `softarm api` reads only the settings
     return got
 
 

@@ -183,6 +183,7 @@ class ControlLoop:
         self._configured = False  # the driver configured (run() brings it up: see open)
         self._active = False  # ...and activated
         self._described: tuple[int, float] = (0, 0.0)  # the trip last described (_describe_trip)
+        self._latched_detail: str | None = None  # a Python driver's words for the trip it latched
 
     # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
 
@@ -601,30 +602,43 @@ class ControlLoop:
             self.prog, self.plan, self.prog_out, t, self.dt, self.inertia_kgm2, self.sample,
         )  # fmt: skip
         if self.hw.write(t, self.dt, dp) == _ERROR:
+            self._latch_words()
             trip(self.cs, int(Fault.DRIVER), t)
 
     def _describe_trip(self) -> None:
         """Say once what the latched trip is (shm.DOC_TRIP, and a warning in the log): the cause,
-        its threshold, and the driver's own words for a trip its ERROR caused."""
+        its threshold, and the driver's own words for a trip its ERROR caused, as they were when it
+        latched. Never stops the loop: a description that fails is logged."""
         fault, t = int(self.cs[C.FAULT]), float(self.cs[C.FAULT_T])
         if (fault, t) == self._described:
             return
         self._described = (fault, t)
-        detail = None
-        reports, explains = self.caps.faults, self.caps.explains
-        if reports is not None and explains is not None:
-            kind = reports.fault_kind
-            if kind != FaultKind.NONE and int(TRIP_FOR[kind]) == fault:
-                detail = explains.fault_detail
-        text = trips.describe(fault, self.m, self.supcfg, detail, self.hw.simulated)
-        if self.writer is not None:
-            self.writer.write_doc(shm.DOC_TRIP, trips.encode(fault, t, text))
-        log.warning("tripped: %s", trips.sentence(fault, t, text))
+        try:
+            text = trips.describe(fault, self.m, self.supcfg, self._driver_words(), self.hw.simulated)
+            if self.writer is not None:
+                self.writer.write_doc(shm.DOC_TRIP, trips.encode(fault, t, text))
+            log.warning("tripped: %s", trips.sentence(fault, t, text))
+        except Exception:
+            log.exception("tripped (%s at %.3f s): its description failed", fault, t)
+
+    def _driver_words(self) -> str | None:
+        """The driver's account of the failure the latched trip came from (None: not a driver's)."""
+        explains = self.caps.explains
+        code = int(self.li[LI.TRIP_LINK_FAULT])
+        if code > 0 and explains is not None:  # the compiled link's record, kept at the latch
+            return explains.fault_text(code - 1)
+        return self._latched_detail  # a Python driver's words, taken at the latch
 
     def _driver_fault(self, t: float) -> None:
         """Name a driver's ERROR by the kind it reports: a link that timed out is a sensor timeout."""
         kind = self.caps.faults.fault_kind if self.caps.faults is not None else FaultKind.DEVICE
+        self._latch_words()
         trip(self.cs, int(TRIP_FOR[kind]), t)
+
+    def _latch_words(self) -> None:
+        """A Python driver's ERROR about to trip: keep its words if this latches the trip."""
+        if self.cs[C.FAULT] == 0.0 and self.caps.explains is not None:
+            self._latched_detail = self.caps.explains.fault_detail
 
     def _read_inertia(self) -> None:
         """The joint's inertia as the driver now has it (the model's J if it cannot tell)."""
@@ -778,6 +792,8 @@ class ControlLoop:
         if kind == Cmd.RESET:
             reset_fault(self.cs)
             self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
+            self.li[LI.TRIP_LINK_FAULT] = 0
+            self._latched_detail = None
             reset_supervisor(self.sup)
             self.controller = PRESET_NAMES.index("off")
             self.ref[:] = 0.0

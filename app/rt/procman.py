@@ -82,6 +82,8 @@ class Supervisor:
     env: dict[str, str] | None = None
     settings: Settings | None = None  # the children's ports and data dir (default: read now)
     isolate_rt_cpu: bool = False  # keep the readers (and this process) off the loop's CPU
+    ready_url: str | None = None  # the API's health URL: `on_ready` is called once it answers
+    on_ready: Callable[[], None] | None = None  # what to tell the user once every child serves
     _stop: bool = False
     _all_cpus: set[int] = field(default_factory=lambda: set(os.sched_getaffinity(0)))
     _claim: list[locks.Lock] | None = None
@@ -186,8 +188,40 @@ class Supervisor:
                                  + (f": {why}" if why else ""))  # fmt: skip
             self.report("started", child.name, pid=child.pid)
 
+    def _wait_until_served(self) -> None:
+        """Call `on_ready` once the API answers its health check (the panel's URL is printed then,
+        not while the server still imports); UsageError with its last line if a child dies first."""
+        if self.on_ready is None:
+            return
+        if self.ready_url is not None:
+            import urllib.error
+            import urllib.request
+
+            token = (self.env or {}).get("SOFTARM_TOKEN") or (self.settings or load_settings()).token
+            request = urllib.request.Request(self.ready_url, headers={"Authorization": f"Bearer {token}"})
+            deadline = time.monotonic() + self.start_timeout_s
+            while not self._stop:
+                dead = next((c for c in self.children if not c.alive()), None)
+                if dead is not None:
+                    self.report("failed", dead.name, pid=dead.pid)
+                    why = self._last_log_line(dead)
+                    raise UsageError(f"{dead.name} ended while starting" + (f": {why}" if why else ""))
+                try:
+                    with urllib.request.urlopen(request, timeout=1.0) as answer:
+                        if answer.status == 200:
+                            break
+                except (urllib.error.URLError, OSError):
+                    pass
+                if time.monotonic() > deadline:
+                    raise UsageError(f"the API server did not answer at {self.ready_url} "
+                                     f"within {self.start_timeout_s:g} s")  # fmt: skip
+                time.sleep(0.05)
+        if not self._stop:
+            self.on_ready()
+
     def _last_log_line(self, child: Child) -> str:
-        """The last line this start of a child wrote to its log (why it did not start), if any."""
+        """The last line this start of a child wrote to its log (why it did not start), if any,
+        without the child's own `softarm: error: ` (the supervisor's line says it once)."""
         path = self.log_path(child)
         if path is None:
             return ""
@@ -197,7 +231,7 @@ class Supervisor:
                 lines = f.read().decode(errors="replace").strip().splitlines()
         except OSError:
             return ""
-        return lines[-1].strip() if lines else ""
+        return lines[-1].strip().removeprefix("softarm: error: ") if lines else ""
 
     def _heartbeat_age(self) -> float:
         try:
@@ -242,6 +276,7 @@ class Supervisor:
         self.claim()
         try:
             self.start()
+            self._wait_until_served()
             while not self._stop:
                 self.check()
                 time.sleep(poll_s)

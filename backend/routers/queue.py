@@ -19,12 +19,13 @@ from app.campaigns.store import FINISHED
 from app.campaigns.summary import campaign_summary
 from app.errors import one_line
 from app.rt.trips import HOW_TO_RESET
-from backend.deps import Actor, ActorDep, ServicesDep, TokenDep
+from backend.deps import Actor, ActorDep, ServicesDep, StopperDep, TokenDep
 from backend.gate import stability_gate
 from backend.queue import QueueRunner
 from backend.schemas import (
     ERRORS,
     CampaignAdded,
+    CampaignChecked,
     CampaignFile,
     CampaignListed,
     CampaignSummary,
@@ -74,10 +75,18 @@ async def add_file(body: CampaignFile, actor: ActorDep, services: ServicesDep) -
     return await _add(services, actor, campaign)
 
 
-async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignAdded:
-    runner = _runner(services)
-    actor.require_lease_free()
-    holder = actor.who
+@router.post("/check")
+async def check(body: Campaign, actor: ActorDep, services: ServicesDep) -> CampaignChecked:
+    """Check a campaign exactly as POST /api/queue does (this rig's limits and controllers, every item's
+    gains through the stability gate on the model in force) and queue nothing: `softarm queue add
+    --check`. 422 or 409 naming items.N.field, as adding it would; no lease needed (nothing moves)."""
+    _runner(services)
+    await _checked(services, actor.who, body, "queue.check")
+    return CampaignChecked(name=body.name, items=len(body.items), runs=sum(i.repeat for i in body.items))
+
+
+async def _checked(services: ServicesDep, holder: str, body: Campaign, action: str) -> None:
+    """Every check of adding `body` but the lease's: HTTPException naming items.N.field."""
     client = services.link.peek()
     request = body.model_dump(mode="json")
     for i, item in enumerate(body.items):
@@ -96,7 +105,7 @@ async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignA
                 status_code=503, detail="queue: the control process is down; its gains cannot be judged"
             )
         try:
-            await stability_gate(services, client, holder, "queue.add", request, item.controller, item.gains,
+            await stability_gate(services, client, holder, action, request, item.controller, item.gains,
                                  item.force, item.plan)  # fmt: skip
         except HTTPException as exc:
             detail = exc.detail
@@ -105,6 +114,14 @@ async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignA
             else:
                 detail = f"items.{i}.{detail}"
             raise HTTPException(status_code=exc.status_code, detail=detail) from None
+
+
+async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignAdded:
+    runner = _runner(services)
+    actor.require_lease_free()
+    holder = actor.who
+    await _checked(services, holder, body, "queue.add")
+    actor.require_lease_free(services.leases)  # as it stands after the gate's awaits
     campaign_id, entries = await asyncio.to_thread(runner.store.add, body, holder)  # 10 000 rows: off the loop
     runner.store.set_state(allowed_by=holder)
     runner.allow(actor.lease.lease_id if actor.lease is not None else None)
@@ -117,7 +134,7 @@ async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignA
 
 
 @router.post("/pause")
-def pause(actor: ActorDep, services: ServicesDep) -> QueuePublic:
+def pause(actor: StopperDep, services: ServicesDep) -> QueuePublic:
     """Start no new entry (the running one finishes). Never refused for the lease."""
     runner = _runner(services)
     runner.store.set_state(paused=True)
@@ -146,7 +163,7 @@ def resume(actor: ActorDep, services: ServicesDep) -> QueuePublic:
 
 
 @router.post("/abort")
-def abort(actor: ActorDep, services: ServicesDep) -> QueuePublic:
+def abort(actor: StopperDep, services: ServicesDep) -> QueuePublic:
     """Abort the running entry's run (kept, marked aborted); the queue stops until resumed. Never
     refused for the lease: like the e-stop, whoever can see may stop."""
     runner = _runner(services)

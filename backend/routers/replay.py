@@ -29,9 +29,11 @@ def replay_set(body: ReplayRequest, _: TokenDep, services: ServicesDep) -> Repla
     gone), 409 for one without signals (a sweep's point, one still being recorded) or while the
     loop is tripped (the view must show the live joint in its fault)."""
     client = services.link.peek()
-    if client is not None and client.seg.writer_alive(1.0) and client.state()["fault"]:
+    trip = client.trip() if client is not None and client.seg.writer_alive(1.0) else None
+    if trip is not None:
         raise HTTPException(
-            status_code=409, detail="run_id: the loop is tripped; the 3D view shows it live until reset"
+            status_code=409,
+            detail=f"run_id: the loop is tripped ({trip.sentence()}); the 3D view shows it live until reset",
         )
     entry = Catalog(services.settings.data_root).get(body.run_id)
     if entry is None:

@@ -7,7 +7,7 @@ from fastapi import APIRouter, HTTPException, Query
 from app.rt.client import Command
 from app.rt.commands import Cmd
 from backend.commands import audited
-from backend.deps import ActorDep, ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.deps import ControlDep, LeaseDep, ServicesDep, StopperDep, TokenDep
 from backend.schemas import ERRORS, AuditEntry, HealthPublic, Ok, PlantUpdate, StatePublic
 from backend.status import health_of, state_of
 
@@ -30,7 +30,7 @@ def state(_: TokenDep, client: ControlDep) -> StatePublic:
 
 
 @router.post("/estop")
-async def estop(actor: ActorDep, services: ServicesDep, client: ControlDep) -> Ok:
+async def estop(actor: StopperDep, services: ServicesDep, client: ControlDep) -> Ok:
     """Emergency stop: needs the token, not the lease (anyone who can see can stop); audited as the
     caller (its lease's holder, else its X-Operator name)."""
     name = actor.who

@@ -299,7 +299,13 @@ class TestbedHardware:
         """The last failure in words: why configure() or activate() failed, else the link's last fault."""
         if self._detail:
             return self._detail
-        fault = self.last_fault
+        return self.fault_text(int(self.last_fault))
+
+    def fault_text(self, code: int) -> str:
+        """The words for LinkFault `code` on this link (its address, timeout and last errno)."""
+        if code not in LinkFault._value2member_map_:
+            return f"link fault {code}"
+        fault = LinkFault(code)
         timeout_ms = self.timeout_s * 1e3
         return {
             LinkFault.NONE: "no fault",
@@ -364,8 +370,8 @@ class TestbedHardware:
         return f"{self.addr[0]}:{self.addr[1]}"
 
     def _no_answer(self) -> str:
-        return (f"no answer from {self._where} within {self.connect_timeout_s:g} s (no sensor datagram acknowledged "
-                "a safe-state command): is the device on, and listening on that port?")  # fmt: skip
+        return (f"no testbed answers at {self._where} (no sensor datagram acknowledged a safe-state command "
+                f"within {self.connect_timeout_s:g} s): is the device on, and listening on that port?")  # fmt: skip
 
     def _refused(self, detail: str) -> Status:
         """configure() or activate() refused: ERROR, with the reason kept (fault_detail: the loop's one

@@ -74,6 +74,11 @@ _CMD_TIMEOUT = int(DeviceFlag.CMD_TIMEOUT)
 _CLIPPED = int(DeviceFlag.DP_CLIPPED)
 
 
+class EmulatorStartError(Exception):
+    """The emulator cannot serve what it was given (a bad option value, an address it cannot bind):
+    one line naming the option."""
+
+
 @dataclass(frozen=True)
 class EmulatorFaults:
     """Device-side faults. Times are on the device clock (s since the first command)."""
@@ -206,9 +211,10 @@ class TestbedEmulator:
             sock = socket.socket(family, socket.SOCK_DGRAM)
             try:
                 sock.bind((self.host, self.port))
-            except OSError:
+            except (OSError, OverflowError) as e:  # in use, not this machine's address, a name unknown
                 sock.close()
-                raise
+                why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+                raise EmulatorStartError(f"--host, --port: cannot listen on UDP {self.host}:{self.port} ({why})") from e
             sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # each command's arrival, stamped by the kernel
             sock.setblocking(False)
             self._sock = sock
@@ -597,34 +603,69 @@ def run_emulator(
             signal.signal(signal.SIGUSR1, old_usr1)  # an in-process emulator leaves the process as it was
 
 
+def _number(low: float, high: float, integer: bool = False, unit: str = "") -> Callable[[str], float]:
+    """An argparse `type`: a finite number (or an integer) from `low` to `high`, refused in one line
+    naming what is allowed (the softarm CLI's rule, for the emulator's own options)."""
+    kind = "an integer" if integer else "a number"
+    lo, hi = (f"{int(low)}", f"{int(high)}") if integer else (f"{low:g}", f"{high:g}")
+    allowed = f"{kind} from {lo} to {hi}" + (f" {unit}" if unit else "")
+
+    def parse(text: str) -> float:
+        try:
+            value: float = int(text, 10) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{allowed} (got {text!r})") from None
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"{allowed} (got {text!r})")
+        return value
+
+    return parse
+
+
+PORT = _number(0, 65535, integer=True)
+RATE = _number(0.0, 1.0)
+DELAY_MS = _number(0.0, 9999.0, unit="ms")
+DEVICE_TIME_S = _number(0.0, 1e9, unit="s")
+DURATION_S = _number(0.001, 1e9, unit="s")
+SEED = _number(0, 2**32 - 1, integer=True)
+CMD_TIMEOUT_MS = _number(1.0, 10_000.0, unit="ms")
+
+
 def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.ArgumentParser:
     """The emulator's options (also what `softarm emulate-testbed` offers, with its --plant options
-    as a parent parser: the CLI reads those into PlantParams and passes them to `serve`)."""
+    as a parent parser: the CLI reads those into PlantParams and passes them to `serve`).
+    Every number says its range in its help, and a value outside it is one line (exit 2)."""
     p = argparse.ArgumentParser(
         prog="softarm emulate-testbed",
         description="Emulate the testbed: the simulated joint behind the UDP protocol, at 2 kHz in real time.",
         parents=list(parents),
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: %(default)s)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="UDP port; 0 picks a free one (default: %(default)s)")
+    p.add_argument("--port", type=PORT, default=DEFAULT_PORT,
+                   help="UDP port, 0 to 65535; 0 picks a free one (default: %(default)s)")  # fmt: skip
     p.add_argument("--port-file", type=Path, help="also write the bound port to this file once listening")
-    p.add_argument("--drop-rate", type=float, default=0.0, help="probability a sensor datagram is lost")
-    p.add_argument("--delay-ms", type=float, default=0.0, help="delay of every sensor datagram, ms")
-    p.add_argument("--duplicate-rate", type=float, default=0.0, help="probability a sensor datagram is sent twice")
-    p.add_argument("--reorder-rate", type=float, default=0.0, help="probability a sensor datagram is overtaken")
-    p.add_argument("--freeze-encoder-at", type=float, metavar="S",
-                   help="device time at which the encoder freezes (SIGUSR1 freezes it at once)")  # fmt: skip
-    p.add_argument("--die-at", type=float, metavar="S", help="device time at which the emulator exits abruptly")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the injected faults")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds (default: never)")
+    p.add_argument("--drop-rate", type=RATE, default=0.0, help="probability a sensor datagram is lost, 0 to 1")
+    p.add_argument("--delay-ms", type=DELAY_MS, default=0.0, help="delay of every sensor datagram, 0 to 9999 ms")
+    p.add_argument("--duplicate-rate", type=RATE, default=0.0,
+                   help="probability a sensor datagram is sent twice, 0 to 1")  # fmt: skip
+    p.add_argument("--reorder-rate", type=RATE, default=0.0,
+                   help="probability a sensor datagram is overtaken, 0 to 1")  # fmt: skip
+    p.add_argument("--freeze-encoder-at", type=DEVICE_TIME_S, metavar="S",
+                   help="device time (≥ 0 s) at which the encoder freezes (SIGUSR1 freezes it at once)")  # fmt: skip
+    p.add_argument("--die-at", type=DEVICE_TIME_S, metavar="S",
+                   help="device time (≥ 0 s) at which the emulator exits abruptly")  # fmt: skip
+    p.add_argument("--seed", type=SEED, default=0,
+                   help="seed of the sensor noise and the injected faults, 0 to 4294967295")  # fmt: skip
+    p.add_argument("--duration", type=DURATION_S, metavar="S", help="stop after this many seconds (default: never)")
     p.add_argument(
         "--clock",
         default="command",
         choices=["command", "free"],
         help="command: tick on each command (sample on command); free: the device's own 2 kHz clock",
     )
-    p.add_argument("--cmd-timeout-ms", type=float, default=DEVICE_CMD_TIMEOUT_S * 1e3, metavar="MS",
-                   help="no command this long: the safe state (default: %(default)g, the device's)")  # fmt: skip
+    p.add_argument("--cmd-timeout-ms", type=CMD_TIMEOUT_MS, default=DEVICE_CMD_TIMEOUT_S * 1e3, metavar="MS",
+                   help="no command this long: the safe state, 1 to 10000 ms (default: %(default)g, "
+                        "the device's)")  # fmt: skip
     p.add_argument("--no-rt", action="store_true",
                    help="do not ask for SCHED_FIFO, the CPUs off the loop's, mlock (a device keeps its 2 kHz: "
                         "without them the machine's other processes delay its answers)")  # fmt: skip
@@ -640,11 +681,16 @@ def build_parser(parents: Sequence[argparse.ArgumentParser] = ()) -> argparse.Ar
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry: parse, serve, return the exit status (prints `listening on HOST:PORT`)."""
-    return serve(build_parser().parse_args(argv))
+    try:
+        return serve(build_parser().parse_args(argv))
+    except EmulatorStartError as e:
+        sys.stderr.write(f"softarm emulate-testbed: error: {e}\n")
+        return 2
 
 
 def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
-    """Serve the parsed options with `plant` (default: the paper's joint); the exit status."""
+    """Serve the parsed options with `plant` (default: the paper's joint); the exit status.
+    EmulatorStartError if it cannot start (nothing is listening then)."""
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
     def ready(host: str, port: int) -> None:
@@ -656,6 +702,8 @@ def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # SIGTERM stops as Ctrl-C does: the socket closes, the counters are logged
 
+    if args.port_file is not None and not Path(args.port_file).expanduser().resolve().parent.is_dir():
+        raise EmulatorStartError(f"--port-file: no directory {Path(args.port_file).expanduser().resolve().parent}")
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, terminate)
     try:
@@ -677,12 +725,8 @@ def serve(args: argparse.Namespace, plant: PlantParams | None = None) -> int:
             realtime=not args.no_rt,
             stats_file=args.stats_file,
         )
-    except ValueError as e:
-        log.error("%s", e)
-        return 2
-    except OSError as e:
-        log.error("cannot serve: %s", e)
-        return 1
+    except ValueError as e:  # a fault or timeout the constructors refuse, naming the option
+        raise EmulatorStartError(str(e)) from None
     except KeyboardInterrupt:
         pass
     return 0

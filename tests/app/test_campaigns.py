@@ -65,6 +65,36 @@ def test_a_bad_campaign_file_is_refused_whole_in_one_line_naming_the_item_and_fi
     assert message in str(exc.value) and "\n" not in str(exc.value), str(exc.value)
 
 
+@pytest.mark.parametrize(
+    ("name", "text", "says"),
+    [
+        (
+            "c.yaml",
+            "name: a\nitems:\n  - plan: {kind: step}\n    controller: pid\n    controller: pi-mbpi\n",
+            "c.yaml: not valid YAML at line 5: the key 'controller' is given twice",
+        ),
+        (
+            "c.yaml",
+            "name: a\nname: b\nitems: [{plan: {kind: step}, controller: pid}]\n",
+            "c.yaml: not valid YAML at line 2: the key 'name' is given twice",
+        ),
+        (
+            "c.json",
+            '{"name": "a", "items": [{"plan": {"kind": "step", "kind": "sine"}, "controller": "pid"}]}',
+            "c.json: not valid JSON: the key 'kind' is given twice",
+        ),
+    ],
+)
+def test_a_key_given_twice_is_the_files_error_not_the_last_one_silently(
+    tmp_path: Path, name: str, text: str, says: str
+) -> None:
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ValueError) as e:
+        load_campaign(path)
+    assert str(e.value) == f"{tmp_path}/{says}"
+
+
 def test_unreadable_files_are_named(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"missing\.yaml: cannot be read"):
         load_campaign(tmp_path / "missing.yaml")

@@ -393,12 +393,15 @@ def test_estop_needs_only_the_token_and_reset_needs_the_lease(api: TestClient) -
 
 
 def test_the_estop_is_audited_as_its_sender_not_as_the_lease_holder(api: TestClient) -> None:
-    """Another's lease does not make the e-stop theirs: X-Operator names who pressed it; a bad name
-    is 422 naming the header, and nothing is stopped."""
+    """Another's lease does not make the e-stop theirs: X-Operator names who pressed it. A stop is
+    never refused over its name (it is cut to 64 characters); a change is (422 naming the header)."""
     lease_headers(api, "alice")
-    r = api.post("/api/estop", headers={**AUTH, "X-Operator": "x" * 65})
+    assert api.post("/api/estop", headers={**AUTH, "X-Operator": "x" * 80}).status_code == 200
+    entry = next(e for e in api.get("/api/audit", headers=AUTH).json() if e["action"] == "estop")
+    assert entry["who"] == "x" * 64
+    r = api.post("/api/queue/clear", headers={**AUTH, "X-Operator": "x" * 65})
     assert r.status_code == 422 and r.json()["detail"].startswith("X-Operator: 1 to 64 printable characters")
-    assert api.get("/api/state", headers=AUTH).json()["trip"] is None
+    assert api.post("/api/queue/pause", headers={**AUTH, "X-Operator": "x" * 65}).status_code == 200
     assert api.post("/api/estop", headers={**AUTH, "X-Operator": "bob at the rig"}).status_code == 200
     entry = next(e for e in api.get("/api/audit", headers=AUTH).json() if e["action"] == "estop")
     assert entry["who"] == "bob at the rig"

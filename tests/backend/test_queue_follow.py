@@ -20,9 +20,11 @@ import pytest
 import backend.queue as queue_mod
 from app.campaigns.model import parse_campaign
 from app.campaigns.store import Entry
+from app.control.layout import FAULT_NAMES, Fault
 from app.experiments.audit import AuditLog
 from app.experiments.catalog import run_path
 from app.experiments.runfile import RunMeta
+from app.rt.client import Trip
 from app.settings import Settings
 from backend.control import ControlLink
 from backend.deps import Services
@@ -56,7 +58,12 @@ class FakeClient:
         return dict(self.st)
 
     def fault_name(self, code: float) -> str:
-        return "encoder_frozen"
+        return FAULT_NAMES[Fault(int(code))]
+
+    def trip(self) -> Trip | None:
+        """The trip as the loop describes it (the state's fault, at 1.5 s of its time)."""
+        fault = int(self.st["fault"])
+        return Trip(fault, self.fault_name(fault), 1.5, "the encoder froze") if fault else None
 
     def row(self, seq: int, run_id: str, status: str) -> None:
         """Put run `run_id` in row `seq` of the runs table with `status`."""
@@ -126,7 +133,11 @@ def test_a_completed_plan_completes_its_entry_and_the_queue_goes_on(runner: Queu
 
 
 @pytest.mark.parametrize(
-    ("fault", "status", "why"), [(4, "failed", "tripped: encoder_frozen"), (0, "aborted", "aborted")]
+    ("fault", "status", "why"),
+    [
+        (int(Fault.FROZEN_ENCODER), "failed", "tripped: frozen-encoder at 1.500 s: the encoder froze"),
+        (0, "aborted", "aborted"),
+    ],
 )
 def test_a_plan_ended_short_ends_its_entry_and_stops_the_queue_saying_why(runner: QueueRunner, fault: int,
                                                                            status: str, why: str) -> None:  # fmt: skip

@@ -426,9 +426,12 @@ def test_relay_auto_tuning_proposes_pid_gains_for_the_editor(page: Page, server:
 def test_an_experiment_can_be_aborted(page: Page, server: str) -> None:
     page.select_option("#exp-kind", "sine")
     page.select_option("#exp-controller", "pi-mbpi")
+    # Long enough that it is still running whenever the click lands: a browser starved of the CPU
+    # once clicked after the default sine had ended on its own (completed, not aborted).
+    page.fill("#exp-fields input[data-field='duration_s']", "120")
     page.click("#exp-start")
     expect(page.locator("#exp-abort")).to_be_enabled(timeout=5_000)
-    wait_for(lambda: float(page.locator("#exp-progress").get_attribute("value") or 0) > 0.05, timeout_s=10)
+    wait_for(lambda: float(page.locator("#exp-progress").get_attribute("value") or 0) > 0.005, timeout_s=10)
     page.click("#exp-abort")
     expect(page.locator("#exp-status")).to_have_attribute("data-status", "aborted", timeout=10_000)
     assert not api(server, "/api/state")["plan_active"]

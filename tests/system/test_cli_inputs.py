@@ -18,7 +18,7 @@ import pytest
 from app.experiments.plans import StepPlan
 from app.experiments.service import run_experiment
 from backend.cli import build_commands, main
-from tests.system.procs import SOFTARM, trap_the_work
+from tests.system.procs import SOFTARM, free_port, trap_the_work
 
 pytestmark = pytest.mark.system
 
@@ -56,6 +56,9 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["experiment", "step", "--model", "B=inf"], "B"),
     (["experiment", "step", "--data-dir", FILE], "--data-dir"),
     (["experiment", "step", "--data-dir", FILE + "/sub"], "--data-dir"),
+    (["runs", "list", "--data-dir", "/proc/nope"], "--data-dir: cannot write in /proc"),
+    (["experiment", "step", "--data-dir", "/sys/kernel/x"], "--data-dir: cannot write in /sys/kernel"),
+    (["serve", "--headless", "--data-dir", "/proc/nope"], "--data-dir"),
     (["analyze", "--controller", "pid", "--set", "Kp=1e300"], "Kp"),
     (["analyze", "--controller", "p-only", "--set", "Kp=0"], "Kp"),  # the analysis's ValueError: no loop
     (["analyze", "--controller", "foo"], "--controller"),
@@ -129,6 +132,18 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["viewer", "--segment", "../x"], "--segment"),
     (["emulate-testbed", "--port", "abc"], "--port"),
     (["-v", "emulate-testbed", "--bogus"], "--bogus"),
+    (["emulate-testbed", "--port", "70000"], "--port"),
+    (["emulate-testbed", "--port", "-1"], "--port"),
+    (["emulate-testbed", "--drop-rate", "1.5"], "--drop-rate"),
+    (["emulate-testbed", "--reorder-rate", "nan"], "--reorder-rate"),
+    (["emulate-testbed", "--delay-ms", "1e400"], "--delay-ms"),
+    (["emulate-testbed", "--cmd-timeout-ms", "0"], "--cmd-timeout-ms"),
+    (["emulate-testbed", "--die-at", "-1"], "--die-at"),
+    (["emulate-testbed", "--seed", "-3"], "--seed"),
+    (["emulate-testbed", "--duration", "0"], "--duration"),
+    (["emulate-testbed", "--port-file", FILE + "/sub/port"], "--port-file"),
+    (["emulate-testbed", "--host", "192.0.2.1", "--port", "0"], "cannot listen on UDP 192.0.2.1:0"),
+    (["emulate-testbed", "--host", "no-such-host.invalid", "--port", "0"], "--host"),
     (["experiment", "sine", "--controller", "pid", "--set", "Kp=abc"], "Kp"),
     (["experiment", "sine", "--controller", "pid", "--set", "Kp=nan"], "Kp"),
     (["experiment", "sine", "--controller", "pid", "--set", "Ki=inf"], "Ki"),
@@ -263,3 +278,36 @@ def test_run_and_serve_pass_the_simulators_rig_to_their_control_process(monkeypa
     control = seen["control"]
     i = control.index("--plant-file")
     assert control[i + 1] == str(rig) and control[-4:] == ["--plant", "drift_B_pct=-20", "--plant", "drift_s=60"]
+
+
+def test_the_emulator_on_a_port_in_use_is_one_line(sandbox: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A port another process holds: the emulator says which and why, exit 2, and serves nothing."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        code = main(["emulate-testbed", "--port", str(port), "--duration", "1"])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == ""
+    assert err == f"softarm: error: --host, --port: cannot listen on UDP 127.0.0.1:{port} (Address already in use)\n"
+
+
+def test_serve_on_a_testbed_nobody_answers_says_where_it_looked_and_prints_no_url(tmp_path: Path) -> None:
+    """`softarm serve --driver testbed` with no device: one line naming the address (exit 2), and the
+    panel's URL is never printed (it is printed only once the server answers)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:  # a UDP port nobody reads
+        sock.bind(("127.0.0.1", 0))
+        addr = f"127.0.0.1:{sock.getsockname()[1]}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SOFTARM_")}
+    env |= {"SOFTARM_DATA_DIR": str(tmp_path / "data"), "SOFTARM_PORT": str(free_port()),
+            "SOFTARM_SEGMENT": f"nobody-{os.getpid()}"}  # fmt: skip
+    r = subprocess.run([SOFTARM, "serve", "--headless", "--no-rt", "--driver", "testbed", "--testbed-addr", addr],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert r.stdout == ""
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("softarm: error: control did not start"), r.stderr
+    assert f"driver testbed: no testbed answers at {addr} (" in lines[0] and lines[0].count("softarm: error") == 1

@@ -175,5 +175,5 @@ def test_a_device_that_does_not_answer_is_one_line_exit_2_and_leaves_nothing() -
                               "--testbed-addr", addr], capture_output=True, text=True, timeout=120)  # fmt: skip
         lines = out.stderr.splitlines()
         assert out.returncode == 2 and len(lines) == 1, out.stderr
-        assert lines[0].startswith(f"softarm: error: driver testbed: no answer from {addr} within 1 s"), lines
+        assert lines[0].startswith(f"softarm: error: driver testbed: no testbed answers at {addr} ("), lines
         assert not shm.segment_path(name).exists()

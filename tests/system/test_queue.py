@@ -246,6 +246,40 @@ def test_the_cli_queues_lists_and_refuses_cleanly(served: tuple[str, Path], tmp_
     assert cli.main(["queue", "history", "--url", url, "--limit", "0"]) == 2
 
 
+def test_check_runs_what_the_server_runs_and_queues_nothing(served: tuple[str, Path], tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """`queue add --check` is the server's check (this rig's limits, the gate on its model), not a
+    looser one of its own; with no server it runs the same gate offline and says so."""
+    url, _ = served
+    monkeypatch.setenv("SOFTARM_TOKEN", TOKEN)
+    cases = {
+        "far": ("  - {plan: {kind: step}, controller: pi-mbpi, rest_rad: 3.0}", "items.0.rest_rad: within ±"),
+        "unstable": ("  - {plan: {kind: step}, controller: pi-mbpi, gains: {Kp_pos: 200}}",
+                     "items.0.gains: pi-mbpi unstable by the analysis; force to apply"),
+        "unknown": ("  - {plan: {kind: step}, controller: pid, gains: {Kq: 1}}", "items.0.gains.Kq: not a gain of pid"),
+        "yes": ("  - {plan: {kind: step}, controller: pid, gains: {Kp: yes}}", "items.0.gains.Kp"),
+    }  # fmt: skip
+    for name, (item, says) in cases.items():
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(f"name: {name}\nitems:\n{item}\n")
+        assert cli.main(["queue", "add", str(path), "--check", "--url", url]) == 2, name
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and says in err, (name, err)
+    good = tmp_path / "good.yaml"
+    good.write_text(
+        "name: good\nitems:\n  - {plan: {kind: step}, controller: pi-mbpi, gains: {Kp_pos: 10}, repeat: 3}\n"
+    )
+    assert cli.main(["queue", "add", str(good), "--check", "--url", url]) == 0
+    assert capsys.readouterr().out.endswith("1 items, 3 runs: valid, checked by the server\n")
+    assert _queue(url)["queued"] == [] and _queue(url)["active"] is None  # nothing queued by any check
+    monkeypatch.delenv("SOFTARM_TOKEN")  # no server to ask: the same gate, offline
+    assert cli.main(["queue", "add", str(tmp_path / "unstable.yaml"), "--check", "--url", url]) == 2
+    assert "items.0.gains: pi-mbpi unstable by the analysis" in capsys.readouterr().err
+    assert cli.main(["queue", "add", str(good), "--check", "--url", url]) == 0
+    assert "valid, checked offline, on the paper's model" in capsys.readouterr().out
+
+
 @pytest.mark.slow
 def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp_path: Path) -> None:
     """20 items at 10× real time: kill -9 of the API server (the supervisor restarts it), then of the

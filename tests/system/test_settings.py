@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import threading
 import uuid
 from pathlib import Path
 
@@ -112,13 +113,20 @@ def test_serve_takes_its_segment_and_data_dir_from_dotenv(tmp_path: Path) -> Non
     sup = subprocess.Popen([SOFTARM, "serve", "--headless", "--no-rt", "--speed", "max"], stdout=subprocess.PIPE,
                            stderr=subprocess.DEVNULL, text=True, env=_env(), cwd=tmp_path)  # fmt: skip
     events = tmp_path / "dd" / "supervisor.jsonl"
+    said: list[str] = []  # stdout, line by line: the URLs are printed once the server answers
+    assert sup.stdout is not None
+    reader = threading.Thread(target=lambda: said.extend(iter(sup.stdout.readline, "")), daemon=True)  # type: ignore[union-attr]
+    reader.start()
     try:
         wait_for(lambda: shm.segment_path(segment).exists(), timeout_s=120.0)
         wait_for(lambda: events.exists() and '"recorder"' in events.read_text(), timeout_s=60.0)
+        wait_for(lambda: any("data in" in line for line in said), timeout_s=60.0)
     finally:
         sup.send_signal(signal.SIGTERM)
-        out, _ = sup.communicate(timeout=60)
+        sup.wait(timeout=60)
+        reader.join(10)
+        sup.stdout.close()
     assert sup.returncode == 0
-    assert f"data in {(tmp_path / 'dd').resolve()}" in out
+    assert f"data in {(tmp_path / 'dd').resolve()}" in "".join(said)
     assert not (tmp_path / "data").exists()
     assert not shm.segment_path(segment).exists()

@@ -190,7 +190,7 @@ def test_one_server_per_data_directory_however_it_is_spelt(tmp_path: Path) -> No
         lone = subprocess.run([sys.executable, "-c", f"import subprocess, sys; sys.exit(subprocess.run("
                                f"[sys.executable, '-c', {claim!r}]).returncode)"],
                               capture_output=True, text=True, timeout=60)  # fmt: skip
-        assert lone.returncode != 0 and f"--data-dir {data}: served by" in lone.stderr  # a grandchild: refused
+        assert lone.returncode != 0 and f"SOFTARM_DATA_DIR {data}: served by" in lone.stderr  # a grandchild
     finally:
         locks.release_all(first)
     locks.release_all(locks.claim_supervisor(_name(), {"SOFTARM_PORT": ("127.0.0.1", b_port)}, data_dir=str(data)))

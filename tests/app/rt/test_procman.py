@@ -46,3 +46,55 @@ def test_the_claim_checks_the_ports_of_the_settings_it_was_given(tmp_path: Path)
             sup.claim()
     sup.claim()  # free now
     sup.release()
+
+
+def _api_child(port: int, delay_s: float, then: str = "serve") -> Child:
+    """An "api" child that answers GET with 200 on `port` after `delay_s` (or exits saying why)."""
+    code = f"""import http.server, sys, time
+time.sleep({delay_s})
+if {then!r} == "exit":
+    sys.stderr.write("softarm: error: SOFTARM_TOKEN: too short\\n"); sys.exit(2)
+class H(http.server.BaseHTTPRequestHandler):
+    def do_GET(self):
+        self.send_response(200); self.end_headers(); self.wfile.write(b"ok")
+    def log_message(self, *args): pass
+http.server.HTTPServer(("127.0.0.1", {port}), H).serve_forever()
+"""
+    return Child("api", [sys.executable, "-c", code])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_the_user_is_told_the_url_only_once_the_server_answers(tmp_path: Path) -> None:
+    """`make run` prints the panel's URL when a request to it is answered, not while the server imports."""
+    import urllib.request
+
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}/api/health"
+    answered: list[bool] = []
+
+    def ready() -> None:
+        with urllib.request.urlopen(url, timeout=2.0) as r:  # at the moment the user reads the line
+            answered.append(r.status == 200)
+        sup.request_stop()
+
+    sup = Supervisor("r3-ready", [_api_child(port, 1.0)], log_dir=tmp_path, env={"SOFTARM_TOKEN": "t" * 32},
+                     settings=Settings(port=port, data_dir=tmp_path), ready_url=url, on_ready=ready)  # fmt: skip
+    sup.run(poll_s=0.05)
+    assert answered == [True]
+
+
+def test_a_server_that_dies_while_starting_is_one_line_and_no_url(tmp_path: Path) -> None:
+    told: list[str] = []
+    port = _free_port()
+    sup = Supervisor("r3-dies", [_api_child(port, 0.2, then="exit")], log_dir=tmp_path,
+                     env={"SOFTARM_TOKEN": "t" * 32}, settings=Settings(port=port, data_dir=tmp_path),
+                     ready_url=f"http://127.0.0.1:{port}/api/health", on_ready=lambda: told.append("url"))  # fmt: skip
+    with pytest.raises(UsageError) as e:
+        sup.run(poll_s=0.05)
+    assert str(e.value) == "api ended while starting: SOFTARM_TOKEN: too short"
+    assert told == []
