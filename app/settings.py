@@ -117,6 +117,24 @@ def settings_error(exc: ValidationError) -> UsageError:
     return UsageError(error_line([err]))
 
 
+def unknown_dotenv_keys(path: Path = Path(".env")) -> list[tuple[str, str | None]]:
+    """The SOFTARM_* keys of `.env` that are no setting (a misspelling is otherwise ignored in
+    silence), each with the setting it most likely meant (None: none close)."""
+    import difflib
+
+    from dotenv import dotenv_values
+
+    if not path.is_file():
+        return []
+    known = [ENV_PREFIX + name.upper() for name in Settings.model_fields]
+    try:
+        keys = [k for k in dotenv_values(path) if k.upper().startswith(ENV_PREFIX)]
+    except (OSError, UnicodeDecodeError):
+        return []
+    return [(k, next(iter(difflib.get_close_matches(k.upper(), known, 1, 0.8)), None)) for k in keys
+            if k.upper() not in known]  # fmt: skip
+
+
 def load_settings(**values: Any) -> Settings:
     """The settings, read now from the environment and `.env` (`values` override them); UsageError if bad."""
     try:

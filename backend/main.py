@@ -170,8 +170,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": _field_message(exc),
-                                                      "errors": jsonable_errors(exc.errors())})  # fmt: skip
+        detail = _field_message(exc)
+        kind = request.headers.get("content-type", "").split(";")[0].strip()
+        errors = exc.errors()
+        if errors and tuple(errors[0].get("loc", ())) == ("body",) and kind != "application/json":
+            # curl's -d sends a form: the body is not read as JSON at all, so say what to send
+            detail = f"body: send JSON with Content-Type: application/json (got {kind or 'no Content-Type'})"
+        return JSONResponse(status_code=422, content={"detail": detail, "errors": jsonable_errors(errors)})
 
     @app.exception_handler(WebSocketRequestValidationError)
     async def ws_validation(ws: WebSocket, exc: WebSocketRequestValidationError) -> None:

@@ -234,6 +234,7 @@ class QueueRunner:
                     self.publish("requeued", self.store.get(entry.entry_id))
                 return
             self.store.mark_running(entry.entry_id, current)  # a server killed between send and ack
+            self._audit_late_start(entry, run_id)
             entry = self.store.get(entry.entry_id) or entry
         self._missing_since_s.pop(entry.entry_id, None)
         self._seen_boot[entry.entry_id] = client.seg.boot_ns
@@ -254,6 +255,15 @@ class QueueRunner:
             self._ended(client, entry, cat.status)
         else:
             self._wait(f"waiting for the recorder to close run {run_id}")
+
+    def _audit_late_start(self, entry: Entry, run_id: str) -> None:
+        """The loop runs an entry whose start was never acknowledged here (the ack came too late, or
+        a server was killed between send and ack): the audit log says it was applied after all."""
+        request = entry.item.model_dump(mode="json", include={"plan", "controller", "gains", "force"})
+        campaign = {"id": entry.campaign_id, "name": entry.campaign_name, "item": entry.item_index,
+                    "repeat": entry.repeat_index, "entry": entry.entry_id}  # fmt: skip
+        why = f"found running in the loop as {run_id}; its start was not acknowledged in time"
+        self.services.audit.record(HOLDER, "queue.experiment", {**request, "campaign": campaign}, "applied", why)
 
     def _follow_gone(self, entry: Entry) -> None:
         """The control process the entry was sent to is gone: its run, if a recorder saw it, is kept

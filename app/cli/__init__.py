@@ -79,6 +79,15 @@ def _stderr_line(text: str) -> None:
     sys.stderr.flush()
 
 
+def _note_unknown_settings() -> None:
+    """A SOFTARM_* key of `.env` that is no setting: one note each (it would be ignored in silence)."""
+    from app.settings import unknown_dotenv_keys
+
+    for key, meant in unknown_dotenv_keys():
+        common.note(f".env: {key} is not a softarm setting, and is ignored" + (f" (did you mean {meant}?)" if meant
+                    else "; the settings are listed in .env.example"))  # fmt: skip
+
+
 def _quiet_stdout() -> None:
     """The reader of stdout is gone: send what is left to /dev/null, so that exit does not complain."""
     devnull = os.open(os.devnull, os.O_WRONLY)
@@ -108,6 +117,7 @@ def _run(argv: list[str], groups: Sequence[Register]) -> int:
         except emulator.EmulatorStartError as exc:  # an address it cannot bind: one line, as a usage error
             raise UsageError(str(exc)) from None
     args = build_parser(groups).parse_args(argv)
+    _note_unknown_settings()
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )

@@ -47,8 +47,8 @@ def cmd_list(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     table = Table(title="calibration profiles")
-    for col in ("id", "rig", "created (UTC)", "runs", "validation fit %"):
-        table.add_column(col, overflow="fold")
+    for col in ("id", "rig", "created (UTC)", "runs", "validation fit %"):  # an id is copied whole: never broken
+        table.add_column(col, no_wrap=col in ("id", "created (UTC)"), overflow="fold")
     for p in profiles:
         val = (p.validation_fit_pct or {}).get("angle_rad")
         table.add_row(p.id, p.rig, p.created_utc, str(len(p.runs)), "—" if val is None else f"{val:.1f}")

@@ -351,6 +351,12 @@ def emit_json(obj: Any, indent: int | None = None) -> None:
     sys.stdout.flush()
 
 
+def note(text: str) -> None:
+    """`softarm: note: …` on stderr: what softarm did that the command line might not say
+    (an option that has no effect here), one line, beside any output."""
+    echo_err(f"{PROG}: note: {' '.join(text.split())}")
+
+
 def echo_err(text: str) -> None:
     """A line on stderr (what went wrong, beside a --json stdout)."""
     print(text, file=sys.stderr, flush=True)
@@ -383,6 +389,8 @@ def steps(title: str, total: int, disable: bool = False) -> Iterator[Callable[[s
 
 
 def progress_bar(disable: bool) -> Progress:
-    """A bar on stderr (stdout stays one JSON object with --json)."""
+    """A bar on stderr (stdout stays one JSON object with --json), drawn only on a terminal: into a
+    file or a pipe rich has nothing to animate and leaves an empty line where the bar was."""
+    err = Console(file=sys.stderr)
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                    console=Console(file=sys.stderr), transient=True, disable=disable)  # fmt: skip
+                    console=err, transient=True, disable=disable or not err.is_terminal)  # fmt: skip

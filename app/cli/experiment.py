@@ -66,6 +66,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     closed_loop = runs_controller(PLAN_CLASSES[kind]())
     gains, plan_values = common.split_settings(args.controller if closed_loop else "off", settings, plan_keys)
     if args.duration is not None:
+        if "duration_s" in plan_values:  # one of the two would silently win
+            raise UsageError(f"duration_s: given twice (--duration {args.duration:g} and --set duration_s="
+                             f"{plan_values['duration_s']}); give one")  # fmt: skip
         if not common.DURATION.contains(args.duration):
             raise UsageError(f"duration_s (--duration): {common.DURATION.describe()} (got {args.duration:g})")
         plan_values["duration_s"] = args.duration
@@ -75,6 +78,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         resolve(args.controller, gains if closed_loop else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if not closed_loop and args.controller != "off":
+        common.note(f"{kind} drives the valves itself and runs no controller: --controller {args.controller} "
+                    "is not used (the run is catalogued under off)")  # fmt: skip
     from app.cli.calibrations import profile_model
 
     plant = plant_from(args.plant, args.plant_file)

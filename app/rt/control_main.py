@@ -36,6 +36,8 @@ def check_driver(kind: str, testbed_addr: str | None = None, testbed_timeout_ms:
     """UsageError naming the option when --driver, --testbed-addr or --testbed-timeout-ms is bad."""
     if kind not in DRIVERS:
         raise UsageError(f"--driver: unknown {kind!r}; allowed: {', '.join(DRIVERS)}")
+    if kind != "testbed" and testbed_addr is not None:  # it would be ignored: say so instead
+        raise UsageError(f"--testbed-addr: only the testbed driver takes an address (--driver testbed; got {kind})")
     if kind == "testbed":
         testbed_address(testbed_addr)
         low, high = TESTBED_TIMEOUT_MS

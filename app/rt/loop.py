@@ -614,20 +614,31 @@ class ControlLoop:
             return
         self._described = (fault, t)
         try:
-            text = trips.describe(fault, self.m, self.supcfg, self._driver_words(), self.hw.simulated)
+            text = trips.describe(fault, self.m, self.supcfg, self._driver_words(fault), self.hw.simulated)
             if self.writer is not None:
                 self.writer.write_doc(shm.DOC_TRIP, trips.encode(fault, t, text))
             log.warning("tripped: %s", trips.sentence(fault, t, text))
         except Exception:
             log.exception("tripped (%s at %.3f s): its description failed", fault, t)
 
-    def _driver_words(self) -> str | None:
-        """The driver's account of the failure the latched trip came from (None: not a driver's)."""
-        explains = self.caps.explains
+    def _driver_words(self, fault: int) -> str | None:
+        """The driver's account of the failure the latched trip came from (None: not a driver's).
+
+        Its words kept at the latch when its ERROR latched the trip; else, when the loop's own check
+        latched it (no fresh reading for the timeout, noticed a tick before the link said so), the
+        driver's present fault if it is of that trip's kind (a link that timed out: a sensor timeout).
+        """
+        explains, reports = self.caps.explains, self.caps.faults
         code = int(self.li[LI.TRIP_LINK_FAULT])
         if code > 0 and explains is not None:  # the compiled link's record, kept at the latch
             return explains.fault_text(code - 1)
-        return self._latched_detail  # a Python driver's words, taken at the latch
+        if self._latched_detail:  # a Python driver's words, taken at the latch
+            return self._latched_detail
+        if explains is not None and reports is not None:
+            kind = reports.fault_kind
+            if kind != FaultKind.NONE and int(TRIP_FOR[kind]) == fault:
+                return explains.fault_detail
+        return None
 
     def _driver_fault(self, t: float) -> None:
         """Name a driver's ERROR by the kind it reports: a link that timed out is a sensor timeout."""

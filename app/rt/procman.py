@@ -188,36 +188,32 @@ class Supervisor:
                                  + (f": {why}" if why else ""))  # fmt: skip
             self.report("started", child.name, pid=child.pid)
 
-    def _wait_until_served(self) -> None:
-        """Call `on_ready` once the API answers its health check (the panel's URL is printed then,
-        not while the server still imports); UsageError with its last line if a child dies first."""
-        if self.on_ready is None:
-            return
-        if self.ready_url is not None:
-            import urllib.error
-            import urllib.request
+    def _served(self, deadline: float) -> bool:
+        """One look, while the children are watched: True once the API answers its health check
+        (the panel's URL is said then, not while the server still imports). UsageError with its
+        last line if the API server ends before it ever answered (a server that cannot start does
+        not start on a retry either), or if it has not answered by `deadline`."""
+        if self.ready_url is None:
+            return True
+        import urllib.error
+        import urllib.request
 
-            token = (self.env or {}).get("SOFTARM_TOKEN") or (self.settings or load_settings()).token
-            request = urllib.request.Request(self.ready_url, headers={"Authorization": f"Bearer {token}"})
-            deadline = time.monotonic() + self.start_timeout_s
-            while not self._stop:
-                dead = next((c for c in self.children if not c.alive()), None)
-                if dead is not None:
-                    self.report("failed", dead.name, pid=dead.pid)
-                    why = self._last_log_line(dead)
-                    raise UsageError(f"{dead.name} ended while starting" + (f": {why}" if why else ""))
-                try:
-                    with urllib.request.urlopen(request, timeout=1.0) as answer:
-                        if answer.status == 200:
-                            break
-                except (urllib.error.URLError, OSError):
-                    pass
-                if time.monotonic() > deadline:
-                    raise UsageError(f"the API server did not answer at {self.ready_url} "
-                                     f"within {self.start_timeout_s:g} s")  # fmt: skip
-                time.sleep(0.05)
-        if not self._stop:
-            self.on_ready()
+        api = next((c for c in self.children if c.name == "api"), None)
+        if api is not None and not api.alive():
+            self.report("failed", api.name, pid=api.pid)
+            why = self._last_log_line(api)
+            raise UsageError("api ended while starting" + (f": {why}" if why else ""))
+        token = (self.env or {}).get("SOFTARM_TOKEN") or (self.settings or load_settings()).token
+        request = urllib.request.Request(self.ready_url, headers={"Authorization": f"Bearer {token}"})
+        try:
+            with urllib.request.urlopen(request, timeout=0.5) as answer:
+                if answer.status == 200:
+                    return True
+        except (urllib.error.URLError, OSError):
+            pass
+        if time.monotonic() > deadline:
+            raise UsageError(f"the API server did not answer at {self.ready_url} within {self.start_timeout_s:g} s")
+        return False
 
     def _last_log_line(self, child: Child) -> str:
         """The last line this start of a child wrote to its log (why it did not start), if any,
@@ -276,8 +272,13 @@ class Supervisor:
         self.claim()
         try:
             self.start()
-            self._wait_until_served()
+            told = self.on_ready is None
+            deadline = time.monotonic() + self.start_timeout_s
             while not self._stop:
+                if not told and self._served(deadline):  # a reader that dies meanwhile is restarted below
+                    told = True
+                    assert self.on_ready is not None
+                    self.on_ready()
                 self.check()
                 time.sleep(poll_s)
         finally:

@@ -6,12 +6,16 @@ this machine's pool, or on a Dask worker.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from pydantic import ValidationError
+
 from app.analysis.summary import stability_of
 from app.control.gains import PRESETS, resolve
+from app.errors import validation_message
 from app.experiments.metrics import NON_SCALAR_KEYS
 from app.experiments.plans import parse_plan
 from app.experiments.runner import simulate_plan
@@ -49,8 +53,8 @@ def point_setup(study: Study, point: dict[str, Any]) -> tuple[dict[str, Any], Pl
     resolve(study.controller, gains)  # ValueError naming the gain
     try:
         plant = PlantParams(**plant_over)
-    except ValueError as exc:  # pydantic's ValidationError
-        raise ValueError(f"plant: {exc}".splitlines()[0] + f" ({plant_over})") from None
+    except ValidationError as exc:  # one line naming the parameter and its range
+        raise ValueError(f"{validation_message(exc)} (at the point {json.dumps(point)})") from None
     if load_kg:
         plant = plant.model_copy(update={"J": plant.inertia_with_load(load_kg)})
     plant.to_array()  # the muscle fit must exist for these A, B (ValueError if not)

@@ -82,6 +82,54 @@ def run_dask(study: Study, points: list[dict[str, Any]], address: str,
     return [r for chunk in results for r in (chunk or [])]
 
 
+SCHEDULER_WAIT_S = 5.0
+"""How long a study waits for a Dask scheduler to say what it is, before anything is accepted."""
+
+
+def check_executor(executor: str, field: str = "executor", timeout_s: float = SCHEDULER_WAIT_S) -> None:
+    """ValueError naming `field` unless `executor` is `local` or a Dask scheduler that answers within
+    `timeout_s`: asked its identity over Dask's own protocol (distributed.comm), the whole exchange
+    bounded, since a port that is not a scheduler's (the dashboard's, another service) can leave
+    Dask's handshake waiting for ever, or read a length of exabytes from what it answers."""
+    import asyncio
+
+    address = parse_executor(executor, field)
+    if address is None:
+        return
+
+    from distributed.comm import connect  # imported before the clock starts
+
+    async def identity() -> Any:
+        comm = await connect(address, timeout=0.6 * timeout_s)  # its own retries end first: their cause is said
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(identity(), timeout_s))
+    except TimeoutError:
+        raise ValueError(f"{field}: nothing answered as a Dask scheduler at {executor} within {timeout_s:g} s "
+                         "(the scheduler's port, not its dashboard's?)") from None  # fmt: skip
+    except OSError as exc:
+        cause: BaseException = exc  # connect()'s "timed out" wraps the refusal or the unknown name
+        while cause.__cause__ is not None:
+            cause = cause.__cause__
+        if isinstance(cause, TimeoutError | asyncio.CancelledError):  # a name not resolved, a host silent
+            why = f"no connection within {0.6 * timeout_s:g} s"
+        else:
+            why = (cause.strerror if isinstance(cause, OSError) and cause.strerror
+                   else str(cause).splitlines()[0] if str(cause) else type(cause).__name__)  # fmt: skip
+        raise ValueError(f"{field}: no Dask scheduler answers at {executor} ({why})") from None
+    except Exception:  # garbage read as Dask's frames: a MemoryError, a decoding error, …
+        raise ValueError(f"{field}: {executor} answers, but not as a Dask scheduler") from None
+    kind = reply.get("type") if isinstance(reply, dict) else None
+    if kind != "Scheduler":
+        raise ValueError(f"{field}: {executor} answers, but not as a Dask scheduler"
+                         + (f" (a {kind})" if isinstance(kind, str) else ""))  # fmt: skip
+
+
 def run_points(study: Study, points: list[dict[str, Any]], executor: str = "local",
                workers: int | None = None, progress: Progress | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """Dispatch on the executor: `local` or `dask://HOST:PORT` (ValueError naming it otherwise)."""

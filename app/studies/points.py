@@ -27,14 +27,17 @@ class Axis:
 
     key: str
     values: tuple[float, ...]
+    span: tuple[float, float] | None = None  # START, STOP as given (a range even with N = 1)
 
     @property
     def low(self) -> float:
-        return min(self.values)
+        """The range's low end: what --random samples from (START:STOP:1 is a grid of one value,
+        START, but the range START to STOP for random samples)."""
+        return min(self.span) if self.span is not None else min(self.values)
 
     @property
     def high(self) -> float:
-        return max(self.values)
+        return max(self.span) if self.span is not None else max(self.values)
 
 
 def check_controller(controller: str) -> None:
@@ -75,7 +78,9 @@ def parse_axis(text: str, controller: str) -> Axis:
             if n < 1 or n > MAX_POINTS:
                 raise ValueError(f"grid: {key}: N must lie within 1–{MAX_POINTS} (got {n})")
             values = tuple(float(v) for v in np.linspace(start, stop, n))
+            span: tuple[float, float] | None = (start, stop)
         else:
+            span = None
             values = tuple(float(v) for v in spec.split(","))
     except ValueError as exc:
         if str(exc).startswith("grid:"):
@@ -83,7 +88,7 @@ def parse_axis(text: str, controller: str) -> Axis:
         raise ValueError(f"grid: {text!r}: expected KEY=START:STOP:N or KEY=a,b,c with numbers") from None
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"grid: {key}: values must be finite")
-    return Axis(key, values)
+    return Axis(key, values, span)
 
 
 def check_count(n: int, field: str = "grid") -> None:

@@ -26,7 +26,7 @@ from app.experiments.plans import parse_plan
 from app.experiments.runfile import RunMeta, new_run_id, utc_now_iso
 from app.studies.choices import STUDY_PLANS, parse_executor
 from app.studies.evaluate import Study, point_setup, scalar_metrics
-from app.studies.executors import Progress, run_points
+from app.studies.executors import Progress, check_executor, run_points
 from app.studies.points import check_count
 from drivers.params import JointParams
 
@@ -62,7 +62,8 @@ def validate(study: Study, points: list[dict[str, Any]], executor: str = "local"
     """Everything a sweep is given, before anything runs: bad input changes nothing.
 
     The one check of `softarm sweep`, `softarm robustness` and POST /api/sweeps: a plan one run
-    can be (not critical-gain), 1 to MAX_POINTS points, an executor, every point's gains and plant.
+    can be (not critical-gain), 1 to MAX_POINTS points, every point's gains and plant, and an
+    executor that is `local` or a Dask scheduler that answers as one.
     """
     study_plan_kind(study.plan.get("kind"))
     if not points:
@@ -73,6 +74,7 @@ def validate(study: Study, points: list[dict[str, Any]], executor: str = "local"
     resolve(study.controller, study.base_gains)
     for p in points:
         point_setup(study, p)
+    check_executor(executor)  # last: the only check that waits (a scheduler's answer, bounded)
 
 
 def columns(plan_kind: str) -> tuple[str, ...]:

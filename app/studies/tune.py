@@ -45,7 +45,7 @@ from app.studies.choices import (
     parse_executor,
 )
 from app.studies.evaluate import Study, linear_model, scalar_metrics
-from app.studies.executors import run_points
+from app.studies.executors import check_executor, run_points
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
@@ -240,6 +240,7 @@ class TuneSpec:
         parse_executor(self.executor)
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"workers: at least 1 (got {self.workers})")
+        check_executor(self.executor)  # last: the only check that waits (a scheduler's answer, bounded)
 
 
 @dataclass(frozen=True)

@@ -76,7 +76,7 @@ async def add_file(body: CampaignFile, actor: ActorDep, services: ServicesDep) -
 
 
 @router.post("/check")
-async def check(body: Campaign, actor: ActorDep, services: ServicesDep) -> CampaignChecked:
+async def check(body: Campaign, actor: StopperDep, services: ServicesDep) -> CampaignChecked:
     """Check a campaign exactly as POST /api/queue does (this rig's limits and controllers, every item's
     gains through the stability gate on the model in force) and queue nothing: `softarm queue add
     --check`. 422 or 409 naming items.N.field, as adding it would; no lease needed (nothing moves)."""

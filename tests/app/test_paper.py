@@ -122,3 +122,13 @@ def test_the_presets_and_plans_carry_the_papers_gains_and_experiments() -> None:
     paper = {"Kp_pos": 4.0, "Ki_pos": 8.0, "Kp_tau": 0.1, "Ki_tau": 10.0}
     assert PRESETS["pi-mbpi-paper"].gains == PRESETS["pi-pi-paper"].gains == paper
     assert (SinePlan().amplitude_rad, SinePlan().omega_rad_s, LoadPlan().mass_kg) == (0.15, 2.0, 0.8)
+
+
+def test_docs_paper_md_is_the_table() -> None:
+    """A clone carries the paper's numbers with their sources: docs/paper.md, generated from the table."""
+    from pathlib import Path
+
+    from app.paper import markdown
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "paper.md"
+    assert doc.read_text(encoding="utf-8") == markdown(), "regenerate: python -m app.paper > docs/paper.md"

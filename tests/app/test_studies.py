@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
+import socket
 import subprocess
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -13,7 +17,7 @@ import pytest
 from app.experiments.catalog import Catalog
 from app.studies.choices import MAX_POINTS, parse_executor
 from app.studies.evaluate import Study, evaluate
-from app.studies.executors import run_points
+from app.studies.executors import check_executor, run_points
 from app.studies.points import Axis, grid_points, parse_axis, points_from, random_points
 from app.studies.robustness import plot_map, robustness_map
 from app.studies.sweep import check_metric, columns, run_sweep, validate
@@ -23,7 +27,7 @@ SHORT_SINE = {"kind": "sine", "duration_s": 2.0}
 
 
 def test_axes_parse_ranges_and_lists_and_name_bad_keys() -> None:
-    assert parse_axis("Kp_pos=1:2:3", "pi-mbpi") == Axis("Kp_pos", (1.0, 1.5, 2.0))
+    assert parse_axis("Kp_pos=1:2:3", "pi-mbpi") == Axis("Kp_pos", (1.0, 1.5, 2.0), (1.0, 2.0))
     assert parse_axis("J=0.0085,0.036", "pi-mbpi").values == (0.0085, 0.036)
     assert parse_axis("seed=0:4:5", "pid-zn").values == (0.0, 1.0, 2.0, 3.0, 4.0)
     with pytest.raises(ValueError, match="unknown key 'Kp_pos' for pid-zn; allowed: Kp, Ki, Kd"):
@@ -45,10 +49,20 @@ def test_grid_is_every_combination_and_random_stays_within_the_ranges() -> None:
     assert r == random_points([a, b], 50, seed=3) and r != random_points([a, b], 50, seed=4)
 
 
+def test_random_samples_span_the_range_given_even_with_one_grid_value() -> None:
+    """The README's `--grid Kp_pos=6:18:1 --grid Ki_tau=5:30:1 --random 2000` once gave 2000 copies
+    of one point: N = 1 is a grid of START alone, but the range START to STOP for random samples."""
+    pts = points_from(["Kp_pos=6:18:1", "Ki_tau=5:30:1"], "pi-mbpi", random=200, seed=1)
+    kp = [p["Kp_pos"] for p in pts]
+    ki = [p["Ki_tau"] for p in pts]
+    assert 6.0 <= min(kp) < 7.0 and 17.0 < max(kp) <= 18.0 and 5.0 <= min(ki) < 6.5 and 28.5 < max(ki) <= 30.0
+    assert points_from(["Kp_pos=6:18:1"], "pi-mbpi") == [{"Kp_pos": 6.0}]  # the grid: one point
+
+
 def test_the_one_sweep_validation_refuses_what_no_interface_may_run() -> None:
     """app.studies.sweep.validate, as `softarm sweep`, `robustness` and POST /api/sweeps call it."""
     study = Study("pi-mbpi", SHORT_SINE)
-    validate(study, [{"Kp_pos": 10.0}], "dask://scheduler.lab:8786")
+    validate(study, [{"Kp_pos": 10.0}], "local")
     with pytest.raises(ValueError, match=r"^plan.kind: 'critical-gain' is not a plan a study point runs; allowed: "):
         validate(Study("p-only", {"kind": "critical-gain"}), [{"Kp": 1.0}])
     for bad in ("dask://h:99999", "dask://h:0", "dask://h:", "dask://:8786", "spark", "dask://h:80/x"):
@@ -109,10 +123,66 @@ def test_the_dask_executor_gives_the_local_results(tmp_path: Path) -> None:
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                       silence_logs=logging.WARNING) as cluster:  # fmt: skip
         address = cluster.scheduler_address.removeprefix("tcp://")
+        check_executor(f"dask://{address}")  # a scheduler: it says so
         remote = run_points(study, pts, f"dask://{address}")
     assert [r["metrics"] for r in remote] == [r["metrics"] for r in local]
     with pytest.raises(ValueError, match=r"^executor: local, or dask://HOST:PORT.*\(got 'spark'\)"):
         run_points(study, pts, "spark")
+
+
+def _serve_tcp(answer: bytes | None) -> tuple[socket.socket, threading.Thread]:
+    """A TCP port that answers each connection with `answer` (None: an HTTP server that waits for a request)."""
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+
+    def serve() -> None:
+        with contextlib.suppress(OSError):
+            while True:
+                conn, _ = srv.accept()
+                if answer is None:  # read what it is sent, answer only a whole HTTP request: none comes
+                    conn.recv(65536)
+                    time.sleep(3.0)
+                else:
+                    conn.sendall(answer)
+                conn.close()
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    return srv, th
+
+
+@pytest.mark.parametrize(
+    ("answer", "says"),
+    [
+        (None, "nothing answered as a Dask scheduler at dask://127.0.0.1:{port} within 1 s"),
+        (b"\xff" * 64, "dask://127.0.0.1:{port} answers, but not as a Dask scheduler"),
+        (b"HTTP/1.1 400 Bad Request\r\n\r\n", "dask://127.0.0.1:{port} answers, but not as a Dask scheduler"),
+    ],
+)
+def test_an_executor_that_is_not_a_dask_scheduler_is_one_line_after_a_bounded_wait(
+    answer: bytes | None, says: str
+) -> None:
+    """The dashboard's port by mistake (an HTTP server) once hung `softarm sweep` for ever, and garbage
+    read as Dask's frames asked for 3 EiB: each is one line naming the executor, within the wait."""
+    srv, _ = _serve_tcp(answer)
+    port = srv.getsockname()[1]
+    t0 = time.monotonic()
+    with pytest.raises(ValueError) as e:
+        check_executor(f"dask://127.0.0.1:{port}", timeout_s=1.0)
+    assert time.monotonic() - t0 < 3.0
+    assert str(e.value).startswith("executor: " + says.format(port=port)), str(e.value)
+    srv.close()
+
+
+def test_an_executor_nobody_listens_on_is_one_line() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens
+    with pytest.raises(ValueError, match=rf"^executor: no Dask scheduler answers at dask://127.0.0.1:{port} \("):
+        check_executor(f"dask://127.0.0.1:{port}", timeout_s=1.0)
+    with pytest.raises(ValueError, match=r"^executor: no Dask scheduler answers at dask://no-such-host.invalid:8786"):
+        check_executor("dask://no-such-host.invalid:8786", timeout_s=1.0)
 
 
 def test_a_robustness_map_finds_the_stability_boundary(tmp_path: Path) -> None:

@@ -88,6 +88,9 @@ CASES: list[tuple[str, str, str, str | None, str]] = [
      '{"controller": "p-only", "grid": ["Kp=0:1:3"], "plan": {"kind": "critical-gain"}}', "plan.kind"),
     ("sweep executor port", "post", "/api/sweeps",
      '{"controller": "pid", "grid": ["Kp=0:1:3"], "executor": "dask://h:99999"}', "executor"),
+    ("sweep executor nobody answers", "post", "/api/sweeps",
+     '{"controller": "pid", "grid": ["Kp=0:1:3"], "executor": "dask://127.0.0.1:1"}',
+     "executor: no Dask scheduler answers at dask://127.0.0.1:1"),
     ("sweep too many points", "post", "/api/sweeps",
      '{"controller": "pid", "grid": ["Kp=0:1:1000", "Ki=0:1:1000"]}', "100000"),
     ("lease holder bool", "post", "/api/lease", '{"holder": true}', "holder"),
@@ -168,3 +171,16 @@ def test_bad_input_is_4xx_naming_the_field_and_changes_nothing(
     assert _snapshot(api) == before
     new = [e for e in api.get("/api/audit", headers=AUTH).json() if e["id"] not in seen]
     assert all(e["outcome"] in ("invalid", "refused") for e in new), new
+
+
+@pytest.mark.parametrize("content_type", ["application/x-www-form-urlencoded", None, "text/plain"])
+def test_a_body_sent_as_a_form_says_to_send_json(api: TestClient, content_type: str | None) -> None:
+    """`curl -d '{…}'` without `-H Content-Type: application/json` sends a form: the answer says so,
+    rather than a field error about a body that was never read as JSON; nothing changes."""
+    h = {**lease_headers(api)} | ({"Content-Type": content_type} if content_type else {})
+    before = _snapshot(api)
+    r = api.put("/api/setpoint", headers=h, content='{"angle_rad": 0.1}')
+    assert r.status_code == 422
+    assert r.json()["detail"] == ("body: send JSON with Content-Type: application/json (got "
+                                  f"{content_type or 'no Content-Type'})")  # fmt: skip
+    assert _snapshot(api) == before

@@ -166,6 +166,10 @@ def test_an_entry_whose_start_the_loop_took_is_marked_running(runner: QueueRunne
     client.row(5, "run-a", "running")
     entry = follow(runner, client, _sent(runner, running=None))
     assert entry.status == "running" and entry.plan_run == 5
+    # The audit log says it was applied after all (an ack that came too late recorded an error).
+    applied = runner.services.audit.list(action="queue.experiment")
+    assert [(a["outcome"], a["request"]["campaign"]["entry"]) for a in applied] == [("applied", entry.entry_id)]
+    assert "found running in the loop as run-a" in applied[0]["detail"]
 
 
 def test_a_start_the_loop_never_took_is_requeued_after_the_grace(runner: QueueRunner,

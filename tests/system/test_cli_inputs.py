@@ -40,6 +40,9 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["experiment", "step", "--duration", "nan"], "--duration"),
     (["experiment", "step", "--duration", "1e400"], "--duration"),
     (["experiment", "step", "--set", "duration_s=1e-9"], "duration_s"),
+    (["experiment", "step", "--duration", "3", "--set", "duration_s=2"], "duration_s: given twice"),
+    (["control", "--driver", "sim", "--testbed-addr", "127.0.0.1:47100"], "--testbed-addr: only the testbed"),
+    (["serve", "--headless", "--testbed-addr", "127.0.0.1:47100"], "--testbed-addr: only the testbed"),
     (["experiment", "critical-gain", "--set", "kp_low=10", "--set", "kp_high=1"], "kp_high"),
     (["experiment", "step", "--controller", "pid", "--set", "Kp=true"], "Kp"),
     (["experiment", "step", "--controller", "pid", "--set", "Kp=null"], "Kp"),
@@ -57,6 +60,7 @@ BAD_INPUT: list[tuple[list[str], str]] = [
     (["experiment", "step", "--data-dir", FILE], "--data-dir"),
     (["experiment", "step", "--data-dir", FILE + "/sub"], "--data-dir"),
     (["runs", "list", "--data-dir", "/proc/nope"], "--data-dir: cannot write in /proc"),
+    (["robustness", "--x", "J=-1:0.02:2", "--y", "T_C=0.1:0.2:2"], "J: Input should be greater than or equal to"),
     (["experiment", "step", "--data-dir", "/sys/kernel/x"], "--data-dir: cannot write in /sys/kernel"),
     (["serve", "--headless", "--data-dir", "/proc/nope"], "--data-dir"),
     (["analyze", "--controller", "pid", "--set", "Kp=1e300"], "Kp"),
@@ -267,7 +271,12 @@ def test_run_and_serve_pass_the_simulators_rig_to_their_control_process(monkeypa
     from backend.cli import main
 
     seen: dict[str, list[str]] = {}
-    monkeypatch.setattr(procman.Supervisor, "run", lambda self: seen.update({c.name: c.argv for c in self.children}))
+
+    def run(self: procman.Supervisor) -> None:  # what it would start; and the claim given back, as run() does
+        seen.update({c.name: c.argv for c in self.children})
+        self.release()
+
+    monkeypatch.setattr(procman.Supervisor, "run", run)
     rig = tmp_path / "rig.json"
     rig.write_text('{"B": 180.0}')
     monkeypatch.chdir(tmp_path)
@@ -311,3 +320,34 @@ def test_serve_on_a_testbed_nobody_answers_says_where_it_looked_and_prints_no_ur
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("softarm: error: control did not start"), r.stderr
     assert f"driver testbed: no testbed answers at {addr} (" in lines[0] and lines[0].count("softarm: error") == 1
+
+
+def test_what_would_pass_in_silence_gets_a_note(sandbox: Path, monkeypatch: pytest.MonkeyPatch,
+                                                capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """A misspelt setting in .env, and a controller a plan does not run: the command runs, and says so."""
+    from app.experiments import service
+
+    (sandbox / ".env").write_text("SOFTARM_PROT=9000\nSOFTARM_TOKEN=a-token-of-sorts\nSOFTARM_COLOUR=red\n")
+    assert main(["runs", "list", "--json"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["softarm: note: .env: SOFTARM_PROT is not a softarm setting, and is ignored "
+                   "(did you mean SOFTARM_PORT?)",
+                   "softarm: note: .env: SOFTARM_COLOUR is not a softarm setting, and is ignored; the settings "
+                   "are listed in .env.example"]  # fmt: skip
+    (sandbox / ".env").unlink()
+    monkeypatch.setattr(service, "run_experiment", lambda *a, **k: pytest.skip("reached the run"))  # no work
+    with pytest.raises(pytest.skip.Exception):
+        main(["experiment", "pcu-steps", "--controller", "pid", "--no-save"])
+    assert capsys.readouterr().err == (
+        "softarm: note: pcu-steps drives the valves itself and runs no controller: "
+        "--controller pid is not used (the run is catalogued under off)\n"
+    )
+
+
+def test_long_work_into_a_pipe_leaves_stderr_clean(tmp_path: Path) -> None:
+    """The progress bar is drawn on a terminal only: into a pipe or a file it once left an empty line."""
+    env = {**os.environ, "SOFTARM_DATA_DIR": str(tmp_path)}
+    r = subprocess.run([SOFTARM, "sweep", "--grid", "Kp_pos=8:12:2", "--plan-set", "duration_s=0.5", "--workers", "1"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)  # fmt: skip
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert "2 points" in r.stdout

@@ -563,9 +563,10 @@ def test_a_recorder_that_leaves_is_not_waited_for() -> None:
             header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = -1, 0
 
         threading.Thread(target=leave).start()
-        t0 = time.monotonic()
         loop.run(duration_s=15.0)  # past half the ring behind the cursor: it waits, until the recorder leaves
-        assert loop.ticks == 30_000 and time.monotonic() - t0 < 4.0  # not the 5 s of a dead one
+        # It went on because the recorder left, not because it gave its cursor up as a dead one's
+        # after 5 s (it would have marked it stale): what it did, not how long it took on this machine.
+        assert loop.ticks == 30_000 and loop._stale_cursor == -2
     finally:
         loop.close()
 
