@@ -461,6 +461,11 @@ class QueueRunner:
             command = client.plan_command(item.plan, item.controller, gains, run_id=run_id,
                                           meta={"who": HOLDER, "campaign": campaign})  # fmt: skip
         except HTTPException as exc:
+            if exc.status_code == 503:  # no answer in time (a loop busy a moment): asked again next step
+                self._settle = None
+                self._wait(f"waiting: the loop did not answer before {entry.campaign_name} item "
+                           f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
+                return
             self._refused(entry, refusal_text(exc))
             return
         except ValueError as exc:  # the plan does not fit this rig (its joint limits)

@@ -575,9 +575,12 @@ class ControlLoop:
         recorder moves it; a restarted one publishes its own). The loop calls this only once the
         recorder is more than half the ring behind. It beats its heartbeat while it waits: it is
         alive, only pacing simulated time (a silent second of waiting was taken for a hung loop by
-        the supervisor, whose limit is the same second, and killed).
+        the supervisor, whose limit is the same second, and killed). It answers its mailbox while it
+        waits: a command (an e-stop, the queue's next set-point) is not held for the recorder's
+        seconds (a campaign once stopped on "no answer from the control loop within 2.0 s").
         """
         header, word = writer.header, int(shm.HeaderWord.RECORDER_NEXT)
+        tail = int(shm.HeaderWord.CMD_TAIL)
         cursor = int(header[word])
         if cursor == self._stale_cursor:
             return
@@ -591,6 +594,8 @@ class ControlLoop:
             if now - moved_ns > (self.recorder_stuck_ns if alive else self.recorder_give_up_ns):
                 self.li[LI.STALE_CURSOR] = cursor
                 return
+            if int(header[tail]) > self.cmd_done:  # served between the same two ticks as the wait
+                self._handle_commands((self.ticks - 1) * self.dt)
             time.sleep(0.0005)
 
     def _one_tick(self, t: float) -> None:

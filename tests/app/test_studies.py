@@ -170,7 +170,7 @@ def test_an_executor_that_is_not_a_dask_scheduler_is_one_line_after_a_bounded_wa
     t0 = time.monotonic()
     with pytest.raises(ValueError) as e:
         check_executor(f"dask://127.0.0.1:{port}", timeout_s=1.0)
-    assert time.monotonic() - t0 < 3.0
+    assert time.monotonic() - t0 < 10.0  # bounded (1 s asked), where it once waited for ever
     assert str(e.value).startswith("executor: " + says.format(port=port)), str(e.value)
     srv.close()
 

@@ -274,3 +274,31 @@ def test_the_eta_is_the_loop_time_left_at_the_loops_pace(runner: QueueRunner,
     for i in range(11):
         runner._pace.observe(0.1 * i, 1.0 * i)
     assert runner.public()["eta_s"] == pytest.approx((0.5 + 2 * (2.0 + 1.0)) / 10.0)
+
+
+def test_a_command_the_loop_did_not_answer_in_time_is_asked_again_not_a_stop(
+    runner: QueueRunner, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No answer within the client's timeout (a loop busy a moment) is no refusal: the queue waits
+    and asks again; it stopped the whole campaign on it once."""
+    from fastapi import HTTPException
+
+    import backend.commands
+
+    item = {"plan": {"kind": "step", "duration_s": 2.0}, "controller": "pi-mbpi"}
+    _, entries = runner.store.add(parse_campaign({"name": "c", "items": [item]}), "tester")
+    client = FakeClient()
+    client.st.update(controller=0.0, plan_active=0.0)
+    client.presets = ["off", "pi-mbpi"]  # type: ignore[attr-defined]  # the loop runs "off": a switch is due
+    client.controller_command = lambda name: name  # type: ignore[attr-defined]
+    client.setpoint_command = lambda angle: angle  # type: ignore[attr-defined]
+
+    async def unanswered(*args: object, **kwargs: object) -> None:
+        raise HTTPException(status_code=503, detail="command 4: no answer from the control loop within 2.0 s")
+
+    monkeypatch.setattr(backend.commands, "audited", unanswered)
+    runner.services.calibration = type("Idle", (), {"running": staticmethod(lambda: False)})()  # type: ignore[assignment]
+    asyncio.run(runner._start(client, entries[0], runner.store.state()))  # type: ignore[arg-type]
+    assert runner.store.state().stopped is None
+    assert runner.status.startswith("waiting: the loop did not answer before c item 0 (command 4: no answer")
+    assert runner.store.get(entries[0].entry_id).status == "queued"  # type: ignore[union-attr]

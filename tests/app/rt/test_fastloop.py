@@ -186,10 +186,11 @@ def test_a_stop_requested_from_another_thread_reaches_the_compiled_loop() -> Non
     try:
         timer = threading.Timer(0.2, loop.request_stop)
         timer.start()
-        t0 = time.monotonic()
         loop.run(duration_s=3600.0)  # an hour of loop time at speed 0: ~20 s if never stopped
         timer.join()
-        assert loop._stop and time.monotonic() - t0 < 5.0 and loop.ticks < 3600 * 2000
+        # It ended because it was asked to, long before its hour (what it did, not how long this
+        # machine took: a loaded one once needed 6 s to run the timer's thread at all).
+        assert loop._stop and loop.ticks < 3600 * 2000 // 2
     finally:
         client.close()
         loop.close()

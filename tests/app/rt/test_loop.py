@@ -571,6 +571,39 @@ def test_a_recorder_that_leaves_is_not_waited_for() -> None:
         loop.close()
 
 
+def test_the_loop_answers_commands_while_it_waits_for_the_recorder() -> None:
+    """Faster than real time the loop pauses for a live recorder that is behind; a command sent
+    meanwhile is answered then, not after the wait (the queue once stopped a campaign on a set-point
+    the loop left unanswered for 2 s while its restarted recorder caught up)."""
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_stuck_s=600.0)
+    loop.open()
+    try:
+        assert loop.writer is not None
+        header = loop.writer.header
+        header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = 0, os.getpid()  # stuck, alive
+        answers: list[bool] = []
+
+        def operate() -> None:
+            client = ControlClient(name)
+            try:
+                wait_for(lambda: loop.writer is not None and loop.writer.head > loop.writer.capacity // 2)
+                answers.append(client.set_controller("pid").applied)  # within the client's 2 s, or TimeoutError
+                answers.append(loop.ticks <= loop.writer.capacity // 2 + 2000)  # still waiting when answered
+            finally:
+                client.close()
+                header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = -1, 0  # it leaves
+
+        th = threading.Thread(target=operate)
+        th.start()
+        loop.run(duration_s=15.0)
+        th.join(10)
+        assert answers == [True, True]
+        assert loop.ticks == 30_000 and loop._stale_cursor == -2  # it waited; it never gave the recorder up
+    finally:
+        loop.close()
+
+
 def _plan_over(client: ControlClient, n: int) -> bool:
     """Whether the loop's n-th plan has started and is over."""
     st = client.state()
