@@ -222,6 +222,10 @@ class QueueRunner:
 
     async def _follow_here(self, client: ControlClient, entry: Entry) -> None:
         run_id = str(entry.run_id)
+        if client.seg.stopping:  # its stop ends the run as aborted: no operator's abort, no trip
+            self._wait(f"waiting: the control process running {entry.campaign_name} item {entry.item_index} "
+                       "is stopping")  # fmt: skip
+            return  # whoever follows next finds the run interrupted (_follow_gone)
         st = client.state()
         current = int(st["plan_run"])
         if entry.status == "starting":

@@ -349,6 +349,7 @@ class ControlLoop:
         writer = self.writer
         aborted: list[int] = []
         if writer is not None:
+            writer.mark_stopping()  # first: the runs it ends now are cut by the stop, not aborted by anyone
             aborted = self._end_runs()
         self.cs[C.LAW] = float(Law.OFF)
         t = self.ticks * self.dt

@@ -79,6 +79,8 @@ class HeaderWord(enum.IntEnum):
     #                     it last looked at (a run it has yet to see starts there or later); −1: no recorder
     WRITER_START = 11  # the writer's start time (clock ticks after boot, /proc/<pid>/stat); 0: unknown
     RECORDER_PID = 12  # the recorder following this segment (0: none): a live one is waited for longer
+    STOPPING = 13  # 1 once the writer is stopping: the runs it ends as aborted next are cut by its stop,
+    #                not by an operator or a trip (a reader must not take them for an abort)
 
 
 N_HEADER_WORDS = 16  # room to grow
@@ -736,6 +738,10 @@ class SegmentWriter(_Segment):
             row[RunWord.END] = end
             row[RunWord.STATUS] = float(status)
 
+    def mark_stopping(self) -> None:
+        """Say the writer is stopping (before it ends its open runs as aborted)."""
+        self.header[HeaderWord.STOPPING] = 1
+
     def close(self, unlink: bool = True) -> None:
         """Mark the segment cleanly closed and (by default) remove it, and its mailbox's lock file:
         a clean stop leaves nothing in /dev/shm."""
@@ -775,6 +781,11 @@ class SegmentReader(_Segment):
     def writer_alive(self, max_age_s: float = 0.5) -> bool:
         """The writer runs (writer_running) and beats: healthy enough to take commands."""
         return self.heartbeat_age_s() < max_age_s and self.writer_running()
+
+    @property
+    def stopping(self) -> bool:
+        """The writer has begun to stop: what it aborts now, its stop cut (HeaderWord.STOPPING)."""
+        return bool(self.header[HeaderWord.STOPPING])
 
     def replaced(self) -> bool:
         """True when the path now holds another segment (the control process restarted).

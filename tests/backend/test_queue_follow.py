@@ -42,6 +42,7 @@ class FakeSeg:
 
     boot_ns: int = BOOT
     rows: dict[int, dict[str, Any]] = field(default_factory=dict)
+    stopping: bool = False  # the control process has begun to stop (shm.HeaderWord.STOPPING)
 
     def read_run(self, seq: int) -> dict[str, Any] | None:
         return self.rows.get(seq)
@@ -302,3 +303,19 @@ def test_a_command_the_loop_did_not_answer_in_time_is_asked_again_not_a_stop(
     assert runner.store.state().stopped is None
     assert runner.status.startswith("waiting: the loop did not answer before c item 0 (command 4: no answer")
     assert runner.store.get(entries[0].entry_id).status == "queued"  # type: ignore[union-attr]
+
+
+def test_a_run_the_control_processs_stop_cuts_is_no_abort_that_stops_the_queue(runner: QueueRunner) -> None:
+    """The whole rig killed: its control process ends the running plan as aborted while it stops,
+    and a server that outlives it a moment once took that for an operator's abort and latched the
+    queue stopped, so the restarted rig ran nothing more. Stopping, the run is left to whoever
+    follows next (which finds it interrupted)."""
+    client = FakeClient()
+    client.st.update(plan_run=3, plan_active=0)
+    client.row(3, "run-a", "aborted")
+    client.seg.stopping = True
+    entry = follow(runner, client, _sent(runner))
+    assert entry.status == "running" and runner.store.state().stopped is None
+    assert runner.status.startswith("waiting: the control process running c item 0 is stopping")
+    client.seg.stopping = False  # the same row without a stop: an abort, and the queue stops
+    assert follow(runner, client, entry).status == "aborted" and runner.store.state().stopped is not None

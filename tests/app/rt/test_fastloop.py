@@ -286,3 +286,22 @@ def test_a_trip_keeps_the_link_fault_it_latched_on() -> None:
     li[fastloop.LI.N_END] = 4
     fastloop.run_link(li, lf, tv, link, link_trips, seg)
     assert li[fastloop.LI.TRIP_LINK_FAULT] == LinkFault.INACTIVE + 1  # still the one it latched on
+
+
+def test_a_stopping_loop_says_so_before_it_ends_its_runs_as_aborted() -> None:
+    """What its stop cuts is marked as such (HeaderWord.STOPPING), so that a reader (the queue)
+    does not take the aborted run for an operator's abort."""
+    from app.experiments.plans import StepPlan
+
+    loop, client = _loop(SimHardware(seed=1))
+    reader = shm.SegmentReader(loop.name, writable=False)
+    try:
+        seq = client.send(*client.plan_command(StepPlan(duration_s=5.0), "pi-mbpi"))
+        loop.run(duration_s=0.5)
+        assert client.wait(seq, 0.1).applied and not reader.stopping
+        run = int(client.state()["plan_run"])
+        client.close()
+        loop.close()
+        assert reader.stopping and reader.read_run(run)["status"] == "aborted"  # type: ignore[index]
+    finally:
+        reader.close()
