@@ -180,7 +180,8 @@ LeaseDep = Annotated[Lease, Depends(require_lease)]
 _operator_header = APIKeyHeader(name="X-Operator", auto_error=False,
                                 description="Who acts, for the audit log, when no lease names them (the CLI sends "
                                             "`softarm queue pause (user@host)` and the like).")  # fmt: skip
-OPERATOR_RULE = "1 to 64 printable characters"
+OPERATOR_MAX = 64
+OPERATOR_RULE = f"1 to {OPERATOR_MAX} printable characters"
 
 
 @dataclass(frozen=True)
@@ -215,28 +216,8 @@ def _others_lease(leases: LeaseManager, mine: Lease | None) -> Lease | None:
 def operator_name(raw: str) -> str:
     """An X-Operator name as the audit records it: printable, at most 64 characters (a stop is never
     refused over how its sender is named)."""
-    clean = "".join(c if c.isprintable() else "?" for c in raw).strip()[:64]
+    clean = "".join(c if c.isprintable() else "?" for c in raw).strip()[:OPERATOR_MAX]
     return clean or "?"
-
-
-def _actor(how: str, services: Services, lease_id: str | None, operator: str | None) -> Actor:
-    lease = services.leases.check(lease_id)
-    if lease is not None:
-        return Actor(lease.holder, lease, None)
-    return Actor(operator_name(operator) if operator else f"token ({how})", None, _others_lease(services.leases, None))
-
-
-async def require_actor(
-    how: TokenDep,
-    services: ServicesDep,
-    lease_id: Annotated[str | None, Depends(_lease_header)],
-    operator: Annotated[str | None, Depends(_operator_header)],
-) -> Actor:
-    """The caller (token checked), its lease if it carries the current one, and anyone else's lease;
-    a bad X-Operator is 422 naming it (it changes nothing)."""
-    if operator is not None and not (0 < len(operator) <= 64 and operator.isprintable()):
-        raise HTTPException(status_code=422, detail=f"X-Operator: {OPERATOR_RULE} (got {operator[:80]!r})")
-    return _actor(how, services, lease_id, operator)
 
 
 async def require_stopper(
@@ -245,9 +226,24 @@ async def require_stopper(
     lease_id: Annotated[str | None, Depends(_lease_header)],
     operator: Annotated[str | None, Depends(_operator_header)],
 ) -> Actor:
-    """The caller of a stop (the e-stop, the queue's pause and abort): never refused for its name, which
-    the audit records cleaned (operator_name)."""
-    return _actor(how, services, lease_id, operator)
+    """The caller (token checked), its lease if it carries the current one, and anyone else's lease.
+    As a stop's caller (the e-stop, the queue's pause and abort) it is never refused for its name,
+    which the audit records cleaned (operator_name)."""
+    lease = services.leases.check(lease_id)
+    if lease is not None:
+        return Actor(lease.holder, lease, None)
+    return Actor(operator_name(operator) if operator else f"token ({how})", None, _others_lease(services.leases, None))
+
+
+async def require_actor(
+    actor: Annotated[Actor, Depends(require_stopper)],
+    operator: Annotated[str | None, Depends(_operator_header)],
+) -> Actor:
+    """The caller of any other write: as require_stopper's, but a bad X-Operator is 422 naming it
+    (it changes nothing)."""
+    if operator is not None and not (0 < len(operator) <= OPERATOR_MAX and operator.isprintable()):
+        raise HTTPException(status_code=422, detail=f"X-Operator: {OPERATOR_RULE} (got {operator[:80]!r})")
+    return actor
 
 
 ActorDep = Annotated[Actor, Depends(require_actor)]

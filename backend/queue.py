@@ -100,6 +100,15 @@ async def audited_abort(services: Services, client: ControlClient, run_id: str) 
         await audited(services, HOLDER, "queue.abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
 
 
+def _experiment_request(entry: Entry) -> tuple[dict[str, Any], dict[str, Any]]:
+    """An entry's experiment as the audit records it (plan, controller, gains, force), and the
+    campaign it belongs to (what its run's metadata and audit entry name)."""
+    request = entry.item.model_dump(mode="json", include={"plan", "controller", "gains", "force"})
+    campaign = {"id": entry.campaign_id, "name": entry.campaign_name, "item": entry.item_index,
+                "repeat": entry.repeat_index, "entry": entry.entry_id}  # fmt: skip
+    return request, campaign
+
+
 class QueueRunner:
     """Steps the queue of `services`' data directory; `status` says what it waits for."""
 
@@ -263,9 +272,7 @@ class QueueRunner:
     def _audit_late_start(self, entry: Entry, run_id: str) -> None:
         """The loop runs an entry whose start was never acknowledged here (the ack came too late, or
         a server was killed between send and ack): the audit log says it was applied after all."""
-        request = entry.item.model_dump(mode="json", include={"plan", "controller", "gains", "force"})
-        campaign = {"id": entry.campaign_id, "name": entry.campaign_name, "item": entry.item_index,
-                    "repeat": entry.repeat_index, "entry": entry.entry_id}  # fmt: skip
+        request, campaign = _experiment_request(entry)
         why = f"found running in the loop as {run_id}; its start was not acknowledged in time"
         self.services.audit.record(HOLDER, "queue.experiment", {**request, "campaign": campaign}, "applied", why)
 
@@ -454,14 +461,12 @@ class QueueRunner:
                 self._refused(entry, f"the joint did not come to rest at {item.rest_rad:g} rad "
                                      f"(within {REST_TOLERANCE_RAD} rad, {REST_SPEED_RAD_S} rad/s)")  # fmt: skip
                 return
-            request = item.model_dump(mode="json", include={"plan", "controller", "gains", "force"})
+            request, campaign = _experiment_request(entry)
             gains = None
             if item.gains:
                 gains, _ = await stability_gate(self.services, client, HOLDER, "queue.experiment", request,
                                                 item.controller, item.gains, item.force, item.plan)  # fmt: skip
             run_id = new_run_id()
-            campaign = {"id": entry.campaign_id, "name": entry.campaign_name, "item": entry.item_index,
-                        "repeat": entry.repeat_index, "entry": entry.entry_id}  # fmt: skip
             command = client.plan_command(item.plan, item.controller, gains, run_id=run_id,
                                           meta={"who": HOLDER, "campaign": campaign})  # fmt: skip
         except HTTPException as exc:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import re
 import shlex
-from pathlib import Path
 from typing import NoReturn
 
 import pytest
@@ -16,8 +15,7 @@ import pytest
 from app.cli import common
 from backend.cli import build_parser
 from drivers.testbed.emulator import build_parser as emulator_parser
-
-README = Path(__file__).resolve().parents[1] / "README.md"
+from tests.readme import shell_lines
 
 
 class RefusedError(Exception):
@@ -29,8 +27,7 @@ def _refuse(message: str) -> NoReturn:
 
 
 def _commands() -> list[str]:
-    blocks = re.findall(r"```(?:sh|bash)\n(.*?)```", README.read_text(encoding="utf-8"), re.S)
-    return [line.strip() for b in blocks for line in b.splitlines() if line.strip().startswith("softarm ")]
+    return [line for line in shell_lines() if line.startswith("softarm ")]
 
 
 def _tokens(line: str) -> list[str]:

@@ -14,8 +14,7 @@ from pathlib import Path
 import pytest
 
 from backend.cli import main
-
-README = Path(__file__).resolve().parents[1] / "README.md"
+from tests.readme import README
 
 pytestmark = [pytest.mark.slow, pytest.mark.serial]  # 20 s of both cores: alone, after the others
 

@@ -18,17 +18,15 @@ from fastapi.testclient import TestClient
 from app.ident.profiles import new_profile, save_profile
 from drivers.params import JointParams
 from tests.backend.conftest import AUTH, TOKEN
-
-README = Path(__file__).resolve().parents[2] / "README.md"
+from tests.readme import shell_lines
 
 pytestmark = pytest.mark.system
 
 
 def _curls() -> list[str]:
     """Each `curl …` line, and the curl of each `NAME=$(curl … | …)` (the lease taken in a shell)."""
-    blocks = re.findall(r"```(?:sh|bash)\n(.*?)```", README.read_text(encoding="utf-8"), re.S)
     out = []
-    for line in (raw.strip() for b in blocks for raw in b.splitlines()):
+    for line in shell_lines():
         inner = re.match(r"^\w+=\$\((curl .*?)\s*\|", line)
         if line.startswith("curl ") or inner is not None:
             out.append(inner.group(1) if inner is not None else line)

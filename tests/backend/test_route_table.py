@@ -4,7 +4,6 @@ the route's dependencies enforce (read from the routes themselves, not from a li
 from __future__ import annotations
 
 import re
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -12,8 +11,8 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute, APIWebSocketRoute
 
 from backend.main import create_app
+from tests.readme import README
 
-README = Path(__file__).resolve().parents[2] / "README.md"
 UNLISTED = re.compile(r"^(/openapi\.json|/docs|/|/viewer(/.*)?)$")  # the schema, the panel, the 3D view's proxy
 RULES = {  # the lease column's first words -> what the route's writes depend on
     "needed": "require_lease",

@@ -547,20 +547,31 @@ def test_a_live_recorder_slow_to_finish_a_run_loses_no_sample_of_the_next(tmp_pa
     assert samples == [1000, 4000] and not any(e.meta.gaps for e in entries), samples  # every tick of each run
 
 
+def _held_by_a_live_recorder(**options: float) -> ControlLoop:
+    """A loop at 1000× whose recorder (this process, alive) is stuck at the first sample."""
+    loop = ControlLoop(SimHardware(seed=1), name=f"softarm-test-{uuid.uuid4().hex[:8]}", speed=1000.0, **options)
+    loop.open()
+    assert loop.writer is not None
+    header = loop.writer.header
+    header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = 0, os.getpid()
+    return loop
+
+
+def _recorder_leaves(loop: ControlLoop) -> None:
+    assert loop.writer is not None
+    header = loop.writer.header
+    header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = -1, 0
+
+
 def test_a_recorder_that_leaves_is_not_waited_for() -> None:
     """A live recorder's cursor holds a faster loop; once it leaves (cursor −1, no pid) the loop goes
     on at once, not after the seconds a dead recorder is given."""
-    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_give_up_s=5.0)
-    loop.open()
+    loop = _held_by_a_live_recorder(recorder_give_up_s=5.0)
     try:
-        assert loop.writer is not None
-        header = loop.writer.header
-        header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = 0, os.getpid()
 
         def leave() -> None:
             time.sleep(0.3)
-            header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = -1, 0
+            _recorder_leaves(loop)
 
         threading.Thread(target=leave).start()
         loop.run(duration_s=15.0)  # past half the ring behind the cursor: it waits, until the recorder leaves
@@ -575,24 +586,19 @@ def test_the_loop_answers_commands_while_it_waits_for_the_recorder() -> None:
     """Faster than real time the loop pauses for a live recorder that is behind; a command sent
     meanwhile is answered then, not after the wait (the queue once stopped a campaign on a set-point
     the loop left unanswered for 2 s while its restarted recorder caught up)."""
-    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
-    loop = ControlLoop(SimHardware(seed=1), name=name, speed=1000.0, recorder_stuck_s=600.0)
-    loop.open()
+    loop = _held_by_a_live_recorder(recorder_stuck_s=600.0)
     try:
-        assert loop.writer is not None
-        header = loop.writer.header
-        header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = 0, os.getpid()  # stuck, alive
         answers: list[bool] = []
 
         def operate() -> None:
-            client = ControlClient(name)
+            client = ControlClient(loop.name)
             try:
                 wait_for(lambda: loop.writer is not None and loop.writer.head > loop.writer.capacity // 2)
                 answers.append(client.set_controller("pid").applied)  # within the client's 2 s, or TimeoutError
                 answers.append(loop.ticks <= loop.writer.capacity // 2 + 2000)  # still waiting when answered
             finally:
                 client.close()
-                header[shm.HeaderWord.RECORDER_NEXT], header[shm.HeaderWord.RECORDER_PID] = -1, 0  # it leaves
+                _recorder_leaves(loop)
 
         th = threading.Thread(target=operate)
         th.start()
