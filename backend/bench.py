@@ -16,6 +16,7 @@ import sys
 import tempfile
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ import numpy as np
 import websockets
 
 from app.rt import shm
+from app.rt.bench import STARTUP_S
 from backend.telemetry import decode_binary
 from drivers._process import die_with_parent, terminate
 from drivers.realtime import housekeeping_cpus, pin
@@ -139,7 +141,7 @@ def bench_api(
     `driver` "testbed": the serve drives the emulated testbed over UDP (the emulator at its real-time
     settings, as a lab's device keeps its 2 kHz), and the figures add the link's round trips and what
     the device saw. `burner`: a CPU burner on the other CPUs throughout, baseline included."""
-    from app.rt.bench import bare_baseline, device_figures
+    from app.rt.bench import WakeProbe, bare_baseline, device_figures, device_probe, loop_probe
     from drivers.testbed.process import EmulatorProcess
 
     with contextlib.ExitStack() as stack:  # each child stopped whatever fails, the burner last
@@ -154,29 +156,42 @@ def bench_api(
         softarm = str(Path(sys.executable).parent / "softarm")
         extra = [] if viewer else ["--headless"]
         device: EmulatorProcess | None = None
+        probe: WakeProbe | None = None
         if driver == "testbed":
             with (data_dir / "emulator.log").open("wb") as log:  # its warnings say when a gap came
                 device = EmulatorProcess(log=log)
             stack.callback(device.stop)
+            probe = device_probe()
+            stack.callback(probe.stop)
             extra += ["--driver", "testbed", "--testbed-addr", device.addr]
+        beside = loop_probe()  # started before the serve: its loop takes the CPU with the priority below
+        stack.callback(beside.stop)
         proc = subprocess.Popen([softarm, "serve", *extra, "--name", name, "--data-dir", str(data_dir)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                 preexec_fn=die_with_parent)  # fmt: skip
         stack.callback(terminate, proc, 60.0)
-        result = _load(proc, name, port, token, clients, seconds, rate_hz, gain_changes)
+
+        def steady(after_s: float) -> None:
+            for wake in (probe, beside):
+                if wake is not None:
+                    wake.begin(after_s)
+
+        result = _load(proc, name, port, token, clients, seconds, rate_hz, gain_changes, steady)
     device_counters = device.counters() if device is not None else None  # stopped by the stack
     result["bare_loop_lateness_us"] = bare
+    result["loop_probe_us"] = beside.result
     result |= {"driver": driver, "viewer": viewer, "burner": burner, "data_dir": str(data_dir)}
     if driver == "testbed":
-        result["device"] = device_figures(device_counters)
+        result["device"] = device_figures(device_counters, probe.result if probe is not None else None)
     return result
 
 
 def _load(
     proc: subprocess.Popen[bytes], name: str, port: int, token: str, clients: int, seconds: float, rate_hz: float,
-    gain_changes: int,
+    gain_changes: int, steady: Callable[[float], None] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """The gain changes, then the clients, against the serve `proc` on `port`: the figures."""
+    """The gain changes, then the clients, against the serve `proc` on `port`: the figures.
+    `steady(after_s)` is told, once the loop is up, how long until its steady state begins."""
     # Like every process of softarm but the loop, the clients keep off the loop's CPU.
     pin(os.getpid(), housekeeping_cpus())
     base = f"http://127.0.0.1:{port}"
@@ -192,6 +207,9 @@ def _load(
             raise RuntimeError("softarm serve did not come up")
         time.sleep(0.2)
     seg = shm.SegmentReader(name, writable=False)
+    if steady is not None:  # the loop's statistics are its steady state's, from STARTUP_S of its time
+        row = seg.latest()
+        steady(max(0.0, STARTUP_S - (float(row[0]) if row is not None else 0.0)))
     fast_ws = ws_url.replace(f"rate_hz={rate_hz}", "rate_hz=500")  # the fastest client: latency, not frame rate
     put, gain = asyncio.run(_gain_latency(base, token, fast_ws, gain_changes))
     before = seg.read_stats()

@@ -12,13 +12,17 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app import cli as app_cli
 from app.cli import common
+from app.cli.bench import probe_words
 from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, plant_of, segment_name
 from app.rt.shm import check_segment_name
-from app.settings import Settings, load_settings
 from backend.viewer._args import add_viewer_arguments
+
+if TYPE_CHECKING:
+    from app.settings import Settings
 
 CLIENTS = common.Number(1, 1000, integer=True)
 SECONDS = common.Number(1.0, 3600.0, unit="s")
@@ -29,6 +33,8 @@ VIEWER_RATE_HZ = common.Number(1.0, 120.0, unit="Hz")
 def cmd_run(args: argparse.Namespace) -> int:
     """The main job (`softarm run`) or the headless test stack (`softarm serve --headless`)."""
     check_control(args)  # a bad --driver/--speed/--testbed-addr: one line, before anything starts
+    from app.settings import load_settings
+
     settings = load_settings()  # a bad SOFTARM_* setting: one line, before anything starts
     args.name = segment_name(args.name)
     root = common.data_root(args.data_dir)
@@ -77,6 +83,8 @@ def plant_args(args: argparse.Namespace) -> list[str]:
 
 def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str, str]:
     """The settings every child shares (environment), with one token fixed for all of them."""
+    from app.settings import load_settings
+
     s = s or load_settings()
     return {
         **os.environ,
@@ -91,6 +99,8 @@ def server_env(segment: str, root: Path, s: Settings | None = None) -> dict[str,
 
 def cmd_api(args: argparse.Namespace) -> int:
     """`softarm api`: the API server alone (settings from the environment and .env, checked first)."""
+    from app.settings import load_settings
+
     settings = load_settings()
     from app.rt.locks import check_host, claim_data_dir
     from backend.main import serve
@@ -173,11 +183,15 @@ def cmd_bench_api(args: argparse.Namespace) -> int:
     bare = result["bare_loop_lateness_us"]
     common.echo(f"loop meanwhile: lateness p99 {loop['lateness_p99_us']:.0f} µs, "
                 f"p99.9 {loop['lateness_p999_us']:.0f} µs (bare loop {bare['p999']:.0f} µs: target ≤ bare + 50), "
+                f"max {loop['lateness_max_us']:.0f} µs, "
                 f"compute p99.9 {loop['compute_p999_us']:.1f} µs (target ≤ 50), publish p99 "
                 f"{loop['publish_p99_us']:.2f} µs (target ≤ 5), {loop['overruns_during']:.0f} overruns and "
                 f"{loop['missed_outer_during']:.0f} missed outer ticks in {loop['ticks_during']:.0f} ticks (bare loop: "
                 f"{bare['late_over_period']:.0f} of {bare['ticks']:.0f} ticks over a period late), "
                 f"trip: {result['trip'] or 'none'}")  # fmt: skip
+    beside = result.get("loop_probe_us")
+    if beside:
+        common.echo(probe_words("the loop's CPU", beside, outer=True))
     if loop["link_rtt_count"]:
         common.echo(f"link round trip p50 {loop['link_rtt_p50_us']:.0f} µs, p99 {loop['link_rtt_p99_us']:.0f} µs "
                     f"(target ≤ 250), max {loop['link_rtt_max_us']:.0f} µs (target ≤ 5000)")  # fmt: skip
@@ -188,6 +202,8 @@ def cmd_bench_api(args: argparse.Namespace) -> int:
             f"{device['cmd_gaps_20ms']} of 20 ms or more (target 0), {device['cmd_timeouts']} command "
             f"timeouts, a command waited {device['service_late_max_ms']:.2f} ms at most for the device"
         )
+        if "probe_us" in device:
+            common.echo(probe_words("the device's CPUs", device["probe_us"]))
     return 0
 
 

@@ -15,9 +15,13 @@ emulator placed there got 6 ms of CPU in 60 ms, fell behind the loop's commands 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
+import logging.handlers
 import os
+import queue
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
@@ -102,6 +106,50 @@ def setup_realtime(
     return rt
 
 
+@contextlib.contextmanager
+def logs_off_the_clock(cpus: set[int] | None = None) -> Iterator[None]:
+    """The process's log records written by a thread of their own (the standard library's
+    QueueListener) on `cpus` (default: the housekeeping CPUs), at a normal priority: a clock's thread
+    only queues them. Measured on the device: a warning's write to its log file held its next
+    commands 3.9 ms. Enter it before `setup_realtime`, whose priority and CPU are its thread's alone,
+    so the writer keeps the ones it was started with; the handlers are put back on leaving."""
+    root = logging.getLogger()
+    handlers = root.handlers[:]
+    records: queue.SimpleQueue[logging.LogRecord] = queue.SimpleQueue()
+    listener = logging.handlers.QueueListener(records, *handlers, respect_handler_level=True)
+    previous = os.sched_getaffinity(0)
+    with contextlib.suppress(OSError):  # not permitted here: the writer shares this thread's CPUs
+        os.sched_setaffinity(0, cpus if cpus is not None else housekeeping_cpus(previous))
+    try:
+        listener.start()  # its thread takes this thread's CPUs and priority now
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, previous)
+    queued = logging.handlers.QueueHandler(records)
+    for h in handlers:
+        root.removeHandler(h)
+    root.addHandler(queued)
+    _LISTENERS.append(listener)
+    try:
+        yield
+    finally:
+        root.removeHandler(queued)
+        flush_logs()
+        for h in handlers:
+            root.addHandler(h)
+
+
+_LISTENERS: list[logging.handlers.QueueListener] = []
+
+
+def flush_logs() -> None:
+    """Write what `logs_off_the_clock` still holds, now (a process about to `os._exit` loses nothing)."""
+    while _LISTENERS:
+        _LISTENERS.pop().stop()  # its thread writes what was queued, then ends
+    for h in logging.getLogger().handlers:
+        h.flush()
+
+
 def spin_us(rt: RealtimeSetup) -> float:
     """The loop's spin for the priority it got (not for the one it asked for)."""
     return RT_SPIN_US if rt.fifo else NO_RT_SPIN_US
@@ -113,7 +161,9 @@ __all__ = [
     "NO_RT_SPIN_US",
     "RT_SPIN_US",
     "RealtimeSetup",
+    "flush_logs",
     "housekeeping_cpus",
+    "logs_off_the_clock",
     "pin",
     "rt_cpu",
     "setup_realtime",

@@ -44,6 +44,12 @@ def register(commands: common.Commands) -> None:
                       parents=[common.JSON])  # fmt: skip
     common.add_number(ba, "--spread", common.Number(0.0, 0.45), 0.2, "the actuator's A, B spread (± fraction)")
     ba.set_defaults(func=cmd_bench_adaptive)
+    bc = commands.add("bench cli", "the command line's own time: --help, a usage error, a headless experiment, "
+                      "each as a fresh process", parents=[common.JSON])  # fmt: skip
+    common.add_number(bc, "--repeats", common.Number(1, 100, integer=True), 7, "runs of each (the median is reported)")
+    bc.add_argument("--tree", default=None, metavar="DIR",
+                    help="another checkout's code, timed with this Python (before and after, one run)")  # fmt: skip
+    bc.set_defaults(func=cmd_bench_cli)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -159,3 +165,37 @@ def cmd_bench_adaptive(args: argparse.Namespace) -> int:
     console.print(table)
     console.print(" · ".join(f"{law}: {result['met'][law]} of {result['cases']} met" for law in LAWS))
     return 0
+
+
+def cmd_bench_cli(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from app.cli.startup import CASES, bench_cli
+
+    tree = None
+    if args.tree is not None:
+        tree = Path(args.tree).expanduser()
+        if not (tree / "backend" / "cli.py").is_file():
+            raise common.UsageError(f"--tree: {tree} is not a softarm checkout (no backend/cli.py in it)")
+    with common.steps("bench cli", len(CASES) * args.repeats) as step:
+        result = bench_cli(args.repeats, tree, progress=lambda: step("bench cli"))
+    if args.json:
+        common.emit_json(result)
+        return 0
+    for row in result["cases"]:
+        target = f" (target ≤ {row['target_s']:g} s)" if row["target_s"] is not None else ""
+        common.echo(f"{row['case']}: {row['median_s']:.3f} s median of {result['repeats']}, "
+                    f"min {row['min_s']:.3f} s{target}")  # fmt: skip
+    return 0
+
+
+def probe_words(where: str, probe: dict[str, float], outer: bool = False) -> str:
+    """A wake probe's figures (app.rt.bench.WakeProbe) as one line: the machine's, in the same run;
+    `outer`: beside the loop, whose outer ticks are one in ten."""
+    late = f"{probe['late_over_period']:.0f} of {probe['ticks']:.0f} a period late"
+    if outer:
+        late += f" ({probe['late_over_period'] / 10:.0f} expected at outer ticks)"
+    return (
+        f"a bare wake-up on {where} meanwhile, one priority above (the machine's): p99.9 {probe['p999']:.0f} µs, "
+        f"max {probe['max']:.0f} µs, {late}"
+    )

@@ -132,6 +132,11 @@ def print_bench_loop(r: dict[str, Any], console: Console | None = None) -> None:
     )
     table.add_row("overruns", str(r["overruns"]), "0")
     table.add_row("missed outer ticks", str(r["missed_outer"]), "0")
+    if r.get("loop_probe_us"):
+        pr = r["loop_probe_us"]
+        table.add_row("bare wake-up on the loop's CPU, same run: max µs; a period late (÷ 10)",
+                      f"{pr['max']:.0f}; {pr['late_over_period']:.0f} ({pr['late_over_period'] / 10:.0f})",
+                      "the machine's")  # fmt: skip
     table.add_row("publish p50 / p99 µs", f"{pub['p50']:.2f} / {pub['p99']:.2f}", "p99 ≤ 5")
     if "roundtrip_us" in r:
         rt = r["roundtrip_us"]
@@ -143,6 +148,10 @@ def print_bench_loop(r: dict[str, Any], console: Console | None = None) -> None:
         table.add_row("device: gaps ≥ 5 / ≥ 20 ms", f"{device['cmd_gaps_5ms']} / {device['cmd_gaps_20ms']}", "— / 0")
         table.add_row("device: command timeouts (safe state)", str(device["cmd_timeouts"]), "0")
         table.add_row("device: longest wait of a command for the device ms", f"{device['service_late_max_ms']:.2f}", "")
+        if "probe_us" in device:
+            pr = device["probe_us"]
+            table.add_row("bare wake-up on the device's CPUs p99 / max µs", f"{pr['p99']:.0f} / {pr['max']:.0f}",
+                          "the machine's")  # fmt: skip
     elif device is not None:
         table.add_row("device's own figures", "not reported (not the emulator)", "")
     table.add_row("trip", r.get("trip") or "none", "none")

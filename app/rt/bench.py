@@ -21,7 +21,7 @@ from app.rt.fastloop import STARTUP_TICKS
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop, DriverError
 from app.rt.timing import summary_us
-from drivers.realtime import housekeeping_cpus, pin
+from drivers.realtime import DEVICE_PRIORITY, LOOP_PRIORITY, housekeeping_cpus, pin, rt_cpu, setup_realtime
 
 
 def _reader(name: str, rate_hz: float, ready: Any, stop: Any, out: Any) -> None:
@@ -80,6 +80,73 @@ def bare_baseline(seconds: float = 10.0) -> dict[str, float]:
     return result
 
 
+PERIOD_NS = 500_000
+"""The probes' period: the loop's tick (2 kHz), as the device's."""
+
+
+def _probe_child(cpus: set[int], priority: int, who: str, ready: Any, begin: Any, after_s: Any, stop: Any,
+                 out: Any) -> None:  # fmt: skip
+    from app.rt.fastloop import bare_ticks
+    from app.rt.timing import count_above, new_histogram
+
+    rt = setup_realtime(priority, cpus, who=who)
+    h = new_histogram()
+    bare_ticks(0, PERIOD_NS, 0, h)  # compiled (or loaded) before the timed ticks
+    ready.put(os.getpid())
+    n, begun, begin_at = 0, False, None
+    while not stop.is_set():  # a second at a time: the compiled wait cannot be told to stop
+        if begin_at is None and begin.is_set():
+            begin_at = time.monotonic() + after_s.value
+        if not begun and begin_at is not None and time.monotonic() >= begin_at:
+            h[:], n, begun = 0.0, 0, True  # the timed run begins: what came before is not its baseline
+        bare_ticks(2000, PERIOD_NS, 0, h)
+        n += 2000
+    out.put({**summary_us(h), "ticks": float(n), "late_over_period": count_above(h, PERIOD_NS),
+             "fifo": float(rt.fifo)})  # fmt: skip
+
+
+class WakeProbe:
+    """A bare 2 kHz wake-up (a sleep to each deadline, no work) on `cpus`, at a SCHED_FIFO priority
+    one above the process it stands beside, for as long as a bench runs: what the OS gave any
+    task there in the same run, the baseline the figures of the loop (its missed outer ticks) and of
+    the device (how late it took a command, the round trip's tail) are judged against. Above them,
+    so their own work never delays it; each wake-up costs them a few µs of their 500."""
+
+    def __init__(self, cpus: set[int], priority: int, who: str) -> None:
+        ctx = mp.get_context("spawn")
+        self._begin, self._stop, ready, self._out = ctx.Event(), ctx.Event(), ctx.Queue(), ctx.Queue()
+        self._after_s = ctx.Value("d", 0.0)
+        args = (cpus, priority, who, ready, self._begin, self._after_s, self._stop, self._out)
+        self._proc = ctx.Process(target=_probe_child, args=args, daemon=True)
+        self._proc.start()
+        ready.get(timeout=120)
+        self.result: dict[str, float] | None = None
+
+    def begin(self, after_s: float = 0.0) -> None:
+        """Count only what follows `after_s` from now (the bench's timed run; to within a second)."""
+        self._after_s.value = after_s
+        self._begin.set()
+
+    def stop(self) -> dict[str, float]:
+        """Its lateness (p50, p99, p999, max µs), ticks and ticks over a period late, once stopped
+        (again: the same)."""
+        if self.result is None:
+            self._stop.set()
+            self.result = dict(self._out.get(timeout=30))
+            self._proc.join(10)
+        return self.result
+
+
+def device_probe() -> WakeProbe:
+    """On the device's CPUs (the housekeeping ones), above the emulator."""
+    return WakeProbe(housekeeping_cpus(), DEVICE_PRIORITY + 1, "device probe")
+
+
+def loop_probe() -> WakeProbe:
+    """On the loop's CPU, above the loop."""
+    return WakeProbe({rt_cpu()}, LOOP_PRIORITY + 1, "loop probe")
+
+
 def bench_loop(
     seconds: float = 60.0,
     readers: int = 0,
@@ -102,11 +169,16 @@ def bench_loop(
 
     name = f"softarm-bench-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     device = EmulatorProcess() if driver == "testbed" and testbed_addr is None else None
+    probe: WakeProbe | None = None  # beside the device
+    beside: WakeProbe | None = None  # beside the loop
     addr = device.addr if device is not None else testbed_addr
     ctx = mp.get_context("spawn")
     stop, ready, results = ctx.Event(), ctx.Queue(), ctx.Queue()
     procs = []
     try:
+        if device is not None:  # on the device's CPUs, known before the loop takes its own
+            probe = device_probe()
+        beside = loop_probe()
         hw = make_driver(driver, addr)
         loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, addr))  # one loop per rig
         loop.open(realtime=True)
@@ -127,6 +199,9 @@ def bench_loop(
                 duration_s = min(STARTUP_S + seconds + 1.0, MAX_DURATION_S)
                 client.send(*client.plan_command(SinePlan(duration_s=duration_s), controller))
                 client.close()
+            for wake in (probe, beside):
+                if wake is not None:
+                    wake.begin(after_s=STARTUP_S)  # the loop's steady state, as its figures
             loop.run(duration_s=STARTUP_S + seconds)
         finally:
             loop.close()  # whatever failed: the segment and the rig are released
@@ -135,6 +210,8 @@ def bench_loop(
     finally:
         stop.set()
         device_counters = device.stop() if device is not None else None
+        probe_figures = probe.stop() if probe is not None else None
+        beside_figures = beside.stop() if beside is not None else None
     reads = [results.get(timeout=30) for _ in procs]
     for p in procs:
         p.join(10)
@@ -143,6 +220,7 @@ def bench_loop(
     out: dict[str, Any] = {
         "lateness_us": late,
         "bare_loop_lateness_us": bare,
+        "loop_probe_us": beside_figures,
         "compute_us": summary_us(loop.hist_compute),
         "overruns": loop.overruns,
         "ticks": loop.ticks - STARTUP_TICKS,
@@ -163,14 +241,15 @@ def bench_loop(
     if loop.caps.compiled_link is not None:  # steady state's round trips, by the kernel's receive stamps
         out["roundtrip_us"] = {"count": int(loop.hist_rtt[0]), **summary_us(loop.hist_rtt)}
     if driver == "testbed":
-        out["device"] = device_figures(device_counters)
+        out["device"] = device_figures(device_counters, probe_figures)
     return out
 
 
-def device_figures(counters: dict[str, Any] | None) -> dict[str, Any]:
-    """What the emulated device saw (None: a device of the lab's, which does not say)."""
+def device_figures(counters: dict[str, Any] | None, probe: dict[str, float] | None = None) -> dict[str, Any]:
+    """What the emulated device saw (None: a device of the lab's, which does not say), and the bare
+    wake-up's lateness beside it on its CPUs (`device_probe`) as `probe_us`."""
     if counters is None:
         return {"emulated": False}
     keys = ("commands", "cmd_gap_max_ms", "cmd_gaps_5ms", "cmd_gaps_20ms", "cmd_gaps_50ms", "cmd_timeouts",
             "service_late_max_ms", "service_late_5ms", "sessions")  # fmt: skip
-    return {"emulated": True, **{k: counters[k] for k in keys}}
+    return {"emulated": True, **{k: counters[k] for k in keys}, **({"probe_us": probe} if probe else {})}

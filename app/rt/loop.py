@@ -61,7 +61,7 @@ from drivers.protocol import (
     capabilities,
     new_sensor_frame,
 )
-from drivers.realtime import RealtimeSetup, setup_realtime, spin_us
+from drivers.realtime import RealtimeSetup, logs_off_the_clock, setup_realtime, spin_us
 from drivers.testbed._link import Link, new_link
 
 log = logging.getLogger(__name__)
@@ -173,6 +173,7 @@ class ControlLoop:
         self.rig = rig  # the device this loop drives (app.rt.locks.rig_of), held for its lifetime
         self.parent_pid: int | None = None  # a supervisor to stop with (app.rt.lifeline)
         self._locks: list[locks.Lock] = []
+        self._logs = contextlib.ExitStack()  # in real time, the log's writer off the loop's thread
         self.recorder_give_up_ns = round(recorder_give_up_s * 1e9)  # a dead recorder's cursor: waited this long
         self.recorder_stuck_ns = round(recorder_stuck_s * 1e9)  # a live one's: this long (it may be writing a file)
         self._state_buf = np.zeros(shm.N_STATE)
@@ -230,12 +231,14 @@ class ControlLoop:
         try:
             self._open(realtime)
         except BaseException:
+            self._logs.close()
             locks.release_all(self._locks)
             raise
 
     def _open(self, realtime: bool) -> None:
         self._warm_up()
         if realtime and self.speed == 1.0:
+            self._logs.enter_context(logs_off_the_clock())  # a warning's write never holds a tick
             self.rt = setup_realtime()
         if self.margin_us is None:  # the spin for the priority granted, not for the one asked for
             self.margin_ns = round(spin_us(self.rt) * 1e3)
@@ -378,6 +381,7 @@ class ControlLoop:
             self._publish_state(t)
             self.writer.close(unlink=True)
             self.writer = None
+        self._logs.close()
         locks.release_all(self._locks)
 
     def _end_runs(self) -> list[int]:

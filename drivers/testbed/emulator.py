@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import dataclasses
 import gc
 import json
@@ -35,7 +36,7 @@ import numpy as np
 
 from drivers._native import SCM_TIMESTAMPNS, SO_TIMESTAMPNS
 from drivers.protocol import S, new_sensor_frame
-from drivers.realtime import DEVICE_PRIORITY, housekeeping_cpus, setup_realtime
+from drivers.realtime import DEVICE_PRIORITY, flush_logs, housekeeping_cpus, logs_off_the_clock, setup_realtime
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 from drivers.testbed.protocol import (
@@ -124,8 +125,8 @@ class EmulatorCounters:
     cmd_gaps_20ms: int = 0  # ≥ 20 ms (the host's default link timeout)
     cmd_gaps_50ms: int = 0  # ≥ 50 ms (the device's command timeout)
     cmd_gap_max_ms: float = 0.0  # the longest (the end of a session is no gap: no command follows it)
-    service_late_max_ms: float = 0.0  # the longest a command waited in the socket for the device to take it
-    service_late_5ms: int = 0  # commands taken ≥ 5 ms after they arrived (the device's own scheduling)
+    service_late_max_ms: float = 0.0  # the longest from a command's kernel stamp until the device took it
+    service_late_5ms: int = 0  # commands taken ≥ 5 ms after their stamp (the device, or a sender stalled mid-send)
 
 
 class TestbedEmulator:
@@ -434,9 +435,10 @@ class TestbedEmulator:
         return taken
 
     def _count_gap(self, arrival_ns: int) -> None:
-        """A command's gap since the session's previous one (by the kernel's arrival stamps: what the
-        host and the wire did), and how long it waited for the device to take it (the device's own
-        scheduling): the two causes of a command timeout, told apart."""
+        """A command's gap since the session's previous one (by the kernel's stamps: what the host and
+        the wire did), and how long after its stamp the device took it (the device's own scheduling,
+        or over loopback a sender stalled between stamping and delivering it: the stamp is taken in
+        its send path): the two causes of a command timeout, told apart as far as a stamp can."""
         c = self.counters
         if arrival_ns == 0:  # no stamp: cannot tell (the kernel always gives one on Linux)
             return
@@ -539,8 +541,7 @@ def _write_atomically(path: Path, text: str) -> None:
 def _die(device_t_s: float) -> None:
     """Exit the process at once, no cleanup: what a device losing power looks like on the wire."""
     log.error("dying on schedule at t = %.3f s", device_t_s)
-    for handler in logging.getLogger().handlers:
-        handler.flush()
+    flush_logs()
     os._exit(DIE_EXIT_CODE)
 
 
@@ -582,9 +583,11 @@ def run_emulator(
     emu = TestbedEmulator(host, port, faults, seed=seed, plant=plant, clock=clock, cmd_timeout_s=cmd_timeout_s)
     on_main = threading.current_thread() is threading.main_thread()
     old_usr1 = signal.signal(signal.SIGUSR1, lambda signum, frame: emu.freeze_encoder_now()) if on_main else None
+    logs = contextlib.ExitStack()
     try:
         bound_host, bound_port = emu.bind()  # the plant compiled (or loaded) first
         if realtime:
+            logs.enter_context(logs_off_the_clock())  # a log line never holds a command
             setup_realtime(DEVICE_PRIORITY, housekeeping_cpus(), who="emulator")
             gc.collect()
             gc.freeze()  # what start-up made is never scanned again; the device's tick allocates no cycles
@@ -599,6 +602,7 @@ def run_emulator(
             gc.enable()
         if stats_file is not None:
             _write_atomically(stats_file, json.dumps(dataclasses.asdict(emu.counters)) + "\n")
+        logs.close()  # the counters' line (logged by close()) written with the rest
         if on_main:
             signal.signal(signal.SIGUSR1, old_usr1)  # an in-process emulator leaves the process as it was
 
