@@ -32,7 +32,6 @@ from app.bounds import Bounds
 from app.control.gains import GAINS_MODEL, PRESETS
 from app.errors import UsageError, json_safe, validation_message
 from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES
-from app.settings import load_settings
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
 
 PROG = "softarm"
@@ -299,6 +298,8 @@ def data_root(given: str | None, option: str = "--data-dir") -> Path:
     writable directory; a path that is a file, or under one, or unwritable is a UsageError.
     """
     name = option if given is not None else "SOFTARM_DATA_DIR"
+    from app.settings import load_settings  # pydantic-settings: for the commands that read the settings
+
     path = Path(given).expanduser().resolve() if given is not None else load_settings().data_root
     if path.exists() and not path.is_dir():
         raise UsageError(f"{name}: {path} is a file, not a directory")

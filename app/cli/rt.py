@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING
 from app.cli import common
 from app.rt.control_main import DRIVERS, SPIN_US, TESTBED_TIMEOUT_MS
 from app.rt.shm import check_segment_name
-from app.settings import load_settings
 from drivers.realtime import NO_RT_SPIN_US, RT_SPIN_US
 
 if TYPE_CHECKING:
@@ -40,6 +39,8 @@ LOOP_DURATION = common.Number(0.0, 1e7, low_open=True, unit="s")
 
 def segment_name(given: str | None) -> str:
     """--name, else the settings' segment; a plain file name (UsageError naming --name otherwise)."""
+    from app.settings import load_settings
+
     return check_segment_name(given, "--name") if given is not None else load_settings().segment
 
 

@@ -23,7 +23,6 @@ from typing import Any
 
 from app.experiments._sqlite import SqliteStore
 from app.experiments.runfile import RunMeta, RunStatus
-from app.settings import load_settings
 
 logger = logging.getLogger(__name__)
 
@@ -98,6 +97,8 @@ _COLUMNS = (
 def data_dir() -> Path:
     """The data directory of the settings (``SOFTARM_DATA_DIR`` in the environment or ``.env``,
     else ``./data``), as an absolute path; read now, so a changed environment is seen."""
+    from app.settings import load_settings  # pydantic-settings: only where the settings decide
+
     return load_settings().data_root
 
 
@@ -177,6 +178,8 @@ class Catalog(SqliteStore):
         Args:
             data_dir: The data directory; the settings' (``SOFTARM_DATA_DIR``, ``.env``) if None.
         """
+        from app.settings import load_settings
+
         root = Path(data_dir).expanduser().resolve() if data_dir is not None else load_settings().data_root
         self.root: Path = root
         runs_dir(root).mkdir(parents=True, exist_ok=True)

@@ -23,12 +23,14 @@ from collections.abc import Callable, Iterator, Mapping
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
-import h5py
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+if TYPE_CHECKING:  # h5py (0.09 s) is imported by what reads or writes a file, not by every importer
+    import h5py
 
 logger = logging.getLogger(__name__)
 
@@ -224,6 +226,8 @@ def atomic_write_text(path: Path, text: str) -> Path:
 
 def _with_h5(path: str | os.PathLike[str], mode: str, fn: Callable[[h5py.File], _T]) -> _T:
     """Run ``fn`` on the open file, retrying for a while if another process holds the lock."""
+    import h5py
+
     deadline = time.monotonic() + _OPEN_TIMEOUT_S
     while True:
         try:
@@ -265,6 +269,8 @@ def write_run(path: str | os.PathLike[str], meta: RunMeta, channels: Mapping[str
     meta_json = meta.model_dump_json()
 
     def write(tmp: Path) -> None:
+        import h5py
+
         with h5py.File(tmp, "w", track_order=True) as f:
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["meta_json"] = meta_json
