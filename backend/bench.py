@@ -177,6 +177,9 @@ def bench_api(
                     wake.begin(after_s)
 
         result = _load(proc, name, port, token, clients, seconds, rate_hz, gain_changes, steady)
+        for wake in (probe, beside):  # the timed run's window, not the serve's stop
+            if wake is not None:
+                wake.stop()
     device_counters = device.counters() if device is not None else None  # stopped by the stack
     result["bare_loop_lateness_us"] = bare
     result["loop_probe_us"] = beside.result

@@ -75,7 +75,7 @@ class Deferred:
 
     def __init__(self, fn: Callable[..., Any]) -> None:
         self.py_func = fn
-        self.dispatcher: Any = None
+        self.dispatcher: Any = None  # set by load(), after every module's name is rebound
         functools.update_wrapper(self, fn)
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
@@ -84,14 +84,24 @@ class Deferred:
         return self.dispatcher(*args, **kwargs)
 
     def __getattr__(self, name: str) -> Any:
-        if name.startswith("__") or name == "dispatcher":  # copy, pickle and inspection: not numba's
+        if name.startswith("_") or name == "dispatcher":  # copy, pickle, probes of tools: not numba's
             raise AttributeError(name)
         if self.dispatcher is None:
             load()
         return getattr(self.dispatcher, name)
 
+    def __reduce__(self) -> tuple[Callable[[str, str], Any], tuple[str, str]]:
+        return _by_name, (self.py_func.__module__, self.py_func.__qualname__)  # what the module names now
+
     def __repr__(self) -> str:
         return f"<deferred compiled function {self.py_func.__module__}.{self.py_func.__qualname__}>"
+
+
+def _by_name(module: str, qualname: str) -> Any:
+    """A compiled function by its module and name (a pickled Deferred, unpickled)."""
+    import importlib
+
+    return getattr(importlib.import_module(module), qualname)
 
 
 _DEFERRED: list[Deferred] = []
@@ -111,8 +121,7 @@ def load() -> None:
         if "NUMBA_CACHE_DIR" not in os.environ:
             numba.config.CACHE_DIR = str(_cache_dir(numba.__version__))  # type: ignore[attr-defined]
         real = numba.njit(cache=True, nogil=True, error_model="numpy")
-        for d in _DEFERRED:
-            d.dispatcher = real(d.py_func)
+        made = {id(d): real(d.py_func) for d in _DEFERRED}
         for name, module in list(sys.modules.items()):
             if not name.startswith(_PACKAGES):
                 continue
@@ -121,7 +130,10 @@ def load() -> None:
                 continue
             for key, value in list(space.items()):
                 if isinstance(value, Deferred):
-                    space[key] = value.dispatcher
+                    space[key] = made[id(value)]
+        # Last: a thread that finds its function's dispatcher set finds every name rebound too.
+        for d in _DEFERRED:
+            d.dispatcher = made[id(d)]
         _DEFERRED.clear()
         _numba_jit = real
 
@@ -129,8 +141,9 @@ def load() -> None:
 def jit(fn: Callable[..., Any]) -> Any:
     """The decorator for softarm's compiled functions: cached, GIL-free, numpy error model; numba
     itself loaded at the first call of any of them."""
-    if _numba_jit is not None:
-        return _numba_jit(fn)
-    deferred = Deferred(fn)
-    _DEFERRED.append(deferred)
-    return deferred
+    with _LOCK:  # not while load() runs: a function deferred then would be left out
+        if _numba_jit is not None:
+            return _numba_jit(fn)
+        deferred = Deferred(fn)
+        _DEFERRED.append(deferred)
+        return deferred

@@ -106,22 +106,37 @@ def setup_realtime(
     return rt
 
 
+WRITER_PRIORITY = DEVICE_PRIORITY - 1
+"""SCHED_FIFO priority of a clock's log writer: below every clock it shares a CPU with, above the
+normal processes, so that a line it holds the interpreter's lock for is written at once."""
+
+
+class _Writer(logging.handlers.QueueListener):
+    """The standard library's QueueListener, its thread at WRITER_PRIORITY where permitted: at a
+    normal priority, preempted while formatting a line, it would hold the lock a clock waits for."""
+
+    def _monitor(self) -> None:
+        with contextlib.suppress(OSError):  # refused: it writes at a normal priority
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(WRITER_PRIORITY))
+        super()._monitor()  # type: ignore[misc]
+
+
 @contextlib.contextmanager
 def logs_off_the_clock(cpus: set[int] | None = None) -> Iterator[None]:
-    """The process's log records written by a thread of their own (the standard library's
-    QueueListener) on `cpus` (default: the housekeeping CPUs), at a normal priority: a clock's thread
-    only queues them. Measured on the device: a warning's write to its log file held its next
-    commands 3.9 ms. Enter it before `setup_realtime`, whose priority and CPU are its thread's alone,
-    so the writer keeps the ones it was started with; the handlers are put back on leaving."""
+    """The process's log records written by a thread of their own (`_Writer`) on `cpus` (default: the
+    housekeeping CPUs): a clock's thread formats and queues them, the write waits for nobody.
+    Measured on the device: a warning's write to its log file held its next commands 3.9 ms.
+    Enter it before `setup_realtime`, whose priority and CPU are its thread's alone; on leaving, the
+    handlers are put back first and then what was queued is written."""
     root = logging.getLogger()
     handlers = root.handlers[:]
     records: queue.SimpleQueue[logging.LogRecord] = queue.SimpleQueue()
-    listener = logging.handlers.QueueListener(records, *handlers, respect_handler_level=True)
+    writer = _Writer(records, *handlers, respect_handler_level=True)
     previous = os.sched_getaffinity(0)
     with contextlib.suppress(OSError):  # not permitted here: the writer shares this thread's CPUs
         os.sched_setaffinity(0, cpus if cpus is not None else housekeeping_cpus(previous))
     try:
-        listener.start()  # its thread takes this thread's CPUs and priority now
+        writer.start()  # its thread takes this thread's CPUs now
     finally:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, previous)
@@ -129,23 +144,25 @@ def logs_off_the_clock(cpus: set[int] | None = None) -> Iterator[None]:
     for h in handlers:
         root.removeHandler(h)
     root.addHandler(queued)
-    _LISTENERS.append(listener)
+    _WRITERS.append(writer)
     try:
         yield
     finally:
-        root.removeHandler(queued)
-        flush_logs()
         for h in handlers:
             root.addHandler(h)
+        root.removeHandler(queued)
+        if writer in _WRITERS:  # not already flushed by an exit
+            _WRITERS.remove(writer)
+            writer.stop()  # what was queued is written, then its thread ends
 
 
-_LISTENERS: list[logging.handlers.QueueListener] = []
+_WRITERS: list[logging.handlers.QueueListener] = []
 
 
 def flush_logs() -> None:
-    """Write what `logs_off_the_clock` still holds, now (a process about to `os._exit` loses nothing)."""
-    while _LISTENERS:
-        _LISTENERS.pop().stop()  # its thread writes what was queued, then ends
+    """Write now what every `logs_off_the_clock` still holds (a process about to `os._exit`)."""
+    while _WRITERS:
+        _WRITERS.pop().stop()
     for h in logging.getLogger().handlers:
         h.flush()
 
@@ -160,6 +177,7 @@ __all__ = [
     "LOOP_PRIORITY",
     "NO_RT_SPIN_US",
     "RT_SPIN_US",
+    "WRITER_PRIORITY",
     "RealtimeSetup",
     "flush_logs",
     "housekeeping_cpus",

@@ -19,7 +19,10 @@ import sys
 from app.experiments import _engine
 from app.experiments.plans import StepPlan
 from app.experiments.runner import simulate_plan
+import pickle
 assert "numba" not in sys.modules and type(_engine.simulate).__name__ == "Deferred"
+assert pickle.loads(pickle.dumps(_engine.simulate)) is _engine.simulate  # by name, as numba's are
+assert not hasattr(_engine.simulate, "_pytestfixturefunction") and "numba" not in sys.modules  # a tool's probe
 result = simulate_plan(StepPlan(duration_s=0.05), "pi-mbpi")  # the first call loads numba for every function
 print("numba" in sys.modules, type(_engine.simulate).__name__, result.data.shape[0] > 0)
 """

@@ -195,7 +195,6 @@ def probe_words(where: str, probe: dict[str, float], outer: bool = False) -> str
     late = f"{probe['late_over_period']:.0f} of {probe['ticks']:.0f} a period late"
     if outer:
         late += f" ({probe['late_over_period'] / 10:.0f} expected at outer ticks)"
-    return (
-        f"a bare wake-up on {where} meanwhile, one priority above (the machine's): p99.9 {probe['p999']:.0f} µs, "
-        f"max {probe['max']:.0f} µs, {late}"
-    )
+    above = "one priority above" if probe.get("fifo") else "at a normal priority: no SCHED_FIFO here"
+    return (f"a bare wake-up on {where} meanwhile, {above} (the machine's): p99.9 {probe['p999']:.0f} µs, "
+            f"max {probe['max']:.0f} µs, {late}")  # fmt: skip

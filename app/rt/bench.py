@@ -7,6 +7,7 @@ the shared-memory publish time (and the round trip with the testbed driver).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import time
@@ -82,6 +83,8 @@ def bare_baseline(seconds: float = 10.0) -> dict[str, float]:
 
 PERIOD_NS = 500_000
 """The probes' period: the loop's tick (2 kHz), as the device's."""
+CHUNK_TICKS = 200
+"""Ticks between two looks at begin and stop: its figures' window is the bench's to within 0.1 s."""
 
 
 def _probe_child(cpus: set[int], priority: int, who: str, ready: Any, begin: Any, after_s: Any, stop: Any,
@@ -94,13 +97,13 @@ def _probe_child(cpus: set[int], priority: int, who: str, ready: Any, begin: Any
     bare_ticks(0, PERIOD_NS, 0, h)  # compiled (or loaded) before the timed ticks
     ready.put(os.getpid())
     n, begun, begin_at = 0, False, None
-    while not stop.is_set():  # a second at a time: the compiled wait cannot be told to stop
+    while not stop.is_set():  # a tenth of a second at a time: the compiled wait cannot be told to stop
         if begin_at is None and begin.is_set():
             begin_at = time.monotonic() + after_s.value
         if not begun and begin_at is not None and time.monotonic() >= begin_at:
             h[:], n, begun = 0.0, 0, True  # the timed run begins: what came before is not its baseline
-        bare_ticks(2000, PERIOD_NS, 0, h)
-        n += 2000
+        bare_ticks(CHUNK_TICKS, PERIOD_NS, 0, h)
+        n += CHUNK_TICKS
     out.put({**summary_us(h), "ticks": float(n), "late_over_period": count_above(h, PERIOD_NS),
              "fifo": float(rt.fifo)})  # fmt: skip
 
@@ -119,11 +122,15 @@ class WakeProbe:
         args = (cpus, priority, who, ready, self._begin, self._after_s, self._stop, self._out)
         self._proc = ctx.Process(target=_probe_child, args=args, daemon=True)
         self._proc.start()
-        ready.get(timeout=120)
         self.result: dict[str, float] | None = None
+        try:
+            ready.get(timeout=120)
+        except BaseException:  # never left behind at SCHED_FIFO
+            self._proc.kill()
+            raise
 
     def begin(self, after_s: float = 0.0) -> None:
-        """Count only what follows `after_s` from now (the bench's timed run; to within a second)."""
+        """Count only what follows `after_s` from now (the bench's timed run; to within 0.1 s)."""
         self._after_s.value = after_s
         self._begin.set()
 
@@ -132,8 +139,12 @@ class WakeProbe:
         (again: the same)."""
         if self.result is None:
             self._stop.set()
-            self.result = dict(self._out.get(timeout=30))
-            self._proc.join(10)
+            try:
+                self.result = dict(self._out.get(timeout=30))
+            finally:
+                self._proc.join(10)
+                if self._proc.is_alive():
+                    self._proc.kill()
         return self.result
 
 
@@ -142,9 +153,9 @@ def device_probe() -> WakeProbe:
     return WakeProbe(housekeeping_cpus(), DEVICE_PRIORITY + 1, "device probe")
 
 
-def loop_probe() -> WakeProbe:
-    """On the loop's CPU, above the loop."""
-    return WakeProbe({rt_cpu()}, LOOP_PRIORITY + 1, "loop probe")
+def loop_probe(cpu: int | None = None) -> WakeProbe:
+    """On the loop's CPU (`cpu`: known before the loop pinned this process to it), above the loop."""
+    return WakeProbe({rt_cpu() if cpu is None else cpu}, LOOP_PRIORITY + 1, "loop probe")
 
 
 def bench_loop(
@@ -178,13 +189,14 @@ def bench_loop(
     try:
         if device is not None:  # on the device's CPUs, known before the loop takes its own
             probe = device_probe()
-        beside = loop_probe()
+        loop_cpu = rt_cpu()
         hw = make_driver(driver, addr)
         loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, addr))  # one loop per rig
         loop.open(realtime=True)
         try:
             # same process, same real-time settings and spin, no driver yet
             bare = bare_loop(min(10.0, seconds / 4), margin_ns=loop.margin_ns)
+            beside = loop_probe(loop_cpu)  # after the bare loop: that baseline runs beside nothing
             procs = [ctx.Process(target=_reader, args=(name, 1000.0, ready, stop, results), daemon=True)
                      for _ in range(readers)]  # fmt: skip
             for p in procs:
@@ -203,15 +215,21 @@ def bench_loop(
                 if wake is not None:
                     wake.begin(after_s=STARTUP_S)  # the loop's steady state, as its figures
             loop.run(duration_s=STARTUP_S + seconds)
+            for wake in (probe, beside):  # the timed run's window, not the stop's ramp
+                if wake is not None:
+                    wake.stop()
         finally:
             loop.close()  # whatever failed: the segment and the rig are released
     except DriverError as exc:
         raise UsageError(str(exc)) from None
     finally:
         stop.set()
-        device_counters = device.stop() if device is not None else None
-        probe_figures = probe.stop() if probe is not None else None
-        beside_figures = beside.stop() if beside is not None else None
+        with contextlib.ExitStack() as ends:  # each stopped, whichever raises
+            ends.callback(lambda: beside.stop() if beside is not None else None)
+            ends.callback(lambda: probe.stop() if probe is not None else None)
+            device_counters = device.stop() if device is not None else None
+        probe_figures = probe.result if probe is not None else None
+        beside_figures = beside.result if beside is not None else None
     reads = [results.get(timeout=30) for _ in procs]
     for p in procs:
         p.join(10)

@@ -349,6 +349,13 @@ class ControlLoop:
         The ramp's ticks keep the loop's period (a testbed sees Δp fall at the off rate, not a
         step to 0); only a loop running as fast as it can (speed 0) ramps unpaced.
         """
+        try:
+            self._close()
+        finally:  # whatever failed there: its log lines written, the locks let go
+            self._logs.close()
+            locks.release_all(self._locks)
+
+    def _close(self) -> None:
         writer = self.writer
         aborted: list[int] = []
         if writer is not None:
@@ -381,8 +388,6 @@ class ControlLoop:
             self._publish_state(t)
             self.writer.close(unlink=True)
             self.writer = None
-        self._logs.close()
-        locks.release_all(self._locks)
 
     def _end_runs(self) -> list[int]:
         """A stopped loop leaves no run running: a plan that just completed ends completed; an

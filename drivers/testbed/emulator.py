@@ -597,14 +597,16 @@ def run_emulator(
             ready(bound_host, bound_port)
         emu.serve(duration_s)
     finally:
-        emu.close()
-        if realtime:
-            gc.enable()
-        if stats_file is not None:
-            _write_atomically(stats_file, json.dumps(dataclasses.asdict(emu.counters)) + "\n")
-        logs.close()  # the counters' line (logged by close()) written with the rest
-        if on_main:
-            signal.signal(signal.SIGUSR1, old_usr1)  # an in-process emulator leaves the process as it was
+        try:
+            emu.close()
+            if realtime:
+                gc.enable()
+            if stats_file is not None:
+                _write_atomically(stats_file, json.dumps(dataclasses.asdict(emu.counters)) + "\n")
+        finally:
+            logs.close()  # the counters' line (logged by serve) written with the rest, whatever failed
+            if on_main:
+                signal.signal(signal.SIGUSR1, old_usr1)  # an in-process emulator leaves the process as it was
 
 
 def _number(low: float, high: float, integer: bool = False, unit: str = "") -> Callable[[str], float]:
