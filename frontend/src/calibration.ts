@@ -3,7 +3,7 @@
 // unstable verdict can be forced, any other refusal is shown); the server-side identification
 // sequence with its progress, abort and result.
 import { type Answer, api, currentLeaseId, errorText, must, type Schemas } from "./api/client";
-import { fmt, h, toast } from "./dom";
+import { coalesce, fmt, h, toast } from "./dom";
 import { FitPlots } from "./fitplot";
 
 type Summary = Schemas["CalibrationSummary"];
@@ -202,8 +202,10 @@ export class CalibrationPanel {
     );
   }
 
-  /** The model in force, the profiles, and the sequence's state. */
-  async refresh(): Promise<void> {
+  /** The model in force, the profiles, and the sequence's state. One at a time (`coalesce`). */
+  readonly refresh = coalesce(() => this.refreshNow());
+
+  private async refreshNow(): Promise<void> {
     const [inForce, profiles] = await Promise.all([api.GET("/api/calibration"), api.GET("/api/calibrations")]);
     this.inForce = inForce.data ?? null;
     this.profiles = must(profiles);

@@ -2,7 +2,7 @@
 // closed-loop poles and the Hurwitz verdict come from POST /api/analysis (a small pole plot);
 // Apply sends them (unstable gains need an explicit confirmation), Revert drops them.
 import { api, chosen, type ControllerName, errorText, must, type Schemas } from "./api/client";
-import { fmt, h, toast } from "./dom";
+import { coalesce, fmt, h, toast } from "./dom";
 
 type Controller = Schemas["ControllerPublic"];
 type GainValue = Schemas["GainsUpdate"]["gains"][string];
@@ -98,7 +98,10 @@ export class ControllerPanel {
   /** The server's presets, each time they are read (the launcher and the studies offer theirs). */
   onPresets: (presets: readonly Schemas["PresetPublic"][]) => void = () => {};
 
-  async refresh(): Promise<void> {
+  /** One at a time (`coalesce`): each server event asks for one. */
+  readonly refresh = coalesce(() => this.refreshNow());
+
+  private async refreshNow(): Promise<void> {
     this.state = must(await api.GET("/api/controller"));
     this.onPresets(this.state.presets);
     if (!Object.keys(this.staged).length && this.mode !== "off" && this.mode in this.state.all_gains)

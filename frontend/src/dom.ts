@@ -43,3 +43,31 @@ export function fmt(v: number | null | undefined, digits: number, unit = ""): st
   if (v === null || v === undefined || !Number.isFinite(v)) return "—";
   return `${v.toFixed(digits)}${unit ? ` ${unit}` : ""}`;
 }
+
+/**
+ * `fn` at most once at a time: a call while it runs is answered by one more run after it, and every
+ * call meanwhile shares that one. A view refreshed on each server event otherwise piles up requests
+ * (a queue or calibration event per step: five overlays of one campaign drawn at once, each fetching
+ * every run's signals) and an older answer can land after a newer one.
+ */
+export function coalesce(fn: () => Promise<void>): () => Promise<void> {
+  let current: Promise<void> | null = null;
+  let next: Promise<void> | null = null;
+  const start = (): Promise<void> => {
+    const run: Promise<void> = fn().finally(() => {
+      if (current === run) current = null;
+    });
+    current = run;
+    return run;
+  };
+  return () => {
+    if (!current) return start();
+    next ??= current
+      .catch(() => undefined)
+      .then(() => {
+        next = null;
+        return start();
+      });
+    return next;
+  };
+}

@@ -5,7 +5,7 @@
 import { api, errorText, must, type Answer, type Schemas } from "./api/client";
 import { fieldLabel, loadFacts } from "./api/facts";
 import uPlot from "uplot";
-import { fmt, h, toast } from "./dom";
+import { coalesce, fmt, h, toast } from "./dom";
 import { overlayRuns } from "./overlay";
 
 type Entry = Answer<Schemas["QueueEntryPublic"]>;
@@ -82,7 +82,10 @@ export class QueuePanel {
     this.progress.value = run;
   }
 
-  async refresh(): Promise<void> {
+  /** One at a time (`coalesce`): each server event asks for one. */
+  readonly refresh = coalesce(() => this.refreshNow());
+
+  private async refreshNow(): Promise<void> {
     const r = await api.GET("/api/queue");
     if (!r.data) return;
     this.current = r.data;
@@ -235,7 +238,10 @@ export class QueuePanel {
     if (keep) await this.showSummary();
   }
 
-  private async showSummary(): Promise<void> {
+  /** The picked campaign's table and overlays, one drawing at a time (`coalesce`). */
+  private readonly showSummary = coalesce(() => this.showSummaryNow());
+
+  private async showSummaryNow(): Promise<void> {
     const id = this.campaigns.value;
     if (!id) return void this.summary.replaceChildren();
     const r = await api.GET("/api/queue/campaigns/{campaign_id}", { params: { path: { campaign_id: id } } });

@@ -3,7 +3,7 @@
 import uPlot from "uplot";
 import { api, must, type Schemas } from "./api/client";
 import { fieldLabel, loadFacts } from "./api/facts";
-import { fmt, h, toast } from "./dom";
+import { coalesce, fmt, h, toast } from "./dom";
 import { overlayRuns } from "./overlay";
 import { DEG } from "./units";
 
@@ -91,7 +91,10 @@ export class RunsPanel {
     );
   }
 
-  async refresh(): Promise<void> {
+  /** One at a time (`coalesce`): each server event asks for one. */
+  readonly refresh = coalesce(() => this.refreshNow());
+
+  private async refreshNow(): Promise<void> {
     await loadFacts();
     this.cols = columns();
     this.runs = must(await api.GET("/api/runs", { params: { query: { limit: 500 } } }));

@@ -5,7 +5,7 @@ import uPlot from "uplot";
 import { api, chosen, type ControllerName, errorText, must, type PlanKind, type Schemas } from "./api/client";
 import { fieldFacts, loadFacts } from "./api/facts";
 import { offeredFor } from "./controller";
-import { fmt, h, toast } from "./dom";
+import { coalesce, fmt, h, toast } from "./dom";
 
 type Row = Record<string, number | boolean | string | null>;
 type Axis = Schemas["SweepAxisPublic"];
@@ -153,7 +153,10 @@ export class StudiesPanel {
     await this.refresh();
   }
 
-  async refresh(): Promise<void> {
+  /** One at a time (`coalesce`): each server event asks for one. */
+  readonly refresh = coalesce(() => this.refreshNow());
+
+  private async refreshNow(): Promise<void> {
     const sweeps = must(await api.GET("/api/sweeps"));
     this.list.replaceChildren(
       h("thead", {}, h("tr", {}, ...["sweep", "status", "points", "wall (s)", ""].map((c) => h("th", {}, c)))),

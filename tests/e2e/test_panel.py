@@ -628,4 +628,17 @@ def test_the_queue_tab_adds_a_campaign_file_reorders_runs_it_and_shows_its_resul
     for plan in ("step", "sine"):  # an overlay per plan of its completed runs
         expect(page.locator(f"#queue-overlays [data-plan='{plan}'] canvas").first).to_be_visible()
         expect(page.locator(f"#queue-overlays [data-plan='{plan}']")).to_have_attribute("data-series", "1")
+    # Asked again and again at once (as queue events do while a campaign runs): still one overlay per
+    # plan once every answer is in (the drawings interleaved and each added its own: five seen).
+    page.evaluate("""() => { const s = document.querySelector("#queue-campaign");
+      for (let i = 0; i < 5; i++) s.dispatchEvent(new Event("change")); }""")
+    count = "() => [...document.querySelectorAll('#queue-overlays [data-plan]')].map(e => e.dataset.plan).join(',')"
+    seen: list[str] = []
+
+    def settled() -> bool:  # the same for 2 s: every answer in
+        seen.append(page.evaluate(count))
+        return len(seen) >= 8 and len(set(seen[-8:])) == 1
+
+    wait_for(settled, 30.0, poll_s=0.25)
+    assert seen[-1] == "step,sine", seen
     page.click("[data-tab='live']")
