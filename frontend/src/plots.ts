@@ -119,8 +119,10 @@ export class LivePlots {
     window.addEventListener("resize", () =>
       this.plots.forEach(({ plot }) => plot.setSize({ width: this.width(), height: PLOT_HEIGHT })),
     );
+    // Drawn only while on screen: hidden behind another tab, five charts redrawn at 60 Hz cost the
+    // browser most of a core (measured: 108 % of a core with the Calibration tab shown).
     const frame = () => {
-      if (!this.paused) this.draw();
+      if (!this.paused && this.root.offsetParent !== null) this.draw();
       requestAnimationFrame(frame);
     };
     requestAnimationFrame(frame);
@@ -136,6 +138,12 @@ export class LivePlots {
   }
 
   /** Points drawn in the last frame, per plot (the tests read it to see the plots move). */
+  /** The newest time the charts show (s): what the last draw reached. */
+  drawnUpTo(): number {
+    const t = this.plots[0]?.plot.data[0];
+    return t?.length ? (t[t.length - 1] ?? NaN) : NaN;
+  }
+
   points(): Record<string, number> {
     return Object.fromEntries(this.plots.map(({ spec, plot }) => [spec.id, plot.data[0]?.length ?? 0]));
   }

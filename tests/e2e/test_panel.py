@@ -160,6 +160,15 @@ def test_the_page_loads_and_the_plots_move(page: Page) -> None:
         return [t.length, worst]; })()""")
     assert n > 100 and worst < 1e-4, (n, worst)
     shot(page, "01-loaded")
+    # Behind another tab the charts are not redrawn (five at 60 Hz cost the browser most of a core),
+    # and they catch up when shown again.
+    drawn = "window.softarm.plots.drawnUpTo()"
+    page.click("[data-tab='runs']")
+    hidden_at, t_hidden = page.evaluate(drawn), newest_t(page)
+    wait_for(lambda: newest_t(page) > t_hidden + 1.0, timeout_s=10)
+    assert page.evaluate(drawn) == hidden_at
+    page.click("[data-tab='live']")
+    wait_for(lambda: page.evaluate(drawn) > t_hidden + 1.0, timeout_s=10)
 
 
 def test_take_the_lease_switch_controller_and_set_point(page: Page, server: str) -> None:
