@@ -22,7 +22,7 @@ from app.rt.fastloop import STARTUP_TICKS
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop, DriverError
 from app.rt.timing import summary_us
-from drivers.realtime import DEVICE_PRIORITY, LOOP_PRIORITY, housekeeping_cpus, pin, rt_cpu, setup_realtime
+from drivers.realtime import DEVICE_PRIORITY, LOOP_PRIORITY, housekeeping_cpus, pin, rt_cpu, setup_realtime, spin_us
 
 
 def _reader(name: str, rate_hz: float, ready: Any, stop: Any, out: Any) -> None:
@@ -62,23 +62,14 @@ def bare_loop(seconds: float, period_ns: int = 500_000, margin_ns: int = 400_000
     return {**summary_us(h), "ticks": float(n), "late_over_period": count_above(h, period_ns)}
 
 
-def _bare_child(seconds: float, out: Any) -> None:
-    from drivers.realtime import setup_realtime, spin_us
-
-    rt = setup_realtime()
-    out.put(bare_loop(seconds, margin_ns=round(spin_us(rt) * 1e3)))  # the spin the loop would get
-
-
 def bare_baseline(seconds: float = 10.0) -> dict[str, float]:
-    """The bare loop in a process of its own with the loop's real-time settings (its CPU, SCHED_FIFO):
-    the machine's tail, for a bench whose loop runs in another process (`softarm bench api`)."""
-    ctx = mp.get_context("spawn")
-    out = ctx.Queue()
-    proc = ctx.Process(target=_bare_child, args=(seconds, out), daemon=True)
-    proc.start()
-    result: dict[str, float] = out.get(timeout=seconds + 60)
-    proc.join(10)
-    return result
+    """The bare loop in a process of its own with the loop's real-time settings (its CPU, SCHED_FIFO,
+    the spin it would get): the machine's tail, for a bench whose loop runs in another process
+    (`softarm bench api`), measured before it starts."""
+    probe = WakeProbe({rt_cpu()}, LOOP_PRIORITY, "bare loop", spin=True)
+    probe.begin()
+    time.sleep(seconds)
+    return probe.stop()
 
 
 PERIOD_NS = 500_000
@@ -87,22 +78,21 @@ CHUNK_TICKS = 200
 """Ticks between two looks at begin and stop: its figures' window is the bench's to within 0.1 s."""
 
 
-def _probe_child(cpus: set[int], priority: int, who: str, ready: Any, begin: Any, after_s: Any, stop: Any,
+def _probe_child(cpus: set[int], priority: int, who: str, spin: bool, ready: Any, begin_at: Any, stop: Any,
                  out: Any) -> None:  # fmt: skip
     from app.rt.fastloop import bare_ticks
     from app.rt.timing import count_above, new_histogram
 
     rt = setup_realtime(priority, cpus, who=who)
+    margin_ns = round(spin_us(rt) * 1e3) if spin else 0
     h = new_histogram()
-    bare_ticks(0, PERIOD_NS, 0, h)  # compiled (or loaded) before the timed ticks
+    bare_ticks(0, PERIOD_NS, margin_ns, h)  # compiled (or loaded) before the timed ticks
     ready.put(os.getpid())
-    n, begun, begin_at = 0, False, None
+    n, begun = 0, False
     while not stop.is_set():  # a tenth of a second at a time: the compiled wait cannot be told to stop
-        if begin_at is None and begin.is_set():
-            begin_at = time.monotonic() + after_s.value
-        if not begun and begin_at is not None and time.monotonic() >= begin_at:
+        if not begun and 0.0 < begin_at.value <= time.monotonic():
             h[:], n, begun = 0.0, 0, True  # the timed run begins: what came before is not its baseline
-        bare_ticks(CHUNK_TICKS, PERIOD_NS, 0, h)
+        bare_ticks(CHUNK_TICKS, PERIOD_NS, margin_ns, h)
         n += CHUNK_TICKS
     out.put({**summary_us(h), "ticks": float(n), "late_over_period": count_above(h, PERIOD_NS),
              "fifo": float(rt.fifo)})  # fmt: skip
@@ -113,13 +103,14 @@ class WakeProbe:
     one above the process it stands beside, for as long as a bench runs: what the OS gave any
     task there in the same run, the baseline the figures of the loop (its missed outer ticks) and of
     the device (how late it took a command, the round trip's tail) are judged against. Above them,
-    so their own work never delays it; each wake-up costs them a few µs of their 500."""
+    so their own work never delays it; each wake-up costs them a few µs of their 500. `spin`: the
+    loop's own wait instead (the spin the loop gets for the priority granted): the bare loop."""
 
-    def __init__(self, cpus: set[int], priority: int, who: str) -> None:
+    def __init__(self, cpus: set[int], priority: int, who: str, spin: bool = False) -> None:
         ctx = mp.get_context("spawn")
-        self._begin, self._stop, ready, self._out = ctx.Event(), ctx.Event(), ctx.Queue(), ctx.Queue()
-        self._after_s = ctx.Value("d", 0.0)
-        args = (cpus, priority, who, ready, self._begin, self._after_s, self._stop, self._out)
+        self._stop, ready, self._out = ctx.Event(), ctx.Queue(), ctx.Queue()
+        self._begin_at = ctx.Value("d", 0.0)  # CLOCK_MONOTONIC s, the same in every process; 0: not yet
+        args = (cpus, priority, who, spin, ready, self._begin_at, self._stop, self._out)
         self._proc = ctx.Process(target=_probe_child, args=args, daemon=True)
         self._proc.start()
         self.result: dict[str, float] | None = None
@@ -131,8 +122,7 @@ class WakeProbe:
 
     def begin(self, after_s: float = 0.0) -> None:
         """Count only what follows `after_s` from now (the bench's timed run; to within 0.1 s)."""
-        self._after_s.value = after_s
-        self._begin.set()
+        self._begin_at.value = time.monotonic() + after_s
 
     def stop(self) -> dict[str, float]:
         """Its lateness (p50, p99, p999, max µs), ticks and ticks over a period late, once stopped
