@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from annotated_types import Ge, Gt, Le, Lt
-from pydantic.fields import FieldInfo
+if TYPE_CHECKING:  # light to import: the CLI's number options are Bounds, built before any model
+    from pydantic.fields import FieldInfo
 
 
 def _num(x: float) -> str:
@@ -62,6 +63,8 @@ class Bounds:
 
 def field_bounds(info: FieldInfo) -> Bounds:
     """The range a pydantic field's ge/gt/le/lt constraints allow (the tightest of each side)."""
+    from annotated_types import Ge, Gt, Le, Lt
+
     low: float | None = None
     high: float | None = None
     low_open = high_open = False

@@ -22,7 +22,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.bounds import field_bounds
 from app.errors import UsageError, error_line
-from app.rt.shm import DEFAULT_NAME, SEGMENT_RULE, check_segment_name
+from app.rt.naming import DEFAULT_NAME, SEGMENT_RULE, check_segment_name
 
 ENV_PREFIX = "SOFTARM_"
 DEFAULT_SEGMENT = DEFAULT_NAME
@@ -52,7 +52,7 @@ class Settings(BaseSettings):
     @field_validator("segment")
     @classmethod
     def _plain_segment_name(cls, v: str) -> str:
-        """The one rule of app.rt.shm.segment_path (the message names the variable, not `name`)."""
+        """The one rule of app.rt.naming.segment_path (the message names the variable, not `name`)."""
         try:
             return check_segment_name(v)
         except UsageError:

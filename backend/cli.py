@@ -18,7 +18,7 @@ from app import cli as app_cli
 from app.cli import common
 from app.cli.bench import probe_words
 from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, plant_of, segment_name
-from app.rt.shm import check_segment_name
+from app.rt.naming import check_segment_name
 from backend.viewer._args import add_viewer_arguments
 
 if TYPE_CHECKING:

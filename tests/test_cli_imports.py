@@ -1,11 +1,13 @@
-"""The command line imports what a command uses: parsing loads no compiler, no file format, no server."""
+"""The command line imports what a command uses: parsing loads no compiler, no array or model
+library, no file format, no server."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-HEAVY = ("numba", "h5py", "pydantic_settings", "scipy", "control", "fastapi", "uvicorn", "viser")
+HEAVY = ("numba", "numpy", "pydantic", "rich", "h5py", "pydantic_settings", "scipy", "control", "fastapi", "uvicorn",
+         "viser")  # fmt: skip
 
 PARSE_ONLY = f"""
 import sys
@@ -35,8 +37,9 @@ def _run(code: str) -> str:
 
 
 def test_building_the_parser_loads_none_of_the_heavy_libraries() -> None:
-    """`--help` and a usage error cost what parsing costs: numba (0.2 s), h5py (0.09 s), the
-    settings' loader and the server are imported by the commands that use them."""
+    """`--help` and a usage error cost what parsing costs: numba (0.2 s), numpy (0.1 s), pydantic
+    and the models (0.15 s), rich (0.03 s), h5py (0.09 s), the settings' loader and the server are
+    imported by the commands that use them; the parser takes its names from app.names."""
     assert _run(PARSE_ONLY) == "none"
 
 

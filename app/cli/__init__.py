@@ -81,6 +81,8 @@ def _stderr_line(text: str) -> None:
 
 def _note_unknown_settings() -> None:
     """A SOFTARM_* key of `.env` that is no setting: one note each (it would be ignored in silence)."""
+    if not os.path.isfile(".env"):  # the usual case, without importing the settings' loader (0.1 s)
+        return
     from app.settings import unknown_dotenv_keys
 
     for key, meant in unknown_dotenv_keys():

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.cli import common
 from app.cli.common import UsageError
-from app.ident.profiles import CalibrationProfile, list_profiles, load_profile, profile_summary
-from drivers.params import JointParams
+
+if TYPE_CHECKING:
+    from app.ident.profiles import CalibrationProfile
+    from drivers.params import JointParams
 
 CALIBRATION = argparse.ArgumentParser(add_help=False)
 CALIBRATION.add_argument(
@@ -33,6 +36,8 @@ def profile_model(profile_id: str | None, data_dir: str | None, base: JointParam
     """--calibration ID as the controller-side model (None without the option); UsageError naming it."""
     if profile_id is None:
         return base
+    from app.ident.profiles import load_profile
+
     try:
         return load_profile(common.data_root(data_dir), profile_id, "--calibration").model
     except ValueError as exc:
@@ -40,6 +45,8 @@ def profile_model(profile_id: str | None, data_dir: str | None, base: JointParam
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from app.ident.profiles import list_profiles, profile_summary
+
     profiles = list_profiles(common.data_root(args.data_dir))
     if args.json:
         common.emit_json({"calibrations": [profile_summary(p) for p in profiles]})
@@ -57,10 +64,12 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    from app.ident.profiles import load_profile
+
     root = common.data_root(args.data_dir)
     png = common.new_file(args.png, "--png") if args.png is not None else None
     try:
-        profile: CalibrationProfile = load_profile(root, args.profile_id, "ID")
+        profile = load_profile(root, args.profile_id, "ID")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if png is not None:

@@ -21,22 +21,23 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
-from typing import Any, NoReturn, Protocol, TypeVar
-
-from pydantic import BaseModel, ValidationError
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from typing import TYPE_CHECKING, Any, NoReturn, Protocol, TypeVar
 
 from app.bounds import Bounds
-from app.control.gains import GAINS_MODEL, PRESETS
-from app.errors import UsageError, json_safe, validation_message
-from app.experiments.plans import MAX_DURATION_S, MIN_DURATION_S, PLAN_CLASSES
+from app.errors import UsageError, json_safe
+from app.names import MAX_DURATION_S, MIN_DURATION_S, PRESET_NAMES
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
+
+if TYPE_CHECKING:  # the parser is built without these (numpy, pydantic, rich: 0.3 s of imports)
+    from pydantic import BaseModel
+    from rich.console import Console
+    from rich.progress import Progress
 
 PROG = "softarm"
 SEED_MAX = 2**32 - 1
-M = TypeVar("M", bound=BaseModel)
+M = TypeVar("M", bound="BaseModel")
 
 
 # -- the command tree -------------------------------------------------------------------------
@@ -172,8 +173,8 @@ SEED_PARENT = _parent()
 add_number(SEED_PARENT, "--seed", SEED, 0, "random seed (same seed, same result)")
 
 CONTROLLER = _parent()
-CONTROLLER.add_argument("--controller", default="pi-mbpi", choices=PRESETS, metavar="NAME",
-                        help=f"one of: {', '.join(PRESETS)}")  # fmt: skip
+CONTROLLER.add_argument("--controller", default="pi-mbpi", choices=PRESET_NAMES, metavar="NAME",
+                        help=f"one of: {', '.join(PRESET_NAMES)}")  # fmt: skip
 
 SET = _parent()
 SET.add_argument("--set", action="append", metavar="KEY=VALUE", help="a gain (or a plan field, where a plan runs)")
@@ -262,6 +263,10 @@ def read_json_object(given: str, option: str) -> dict[str, Any]:
 
 def validate_model(model: type[M], values: dict[str, Any], option: str) -> M:
     """`values` as `model`; UsageError naming an unknown key (and the allowed ones) or the bad field."""
+    from pydantic import ValidationError
+
+    from app.errors import validation_message
+
     unknown = sorted(set(values) - set(model.model_fields))
     if unknown:
         raise UsageError(f"{option} {unknown[0]}: unknown key; allowed: {', '.join(model.model_fields)}")
@@ -273,11 +278,15 @@ def validate_model(model: type[M], values: dict[str, Any], option: str) -> M:
 
 def plan_fields(kind: str) -> set[str]:
     """The fields of the plan of `kind` (from the one kind → class table; the parser checked the kind)."""
+    from app.experiments.plans import PLAN_CLASSES
+
     return set(PLAN_CLASSES[kind].model_fields)
 
 
 def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str]) -> tuple[dict, dict]:
     """Route --set keys to the controller's gains or to the plan; anything else is an error."""
+    from app.control.gains import GAINS_MODEL, PRESETS
+
     gain_fields = set(GAINS_MODEL[PRESETS[controller].law].model_fields)
     gains = {k: v for k, v in settings.items() if k in gain_fields}
     plan = {k: v for k, v in settings.items() if k in plan_keys and k not in gain_fields}
@@ -368,17 +377,23 @@ def echo(text: str) -> None:
     print(text, flush=True)
 
 
-class _Console(Console):
-    """rich's console, leaving a closed stdout to `app.cli.main` (rich would exit with status 1)."""
+@cache
+def _console_class() -> type[Console]:
+    """rich's console, leaving a closed stdout to `app.cli.main` (rich would exit with status 1);
+    made at the first table, so that a command printing none does not import rich."""
+    from rich.console import Console
 
-    def on_broken_pipe(self) -> None:
-        self.quiet = True
-        raise BrokenPipeError
+    class _Console(Console):
+        def on_broken_pipe(self) -> None:
+            self.quiet = True
+            raise BrokenPipeError
+
+    return _Console
 
 
 def console() -> Console:
     """A rich console on stdout, for tables (made per call: stdout may be replaced, e.g. by tests)."""
-    return _Console(file=sys.stdout)
+    return _console_class()(file=sys.stdout)
 
 
 @contextlib.contextmanager
@@ -392,6 +407,9 @@ def steps(title: str, total: int, disable: bool = False) -> Iterator[Callable[[s
 def progress_bar(disable: bool) -> Progress:
     """A bar on stderr (stdout stays one JSON object with --json), drawn only on a terminal: into a
     file or a pipe rich has nothing to animate and leaves an empty line where the bar was."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
     err = Console(file=sys.stderr)
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                     console=err, transient=True, disable=disable or not err.is_terminal)  # fmt: skip

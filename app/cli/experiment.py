@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.cli import common
 from app.cli.common import UsageError
-from app.control.gains import resolve
 from app.errors import one_line
-from app.experiments.plans import PLAN_CLASSES, PLAN_KINDS, check_plan_controller, parse_plan, runs_controller
-from drivers.params import JointParams
-from drivers.sim.params import PlantParams
+from app.names import PLAN_KINDS
+
+if TYPE_CHECKING:
+    from drivers.params import JointParams
+    from drivers.sim.params import PlantParams
 
 
 def register(commands: common.Commands) -> None:
@@ -37,6 +38,8 @@ def register(commands: common.Commands) -> None:
 def plant_from(items: list[str] | None, file: str | None = None, base: JointParams | None = None) -> PlantParams:
     """--plant-file, then --plant KEY=VALUE over it (over `base`, e.g. a calibration's model), as the
     simulator's parameters (the muscle fit of eq. 1 must exist for these A and B)."""
+    from drivers.sim.params import PlantParams
+
     values = base.model_dump() if base is not None else {}
     values |= common.read_json_object(file, "--plant-file") if file is not None else {}
     values |= common.parse_assignments(items, "--plant")
@@ -51,13 +54,16 @@ def plant_from(items: list[str] | None, file: str | None = None, base: JointPara
 
 def model_from(items: list[str] | None, base: JointParams | None = None) -> JointParams:
     """--model KEY=VALUE (over `base`, e.g. a calibration's model) as the controller's model of the joint."""
+    from drivers.params import JointParams
+
     values = (base.model_dump() if base is not None else {}) | common.parse_assignments(items, "--model")
     return common.validate_model(JointParams, values, "--model")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     """Validate everything (plan, gains, plant, model, seed, data directory), then run and write."""
-    from app.experiments.service import run_experiment
+    from app.control.gains import resolve
+    from app.experiments.plans import PLAN_CLASSES, check_plan_controller, parse_plan, runs_controller
 
     kind = args.plan
     settings = common.parse_assignments(args.set, "--set")
@@ -86,6 +92,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     plant = plant_from(args.plant, args.plant_file)
     model = model_from(args.model, profile_model(args.calibration, args.data_dir))
     root = None if args.no_save else common.data_root(args.data_dir)
+    from app.experiments.service import run_experiment  # the engine, once every input is checked
+
     try:
         outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,
                                  save=not args.no_save, data_dir=root, calibration=args.calibration)  # fmt: skip
@@ -104,6 +112,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_analyze(args: argparse.Namespace) -> int:
     """The linear analysis of a controller on the model; gains the analysis cannot take are refused."""
     from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
+    from app.control.gains import resolve
 
     gains, _ = common.split_settings(args.controller, common.parse_assignments(args.set, "--set"), set())
     try:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 from app.cli import common
 from app.rt.control_main import DRIVERS, SPIN_US, TESTBED_TIMEOUT_MS
-from app.rt.shm import check_segment_name
+from app.rt.naming import check_segment_name
 from drivers.realtime import NO_RT_SPIN_US, RT_SPIN_US
 
 if TYPE_CHECKING:

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.cli import common
 from app.cli.common import UsageError
-from app.experiments.catalog import CATALOG_FILENAME, Catalog, CatalogEntry
+
+if TYPE_CHECKING:
+    from app.experiments.catalog import Catalog, CatalogEntry
 
 
 def register(commands: common.Commands) -> None:
@@ -54,6 +56,8 @@ def row(e: CatalogEntry) -> dict[str, Any]:
 def _catalog(args: argparse.Namespace) -> Catalog | None:
     """The data directory's catalog, or None where there is none yet (reading creates nothing)."""
     root = common.data_root(args.data_dir)
+    from app.experiments.catalog import CATALOG_FILENAME, Catalog
+
     return Catalog(root) if (root / CATALOG_FILENAME).is_file() else None
 
 

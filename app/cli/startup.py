@@ -25,6 +25,7 @@ CASES: tuple[tuple[str, tuple[str, ...], float | None], ...] = (
     ("python -c pass", (), None),
     ("softarm --help", ("--help",), 0.3),
     ("a usage error", ("experiment", "step", "--duration", "nan"), 0.3),
+    ("a refused gain", ("experiment", "step", "--set", "Kp_pos=-1"), 0.3),
     ("experiment sine (10 s, saved)", ("experiment", "sine", "--json"), 1.0),
 )
 """(what, the command's arguments, the target in seconds): the issue's goals, warm."""

@@ -7,12 +7,8 @@ import math
 import re
 from typing import Any
 
-import numpy as np
-from rich.table import Table
-
 from app.cli import common
 from app.cli.common import UsageError
-from app.report.tables import fmt
 from app.studies.choices import STUDY_PLANS
 
 PARENTS = [common.CONTROLLER, common.PLAN_SET, common.EXECUTOR, common.JSON, common.DATA_DIR]
@@ -97,6 +93,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.json:
         common.emit_json(out)
         return 0
+    from rich.table import Table
+
+    from app.report.tables import fmt
+
     table = Table(title=f"sweep {result.sweep_id}: best 5 of {result.points} by {args.sort}")
     keys = [k for k in ranked[0] if k not in ("index",)][: 6 + len(args.grid)] if ranked else []
     for k in keys:
@@ -114,6 +114,9 @@ def _key(v: Any) -> float:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from app.report.tables import fmt
     from app.studies.points import parse_axis
     from app.studies.robustness import map_points, plot_map, robustness_map
     from app.studies.sweep import check_metric, validate

@@ -9,12 +9,8 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from rich import box
-from rich.table import Table
-
 from app.cli import common
 from app.cli.common import UsageError
-from app.report.tables import fmt
 from app.studies.choices import (
     DEFAULT_BUDGET,
     DEFAULT_DEMANDS,
@@ -26,6 +22,8 @@ from app.studies.choices import (
 )
 
 if TYPE_CHECKING:
+    from rich.table import Table
+
     from app.studies.tune import Scorecard, TuneResult, TuneSpec
 
 # Columns of the metrics tables: metric, heading with its unit, scale to the shown unit. ITAE
@@ -122,6 +120,9 @@ def _cards(result: TuneResult) -> list[Scorecard]:
 
 
 def _table(title: str) -> Table:
+    from rich import box
+    from rich.table import Table
+
     return Table(title=title, box=box.SIMPLE_HEAD, title_justify="left")
 
 
@@ -133,6 +134,7 @@ def _number_column(table: Table, heading: str, whole_words: bool = False) -> Non
 
 def gains_table(result: TuneResult) -> Table:
     """The tuned gains and the presets' values of the same gains, with units."""
+    from app.report.tables import fmt
     from app.studies.tune import gain_units
 
     units = gain_units(result.spec.controller)
@@ -147,6 +149,8 @@ def gains_table(result: TuneResult) -> Table:
 
 def metrics_tables(result: TuneResult) -> list[Table]:
     """Per plan, the worst case over the scenarios of each metric, with units."""
+    from app.report.tables import fmt
+
     tables = []
     for plan in result.spec.plans:
         kind = str(plan["kind"])
@@ -172,6 +176,8 @@ def metrics_tables(result: TuneResult) -> list[Table]:
 
 def verdict_table(result: TuneResult) -> Table:
     """Score, linear stability and each demand's worst case (✓ where met), one column per controller."""
+    from app.report.tables import fmt
+
     cards = _cards(result)
     table = _table(f"tuned vs presets (score: worst-case {result.spec.objective} × demand penalties, lower is better)")
     table.add_column("", no_wrap=True)
@@ -188,6 +194,8 @@ def verdict_table(result: TuneResult) -> Table:
 
 def summary_text(result: TuneResult) -> str:
     """One line of what the search cost, and where the tuned gains miss a demand."""
+    from app.report.tables import fmt
+
     line = (f"{result.evaluations} candidates simulated, {result.rejected_unstable} rejected by the stability "
             f"analysis without simulation, of {result.candidates} ({result.simulations} runs, "
             f"{result.generations} generations) in {result.wall_s:.1f} s")  # fmt: skip

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from app.control.layout import GAIN_INDEX, N_GAINS, N_MODEL, G, Law, M
 from app.errors import field_name, validation_message
+from app.names import PRESET_NAMES, check_names
 from app.paper import PAPER
 from drivers.params import Count, JointParams, Real
 
@@ -260,6 +261,7 @@ PRESETS: dict[str, ControllerSpec] = {
         ),
     )
 }
+check_names(PRESETS, PRESET_NAMES, "presets")
 
 
 def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[ControllerSpec, _Gains]:

@@ -6,6 +6,8 @@ A plan knows its reference trajectory and its events; the runner knows nothing o
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
 from typing import Annotated, Any, ClassVar, Literal, Self, get_args
 
 import numpy as np
@@ -13,6 +15,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
+from app.channels import TICK_HZ
 from app.control.gains import GAINS_MODEL, P_MAX, PRESETS
 from app.control.layout import N_REF, Law
 from app.errors import validation_message
@@ -30,6 +33,7 @@ from app.experiments.program import (
     set_multisine,
     set_steps,
 )
+from app.names import MAX_DURATION_S, MIN_DURATION_S, PLAN_KINDS, check_names
 from app.paper import PAPER
 from app.units import annotate_properties
 from drivers.params import DP_LIMIT_KGCM2, Count, Real
@@ -39,9 +43,6 @@ from drivers.params import DP_LIMIT_KGCM2, Count, Real
 ANGLE_BOUND_RAD = 1.5
 """Every plan's reference angle (and clamp angle) stays within ±this: the joint limits (±1.658 rad
 for the paper's joint) less a margin. The loop also checks a plan against its own rig's limits."""
-MIN_DURATION_S = 0.005
-"""The shortest run that means something: one tick of the 200 Hz outer loop (10 ticks at 2 kHz)."""
-MAX_DURATION_S = 3600.0
 Duration = Annotated[
     Real,
     Field(ge=MIN_DURATION_S, le=MAX_DURATION_S, allow_inf_nan=False,
@@ -356,13 +357,36 @@ class MultisinePlan(OpenLoopPlan):
         prog[Prog.RAMP] = self.ramp_s
         prog[Prog.LOAD_KG], prog[Prog.LOAD_AT] = self.load_kg, 0.0
         prog[Prog.AMP] = 1.0
-        t = np.arange(0.0, self.duration_s, 1.0 / 2000.0)
-        out = np.empty((t.size, N_PROGRAM_OUT))
-        reference_table(prog, t, out)
-        crest = float(np.max(np.abs(out[:, OUT_DP]))) if t.size else 1.0
+        crest = unit_crest(prog.tobytes(), math.ceil(self.duration_s / (1.0 / TICK_HZ)))  # np.arange's count
         prog[Prog.AMP] = self.amplitude_kgcm2 / max(crest, 1e-9)  # the peak |Δp − offset| is amplitude_kgcm2
         prog[Prog.INITIAL] = self.offset_kgcm2
         return prog
+
+
+CREST_CHUNK_TICKS = 1 << 16
+"""Ticks of the reference drawn at once to find a multisine's crest: an hour is 7.2 M ticks, whose
+whole table would be 290 MB."""
+
+
+@lru_cache(maxsize=64)
+def unit_crest(prog_bytes: bytes, n_ticks: int) -> float:
+    """The peak |Δp| of a multisine program at amplitude 1 over its run's ticks (1 for none).
+
+    Drawn in chunks of the same ticks (t = k / 2000 s), so the figure is the one a whole table
+    gives; cached by program, because a plan is validated again wherever it is read (GET
+    /api/experiments/current rebuilds the running plan at each poll: 3 s for an hour's multisine).
+    """
+    if n_ticks <= 0:
+        return 1.0
+    prog = np.frombuffer(prog_bytes, dtype=np.float64).copy()
+    out = np.empty((min(CREST_CHUNK_TICKS, n_ticks), N_PROGRAM_OUT))
+    crest = 0.0
+    for k0 in range(0, n_ticks, CREST_CHUNK_TICKS):
+        k1 = min(k0 + CREST_CHUNK_TICKS, n_ticks)
+        chunk = out[: k1 - k0]
+        reference_table(prog, np.arange(k0, k1, dtype=np.float64) * (1.0 / TICK_HZ), chunk)
+        crest = max(crest, float(np.max(np.abs(chunk[:, OUT_DP]))))
+    return crest
 
 
 class CriticalGainPlan(_Plan):
@@ -440,7 +464,7 @@ Plan = Annotated[
 PLAN_ADAPTER: TypeAdapter[Plan] = TypeAdapter(Plan)
 PLAN_CLASSES: dict[str, type[Plan]] = {cls.model_fields["kind"].default: cls for cls in get_args(get_args(Plan)[0])}
 """Plan kind → plan class, built from the `Plan` union: the one table keyed by kind."""
-PLAN_KINDS: tuple[str, ...] = tuple(PLAN_CLASSES)
+check_names(PLAN_CLASSES, PLAN_KINDS, "plans")
 NO_CONTROLLER = "off"
 
 

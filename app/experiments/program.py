@@ -81,7 +81,7 @@ def plan_law(prog: npt.NDArray[np.float64], law: Law) -> tuple[Law, bool]:
         if law not in TORQUE_LAWS:
             raise ValueError("controller: a torque plan needs a torque loop (torque, pi-pi, pi-mbpi, pi-mbpi-adaptive)")
         return Law.TORQUE, law == Law.PI_PI
-    if is_open_loop(prog):
+    if is_open_loop.py_func(prog):  # the same rule, interpreted: a check need not load numba (0.3 s)
         return Law.OFF, False
     if prog[Prog.KIND] == ProgKind.RELAY:
         return Law.RELAY, False

@@ -17,7 +17,6 @@ import numpy as np
 
 from app.channels import K_ANGLE, K_T, K_TAU_EST, K_TAU_MEAS, K_TAU_REF
 from app.experiments.catalog import Catalog, run_path
-from app.experiments.critical import find_critical_gain
 from app.experiments.metrics import open_loop_step_metrics, torque_step_metrics
 from app.experiments.plans import (
     CriticalGainPlan,
@@ -81,6 +80,8 @@ def _simulate(
     duration_s: float | None,
 ) -> tuple[SimResult, dict[str, Any]]:
     if isinstance(plan, CriticalGainPlan):
+        from app.experiments.critical import find_critical_gain  # scipy's linear algebra: this plan only
+
         found = find_critical_gain(plan, plant, model, seed)
         result = found.run
         metrics = {

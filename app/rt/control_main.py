@@ -10,15 +10,17 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+from typing import TYPE_CHECKING
 
-from app.control.gains import PRESETS
 from app.errors import UsageError
-from drivers.protocol import Hardware
-from drivers.sim.params import PlantParams
+from app.names import DRIVERS, PRESET_NAMES
+
+if TYPE_CHECKING:
+    from drivers.protocol import Hardware
+    from drivers.sim.params import PlantParams
 
 log = logging.getLogger(__name__)
 
-DRIVERS: tuple[str, ...] = ("sim", "mock", "testbed")
 TESTBED_TIMEOUT_MS = (1.0, 1000.0)
 
 
@@ -97,8 +99,8 @@ def check_options(
     """Every control-process option at once, before anything starts (control, run and serve)."""
     check_driver(driver, testbed_addr, testbed_timeout_ms)
     parse_speed(speed)
-    if controller not in PRESETS:
-        raise UsageError(f"--controller: unknown {controller!r}; allowed: {', '.join(PRESETS)}")
+    if controller not in PRESET_NAMES:
+        raise UsageError(f"--controller: unknown {controller!r}; allowed: {', '.join(PRESET_NAMES)}")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -33,7 +33,6 @@ import json
 import logging
 import mmap
 import os
-import re
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -44,7 +43,11 @@ import numpy as np
 import numpy.typing as npt
 
 from app.channels import CHANNELS, N_CHANNELS
-from app.errors import UsageError, safe_echo
+
+# The name rule lives in app.rt.naming (light: the CLI checks names while it parses); the
+# segment's users name these through shm.
+from app.rt.naming import DEFAULT_NAME, segment_path
+from app.rt.naming import SHM_DIR as SHM_DIR
 
 log = logging.getLogger(__name__)
 
@@ -53,10 +56,6 @@ SCHEMA_VERSION = 6
 """2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains; 4: gains
 vectors of 32 words (the adaptive law's estimator settings); 5: the samples carry the adaptive
 law's estimate (two channels)."""
-SHM_DIR = Path("/dev/shm")
-DEFAULT_NAME = "softarm"
-SEGMENT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
-SEGMENT_RULE = "a plain file name of 1–100 letters, digits, '.', '_' or '-', not starting with '.'"
 CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz
 BUSY = -1.0
 
@@ -445,23 +444,6 @@ def seqlock_read(seq: npt.NDArray[np.float64], read: Callable[[], _T], what: str
         if time.monotonic() > deadline:
             raise SegmentError(f"{what} kept changing while being read (writer stuck mid-write?)")
         time.sleep(0)
-
-
-def check_segment_name(name: str, field: str = "name") -> str:
-    """A segment's name, checked against THE rule (SEGMENT_RULE); UsageError naming `field` otherwise.
-
-    No path and no leading dot: a name never reaches beside the segments (the lock directory
-    .softarm-locks, a mailbox's .<name>.lock), whoever passes it (the CLI, a setting, a client).
-    """
-    if not isinstance(name, str) or not SEGMENT_NAME.fullmatch(name):
-        got = safe_echo(name)
-        raise UsageError(f"{field}: {SEGMENT_RULE}" + (f" (got {got})" if got is not None else ""))
-    return name
-
-
-def segment_path(name: str = DEFAULT_NAME) -> Path:
-    """Where the segment's file lives (/dev/shm/<name>); UsageError (a ValueError) for a name against the rule."""
-    return SHM_DIR / check_segment_name(name)
 
 
 def process_start_ticks(pid: int) -> int | None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from app.experiments.plans import PLAN_KINDS
+from app.names import PLAN_KINDS
 from app.paper import PAPER
 
 STUDY_PLANS: tuple[str, ...] = tuple(k for k in PLAN_KINDS if k != "critical-gain")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.rt import shm
+from app.rt.naming import DEFAULT_NAME
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
@@ -16,7 +16,7 @@ DEFAULT_RATE_HZ = 30.0
 
 def add_viewer_arguments(p: argparse.ArgumentParser, verbose: bool = True) -> None:
     """The viewer's options on p (verbose=False where the parent parser has its own -v)."""
-    p.add_argument("--segment", "--name", default=shm.DEFAULT_NAME, help="shared-memory segment (in /dev/shm)")
+    p.add_argument("--segment", "--name", default=DEFAULT_NAME, help="shared-memory segment (in /dev/shm)")
     p.add_argument("--host", default=DEFAULT_HOST, help="listen address (default: localhost only)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="viser's port (0: any free one)")
     p.add_argument("--api-url", default=None, help="API server for an audited E-STOP, e.g. http://127.0.0.1:8000")

@@ -35,3 +35,25 @@ def test_a_plan_whose_reference_leaves_the_bound_is_refused_naming_the_field(dat
 )
 def test_a_plan_within_the_bound_is_accepted(data: dict[str, Any]) -> None:
     assert angle_extent_rad(parse_plan(data).program()) <= ANGLE_BOUND_RAD
+
+
+def test_a_multisines_crest_is_the_whole_tables_and_is_found_once_per_program() -> None:
+    """Drawn in chunks it is the figure a whole table gives (bit for bit); a plan read again (the
+    API rebuilds the running plan at each poll) finds it in the cache, not in an hour of ticks."""
+    import numpy as np
+
+    from app.experiments.plans import CREST_CHUNK_TICKS, MultisinePlan, unit_crest
+    from app.experiments.program import N_PROGRAM_OUT, OUT_DP, Prog, reference_table
+
+    seconds = 2.5 * CREST_CHUNK_TICKS / 2000.0  # two chunks and a part
+    prog = MultisinePlan(duration_s=seconds).program()
+    prog[Prog.AMP] = 1.0
+    t = np.arange(0.0, seconds, 1.0 / 2000.0)
+    whole = np.empty((t.size, N_PROGRAM_OUT))
+    reference_table(prog, t, whole)
+    assert unit_crest(prog.tobytes(), t.size) == float(np.max(np.abs(whole[:, OUT_DP])))
+    before = unit_crest.cache_info()
+    MultisinePlan(duration_s=3600.0)
+    MultisinePlan(duration_s=3600.0)
+    after = unit_crest.cache_info()
+    assert after.misses - before.misses == 1 and after.hits - before.hits >= 1
