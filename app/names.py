@@ -26,6 +26,10 @@ PRESET_NAMES: tuple[str, ...] = (
 )
 """The named controllers, in the order the interfaces list them (app.control.gains.PRESETS)."""
 
+TUNED_PRESETS: tuple[str, ...] = ("pi-mbpi", "pi-mbpi-adaptive", "pi-pi", "pid")
+"""The presets `softarm tune` searches (those with `tuned_against` in app.control.gains.PRESETS),
+in the order `tune` lists them."""
+
 PLAN_KINDS: tuple[str, ...] = (
     "step",
     "sine",
@@ -49,8 +53,9 @@ MAX_DURATION_S = 3600.0
 """The longest run a plan may ask for (an hour at 2 kHz: 7.2 M samples)."""
 
 
-def check_names(table: Iterable[str], names: tuple[str, ...], what: str) -> None:
-    """ImportError unless `table`'s keys are `names`, in order: the light list and the table agree."""
+def check_names(table: Iterable[str], names: tuple[str, ...], what: str, ordered: bool = True) -> None:
+    """ImportError unless `table`'s keys are `names` (in order, unless not `ordered`): the light
+    list and the table agree."""
     keys = tuple(table)
-    if keys != names:
+    if (keys if ordered else sorted(keys)) != (names if ordered else sorted(names)):
         raise ImportError(f"{what}: the table's names {keys} are not app.names' {names}; make them one list")

@@ -11,7 +11,8 @@ import threading
 
 from fastapi import HTTPException
 
-from app.control.gains import PRESETS, gains_from_vector
+from app.control.gains import PRESETS
+from app.control.laws import gains_from_vector
 from app.rt import shm
 from app.rt.client import Ack, ControlClient
 

@@ -14,7 +14,8 @@ from pydantic_core import PydanticCustomError
 
 from app.analysis import Identification, RuleGains, SampledStability, UltimateGain
 from app.analysis.stability import ComplexPair
-from app.control.gains import TAU_LIMIT_MAX_NM, Offer
+from app.control.gains import Offer
+from app.control.laws import TAU_LIMIT_MAX_NM
 from app.experiments.plans import Plan, SinePlan
 from app.experiments.request import FORCE_DESCRIPTION, ControllerName, Gains, StrictIn
 from app.experiments.request import ExperimentCreate as ExperimentCreate  # a request of this API, made in app

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from app.channels import CH
-from app.control.layout import LAW_NAMES, Law
+from app.control.laws import LAW_NAMES
+from app.control.layout import Law
 from app.errors import json_safe
 from app.rt import shm
 from app.rt.client import ControlClient

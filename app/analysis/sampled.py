@@ -30,16 +30,17 @@ from pydantic import BaseModel, ConfigDict
 
 from app.analysis.stability import GAIN_RESOLUTION
 from app.channels import TICK_HZ
+from app.control.laws import LAWS
 from app.control.layout import Law
 from drivers.params import JointParams
 
 Matrix = npt.NDArray[np.float64]
 GainMap = Mapping[str, float | int | str]
 
-SAMPLED_LAWS = (Law.PID, Law.P_ONLY, Law.TORQUE, Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE)
-"""The laws with a linear loop (the relay is a relay; off runs no loop)."""
+SAMPLED_LAWS = tuple(law for law, s in LAWS.items() if s.analysis is not None)
+"""The laws with a linear loop (the relay is a relay; off runs no loop): a view of LAWS."""
 
-_CASCADES = (Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE)
+_CASCADES = tuple(law for law, s in LAWS.items() if s.cascade)
 
 MIN_DECAY_PER_S = 1e-3
 """A mode that decays slower than this (a time constant over 1000 s) counts as not decaying: a

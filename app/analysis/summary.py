@@ -20,8 +20,9 @@ from app.analysis.sampled import sampled_stability
 from app.analysis.stability import cascade_stability, pid_stability, ultimate_gain_linear
 from app.analysis.torque import torque_stability
 from app.analysis.tuning import all_rules
-from app.control.gains import GAINS_MODEL, resolve
-from app.control.layout import LAW_NAMES, Law
+from app.control.gains import resolve
+from app.control.laws import LAW_NAMES, LAWS
+from app.control.layout import Law
 from drivers.params import JointParams
 
 T = TypeVar("T")
@@ -44,7 +45,7 @@ def run_analysis(fn: Callable[..., T], *args: Any) -> T:
 
 def runs_gains(law: Law) -> bool:
     """Whether a law runs gains (off and the relay do not): such a law gets a verdict, or none is found."""
-    return bool(GAINS_MODEL[law].model_fields)
+    return LAWS[law].runs_gains()
 
 
 def stability_of(law: Law, gains: dict[str, Any], p: JointParams) -> dict[str, Any]:
@@ -60,19 +61,20 @@ def stability_of(law: Law, gains: dict[str, Any], p: JointParams) -> dict[str, A
 @lru_cache(maxsize=256)
 def _stability_cached(law: Law, items: tuple[tuple[str, Any], ...], p: JointParams) -> dict[str, Any]:
     gains = dict(items)
-    if law in (Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE):
+    kind = LAWS[law].analysis
+    if kind in ("cascade", "adaptive-cascade"):
         verdict = cascade_stability(
             p, gains["Kp_pos"], gains["Ki_pos"], gains["Kp_tau"], gains["Ki_tau"], gains.get("Kd_pos", 0.0)
         ).model_dump()
-    elif law == Law.PID:
+    elif kind == "pid":
         verdict = pid_stability(p, gains["Kp"], gains["Ki"], gains["Kd"], gains["Tf"]).model_dump()
-    elif law == Law.P_ONLY:
+    elif kind == "p-only":
         verdict = pid_stability(p, gains["Kp"], 0.0, 0.0).model_dump()
-    elif law == Law.TORQUE:
+    elif kind == "torque":
         verdict = torque_stability(p, gains["Kp_tau"], gains["Ki_tau"]).model_dump()
     else:
         return {}
-    if law == Law.PI_MBPI_ADAPTIVE:
+    if kind == "adaptive-cascade":  # judged over the estimate's admissible range, frozen
         return {**verdict, **_over_the_estimates_range(gains, p, verdict["stable"])}
     sampled = sampled_stability(law, gains, p)
     return {**verdict, "stable": verdict["stable"] and sampled.stable, "sampled": sampled.model_dump()}

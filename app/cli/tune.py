@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 from app.cli import common
 from app.cli.common import UsageError
+from app.names import TUNED_PRESETS
 from app.studies.choices import (
     DEFAULT_BUDGET,
     DEFAULT_DEMANDS,
@@ -18,7 +19,6 @@ from app.studies.choices import (
     MIN_BUDGET,
     OBJECTIVES,
     PLAN_CHOICES,
-    TUNABLE,
 )
 
 if TYPE_CHECKING:
@@ -49,8 +49,8 @@ def register(commands: common.Commands) -> None:
 
     t = commands.add("tune", "search gains on the simulator against the paper's demands (load, ±20 % spread)",
                      parents=[common.PLAN_SET, common.EXECUTOR, CALIBRATION, common.JSON, common.DATA_DIR])  # fmt: skip
-    t.add_argument("--controller", default="pi-mbpi", choices=TUNABLE, metavar="NAME",
-                   help=f"one of: {', '.join(TUNABLE)}")  # fmt: skip
+    t.add_argument("--controller", default="pi-mbpi", choices=TUNED_PRESETS, metavar="NAME",
+                   help=f"one of: {', '.join(TUNED_PRESETS)}")  # fmt: skip
     t.add_argument("--objective", default="iae", choices=OBJECTIVES, metavar="NAME",
                    help=f"worst case minimised: {', '.join(OBJECTIVES)}")  # fmt: skip
     t.add_argument("--demands", default=DEFAULT_DEMANDS,
@@ -99,7 +99,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from app.studies.tune import tune
 
     spec = spec_from(args)
-    presets = len(TUNABLE[spec.controller])
+    from app.control.gains import PRESETS
+
+    presets = len(PRESETS[spec.controller].tuned_against)
     with common.progress_bar(args.json) as bar:
         task = bar.add_task(f"tune {spec.controller} ({spec.executor})", total=spec.budget + presets)
         result = tune(spec, progress=lambda n: bar.advance(task, n))

@@ -14,7 +14,7 @@ import enum
 
 
 class Law(enum.IntEnum):
-    """The control laws; a controller preset is a law plus its gains."""
+    """The control laws (what each is, takes and needs: app.control.laws.LAWS); a preset is a law plus gains."""
 
     OFF = 0  # safe state: Δp ramped to 0
     PID = 1  # eq. 9 on the encoder angle, driving Δp
@@ -24,18 +24,6 @@ class Law(enum.IntEnum):
     P_ONLY = 5  # proportional position control (the Ziegler–Nichols experiment)
     RELAY = 6  # Åström–Hägglund relay on the angle error (relay auto-tuning), a plan's law only
     PI_MBPI_ADAPTIVE = 7  # PI-MBPI on an actuator model estimated online (RLS on eq. 3, 5)
-
-
-LAW_NAMES: dict[Law, str] = {
-    Law.OFF: "off",
-    Law.PID: "pid",
-    Law.PI_PI: "pi-pi",
-    Law.PI_MBPI: "pi-mbpi",
-    Law.TORQUE: "torque",
-    Law.P_ONLY: "p-only",
-    Law.RELAY: "relay",
-    Law.PI_MBPI_ADAPTIVE: "pi-mbpi-adaptive",
-}
 
 
 @enum.unique

@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from app.analysis.linear import inflection_tangent
+from drivers.params import DP_LIMIT_KGCM2
 
 logger = logging.getLogger(__name__)
 
@@ -335,7 +336,7 @@ def compute_metrics(
     response: ArrayLike,
     dp_cmd_kgcm2: ArrayLike,
     *,
-    dp_max_kgcm2: float = 2.0,
+    dp_max_kgcm2: float = DP_LIMIT_KGCM2,
     step_times_s: Sequence[float] = (),
     sine_omega_rad_s: float | None = None,
     settle_band: float = 0.02,
@@ -529,7 +530,9 @@ def torque_step_metrics(
     }
 
 
-def excitation_metrics(angle_rad: ArrayLike, dp_kgcm2: ArrayLike, dp_max_kgcm2: float = 2.0) -> dict[str, Any]:
+def excitation_metrics(
+    angle_rad: ArrayLike, dp_kgcm2: ArrayLike, dp_max_kgcm2: float = DP_LIMIT_KGCM2
+) -> dict[str, Any]:
     """What an identification run excited: the angle's and the Δp command's peak and spread."""
     angle = np.asarray(angle_rad, dtype=np.float64)
     dp = np.asarray(dp_kgcm2, dtype=np.float64)

@@ -16,7 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from app.channels import TICK_HZ
-from app.control.gains import GAINS_MODEL, P_MAX, PRESETS
+from app.control.gains import PRESETS
+from app.control.laws import LAWS, P_MAX
 from app.control.layout import N_REF, Law
 from app.errors import validation_message
 from app.experiments.program import (
@@ -518,7 +519,7 @@ def plan_loop(plan: Plan, law: Law, gains: dict[str, Any]) -> tuple[Law, dict[st
         return law, dict(gains)
     if run_law != Law.TORQUE:
         return run_law, {}
-    model = GAINS_MODEL[Law.TORQUE]
+    model = LAWS[Law.TORQUE].gains
     inner = {k: v for k, v in gains.items() if k in model.model_fields}
     return run_law, model.model_validate({**inner, "feedback": "sensors" if sensors else "model"}).model_dump()
 

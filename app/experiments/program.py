@@ -13,6 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from app.control.laws import LAWS
 from app.control.layout import N_REF, G, Law, R
 from drivers._jit import jit
 
@@ -65,7 +66,6 @@ OUT_DP = N_REF  # the program's output: the reference vector (layout R), then th
 N_PROGRAM_OUT = OUT_DP + 1
 
 
-TORQUE_LAWS = (Law.TORQUE, Law.PI_PI, Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE)
 """The laws with an inner torque loop (the adaptive one's runs on the model when clamped: a joint
 that cannot move tells the estimator nothing)."""
 
@@ -78,7 +78,7 @@ def plan_law(prog: npt.NDArray[np.float64], law: Law) -> tuple[Law, bool]:
     headless runner and the live loop. Raises ValueError when the controller has no torque loop.
     """
     if math.isfinite(prog[Prog.CLAMP]):
-        if law not in TORQUE_LAWS:
+        if not LAWS[law].torque_loop:
             raise ValueError("controller: a torque plan needs a torque loop (torque, pi-pi, pi-mbpi, pi-mbpi-adaptive)")
         return Law.TORQUE, law == Law.PI_PI
     if is_open_loop.py_func(prog):  # the same rule, interpreted: a check need not load numba (0.3 s)

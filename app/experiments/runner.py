@@ -31,7 +31,7 @@ from app.experiments.program import (
     plan_law,
     reference_table,
 )
-from drivers.params import JointParams
+from drivers.params import DP_LIMIT_KGCM2, JointParams
 from drivers.sim._plant import new_state
 from drivers.sim.params import P, PlantParams
 
@@ -111,7 +111,9 @@ def simulate_plan(
     return SimResult(plan, spec, g_model.model_dump(), plant, model, seed, out, wall)
 
 
-def plan_metrics(plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2: float = 2.0) -> dict[str, Any]:
+def plan_metrics(
+    plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2
+) -> dict[str, Any]:
     """The metrics of a run's samples (rows of app.channels, t_s from the run's start).
 
     One implementation for headless runs, live runs written by the recorder and the report:

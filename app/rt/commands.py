@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from app.bounds import field_bounds
-from app.control.gains import GAINS_MODEL, encode_gain
-from app.control.layout import GAIN_INDEX, N_GAINS, Law
+from app.control.laws import LAWS, encode_gain
+from app.control.layout import GAIN_INDEX, N_GAINS
 
 
 class Cmd(enum.IntEnum):
@@ -67,9 +67,6 @@ REASON_TEXT: dict[Reason, str] = {
     Reason.MODEL_IN_USE: "the active controller runs on the model: switch to off or a PID first",
 }
 
-MODEL_FREE_LAWS = (Law.OFF, Law.PID, Law.P_ONLY)
-"""Laws that do not use the controller-side model in their tick: the model may change under them."""
-
 
 def pack_gains(gains: dict[str, float], out: npt.NDArray[np.float64]) -> None:
     """Gains by name into a (values, mask) pair of N_GAINS each, as the payload carries them."""
@@ -90,7 +87,7 @@ def gain_bounds() -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt
     lo = np.full(N_GAINS, -math.inf)
     hi = np.full(N_GAINS, math.inf)
     strict_lo = np.zeros(N_GAINS, dtype=bool)
-    for model in GAINS_MODEL.values():
+    for model in (s.gains for s in LAWS.values()):
         for name, field in model.model_fields.items():
             i = GAIN_INDEX[name]
             if name == "feedback":

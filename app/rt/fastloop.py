@@ -52,7 +52,9 @@ from drivers.testbed._link import LK, Link, link_read, link_write
 Vec = npt.NDArray[np.float64]
 IVec = npt.NDArray[np.int64]
 
-OUTER_RATIO = 10  # inner ticks per outer tick (200 Hz)
+HEALTH_EVERY = 10
+"""Ticks between heartbeats (200 Hz), and the ticks whose lateness counts as a missed outer tick:
+the loop's own cadence, whatever `ratio` a cascade's gains give its outer PI."""
 STATE_EVERY = 10  # ticks between state publications (200 Hz)
 STATS_EVERY = 200  # ticks between statistics and the Python service (10 Hz)
 STARTUP_TICKS = 4000  # the first 2 s of ticks are start-up: their figures are published apart
@@ -300,7 +302,7 @@ def tick_end(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
     li[LI.PUBLISH] = p1 - p0
     period = li[LI.PERIOD_NS]
     ev = 0
-    if k % OUTER_RATIO == 0:
+    if k % HEALTH_EVERY == 0:
         header[HEARTBEAT_WORD] += 1  # 200 Hz is plenty for health checks
         header[HEARTBEAT_NS_WORD] = p1
         if period > 0 and li[LI.LATE] > period:

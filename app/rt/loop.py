@@ -30,7 +30,8 @@ import numpy as np
 from app.channels import N_CHANNELS, TICK_HZ
 from app.control._laws import bumpless, reset_fault, trip
 from app.control.gains import PRESETS, model_vector, resolve
-from app.control.layout import FAULT_NAMES, LAW_NAMES, N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
+from app.control.laws import LAW_NAMES, LAWS
+from app.control.layout import FAULT_NAMES, N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
 from app.control.state import new_cstate
 from app.experiments.program import (
     MAX_LOAD_KG,
@@ -45,7 +46,7 @@ from app.experiments.program import (
     reference_at,
 )
 from app.rt import fastloop, lifeline, locks, shm, trips
-from app.rt.commands import MODEL_FREE_LAWS, REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
+from app.rt.commands import REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.fastloop import LF, LI, Ev
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
@@ -66,7 +67,6 @@ from drivers.testbed._link import Link, new_link
 
 log = logging.getLogger(__name__)
 
-OUTER_RATIO = fastloop.OUTER_RATIO
 PRESET_NAMES: tuple[str, ...] = tuple(PRESETS)
 _ERROR = int(Status.ERROR)  # the tick compares a plain int: an IntEnum lookup costs ~0.07 µs
 _PROG_KINDS = frozenset(float(k) for k in ProgKind)
@@ -253,7 +253,6 @@ class ControlLoop:
             "driver": self.hw.name,
             "simulated": self.hw.simulated,
             "tick_hz": TICK_HZ,
-            "outer_ratio": OUTER_RATIO,
             "model": self.model.model_dump(),
             "angle_limit_rad": float(self.m[M.PHIMAX]),
             "spin_us": self.margin_ns / 1e3,
@@ -794,7 +793,7 @@ class ControlLoop:
             return Reason.INVALID_VALUE
         if model.angle_limit_rad != self.model.angle_limit_rad or model.p0 != self.model.p0:
             return Reason.INVALID_VALUE  # another rig's geometry: the published limits would be wrong
-        if int(self.cs[C.LAW]) not in MODEL_FREE_LAWS:
+        if LAWS[Law(int(self.cs[C.LAW]))].uses_model:
             return Reason.MODEL_IN_USE
         self.model = model
         self.calibration = calibration

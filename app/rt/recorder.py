@@ -37,7 +37,8 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from app.channels import CHANNELS, K_T, N_CHANNELS, TICK_HZ
-from app.control.gains import PRESETS, gains_from_vector
+from app.control.gains import PRESETS
+from app.control.laws import gains_from_vector
 from app.errors import one_line, validation_message
 from app.experiments.audit import commands_between, utc_now
 from app.experiments.catalog import Catalog, run_path

@@ -37,14 +37,6 @@ def parse_executor(text: str, field: str = "executor") -> str | None:
 
 # -- tune -------------------------------------------------------------------------------------
 
-TUNABLE: dict[str, tuple[str, ...]] = {
-    "pi-mbpi": ("pi-mbpi", "pi-mbpi-paper"),
-    "pi-mbpi-adaptive": ("pi-mbpi-adaptive", "pi-mbpi"),
-    "pi-pi": ("pi-pi", "pi-pi-paper"),
-    "pid": ("pid-zn", "pid-chr"),
-}
-"""The controllers `tune` searches, and the presets its result is compared with."""
-
 OBJECTIVES: dict[str, str] = {"iae": "iae", "itae": "itae", "max-error": "max_abs_error_rad"}
 """--objective names → the metric whose worst case over the scenarios is minimised."""
 

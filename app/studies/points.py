@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from app.control.gains import GAINS_MODEL, PRESETS
+from app.control.gains import PRESETS
+from app.control.laws import LAWS
 from app.studies.choices import MAX_POINTS
 from drivers.sim.params import PlantParams
 
@@ -49,7 +50,7 @@ def check_controller(controller: str) -> None:
 def key_kind(controller: str, key: str) -> str:
     """'gain', 'plant' or 'extra'; ValueError naming the key and what is allowed."""
     check_controller(controller)
-    gains = GAINS_MODEL[PRESETS[controller].law].model_fields
+    gains = LAWS[PRESETS[controller].law].gains.model_fields
     if key in gains:
         return "gain"
     if key in PlantParams.model_fields:

@@ -19,6 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from app.channels import TICK_HZ
 from app.control.gains import resolve
 from app.experiments.catalog import Catalog
 from app.experiments.metrics import scalar_metric_keys
@@ -192,7 +193,7 @@ def run_sweep(
             duration_s=plan.duration_s,
             status="completed",
             metrics=r["metrics"],
-            sample_rate_hz=2000.0,
+            sample_rate_hz=TICK_HZ,
             sweep_id=sweep_id,
         )
         for i, r in enumerate(results)

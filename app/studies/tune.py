@@ -28,10 +28,12 @@ import numpy.typing as npt
 from pydantic import ValidationError
 
 from app.analysis.summary import stability_of
-from app.control.gains import GAINS_MODEL, PRESETS, resolve
+from app.control.gains import PRESETS, resolve
+from app.control.laws import LAWS
 from app.control.layout import Law
 from app.errors import validation_message
 from app.experiments.plans import parse_plan
+from app.names import TUNED_PRESETS
 from app.paper import PAPER
 from app.studies.choices import (
     DEFAULT_BUDGET,
@@ -41,7 +43,6 @@ from app.studies.choices import (
     OBJECTIVES,
     PLAN_CHOICES,
     STEP_METRICS,
-    TUNABLE,
     parse_executor,
 )
 from app.studies.evaluate import Study, linear_model, scalar_metrics
@@ -50,22 +51,6 @@ from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
 log = logging.getLogger(__name__)
-
-_CASCADE_BOUNDS: dict[str, tuple[float, float]] = {
-    "Kp_pos": (0.5, 50.0),  # N·m/rad; paper 4, retuned 12
-    "Ki_pos": (0.1, 100.0),  # N·m/(rad·s); paper 8, retuned 2
-    "Kd_pos": (0.01, 5.0),  # N·m·s/rad; paper 0 (clipped to the floor), retuned 0.9
-    "Kp_tau": (0.01, 20.0),  # (kg/cm²)/(N·m); paper 0.1, retuned 3
-    "Ki_tau": (0.5, 200.0),  # (kg/cm²)/(N·m·s); paper 10, retuned 15
-}
-SEARCH_BOUNDS: dict[Law, dict[str, tuple[float, float]]] = {
-    Law.PI_MBPI: _CASCADE_BOUNDS,
-    Law.PI_MBPI_ADAPTIVE: _CASCADE_BOUNDS,  # the cascade's gains; the estimator keeps its settings
-    Law.PI_PI: _CASCADE_BOUNDS,
-    # (kg/cm²)/rad, /(rad·s), ·s/rad; ZN 0.4/7/0.08, CHR 0.2/4/0.0014; K_crit ≈ 1.25 caps Kp.
-    Law.PID: {"Kp": (0.02, 5.0), "Ki": (0.1, 100.0), "Kd": (1e-4, 1.0)},
-}
-"""Log-scale search ranges per law: positive (log10 needs it) and inside the gains models' limits."""
 
 WORST_METRICS: tuple[str, ...] = (
     "rise_time_s",
@@ -191,9 +176,9 @@ def scenarios(spread: float = 0.2, model: dict[str, Any] | None = None) -> tuple
 
 def search_space(controller: str) -> dict[str, tuple[float, float]]:
     """The tuned gains of a controller and their (low, high) ranges, checked against its gains model."""
-    if controller not in TUNABLE:
-        raise ValueError(f"controller: {controller!r} cannot be tuned; allowed: {', '.join(TUNABLE)}")
-    bounds = SEARCH_BOUNDS[PRESETS[controller].law]
+    if controller not in TUNED_PRESETS:
+        raise ValueError(f"controller: {controller!r} cannot be tuned; allowed: {', '.join(TUNED_PRESETS)}")
+    bounds = dict(LAWS[PRESETS[controller].law].search)
     for corner in (0, 1):
         resolve(controller, {k: b[corner] for k, b in bounds.items()})  # ValueError naming a gain
     return bounds
@@ -455,7 +440,7 @@ class Scorer:
         become the normalisation of every score.
         """
         cards: list[Scorecard] = []
-        for name in TUNABLE[self.spec.controller]:
+        for name in PRESETS[self.spec.controller].tuned_against:
             _, g = resolve(name)
             gains = g.model_dump()
             stable, damping = self.linear_verdict(PRESETS[name].law, gains)
@@ -508,7 +493,7 @@ def _initial_population(scorer: Scorer, size: int, seed: int) -> npt.NDArray[np.
     lows = np.log10([b[0] for b in scorer.bounds.values()])
     highs = np.log10([b[1] for b in scorer.bounds.values()])
     rows: list[npt.NDArray[np.float64]] = []
-    for name in (scorer.spec.controller, *TUNABLE[scorer.spec.controller]):
+    for name in (scorer.spec.controller, *PRESETS[scorer.spec.controller].tuned_against):
         gains = resolve(name)[1].model_dump()
         values = np.array([max(float(gains[k]), 1e-300) for k in scorer.bounds])
         row = np.clip(np.log10(values), lows, highs)
@@ -581,6 +566,6 @@ def tune(spec: TuneSpec, progress: Progress | None = None) -> TuneResult:
 
 def gain_units(controller: str) -> dict[str, str]:
     """Each gain's unit, from its model's description (`…, N·m/rad.` → `N·m/rad`)."""
-    fields = GAINS_MODEL[PRESETS[controller].law].model_fields
+    fields = LAWS[PRESETS[controller].law].gains.model_fields
     units = {k: (f.description or "").rsplit(", ", 1)[-1].rstrip(".") for k, f in fields.items()}
     return {k: re.sub(r"\s+\(.*\)$", "", u) for k, u in units.items()}  # drop a trailing remark

@@ -30,9 +30,6 @@ from drivers.params import JointParams
 
 router = APIRouter(prefix="/api", tags=["calibration"], responses=ERRORS)
 ProfileId = Path(pattern=RUN_ID_PATTERN, description="A calibration profile's id.")
-JUDGED_ON_CHANGE = ("pi-mbpi", "pi-mbpi-adaptive")
-"""Besides the active controller, the presets judged on a model before it goes in force (the
-model-based cascades, which an operator switches to after a calibration)."""
 
 
 def _in_force(client: ControlDep) -> CalibrationInForce:
@@ -111,7 +108,8 @@ async def put_in_force(services: Services, client: ControlClient, who: str, prof
     command, audited: the one path a model goes in force by (PUT, and a sequence with apply)."""
     request = {"profile_id": profile_id, "force": force}
     active = client.presets[int(client.state()["controller"])]
-    for name in dict.fromkeys((active, *JUDGED_ON_CHANGE)):  # each once, in order
+    judged = (name for name, spec in PRESETS.items() if spec.judged_on_new_model)
+    for name in dict.fromkeys((active, *judged)):  # each once, in order
         if PRESETS[name].law != Law.OFF:
             await stability_gate(services, client, who, "calibration", request, name, {}, force, model=model)
     await audited(services, who, "calibration", request, client, lambda: client.model_command(model, profile_id))

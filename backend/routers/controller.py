@@ -12,7 +12,8 @@ from pydantic import ValidationError
 
 from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 from app.control.gains import PRESETS, ControllerSpec, resolve
-from app.control.layout import LAW_NAMES, Law
+from app.control.laws import LAW_NAMES
+from app.control.layout import Law
 from app.errors import json_safe, one_line, validation_message
 from app.units import unit_of
 from backend.commands import audited

@@ -13,7 +13,8 @@ import pytest
 from app.analysis import SAMPLED_LAWS, sampled_stability
 from app.analysis.summary import ANALYSIS_ERRORS, run_analysis, stability_of
 from app.analysis.torque import inner_loop_linear, torque_stability
-from app.control.gains import GAINS_MODEL, PRESETS, resolve
+from app.control.gains import PRESETS, resolve
+from app.control.laws import LAWS
 from app.control.layout import Law
 from app.experiments.plans import StepPlan
 from app.experiments.runner import simulate_plan
@@ -28,7 +29,7 @@ def _verdict(controller: str, **overrides: float | str) -> dict:
 
 def test_every_law_that_runs_gains_has_a_verdict() -> None:
     """An empty verdict is what the gate refuses as "no verdict": only off and the relay give one."""
-    for law, model in GAINS_MODEL.items():
+    for law, model in ((law, s.gains) for law, s in LAWS.items()):
         verdict = stability_of(law, model().model_dump(), P)
         assert bool(verdict) == (law in SAMPLED_LAWS), law
         assert bool(verdict) == bool(model.model_fields), law

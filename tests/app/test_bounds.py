@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 
 from app.bounds import Bounds, field_bounds
 from app.cli.common import Number
-from app.control.gains import GAINS_MODEL
+from app.control.laws import LAWS
 from app.control.layout import GAIN_INDEX
 from app.errors import UsageError
 from app.rt.commands import gain_bounds
@@ -40,7 +40,7 @@ def test_a_fields_range_is_read_from_its_constraints() -> None:
 
 def test_the_loops_gain_check_is_the_models_range() -> None:
     lo, hi, strict = gain_bounds()
-    for model in GAINS_MODEL.values():
+    for model in (s.gains for s in LAWS.values()):
         for name, field in model.model_fields.items():
             if name == "feedback":
                 continue

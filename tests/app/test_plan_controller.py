@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 
 from app.control.gains import PRESETS
+from app.control.laws import LAWS
 from app.control.layout import Law
 from app.experiments.plans import PLAN_CLASSES, CriticalGainPlan, check_plan_controller, runs_controller
-from app.experiments.program import TORQUE_LAWS, plan_law
+from app.experiments.program import plan_law
 
 CASES = [(kind, name) for kind in PLAN_CLASSES for name in PRESETS]
 
@@ -19,7 +20,7 @@ def test_the_rule_is_the_loops(kind: str, controller: str) -> None:
     plan = PLAN_CLASSES[kind]()
     law = PRESETS[controller].law
     closed = runs_controller(plan)
-    allowed = not closed or (law != Law.OFF and (plan.kind != "torque-step" or law in TORQUE_LAWS))
+    allowed = not closed or (law != Law.OFF and (plan.kind != "torque-step" or LAWS[law].torque_loop))
     if closed and law != Law.OFF:  # the loop refuses what the rule refuses, and nothing else
         loop_takes = True
         try:

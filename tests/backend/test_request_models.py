@@ -25,7 +25,8 @@ from pydantic import BaseModel, ValidationError
 from app.analysis.summary import ANALYSIS_ERRORS, analyze, run_analysis
 from app.bounds import field_bounds
 from app.channels import K_T, N_CHANNELS
-from app.control.gains import GAINS_MODEL, PRESETS, resolve
+from app.control.gains import PRESETS, resolve
+from app.control.laws import LAWS
 from app.control.layout import N_GAINS
 from app.errors import json_safe, validation_message
 from app.experiments.metrics import all_metric_keys, run_metric_keys
@@ -147,7 +148,8 @@ def test_bools_are_not_numbers(model: type[BaseModel], body: dict[str, Any], fie
 
 
 PLAN_MODELS = [StepPlan, SinePlan, LoadPlan, TorqueStepPlan, OpenLoopStepPlan, CriticalGainPlan, RelayPlan]
-BOUNDED_MODELS = [*sorted(set(GAINS_MODEL.values()), key=lambda m: m.__name__), JointParams, PlantParams, *PLAN_MODELS]
+GAINS_MODELS = sorted({s.gains for s in LAWS.values()}, key=lambda m: m.__name__)
+BOUNDED_MODELS = [*GAINS_MODELS, JointParams, PlantParams, *PLAN_MODELS]
 
 
 @pytest.mark.parametrize("model", BOUNDED_MODELS, ids=lambda m: m.__name__)
@@ -182,7 +184,7 @@ ANALYSED = ["pid", "pi-mbpi", "pi-pi", "p-only", "torque"]
 @given(data=st.data(), mode=st.sampled_from(ANALYSED))
 def test_any_valid_model_and_gains_give_an_analysis_or_a_reportable_error(mode: str, data: st.DataObject) -> None:
     model = JointParams.model_validate(data.draw(within(JointParams)))
-    gains = data.draw(within(GAINS_MODEL[PRESETS[mode].law], skip=("feedback",)))
+    gains = data.draw(within(LAWS[PRESETS[mode].law].gains, skip=("feedback",)))
     try:
         result = AnalysisPublic.model_validate(json_safe(run_analysis(analyze, mode, gains, model)))
     except ValidationError:
@@ -236,7 +238,7 @@ def test_a_relay_run_without_a_cycle_has_every_key_of_its_table() -> None:
     assert tuple(metrics) == run_metric_keys("relay") and metrics["relay_cycles"] == 0 and metrics["K_crit"] is None
 
 
-@pytest.mark.parametrize("gains_model", sorted(set(GAINS_MODEL.values()), key=lambda m: m.__name__))
+@pytest.mark.parametrize("gains_model", GAINS_MODELS)
 def test_the_loops_mailbox_check_and_the_models_agree_on_every_gains_bounds(gains_model: type[BaseModel]) -> None:
     """A gain the models accept the loop applies; one past its bound both refuse (REST, CLI, loop)."""
     from app.rt.commands import gains_ok, pack_gains
