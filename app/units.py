@@ -66,6 +66,13 @@ NAMED: dict[str, tuple[str, str]] = {
     "hysteresis": ("hysteresis", "N·m"),
     "hysteresis_stiffness": ("hysteresis stiffness", "N·m/rad"),
     "p0": ("p0", "kg/cm²"),
+    "r": ("r", "m"),
+    "dp_max": ("dp_max", "kg/cm²"),
+    "l_max": ("l_max", "m"),
+    "p_min": ("p_min", "kg/cm²"),
+    "p_max": ("p_max", "kg/cm²"),
+    "pressure_noise": ("pressure noise", "kg/cm²"),
+    "force_noise": ("force noise", "N"),
     # The controllers' gains (app/control/gains.py): PID on the angle error to Δp, the cascade's
     # outer loop to a torque reference and its inner loop to Δp.
     "Kp": ("Kp", "(kg/cm²)/rad"),

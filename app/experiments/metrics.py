@@ -101,8 +101,9 @@ def metric_keys(unit: str = "rad") -> tuple[str, ...]:
 
 # -- which metrics a run has: one table -------------------------------------------------------
 # A run's metrics are the common ones (metric_keys, errors in rad, or N·m for a torque run) and
-# its plan's own. The sweep's columns, the CLI's --sort/--metric and the wire type
-# (backend.schemas.RunMetrics) are derived from or checked against these tables.
+# its plan's own: each plan class names its unit and its own keys (app.experiments.plans), and
+# the sweep's columns, the CLI's --sort/--metric and the wire type (backend.schemas.RunMetrics)
+# follow from them.
 
 TORQUE_STEP_KEYS = ("T_T_s", "T_T_per_step_s", "t90_per_step_s", "torque_model_error_rms_nm")
 """torque_step_metrics' keys."""
@@ -115,39 +116,8 @@ CRITICAL_GAIN_KEYS = ("K_crit", "T_crit_s", "zn_gains", "trials")
 EXCITATION_KEYS = ("angle_peak_rad", "angle_std_rad", "dp_peak_kgcm2", "dp_std_kgcm2", "saturation_fraction")
 """excitation_metrics' keys: what an identification run excited (it tracks no reference)."""
 
-PLAN_METRICS: dict[str, tuple[str | None, tuple[str, ...]]] = {
-    "step": ("rad", ()),
-    "sine": ("rad", ()),
-    "load": ("rad", ()),
-    "torque-step": ("nm", TORQUE_STEP_KEYS),
-    "open-loop-step": ("rad", OPEN_LOOP_STEP_KEYS),
-    "critical-gain": ("rad", CRITICAL_GAIN_KEYS),
-    "relay": (None, RELAY_KEYS),
-    "pcu-steps": (None, EXCITATION_KEYS),
-    "multisine": (None, EXCITATION_KEYS),
-    "static-ladder": (None, EXCITATION_KEYS),
-}
-"""Plan kind → (unit of the common metrics, None for none; the plan's own keys)."""
-
 NON_SCALAR_KEYS = frozenset({"segments", "T_T_per_step_s", "t90_per_step_s", "zn_pid", "zn_pi", "zn_gains"})
 """Metrics that are lists or tables, not one number (no column of a sweep's summary)."""
-
-
-def run_metric_keys(plan_kind: str | None) -> tuple[str, ...]:
-    """Every key a run of `plan_kind` has in its metrics (None: a free recording), in order."""
-    unit, own = PLAN_METRICS[plan_kind] if plan_kind is not None else ("rad", ())
-    return (*(metric_keys(unit) if unit is not None else ()), *own)
-
-
-def scalar_metric_keys(plan_kind: str | None) -> tuple[str, ...]:
-    """The metrics of a run of `plan_kind` that are one number each."""
-    return tuple(k for k in run_metric_keys(plan_kind) if k not in NON_SCALAR_KEYS)
-
-
-def all_metric_keys() -> tuple[str, ...]:
-    """Every metric any run may have (the wire type's fields), each once."""
-    keys = [k for kind in (None, *PLAN_METRICS) for k in run_metric_keys(kind)]
-    return tuple(dict.fromkeys(keys))
 
 
 def _opt(x: Any) -> float | None:

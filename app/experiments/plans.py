@@ -15,11 +15,25 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from app.channels import TICK_HZ
+from app.analysis.relay import relay_estimate
+from app.channels import K_ANGLE, K_DP, K_REF, K_T, K_TAU_EST, K_TAU_MEAS, K_TAU_REF, TICK_HZ
 from app.control.gains import PRESETS
 from app.control.laws import LAWS, P_MAX
 from app.control.layout import N_REF, Law
 from app.errors import validation_message
+from app.experiments.metrics import (
+    CRITICAL_GAIN_KEYS,
+    EXCITATION_KEYS,
+    NON_SCALAR_KEYS,
+    OPEN_LOOP_STEP_KEYS,
+    RELAY_KEYS,
+    TORQUE_STEP_KEYS,
+    compute_metrics,
+    excitation_metrics,
+    metric_keys,
+    open_loop_step_metrics,
+    torque_step_metrics,
+)
 from app.experiments.program import (
     MAX_LOAD_KG,
     MAX_STEPS,
@@ -38,6 +52,8 @@ from app.names import MAX_DURATION_S, MIN_DURATION_S, PLAN_KINDS, check_names
 from app.paper import PAPER
 from app.units import annotate_properties
 from drivers.params import DP_LIMIT_KGCM2, Count, Real
+
+MetricUnit = Literal["rad", "nm"]
 
 # Numbers are strict (`true` is no 1.0) and every one bounded, so no plan carries a value the
 # compiled program cannot hold; a step's target is an angle (±ANGLE_BOUND_RAD) or a torque (±50 N·m).
@@ -60,6 +76,22 @@ class _Plan(BaseModel):
 
     angle_fields: ClassVar[tuple[str, ...]] = ()
     """The fields that set the reference angle (the first is named when it would leave the limits)."""
+    metric_unit: ClassVar[MetricUnit | None] = "rad"
+    """The unit of the tracking metrics a run of this plan has (its errors in rad, or N·m for a
+    torque run); None: it tracks no reference, and has none."""
+    own_metrics: ClassVar[tuple[str, ...]] = ()
+    """The metrics only this plan's runs have, after the tracking ones."""
+
+    @classmethod
+    def metric_keys(cls) -> tuple[str, ...]:
+        """Every key a run of this plan has in its metrics, in order: what the wire type, the
+        catalog's and a sweep's columns and the CLI's --sort follow from."""
+        return (*(metric_keys(cls.metric_unit) if cls.metric_unit else ()), *cls.own_metrics)
+
+    def metrics(self, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2) -> dict[str, Any]:
+        """The metrics of a run of this plan from its samples (rows of app.channels, t_s from the
+        run's start): one implementation for headless runs, live runs and the report."""
+        return tracking_metrics(data, dp_max_kgcm2, self.step_times_s(), self.sine_omega_rad_s())
 
     @model_validator(mode="after")
     def _reference_within_the_bound(self) -> Self:
@@ -185,6 +217,16 @@ class TorqueStepPlan(_StepsPlan):
                             json_schema_extra={"x-unit": "t (s) : torque (N·m)"})  # fmt: skip
     clamp_angle_rad: Real = Field(0.0, ge=-ANGLE_BOUND_RAD, le=ANGLE_BOUND_RAD, allow_inf_nan=False)
     angle_fields: ClassVar[tuple[str, ...]] = ("clamp_angle_rad",)
+    metric_unit: ClassVar[MetricUnit | None] = "nm"
+    own_metrics: ClassVar[tuple[str, ...]] = TORQUE_STEP_KEYS
+
+    def metrics(self, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2) -> dict[str, Any]:
+        """The torque's tracking (its errors in N·m) and T_T, the time each step takes (Fig. 17)."""
+        steps = self.step_times_s()
+        return {
+            **tracking_metrics(data, dp_max_kgcm2, steps, torque=True),
+            **torque_step_metrics(data[:, K_T], data[:, K_TAU_MEAS], data[:, K_TAU_REF], data[:, K_TAU_EST], steps),
+        }
 
     def program(self) -> npt.NDArray[np.float64]:
         prog = new_program(ProgKind.TORQUE_STEPS, self.duration_s)
@@ -199,9 +241,16 @@ class OpenLoopPlan(_Plan):
     The safety supervisor stays active throughout: a trip takes the valves back from the plan.
     """
 
+    metric_unit: ClassVar[MetricUnit | None] = None
+    own_metrics: ClassVar[tuple[str, ...]] = EXCITATION_KEYS
+
     def open_loop_dp(self, t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """The plan's Δp command at each time, kg/cm²."""
         return self._table(t_s)[:, OUT_DP]
+
+    def metrics(self, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2) -> dict[str, Any]:
+        """What the run excited (no reference to track)."""
+        return excitation_metrics(data[:, K_ANGLE], data[:, K_DP], dp_max_kgcm2)
 
 
 class OpenLoopStepPlan(OpenLoopPlan):
@@ -212,6 +261,8 @@ class OpenLoopStepPlan(OpenLoopPlan):
     dp_kgcm2: Real = Field(1.0, ge=-DP_LIMIT_KGCM2, le=DP_LIMIT_KGCM2, allow_inf_nan=False,
                            description="Δp step, kg/cm².")  # fmt: skip
     step_at_s: Real = Field(0.1, ge=0.0, le=MAX_DURATION_S, allow_inf_nan=False)
+    metric_unit: ClassVar[MetricUnit | None] = "rad"
+    own_metrics: ClassVar[tuple[str, ...]] = OPEN_LOOP_STEP_KEYS
 
     @model_validator(mode="after")
     def _step_within_the_run(self) -> OpenLoopStepPlan:
@@ -227,6 +278,14 @@ class OpenLoopStepPlan(OpenLoopPlan):
 
     def step_times_s(self) -> tuple[float, ...]:
         return (self.step_at_s,)
+
+    def metrics(self, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2) -> dict[str, Any]:
+        """The angle's step against its own final value, and T_L, T_A, K of the step response."""
+        final = np.full(data.shape[0], data[-1, K_ANGLE])
+        return {
+            **tracking_metrics(data, dp_max_kgcm2, self.step_times_s(), reference=final),
+            **open_loop_step_metrics(data[:, K_T], data[:, K_ANGLE], self.step_at_s, self.dp_kgcm2),
+        }
 
 
 class _ScheduledPlan(OpenLoopPlan):
@@ -391,7 +450,12 @@ def unit_crest(prog_bytes: bytes, n_ticks: int) -> float:
 
 
 class CriticalGainPlan(_Plan):
-    """The Ziegler–Nichols experiment: P-only loop, gain raised until the oscillation holds."""
+    """The Ziegler–Nichols experiment: P-only loop, gain raised until the oscillation holds.
+
+    Its run is the trial at K_crit: its tracking metrics are that run's, its own the search's
+    (app.experiments.critical fills them)."""
+
+    own_metrics: ClassVar[tuple[str, ...]] = CRITICAL_GAIN_KEYS
 
     kind: Literal["critical-gain"] = "critical-gain"
     duration_s: Duration = 4.0
@@ -434,6 +498,8 @@ class RelayPlan(_Plan):
     settle_s: Real = Field(2.0, ge=0.0, le=MAX_DURATION_S, allow_inf_nan=False,
                            description="Start-up left out of the estimate, s.")  # fmt: skip
     angle_fields: ClassVar[tuple[str, ...]] = ("angle_rad",)
+    metric_unit: ClassVar[MetricUnit | None] = None  # its reference is the set-point it cycles about
+    own_metrics: ClassVar[tuple[str, ...]] = RELAY_KEYS
 
     @model_validator(mode="after")
     def _settle_before_the_end(self) -> RelayPlan:  # after: the defaults are checked too
@@ -447,6 +513,17 @@ class RelayPlan(_Plan):
         set_steps(prog, [], self.angle_rad)
         prog[Prog.RELAY_DP], prog[Prog.RELAY_H] = self.relay_dp_kgcm2, self.hysteresis_rad
         return prog
+
+    def metrics(self, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2) -> dict[str, Any]:
+        """K_crit, T_crit, the cycle's amplitude and the ZN gains they give (every key, null
+        where no cycle was found)."""
+        est = relay_estimate(data[:, K_T], data[:, K_REF], data[:, K_ANGLE], data[:, K_DP], self.settle_s,
+                             self.hysteresis_rad)  # fmt: skip
+        if est is None:
+            return {**dict.fromkeys(RELAY_KEYS), "relay_cycles": 0}
+        return {"K_crit": est.K_crit, "T_crit_s": est.T_crit_s, "relay_amplitude_rad": est.amplitude_rad,
+                "relay_dp_kgcm2": est.relay_dp_kgcm2, "relay_cycles": est.cycles, "zn_pid": est.zn_pid,
+                "zn_pi": est.zn_pi}  # fmt: skip
 
 
 Plan = Annotated[
@@ -466,6 +543,47 @@ PLAN_ADAPTER: TypeAdapter[Plan] = TypeAdapter(Plan)
 PLAN_CLASSES: dict[str, type[Plan]] = {cls.model_fields["kind"].default: cls for cls in get_args(get_args(Plan)[0])}
 """Plan kind → plan class, built from the `Plan` union: the one table keyed by kind."""
 check_names(PLAN_CLASSES, PLAN_KINDS, "plans")
+
+
+def tracking_metrics(
+    data: npt.NDArray[np.float64],
+    dp_max_kgcm2: float = DP_LIMIT_KGCM2,
+    step_times_s: tuple[float, ...] = (),
+    sine_omega_rad_s: float | None = None,
+    torque: bool = False,
+    reference: npt.NDArray[np.float64] | None = None,
+) -> dict[str, Any]:
+    """How a run's response tracked its reference (the angle, or the torque): the common metrics."""
+    response = data[:, K_TAU_MEAS] if torque else data[:, K_ANGLE]
+    if reference is None:
+        reference = data[:, K_TAU_REF] if torque else data[:, K_REF]
+    return compute_metrics(data[:, K_T], reference, response, data[:, K_DP], dp_max_kgcm2=dp_max_kgcm2,
+                           step_times_s=step_times_s, sine_omega_rad_s=sine_omega_rad_s,
+                           unit="nm" if torque else "rad")  # fmt: skip
+
+
+def metrics_of(
+    plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2
+) -> dict[str, Any]:
+    """A run's metrics: its plan's, or the tracking ones of a free recording (no plan)."""
+    return plan.metrics(data, dp_max_kgcm2) if plan is not None else tracking_metrics(data, dp_max_kgcm2)
+
+
+def run_metric_keys(plan_kind: str | None) -> tuple[str, ...]:
+    """Every key a run of `plan_kind` has in its metrics (None: a free recording), in order."""
+    return PLAN_CLASSES[plan_kind].metric_keys() if plan_kind is not None else metric_keys("rad")
+
+
+def scalar_metric_keys(plan_kind: str | None) -> tuple[str, ...]:
+    """The metrics of a run of `plan_kind` that are one number each."""
+    return tuple(k for k in run_metric_keys(plan_kind) if k not in NON_SCALAR_KEYS)
+
+
+def all_metric_keys() -> tuple[str, ...]:
+    """Every metric any run may have (the wire type's fields), each once."""
+    return tuple(dict.fromkeys(k for kind in (None, *PLAN_CLASSES) for k in run_metric_keys(kind)))
+
+
 NO_CONTROLLER = "off"
 
 

@@ -14,14 +14,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from app.analysis.relay import relay_estimate
-from app.channels import CHANNELS, K_ANGLE, K_DP, K_REF, K_T, K_TAU_MEAS, K_TAU_REF, TICK_HZ
+from app.channels import CHANNELS, TICK_HZ
 from app.control.gains import ControllerSpec, model_vector, resolve
 from app.control.layout import N_REF
 from app.control.state import new_cstate, rest_measurement, switch
 from app.experiments._engine import simulate
-from app.experiments.metrics import RELAY_KEYS, compute_metrics, excitation_metrics
-from app.experiments.plans import OpenLoopPlan, OpenLoopStepPlan, Plan, RelayPlan, TorqueStepPlan
+from app.experiments.plans import Plan, metrics_of
 from app.experiments.program import (
     N_PROGRAM_OUT,
     OUT_DP,
@@ -31,7 +29,7 @@ from app.experiments.program import (
     plan_law,
     reference_table,
 )
-from drivers.params import DP_LIMIT_KGCM2, JointParams
+from drivers.params import JointParams
 from drivers.sim._plant import new_state
 from drivers.sim.params import P, PlantParams
 
@@ -111,47 +109,6 @@ def simulate_plan(
     return SimResult(plan, spec, g_model.model_dump(), plant, model, seed, out, wall)
 
 
-def plan_metrics(
-    plan: Plan | None, data: npt.NDArray[np.float64], dp_max_kgcm2: float = DP_LIMIT_KGCM2
-) -> dict[str, Any]:
-    """The metrics of a run's samples (rows of app.channels, t_s from the run's start).
-
-    One implementation for headless runs, live runs written by the recorder and the report:
-    the plan says what the response is (angle, or torque for a torque step) and where its
-    steps are. Without a plan (a free recording) only the tracking-error metrics apply.
-    """
-    torque = isinstance(plan, TorqueStepPlan)
-    response = data[:, K_TAU_MEAS] if torque else data[:, K_ANGLE]
-    reference = data[:, K_TAU_REF] if torque else data[:, K_REF]
-    if isinstance(plan, OpenLoopStepPlan):
-        reference = np.full_like(response, response[-1])
-    elif isinstance(plan, OpenLoopPlan):  # identification: no reference to track, only what it excited
-        return excitation_metrics(data[:, K_ANGLE], data[:, K_DP], dp_max_kgcm2)
-    if isinstance(plan, RelayPlan):
-        return relay_metrics(plan, data)
-    return compute_metrics(
-        data[:, K_T],
-        reference,
-        response,
-        data[:, K_DP],
-        dp_max_kgcm2=dp_max_kgcm2,
-        step_times_s=plan.step_times_s() if plan is not None else (),
-        sine_omega_rad_s=plan.sine_omega_rad_s() if plan is not None else None,
-        unit="nm" if torque else "rad",
-    )
-
-
-def relay_metrics(plan: RelayPlan, data: npt.NDArray[np.float64]) -> dict[str, Any]:
-    """A relay run's metrics: K_crit, T_crit, the cycle's amplitude and the ZN gains they give."""
-    est = relay_estimate(data[:, K_T], data[:, K_REF], data[:, K_ANGLE], data[:, K_DP], plan.settle_s,
-                         plan.hysteresis_rad)  # fmt: skip
-    if est is None:
-        return {**dict.fromkeys(RELAY_KEYS), "relay_cycles": 0}  # every key, as a run's metrics always have
-    return {"K_crit": est.K_crit, "T_crit_s": est.T_crit_s, "relay_amplitude_rad": est.amplitude_rad,
-            "relay_dp_kgcm2": est.relay_dp_kgcm2, "relay_cycles": est.cycles, "zn_pid": est.zn_pid,
-            "zn_pi": est.zn_pi}  # fmt: skip
-
-
 def run_metrics(result: SimResult) -> dict[str, Any]:
     """The metrics of a headless run."""
-    return plan_metrics(result.plan, result.data, result.model.dp_max)
+    return metrics_of(result.plan, result.data, result.model.dp_max)

@@ -13,21 +13,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from app.channels import K_ANGLE, K_T, K_TAU_EST, K_TAU_MEAS, K_TAU_REF
 from app.experiments.catalog import Catalog, run_path
-from app.experiments.metrics import open_loop_step_metrics, torque_step_metrics
 from app.experiments.plans import (
     CriticalGainPlan,
-    OpenLoopStepPlan,
     Plan,
-    TorqueStepPlan,
     controller_of,
     runs_controller,
 )
 from app.experiments.runfile import RunMeta, new_run_id, write_run
-from app.experiments.runner import TICK_HZ, SimResult, plan_metrics, run_metrics, simulate_plan
+from app.experiments.runner import TICK_HZ, SimResult, run_metrics, simulate_plan
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
@@ -61,15 +55,6 @@ class Outcome:
         }
 
 
-def extra_metrics(plan: Plan | None, d: np.ndarray) -> dict[str, Any]:
-    """Metrics only some plans have: T_T for torque steps, T_L/T_A/K for the open-loop step."""
-    if isinstance(plan, TorqueStepPlan):
-        return torque_step_metrics(d[:, K_T], d[:, K_TAU_MEAS], d[:, K_TAU_REF], d[:, K_TAU_EST], plan.step_times_s())
-    if isinstance(plan, OpenLoopStepPlan):
-        return open_loop_step_metrics(d[:, K_T], d[:, K_ANGLE], plan.step_at_s, plan.dp_kgcm2)
-    return {}
-
-
 def _simulate(
     plan: Plan,
     controller: str,
@@ -93,12 +78,7 @@ def _simulate(
         }
         return result, metrics
     result = simulate_plan(plan, controller, gains, plant, model, seed, duration_s)
-    return result, all_metrics(plan, result.data, model.dp_max)
-
-
-def all_metrics(plan: Plan | None, data: np.ndarray, dp_max_kgcm2: float) -> dict[str, Any]:
-    """Every metric of a run's samples: the common ones and the plan's own."""
-    return {**plan_metrics(plan, data, dp_max_kgcm2), **extra_metrics(plan, data)}
+    return result, run_metrics(result)
 
 
 def run_experiment(

@@ -42,9 +42,8 @@ from app.control.laws import gains_from_vector
 from app.errors import one_line, validation_message
 from app.experiments.audit import commands_between, utc_now
 from app.experiments.catalog import Catalog, run_path
-from app.experiments.plans import Plan, parse_plan
+from app.experiments.plans import Plan, metrics_of, parse_plan
 from app.experiments.runfile import RUN_ID_PATTERN, RunGap, RunMeta, new_run_id, write_run
-from app.experiments.service import all_metrics
 from app.rt import lifeline, locks, shm
 
 log = logging.getLogger(__name__)
@@ -544,7 +543,7 @@ class Recorder:
             if data.shape[0] >= 2:
                 dp_max = float(doc.get("model", {}).get("dp_max", 2.0))
                 try:
-                    metrics = all_metrics(plan, data, dp_max)
+                    metrics = metrics_of(plan, data, dp_max)
                 except (ValueError, IndexError):
                     log.exception("run %s: metrics failed", run_id)
         since = doc.get("started_utc_audit")

@@ -18,8 +18,7 @@ from app.control.gains import PRESETS, resolve
 from app.errors import validation_message
 from app.experiments.metrics import NON_SCALAR_KEYS
 from app.experiments.plans import parse_plan
-from app.experiments.runner import simulate_plan
-from app.experiments.service import all_metrics
+from app.experiments.runner import run_metrics, simulate_plan
 from app.studies.points import split_point
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
@@ -37,7 +36,7 @@ class Study:
 
 
 def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float | None]:
-    """The metrics that are one number (the summary table's columns: metrics.scalar_metric_keys)."""
+    """The metrics that are one number (the summary table's columns: plans.scalar_metric_keys)."""
     out: dict[str, float | None] = {}
     for k, v in metrics.items():
         if k in NON_SCALAR_KEYS or isinstance(v, bool) or not isinstance(v, int | float | type(None)):
@@ -70,7 +69,7 @@ def evaluate(study: Study, point: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {
         "point": point,
         "gains": result.gains,
-        "metrics": all_metrics(result.plan, result.data, result.model.dp_max),
+        "metrics": run_metrics(result),
         "sim_wall_s": result.sim_wall_s,
         "stable": None,
         "damping_min": None,

@@ -22,8 +22,7 @@ from typing import Any
 from app.channels import TICK_HZ
 from app.control.gains import resolve
 from app.experiments.catalog import Catalog
-from app.experiments.metrics import scalar_metric_keys
-from app.experiments.plans import parse_plan
+from app.experiments.plans import parse_plan, scalar_metric_keys
 from app.experiments.runfile import RunMeta, new_run_id, utc_now_iso
 from app.studies.choices import STUDY_PLANS, parse_executor
 from app.studies.evaluate import Study, point_setup, scalar_metrics

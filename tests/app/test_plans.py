@@ -57,3 +57,25 @@ def test_a_multisines_crest_is_the_whole_tables_and_is_found_once_per_program() 
     MultisinePlan(duration_s=3600.0)
     after = unit_crest.cache_info()
     assert after.misses - before.misses == 1 and after.hits - before.hits >= 1
+
+
+def test_a_live_runs_metrics_come_from_its_plan_not_from_the_headless_service() -> None:
+    """The recorder takes a plan's metrics from the plan (metrics_of), so it imports neither the
+    headless service nor the engine it runs."""
+    import subprocess
+    import sys
+
+    code = "import sys, app.rt.recorder; print('app.experiments.service' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("kind", PLAN_KINDS)
+def test_each_plan_names_the_metrics_its_runs_have(kind: str) -> None:
+    """A plan's metric keys are its tracking ones (in its unit) and its own, in that order."""
+    from app.experiments.metrics import metric_keys
+    from app.experiments.plans import PLAN_CLASSES, run_metric_keys
+
+    cls = PLAN_CLASSES[kind]
+    common = metric_keys(cls.metric_unit) if cls.metric_unit else ()
+    assert run_metric_keys(kind) == (*common, *cls.own_metrics) and set(common).isdisjoint(cls.own_metrics)

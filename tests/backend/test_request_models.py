@@ -29,7 +29,6 @@ from app.control.gains import PRESETS, resolve
 from app.control.laws import LAWS
 from app.control.layout import N_GAINS
 from app.errors import json_safe, validation_message
-from app.experiments.metrics import all_metric_keys, run_metric_keys
 from app.experiments.plans import (
     PLAN_KINDS,
     CriticalGainPlan,
@@ -39,8 +38,9 @@ from app.experiments.plans import (
     SinePlan,
     StepPlan,
     TorqueStepPlan,
+    all_metric_keys,
+    run_metric_keys,
 )
-from app.experiments.runner import relay_metrics
 from backend import schemas
 from backend.main import jsonable_errors
 from backend.schemas import AnalysisPublic, StabilityPublic
@@ -226,7 +226,8 @@ def test_every_plans_metrics_are_what_the_wire_type_says(plan: Any, controller: 
 
 
 def test_the_wire_type_has_a_field_for_every_metric_of_the_table_and_no_other() -> None:
-    """RunMetrics copies app.experiments.metrics' table (PLAN_METRICS): a metric added there needs a field."""
+    """RunMetrics copies the plans' metric keys (each plan class's metric_unit and own_metrics): a
+    metric added there needs a field."""
     assert set(schemas.RunMetrics.model_fields) == set(all_metric_keys())
 
 
@@ -234,7 +235,7 @@ def test_a_relay_run_without_a_cycle_has_every_key_of_its_table() -> None:
     """No oscillation found (a flat run): the relay keys are all there, null, as for every metric."""
     data = np.zeros((12_000, N_CHANNELS))
     data[:, K_T] = np.arange(12_000) / 2000.0
-    metrics = relay_metrics(RelayPlan(), data)
+    metrics = RelayPlan().metrics(data)
     assert tuple(metrics) == run_metric_keys("relay") and metrics["relay_cycles"] == 0 and metrics["K_crit"] is None
 
 

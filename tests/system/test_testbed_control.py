@@ -126,8 +126,7 @@ def test_relay_auto_tuning_runs_on_the_testbed_path(stack) -> None:
     """The relay plan needs nothing of the simulator: on the testbed driver it finds the cycle."""
     import numpy as np
 
-    from app.experiments.plans import RelayPlan
-    from app.experiments.runner import plan_metrics
+    from app.experiments.plans import RelayPlan, metrics_of
 
     client, _ = stack
     reader = shm.SegmentReader(client.name, writable=False)
@@ -150,6 +149,6 @@ def test_relay_auto_tuning_runs_on_the_testbed_path(stack) -> None:
     assert run is not None and run["status"] == "completed" and client.state()["fault"] == 0.0
     data = np.concatenate([r for r, _ in chunks])
     index = np.concatenate([i for _, i in chunks])
-    m = plan_metrics(plan, data[(index >= run["start"]) & (index <= run["end"])])
+    m = metrics_of(plan, data[(index >= run["start"]) & (index <= run["end"])])
     assert m["relay_cycles"] >= 5 and 5.0 < m["K_crit"] < 60.0 and 0.1 < m["T_crit_s"] < 0.4
     reader.close()

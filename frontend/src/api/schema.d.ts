@@ -1395,6 +1395,9 @@ export interface components {
         /**
          * CriticalGainPlan
          * @description The Ziegler–Nichols experiment: P-only loop, gain raised until the oscillation holds.
+         *
+         *     Its run is the trial at K_crit: its tracking metrics are that run's, its own the search's
+         *     (app.experiments.critical fills them).
          */
         CriticalGainPlan: {
             /**
