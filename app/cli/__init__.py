@@ -30,6 +30,7 @@ from app.cli import (
     operator,
     queue,
     report,
+    rigs,
     rt,
     runs,
     studies,
@@ -39,6 +40,7 @@ from app.cli.common import PROG, Commands, Parser, Register
 from app.errors import UsageError
 
 GROUPS: tuple[Register, ...] = (
+    rigs.register,
     experiment.register,
     rt.register,
     report.register,

@@ -81,12 +81,13 @@ class Commands:
         self._paths.append((*group, name))
         return p
 
-    def add_group(self, path: str, help: str, **kwargs: Any) -> argparse.ArgumentParser:
-        """A command whose own subcommands are added at `path SUBCOMMAND`."""
+    def add_group(self, path: str, help: str, required: bool = True, **kwargs: Any) -> argparse.ArgumentParser:
+        """A command whose own subcommands are added at `path SUBCOMMAND` (not `required`: the
+        command alone runs its own `func`, e.g. `softarm rigs` lists)."""
         p = self.add(path, help, **kwargs)
         dest = "_".join(path.split()) + "_command"
         self._subs[tuple(path.split())] = p.add_subparsers(
-            dest=dest, required=True, metavar="COMMAND", parser_class=Parser, title="commands"
+            dest=dest, required=required, metavar="COMMAND", parser_class=Parser, title="commands"
         )
         return p
 

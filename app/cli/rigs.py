@@ -1,0 +1,74 @@
+"""`softarm rigs [list] | rigs show NAME|FILE`: the rig descriptions, shipped and the lab's own."""
+
+from __future__ import annotations
+
+import argparse
+
+from app.cli import common
+from app.cli.common import UsageError
+
+
+def register(commands: common.Commands) -> None:
+    r = commands.add_group("rigs", "the rig descriptions (shipped, and the lab's in DATA_DIR/rigs): list, show",
+                           parents=[common.JSON, common.DATA_DIR], required=False)  # fmt: skip
+    r.set_defaults(func=cmd_list)
+    leaf = argparse.ArgumentParser(add_help=False)
+    leaf.add_argument("--data-dir", default=argparse.SUPPRESS, metavar="DIR", help=common.DATA_DIR_HELP)
+    leaf.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="print one JSON object on stdout")
+    rl = commands.add("rigs list", "every rig: its name, where it is from, its joints", parents=[leaf])
+    rl.set_defaults(func=cmd_list)
+    rs = commands.add("rigs show", "one rig as the file a lab copies and edits (YAML; --json: JSON)", parents=[leaf])
+    rs.add_argument("rig", metavar="NAME|FILE", help="a rig's name, or a rig file")
+    rs.set_defaults(func=cmd_show)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from app.rigs.store import list_rigs
+
+    entries = list_rigs(common.data_root(args.data_dir))
+    if args.json:
+        common.emit_json({"rigs": [{"name": e.name, "source": e.source, "path": str(e.path), "error": e.error,
+                                    "joints": [j.name for j in e.rig.joints] if e.rig else []}
+                                   for e in entries]})  # fmt: skip
+        return 0
+    from rich.table import Table
+
+    table = Table(title="rigs")
+    for col in ("name", "from", "joints", "description"):
+        table.add_column(col, no_wrap=col == "name", overflow="fold")
+    for e in entries:
+        joints = ", ".join(j.name for j in e.rig.joints) if e.rig else "—"
+        table.add_row(e.name, e.source, joints, e.rig.description if e.rig else f"unreadable: {e.error}")
+    common.console().print(table)
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from app.rigs.store import load_rig
+
+    try:
+        rig = load_rig(args.rig, common.data_root(args.data_dir), "NAME|FILE")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        common.emit_json(rig.document())
+        return 0
+    import yaml
+
+    common.echo(f"# softarm rig {rig.name}: every field written out; copy it to DATA_DIR/rigs/NAME.yaml and edit")
+    common.echo(_with_units(yaml.safe_dump(rig.document(), sort_keys=False, allow_unicode=True)))
+    return 0
+
+
+def _with_units(text: str) -> str:
+    """Each `key: number` line with its unit as a comment (from app.units, the one table)."""
+    import re
+
+    from app.units import unit_of
+
+    out = []
+    for line in text.rstrip().splitlines():
+        m = re.fullmatch(r"\s*-?\s*([A-Za-z_][A-Za-z0-9_]*): (-?[0-9.eE+-]+)", line)
+        unit = unit_of(m.group(1)) if m else ""
+        out.append(f"{line}  # {unit}" if unit else line)
+    return "\n".join(out)

@@ -1,0 +1,123 @@
+"""Rig descriptions: the shipped testbed is today's defaults, a bad field is one line naming it,
+and `softarm rigs` lists and shows them as the file a lab copies."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from app.rigs.model import MAX_JOINTS, Rig, parse_rig
+from app.rigs.store import list_rigs, load_rig, load_rig_file
+from drivers.params import JointParams
+from drivers.sim.params import PlantParams
+
+
+def test_the_shipped_testbed_is_one_joint_with_the_papers_parameters() -> None:
+    rig = load_rig(None, None)
+    assert rig.name == "testbed" and [j.name for j in rig.joints] == ["joint"]
+    joint = rig.joints[0]
+    assert joint.plant == PlantParams() and joint.controller_model() == JointParams()
+    assert joint.limit_rad() == PlantParams().angle_limit_rad and rig.channels() == [0]
+
+
+def test_the_pair_is_the_testbed_joint_and_a_heavier_one() -> None:
+    pair = load_rig("testbed-pair", None)
+    first, second = pair.joints
+    assert first.plant == load_rig("testbed", None).joints[0].plant
+    assert second.plant.J > first.plant.J and (second.plant.A, second.plant.l_max) != (first.plant.A, first.plant.l_max)
+    second.plant.to_array()  # the simulator can run it: eq. 1's muscle fit exists for its A and B
+    assert pair.channels() == [0, 1] and pair.joint("second") is second and pair.joint(None) is first
+
+
+def _doc(**joint: object) -> dict[str, object]:
+    return {"name": "lab-rig", "joints": [{"name": "a"}, {"name": "b", **joint}]}
+
+
+@pytest.mark.parametrize(
+    ("doc", "named"),
+    [
+        (_doc(plant={"J": -1.0}), "joints.1.plant.J"),
+        (_doc(plant={"J": True}), "joints.1.plant.J"),
+        (_doc(model={"Z": 1.0}), "model: Z is no parameter"),
+        (_doc(model={"T_C": 99.0}), "joints.1: model.T_C: Input should be less than or equal to 10"),
+        (_doc(angle_limit_rad=3.0), "angle_limit_rad: beyond the muscles' own limit"),
+        (_doc(channel=0), "joints.1.channel: 0 is joint 0's channel too"),
+        (_doc(sensors={"encoder": "yes"}), "joints.1.sensors.encoder"),
+        (_doc(colour="red"), "joints.1.colour"),
+        ({"name": "lab-rig", "joints": [{"name": "a"}, {"name": "a"}]}, "joints.1.name: 'a' is the name of joint 0"),
+        ({"name": "Lab Rig", "joints": [{"name": "a"}]}, "name"),
+        ({"name": "lab-rig", "joints": []}, "joints"),
+        ({"name": "lab-rig", "joints": [{"name": f"j{i}"} for i in range(MAX_JOINTS + 1)]}, "joints"),
+        ({"name": "lab-rig", "joints": [{"name": "a"}], "testbed": {"port": 70000}}, "testbed.port"),
+    ],
+)
+def test_a_bad_field_is_one_line_naming_it(doc: dict[str, object], named: str) -> None:
+    with pytest.raises(ValueError, match=r"^rig: ") as info:
+        parse_rig(doc)
+    assert named in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "said"),
+    [
+        ("name: a\nname: b\njoints: [{name: a}]\n", "the key 'name' is given twice"),
+        ("- a list\n", "a rig is a mapping with name and joints"),
+        ("name: [unclosed\n", "not valid YAML at line"),
+    ],
+)
+def test_a_bad_file_is_one_line_naming_the_file(tmp_path: Path, text: str, said: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=said) as info:
+        load_rig_file(path)
+    assert str(path) in str(info.value)
+
+
+def test_the_labs_rigs_are_listed_after_the_shipped_ones_and_a_bad_one_says_why(tmp_path: Path) -> None:
+    rigs = tmp_path / "rigs"
+    rigs.mkdir()
+    (rigs / "bench.yaml").write_text("name: bench\njoints: [{name: wrist}]\n")
+    (rigs / "testbed.yaml").write_text("name: testbed\njoints: [{name: x}]\n")
+    (rigs / "broken.yaml").write_text("name: broken\njoints: [{name: x, plant: {J: 0}}]\n")
+    (rigs / "other.yaml").write_text("name: not-other\njoints: [{name: x}]\n")
+    entries = {(e.name, e.source): e for e in list_rigs(tmp_path)}
+    assert list(entries)[:2] == [("testbed", "shipped"), ("testbed-pair", "shipped")]
+    assert entries["bench", "lab"].rig is not None and load_rig("bench", tmp_path).joints[0].name == "wrist"
+    assert "already a rig's name" in (entries["testbed", "lab"].error or "")
+    assert "joints.0.plant.J" in (entries["broken", "lab"].error or "")
+    assert "name the file after the rig" in (entries["not-other", "lab"].error or "")
+    with pytest.raises(ValueError, match=r"--rig: .*joints.0.plant.J"):
+        load_rig("broken", tmp_path)
+    with pytest.raises(ValueError, match=r"--rig: no rig 'nope'; the rigs: testbed, testbed-pair, bench"):
+        load_rig("nope", tmp_path)
+
+
+def test_rigs_show_prints_the_file_a_lab_copies_and_it_reads_back_as_the_same_rig(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["rigs", "show", "testbed-pair", "--data-dir", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    copy = tmp_path / "rigs" / "mine.yaml"
+    copy.parent.mkdir()
+    copy.write_text(text.replace("name: testbed-pair", "name: mine", 1))
+    mine = load_rig("mine", tmp_path)
+    assert mine.model_copy(update={"name": "testbed-pair"}) == load_rig("testbed-pair", None)
+    assert main(["rigs", "show", str(copy), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["name"] == "mine" and [j["name"] for j in doc["joints"]] == ["first", "second"]
+    assert doc["joints"][1]["plant"]["J"] == 0.02 and Rig.model_validate(doc) == mine
+
+
+def test_rigs_lists_every_rig_and_a_bad_name_is_a_usage_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["rigs", "--json", "--data-dir", str(tmp_path)]) == 0
+    listed = json.loads(capsys.readouterr().out)["rigs"]
+    assert [(r["name"], r["joints"]) for r in listed] == [("testbed", ["joint"]), ("testbed-pair", ["first", "second"])]
+    assert main(["rigs", "--data-dir", str(tmp_path)]) == 0 and "testbed-pair" in capsys.readouterr().out
+    assert main(["rigs", "show", "nope", "--data-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("softarm: error: NAME|FILE: no rig 'nope'") and "\n" not in err
