@@ -17,9 +17,10 @@ if TYPE_CHECKING:
 
 def register(commands: common.Commands) -> None:
     from app.cli.calibrations import CALIBRATION
+    from app.cli.rigs import RIG
 
     e = commands.add("experiment", "run a plan headless on the simulator",
-                     parents=[common.CONTROLLER, common.SET, common.PLANT, common.MODEL, CALIBRATION,
+                     parents=[RIG, common.CONTROLLER, common.SET, common.PLANT, common.MODEL, CALIBRATION,
                               common.SEED_PARENT, common.JSON, common.DATA_DIR])  # fmt: skip
     e.add_argument("plan", metavar="PLAN", choices=PLAN_KINDS, help=f"one of: {', '.join(PLAN_KINDS)}")
     e.add_argument("--duration", type=common.FINITE, default=None,
@@ -28,7 +29,7 @@ def register(commands: common.Commands) -> None:
     e.set_defaults(func=cmd_experiment)
 
     a = commands.add("analyze", "model numbers, tuning rules and stability of a controller",
-                     parents=[common.CONTROLLER, common.SET, common.PLANT, CALIBRATION, common.JSON,
+                     parents=[RIG, common.CONTROLLER, common.SET, common.PLANT, CALIBRATION, common.JSON,
                               common.DATA_DIR])  # fmt: skip
     a.add_argument("--critical-gain", action="store_true",
                    help="measure K_crit, T_crit on the simulator for the ZN rule")  # fmt: skip
@@ -88,15 +89,18 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         common.note(f"{kind} drives the valves itself and runs no controller: --controller {args.controller} "
                     "is not used (the run is catalogued under off)")  # fmt: skip
     from app.cli.calibrations import profile_model
+    from app.cli.rigs import rig_joint
 
-    plant = plant_from(args.plant, args.plant_file)
-    model = model_from(args.model, profile_model(args.calibration, args.data_dir))
+    joint = rig_joint(args)  # the simulator runs its plant; the controller knows its model (or a calibration's)
+    plant = plant_from(args.plant, args.plant_file, joint.plant)
+    calibration = args.calibration if args.calibration is not None else joint.calibration
+    model = model_from(args.model, profile_model(calibration, args.data_dir, joint.controller_model()))
     root = None if args.no_save else common.data_root(args.data_dir)
     from app.experiments.service import run_experiment  # the engine, once every input is checked
 
     try:
         outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,
-                                 save=not args.no_save, data_dir=root, calibration=args.calibration)  # fmt: skip
+                                 save=not args.no_save, data_dir=root, calibration=calibration)  # fmt: skip
     except ValueError as exc:  # what only the run finds out (no oscillation up to kp_high); nothing written
         raise UsageError(str(exc)) from None
     summary = outcome.summary()
@@ -120,9 +124,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     from app.cli.calibrations import profile_model
+    from app.cli.rigs import rig_joint
 
-    # The analysis judges on a model: a calibration's, with --plant keys over it.
-    plant = plant_from(args.plant, args.plant_file, profile_model(args.calibration, args.data_dir))
+    # The analysis judges on a model: the rig's joint's, or a calibration's, with --plant keys over it.
+    joint = rig_joint(args)
+    calibration = args.calibration if args.calibration is not None else joint.calibration
+    plant = plant_from(args.plant, args.plant_file, profile_model(calibration, args.data_dir, joint.controller_model()))
     critical = None
     extra: dict[str, Any] = {}
     if args.critical_gain:

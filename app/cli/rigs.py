@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from app.cli import common
 from app.cli.common import UsageError
+
+if TYPE_CHECKING:
+    from app.rigs.model import RigJoint
+
+RIG = argparse.ArgumentParser(add_help=False)
+RIG.add_argument("--rig", default=None, metavar="NAME|FILE",
+                 help="the rig (softarm rigs; default: testbed, the paper's joint)")  # fmt: skip
+RIG.add_argument("--joint", default=None, metavar="NAME", help="the rig's joint this runs on (default: its first)")
 
 
 def register(commands: common.Commands) -> None:
@@ -20,6 +29,18 @@ def register(commands: common.Commands) -> None:
     rs = commands.add("rigs show", "one rig as the file a lab copies and edits (YAML; --json: JSON)", parents=[leaf])
     rs.add_argument("rig", metavar="NAME|FILE", help="a rig's name, or a rig file")
     rs.set_defaults(func=cmd_show)
+
+
+def rig_joint(args: argparse.Namespace) -> RigJoint:
+    """--rig and --joint as the joint a command runs on; UsageError naming the option."""
+    from app.rigs.store import SHIPPED_DIR, load_rig
+
+    shipped = args.rig is None or (SHIPPED_DIR / f"{args.rig}.yaml").is_file()
+    root = None if shipped else common.data_root(getattr(args, "data_dir", None))  # a lab's rig is in its data
+    try:
+        return load_rig(args.rig, root).joint(args.joint, "--joint")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def cmd_list(args: argparse.Namespace) -> int:

@@ -121,3 +121,40 @@ def test_rigs_lists_every_rig_and_a_bad_name_is_a_usage_error(
     assert main(["rigs", "show", "nope", "--data-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("softarm: error: NAME|FILE: no rig 'nope'") and "\n" not in err
+
+
+def _experiment(capsys: pytest.CaptureFixture[str], *args: str) -> dict[str, object]:
+    assert main(["experiment", "step", "--duration", "1.0", "--no-save", "--json", *args]) == 0
+    return json.loads(capsys.readouterr().out)["metrics"]
+
+
+def test_an_experiment_runs_on_the_rigs_joint(capsys: pytest.CaptureFixture[str]) -> None:
+    """--rig testbed is today's run bit for bit; --joint second runs that joint's plant with the
+    controller knowing it, as the same parameters given by --plant and --model would."""
+    today = _experiment(capsys)
+    assert _experiment(capsys, "--rig", "testbed") == today
+    second = _experiment(capsys, "--rig", "testbed-pair", "--joint", "second")
+    keys = {"A": "-30000.0", "B": "210.0", "r": "0.022", "l_max": "0.25", "J": "0.02"}
+    by_hand = [x for k, v in keys.items() for x in ("--plant", f"{k}={v}", "--model", f"{k}={v}")]
+    assert second == _experiment(capsys, *by_hand) and second != today
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (
+            ["--rig", "testbed-pair", "--joint", "third"],
+            "--joint: testbed-pair has no joint 'third'; its joints: first, second",
+        ),
+        (["--rig", "nope"], "--rig: no rig 'nope'"),
+        (["--joint", "second"], "--joint: testbed has no joint 'second'; its joints: joint"),
+    ],
+)
+def test_a_rig_or_joint_that_is_not_there_is_a_usage_error(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, args: list[str], said: str
+) -> None:
+    assert main(["experiment", "step", "--no-save", "--data-dir", str(tmp_path), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"softarm: error: {said}") and "\n" not in err
+    assert main(["analyze", "--data-dir", str(tmp_path), *args]) == 2
+    assert capsys.readouterr().err.strip().startswith(f"softarm: error: {said}")
