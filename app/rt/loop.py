@@ -22,8 +22,9 @@ import math
 import os
 import signal
 import time
-from dataclasses import replace
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -805,79 +806,92 @@ class ControlLoop:
         return Reason.NONE
 
     def _apply(self, kind: int, row: np.ndarray, slot: int, t: float) -> Reason:
+        """One mailbox command by its rule (_RULES): a preset's index and gains checked, then
+        refused while tripped or while a plan runs unless the rule takes it then, then its handler."""
+        rule = _RULES.get(kind)
+        if rule is None:
+            return Reason.UNKNOWN_COMMAND
         a = row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS]
         payload = row[shm.MailWord.PAYLOAD :]
-        tripped = self.cs[C.FAULT] != 0.0
         running = self.plan[PL.ACTIVE] != 0.0
-        if kind == Cmd.ESTOP:
-            trip(self.cs, int(Fault.ESTOP), t)
-            if running:
-                self._finish_plan(shm.PlanStatus.ABORTED)
-            return Reason.NONE
-        if kind == Cmd.RESET:
-            reset_fault(self.cs)
-            self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
-            self.li[LI.TRIP_LINK_FAULT] = 0
-            self._latched_detail = None
-            reset_supervisor(self.sup)
-            self.controller = PRESET_NAMES.index("off")
-            self.ref[:] = 0.0
-            self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
-            return Reason.NONE
-        if kind == Cmd.RECORD:
-            return self._record(bool(a[0]), slot)
-        if kind == Cmd.ABORT:
-            if not running:
-                return Reason.NO_PLAN
-            self._finish_plan(shm.PlanStatus.ABORTED)
-            return Reason.NONE
-        if kind in (Cmd.CONTROLLER, Cmd.GAINS, Cmd.PLAN):
+        mail = _Mail(a, payload, slot, t, -1, running)
+        if rule.preset:
             idx = int(a[0]) if math.isfinite(a[0]) else -1
             if not 0 <= idx < len(PRESET_NAMES):
                 return Reason.UNKNOWN_CONTROLLER
-            gains_payload = payload[PROGRAM_LEN:] if kind == Cmd.PLAN else payload
-            if not gains_ok(gains_payload):
+            if not gains_ok(payload[PROGRAM_LEN:] if kind == Cmd.PLAN else payload):
                 return Reason.INVALID_VALUE
-        if kind == Cmd.GAINS:
-            if running:
-                return Reason.PLAN_RUNNING
-            apply_gains(self.gains[PRESET_NAMES[idx]], payload)
-            if idx == self.controller:
-                self._switch(idx, None)
-            return Reason.NONE
-        if kind == Cmd.MODEL:
-            return Reason.PLAN_RUNNING if running else self._set_model(slot)
-        if tripped:
+            mail = mail._replace(idx=idx)
+        if not rule.when_tripped and self.cs[C.FAULT] != 0.0:
             return Reason.TRIPPED
-        if running and kind != Cmd.PLAN:
+        if not rule.while_running and running:
             return Reason.PLAN_RUNNING
-        if kind == Cmd.CONTROLLER:
-            self._switch(idx, payload)
-            return Reason.NONE
-        if kind == Cmd.SETPOINT:
-            angle = a[0]
-            if not math.isfinite(angle):
-                return Reason.INVALID_VALUE
-            if abs(angle) > self.m[M.PHIMAX]:
-                return Reason.OUT_OF_LIMITS
-            self.ref[:] = 0.0
-            self.ref[R.ANGLE] = angle
-            return Reason.NONE
-        if kind == Cmd.TORQUE:
-            torque = a[0]
-            if not math.isfinite(torque) or abs(torque) > self.g[G.TAU_LIMIT]:
-                return Reason.INVALID_VALUE
-            self.ref[R.TORQUE] = torque
-            return Reason.NONE
-        if kind == Cmd.LOAD:
-            return self._load(a[0])
-        if kind == Cmd.PLANT:
-            return self._plant(a[0], a[1])
-        if kind == Cmd.PLAN:
-            if running:
-                return Reason.PLAN_RUNNING
-            return self._start_plan(idx, payload, slot, t)
-        return Reason.UNKNOWN_COMMAND
+        return rule.handler(self, mail)
+
+    def _on_estop(self, mail: _Mail) -> Reason:
+        trip(self.cs, int(Fault.ESTOP), mail.t)
+        if mail.running:
+            self._finish_plan(shm.PlanStatus.ABORTED)
+        return Reason.NONE
+
+    def _on_reset(self, mail: _Mail) -> Reason:
+        reset_fault(self.cs)
+        self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
+        self.li[LI.TRIP_LINK_FAULT] = 0
+        self._latched_detail = None
+        reset_supervisor(self.sup)
+        self.controller = PRESET_NAMES.index("off")
+        self.ref[:] = 0.0
+        self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
+        return Reason.NONE
+
+    def _on_record(self, mail: _Mail) -> Reason:
+        return self._record(bool(mail.a[0]), mail.slot)
+
+    def _on_abort(self, mail: _Mail) -> Reason:
+        if not mail.running:
+            return Reason.NO_PLAN
+        self._finish_plan(shm.PlanStatus.ABORTED)
+        return Reason.NONE
+
+    def _on_gains(self, mail: _Mail) -> Reason:
+        apply_gains(self.gains[PRESET_NAMES[mail.idx]], mail.payload)
+        if mail.idx == self.controller:
+            self._switch(mail.idx, None)
+        return Reason.NONE
+
+    def _on_model(self, mail: _Mail) -> Reason:
+        return self._set_model(mail.slot)
+
+    def _on_controller(self, mail: _Mail) -> Reason:
+        self._switch(mail.idx, mail.payload)
+        return Reason.NONE
+
+    def _on_setpoint(self, mail: _Mail) -> Reason:
+        angle = mail.a[0]
+        if not math.isfinite(angle):
+            return Reason.INVALID_VALUE
+        if abs(angle) > self.m[M.PHIMAX]:
+            return Reason.OUT_OF_LIMITS
+        self.ref[:] = 0.0
+        self.ref[R.ANGLE] = angle
+        return Reason.NONE
+
+    def _on_torque(self, mail: _Mail) -> Reason:
+        torque = mail.a[0]
+        if not math.isfinite(torque) or abs(torque) > self.g[G.TAU_LIMIT]:
+            return Reason.INVALID_VALUE
+        self.ref[R.TORQUE] = torque
+        return Reason.NONE
+
+    def _on_load(self, mail: _Mail) -> Reason:
+        return self._load(mail.a[0])
+
+    def _on_plant(self, mail: _Mail) -> Reason:
+        return self._plant(mail.a[0], mail.a[1])
+
+    def _on_plan(self, mail: _Mail) -> Reason:
+        return self._start_plan(mail.idx, mail.payload, mail.slot, mail.t)
 
     def _switch(self, idx: int, payload: np.ndarray | None) -> None:
         """Bumpless switch (or retune) to preset idx, optionally with gain overrides."""
@@ -1026,3 +1040,46 @@ class ControlLoop:
 
 
 __all__ = ["ControlLoop", "DriverError"]
+
+
+class _Mail(NamedTuple):
+    """A mailbox command as its handler takes it."""
+
+    a: np.ndarray  # its scalar arguments
+    payload: np.ndarray  # its gains, or a plan's program and gains
+    slot: int  # its mailbox slot (a text: a run's metadata, a model)
+    t: float  # the loop's time, s
+    idx: int  # the preset it names (-1: none)
+    running: bool  # whether a plan runs
+
+
+@dataclass(frozen=True)
+class _Rule:
+    """How the loop takes a command: its handler, and whether it is taken while the rig is tripped
+    or while a plan runs (else refused, TRIPPED or PLAN_RUNNING); `preset`: its first argument is a
+    preset's index and its payload carries gains, both checked first."""
+
+    handler: Callable[[ControlLoop, _Mail], Reason]
+    when_tripped: bool
+    while_running: bool
+    preset: bool = False
+
+
+_RULES: dict[int, _Rule] = {
+    # The safe side is always taken: an e-stop, a reset, the recorder's flag, an abort.
+    Cmd.ESTOP: _Rule(ControlLoop._on_estop, when_tripped=True, while_running=True),
+    Cmd.RESET: _Rule(ControlLoop._on_reset, when_tripped=True, while_running=True),
+    Cmd.RECORD: _Rule(ControlLoop._on_record, when_tripped=True, while_running=True),
+    Cmd.ABORT: _Rule(ControlLoop._on_abort, when_tripped=True, while_running=True),
+    # Gains and a model may be set while tripped (they move nothing), never under a plan.
+    Cmd.GAINS: _Rule(ControlLoop._on_gains, when_tripped=True, while_running=False, preset=True),
+    Cmd.MODEL: _Rule(ControlLoop._on_model, when_tripped=True, while_running=False),
+    # What moves the rig: refused while tripped or while a plan runs.
+    Cmd.CONTROLLER: _Rule(ControlLoop._on_controller, when_tripped=False, while_running=False, preset=True),
+    Cmd.SETPOINT: _Rule(ControlLoop._on_setpoint, when_tripped=False, while_running=False),
+    Cmd.TORQUE: _Rule(ControlLoop._on_torque, when_tripped=False, while_running=False),
+    Cmd.LOAD: _Rule(ControlLoop._on_load, when_tripped=False, while_running=False),
+    Cmd.PLANT: _Rule(ControlLoop._on_plant, when_tripped=False, while_running=False),
+    Cmd.PLAN: _Rule(ControlLoop._on_plan, when_tripped=False, while_running=False, preset=True),
+}
+"""Every mailbox command's rule: the loop's dispatch (an unknown kind is UNKNOWN_COMMAND)."""
