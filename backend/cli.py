@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 from app import cli as app_cli
 from app.cli import common
 from app.cli.bench import probe_words
+from app.cli.rigs import RIG
 from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, plant_of, segment_name
 from app.rt.naming import check_segment_name
 from backend.viewer._args import add_viewer_arguments
@@ -51,6 +52,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         control_args += ["--spin-us", repr(args.spin_us)]
     if args.calibration:  # checked above (check_control); the child reads the same profile
         control_args += ["--calibration", args.calibration, "--data-dir", str(root)]
+    if args.rig is not None:  # checked above too; a lab's rig is in the data directory
+        from app.rigs.store import is_rig_file
+
+        rig = str(Path(args.rig).expanduser().resolve()) if is_rig_file(args.rig) else args.rig
+        control_args += ["--rig", rig] + ([] if args.calibration else ["--data-dir", str(root)])
+    if args.joint is not None:
+        control_args += ["--joint", args.joint]
     control_args += plant_args(args)
     env = server_env(args.name, root, settings)
     viewer = not getattr(args, "headless", False)
@@ -133,7 +141,7 @@ def register(commands: common.Commands) -> None:
         ("run", "the main job: control process, recorder, API server and 3D view, supervised"),
         ("serve", "control process, recorder and API server (--headless: no 3D view)"),
     ):
-        run = commands.add(cmd, help_text, parents=[CONTROL_PROCESS, SEGMENT, common.DATA_DIR, common.PLANT])
+        run = commands.add(cmd, help_text, parents=[CONTROL_PROCESS, RIG, SEGMENT, common.DATA_DIR, common.PLANT])
         if cmd == "serve":
             run.add_argument("--headless", action="store_true", help="without the 3D view (the test mode)")
         run.set_defaults(func=cmd_run)

@@ -38,9 +38,16 @@ def rig_joint(args: argparse.Namespace) -> RigJoint:
     shipped = args.rig is None or (SHIPPED_DIR / f"{args.rig}.yaml").is_file()
     root = None if shipped else common.data_root(getattr(args, "data_dir", None))  # a lab's rig is in its data
     try:
-        return load_rig(args.rig, root).joint(args.joint, "--joint")
+        rig = load_rig(args.rig, root)
+        joint = rig.joint(args.joint, "--joint")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None),
+                              ("sensors", joint.sensors != type(joint.sensors)())) if v]  # fmt: skip
+    if untaken:  # said, not ignored in silence
+        common.note(f"{rig.name}'s joint {joint.name}: {' and '.join(untaken)} not yet taken here (the simulator "
+                    "measures everything; the limit is its muscles')")  # fmt: skip
+    return joint
 
 
 def cmd_list(args: argparse.Namespace) -> int:

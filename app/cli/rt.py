@@ -51,13 +51,21 @@ def check_control(args: argparse.Namespace) -> None:
     check_options(args.driver, args.testbed_addr, args.speed, getattr(args, "testbed_timeout_ms", 20.0),
                   getattr(args, "controller", "off"))  # fmt: skip
     from app.cli.calibrations import profile_model
+    from app.cli.rigs import rig_joint
 
-    args.calibration_model = profile_model(args.calibration, getattr(args, "data_dir", None))
+    # The rig's joint: the simulator's plant, and the controller's model (or its calibration's).
+    args.rig_joint = rig_joint(args)
+    if args.calibration is None:
+        args.calibration = args.rig_joint.calibration
+    args.calibration_model = profile_model(args.calibration, getattr(args, "data_dir", None),
+                                           args.rig_joint.controller_model())  # fmt: skip
 
 
 def register(commands: common.Commands) -> None:
+    from app.cli.rigs import RIG
+
     c = commands.add("control", "the real-time control process (2 kHz) publishing on shared memory",
-                     parents=[CONTROL_PROCESS, SEGMENT, common.SEED_PARENT, common.PLANT,
+                     parents=[CONTROL_PROCESS, RIG, SEGMENT, common.SEED_PARENT, common.PLANT,
                               common.DATA_DIR])  # fmt: skip
     common.add_number(c, "--duration", LOOP_DURATION, None, "stop after this much loop time (default: never)")
     c.add_argument("--controller", default="off", help="controller to start with (default: off)")
@@ -80,7 +88,8 @@ def plant_of(args: argparse.Namespace) -> PlantParams:
 
     if (args.plant or args.plant_file) and args.driver != "sim":
         raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
-    return plant_from(args.plant, args.plant_file)
+    joint = getattr(args, "rig_joint", None)  # check_control's: the rig's joint
+    return plant_from(args.plant, args.plant_file, joint.plant if joint is not None else None)
 
 
 def cmd_control(args: argparse.Namespace) -> int:

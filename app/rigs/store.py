@@ -66,15 +66,19 @@ def list_rigs(data_root: Path | None) -> list[RigEntry]:
     return out
 
 
+def is_rig_file(given: str) -> bool:
+    """Whether --rig names a file (a path, or a rig file's suffix) rather than a rig by name."""
+    return Path(given).suffix.lower() in SUFFIXES or "/" in given
+
+
 def load_rig(given: str | None, data_root: Path | None, field: str = "--rig") -> Rig:
     """--rig NAME|FILE (None: the testbed): a file if it names one, else a rig by name; ValueError
     naming `field` and the rigs there are."""
     if given is None:
         given = DEFAULT_RIG
-    path = Path(given).expanduser()
-    if path.suffix.lower() in SUFFIXES or "/" in given:
+    if is_rig_file(given):
         try:
-            return load_rig_file(path)
+            return load_rig_file(Path(given).expanduser())
         except ValueError as exc:
             raise ValueError(f"{field}: {exc}") from None
     entries = {e.name: e for e in list_rigs(data_root)}

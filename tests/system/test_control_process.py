@@ -177,3 +177,26 @@ def test_a_device_that_does_not_answer_is_one_line_exit_2_and_leaves_nothing() -
         assert out.returncode == 2 and len(lines) == 1, out.stderr
         assert lines[0].startswith(f"softarm: error: driver testbed: no testbed answers at {addr} ("), lines
         assert not shm.segment_path(name).exists()
+
+
+def test_the_control_process_runs_the_rigs_joint(tmp_path) -> None:
+    """--rig testbed-pair --joint second: the simulator runs that joint (its J in the samples) and
+    the controller's model in force is that joint's; a lab's rig file works the same."""
+    from app.rigs.store import load_rig
+
+    second = load_rig("testbed-pair", None).joint("second")
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("name: lab\njoints: [{name: wrist, plant: {J: 0.012}, model: {J: 0.013}}]\n")
+    for extra, plant_j, model_j in ((("--rig", "testbed-pair", "--joint", "second"), 0.02, 0.02),
+                                    (("--rig", str(lab)), 0.012, 0.013)):  # fmt: skip
+        name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+        proc = start_control(name, *extra)
+        client = ControlClient(name)
+        try:
+            model, _ = client.model_in_force()
+            assert model_j == model.J and (plant_j != 0.02 or model == second.controller_model())
+            assert client.latest()["inertia_kgm2"] == pytest.approx(plant_j)  # type: ignore[index]
+        finally:
+            client.close()
+            stop(proc)
+            shm.segment_path(name).unlink(missing_ok=True)
