@@ -31,8 +31,9 @@ def register(commands: common.Commands) -> None:
     rs.set_defaults(func=cmd_show)
 
 
-def rig_joint(args: argparse.Namespace) -> RigJoint:
-    """--rig and --joint as the joint a command runs on; UsageError naming the option."""
+def rig_joint(args: argparse.Namespace, takes_limit: bool = False) -> RigJoint:
+    """--rig and --joint as the joint a command runs on; UsageError naming the option. What of the
+    joint the command does not take yet (`takes_limit`: its angle limit) is said in a note."""
     from app.rigs.store import SHIPPED_DIR, load_rig
 
     shipped = args.rig is None or (SHIPPED_DIR / f"{args.rig}.yaml").is_file()
@@ -42,7 +43,7 @@ def rig_joint(args: argparse.Namespace) -> RigJoint:
         joint = rig.joint(args.joint, "--joint")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None),
+    untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None and not takes_limit),
                               ("sensors", joint.sensors != type(joint.sensors)())) if v]  # fmt: skip
     if untaken:  # said, not ignored in silence
         common.note(f"{rig.name}'s joint {joint.name}: {' and '.join(untaken)} not yet taken here (the simulator "

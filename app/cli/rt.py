@@ -54,7 +54,7 @@ def check_control(args: argparse.Namespace) -> None:
     from app.cli.rigs import rig_joint
 
     # The rig's joint: the simulator's plant, and the controller's model (or its calibration's).
-    args.rig_joint = rig_joint(args)
+    args.rig_joint = rig_joint(args, takes_limit=True)  # the loop holds the joint's limit
     if args.calibration is None:
         args.calibration = args.rig_joint.calibration
     args.calibration_model = profile_model(args.calibration, getattr(args, "data_dir", None),

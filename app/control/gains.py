@@ -166,9 +166,11 @@ def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[Control
 
 
 def model_vector(
-    p: JointParams, angle_margin_rad: float = 0.05, off_rate_kgcm2_s: float = 4.0
+    p: JointParams, angle_margin_rad: float = 0.05, off_rate_kgcm2_s: float = 4.0, limit_rad: float | None = None
 ) -> npt.NDArray[np.float64]:
-    """The controller-side model vector (layout M) from the joint's parameters."""
+    """The controller-side model vector (layout M) from the joint's parameters; `limit_rad`: a
+    limit tighter than the muscles' own (a rig's), which the set-point, the plans and the
+    supervisor's trip then hold to (less the margin, as the muscles' limit)."""
     v = np.zeros(N_MODEL)
     v[M.A] = p.A
     v[M.B] = p.B
@@ -178,6 +180,7 @@ def model_vector(
     v[M.J] = p.J
     v[M.TC] = p.T_C
     v[M.DPMAX] = p.dp_max
-    v[M.PHIMAX] = p.angle_limit_rad - angle_margin_rad
+    limit = p.angle_limit_rad if limit_rad is None else min(p.angle_limit_rad, limit_rad)
+    v[M.PHIMAX] = limit - angle_margin_rad
     v[M.OFF_RATE] = off_rate_kgcm2_s
     return v

@@ -110,12 +110,14 @@ def run(args: argparse.Namespace) -> int:
     from app.rt.locks import rig_of
     from app.rt.loop import ControlLoop, DriverError
 
+    joint = getattr(args, "rig_joint", None)  # the rig's joint (app.cli.rt.check_control)
     hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms,
                      getattr(args, "plant_params", None))  # fmt: skip
     speed = parse_speed(args.speed)
     loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller, margin_us=args.spin_us,
                        rig=rig_of(args.driver, args.testbed_addr), model=getattr(args, "calibration_model", None),
-                       calibration=getattr(args, "calibration", None))  # fmt: skip
+                       calibration=getattr(args, "calibration", None),
+                       angle_limit_rad=joint.angle_limit_rad if joint is not None else None)  # fmt: skip
     loop.parent_pid = lifeline.supervisor_pid()  # stop (safely) when the supervisor dies
     loop.open(realtime=not args.no_rt)
     log.info("control loop on %s publishing /dev/shm/%s (spin %g µs)", hw.name, args.name, loop.margin_ns / 1e3)

@@ -116,6 +116,7 @@ class ControlLoop:
         recorder_give_up_s: float = 1.0,
         calibration: str | None = None,
         recorder_stuck_s: float = 10.0,
+        angle_limit_rad: float | None = None,
     ) -> None:
         if speed != 1.0 and not hw.simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
@@ -130,7 +131,8 @@ class ControlLoop:
         self.period_ns = 0 if speed == 0.0 else round(1e9 * self.dt / speed)
         self.margin_us = margin_us  # None: the spin for the priority open() gets (drivers.realtime.spin_us)
         self.margin_ns = round((margin_us if margin_us is not None else spin_us(RealtimeSetup())) * 1e3)
-        self.m = model_vector(self.model)
+        self.angle_limit_rad = angle_limit_rad  # a rig's joint limit tighter than its muscles' (None: theirs)
+        self.m = model_vector(self.model, limit_rad=angle_limit_rad)
         self.cs = new_cstate()
         self.y = np.zeros(N_MEAS)
         self.ref = np.zeros(N_REF)
@@ -798,7 +800,7 @@ class ControlLoop:
             return Reason.MODEL_IN_USE
         self.model = model
         self.calibration = calibration
-        self.m[:] = model_vector(model)  # in place: the compiled tick holds this array
+        self.m[:] = model_vector(model, limit_rad=self.angle_limit_rad)  # in place: the compiled tick holds it
         fresh = supervisor_config(model)
         self.supcfg[Q.P_MAX], self.supcfg[Q.DP_MAX] = fresh[Q.P_MAX], fresh[Q.DP_MAX]
         self._read_inertia()

@@ -181,12 +181,13 @@ def test_a_device_that_does_not_answer_is_one_line_exit_2_and_leaves_nothing() -
 
 def test_the_control_process_runs_the_rigs_joint(tmp_path) -> None:
     """--rig testbed-pair --joint second: the simulator runs that joint (its J in the samples) and
-    the controller's model in force is that joint's; a lab's rig file works the same."""
+    the controller's model in force is that joint's; a lab's rig file works the same, and the loop
+    holds its joint's tighter angle limit (less the margin)."""
     from app.rigs.store import load_rig
 
     second = load_rig("testbed-pair", None).joint("second")
     lab = tmp_path / "lab.yaml"
-    lab.write_text("name: lab\njoints: [{name: wrist, plant: {J: 0.012}, model: {J: 0.013}}]\n")
+    lab.write_text("name: lab\njoints: [{name: wrist, plant: {J: 0.012}, model: {J: 0.013}, angle_limit_rad: 0.5}]\n")
     for extra, plant_j, model_j in ((("--rig", "testbed-pair", "--joint", "second"), 0.02, 0.02),
                                     (("--rig", str(lab)), 0.012, 0.013)):  # fmt: skip
         name = f"softarm-test-{uuid.uuid4().hex[:8]}"
@@ -196,6 +197,14 @@ def test_the_control_process_runs_the_rigs_joint(tmp_path) -> None:
             model, _ = client.model_in_force()
             assert model_j == model.J and (plant_j != 0.02 or model == second.controller_model())
             assert client.latest()["inertia_kgm2"] == pytest.approx(plant_j)  # type: ignore[index]
+            limit = client.seg.info["angle_limit_rad"]
+            if plant_j == 0.012:  # the lab's joint: 0.5 rad less the 0.05 margin, however far its muscles go
+                assert limit == pytest.approx(0.45)
+                assert client.set_controller("pi-mbpi").applied
+                ack = client.wait(client.send(*client.setpoint_command(0.48)), 2.0)
+                assert not ack.applied and "outside the joint limits" in ack.reason
+            else:
+                assert limit == pytest.approx(second.plant.angle_limit_rad - 0.05)
         finally:
             client.close()
             stop(proc)

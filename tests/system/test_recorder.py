@@ -65,8 +65,16 @@ def own_stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stack]
 
 
 def finished(data_dir: Path, run_id: str, status: str = "completed"):  # type: ignore[no-untyped-def]
-    """The catalog entry once the run has that status."""
-    return wait_for(lambda: (e := Catalog(data_dir).get(run_id)) and e.status == status and e)
+    """The catalog entry once the run has that status and the recorder is done with it: it writes
+    the run file, then the catalog's row, then removes the journal (a crash in between leaves a
+    journal that recovery finishes again), so the row alone is not yet the end of its work."""
+
+    def done():  # type: ignore[no-untyped-def]
+        entry = Catalog(data_dir).get(run_id)
+        journal = data_dir / "runs" / f"{run_id}.journal"
+        return entry if entry is not None and entry.status == status and not journal.exists() else None
+
+    return wait_for(done)
 
 
 def test_a_live_plan_becomes_a_run_file_with_metrics(stack: Stack) -> None:
