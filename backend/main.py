@@ -24,7 +24,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 
 from app.errors import error_line, json_safe, safe_echo
 from app.experiments.audit import AuditLog
-from app.experiments.plans import PLAN_KINDS
+from app.experiments.plans import PLAN_KINDS, warm_up
 from app.rt import lifeline, shm
 from app.settings import Settings, get_settings
 from backend.control import ControlLink
@@ -126,6 +126,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def _tasks() -> AsyncIterator[None]:
         """The server's background tasks, from start-up to shutdown."""
         services.events.bind(asyncio.get_running_loop())
+        await asyncio.to_thread(warm_up)  # before it serves: no request loads the compiled plans
         threading.Thread(target=_warm_imports, name="warm-imports", daemon=True).start()
         watcher = watch_state(
             services.events,

@@ -545,6 +545,14 @@ PLAN_CLASSES: dict[str, type[Plan]] = {cls.model_fields["kind"].default: cls for
 check_names(PLAN_CLASSES, PLAN_KINDS, "plans")
 
 
+def warm_up() -> None:
+    """Validate every plan kind's defaults once, so that the compiled reference programs (numba and
+    its cache: 0.5–3 s) load in whoever calls this at start-up, not in the first request that
+    checks a plan (on a server's event loop, where a calibration's start once waited 5 s for it)."""
+    for cls in PLAN_CLASSES.values():
+        cls()
+
+
 def tracking_metrics(
     data: npt.NDArray[np.float64],
     dp_max_kgcm2: float = DP_LIMIT_KGCM2,
