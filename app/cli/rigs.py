@@ -44,10 +44,12 @@ def rig_joint(args: argparse.Namespace, takes_limit: bool = False) -> RigJoint:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None and not takes_limit),
-                              ("sensors", joint.sensors != type(joint.sensors)())) if v]  # fmt: skip
+                              ("sensors", joint.sensors != type(joint.sensors)()),
+                              ("channel", joint.channel is not None),
+                              ("testbed", rig.testbed != type(rig.testbed)())) if v]  # fmt: skip
     if untaken:  # said, not ignored in silence
-        common.note(f"{rig.name}'s joint {joint.name}: {' and '.join(untaken)} not yet taken here (the simulator "
-                    "measures everything; the limit is its muscles')")  # fmt: skip
+        common.note(f"rig {rig.name}, joint {joint.name}: {', '.join(untaken)} not yet taken here (the simulator "
+                    "measures everything, the limit is its muscles', the board's address --testbed-addr)")  # fmt: skip
     return joint
 
 

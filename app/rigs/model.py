@@ -52,8 +52,9 @@ class RigJoint(_Strict):
     calibration: str | None = Field(None, max_length=128,
                                     description="A calibration profile: its model in force at the start.")  # fmt: skip
     sensors: Sensors = Field(default_factory=Sensors)
-    angle_limit_rad: Real | None = Field(None, gt=0.0, le=3.2,
-                                         description="A limit tighter than the muscles' geometric one, rad "
+    angle_limit_rad: Real | None = Field(None, ge=0.1, le=3.2,
+                                         description="A limit tighter than the muscles' geometric one, rad, "
+                                                     "at least 0.1 (the loop keeps 0.05 rad inside it) "
                                                      "(null: the muscles', ±(l_max/r)·min(pretension, "
                                                      "max_contraction − pretension)).")  # fmt: skip
     channel: Count | None = Field(None, ge=0, le=MAX_JOINTS - 1,

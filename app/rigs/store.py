@@ -81,10 +81,14 @@ def load_rig(given: str | None, data_root: Path | None, field: str = "--rig") ->
             return load_rig_file(Path(given).expanduser())
         except ValueError as exc:
             raise ValueError(f"{field}: {exc}") from None
-    entries = {e.name: e for e in list_rigs(data_root)}
-    entry = entries.get(given)
+    entries = list_rigs(data_root)
+    # A good rig by the name, before any broken or clashing file that claims it.
+    entry = next((e for e in entries if e.name == given and e.rig is not None), None) or next(
+        (e for e in entries if e.name == given), None
+    )
     if entry is None:
-        raise ValueError(f"{field}: no rig {given!r}; the rigs: {', '.join(entries)} (or give a rig file)")
+        names = ", ".join(dict.fromkeys(e.name for e in entries))
+        raise ValueError(f"{field}: no rig {given!r}; the rigs: {names} (or give a rig file)")
     if entry.rig is None:
         raise ValueError(f"{field}: {entry.error}")
     return entry.rig

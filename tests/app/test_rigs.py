@@ -158,3 +158,29 @@ def test_a_rig_or_joint_that_is_not_there_is_a_usage_error(
     assert err.startswith(f"softarm: error: {said}") and "\n" not in err
     assert main(["analyze", "--data-dir", str(tmp_path), *args]) == 2
     assert capsys.readouterr().err.strip().startswith(f"softarm: error: {said}")
+
+
+def test_a_broken_file_claiming_a_rigs_name_does_not_hide_the_rig(tmp_path: Path) -> None:
+    rigs = tmp_path / "rigs"
+    rigs.mkdir()
+    (rigs / "x.yaml").write_text("name: x\njoints: [{name: a}]\n")
+    (rigs / "y.yaml").write_text("name: x\njoints: [{name: b}]\n")  # claims x's name: listed with its reason
+    (rigs / "testbed.yaml").write_text("name: testbed\njoints: [{name: c}]\n")
+    assert load_rig("x", tmp_path).joints[0].name == "a"
+    assert load_rig("testbed", tmp_path).joints[0].name == "joint"  # the shipped one
+    assert [e.error is not None for e in list_rigs(tmp_path) if e.name == "x"] == [False, True]
+
+
+@pytest.mark.parametrize("limit", [0.0, 0.03, 0.05, 0.09])
+def test_a_joint_limit_leaves_room_inside_the_loops_margin(limit: float) -> None:
+    """The loop keeps 0.05 rad inside a limit: one at or under it would trip the joint at rest."""
+    with pytest.raises(ValueError, match=r"joints\.1\.angle_limit_rad"):
+        parse_rig(_doc(angle_limit_rad=limit))
+
+
+def test_what_a_command_does_not_take_of_a_rig_it_says(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("name: lab\njoints: [{name: a, channel: 3, sensors: {force: false}}]\ntestbed: {port: 48000}\n")
+    assert main(["experiment", "step", "--duration", "0.1", "--no-save", "--json", "--rig", str(lab)]) == 0
+    err = capsys.readouterr().err
+    assert "softarm: note: rig lab, joint a: sensors, channel, testbed not yet taken here" in err
