@@ -43,7 +43,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from app.rt.locks import rig_of
     from app.rt.procman import VIEWER_HOST, Supervisor, default_children
 
-    control_args = ["--driver", args.driver, "--speed", args.speed]
+    control_args = ["--driver", args.driver, "--speed", args.speed, "--data-dir", str(root)]
     if args.testbed_addr:
         control_args += ["--testbed-addr", args.testbed_addr, "--testbed-timeout-ms", repr(args.testbed_timeout_ms)]
     if args.no_rt:
@@ -51,12 +51,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.spin_us is not None:
         control_args += ["--spin-us", repr(args.spin_us)]
     if args.calibration:  # checked above (check_control); the child reads the same profile
-        control_args += ["--calibration", args.calibration, "--data-dir", str(root)]
-    if args.rig is not None:  # checked above too; a lab's rig is in the data directory
+        control_args += ["--calibration", args.calibration]
+    if args.rig is not None:  # checked above too
         from app.rigs.store import is_rig_file
 
         rig = str(Path(args.rig).expanduser().resolve()) if is_rig_file(args.rig) else args.rig
-        control_args += ["--rig", rig] + ([] if args.calibration else ["--data-dir", str(root)])
+        control_args += ["--rig", rig]
     if args.joint is not None:
         control_args += ["--joint", args.joint]
     control_args += plant_args(args)

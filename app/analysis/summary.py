@@ -62,7 +62,7 @@ def stability_of(law: Law, gains: dict[str, Any], p: JointParams) -> dict[str, A
 def _stability_cached(law: Law, items: tuple[tuple[str, Any], ...], p: JointParams) -> dict[str, Any]:
     gains = dict(items)
     kind = LAWS[law].analysis
-    if kind in ("cascade", "adaptive-cascade"):
+    if LAWS[law].cascade:
         verdict = cascade_stability(
             p, gains["Kp_pos"], gains["Ki_pos"], gains["Kp_tau"], gains["Ki_tau"], gains.get("Kd_pos", 0.0)
         ).model_dump()

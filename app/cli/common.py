@@ -287,9 +287,8 @@ def plan_fields(kind: str) -> set[str]:
 def split_settings(controller: str, settings: dict[str, Any], plan_keys: set[str]) -> tuple[dict, dict]:
     """Route --set keys to the controller's gains or to the plan; anything else is an error."""
     from app.control.gains import PRESETS
-    from app.control.laws import LAWS
 
-    gain_fields = set(LAWS[PRESETS[controller].law].gains.model_fields)
+    gain_fields = set(PRESETS[controller].gains_model.model_fields)
     gains = {k: v for k, v in settings.items() if k in gain_fields}
     plan = {k: v for k, v in settings.items() if k in plan_keys and k not in gain_fields}
     unknown = sorted(set(settings) - set(gains) - set(plan))

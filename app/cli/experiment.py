@@ -88,13 +88,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if not closed_loop and args.controller != "off":
         common.note(f"{kind} drives the valves itself and runs no controller: --controller {args.controller} "
                     "is not used (the run is catalogued under off)")  # fmt: skip
-    from app.cli.calibrations import profile_model
-    from app.cli.rigs import rig_joint
+    from app.cli.rigs import joint_model, rig_joint
 
     joint = rig_joint(args)  # the simulator runs its plant; the controller knows its model (or a calibration's)
     plant = plant_from(args.plant, args.plant_file, joint.plant)
-    calibration = args.calibration if args.calibration is not None else joint.calibration
-    model = model_from(args.model, profile_model(calibration, args.data_dir, joint.controller_model()))
+    calibration, known = joint_model(args, joint)
+    model = model_from(args.model, known)
     root = None if args.no_save else common.data_root(args.data_dir)
     from app.experiments.service import run_experiment  # the engine, once every input is checked
 
@@ -123,13 +122,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         resolve(args.controller, gains)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    from app.cli.calibrations import profile_model
-    from app.cli.rigs import rig_joint
+    from app.cli.rigs import joint_model, rig_joint
 
     # The analysis judges on a model: the rig's joint's, or a calibration's, with --plant keys over it.
-    joint = rig_joint(args)
-    calibration = args.calibration if args.calibration is not None else joint.calibration
-    plant = plant_from(args.plant, args.plant_file, profile_model(calibration, args.data_dir, joint.controller_model()))
+    _, model = joint_model(args, rig_joint(args))
+    plant = plant_from(args.plant, args.plant_file, model)
     critical = None
     extra: dict[str, Any] = {}
     if args.critical_gain:

@@ -10,6 +10,7 @@ from app.cli.common import UsageError
 
 if TYPE_CHECKING:
     from app.rigs.model import RigJoint
+    from drivers.params import JointParams
 
 RIG = argparse.ArgumentParser(add_help=False)
 RIG.add_argument("--rig", default=None, metavar="NAME|FILE",
@@ -34,9 +35,10 @@ def register(commands: common.Commands) -> None:
 def rig_joint(args: argparse.Namespace, takes_limit: bool = False) -> RigJoint:
     """--rig and --joint as the joint a command runs on; UsageError naming the option. What of the
     joint the command does not take yet (`takes_limit`: its angle limit) is said in a note."""
-    from app.rigs.store import SHIPPED_DIR, load_rig
+    from app.rigs.model import Sensors, TestbedLink
+    from app.rigs.store import is_shipped, load_rig
 
-    shipped = args.rig is None or (SHIPPED_DIR / f"{args.rig}.yaml").is_file()
+    shipped = args.rig is None or is_shipped(args.rig)
     root = None if shipped else common.data_root(getattr(args, "data_dir", None))  # a lab's rig is in its data
     try:
         rig = load_rig(args.rig, root)
@@ -44,13 +46,24 @@ def rig_joint(args: argparse.Namespace, takes_limit: bool = False) -> RigJoint:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None and not takes_limit),
-                              ("sensors", joint.sensors != type(joint.sensors)()),
+                              ("sensors", joint.sensors != Sensors()),
                               ("channel", joint.channel is not None),
-                              ("testbed", rig.testbed != type(rig.testbed)())) if v]  # fmt: skip
+                              ("testbed", rig.testbed != TestbedLink())) if v]  # fmt: skip
     if untaken:  # said, not ignored in silence
         common.note(f"rig {rig.name}, joint {joint.name}: {', '.join(untaken)} not yet taken here (the simulator "
                     "measures everything, the limit is its muscles', the board's address --testbed-addr)")  # fmt: skip
     return joint
+
+
+def joint_model(args: argparse.Namespace, joint: RigJoint) -> tuple[str | None, JointParams]:
+    """The controller's model of the joint and the calibration it is from: --calibration's profile,
+    else the joint's own calibration, else the joint's model (None: no profile)."""
+    from app.cli.calibrations import profile_model
+
+    calibration = args.calibration if args.calibration is not None else joint.calibration
+    model = profile_model(calibration, getattr(args, "data_dir", None), joint.controller_model())
+    assert model is not None  # a base was given
+    return calibration, model
 
 
 def cmd_list(args: argparse.Namespace) -> int:

@@ -50,15 +50,11 @@ def check_control(args: argparse.Namespace) -> None:
 
     check_options(args.driver, args.testbed_addr, args.speed, getattr(args, "testbed_timeout_ms", 20.0),
                   getattr(args, "controller", "off"))  # fmt: skip
-    from app.cli.calibrations import profile_model
-    from app.cli.rigs import rig_joint
+    from app.cli.rigs import joint_model, rig_joint
 
     # The rig's joint: the simulator's plant, and the controller's model (or its calibration's).
     args.rig_joint = rig_joint(args, takes_limit=True)  # the loop holds the joint's limit
-    if args.calibration is None:
-        args.calibration = args.rig_joint.calibration
-    args.calibration_model = profile_model(args.calibration, getattr(args, "data_dir", None),
-                                           args.rig_joint.controller_model())  # fmt: skip
+    args.calibration, args.calibration_model = joint_model(args, args.rig_joint)
 
 
 def register(commands: common.Commands) -> None:

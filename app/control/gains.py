@@ -41,8 +41,13 @@ class ControllerSpec(BaseModel):
     """Judged by the gate, besides the active controller, before a calibration's model goes in
     force (the model-based cascades an operator switches to after a calibration)."""
 
+    @property
+    def gains_model(self) -> type[_Gains]:
+        """The pydantic model of this preset's gains (its law's)."""
+        return LAWS[self.law].gains
+
     def validated_gains(self) -> _Gains:
-        return LAWS[self.law].gains.model_validate(self.gains)
+        return self.gains_model.model_validate(self.gains)
 
 
 # The cascade retuned for this plant (see the report's "Why the defaults differ from the paper"):
@@ -152,7 +157,7 @@ def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[Control
     if name not in PRESETS:
         raise ValueError(f"controller: unknown {name!r}; allowed: {', '.join(PRESETS)}")
     spec = PRESETS[name]
-    model = LAWS[spec.law].gains
+    model = spec.gains_model
     merged = {**spec.gains, **(overrides or {})}
     unknown = sorted(set(merged) - set(model.model_fields))
     if unknown:

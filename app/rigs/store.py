@@ -66,6 +66,11 @@ def list_rigs(data_root: Path | None) -> list[RigEntry]:
     return out
 
 
+def is_shipped(name: str) -> bool:
+    """Whether `name` is a rig softarm ships (read without the data directory)."""
+    return any(p.stem == name for p in _shipped())
+
+
 def is_rig_file(given: str) -> bool:
     """Whether --rig names a file (a path, or a rig file's suffix) rather than a rig by name."""
     return Path(given).suffix.lower() in SUFFIXES or "/" in given

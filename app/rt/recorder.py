@@ -45,6 +45,7 @@ from app.experiments.catalog import Catalog, run_path
 from app.experiments.plans import Plan, metrics_of, parse_plan
 from app.experiments.runfile import RUN_ID_PATTERN, RunGap, RunMeta, new_run_id, write_run
 from app.rt import lifeline, locks, shm
+from drivers.params import DP_LIMIT_KGCM2
 
 log = logging.getLogger(__name__)
 
@@ -541,7 +542,7 @@ class Recorder:
             lead = sum(g["samples"] for g in gaps if g["start_index"] == src.get("start_index"))
             data[:, K_T] -= data[0, K_T] - lead / TICK_HZ
             if data.shape[0] >= 2:
-                dp_max = float(doc.get("model", {}).get("dp_max", 2.0))
+                dp_max = float(doc.get("model", {}).get("dp_max", DP_LIMIT_KGCM2))
                 try:
                     metrics = metrics_of(plan, data, dp_max)
                 except (ValueError, IndexError):

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from app.control.gains import PRESETS
-from app.control.laws import LAWS
 from app.studies.choices import MAX_POINTS
 from drivers.sim.params import PlantParams
 
@@ -50,7 +49,7 @@ def check_controller(controller: str) -> None:
 def key_kind(controller: str, key: str) -> str:
     """'gain', 'plant' or 'extra'; ValueError naming the key and what is allowed."""
     check_controller(controller)
-    gains = LAWS[PRESETS[controller].law].gains.model_fields
+    gains = PRESETS[controller].gains_model.model_fields
     if key in gains:
         return "gain"
     if key in PlantParams.model_fields:

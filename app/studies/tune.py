@@ -566,6 +566,6 @@ def tune(spec: TuneSpec, progress: Progress | None = None) -> TuneResult:
 
 def gain_units(controller: str) -> dict[str, str]:
     """Each gain's unit, from its model's description (`…, N·m/rad.` → `N·m/rad`)."""
-    fields = LAWS[PRESETS[controller].law].gains.model_fields
+    fields = PRESETS[controller].gains_model.model_fields
     units = {k: (f.description or "").rsplit(", ", 1)[-1].rstrip(".") for k, f in fields.items()}
     return {k: re.sub(r"\s+\(.*\)$", "", u) for k, u in units.items()}  # drop a trailing remark
