@@ -1,7 +1,7 @@
 """Compile softarm's machine code once, in one process, before anything else needs it.
 
 numba compiles a function the first time a process calls it and caches the result on disk
-(drivers/_jit.py). On a fresh machine the test suite's processes would otherwise compile the
+(drivers/jit.py). On a fresh machine the test suite's processes would otherwise compile the
 same loop, plant and laws side by side on two cores; `make test` and `make run` call this
 first. `python -m app.warm` prints how long it took.
 """
@@ -25,8 +25,8 @@ def warm() -> float:
     from drivers.sim.driver import SimHardware
     from drivers.sim.params import PlantParams
     from drivers.testbed import TestbedHardware
-    from drivers.testbed._link import warm_up as warm_link
-    from drivers.testbed.emulator import _warm_up as warm_emulator
+    from drivers.testbed.emulator import warm_up_plant as warm_emulator
+    from drivers.testbed.link import warm_up as warm_link
 
     for hw in (SimHardware(seed=0), TestbedHardware(("127.0.0.1", 9))):
         ControlLoop(hw, name="softarm-warm")._warm_up()  # builds no segment: scratch vectors only

@@ -27,7 +27,7 @@ import websockets
 from app.rt import shm
 from app.rt.bench import STARTUP_S
 from backend.telemetry import decode_binary
-from drivers._process import die_with_parent, terminate
+from drivers.process import die_with_parent, terminate
 from drivers.realtime import housekeeping_cpus, pin
 
 

@@ -20,7 +20,7 @@ from app.cli.bench import probe_words
 from app.cli.rigs import RIG
 from app.cli.rt import CONTROL_PROCESS, SEGMENT, check_control, plant_of, segment_name
 from app.rt.naming import check_segment_name
-from backend.viewer._args import add_viewer_arguments
+from backend.viewer import add_viewer_arguments
 
 if TYPE_CHECKING:
     from app.settings import Settings
@@ -126,7 +126,7 @@ def cmd_api(args: argparse.Namespace) -> int:
 
 def cmd_viewer(args: argparse.Namespace) -> int:
     """`softarm viewer`: the 3D view process alone, as `python -m backend.viewer`."""
-    from backend.viewer._main import run_args
+    from backend.viewer import run_args
 
     for option, value, kind in (("--port", args.port, VIEWER_PORT), ("--rate-hz", args.rate_hz, VIEWER_RATE_HZ)):
         if not (math.isfinite(value) and kind.contains(value)):

@@ -34,7 +34,7 @@ TOKEN_QUERY = "token"
 _bearer = HTTPBearer(auto_error=False, description="The access token (printed by softarm run).")
 _query = APIKeyQuery(name=TOKEN_QUERY, auto_error=False, description="The access token, once; a cookie keeps it.")
 _cookie = APIKeyCookie(name=TOKEN_COOKIE, auto_error=False)
-_lease_header = APIKeyHeader(name="X-Lease", auto_error=False, description="The control lease (POST /api/lease).")
+lease_header = APIKeyHeader(name="X-Lease", auto_error=False, description="The control lease (POST /api/lease).")
 
 
 @dataclass
@@ -164,7 +164,7 @@ TokenDep = Annotated[str, Depends(require_token)]
 
 
 async def require_lease(
-    _: TokenDep, services: ServicesDep, lease_id: Annotated[str | None, Depends(_lease_header)]
+    _: TokenDep, services: ServicesDep, lease_id: Annotated[str | None, Depends(lease_header)]
 ) -> Lease:
     """The caller's lease (X-Lease) if it is the current one; else 403."""
     lease = services.leases.check(lease_id)
@@ -223,7 +223,7 @@ def operator_name(raw: str) -> str:
 async def require_stopper(
     how: TokenDep,
     services: ServicesDep,
-    lease_id: Annotated[str | None, Depends(_lease_header)],
+    lease_id: Annotated[str | None, Depends(lease_header)],
     operator: Annotated[str | None, Depends(_operator_header)],
 ) -> Actor:
     """The caller (token checked), its lease if it carries the current one, and anyone else's lease.

@@ -20,13 +20,13 @@ from dataclasses import dataclass
 from pydantic import Field
 
 from app.experiments.runfile import RUN_ID_PATTERN
-from backend.schemas import _In, _Out
+from backend.schemas import InModel, OutModel
 
 MAX_SPEED = 16.0
 MIN_SPEED = 1.0 / 16.0
 
 
-class ReplayRequest(_In):
+class ReplayRequest(InModel):
     """Show run `run_id` in the 3D view from `t_s`, playing or paused, at `speed` × real time."""
 
     run_id: str = Field(pattern=RUN_ID_PATTERN, description="The run to replay (one with signals).")
@@ -35,7 +35,7 @@ class ReplayRequest(_In):
     speed: float = Field(1.0, ge=MIN_SPEED, le=MAX_SPEED, description="Replay rate over real time.")
 
 
-class ReplayState(_Out):
+class ReplayState(OutModel):
     """What the 3D view shows: live (active false) or a run at `t_s`, advancing at `speed` when playing."""
 
     active: bool = Field(description="A replay is shown (else the view is live).")

@@ -29,17 +29,17 @@ GainValue = int | float | str
 """A gain as the server reports it (ratio is an int, feedback a text)."""
 
 
-_In = StrictIn
+InModel = StrictIn
 
 
-class _Out(BaseModel):
+class OutModel(BaseModel):
     """Every answer. A field with a default is always sent, so the schema calls it required: the
     generated types then need no `?? default` on an answer, while a request leaves defaults out."""
 
     model_config = ConfigDict(json_schema_serialization_defaults_required=True, json_schema_extra=annotate_properties)
 
 
-class Trip(_Out):
+class Trip(OutModel):
     cause: str = Field(description="The fault latched: sensor-timeout, driver-error, angle-limit, estop, ...")
     t_s: float = Field(description="When, in the loop's time (s).")
     detail: str | None = Field(
@@ -49,7 +49,7 @@ class Trip(_Out):
     )
 
 
-class HealthPublic(_Out):
+class HealthPublic(OutModel):
     status: Literal["ok", "degraded", "down"]
     version: str
     control_alive: bool
@@ -61,7 +61,7 @@ class HealthPublic(_Out):
     timing: dict[str, float] = Field(default_factory=dict, description="Loop timing statistics (µs, counts).")
 
 
-class EstimatePublic(_Out):
+class EstimatePublic(OutModel):
     """The adaptive PI-MBPI's online estimate, against the model in force."""
 
     A_ratio: float = Field(description="A r² estimated over the model's (1: the model in force).")
@@ -71,7 +71,7 @@ class EstimatePublic(_Out):
     updates: int = Field(description="Estimator updates since the law started (it holds while the joint rests).")
 
 
-class StatePublic(_Out):
+class StatePublic(OutModel):
     t_s: float
     mode: str = Field(description="The active controller (preset name).")
     law: str
@@ -91,7 +91,7 @@ class StatePublic(_Out):
     estimate: EstimatePublic | None = Field(description="The adaptive law's estimate; null under any other law.")
 
 
-class PresetPublic(_Out):
+class PresetPublic(OutModel):
     name: ControllerName
     law: str
     description: str
@@ -100,7 +100,7 @@ class PresetPublic(_Out):
     units: dict[str, str] = Field(description="Each gain's unit (app/units.py).")
 
 
-class ControllerPublic(_Out):
+class ControllerPublic(OutModel):
     mode: ControllerName
     law: str
     gains: dict[str, GainValue] = Field(description="The active controller's gains.")
@@ -108,17 +108,17 @@ class ControllerPublic(_Out):
     presets: list[PresetPublic]
 
 
-class ModeUpdate(_In):
+class ModeUpdate(InModel):
     mode: ControllerName
 
 
-class GainsUpdate(_In):
+class GainsUpdate(InModel):
     mode: ControllerName
     gains: Gains
     force: StrictBool = Field(False, description=FORCE_DESCRIPTION)
 
 
-class AnalysisRequest(_In):
+class AnalysisRequest(InModel):
     mode: ControllerName
     gains: Gains = Field(default_factory=dict)
     plant: dict[str, Real] = Field(
@@ -128,7 +128,7 @@ class AnalysisRequest(_In):
     )
 
 
-class EstimatePoint(_Out):
+class EstimatePoint(OutModel):
     """The sampled loop with the adaptive law's estimate frozen at one point of its range."""
 
     A_ratio: float = Field(description="The estimate's A r² over the model's.")
@@ -136,7 +136,7 @@ class EstimatePoint(_Out):
     stable: bool
 
 
-class EstimateRange(_Out):
+class EstimateRange(OutModel):
     """Which loop the adaptive law's verdict checks: the cascade with the estimate frozen anywhere in
     its admissible range (a grid over it), the model in force as the plant; stable only if at every point."""
 
@@ -145,7 +145,7 @@ class EstimateRange(_Out):
     points: list[EstimatePoint]
 
 
-class StabilityPublic(_Out):
+class StabilityPublic(OutModel):
     """The verdict on a controller's linear loop (app.analysis): the cascade's Hurwitz minors, or the
     PID's poles and margins, the torque loop's poles; and the loop as sampled (the tick, the
     cascade's outer hold `ratio`, the velocity observer `Tv`). `stable` only when both analyses
@@ -167,7 +167,7 @@ class StabilityPublic(_Out):
     )
 
 
-class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an _Out
+class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an OutModel
     """What `POST /api/analysis` (and `softarm analyze`) report: the model's numbers (eqs. 6–8), the
     tuning rules, and the verdict on the gains (its fields null for a law without a linear loop)."""
 
@@ -184,7 +184,7 @@ class AnalysisPublic(StabilityPublic, Identification):  # StabilityPublic is an 
     damping_min: float | None = None
 
 
-class GateRefusal(_Out):
+class GateRefusal(OutModel):
     """A 409's detail when gains on their way to the loop fail the stability gate."""
 
     message: str
@@ -192,7 +192,7 @@ class GateRefusal(_Out):
     analysis: StabilityPublic | None = Field(description="The verdict; null when the analysis found none.")
 
 
-class AppliedPublic(_Out):
+class AppliedPublic(OutModel):
     applied: bool
     mode: str
     gains: dict[str, GainValue]
@@ -201,13 +201,13 @@ class AppliedPublic(_Out):
     analysis: StabilityPublic | None = Field(None, description="The stability gate's verdict (null: none).")
 
 
-class SetpointUpdate(_In):
+class SetpointUpdate(InModel):
     angle_rad: Real | None = Field(None, ge=-math.pi, le=math.pi, description="Within the joint's limits.")
     torque_nm: Real | None = Field(None, ge=-TAU_LIMIT_MAX_NM, le=TAU_LIMIT_MAX_NM,
                                    description="Within the torque loop's tau_limit (torque mode).")  # fmt: skip
 
 
-class ExperimentPublic(_Out):
+class ExperimentPublic(OutModel):
     run_id: str | None
     active: bool
     status: str
@@ -218,30 +218,30 @@ class ExperimentPublic(_Out):
     progress: float = Field(0.0, description="t_s / duration_s.")
 
 
-class PlantUpdate(_In):
+class PlantUpdate(InModel):
     load_kg: Real | None = Field(None, ge=0.0, le=5.0)
     T_C: Real | None = Field(None, ge=1e-3, le=5.0)
     hysteresis: Real | None = Field(None, ge=0.0, le=5.0)
 
 
-class LeaseCreate(_In):
+class LeaseCreate(InModel):
     holder: str = Field(min_length=1, max_length=64)
     force: StrictBool = False
 
 
-class LeasePublic(_Out):
+class LeasePublic(OutModel):
     lease_id: str
     holder: str
     expires_s: float
 
 
-class LeaseStatus(_Out):
+class LeaseStatus(OutModel):
     held: bool
     holder: str | None = None
     expires_s: float | None = None
 
 
-class SegmentMetrics(_Out):
+class SegmentMetrics(OutModel):
     """One step segment's metrics (app.experiments.metrics); the error keys end in the run's unit."""
 
     model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
@@ -258,7 +258,7 @@ class SegmentMetrics(_Out):
     max_abs_error_nm: float | None = None
 
 
-class RunMetrics(_Out):
+class RunMetrics(OutModel):
     """A run's metrics: the common ones (app.experiments.metrics, errors in rad, or N·m for a
     torque run) and the plan's own (T_T, T_L/T_A/K, K_crit/T_crit and the ZN gains). Null where a
     metric does not apply; a catalog from another version may carry more keys."""
@@ -306,7 +306,7 @@ class RunMetrics(_Out):
     dp_std_kgcm2: float | None = None
 
 
-class RunPublic(_Out):
+class RunPublic(OutModel):
     run_id: str
     started_utc: str
     plan_kind: str
@@ -320,14 +320,14 @@ class RunPublic(_Out):
     meta: dict[str, Any] | None = None
 
 
-class RunSignals(_Out):
+class RunSignals(OutModel):
     run_id: str
     n: int
     decimated: bool
     channels: dict[str, list[float | None]] = Field(description="t_s and the asked channels, equal lengths.")
 
 
-class AuditEntry(_Out):
+class AuditEntry(OutModel):
     id: int
     utc: str
     who: str
@@ -337,7 +337,7 @@ class AuditEntry(_Out):
     detail: str
 
 
-class Ok(_Out):
+class Ok(OutModel):
     ok: bool = True
     detail: str = ""
 
@@ -354,7 +354,7 @@ def _executor(text: str) -> str:
 Executor = Annotated[str, Field(max_length=300), AfterValidator(_executor)]
 
 
-class SweepCreate(_In):
+class SweepCreate(InModel):
     """A sweep: simulated points in a child process, never the live loop, so its gains pass no
     stability gate; every value is bounded all the same (each gain, plant key and count)."""
 
@@ -370,7 +370,7 @@ class SweepCreate(_In):
     executor: Executor = Field("local", description="local (the server's CPUs, never the loop's) or dask://HOST:PORT.")
 
 
-class SweepAxes(_Out):
+class SweepAxes(OutModel):
     """What was swept: the grid texts, or a random sample of that many points in their ranges."""
 
     model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
@@ -380,7 +380,7 @@ class SweepAxes(_Out):
     seed: int = 0
 
 
-class SweepDoc(_Out):
+class SweepDoc(OutModel):
     """A finished sweep's `sweep.json`: what was swept, how, and how long it took."""
 
     model_config = ConfigDict(extra="allow", json_schema_serialization_defaults_required=True)
@@ -396,7 +396,7 @@ class SweepDoc(_Out):
     per_point_ms: float | None = None
 
 
-class SweepAxisPublic(_Out):
+class SweepAxisPublic(OutModel):
     """A key a sweep of the controller can span, with a range to start from (START:STOP:N)."""
 
     key: str
@@ -408,7 +408,7 @@ class SweepAxisPublic(_Out):
     n: int
 
 
-class SweepSummary(_Out):
+class SweepSummary(OutModel):
     """A finished sweep's summary as JSON: its columns, and one row per point."""
 
     sweep_id: str
@@ -416,7 +416,7 @@ class SweepSummary(_Out):
     rows: list[dict[str, float | bool | str | None]]
 
 
-class SweepPublic(_Out):
+class SweepPublic(OutModel):
     sweep_id: str
     status: Literal["running", "completed", "failed"]
     points: int | None = None
@@ -426,7 +426,7 @@ class SweepPublic(_Out):
     spec: SweepDoc | None = None
 
 
-class ErrorPublic(_Out):
+class ErrorPublic(OutModel):
     """Every error: `detail` names the field and what is allowed, or the conflict."""
 
     detail: str | GateRefusal
@@ -447,7 +447,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-class CalibrationSummary(_Out):
+class CalibrationSummary(OutModel):
     """A calibration profile as a listing shows it (GET /api/calibrations)."""
 
     id: str
@@ -460,7 +460,7 @@ class CalibrationSummary(_Out):
     path: str
 
 
-class FitCurvePublic(_Out):
+class FitCurvePublic(OutModel):
     """One run measured against a profile's model (the model driven by the run's recorded Δp
     command), every trace decimated alike to a plot's worth of samples."""
 
@@ -475,7 +475,7 @@ class FitCurvePublic(_Out):
     dp_model_kgcm2: list[float | None]
 
 
-class CalibrationFit(_Out):
+class CalibrationFit(OutModel):
     """A profile's model against each of its runs as they are recorded now (GET /api/calibrations/{id}/fit)."""
 
     profile_id: str
@@ -484,7 +484,7 @@ class CalibrationFit(_Out):
     static_map: dict[str, Any] | None = Field(description="The static characteristic, if the profile has one.")
 
 
-class CalibrationInForce(_Out):
+class CalibrationInForce(OutModel):
     """The controller-side model the control process runs on, and the profile it came from (None:
     the model it started with, the paper's unless `--calibration`)."""
 
@@ -492,14 +492,14 @@ class CalibrationInForce(_Out):
     model: dict[str, float]
 
 
-class CalibrationSet(_In):
+class CalibrationSet(InModel):
     """Put a calibration profile's model in force (null: back to the paper's model)."""
 
     profile_id: str | None = Field(pattern=RUN_ID_PATTERN, description="A profile id (GET /api/calibrations).")
     force: StrictBool = Field(False, description="Apply even when the analysis finds the controllers unstable on it.")
 
 
-class CalibrationSequenceCreate(_In):
+class CalibrationSequenceCreate(InModel):
     """Run the identification sequence live, fit, save a profile (and put it in force with apply)."""
 
     rig: str = Field("rig", pattern=RIG_PATTERN, description="The rig's name in the profile.")
@@ -507,7 +507,7 @@ class CalibrationSequenceCreate(_In):
     quick: StrictBool = Field(False, description="A short sequence (about 20 s of rig time), not the full one (85 s).")
 
 
-class CalibrationJobPublic(_Out):
+class CalibrationJobPublic(OutModel):
     """Where the identification sequence is; at the end the profile and identify's answer, or the error."""
 
     status: Literal["idle", "running", "completed", "failed", "aborted"]
@@ -525,7 +525,7 @@ class CalibrationJobPublic(_Out):
     holder: str | None
 
 
-class QueueEntryPublic(_Out):
+class QueueEntryPublic(OutModel):
     """One run a campaign asked for: where it is in the queue and how it went."""
 
     entry_id: int
@@ -546,7 +546,7 @@ class QueueEntryPublic(_Out):
     finished_utc: str | None
 
 
-class QueuePublic(_Out):
+class QueuePublic(OutModel):
     """The queue: whether it runs, what it waits for, the active entry and what is queued."""
 
     paused: bool
@@ -561,12 +561,12 @@ class QueuePublic(_Out):
     )
 
 
-class CampaignAdded(_Out):
+class CampaignAdded(OutModel):
     campaign_id: str
     entries: list[QueueEntryPublic]
 
 
-class CampaignChecked(_Out):
+class CampaignChecked(OutModel):
     """A campaign the server would queue as it stands (POST /api/queue/check): nothing was queued."""
 
     name: str
@@ -574,18 +574,18 @@ class CampaignChecked(_Out):
     runs: int = Field(description="Entries it would queue (items × repeat).")
 
 
-class CampaignFile(_In):
+class CampaignFile(InModel):
     """A campaign file's text as it was picked (YAML or JSON), parsed and checked by the server."""
 
     text: str = Field(max_length=1_000_000, description="The file's content.")
     filename: str = Field("campaign", max_length=255, description="Its name (in an error, and .json picks JSON).")
 
 
-class QueueMove(_In):
+class QueueMove(InModel):
     index: int = Field(ge=0, le=100_000, strict=True, description="Its place among the queued (0: next).")
 
 
-class CampaignItemSummary(_Out):
+class CampaignItemSummary(OutModel):
     """An item's runs: their statuses, and each headline metric as mean and spread over the completed."""
 
     item: int
@@ -598,7 +598,7 @@ class CampaignItemSummary(_Out):
     )
 
 
-class CampaignSummary(_Out):
+class CampaignSummary(OutModel):
     campaign_id: str
     name: str
     added_utc: str
@@ -607,7 +607,7 @@ class CampaignSummary(_Out):
     items: list[CampaignItemSummary]
 
 
-class CampaignListed(_Out):
+class CampaignListed(OutModel):
     campaign_id: str
     name: str
     added_utc: str

@@ -227,7 +227,7 @@ class RunsCompiled(Protocol):
 @runtime_checkable
 class RunsCompiledLink(Protocol):
     """The driver's read and write are a compiled link (the testbed's datagram socket,
-    drivers/testbed/_link.py): the compiled loop calls it itself. `compiled_link` gives the
+    drivers/testbed/link.py): the compiled loop calls it itself. `compiled_link` gives the
     link's state (None: its I/O is Python after all, e.g. a subclass that overrides read or write);
     `link_fault_kinds` reads each of the link's fault codes (as `fault_kind` reads the last)."""
 

@@ -8,7 +8,7 @@ delay. A loop it calls stable can be unstable as run: an inner integral gain too
 rate term Kd_pos, or one faster than the tick can integrate. So here the plant of eqs. 3–5 (the
 PCU lag and the damped joint; the joint clamped for the torque loop alone, as in Fig. 17) is
 discretised exactly for a command held over one tick, and the controller is the compiled laws'
-arithmetic (app.control._laws), tick by tick, with the reference at rest: the observer, the PID's
+arithmetic (app.control.compiled), tick by tick, with the reference at rest: the observer, the PID's
 filtered derivative on the measurement, the outer PI with its rate term on every ratio-th tick,
 the inner PI on the model's torque or the sensors'. That is linear while no limit is reached.
 The loop is stable iff its map over one period (one tick, or `ratio` ticks for a cascade) has

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from app.campaigns.model import Campaign, CampaignItem
-from app.experiments._sqlite import SqliteStore
+from app.database import SqliteStore
 
 QUEUE_FILENAME = "queue.sqlite"
 SCHEMA_VERSION = 1

@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.control.layout import C, G, M, Y
-from drivers._jit import jit
+from drivers.jit import jit
 
 Vec = npt.NDArray[np.float64]
 

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from app.control.laws import ADAPT_DEFAULTS, LAWS, _Gains
+from app.control.laws import ADAPT_DEFAULTS, LAWS, GainsModel
 from app.control.layout import N_MODEL, Law, M
 from app.errors import field_name, validation_message
 from app.names import PRESET_NAMES, TUNED_PRESETS, check_names
@@ -42,11 +42,11 @@ class ControllerSpec(BaseModel):
     force (the model-based cascades an operator switches to after a calibration)."""
 
     @property
-    def gains_model(self) -> type[_Gains]:
+    def gains_model(self) -> type[GainsModel]:
         """The pydantic model of this preset's gains (its law's)."""
         return LAWS[self.law].gains
 
-    def validated_gains(self) -> _Gains:
+    def validated_gains(self) -> GainsModel:
         return self.gains_model.model_validate(self.gains)
 
 
@@ -149,7 +149,7 @@ check_names(PRESETS, PRESET_NAMES, "presets")
 check_names((n for n, s in PRESETS.items() if s.tuned_against), TUNED_PRESETS, "tuned presets", ordered=False)
 
 
-def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[ControllerSpec, _Gains]:
+def resolve(name: str, overrides: dict[str, Any] | None = None) -> tuple[ControllerSpec, GainsModel]:
     """The preset `name` with gain overrides applied and validated.
 
     Raises ValueError naming the field and what is allowed.

@@ -62,7 +62,7 @@ def gains_from_vector(law: Law, v: npt.NDArray[np.float64]) -> dict[str, float |
     return out
 
 
-class _Gains(BaseModel):
+class GainsModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     def to_vector(self) -> npt.NDArray[np.float64]:
@@ -82,7 +82,7 @@ class _Gains(BaseModel):
         return v
 
 
-class PidGains(_Gains):
+class PidGains(GainsModel):
     """Eq. 9: Δp = K_P e + K_I ∫e + K_D d/dt, derivative on the measurement, filtered."""
 
     Kp: Real = _gain(PAPER.zn_Kp_used.value, P_MAX, "Proportional gain, (kg/cm²)/rad.")
@@ -91,13 +91,13 @@ class PidGains(_Gains):
     Tf: Real = Field(0.005, ge=1e-4, le=1.0, allow_inf_nan=False, description="Derivative filter time constant, s.")
 
 
-class PGains(_Gains):
+class PGains(GainsModel):
     """Proportional position control, Δp = K_P e (the Ziegler–Nichols experiment)."""
 
     Kp: Real = _gain(1.0, P_MAX, "Proportional gain, (kg/cm²)/rad.")
 
 
-class _InnerGains(_Gains):
+class _InnerGains(GainsModel):
     """The inner torque PI (eq. 10), shared by torque mode and the cascades."""
 
     Kp_tau: Real = _gain(PAPER.Kp_tau.value, P_TAU_MAX, "Inner proportional gain, (kg/cm²)/(N·m).")
@@ -143,7 +143,7 @@ class AdaptiveGains(CascadeGains):
                                            "of the model's.")  # fmt: skip
 
 
-class OffGains(_Gains):
+class OffGains(GainsModel):
     """The safe state has no gains."""
 
 
@@ -169,7 +169,7 @@ class LawSpec:
     law: Law
     name: str
     """Its name on the wire (the segment's header, the API, the analysis)."""
-    gains: type[_Gains]
+    gains: type[GainsModel]
     uses_model: bool
     """Its tick reads the controller-side model (eq. 3–5): a new model goes in force only after the
     gate has judged it, and never under it while it runs."""
@@ -190,7 +190,7 @@ class LawSpec:
         return bool(self.gains.model_fields)
 
 
-def _cascade(law: Law, name: str, gains: type[_Gains], analysis: Analysis = "cascade") -> LawSpec:
+def _cascade(law: Law, name: str, gains: type[GainsModel], analysis: Analysis = "cascade") -> LawSpec:
     """A cascade (eq. 10, 11): on the model, with a torque loop, its five PI gains searched."""
     return LawSpec(law, name, gains, uses_model=True, torque_loop=True, analysis=analysis, search=_CASCADE_SEARCH)
 

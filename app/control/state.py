@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from app.control._laws import bumpless
+from app.control.compiled import bumpless
 from app.control.layout import N_CSTATE, N_MEAS, N_REF, C, Law, R, Y
 
 Vec = npt.NDArray[np.float64]

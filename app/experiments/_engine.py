@@ -9,13 +9,13 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from app.control._io import frame_to_meas, open_loop, record_sample
-from app.control._laws import tick
+from app.control.compiled import tick
+from app.control.frames import frame_to_meas, open_loop, record_sample
 from app.control.layout import N_MEAS, C, M
-from drivers._jit import jit
+from drivers.jit import jit
 from drivers.protocol import N_SENSORS
-from drivers.sim._plant import N_NOISE, advance, sense
 from drivers.sim.params import P
+from drivers.sim.plant import N_NOISE, advance, sense
 
 Vec = npt.NDArray[np.float64]
 

@@ -15,7 +15,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from app.experiments._sqlite import SqliteStore
+from app.database import SqliteStore
 
 AUDIT_FILENAME = "audit.sqlite"
 _SCHEMA = """

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app.experiments._sqlite import SqliteStore
+from app.database import SqliteStore
 from app.experiments.runfile import RunMeta, RunStatus
 
 logger = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from app.control.laws import LAWS
 from app.control.layout import N_REF, G, Law, R
-from drivers._jit import jit
+from drivers.jit import jit
 
 
 @enum.unique

@@ -70,7 +70,7 @@ _OPEN_TIMEOUT_S = 2.0
 _T = TypeVar("_T")
 
 
-def _software_version() -> str:
+def current_software_version() -> str:
     """The installed softarm version, or "unknown" when running from an uninstalled tree."""
     try:
         return metadata.version("softarm")
@@ -119,7 +119,7 @@ class RunMeta(BaseModel):
     model: dict[str, Any] = Field(default_factory=dict)
     calibration: str | None = Field(None, description="The calibration profile the run's model came from.")
     seed: int | None = None
-    software_version: str = Field(default_factory=_software_version)
+    software_version: str = Field(default_factory=current_software_version)
     started_utc: str
     duration_s: float = Field(ge=0.0)
     status: RunStatus = "running"

@@ -30,8 +30,8 @@ from app.experiments.program import (
     reference_table,
 )
 from drivers.params import JointParams
-from drivers.sim._plant import new_state
 from drivers.sim.params import P, PlantParams
+from drivers.sim.plant import new_state
 
 log = logging.getLogger(__name__)
 

@@ -25,7 +25,7 @@ from scipy.optimize import least_squares
 
 from app.ident.fit import Estimate, at_bound, estimates, long_run_factor
 from app.ident.signals import RunSignals, smooth
-from drivers._jit import jit
+from drivers.jit import jit
 from drivers.params import JointParams
 
 Vec = npt.NDArray[np.float64]

@@ -17,7 +17,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from app.errors import validation_message
-from app.experiments.runfile import RUN_ID_PATTERN, _software_version, atomic_write_text, new_run_id, utc_now_iso
+from app.experiments.runfile import RUN_ID_PATTERN, atomic_write_text, current_software_version, new_run_id, utc_now_iso
 from drivers.params import JointParams
 
 log = logging.getLogger(__name__)
@@ -46,7 +46,7 @@ class CalibrationProfile(BaseModel):
     id: str = Field(pattern=RUN_ID_PATTERN)
     rig: str = Field(DEFAULT_RIG, pattern=RIG_PATTERN, description="The rig's name (letters, digits, . _ -).")
     created_utc: str
-    software_version: str = Field(default_factory=_software_version)
+    software_version: str = Field(default_factory=current_software_version)
     model: JointParams = Field(description="The controller-side model this profile puts in force.")
     params: dict[str, ProfileParam]
     runs: list[str]

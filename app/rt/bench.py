@@ -243,7 +243,7 @@ def bench_loop(
         "driver": driver,
         "controller": controller,
         "moving": moving,
-        "plans_run": loop.plan_seq,
+        "plans_run": loop.runs.plan_seq,
         "trip": loop.fault_name(),
     }
     if loop.caps.compiled_link is not None:  # steady state's round trips, by the kernel's receive stamps

@@ -11,12 +11,12 @@ import enum
 import numpy as np
 import numpy.typing as npt
 
-from app.control._io import frame_to_meas, open_loop, record_sample
-from app.control._laws import tick
+from app.control.compiled import tick
+from app.control.frames import frame_to_meas, open_loop, record_sample
 from app.control.layout import N_REF, C, M
 from app.experiments.program import OUT_DP, Prog, is_open_loop, reference_at
 from app.rt.safety import supervise
-from drivers._jit import jit
+from drivers.jit import jit
 from drivers.protocol import Status
 
 Vec = npt.NDArray[np.float64]

@@ -6,7 +6,7 @@ command in the mailbox, a plan's event (its end, a trip during it, its load), a 
 supervisor's death (both seen from compiled code: the wake-up byte Python's C signal handler
 writes, getppid) and, faster than real time, a recorder fallen behind. Idle, the loop never
 enters the interpreter.
-`run_link` is the same loop over the testbed's datagram link (drivers.testbed._link: send,
+`run_link` is the same loop over the testbed's datagram link (drivers.testbed.link: send,
 recvmsg with the kernel's stamps, the sequence and round-trip books, all compiled code).
 Drivers whose I/O is Python (the mock, a subclass overriding read or write) run the same pieces
 one call each per tick from `ControlLoop._run_python`: their read, `rt_tick`, their write,
@@ -28,12 +28,12 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from app.control._laws import trip
+from app.control.compiled import trip
 from app.control.layout import C, Fault, Law
 from app.experiments.program import Prog
 from app.rt import shm
 from app.rt.core import PL, rt_tick
-from app.rt.ring import (
+from app.rt.shm.ring import (
     CMD_TAIL_WORD,
     HEAD_WORD,
     HEARTBEAT_NS_WORD,
@@ -43,11 +43,11 @@ from app.rt.ring import (
     write_record,
 )
 from app.rt.timing import T_MAX, new_histogram, percentile, record, record_tick
-from drivers._jit import jit
-from drivers._native import monotonic_ns, orphaned, signalled, wait_until
+from drivers.jit import jit
+from drivers.native import monotonic_ns, orphaned, signalled, wait_until
 from drivers.protocol import Status
-from drivers.sim._plant import N_NOISE, advance, sense
-from drivers.testbed._link import LK, Link, link_read, link_write
+from drivers.sim.plant import N_NOISE, advance, sense
+from drivers.testbed.link import LK, Link, link_read, link_write
 
 Vec = npt.NDArray[np.float64]
 IVec = npt.NDArray[np.int64]
@@ -408,7 +408,7 @@ def finish_tick(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
 def run_sim(li: IVec, lf: Vec, tv: Tick, x: Vec, pp: Vec, noise: Vec, rng: np.random.Generator, seg: Seg) -> int:
     """Tick the simulated joint until an event needs Python; returns the events (Ev).
 
-    The simulator's read and write are its compiled plant (drivers.sim._plant), as SimHardware
+    The simulator's read and write are its compiled plant (drivers.sim.plant), as SimHardware
     calls them: noise drawn in blocks from the driver's generator (the same stream), the plant
     advanced by exactly the tick's period with the command held.
     """
@@ -449,7 +449,7 @@ def _latch_link_fault(li: IVec, cs: Vec, link: Link) -> None:
 def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg) -> int:
     """Tick the joint over the testbed's link until an event needs Python; returns the events (Ev).
 
-    The link's read and write are drivers.testbed._link's, as TestbedHardware calls them; a read's
+    The link's read and write are drivers.testbed.link's, as TestbedHardware calls them; a read's
     ERROR trips with link_trips[its LinkFault] (the loop's reading of each fault), a write's with
     a driver fault. The statistics carry the link's counters, as Python's publication does.
     """

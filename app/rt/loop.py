@@ -22,37 +22,36 @@ import math
 import os
 import signal
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from app.channels import N_CHANNELS, TICK_HZ
-from app.control._laws import bumpless, reset_fault, trip
+from app.control.compiled import bumpless, reset_fault, trip
 from app.control.gains import PRESETS, model_vector, resolve
 from app.control.laws import LAW_NAMES, LAWS
-from app.control.layout import FAULT_NAMES, N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
+from app.control.layout import FAULT_NAMES, N_MEAS, N_REF, C, Fault, Law, M, R, Y
 from app.control.state import new_cstate
 from app.experiments.program import (
     MAX_LOAD_KG,
-    MAX_STEPS,
     N_PROGRAM_OUT,
     PROGRAM_LEN,
     Prog,
     ProgKind,
-    angle_extent_rad,
     apply_plan_gains,
     plan_law,
     reference_at,
 )
+from app.names import PRESET_NAMES
 from app.rt import fastloop, lifeline, locks, shm, trips
-from app.rt.commands import REASON_TEXT, Cmd, Reason, apply_gains, gains_ok
+from app.rt.commands import REASON_TEXT, Reason, apply_gains
 from app.rt.core import PL, new_plan_state, rt_tick
+from app.rt.dispatch import handle_commands
 from app.rt.fastloop import LF, LI, Ev
+from app.rt.runbook import RunBook
 from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
-from drivers._native import orphaned, signalled
-from drivers._words import VectorWord
+from drivers.native import orphaned, signalled
 from drivers.params import JointParams
 from drivers.protocol import (
     FaultKind,
@@ -64,13 +63,12 @@ from drivers.protocol import (
     new_sensor_frame,
 )
 from drivers.realtime import RealtimeSetup, logs_off_the_clock, setup_realtime, spin_us
-from drivers.testbed._link import Link, new_link
+from drivers.testbed.link import Link, new_link
+from drivers.words import VectorWord
 
 log = logging.getLogger(__name__)
 
-PRESET_NAMES: tuple[str, ...] = tuple(PRESETS)
 _ERROR = int(Status.ERROR)  # the tick compares a plain int: an IntEnum lookup costs ~0.07 µs
-_PROG_KINDS = frozenset(float(k) for k in ProgKind)
 
 # How a driver's ERROR trips the controller: a link that timed out is a sensor timeout.
 TRIP_FOR: dict[FaultKind, Fault] = {
@@ -159,18 +157,8 @@ class ControlLoop:
         self.hist_publish = self.hists[fastloop.H_PUBLISH]
         self.hist_service = self.hists[fastloop.H_SERVICE]
         self.hist_rtt = self.hists[fastloop.H_RTT]
-        self.plan_seq = 0
-        self.plan_status = shm.PlanStatus.IDLE
-        self.plan_start_index = -1
-        self.plan_end_index = -1
-        self.recording = False
-        self.record_seq = 0
-        self.record_start_index = -1
-        self.record_end_index = -1
+        self.runs = RunBook()  # the plan's and the recording's runs (app.rt.runbook)
         self.load_kg = 0.0
-        self.run_seq = 0
-        self.plan_run = 0
-        self.record_run = 0
         self.rt = RealtimeSetup()
         self._stop = False
         self.rig = rig  # the device this loop drives (app.rt.locks.rig_of), held for its lifetime
@@ -264,7 +252,7 @@ class ControlLoop:
         self.publish_plant()
         self.publish_model()
         self.publish_gains()
-        self._publish_state(0.0)
+        self.publish_state(0.0)
 
     def _bring_up(self) -> None:
         """Configure and activate the driver, back to back, right before the first tick (see open).
@@ -378,16 +366,11 @@ class ControlLoop:
                 writer.beat(time.monotonic_ns())
             t += self.dt
         if writer is not None:
-            end = writer.head
-            for run in aborted:
-                writer.end_run(run, end, shm.RunStatus.ABORTED)
-            if aborted:  # what the state publishes: where the stopped runs ended
-                self.plan_end_index = end if self.plan_run in aborted else self.plan_end_index
-                self.record_end_index = end if self.record_run in aborted else self.record_end_index
+            self.runs.end_aborted(writer, aborted)
         if self._configured:  # activated, or configured and then refused: the device is released either way
             self.hw.deactivate()
         if self.writer is not None:
-            self._publish_state(t)
+            self.publish_state(t)
             self.writer.close(unlink=True)
             self.writer = None
 
@@ -398,12 +381,12 @@ class ControlLoop:
         aborted: list[int] = []
         if self.plan[PL.ACTIVE] != 0.0:
             done = self.plan[PL.DONE] != 0.0
-            self._finish_plan(shm.PlanStatus.COMPLETED if done else shm.PlanStatus.ABORTED, end_run=done)
+            self.finish_plan(shm.PlanStatus.COMPLETED if done else shm.PlanStatus.ABORTED, end_run=done)
             if not done:
-                aborted.append(self.plan_run)
-        if self.recording:
-            self.recording = False
-            aborted.append(self.record_run)
+                aborted.append(self.runs.plan_run)
+        recording = self.runs.stop_recording()
+        if recording is not None:
+            aborted.append(recording)
         return aborted
 
     # -- the loop ------------------------------------------------------------------------
@@ -550,11 +533,11 @@ class ControlLoop:
             self.li[LI.SERVICED] = 1  # this time is the loop's service (published apart from compute)
         t = (self.ticks - 1) * self.dt  # the tick just run
         if ev & Ev.COMMAND:
-            self._handle_commands(t)
+            handle_commands(self, t)
         if ev & Ev.PLAN:
             self._plan_events()
         if ev & (Ev.COMMAND | Ev.PLAN):
-            self._publish_state(t)
+            self.publish_state(t)
         if ev & Ev.RECORDER:
             assert self.writer is not None
             self._wait_for_recorder(self.writer, self.writer.capacity // 2)
@@ -570,12 +553,12 @@ class ControlLoop:
         """The plan's time is up, it tripped, or its load is due (what tick_end flagged)."""
         plan, cs = self.plan, self.cs
         if plan[PL.DONE] != 0.0 and plan[PL.ACTIVE] != 0.0:
-            self._finish_plan(shm.PlanStatus.COMPLETED)
+            self.finish_plan(shm.PlanStatus.COMPLETED)
         if plan[PL.ACTIVE] != 0.0 and cs[C.FAULT] != 0.0:
-            self._finish_plan(shm.PlanStatus.ABORTED)
+            self.finish_plan(shm.PlanStatus.ABORTED)
         due = self._load_due
         if due is not None and plan[PL.T] >= due[1]:
-            self._load(due[0])
+            self.attach_load(due[0])
             self._load_due = None
 
     def _wait_for_recorder(self, writer: shm.SegmentWriter, half_ring: int) -> None:
@@ -607,7 +590,7 @@ class ControlLoop:
                 self.li[LI.STALE_CURSOR] = cursor
                 return
             if int(header[tail]) > self.cmd_done:  # served between the same two ticks as the wait
-                self._handle_commands((self.ticks - 1) * self.dt)
+                handle_commands(self, (self.ticks - 1) * self.dt)
             time.sleep(0.0005)
 
     def _one_tick(self, t: float) -> None:
@@ -675,29 +658,20 @@ class ControlLoop:
 
     # -- publication ---------------------------------------------------------------------
 
-    def _publish_state(self, t: float) -> None:
+    def publish_state(self, t: float) -> None:
         """The state record: Python's fields here, the tick's own (fastloop.STATE_DYNAMIC) by the
         compiled code, which also republishes it at 200 Hz from this buffer."""
         assert self.writer is not None
         v = self._state_buf
         st = shm.ST
+        self.runs.publish(v)
         v[st["controller"]] = self.controller
-        v[st["plan_seq"]] = self.plan_seq
-        v[st["plan_status"]] = self.plan_status
-        v[st["plan_start_index"]] = self.plan_start_index
-        v[st["plan_end_index"]] = self.plan_end_index
-        v[st["recording"]] = float(self.recording)
-        v[st["record_seq"]] = self.record_seq
-        v[st["record_start_index"]] = self.record_start_index
-        v[st["record_end_index"]] = self.record_end_index
-        v[st["run_seq"]] = self.run_seq
         v[st["load_kg"]] = self.load_kg
         v[st["cmd_done"]] = self.cmd_done
         v[st["speed"]] = self.speed
         v[st["simulated"]] = float(self.hw.simulated)
         v[st["dp_max_kgcm2"]] = self.model.dp_max
         v[st["angle_limit_rad"]] = self.m[M.PHIMAX]
-        v[st["plan_run"]] = self.plan_run
         fastloop.publish_state(self.writer.state, v, t, self.cs, self.ref, self.plan, self.prog)
 
     def _publish_stats(self) -> None:
@@ -718,43 +692,46 @@ class ControlLoop:
             v[ss["driver_misses"]] = c.no_data_reads
         fastloop.publish_stats(self.writer.stats, v, self.li, self.hists)
 
-    # -- commands ------------------------------------------------------------------------
+    # -- what commands change (app.rt.dispatch takes the mailbox and calls these) ---------------
 
-    def _handle_commands(self, t: float) -> None:
-        assert self.writer is not None
-        w = self.writer
-        tail = int(w.header[shm.HeaderWord.CMD_TAIL])
-        while self.cmd_done < tail:
-            n = self.cmd_done + 1
-            slot = n % shm.MAILBOX_SLOTS
-            row = w.mailbox[slot]
-            if int(row[shm.MailWord.SEQ]) != n:
-                break  # the client is still writing it: next tick
-            kind = int(row[shm.MailWord.KIND])
-            try:
-                reason = self._apply(kind, row, slot, t)
-            except Exception:  # a command must never take the loop down
-                log.exception("command %d failed", n)
-                reason = Reason.INVALID_VALUE
-            # State and gains first, the acknowledgement last: a client that sees the answer
-            # reads a state that already includes what it answers (a reset, a switch).
-            self.cmd_done = n
-            if kind in (Cmd.CONTROLLER, Cmd.GAINS, Cmd.PLAN, Cmd.RESET):
-                self.publish_gains()
-            self._publish_state(t)
-            ack = w.acks[slot]
-            ack[shm.AckWord.STATUS] = float(shm.AckStatus.APPLIED if reason == Reason.NONE else shm.AckStatus.REFUSED)
-            ack[shm.AckWord.REASON] = float(reason)
-            ack[shm.AckWord.T_S] = t
-            ack[shm.AckWord.WALL_NS] = time.time_ns()
-            ack[shm.AckWord.SEQ] = n
+    @property
+    def plan_running(self) -> bool:
+        return self.plan[PL.ACTIVE] != 0.0
 
-    def _begin_run(self, kind: shm.RunKind, slot: int) -> int:
-        """Enter a run (its metadata is the command's text) in the segment's runs table."""
+    @property
+    def tripped(self) -> bool:
+        return self.cs[C.FAULT] != 0.0
+
+    def trip(self, fault: Fault, t: float) -> None:
+        """Latch a trip (the safe state until a reset)."""
+        trip(self.cs, int(fault), t)
+
+    def reset_trip(self) -> None:
+        """Clear the latched trip: the supervisor afresh, the controller off, holding where the joint is."""
+        reset_fault(self.cs)
+        self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
+        self.li[LI.TRIP_LINK_FAULT] = 0
+        self._latched_detail = None
+        reset_supervisor(self.sup)
+        self.controller = PRESET_NAMES.index("off")
+        self._hold_here()
+
+    def hold(self, angle_rad: float) -> None:
+        """A new set-point: hold this angle (no torque reference)."""
+        self.ref[:] = 0.0
+        self.ref[R.ANGLE] = angle_rad
+
+    def _hold_here(self) -> None:
+        """Hold where the joint is (0 while it reads no angle)."""
+        self.hold(self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0)
+
+    def set_torque_reference(self, torque_nm: float) -> None:
+        self.ref[R.TORQUE] = torque_nm
+
+    def record(self, on: bool, slot: int) -> None:
+        """Start or stop a free recording (its metadata: the slot's text)."""
         assert self.writer is not None
-        self.run_seq += 1
-        self.writer.begin_run(self.run_seq, kind, self.writer.head, self._text(slot), self.controller, self.g)
-        return self.run_seq
+        self.runs.record(self.writer, on, self._text(slot), self.controller, self.g)
 
     def publish_gains(self) -> None:
         """Every preset's gains and the active ones, for readers (the API's GET /api/controller)."""
@@ -782,7 +759,7 @@ class ControlLoop:
         doc = {"model": self.model.model_dump(), "calibration": self.calibration}
         self.writer.write_doc(shm.DOC_MODEL, json.dumps(doc).encode())
 
-    def _set_model(self, slot: int) -> Reason:
+    def set_model(self, slot: int) -> Reason:
         """Put a controller-side model in force (a calibration profile's): while no plan runs and the
         active law does not run on the model, and with this rig's geometry (its joint limits)."""
         assert self.writer is not None
@@ -807,95 +784,7 @@ class ControlLoop:
         self.publish_model()
         return Reason.NONE
 
-    def _apply(self, kind: int, row: np.ndarray, slot: int, t: float) -> Reason:
-        """One mailbox command by its rule (_RULES): a preset's index and gains checked, then
-        refused while tripped or while a plan runs unless the rule takes it then, then its handler."""
-        rule = _RULES.get(kind)
-        if rule is None:
-            return Reason.UNKNOWN_COMMAND
-        a = row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS]
-        payload = row[shm.MailWord.PAYLOAD :]
-        running = self.plan[PL.ACTIVE] != 0.0
-        mail = _Mail(a, payload, slot, t, -1, running)
-        if rule.preset:
-            idx = int(a[0]) if math.isfinite(a[0]) else -1
-            if not 0 <= idx < len(PRESET_NAMES):
-                return Reason.UNKNOWN_CONTROLLER
-            if not gains_ok(payload[PROGRAM_LEN:] if kind == Cmd.PLAN else payload):
-                return Reason.INVALID_VALUE
-            mail = mail._replace(idx=idx)
-        if not rule.when_tripped and self.cs[C.FAULT] != 0.0:
-            return Reason.TRIPPED
-        if not rule.while_running and running:
-            return Reason.PLAN_RUNNING
-        return rule.handler(self, mail)
-
-    def _on_estop(self, mail: _Mail) -> Reason:
-        trip(self.cs, int(Fault.ESTOP), mail.t)
-        if mail.running:
-            self._finish_plan(shm.PlanStatus.ABORTED)
-        return Reason.NONE
-
-    def _on_reset(self, mail: _Mail) -> Reason:
-        reset_fault(self.cs)
-        self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
-        self.li[LI.TRIP_LINK_FAULT] = 0
-        self._latched_detail = None
-        reset_supervisor(self.sup)
-        self.controller = PRESET_NAMES.index("off")
-        self.ref[:] = 0.0
-        self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
-        return Reason.NONE
-
-    def _on_record(self, mail: _Mail) -> Reason:
-        return self._record(bool(mail.a[0]), mail.slot)
-
-    def _on_abort(self, mail: _Mail) -> Reason:
-        if not mail.running:
-            return Reason.NO_PLAN
-        self._finish_plan(shm.PlanStatus.ABORTED)
-        return Reason.NONE
-
-    def _on_gains(self, mail: _Mail) -> Reason:
-        apply_gains(self.gains[PRESET_NAMES[mail.idx]], mail.payload)
-        if mail.idx == self.controller:
-            self._switch(mail.idx, None)
-        return Reason.NONE
-
-    def _on_model(self, mail: _Mail) -> Reason:
-        return self._set_model(mail.slot)
-
-    def _on_controller(self, mail: _Mail) -> Reason:
-        self._switch(mail.idx, mail.payload)
-        return Reason.NONE
-
-    def _on_setpoint(self, mail: _Mail) -> Reason:
-        angle = mail.a[0]
-        if not math.isfinite(angle):
-            return Reason.INVALID_VALUE
-        if abs(angle) > self.m[M.PHIMAX]:
-            return Reason.OUT_OF_LIMITS
-        self.ref[:] = 0.0
-        self.ref[R.ANGLE] = angle
-        return Reason.NONE
-
-    def _on_torque(self, mail: _Mail) -> Reason:
-        torque = mail.a[0]
-        if not math.isfinite(torque) or abs(torque) > self.g[G.TAU_LIMIT]:
-            return Reason.INVALID_VALUE
-        self.ref[R.TORQUE] = torque
-        return Reason.NONE
-
-    def _on_load(self, mail: _Mail) -> Reason:
-        return self._load(mail.a[0])
-
-    def _on_plant(self, mail: _Mail) -> Reason:
-        return self._plant(mail.a[0], mail.a[1])
-
-    def _on_plan(self, mail: _Mail) -> Reason:
-        return self._start_plan(mail.idx, mail.payload, mail.slot, mail.t)
-
-    def _switch(self, idx: int, payload: np.ndarray | None) -> None:
+    def switch(self, idx: int, payload: np.ndarray | None) -> None:
         """Bumpless switch (or retune) to preset idx, optionally with gain overrides."""
         name = PRESET_NAMES[idx]
         g = self.gains[name].copy()
@@ -903,12 +792,12 @@ class ControlLoop:
             apply_gains(g, payload)
         self.g[:] = g
         if self.cs[C.LAW] == Law.OFF:  # taking over from the safe state: hold where it is
-            self.ref[:] = 0.0
-            self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
+            self._hold_here()
         bumpless(self.cs, int(PRESETS[name].law), self.g, self.m, self.y, self.ref)
         self.controller = idx
 
-    def _load(self, mass_kg: float) -> Reason:
+    def attach_load(self, mass_kg: float) -> Reason:
+        """Hang a load on the simulated joint (0: none)."""
         load = self.caps.load
         if load is None:
             return Reason.NOT_SIMULATOR
@@ -919,7 +808,8 @@ class ControlLoop:
         self._read_inertia()
         return Reason.NONE
 
-    def _plant(self, t_c: float, hysteresis: float) -> Reason:
+    def change_plant(self, t_c: float, hysteresis: float) -> Reason:
+        """Change the simulated plant's PCU time constant and hysteresis (NaN: unchanged)."""
         params = self.caps.params
         if params is None:
             return Reason.NOT_SIMULATOR
@@ -936,45 +826,10 @@ class ControlLoop:
         self.publish_plant()
         return Reason.NONE
 
-    def _record(self, on: bool, slot: int) -> Reason:
+    def start_plan(self, idx: int, prog: np.ndarray, overrides: np.ndarray, slot: int, t: float) -> Reason:
+        """Run a checked program (app.rt.dispatch.program_reason) with preset idx and its gain
+        overrides: plan time 0 is the next tick, bumpless, its run entered."""
         assert self.writer is not None
-        if on and not self.recording:
-            self.recording = True
-            self.record_seq += 1
-            self.record_start_index = self.writer.head
-            self.record_end_index = -1
-            self.record_run = self._begin_run(shm.RunKind.FREE, slot)
-        elif not on and self.recording:
-            self.recording = False
-            self.record_end_index = self.writer.head
-            self.writer.end_run(self.record_run, self.writer.head, shm.RunStatus.COMPLETED)
-        return Reason.NONE
-
-    def _program_reason(self, prog: np.ndarray) -> Reason:
-        """Why a plan's program cannot run here (Reason.NONE if it can), checked once at its start.
-
-        Finite and well formed (the compiled code indexes by its step count), its reference
-        within this rig's joint limits, and the driver features it needs present.
-        """
-        finite = np.isfinite(prog)
-        finite[Prog.CLAMP] = not math.isinf(prog[Prog.CLAMP])  # NaN: the joint free
-        n_steps, load_kg = prog[Prog.NSTEPS], prog[Prog.LOAD_KG]
-        if not finite.all() or prog[Prog.DURATION] <= 0.0 or prog[Prog.KIND] not in _PROG_KINDS:
-            return Reason.INVALID_VALUE
-        if n_steps != int(n_steps) or not 0 <= n_steps <= MAX_STEPS or not 0.0 <= load_kg <= MAX_LOAD_KG:
-            return Reason.INVALID_VALUE
-        if angle_extent_rad(prog) > self.m[M.PHIMAX]:
-            return Reason.OUT_OF_LIMITS
-        if (math.isfinite(prog[Prog.CLAMP]) and self.caps.clamp is None) or (load_kg > 0.0 and self.caps.load is None):
-            return Reason.NOT_SIMULATOR
-        return Reason.NONE
-
-    def _start_plan(self, idx: int, payload: np.ndarray, slot: int, t: float) -> Reason:
-        assert self.writer is not None
-        prog = payload[:PROGRAM_LEN]
-        reason = self._program_reason(prog)
-        if reason != Reason.NONE:
-            return reason
         name = PRESET_NAMES[idx]
         try:
             run_law, sensors = plan_law(prog, PRESETS[name].law)
@@ -986,7 +841,7 @@ class ControlLoop:
             clamp.clamp(float(prog[Prog.CLAMP]))
             self.supcfg[Q.CLAMPED] = 1.0
         g = self.gains[name].copy()
-        apply_gains(g, payload[PROGRAM_LEN:])
+        apply_gains(g, overrides)
         apply_plan_gains(prog, g, sensors)
         self.g[:] = g
         self.plan[:] = 0.0
@@ -996,20 +851,16 @@ class ControlLoop:
         self.ref[:] = self.prog_out[:N_REF]
         bumpless(self.cs, int(run_law), self.g, self.m, self.y, self.ref)
         self.controller = idx
-        self.plan_seq += 1
-        self.plan_status = shm.PlanStatus.RUNNING
-        self.plan_start_index = self.writer.head
-        self.plan_end_index = -1
-        self.plan_run = self._begin_run(shm.RunKind.PLAN, slot)
+        self.runs.start_plan(self.writer, self._text(slot), self.controller, self.g)
         load_kg, load_at = float(prog[Prog.LOAD_KG]), float(prog[Prog.LOAD_AT])
         self._load_due = None
         if load_kg > 0.0 and load_at <= 0.0:
-            self._load(load_kg)
+            self.attach_load(load_kg)
         elif load_kg > 0.0:
             self._load_due = (load_kg, load_at)
         return Reason.NONE
 
-    def _finish_plan(self, status: shm.PlanStatus, end_run: bool = True) -> None:
+    def finish_plan(self, status: shm.PlanStatus, end_run: bool = True) -> None:
         """End the plan: undo its clamp and load, hold a safe reference, restore the preset's gains.
 
         end_run=False leaves its run open (close() ends it after the safe-stop ramp).
@@ -1017,71 +868,21 @@ class ControlLoop:
         assert self.writer is not None
         self.plan[PL.ACTIVE] = 0.0
         self.plan[PL.DONE] = 0.0
-        self.plan_status = status
-        # A completed plan's last sample is the one before this tick's (ticks run for its duration).
-        completed = status == shm.PlanStatus.COMPLETED
-        self.plan_end_index = self.writer.head - (1 if completed else 0)
-        run_status = shm.RunStatus.COMPLETED if completed else shm.RunStatus.ABORTED
-        if end_run:
-            self.writer.end_run(self.plan_run, self.plan_end_index, run_status)
+        self.runs.end_plan(self.writer, status, end_run)
         self._load_due = None
         if np.isfinite(self.prog[Prog.CLAMP]) and self.caps.clamp is not None:
             self.caps.clamp.clamp(None)
             self.supcfg[Q.CLAMPED] = 0.0
         if self.load_kg > 0.0 and self.prog[Prog.LOAD_KG] > 0.0:
-            self._load(0.0)
+            self.attach_load(0.0)
         # A completed step plan holds its last target; anything else holds where the joint is.
-        if completed and self.prog[Prog.KIND] == ProgKind.ANGLE_STEPS:
+        if status == shm.PlanStatus.COMPLETED and self.prog[Prog.KIND] == ProgKind.ANGLE_STEPS:
             self.ref[1:] = 0.0
         else:
-            self.ref[:] = 0.0
-            self.ref[R.ANGLE] = self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0
+            self._hold_here()
         if self.cs[C.FAULT] == 0.0:
-            self._switch(self.controller, None)
+            self.switch(self.controller, None)
         self.publish_gains()
 
 
 __all__ = ["ControlLoop", "DriverError"]
-
-
-class _Mail(NamedTuple):
-    """A mailbox command as its handler takes it."""
-
-    a: np.ndarray  # its scalar arguments
-    payload: np.ndarray  # its gains, or a plan's program and gains
-    slot: int  # its mailbox slot (a text: a run's metadata, a model)
-    t: float  # the loop's time, s
-    idx: int  # the preset it names (-1: none)
-    running: bool  # whether a plan runs
-
-
-@dataclass(frozen=True)
-class _Rule:
-    """How the loop takes a command: its handler, and whether it is taken while the rig is tripped
-    or while a plan runs (else refused, TRIPPED or PLAN_RUNNING); `preset`: its first argument is a
-    preset's index and its payload carries gains, both checked first."""
-
-    handler: Callable[[ControlLoop, _Mail], Reason]
-    when_tripped: bool
-    while_running: bool
-    preset: bool = False
-
-
-_RULES: dict[int, _Rule] = {
-    # The safe side is always taken: an e-stop, a reset, the recorder's flag, an abort.
-    Cmd.ESTOP: _Rule(ControlLoop._on_estop, when_tripped=True, while_running=True),
-    Cmd.RESET: _Rule(ControlLoop._on_reset, when_tripped=True, while_running=True),
-    Cmd.RECORD: _Rule(ControlLoop._on_record, when_tripped=True, while_running=True),
-    Cmd.ABORT: _Rule(ControlLoop._on_abort, when_tripped=True, while_running=True),
-    # Gains and a model may be set while tripped (they move nothing), never under a plan.
-    Cmd.GAINS: _Rule(ControlLoop._on_gains, when_tripped=True, while_running=False, preset=True),
-    Cmd.MODEL: _Rule(ControlLoop._on_model, when_tripped=True, while_running=False),
-    # What moves the rig: refused while tripped or while a plan runs.
-    Cmd.CONTROLLER: _Rule(ControlLoop._on_controller, when_tripped=False, while_running=False, preset=True),
-    Cmd.SETPOINT: _Rule(ControlLoop._on_setpoint, when_tripped=False, while_running=False),
-    Cmd.TORQUE: _Rule(ControlLoop._on_torque, when_tripped=False, while_running=False),
-    Cmd.LOAD: _Rule(ControlLoop._on_load, when_tripped=False, while_running=False),
-    Cmd.PLANT: _Rule(ControlLoop._on_plant, when_tripped=False, while_running=False),
-    Cmd.PLAN: _Rule(ControlLoop._on_plan, when_tripped=False, while_running=False, preset=True),
-}
-"""Every mailbox command's rule: the loop's dispatch (an unknown kind is UNKNOWN_COMMAND)."""

@@ -33,7 +33,7 @@ from typing import Any
 from app.errors import UsageError
 from app.rt import lifeline, locks, shm
 from app.settings import Settings, load_settings
-from drivers._process import terminate
+from drivers.process import terminate
 from drivers.realtime import housekeeping_cpus, pin
 
 log = logging.getLogger(__name__)

@@ -15,9 +15,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from app.control._laws import trip
+from app.control.compiled import trip
 from app.control.layout import Fault, Y
-from drivers._jit import jit
+from drivers.jit import jit
 from drivers.params import JointParams
 from drivers.protocol import Status
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from drivers._jit import jit
+from drivers.jit import jit
 
 N_BINS = 1000
 RATIO = 1.02

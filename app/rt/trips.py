@@ -3,7 +3,7 @@
 The loop describes each trip once, at its next 10 Hz service, and publishes it (shm.DOC_TRIP)
 beside the fault code and time the compiled tick latched: the state, the events, the audit, the
 logs and every refusal "tripped" then say the same thing. The thresholds are the supervisor's
-and the tick's own (app/rt/safety.py, app/control/_laws.py), read from the vectors they check.
+and the tick's own (app/rt/safety.py, app/control/compiled.py), read from the vectors they check.
 """
 
 from __future__ import annotations

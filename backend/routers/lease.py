@@ -6,13 +6,13 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException
 
-from backend.deps import ServicesDep, TokenDep, _lease_header
+from backend.deps import ServicesDep, TokenDep, lease_header
 from backend.lease import LeaseHeldError
 from backend.queue import HOLDER as QUEUE_HOLDER
 from backend.schemas import ERRORS, LeaseCreate, LeasePublic, LeaseStatus, Ok
 
 router = APIRouter(prefix="/api/lease", tags=["lease"], responses=ERRORS)
-LeaseHeader = Annotated[str | None, Depends(_lease_header)]
+LeaseHeader = Annotated[str | None, Depends(lease_header)]
 
 
 @router.get("")

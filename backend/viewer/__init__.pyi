@@ -6,6 +6,7 @@ Importing the package imports nothing else (not viser, not numpy: the CLI takes 
 options from `_args` while it parses): every name loads on first use.
 """
 
+from ._args import add_viewer_arguments
 from ._estop import EstopResult, send_estop
 from ._geometry import (
     MusclePose,
@@ -22,7 +23,7 @@ from ._geometry import (
     yaw_of,
     yaw_wxyz,
 )
-from ._main import PortBusyError, build_parser, main, run_viewer
+from ._main import PortBusyError, build_parser, main, run_args, run_viewer
 from ._source import SegmentSource, Snapshot
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "SegmentSource",
     "Snapshot",
     "TestbedGeometry",
+    "add_viewer_arguments",
     "build_parser",
     "contraction",
     "main",
@@ -41,6 +43,7 @@ __all__ = [
     "muscle_lengths_m",
     "pressure_color",
     "readout",
+    "run_args",
     "run_viewer",
     "scene_pose",
     "send_estop",

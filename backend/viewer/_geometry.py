@@ -9,7 +9,7 @@ The two muscles lie side by side along −x behind the chain wheel, anchored to 
 x = anchor_x_m; a chain from each muscle's free end wraps round the wheel's far side. A
 counter-clockwise turn pays chain out on the +y side and takes it in on the −y side, so
 muscle 1 (at −y) lengthens, l₁ = l₀ + rφ, and muscle 2 (at +y) shortens, l₂ = l₀ − rφ, as
-in drivers/sim/_plant.py; its pull then gives τ = (F₂ − F₁) r about +z (section 3).
+in drivers/sim/plant.py; its pull then gives τ = (F₂ − F₁) r about +z (section 3).
 """
 
 from __future__ import annotations

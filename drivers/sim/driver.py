@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from drivers.protocol import CompiledPlant, SensorFrame, Status
-from drivers.sim import _plant
+from drivers.sim import plant as _plant
 from drivers.sim.params import P, PlantParams
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,7 @@ One COMMAND datagram per write(), a stream of SENSOR datagrams drained by read()
 in drivers/testbed/protocol.py, behaviour in docs/testbed-protocol.md). The socket is
 non-blocking and every buffer is preallocated, so a tick costs a send, a few receives and
 the unpacking of what arrived; the real-time loop never waits on the network. That per-tick
-work is compiled (drivers/testbed/_link.py): read() and write() call it, and so does the
+work is compiled (drivers/testbed/link.py): read() and write() call it, and so does the
 compiled real-time loop, without the interpreter (`compiled_link`).
 """
 
@@ -22,12 +22,12 @@ from types import TracebackType
 import numpy as np
 import numpy.typing as npt
 
-from drivers._native import SO_TIMESTAMPNS
-from drivers._words import VectorWord
+from drivers.native import SO_TIMESTAMPNS
 from drivers.protocol import FaultKind, SensorFrame, Status
-from drivers.testbed import _link
-from drivers.testbed._link import LK, LKF, Link, LinkFault
+from drivers.testbed import link as _link
+from drivers.testbed.link import LK, LKF, Link, LinkFault
 from drivers.testbed.protocol import DEFAULT_STEPS_PER_TURN, CommandFlag, DeviceFlag, wait_readable
+from drivers.words import VectorWord
 
 log = logging.getLogger(__name__)
 
@@ -249,7 +249,7 @@ class TestbedHardware:
     def poll(self) -> int:
         """Receive every pending sensor datagram (no waiting); the number of new newest ones.
 
-        read() does the same (compiled: drivers/testbed/_link.py); a benchmark may call it
+        read() does the same (compiled: drivers/testbed/link.py); a benchmark may call it
         between reads so that arrival times are resolved finer than the control period (the
         round trips use the kernel's receive stamps either way).
         """
@@ -262,7 +262,7 @@ class TestbedHardware:
 
     def compiled_link(self) -> Link | None:
         """The link's state for the compiled real-time loop, which then does read() and write()
-        itself (drivers/testbed/_link.py); None when read, write or poll is overridden (by a
+        itself (drivers/testbed/link.py); None when read, write or poll is overridden (by a
         subclass or on the instance): the loop then calls them, so an override is never bypassed."""
         for name in ("read", "write", "poll"):
             if getattr(type(self), name) is not getattr(TestbedHardware, name) or name in vars(self):

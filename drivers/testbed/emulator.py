@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers._native import SCM_TIMESTAMPNS, SO_TIMESTAMPNS
+from drivers.native import SCM_TIMESTAMPNS, SO_TIMESTAMPNS
 from drivers.protocol import S, new_sensor_frame
 from drivers.realtime import DEVICE_PRIORITY, flush_logs, housekeeping_cpus, logs_off_the_clock, setup_realtime
 from drivers.sim.driver import SimHardware
@@ -204,7 +204,7 @@ class TestbedEmulator:
     def bind(self) -> tuple[str, int]:
         """Open the UDP socket; the bound (host, port), which tells the port when 0 was asked."""
         if self._sock is None:
-            _warm_up(self.plant.params)
+            warm_up_plant(self.plant.params)
             if not self.plant.active:
                 self.plant.configure()
                 self.plant.activate()
@@ -522,7 +522,7 @@ def _stamp_ns(ancdata: list[tuple[int, int, bytes]]) -> int:
     return 0
 
 
-def _warm_up(params: PlantParams) -> None:
+def warm_up_plant(params: PlantParams) -> None:
     """Compile (or load) the plant's machine code before the clock starts, on a throwaway plant."""
     sim = SimHardware(params)
     sim.configure()

@@ -19,7 +19,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
-from drivers._process import die_with_parent, terminate
+from drivers.process import die_with_parent, terminate
 
 
 class EmulatorProcess:

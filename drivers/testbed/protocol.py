@@ -142,7 +142,7 @@ def pack_command_into(
     buf: bytearray | memoryview, session: int, seq: int, dp_kgcm2: float, flags: int, host_t_ns: int
 ) -> None:
     """Encode a COMMAND into a preallocated buffer (tests and tools; the driver's per-tick path is
-    drivers/testbed/_link.py, by COMMAND_AT)."""
+    drivers/testbed/link.py, by COMMAND_AT)."""
     COMMAND.pack_into(buf, 0, MAGIC_COMMAND, VERSION, flags, 0, session, seq, dp_kgcm2, host_t_ns)
 
 

@@ -11,8 +11,8 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from app.control._io import frame_to_meas
-from app.control._laws import tick
+from app.control.compiled import tick
+from app.control.frames import frame_to_meas
 from app.control.gains import model_vector, resolve
 from app.control.layout import N_MEAS, N_REF, C, Law
 from app.control.state import new_cstate, rest_measurement, switch

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.experiments import _sqlite
+from app import database as _sqlite
 from app.experiments.catalog import (
     CATALOG_FILENAME,
     HEADLINE_METRICS,

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.control._laws import bumpless, feedforward, model_torque, reset_fault, tick
+from app.control.compiled import bumpless, feedforward, model_torque, reset_fault, tick
 from app.control.gains import PRESETS, model_vector, resolve
 from app.control.layout import N_CSTATE, N_MEAS, N_REF, C, Fault, Law, R, Y
 from app.control.state import new_cstate, rest_measurement

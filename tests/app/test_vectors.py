@@ -11,8 +11,8 @@ from app.control import layout
 from app.experiments import program
 from app.rt import core, safety, shm
 from drivers import protocol
-from drivers.sim import _plant
 from drivers.sim import params as plant_params
+from drivers.sim import plant as _plant
 
 # Each compiled vector's enum and the length its module allocates from it.
 DENSE: list[tuple[type[enum.IntEnum], int]] = [

@@ -5,7 +5,7 @@ from __future__ import annotations
 from app.experiments import _engine
 from app.rt import core, fastloop
 from app.warm import warm
-from drivers.testbed import _link
+from drivers.testbed import link as _link
 
 
 def test_warming_compiles_the_loop_on_both_drivers_and_the_engine() -> None:

@@ -48,7 +48,11 @@ from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
 REQUEST_MODELS = sorted(
-    (m for _, m in inspect.getmembers(schemas, inspect.isclass) if issubclass(m, schemas._In) and m is not schemas._In),
+    (
+        m
+        for _, m in inspect.getmembers(schemas, inspect.isclass)
+        if issubclass(m, schemas.InModel) and m is not schemas.InModel
+    ),
     key=lambda m: m.__name__,
 )
 NUMBERS = st.one_of(

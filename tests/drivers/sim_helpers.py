@@ -8,7 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.protocol import N_SENSORS, Hardware, Status, new_sensor_frame
-from drivers.sim import _plant
+from drivers.sim import plant as _plant
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import PlantParams
 

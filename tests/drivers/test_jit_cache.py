@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from drivers import _jit
+from drivers import jit as _jit
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from drivers.params import KGCM2_TO_PA, JointParams
-from drivers.sim import _plant
+from drivers.sim import plant as _plant
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import BridgestoneFit, PlantParams, fit_bridgestone
 

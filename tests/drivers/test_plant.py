@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from app.analysis.linear import joint_tf, pcu_tf
 from drivers.params import DP_LIMIT_KGCM2, JointParams
 from drivers.protocol import S
-from drivers.sim import _plant
+from drivers.sim import plant as _plant
 from drivers.sim.driver import SimHardware
 from drivers.sim.params import P, PlantParams
 from tests.drivers.sim_helpers import (

@@ -21,9 +21,9 @@ import numpy.typing as npt
 import pytest
 
 from drivers.protocol import N_SENSORS, FaultKind, Hardware, S, Status, capabilities, new_sensor_frame
-from drivers.testbed._link import warm_up
 from drivers.testbed.driver import LINK_FAULT_KIND, LinkFault, TestbedHardware
 from drivers.testbed.emulator import DIE_EXIT_CODE, EmulatorFaults, TestbedEmulator, build_parser
+from drivers.testbed.link import warm_up
 from drivers.testbed.process import EmulatorProcess
 from drivers.testbed.protocol import (
     COMMAND_SIZE,

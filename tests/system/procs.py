@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from app.rt import shm
-from drivers._process import terminate
+from drivers.process import terminate
 from drivers.testbed.process import EmulatorProcess
 
 SOFTARM = str(Path(sys.executable).parent / "softarm")

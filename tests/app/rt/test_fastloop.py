@@ -20,7 +20,7 @@ from app.rt import fastloop, shm
 from app.rt.client import ControlClient
 from app.rt.loop import ControlLoop
 from app.rt.safety import Q
-from drivers._native import now_ns, wait_until
+from drivers.native import now_ns, wait_until
 from drivers.protocol import S, SensorFrame, Status
 from drivers.sim.driver import SimHardware
 from drivers.testbed import LinkFault, TestbedHardware
@@ -267,7 +267,7 @@ def test_a_trip_keeps_the_link_fault_it_latched_on() -> None:
     """The link's last fault moves on while the tripped loop keeps reading (a device that went quiet
     then refuses sends); the trip is described from the one it latched on, kept in the loop's vector."""
     from app.channels import N_CHANNELS
-    from drivers.testbed._link import LK, new_link
+    from drivers.testbed.link import LK, new_link
 
     loop = ControlLoop(SimHardware(seed=1), name=f"softarm-test-{uuid.uuid4().hex[:8]}", speed=0.0)
     li, lf = fastloop.new_loop_vectors(0, 0, loop.dt, loop.model.J)

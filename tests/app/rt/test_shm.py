@@ -220,7 +220,7 @@ def test_the_header_describes_every_section_and_code(name: str) -> None:
     w = shm.SegmentWriter(name, {"presets": ["off"]})
     r = shm.SegmentReader(name)
     sections = r.info["sections"]
-    assert set(sections) == {s.key for s in shm._Segment.sections()}
+    assert set(sections) == {s.key for s in shm.Sections.sections()}
     assert sections["ring_data"]["shape"] == [shm.CAPACITY, N_CHANNELS]  # the names existing readers know
     assert sections["ring_seq"]["length"] == shm.CAPACITY
     assert sections["header"]["fields"]["cmd_tail"] == shm.HeaderWord.CMD_TAIL
@@ -231,7 +231,7 @@ def test_the_header_describes_every_section_and_code(name: str) -> None:
     assert r.info["codes"]["plan_status"] == {"0": "idle", "1": "running", "2": "completed", "3": "aborted"}
     assert r.info["codes"]["run_kind"] == {"1": "plan", "2": "free"}
     assert r.info["codes"]["ack_status"] == {"1": "applied", "2": "refused"}
-    for sec in shm._Segment.sections():  # every view has its declared shape and type
+    for sec in shm.Sections.sections():  # every view has its declared shape and type
         view = getattr(r, sec.name)
         assert view.dtype == sec.dtype and view.shape == sec.resolve(r.capacity, len(r.channels))
     r.close()
@@ -243,7 +243,7 @@ def test_rows_and_records_fit_their_sections() -> None:
 
     assert N_GAINS <= shm.N_GAIN_WORDS
     assert len(shm.STATE_FIELDS) <= shm.N_STATE and len(shm.STATS_FIELDS) <= shm.N_STATS
-    for sec in shm._Segment.sections():
+    for sec in shm.Sections.sections():
         if isinstance(sec.fields, type):
             assert max(sec.fields) < sec.resolve(shm.CAPACITY, N_CHANNELS)[-1], sec.name
 
@@ -251,8 +251,8 @@ def test_rows_and_records_fit_their_sections() -> None:
 def test_a_section_is_one_declaration(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Declared once on the table, a section is placed, described, viewed by writer and reader, and dropped."""
     extra_section = shm.Section(np.float64, (4, 8), note="a test section")
-    extra_section.__set_name__(shm._Segment, "estimator")
-    monkeypatch.setattr(shm._Segment, "estimator", extra_section, raising=False)
+    extra_section.__set_name__(shm.Sections, "estimator")
+    monkeypatch.setattr(shm.Sections, "estimator", extra_section, raising=False)
     layout = shm.Layout.build()
     assert layout.offsets["estimator"] >= SCHEMA_OFFSETS["gains"]  # placed after every existing one
     w = shm.SegmentWriter(name)
@@ -269,8 +269,8 @@ def test_a_section_is_one_declaration(name: str, monkeypatch: pytest.MonkeyPatch
 def test_a_segment_without_a_known_section_is_refused(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     w = shm.SegmentWriter(name)
     extra_section = shm.Section(np.float64, (4,))
-    extra_section.__set_name__(shm._Segment, "calibration")
-    monkeypatch.setattr(shm._Segment, "calibration", extra_section, raising=False)
+    extra_section.__set_name__(shm.Sections, "calibration")
+    monkeypatch.setattr(shm.Sections, "calibration", extra_section, raising=False)
     with pytest.raises(shm.SegmentError, match="section calibration: missing"):
         shm.SegmentReader(name)  # newer code than the writer's: one clear line, not a KeyError
     monkeypatch.undo()

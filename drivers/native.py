@@ -18,7 +18,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from drivers._jit import jit
+from drivers.jit import jit
 
 CLOCK_REALTIME = 0
 CLOCK_MONOTONIC = 1

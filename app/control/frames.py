@@ -27,7 +27,7 @@ from app.channels import (
     K_VEL,
 )
 from app.control.layout import C, Law, M, R, Y
-from drivers._jit import jit
+from drivers.jit import jit
 from drivers.protocol import S
 
 Vec = npt.NDArray[np.float64]

@@ -17,8 +17,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from drivers._jit import jit
-from drivers._native import (
+from drivers.jit import jit
+from drivers.native import (
     EAGAIN,
     ECONNREFUSED,
     EINTR,

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from drivers._jit import jit
+from drivers.jit import jit
 from drivers.params import KGCM2_TO_PA
 from drivers.protocol import S
 from drivers.sim.params import P
@@ -37,7 +37,7 @@ class X(enum.IntEnum):
 N_STATE = len(X)
 
 # Array elements are read unconditionally, at the top: a read inside a branch keeps numba's
-# reference counting in the loop (see app/control/_laws.py).
+# reference counting in the loop (see app/control/compiled.py).
 
 
 def new_state(pp: npt.NDArray[np.float64], angle_rad: float = 0.0) -> npt.NDArray[np.float64]:

@@ -1,7 +1,7 @@
 """The segment's two write protocols in compiled code: the ring's sample append and the seqlock record.
 
 One implementation for the compiled loop (app.rt.fastloop) and the interpreted writer
-(app.rt.shm.SegmentWriter, which imports this lazily: readers never load numba).
+(app.rt.shm.writer.SegmentWriter); readers never call it, so they never load numba (drivers.jit defers).
 """
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from app.rt.shm import BUSY, HeaderWord
-from drivers._jit import jit
-from drivers._native import store_fence
+from app.rt.shm.layout import BUSY, HeaderWord
+from drivers.jit import jit
+from drivers.native import store_fence
 
 Vec = npt.NDArray[np.float64]
 IVec = npt.NDArray[np.int64]

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from app.control._adapt import estimator_bound, estimator_reset, estimator_step
 from app.control.layout import N_MEAS, N_REF, C, Fault, G, Law, M, R, Y
-from drivers._jit import jit
+from drivers.jit import jit
 
 Vec = npt.NDArray[np.float64]
 # Performance note: in these compiled functions, array elements are read unconditionally

@@ -1,0 +1,229 @@
+"""The loop's command dispatch: the mailbox read in order, each command by its rule, each answered.
+
+A table (`RULES`): per command kind, its handler and whether it is taken while the rig is
+tripped or while a plan runs. The checks every command shares (a preset's index, finite gains,
+the trip, the plan) run here once, before any handler; the handlers change the loop only
+through its methods (app.rt.loop.ControlLoop). Between two ticks, never during one.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from app.control.layout import Fault, G, M
+from app.experiments.program import MAX_LOAD_KG, MAX_STEPS, PROGRAM_LEN, Prog, ProgKind, angle_extent_rad
+from app.names import PRESET_NAMES
+from app.rt import shm
+from app.rt.commands import Cmd, Reason, apply_gains, gains_ok
+from drivers.protocol import Capabilities
+
+if TYPE_CHECKING:
+    from app.rt.loop import ControlLoop
+
+log = logging.getLogger(__name__)
+
+_PROG_KINDS = frozenset(float(k) for k in ProgKind)
+_PUBLISHES_GAINS = frozenset((Cmd.CONTROLLER, Cmd.GAINS, Cmd.PLAN, Cmd.RESET))
+
+
+class Mail(NamedTuple):
+    """A mailbox command as its handler takes it."""
+
+    a: np.ndarray  # its scalar arguments
+    payload: np.ndarray  # its gains, or a plan's program and gains
+    slot: int  # its mailbox slot (a text: a run's metadata, a model)
+    t: float  # the loop's time, s
+    idx: int  # the preset it names (-1: none)
+    running: bool  # whether a plan runs
+
+
+@dataclass(frozen=True)
+class Rule:
+    """How the loop takes a command: its handler, and whether it is taken while the rig is tripped
+    or while a plan runs (else refused, TRIPPED or PLAN_RUNNING); `preset`: its first argument is a
+    preset's index and its payload carries gains, both checked first."""
+
+    handler: Callable[[ControlLoop, Mail], Reason]
+    when_tripped: bool
+    while_running: bool
+    preset: bool = False
+
+
+def handle_commands(loop: ControlLoop, t: float) -> None:
+    """Take every command the clients have completed since the last call, in order, and answer each.
+
+    State and gains are published before the acknowledgement: a client that sees the answer
+    reads a state that already includes what it answers (a reset, a switch)."""
+    w = loop.writer
+    assert w is not None
+    tail = int(w.header[shm.HeaderWord.CMD_TAIL])
+    while loop.cmd_done < tail:
+        n = loop.cmd_done + 1
+        slot = n % shm.MAILBOX_SLOTS
+        row = w.mailbox[slot]
+        if int(row[shm.MailWord.SEQ]) != n:
+            break  # the client is still writing it: next tick
+        kind = int(row[shm.MailWord.KIND])
+        try:
+            reason = dispatch(loop, kind, row, slot, t)
+        except Exception:  # a command must never take the loop down
+            log.exception("command %d failed", n)
+            reason = Reason.INVALID_VALUE
+        loop.cmd_done = n
+        if kind in _PUBLISHES_GAINS:
+            loop.publish_gains()
+        loop.publish_state(t)
+        ack = w.acks[slot]
+        ack[shm.AckWord.STATUS] = float(shm.AckStatus.APPLIED if reason == Reason.NONE else shm.AckStatus.REFUSED)
+        ack[shm.AckWord.REASON] = float(reason)
+        ack[shm.AckWord.T_S] = t
+        ack[shm.AckWord.WALL_NS] = time.time_ns()
+        ack[shm.AckWord.SEQ] = n
+
+
+def dispatch(loop: ControlLoop, kind: int, row: np.ndarray, slot: int, t: float) -> Reason:
+    """One mailbox command by its rule: a preset's index and gains checked, then refused while
+    tripped or while a plan runs unless the rule takes it then, then its handler."""
+    rule = RULES.get(kind)
+    if rule is None:
+        return Reason.UNKNOWN_COMMAND
+    a = row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS]
+    payload = row[shm.MailWord.PAYLOAD :]
+    running = loop.plan_running
+    mail = Mail(a, payload, slot, t, -1, running)
+    if rule.preset:
+        idx = int(a[0]) if math.isfinite(a[0]) else -1
+        if not 0 <= idx < len(PRESET_NAMES):
+            return Reason.UNKNOWN_CONTROLLER
+        if not gains_ok(payload[PROGRAM_LEN:] if kind == Cmd.PLAN else payload):
+            return Reason.INVALID_VALUE
+        mail = mail._replace(idx=idx)
+    if not rule.when_tripped and loop.tripped:
+        return Reason.TRIPPED
+    if not rule.while_running and running:
+        return Reason.PLAN_RUNNING
+    return rule.handler(loop, mail)
+
+
+def program_reason(prog: np.ndarray, angle_limit_rad: float, caps: Capabilities) -> Reason:
+    """Why a plan's program cannot run here (Reason.NONE if it can), checked once at its start.
+
+    Finite and well formed (the compiled code indexes by its step count), its reference
+    within this rig's joint limits, and the driver features it needs present.
+    """
+    finite = np.isfinite(prog)
+    finite[Prog.CLAMP] = not math.isinf(prog[Prog.CLAMP])  # NaN: the joint free
+    n_steps, load_kg = prog[Prog.NSTEPS], prog[Prog.LOAD_KG]
+    if not finite.all() or prog[Prog.DURATION] <= 0.0 or prog[Prog.KIND] not in _PROG_KINDS:
+        return Reason.INVALID_VALUE
+    if n_steps != int(n_steps) or not 0 <= n_steps <= MAX_STEPS or not 0.0 <= load_kg <= MAX_LOAD_KG:
+        return Reason.INVALID_VALUE
+    if angle_extent_rad(prog) > angle_limit_rad:
+        return Reason.OUT_OF_LIMITS
+    if (math.isfinite(prog[Prog.CLAMP]) and caps.clamp is None) or (load_kg > 0.0 and caps.load is None):
+        return Reason.NOT_SIMULATOR
+    return Reason.NONE
+
+
+# -- the handlers ---------------------------------------------------------------------------
+
+
+def _estop(loop: ControlLoop, mail: Mail) -> Reason:
+    loop.trip(Fault.ESTOP, mail.t)
+    if mail.running:
+        loop.finish_plan(shm.PlanStatus.ABORTED)
+    return Reason.NONE
+
+
+def _reset(loop: ControlLoop, mail: Mail) -> Reason:
+    loop.reset_trip()
+    return Reason.NONE
+
+
+def _record(loop: ControlLoop, mail: Mail) -> Reason:
+    loop.record(bool(mail.a[0]), mail.slot)
+    return Reason.NONE
+
+
+def _abort(loop: ControlLoop, mail: Mail) -> Reason:
+    if not mail.running:
+        return Reason.NO_PLAN
+    loop.finish_plan(shm.PlanStatus.ABORTED)
+    return Reason.NONE
+
+
+def _gains(loop: ControlLoop, mail: Mail) -> Reason:
+    apply_gains(loop.gains[PRESET_NAMES[mail.idx]], mail.payload)
+    if mail.idx == loop.controller:
+        loop.switch(mail.idx, None)
+    return Reason.NONE
+
+
+def _model(loop: ControlLoop, mail: Mail) -> Reason:
+    return loop.set_model(mail.slot)
+
+
+def _controller(loop: ControlLoop, mail: Mail) -> Reason:
+    loop.switch(mail.idx, mail.payload)
+    return Reason.NONE
+
+
+def _setpoint(loop: ControlLoop, mail: Mail) -> Reason:
+    angle = float(mail.a[0])
+    if not math.isfinite(angle):
+        return Reason.INVALID_VALUE
+    if abs(angle) > loop.m[M.PHIMAX]:
+        return Reason.OUT_OF_LIMITS
+    loop.hold(angle)
+    return Reason.NONE
+
+
+def _torque(loop: ControlLoop, mail: Mail) -> Reason:
+    torque = float(mail.a[0])
+    if not math.isfinite(torque) or abs(torque) > loop.g[G.TAU_LIMIT]:
+        return Reason.INVALID_VALUE
+    loop.set_torque_reference(torque)
+    return Reason.NONE
+
+
+def _load(loop: ControlLoop, mail: Mail) -> Reason:
+    return loop.attach_load(float(mail.a[0]))
+
+
+def _plant(loop: ControlLoop, mail: Mail) -> Reason:
+    return loop.change_plant(float(mail.a[0]), float(mail.a[1]))
+
+
+def _plan(loop: ControlLoop, mail: Mail) -> Reason:
+    prog = mail.payload[:PROGRAM_LEN]
+    reason = program_reason(prog, float(loop.m[M.PHIMAX]), loop.caps)
+    if reason != Reason.NONE:
+        return reason
+    return loop.start_plan(mail.idx, prog, mail.payload[PROGRAM_LEN:], mail.slot, mail.t)
+
+
+RULES: dict[int, Rule] = {
+    # The safe side is always taken: an e-stop, a reset, the recorder's flag, an abort.
+    Cmd.ESTOP: Rule(_estop, when_tripped=True, while_running=True),
+    Cmd.RESET: Rule(_reset, when_tripped=True, while_running=True),
+    Cmd.RECORD: Rule(_record, when_tripped=True, while_running=True),
+    Cmd.ABORT: Rule(_abort, when_tripped=True, while_running=True),
+    # Gains and a model may be set while tripped (they move nothing), never under a plan.
+    Cmd.GAINS: Rule(_gains, when_tripped=True, while_running=False, preset=True),
+    Cmd.MODEL: Rule(_model, when_tripped=True, while_running=False),
+    # What moves the rig: refused while tripped or while a plan runs.
+    Cmd.CONTROLLER: Rule(_controller, when_tripped=False, while_running=False, preset=True),
+    Cmd.SETPOINT: Rule(_setpoint, when_tripped=False, while_running=False),
+    Cmd.TORQUE: Rule(_torque, when_tripped=False, while_running=False),
+    Cmd.LOAD: Rule(_load, when_tripped=False, while_running=False),
+    Cmd.PLANT: Rule(_plant, when_tripped=False, while_running=False),
+    Cmd.PLAN: Rule(_plan, when_tripped=False, while_running=False, preset=True),
+}
+"""Every mailbox command's rule: the loop's dispatch (an unknown kind is UNKNOWN_COMMAND)."""
