@@ -124,12 +124,18 @@ export class ReplayPanel {
 
   /** Replay `runId` in the 3D view from its start. */
   async start(runId: string): Promise<void> {
+    // The 3D tab at once, saying what it loads: the click is seen to take, however long the answer.
+    this.onStart();
+    this.title.textContent = `loading ${runId}…`;
+    this.bar.hidden = false;
     const r = await api.PUT("/api/viewer/replay", {
       body: { run_id: runId, t_s: 0, playing: true, speed: Number(this.speedSel.value) },
     });
-    if (r.error || !r.data) return toast(`replay: ${errorText(r.error)}`, "error");
+    if (r.error || !r.data) {
+      this.apply(this.state, true); // the transport as it was (live, or the replay before)
+      return toast(`replay: ${errorText(r.error)}`, "error");
+    }
     this.apply(r.data);
-    this.onStart();
   }
 
   private async send(change: { t_s?: number; playing?: boolean; speed?: number }): Promise<void> {
