@@ -12,29 +12,24 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from fastapi import HTTPException
 from starlette.concurrency import run_in_threadpool
 
 from app.errors import one_line
-from app.experiments.catalog import Catalog
-from app.experiments.runfile import new_run_id
 from app.ident.sequence import Stage, sequence
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.shm import PlanStatus
 from app.rt.trips import HOW_TO_RESET
-
-if TYPE_CHECKING:
-    from backend.deps import Services
+from backend.context import Services
+from backend.model_in_force import put_in_force
+from backend.plans import prepare_plan, send_plan, wait_recorded
+from backend.refusals import ConflictError, RefusedError
 
 log = logging.getLogger(__name__)
 
-RECORDER_WAIT_S = 30.0
-"""How long a run may take to appear, written, in the catalog after its plan ended."""
 POLL_S = 0.05
 
 
@@ -75,11 +70,6 @@ IDLE = {"status": "idle", "stage": "", "step": 0, "steps": 0, "progress": 0.0, "
         "result": None, "error": None, "applied": False, "rig": "", "quick": False, "holder": None}  # fmt: skip
 
 
-def _const(command: Command) -> Callable[[], Command]:
-    """A builder that returns the command already built (audited takes a builder)."""
-    return lambda: command
-
-
 class CalibrationJobs:
     """The one sequence this server runs (or ran last)."""
 
@@ -93,12 +83,12 @@ class CalibrationJobs:
               quick: bool) -> CalibrationJob:  # fmt: skip
         """Start the sequence; 409 while one runs or a plan is under way."""
         if self.running():
-            raise HTTPException(status_code=409, detail="calibration: a sequence is running; abort it first")
+            raise ConflictError("calibration: a sequence is running; abort it first")
         if client.state()["plan_active"]:
-            raise HTTPException(status_code=409, detail="calibration: a plan is running")
+            raise ConflictError("calibration: a plan is running")
         trip = client.trip()
         if trip is not None:  # refused now, not accepted and failed at its first plan
-            raise HTTPException(status_code=409, detail=f"calibration: tripped ({trip.sentence()}); {HOW_TO_RESET}")
+            raise ConflictError(f"calibration: tripped ({trip.sentence()}); {HOW_TO_RESET}")
         job = CalibrationJob(holder, rig, apply, quick, sequence(quick))
         self.current = job
         job.task = asyncio.get_running_loop().create_task(self._run(services, client, job))
@@ -121,8 +111,6 @@ class CalibrationJobs:
                 await asyncio.wait_for(job.task, timeout=5.0)
 
     async def _run(self, services: Services, client: ControlClient, job: CalibrationJob) -> None:
-        from backend.commands import audited
-
         fit_ids: list[str] = []
         held_out: list[str] = []
         total_s = sum(s.plan.duration_s for s in job.stages)
@@ -130,15 +118,17 @@ class CalibrationJobs:
         try:
             for i, stage in enumerate(job.stages):
                 job.stage, job.step = stage.name, i + 1
-                run_id = new_run_id()
                 request = {"stage": stage.name, "plan": stage.plan.model_dump(mode="json")}
-                command = client.plan_command(stage.plan, "off", run_id=run_id,
-                                              meta={"who": job.holder, "calibration_sequence": True})  # fmt: skip
-                await audited(services, job.holder, "calibration.sequence", request, client, _const(command))
+                start = await prepare_plan(services, client, job.holder, "calibration.sequence", request, stage.plan,
+                                           "off", meta={"calibration_sequence": True})  # fmt: skip
+                await send_plan(services, client, start)
+                run_id = start.run_id
                 job.run_ids.append(run_id)
                 await self._wait_plan(client, job, done_s, stage.plan.duration_s, total_s)
                 done_s += stage.plan.duration_s
-                await self._wait_recorded(services, run_id, job)
+                await wait_recorded(services, run_id, lambda: job.abort_requested, what="calibration: ")
+                if job.abort_requested:
+                    raise SequenceAbortedError
                 (fit_ids if stage.role == "fit" else held_out).append(run_id)
             job.stage, job.step = "fitting", len(job.stages) + 1
             model, _ = client.model_in_force()
@@ -150,18 +140,14 @@ class CalibrationJobs:
             services.audit.record(job.holder, "calibration.profile", {"profile_id": profile.id, "runs": fit_ids},
                                   "applied")  # fmt: skip
             if job.apply:
-                from backend.routers.calibration import put_in_force
-
                 await put_in_force(services, client, job.holder, profile.id, profile.model, force=False)
                 job.applied = True
             job.progress = 1.0
             job.status = "completed"
         except SequenceAbortedError:
             job.status, job.error = "aborted", "aborted by the operator"
-        except HTTPException as exc:  # a refusal on the way (the gate, the loop, a run not recorded)
-            from backend.commands import refusal_text
-
-            job.status, job.error = "failed", refusal_text(exc)
+        except RefusedError as exc:  # a refusal on the way (the gate, the loop, a run not recorded)
+            job.status, job.error = "failed", exc.text()
         except ValueError as exc:  # the fit's refusal: too little excitation, a value out of range
             job.status, job.error = "failed", one_line(exc)
         except Exception as exc:
@@ -182,30 +168,8 @@ class CalibrationJobs:
             if not st["plan_active"]:
                 if int(st["plan_status"]) != PlanStatus.COMPLETED:
                     fault = client.fault_name(st["fault"]) if st["fault"] else "aborted"
-                    raise HTTPException(status_code=409, detail=f"calibration: the {job.stage} run ended: {fault}")
+                    raise ConflictError(f"calibration: the {job.stage} run ended: {fault}")
                 return
             t = min(float(st["plan_t_s"]), plan_s)
             job.progress = 0.95 * (done_s + t) / total_s
             await asyncio.sleep(POLL_S)
-
-    @staticmethod
-    async def _wait_recorded(services: Services, run_id: str, job: CalibrationJob) -> None:
-        """Until the recorder has written the run (its catalog entry completed)."""
-        catalog = Catalog(services.settings.data_root)
-        deadline = time.monotonic() + RECORDER_WAIT_S
-        try:
-            while time.monotonic() < deadline:
-                if job.abort_requested:
-                    raise SequenceAbortedError
-                entry = catalog.get(run_id)
-                if entry is not None and entry.status != "running":
-                    if entry.status != "completed":
-                        raise HTTPException(status_code=409, detail=f"calibration: run {run_id} was {entry.status}")
-                    return
-                await asyncio.sleep(0.1)
-        finally:
-            catalog.close()
-        why = "is a recorder running for this segment? softarm run starts one"
-        raise HTTPException(
-            status_code=409, detail=f"calibration: run {run_id} not recorded in {RECORDER_WAIT_S:g} s ({why})"
-        )

@@ -1,4 +1,4 @@
-"""Sending a command from a route: audited, answered, and turned into HTTP errors.
+"""Sending a command: audited, answered, and a refusal raised as the backend's domain error.
 
 Routes that command are async and await the loop's answer on the event loop: a worker
 thread would add a hop and, under telemetry load, a wait for the GIL (p99 11.6 ms against
@@ -10,11 +10,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from fastapi import HTTPException
-
 from app.rt.client import Ack, Command, CommandRefusedError, ControlClient
+from backend.context import Services
 from backend.control import raise_for
-from backend.deps import Services
+from backend.refusals import InvalidError, RefusedError, UnavailableError
 
 
 async def audited(
@@ -26,22 +25,20 @@ async def audited(
     build: Callable[[], Command],
     field: str | None = None,
 ) -> Ack:
-    """Build and send a command; record it with its outcome; a refusal becomes 409/422 naming the cause."""
+    """Build and send a command; record it with its outcome; a refusal is ConflictError or InvalidError naming
+    the cause, no answer in time UnavailableError."""
     try:
         ack = await client.acall(build(), check=False)
     except ValueError as exc:  # the client-side validation named the field
         services.audit.record(who, action, request, "invalid", str(exc))
-        raise HTTPException(status_code=422, detail=str(exc)) from None
+        raise InvalidError(str(exc)) from None
     except (TimeoutError, CommandRefusedError) as exc:
         services.audit.record(who, action, request, "error", str(exc))
-        raise HTTPException(status_code=503, detail=str(exc)) from None
+        raise UnavailableError(str(exc)) from None
     services.audit.record(who, action, request, "applied" if ack.applied else "refused", ack.reason)
     return raise_for(ack, field)
 
 
-def refusal_text(exc: HTTPException) -> str:
-    """A refusal (an HTTPException on its way to a client) as one line: its detail's text, or a
-    structured detail's message (the gate's), for a job or the queue that reports it instead."""
-    d = exc.detail
-    text = d if isinstance(d, str) else str(d.get("message", d)) if isinstance(d, dict) else str(d)
-    return text.splitlines()[0] if text else f"HTTP {exc.status_code}"
+def refusal_text(exc: RefusedError) -> str:
+    """A refusal as one line, for a job or the queue that reports it instead of answering it."""
+    return exc.text()

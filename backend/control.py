@@ -9,20 +9,21 @@ from __future__ import annotations
 
 import threading
 
-from fastapi import HTTPException
-
 from app.control.gains import PRESETS
 from app.control.laws import gains_from_vector
 from app.rt import shm
 from app.rt.client import Ack, ControlClient
+from backend.refusals import ConflictError, InvalidError, UnavailableError
 
 CONFLICT_REASONS = ("tripped", "plan is running", "no plan is running", "only on the simulator", "no torque loop",
                     "runs on the model")  # fmt: skip
 
 
-class ControlDownError(HTTPException):
+class ControlDownError(UnavailableError):
+    """No live control process (no segment, or no heartbeat)."""
+
     def __init__(self, detail: str) -> None:
-        super().__init__(status_code=503, detail=f"control process unavailable: {detail}")
+        super().__init__(f"control process unavailable: {detail}")
 
 
 class ControlLink:
@@ -63,12 +64,12 @@ class ControlLink:
 
 
 def raise_for(ack: Ack, field: str | None = None) -> Ack:
-    """Turn a refused command into 409 (conflict) or 422 (invalid value, naming the field)."""
+    """A refused command as ConflictError (409) or InvalidError (422, naming the field)."""
     if ack.applied:
         return ack
     if any(r in ack.reason for r in CONFLICT_REASONS):
-        raise HTTPException(status_code=409, detail=ack.reason)
-    raise HTTPException(status_code=422, detail=f"{field}: {ack.reason}" if field else ack.reason)
+        raise ConflictError(ack.reason)
+    raise InvalidError(f"{field}: {ack.reason}" if field else ack.reason)
 
 
 def all_gains(client: ControlClient) -> tuple[dict[str, float | str], dict[str, dict[str, float | str]]]:

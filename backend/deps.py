@@ -9,25 +9,17 @@ from __future__ import annotations
 import logging
 import secrets
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Annotated
+from dataclasses import dataclass
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Response, WebSocket
 from fastapi.security import APIKeyCookie, APIKeyHeader, APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
-from app.experiments.audit import AuditLog
 from app.rt.client import ControlClient
 from app.settings import Settings
-from backend.calibration_job import CalibrationJobs
-from backend.control import ControlLink
-from backend.events import EventBus
-from backend.lease import Lease, LeaseManager
-from backend.replay import Replay
-from backend.sweeps import SweepJobs
-
-if TYPE_CHECKING:
-    from backend.queue import QueueRunner
+from backend.context import Services
+from backend.lease import QUEUE_HOLDER, Lease, LeaseManager
 
 TOKEN_COOKIE = "softarm_token"
 TOKEN_QUERY = "token"
@@ -35,21 +27,6 @@ _bearer = HTTPBearer(auto_error=False, description="The access token (printed by
 _query = APIKeyQuery(name=TOKEN_QUERY, auto_error=False, description="The access token, once; a cookie keeps it.")
 _cookie = APIKeyCookie(name=TOKEN_COOKIE, auto_error=False)
 lease_header = APIKeyHeader(name="X-Lease", auto_error=False, description="The control lease (POST /api/lease).")
-
-
-@dataclass
-class Services:
-    """What the routes share, held on app.state.services."""
-
-    settings: Settings
-    link: ControlLink
-    leases: LeaseManager
-    audit: AuditLog
-    events: EventBus
-    sweeps: SweepJobs
-    calibration: CalibrationJobs = field(default_factory=CalibrationJobs)
-    replay: Replay = field(default_factory=Replay)
-    queue: QueueRunner | None = None  # set by create_app (it needs the rest)
 
 
 # Dependencies are async on purpose: a sync one is run in the thread pool, one thread hop
@@ -205,8 +182,6 @@ class Actor:
 def _others_lease(leases: LeaseManager, mine: Lease | None) -> Lease | None:
     """The current lease when it is another operator's: not the caller's, not the queue runner's
     (its own lease is nobody's: it never stands in an operator's way)."""
-    from backend.queue import HOLDER as QUEUE_HOLDER
-
     cur = leases.current()
     if cur is None or cur.holder == QUEUE_HOLDER or (mine is not None and cur.lease_id == mine.lease_id):
         return None

@@ -14,15 +14,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import HTTPException
 from fastapi.concurrency import run_in_threadpool
 
 from app.analysis.gate import judge
 from app.errors import json_safe
 from app.experiments.plans import Plan
 from app.rt.client import ControlClient
+from backend.context import Services
 from backend.control import all_gains
-from backend.deps import Services
+from backend.refusals import ConflictError, InvalidError
 from backend.schemas import GateRefusal, StabilityPublic
 from drivers.params import JointParams
 
@@ -44,7 +44,8 @@ async def stability_gate(
     plan: Plan | None = None,
     model: JointParams | None = None,
 ) -> tuple[dict[str, Any], StabilityPublic | None]:
-    """(the gains the loop will run, every key; the verdict) if they may go to the loop; else 422 or 409.
+    """(the gains the loop will run, every key; the verdict) if they may go to the loop; else InvalidError
+    (422) or ConflictError (409).
 
     422 (audited `invalid`) when a gain is unknown or out of its range; 409 (audited `refused`)
     with the analysis when the loop would be unstable or there is no verdict, unless force. With
@@ -58,10 +59,10 @@ async def stability_gate(
         judged = await run_in_threadpool(judge, mode, every.get(mode, {}), overrides, judge_on, plan)
     except ValueError as exc:
         services.audit.record(who, action, request, "invalid", f"gains.{exc}")
-        raise HTTPException(status_code=422, detail=f"gains.{exc}") from None
+        raise InvalidError(f"gains.{exc}") from None
     verdict = StabilityPublic.model_validate(json_safe(judged.verdict)) if judged.verdict else None
     if force or judged.refusal is None:
         return judged.gains, verdict
     services.audit.record(who, action, request, "refused", "no verdict" if verdict is None else "unstable")
     refusal = GateRefusal(message=judged.refusal, controller=mode, analysis=verdict)
-    raise HTTPException(status_code=409, detail=refusal.model_dump())
+    raise ConflictError(refusal.model_dump())

@@ -11,6 +11,10 @@ import threading
 import time
 from dataclasses import dataclass
 
+QUEUE_HOLDER = "queue"
+"""The queue runner's name as a lease holder (its own lease is nobody's: it never stands in an
+operator's way)."""
+
 
 @dataclass(frozen=True)
 class Lease:

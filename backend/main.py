@@ -27,13 +27,16 @@ from app.experiments.audit import AuditLog
 from app.experiments.plans import PLAN_KINDS, warm_up
 from app.rt import lifeline, shm
 from app.settings import Settings, get_settings
+from backend.calibration_job import CalibrationJobs
+from backend.context import Services
 from backend.control import ControlLink
-from backend.deps import WS_CLOSE_INVALID, Services, TokenDep, close_with, set_token_cookie, valid_token
+from backend.deps import WS_CLOSE_INVALID, TokenDep, close_with, set_token_cookie, valid_token
 from backend.events import EventBus, watch_state
 from backend.hub import TelemetryHub
 from backend.lease import LeaseManager
 from backend.panel import mount_panel
 from backend.queue import QueueRunner
+from backend.refusals import RefusedError
 from backend.routers import calibration, controller, experiments, lease, queue, replay, runs, sweeps, system, ws
 from backend.routers.viewer_proxy import viewer_router
 from backend.status import watch_status
@@ -100,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         audit=AuditLog(settings.data_root, segment=settings.segment),
         events=EventBus(),
         sweeps=SweepJobs(settings.data_root),
+        calibration=CalibrationJobs(),
     )
     hub = TelemetryHub(settings.segment)
     services.replay.on_change = lambda state: services.events.publish("replay", **state.model_dump())
@@ -164,6 +168,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"], allow_credentials=True)  # fmt: skip
+
+    @app.exception_handler(RefusedError)
+    async def refused(request: Request, exc: RefusedError) -> JSONResponse:
+        """A service's refusal (backend.refusals) as the HTTP answer of its kind: 409, 422 or 503."""
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail})
 
     @app.exception_handler(shm.SegmentError)
     async def segment_error(request: Request, exc: shm.SegmentError) -> JSONResponse:

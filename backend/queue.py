@@ -26,30 +26,27 @@ import contextlib
 import logging
 import os
 import time
-from typing import TYPE_CHECKING, Any
-
-from fastapi import HTTPException
+from dataclasses import replace
+from typing import Any
 
 from app.campaigns.store import Entry, QueueState, QueueStore
 from app.channels import CH
-from app.errors import one_line
 from app.experiments.catalog import Catalog
 from app.experiments.plans import runs_controller
-from app.experiments.runfile import new_run_id
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.locks import open_locked
 from app.rt.shm import run_doc
 from app.rt.trips import HOW_TO_RESET
-from backend.commands import refusal_text
-from backend.lease import LeaseHeldError
-
-if TYPE_CHECKING:
-    from backend.deps import Services
+from backend.commands import audited, refusal_text
+from backend.context import Services
+from backend.lease import QUEUE_HOLDER, LeaseHeldError
+from backend.plans import prepare_plan, send_plan
+from backend.refusals import RefusedError, UnavailableError
 
 log = logging.getLogger(__name__)
 
-HOLDER = "queue"
+HOLDER = QUEUE_HOLDER
 POLL_S = 0.1
 REST_TOLERANCE_RAD = 0.02
 """How close to rest_rad the joint must be (and REST_SPEED_RAD_S how still) before a run starts."""
@@ -94,9 +91,7 @@ class LoopPace:
 
 async def audited_abort(services: Services, client: ControlClient, run_id: str) -> None:
     """Abort the running plan as the queue, through the audited command path (its ack recorded)."""
-    from backend.commands import audited
-
-    with contextlib.suppress(HTTPException):  # refused: the plan ended meanwhile; its end is followed
+    with contextlib.suppress(RefusedError):  # refused: the plan ended meanwhile; its end is followed
         await audited(services, HOLDER, "queue.abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
 
 
@@ -412,9 +407,6 @@ class QueueRunner:
 
     async def _start(self, client: ControlClient, entry: Entry, state: QueueState) -> None:
         """Rest, settle, gate, send: each step a poll, so a pause, a trip or a lost lease is seen."""
-        from backend.commands import audited
-        from backend.gate import stability_gate
-
         st = client.state()
         settling = self._settle is not None and self._settle[:2] == (entry.entry_id, client.seg.boot_ns)
         trip = client.trip()
@@ -462,50 +454,39 @@ class QueueRunner:
                                      f"(within {REST_TOLERANCE_RAD} rad, {REST_SPEED_RAD_S} rad/s)")  # fmt: skip
                 return
             request, campaign = _experiment_request(entry)
-            gains = None
-            if item.gains:
-                gains, _ = await stability_gate(self.services, client, HOLDER, "queue.experiment", request,
-                                                item.controller, item.gains, item.force, item.plan)  # fmt: skip
-            run_id = new_run_id()
-            command = client.plan_command(item.plan, item.controller, gains, run_id=run_id,
-                                          meta={"who": HOLDER, "campaign": campaign})  # fmt: skip
-        except HTTPException as exc:
-            if exc.status_code == 503:  # no answer in time (a loop busy a moment): asked again next step
-                self._settle = None
-                self._wait(f"waiting: the loop did not answer before {entry.campaign_name} item "
-                           f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
-                return
-            self._refused(entry, refusal_text(exc))
+            plan_start = await prepare_plan(self.services, client, HOLDER, "queue.experiment", request, item.plan,
+                                       item.controller, item.gains, item.force, {"campaign": campaign})  # fmt: skip
+        except UnavailableError as exc:  # no answer in time (a loop busy a moment): asked again next step
+            self._settle = None
+            self._wait(f"waiting: the loop did not answer before {entry.campaign_name} item "
+                       f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
             return
-        except ValueError as exc:  # the plan does not fit this rig (its joint limits)
-            self._refused(entry, one_line(exc))
+        except RefusedError as exc:  # the gate, or a plan that does not fit this rig (its joint limits)
+            self._refused(entry, refusal_text(exc))
             return
         # Just before the send, nothing awaited in between: still allowed, still runs, still queued.
         if not self._may_command() or not self.store.state().runs:
             self._settle = None
             return
-        if not self.store.mark_starting(entry.entry_id, run_id, client.seg.boot_ns):  # removed meanwhile
+        if not self.store.mark_starting(entry.entry_id, plan_start.run_id, client.seg.boot_ns):  # removed meanwhile
             self._settle = None
             return
         self._settle = None
         try:
-            ack = await audited(self.services, HOLDER, "queue.experiment", {**request, "campaign": campaign}, client,
-                                lambda: command)  # fmt: skip
-        except HTTPException as exc:
-            if exc.status_code == 503:  # no answer in time: the loop may have it; _follow finds out
-                self._wait(f"waiting: the loop did not answer the start of {entry.campaign_name} item "
-                           f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
-                return
-            # The loop refused it: it never ran, so it stays queued, and the queue stops.
+            await send_plan(self.services, client, replace(plan_start, request={**request, "campaign": campaign}))
+        except UnavailableError as exc:  # no answer in time: the loop may have it; _follow finds out
+            self._wait(f"waiting: the loop did not answer the start of {entry.campaign_name} item "
+                       f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
+            return
+        except RefusedError as exc:  # the loop refused it: it never ran, so it stays queued, and the queue stops
             reason = f"{entry.campaign_name} item {entry.item_index} refused: {refusal_text(exc)}"
             self.store.unstart(entry.entry_id, stop=reason)
             self._halted(reason)
             self.publish("stopped", self.store.get(entry.entry_id))
             return
-        del ack
         self.store.mark_running(entry.entry_id, int(client.state()["plan_run"]))
         self._seen_boot[entry.entry_id] = client.seg.boot_ns
-        self._wait(f"running {entry.campaign_name} item {entry.item_index} ({run_id})")
+        self._wait(f"running {entry.campaign_name} item {entry.item_index} ({plan_start.run_id})")
         self.publish("started", self.store.get(entry.entry_id))
 
     def _refused(self, entry: Entry, why: str) -> None:

@@ -7,15 +7,11 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Path, Query, status
 from starlette.concurrency import run_in_threadpool
 
-from app.control.gains import PRESETS
-from app.control.layout import Law
 from app.experiments.runfile import RUN_ID_PATTERN
 from app.ident.profiles import CalibrationProfile, list_profiles, load_profile, profile_summary
-from app.rt.client import ControlClient
 from backend.calibration_job import IDLE
-from backend.commands import audited
-from backend.deps import ControlDep, LeaseDep, Services, ServicesDep, TokenDep
-from backend.gate import stability_gate
+from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.model_in_force import put_in_force
 from backend.schemas import (
     ERRORS,
     CalibrationFit,
@@ -100,20 +96,6 @@ async def set_calibration(body: CalibrationSet, lease: LeaseDep, services: Servi
             raise HTTPException(status_code=422, detail=str(exc)) from None
     await put_in_force(services, client, lease.holder, body.profile_id, model, body.force)
     return _in_force(client)
-
-
-async def put_in_force(services: Services, client: ControlClient, who: str, profile_id: str | None,
-                       model: JointParams, force: bool) -> None:  # fmt: skip
-    """The gate on the controllers (the active one and the model-based cascade), then the loop's MODEL
-    command, audited: the one path a model goes in force by (PUT, and a sequence with apply)."""
-    request = {"profile_id": profile_id, "force": force}
-    active = client.presets[int(client.state()["controller"])]
-    judged = (name for name, spec in PRESETS.items() if spec.judged_on_new_model)
-    for name in dict.fromkeys((active, *judged)):  # each once, in order
-        if PRESETS[name].law != Law.OFF:
-            await stability_gate(services, client, who, "calibration", request, name, {}, force, model=model)
-    await audited(services, who, "calibration", request, client, lambda: client.model_command(model, profile_id))
-    services.events.publish("calibration", calibration=profile_id)
 
 
 @router.post("/calibration/sequence", status_code=status.HTTP_202_ACCEPTED)

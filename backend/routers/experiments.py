@@ -9,13 +9,13 @@ from pydantic import ValidationError
 
 from app.experiments.plans import PLAN_ADAPTER, Plan, check_plan_controller, runs_controller
 from app.experiments.request import ExperimentCreate
-from app.experiments.runfile import RUN_ID_PATTERN, new_run_id
+from app.experiments.runfile import RUN_ID_PATTERN
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.shm import run_doc
 from backend.commands import audited
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.gate import stability_gate
+from backend.plans import prepare_plan, send_plan
 from backend.schemas import ERRORS, ExperimentPublic, Ok
 
 router = APIRouter(prefix="/api/experiments", tags=["experiments"], responses=ERRORS)
@@ -77,14 +77,9 @@ async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, 
     if body.gains and not runs_controller(plan):
         raise HTTPException(status_code=422, detail=f"gains: {plan.kind} runs no controller; it takes none")
     request = body.model_dump(mode="json")
-    gains = None  # no gains given: the loop runs the ones it holds (each came through the gate)
-    if body.gains:  # every key of what was judged: a PUT racing this one cannot mix in unjudged values
-        gains, _ = await stability_gate(services, client, lease.holder, "experiment", request, body.controller,
-                                        body.gains, body.force, plan)  # fmt: skip
-    run_id = new_run_id()
-    await audited(services, lease.holder, "experiment", request, client,
-                  lambda: client.plan_command(plan, body.controller, gains, run_id=run_id,
-                                              meta={"who": lease.holder}))  # fmt: skip
+    start = await prepare_plan(services, client, lease.holder, "experiment", request, plan, body.controller,
+                               body.gains, body.force)  # fmt: skip
+    await send_plan(services, client, start)
     return _current(client)
 
 

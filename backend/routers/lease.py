@@ -7,8 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException
 
 from backend.deps import ServicesDep, TokenDep, lease_header
-from backend.lease import LeaseHeldError
-from backend.queue import HOLDER as QUEUE_HOLDER
+from backend.lease import QUEUE_HOLDER, LeaseHeldError
 from backend.schemas import ERRORS, LeaseCreate, LeasePublic, LeaseStatus, Ok
 
 router = APIRouter(prefix="/api/lease", tags=["lease"], responses=ERRORS)

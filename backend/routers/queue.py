@@ -22,6 +22,7 @@ from app.rt.trips import HOW_TO_RESET
 from backend.deps import Actor, ActorDep, ServicesDep, StopperDep, TokenDep
 from backend.gate import stability_gate
 from backend.queue import QueueRunner
+from backend.refusals import RefusedError
 from backend.schemas import (
     ERRORS,
     CampaignAdded,
@@ -107,13 +108,13 @@ async def _checked(services: ServicesDep, holder: str, body: Campaign, action: s
         try:
             await stability_gate(services, client, holder, action, request, item.controller, item.gains,
                                  item.force, item.plan)  # fmt: skip
-        except HTTPException as exc:
+        except RefusedError as exc:  # the same refusal, naming the item
             detail = exc.detail
             if isinstance(detail, dict):
                 detail = {**detail, "message": f"items.{i}.{detail.get('message', '')}"}
             else:
                 detail = f"items.{i}.{detail}"
-            raise HTTPException(status_code=exc.status_code, detail=detail) from None
+            raise type(exc)(detail) from None
 
 
 async def _add(services: ServicesDep, actor: Actor, body: Campaign) -> CampaignAdded:

@@ -26,8 +26,9 @@ from app.experiments.catalog import run_path
 from app.experiments.runfile import RunMeta
 from app.rt.client import Trip
 from app.settings import Settings
+from backend.calibration_job import CalibrationJobs
+from backend.context import Services
 from backend.control import ControlLink
-from backend.deps import Services
 from backend.events import EventBus
 from backend.lease import LeaseManager
 from backend.queue import LoopPace, QueueRunner
@@ -76,7 +77,7 @@ def runner(tmp_path: Path) -> Iterator[QueueRunner]:
     settings = Settings(segment="softarm-follow-unused", data_dir=tmp_path, lease_s=30.0)
     services = Services(settings=settings, link=ControlLink(settings.segment), leases=LeaseManager(30.0),
                         audit=AuditLog(tmp_path, segment=settings.segment), events=EventBus(),
-                        sweeps=SweepJobs(tmp_path))  # fmt: skip
+                        sweeps=SweepJobs(tmp_path), calibration=CalibrationJobs())  # fmt: skip
     r = QueueRunner(services)
     yield r
     r.store.close()
@@ -282,9 +283,8 @@ def test_a_command_the_loop_did_not_answer_in_time_is_asked_again_not_a_stop(
 ) -> None:
     """No answer within the client's timeout (a loop busy a moment) is no refusal: the queue waits
     and asks again; it stopped the whole campaign on it once."""
-    from fastapi import HTTPException
-
-    import backend.commands
+    import backend.queue
+    from backend.refusals import UnavailableError
 
     item = {"plan": {"kind": "step", "duration_s": 2.0}, "controller": "pi-mbpi"}
     _, entries = runner.store.add(parse_campaign({"name": "c", "items": [item]}), "tester")
@@ -295,9 +295,9 @@ def test_a_command_the_loop_did_not_answer_in_time_is_asked_again_not_a_stop(
     client.setpoint_command = lambda angle: angle  # type: ignore[attr-defined]
 
     async def unanswered(*args: object, **kwargs: object) -> None:
-        raise HTTPException(status_code=503, detail="command 4: no answer from the control loop within 2.0 s")
+        raise UnavailableError("command 4: no answer from the control loop within 2.0 s")
 
-    monkeypatch.setattr(backend.commands, "audited", unanswered)
+    monkeypatch.setattr(backend.queue, "audited", unanswered)
     runner.services.calibration = type("Idle", (), {"running": staticmethod(lambda: False)})()  # type: ignore[assignment]
     asyncio.run(runner._start(client, entries[0], runner.store.state()))  # type: ignore[arg-type]
     assert runner.store.state().stopped is None

@@ -1,0 +1,96 @@
+"""The one way a plan starts on the loop: judged, sent, audited, and (for a job) waited for until
+its run is recorded. The experiment route, the queue and the calibration job all start theirs here.
+
+Two steps, so a caller can check its own state between them with nothing awaited in between (the
+queue marks its entry starting there): `prepare_plan` (the gate on the gains given, the run's id
+and metadata, the command built: nothing sent) and `send_plan` (the command, audited: the loop's
+refusal a `RefusedError` naming its cause).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from app.experiments.catalog import Catalog
+from app.experiments.plans import Plan
+from app.experiments.runfile import new_run_id
+from app.rt.client import Ack, Command, ControlClient
+from backend.commands import audited
+from backend.context import Services
+from backend.gate import stability_gate
+from backend.refusals import ConflictError, InvalidError
+
+RECORDER_WAIT_S = 30.0
+"""How long a run may take to appear, written, in the catalog after its plan ended."""
+
+
+@dataclass(frozen=True)
+class PlanStart:
+    """A plan ready to send: its run id, its command, and what the audit records of it."""
+
+    run_id: str
+    command: Command
+    who: str
+    action: str
+    request: dict[str, Any]
+
+
+async def prepare_plan(
+    services: Services,
+    client: ControlClient,
+    who: str,
+    action: str,
+    request: dict[str, Any],
+    plan: Plan,
+    controller: str,
+    gains: dict[str, Any] | None = None,
+    force: bool = False,
+    meta: dict[str, Any] | None = None,
+) -> PlanStart:
+    """Judge the gains given (the stability gate: InvalidError or ConflictError, unless force) and build the
+    plan's command with a new run id; nothing is sent. No gains: the loop runs the preset's own
+    (each came through the gate). InvalidError when the plan does not fit this rig (its joint limits)."""
+    judged = None
+    if gains:  # every key of what was judged: a change racing this one cannot mix in unjudged values
+        judged, _ = await stability_gate(services, client, who, action, request, controller, gains, force, plan)
+    run_id = new_run_id()
+    try:
+        command = client.plan_command(plan, controller, judged, run_id=run_id, meta={"who": who, **(meta or {})})
+    except ValueError as exc:  # the client's check against the rig: the plan's reference beyond its limits
+        services.audit.record(who, action, request, "invalid", str(exc))
+        raise InvalidError(str(exc)) from None
+    return PlanStart(run_id, command, who, action, request)
+
+
+async def send_plan(services: Services, client: ControlClient, start: PlanStart) -> Ack:
+    """Send a prepared plan, audited; the loop's refusal is a RefusedError (ConflictError, InvalidError), no answer
+    in time UnavailableError (the loop may still have taken it)."""
+    return await audited(services, start.who, start.action, start.request, client, lambda: start.command)
+
+
+async def wait_recorded(
+    services: Services, run_id: str, aborted: Callable[[], bool] | None = None, what: str = "", poll_s: float = 0.1
+) -> None:
+    """Until the recorder has written run `run_id` (its catalog entry completed): ConflictError if it ended
+    otherwise or is not recorded within RECORDER_WAIT_S. `aborted()` true stops the wait (its caller
+    raises what an abort is to it): checked at every poll. `what` begins its refusals ("calibration: ")."""
+    catalog = Catalog(services.settings.data_root)
+    deadline = time.monotonic() + RECORDER_WAIT_S
+    try:
+        while time.monotonic() < deadline:
+            if aborted is not None and aborted():
+                return
+            entry = catalog.get(run_id)
+            if entry is not None and entry.status != "running":
+                if entry.status != "completed":
+                    raise ConflictError(f"{what}run {run_id} was {entry.status}")
+                return
+            await asyncio.sleep(poll_s)
+    finally:
+        catalog.close()
+    why = "is a recorder running for this segment? softarm run starts one"
+    raise ConflictError(f"{what}run {run_id} not recorded in {RECORDER_WAIT_S:g} s ({why})")
