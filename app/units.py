@@ -8,6 +8,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from drivers.params import PARAM_UNITS
+
+
+def _param_label(name: str) -> str:
+    """A joint parameter's label: the paper's symbol as written (A, T_C, p0, dp_max), a long name in words."""
+    return name if any(c.isupper() for c in name) or len(name) <= 6 else name.replace("_", " ")
+
+
 # Longest suffix first: "_rad_s" before "_s", "_nm_per_rad" before "_rad", "_kgm2" before "_m".
 SUFFIX_UNITS: tuple[tuple[str, str], ...] = (
     ("_nm_per_rad", "N·m/rad"),
@@ -55,24 +63,8 @@ NAMED: dict[str, tuple[str, str]] = {
     "zn_gains": ("Ziegler–Nichols gains", ""),
     "zn_pid": ("Ziegler–Nichols PID", ""),
     "zn_pi": ("Ziegler–Nichols PI", ""),
-    # The joint's parameters (section 3; drivers/params.py, drivers/sim/params.py).
-    "A": ("A", "N/m"),
-    "B": ("B", "N per kg/cm²"),
-    "C": ("C", "N·m·s³/rad³"),
-    "D": ("D", "N·m·s/rad"),
-    "J": ("J", "kg·m²"),
-    "T_C": ("T_C", "s"),
-    "K_C": ("K_C", ""),
-    "hysteresis": ("hysteresis", "N·m"),
-    "hysteresis_stiffness": ("hysteresis stiffness", "N·m/rad"),
-    "p0": ("p0", "kg/cm²"),
-    "r": ("r", "m"),
-    "dp_max": ("dp_max", "kg/cm²"),
-    "l_max": ("l_max", "m"),
-    "p_min": ("p_min", "kg/cm²"),
-    "p_max": ("p_max", "kg/cm²"),
-    "pressure_noise": ("pressure noise", "kg/cm²"),
-    "force_noise": ("force noise", "N"),
+    # The joint's parameters (section 3): their units are drivers.params.PARAM_UNITS'.
+    **{name: (_param_label(name), unit) for name, unit in PARAM_UNITS.items()},
     # The controllers' gains (app/control/gains.py): PID on the angle error to Δp, the cascade's
     # outer loop to a torque reference and its inner loop to Δp.
     "Kp": ("Kp", "(kg/cm²)/rad"),

@@ -27,6 +27,7 @@ from backend.context import Services
 from backend.model_in_force import put_in_force
 from backend.plans import prepare_plan, send_plan, wait_recorded
 from backend.refusals import ConflictError, RefusedError
+from backend.schemas import param_units
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +137,7 @@ class CalibrationJobs:
 
             result, profile = await run_in_threadpool(fit_and_save, services.settings.data_root, fit_ids, held_out,
                                                       model, job.rig)  # fmt: skip
-            job.result, job.profile_id = result, profile.id
+            job.result, job.profile_id = {**result, "units": param_units(result.get("params", {}))}, profile.id
             services.audit.record(job.holder, "calibration.profile", {"profile_id": profile.id, "runs": fit_ids},
                                   "applied")  # fmt: skip
             if job.apply:

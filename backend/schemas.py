@@ -7,6 +7,7 @@ Schemas in families, after the FastAPI full-stack template: what a client sends
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool
@@ -20,9 +21,9 @@ from app.experiments.plans import Plan, SinePlan
 from app.experiments.request import FORCE_DESCRIPTION, ControllerName, Gains, StrictIn
 from app.experiments.request import ExperimentCreate as ExperimentCreate  # a request of this API, made in app
 from app.experiments.runfile import RUN_ID_PATTERN
-from app.ident.profiles import RIG_PATTERN
+from app.ident.profiles import RIG_PATTERN, CalibrationProfile
 from app.studies.choices import EXECUTOR_RULE, MAX_POINTS, parse_executor
-from app.units import annotate_properties
+from app.units import annotate_properties, unit_of
 from drivers.params import Count, JointParams, Real
 
 GainValue = int | float | str
@@ -507,6 +508,21 @@ class CalibrationSequenceCreate(InModel):
     quick: StrictBool = Field(False, description="A short sequence (about 20 s of rig time), not the full one (85 s).")
 
 
+class CalibrationProfilePublic(CalibrationProfile):
+    """A profile as GET /api/calibrations/{id} answers it: the file's content and each parameter's unit."""
+
+    units: dict[str, str] = Field(default_factory=dict, description='Each parameter\'s unit ("": a pure number).')
+
+    @classmethod
+    def of(cls, profile: CalibrationProfile) -> CalibrationProfilePublic:
+        return cls(**dict(profile), units=param_units(profile.params))
+
+
+def param_units(params: Mapping[str, Any]) -> dict[str, str]:
+    """The units of identified parameters by name (app.units, which reads drivers.params.PARAM_UNITS)."""
+    return {name: unit_of(name) for name in params}
+
+
 class CalibrationJobPublic(OutModel):
     """Where the identification sequence is; at the end the profile and identify's answer, or the error."""
 
@@ -517,7 +533,7 @@ class CalibrationJobPublic(OutModel):
     progress: float
     run_ids: list[str]
     profile_id: str | None
-    result: dict[str, Any] | None
+    result: dict[str, Any] | None = Field(description="identify's answer; its `units`: each parameter's unit.")
     error: str | None
     applied: bool
     rig: str

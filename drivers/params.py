@@ -34,19 +34,55 @@ Count = Annotated[int, BeforeValidator(_not_bool)]
 """A whole number: 8000 or 8000.0, never `true` or "8000" (a swept axis gives floats)."""
 
 
+PARAM_UNITS: dict[str, str] = {
+    "A": "N/m",
+    "B": "N/(kg/cm²)",
+    "C": "N·m·s³/rad³",
+    "D": "N·m·s/rad",
+    "r": "m",
+    "J": "kg·m²",
+    "T_C": "s",
+    "K_C": "",
+    "p0": "kg/cm²",
+    "dp_max": "kg/cm²",
+    "l_max": "m",
+    "pretension": "",
+    "max_contraction": "",
+    # the simulator's plant beyond the joint's model (drivers/sim/params.py)
+    "hysteresis": "N·m",
+    "hysteresis_stiffness": "N·m/rad",
+    "p_min": "kg/cm²",
+    "p_max": "kg/cm²",
+    "pressure_noise": "kg/cm²",
+    "force_noise": "N",
+    "encoder_steps": "",
+    "substeps": "",
+}
+"""THE units of the joint's parameters ("" for a pure number): every interface reads them from here
+(each field's schema carries its `x-unit`, app.units names them, the panel shows the schema's)."""
+
+
+def unit_schema(schema: dict[str, Any]) -> None:
+    """A parameter model's JSON schema with each property's `x-unit` from PARAM_UNITS (pydantic's
+    json_schema_extra hook), so the OpenAPI states the units the panel shows."""
+    for name, prop in schema.get("properties", {}).items():
+        if name in PARAM_UNITS:
+            prop["x-unit"] = PARAM_UNITS[name]
+
+
 class JointParams(BaseModel):
     """Actuator (eq. 3), pressure control unit (eq. 4) and joint (eq. 5) parameters.
 
-    The keys are the project's canonical ones (CLI, run files, REST API).
+    The keys are the project's canonical ones (CLI, run files, REST API); their units, PARAM_UNITS.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, json_schema_extra=unit_schema)
 
     # Every field finite and bounded (a physically sensible range), so an analysis or a
     # simulation of any valid model has numbers to work with: 1e300 is refused here, by name.
     A: Real = Field(-23450.0, ge=-1e6, lt=0,
                     description="Actuator stiffness coefficient of eq. 3, N/m (negative: restoring).")  # fmt: skip
-    B: Real = Field(174.2, ge=0.01, le=1e4, description="Actuator pressure gain of eq. 3, N per kg/cm².")
+    B: Real = Field(174.2, ge=0.01, le=1e4, description="Actuator pressure gain of eq. 3, N/(kg/cm²).")
     C: Real = Field(0.0026, ge=0, le=10.0, description="Cubic damping of eq. 3, N·m·s³/rad³ (opposes motion).")
     D: Real = Field(0.14, ge=0, le=100.0, description="Linear damping of eq. 3, N·m·s/rad (opposes motion).")
     r: Real = Field(0.019, ge=1e-3, le=0.5, description="Chain wheel radius, m.")

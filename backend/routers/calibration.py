@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, Path, Query, status
 from starlette.concurrency import run_in_threadpool
 
 from app.experiments.runfile import RUN_ID_PATTERN
-from app.ident.profiles import CalibrationProfile, list_profiles, load_profile, profile_summary
+from app.ident.profiles import list_profiles, load_profile, profile_summary
 from backend.calibration_job import IDLE
 from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
 from backend.model_in_force import put_in_force
@@ -17,6 +17,7 @@ from backend.schemas import (
     CalibrationFit,
     CalibrationInForce,
     CalibrationJobPublic,
+    CalibrationProfilePublic,
     CalibrationSequenceCreate,
     CalibrationSet,
     CalibrationSummary,
@@ -40,10 +41,10 @@ def calibrations(_: TokenDep, services: ServicesDep) -> list[CalibrationSummary]
 
 
 @router.get("/calibrations/{profile_id}")
-def calibration_profile(_: TokenDep, services: ServicesDep, profile_id: str = ProfileId) -> CalibrationProfile:
+def calibration_profile(_: TokenDep, services: ServicesDep, profile_id: str = ProfileId) -> CalibrationProfilePublic:
     """One profile whole: parameters with their intervals, fit figures, source runs, the model."""
     try:
-        return load_profile(services.settings.data_root, profile_id, "profile_id")
+        return CalibrationProfilePublic.of(load_profile(services.settings.data_root, profile_id, "profile_id"))
     except ValueError as exc:
         raise HTTPException(status_code=404, detail=str(exc)) from None
 

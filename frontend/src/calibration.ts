@@ -7,7 +7,7 @@ import { coalesce, fmt, h, toast } from "./dom";
 import { FitPlots } from "./fitplot";
 
 type Summary = Schemas["CalibrationSummary"];
-type Profile = Answer<Schemas["CalibrationProfile"]>;
+type Profile = Answer<Schemas["CalibrationProfilePublic"]>;
 type Verdict = Answer<Schemas["StabilityPublic"]>;
 /** One identified parameter (a profile's, or identify's answer): value, standard error, 95 % interval. */
 interface Param {
@@ -22,6 +22,8 @@ export interface Fit {
   fit_pct?: Record<string, number | null>;
   validation_fit_pct?: Record<string, number | null> | null;
   warnings?: string[];
+  /** Each parameter's unit, as the server states it ("": a pure number). */
+  units?: Record<string, string>;
 }
 
 type SequenceJob = Answer<Schemas["CalibrationJobPublic"]>;
@@ -32,20 +34,8 @@ function asFit(result: Record<string, unknown> | null): Fit | null {
   return result && params && typeof params === "object" ? (result as unknown as Fit) : null;
 }
 
-/** The parameters compared with the model in force, in the paper's order, with their units. */
+/** The parameters compared with the model in force, in the paper's order. */
 const MODEL_KEYS = ["A", "B", "C", "D", "J", "T_C", "K_C"] as const;
-const PARAM_UNITS: Record<string, string> = {
-  A: "N/m",
-  B: "N/(kg/cm²)",
-  C: "N·m·s³/rad³",
-  D: "N·m·s/rad",
-  J: "kg·m²",
-  T_C: "s",
-  K_C: "(kg/cm²)/(kg/cm²)",
-  dead_time_s: "s",
-  hysteresis: "N·m",
-  hysteresis_stiffness: "N·m/rad",
-};
 const CHANNELS: Record<string, string> = { angle_rad: "angle φ", dp_kgcm2: "Δp" };
 const SEQUENCE_POLL_MS = 1000;
 
@@ -84,7 +74,7 @@ export function paramTable(fit: Fit, inForce: Record<string, number> | null, id:
       "tr",
       { "data-param": name },
       h("th", { scope: "row", class: "key" }, name),
-      h("td", { "data-col": "unit", class: "unit" }, PARAM_UNITS[name] ?? "—"),
+      h("td", { "data-col": "unit", class: "unit" }, fit.units?.[name] ?? "—"),
       h("td", { "data-col": "value" }, sig(p.value, 4)),
       h("td", { "data-col": "stderr" }, sig(p.stderr, 2)),
       h("td", { "data-col": "ci95" }, ci),

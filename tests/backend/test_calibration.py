@@ -8,7 +8,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.ident.profiles import new_profile, save_profile
-from drivers.params import JointParams
+from drivers.params import PARAM_UNITS, JointParams
 from tests.backend.conftest import AUTH, lease_headers
 
 CALIBRATED = JointParams(A=-21000.0, B=165.0, D=0.13, J=0.009, T_C=0.19)
@@ -36,6 +36,7 @@ def test_profiles_are_listed_and_shown(api: TestClient, data_dir: Path) -> None:
     assert [p["id"] for p in listed] == [pid] and listed[0]["rig"] == "lab-2"
     shown = api.get(f"/api/calibrations/{pid}", headers=AUTH).json()
     assert shown["model"]["B"] == 165.0 and shown["params"]["B"]["ci95"] == [164.0, 166.0]
+    assert shown["units"] == {name: PARAM_UNITS[name] for name in shown["params"]}  # the one table's
     assert api.get("/api/calibrations/nope", headers=AUTH).status_code == 404
     assert api.get("/api/calibrations/..", headers=AUTH).status_code in (404, 422)
     (data_dir / "calibrations" / "broken.json").write_text('{"id": "broken", "model": {"A": 1e999}}')

@@ -1055,7 +1055,10 @@ export interface components {
             progress: number;
             /** quick */
             quick: boolean;
-            /** result */
+            /**
+             * result
+             * @description identify's answer; its `units`: each parameter's unit.
+             */
             result: {
                 [key: string]: unknown;
             } | null;
@@ -1076,10 +1079,10 @@ export interface components {
             steps: number;
         };
         /**
-         * CalibrationProfile
-         * @description A rig's identified model and where it came from.
+         * CalibrationProfilePublic
+         * @description A profile as GET /api/calibrations/{id} answers it: the file's content and each parameter's unit.
          */
-        CalibrationProfile: {
+        CalibrationProfilePublic: {
             /**
              * Added Inertia Kgm2
              * @description The inertia (kg·m²) added to the joint, by run id (a load run for J).
@@ -1120,6 +1123,13 @@ export interface components {
             static_map?: {
                 [key: string]: unknown;
             } | null;
+            /**
+             * Units
+             * @description Each parameter's unit ("": a pure number).
+             */
+            units?: {
+                [key: string]: string;
+            };
             /** Validation Fit Pct */
             validation_fit_pct?: {
                 [key: string]: number | null;
@@ -1684,7 +1694,7 @@ export interface components {
          * JointParams
          * @description Actuator (eq. 3), pressure control unit (eq. 4) and joint (eq. 5) parameters.
          *
-         *     The keys are the project's canonical ones (CLI, run files, REST API).
+         *     The keys are the project's canonical ones (CLI, run files, REST API); their units, PARAM_UNITS.
          */
         JointParams: {
             /**
@@ -1695,7 +1705,7 @@ export interface components {
             A?: number;
             /**
              * B
-             * @description Actuator pressure gain of eq. 3, N per kg/cm².
+             * @description Actuator pressure gain of eq. 3, N/(kg/cm²).
              * @default 174.2
              */
             B?: number;
@@ -3557,7 +3567,7 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content: {
-                    "application/json": components["schemas"]["CalibrationProfile"];
+                    "application/json": components["schemas"]["CalibrationProfilePublic"];
                 };
             };
             /** @description Token missing or wrong. */
