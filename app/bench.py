@@ -65,6 +65,19 @@ def python_control_peer(duration_s: float = 10.0, rate_hz: float = TICK_HZ) -> f
     return time.perf_counter() - t0
 
 
+def _rig_sine(plan: SinePlan, repeats: int) -> dict[str, float]:
+    """The same sine on testbed-pair's first joint, the second holding, in the rig's engine: its
+    median wall time and real-time factor (the cost of a joint in a rig beside a joint alone)."""
+    from app.experiments.runner import RigJointRun, simulate_rig_plan
+    from app.rigs.store import load_rig
+
+    rig = load_rig("testbed-pair", None)
+    joints = [RigJointRun(j.name, j.plant, j.controller_model(), i == 0, i) for i, j in enumerate(rig.joints)]
+    simulate_rig_plan(plan, joints, "pi-mbpi")  # compile (or load the cache) outside the timings
+    wall = statistics.median(simulate_rig_plan(plan, joints, "pi-mbpi", seed=i)[0].sim_wall_s for i in range(repeats))
+    return {"sim_wall_s": wall, "realtime_factor": plan.duration_s / wall}
+
+
 def bench_sim(runs: int = 1000, repeats: int = 7, json_out: bool = False) -> dict[str, Any]:
     """Single 10 s pi-mbpi sine run (sim and end to end), `runs` varied-gain runs, and the peer."""
     plan = SinePlan()
@@ -74,6 +87,7 @@ def bench_sim(runs: int = 1000, repeats: int = 7, json_out: bool = False) -> dic
     with tempfile.TemporaryDirectory() as tmp:
         ends = [run_experiment(plan, "pi-mbpi", seed=i, data_dir=Path(tmp)).wall_s for i in range(repeats)]
     end_wall = statistics.median(ends)
+    rig = _rig_sine(plan, repeats)
 
     rng = np.random.default_rng(0)
     base = PRESETS["pi-mbpi"].gains
@@ -104,6 +118,7 @@ def bench_sim(runs: int = 1000, repeats: int = 7, json_out: bool = False) -> dic
             "worst_max_abs_error_rad": worst,
         },
         "python_control": {"wall_s": peer, "realtime_factor": plan.duration_s / peer, "speedup": peer / sim_wall},
+        "rig_pair": {**rig, "per_joint_ratio": rig["sim_wall_s"] / 2 / sim_wall},
         "repeats": repeats,
     }
     if not json_out:
@@ -116,6 +131,11 @@ def bench_sim(runs: int = 1000, repeats: int = 7, json_out: bool = False) -> dic
         c.print(
             f"  with metrics and run file: {1e3 * s['end_to_end_wall_s']:.1f} ms "
             f"= {s['end_to_end_realtime_factor']:.0f}x real time"
+        )
+        rp = out["rig_pair"]
+        c.print(
+            f"  on testbed-pair (two joints, one engine): {1e3 * rp['sim_wall_s']:.2f} ms "
+            f"= {rp['realtime_factor']:.0f}x real time; per joint {rp['per_joint_ratio']:.2f}x one joint's alone"
         )
         c.print(
             f"{runs} runs with varied gains, metrics each, no signals kept: {b['wall_s']:.2f} s "

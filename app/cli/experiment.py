@@ -88,9 +88,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if not closed_loop and args.controller != "off":
         common.note(f"{kind} drives the valves itself and runs no controller: --controller {args.controller} "
                     "is not used (the run is catalogued under off)")  # fmt: skip
-    from app.cli.rigs import joint_model, rig_joint
+    from app.cli.rigs import joint_model, rig_joint, the_rig
 
-    joint = rig_joint(args)  # the simulator runs its plant; the controller knows its model (or a calibration's)
+    rig = the_rig(args)
+    joint = rig_joint(
+        args, rig=rig
+    )  # the simulator runs its plant; the controller knows its model (or a calibration's)
     plant = plant_from(args.plant, args.plant_file, joint.plant)
     calibration, known = joint_model(args, joint)
     model = model_from(args.model, known)
@@ -98,8 +101,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from app.experiments.service import run_experiment  # the engine, once every input is checked
 
     try:
-        outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed,
-                                 save=not args.no_save, data_dir=root, calibration=calibration)  # fmt: skip
+        outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed, save=not args.no_save,
+                                 data_dir=root, calibration=calibration, rig=rig, joint=joint.name)  # fmt: skip
     except ValueError as exc:  # what only the run finds out (no oscillation up to kp_high); nothing written
         raise UsageError(str(exc)) from None
     summary = outcome.summary()

@@ -9,7 +9,7 @@ from app.cli import common
 from app.cli.common import UsageError
 
 if TYPE_CHECKING:
-    from app.rigs.model import RigJoint
+    from app.rigs.model import Rig, RigJoint
     from drivers.params import JointParams
 
 RIG = argparse.ArgumentParser(add_help=False)
@@ -32,16 +32,25 @@ def register(commands: common.Commands) -> None:
     rs.set_defaults(func=cmd_show)
 
 
-def rig_joint(args: argparse.Namespace, takes_limit: bool = False) -> RigJoint:
-    """--rig and --joint as the joint a command runs on; UsageError naming the option. What of the
-    joint the command does not take yet (`takes_limit`: its angle limit) is said in a note."""
-    from app.rigs.model import Sensors, TestbedLink
+def the_rig(args: argparse.Namespace) -> Rig:
+    """--rig as the rig a command runs on (the testbed by default); UsageError naming the option."""
     from app.rigs.store import is_shipped, load_rig
 
     shipped = args.rig is None or is_shipped(args.rig)
     root = None if shipped else common.data_root(getattr(args, "data_dir", None))  # a lab's rig is in its data
     try:
-        rig = load_rig(args.rig, root)
+        return load_rig(args.rig, root)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def rig_joint(args: argparse.Namespace, takes_limit: bool = False, rig: Rig | None = None) -> RigJoint:
+    """--rig and --joint as the joint a command runs on; UsageError naming the option. What of the
+    joint the command does not take yet (`takes_limit`: its angle limit) is said in a note."""
+    from app.rigs.model import Sensors, TestbedLink
+
+    rig = rig or the_rig(args)
+    try:
         joint = rig.joint(args.joint, "--joint")
     except ValueError as exc:
         raise UsageError(str(exc)) from None

@@ -18,6 +18,46 @@ from drivers.sim.params import P
 from drivers.sim.plant import N_NOISE, advance, sense
 
 Vec = npt.NDArray[np.float64]
+Mat = npt.NDArray[np.float64]  # one row per joint
+
+
+@jit
+def joint_tick(
+    k: int,
+    dt: float,
+    x: Vec,
+    pp: Vec,
+    rng: np.random.Generator,
+    cs: Vec,
+    g: Vec,
+    m: Vec,
+    r: Vec,
+    open_loop_run: bool,
+    dp_k: float,
+    load_tick: int,
+    j_loaded: float,
+    out: npt.NDArray[np.float64],
+    s: Vec,
+    y: Vec,
+    z: Vec,
+) -> None:
+    """Tick k of one joint: its noise, sensors, control (or the open-loop command dp_k), its row k
+    of out, its plant advanced by dt. The one body of every headless run, alone or in a rig: a
+    joint touches only its own vectors and generator, so in a rig of uncoupled joints each runs
+    exactly the operations it runs alone (bit for bit)."""
+    if k == load_tick:
+        pp[P.J] = j_loaded
+    t = k * dt
+    for i in range(N_NOISE):
+        z[i] = rng.standard_normal()
+    sense(x, pp, z, 0, s)
+    frame_to_meas(s, m, y)
+    dp = tick(cs, g, m, y, r, t, dt)
+    if open_loop_run:
+        dp = open_loop(cs[C.FAULT] != 0.0, m[M.DPMAX], dp, dp_k)
+        cs[C.DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
+    record_sample(out, k, t, r, s, y, cs, dp, pp[P.J])
+    advance(x, pp, dp, dt)
 
 
 @jit
@@ -45,22 +85,38 @@ def simulate(
     y = np.empty(N_MEAS)
     z = np.empty(N_NOISE)
     open_loop_run = dp_open.size == n
-    dp_max = m[M.DPMAX]
-    dp_plan = np.zeros(n) if not open_loop_run else dp_open
     for k in range(n):
-        if k == load_tick:
-            pp[P.J] = j_loaded
-        t = k * dt
-        for i in range(N_NOISE):
-            z[i] = rng.standard_normal()
-        sense(x, pp, z, 0, s)
-        frame_to_meas(s, m, y)
-        r = ref[k]
-        dp = tick(cs, g, m, y, r, t, dt)
-        dp_k = dp_plan[k]
-        tripped = cs[C.FAULT] != 0.0
-        if open_loop_run:
-            dp = open_loop(tripped, dp_max, dp, dp_k)
-            cs[C.DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
-        record_sample(out, k, t, r, s, y, cs, dp, pp[P.J])
-        advance(x, pp, dp, dt)
+        dp_k = dp_open[k] if open_loop_run else 0.0
+        joint_tick(k, dt, x, pp, rng, cs, g, m, ref[k], open_loop_run, dp_k, load_tick, j_loaded, out, s, y, z)
+
+
+@jit
+def simulate_rig(
+    x: Mat,
+    pp: Mat,
+    rngs: tuple[np.random.Generator, ...],
+    cs: Mat,
+    g: Mat,
+    m: Mat,
+    ref: npt.NDArray[np.float64],
+    dp_open: Mat,
+    open_loop: npt.NDArray[np.bool_],
+    load_tick: npt.NDArray[np.int64],
+    j_loaded: Vec,
+    dt: float,
+    out: npt.NDArray[np.float64],
+) -> None:
+    """A rig of uncoupled joints, tick by tick: each tick runs every joint's joint_tick in the rig's
+    order. Row j of each matrix (and rngs[j], ref[j], out[j]) is joint j's: its plant state and
+    parameters, control state, gains, model, reference table (n ticks), open-loop command
+    (open_loop[j]: whether it replaces the controller), load tick and loaded inertia, samples."""
+    n_joints, n = ref.shape[0], ref.shape[1]
+    s = np.empty(N_SENSORS)
+    y = np.empty(N_MEAS)
+    z = np.empty(N_NOISE)
+    for k in range(n):
+        for j in range(n_joints):
+            run_open = open_loop[j]
+            dp_k = dp_open[j, k] if run_open else 0.0
+            joint_tick(k, dt, x[j], pp[j], rngs[j], cs[j], g[j], m[j], ref[j, k], run_open, dp_k, load_tick[j],
+                       j_loaded[j], out[j], s, y, z)  # fmt: skip

@@ -1,9 +1,14 @@
 """One HDF5 file per run: the recorded signals plus the run's metadata.
 
-Layout (``SCHEMA_VERSION`` 1)::
+Layout (``SCHEMA_VERSION`` 2; a file of one joint is written as 1, which every reader reads)::
 
     /                     attrs: schema_version (int), meta_json (RunMeta as JSON)
-    /signals/<name>       float64 1-D datasets, equally long, attr ``unit`` parsed from the name
+    /signals/<name>       float64 1-D datasets, equally long, attr ``unit`` parsed from the name:
+                          the run's joint (meta.joint: the one its plan targeted)
+    /joints/<joint>/<name>  a rig's other joints' signals, the same channels (schema 2)
+
+A rig run's metadata names its rig (``rig``: the description it ran) and its joint; ``read_joints``
+gives every joint's signals in the rig's order; CSV prefixes each column with its joint.
 
 Files are written atomically (temporary file in the same directory, fsync, ``os.replace``), so a
 crash never leaves a half-written file under the final name. ``update_meta`` rewrites only the
@@ -34,8 +39,10 @@ if TYPE_CHECKING:  # h5py (0.09 s) is imported by what reads or writes a file, n
 
 logger = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
-"""Version of the file layout; readers refuse files newer than this."""
+SCHEMA_VERSION = 2
+"""Version of the file layout; readers refuse files newer than this. 2: a rig's other joints (/joints)."""
+ONE_JOINT_SCHEMA = 1
+"""The version a file of one joint is written with: its layout is version 1's, which older readers read."""
 
 RunStatus = Literal["running", "completed", "aborted", "failed"]
 
@@ -130,6 +137,9 @@ class RunMeta(BaseModel):
     gaps: list[RunGap] = Field(default_factory=list, description="Spans of samples the recorder could not read.")
     campaign_id: str | None = Field(None, description="The campaign whose queue ran it.")
     campaign_item: int | None = Field(None, ge=0, description="Its item in the campaign (from 0).")
+    rig: dict[str, Any] | None = Field(None, description="The rig it ran on, as its description (null: the "
+                                                         "one-joint testbed of a run before rigs).")  # fmt: skip
+    joint: str | None = Field(None, description="The rig's joint the run's signals are (the plan's target).")
 
     @field_validator("started_utc")
     @classmethod
@@ -252,34 +262,79 @@ def _meta_from_file(f: h5py.File) -> RunMeta:
     return RunMeta.model_validate_json(text)
 
 
-def write_run(path: str | os.PathLike[str], meta: RunMeta, channels: Mapping[str, ArrayLike]) -> Path:
+def write_run(
+    path: str | os.PathLike[str],
+    meta: RunMeta,
+    channels: Mapping[str, ArrayLike],
+    others: Mapping[str, Mapping[str, ArrayLike]] | None = None,
+) -> Path:
     """Write a complete run file atomically and return its path.
 
     Args:
         path: Target file; its directory is created if needed. An existing file is replaced.
         meta: The run's metadata.
         channels: Equally long 1-D real arrays keyed by names with unit suffixes; must include
-            ``t_s``. Stored as float64 in the given order (``t_s`` first).
+            ``t_s``. Stored as float64 in the given order (``t_s`` first). A rig's run: its joint's.
+        others: A rig's other joints' channels by joint name (as long as `channels`).
 
     Raises:
         ValueError, TypeError: On a missing ``t_s``, a bad name, shape, dtype or length; the
             message names the channel.
     """
     arrays = _validate_channels(channels)
+    n = next(iter(arrays.values())).size
+    joints = {}
+    for joint, chans in (others or {}).items():
+        if not CHANNEL_NAME_PATTERN.match(joint) or joint == meta.joint:
+            raise ValueError(f"others: {joint!r} is no other joint's name")
+        joints[joint] = _validate_channels(chans)
+        if next(iter(joints[joint].values())).size != n:
+            raise ValueError(f"others.{joint}: {next(iter(joints[joint].values())).size} samples, the run has {n}")
     meta_json = meta.model_dump_json()
 
     def write(tmp: Path) -> None:
         import h5py
 
         with h5py.File(tmp, "w", track_order=True) as f:
-            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["schema_version"] = SCHEMA_VERSION if joints else ONE_JOINT_SCHEMA
             f.attrs["meta_json"] = meta_json
-            group = f.create_group("signals", track_order=True)
-            for name, arr in arrays.items():
-                ds = group.create_dataset(name, data=arr)
-                ds.attrs["unit"] = unit_from_name(name)
+            _write_signals(f.create_group("signals", track_order=True), arrays)
+            if joints:
+                group = f.create_group("joints", track_order=True)
+                for joint, chans in joints.items():
+                    _write_signals(group.create_group(joint, track_order=True), chans)
 
     return _atomic_write(Path(path), write)
+
+
+def _write_signals(group: h5py.Group, arrays: Mapping[str, NDArray[np.float64]]) -> None:
+    for name, arr in arrays.items():
+        ds = group.create_dataset(name, data=arr)
+        ds.attrs["unit"] = unit_from_name(name)
+
+
+def joint_names(meta: RunMeta) -> list[str]:
+    """The run's joints in its rig's order (one unnamed "" for a run of one joint without a rig)."""
+    if meta.rig is None:
+        return [meta.joint or ""]
+    return [str(j.get("name", "")) for j in meta.rig.get("joints", [])] or [meta.joint or ""]
+
+
+def read_joints(path: str | os.PathLike[str]) -> tuple[RunMeta, dict[str, dict[str, NDArray[np.float64]]]]:
+    """Metadata and every joint's channels by joint name, in the rig's order (a file of one joint:
+    its channels under its joint's name, "" without one)."""
+
+    def read(f: h5py.File) -> tuple[RunMeta, dict[str, dict[str, NDArray[np.float64]]]]:
+        meta = _meta_from_file(f)
+        others = f.get("joints", {})
+        out: dict[str, dict[str, NDArray[np.float64]]] = {}
+        for joint in joint_names(meta):
+            group = f["signals"] if joint == (meta.joint or "") else others.get(joint)
+            if group is not None:
+                out[joint] = {name: np.asarray(group[name][()], dtype=np.float64) for name in group}
+        return meta, out
+
+    return _with_h5(path, "r", read)
 
 
 def read_meta(path: str | os.PathLike[str]) -> RunMeta:
@@ -344,9 +399,20 @@ def iter_csv(path_h5: str | os.PathLike[str], *, chunk_rows: int = 4096) -> Iter
     back bit for bit; NaN/inf as ``nan``/``inf``). The file is read fully and closed before the
     first chunk is yielded, so a slow consumer never holds the HDF5 lock.
     """
-    _, channels = read_run(path_h5)
-    names = ["t_s", *(k for k in channels if k != "t_s")]
-    columns = [channels[k] for k in names]
+    _, joints = read_joints(path_h5)
+    if len(joints) > 1:  # a rig's run: the time once, then each joint's channels under its name
+        first = next(iter(joints.values()))
+        names = ["t_s"]
+        columns = [first["t_s"]]
+        for joint, chans in joints.items():
+            for k, v in chans.items():
+                if k != "t_s":
+                    names.append(f"{joint}_{k}")
+                    columns.append(v)
+    else:
+        channels = next(iter(joints.values()))
+        names = ["t_s", *(k for k in channels if k != "t_s")]
+        columns = [channels[k] for k in names]
     n = columns[0].size
     yield ",".join(names) + "\n"
     for start in range(0, n, chunk_rows):

@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.experiments.catalog import Catalog, run_path
 from app.experiments.plans import (
@@ -21,9 +21,12 @@ from app.experiments.plans import (
     runs_controller,
 )
 from app.experiments.runfile import RunMeta, new_run_id, write_run
-from app.experiments.runner import TICK_HZ, SimResult, run_metrics, simulate_plan
+from app.experiments.runner import TICK_HZ, RigJointRun, SimResult, run_metrics, simulate_plan, simulate_rig_plan
 from drivers.params import JointParams
 from drivers.sim.params import PlantParams
+
+if TYPE_CHECKING:
+    from app.rigs.model import Rig
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +40,8 @@ class Outcome:
     metrics: dict[str, Any]
     wall_s: float
     path: Path | None
+    rig: str | None = None  # a rig of several joints: its name, and the joint the plan targeted
+    joint: str | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -52,6 +57,7 @@ class Outcome:
             "wall_s": self.wall_s,
             "realtime_factor": self.realtime_factor,
             "path": str(self.path) if self.path else None,
+            **({"rig": self.rig, "joint": self.joint} if self.rig is not None else {}),
         }
 
 
@@ -81,6 +87,35 @@ def _simulate(
     return result, run_metrics(result)
 
 
+def _simulate_rig(
+    plan: Plan,
+    rig: Rig,
+    target: str,
+    controller: str,
+    gains: dict[str, Any] | None,
+    plant: PlantParams,
+    model: JointParams,
+    seed: int,
+    duration_s: float | None,
+) -> tuple[SimResult, dict[str, Any], dict[str, SimResult]]:
+    """The plan on the rig's joint `target` (on `plant`, its controller on `model`), the others
+    holding: the target's run, its metrics with every joint's under `joints`, the others' runs."""
+    if isinstance(plan, CriticalGainPlan):
+        raise ValueError("critical-gain: a search on one joint; run it on a rig of that joint alone")
+    joints = [
+        RigJointRun(j.name, plant, model, True, stream)
+        if j.name == target
+        else RigJointRun(j.name, j.plant, j.controller_model(), False, stream)
+        for j, stream in zip(rig.joints, rig.noise_streams(), strict=True)
+    ]
+    runs = simulate_rig_plan(plan, joints, controller, gains, seed, duration_s)
+    by_name = {jr.name: run for jr, run in zip(joints, runs, strict=True)}
+    result = by_name.pop(target)
+    own = run_metrics(result)
+    each = {jr.name: dict(own) if jr.name == target else run_metrics(run) for jr, run in zip(joints, runs, strict=True)}
+    return result, {**own, "joints": each}, by_name
+
+
 def run_experiment(
     plan: Plan,
     controller: str,
@@ -93,11 +128,16 @@ def run_experiment(
     data_dir: Path | None = None,
     keep_signals: bool = True,
     calibration: str | None = None,
+    rig: Rig | None = None,
+    joint: str | None = None,
 ) -> Outcome:
     """Simulate `plan` headless, compute its metrics and (with save) write and catalogue it.
 
     A plan that runs no controller (open-loop-step) runs, and is catalogued, as "off".
-    `calibration` names the profile `model` came from, for the run file.
+    `calibration` names the profile `model` came from, for the run file. On a `rig` of several
+    joints the plan targets `joint` (its first by default), whose plant and model are `plant` and
+    `model`, while every other joint holds its rest angle under the same controller; the metrics
+    are the target's, with every joint's under `joints.<name>`, and the file keeps every joint.
     """
     t0 = time.perf_counter()
     if not runs_controller(plan):
@@ -105,7 +145,16 @@ def run_experiment(
     plant = plant or PlantParams()
     model = model or JointParams()
     started = datetime.now(UTC)
-    result, metrics = _simulate(plan, controller, gains, plant, model, seed, duration_s)
+    others: dict[str, SimResult] = {}
+    # A rig of several joints (or one joint on a stream of its own) runs in the rig's engine; one joint
+    # on stream 0 is the one-joint run softarm has always made (the same run, bit for bit).
+    on_rig = rig is not None and (len(rig.joints) > 1 or rig.noise_streams() != [0])
+    target = rig.joint(joint, "joint") if rig is not None and on_rig else None
+    if rig is not None and target is not None:
+        result, metrics, others = _simulate_rig(plan, rig, target.name, controller, gains, plant, model, seed,
+                                                duration_s)  # fmt: skip
+    else:
+        result, metrics = _simulate(plan, controller, gains, plant, model, seed, duration_s)
     run_id = new_run_id(started)
     path: Path | None = None
     if save:
@@ -126,9 +175,13 @@ def run_experiment(
             status="completed",
             metrics=metrics,
             sample_rate_hz=TICK_HZ,
+            rig=rig.document() if target is not None and rig is not None else None,
+            joint=target.name if target is not None else None,
         )
-        write_run(path, meta, result.channels())
+        write_run(path, meta, result.channels(), {name: r.channels() for name, r in others.items()})
         catalog.add(meta, path)
     if not keep_signals:
         result.data = result.data[:0]
-    return Outcome(run_id, result, metrics, time.perf_counter() - t0, path)
+    return Outcome(run_id, result, metrics, time.perf_counter() - t0, path,
+                   rig.name if target is not None and rig is not None else None,
+                   target.name if target is not None else None)  # fmt: skip

@@ -39,13 +39,25 @@ def metric_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
 def print_metrics(summary: dict[str, Any], console: Console | None = None) -> None:
     """A run's headline: id, controller, plan, every scalar metric and the gains a run proposes."""
     console = console or Console()
-    table = Table(title=f"run {summary['run_id']}  ({summary['controller']}, {summary['plan']['kind']})")
+    title = f"run {summary['run_id']}  ({summary['controller']}, {summary['plan']['kind']})"
+    joints: dict[str, dict[str, Any]] = summary["metrics"].get("joints") or {}
+    if joints:  # a rig's run: a column per joint, the plan's target marked
+        title += f"\non {summary.get('rig')}, joint {summary.get('joint')} (*); the others hold"
+    table = Table(title=title)
     table.add_column("metric", no_wrap=True)
-    table.add_column("value", justify="right", no_wrap=True)
-    for key, value in metric_rows(summary["metrics"]):
-        table.add_row(key, value)
-    table.add_row("wall_s", fmt(summary["wall_s"]))
-    table.add_row("realtime_factor", fmt(summary["realtime_factor"]))
+    if not joints:
+        table.add_column("value", justify="right", no_wrap=True)
+        for key, value in metric_rows(summary["metrics"]):
+            table.add_row(key, value)
+    else:
+        for name in joints:
+            table.add_column(f"{name} *" if name == summary.get("joint") else name, justify="right", no_wrap=True)
+        columns = [dict(metric_rows({k: v for k, v in m.items() if k != "joints"})) for m in joints.values()]
+        for key in columns[0]:
+            table.add_row(key, *(c.get(key, "—") for c in columns))
+    blank = [""] * max(0, len(joints) - 1)
+    table.add_row("wall_s", fmt(summary["wall_s"]), *blank)
+    table.add_row("realtime_factor", fmt(summary["realtime_factor"]), *blank)
     console.print(table)
     if summary.get("path"):
         console.print(f"saved to {summary['path']}", soft_wrap=True)

@@ -57,6 +57,11 @@ class RigJoint(_Strict):
                                                      "at least 0.1 (the loop keeps 0.05 rad inside it) "
                                                      "(null: the muscles', ±(l_max/r)·min(pretension, "
                                                      "max_contraction − pretension)).")  # fmt: skip
+    noise_stream: Count | None = Field(None, ge=0, le=2**31 - 1,
+                                       description="Its sensors' noise in a run with seed s: default_rng(s) for 0, "
+                                                   "default_rng([s, k]) for k (null: its index, so a rig's joints "
+                                                   "draw independent noise; set it to run a joint alone as in its "
+                                                   "rig).")  # fmt: skip
     channel: Count | None = Field(None, ge=0, le=MAX_JOINTS - 1,
                                   description="Its place in the testbed's datagram (null: its index).")  # fmt: skip
 
@@ -117,6 +122,10 @@ class Rig(_Strict):
     def channels(self) -> list[int]:
         """Each joint's channel in the testbed's datagram, in joint order."""
         return [j.channel if j.channel is not None else i for i, j in enumerate(self.joints)]
+
+    def noise_streams(self) -> list[int]:
+        """Each joint's noise stream (app.experiments.runner.joint_rng), in joint order."""
+        return [j.noise_stream if j.noise_stream is not None else i for i, j in enumerate(self.joints)]
 
     def joint(self, name: str | None, field: str = "joint") -> RigJoint:
         """The joint `name` (None: the first); ValueError naming `field` and the rig's joints."""

@@ -128,15 +128,22 @@ def _experiment(capsys: pytest.CaptureFixture[str], *args: str) -> dict[str, obj
     return json.loads(capsys.readouterr().out)["metrics"]
 
 
-def test_an_experiment_runs_on_the_rigs_joint(capsys: pytest.CaptureFixture[str]) -> None:
-    """--rig testbed is today's run bit for bit; --joint second runs that joint's plant with the
-    controller knowing it, as the same parameters given by --plant and --model would."""
+def test_an_experiment_runs_on_the_rigs_joint(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """--rig testbed is today's run bit for bit; --joint second runs the pair with the plan on that
+    joint (its plant, the controller knowing it) while the first holds: the metrics are the second's,
+    each joint's under joints.<name>, and the second's are those of a rig of that joint alone."""
     today = _experiment(capsys)
     assert _experiment(capsys, "--rig", "testbed") == today
-    second = _experiment(capsys, "--rig", "testbed-pair", "--joint", "second")
-    keys = {"A": "-30000.0", "B": "210.0", "r": "0.022", "l_max": "0.25", "J": "0.02"}
-    by_hand = [x for k, v in keys.items() for x in ("--plant", f"{k}={v}", "--model", f"{k}={v}")]
-    assert second == _experiment(capsys, *by_hand) and second != today
+    pair = _experiment(capsys, "--rig", "testbed-pair", "--joint", "second")
+    joints = pair.pop("joints")
+    assert isinstance(joints, dict) and list(joints) == ["first", "second"] and joints["second"] == pair
+    assert pair != today and joints["first"]["overshoot_pct"] is None  # the first held: no step to judge
+    alone = tmp_path / "second.yaml"
+    second = load_rig("testbed-pair", None).joints[1]
+    doc = {"name": "second-alone", "joints": [{**second.model_dump(mode="json"), "noise_stream": 1}]}
+    alone.write_text(json.dumps(doc))
+    by_itself = _experiment(capsys, "--rig", str(alone))
+    assert by_itself.pop("joints") == {"second": pair} and by_itself == pair  # bit for bit
 
 
 @pytest.mark.parametrize(

@@ -15,6 +15,7 @@ from pydantic import ValidationError
 
 from app.experiments import runfile
 from app.experiments.runfile import (
+    ONE_JOINT_SCHEMA,
     SCHEMA_VERSION,
     RunMeta,
     export_csv,
@@ -76,7 +77,7 @@ def test_round_trip(tmp_path: Path) -> None:
         np.testing.assert_array_equal(channels2[name], arr.astype(np.float64), strict=True)
     assert read_meta(path) == meta
     with h5py.File(path, "r") as f:
-        assert f.attrs["schema_version"] == SCHEMA_VERSION
+        assert f.attrs["schema_version"] == ONE_JOINT_SCHEMA  # one joint: the layout older readers read
         assert json.loads(f.attrs["meta_json"])["run_id"] == meta.run_id
         assert f["signals/angle_rad"].compression is None
     assert read_units(path) == {

@@ -8,7 +8,7 @@ joints:
   - name: second
     plant:
       A: -30000.0    # N/m, eq. 3: stiffer muscles
-      B: 210.0       # N per kg/cm², eq. 3
+      B: 210.0       # N/(kg/cm²), eq. 3
       r: 0.022       # m, the chain wheel
       l_max: 0.25    # m, longer muscles
       J: 0.02        # kg·m², a heavier link

@@ -1,0 +1,80 @@
+"""A rig's run kept: every joint's signals in the run file, the rig in its metadata, the metrics per
+joint in the catalog's entry, CSV columns named by joint; a run file of one joint reads as before."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.experiments.catalog import Catalog
+from app.experiments.runfile import SCHEMA_VERSION, read_joints, read_meta, read_run
+
+
+def _run(capsys: pytest.CaptureFixture[str], data: Path, *args: str) -> dict[str, object]:
+    assert main(["experiment", "step", "--duration", "1.0", "--json", "--data-dir", str(data), *args]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_a_rig_run_keeps_every_joint(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = _run(capsys, tmp_path, "--rig", "testbed-pair", "--joint", "second")
+    assert (out["rig"], out["joint"]) == ("testbed-pair", "second")
+    path = Path(str(out["path"]))
+    meta, joints = read_joints(path)
+    assert (
+        meta.joint == "second"
+        and meta.rig is not None
+        and [j["name"] for j in meta.rig["joints"]]
+        == [
+            "first",
+            "second",
+        ]
+    )
+    assert list(joints) == ["first", "second"]
+    _, signals = read_run(path)  # a reader that knows no joints reads the plan's joint
+    assert np.array_equal(signals["angle_rad"], joints["second"]["angle_rad"])
+    assert np.all(joints["first"]["reference_rad"] == 0.0) and np.max(joints["second"]["reference_rad"]) > 0.1
+    assert joints["second"]["inertia_kgm2"][0] == pytest.approx(0.02)  # the second joint's own link
+    with h5py.File(path) as f:
+        assert int(f.attrs["schema_version"]) == SCHEMA_VERSION == 2
+        assert f["joints/first/angle_rad"].attrs["unit"] == "rad"
+    entry = Catalog(tmp_path).get(str(out["run_id"]))
+    assert entry is not None and set(entry.metrics["joints"]) == {"first", "second"}  # type: ignore[arg-type]
+    assert entry.metrics["overshoot_pct"] == entry.metrics["joints"]["second"]["overshoot_pct"]  # type: ignore[index]
+
+
+def test_a_rig_runs_csv_names_each_column_by_its_joint(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = _run(capsys, tmp_path, "--rig", "testbed-pair")
+    csv = tmp_path / "run.csv"
+    assert main(["runs", "export", str(out["run_id"]), "--data-dir", str(tmp_path), "--out", str(csv)]) == 0
+    header, first_row = csv.read_text().splitlines()[:2]
+    names = header.split(",")
+    assert names[0] == "t_s" and "first_angle_rad" in names and "second_angle_rad" in names
+    assert names.count("t_s") == 1 and len(first_row.split(",")) == len(names)
+    _, joints = read_joints(Path(str(out["path"])))
+    assert float(first_row.split(",")[names.index("second_angle_rad")]) == joints["second"]["angle_rad"][0]
+
+
+def test_a_run_of_one_joint_is_written_and_read_as_before(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = _run(capsys, tmp_path)
+    path = Path(str(out["path"]))
+    with h5py.File(path) as f:
+        assert int(f.attrs["schema_version"]) == 1 and "joints" not in f  # older readers read it
+    assert "rig" not in out and read_meta(path).rig is None
+    meta, joints = read_joints(path)
+    assert list(joints) == [""] and meta.joint is None
+    header = tmp_path / "x.csv"
+    assert main(["runs", "export", str(out["run_id"]), "--data-dir", str(tmp_path), "--out", str(header)]) == 0
+    assert header.read_text().splitlines()[0].split(",")[:3] == ["t_s", "reference_rad", "angle_rad"]
+
+
+def test_critical_gain_on_a_rig_of_several_joints_is_one_clear_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    code = main(["experiment", "critical-gain", "--rig", "testbed-pair", "--no-save", "--data-dir", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("softarm: error: critical-gain: ") and "\n" not in err
