@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from app.cli import common
 from app.cli.common import UsageError
@@ -69,10 +69,23 @@ def joint_model(args: argparse.Namespace, joint: RigJoint) -> tuple[str | None, 
     else the joint's own calibration, else the joint's model (None: no profile)."""
     from app.cli.calibrations import profile_model
 
-    calibration = args.calibration if args.calibration is not None else joint.calibration
+    given = getattr(args, "calibration", None)
+    calibration = given if given is not None else joint.calibration
     model = profile_model(calibration, getattr(args, "data_dir", None), joint.controller_model())
     assert model is not None  # a base was given
     return calibration, model
+
+
+def study_joint(args: argparse.Namespace) -> tuple[dict[str, Any], JointParams, str | None, int] | None:
+    """A study's joint from --rig and --joint: (its plant, the controller's model of it, the
+    calibration that is from, its noise stream); None when neither is given (the paper's joint)."""
+    if args.rig is None and args.joint is None:
+        return None
+    rig = the_rig(args)
+    joint = rig_joint(args, rig=rig)
+    calibration, model = joint_model(args, joint)
+    stream = rig.noise_streams()[[j.name for j in rig.joints].index(joint.name)]
+    return joint.plant.model_dump(), model, calibration, stream
 
 
 def cmd_list(args: argparse.Namespace) -> int:

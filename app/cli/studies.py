@@ -9,9 +9,10 @@ from typing import Any
 
 from app.cli import common
 from app.cli.common import UsageError
+from app.cli.rigs import RIG
 from app.studies.choices import STUDY_PLANS
 
-PARENTS = [common.CONTROLLER, common.PLAN_SET, common.EXECUTOR, common.JSON, common.DATA_DIR]
+PARENTS = [common.CONTROLLER, common.PLAN_SET, common.EXECUTOR, RIG, common.JSON, common.DATA_DIR]
 
 
 def register(commands: common.Commands) -> None:
@@ -49,10 +50,17 @@ def register(commands: common.Commands) -> None:
 
 
 def _study(args: argparse.Namespace, analysis: bool = False) -> Any:
+    from app.cli.rigs import study_joint
     from app.studies.evaluate import Study
 
     plan = {"kind": args.plan, **common.parse_assignments(args.plan_set, "--plan-set")}
-    return Study(args.controller, plan, common.parse_assignments(args.set, "--set"), analysis=analysis)
+    gains = common.parse_assignments(args.set, "--set")
+    on = study_joint(args)  # a rig's joint: every point's plant keys over its plant, its model the controller's
+    if on is None:
+        return Study(args.controller, plan, gains, analysis=analysis)
+    plant, model, _, stream = on
+    return Study(args.controller, plan, gains, analysis=analysis, model=model.model_dump(), plant=plant,
+                 noise_stream=stream)  # fmt: skip
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -72,7 +80,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     root = common.data_root(args.data_dir)
     if args.id is not None and (root / "sweeps" / args.id).exists():
         raise UsageError(f"--id: a sweep {args.id!r} exists in {root}; choose another")
-    spec = {"grid": args.grid, "random": args.random, "seed": args.seed}
+    spec = {"grid": args.grid, "random": args.random, "seed": args.seed, "rig": args.rig, "joint": args.joint}
     from app.rt import lifeline
 
     lifeline.watch()  # started by the API server: stop when it dies (its workers die with this process)

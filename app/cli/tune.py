@@ -32,9 +32,11 @@ MIN_DAMPING = common.Number(0.0, 1.0, high_open=True, note="0: refuse only unsta
 def register(commands: common.Commands) -> None:
     """`tune` on the `softarm` commands (its choices from app.studies.choices: the search is imported when it runs)."""
     from app.cli.calibrations import CALIBRATION
+    from app.cli.rigs import RIG
 
     t = commands.add("tune", "search gains on the simulator against the paper's demands (load, ±20 % spread)",
-                     parents=[common.PLAN_SET, common.EXECUTOR, CALIBRATION, common.JSON, common.DATA_DIR])  # fmt: skip
+                     parents=[common.PLAN_SET, common.EXECUTOR, CALIBRATION, RIG, common.JSON,
+                              common.DATA_DIR])  # fmt: skip
     t.add_argument("--controller", default="pi-mbpi", choices=TUNED_PRESETS, metavar="NAME",
                    help=f"one of: {', '.join(TUNED_PRESETS)}")  # fmt: skip
     t.add_argument("--objective", default="iae", choices=OBJECTIVES, metavar="NAME",
@@ -55,10 +57,16 @@ def register(commands: common.Commands) -> None:
 def spec_from(args: argparse.Namespace) -> TuneSpec:
     """The tune's spec from the options (the parser checked the names); UsageError naming a field."""
     from app.cli.calibrations import profile_model
+    from app.cli.rigs import study_joint
     from app.studies.tune import TuneSpec, parse_demands
 
     fields = common.parse_assignments(args.plan_set, "--plan-set")
-    model = profile_model(args.calibration, args.data_dir)  # the scenarios' nominal and the controller's model
+    on = study_joint(args)  # a rig's joint: its plant the scenarios' nominal, its model the controller's
+    if on is None:
+        model = profile_model(args.calibration, args.data_dir)  # the scenarios' nominal and the controller's model
+        plant, calibration, stream = None, args.calibration, 0
+    else:
+        plant, model, calibration, stream = on
     try:
         spec = TuneSpec(
             controller=args.controller,
@@ -72,7 +80,9 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
             executor=args.executor,
             workers=args.workers,
             model=model.model_dump() if model is not None else None,
-            calibration=args.calibration,
+            calibration=calibration,
+            plant=plant,
+            noise_stream=stream,
         )
         spec.validate()
     except ValueError as exc:

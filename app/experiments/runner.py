@@ -129,11 +129,13 @@ def simulate_plan(
     model: JointParams | None = None,
     seed: int = 0,
     duration_s: float | None = None,
+    stream: int = 0,
 ) -> SimResult:
     """Run `plan` with the named controller on the simulator, in simulated time.
 
     `gains` override the preset's; `model` is the controller's belief about the joint
-    (defaults to the nominal eq. 3 values, so changing `plant` creates model mismatch).
+    (defaults to the nominal eq. 3 values, so changing `plant` creates model mismatch);
+    `stream` is the joint's noise stream (joint_rng: a rig's joint run alone as in its rig).
     """
     spec, g_model = resolve(controller, gains)
     plant = plant or PlantParams()
@@ -142,7 +144,7 @@ def simulate_plan(
     n = round(duration * TICK_HZ)
     j = _setup(plan.program(), spec, g_model, plant, model, n)
     out = np.empty((n, len(CHANNELS)))
-    rng = np.random.default_rng(seed)
+    rng = joint_rng(seed, stream)
     t0 = time.perf_counter()
     simulate(j.x, j.pp, rng, j.cs, j.g, j.m, j.ref, j.dp_open, j.load_tick, j.j_loaded, DT_S, out)
     wall = time.perf_counter() - t0

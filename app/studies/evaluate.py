@@ -33,6 +33,8 @@ class Study:
     base_gains: dict[str, Any] = field(default_factory=dict)
     analysis: bool = False  # also the Hurwitz verdict on each point's plant
     model: dict[str, Any] | None = None  # the controller-side model (a calibration's); None: the paper's
+    plant: dict[str, Any] | None = None  # the plant every point's keys go over (a rig's joint's); None: the paper's
+    noise_stream: int = 0  # the joint's noise stream (app.experiments.runner.joint_rng)
 
 
 def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float | None]:
@@ -51,7 +53,7 @@ def point_setup(study: Study, point: dict[str, Any]) -> tuple[dict[str, Any], Pl
     gains = {**study.base_gains, **gains_over}
     resolve(study.controller, gains)  # ValueError naming the gain
     try:
-        plant = PlantParams(**plant_over)
+        plant = PlantParams(**{**(study.plant or {}), **plant_over})
     except ValidationError as exc:  # one line naming the parameter and its range
         raise ValueError(f"{validation_message(exc)} (at the point {json.dumps(point)})") from None
     if load_kg:
@@ -65,7 +67,8 @@ def evaluate(study: Study, point: dict[str, Any]) -> dict[str, Any]:
     "damping_min", "sim_wall_s"}."""
     gains, plant, seed = point_setup(study, point)
     model = JointParams.model_validate(study.model) if study.model is not None else None
-    result = simulate_plan(parse_plan(study.plan), study.controller, gains, plant=plant, model=model, seed=seed)
+    result = simulate_plan(parse_plan(study.plan), study.controller, gains, plant=plant, model=model, seed=seed,
+                           stream=study.noise_stream)  # fmt: skip
     out: dict[str, Any] = {
         "point": point,
         "gains": result.gains,

@@ -155,10 +155,13 @@ class Scenario:
         return PlantParams(**self.point())
 
 
-def scenarios(spread: float = 0.2, model: dict[str, Any] | None = None) -> tuple[Scenario, ...]:
+def scenarios(
+    spread: float = 0.2, model: dict[str, Any] | None = None, plant: dict[str, Any] | None = None
+) -> tuple[Scenario, ...]:
     """Both inertias × (nominal and the four A, B corners at ±spread); spread 0: nominal only.
 
-    The nominal is the paper's joint, or `model` (a calibration's: its A, B and J, the load added).
+    The nominal is the paper's joint, or `plant` (a rig's joint's), or `model` (a calibration's: its
+    A, B and J, the load added).
     """
     if not 0.0 <= spread < 0.5:
         raise ValueError(f"spread: must lie within [0, 0.5) (got {spread})")
@@ -166,8 +169,9 @@ def scenarios(spread: float = 0.2, model: dict[str, Any] | None = None) -> tuple
     if spread > 0.0:
         lo, hi = 1.0 - spread, 1.0 + spread
         corners += [(lo, lo), (lo, hi), (hi, lo), (hi, hi)]
-    base = PlantParams(**(model or {})) if model else PlantParams()
-    inertias = (base.J, base.inertia_with_load(PAPER.load_mass_kg.value)) if model else (J_NO_LOAD, J_LOAD)
+    own = plant or model
+    base = PlantParams(**own) if own else PlantParams()
+    inertias = (base.J, base.inertia_with_load(PAPER.load_mass_kg.value)) if own else (J_NO_LOAD, J_LOAD)
     out = tuple(Scenario(J, a, b, base.A, base.B) for J in inertias for a, b in corners)
     for s in out:
         s.plant().to_array()  # the muscle fit must exist at every corner (ValueError if not)
@@ -200,6 +204,8 @@ class TuneSpec:
     workers: int | None = None
     model: dict[str, Any] | None = None  # the controller-side model and the scenarios' nominal (a calibration's)
     calibration: str | None = None  # the profile `model` came from, for the result
+    plant: dict[str, Any] | None = None  # the scenarios' nominal plant (a rig's joint's; None: from `model`)
+    noise_stream: int = 0  # the joint's noise stream (app.experiments.runner.joint_rng)
 
     def validate(self) -> None:
         """ValueError naming the first bad field, before anything runs."""
@@ -219,7 +225,7 @@ class TuneSpec:
                 JointParams.model_validate(self.model)
             except ValidationError as exc:
                 raise ValueError(f"model.{validation_message(exc)}") from None
-        scenarios(self.spread, self.model)
+        scenarios(self.spread, self.model, self.plant)
         if not 0.0 <= self.min_damping < 1.0:
             raise ValueError(f"min_damping: must lie within [0, 1) (got {self.min_damping})")
         parse_executor(self.executor)
@@ -306,7 +312,7 @@ class TuneResult:
             "controller": self.spec.controller,
             "objective": self.spec.objective,
             "plans": [p.get("kind") for p in self.spec.plans],
-            "scenarios": [s.name for s in scenarios(self.spec.spread, self.spec.model)],
+            "scenarios": [s.name for s in scenarios(self.spec.spread, self.spec.model, self.spec.plant)],
             "calibration": self.spec.calibration,
             "score": self.best.score,
             "stable": self.best.stable,
@@ -356,7 +362,7 @@ class Scorer:
         self.spec = spec
         self.law = PRESETS[spec.controller].law
         self.bounds = search_space(spec.controller)
-        self.scenarios = scenarios(spec.spread, spec.model)
+        self.scenarios = scenarios(spec.spread, spec.model, spec.plant)
         self.models = [linear_model(s.plant()) for s in self.scenarios]
         self.plans = [str(p["kind"]) for p in spec.plans]
         if len(set(self.plans)) != len(self.plans):
@@ -392,7 +398,8 @@ class Scorer:
         per_candidate = len(self.scenarios) * len(self.plans)
         out: list[dict[str, list[dict[str, Any]]]] = [{} for _ in gain_sets]
         for plan, kind in zip(self.spec.plans, self.plans, strict=True):
-            study = Study(controller, plan, model=self.spec.model)
+            study = Study(controller, plan, model=self.spec.model, plant=self.spec.plant,
+                          noise_stream=self.spec.noise_stream)  # fmt: skip
             points = [{**g, **s.point(), "seed": NOISE_SEED} for g in gain_sets for s in self.scenarios]
             tick = None if self.progress is None else (lambda n, p=self.progress: p(n / per_candidate))
             results = run_points(study, points, self.spec.executor, self.spec.workers, tick)

@@ -1,0 +1,55 @@
+"""Sweeps, robustness maps and tune on a rig's joint (--rig, --joint): the joint's plant under every
+point, the controller on its model, its own noise; on the rig's first joint, what they always gave."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from app.cli import build_parser, main
+from app.cli.tune import spec_from
+from app.studies.tune import scenarios
+
+
+def _sweep(capsys: pytest.CaptureFixture[str], data: Path, *args: str) -> list[dict[str, object]]:
+    argv = ["sweep", "--plan-set", "duration_s=2", "--grid", "Kp_pos=20:40:3", "--data-dir", str(data), "--json"]
+    assert main([*argv, *args]) == 0
+    return sorted(json.loads(capsys.readouterr().out)["best"], key=lambda r: r["Kp_pos"])  # type: ignore[no-any-return]
+
+
+def _drop_ids(rows: list[dict[str, object]]) -> list[dict[str, object]]:
+    return [{k: v for k, v in r.items() if k not in ("run_id", "sim_wall_s")} for r in rows]
+
+
+def test_a_sweep_on_the_first_joint_is_the_sweep_of_old(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert _drop_ids(_sweep(capsys, tmp_path, "--rig", "testbed-pair")) == _drop_ids(_sweep(capsys, tmp_path))
+
+
+def test_a_sweep_point_on_a_joint_is_the_experiment_on_it(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    rows = _sweep(capsys, tmp_path, "--rig", "testbed-pair", "--joint", "second")
+    argv = ["experiment", "sine", "--duration", "2", "--set", "Kp_pos=30", "--no-save", "--json"]
+    assert main([*argv, "--rig", "testbed-pair", "--joint", "second"]) == 0
+    second = json.loads(capsys.readouterr().out)["metrics"]["joints"]["second"]
+    assert rows[1]["Kp_pos"] == 30.0 and rows[1]["max_abs_error_rad"] == second["max_abs_error_rad"]  # bit for bit
+    assert rows[1]["iae"] == second["iae"]
+    first = _sweep(capsys, tmp_path)
+    assert rows[1]["iae"] != first[1]["iae"]  # another joint, another run
+
+
+def test_tune_on_a_joint_scores_its_own_plant() -> None:
+    args = build_parser().parse_args(["tune", "--rig", "testbed-pair", "--joint", "second"])
+    spec = spec_from(args)
+    assert spec.plant is not None and spec.plant["J"] == 0.02 and spec.noise_stream == 1
+    assert spec.model is not None and spec.model["B"] == 210.0  # the controller knows the joint
+    nominal = scenarios(spec.spread, spec.model, spec.plant)[0]
+    assert (nominal.J, nominal.A0, nominal.B0) == (0.02, -30000.0, 210.0)
+    assert spec_from(build_parser().parse_args(["tune"])).plant is None  # no rig: the paper's joint, as ever
+
+
+def test_a_study_on_a_joint_that_is_not_there_is_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    for cmd in (["sweep", "--grid", "Kp_pos=20:40:3"], ["robustness"], ["tune"]):
+        assert main([*cmd, "--rig", "testbed-pair", "--joint", "third", "--data-dir", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("softarm: error: --joint: testbed-pair has no joint 'third'") and "\n" not in err
