@@ -299,6 +299,7 @@ class RunMetrics(OutModel):
     relay_amplitude_rad: float | None = None
     relay_dp_kgcm2: float | None = None
     relay_cycles: int | None = None
+    joints: dict[str, RunMetrics] | None = Field(None, description="A rig's run: every joint's metrics, by its name.")
     zn_pid: dict[str, float] | None = None
     zn_pi: dict[str, float] | None = None
     angle_peak_rad: float | None = None
@@ -317,6 +318,8 @@ class RunPublic(OutModel):
     seed: int | None
     campaign_id: str | None = Field(None, description="The campaign whose queue ran it.")
     campaign_item: int | None = Field(None, description="Its item in the campaign (from 0).")
+    rig: str | None = Field(None, description="The rig it ran on (null: a run of one joint).")
+    joint: str | None = Field(None, description="The rig's joint its signals are (the plan's target).")
     metrics: RunMetrics
     meta: dict[str, Any] | None = None
 

@@ -25,6 +25,7 @@ def register(commands: common.Commands) -> None:
     rl.add_argument("--controller", default=None, help="only runs of this controller")
     common.add_number(rl, "--limit", common.COUNT, None, "at most this many runs")
     rl.add_argument("--sweep", default=None, help="only the points of this sweep (left out otherwise)")
+    rl.add_argument("--joint", default=None, metavar="NAME", help="only the runs on this joint of a rig")
     rl.set_defaults(func=cmd_runs_list)
 
     rs = commands.add("runs show", "one run's catalog entry and metadata", parents=[leaf, common.JSON])
@@ -49,6 +50,7 @@ def row(e: CatalogEntry) -> dict[str, Any]:
         "duration_s": e.duration_s,
         "seed": e.seed,
         "path": str(e.path),
+        "joint": e.meta.joint,
         "metrics": e.metrics,
     }
 
@@ -74,7 +76,8 @@ def cmd_runs_list(args: argparse.Namespace) -> int:
 
     catalog = _catalog(args)
     entries = [] if catalog is None else catalog.list(plan_kind=args.plan, controller=args.controller,
-                                                      limit=args.limit, sweep_id=args.sweep)  # fmt: skip
+                                                      limit=args.limit, sweep_id=args.sweep,
+                                                      joint=args.joint)  # fmt: skip
     rows = [row(e) for e in entries]
     if args.json:
         common.emit_json(rows)

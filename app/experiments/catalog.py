@@ -27,8 +27,9 @@ from app.experiments.runfile import RunMeta, RunStatus
 logger = logging.getLogger(__name__)
 
 CATALOG_FILENAME = "catalog.sqlite"
-SCHEMA_VERSION = 3
-"""Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep), 3 ``campaign_id``."""
+SCHEMA_VERSION = 4
+"""Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep), 3 ``campaign_id``,
+4 ``joint`` (the rig's joint a run's signals are: the plan's target; NULL for a run of one joint)."""
 
 HEADLINE_METRICS: tuple[str, ...] = (
     "rise_time_s",
@@ -63,7 +64,8 @@ CREATE TABLE IF NOT EXISTS runs (
     metrics_json TEXT NOT NULL,
     meta_json TEXT NOT NULL,
     sweep_id TEXT,
-    campaign_id TEXT
+    campaign_id TEXT,
+    joint TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_started ON runs (started_utc);
 CREATE INDEX IF NOT EXISTS runs_plan_kind ON runs (plan_kind, started_utc);
@@ -71,10 +73,12 @@ CREATE INDEX IF NOT EXISTS runs_controller ON runs (controller, started_utc);
 CREATE INDEX IF NOT EXISTS runs_status ON runs (status, started_utc);
 CREATE INDEX IF NOT EXISTS runs_sweep ON runs (sweep_id);
 CREATE INDEX IF NOT EXISTS runs_campaign ON runs (campaign_id, started_utc);
+CREATE INDEX IF NOT EXISTS runs_joint ON runs (joint, started_utc);
 """
 _MIGRATIONS = {  # from version N to N + 1
     1: "ALTER TABLE runs ADD COLUMN sweep_id TEXT",
     2: "ALTER TABLE runs ADD COLUMN campaign_id TEXT",
+    3: "ALTER TABLE runs ADD COLUMN joint TEXT",
 }
 
 _COLUMNS = (
@@ -91,6 +95,7 @@ _COLUMNS = (
     "meta_json",
     "sweep_id",
     "campaign_id",
+    "joint",
 )
 
 
@@ -163,6 +168,7 @@ def _row_values(meta: RunMeta, relpath: str) -> tuple[Any, ...]:
         meta_json,
         meta.sweep_id,
         meta.campaign_id,
+        meta.joint,
     )
 
 
@@ -319,6 +325,7 @@ class Catalog(SqliteStore):
         sweep_id: str | None = None,
         with_sweeps: bool = False,
         campaign_id: str | None = None,
+        joint: str | None = None,
         order_by: str = "started_utc",
         descending: bool = True,
     ) -> builtins.list[CatalogEntry]:
@@ -329,6 +336,7 @@ class Catalog(SqliteStore):
             sweep_id: Only the points of this sweep. Without it, sweep points are left out
                 unless ``with_sweeps`` (a 10 000-point sweep would bury the experiments).
             campaign_id: Only the runs of this campaign (its queue's).
+            joint: Only the runs on this joint of a rig (their signals are that joint's).
             limit: At most this many runs.
             order_by: A column of ``SORTABLE_COLUMNS``, e.g. ``"overshoot_pct"``; NULLs come last.
             descending: Sort direction; ties are broken by run_id in the same direction.
@@ -349,6 +357,9 @@ class Catalog(SqliteStore):
         if campaign_id is not None:
             where.append("campaign_id = ?")
             args.append(campaign_id)
+        if joint is not None:
+            where.append("joint = ?")
+            args.append(joint)
         direction = "DESC" if descending else "ASC"
         sql = "SELECT * FROM runs"
         if where:

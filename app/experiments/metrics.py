@@ -116,7 +116,10 @@ CRITICAL_GAIN_KEYS = ("K_crit", "T_crit_s", "zn_gains", "trials")
 EXCITATION_KEYS = ("angle_peak_rad", "angle_std_rad", "dp_peak_kgcm2", "dp_std_kgcm2", "saturation_fraction")
 """excitation_metrics' keys: what an identification run excited (it tracks no reference)."""
 
-NON_SCALAR_KEYS = frozenset({"segments", "T_T_per_step_s", "t90_per_step_s", "zn_pid", "zn_pi", "zn_gains"})
+JOINTS_KEY = "joints"
+"""A rig's run: every joint's metrics by the joint's name (the plan's joint's are also the run's own)."""
+
+NON_SCALAR_KEYS = frozenset({"segments", "T_T_per_step_s", "t90_per_step_s", "zn_pid", "zn_pi", "zn_gains", JOINTS_KEY})
 """Metrics that are lists or tables, not one number (no column of a sweep's summary)."""
 
 

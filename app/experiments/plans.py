@@ -24,6 +24,7 @@ from app.errors import validation_message
 from app.experiments.metrics import (
     CRITICAL_GAIN_KEYS,
     EXCITATION_KEYS,
+    JOINTS_KEY,
     NON_SCALAR_KEYS,
     OPEN_LOOP_STEP_KEYS,
     RELAY_KEYS,
@@ -588,8 +589,8 @@ def scalar_metric_keys(plan_kind: str | None) -> tuple[str, ...]:
 
 
 def all_metric_keys() -> tuple[str, ...]:
-    """Every metric any run may have (the wire type's fields), each once."""
-    return tuple(dict.fromkeys(k for kind in (None, *PLAN_CLASSES) for k in run_metric_keys(kind)))
+    """Every metric any run may have (the wire type's fields), each once; a rig's run adds its joints'."""
+    return (*dict.fromkeys(k for kind in (None, *PLAN_CLASSES) for k in run_metric_keys(kind)), JOINTS_KEY)
 
 
 NO_CONTROLLER = "off"

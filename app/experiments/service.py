@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.experiments.catalog import Catalog, run_path
+from app.experiments.metrics import JOINTS_KEY
 from app.experiments.plans import (
     CriticalGainPlan,
     Plan,
@@ -113,7 +114,7 @@ def _simulate_rig(
     result = by_name.pop(target)
     own = run_metrics(result)
     each = {jr.name: dict(own) if jr.name == target else run_metrics(run) for jr, run in zip(joints, runs, strict=True)}
-    return result, {**own, "joints": each}, by_name
+    return result, {**own, JOINTS_KEY: each}, by_name
 
 
 def run_experiment(

@@ -42,6 +42,8 @@ def _public(e: CatalogEntry, meta: bool = False) -> RunPublic:
         seed=e.seed,
         campaign_id=e.meta.campaign_id,
         campaign_item=e.meta.campaign_item,
+        rig=str(e.meta.rig.get("name")) if e.meta.rig else None,
+        joint=e.meta.joint,
         metrics=_metrics(e.run_id, e.metrics),
         meta=e.meta.model_dump(mode="json") if meta else None,
     )
@@ -71,11 +73,19 @@ def list_runs(
     status: str | None = Query(None, max_length=16),
     sweep: str | None = Query(None, max_length=128, description="Only the points of this sweep (left out otherwise)."),
     campaign: str | None = Query(None, max_length=128, description="Only the runs of this campaign."),
+    joint: str | None = Query(None, max_length=32, description="Only the runs on this joint of a rig."),
     limit: int = Query(200, ge=1, le=10_000),
 ) -> list[RunPublic]:
-    """Runs newest first, filtered by plan kind, controller, status and campaign; sweep points only by sweep id."""
+    """Runs newest first, filtered by plan kind, controller, status, campaign and joint; sweep points only by
+    sweep id."""
     entries = Catalog(services.settings.data_root).list(
-        plan_kind=plan, controller=controller, status=status, limit=limit, sweep_id=sweep, campaign_id=campaign
+        plan_kind=plan,
+        controller=controller,
+        status=status,
+        limit=limit,
+        sweep_id=sweep,
+        campaign_id=campaign,
+        joint=joint,
     )
     return [_public(e) for e in entries]
 

@@ -69,12 +69,12 @@ def test_schema(tmp_path: Path) -> None:
     assert (tmp_path / "runs").is_dir()
     with sqlite3.connect(tmp_path / CATALOG_FILENAME) as conn:
         assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == 3
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == 4
         columns = {row[1]: row[2] for row in conn.execute("PRAGMA table_info(runs)")}
     for c in ("run_id", "started_utc", "plan_kind", "controller", "status", "duration_s", "seed", "path"):
         assert c in columns
     assert all(columns[m] == "REAL" for m in HEADLINE_METRICS)
-    assert {"metrics_json", "meta_json", "sweep_id", "campaign_id"} <= set(columns)
+    assert {"metrics_json", "meta_json", "sweep_id", "campaign_id", "joint"} <= set(columns)
 
 
 def test_a_version_1_catalog_is_migrated_and_keeps_its_runs(tmp_path: Path) -> None:
@@ -84,8 +84,10 @@ def test_a_version_1_catalog_is_migrated_and_keeps_its_runs(tmp_path: Path) -> N
     with sqlite3.connect(tmp_path / CATALOG_FILENAME) as conn:  # back to what version 1 had
         conn.execute("DROP INDEX runs_sweep")
         conn.execute("DROP INDEX runs_campaign")
+        conn.execute("DROP INDEX runs_joint")
         conn.execute("ALTER TABLE runs DROP COLUMN sweep_id")
         conn.execute("ALTER TABLE runs DROP COLUMN campaign_id")
+        conn.execute("ALTER TABLE runs DROP COLUMN joint")
         conn.execute("PRAGMA user_version = 1")
     cat = Catalog(tmp_path)
     assert [e.run_id for e in cat.list()] == ["old"]
@@ -98,6 +100,8 @@ def test_a_version_1_catalog_is_migrated_and_keeps_its_runs(tmp_path: Path) -> N
     assert len(cat.list(with_sweeps=True)) == 4
     cat.add(make_meta("queued", "2025-01-03T10:00:00Z", campaign_id="C1", campaign_item=2), tmp_path / "runs" / "q.h5")
     assert [(e.run_id, e.meta.campaign_item) for e in cat.list(campaign_id="C1")] == [("queued", 2)]
+    cat.add(make_meta("on-a-joint", "2025-01-04T10:00:00Z", joint="second"), tmp_path / "runs" / "j.h5")
+    assert [e.run_id for e in cat.list(joint="second")] == ["on-a-joint"] and cat.list(joint="first") == []
 
 
 def test_round_trip_with_files(tmp_path: Path) -> None:

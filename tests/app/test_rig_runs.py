@@ -45,6 +45,11 @@ def test_a_rig_run_keeps_every_joint(capsys: pytest.CaptureFixture[str], tmp_pat
     entry = Catalog(tmp_path).get(str(out["run_id"]))
     assert entry is not None and set(entry.metrics["joints"]) == {"first", "second"}  # type: ignore[arg-type]
     assert entry.metrics["overshoot_pct"] == entry.metrics["joints"]["second"]["overshoot_pct"]  # type: ignore[index]
+    assert main(["runs", "list", "--joint", "second", "--json", "--data-dir", str(tmp_path)]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert [(r["run_id"], r["joint"]) for r in listed] == [(out["run_id"], "second")]
+    assert main(["runs", "list", "--joint", "first", "--json", "--data-dir", str(tmp_path)]) == 0
+    assert json.loads(capsys.readouterr().out) == []
 
 
 def test_a_rig_runs_csv_names_each_column_by_its_joint(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

@@ -476,3 +476,20 @@ def test_a_second_lifespan_of_one_app_shares_the_first_ones_tasks(segment: str, 
     fd = open_locked(lock)  # the last lifespan's end let go of it
     assert fd is not None
     os.close(fd)
+
+
+def test_a_rigs_run_is_listed_by_its_joint_with_every_joints_metrics(api: TestClient, data_dir: Path) -> None:
+    from app.rigs.store import load_rig
+
+    rig = load_rig("testbed-pair", None)
+    second = rig.joints[1]
+    run = run_experiment(StepPlan(duration_s=1.0), "pi-mbpi", plant=second.plant, model=second.controller_model(),
+                         data_dir=data_dir, rig=rig, joint="second")  # fmt: skip
+    run_experiment(StepPlan(duration_s=1.0), "pi-mbpi", data_dir=data_dir)
+    listed = api.get("/api/runs?joint=second", headers=AUTH).json()
+    assert [(r["run_id"], r["rig"], r["joint"]) for r in listed] == [(run.run_id, "testbed-pair", "second")]
+    joints = listed[0]["metrics"]["joints"]
+    assert set(joints) == {"first", "second"} and joints["second"]["iae"] == listed[0]["metrics"]["iae"]
+    assert api.get("/api/runs?joint=x" + "y" * 40, headers=AUTH).status_code == 422  # too long: named, no 500
+    csv = api.get(f"/api/runs/{run.run_id}/data?format=csv", headers=AUTH).text.splitlines()[0].split(",")
+    assert csv[0] == "t_s" and {"first_angle_rad", "second_angle_rad"} <= set(csv)

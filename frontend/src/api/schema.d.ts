@@ -637,7 +637,8 @@ export interface paths {
         };
         /**
          * List Runs
-         * @description Runs newest first, filtered by plan kind, controller, status and campaign; sweep points only by sweep id.
+         * @description Runs newest first, filtered by plan kind, controller, status, campaign and joint; sweep points only by
+         *     sweep id.
          */
         get: operations["list_runs_api_runs_get"];
         put?: never;
@@ -2349,6 +2350,13 @@ export interface components {
             ise: number | null;
             /** ITAE */
             itae: number | null;
+            /**
+             * joints
+             * @description A rig's run: every joint's metrics, by its name.
+             */
+            joints: {
+                [key: string]: components["schemas"]["RunMetrics"];
+            } | null;
             /** max |error| */
             max_abs_error_nm: number | null;
             /** max |error| */
@@ -2416,6 +2424,11 @@ export interface components {
             controller: string;
             /** duration */
             duration_s: number | null;
+            /**
+             * joint
+             * @description The rig's joint its signals are (the plan's target).
+             */
+            joint: string | null;
             /** meta */
             meta: {
                 [key: string]: unknown;
@@ -2424,6 +2437,11 @@ export interface components {
             metrics: components["schemas"]["RunMetrics"];
             /** plan kind */
             plan_kind: string;
+            /**
+             * rig
+             * @description The rig it ran on (null: a run of one joint).
+             */
+            rig: string | null;
             /** run id */
             run_id: string;
             /** seed */
@@ -5693,6 +5711,8 @@ export interface operations {
                 sweep?: string | null;
                 /** @description Only the runs of this campaign. */
                 campaign?: string | null;
+                /** @description Only the runs on this joint of a rig. */
+                joint?: string | null;
                 limit?: number;
             };
             header?: never;
