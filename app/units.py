@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from drivers.params import PARAM_UNITS
+from drivers.units import PARAM_UNITS
 
 
 def _param_label(name: str) -> str:

@@ -13,6 +13,8 @@ from typing import Annotated, Any
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict
 from pydantic_core import PydanticCustomError
 
+from drivers.units import PARAM_UNITS
+
 KGCM2_TO_PA = 98066.5
 """One kg/cm² (technical atmosphere) in pascal."""
 
@@ -32,34 +34,6 @@ def _not_bool(value: Any) -> Any:
 
 Count = Annotated[int, BeforeValidator(_not_bool)]
 """A whole number: 8000 or 8000.0, never `true` or "8000" (a swept axis gives floats)."""
-
-
-PARAM_UNITS: dict[str, str] = {
-    "A": "N/m",
-    "B": "N/(kg/cm²)",
-    "C": "N·m·s³/rad³",
-    "D": "N·m·s/rad",
-    "r": "m",
-    "J": "kg·m²",
-    "T_C": "s",
-    "K_C": "",
-    "p0": "kg/cm²",
-    "dp_max": "kg/cm²",
-    "l_max": "m",
-    "pretension": "",
-    "max_contraction": "",
-    # the simulator's plant beyond the joint's model (drivers/sim/params.py)
-    "hysteresis": "N·m",
-    "hysteresis_stiffness": "N·m/rad",
-    "p_min": "kg/cm²",
-    "p_max": "kg/cm²",
-    "pressure_noise": "kg/cm²",
-    "force_noise": "N",
-    "encoder_steps": "",
-    "substeps": "",
-}
-"""THE units of the joint's parameters ("" for a pure number): every interface reads them from here
-(each field's schema carries its `x-unit`, app.units names them, the panel shows the schema's)."""
 
 
 def unit_schema(schema: dict[str, Any]) -> None:

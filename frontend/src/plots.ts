@@ -7,6 +7,7 @@ import type { SampleStore } from "./store";
 import { DEG } from "./units";
 
 const PLOT_HEIGHT = 128; // four plots and their legends fit a 1280×800 screen
+const MAX_DRAW_HZ = 30; // the charts' redraws per second at most (a 50 Hz telemetry: every other frame or so)
 
 interface PlotSpec {
   id: string;
@@ -88,6 +89,8 @@ export class LivePlots {
   private plots: { spec: PlotSpec; plot: uPlot }[] = [];
   windowS = 10;
   paused = false;
+  /** Set when what is drawn changes without new samples (the window's length, a resize). */
+  stale = false;
   onPauseChange: (paused: boolean) => void = () => {};
 
   constructor(
@@ -116,13 +119,24 @@ export class LivePlots {
       box.addEventListener("dblclick", () => this.setPaused(false));
       this.plots.push({ spec, plot });
     }
-    window.addEventListener("resize", () =>
-      this.plots.forEach(({ plot }) => plot.setSize({ width: this.width(), height: PLOT_HEIGHT })),
-    );
+    window.addEventListener("resize", () => {
+      this.plots.forEach(({ plot }) => plot.setSize({ width: this.width(), height: PLOT_HEIGHT }));
+      this.stale = true;
+    });
     // Drawn only while on screen: hidden behind another tab, five charts redrawn at 60 Hz cost the
-    // browser most of a core (measured: 108 % of a core with the Calibration tab shown).
-    const frame = () => {
-      if (!this.paused && this.root.offsetParent !== null) this.draw();
+    // browser most of a core (measured: 108 % of a core with the Calibration tab shown). On screen,
+    // only when a frame brought new samples, and at most MAX_DRAW_HZ: the telemetry comes at 50 Hz,
+    // an animation frame at 60 or more, and every draw of five charts costs the browser's one thread.
+    let drawnAt = -Infinity;
+    let drawnHead = -1;
+    const frame = (now: number) => {
+      const fresh = this.store.written !== drawnHead || this.stale;
+      if (!this.paused && fresh && now - drawnAt >= 1000 / MAX_DRAW_HZ && this.root.offsetParent !== null) {
+        this.draw();
+        drawnAt = now;
+        drawnHead = this.store.written;
+        this.stale = false;
+      }
       requestAnimationFrame(frame);
     };
     requestAnimationFrame(frame);

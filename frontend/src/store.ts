@@ -27,6 +27,11 @@ export class SampleStore {
     this.head += n;
   }
 
+  /** Samples written in all: changes when a frame brings new ones (the plots redraw only then). */
+  get written(): number {
+    return this.head;
+  }
+
   get size(): number {
     return Math.min(this.head, this.capacity);
   }

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from app.units import SUFFIX_UNITS, label_of, unit_of
-from drivers.params import PARAM_UNITS, JointParams
+from drivers.params import JointParams
 from drivers.sim.params import PlantParams
+from drivers.units import PARAM_UNITS
 
 
 def _suffixed(name: str) -> bool:

@@ -291,13 +291,14 @@ def test_a_campaign_survives_kill_9_of_the_api_server_and_of_the_whole_serve(tmp
     try:
         serve = start_serve(name, data, port, "--speed", "10")
         wait_for(lambda: _up(url), timeout_s=60)
-        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 8.0} for _ in range(20)),
+        # 1.6 s of wall time a run at 10×: the first half of one is a window polls on a loaded machine catch
+        campaign = {"name": "overnight", "items": _items(*({"kind": "step", "duration_s": 16.0} for _ in range(20)),
                                                           settle_s=0.0)}  # fmt: skip
         ops = _lease(url, "ops")
         cid = httpx.post(f"{url}/api/queue", headers=ops, json=campaign).json()["campaign_id"]
         httpx.delete(f"{url}/api/lease", headers=ops)
         wait_for(lambda: len(_history(url, cid)) >= 3, timeout_s=60)
-        during_api = _running(url)  # early in a run (0.8 s of wall time each at 10×: a loaded machine's polls catch it)
+        during_api = _running(url)  # early in a run
         os.kill(child_pid(data, "api"), signal.SIGKILL)  # the API server, mid-run
         wait_for(lambda: _up(url) and len(_history(url, cid)) >= 8, timeout_s=90)
         during_serve = _running(url)
@@ -329,11 +330,13 @@ def _running(url: str) -> int:
     """The entry id of the run in progress, caught in the first half of it."""
 
     def early() -> int | None:
-        a = _queue(url)["active"]
-        if a is None or a["status"] != "running":
-            return None
+        # One request per poll while looking (the run's progress); the entry once one is caught: two
+        # requests a poll missed the 0.4 s window of a run on a loaded machine, every poll of a run.
         st = httpx.get(f"{url}/api/experiments/current", headers=AUTH).json()
-        return int(a["entry_id"]) if st["active"] and st["run_id"] == a["run_id"] and st["progress"] < 0.5 else None
+        if not (st["active"] and st["progress"] < 0.5):
+            return None
+        a = _queue(url)["active"]
+        return int(a["entry_id"]) if a is not None and a["run_id"] == st["run_id"] else None
 
     try:
         return wait_for(early, timeout_s=30, poll_s=0.01)
