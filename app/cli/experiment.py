@@ -88,12 +88,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if not closed_loop and args.controller != "off":
         common.note(f"{kind} drives the valves itself and runs no controller: --controller {args.controller} "
                     "is not used (the run is catalogued under off)")  # fmt: skip
-    from app.cli.rigs import joint_model, rig_joint, the_rig
+    from app.cli.rigs import check_sensors, joint_model, rig_joint, the_rig
 
     rig = the_rig(args)
-    joint = rig_joint(
-        args, rig=rig
-    )  # the simulator runs its plant; the controller knows its model (or a calibration's)
+    # The simulator runs the joint's plant; the controller knows its model (or a calibration's) and
+    # reads only the sensors the joint has.
+    joint = rig_joint(args, rig=rig, takes_sensors=True)
+    check_sensors(joint, plan, args.controller, gains if closed_loop else None)
     plant = plant_from(args.plant, args.plant_file, joint.plant)
     calibration, known = joint_model(args, joint)
     model = model_from(args.model, known)

@@ -9,6 +9,7 @@ from app.cli import common
 from app.cli.common import UsageError
 
 if TYPE_CHECKING:
+    from app.experiments.plans import Plan
     from app.rigs.model import Rig, RigJoint
     from drivers.params import JointParams
 
@@ -44,9 +45,12 @@ def the_rig(args: argparse.Namespace) -> Rig:
         raise UsageError(str(exc)) from None
 
 
-def rig_joint(args: argparse.Namespace, takes_limit: bool = False, rig: Rig | None = None) -> RigJoint:
+def rig_joint(
+    args: argparse.Namespace, takes_limit: bool = False, rig: Rig | None = None, takes_sensors: bool = False
+) -> RigJoint:
     """--rig and --joint as the joint a command runs on; UsageError naming the option. What of the
-    joint the command does not take yet (`takes_limit`: its angle limit) is said in a note."""
+    joint the command does not take yet (`takes_limit`: its angle limit; `takes_sensors`: which
+    sensors it has, checked by check_sensors) is said in a note."""
     from app.rigs.model import Sensors, TestbedLink
 
     rig = rig or the_rig(args)
@@ -55,13 +59,35 @@ def rig_joint(args: argparse.Namespace, takes_limit: bool = False, rig: Rig | No
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None and not takes_limit),
-                              ("sensors", joint.sensors != Sensors()),
+                              ("sensors", joint.sensors != Sensors() and not takes_sensors),
                               ("channel", joint.channel is not None),
                               ("testbed", rig.testbed != TestbedLink())) if v]  # fmt: skip
     if untaken:  # said, not ignored in silence
         common.note(f"rig {rig.name}, joint {joint.name}: {', '.join(untaken)} not yet taken here (the simulator "
                     "measures everything, the limit is its muscles', the board's address --testbed-addr)")  # fmt: skip
     return joint
+
+
+def check_sensors(joint: RigJoint, plan: dict[str, Any] | Plan, controller: str, gains: dict[str, Any] | None) -> None:
+    """UsageError, one line, when the controller (as `plan` runs it) reads a sensor the joint does
+    not have: the law's needs (app.control.laws.sensors_read) against the joint's `sensors`."""
+    from app.control.gains import resolve
+    from app.control.laws import sensors_read
+    from app.experiments.plans import parse_plan, runs_controller
+    from app.experiments.program import apply_plan_gains, plan_law
+
+    run = parse_plan(plan) if isinstance(plan, dict) else plan
+    if not runs_controller(run):
+        return
+    spec, g_model = resolve(controller, gains if gains else None)
+    prog = run.program()
+    law, on_sensors = plan_law(prog, spec.law)
+    g = g_model.to_vector()
+    apply_plan_gains(prog, g, on_sensors)
+    missing = [name for name in sensors_read(law, g) if not getattr(joint.sensors, name)]
+    if missing:
+        raise UsageError(f"--controller: {controller} ({run.kind}) reads the joint's {' and '.join(missing)} "
+                         f"sensors; joint {joint.name} has none (sensors.{missing[0]}: false)")  # fmt: skip
 
 
 def joint_model(args: argparse.Namespace, joint: RigJoint) -> tuple[str | None, JointParams]:
@@ -76,13 +102,18 @@ def joint_model(args: argparse.Namespace, joint: RigJoint) -> tuple[str | None, 
     return calibration, model
 
 
-def study_joint(args: argparse.Namespace) -> tuple[dict[str, Any], JointParams, str | None, int] | None:
+def study_joint(
+    args: argparse.Namespace, controller: str, plans: list[dict[str, Any]], gains: dict[str, Any] | None
+) -> tuple[dict[str, Any], JointParams, str | None, int] | None:
     """A study's joint from --rig and --joint: (its plant, the controller's model of it, the
-    calibration that is from, its noise stream); None when neither is given (the paper's joint)."""
+    calibration that is from, its noise stream); None when neither is given (the paper's joint).
+    UsageError when the controller on a plan of the study reads a sensor the joint lacks."""
     if args.rig is None and args.joint is None:
         return None
     rig = the_rig(args)
-    joint = rig_joint(args, rig=rig)
+    joint = rig_joint(args, rig=rig, takes_sensors=True)
+    for plan in plans:
+        check_sensors(joint, plan, controller, gains)
     calibration, model = joint_model(args, joint)
     stream = rig.noise_streams()[[j.name for j in rig.joints].index(joint.name)]
     return joint.plant.model_dump(), model, calibration, stream

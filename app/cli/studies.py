@@ -55,7 +55,7 @@ def _study(args: argparse.Namespace, analysis: bool = False) -> Any:
 
     plan = {"kind": args.plan, **common.parse_assignments(args.plan_set, "--plan-set")}
     gains = common.parse_assignments(args.set, "--set")
-    on = study_joint(args)  # a rig's joint: every point's plant keys over its plant, its model the controller's
+    on = study_joint(args, args.controller, [plan], gains)  # every point's plant over the joint's, its model known
     if on is None:
         return Study(args.controller, plan, gains, analysis=analysis)
     plant, model, _, stream = on

@@ -61,7 +61,8 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
     from app.studies.tune import TuneSpec, parse_demands
 
     fields = common.parse_assignments(args.plan_set, "--plan-set")
-    on = study_joint(args)  # a rig's joint: its plant the scenarios' nominal, its model the controller's
+    plans = [{**plan, **fields} for plan in PLAN_CHOICES[args.plan]]
+    on = study_joint(args, args.controller, plans, None)  # its plant the scenarios' nominal, its model known
     if on is None:
         model = profile_model(args.calibration, args.data_dir)  # the scenarios' nominal and the controller's model
         plant, calibration, stream = None, args.calibration, 0
@@ -72,7 +73,7 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
             controller=args.controller,
             objective=args.objective,
             demands=parse_demands(args.demands),
-            plans=tuple({**plan, **fields} for plan in PLAN_CHOICES[args.plan]),
+            plans=tuple(plans),
             budget=args.budget,
             seed=args.seed,
             spread=args.spread,

@@ -214,5 +214,26 @@ LAWS: dict[Law, LawSpec] = {
 if tuple(LAWS) != tuple(Law):
     raise ImportError(f"LAWS describes {[law.name for law in LAWS]}, Law has {[law.name for law in Law]}")
 
+
+def sensors_read(law: Law, g: npt.NDArray[np.float64]) -> tuple[str, ...]:
+    """The sensors `law` reads with the gains vector `g` (app.control.compiled): the encoder (every
+    law that closes a loop), the pressures (the model's torque, eq. 3, from the measured Δp: the
+    PI-MBPI, the adaptive law, the torque loop on the model) and the force sensors (PI-PI's torque;
+    the torque loop with feedback=sensors; the adaptive law with adapt_sensors=1). The names are
+    a rig joint's `sensors` fields (app.rigs.model.Sensors)."""
+    if law == Law.OFF:
+        return ()
+    read = ["encoder"]
+    if law in (Law.PI_MBPI, Law.PI_MBPI_ADAPTIVE) or (law == Law.TORQUE and g[G.TAU_SENSORS] == 0.0):
+        read.append("pressure")
+    if (
+        law == Law.PI_PI
+        or (law == Law.TORQUE and g[G.TAU_SENSORS] != 0.0)
+        or (law == Law.PI_MBPI_ADAPTIVE and g[G.ADAPT_SENSORS] != 0.0)
+    ):
+        read.append("force")
+    return tuple(read)
+
+
 LAW_NAMES: dict[Law, str] = {law: s.name for law, s in LAWS.items()}
 """Law → its name on the wire (a view of LAWS)."""

@@ -189,5 +189,7 @@ def test_what_a_command_does_not_take_of_a_rig_it_says(tmp_path: Path, capsys: p
     lab = tmp_path / "lab.yaml"
     lab.write_text("name: lab\njoints: [{name: a, channel: 3, sensors: {force: false}}]\ntestbed: {port: 48000}\n")
     assert main(["experiment", "step", "--duration", "0.1", "--no-save", "--json", "--rig", str(lab)]) == 0
-    err = capsys.readouterr().err
-    assert "softarm: note: rig lab, joint a: sensors, channel, testbed not yet taken here" in err
+    err = capsys.readouterr().err  # the experiment checks the sensors (its controller reads none it lacks)
+    assert "softarm: note: rig lab, joint a: channel, testbed not yet taken here" in err
+    assert main(["analyze", "--rig", str(lab), "--json"]) == 0
+    assert "softarm: note: rig lab, joint a: sensors, channel, testbed not yet taken here" in capsys.readouterr().err
