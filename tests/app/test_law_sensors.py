@@ -11,15 +11,19 @@ import pytest
 
 from app.cli import main
 from app.control.gains import PRESETS, resolve
-from app.control.laws import sensors_read
+from app.control.laws import LAWS, sensors_read
 from app.experiments.plans import StepPlan, TorqueStepPlan
 from app.experiments.program import apply_plan_gains, plan_law
 from app.experiments.runner import simulate_plan
 from drivers.sim.params import PlantParams
 
 NOISY = {"pressure": {"pressure_noise": 0.2}, "force": {"force_noise": 30.0}, "encoder": {"encoder_steps": 200}}
-CASES = [(name, plan) for name in ("pid", "pi-pi", "pi-mbpi", "pi-mbpi-adaptive", "torque", "p-only")
-         for plan in (StepPlan(duration_s=0.6), TorqueStepPlan(duration_s=0.4))]  # fmt: skip
+CASES = [
+    (name, plan)
+    for name in ("pid", "pi-pi", "pi-mbpi", "pi-mbpi-adaptive", "torque", "p-only")
+    for plan in (StepPlan(duration_s=0.6), TorqueStepPlan(duration_s=0.4))
+    if plan.kind != "torque-step" or LAWS[PRESETS[name].law].torque_loop
+]  # a torque plan only for a law with a torque loop
 
 
 def _reads(controller: str, plan: object, gains: dict[str, object] | None = None) -> tuple[str, ...]:
@@ -33,10 +37,7 @@ def _reads(controller: str, plan: object, gains: dict[str, object] | None = None
 
 @pytest.mark.parametrize(("controller", "plan"), CASES, ids=lambda c: f"plan={c.kind}" if hasattr(c, "kind") else c)
 def test_a_law_reads_what_its_descriptor_says_and_nothing_else(controller: str, plan: object) -> None:
-    try:
-        reads = _reads(controller, plan)
-    except ValueError:  # a torque plan for a law without a torque loop
-        pytest.skip(f"{controller} runs no {getattr(plan, 'kind', plan)}")
+    reads = _reads(controller, plan)
     base = simulate_plan(plan, controller, seed=4).channels()["dp_cmd_kgcm2"]  # type: ignore[arg-type]
     for sensor, noisy in NOISY.items():
         if sensor == "encoder" and (controller == "torque" or getattr(plan, "kind", "") == "torque-step"):
