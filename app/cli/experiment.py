@@ -88,16 +88,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if not closed_loop and args.controller != "off":
         common.note(f"{kind} drives the valves itself and runs no controller: --controller {args.controller} "
                     "is not used (the run is catalogued under off)")  # fmt: skip
-    from app.cli.rigs import check_sensors, joint_model, rig_joint, the_rig
+    from app.cli.rigs import check_limits, check_sensors, joint_model, rig_joint, the_rig
 
     rig = the_rig(args)
     # The simulator runs the joint's plant; the controller knows its model (or a calibration's) and
     # reads only the sensors the joint has.
-    joint = rig_joint(args, rig=rig, takes_sensors=True)
+    joint = rig_joint(args, takes_limit=True, rig=rig, takes_sensors=True)
     check_sensors(joint, plan, args.controller, gains if closed_loop else None)
     plant = plant_from(args.plant, args.plant_file, joint.plant)
     calibration, known = joint_model(args, joint)
     model = model_from(args.model, known)
+    check_limits(joint, plan, model)
     root = None if args.no_save else common.data_root(args.data_dir)
     from app.experiments.service import run_experiment  # the engine, once every input is checked
 

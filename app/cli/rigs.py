@@ -90,6 +90,19 @@ def check_sensors(joint: RigJoint, plan: dict[str, Any] | Plan, controller: str,
                          f"sensors; joint {joint.name} has none (sensors.{missing[0]}: false)")  # fmt: skip
 
 
+def check_limits(joint: RigJoint, plan: Plan, model: JointParams) -> None:
+    """UsageError, one line naming the plan's field, when its reference leaves the joint's limits
+    less the loop's margin (its `angle_limit_rad`, or its muscles'): the check the live loop makes."""
+    from app.control.gains import model_vector
+    from app.control.layout import M
+
+    phimax = float(model_vector(model, limit_rad=joint.angle_limit_rad)[M.PHIMAX])
+    why = f"joint {joint.name}'s " + ("angle_limit_rad" if joint.angle_limit_rad is not None else "muscles' limit")
+    problem = plan.limits_error(phimax, f"{why} less the loop's margin")
+    if problem is not None:
+        raise UsageError(f"{problem[0]}: {problem[1]}")
+
+
 def joint_model(args: argparse.Namespace, joint: RigJoint) -> tuple[str | None, JointParams]:
     """The controller's model of the joint and the calibration it is from: --calibration's profile,
     else the joint's own calibration, else the joint's model (None: no profile)."""

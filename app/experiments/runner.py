@@ -83,11 +83,13 @@ def _setup(
     plant: PlantParams,
     model: JointParams,
     n: int,
+    limit_rad: float | None = None,
 ) -> _JointSetup:
     """A joint's vectors for n ticks of a plan's program; None: it holds its rest angle under its
-    controller (a rig's joint that the plan does not target)."""
+    controller (a rig's joint that the plan does not target). `limit_rad`: a rig joint's angle limit
+    tighter than its muscles' (the controller trips there, less the margin, as the live loop)."""
     pp = plant.to_array()
-    m = model_vector(model)
+    m = model_vector(model, limit_rad=limit_rad)
     g = g_model.to_vector()
     cs = new_cstate()
     if prog is None:
@@ -130,19 +132,21 @@ def simulate_plan(
     seed: int = 0,
     duration_s: float | None = None,
     stream: int = 0,
+    limit_rad: float | None = None,
 ) -> SimResult:
     """Run `plan` with the named controller on the simulator, in simulated time.
 
     `gains` override the preset's; `model` is the controller's belief about the joint
     (defaults to the nominal eq. 3 values, so changing `plant` creates model mismatch);
-    `stream` is the joint's noise stream (joint_rng: a rig's joint run alone as in its rig).
+    `stream` is the joint's noise stream (joint_rng: a rig's joint run alone as in its rig);
+    `limit_rad` a rig joint's angle limit.
     """
     spec, g_model = resolve(controller, gains)
     plant = plant or PlantParams()
     model = model or JointParams()
     duration = plan.duration_s if duration_s is None else duration_s
     n = round(duration * TICK_HZ)
-    j = _setup(plan.program(), spec, g_model, plant, model, n)
+    j = _setup(plan.program(), spec, g_model, plant, model, n, limit_rad)
     out = np.empty((n, len(CHANNELS)))
     rng = joint_rng(seed, stream)
     t0 = time.perf_counter()
@@ -161,6 +165,7 @@ class RigJointRun:
     model: JointParams
     targeted: bool
     stream: int
+    limit_rad: float | None = None  # its angle limit, when tighter than its muscles'
 
 
 def simulate_rig_plan(
@@ -181,7 +186,8 @@ def simulate_rig_plan(
     duration = plan.duration_s if duration_s is None else duration_s
     n = round(duration * TICK_HZ)
     prog = plan.program()
-    setups = [_setup(prog if jr.targeted else None, spec, g_model, jr.plant, jr.model, n) for jr in joints]
+    setups = [_setup(prog if jr.targeted else None, spec, g_model, jr.plant, jr.model, n, jr.limit_rad)
+              for jr in joints]  # fmt: skip
     rows = [np.stack([getattr(js, f) for js in setups]) for f in ("x", "pp", "cs", "g", "m", "ref")]
     x, pp, cs, g, m, ref = rows
     open_loop = np.array([js.dp_open.size == n for js in setups])

@@ -70,6 +70,7 @@ def _simulate(
     model: JointParams,
     seed: int,
     duration_s: float | None,
+    limit_rad: float | None = None,
 ) -> tuple[SimResult, dict[str, Any]]:
     if isinstance(plan, CriticalGainPlan):
         from app.experiments.critical import find_critical_gain  # scipy's linear algebra: this plan only
@@ -84,7 +85,7 @@ def _simulate(
             "trials": found.trials,
         }
         return result, metrics
-    result = simulate_plan(plan, controller, gains, plant, model, seed, duration_s)
+    result = simulate_plan(plan, controller, gains, plant, model, seed, duration_s, limit_rad=limit_rad)
     return result, run_metrics(result)
 
 
@@ -104,9 +105,9 @@ def _simulate_rig(
     if isinstance(plan, CriticalGainPlan):
         raise ValueError("critical-gain: a search on one joint; run it on a rig of that joint alone")
     joints = [
-        RigJointRun(j.name, plant, model, True, stream)
+        RigJointRun(j.name, plant, model, True, stream, j.angle_limit_rad)
         if j.name == target
-        else RigJointRun(j.name, j.plant, j.controller_model(), False, stream)
+        else RigJointRun(j.name, j.plant, j.controller_model(), False, stream, j.angle_limit_rad)
         for j, stream in zip(rig.joints, rig.noise_streams(), strict=True)
     ]
     runs = simulate_rig_plan(plan, joints, controller, gains, seed, duration_s)
@@ -155,7 +156,8 @@ def run_experiment(
         result, metrics, others = _simulate_rig(plan, rig, target.name, controller, gains, plant, model, seed,
                                                 duration_s)  # fmt: skip
     else:
-        result, metrics = _simulate(plan, controller, gains, plant, model, seed, duration_s)
+        limit = rig.joint(joint, "joint").angle_limit_rad if rig is not None else None
+        result, metrics = _simulate(plan, controller, gains, plant, model, seed, duration_s, limit)
     run_id = new_run_id(started)
     path: Path | None = None
     if save:

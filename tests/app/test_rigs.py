@@ -193,3 +193,27 @@ def test_what_a_command_does_not_take_of_a_rig_it_says(tmp_path: Path, capsys: p
     assert "softarm: note: rig lab, joint a: channel, testbed not yet taken here" in err
     assert main(["analyze", "--rig", str(lab), "--json"]) == 0
     assert "softarm: note: rig lab, joint a: sensors, channel, testbed not yet taken here" in capsys.readouterr().err
+
+
+def test_a_headless_run_holds_the_joints_angle_limit(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """As the live loop: a plan beyond the joint's angle_limit_rad (less the margin) is refused in one
+    line naming its field, and a run that reaches the limit trips there."""
+    from app.control.layout import Fault
+
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("name: lab\njoints: [{name: a, angle_limit_rad: 0.3}]\n")
+    assert main(["experiment", "step", "--no-save", "--rig", str(lab)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("softarm: error: steps: the reference angle reaches ±0.4 rad") and "\n" not in err
+    assert "within ±0.25 rad (joint a's angle_limit_rad less the loop's margin)" in err
+    assert main(["experiment", "sine", "--set", "amplitude_rad=0.2", "--no-save", "--json", "--rig", str(lab)]) == 0
+    assert "angle_limit_rad" not in capsys.readouterr().err  # taken, so no note says otherwise
+    out = tmp_path / "data"
+    assert main(["experiment", "open-loop-step", "--json", "--data-dir", str(out), "--rig", str(lab)]) == 0
+    from app.experiments.runfile import read_run
+
+    _, signals = read_run(json.loads(capsys.readouterr().out)["path"])
+    assert signals["fault"].max() == Fault.ANGLE_LIMIT and abs(signals["angle_rad"]).max() < 0.3  # tripped, held
+    assert main(["experiment", "open-loop-step", "--json", "--data-dir", str(out)]) == 0  # the paper's joint: free
+    _, free = read_run(json.loads(capsys.readouterr().out)["path"])
+    assert free["fault"].max() == 0.0 and abs(free["angle_rad"]).max() > 0.3
