@@ -63,6 +63,8 @@ def relay_estimate(
         e = ref[a:b] - angle[a:b]
         amplitudes.append(0.5 * float(np.max(e) - np.min(e)))
     amp = float(np.median(amplitudes))
+    if amp <= 0.0:  # the relay switched but the error did not swing (a joint that held): no estimate
+        return None
     eff = math.sqrt(max(amp * amp - hysteresis_rad * hysteresis_rad, (0.1 * amp) ** 2))
     k_crit = 4.0 * d / (math.pi * eff)
     t_crit = float(np.median(periods))

@@ -95,6 +95,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     # reads only the sensors the joint has.
     joint = rig_joint(args, takes_limit=True, rig=rig, takes_sensors=True)
     check_sensors(joint, plan, args.controller, gains if closed_loop else None)
+    for other in rig.joints:  # the others hold their rest angle under the same controller
+        if other.name != joint.name and closed_loop:
+            check_sensors(other, None, args.controller, gains)
     plant = plant_from(args.plant, args.plant_file, joint.plant)
     calibration, known = joint_model(args, joint)
     model = model_from(args.model, known)
@@ -104,7 +107,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     try:
         outcome = run_experiment(plan, args.controller, gains, plant, model, seed=args.seed, save=not args.no_save,
-                                 data_dir=root, calibration=calibration, rig=rig, joint=joint.name)  # fmt: skip
+                                 data_dir=root, calibration=calibration, rig=rig if args.rig is not None else None,
+                                 joint=joint.name)  # fmt: skip
     except ValueError as exc:  # what only the run finds out (no oscillation up to kp_high); nothing written
         raise UsageError(str(exc)) from None
     summary = outcome.summary()

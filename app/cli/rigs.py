@@ -68,25 +68,34 @@ def rig_joint(
     return joint
 
 
-def check_sensors(joint: RigJoint, plan: dict[str, Any] | Plan, controller: str, gains: dict[str, Any] | None) -> None:
-    """UsageError, one line, when the controller (as `plan` runs it) reads a sensor the joint does
-    not have: the law's needs (app.control.laws.sensors_read) against the joint's `sensors`."""
+def check_sensors(
+    joint: RigJoint, plan: dict[str, Any] | Plan | None, controller: str, gains: dict[str, Any] | None
+) -> None:
+    """UsageError, one line, when the controller (as `plan` runs it; None: holding a set-point) reads
+    a sensor the joint does not have: the law's needs (app.control.laws.sensors_read) against the
+    joint's `sensors`."""
     from app.control.gains import resolve
     from app.control.laws import sensors_read
     from app.experiments.plans import parse_plan, runs_controller
     from app.experiments.program import apply_plan_gains, plan_law
 
-    run = parse_plan(plan) if isinstance(plan, dict) else plan
-    if not runs_controller(run):
-        return
-    spec, g_model = resolve(controller, gains if gains else None)
-    prog = run.program()
-    law, on_sensors = plan_law(prog, spec.law)
-    g = g_model.to_vector()
-    apply_plan_gains(prog, g, on_sensors)
+    try:
+        run = parse_plan(plan) if isinstance(plan, dict) else plan
+        if run is not None and not runs_controller(run):
+            return
+        spec, g_model = resolve(controller, gains if gains else None)
+        g = g_model.to_vector()
+        law = spec.law
+        if run is not None:
+            prog = run.program()
+            law, on_sensors = plan_law(prog, spec.law)
+            apply_plan_gains(prog, g, on_sensors)
+    except ValueError as exc:  # a bad plan field or gain: the line the command gives without a rig
+        raise UsageError(str(exc)) from None
     missing = [name for name in sensors_read(law, g) if not getattr(joint.sensors, name)]
     if missing:
-        raise UsageError(f"--controller: {controller} ({run.kind}) reads the joint's {' and '.join(missing)} "
+        how = run.kind if run is not None else "holding"
+        raise UsageError(f"--controller: {controller} ({how}) reads the joint's {' and '.join(missing)} "
                          f"sensors; joint {joint.name} has none (sensors.{missing[0]}: false)")  # fmt: skip
 
 

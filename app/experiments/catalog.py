@@ -29,7 +29,7 @@ logger = logging.getLogger(__name__)
 CATALOG_FILENAME = "catalog.sqlite"
 SCHEMA_VERSION = 4
 """Stored in ``PRAGMA user_version``. 2 added ``sweep_id`` (the points of a sweep), 3 ``campaign_id``,
-4 ``joint`` (the rig's joint a run's signals are: the plan's target; NULL for a run of one joint)."""
+4 ``joint`` (the rig's joint a run's signals are: the plan's target; NULL for a run that named no rig)."""
 
 HEADLINE_METRICS: tuple[str, ...] = (
     "rise_time_s",
@@ -151,7 +151,7 @@ def _metric_value(v: Any) -> float | None:
 
 
 def _row_values(meta: RunMeta, relpath: str) -> tuple[Any, ...]:
-    meta_json = meta.model_dump_json()
+    meta_json = meta.to_json()
     # Round-trip through pydantic's JSON so metrics_json holds exactly what meta_json holds.
     metrics = json.loads(meta_json)["metrics"]
     return (

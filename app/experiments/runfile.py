@@ -1,6 +1,7 @@
 """One HDF5 file per run: the recorded signals plus the run's metadata.
 
-Layout (``SCHEMA_VERSION`` 2; a file of one joint is written as 1, which every reader reads)::
+Layout (``SCHEMA_VERSION`` 2; a file of one joint is written as 1, and one that named no rig reads
+in softarm from before rigs as it always did)::
 
     /                     attrs: schema_version (int), meta_json (RunMeta as JSON)
     /signals/<name>       float64 1-D datasets, equally long, attr ``unit`` parsed from the name:
@@ -137,9 +138,14 @@ class RunMeta(BaseModel):
     gaps: list[RunGap] = Field(default_factory=list, description="Spans of samples the recorder could not read.")
     campaign_id: str | None = Field(None, description="The campaign whose queue ran it.")
     campaign_item: int | None = Field(None, ge=0, description="Its item in the campaign (from 0).")
-    rig: dict[str, Any] | None = Field(None, description="The rig it ran on, as its description (null: the "
-                                                         "one-joint testbed of a run before rigs).")  # fmt: skip
+    rig: dict[str, Any] | None = Field(None, description="The rig it ran on, as its description (null: none "
+                                                         "was named, the one-joint testbed).")  # fmt: skip
     joint: str | None = Field(None, description="The rig's joint the run's signals are (the plan's target).")
+
+    def to_json(self) -> str:
+        """As the file stores it: a run that named no rig without the rig's fields, so that readers
+        from before rigs (which refuse fields they do not know) read it as they always did."""
+        return self.model_dump_json(exclude={k for k in ("rig", "joint") if getattr(self, k) is None})
 
     @field_validator("started_utc")
     @classmethod
@@ -290,7 +296,7 @@ def write_run(
         joints[joint] = _validate_channels(chans)
         if next(iter(joints[joint].values())).size != n:
             raise ValueError(f"others.{joint}: {next(iter(joints[joint].values())).size} samples, the run has {n}")
-    meta_json = meta.model_dump_json()
+    meta_json = meta.to_json()
 
     def write(tmp: Path) -> None:
         import h5py
@@ -376,7 +382,7 @@ def update_meta(path: str | os.PathLike[str], **changes: Any) -> RunMeta:
     def update(f: h5py.File) -> RunMeta:
         old = _meta_from_file(f)
         new = RunMeta.model_validate({**old.model_dump(), **changes})
-        f.attrs["meta_json"] = new.model_dump_json()
+        f.attrs["meta_json"] = new.to_json()
         f.flush()
         return new
 

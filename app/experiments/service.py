@@ -19,6 +19,7 @@ from app.experiments.plans import (
     CriticalGainPlan,
     Plan,
     controller_of,
+    metrics_of,
     runs_controller,
 )
 from app.experiments.runfile import RunMeta, new_run_id, write_run
@@ -114,7 +115,9 @@ def _simulate_rig(
     by_name = {jr.name: run for jr, run in zip(joints, runs, strict=True)}
     result = by_name.pop(target)
     own = run_metrics(result)
-    each = {jr.name: dict(own) if jr.name == target else run_metrics(run) for jr, run in zip(joints, runs, strict=True)}
+    # A held joint ran no plan: how it tracked its reference (a plan's own metrics judge the plan's joint).
+    each = {jr.name: dict(own) if jr.name == target else metrics_of(None, run.data, run.model.dp_max)
+            for jr, run in zip(joints, runs, strict=True)}  # fmt: skip
     return result, {**own, JOINTS_KEY: each}, by_name
 
 
@@ -151,12 +154,12 @@ def run_experiment(
     # A rig of several joints (or one joint on a stream of its own) runs in the rig's engine; one joint
     # on stream 0 is the one-joint run softarm has always made (the same run, bit for bit).
     on_rig = rig is not None and (len(rig.joints) > 1 or rig.noise_streams() != [0])
-    target = rig.joint(joint, "joint") if rig is not None and on_rig else None
-    if rig is not None and target is not None:
+    target = rig.joint(joint, "joint") if rig is not None else None  # recorded with the run whenever given
+    if rig is not None and target is not None and on_rig:
         result, metrics, others = _simulate_rig(plan, rig, target.name, controller, gains, plant, model, seed,
                                                 duration_s)  # fmt: skip
     else:
-        limit = rig.joint(joint, "joint").angle_limit_rad if rig is not None else None
+        limit = target.angle_limit_rad if target is not None else None
         result, metrics = _simulate(plan, controller, gains, plant, model, seed, duration_s, limit)
     run_id = new_run_id(started)
     path: Path | None = None

@@ -117,6 +117,10 @@ class Rig(_Strict):
         for i, ch in enumerate(channels):
             if ch in channels[:i]:
                 raise ValueError(f"joints.{i}.channel: {ch} is joint {channels.index(ch)}'s channel too")
+        streams = self.noise_streams()
+        for i, k in enumerate(streams):
+            if k in streams[:i]:  # two joints drawing one noise: their sensors' errors would be the same
+                raise ValueError(f"joints.{i}.noise_stream: {k} is joint {streams.index(k)}'s noise stream too")
         return self
 
     def channels(self) -> list[int]:

@@ -2,8 +2,8 @@
 
 A table (`RULES`): per command kind, its handler and whether it is taken while the rig is
 tripped or while a plan runs. The checks every command shares (a preset's index, finite gains,
-the trip, the plan) run here once, before any handler; the handlers change the loop only
-through its methods (app.rt.loop.ControlLoop). Between two ticks, never during one.
+the trip, the plan) run here once, before any handler; the handlers change the loop through its
+methods (app.rt.loop.ControlLoop) and a preset's stored gains. Between two ticks, never during one.
 """
 
 from __future__ import annotations

@@ -132,13 +132,15 @@ def parse_demands(text: str) -> tuple[Demand, ...]:
 @dataclass(frozen=True)
 class Scenario:
     """One plant a candidate is scored on: an inertia and the actuator's A, B scaled (from the
-    nominal A0, B0: the paper's, or a calibration's)."""
+    nominal A0, B0: the paper's, a rig joint's or a calibration's), over `base` (a rig joint's
+    plant: every other parameter its own; empty: the paper's)."""
 
     J: float
     A_scale: float = 1.0
     B_scale: float = 1.0
     A0: float = PlantParams().A
     B0: float = PlantParams().B
+    base: tuple[tuple[str, float], ...] = ()
 
     @property
     def name(self) -> str:
@@ -151,8 +153,9 @@ class Scenario:
         return {"J": self.J, "A": self.A0 * self.A_scale, "B": self.B0 * self.B_scale}
 
     def plant(self) -> PlantParams:
-        """The simulator's parameters of this scenario (the controller's model stays nominal)."""
-        return PlantParams(**self.point())
+        """The simulator's parameters of this scenario (the controller's model stays nominal): what
+        the study simulates (its plant under the point's keys), and what the linear check judges."""
+        return PlantParams(**{**dict(self.base), **self.point()})
 
 
 def scenarios(
@@ -172,7 +175,8 @@ def scenarios(
     own = plant or model
     base = PlantParams(**own) if own else PlantParams()
     inertias = (base.J, base.inertia_with_load(PAPER.load_mass_kg.value)) if own else (J_NO_LOAD, J_LOAD)
-    out = tuple(Scenario(J, a, b, base.A, base.B) for J in inertias for a, b in corners)
+    over = tuple(sorted((plant or {}).items()))  # a rig joint's plant under every scenario's keys
+    out = tuple(Scenario(J, a, b, base.A, base.B, over) for J in inertias for a, b in corners)
     for s in out:
         s.plant().to_array()  # the muscle fit must exist at every corner (ValueError if not)
     return out

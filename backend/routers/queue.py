@@ -87,7 +87,8 @@ async def check(body: Campaign, actor: StopperDep, services: ServicesDep) -> Cam
 
 
 async def _checked(services: ServicesDep, holder: str, body: Campaign, action: str) -> None:
-    """Every check of adding `body` but the lease's: HTTPException naming items.N.field."""
+    """Every check of adding `body` but the lease's: a refusal (HTTPException, or the gate's
+    RefusedError) naming items.N.field."""
     client = services.link.peek()
     request = body.model_dump(mode="json")
     for i, item in enumerate(body.items):

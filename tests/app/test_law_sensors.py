@@ -73,3 +73,12 @@ def test_a_joint_without_a_sensor_its_controller_reads_is_refused(
         assert code == 2 and err.startswith(f"softarm: error: --controller: {controller} (") and "\n" not in err
         assert f"sensors.{missing}: false" in err
     assert main(["experiment", "open-loop-step", "--no-save", "--rig", str(rig), "--data-dir", str(tmp_path)]) == 0
+
+
+def test_the_joints_that_hold_are_checked_too(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    rig = tmp_path / "pair.yaml"
+    rig.write_text("name: pair\njoints: [{name: a}, {name: b, sensors: {force: false}}]\n")
+    assert main(["experiment", "step", "--joint", "a", "--controller", "pi-pi", "--no-save", "--rig", str(rig)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pi-pi (holding) reads the joint's force sensors; joint b has none" in err
+    assert main(["experiment", "step", "--joint", "a", "--controller", "pi-mbpi", "--no-save", "--rig", str(rig)]) == 0

@@ -83,3 +83,24 @@ def test_critical_gain_on_a_rig_of_several_joints_is_one_clear_line(
     code = main(["experiment", "critical-gain", "--rig", "testbed-pair", "--no-save", "--data-dir", str(tmp_path)])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("softarm: error: critical-gain: ") and "\n" not in err
+
+
+def test_every_plan_runs_on_a_rig_and_the_held_joints_are_judged_on_tracking(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A held joint ran no plan: its metrics are how it tracked its reference (the relay's estimate of
+    a joint that never swung divided by zero)."""
+    for plan in ("relay", "load", "sine", "torque-step", "pcu-steps"):
+        assert main(["experiment", plan, "--no-save", "--json", "--rig", "testbed-pair"]) == 0
+        held = json.loads(capsys.readouterr().out)["metrics"]["joints"]["second"]
+        assert "iae" in held and "K_crit" not in held and "T_T_s" not in held, plan
+
+
+def test_a_run_that_names_no_rig_stores_no_rig_fields(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """Readers from before rigs refuse fields they do not know: a run without --rig has none of them."""
+    with_rig = _run(capsys, tmp_path, "--rig", "testbed")
+    without = _run(capsys, tmp_path)
+    with h5py.File(Path(str(without["path"]))) as f:
+        assert not {"rig", "joint"} & set(json.loads(f.attrs["meta_json"]))
+    meta = read_meta(Path(str(with_rig["path"])))  # named: recorded, one joint or many
+    assert meta.rig is not None and meta.rig["name"] == "testbed" and meta.joint == "joint"

@@ -45,6 +45,8 @@ def test_tune_on_a_joint_scores_its_own_plant() -> None:
     assert spec.model is not None and spec.model["B"] == 210.0  # the controller knows the joint
     nominal = scenarios(spec.spread, spec.model, spec.plant)[0]
     assert (nominal.J, nominal.A0, nominal.B0) == (0.02, -30000.0, 210.0)
+    # what the linear check judges is the plant the study simulates: the joint's r and l_max too
+    assert (nominal.plant().r, nominal.plant().l_max) == (0.022, 0.25)
     assert spec_from(build_parser().parse_args(["tune"])).plant is None  # no rig: the paper's joint, as ever
 
 
@@ -53,3 +55,10 @@ def test_a_study_on_a_joint_that_is_not_there_is_one_line(capsys: pytest.Capture
         assert main([*cmd, "--rig", "testbed-pair", "--joint", "third", "--data-dir", str(tmp_path)]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("softarm: error: --joint: testbed-pair has no joint 'third'") and "\n" not in err
+
+
+def test_a_bad_plan_field_on_a_rig_is_one_line_as_without(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    for cmd in (["sweep", "--plan", "step", "--grid", "Kp_pos=1:2:2"], ["tune", "--budget", "5"]):
+        assert main([*cmd, "--plan-set", "bogus=1", "--rig", "testbed-pair", "--data-dir", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("softarm: error: ") and "internal error" not in err and "\n" not in err

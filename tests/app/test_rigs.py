@@ -217,3 +217,9 @@ def test_a_headless_run_holds_the_joints_angle_limit(tmp_path: Path, capsys: pyt
     assert main(["experiment", "open-loop-step", "--json", "--data-dir", str(out)]) == 0  # the paper's joint: free
     _, free = read_run(json.loads(capsys.readouterr().out)["path"])
     assert free["fault"].max() == 0.0 and abs(free["angle_rad"]).max() > 0.3
+
+
+def test_two_joints_drawing_one_noise_are_refused() -> None:
+    with pytest.raises(ValueError, match=r"joints\.1\.noise_stream: 0 is joint 0's noise stream too"):
+        parse_rig({"name": "x", "joints": [{"name": "a"}, {"name": "b", "noise_stream": 0}]})
+    assert parse_rig({"name": "x", "joints": [{"name": "a", "noise_stream": 1}, {"name": "b", "noise_stream": 0}]})
