@@ -13,7 +13,7 @@ from typing import Any
 from app.rt.client import Ack, Command, CommandRefusedError, ControlClient
 from backend.context import Services
 from backend.control import raise_for
-from backend.refusals import InvalidError, RefusedError, UnavailableError
+from backend.refusals import InvalidError, UnavailableError
 
 
 async def audited(
@@ -37,8 +37,3 @@ async def audited(
         raise UnavailableError(str(exc)) from None
     services.audit.record(who, action, request, "applied" if ack.applied else "refused", ack.reason)
     return raise_for(ack, field)
-
-
-def refusal_text(exc: RefusedError) -> str:
-    """A refusal as one line, for a job or the queue that reports it instead of answering it."""
-    return exc.text()

@@ -38,7 +38,7 @@ from app.rt.commands import Cmd
 from app.rt.locks import open_locked
 from app.rt.shm import run_doc
 from app.rt.trips import HOW_TO_RESET
-from backend.commands import audited, refusal_text
+from backend.commands import audited
 from backend.context import Services
 from backend.lease import QUEUE_HOLDER, LeaseHeldError
 from backend.plans import prepare_plan, send_plan
@@ -459,10 +459,10 @@ class QueueRunner:
         except UnavailableError as exc:  # no answer in time (a loop busy a moment): asked again next step
             self._settle = None
             self._wait(f"waiting: the loop did not answer before {entry.campaign_name} item "
-                       f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
+                       f"{entry.item_index} ({exc.text()})")  # fmt: skip
             return
         except RefusedError as exc:  # the gate, or a plan that does not fit this rig (its joint limits)
-            self._refused(entry, refusal_text(exc))
+            self._refused(entry, exc.text())
             return
         # Just before the send, nothing awaited in between: still allowed, still runs, still queued.
         if not self._may_command() or not self.store.state().runs:
@@ -476,10 +476,10 @@ class QueueRunner:
             await send_plan(self.services, client, replace(plan_start, request={**request, "campaign": campaign}))
         except UnavailableError as exc:  # no answer in time: the loop may have it; _follow finds out
             self._wait(f"waiting: the loop did not answer the start of {entry.campaign_name} item "
-                       f"{entry.item_index} ({refusal_text(exc)})")  # fmt: skip
+                       f"{entry.item_index} ({exc.text()})")  # fmt: skip
             return
         except RefusedError as exc:  # the loop refused it: it never ran, so it stays queued, and the queue stops
-            reason = f"{entry.campaign_name} item {entry.item_index} refused: {refusal_text(exc)}"
+            reason = f"{entry.campaign_name} item {entry.item_index} refused: {exc.text()}"
             self.store.unstart(entry.entry_id, stop=reason)
             self._halted(reason)
             self.publish("stopped", self.store.get(entry.entry_id))

@@ -20,9 +20,9 @@ class RefusedError(Exception):
         self.detail = detail
 
     def text(self) -> str:
-        """The refusal as one line: its detail's text, or a structured detail's message."""
-        d = self.detail
-        text = d if isinstance(d, str) else str(d.get("message", d))
+        """The refusal as one line (a job or the queue reports it instead of answering it): its
+        detail's text, or a structured detail's message."""
+        text = str(self)
         return text.splitlines()[0] if text else type(self).__name__
 
 

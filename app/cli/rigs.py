@@ -77,7 +77,7 @@ def check_sensors(
     from app.control.gains import resolve
     from app.control.laws import sensors_read
     from app.experiments.plans import parse_plan, runs_controller
-    from app.experiments.program import apply_plan_gains, plan_law
+    from app.experiments.program import plan_gains
 
     try:
         run = parse_plan(plan) if isinstance(plan, dict) else plan
@@ -85,11 +85,7 @@ def check_sensors(
             return
         spec, g_model = resolve(controller, gains if gains else None)
         g = g_model.to_vector()
-        law = spec.law
-        if run is not None:
-            prog = run.program()
-            law, on_sensors = plan_law(prog, spec.law)
-            apply_plan_gains(prog, g, on_sensors)
+        law = spec.law if run is None else plan_gains(run.program(), spec.law, g)
     except ValueError as exc:  # a bad plan field or gain: the line the command gives without a rig
         raise UsageError(str(exc)) from None
     missing = [name for name in sensors_read(law, g) if not getattr(joint.sensors, name)]

@@ -44,7 +44,9 @@ def joint_tick(
     """Tick k of one joint: its noise, sensors, control (or the open-loop command dp_k), its row k
     of out, its plant advanced by dt. The one body of every headless run, alone or in a rig: a
     joint touches only its own vectors and generator, so in a rig of uncoupled joints each runs
-    exactly the operations it runs alone (bit for bit)."""
+    exactly the operations it runs alone (bit for bit). Every array element it needs is read before
+    the branches (a read inside one keeps numba's reference counting in the loop: ~50 ns a tick)."""
+    dp_max = m[M.DPMAX]
     if k == load_tick:
         pp[P.J] = j_loaded
     t = k * dt
@@ -53,8 +55,9 @@ def joint_tick(
     sense(x, pp, z, 0, s)
     frame_to_meas(s, m, y)
     dp = tick(cs, g, m, y, r, t, dt)
+    tripped = cs[C.FAULT] != 0.0
     if open_loop_run:
-        dp = open_loop(cs[C.FAULT] != 0.0, m[M.DPMAX], dp, dp_k)
+        dp = open_loop(tripped, dp_max, dp, dp_k)
         cs[C.DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
     record_sample(out, k, t, r, s, y, cs, dp, pp[P.J])
     advance(x, pp, dp, dt)
@@ -79,15 +82,35 @@ def simulate(
 
     dp_open, when not empty, replaces the controller (open-loop identification). At
     load_tick (−1: never) the plant's inertia becomes j_loaded (a load attached).
+
+    joint_tick's operations written out in the loop, not called: the call costs a one-joint run
+    1.6× its time (7.0 against 4.4 ms for the 10 s sine, measured in one run; inlining it, 6.6). A
+    rig's joints run joint_tick; tests/app/test_rig_engine.py holds the two equal, bit for bit.
     """
     n = ref.shape[0]
     s = np.empty(N_SENSORS)
     y = np.empty(N_MEAS)
     z = np.empty(N_NOISE)
     open_loop_run = dp_open.size == n
+    dp_max = m[M.DPMAX]
+    dp_plan = np.zeros(n) if not open_loop_run else dp_open
     for k in range(n):
-        dp_k = dp_open[k] if open_loop_run else 0.0
-        joint_tick(k, dt, x, pp, rng, cs, g, m, ref[k], open_loop_run, dp_k, load_tick, j_loaded, out, s, y, z)
+        if k == load_tick:
+            pp[P.J] = j_loaded
+        t = k * dt
+        for i in range(N_NOISE):
+            z[i] = rng.standard_normal()
+        sense(x, pp, z, 0, s)
+        frame_to_meas(s, m, y)
+        r = ref[k]
+        dp = tick(cs, g, m, y, r, t, dt)
+        dp_k = dp_plan[k]
+        tripped = cs[C.FAULT] != 0.0
+        if open_loop_run:
+            dp = open_loop(tripped, dp_max, dp, dp_k)
+            cs[C.DP] = dp  # the command on the valves: a trip's ramp and a switch start from it
+        record_sample(out, k, t, r, s, y, cs, dp, pp[P.J])
+        advance(x, pp, dp, dt)
 
 
 @jit
@@ -116,7 +139,6 @@ def simulate_rig(
     z = np.empty(N_NOISE)
     for k in range(n):
         for j in range(n_joints):
-            run_open = open_loop[j]
-            dp_k = dp_open[j, k] if run_open else 0.0
-            joint_tick(k, dt, x[j], pp[j], rngs[j], cs[j], g[j], m[j], ref[j, k], run_open, dp_k, load_tick[j],
+            joint_tick(k, dt, x[j], pp[j], rngs[j], cs[j], g[j], m[j], ref[j, k], open_loop[j], dp_open[j, k],
+                       load_tick[j],
                        j_loaded[j], out[j], s, y, z)  # fmt: skip

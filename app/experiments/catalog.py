@@ -345,7 +345,9 @@ class Catalog(SqliteStore):
             raise ValueError(f"cannot order by {order_by!r}; choose from {sorted(SORTABLE_COLUMNS)}")
         where: builtins.list[str] = []
         args: builtins.list[Any] = []
-        for column, value in (("plan_kind", plan_kind), ("controller", controller), ("status", status)):
+        exact = (("plan_kind", plan_kind), ("controller", controller), ("status", status),
+                 ("campaign_id", campaign_id), ("joint", joint))  # fmt: skip
+        for column, value in exact:
             if value is not None:
                 where.append(f"{column} = ?")
                 args.append(value)
@@ -354,12 +356,6 @@ class Catalog(SqliteStore):
             args.append(sweep_id)
         elif not with_sweeps:
             where.append("sweep_id IS NULL")
-        if campaign_id is not None:
-            where.append("campaign_id = ?")
-            args.append(campaign_id)
-        if joint is not None:
-            where.append("joint = ?")
-            args.append(joint)
         direction = "DESC" if descending else "ASC"
         sql = "SELECT * FROM runs"
         if where:

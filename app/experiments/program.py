@@ -97,6 +97,15 @@ def apply_plan_gains(prog: npt.NDArray[np.float64], g: npt.NDArray[np.float64], 
         g[G.RELAY_H] = prog[Prog.RELAY_H]
 
 
+def plan_gains(prog: npt.NDArray[np.float64], law: Law, g: npt.NDArray[np.float64]) -> Law:
+    """The law a plan runs with a controller of `law` (plan_law), what it imposes written into the
+    gains vector `g` (apply_plan_gains): one step for the loop, the headless runner and the check of a
+    rig joint's sensors. ValueError (nothing written) when the controller has no torque loop."""
+    run_law, sensors = plan_law(prog, law)
+    apply_plan_gains(prog, g, sensors)
+    return run_law
+
+
 def new_program(kind: ProgKind, duration_s: float) -> npt.NDArray[np.float64]:
     """An empty program of `kind`: the joint free (no clamp), no steps, no load."""
     prog = np.zeros(PROGRAM_LEN)

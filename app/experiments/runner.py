@@ -24,9 +24,8 @@ from app.experiments.program import (
     N_PROGRAM_OUT,
     OUT_DP,
     Prog,
-    apply_plan_gains,
     is_open_loop,
-    plan_law,
+    plan_gains,
     reference_table,
 )
 from drivers.params import JointParams
@@ -101,13 +100,12 @@ def _setup(
     table = np.empty((n, N_PROGRAM_OUT))
     reference_table(prog, t, table)
     ref = np.ascontiguousarray(table[:, :N_REF])
-    law, sensors = plan_law(prog, spec.law)
+    law = plan_gains(prog, spec.law, g)
     clamp = float(prog[Prog.CLAMP])
     if np.isfinite(clamp):
         pp[P.CLAMPED] = 1.0
         pp[P.CLAMP_ANGLE] = clamp
     x = new_state(pp, clamp if np.isfinite(clamp) else 0.0)
-    apply_plan_gains(prog, g, sensors)
     switch(cs, law, g, m, rest_measurement(float(x[0])), ref[0])
     dp_open = np.ascontiguousarray(table[:, OUT_DP]) if is_open_loop(prog) else np.empty(0)
     load_kg = float(prog[Prog.LOAD_KG])

@@ -39,8 +39,7 @@ from app.experiments.program import (
     PROGRAM_LEN,
     Prog,
     ProgKind,
-    apply_plan_gains,
-    plan_law,
+    plan_gains,
     reference_at,
 )
 from app.names import PRESET_NAMES
@@ -831,8 +830,10 @@ class ControlLoop:
         overrides: plan time 0 is the next tick, bumpless, its run entered."""
         assert self.writer is not None
         name = PRESET_NAMES[idx]
+        g = self.gains[name].copy()
+        apply_gains(g, overrides)
         try:
-            run_law, sensors = plan_law(prog, PRESETS[name].law)
+            run_law = plan_gains(prog, PRESETS[name].law, g)
         except ValueError:
             return Reason.NO_TORQUE_LOOP
         self.prog[:] = prog
@@ -840,9 +841,6 @@ class ControlLoop:
         if clamp is not None:
             clamp.clamp(float(prog[Prog.CLAMP]))
             self.supcfg[Q.CLAMPED] = 1.0
-        g = self.gains[name].copy()
-        apply_gains(g, overrides)
-        apply_plan_gains(prog, g, sensors)
         self.g[:] = g
         self.plan[:] = 0.0
         self.plan[PL.T0] = t + self.dt  # plan time 0 is the next tick
