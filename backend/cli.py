@@ -57,8 +57,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         rig = str(Path(args.rig).expanduser().resolve()) if is_rig_file(args.rig) else args.rig
         control_args += ["--rig", rig]
-    if args.joint is not None:
-        control_args += ["--joint", args.joint]
     control_args += plant_args(args)
     env = server_env(args.name, root, settings)
     viewer = not getattr(args, "headless", False)

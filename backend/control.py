@@ -72,10 +72,22 @@ def raise_for(ack: Ack, field: str | None = None) -> Ack:
     raise InvalidError(f"{field}: {ack.reason}" if field else ack.reason)
 
 
-def all_gains(client: ControlClient) -> tuple[dict[str, float | str], dict[str, dict[str, float | str]]]:
-    """(active gains, every preset's gains) from the segment."""
-    g = client.seg.read_gains()
+def all_gains(
+    client: ControlClient, joint: int = 0
+) -> tuple[dict[str, float | str], dict[str, dict[str, float | str]]]:
+    """A joint's (active gains, every preset's gains) from the segment (the first joint's by default)."""
+    g = client.seg.read_gains(joint)
     presets = client.presets
-    active_name = presets[int(client.state()["controller"])]
+    active_name = presets[active_preset(client, joint)]
     every = {name: gains_from_vector(PRESETS[name].law, g[2 + i]) for i, name in enumerate(presets) if name in PRESETS}
     return gains_from_vector(PRESETS[active_name].law, g[1]), every
+
+
+def active_preset(client: ControlClient, joint: int = 0) -> int:
+    """The preset a joint's controller runs (its index in the layout's presets)."""
+    return int(client.state()["controller"] if joint == 0 else client.joint_states()[joint]["controller"])
+
+
+def joint_law(client: ControlClient, joint: int = 0) -> int:
+    """The law a joint's controller runs now (app.control.layout.Law)."""
+    return int(client.state()["law"] if joint == 0 else client.joint_states()[joint]["law"])

@@ -12,11 +12,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, Response, WebSocket
+from fastapi import Depends, HTTPException, Query, Request, Response, WebSocket
 from fastapi.security import APIKeyCookie, APIKeyHeader, APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
 from app.rt.client import ControlClient
+from app.rt.shm import SegmentError
 from app.settings import Settings
 from backend.context import Services
 from backend.lease import QUEUE_HOLDER, Lease, LeaseManager
@@ -231,3 +232,29 @@ async def require_control(services: ServicesDep) -> ControlClient:
 
 
 ControlDep = Annotated[ControlClient, Depends(require_control)]
+
+
+@dataclass(frozen=True)
+class JointRef:
+    """The rig's joint a request addresses: its index in the rig and its name ("" for the testbed's
+    one joint when no rig was named)."""
+
+    index: int
+    name: str
+
+
+JOINT_QUERY_HELP = "The rig's joint this addresses, by name (default: its first; GET /api/rig lists them)."
+
+
+async def require_joint(
+    client: ControlDep, joint: Annotated[str | None, Query(max_length=32, description=JOINT_QUERY_HELP)] = None
+) -> JointRef:
+    """`?joint=NAME` as the live rig's joint; 422 naming it and the rig's joints when it has none so named."""
+    try:
+        index = client.seg.joint_index(joint)
+    except SegmentError as exc:
+        raise HTTPException(status_code=422, detail=str(exc)) from None
+    return JointRef(index, client.seg.joints[index])
+
+
+JointDep = Annotated[JointRef, Depends(require_joint)]

@@ -27,9 +27,9 @@ from backend.schemas import GateRefusal, StabilityPublic
 from drivers.params import JointParams
 
 
-def loop_model(client: ControlClient) -> JointParams:
-    """The controller-side model the control process runs on now (what the analysis judges with)."""
-    return client.model_in_force()[0]
+def loop_model(client: ControlClient, joint: int = 0) -> JointParams:
+    """A joint's controller-side model the control process runs on now (what the analysis judges with)."""
+    return client.model_in_force(joint)[0]
 
 
 async def stability_gate(
@@ -43,6 +43,7 @@ async def stability_gate(
     force: bool,
     plan: Plan | None = None,
     model: JointParams | None = None,
+    joint: int = 0,
 ) -> tuple[dict[str, Any], StabilityPublic | None]:
     """(the gains the loop will run, every key; the verdict) if they may go to the loop; else InvalidError
     (422) or ConflictError (409).
@@ -51,10 +52,11 @@ async def stability_gate(
     with the analysis when the loop would be unstable or there is no verdict, unless force. With
     a plan, the loop judged is the one the plan runs (a torque step: the inner loop alone); with
     a model, the loop is judged on it (a calibration about to be put in force) instead of the loop's.
+    `joint`: the rig's joint the gains are for (its index): its gains and its model in force.
     The judgement is app.analysis.gate's, the one `softarm queue add --check` runs offline.
     """
-    _, every = all_gains(client)
-    judge_on = model if model is not None else loop_model(client)
+    _, every = all_gains(client, joint)
+    judge_on = model if model is not None else loop_model(client, joint)
     try:  # numpy: off the event loop
         judged = await run_in_threadpool(judge, mode, every.get(mode, {}), overrides, judge_on, plan)
     except ValueError as exc:

@@ -61,7 +61,8 @@ class TelemetryHub:
         self.segment = segment
         self.period_s = 1.0 / poll_hz
         self.subscribers: set[Subscriber] = set()
-        self.channels: tuple[str, ...] = ()
+        self.channels: tuple[str, ...] = ()  # a ring row's names (a rig's: each joint's, `<joint>.<channel>`)
+        self.joints: tuple[str, ...] = ("",)
         self.seg: shm.SegmentReader | None = None
 
     def subscribe(self, max_rows: int = 4000) -> Subscriber:
@@ -73,8 +74,18 @@ class TelemetryHub:
         return sub
 
     def channel_names(self) -> tuple[str, ...]:
-        """The segment's channels (the run files' own list before a segment is seen)."""
+        """The names of a ring row's columns (the run files' channels before a segment is seen)."""
         return self.channels or CHANNELS
+
+    def joint_columns(self, joint: str | None) -> tuple[tuple[str, ...], slice]:
+        """A joint's channel names and its columns in a row (None: every column, as they are named);
+        ValueError naming `joint` and the rig's joints for a joint it lacks."""
+        if joint is None:
+            return self.channel_names(), slice(None)
+        if joint not in self.joints:
+            raise ValueError(f"joint: no joint {joint!r} here; the rig's joints: {', '.join(self.joints)}")
+        j, n = self.joints.index(joint), len(CHANNELS)
+        return CHANNELS, slice(j * n, (j + 1) * n)
 
     def unsubscribe(self, sub: Subscriber) -> None:
         self.subscribers.discard(sub)
@@ -82,7 +93,7 @@ class TelemetryHub:
     def _attach(self) -> bool:
         seg = shm.follow(self.seg, self.segment)
         if seg is not None and seg is not self.seg:
-            self.channels = seg.channels
+            self.channels, self.joints = seg.columns, seg.joints
         self.seg = seg
         return seg is not None
 

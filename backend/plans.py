@@ -50,16 +50,20 @@ async def prepare_plan(
     gains: dict[str, Any] | None = None,
     force: bool = False,
     meta: dict[str, Any] | None = None,
+    joint: int = 0,
 ) -> PlanStart:
     """Judge the gains given (the stability gate: InvalidError or ConflictError, unless force) and build the
     plan's command with a new run id; nothing is sent. No gains: the loop runs the preset's own
-    (each came through the gate). InvalidError when the plan does not fit this rig (its joint limits)."""
+    (each came through the gate). InvalidError when the plan does not fit this rig (its joint limits).
+    `joint`: the rig's joint the plan targets (its index): its gains, model and limits."""
     judged = None
     if gains:  # every key of what was judged: a change racing this one cannot mix in unjudged values
-        judged, _ = await stability_gate(services, client, who, action, request, controller, gains, force, plan)
+        judged, _ = await stability_gate(services, client, who, action, request, controller, gains, force, plan,
+                                         joint=joint)  # fmt: skip
     run_id = new_run_id()
     try:
-        command = client.plan_command(plan, controller, judged, run_id=run_id, meta={"who": who, **(meta or {})})
+        command = client.plan_command(plan, controller, judged, run_id=run_id, meta={"who": who, **(meta or {})},
+                                      joint=joint)  # fmt: skip
     except ValueError as exc:  # the client's check against the rig: the plan's reference beyond its limits
         services.audit.record(who, action, request, "invalid", str(exc))
         raise InvalidError(str(exc)) from None

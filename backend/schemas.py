@@ -72,8 +72,29 @@ class EstimatePublic(OutModel):
     updates: int = Field(description="Estimator updates since the law started (it holds while the joint rests).")
 
 
+class RigJointPublic(OutModel):
+    name: str = Field(description="The joint's name (\"\": the testbed's one joint when no rig was named).")
+    angle_limit_rad: float = Field(description="Its angle limit as the loop holds it (its limits less the margin).")
+    dp_max_kgcm2: float = Field(description="Its Δp command limit.")
+
+
+class RigPublic(OutModel):
+    name: str | None = Field(description="The rig's name (null: none was named, the testbed's one joint).")
+    joints: list[RigJointPublic] = Field(description="Its joints in order; `?joint=NAME` addresses one.")
+    description: dict[str, Any] | None = Field(description="The rig as its file says it (null: none named).")
+
+
+class JointStatePublic(OutModel):
+    name: str = Field(description="The joint's name (`?joint=` addresses it).")
+    mode: str = Field(description="Its active controller (preset name).")
+    law: str
+    reference_rad: float
+    load_kg: float
+
+
 class StatePublic(OutModel):
     t_s: float
+    joint: str = Field("", description='The joint this state is of (`?joint=`; "": the testbed\'s one joint).')
     mode: str = Field(description="The active controller (preset name).")
     law: str
     angle_rad: float
@@ -90,6 +111,10 @@ class StatePublic(OutModel):
     trip: Trip | None
     plan_active: bool
     estimate: EstimatePublic | None = Field(description="The adaptive law's estimate; null under any other law.")
+    joints: list[JointStatePublic] = Field(
+        default_factory=list,
+        description="Every joint of the rig, in order: its controller and reference (the sample's fields: `joint`'s).",
+    )
 
 
 class PresetPublic(OutModel):
@@ -217,6 +242,7 @@ class ExperimentPublic(OutModel):
     t_s: float = Field(0.0, description="Plan time reached (an aborted run: where it stopped), s.")
     duration_s: float = 0.0
     progress: float = Field(0.0, description="t_s / duration_s.")
+    joint: str = Field("", description="The rig's joint the plan targets (\"\": the testbed's one joint).")
 
 
 class PlantUpdate(InModel):

@@ -26,7 +26,7 @@ from app.rt.client import ControlClient
 from backend.control import ControlLink
 from backend.events import EventBus
 from backend.lease import LeaseManager
-from backend.schemas import EstimatePublic, HealthPublic, StatePublic, Trip
+from backend.schemas import EstimatePublic, HealthPublic, JointStatePublic, StatePublic, Trip
 
 log = logging.getLogger(__name__)
 
@@ -64,12 +64,12 @@ def health_of(link: ControlLink) -> HealthPublic:
     )
 
 
-def _estimate(client: ControlClient, row: np.ndarray, updates: float) -> EstimatePublic | None:
+def _estimate(client: ControlClient, row: np.ndarray, updates: float, joint: int = 0) -> EstimatePublic | None:
     """The adaptive law's estimate from the latest sample (None under another law: NaN there)."""
     ratio = float(row[CH["adapt_A_ratio"]])
     if not math.isfinite(ratio):
         return None
-    model, _ = client.model_in_force()
+    model, _ = client.model_in_force(joint)
     return EstimatePublic(A_ratio=ratio, A_r2_nm_per_rad=ratio * model.stiffness_nm_per_rad,
                           model_A_r2_nm_per_rad=model.stiffness_nm_per_rad,
                           friction_nm=float(row[CH["adapt_friction_nm"]]),
@@ -81,18 +81,27 @@ def _trip(client: ControlClient) -> Trip | None:
     return None if trip is None else Trip(cause=trip.cause, t_s=trip.t_s, detail=trip.detail)
 
 
-def state_of(client: ControlClient) -> StatePublic | None:
-    """The latest sample and the controller's status (None before the first sample)."""
+def state_of(client: ControlClient, joint: int = 0) -> StatePublic | None:
+    """A joint's latest sample and its controller's status (None before the first sample)."""
     st = client.state()
-    row = client.seg.latest()
-    if row is None:
+    rig_row = client.seg.latest()
+    if rig_row is None:
         return None
+    row = client.seg.joint_row(rig_row, joint)
+    states = client.joint_states()
+    js = states[joint]
     presets = client.presets
-    fault = int(st["fault"])
+    joints = [
+        JointStatePublic(name=name, mode=presets[int(s["controller"])], reference_rad=s["reference_rad"],
+                         law=LAW_NAMES.get(Law(int(s["law"])), "unknown"), load_kg=s["load_kg"])
+        for name, s in zip(client.seg.joints, states, strict=True)
+    ]  # fmt: skip
+    fault = int(st["fault"])  # a trip on any joint is the rig's
     return StatePublic(
         t_s=float(row[CH["t_s"]]),
-        mode=presets[int(st["controller"])],
-        law=LAW_NAMES.get(Law(int(st["law"])), "unknown"),
+        joint=client.seg.joints[joint],
+        mode=presets[int(js["controller"])],
+        law=LAW_NAMES.get(Law(int(js["law"])), "unknown"),
         angle_rad=float(row[CH["angle_rad"]]),
         velocity_rad_s=float(row[CH["velocity_rad_s"]]),
         reference_rad=float(row[CH["reference_rad"]]),
@@ -103,10 +112,11 @@ def state_of(client: ControlClient) -> StatePublic | None:
         torque_meas_nm=float(row[CH["torque_meas_nm"]]),
         torque_ref_nm=float(row[CH["torque_ref_nm"]]),
         inertia_kgm2=float(row[CH["inertia_kgm2"]]),
-        load_kg=st["load_kg"],
+        load_kg=js["load_kg"],
         trip=_trip(client) if fault else None,
         plan_active=bool(st["plan_active"]),
-        estimate=_estimate(client, row, st["adapt_updates"]),
+        estimate=_estimate(client, row, js["adapt_updates"], joint),
+        joints=joints,
     )
 
 
@@ -118,8 +128,9 @@ def shown(state: StatePublic) -> Any:
     est = state.estimate
     estimate = None if est is None else [round(est.A_ratio, 4), round(est.friction_nm, 4), est.updates]
     trip = state.trip.model_dump() if state.trip else None
+    joints = [[j.mode, j.law, round(j.reference_rad, 6), j.load_kg] for j in state.joints]
     return json_safe([state.mode, state.law, round(state.reference_rad, 6), trip, state.plan_active, state.load_kg,
-                      estimate])  # fmt: skip
+                      estimate, joints])  # fmt: skip
 
 
 async def watch_status(bus: EventBus, link: ControlLink, leases: LeaseManager) -> None:

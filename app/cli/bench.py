@@ -28,7 +28,17 @@ def register(commands: common.Commands) -> None:
                     help="the testbed's address (default with --driver testbed: an emulator the bench starts, "
                          "which reports what the device saw)")  # fmt: skip
     bl.add_argument("--moving", action="store_true",
-                    help="the joint follows the paper's sine, up to an hour (default: it rests)")  # fmt: skip
+                    help="the (first) joint follows the paper's sine, up to an hour (default: it rests)")  # fmt: skip
+    bl.add_argument(
+        "--rig",
+        default=None,
+        metavar="NAME|FILE",
+        help="every joint of this rig in the loop (softarm rigs; default: the paper's one joint)",
+    )
+    bl.add_argument("--joints", default=None, metavar="N[,N...]",
+                    help="a run per N, each a rig of N copies of the rig's first joint: the cost per joint, "
+                         "each beside its bare loop (e.g. 1,2,6)")  # fmt: skip
+    bl.add_argument("--data-dir", default=None, metavar="DIR", help=common.DATA_DIR_HELP)
     bl.set_defaults(func=cmd_bench_loop)
     bi = commands.add("bench identify", "fit time of a 30 s multisine; hidden rigs recovered",
                       parents=[common.JSON])  # fmt: skip
@@ -62,13 +72,39 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_loop(args: argparse.Namespace) -> int:
-    from app.rt.bench import bench_loop
     from app.rt.control_main import check_driver
 
     if args.driver != "testbed" or args.testbed_addr is not None:
         check_driver(args.driver, args.testbed_addr)
+    counts = joint_counts(args.joints)
+    rig = None
+    if args.rig is not None or counts:
+        from app.cli.rigs import the_rig
+
+        rig = the_rig(args)
+        if args.driver == "testbed" and (len(rig.joints) > 1 or any(n > 1 for n in counts)):
+            raise common.UsageError("--rig: the testbed's link carries one joint (its protocol's version 1): "
+                                    "bench a rig of many on the simulator (--driver sim)")  # fmt: skip
+    from app.rt.bench import bench_loop, rig_of_n
+
+    if counts:
+        assert rig is not None
+        results = []
+        with common.steps("bench loop", len(counts)) as step:
+            for n in counts:
+                step(f"{n} joint{'s' if n > 1 else ''}")
+                one = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr,
+                                 controller=args.controller, moving=args.moving, rig=rig_of_n(rig, n))  # fmt: skip
+                results.append(one)
+        if args.json:
+            common.emit_json({"runs": results})
+        else:
+            from app.report.tables import print_bench_loop_joints
+
+            print_bench_loop_joints(results, common.console())
+        return 0
     result = bench_loop(args.seconds, args.readers, args.driver, args.testbed_addr, controller=args.controller,
-                        moving=args.moving)  # fmt: skip
+                        moving=args.moving, rig=rig)  # fmt: skip
     if args.json:
         common.emit_json(result)
     else:
@@ -76,6 +112,21 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
 
         print_bench_loop(result, common.console())
     return 0
+
+
+def joint_counts(text: str | None) -> list[int]:
+    """--joints N[,N...] as counts (1–12 each); UsageError naming the option."""
+    if text is None:
+        return []
+    from app.rigs.model import MAX_JOINTS
+
+    try:
+        counts = [int(part) for part in text.split(",")]
+    except ValueError:
+        counts = []
+    if not counts or any(not 1 <= n <= MAX_JOINTS for n in counts):
+        raise common.UsageError(f"--joints: joint counts 1–{MAX_JOINTS}, comma-separated (got {text!r})")
+    return counts
 
 
 def cmd_bench_identify(args: argparse.Namespace) -> int:

@@ -51,21 +51,48 @@ def rig_joint(
     """--rig and --joint as the joint a command runs on; UsageError naming the option. What of the
     joint the command does not take yet (`takes_limit`: its angle limit; `takes_sensors`: which
     sensors it has, checked by check_sensors) is said in a note."""
-    from app.rigs.model import Sensors, TestbedLink
-
     rig = rig or the_rig(args)
     try:
         joint = rig.joint(args.joint, "--joint")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    note_untaken(rig, joint, takes_limit, takes_sensors)
+    return joint
+
+
+def live_joints(args: argparse.Namespace) -> tuple[Rig | None, list[tuple[RigJoint, str | None, JointParams]]]:
+    """The control process's rig from --rig (None: none named, the testbed's one joint) and every
+    joint of it with the calibration and model the controller starts on (--calibration: the first
+    joint's); UsageError naming the option. The loop runs every joint, so --joint is refused."""
+    if args.joint is not None:
+        raise UsageError(f"--joint: the control process runs every joint of the rig (got {args.joint!r}); "
+                         "a command or request names the joint it addresses")  # fmt: skip
+    rig = the_rig(args)
+    joints = []
+    for i, joint in enumerate(rig.joints):
+        note_untaken(rig, joint, takes_limit=True, takes_sensors=False, rig_wide=i == 0)
+        given = getattr(args, "calibration", None) if i == 0 else None
+        calibration = given if given is not None else joint.calibration
+        from app.cli.calibrations import profile_model
+
+        model = profile_model(calibration, getattr(args, "data_dir", None), joint.controller_model())
+        assert model is not None  # a base was given
+        joints.append((joint, calibration, model))
+    return (rig if args.rig is not None else None), joints
+
+
+def note_untaken(rig: Rig, joint: RigJoint, takes_limit: bool, takes_sensors: bool, rig_wide: bool = True) -> None:
+    """A note naming what of the joint (and, `rig_wide`, of the rig) a command does not take yet:
+    said, not ignored in silence."""
+    from app.rigs.model import Sensors, TestbedLink
+
     untaken = [k for k, v in (("angle_limit_rad", joint.angle_limit_rad is not None and not takes_limit),
                               ("sensors", joint.sensors != Sensors() and not takes_sensors),
                               ("channel", joint.channel is not None),
-                              ("testbed", rig.testbed != TestbedLink())) if v]  # fmt: skip
-    if untaken:  # said, not ignored in silence
+                              ("testbed", rig.testbed != TestbedLink() and rig_wide)) if v]  # fmt: skip
+    if untaken:
         common.note(f"rig {rig.name}, joint {joint.name}: {', '.join(untaken)} not yet taken here (the simulator "
                     "measures everything, the limit is its muscles', the board's address --testbed-addr)")  # fmt: skip
-    return joint
 
 
 def check_sensors(

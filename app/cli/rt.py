@@ -50,11 +50,14 @@ def check_control(args: argparse.Namespace) -> None:
 
     check_options(args.driver, args.testbed_addr, args.speed, getattr(args, "testbed_timeout_ms", 20.0),
                   getattr(args, "controller", "off"))  # fmt: skip
-    from app.cli.rigs import joint_model, rig_joint
+    from app.cli.rigs import live_joints
 
-    # The rig's joint: the simulator's plant, and the controller's model (or its calibration's).
-    args.rig_joint = rig_joint(args, takes_limit=True)  # the loop holds the joint's limit
-    args.calibration, args.calibration_model = joint_model(args, args.rig_joint)
+    # Every joint of the rig: its plant for the simulator, the controller's model (or its calibration's).
+    args.rig_named, args.rig_joints = live_joints(args)  # the loop holds each joint's limit
+    if len(args.rig_joints) > 1 and args.driver == "testbed":
+        raise common.UsageError(f"--rig: the testbed's link carries one joint (its protocol's version 1); "
+                                f"{args.rig_named.name} has {len(args.rig_joints)}: run it on the simulator "
+                                "(--driver sim)")  # fmt: skip
 
 
 def register(commands: common.Commands) -> None:
@@ -78,14 +81,15 @@ def register(commands: common.Commands) -> None:
 
 
 def plant_of(args: argparse.Namespace) -> PlantParams:
-    """The simulator's rig from --plant-file and --plant (the paper's without); UsageError naming
+    """The simulator's plant of the rig's first joint from --plant-file and --plant over the rig's
+    (the paper's without either); UsageError naming
     the field, or the driver when it is not the simulator."""
     from app.cli.experiment import plant_from
 
     if (args.plant or args.plant_file) and args.driver != "sim":
         raise common.UsageError(f"--plant: only the simulator takes plant parameters (--driver sim; got {args.driver})")
-    joint = getattr(args, "rig_joint", None)  # check_control's: the rig's joint
-    return plant_from(args.plant, args.plant_file, joint.plant if joint is not None else None)
+    joints = getattr(args, "rig_joints", None)  # check_control's: the rig's joints (--plant: the first's)
+    return plant_from(args.plant, args.plant_file, joints[0][0].plant if joints else None)
 
 
 def cmd_control(args: argparse.Namespace) -> int:

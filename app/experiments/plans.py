@@ -7,6 +7,7 @@ A plan knows its reference trajectory and its events; the runner knows nothing o
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from functools import lru_cache
 from typing import Annotated, Any, ClassVar, Literal, Self, get_args
 
@@ -576,6 +577,17 @@ def metrics_of(
 ) -> dict[str, Any]:
     """A run's metrics: its plan's, or the tracking ones of a free recording (no plan)."""
     return plan.metrics(data, dp_max_kgcm2) if plan is not None else tracking_metrics(data, dp_max_kgcm2)
+
+
+def rig_metrics(
+    own: dict[str, Any], target: str, joints: Mapping[str, tuple[npt.NDArray[np.float64], float] | None]
+) -> dict[str, Any]:
+    """A rig run's metrics: the plan's joint's (`own`) at the top, and every joint's under `joints` in
+    the rig's order (the plan's joint's again; a held joint's, which ran no plan, how it tracked its
+    reference from its samples and Δp limit). The one rule of the headless runner and the recorder."""
+    each = {name: dict(own) if name == target or run is None else metrics_of(None, run[0], run[1])
+            for name, run in joints.items()}  # fmt: skip
+    return {**own, JOINTS_KEY: each}
 
 
 def run_metric_keys(plan_kind: str | None) -> tuple[str, ...]:

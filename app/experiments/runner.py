@@ -29,6 +29,7 @@ from app.experiments.program import (
     reference_table,
 )
 from drivers.params import JointParams
+from drivers.sim.driver import noise_rng
 from drivers.sim.params import P, PlantParams
 from drivers.sim.plant import new_state
 
@@ -115,10 +116,10 @@ def _setup(
 
 def joint_rng(seed: int, stream: int) -> np.random.Generator:
     """A joint's noise generator in a run with `seed`: its stream is the joint's `noise_stream` (by
-    default its index in its rig: app.rigs.model.Rig.noise_streams). Stream 0 is default_rng(seed),
-    as a one-joint run has always had (its runs and figures stay what they were); stream k > 0 is
-    default_rng([seed, k]), independent of the others'."""
-    return np.random.default_rng(seed if stream == 0 else [seed, stream])
+    default its index in its rig: app.rigs.model.Rig.noise_streams). The live simulator's rule
+    (drivers.sim.driver.noise_rng): stream 0 is default_rng(seed), as a one-joint run has always
+    had (its runs and figures stay what they were); stream k > 0 is default_rng([seed, k])."""
+    return noise_rng(seed, stream)
 
 
 def simulate_plan(

@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.experiments.catalog import Catalog, run_path
-from app.experiments.metrics import JOINTS_KEY
 from app.experiments.plans import (
     CriticalGainPlan,
     Plan,
     controller_of,
-    metrics_of,
+    rig_metrics,
     runs_controller,
 )
 from app.experiments.runfile import RunMeta, new_run_id, write_run
@@ -114,11 +113,9 @@ def _simulate_rig(
     runs = simulate_rig_plan(plan, joints, controller, gains, seed, duration_s)
     by_name = {jr.name: run for jr, run in zip(joints, runs, strict=True)}
     result = by_name.pop(target)
-    own = run_metrics(result)
     # A held joint ran no plan: how it tracked its reference (a plan's own metrics judge the plan's joint).
-    each = {jr.name: dict(own) if jr.name == target else metrics_of(None, run.data, run.model.dp_max)
-            for jr, run in zip(joints, runs, strict=True)}  # fmt: skip
-    return result, {**own, JOINTS_KEY: each}, by_name
+    each = {jr.name: (run.data, run.model.dp_max) for jr, run in zip(joints, runs, strict=True)}
+    return result, rig_metrics(run_metrics(result), target, each), by_name
 
 
 def run_experiment(

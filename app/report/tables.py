@@ -128,6 +128,23 @@ def print_runs(rows: list[dict[str, Any]], console: Console | None = None) -> No
         console.width = terminal
 
 
+def print_bench_loop_joints(runs: list[dict[str, Any]], console: Console | None = None) -> None:
+    """The loop's cost per joint: a run per rig size, each beside its own bare loop (same process,
+    same real-time settings, just before it)."""
+    first = runs[0]
+    table = Table(title=f"real-time loop per rig size, {first['driver']} driver, {first['controller']}, "
+                        f"{first['ticks']} ticks each")  # fmt: skip
+    for col in ("joints", "compute p50 / p99 / p99.9 / max µs", "lateness p99.9 / max µs",
+                "bare loop p99.9 / max µs", "overruns", "missed outer", "trip"):  # fmt: skip
+        table.add_column(col, justify="right")
+    for r in runs:
+        c, late, bare = r["compute_us"], r["lateness_us"], r["bare_loop_lateness_us"]
+        table.add_row(str(r["joints"]), f"{c['p50']:.1f} / {c['p99']:.1f} / {c['p999']:.1f} / {c['max']:.1f}",
+                      f"{late['p999']:.1f} / {late['max']:.1f}", f"{bare['p999']:.1f} / {bare['max']:.1f}",
+                      str(r["overruns"]), str(r["missed_outer"]), r.get("trip") or "none")  # fmt: skip
+    (console or Console()).print(table)
+
+
 def print_bench_loop(r: dict[str, Any], console: Console | None = None) -> None:
     """The loop benchmark's figures against the targets."""
     late, pub = r["lateness_us"], r["publish_us"]

@@ -12,13 +12,14 @@ import multiprocessing as mp
 import os
 import time
 import uuid
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.channels import TICK_HZ
 from app.errors import UsageError
 from app.rt import shm
 from app.rt.control_main import make_driver
 from app.rt.fastloop import STARTUP_TICKS
+from app.rt.joints import JointSpec
 from app.rt.locks import rig_of
 from app.rt.loop import ControlLoop, DriverError
 from app.rt.timing import summary_us
@@ -45,6 +46,10 @@ def _reader(name: str, rate_hz: float, ready: Any, stop: Any, out: Any) -> None:
     out.put((n, lost))
     seg.close()
 
+
+if TYPE_CHECKING:
+    from app.rigs.model import Rig
+    from drivers.protocol import Hardware
 
 STARTUP_S = STARTUP_TICKS / TICK_HZ  # the loop's start-up, published apart: the bench's timed run follows it
 
@@ -148,6 +153,24 @@ def loop_probe(cpu: int | None = None) -> WakeProbe:
     return WakeProbe({rt_cpu() if cpu is None else cpu}, LOOP_PRIORITY + 1, "loop probe")
 
 
+def rig_of_n(rig: Rig, n_joints: int | None) -> Rig:
+    """The rig as given, or (`n_joints`) a rig of that many copies of its first joint, each its own
+    noise: how the loop's cost per joint is measured before a rig of that size exists."""
+    if n_joints is None:
+        return rig
+    first = rig.joints[0]
+    copies = [first.model_copy(update={"name": f"j{i + 1}", "noise_stream": i, "channel": None})
+              for i in range(n_joints)]  # fmt: skip
+    return rig.model_copy(update={"name": f"{rig.name}-x{n_joints}", "joints": copies})
+
+
+def joint_specs(rig: Rig, driver: str, addr: str | None, seed: int = 0) -> list[JointSpec]:
+    """A driver per joint of the rig, each on its plant and noise stream, the controller on its model."""
+    return [JointSpec(j.name, make_driver(driver, addr, seed, plant=j.plant, stream=k), j.controller_model(),
+                      j.calibration, j.angle_limit_rad)
+            for j, k in zip(rig.joints, rig.noise_streams(), strict=True)]  # fmt: skip
+
+
 def bench_loop(
     seconds: float = 60.0,
     readers: int = 0,
@@ -155,9 +178,11 @@ def bench_loop(
     testbed_addr: str | None = None,
     controller: str = "pi-mbpi",
     moving: bool = False,
+    rig: Rig | None = None,
 ) -> dict[str, Any]:
-    """Run the loop and return the figures `--json` prints; `moving`: the joint follows the paper's
-    sine (b) throughout the timed run (an adaptive law estimates only while the joint moves).
+    """Run the loop and return the figures `--json` prints; `moving`: the (first) joint follows the
+    paper's sine (b) throughout the timed run (an adaptive law estimates only while the joint moves),
+    the others holding. `rig`: every joint of it (None: the paper's one joint, as `softarm control`).
 
     One run, as `softarm control` runs: the loop's own start-up (its first 2 s, published apart)
     and then `seconds` of steady state, whose figures these are. The bare loop runs first, in
@@ -180,7 +205,7 @@ def bench_loop(
         if device is not None:  # on the device's CPUs, known before the loop takes its own
             probe = device_probe()
         loop_cpu = rt_cpu()
-        hw = make_driver(driver, addr)
+        hw: Hardware | list[JointSpec] = make_driver(driver, addr) if rig is None else joint_specs(rig, driver, addr)
         loop = ControlLoop(hw, name=name, controller=controller, rig=rig_of(driver, addr))  # one loop per rig
         loop.open(realtime=True)
         try:
@@ -241,6 +266,8 @@ def bench_loop(
         "realtime": {"fifo": loop.rt.fifo, "affinity": loop.rt.affinity, "mlock": loop.rt.mlock},
         "spin_us": loop.margin_ns / 1e3,
         "driver": driver,
+        "rig": rig.name if rig is not None else None,
+        "joints": len(loop.joints),
         "controller": controller,
         "moving": moving,
         "plans_run": loop.runs.plan_seq,

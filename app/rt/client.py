@@ -60,6 +60,7 @@ class Command(NamedTuple):
     args: tuple[float, ...] = ()
     payload: np.ndarray | None = None
     text: str = ""
+    joint: int | None = None  # the rig's joint it addresses, by index (None: the first)
 
 
 class ControlClient:
@@ -88,9 +89,25 @@ class ControlClient:
     def stats(self) -> dict[str, float]:
         return self.seg.read_stats()
 
-    def latest(self) -> dict[str, float] | None:
+    def latest(self, joint: int = 0) -> dict[str, float] | None:
+        """The newest sample of a joint (the first by default), by channel."""
         row = self.seg.latest()
-        return None if row is None else dict(zip(self.seg.channels, row.tolist(), strict=True))
+        return (
+            None if row is None else dict(zip(self.seg.channels, self.seg.joint_row(row, joint).tolist(), strict=True))
+        )
+
+    def joint_states(self) -> list[dict[str, float]]:
+        """Each joint's state fields, in the rig's order."""
+        return self.seg.read_joint_states()
+
+    def on_joint(self, cmd: Command, joint: str | None) -> Command:
+        """The command addressed to the rig's joint named `joint` (None: the first); ValueError
+        naming the rig's joints for a name it lacks."""
+        try:
+            index = self.seg.joint_index(joint)
+        except shm.SegmentError as exc:
+            raise ValueError(str(exc)) from None
+        return cmd._replace(joint=index)
 
     def fault_name(self, code: float) -> str:
         return str(self.seg.info["faults"].get(str(int(code)), f"fault {int(code)}"))
@@ -116,8 +133,16 @@ class ControlClient:
 
     # -- commands ------------------------------------------------------------------------
 
-    def send(self, kind: Cmd, args: tuple[float, ...] = (), payload: np.ndarray | None = None, text: str = "") -> int:
-        """Write one command; returns its number. Raises if the mailbox is full."""
+    def send(
+        self,
+        kind: Cmd,
+        args: tuple[float, ...] = (),
+        payload: np.ndarray | None = None,
+        text: str = "",
+        joint: int | None = None,
+    ) -> int:
+        """Write one command (to the rig's joint `joint`, by index; None: the first); returns its
+        number. Raises if the mailbox is full."""
         seg = self.seg
         with self.lock:
             n = int(seg.header[shm.HeaderWord.CMD_TAIL]) + 1
@@ -131,6 +156,7 @@ class ControlClient:
             row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS] = math.nan
             for i, a in enumerate(args):
                 row[shm.MailWord.ARG0 + i] = a
+            row[shm.MailWord.JOINT] = math.nan if joint is None else float(joint)
             row[shm.MailWord.PAYLOAD :] = 0.0
             if payload is not None:
                 row[shm.MailWord.PAYLOAD : shm.MailWord.PAYLOAD + payload.size] = payload
@@ -238,11 +264,13 @@ class ControlClient:
         gains: dict[str, Any] | None = None,
         run_id: str | None = None,
         meta: dict[str, Any] | None = None,
+        joint: int = 0,
     ) -> Command:
-        """Run a plan live; its metadata (run id, plan, controller) goes with it for the recorder."""
+        """Run a plan live on a joint of the rig (its index; the first by default); its metadata (run
+        id, plan, controller) goes with it for the recorder."""
         check_plan_controller(plan, controller, live=True)
-        limit_rad = self.seg.info.get("angle_limit_rad")  # this rig's (the loop refuses beyond it too)
-        problem = plan.limits_error(float(limit_rad), "this rig's joint limits") if limit_rad is not None else None
+        limit_rad = self.joint_limit_rad(joint)  # this joint's (the loop refuses beyond it too)
+        problem = plan.limits_error(limit_rad, "this rig's joint limits") if limit_rad is not None else None
         if problem is not None:
             raise ValueError(f"plan.{problem[0]}: {problem[1]}")
         self._index(controller)  # ValueError for one this loop does not run
@@ -257,7 +285,15 @@ class ControlClient:
             "controller": recorded,  # the gains: the loop enters what it runs in its runs table
             **(meta or {}),
         }
-        return Command(Cmd.PLAN, (self._index(controller),), payload, json.dumps(doc))
+        return Command(Cmd.PLAN, (self._index(controller),), payload, json.dumps(doc), joint)
+
+    def joint_limit_rad(self, joint: int = 0) -> float | None:
+        """A joint's angle limit as the loop holds it (its limits less the margin); None before it says."""
+        if joint == 0:
+            limit = self.seg.info.get("angle_limit_rad")
+            return float(limit) if limit is not None else None
+        value = self.seg.read_joint_states()[joint]["angle_limit_rad"]
+        return value if value > 0.0 else None
 
     def start_plan(
         self,
@@ -292,9 +328,10 @@ class ControlClient:
     def set_model(self, model: JointParams, calibration: str | None = None, **kw: Any) -> Ack:
         return self.call(self.model_command(model, calibration), **kw)
 
-    def model_in_force(self) -> tuple[JointParams, str | None]:
-        """The controller-side model the loop runs on now, and the calibration profile it came from."""
-        doc = self.seg.model_doc()
+    def model_in_force(self, joint: int = 0) -> tuple[JointParams, str | None]:
+        """The controller-side model a joint's controller runs on now (the first joint's by default),
+        and the calibration profile it came from."""
+        doc = self.seg.model_doc(joint)
         return JointParams.model_validate(doc["model"]), doc["calibration"]
 
     def estop(self, **kw: Any) -> Ack:

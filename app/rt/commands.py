@@ -1,6 +1,7 @@
 """Commands from clients to the control loop: kinds, refusal reasons, and their encoding.
 
-A command is one mailbox slot: its number, kind, up to eight scalar arguments, a vector
+A command is one mailbox slot: its number, kind, up to seven scalar arguments and the joint it
+addresses (a rig's; the first by default), a vector
 payload (gains with a mask, or a plan's reference program) and a short text (a run id).
 Clients validate with the same pydantic models as everywhere; the loop re-checks the
 numbers cheaply (finite, within the gains' bounds) and answers applied or refused.
@@ -51,6 +52,8 @@ class Reason(enum.IntEnum):
     NO_TORQUE_LOOP = 8
     UNKNOWN_CONTROLLER = 9
     MODEL_IN_USE = 10
+    UNKNOWN_JOINT = 11
+    NO_SENSOR = 12
 
 
 REASON_TEXT: dict[Reason, str] = {
@@ -65,6 +68,8 @@ REASON_TEXT: dict[Reason, str] = {
     Reason.NO_TORQUE_LOOP: "this controller has no torque loop",
     Reason.UNKNOWN_CONTROLLER: "unknown controller",
     Reason.MODEL_IN_USE: "the active controller runs on the model: switch to off or a PID first",
+    Reason.UNKNOWN_JOINT: "no such joint in this rig",
+    Reason.NO_SENSOR: "this controller reads a sensor the joint does not have (its rig's sensors)",
 }
 
 

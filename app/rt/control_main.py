@@ -53,14 +53,15 @@ def make_driver(
     seed: int = 0,
     testbed_timeout_ms: float = 20.0,
     plant: PlantParams | None = None,
+    stream: int = 0,
 ) -> Hardware:
     """The Hardware for --driver, configured from the command line (checked first); `plant` is the
-    simulator's (a rig the controller-side model is not told about)."""
+    simulator's (a rig the controller-side model is not told about), `stream` its noise's."""
     check_driver(kind, testbed_addr, testbed_timeout_ms)
     if kind == "sim":
         from drivers.sim.driver import SimHardware
 
-        return SimHardware(plant, seed=seed)
+        return SimHardware(plant, seed=seed, stream=stream)
     if kind == "mock":
         from drivers.mock import MockHardware
 
@@ -107,17 +108,29 @@ def run(args: argparse.Namespace) -> int:
     """The control process: refuses a segment or a rig another process holds, and a driver that
     does not come up (a device that does not answer), in one line (UsageError)."""
     from app.rt import lifeline
+    from app.rt.joints import JointSpec
     from app.rt.locks import rig_of
     from app.rt.loop import ControlLoop, DriverError
 
-    joint = getattr(args, "rig_joint", None)  # the rig's joint (app.cli.rt.check_control)
-    hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms,
-                     getattr(args, "plant_params", None))  # fmt: skip
+    joints = getattr(args, "rig_joints", None) or []  # the rig's (app.cli.rt.check_control)
+    rig = getattr(args, "rig_named", None)
+    first = getattr(args, "plant_params", None)  # the first joint's plant as --plant/--plant-file leave it
+    specs = []
+    for i, (joint, calibration, model) in enumerate(joints):
+        plant = first if i == 0 else joint.plant
+        stream = rig.noise_streams()[i] if rig is not None else 0
+        hw = make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms, plant, stream)
+        sensors = frozenset(k for k, v in joint.sensors.model_dump().items() if v)
+        specs.append(JointSpec(joint.name if rig is not None else "", hw, model, calibration, joint.angle_limit_rad,
+                               sensors))  # fmt: skip
+    if not specs:  # no rig read (a caller that skipped check_control): the paper's joint
+        specs.append(JointSpec("", make_driver(args.driver, args.testbed_addr, args.seed, args.testbed_timeout_ms,
+                                               first)))  # fmt: skip
+    hw = specs[0].hw
     speed = parse_speed(args.speed)
-    loop = ControlLoop(hw, name=args.name, speed=speed, controller=args.controller, margin_us=args.spin_us,
-                       rig=rig_of(args.driver, args.testbed_addr), model=getattr(args, "calibration_model", None),
-                       calibration=getattr(args, "calibration", None),
-                       angle_limit_rad=joint.angle_limit_rad if joint is not None else None)  # fmt: skip
+    loop = ControlLoop(specs, name=args.name, speed=speed, controller=args.controller, margin_us=args.spin_us,
+                       rig=rig_of(args.driver, args.testbed_addr),
+                       rig_doc=rig.document() if rig is not None else None)  # fmt: skip
     loop.parent_pid = lifeline.supervisor_pid()  # stop (safely) when the supervisor dies
     loop.open(realtime=not args.no_rt)
     log.info("control loop on %s publishing /dev/shm/%s (spin %g µs)", hw.name, args.name, loop.margin_ns / 1e3)

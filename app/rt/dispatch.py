@@ -17,8 +17,17 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from app.control.layout import Fault, G, M
-from app.experiments.program import MAX_LOAD_KG, MAX_STEPS, PROGRAM_LEN, Prog, ProgKind, angle_extent_rad
+from app.control.gains import PRESETS
+from app.control.layout import C, Fault, G, Law, M
+from app.experiments.program import (
+    MAX_LOAD_KG,
+    MAX_STEPS,
+    PROGRAM_LEN,
+    Prog,
+    ProgKind,
+    angle_extent_rad,
+    plan_gains,
+)
 from app.names import PRESET_NAMES
 from app.rt import shm
 from app.rt.commands import Cmd, Reason, apply_gains, gains_ok
@@ -42,6 +51,7 @@ class Mail(NamedTuple):
     t: float  # the loop's time, s
     idx: int  # the preset it names (-1: none)
     running: bool  # whether a plan runs
+    joint: int  # the joint it addresses (its index in the rig)
 
 
 @dataclass(frozen=True)
@@ -97,7 +107,11 @@ def dispatch(loop: ControlLoop, kind: int, row: np.ndarray, slot: int, t: float)
     a = row[shm.MailWord.ARG0 : shm.MailWord.ARG0 + shm.N_MAILBOX_SCALARS]
     payload = row[shm.MailWord.PAYLOAD :]
     running = loop.plan_running
-    mail = Mail(a, payload, slot, t, -1, running)
+    word = float(row[shm.MailWord.JOINT])
+    joint = 0 if math.isnan(word) else int(word) if word.is_integer() else -1
+    if not 0 <= joint < len(loop.joints):
+        return Reason.UNKNOWN_JOINT
+    mail = Mail(a, payload, slot, t, -1, running, joint)
     if rule.preset:
         idx = int(a[0]) if math.isfinite(a[0]) else -1
         if not 0 <= idx < len(PRESET_NAMES):
@@ -160,18 +174,30 @@ def _abort(loop: ControlLoop, mail: Mail) -> Reason:
 
 
 def _gains(loop: ControlLoop, mail: Mail) -> Reason:
-    apply_gains(loop.gains[PRESET_NAMES[mail.idx]], mail.payload)
-    if mail.idx == loop.controller:
-        loop.switch(mail.idx, None)
+    jt = loop.joint(mail.joint)
+    name = PRESET_NAMES[mail.idx]
+    g = jt.gains[name].copy()
+    apply_gains(g, mail.payload)
+    if mail.idx == jt.controller and jt.cs[C.LAW] != Law.OFF and jt.lacks_sensors(PRESETS[name].law, g):
+        return Reason.NO_SENSOR  # the active controller would read what the joint lacks
+    jt.gains[name][:] = g
+    if mail.idx == jt.controller:
+        jt.switch(mail.idx, None)
     return Reason.NONE
 
 
 def _model(loop: ControlLoop, mail: Mail) -> Reason:
-    return loop.set_model(mail.slot)
+    return loop.set_model(mail.slot, mail.joint)
 
 
 def _controller(loop: ControlLoop, mail: Mail) -> Reason:
-    loop.switch(mail.idx, mail.payload)
+    jt = loop.joint(mail.joint)
+    name = PRESET_NAMES[mail.idx]
+    g = jt.gains[name].copy()
+    apply_gains(g, mail.payload)
+    if jt.lacks_sensors(PRESETS[name].law, g):
+        return Reason.NO_SENSOR
+    loop.switch(mail.idx, mail.payload, mail.joint)
     return Reason.NONE
 
 
@@ -179,34 +205,43 @@ def _setpoint(loop: ControlLoop, mail: Mail) -> Reason:
     angle = float(mail.a[0])
     if not math.isfinite(angle):
         return Reason.INVALID_VALUE
-    if abs(angle) > loop.m[M.PHIMAX]:
+    if abs(angle) > loop.joint(mail.joint).m[M.PHIMAX]:
         return Reason.OUT_OF_LIMITS
-    loop.hold(angle)
+    loop.hold(angle, mail.joint)
     return Reason.NONE
 
 
 def _torque(loop: ControlLoop, mail: Mail) -> Reason:
     torque = float(mail.a[0])
-    if not math.isfinite(torque) or abs(torque) > loop.g[G.TAU_LIMIT]:
+    if not math.isfinite(torque) or abs(torque) > loop.joint(mail.joint).g[G.TAU_LIMIT]:
         return Reason.INVALID_VALUE
-    loop.set_torque_reference(torque)
+    loop.set_torque_reference(torque, mail.joint)
     return Reason.NONE
 
 
 def _load(loop: ControlLoop, mail: Mail) -> Reason:
-    return loop.attach_load(float(mail.a[0]))
+    return loop.attach_load(float(mail.a[0]), mail.joint)
 
 
 def _plant(loop: ControlLoop, mail: Mail) -> Reason:
-    return loop.change_plant(float(mail.a[0]), float(mail.a[1]))
+    return loop.change_plant(float(mail.a[0]), float(mail.a[1]), mail.joint)
 
 
 def _plan(loop: ControlLoop, mail: Mail) -> Reason:
     prog = mail.payload[:PROGRAM_LEN]
-    reason = program_reason(prog, float(loop.m[M.PHIMAX]), loop.caps)
+    jt = loop.joint(mail.joint)
+    reason = program_reason(prog, float(jt.m[M.PHIMAX]), jt.caps)
     if reason != Reason.NONE:
         return reason
-    return loop.start_plan(mail.idx, prog, mail.payload[PROGRAM_LEN:], mail.slot, mail.t)
+    name = PRESET_NAMES[mail.idx]
+    g = jt.gains[name].copy()
+    apply_gains(g, mail.payload[PROGRAM_LEN:])
+    try:
+        if jt.lacks_sensors(plan_gains(prog, PRESETS[name].law, g), g):
+            return Reason.NO_SENSOR
+    except ValueError:
+        return Reason.NO_TORQUE_LOOP
+    return loop.start_plan(mail.idx, prog, mail.payload[PROGRAM_LEN:], mail.slot, mail.t, mail.joint)
 
 
 RULES: dict[int, Rule] = {

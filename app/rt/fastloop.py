@@ -106,6 +106,8 @@ class LI(enum.IntEnum):
     RTT_SEEN = 24  # the link's round trips recorded in the histogram so far (its RTT_COUNT then)
     TRIP_TOLD = 25  # 1 once the latched trip was handed to Python (Ev.TRIP); 0 while untripped
     TRIP_LINK_FAULT = 26  # the link's fault the trip latched on, + 1 (0: the trip was not the link's)
+    PLAN_JOINT = 27  # the joint the plan targets (the others hold their references)
+    TRIP_JOINT = 28  # the joint whose fault latched the rig's trip (−1: untripped)
 
 
 N_LI = len(LI)
@@ -121,8 +123,7 @@ class LF(enum.IntEnum):
     """The loop's float64 vector."""
 
     DT = 0  # tick period of loop time, s
-    INERTIA = 1  # the joint's inertia the samples record, kg·m²
-    LOAD_AT = 2  # plan time a pending load is due (inf: none)
+    LOAD_AT = 1  # plan time a pending load is due (inf: none)
 
 
 N_LF = len(LF)
@@ -146,6 +147,11 @@ STATS_COMPILED: tuple[str, ...] = (*shm.LOOP_STATS, *shm.STARTUP_STATS, *shm.SER
 
 # Where those fields sit in their records: tuples of ints, frozen into the machine code.
 _ST_AT = tuple(shm.ST[n] for n in STATE_DYNAMIC)
+_ST_PLAN_JOINT, _ST_TRIP_JOINT = shm.ST["plan_joint"], shm.ST["trip_joint"]
+JOINT_DYNAMIC: tuple[str, ...] = ("law", "fault", "fault_t_s", "reference_rad", "torque_ref_nm", "adapt_updates")
+"""Each joint's state fields the compiled code writes (at N_STATE + j·N_JOINT_STATE)."""
+_JST_AT = tuple(shm.JST[n] for n in JOINT_DYNAMIC)
+_JS0, _JSW = shm.N_STATE, shm.N_JOINT_STATE
 _LOOP_AT = tuple(shm.SS[n] for n in shm.LOOP_STATS)
 _STARTUP_AT = tuple(shm.SS[n] for n in shm.STARTUP_STATS)
 _SERVICE_AT = tuple(shm.SS[n] for n in shm.SERVICE_STATS)
@@ -153,7 +159,7 @@ _RTT_AT = tuple(shm.SS[n] for n in shm.LINK_STATS)
 _LINK_AT = tuple(shm.SS[n] for n in ("driver_lost", "driver_late", "driver_dup", "driver_misses"))
 
 
-def new_loop_vectors(period_ns: int, margin_ns: int, dt: float, inertia: float) -> tuple[IVec, Vec]:
+def new_loop_vectors(period_ns: int, margin_ns: int, dt: float) -> tuple[IVec, Vec]:
     li = np.zeros(N_LI, dtype=np.int64)
     li[LI.PERIOD_NS] = period_ns
     li[LI.MARGIN_NS] = margin_ns
@@ -161,9 +167,9 @@ def new_loop_vectors(period_ns: int, margin_ns: int, dt: float, inertia: float) 
     li[LI.N_END] = NEVER
     li[LI.STEADY_AT] = STARTUP_TICKS
     li[LI.WAKE_FD] = -1
+    li[LI.TRIP_JOINT] = -1
     lf = np.zeros(N_LF)
     lf[LF.DT] = dt
-    lf[LF.INERTIA] = inertia
     lf[LF.LOAD_AT] = math.inf
     return li, lf
 
@@ -177,20 +183,34 @@ H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE, H_RTT = 0, 1, 2, 3, 4, 5
 
 
 class Tick(NamedTuple):
-    """The tick's vectors, as app.rt.core.rt_tick takes them (the loop's own, by reference)."""
+    """The tick's vectors (the loop's own, by reference): a row per joint of those app.rt.core.rt_tick
+    takes per joint, the plan's (one plan, on joint LI.PLAN_JOINT), and the rig's sample."""
 
-    cs: Vec
-    g: Vec
-    m: Vec
-    y: Vec
-    ref: Vec
-    frame: Vec
-    sup: Vec
-    supcfg: Vec
+    cs: Vec  # joints × controller state
+    g: Vec  # joints × gains
+    m: Vec  # joints × model
+    y: Vec  # joints × measurements
+    ref: Vec  # joints × references
+    frame: Vec  # joints × sensor frame
+    sup: Vec  # joints × supervisor state
+    supcfg: Vec  # joints × supervisor settings
     prog: Vec
     plan: Vec
+    idle: Vec  # the plan vector of a joint the plan does not target (never active)
     prog_out: Vec
-    sample: Vec  # the tick's sample as a one-row table
+    sample: Vec  # the tick's sample: a row per joint (joints × channels)
+    row: Vec  # the same sample as the ring's row (a view of it)
+    inertia: Vec  # each joint's inertia the samples record, kg·m²
+    status: IVec  # each joint's read status this tick (drivers.protocol.Status)
+    dp: Vec  # each joint's Δp command this tick, kg/cm²
+
+
+def scratch_tick(tv: Tick) -> Tick:
+    """Copies of a tick's vectors (the row a view of the copied sample, as the loop's): for warming
+    the compiled code up on what it will run, without touching the loop's own."""
+    d = {k: v.copy() for k, v in tv._asdict().items()}
+    d["row"] = d["sample"].reshape(-1)
+    return Tick(**d)
 
 
 class Seg(NamedTuple):
@@ -210,21 +230,32 @@ class Seg(NamedTuple):
 
 
 @jit
-def publish_state(rec: Vec, buf: Vec, t: float, cs: Vec, ref: Vec, plan: Vec, prog: Vec) -> None:
-    """The state record: the dynamic fields (STATE_DYNAMIC) from the tick's vectors, the rest as
-    Python left them in buf."""
-    law = cs[C.LAW]
-    adapt_n = cs[C.ADAPT_N]
+def publish_state(rec: Vec, buf: Vec, t: float, tv: Tick, li: IVec) -> None:
+    """The state record: the dynamic fields (STATE_DYNAMIC: joint 0's where they name a joint's;
+    JOINT_DYNAMIC: each joint's) from the tick's vectors, the rest as Python left them in buf."""
+    cs, plan = tv.cs, tv.plan
+    law = cs[0, C.LAW]
     buf[_ST_AT[0]] = t
     buf[_ST_AT[1]] = law
-    buf[_ST_AT[2]] = cs[C.FAULT]
-    buf[_ST_AT[3]] = cs[C.FAULT_T]
-    buf[_ST_AT[4]] = ref[0]
-    buf[_ST_AT[5]] = cs[C.TAU_REF]
+    buf[_ST_AT[2]] = cs[0, C.FAULT]
+    buf[_ST_AT[3]] = cs[0, C.FAULT_T]
+    buf[_ST_AT[4]] = tv.ref[0, 0]
+    buf[_ST_AT[5]] = cs[0, C.TAU_REF]
     buf[_ST_AT[6]] = plan[PL.ACTIVE]
     buf[_ST_AT[7]] = plan[PL.T]
-    buf[_ST_AT[8]] = prog[Prog.DURATION]
-    buf[_ST_AT[9]] = adapt_n if int(law) == Law.PI_MBPI_ADAPTIVE else math.nan
+    buf[_ST_AT[8]] = tv.prog[Prog.DURATION]
+    buf[_ST_AT[9]] = cs[0, C.ADAPT_N] if int(law) == Law.PI_MBPI_ADAPTIVE else math.nan
+    buf[_ST_PLAN_JOINT] = li[LI.PLAN_JOINT]
+    buf[_ST_TRIP_JOINT] = li[LI.TRIP_JOINT]
+    for j in range(cs.shape[0]):
+        at = _JS0 + j * _JSW
+        law_j = cs[j, C.LAW]
+        buf[at + _JST_AT[0]] = law_j
+        buf[at + _JST_AT[1]] = cs[j, C.FAULT]
+        buf[at + _JST_AT[2]] = cs[j, C.FAULT_T]
+        buf[at + _JST_AT[3]] = tv.ref[j, 0]
+        buf[at + _JST_AT[4]] = cs[j, C.TAU_REF]
+        buf[at + _JST_AT[5]] = cs[j, C.ADAPT_N] if int(law_j) == Law.PI_MBPI_ADAPTIVE else math.nan
     write_record(rec, buf)
 
 
@@ -297,7 +328,7 @@ def tick_end(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
     t = k * lf[LF.DT]
     header, ring, cs, plan = seg.header, seg.ring, tv.cs, tv.plan
     p0 = monotonic_ns()
-    ring_publish(header, seg.ring_seq, ring, tv.sample[0])
+    ring_publish(header, seg.ring_seq, ring, tv.row)
     p1 = monotonic_ns()
     li[LI.PUBLISH] = p1 - p0
     period = li[LI.PERIOD_NS]
@@ -310,10 +341,10 @@ def tick_end(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
     if header[CMD_TAIL_WORD] > li[LI.CMD_DONE]:
         ev |= _EV_COMMAND
     active = plan[PL.ACTIVE] != 0.0
-    if active and (plan[PL.DONE] != 0.0 or cs[C.FAULT] != 0.0 or plan[PL.T] >= lf[LF.LOAD_AT]):
-        ev |= _EV_PLAN
+    if active and (plan[PL.DONE] != 0.0 or cs[0, C.FAULT] != 0.0 or plan[PL.T] >= lf[LF.LOAD_AT]):
+        ev |= _EV_PLAN  # (a trip on any joint trips joint 0 too: spread_trip)
     if k % STATE_EVERY == 0:
-        publish_state(seg.state_rec, seg.state_buf, t, cs, tv.ref, plan, tv.prog)
+        publish_state(seg.state_rec, seg.state_buf, t, tv, li)
     if recorder_behind(li, header, ring.shape[0]):
         ev |= _EV_RECORDER  # waited for before the next tick
     li[LI.K] = k + 1
@@ -377,10 +408,36 @@ def next_tick(li: IVec, seg: Seg) -> int:
 
 
 @jit
-def control(tv: Tick, status: int, t: float, dt: float, inertia: float) -> float:
-    """The tick's safety, law and plan (rt_tick) on its vectors: the Δp command."""
-    return rt_tick(tv.cs, tv.g, tv.m, tv.y, tv.ref, tv.frame, status, tv.sup, tv.supcfg, tv.prog, tv.plan,
-                   tv.prog_out, t, dt, inertia, tv.sample)  # fmt: skip
+def control(li: IVec, tv: Tick, t: float, dt: float) -> None:
+    """The tick's safety, law and plan (rt_tick) for every joint on its rows, the plan on its joint
+    (the others hold their references): the Δp commands in tv.dp. A trip on one joint trips all."""
+    plan_j = li[LI.PLAN_JOINT]
+    for j in range(tv.cs.shape[0]):
+        plan = tv.plan if j == plan_j else tv.idle
+        tv.dp[j] = rt_tick(tv.cs[j], tv.g[j], tv.m[j], tv.y[j], tv.ref[j], tv.frame[j], tv.status[j], tv.sup[j],
+                           tv.supcfg[j], tv.prog, plan, tv.prog_out, t, dt, tv.inertia[j],
+                           tv.sample[j : j + 1])  # fmt: skip
+    spread_trip(li, tv.cs, t)
+
+
+@jit
+def spread_trip(li: IVec, cs: Vec, t: float) -> None:
+    """A fault on one joint puts every joint in the safe state: the first joint tripped (the lowest
+    index among those of one tick) is the rig's trip (LI.TRIP_JOINT), its fault latched on the others."""
+    n = cs.shape[0]
+    first = li[LI.TRIP_JOINT]
+    if first < 0:
+        for j in range(n):
+            if cs[j, C.FAULT] != 0.0:
+                first = j
+                break
+        if first < 0:
+            return
+        li[LI.TRIP_JOINT] = first
+    code = int(cs[first, C.FAULT])
+    for j in range(n):
+        if cs[j, C.FAULT] == 0.0:
+            trip(cs[j], code, t)
 
 
 @jit
@@ -392,7 +449,7 @@ def finish_tick(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
         ev &= ~_EV_STATS
         if signalled(li[LI.WAKE_FD]) or orphaned(li[LI.PARENT_PID]):
             ev |= _EV_SIGNAL
-        if tv.cs[C.FAULT] == 0.0:
+        if tv.cs[0, C.FAULT] == 0.0:
             li[LI.TRIP_TOLD] = 0
             li[LI.TRIP_LINK_FAULT] = 0
         elif li[LI.TRIP_TOLD] == 0:
@@ -405,30 +462,39 @@ def finish_tick(li: IVec, lf: Vec, tv: Tick, seg: Seg) -> int:
 
 
 @jit
-def run_sim(li: IVec, lf: Vec, tv: Tick, x: Vec, pp: Vec, noise: Vec, rng: np.random.Generator, seg: Seg) -> int:
-    """Tick the simulated joint until an event needs Python; returns the events (Ev).
+def run_sim(li: IVec, lf: Vec, tv: Tick, xs: tuple[Vec, ...], pps: tuple[Vec, ...], noises: tuple[Vec, ...],
+            rngs: tuple[np.random.Generator, ...], seg: Seg) -> int:  # fmt: skip
+    """Tick the simulated joints until an event needs Python; returns the events (Ev).
 
     The simulator's read and write are its compiled plant (drivers.sim.plant), as SimHardware
-    calls them: noise drawn in blocks from the driver's generator (the same stream), the plant
-    advanced by exactly the tick's period with the command held.
+    calls them, for each joint on its own arrays (xs, pps, noises, rngs: one per joint): noise
+    drawn in blocks from the joint's generator (the same stream), the plant advanced by exactly the
+    tick's period with the command held. A rig's joints draw alike, so one cursor serves all.
     """
     dt = lf[LF.DT]
+    n = len(xs)
     while True:
         k = next_tick(li, seg)
         if k < 0:
             return _EV_END
         t = k * dt
         nk = li[LI.NOISE_K]
-        if nk + N_NOISE > noise.shape[0]:
-            for i in range(noise.shape[0]):
-                noise[i] = rng.standard_normal()
+        if nk + N_NOISE > noises[0].shape[0]:
+            for j in range(n):
+                noise, rng = noises[j], rngs[j]
+                for i in range(noise.shape[0]):
+                    noise[i] = rng.standard_normal()
             nk = 0
-        sense(x, pp, noise, nk, tv.frame)
+        for j in range(n):
+            sense(xs[j], pps[j], noises[j], nk, tv.frame[j])
         li[LI.NOISE_K] = nk + N_NOISE
-        dp = control(tv, 0, t, dt, lf[LF.INERTIA])
-        advance(x, pp, dp, dt)  # the valves see 0 for a NaN
-        if not math.isfinite(dp):
-            trip(tv.cs, _DRIVER_FAULT, t)
+        control(li, tv, t, dt)
+        for j in range(n):
+            dp = tv.dp[j]
+            advance(xs[j], pps[j], dp, dt)  # the valves see 0 for a NaN
+            if not math.isfinite(dp):
+                trip(tv.cs[j], _DRIVER_FAULT, t)
+        spread_trip(li, tv.cs, t)
         ev = finish_tick(li, lf, tv, seg)
         if ev != 0:
             return ev
@@ -448,6 +514,7 @@ def _latch_link_fault(li: IVec, cs: Vec, link: Link) -> None:
 @jit
 def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg) -> int:
     """Tick the joint over the testbed's link until an event needs Python; returns the events (Ev).
+    The link carries one joint (its protocol's version 1): the rig's first.
 
     The link's read and write are drivers.testbed.link's, as TestbedHardware calls them; a read's
     ERROR trips with link_trips[its LinkFault] (the loop's reading of each fault), a write's with
@@ -459,15 +526,18 @@ def run_link(li: IVec, lf: Vec, tv: Tick, link: Link, link_trips: IVec, seg: Seg
         if k < 0:
             return _EV_END
         t = k * dt
-        status = link_read(link, tv.frame)
+        status = link_read(link, tv.frame[0])
+        cs = tv.cs[0]
         if status == _ERROR:
-            _latch_link_fault(li, tv.cs, link)
-            trip(tv.cs, link_trips[link.lk[LK.LAST_FAULT]], t)
+            _latch_link_fault(li, cs, link)
+            trip(cs, link_trips[link.lk[LK.LAST_FAULT]], t)
+        tv.status[0] = status
         record_round_trips(li, link, seg.hists[H_RTT])
-        dp = control(tv, status, t, dt, lf[LF.INERTIA])
-        if link_write(link, dp) == _ERROR:
-            _latch_link_fault(li, tv.cs, link)
-            trip(tv.cs, _DRIVER_FAULT, t)
+        control(li, tv, t, dt)
+        if link_write(link, tv.dp[0]) == _ERROR:
+            _latch_link_fault(li, cs, link)
+            trip(cs, _DRIVER_FAULT, t)
+            spread_trip(li, tv.cs, t)
         if (k + 1) % STATS_EVERY == 0:  # the statistics tick_end publishes carry the link's counters
             lk, buf = link.lk, seg.stats_buf
             buf[_LINK_AT[0]] = lk[LK.LOST]

@@ -22,17 +22,16 @@ import math
 import os
 import signal
 import time
-from dataclasses import replace
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from app.channels import N_CHANNELS, TICK_HZ
 from app.control.compiled import bumpless, reset_fault, trip
-from app.control.gains import PRESETS, model_vector, resolve
+from app.control.gains import PRESETS, model_vector
 from app.control.laws import LAW_NAMES, LAWS
-from app.control.layout import FAULT_NAMES, N_MEAS, N_REF, C, Fault, Law, M, R, Y
-from app.control.state import new_cstate
+from app.control.layout import FAULT_NAMES, N_REF, C, Fault, Law, M, R
 from app.experiments.program import (
     MAX_LOAD_KG,
     N_PROGRAM_OUT,
@@ -47,19 +46,18 @@ from app.rt import fastloop, lifeline, locks, shm, trips
 from app.rt.commands import REASON_TEXT, Reason, apply_gains
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.dispatch import handle_commands
-from app.rt.fastloop import LF, LI, Ev
+from app.rt.fastloop import LF, LI, Ev, scratch_tick
+from app.rt.joints import JointSpec, LiveJoint, rig_arrays
 from app.rt.runbook import RunBook
-from app.rt.safety import Q, new_supervisor, reset_supervisor, supervisor_config
+from app.rt.safety import Q, reset_supervisor, supervisor_config
 from drivers.native import orphaned, signalled
 from drivers.params import JointParams
 from drivers.protocol import (
     FaultKind,
     Hardware,
-    RunsCompiled,
     RunsCompiledLink,
     Status,
     capabilities,
-    new_sensor_frame,
 )
 from drivers.realtime import RealtimeSetup, logs_off_the_clock, setup_realtime, spin_us
 from drivers.testbed.link import Link, new_link
@@ -87,6 +85,15 @@ def _sleep_until(deadline_ns: int, margin_ns: int) -> None:
         pass
 
 
+class CompiledPlants(NamedTuple):
+    """Every joint's simulated plant, as app.rt.fastloop.run_sim takes them: one entry per joint."""
+
+    xs: tuple[np.ndarray, ...]
+    pps: tuple[np.ndarray, ...]
+    noises: tuple[np.ndarray, ...]
+    rngs: tuple[np.random.Generator, ...]
+
+
 class DriverError(RuntimeError):
     """The driver refused to come up (a device that does not answer): its message is one line for
     the operator, naming the driver and what it said."""
@@ -103,7 +110,7 @@ class ControlLoop:
 
     def __init__(
         self,
-        hw: Hardware,
+        hw: Hardware | Sequence[JointSpec],
         name: str = shm.DEFAULT_NAME,
         model: JointParams | None = None,
         speed: float = 1.0,
@@ -114,41 +121,48 @@ class ControlLoop:
         calibration: str | None = None,
         recorder_stuck_s: float = 10.0,
         angle_limit_rad: float | None = None,
+        rig_doc: dict[str, Any] | None = None,
     ) -> None:
-        if speed != 1.0 and not hw.simulated:
+        """One Hardware (the one-joint testbed: `model`, `calibration`, `angle_limit_rad` are its
+        joint's), or a rig's joints (JointSpec each: its driver, model, calibration and limit);
+        `rig_doc` is the rig's description as its file says it (run files record it)."""
+        specs = list(hw) if isinstance(hw, Sequence) else [JointSpec("", hw, model, calibration, angle_limit_rad)]
+        if not specs:
+            raise ValueError("joints: a rig has one joint at least")
+        self.hw = specs[0].hw  # the rig's first driver: what names the driver in logs and the layout
+        self.drivers = [s.hw for s in specs]
+        simulated = all(d.simulated for d in self.drivers)
+        if speed != 1.0 and not simulated:
             raise ValueError("speed: only the simulator runs faster than real time")
-        self.hw = hw
-        caps = capabilities(hw)
-        self.caps = caps if hw.simulated else replace(caps, load=None, params=None, clamp=None)
         self.name = name
-        self.model = model or JointParams()
-        self.calibration = calibration  # the profile self.model came from (None: the paper's, or --model)
         self.speed = speed
         self.dt = 1.0 / TICK_HZ
         self.period_ns = 0 if speed == 0.0 else round(1e9 * self.dt / speed)
         self.margin_us = margin_us  # None: the spin for the priority open() gets (drivers.realtime.spin_us)
         self.margin_ns = round((margin_us if margin_us is not None else spin_us(RealtimeSetup())) * 1e3)
-        self.angle_limit_rad = angle_limit_rad  # a rig's joint limit tighter than its muscles' (None: theirs)
-        self.m = model_vector(self.model, limit_rad=angle_limit_rad)
-        self.cs = new_cstate()
-        self.y = np.zeros(N_MEAS)
-        self.ref = np.zeros(N_REF)
-        self.frame = new_sensor_frame()
-        self.sup = new_supervisor()
+        models = [s.model or JointParams() for s in specs]
         # Missing packets trip after 10 ms, or after the link's own timeout if it allows more.
-        link_timeout_s = self.caps.link_timeout.timeout_s if self.caps.link_timeout is not None else 0.0
-        self.supcfg = supervisor_config(self.model, timeout_s=max(0.01, float(link_timeout_s)))
+        link = capabilities(self.hw).link_timeout
+        link_timeout_s = link.timeout_s if link is not None else 0.0
+        self.arrays = rig_arrays(specs, models, controller, max(0.01, float(link_timeout_s)))
+        self.joints = [LiveJoint(i, s, models[i], self.arrays, controller, simulated) for i, s in enumerate(specs)]
+        self.rig_doc = rig_doc
+        j0 = self.joints[0]
+        self.caps = j0.caps  # the first joint's driver's features (the rig's link: its timeout, counters)
+        # The first joint's rows: a one-joint loop's vectors, as the one-joint code and tests name them.
+        self.cs, self.g, self.m, self.y, self.ref = j0.cs, j0.g, j0.m, j0.y, j0.ref
+        self.frame, self.sup, self.supcfg = j0.frame, j0.sup, j0.supcfg
         self.prog = np.zeros(PROGRAM_LEN)
         self.plan = new_plan_state()
         self.prog_out = np.zeros(N_PROGRAM_OUT)
-        self.sample = np.zeros((1, N_CHANNELS))  # the tick's sample, as a one-row table
-        self.sample_row = self.sample[0]
-        # Every preset keeps its own gains; the active one's vector is what the tick reads.
-        self.gains = {n: resolve(n)[1].to_vector() for n in PRESET_NAMES}
-        self.controller = PRESET_NAMES.index(controller)
-        self.g = self.gains[controller].copy()
+        self.sample = np.zeros((len(specs), N_CHANNELS))  # the tick's sample: a row per joint
+        self.sample_row = self.sample.reshape(-1)  # ...and as the ring's row (a view)
+        a = self.arrays
+        self.tv = fastloop.Tick(a.cs, a.g, a.m, a.y, a.ref, a.frame, a.sup, a.supcfg, self.prog, self.plan,
+                                new_plan_state(), self.prog_out, self.sample, self.sample_row, a.inertia, a.status,
+                                a.dp)  # fmt: skip
         # The loop's counters and deadlines (LI) and its floats (LF): shared with the compiled loop.
-        self.li, self.lf = fastloop.new_loop_vectors(self.period_ns, self.margin_ns, self.dt, self.model.J)
+        self.li, self.lf = fastloop.new_loop_vectors(self.period_ns, self.margin_ns, self.dt)
         self.hists = fastloop.new_histograms()
         self.hist_late = self.hists[fastloop.H_LATE]
         self.hist_compute = self.hists[fastloop.H_COMPUTE]
@@ -157,7 +171,6 @@ class ControlLoop:
         self.hist_service = self.hists[fastloop.H_SERVICE]
         self.hist_rtt = self.hists[fastloop.H_RTT]
         self.runs = RunBook()  # the plan's and the recording's runs (app.rt.runbook)
-        self.load_kg = 0.0
         self.rt = RealtimeSetup()
         self._stop = False
         self.rig = rig  # the device this loop drives (app.rt.locks.rig_of), held for its lifetime
@@ -166,15 +179,14 @@ class ControlLoop:
         self._logs = contextlib.ExitStack()  # in real time, the log's writer off the loop's thread
         self.recorder_give_up_ns = round(recorder_give_up_s * 1e9)  # a dead recorder's cursor: waited this long
         self.recorder_stuck_ns = round(recorder_stuck_s * 1e9)  # a live one's: this long (it may be writing a file)
-        self._state_buf = np.zeros(shm.N_STATE)
+        self._state_buf = np.zeros(shm.N_STATE + len(specs) * shm.N_JOINT_STATE)
         self._stats_buf = np.zeros(shm.N_STATS)
         self.writer: shm.SegmentWriter | None = None
         self._load_kg_due = 0.0  # a pending load's mass (due at plan time lf[LOAD_AT])
         self._wake_w: int | None = None  # the signal wake-up pipe's write end while run() runs
-        self._configured = False  # the driver configured (run() brings it up: see open)
+        self._configured = False  # the drivers configured (run() brings them up: see open)
         self._active = False  # ...and activated
         self._described: tuple[int, float] = (0, 0.0)  # the trip last described (_describe_trip)
-        self._latched_detail: str | None = None  # a Python driver's words for the trip it latched
 
     # -- the counters the compiled loop keeps (LI, LF) ------------------------------------
 
@@ -183,20 +195,42 @@ class ControlLoop:
     overruns = VectorWord(LI.OVERRUNS, "li")
     missed_outer = VectorWord(LI.MISSED_OUTER, "li")
     cmd_done = VectorWord(LI.CMD_DONE, "li")
+    plan_joint = VectorWord(LI.PLAN_JOINT, "li")  # the joint the plan targets (the others hold)
     _stale_cursor = VectorWord(LI.STALE_CURSOR, "li")  # a recorder cursor given up on (a dead one is not waited for)
+
+    # -- the first joint's, as a one-joint loop's ---------------------------------------------
+
+    @property
+    def model(self) -> JointParams:
+        return self.joints[0].model
+
+    @property
+    def calibration(self) -> str | None:
+        return self.joints[0].calibration
+
+    @property
+    def gains(self) -> dict[str, np.ndarray]:
+        return self.joints[0].gains
+
+    @property
+    def controller(self) -> int:
+        return self.joints[0].controller
+
+    @property
+    def load_kg(self) -> float:
+        return self.joints[0].load_kg
 
     @property
     def inertia_kgm2(self) -> float:
-        """What the samples record as the joint's inertia; read from the driver where it changes."""
-        return float(self.lf[LF.INERTIA])
+        """What the samples record as the first joint's inertia."""
+        return self.joints[0].inertia_kgm2
 
-    @inertia_kgm2.setter
-    def inertia_kgm2(self, j: float) -> None:
-        self.lf[LF.INERTIA] = j
+    def joint(self, index: int) -> LiveJoint:
+        return self.joints[index]
 
     @property
     def _load_due(self) -> tuple[float, float] | None:
-        """(kg, plan time) of a pending load."""
+        """(kg, plan time) of a pending load (on the plan's joint)."""
         at = float(self.lf[LF.LOAD_AT])
         return None if math.isinf(at) else (self._load_kg_due, at)
 
@@ -235,7 +269,7 @@ class ControlLoop:
             self.li[LI.MARGIN_NS] = self.margin_ns
         self._read_inertia()
         log.info("driver %s: %s", self.hw.name, ", ".join(self.caps.names()) or "no optional features")
-        extra = {
+        extra: dict[str, Any] = {
             "presets": list(PRESET_NAMES),
             "laws": {int(k): v for k, v in LAW_NAMES.items()},
             "faults": {int(k): v for k, v in FAULT_NAMES.items()},
@@ -247,27 +281,31 @@ class ControlLoop:
             "angle_limit_rad": float(self.m[M.PHIMAX]),
             "spin_us": self.margin_ns / 1e3,
         }
-        self.writer = shm.SegmentWriter(self.name, extra)
+        if self.rig_doc is not None:
+            extra["rig"] = self.rig_doc
+        self.writer = shm.SegmentWriter(self.name, extra, joints=tuple(j.name for j in self.joints))
         self.publish_plant()
         self.publish_model()
         self.publish_gains()
         self.publish_state(0.0)
 
     def _bring_up(self) -> None:
-        """Configure and activate the driver, back to back, right before the first tick (see open).
-
-        DriverError if the driver refuses (a device that does not answer): one line, naming it."""
-        if self.hw.configure() != Status.OK:
-            raise DriverError(f"driver {self.hw.name}: {self._driver_fault_text('configure')}")
-        self._configured = True
+        """Configure and activate every joint's driver, back to back, right before the first tick
+        (see open). DriverError if one refuses (a device that does not answer): one line, naming it."""
+        self._configured = True  # from the first configure on, close() releases them all
+        for jt in self.joints:
+            if jt.hw.configure() != Status.OK:
+                raise DriverError(f"driver {jt.hw.name}: {self._driver_fault_text(jt, 'configure')}")
         self._read_inertia()
-        if self.hw.activate() != Status.OK:
-            raise DriverError(f"driver {self.hw.name}: {self._driver_fault_text('activate')}")
+        for jt in self.joints:
+            if jt.hw.activate() != Status.OK:
+                raise DriverError(f"driver {jt.hw.name}: {self._driver_fault_text(jt, 'activate')}")
         self._active = True
 
-    def _driver_fault_text(self, step: str) -> str:
+    @staticmethod
+    def _driver_fault_text(jt: LiveJoint, step: str) -> str:
         """Why a driver's configure or activate failed, in its own words where it has them."""
-        explains = self.caps.explains
+        explains = jt.caps.explains
         return explains.fault_detail if explains is not None else f"{step} failed"
 
     def _warm_up(self) -> None:
@@ -278,7 +316,7 @@ class ControlLoop:
         frame = np.zeros_like(self.frame)
         for status in (0, 1, 2):
             rt_tick(cs, self.g.copy(), self.m, y, ref, frame, status, sup, self.supcfg, self.prog, plan,
-                    self.prog_out.copy(), 0.0, self.dt, self.model.J, self.sample.copy())  # fmt: skip
+                    self.prog_out.copy(), 0.0, self.dt, self.model.J, self.sample[:1].copy())  # fmt: skip
         bumpless(cs, int(Law.PID), self.g.copy(), self.m, y, ref)
         trip(cs, int(Fault.ESTOP), 0.0)
         reference_at(self.prog, 0.0, self.prog_out.copy())
@@ -286,14 +324,14 @@ class ControlLoop:
 
     def _warm_up_loop(self) -> None:
         """Every piece of the compiled loop once, on a scratch ring and scratch vectors."""
-        li, lf = fastloop.new_loop_vectors(self.period_ns, 0, self.dt, self.model.J)
+        li, lf = fastloop.new_loop_vectors(self.period_ns, 0, self.dt)
         hists = fastloop.new_histograms()
         header = np.zeros(shm.N_HEADER_WORDS, dtype=np.int64)
-        ring_seq, ring = np.zeros(4), np.zeros((4, N_CHANNELS))
-        state, stats = np.zeros(shm.N_STATE), np.zeros(shm.N_STATS)
+        ring_seq, ring = np.zeros(4), np.zeros((4, self.sample_row.size))
+        state, stats = np.zeros(self._state_buf.size), np.zeros(shm.N_STATS)
         li[LI.N_END] = 2
         seg = fastloop.Seg(header, ring_seq, ring, state, state.copy(), stats, stats.copy(), hists)
-        tv = fastloop.Tick(*(v.copy() for v in self._tick_vectors()))
+        tv = scratch_tick(self.tv)
         fastloop.tick_wait(li)
         fastloop.tick_end(li, lf, tv, seg)
         fastloop.tick_done(li, hists, stats)
@@ -301,13 +339,17 @@ class ControlLoop:
         signalled(-1)
         orphaned(0)
         fastloop.recorder_behind(li, header, 4)
-        fastloop.publish_state(state, state.copy(), 0.0, tv.cs, tv.ref, tv.plan, tv.prog)
+        fastloop.publish_state(state, state.copy(), 0.0, tv, li)
         fastloop.publish_stats(stats, stats.copy(), li, hists)
-        plant = self.caps.compiled.compiled_plant() if self.caps.compiled is not None else None
-        if plant is not None:
+        fastloop.control(li, tv, 0.0, self.dt)
+        fastloop.spread_trip(li, tv.cs, 0.0)
+        plants = self._compiled_plants()
+        if plants is not None:
             li[LI.K] = 0
-            fastloop.run_sim(li, lf, tv, plant.x.copy(), plant.pp.copy(), plant.noise.copy(),
-                             np.random.default_rng(0), seg)  # fmt: skip
+            xs, pps, noises, _ = plants
+            fastloop.run_sim(li, lf, tv, tuple(x.copy() for x in xs), tuple(p.copy() for p in pps),
+                             tuple(z.copy() for z in noises), tuple(np.random.default_rng(0) for _ in xs),
+                             seg)  # fmt: skip
         if self.caps.compiled_link is not None:  # a link with no socket: every read is an ERROR
             li[LI.K] = 0
             link_trips = np.zeros(len(self.caps.compiled_link.link_fault_kinds), dtype=np.int64)
@@ -350,11 +392,11 @@ class ControlLoop:
         if writer is not None:
             writer.mark_stopping()  # first: the runs it ends now are cut by the stop, not aborted by anyone
             aborted = self._end_runs()
-        self.cs[C.LAW] = float(Law.OFF)
+        self.arrays.cs[:, C.LAW] = float(Law.OFF)  # every joint ramps to its safe state
         t = self.ticks * self.dt
         deadline = time.perf_counter_ns()
         for _ in range(int(TICK_HZ)):  # at most 1 s of ramp at the off rate
-            if self.cs[C.DP] == 0.0:
+            if not self.arrays.cs[:, C.DP].any():  # every joint at Δp 0
                 break
             if self.period_ns:
                 deadline += self.period_ns
@@ -366,8 +408,9 @@ class ControlLoop:
             t += self.dt
         if writer is not None:
             self.runs.end_aborted(writer, aborted)
-        if self._configured:  # activated, or configured and then refused: the device is released either way
-            self.hw.deactivate()
+        if self._configured:  # activated, or configured and then refused: the devices are released either way
+            for d in self.drivers:
+                d.deactivate()
         if self.writer is not None:
             self.publish_state(t)
             self.writer.close(unlink=True)
@@ -434,9 +477,9 @@ class ControlLoop:
         self._publish_stats()  # what the OS granted, in the record the compiled loop rewrites
         caps = self.caps
         try:
-            if caps.compiled is not None:
-                self._run_compiled(caps.compiled)
-            elif caps.compiled_link is not None:
+            if self._compiled_plants() is not None:
+                self._run_compiled()
+            elif caps.compiled_link is not None and len(self.joints) == 1:
                 self._run_link(caps.compiled_link)
             else:
                 self._run_python()
@@ -448,8 +491,21 @@ class ControlLoop:
 
     def _tick_vectors(self) -> fastloop.Tick:
         """The tick's vectors for the compiled code (the loop's own arrays, by reference)."""
-        return fastloop.Tick(self.cs, self.g, self.m, self.y, self.ref, self.frame, self.sup, self.supcfg,
-                             self.prog, self.plan, self.prog_out, self.sample)  # fmt: skip
+        return self.tv
+
+    def _compiled_plants(self) -> CompiledPlants | None:
+        """Every joint's simulated plant as it is now, for the compiled loop (configure and
+        update_params replace its arrays): (states, parameters, noise blocks, generators), or
+        None unless every joint's driver runs compiled (the simulator's own read and write)."""
+        plants = []
+        for jt in self.joints:
+            driver = jt.caps.compiled
+            plant = driver.compiled_plant() if driver is not None else None
+            if plant is None:
+                return None
+            plants.append(plant)
+        return CompiledPlants(tuple(p.x for p in plants), tuple(p.pp for p in plants),
+                              tuple(p.noise for p in plants), tuple(p.rng for p in plants))  # fmt: skip
 
     def _segment(self) -> fastloop.Seg:
         """What a tick publishes to: the segment's ring and records, their buffers, the histograms."""
@@ -458,15 +514,18 @@ class ControlLoop:
         return fastloop.Seg(w.header, w.ring_seq, w.ring, w.state, self._state_buf, w.stats, self._stats_buf,
                             self.hists)  # fmt: skip
 
-    def _run_compiled(self, driver: RunsCompiled) -> None:
-        """The simulator: the whole loop in machine code, Python only for the events it returns."""
+    def _run_compiled(self) -> None:
+        """The simulator: the whole loop in machine code, every joint's plant in it, Python only
+        for the events it returns. The joints draw their noise alike: one cursor, the first's."""
         li, tv, seg = self.li, self._tick_vectors(), self._segment()
+        drivers = [jt.caps.compiled for jt in self.joints]
         while not self._stop:
-            plant = driver.compiled_plant()  # afresh: configure and update_params replace its arrays
-            assert plant is not None
-            li[LI.NOISE_K] = driver.noise_k
-            ev = fastloop.run_sim(li, self.lf, tv, plant.x, plant.pp, plant.noise, plant.rng, seg)
-            driver.noise_k = int(li[LI.NOISE_K])
+            plants = self._compiled_plants()  # afresh: configure and update_params replace their arrays
+            assert plants is not None
+            li[LI.NOISE_K] = drivers[0].noise_k  # type: ignore[union-attr]
+            ev = fastloop.run_sim(li, self.lf, tv, *plants, seg)
+            for d in drivers:
+                d.noise_k = int(li[LI.NOISE_K])  # type: ignore[union-attr]
             if ev & Ev.END:
                 break
             self._service(ev)
@@ -557,7 +616,7 @@ class ControlLoop:
             self.finish_plan(shm.PlanStatus.ABORTED)
         due = self._load_due
         if due is not None and plan[PL.T] >= due[1]:
-            self.attach_load(due[0])
+            self.attach_load(due[0], self.plan_joint)
             self._load_due = None
 
     def _wait_for_recorder(self, writer: shm.SegmentWriter, half_ring: int) -> None:
@@ -593,85 +652,99 @@ class ControlLoop:
             time.sleep(0.0005)
 
     def _one_tick(self, t: float) -> None:
-        status = int(self.hw.read(t, self.dt, self.frame))
-        if status == _ERROR:
-            self._driver_fault(t)
-        dp = rt_tick(
-            self.cs, self.g, self.m, self.y, self.ref, self.frame, status, self.sup, self.supcfg,
-            self.prog, self.plan, self.prog_out, t, self.dt, self.inertia_kgm2, self.sample,
-        )  # fmt: skip
-        if self.hw.write(t, self.dt, dp) == _ERROR:
-            self._latch_words()
-            trip(self.cs, int(Fault.DRIVER), t)
+        """One tick through the drivers' Python read and write: each joint's, then the compiled
+        control of them all, then each joint's command."""
+        status, dp = self.arrays.status, self.arrays.dp
+        for jt in self.joints:
+            st = int(jt.hw.read(t, self.dt, jt.frame))
+            status[jt.index] = st
+            if st == _ERROR:
+                self._driver_fault(jt, t)
+        fastloop.control(self.li, self.tv, t, self.dt)
+        for jt in self.joints:
+            if jt.hw.write(t, self.dt, float(dp[jt.index])) == _ERROR:
+                self._latch_words(jt)
+                trip(jt.cs, int(Fault.DRIVER), t)
+        fastloop.spread_trip(self.li, self.arrays.cs, t)
 
     def _describe_trip(self) -> None:
         """Say once what the latched trip is (shm.DOC_TRIP, and a warning in the log): the cause,
-        its threshold, and the driver's own words for a trip its ERROR caused, as they were when it
-        latched. Never stops the loop: a description that fails is logged."""
+        its threshold, the joint it latched on (a rig's), and the driver's own words for a trip its
+        ERROR caused, as they were when it latched. Never stops the loop: a description that fails
+        is logged."""
         fault, t = int(self.cs[C.FAULT]), float(self.cs[C.FAULT_T])
         if (fault, t) == self._described:
             return
         self._described = (fault, t)
         try:
-            text = trips.describe(fault, self.m, self.supcfg, self._driver_words(fault), self.hw.simulated)
+            jt = self.joints[max(0, int(self.li[LI.TRIP_JOINT]))]
+            text = trips.describe(fault, jt.m, jt.supcfg, self._driver_words(jt, fault), self.hw.simulated)
+            if len(self.joints) > 1 and fault != Fault.ESTOP:
+                text = f"joint {jt.name}: {text}"
             if self.writer is not None:
                 self.writer.write_doc(shm.DOC_TRIP, trips.encode(fault, t, text))
             log.warning("tripped: %s", trips.sentence(fault, t, text))
         except Exception:
             log.exception("tripped (%s at %.3f s): its description failed", fault, t)
 
-    def _driver_words(self, fault: int) -> str | None:
+    def _driver_words(self, jt: LiveJoint, fault: int) -> str | None:
         """The driver's account of the failure the latched trip came from (None: not a driver's).
 
         Its words kept at the latch when its ERROR latched the trip; else, when the loop's own check
         latched it (no fresh reading for the timeout, noticed a tick before the link said so), the
         driver's present fault if it is of that trip's kind (a link that timed out: a sensor timeout).
         """
-        explains, reports = self.caps.explains, self.caps.faults
+        explains, reports = jt.caps.explains, jt.caps.faults
         code = int(self.li[LI.TRIP_LINK_FAULT])
         if code > 0 and explains is not None:  # the compiled link's record, kept at the latch
             return explains.fault_text(code - 1)
-        if self._latched_detail:  # a Python driver's words, taken at the latch
-            return self._latched_detail
+        if jt.latched_detail:  # a Python driver's words, taken at the latch
+            return jt.latched_detail
         if explains is not None and reports is not None:
             kind = reports.fault_kind
             if kind != FaultKind.NONE and int(TRIP_FOR[kind]) == fault:
                 return explains.fault_detail
         return None
 
-    def _driver_fault(self, t: float) -> None:
+    def _driver_fault(self, jt: LiveJoint, t: float) -> None:
         """Name a driver's ERROR by the kind it reports: a link that timed out is a sensor timeout."""
-        kind = self.caps.faults.fault_kind if self.caps.faults is not None else FaultKind.DEVICE
-        self._latch_words()
-        trip(self.cs, int(TRIP_FOR[kind]), t)
+        kind = jt.caps.faults.fault_kind if jt.caps.faults is not None else FaultKind.DEVICE
+        self._latch_words(jt)
+        trip(jt.cs, int(TRIP_FOR[kind]), t)
 
-    def _latch_words(self) -> None:
+    def _latch_words(self, jt: LiveJoint) -> None:
         """A Python driver's ERROR about to trip: keep its words if this latches the trip."""
-        if self.cs[C.FAULT] == 0.0 and self.caps.explains is not None:
-            self._latched_detail = self.caps.explains.fault_detail
+        if not self.arrays.cs[:, C.FAULT].any() and jt.caps.explains is not None:
+            jt.latched_detail = jt.caps.explains.fault_detail
 
     def _read_inertia(self) -> None:
-        """The joint's inertia as the driver now has it (the model's J if it cannot tell)."""
-        inertia = self.caps.inertia
-        self.inertia_kgm2 = inertia.inertia_kgm2 if inertia is not None else self.model.J
+        """Each joint's inertia as its driver now has it (the model's J if it cannot tell)."""
+        for jt in self.joints:
+            jt.read_inertia()
 
     # -- publication ---------------------------------------------------------------------
 
     def publish_state(self, t: float) -> None:
-        """The state record: Python's fields here, the tick's own (fastloop.STATE_DYNAMIC) by the
-        compiled code, which also republishes it at 200 Hz from this buffer."""
+        """The state record: Python's fields here, the tick's own (fastloop.STATE_DYNAMIC,
+        JOINT_DYNAMIC) by the compiled code, which also republishes it at 200 Hz from this buffer."""
         assert self.writer is not None
         v = self._state_buf
         st = shm.ST
         self.runs.publish(v)
-        v[st["controller"]] = self.controller
-        v[st["load_kg"]] = self.load_kg
+        j0 = self.joints[0]
+        v[st["controller"]] = j0.controller
+        v[st["load_kg"]] = j0.load_kg
         v[st["cmd_done"]] = self.cmd_done
         v[st["speed"]] = self.speed
         v[st["simulated"]] = float(self.hw.simulated)
-        v[st["dp_max_kgcm2"]] = self.model.dp_max
-        v[st["angle_limit_rad"]] = self.m[M.PHIMAX]
-        fastloop.publish_state(self.writer.state, v, t, self.cs, self.ref, self.plan, self.prog)
+        v[st["dp_max_kgcm2"]] = j0.model.dp_max
+        v[st["angle_limit_rad"]] = j0.m[M.PHIMAX]
+        for jt in self.joints:
+            v[shm.joint_state_at(jt.index, "controller")] = jt.controller
+            v[shm.joint_state_at(jt.index, "load_kg")] = jt.load_kg
+            v[shm.joint_state_at(jt.index, "dp_max_kgcm2")] = jt.model.dp_max
+            v[shm.joint_state_at(jt.index, "angle_limit_rad")] = jt.m[M.PHIMAX]
+        fastloop.publish_state(self.writer.state, v, t, self.tv, self.li)
 
     def _publish_stats(self) -> None:
         """The statistics record: what the OS granted and the link's counters here, the timings
@@ -699,52 +772,60 @@ class ControlLoop:
 
     @property
     def tripped(self) -> bool:
-        return self.cs[C.FAULT] != 0.0
+        return self.cs[C.FAULT] != 0.0  # a trip on any joint trips them all (fastloop.spread_trip)
 
     def trip(self, fault: Fault, t: float) -> None:
-        """Latch a trip (the safe state until a reset)."""
-        trip(self.cs, int(fault), t)
+        """Latch a trip on every joint (the safe state until a reset)."""
+        for jt in self.joints:
+            trip(jt.cs, int(fault), t)
 
     def reset_trip(self) -> None:
-        """Clear the latched trip: the supervisor afresh, the controller off, holding where the joint is."""
-        reset_fault(self.cs)
+        """Clear the latched trip: every joint's supervisor afresh, its controller off, holding
+        where it is."""
         self.li[LI.TRIP_TOLD] = 0  # a trip right after this reset is a new one to describe
         self.li[LI.TRIP_LINK_FAULT] = 0
-        self._latched_detail = None
-        reset_supervisor(self.sup)
-        self.controller = PRESET_NAMES.index("off")
-        self._hold_here()
+        self.li[LI.TRIP_JOINT] = -1
+        for jt in self.joints:
+            reset_fault(jt.cs)
+            jt.latched_detail = None
+            reset_supervisor(jt.sup)
+            jt.controller = PRESET_NAMES.index("off")
+            jt.hold_here()
 
-    def hold(self, angle_rad: float) -> None:
-        """A new set-point: hold this angle (no torque reference)."""
-        self.ref[:] = 0.0
-        self.ref[R.ANGLE] = angle_rad
+    def hold(self, angle_rad: float, joint: int = 0) -> None:
+        """A new set-point: the joint holds this angle (no torque reference)."""
+        self.joints[joint].hold(angle_rad)
 
-    def _hold_here(self) -> None:
-        """Hold where the joint is (0 while it reads no angle)."""
-        self.hold(self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0)
-
-    def set_torque_reference(self, torque_nm: float) -> None:
-        self.ref[R.TORQUE] = torque_nm
+    def set_torque_reference(self, torque_nm: float, joint: int = 0) -> None:
+        self.joints[joint].ref[R.TORQUE] = torque_nm
 
     def record(self, on: bool, slot: int) -> None:
-        """Start or stop a free recording (its metadata: the slot's text)."""
+        """Start or stop a free recording of every joint (its metadata: the slot's text)."""
         assert self.writer is not None
-        self.runs.record(self.writer, on, self._text(slot), self.controller, self.g)
+        j0 = self.joints[0]
+        self.runs.record(self.writer, on, self._text(slot), j0.controller, j0.g)
 
     def publish_gains(self) -> None:
-        """Every preset's gains and the active ones, for readers (the API's GET /api/controller)."""
+        """Every joint's presets' gains and its active ones, for readers (GET /api/controller)."""
         assert self.writer is not None
-        self.writer.write_gains(self.g, [self.gains[n] for n in PRESET_NAMES])
+        for jt in self.joints:
+            self.writer.write_gains(jt.g, [jt.gains[n] for n in PRESET_NAMES], joint=jt.index)
 
     def publish_plant(self) -> None:
-        """The driver's parameters as JSON (what a run file records as its plant)."""
+        """The drivers' parameters as JSON (what a run file records as its plant): the first
+        joint's at the top, as a one-joint reader takes them, and a rig's every joint's."""
         assert self.writer is not None
-        plant = self.caps.plant
-        params = plant.params.model_dump() if plant is not None else {}
-        doc: dict[str, Any] = {"driver": self.hw.name, "params": params}
-        doc["load_kg"] = self.load_kg
+        docs = [self._plant_doc(jt) for jt in self.joints]
+        doc: dict[str, Any] = dict(docs[0])
+        if len(docs) > 1:
+            doc["joints"] = docs
         self.writer.write_doc(shm.DOC_PLANT, json.dumps(doc).encode())
+
+    @staticmethod
+    def _plant_doc(jt: LiveJoint) -> dict[str, Any]:
+        plant = jt.caps.plant
+        params = plant.params.model_dump() if plant is not None else {}
+        return {"joint": jt.name, "driver": jt.hw.name, "params": params, "load_kg": jt.load_kg}
 
     def _text(self, slot: int) -> np.ndarray:
         """A mailbox slot's text (its bytes up to the first NUL): a run's metadata, a model's JSON."""
@@ -753,15 +834,20 @@ class ControlLoop:
         return text[: int(np.argmin(text))] if text[-1] == 0 else text
 
     def publish_model(self) -> None:
-        """The controller-side model in force and its calibration profile (the gate and the recorder read it)."""
+        """The controller-side models in force and their calibration profiles (the gate and the
+        recorder read them): the first joint's at the top, a rig's every joint's under "joints"."""
         assert self.writer is not None
-        doc = {"model": self.model.model_dump(), "calibration": self.calibration}
+        docs = [{"joint": jt.name, "model": jt.model.model_dump(), "calibration": jt.calibration} for jt in self.joints]
+        doc: dict[str, Any] = {"model": docs[0]["model"], "calibration": docs[0]["calibration"]}
+        if len(docs) > 1:
+            doc["joints"] = docs
         self.writer.write_doc(shm.DOC_MODEL, json.dumps(doc).encode())
 
-    def set_model(self, slot: int) -> Reason:
-        """Put a controller-side model in force (a calibration profile's): while no plan runs and the
-        active law does not run on the model, and with this rig's geometry (its joint limits)."""
+    def set_model(self, slot: int, joint: int = 0) -> Reason:
+        """Put a controller-side model in force on a joint (a calibration profile's): while no plan
+        runs and its active law does not run on the model, and with its geometry (its joint limits)."""
         assert self.writer is not None
+        jt = self.joints[joint]
         try:
             doc = json.loads(bytes(self._text(slot)).decode())
             model = JointParams.model_validate(doc["model"])
@@ -770,46 +856,40 @@ class ControlLoop:
             return Reason.INVALID_VALUE
         if calibration is not None and (not isinstance(calibration, str) or len(calibration) > 128):
             return Reason.INVALID_VALUE
-        if model.angle_limit_rad != self.model.angle_limit_rad or model.p0 != self.model.p0:
+        if model.angle_limit_rad != jt.model.angle_limit_rad or model.p0 != jt.model.p0:
             return Reason.INVALID_VALUE  # another rig's geometry: the published limits would be wrong
-        if LAWS[Law(int(self.cs[C.LAW]))].uses_model:
+        if LAWS[Law(int(jt.cs[C.LAW]))].uses_model:
             return Reason.MODEL_IN_USE
-        self.model = model
-        self.calibration = calibration
-        self.m[:] = model_vector(model, limit_rad=self.angle_limit_rad)  # in place: the compiled tick holds it
+        jt.model = model
+        jt.calibration = calibration
+        jt.m[:] = model_vector(model, limit_rad=jt.angle_limit_rad)  # in place: the compiled tick holds it
         fresh = supervisor_config(model)
-        self.supcfg[Q.P_MAX], self.supcfg[Q.DP_MAX] = fresh[Q.P_MAX], fresh[Q.DP_MAX]
-        self._read_inertia()
+        jt.supcfg[Q.P_MAX], jt.supcfg[Q.DP_MAX] = fresh[Q.P_MAX], fresh[Q.DP_MAX]
+        jt.read_inertia()
         self.publish_model()
         return Reason.NONE
 
-    def switch(self, idx: int, payload: np.ndarray | None) -> None:
-        """Bumpless switch (or retune) to preset idx, optionally with gain overrides."""
-        name = PRESET_NAMES[idx]
-        g = self.gains[name].copy()
-        if payload is not None:
-            apply_gains(g, payload)
-        self.g[:] = g
-        if self.cs[C.LAW] == Law.OFF:  # taking over from the safe state: hold where it is
-            self._hold_here()
-        bumpless(self.cs, int(PRESETS[name].law), self.g, self.m, self.y, self.ref)
-        self.controller = idx
+    def switch(self, idx: int, payload: np.ndarray | None, joint: int = 0) -> None:
+        """Bumpless switch (or retune) of a joint to preset idx, optionally with gain overrides."""
+        self.joints[joint].switch(idx, payload)
 
-    def attach_load(self, mass_kg: float) -> Reason:
-        """Hang a load on the simulated joint (0: none)."""
-        load = self.caps.load
+    def attach_load(self, mass_kg: float, joint: int = 0) -> Reason:
+        """Hang a load on a simulated joint (0: none)."""
+        jt = self.joints[joint]
+        load = jt.caps.load
         if load is None:
             return Reason.NOT_SIMULATOR
         if not (math.isfinite(mass_kg) and 0.0 <= mass_kg <= MAX_LOAD_KG):
             return Reason.INVALID_VALUE
         load.attach_load(mass_kg)
-        self.load_kg = mass_kg
-        self._read_inertia()
+        jt.load_kg = mass_kg
+        jt.read_inertia()
         return Reason.NONE
 
-    def change_plant(self, t_c: float, hysteresis: float) -> Reason:
-        """Change the simulated plant's PCU time constant and hysteresis (NaN: unchanged)."""
-        params = self.caps.params
+    def change_plant(self, t_c: float, hysteresis: float, joint: int = 0) -> Reason:
+        """Change a simulated joint's PCU time constant and hysteresis (NaN: unchanged)."""
+        jt = self.joints[joint]
+        params = jt.caps.params
         if params is None:
             return Reason.NOT_SIMULATOR
         changes: dict[str, Any] = {}
@@ -821,65 +901,71 @@ class ControlLoop:
             params.update_params(**changes)
         except ValueError:
             return Reason.INVALID_VALUE
-        self._read_inertia()
+        jt.read_inertia()
         self.publish_plant()
         return Reason.NONE
 
-    def start_plan(self, idx: int, prog: np.ndarray, overrides: np.ndarray, slot: int, t: float) -> Reason:
-        """Run a checked program (app.rt.dispatch.program_reason) with preset idx and its gain
-        overrides: plan time 0 is the next tick, bumpless, its run entered."""
+    def start_plan(self, idx: int, prog: np.ndarray, overrides: np.ndarray, slot: int, t: float,
+                   joint: int = 0) -> Reason:  # fmt: skip
+        """Run a checked program (app.rt.dispatch.program_reason) on a joint with preset idx and its
+        gain overrides: plan time 0 is the next tick, bumpless, its run entered; the other joints
+        hold their references under their own controllers."""
         assert self.writer is not None
+        jt = self.joints[joint]
         name = PRESET_NAMES[idx]
-        g = self.gains[name].copy()
+        g = jt.gains[name].copy()
         apply_gains(g, overrides)
         try:
             run_law = plan_gains(prog, PRESETS[name].law, g)
         except ValueError:
             return Reason.NO_TORQUE_LOOP
         self.prog[:] = prog
-        clamp = self.caps.clamp if math.isfinite(prog[Prog.CLAMP]) else None
+        self.plan_joint = joint
+        clamp = jt.caps.clamp if math.isfinite(prog[Prog.CLAMP]) else None
         if clamp is not None:
             clamp.clamp(float(prog[Prog.CLAMP]))
-            self.supcfg[Q.CLAMPED] = 1.0
-        self.g[:] = g
+            jt.supcfg[Q.CLAMPED] = 1.0
+        jt.g[:] = g
         self.plan[:] = 0.0
         self.plan[PL.T0] = t + self.dt  # plan time 0 is the next tick
         self.plan[PL.ACTIVE] = 1.0
         reference_at(self.prog, 0.0, self.prog_out)
-        self.ref[:] = self.prog_out[:N_REF]
-        bumpless(self.cs, int(run_law), self.g, self.m, self.y, self.ref)
-        self.controller = idx
-        self.runs.start_plan(self.writer, self._text(slot), self.controller, self.g)
+        jt.ref[:] = self.prog_out[:N_REF]
+        bumpless(jt.cs, int(run_law), jt.g, jt.m, jt.y, jt.ref)
+        jt.controller = idx
+        self.runs.start_plan(self.writer, self._text(slot), jt.controller, jt.g, joint)
         load_kg, load_at = float(prog[Prog.LOAD_KG]), float(prog[Prog.LOAD_AT])
         self._load_due = None
         if load_kg > 0.0 and load_at <= 0.0:
-            self.attach_load(load_kg)
+            self.attach_load(load_kg, joint)
         elif load_kg > 0.0:
             self._load_due = (load_kg, load_at)
         return Reason.NONE
 
     def finish_plan(self, status: shm.PlanStatus, end_run: bool = True) -> None:
-        """End the plan: undo its clamp and load, hold a safe reference, restore the preset's gains.
+        """End the plan: undo its clamp and load, its joint holds a safe reference, its preset's
+        gains restored.
 
         end_run=False leaves its run open (close() ends it after the safe-stop ramp).
         """
         assert self.writer is not None
+        jt = self.joints[self.plan_joint]
         self.plan[PL.ACTIVE] = 0.0
         self.plan[PL.DONE] = 0.0
         self.runs.end_plan(self.writer, status, end_run)
         self._load_due = None
-        if np.isfinite(self.prog[Prog.CLAMP]) and self.caps.clamp is not None:
-            self.caps.clamp.clamp(None)
-            self.supcfg[Q.CLAMPED] = 0.0
-        if self.load_kg > 0.0 and self.prog[Prog.LOAD_KG] > 0.0:
-            self.attach_load(0.0)
+        if np.isfinite(self.prog[Prog.CLAMP]) and jt.caps.clamp is not None:
+            jt.caps.clamp.clamp(None)
+            jt.supcfg[Q.CLAMPED] = 0.0
+        if jt.load_kg > 0.0 and self.prog[Prog.LOAD_KG] > 0.0:
+            self.attach_load(0.0, jt.index)
         # A completed step plan holds its last target; anything else holds where the joint is.
         if status == shm.PlanStatus.COMPLETED and self.prog[Prog.KIND] == ProgKind.ANGLE_STEPS:
-            self.ref[1:] = 0.0
+            jt.ref[1:] = 0.0
         else:
-            self._hold_here()
-        if self.cs[C.FAULT] == 0.0:
-            self.switch(self.controller, None)
+            jt.hold_here()
+        if jt.cs[C.FAULT] == 0.0:
+            jt.switch(jt.controller, None)
         self.publish_gains()
 
 

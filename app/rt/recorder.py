@@ -42,7 +42,7 @@ from app.control.laws import gains_from_vector
 from app.errors import one_line, validation_message
 from app.experiments.audit import commands_between, utc_now
 from app.experiments.catalog import Catalog, run_path
-from app.experiments.plans import Plan, metrics_of, parse_plan
+from app.experiments.plans import Plan, metrics_of, parse_plan, rig_metrics
 from app.experiments.runfile import RUN_ID_PATTERN, RunGap, RunMeta, new_run_id, write_run
 from app.rt import lifeline, locks, shm
 from drivers.params import DP_LIMIT_KGCM2
@@ -209,7 +209,8 @@ class Recorder:
             self._drop_journal(run_id, journal)
             return False
         src = meta.get("source")
-        same_columns = meta["channels"] == list(CHANNELS)  # else the ring's rows would not fit its rows
+        # Else the ring's rows would not fit its rows (another rig, or an older softarm's channels).
+        same_columns = self.seg is not None and meta["channels"] == list(self.seg.columns)
         if src is not None and self.seg is not None and _same_instance(src, self.seg) and same_columns:
             info = self.seg.read_run(src["seq"])
             if info is not None and info["start"] == src["start_index"]:
@@ -416,11 +417,21 @@ class Recorder:
         doc["started_utc"] = datetime.now(UTC).isoformat()
         doc["started_utc_audit"] = utc_now()
         _, plant = self.seg.read_doc(shm.DOC_PLANT)
-        doc["plant_doc"] = json.loads(plant) if plant else {}
-        doc.update(self.seg.model_doc())  # the controller-side model now, and its calibration
+        joint = info["joint"] if 0 <= info["joint"] < len(self.seg.joints) else 0  # the plan's joint
+        plant_doc = json.loads(plant) if plant else {}
+        doc["plant_doc"] = (plant_doc.get("joints") or [plant_doc])[joint] if joint else plant_doc  # its plant
+        doc.update(self.seg.model_doc(joint))  # its controller-side model now, and its calibration
+        _, models = self.seg.read_doc(shm.DOC_MODEL)
+        if models and len(self.seg.joints) > 1:  # and every joint's
+            doc["joints_models"] = json.loads(models).get("joints", [])
         doc["driver"] = self.seg.info.get("driver", "")
         doc["source"] = _instance(self.seg, info["seq"], info["start"])
-        doc["channels"] = list(CHANNELS)  # the journal's columns: a later softarm reads them by name
+        doc["channels"] = list(self.seg.columns)  # the journal's columns: a later softarm reads them by name
+        joints = list(self.seg.joints)
+        if len(joints) > 1 or "rig" in self.seg.info:  # a rig's run: its joints, the one its plan targets
+            doc["joints"] = joints
+            doc["joint"] = joints[info["joint"]] if 0 <= info["joint"] < len(joints) else joints[0]
+            doc["rig"] = self.seg.info.get("rig")
         doc.update(_ran_with(self.seg, info, doc.get("controller")))
         _atomic_json(self.runs_dir / f"{run_id}{META_SUFFIX}", doc)
         act = _Active(run_id, doc, info["start"], info["start"], info["end"], journal)
@@ -520,13 +531,20 @@ class Recorder:
             gaps=doc.get("gaps", []),
             campaign_id=(doc.get("campaign") or {}).get("id"),
             campaign_item=(doc.get("campaign") or {}).get("item"),
+            rig=doc.get("rig"),
+            joint=doc.get("joint"),
         )
 
     def _finalize(self, run_id: str, doc: dict[str, Any], status: str) -> None:
         """Turn a journal into the run's HDF5 file and catalog entry, then drop the journal."""
         journal = self.runs_dir / f"{run_id}{JOURNAL_SUFFIX}"
         raw = journal.read_bytes() if journal.exists() else b""
-        data = _columns(raw, list(doc.get("channels") or CHANNELS))
+        columns = list(doc.get("channels") or CHANNELS)
+        joints = [str(j) for j in doc.get("joints") or [""]]
+        target = str(doc.get("joint") or joints[0])
+        prefix = len(joints) > 1
+        each = {j: _columns(raw, columns, f"{j}." if prefix else "") for j in joints}
+        data = each[target] if target in each else next(iter(each.values()))
         plan: Plan | None = None
         if doc.get("plan"):
             try:
@@ -540,11 +558,15 @@ class Recorder:
         if data.shape[0]:
             # Run time 0 is the run's first sample, even if a gap took it: the t_s column jumps at each gap.
             lead = sum(g["samples"] for g in gaps if g["start_index"] == src.get("start_index"))
-            data[:, K_T] -= data[0, K_T] - lead / TICK_HZ
+            t0 = data[0, K_T] - lead / TICK_HZ
+            for chans in each.values():  # every joint's own copy of the time
+                chans[:, K_T] -= t0
             if data.shape[0] >= 2:
-                dp_max = float(doc.get("model", {}).get("dp_max", DP_LIMIT_KGCM2))
                 try:
-                    metrics = metrics_of(plan, data, dp_max)
+                    metrics = metrics_of(plan, data, _dp_max(doc, target))
+                    if len(joints) > 1:
+                        held = {j: (each[j], _dp_max(doc, j)) for j in joints}
+                        metrics = rig_metrics(metrics, target, held)
                 except (ValueError, IndexError):
                     log.exception("run %s: metrics failed", run_id)
         since = doc.get("started_utc_audit")
@@ -553,7 +575,8 @@ class Recorder:
             doc["commands"] = commands_between(self.catalog.root, since, utc_now(), segment=segment)
         meta = self._meta(doc, status, metrics, duration)
         path = run_path(self.catalog.root, run_id)
-        write_run(path, meta, {name: data[:, i] for i, name in enumerate(CHANNELS)})
+        others = {j: {name: chans[:, i] for i, name in enumerate(CHANNELS)} for j, chans in each.items() if j != target}
+        write_run(path, meta, {name: data[:, i] for i, name in enumerate(CHANNELS)}, others or None)
         self.catalog.add(meta, path, replace=True)
         (self.runs_dir / f"{run_id}{META_SUFFIX}").unlink(missing_ok=True)  # first: a journal without it is done
         journal.unlink(missing_ok=True)
@@ -573,14 +596,23 @@ def main(name: str = shm.DEFAULT_NAME, data_dir: Path | None = None) -> int:
     return 0
 
 
-def _columns(raw: bytes, channels: list[str]) -> npt.NDArray[np.float64]:
-    """A journal's whole rows (a torn last row dropped) as this softarm's channels: each column
-    found by its name in the journal's `channels`, one it lacks NaN (a journal of an older one)."""
+def _columns(raw: bytes, channels: list[str], prefix: str = "") -> npt.NDArray[np.float64]:
+    """A journal's whole rows (a torn last row dropped) as this softarm's channels of one joint (a
+    rig's: those named `<prefix><channel>`): each column found by its name in the journal's
+    `channels`, one it lacks NaN (a journal of an older one)."""
     width = len(channels)
     rows = len(raw) // (8 * width)
     journaled = np.frombuffer(raw[: rows * 8 * width], dtype="<f8").reshape(rows, width)
     data = np.full((rows, N_CHANNELS), np.nan)
     for i, name in enumerate(CHANNELS):
-        if name in channels:
-            data[:, i] = journaled[:, channels.index(name)]
+        if prefix + name in channels:
+            data[:, i] = journaled[:, channels.index(prefix + name)]
     return data
+
+
+def _dp_max(doc: dict[str, Any], joint: str) -> float:
+    """A joint's Δp limit as its model in force says (a rig's joints' models: the model document's list)."""
+    for entry in doc.get("joints_models") or []:
+        if isinstance(entry, dict) and entry.get("joint") == joint:
+            return float((entry.get("model") or {}).get("dp_max", DP_LIMIT_KGCM2))
+    return float(doc.get("model", {}).get("dp_max", DP_LIMIT_KGCM2))

@@ -38,21 +38,27 @@ class RunBook:
         text: npt.NDArray[np.uint8],
         controller: int,
         g: npt.NDArray[np.float64],
+        joint: int = 0,
     ) -> int:
         """Enter a run (its metadata is the command's text) in the segment's runs table."""
         self.run_seq += 1
-        w.begin_run(self.run_seq, kind, w.head, text, controller, g)
+        w.begin_run(self.run_seq, kind, w.head, text, controller, g, joint)
         return self.run_seq
 
     def start_plan(
-        self, w: shm.SegmentWriter, text: npt.NDArray[np.uint8], controller: int, g: npt.NDArray[np.float64]
+        self,
+        w: shm.SegmentWriter,
+        text: npt.NDArray[np.uint8],
+        controller: int,
+        g: npt.NDArray[np.float64],
+        joint: int = 0,
     ) -> None:
-        """A plan starts at the next sample: its run opens there."""
+        """A plan on `joint` starts at the next sample: its run opens there."""
         self.plan_seq += 1
         self.plan_status = shm.PlanStatus.RUNNING
         self.plan_start_index = w.head
         self.plan_end_index = -1
-        self.plan_run = self._begin(w, shm.RunKind.PLAN, text, controller, g)
+        self.plan_run = self._begin(w, shm.RunKind.PLAN, text, controller, g, joint)
 
     def end_plan(self, w: shm.SegmentWriter, status: shm.PlanStatus, end_run: bool) -> None:
         """The plan ended with `status`; end_run=False leaves its run open (a stop ends it after its ramp).

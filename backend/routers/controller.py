@@ -17,8 +17,8 @@ from app.control.layout import Law
 from app.errors import json_safe, one_line, validation_message
 from app.units import unit_of
 from backend.commands import audited
-from backend.control import all_gains
-from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.control import active_preset, all_gains, joint_law
+from backend.deps import ControlDep, JointDep, JointRef, LeaseDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
 from backend.schemas import (
     ERRORS,
@@ -49,21 +49,23 @@ def _presets() -> list[PresetPublic]:
 
 
 @router.get("/controller")
-def controller(_: TokenDep, client: ControlDep) -> ControllerPublic:
-    """The active controller, its gains, every controller's current gains, the presets."""
-    active, every = all_gains(client)
-    mode = client.presets[int(client.state()["controller"])]
+def controller(_: TokenDep, client: ControlDep, joint: JointDep) -> ControllerPublic:
+    """A joint's active controller, its gains, every controller's current gains, the presets."""
+    active, every = all_gains(client, joint.index)
+    mode = client.presets[active_preset(client, joint.index)]
     return ControllerPublic(mode=mode, law=LAW_NAMES[PRESETS[mode].law], gains=active, all_gains=every,
                             presets=_presets())  # fmt: skip
 
 
 @router.put("/controller/mode")
-async def set_mode(body: ModeUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
-    """Switch controller (bumpless); 409 while tripped or during a run."""
-    ack = await audited(services, lease.holder, "mode", body.model_dump(), client,
-                        lambda: client.controller_command(body.mode))  # fmt: skip
-    services.events.publish("mode", mode=body.mode, who=lease.holder)
-    _, every = all_gains(client)
+async def set_mode(
+    body: ModeUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep, joint: JointDep
+) -> AppliedPublic:
+    """Switch a joint's controller (bumpless); 409 while tripped or during a run."""
+    ack = await audited(services, lease.holder, "mode", _on(body.model_dump(), joint), client,
+                        lambda: client.controller_command(body.mode)._replace(joint=joint.index))  # fmt: skip
+    services.events.publish("mode", mode=body.mode, who=lease.holder, **_named(joint))
+    _, every = all_gains(client, joint.index)
     return AppliedPublic(applied=True, mode=body.mode, gains=every.get(body.mode, {}), applied_t_s=ack.t_s,
                          applied_utc=_utc(ack.wall_ns))  # fmt: skip
 
@@ -72,19 +74,32 @@ def _utc(wall_ns: int) -> str:
     return datetime.fromtimestamp(wall_ns / 1e9, UTC).isoformat()
 
 
+def _named(joint: JointRef) -> dict[str, str]:
+    """The joint as an audit record or event names it (nothing for the first: as before rigs)."""
+    return {"joint": joint.name} if joint.index > 0 else {}
+
+
+def _on(request: dict[str, Any], joint: JointRef) -> dict[str, Any]:
+    return {**request, **_named(joint)}
+
+
 @router.put("/controller/gains")
-async def set_gains(body: GainsUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> AppliedPublic:
-    """Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force.
+async def set_gains(
+    body: GainsUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep, joint: JointDep
+) -> AppliedPublic:
+    """Retune a joint's controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force:
+    judged on that joint's model in force.
 
     The loop gets every key of the judged gains, not the request's overrides: what it applies is
     exactly what the gate judged, whatever another request changed meanwhile.
     """
-    request = body.model_dump()
+    request = _on(body.model_dump(), joint)
     full, verdict = await stability_gate(services, client, lease.holder, "gains", request, body.mode, body.gains,
-                                         body.force)  # fmt: skip
+                                         body.force, joint=joint.index)  # fmt: skip
     ack = await audited(services, lease.holder, "gains", request, client,
-                        lambda: client.gains_command(body.mode, full))  # fmt: skip
-    services.events.publish("gains", mode=body.mode, gains=full, who=lease.holder, forced=body.force)
+                        lambda: client.gains_command(body.mode, full)._replace(joint=joint.index))  # fmt: skip
+    services.events.publish("gains", mode=body.mode, gains=full, who=lease.holder, forced=body.force,
+                            **_named(joint))  # fmt: skip
     return AppliedPublic(applied=True, mode=body.mode, gains=full, applied_t_s=ack.t_s, applied_utc=_utc(ack.wall_ns),
                          analysis=verdict)  # fmt: skip
 
@@ -120,22 +135,24 @@ async def analysis(body: AnalysisRequest, _: TokenDep, services: ServicesDep) ->
 
 
 @router.put("/setpoint")
-async def setpoint(body: SetpointUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> Ok:
-    """An angle within the joint limits, or a torque in torque mode."""
+async def setpoint(
+    body: SetpointUpdate, lease: LeaseDep, services: ServicesDep, client: ControlDep, joint: JointDep
+) -> Ok:
+    """A joint's angle within its limits, or a torque in torque mode."""
     if (body.angle_rad is None) == (body.torque_nm is None):
         raise HTTPException(status_code=422, detail="angle_rad or torque_nm: give exactly one")
+    request = _on(body.model_dump(exclude_none=True), joint)
     if body.angle_rad is not None:
-        limit = float(client.seg.info.get("angle_limit_rad", 1.6))
+        limit = client.joint_limit_rad(joint.index) or 1.6
         if abs(body.angle_rad) > limit:
             raise HTTPException(status_code=422, detail=f"angle_rad: must lie within ±{limit:.3f} rad")
         angle = body.angle_rad
-        await audited(services, lease.holder, "setpoint", body.model_dump(exclude_none=True), client,
-                      lambda: client.setpoint_command(angle), "angle_rad")  # fmt: skip
+        await audited(services, lease.holder, "setpoint", request, client,
+                      lambda: client.setpoint_command(angle)._replace(joint=joint.index), "angle_rad")  # fmt: skip
         return Ok(detail=f"reference {angle} rad")
     torque = float(body.torque_nm)  # type: ignore[arg-type]
-    law = int(client.state()["law"])
-    if law != int(Law.TORQUE):
+    if joint_law(client, joint.index) != int(Law.TORQUE):
         raise HTTPException(status_code=409, detail="torque_nm: only in torque mode")
-    await audited(services, lease.holder, "setpoint", body.model_dump(exclude_none=True), client,
-                  lambda: client.torque_command(torque), "torque_nm")  # fmt: skip
+    await audited(services, lease.holder, "setpoint", request, client,
+                  lambda: client.torque_command(torque)._replace(joint=joint.index), "torque_nm")  # fmt: skip
     return Ok(detail=f"torque reference {torque} N·m")

@@ -14,7 +14,7 @@ from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.shm import run_doc
 from backend.commands import audited
-from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
+from backend.deps import ControlDep, JointDep, LeaseDep, ServicesDep, TokenDep
 from backend.plans import prepare_plan, send_plan
 from backend.schemas import ERRORS, ExperimentPublic, Ok
 
@@ -59,15 +59,24 @@ def _current(client: ControlClient) -> ExperimentPublic:
         t_s=t,
         duration_s=duration,
         progress=min(1.0, t / duration) if duration > 0 else 0.0,
+        joint=_joint_name(client, int(info.get("joint", 0))),
     )
 
 
-@router.post("", status_code=status.HTTP_202_ACCEPTED)
-async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, client: ControlDep) -> ExperimentPublic:
-    """Start a plan live with a controller (and gains); 409 while a run is in progress or tripped.
+def _joint_name(client: ControlClient, index: int) -> str:
+    joints = client.seg.joints
+    return joints[index] if 0 <= index < len(joints) else joints[0]
 
-    Gains given here pass the same stability gate as PUT /api/controller/gains: 409 with the
-    analysis when unstable, unless force.
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED)
+async def start(
+    body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, client: ControlDep, joint: JointDep
+) -> ExperimentPublic:
+    """Start a plan live on a joint (`?joint=`; the others hold) with a controller (and gains); 409
+    while a run is in progress or tripped.
+
+    Gains given here pass the same stability gate as PUT /api/controller/gains (on that joint's
+    model in force): 409 with the analysis when unstable, unless force.
     """
     plan = body.plan
     try:
@@ -76,9 +85,9 @@ async def start(body: ExperimentCreate, lease: LeaseDep, services: ServicesDep, 
         raise HTTPException(status_code=422, detail=str(exc)) from None
     if body.gains and not runs_controller(plan):
         raise HTTPException(status_code=422, detail=f"gains: {plan.kind} runs no controller; it takes none")
-    request = body.model_dump(mode="json")
+    request = body.model_dump(mode="json") | ({"joint": joint.name} if joint.index > 0 else {})
     start = await prepare_plan(services, client, lease.holder, "experiment", request, plan, body.controller,
-                               body.gains, body.force)  # fmt: skip
+                               body.gains, body.force, joint=joint.index)  # fmt: skip
     await send_plan(services, client, start)
     return _current(client)
 

@@ -8,7 +8,7 @@ from typing import Literal
 
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
-from backend.deps import WS_CLOSE_UNAUTHORIZED, authorized, close_with
+from backend.deps import WS_CLOSE_INVALID, WS_CLOSE_UNAUTHORIZED, authorized, close_with
 from backend.telemetry import decimate_minmax, encode_binary, encode_json, frame_rows
 
 router = APIRouter(tags=["websockets"])
@@ -20,18 +20,29 @@ async def telemetry(
     rate_hz: float | None = Query(None, gt=0, le=500),
     format: Literal["binary", "json"] = Query("binary"),
     max_samples: int | None = Query(None, ge=2, le=100_000, description="Decimate to at most this many per channel."),
+    joint: str | None = Query(
+        None,
+        max_length=32,
+        description="One joint's channels, by their own names (default: "
+        "every column; a rig's named `<joint>.<channel>`).",
+    ),
 ) -> None:
     """Frames of every sample since the last frame, at rate_hz; a slow client loses old samples."""
     if not authorized(ws):
         await close_with(ws, WS_CLOSE_UNAUTHORIZED, "token: missing or wrong")
         return
-    await ws.accept()
     hub = ws.app.state.hub
     rate = rate_hz or ws.app.state.services.settings.telemetry_hz
     sub = hub.subscribe(max_rows=max(4000, int(4 * 2000 / rate)))
-    await ws.send_json({"type": "hello", "channels": list(hub.channel_names()), "format": format, "rate_hz": rate,
-                        "layout": "docs/telemetry.md"})  # fmt: skip
-    names = hub.channel_names()
+    try:
+        names, columns = hub.joint_columns(joint)
+    except ValueError as exc:
+        hub.unsubscribe(sub)
+        await close_with(ws, WS_CLOSE_INVALID, str(exc))
+        return
+    await ws.accept()
+    await ws.send_json({"type": "hello", "channels": list(names), "format": format, "rate_hz": rate,
+                        "joint": joint, "joints": list(hub.joints), "layout": "docs/telemetry.md"})  # fmt: skip
     t_col = names.index("t_s") if "t_s" in names else None
     per_frame = frame_rows(len(names), format)  # a frame stays under 1 MiB whatever the backlog
     decimate_to = None if max_samples is None else min(max_samples, per_frame)  # "at most": what fits in one
@@ -47,6 +58,7 @@ async def telemetry(
             rows, first, lost = sub.take()
             if rows is None:
                 continue
+            rows = rows[:, columns]
             decimated = decimate_to is not None and rows.shape[0] > decimate_to
             if decimated:
                 rows = decimate_minmax(rows, decimate_to, t_col=t_col or 0)  # type: ignore[arg-type]

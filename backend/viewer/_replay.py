@@ -25,9 +25,9 @@ import websockets.exceptions
 import websockets.sync.client
 from numpy.typing import NDArray
 
-from app.experiments.runfile import RunMeta, read_run
+from app.experiments.runfile import RunMeta, read_joints
 from backend.viewer._geometry import TestbedGeometry
-from backend.viewer._source import Snapshot
+from backend.viewer._source import JointFrame, Snapshot
 
 log = logging.getLogger(__name__)
 
@@ -47,11 +47,14 @@ class RecordedRun:
     load_kg: float  # a load plan's mass, drawn from attach_at_s on (0 for every other plan)
     load_at_s: float
     fault_t_s: float  # run time of the first faulted sample (NaN if none)
+    others: tuple[tuple[str, dict[str, NDArray[np.float64]], TestbedGeometry], ...] = ()
+    """A rig run's other joints: name, channels, geometry (from the rig's description)."""
 
     @classmethod
     def from_file(cls, path: str | Path) -> RecordedRun:
         """The run in the file at `path` (ValueError for one with no samples)."""
-        meta, data = read_run(path)
+        meta, joints = read_joints(path)
+        data = joints.pop(meta.joint or "") if (meta.joint or "") in joints else next(iter(joints.values()))
         t = np.asarray(data["t_s"], dtype=np.float64)
         if t.size == 0:
             raise ValueError(f"run {meta.run_id}: no samples")
@@ -67,7 +70,9 @@ class RecordedRun:
             load_kg=load_kg,
             load_at_s=float(plan.get("attach_at_s", 0.0) or 0.0),
             fault_t_s=float(t[faulted[0]]) if faulted.size else math.nan,
-        )
+            others=tuple((name, {k: np.asarray(v, dtype=np.float64) for k, v in chans.items() if k in VIEW_CHANNELS},
+                          _joint_geometry(meta, name)) for name, chans in joints.items() if name != (meta.joint or "")),
+        )  # fmt: skip
 
     @property
     def duration_s(self) -> float:
@@ -91,10 +96,25 @@ class RecordedRun:
             "load_kg": self.load_kg if t_s >= self.load_at_s else 0.0,
             "reference_rad": sample.get("reference_rad", 0.0),
         }
+        others = tuple(
+            JointFrame(name, {k: float(v[i]) for k, v in chans.items()} | {"t_s": sample["t_s"]},
+                       {**state, "reference_rad": float(chans["reference_rad"][i]) if "reference_rad" in chans else 0.0,
+                        "load_kg": 0.0}, g)
+            for name, chans, g in self.others
+        )  # fmt: skip
         how = "playing" if playing else "paused"
         message = f"replay of {self.meta.run_id}: t = {t_s:.2f} of {self.duration_s:.2f} s ({speed:g}×, {how})"
         return Snapshot("replay", message, sample=sample, state=state, info=info, geometry=self.geometry,
-                        recorded=(self.meta.run_id, self.meta.controller))  # fmt: skip
+                        recorded=(self.meta.run_id, self.meta.controller), name=self.meta.joint or "",
+                        others=others)  # fmt: skip
+
+
+def _joint_geometry(meta: RunMeta, name: str) -> TestbedGeometry:
+    """A rig run's joint as its rig's description has its plant (the paper's joint if it says none)."""
+    for joint in (meta.rig or {}).get("joints", []):
+        if isinstance(joint, dict) and joint.get("name") == name and isinstance(joint.get("plant"), dict):
+            return TestbedGeometry.from_plant_doc(joint["plant"])
+    return TestbedGeometry.from_params()
 
 
 @dataclass(frozen=True)

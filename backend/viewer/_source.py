@@ -23,6 +23,17 @@ Status = Literal["live", "down", "replay"]
 
 
 @dataclass(frozen=True)
+class JointFrame:
+    """A rig's joint after the first, for one frame: its name, newest sample, state (the rig's with
+    its own load and reference) and geometry (from its own plant)."""
+
+    name: str
+    sample: dict[str, float] | None
+    state: dict[str, float] | None
+    geometry: TestbedGeometry
+
+
+@dataclass(frozen=True)
 class Snapshot:
     """What the view shows for one frame.
 
@@ -35,6 +46,8 @@ class Snapshot:
         geometry: the testbed drawn, from the segment's plant document.
         generation: counts the (re)attaches to a control process (1 for the first).
         recorded: a replay's (run_id, controller).
+        name: the first joint's name (a rig's; "" for the one-joint testbed).
+        others: a rig's other joints, in its order.
     """
 
     status: Status
@@ -45,6 +58,8 @@ class Snapshot:
     geometry: TestbedGeometry = field(default_factory=TestbedGeometry.from_params)
     generation: int = 0
     recorded: tuple[str, str] | None = None
+    name: str = ""
+    others: tuple[JointFrame, ...] = ()
 
 
 class SegmentSource:
@@ -62,6 +77,7 @@ class SegmentSource:
         self.reader: shm.SegmentReader | None = None
         self.generation = 0
         self.geometry = TestbedGeometry.from_params()
+        self.joint_geometries: tuple[TestbedGeometry, ...] = ()  # a rig's joints after the first
         self._info: Mapping[str, Any] = {}
         self._next_try_s = 0.0
         self._was_live = False
@@ -76,19 +92,23 @@ class SegmentSource:
         self.reader = reader
         self.generation += 1
         self._info = dict(reader.info)
-        self.geometry = self._plant_geometry(reader)
+        self.geometry, *others = self._plant_geometries(reader)
+        self.joint_geometries = tuple(others)
         log.info("attached to %s (writer pid %d, driver %s)", reader.path, reader.writer_pid, self._info.get("driver"))
         return None
 
     @staticmethod
-    def _plant_geometry(reader: shm.SegmentReader) -> TestbedGeometry:
-        """The drawn testbed from the driver's published parameters (defaults if none)."""
+    def _plant_geometries(reader: shm.SegmentReader) -> list[TestbedGeometry]:
+        """Each joint's drawn testbed from the drivers' published parameters (defaults if none)."""
         try:
             _, text = reader.read_doc(shm.DOC_PLANT)
-            params = json.loads(text).get("params", {}) if text else {}
+            doc = json.loads(text) if text else {}
+            docs = doc.get("joints") or [doc]
+            params = [d.get("params", {}) for d in docs]
         except (shm.SegmentError, ValueError, AttributeError):
-            params = {}
-        return TestbedGeometry.from_plant_doc(params) if params else TestbedGeometry.from_params()
+            params = []
+        params += [{}] * (len(reader.joints) - len(params))
+        return [TestbedGeometry.from_plant_doc(p) if p else TestbedGeometry.from_params() for p in params]
 
     def _detach(self) -> None:
         if self.reader is not None:
@@ -136,7 +156,8 @@ class SegmentSource:
             return self._down(str(exc))
         if row is None:
             return self._down("control process starting (no sample yet)")
-        sample = dict(zip(reader.channels, row.tolist(), strict=True))
+        sample = dict(zip(reader.channels, reader.joint_row(row, 0).tolist(), strict=True))  # the first joint
+        others = self._others(reader, row, state)
         if not self._was_live:
             log.info("control process live on /dev/shm/%s", self.name)
             self._was_live = True
@@ -150,7 +171,20 @@ class SegmentSource:
             info=self._info,
             geometry=self.geometry,
             generation=self.generation,
+            name=reader.joints[0],
+            others=others,
         )
+
+    def _others(self, reader: shm.SegmentReader, row: Any, state: dict[str, float]) -> tuple[JointFrame, ...]:
+        """The rig's joints after the first, from the same ring row and state record."""
+        if len(reader.joints) < 2:
+            return ()
+        joints = reader.read_joint_states()
+        return tuple(
+            JointFrame(name, dict(zip(reader.channels, reader.joint_row(row, j).tolist(), strict=True)),
+                       {**state, "load_kg": joints[j]["load_kg"], "reference_rad": joints[j]["reference_rad"]}, g)
+            for j, (name, g) in enumerate(zip(reader.joints[1:], self.joint_geometries, strict=True), start=1)
+        )  # fmt: skip
 
     def close(self) -> None:
         """Unmap the segment (never removes it)."""

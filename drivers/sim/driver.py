@@ -21,6 +21,13 @@ log = logging.getLogger(__name__)
 NOISE_BLOCK = 2048  # sensor samples of noise drawn at once
 
 
+def noise_rng(seed: int, stream: int = 0) -> np.random.Generator:
+    """A joint's sensor noise in a run with `seed`: stream 0 is default_rng(seed), as a one-joint
+    run has always had; stream k > 0 is default_rng([seed, k]), independent of the others' (a rig's
+    joints: app.rigs.model.Rig.noise_streams). The live simulator and the headless runs draw alike."""
+    return np.random.default_rng(seed if stream == 0 else [seed, stream])
+
+
 class SimHardware:
     """The simulated testbed: two Bridgestone muscles, PCU lags, friction, noisy sensors.
 
@@ -31,13 +38,16 @@ class SimHardware:
     name = "sim"
     simulated = True
 
-    def __init__(self, params: PlantParams | None = None, seed: int = 0, angle_rad: float = 0.0) -> None:
+    def __init__(self, params: PlantParams | None = None, seed: int = 0, angle_rad: float = 0.0,
+                 stream: int = 0) -> None:  # fmt: skip
+        """The plant `params` (the paper's by default), its noise stream `stream` of `seed` (noise_rng)."""
         self.params = params or PlantParams()
         self.seed = seed
+        self.stream = stream
         self._angle0 = angle_rad
         self._pp = self.params.to_array()
         self._x = _plant.new_state(self._pp, angle_rad)
-        self._rng = np.random.default_rng(seed)
+        self._rng = noise_rng(seed, stream)
         self._noise = np.empty(_plant.N_NOISE * NOISE_BLOCK)
         self.noise_k = self._noise.size
         self._load_kg = 0.0
@@ -51,7 +61,7 @@ class SimHardware:
         self._pp = self.params.to_array()
         self._pp[P.J] = self.params.inertia_with_load(self._load_kg)
         self._x = _plant.new_state(self._pp, self._angle0)
-        self._rng = np.random.default_rng(self.seed)
+        self._rng = noise_rng(self.seed, self.stream)
         self.noise_k = self._noise.size
         return Status.OK
 

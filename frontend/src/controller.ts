@@ -2,6 +2,7 @@
 // closed-loop poles and the Hurwitz verdict come from POST /api/analysis (a small pole plot);
 // Apply sends them (unstable gains need an explicit confirmation), Revert drops them.
 import { api, chosen, type ControllerName, errorText, must, type Schemas } from "./api/client";
+import { jointQuery } from "./joint";
 import { coalesce, fmt, h, toast } from "./dom";
 
 type Controller = Schemas["ControllerPublic"];
@@ -102,7 +103,7 @@ export class ControllerPanel {
   readonly refresh = coalesce(() => this.refreshNow());
 
   private async refreshNow(): Promise<void> {
-    this.state = must(await api.GET("/api/controller"));
+    this.state = must(await api.GET("/api/controller", { params: jointQuery() }));
     this.onPresets(this.state.presets);
     if (!Object.keys(this.staged).length && this.mode !== "off" && this.mode in this.state.all_gains)
       this.editing = this.mode;
@@ -313,7 +314,7 @@ export class ControllerPanel {
   }
 
   private async switchTo(mode: ControllerName): Promise<void> {
-    const r = await api.PUT("/api/controller/mode", { body: { mode } });
+    const r = await api.PUT("/api/controller/mode", { params: jointQuery(), body: { mode } });
     if (r.error || !r.data) {
       toast(`switch to ${mode}: ${errorText(r.error)}`, "error");
       return;
@@ -332,7 +333,10 @@ export class ControllerPanel {
       else toast("unstable gains not applied", "error");
       return;
     }
-    const r = await api.PUT("/api/controller/gains", { body: { mode: this.editing, gains: this.staged, force } });
+    const r = await api.PUT("/api/controller/gains", {
+      params: jointQuery(),
+      body: { mode: this.editing, gains: this.staged, force },
+    });
     if (r.response.status === 409 && !force) {
       const detail = r.error?.detail;
       if (typeof detail === "object" && window.confirm(`${detail.message}.\nApply these unstable gains anyway?`)) {

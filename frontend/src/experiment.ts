@@ -10,6 +10,7 @@ import {
   type PlanKind,
   type Schemas,
 } from "./api/client";
+import { jointQuery } from "./joint";
 import { fieldDefault, loadFacts, type PlanField, planFields } from "./api/facts";
 import { offeredFor } from "./controller";
 import { fmt, h, toast } from "./dom";
@@ -175,7 +176,7 @@ export class ExperimentPanel {
 
   private async start(): Promise<void> {
     const body = { plan: this.plan(), controller: chosen(this.controller, this.controllers) };
-    const r = await api.POST("/api/experiments", { body });
+    const r = await api.POST("/api/experiments", { params: jointQuery(), body });
     if (r.error || !r.data) {
       toast(`experiment: ${errorText(r.error)}`, "error");
       return;

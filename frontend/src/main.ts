@@ -13,6 +13,7 @@ import { ReplayPanel } from "./replay";
 import { RunsPanel } from "./runs";
 import { SetpointPanel } from "./setpoint";
 import { StudiesPanel } from "./studies";
+import { currentJoint, jointLimit, jointQuery, jointState, noteJoints, showJoints } from "./joint";
 import { installEstop, LeaseBox, showHealth, showTrip } from "./status";
 import { SampleStore } from "./store";
 import { DEG } from "./units";
@@ -83,15 +84,34 @@ replay.onStart = () => showTab("view3d");
 // Telemetry.
 const conn = byId("conn");
 const readout = byId("readout");
-connectTelemetry({
-  rateHz: RATE_HZ,
-  maxSamples: PER_FRAME,
-  onFrame: (frame, channels) => store.push(channels, frame.data, frame.lost),
-  onState: (state) => {
-    conn.dataset.state = state;
-    conn.textContent = state === "live" ? "live" : state === "connecting" ? "connecting…" : "reconnecting…";
-  },
-});
+const telemetry = () =>
+  connectTelemetry({
+    rateHz: RATE_HZ,
+    maxSamples: PER_FRAME,
+    joint: currentJoint,
+    onJoints: (joints) => {
+      if (noteJoints(joints)) jointChanged(); // a rig of several: stream one joint's, the first by default
+    },
+    onFrame: (frame, channels) => store.push(channels, frame.data, frame.lost),
+    onState: (state) => {
+      conn.dataset.state = state;
+      conn.textContent = state === "live" ? "live" : state === "connecting" ? "connecting…" : "reconnecting…";
+    },
+  });
+let stopTelemetry = telemetry();
+
+/** Another joint picked: its samples, controller and state from now on (the plots start afresh). */
+function jointChanged(): void {
+  stopTelemetry();
+  store.clear();
+  stopTelemetry = telemetry();
+  lastMode = "";
+  lastStateT = -Infinity;
+  const limit = jointLimit();
+  if (limit) setpoint.setLimit(limit);
+  void controller.refresh();
+  void fetchState();
+}
 window.setInterval(() => {
   const l = store.latest;
   readout.textContent = `φ ${fmt((l.angle_rad ?? NaN) * DEG, 2, "°")} · ref ${fmt((l.reference_rad ?? NaN) * DEG, 2, "°")} · Δp ${fmt(l.dp_cmd_kgcm2, 3, "kg/cm²")} · τ ${fmt(l.torque_est_nm, 2, "N·m")}`;
@@ -105,22 +125,25 @@ function showState(st: Answer<Schemas["StatePublic"]>): void {
   if (st.t_s < lastStateT) return;
   lastStateT = st.t_s;
   showTrip(st.trip);
-  controller.showEstimate(st.estimate);
-  setpoint.setTorqueMode(st.law === "torque");
-  setpoint.follow(st.reference_rad);
-  if (st.mode !== lastMode) {
-    lastMode = st.mode;
+  // The sample's fields are its joint's; the addressed joint's controller and reference from the rig's list.
+  const joint = jointState(st) ?? st;
+  if (st.joint === (currentJoint() ?? st.joints[0]?.name ?? st.joint)) controller.showEstimate(st.estimate);
+  setpoint.setTorqueMode(joint.law === "torque");
+  setpoint.follow(joint.reference_rad);
+  if (joint.mode !== lastMode) {
+    lastMode = joint.mode;
     void controller.refresh();
   }
 }
 
 function showServerHealth(hl: Answer<Schemas["HealthPublic"]> | null): void {
   showHealth(hl);
-  if (hl?.angle_limit_rad) setpoint.setLimit(hl.angle_limit_rad);
+  const limit = jointLimit() ?? hl?.angle_limit_rad; // the addressed joint's (a rig's joints have their own)
+  if (limit) setpoint.setLimit(limit);
 }
 
 async function fetchState(): Promise<void> {
-  const r = await api.GET("/api/state");
+  const r = await api.GET("/api/state", { params: jointQuery() });
   if (r.data) showState(r.data);
   else if (r.response.status === 401) showTokenNeeded();
 }
@@ -136,7 +159,7 @@ async function fetchHealth(): Promise<void> {
 
 /** Everything the events keep current, read once (on open: events sent while away are gone). */
 async function snapshot(): Promise<void> {
-  await Promise.all([fetchHealth(), lease.refresh(), experiment.poll(), replay.refresh()]);
+  await Promise.all([fetchHealth(), lease.refresh(), experiment.poll(), replay.refresh(), showJoints(jointChanged)]);
   try {
     await controller.refresh();
     lastMode = "";

@@ -1,6 +1,7 @@
 // Set-point: a slider and a number, in degrees and radians, clamped to the joint's limits;
 // in torque mode, a torque reference instead.
 import { api, errorText } from "./api/client";
+import { jointQuery } from "./joint";
 import { fmt, h, toast } from "./dom";
 import { DEG } from "./units";
 
@@ -90,12 +91,12 @@ export class SetpointPanel {
     const clamped = Math.max(-this.limitRad, Math.min(this.limitRad, rad));
     if (clamped !== rad) toast(`set-point clamped to the joint limit ±${fmt(this.limitRad * DEG, 1, "°")}`);
     this.show(clamped);
-    const r = await api.PUT("/api/setpoint", { body: { angle_rad: clamped } });
+    const r = await api.PUT("/api/setpoint", { params: jointQuery(), body: { angle_rad: clamped } });
     if (r.error) toast(`set-point: ${errorText(r.error)}`, "error");
   }
 
   private async sendTorque(): Promise<void> {
-    const r = await api.PUT("/api/setpoint", { body: { torque_nm: Number(this.torque.value) } });
+    const r = await api.PUT("/api/setpoint", { params: jointQuery(), body: { torque_nm: Number(this.torque.value) } });
     if (r.error) toast(`torque reference: ${errorText(r.error)}`, "error");
   }
 }

@@ -197,7 +197,7 @@ def test_torque_gains_pass_the_stability_gate(api: TestClient) -> None:
 
 def _judged_on(monkeypatch: pytest.MonkeyPatch, snapshot: dict) -> None:
     """Make the gate read `snapshot` as the loop's gains: a request judged just before another landed."""
-    monkeypatch.setattr(backend.gate, "all_gains", lambda client: (snapshot["gains"], snapshot["all_gains"]))
+    monkeypatch.setattr(backend.gate, "all_gains", lambda client, joint=0: (snapshot["gains"], snapshot["all_gains"]))
 
 
 def test_the_loop_applies_exactly_the_gains_the_gate_judged(api: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:

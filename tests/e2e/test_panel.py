@@ -13,8 +13,6 @@ import os
 import re
 import shutil
 import signal
-import subprocess
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,7 +25,7 @@ from playwright.sync_api import ConsoleMessage, Page, expect, sync_playwright
 from app.ident.profiles import new_profile, save_profile
 from app.rt import shm
 from drivers.params import JointParams
-from tests.system.procs import SOFTARM, free_port, stop, wait_for
+from tests.system.procs import free_port, start_stack, stop, wait_for
 
 pytestmark = [pytest.mark.system, pytest.mark.browser]
 
@@ -45,29 +43,21 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     if not (ROOT / "frontend" / "dist" / "index.html").exists():
         pytest.fail("frontend/dist missing: `make test` builds the panel (npm ci, npm run build)")
     data = tmp_path_factory.mktemp("panel-data")
-    name = f"softarm-e2e-{uuid.uuid4().hex[:8]}"
-    port, viser = free_port(), free_port()
-    env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_VISER_PORT": str(viser), "SOFTARM_TOKEN": TOKEN}
     PROFILES["near"] = _save_profile(data, "bench-a", A=-24000.0, B=180.0, C=0.003, D=0.15, J=0.009, T_C=0.2, K_C=0.98)
     PROFILES["slow"] = _save_profile(data, "bench-slow", A=-23450.0, B=174.2, D=0.14, J=0.0085, T_C=3.0, K_C=1.0)
     PROFILES["fitted"] = _fitted_profile(data)
-    log = (data / "run.log").open("wb")
-    proc = subprocess.Popen([SOFTARM, "run", "--no-rt", "--name", name, "--data-dir", str(data)],
-                            stdout=log, stderr=subprocess.STDOUT, env=env)  # fmt: skip
-    url = f"http://127.0.0.1:{port}"
 
-    def up() -> bool:
+    def viewer_up(url: str) -> bool:
         try:
-            h = httpx.get(f"{url}/api/health", headers={"Authorization": f"Bearer {TOKEN}"}).json()
-            return h["status"] == "ok" and httpx.get(f"{url}/viewer/", cookies={"softarm_token": TOKEN}).is_success
+            return httpx.get(f"{url}/viewer/", cookies={"softarm_token": TOKEN}).is_success
         except httpx.HTTPError:
             return False
 
-    wait_for(up, timeout_s=90.0)
+    proc, url, name = start_stack("run", data, TOKEN, ports={"SOFTARM_VISER_PORT": free_port()}, ready=viewer_up,
+                                  log=data / "run.log")  # fmt: skip
     os.environ["SOFTARM_E2E_DATA"] = str(data)  # for the reconnect test (kills the API server)
     yield url
     stop(proc, timeout_s=30.0)
-    log.close()
     shm.segment_path(name).unlink(missing_ok=True)
 
 
@@ -152,6 +142,7 @@ def test_the_page_loads_and_the_plots_move(page: Page) -> None:
     expect(page.locator("[data-plot='estimate']")).to_be_hidden()  # only under the adaptive law
     expect(page.locator("#health")).to_contain_text("Hz")
     expect(page.locator("#trip")).to_be_hidden()
+    expect(page.locator("#joint-box")).to_be_hidden()  # one joint: no joint selector, the panel as before
     expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)  # the 3D view
     # Time exact on the wire: every sample's time a whole number of 0.5 ms periods (float32 times
     # were off by up to a µs, 0.2 % of a period, seconds after start-up, and repeated after 2 h).

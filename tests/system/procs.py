@@ -12,6 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+import httpx
+
 from app.rt import shm
 from drivers.process import terminate
 from drivers.testbed.process import EmulatorProcess
@@ -174,6 +176,46 @@ def start_serve(name: str, data_dir: Path, port: int, *extra: str, rt: bool = Fa
         proc.kill()
         raise
     return proc
+
+
+def start_stack(
+    command: str,
+    data_dir: Path,
+    token: str,
+    *extra: str,
+    ports: dict[str, int] | None = None,
+    ready: Callable[[str], bool] | None = None,
+    log: Path | None = None,
+) -> tuple[subprocess.Popen[bytes], str, str]:
+    """`softarm run|serve` (`command`, with `extra`) on a segment and an API port of its own (and the
+    SOFTARM_* `ports` given), returned as (process, its URL, its segment) once /api/health says ok
+    with `token` and `ready(url)` holds; its output to `log` (else nowhere)."""
+    name = f"softarm-stack-{uuid.uuid4().hex[:8]}"
+    port = free_port()
+    env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": token,
+           **{k: str(v) for k, v in (ports or {}).items()}}  # fmt: skip
+    out = log.open("wb") if log is not None else subprocess.DEVNULL
+    try:
+        proc = subprocess.Popen([SOFTARM, command, "--no-rt", "--name", name, "--data-dir", str(data_dir), *extra],
+                                stdout=out, stderr=subprocess.STDOUT, env=env)  # fmt: skip
+    finally:
+        if log is not None:
+            out.close()  # type: ignore[union-attr]
+    url = f"http://127.0.0.1:{port}"
+
+    def up() -> bool:
+        try:
+            health = httpx.get(f"{url}/api/health", headers={"Authorization": f"Bearer {token}"}).json()
+        except httpx.HTTPError:
+            return False
+        return health.get("status") == "ok" and (ready is None or ready(url))
+
+    try:
+        wait_for(up, timeout_s=90.0)
+    except AssertionError:
+        proc.kill()
+        raise
+    return proc, url, name
 
 
 def softarm(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:

@@ -179,32 +179,44 @@ def test_a_device_that_does_not_answer_is_one_line_exit_2_and_leaves_nothing() -
         assert not shm.segment_path(name).exists()
 
 
-def test_the_control_process_runs_the_rigs_joint(tmp_path) -> None:
-    """--rig testbed-pair --joint second: the simulator runs that joint (its J in the samples) and
-    the controller's model in force is that joint's; a lab's rig file works the same, and the loop
-    holds its joint's tighter angle limit (less the margin)."""
+def test_the_control_process_runs_every_joint_of_its_rig(tmp_path) -> None:
+    """--rig testbed-pair: the simulator runs both joints (each its J in its samples), each joint's
+    controller on its own model, a command addresses the second; a lab's rig file works the same,
+    and the loop holds its joint's tighter angle limit (less the margin). --joint is refused."""
     from app.rigs.store import load_rig
 
-    second = load_rig("testbed-pair", None).joint("second")
+    pair = load_rig("testbed-pair", None)
     lab = tmp_path / "lab.yaml"
     lab.write_text("name: lab\njoints: [{name: wrist, plant: {J: 0.012}, model: {J: 0.013}, angle_limit_rad: 0.5}]\n")
-    for extra, plant_j, model_j in ((("--rig", "testbed-pair", "--joint", "second"), 0.02, 0.02),
-                                    (("--rig", str(lab)), 0.012, 0.013)):  # fmt: skip
+    out = subprocess.run([SOFTARM, "control", "--rig", "testbed-pair", "--joint", "second", "--name", "x"],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.returncode == 2 and out.stderr.startswith("softarm: error: --joint: the control process runs every")
+    for extra in (("--rig", "testbed-pair"), ("--rig", str(lab))):
         name = f"softarm-test-{uuid.uuid4().hex[:8]}"
         proc = start_control(name, *extra)
         client = ControlClient(name)
         try:
+            if extra[1] == "testbed-pair":
+                assert client.seg.joints == ("first", "second")
+                for j, joint in enumerate(pair.joints):
+                    model, _ = client.model_in_force(j)
+                    assert model == joint.controller_model()
+                    assert client.latest(j)["inertia_kgm2"] == pytest.approx(joint.plant.J)  # type: ignore[index]
+                    assert client.joint_states()[j]["angle_limit_rad"] == pytest.approx(
+                        joint.plant.angle_limit_rad - 0.05
+                    )
+                second = client.on_joint(client.setpoint_command(1.62), "second")  # beyond the first's limit
+                assert client.wait(client.send(*client.controller_command("pid")._replace(joint=1)), 2.0).applied
+                assert client.wait(client.send(*second), 2.0).applied
+                assert client.joint_states()[1]["reference_rad"] == pytest.approx(1.62)
+                assert client.joint_states()[0]["reference_rad"] == 0.0
+                continue
             model, _ = client.model_in_force()
-            assert model_j == model.J and (plant_j != 0.02 or model == second.controller_model())
-            assert client.latest()["inertia_kgm2"] == pytest.approx(plant_j)  # type: ignore[index]
-            limit = client.seg.info["angle_limit_rad"]
-            if plant_j == 0.012:  # the lab's joint: 0.5 rad less the 0.05 margin, however far its muscles go
-                assert limit == pytest.approx(0.45)
-                assert client.set_controller("pi-mbpi").applied
-                ack = client.wait(client.send(*client.setpoint_command(0.48)), 2.0)
-                assert not ack.applied and "outside the joint limits" in ack.reason
-            else:
-                assert limit == pytest.approx(second.plant.angle_limit_rad - 0.05)
+            assert model.J == 0.013 and client.latest()["inertia_kgm2"] == pytest.approx(0.012)  # type: ignore[index]
+            assert client.seg.info["angle_limit_rad"] == pytest.approx(0.45)  # 0.5 less the margin
+            assert client.set_controller("pi-mbpi").applied
+            ack = client.wait(client.send(*client.setpoint_command(0.48)), 2.0)
+            assert not ack.applied and "outside the joint limits" in ack.reason
         finally:
             client.close()
             stop(proc)

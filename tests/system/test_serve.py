@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import websockets
 
 from app.rt import shm
 from backend.telemetry import FRAME_MAX_BYTES, decode_binary
-from tests.system.procs import SOFTARM, free_port, stop, wait_for
+from tests.system.procs import start_stack, stop, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -29,23 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _start(data_dir: Path) -> tuple[subprocess.Popen[bytes], str, str]:
-    name = f"softarm-serve-{uuid.uuid4().hex[:8]}"
-    port = free_port()
-    env = {**os.environ, "SOFTARM_PORT": str(port), "SOFTARM_TOKEN": TOKEN}
-    proc = subprocess.Popen(
-        [SOFTARM, "serve", "--headless", "--speed", "max", "--no-rt", "--name", name, "--data-dir", str(data_dir)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-    )  # fmt: skip
-    url = f"http://127.0.0.1:{port}"
-
-    def up() -> bool:
-        try:
-            return httpx.get(f"{url}/api/health", headers={"Authorization": f"Bearer {TOKEN}"}).json()["status"] == "ok"
-        except httpx.HTTPError:
-            return False
-
-    wait_for(up, timeout_s=60.0)
-    return proc, url, name
+    return start_stack("serve", data_dir, TOKEN, "--headless", "--speed", "max")
 
 
 def _stop(proc: subprocess.Popen[bytes], name: str) -> None:

@@ -18,10 +18,11 @@ import numpy.typing as npt
 from app.channels import CHANNELS, N_CHANNELS
 
 MAGIC = b"SOFTARM\x00"
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 """2: the gains vector grew to 16 (the relay plan's d and ε); 3: runs carry their gains; 4: gains
 vectors of 32 words (the adaptive law's estimator settings); 5: the samples carry the adaptive
-law's estimate (two channels)."""
+law's estimate (two channels); 7: a rig's joints (the ring's row holds each joint's channels, the
+state record each joint's fields, the gains section each joint's presets; the runs their joint)."""
 CAPACITY = 1 << 15  # 32768 samples: 16.4 s at 2 kHz
 BUSY = -1.0
 
@@ -83,9 +84,33 @@ STATE_FIELDS: tuple[str, ...] = (
     "plan_run",  # the runs-table number of the running (or last) plan, 0 before the first
     "adapt_updates",  # the adaptive PI-MBPI's estimator updates (NaN under any other law; the
     # estimate itself is in every sample: channels adapt_A_ratio, adapt_friction_nm)
+    "plan_joint",  # the joint the running (or last) plan targets: its index in the rig
+    "trip_joint",  # the joint whose fault latched the trip (−1: none); every joint is then tripped
 )
 ST: dict[str, int] = {n: i for i, n in enumerate(STATE_FIELDS)}
-N_STATE = 64  # room to grow
+N_STATE = 64  # room to grow: the rig's fields; each joint's follow (JOINT_STATE_FIELDS)
+
+JOINT_STATE_FIELDS: tuple[str, ...] = (
+    "law",
+    "controller",
+    "fault",
+    "fault_t_s",
+    "reference_rad",
+    "torque_ref_nm",
+    "adapt_updates",
+    "load_kg",
+    "dp_max_kgcm2",
+    "angle_limit_rad",
+)
+"""Each joint's fields in the state record: joint j's at N_STATE + j·N_JOINT_STATE (the rig's fields
+above are joint 0's where they name one: a one-joint reader reads as before)."""
+JST: dict[str, int] = {n: i for i, n in enumerate(JOINT_STATE_FIELDS)}
+N_JOINT_STATE = 16  # room to grow
+
+
+def joint_state_at(joint: int, field: str) -> int:
+    """Where joint `joint`'s `field` sits in the state record."""
+    return N_STATE + joint * N_JOINT_STATE + JST[field]
 
 
 @enum.unique
@@ -158,11 +183,12 @@ class MailWord(enum.IntEnum):
     SEQ = 0  # command number (1-based); written last
     KIND = 1  # an app.rt.commands.Cmd
     ARG0 = 2  # first scalar argument (up to N_MAILBOX_SCALARS of them)
+    JOINT = 9  # the joint the command addresses: its index in the rig (NaN: the first)
     PAYLOAD = 10  # start of the vector payload
 
 
 MAILBOX_SLOTS = 64
-N_MAILBOX_SCALARS = MailWord.PAYLOAD - MailWord.ARG0
+N_MAILBOX_SCALARS = MailWord.JOINT - MailWord.ARG0
 MAILBOX_WORDS = 512
 MAILBOX_TEXT_BYTES = 4096  # JSON: a run's metadata, per slot
 
@@ -196,8 +222,10 @@ DOC_TRIP = 2  # the latched trip in words (app/rt/trips.py): its fault, time and
 N_DOCS = 3
 DOC_BYTES = 8192
 
-# Every preset's current gains (the loop keeps one vector per preset), and the active vector.
+# Every preset's current gains (the loop keeps one vector per preset per joint), and the active
+# vector: row 0 the seqlock word, then per joint a block of GAIN_BLOCK rows (active, then presets).
 MAX_PRESETS = 16
+GAIN_BLOCK = MAX_PRESETS + 1
 N_GAIN_WORDS = 32  # ≥ N_GAINS; a longer gains vector changes the binary layout (a new SCHEMA_VERSION)
 
 # The runs table: the last N_RUNS runs (plans and free recordings) with their ring span, so a
@@ -216,6 +244,7 @@ class RunWord(enum.IntEnum):
     STATUS = 4  # a RunStatus
     DOC_LEN = 5  # bytes of the run's metadata JSON in runs_docs
     CONTROLLER = 6  # the preset the loop ran it with (an index into the layout's presets)
+    JOINT = 7  # the joint its plan targets (an index into the layout's joints; 0 for a free recording)
 
 
 RUN_WORDS = 8  # room to grow
@@ -257,7 +286,19 @@ class Dim(enum.Enum):
     """A section dimension that is a property of the segment (its layout JSON says which)."""
 
     CAPACITY = "capacity"  # ring slots
-    CHANNELS = "channels"  # sample channels
+    COLUMNS = "columns"  # a ring row's words: every joint's channels, joint after joint
+    STATE = "state"  # the state record's words: the rig's, then each joint's
+    GAIN_ROWS = "gain_rows"  # the seqlock row, then each joint's block of gains
+
+
+def dims(capacity: int, n_joints: int) -> dict[Dim, int]:
+    """Every dimension's size in a segment of this ring and rig."""
+    return {
+        Dim.CAPACITY: capacity,
+        Dim.COLUMNS: n_joints * N_CHANNELS,
+        Dim.STATE: N_STATE + n_joints * N_JOINT_STATE,
+        Dim.GAIN_ROWS: 1 + n_joints * GAIN_BLOCK,
+    }
 
 
 _D = TypeVar("_D", bound=np.generic)
@@ -299,16 +340,15 @@ class Section(Generic[_D]):
         """The section's name in the JSON header (kept as existing readers know it)."""
         return self._key or self.name
 
-    def resolve(self, capacity: int, n_channels: int) -> tuple[int, ...]:
-        dims = {Dim.CAPACITY: capacity, Dim.CHANNELS: n_channels}
-        return tuple(dims[d] if isinstance(d, Dim) else d for d in self.shape)
+    def resolve(self, sizes: dict[Dim, int]) -> tuple[int, ...]:
+        return tuple(sizes[d] if isinstance(d, Dim) else d for d in self.shape)
 
-    def nbytes(self, capacity: int, n_channels: int) -> int:
-        return int(np.prod(self.resolve(capacity, n_channels))) * self.dtype.itemsize
+    def nbytes(self, sizes: dict[Dim, int]) -> int:
+        return int(np.prod(self.resolve(sizes))) * self.dtype.itemsize
 
-    def describe(self, offset: int, capacity: int, n_channels: int) -> dict[str, Any]:
+    def describe(self, offset: int, sizes: dict[Dim, int]) -> dict[str, Any]:
         """The section's entry in the JSON header."""
-        shape = self.resolve(capacity, n_channels)
+        shape = self.resolve(sizes)
         d: dict[str, Any] = {"offset": offset, "dtype": self.dtype.str, "shape": list(shape)}
         if len(shape) == 1:
             d["length"] = shape[0]
@@ -338,10 +378,10 @@ class Sections:
     """
 
     header = Section(np.int64, (N_HEADER_WORDS,), fields=HeaderWord, offset=0)
-    state = Section(np.float64, (N_STATE,), fields=STATE_FIELDS)
+    state = Section(np.float64, (Dim.STATE,), fields=STATE_FIELDS, note="then each joint's JOINT_STATE_FIELDS")
     stats = Section(np.float64, (N_STATS,), fields=STATS_FIELDS)
     ring_seq = Section(np.float64, (Dim.CAPACITY,))
-    ring = Section(np.float64, (Dim.CAPACITY, Dim.CHANNELS), key="ring_data")
+    ring = Section(np.float64, (Dim.CAPACITY, Dim.COLUMNS), key="ring_data")
     mailbox = Section(np.float64, (MAILBOX_SLOTS, MAILBOX_WORDS), fields=MailWord)
     mailbox_text = Section(np.uint8, (MAILBOX_SLOTS, MAILBOX_TEXT_BYTES))
     acks = Section(np.float64, (MAILBOX_SLOTS, ACK_WORDS), fields=AckWord)
@@ -351,11 +391,11 @@ class Sections:
     runs_docs = Section(np.uint8, (N_RUNS, DOC_BYTES))
     gains = Section(
         np.float64,
-        (MAX_PRESETS + 2, N_GAIN_WORDS),
-        note="row 0: seqlock word; row 1: the active gains; row 2 + i: preset i's gains",
+        (Dim.GAIN_ROWS, N_GAIN_WORDS),
+        note="row 0: seqlock word; joint j's block from row 1 + j·17: its active gains, then preset i's",
     )
     runs_gains = Section(
-        np.float64, (N_RUNS, N_GAIN_WORDS), note="per runs-table row: the gains vector the loop ran the run with"
+        np.float64, (N_RUNS, N_GAIN_WORDS), note="per runs-table row: the gains vector its joint ran the run with"
     )
 
     @classmethod
@@ -379,28 +419,39 @@ class Layout:
     size: int
     capacity: int = CAPACITY
     channels: tuple[str, ...] = CHANNELS
+    joints: tuple[str, ...] = ("",)
+    """The rig's joints in order (one unnamed joint: the testbed of old)."""
 
     @classmethod
-    def build(cls, capacity: int = CAPACITY) -> Layout:
+    def build(cls, capacity: int = CAPACITY, joints: tuple[str, ...] = ("",)) -> Layout:
         """Every placed section after the header, 64-byte aligned, in declaration order."""
+        sizes = dims(capacity, len(joints))
         off = HEADER_BYTES
         offsets: dict[str, int] = {}
         for sec in Sections.sections():
             if sec.offset is not None:
                 continue
             offsets[sec.name] = off
-            off = _align(off + sec.nbytes(capacity, N_CHANNELS))
-        return cls(offsets, _align(off, 4096), capacity)
+            off = _align(off + sec.nbytes(sizes))
+        return cls(offsets, _align(off, 4096), capacity, CHANNELS, joints)
+
+    @property
+    def sizes(self) -> dict[Dim, int]:
+        return dims(self.capacity, len(self.joints))
 
     def offset(self, sec: Section[Any]) -> int:
         return sec.offset if sec.offset is not None else self.offsets[sec.name]
 
     def to_json(self, extra: dict[str, Any]) -> bytes:
-        n_ch = len(self.channels)
+        sizes = self.sizes
         d = {
             "schema_version": SCHEMA_VERSION,
-            "sections": {s.key: s.describe(self.offset(s), self.capacity, n_ch) for s in Sections.sections()},
+            "sections": {s.key: s.describe(self.offset(s), sizes) for s in Sections.sections()},
             "channels": list(self.channels),
+            "joints": list(self.joints),
+            "joint_state_fields": list(JOINT_STATE_FIELDS),
+            "joint_state": {"offset": N_STATE, "words": N_JOINT_STATE},
+            "gain_block": GAIN_BLOCK,
             "size": self.size,
             "codes": {name: {str(int(m)): m.name.lower() for m in codes} for name, codes in CODES.items()},
             **extra,
@@ -414,6 +465,11 @@ class Layout:
         s = d["sections"]
         capacity = int(s["ring_seq"]["length"])
         channels = tuple(d["channels"])
+        joints = tuple(d["joints"])
+        if channels != CHANNELS or not joints:
+            raise SegmentError(f"channels: {len(channels)} per joint and {len(joints)} joints, this code reads "
+                               f"{N_CHANNELS} per joint for one joint or more")  # fmt: skip
+        sizes = dims(capacity, len(joints))
         offsets: dict[str, int] = {}
         for sec in Sections.sections():
             if sec.offset is not None:
@@ -421,11 +477,19 @@ class Layout:
             entry = s.get(sec.key)
             if entry is None:
                 raise SegmentError(f"section {sec.key}: missing from the segment's layout")
-            expected = list(sec.resolve(capacity, len(channels)))
+            expected = list(sec.resolve(sizes))
             if "shape" in entry and list(entry["shape"]) != expected:
                 raise SegmentError(f"section {sec.key}: shape {entry['shape']}, this code reads {expected}")
             offsets[sec.name] = int(entry["offset"])
-        return cls(offsets, int(d["size"]), capacity, channels), d
+        return cls(offsets, int(d["size"]), capacity, channels, joints), d
+
+
+def ring_columns(joints: tuple[str, ...]) -> tuple[str, ...]:
+    """A ring row's names: one joint's channels as they are, a rig's each under its joint
+    (`<joint>.<channel>`: a joint's name has no dot)."""
+    if len(joints) == 1:
+        return CHANNELS
+    return tuple(f"{j}.{c}" for j in joints for c in CHANNELS)
 
 
 class SegmentError(RuntimeError):

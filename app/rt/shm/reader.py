@@ -16,7 +16,11 @@ import numpy.typing as npt
 from app.rt.naming import DEFAULT_NAME, segment_path
 from app.rt.shm.layout import (
     DOC_MODEL,
+    GAIN_BLOCK,
+    JOINT_STATE_FIELDS,
+    N_JOINT_STATE,
     N_RUNS,
+    N_STATE,
     RUN_STATUSES,
     STATE_FIELDS,
     STATS_FIELDS,
@@ -25,6 +29,7 @@ from app.rt.shm.layout import (
     RunStatus,
     RunWord,
     SegmentError,
+    ring_columns,
 )
 from app.rt.shm.segment import Segment, seqlock_read
 
@@ -41,7 +46,9 @@ class SegmentReader(Segment):
         if not path.exists():
             raise SegmentError(f"{path}: no control process is publishing (segment missing)")
         super().__init__(path, writable=writable)
-        self.channels = self.layout.channels
+        self.channels = self.layout.channels  # one joint's sample
+        self.joints = self.layout.joints  # the rig's joints: a ring row is each one's channels in turn
+        self.columns = ring_columns(self.joints)
         self.capacity = self.layout.capacity
         self.boot_ns = int(self.header[HeaderWord.BOOT_NS])
         self.next_index = int(self.header[HeaderWord.HEAD])
@@ -78,18 +85,41 @@ class SegmentReader(Segment):
     # -- records ---------------------------------------------------------------------------
 
     def read_state(self) -> dict[str, float]:
+        """The rig's state fields (those naming a joint's are joint 0's)."""
         rec = seqlock_read(self.state[:1], self.state.copy, "state")
         return {name: float(rec[i]) for i, name in enumerate(STATE_FIELDS)}
+
+    def read_joint_states(self) -> list[dict[str, float]]:
+        """Each joint's state fields (JOINT_STATE_FIELDS), in the rig's order, from one consistent copy."""
+        rec = seqlock_read(self.state[:1], self.state.copy, "state")
+        return [{name: float(rec[N_STATE + j * N_JOINT_STATE + i]) for i, name in enumerate(JOINT_STATE_FIELDS)}
+                for j in range(len(self.joints))]  # fmt: skip
+
+    def joint_index(self, name: str | None) -> int:
+        """A joint's index by its name (None: the first); SegmentError naming the rig's joints."""
+        if name is None:
+            return 0
+        if name in self.joints:
+            return self.joints.index(name)
+        raise SegmentError(f"joint: no joint {name!r} here; the rig's joints: {', '.join(self.joints)}")
+
+    def joint_row(self, row: npt.NDArray[np.float64], joint: int = 0) -> npt.NDArray[np.float64]:
+        """One joint's channels of a ring row (or of rows: the last axis)."""
+        n = len(self.channels)
+        return row[..., joint * n : (joint + 1) * n]
 
     def read_stats(self) -> dict[str, float]:
         rec = seqlock_read(self.stats[:1], self.stats.copy, "stats")
         return {name: float(rec[i]) for i, name in enumerate(STATS_FIELDS)}
 
-    def model_doc(self) -> dict[str, Any]:
-        """The controller-side model in force and its calibration ({"model", "calibration"}); a
-        segment whose loop has not published it yet gives the header's model, no calibration."""
+    def model_doc(self, joint: int = 0) -> dict[str, Any]:
+        """A joint's controller-side model in force and its calibration ({"model", "calibration"});
+        a segment whose loop has not published it yet gives the header's model, no calibration."""
         _, text = self.read_doc(DOC_MODEL)
         doc = json.loads(text) if text else {}
+        joints = doc.get("joints")
+        if joint > 0 and isinstance(joints, list) and joint < len(joints):
+            doc = joints[joint]
         return {"model": doc.get("model", self.info.get("model", {})), "calibration": doc.get("calibration")}
 
     def read_doc(self, doc: int) -> tuple[int, str]:
@@ -98,9 +128,11 @@ class SegmentReader(Segment):
         seq, raw = seqlock_read(head[:1], lambda: (int(head[0]), bytes(self.docs[doc, : int(head[1])])), "document")
         return seq // 2, raw.decode("utf-8", "replace")
 
-    def read_gains(self) -> npt.NDArray[np.float64]:
-        """A consistent copy of the gains section (row 1 active, row 2 + i preset i)."""
-        return seqlock_read(self.gains[0, :1], self.gains.copy, "gains")
+    def read_gains(self, joint: int = 0) -> npt.NDArray[np.float64]:
+        """A consistent copy of a joint's gains (row 1 active, row 2 + i preset i; row 0 the seqlock's)."""
+        g = seqlock_read(self.gains[0, :1], self.gains.copy, "gains")
+        at = 1 + joint * GAIN_BLOCK
+        return np.concatenate([g[:1], g[at : at + GAIN_BLOCK]])
 
     def read_run(self, seq: int) -> dict[str, Any] | None:
         """Run number `seq` (1-based) from the runs table, or None if it is not (or no longer) there.
@@ -123,6 +155,7 @@ class SegmentReader(Segment):
             "status": RunStatus(status).name.lower() if status in RUN_STATUSES else "running",
             "doc": bytes(self.runs_docs[slot, :n]).decode("utf-8", "replace"),
             "controller": int(row[RunWord.CONTROLLER]),
+            "joint": int(row[RunWord.JOINT]),
             "gains": self.runs_gains[slot].copy(),
         }
         return info if int(row[RunWord.SEQ]) == seq else None
@@ -165,7 +198,7 @@ class SegmentReader(Segment):
         if h <= start:
             self.next_index = max(self.next_index, h)
             self.lost += lost
-            return np.empty((0, len(self.channels))), np.empty(0, dtype=np.int64), lost
+            return np.empty((0, len(self.columns))), np.empty(0, dtype=np.int64), lost
         idx = np.arange(start, h, dtype=np.int64)
         slots = idx % self.capacity
         seq_before = self.ring_seq[slots]

@@ -123,7 +123,7 @@ class Segment(Sections):
         del header
         lay = self.layout
         for sec in self.sections():
-            shape = sec.resolve(lay.capacity, len(lay.channels))
+            shape = sec.resolve(lay.sizes)
             view = np.frombuffer(buf, dtype=sec.dtype, count=int(np.prod(shape)), offset=lay.offset(sec))
             vars(self)[sec.name] = view.reshape(shape)  # shadows the class's Section: a plain attribute
 
@@ -154,8 +154,13 @@ class Segment(Sections):
             log.debug("segment views still referenced; mapping closes when they go")
 
 
-def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None, capacity: int = CAPACITY) -> Path:
-    """Create the segment, replacing whatever is at its path.
+def create_segment(
+    name: str = DEFAULT_NAME,
+    extra: dict[str, Any] | None = None,
+    capacity: int = CAPACITY,
+    joints: tuple[str, ...] = ("",),
+) -> Path:
+    """Create the segment of a rig of these joints, replacing whatever is at its path.
 
     The caller holds the segment's control lock (app.rt.locks.claim_control, which refuses while
     another control process runs it): that lock, not the old file's words, says who may write,
@@ -164,7 +169,7 @@ def create_segment(name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None
     path = segment_path(name)
     if path.exists():
         _log_replaced(path)
-    layout = Layout.build(capacity)
+    layout = Layout.build(capacity, joints)
     blob = layout.to_json(extra or {})
     if LAYOUT_OFFSET + len(blob) > HEADER_BYTES:
         raise SegmentError("layout description does not fit the header")

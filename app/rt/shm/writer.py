@@ -10,16 +10,17 @@ import numpy.typing as npt
 
 from app.rt.naming import DEFAULT_NAME
 from app.rt.shm import ring
-from app.rt.shm.layout import DOC_BYTES, MAX_PRESETS, N_RUNS, HeaderWord, RunKind, RunStatus, RunWord
+from app.rt.shm.layout import DOC_BYTES, GAIN_BLOCK, MAX_PRESETS, N_RUNS, HeaderWord, RunKind, RunStatus, RunWord
 from app.rt.shm.segment import MailboxLock, Segment, create_segment
 
 
 class SegmentWriter(Segment):
     """The control process's side: publishes samples, state and stats; reads commands."""
 
-    def __init__(self, name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None) -> None:
+    def __init__(self, name: str = DEFAULT_NAME, extra: dict[str, Any] | None = None,
+                 joints: tuple[str, ...] = ("",)) -> None:  # fmt: skip
         self.name = name
-        super().__init__(create_segment(name, extra), writable=True)
+        super().__init__(create_segment(name, extra, joints=joints), writable=True)
         self.capacity = self.layout.capacity
 
     @property
@@ -53,14 +54,17 @@ class SegmentWriter(Segment):
         head[1] = n
         head[0] = s + 2.0
 
-    def write_gains(self, active: npt.NDArray[np.float64], presets: list[npt.NDArray[np.float64]]) -> None:
-        """Publish the active gains and every preset's (seqlock on row 0)."""
+    def write_gains(
+        self, active: npt.NDArray[np.float64], presets: list[npt.NDArray[np.float64]], joint: int = 0
+    ) -> None:
+        """Publish a joint's active gains and every preset's (seqlock on row 0)."""
         g = self.gains
+        at = 1 + joint * GAIN_BLOCK
         s = g[0, 0]
         g[0, 0] = s + 1.0
-        g[1, : active.size] = active
+        g[at, : active.size] = active
         for i, v in enumerate(presets[:MAX_PRESETS]):
-            g[2 + i, : v.size] = v
+            g[at + 1 + i, : v.size] = v
         g[0, 0] = s + 2.0
 
     def begin_run(
@@ -71,6 +75,7 @@ class SegmentWriter(Segment):
         doc: npt.NDArray[np.uint8],
         controller: int,
         gains: npt.NDArray[np.float64],
+        joint: int = 0,
     ) -> None:
         """Enter a run in the runs table (metadata, controller and gains first, its number last).
 
@@ -84,6 +89,7 @@ class SegmentWriter(Segment):
         self.runs_docs[slot, :n] = doc[:n]
         row[RunWord.DOC_LEN] = n
         row[RunWord.CONTROLLER] = controller
+        row[RunWord.JOINT] = joint
         self.runs_gains[slot, : gains.size] = gains
         row[RunWord.KIND] = float(kind)
         row[RunWord.START] = start

@@ -173,7 +173,7 @@ export interface paths {
         };
         /**
          * Controller
-         * @description The active controller, its gains, every controller's current gains, the presets.
+         * @description A joint's active controller, its gains, every controller's current gains, the presets.
          */
         get: operations["controller_api_controller_get"];
         put?: never;
@@ -194,7 +194,8 @@ export interface paths {
         get?: never;
         /**
          * Set Gains
-         * @description Retune a controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force.
+         * @description Retune a joint's controller. Unstable gains (Hurwitz / poles) are refused with 409 unless force:
+         *     judged on that joint's model in force.
          *
          *     The loop gets every key of the judged gains, not the request's overrides: what it applies is
          *     exactly what the gate judged, whatever another request changed meanwhile.
@@ -217,7 +218,7 @@ export interface paths {
         get?: never;
         /**
          * Set Mode
-         * @description Switch controller (bumpless); 409 while tripped or during a run.
+         * @description Switch a joint's controller (bumpless); 409 while tripped or during a run.
          */
         put: operations["set_mode_api_controller_mode_put"];
         post?: never;
@@ -259,10 +260,11 @@ export interface paths {
         put?: never;
         /**
          * Start
-         * @description Start a plan live with a controller (and gains); 409 while a run is in progress or tripped.
+         * @description Start a plan live on a joint (`?joint=`; the others hold) with a controller (and gains); 409
+         *     while a run is in progress or tripped.
          *
-         *     Gains given here pass the same stability gate as PUT /api/controller/gains: 409 with the
-         *     analysis when unstable, unless force.
+         *     Gains given here pass the same stability gate as PUT /api/controller/gains (on that joint's
+         *     model in force): 409 with the analysis when unstable, unless force.
          */
         post: operations["start_api_experiments_post"];
         delete?: never;
@@ -363,7 +365,7 @@ export interface paths {
         get?: never;
         /**
          * Plant
-         * @description The simulator's load, PCU time constant and friction; 409 on the testbed.
+         * @description A simulated joint's load, PCU time constant and friction; 409 on the testbed.
          */
         put: operations["plant_api_plant_put"];
         post?: never;
@@ -628,6 +630,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/rig": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Rig
+         * @description The live rig: its name (null: the testbed's one joint, no rig named), its joints in order with
+         *     each one's limit as the loop holds it, and its description as its file says it (null: none).
+         */
+        get: operations["rig_api_rig_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/runs": {
         parameters: {
             query?: never;
@@ -719,7 +742,7 @@ export interface paths {
         get?: never;
         /**
          * Setpoint
-         * @description An angle within the joint limits, or a torque in torque mode.
+         * @description A joint's angle within its limits, or a torque in torque mode.
          */
         put: operations["setpoint_api_setpoint_put"];
         post?: never;
@@ -738,7 +761,7 @@ export interface paths {
         };
         /**
          * State
-         * @description The latest sample and the controller's status.
+         * @description A joint's latest sample and its controller's status (the first joint's by default).
          */
         get: operations["state_api_state_get"];
         put?: never;
@@ -1555,6 +1578,12 @@ export interface components {
              * @default 0
              */
             duration_s: number;
+            /**
+             * joint
+             * @description The rig's joint the plan targets ("": the testbed's one joint).
+             * @default
+             */
+            joint: string;
             /** plan */
             plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"]) | null;
             /**
@@ -1776,6 +1805,25 @@ export interface components {
              * @default 0.019
              */
             r?: number;
+        };
+        /** JointStatePublic */
+        JointStatePublic: {
+            /** law */
+            law: string;
+            /** load */
+            load_kg: number;
+            /**
+             * mode
+             * @description Its active controller (preset name).
+             */
+            mode: string;
+            /**
+             * name
+             * @description The joint's name (`?joint=` addresses it).
+             */
+            name: string;
+            /** reference */
+            reference_rad: number;
         };
         /** LeaseCreate */
         LeaseCreate: {
@@ -2274,6 +2322,44 @@ export interface components {
              */
             version: number;
         };
+        /** RigJointPublic */
+        RigJointPublic: {
+            /**
+             * angle limit
+             * @description Its angle limit as the loop holds it (its limits less the margin).
+             */
+            angle_limit_rad: number;
+            /**
+             * Δp max
+             * @description Its Δp command limit.
+             */
+            dp_max_kgcm2: number;
+            /**
+             * name
+             * @description The joint's name ("": the testbed's one joint when no rig was named).
+             */
+            name: string;
+        };
+        /** RigPublic */
+        RigPublic: {
+            /**
+             * description
+             * @description The rig as its file says it (null: none named).
+             */
+            description: {
+                [key: string]: unknown;
+            } | null;
+            /**
+             * joints
+             * @description Its joints in order; `?joint=NAME` addresses one.
+             */
+            joints: components["schemas"]["RigJointPublic"][];
+            /**
+             * name
+             * @description The rig's name (null: none was named, the testbed's one joint).
+             */
+            name: string | null;
+        };
         /**
          * RuleGains
          * @description Gains from one tuning rule, with the rule and where its inputs came from.
@@ -2605,6 +2691,17 @@ export interface components {
             estimate: components["schemas"]["EstimatePublic"] | null;
             /** inertia */
             inertia_kgm2: number;
+            /**
+             * joint
+             * @description The joint this state is of (`?joint=`; "": the testbed's one joint).
+             * @default
+             */
+            joint: string;
+            /**
+             * joints
+             * @description Every joint of the rig, in order: its controller and reference (the sample's fields: `joint`'s).
+             */
+            joints: components["schemas"]["JointStatePublic"][];
             /** law */
             law: string;
             /** load */
@@ -3726,7 +3823,10 @@ export interface operations {
     };
     controller_api_controller_get: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -3800,7 +3900,10 @@ export interface operations {
     };
     set_gains_api_controller_gains_put: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -3878,7 +3981,10 @@ export interface operations {
     };
     set_mode_api_controller_mode_put: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -4030,7 +4136,10 @@ export interface operations {
     };
     start_api_experiments_post: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -4559,7 +4668,10 @@ export interface operations {
     };
     plant_api_plant_put: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -5700,6 +5812,80 @@ export interface operations {
             };
         };
     };
+    rig_api_rig_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["RigPublic"];
+                };
+            };
+            /** @description Token missing or wrong. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A command without the current control lease (X-Lease). */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description No such run. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description A conflict: tripped, a run in progress, unstable gains, the lease held by another. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description Invalid input; `detail` names the field and what is allowed. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+            /** @description The control process is down. */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorPublic"];
+                };
+            };
+        };
+    };
     list_runs_api_runs_get: {
         parameters: {
             query?: {
@@ -6026,7 +6212,10 @@ export interface operations {
     };
     setpoint_api_setpoint_put: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -6104,7 +6293,10 @@ export interface operations {
     };
     state_api_state_get: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;

@@ -54,6 +54,10 @@ export interface TelemetryOptions {
   maxSamples: number;
   onFrame: (frame: Frame, channels: readonly string[]) => void;
   onState: (state: ConnState) => void;
+  /** The rig's joint whose channels to stream (null: as the server sends them), read at each (re)connect. */
+  joint?: () => string | null;
+  /** The rig's joints, as the hello names them (a rig of several: which to stream may change). */
+  onJoints?: (joints: readonly string[]) => void;
 }
 
 /** Connects, and reconnects with backoff (0.5 s doubling to 5 s) whenever the socket closes. */
@@ -65,13 +69,15 @@ export function connectTelemetry(opts: TelemetryOptions): () => void {
   const open = () => {
     const proto = location.protocol === "https:" ? "wss" : "ws";
     ws = new WebSocket(
-      `${proto}://${location.host}/ws/telemetry?rate_hz=${opts.rateHz}&format=binary&max_samples=${opts.maxSamples}`,
+      `${proto}://${location.host}/ws/telemetry?rate_hz=${opts.rateHz}&format=binary&max_samples=${opts.maxSamples}` +
+        jointParam(opts.joint?.() ?? null),
     );
     ws.binaryType = "arraybuffer";
     ws.onmessage = (ev) => {
       if (typeof ev.data === "string") {
-        const hello = JSON.parse(ev.data) as { type: string; channels?: string[] };
+        const hello = JSON.parse(ev.data) as { type: string; channels?: string[]; joints?: string[] };
         if (hello.type === "hello" && hello.channels) channels = hello.channels;
+        if (hello.type === "hello" && hello.joints) opts.onJoints?.(hello.joints);
         backoff = 500;
         opts.onState("live");
         return;
@@ -136,4 +142,8 @@ export function connectEvents(opts: EventsOptions): void {
     };
   };
   open();
+}
+
+function jointParam(joint: string | null): string {
+  return joint === null ? "" : `&joint=${encodeURIComponent(joint)}`;
 }

@@ -270,17 +270,17 @@ def test_a_trip_keeps_the_link_fault_it_latched_on() -> None:
     from drivers.testbed.link import LK, new_link
 
     loop = ControlLoop(SimHardware(seed=1), name=f"softarm-test-{uuid.uuid4().hex[:8]}", speed=0.0)
-    li, lf = fastloop.new_loop_vectors(0, 0, loop.dt, loop.model.J)
+    li, lf = fastloop.new_loop_vectors(0, 0, loop.dt)
     hists = fastloop.new_histograms()
-    state, stats = np.zeros(shm.N_STATE), np.zeros(shm.N_STATS)
+    state, stats = np.zeros(shm.N_STATE + shm.N_JOINT_STATE), np.zeros(shm.N_STATS)
     seg = fastloop.Seg(np.zeros(shm.N_HEADER_WORDS, dtype=np.int64), np.zeros(4), np.zeros((4, N_CHANNELS)), state,
                        state.copy(), stats, stats.copy(), hists)  # fmt: skip
-    tv = fastloop.Tick(*(v.copy() for v in loop._tick_vectors()))
+    tv = fastloop.scratch_tick(loop._tick_vectors())
     link = new_link(8, 2, 1, 1.0)  # no socket: every read is an ERROR (the link is not active)
     link_trips = np.full(len(LinkFault), int(Fault.SENSOR_TIMEOUT), dtype=np.int64)
     li[fastloop.LI.N_END] = 2
     fastloop.run_link(li, lf, tv, link, link_trips, seg)
-    assert tv.cs[C.FAULT] == Fault.SENSOR_TIMEOUT
+    assert tv.cs[0, C.FAULT] == Fault.SENSOR_TIMEOUT
     assert li[fastloop.LI.TRIP_LINK_FAULT] == LinkFault.INACTIVE + 1
     link.lk[LK.LAST_FAULT] = LinkFault.SEND_FAILED  # a later error of the tripped loop
     li[fastloop.LI.N_END] = 4

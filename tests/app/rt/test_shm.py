@@ -194,24 +194,24 @@ def test_a_missing_segment_is_a_clear_error(name: str) -> None:
 
 SCHEMA_OFFSETS = {
     "state": 16384,
-    "stats": 16896,
-    "ring_seq": 17408,
-    "ring": 279552,
-    "mailbox": 4211712,
-    "mailbox_text": 4473856,
-    "acks": 4736000,
-    "docs_head": 4740096,
-    "docs": 4740160,
-    "runs": 4764736,
-    "runs_docs": 4765760,
-    "gains": 4896832,
-    "runs_gains": 4901440,
+    "stats": 17024,
+    "ring_seq": 17536,
+    "ring": 279680,
+    "mailbox": 4211840,
+    "mailbox_text": 4473984,
+    "acks": 4736128,
+    "docs_head": 4740224,
+    "docs": 4740288,
+    "runs": 4764864,
+    "runs_docs": 4765888,
+    "gains": 4896960,
+    "runs_gains": 4901568,
 }
 
 
 def test_the_binary_layout_is_the_schemas() -> None:
     """A change of the binary layout must come with a new SCHEMA_VERSION (and its offsets here)."""
-    assert shm.SCHEMA_VERSION == 6
+    assert shm.SCHEMA_VERSION == 7
     layout = shm.Layout.build()
     assert layout.offsets == SCHEMA_OFFSETS and layout.size == 4907008
 
@@ -224,7 +224,7 @@ def test_the_header_describes_every_section_and_code(name: str) -> None:
     assert sections["ring_data"]["shape"] == [shm.CAPACITY, N_CHANNELS]  # the names existing readers know
     assert sections["ring_seq"]["length"] == shm.CAPACITY
     assert sections["header"]["fields"]["cmd_tail"] == shm.HeaderWord.CMD_TAIL
-    assert sections["mailbox"]["fields"] == {"seq": 0, "kind": 1, "arg0": 2, "payload": 10}
+    assert sections["mailbox"]["fields"] == {"seq": 0, "kind": 1, "arg0": 2, "joint": 9, "payload": 10}
     assert sections["runs"]["fields"]["status"] == shm.RunWord.STATUS
     assert sections["acks"]["fields"]["status"] == shm.AckWord.STATUS
     assert sections["state"]["fields"] == list(shm.STATE_FIELDS)
@@ -233,7 +233,7 @@ def test_the_header_describes_every_section_and_code(name: str) -> None:
     assert r.info["codes"]["ack_status"] == {"1": "applied", "2": "refused"}
     for sec in shm.Sections.sections():  # every view has its declared shape and type
         view = getattr(r, sec.name)
-        assert view.dtype == sec.dtype and view.shape == sec.resolve(r.capacity, len(r.channels))
+        assert view.dtype == sec.dtype and view.shape == sec.resolve(r.layout.sizes)
     r.close()
     w.close()
 
@@ -243,9 +243,10 @@ def test_rows_and_records_fit_their_sections() -> None:
 
     assert N_GAINS <= shm.N_GAIN_WORDS
     assert len(shm.STATE_FIELDS) <= shm.N_STATE and len(shm.STATS_FIELDS) <= shm.N_STATS
+    assert len(shm.JOINT_STATE_FIELDS) <= shm.N_JOINT_STATE
     for sec in shm.Sections.sections():
         if isinstance(sec.fields, type):
-            assert max(sec.fields) < sec.resolve(shm.CAPACITY, N_CHANNELS)[-1], sec.name
+            assert max(sec.fields) < sec.resolve(shm.dims(shm.CAPACITY, 1))[-1], sec.name
 
 
 def test_a_section_is_one_declaration(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -296,7 +297,8 @@ def test_runs_table_rows_read_by_their_enums(name: str) -> None:
     w.begin_run(1, shm.RunKind.FREE, 5, np.frombuffer(b"doc", dtype=np.uint8), 3, gains)
     run = r.read_run(1)
     assert run is not None and np.array_equal(run.pop("gains"), gains)  # the loop's vector, as it ran
-    assert run == {"seq": 1, "kind": "free", "start": 5, "end": -1, "status": "running", "doc": "doc", "controller": 3}
+    assert run == {"seq": 1, "kind": "free", "start": 5, "end": -1, "status": "running", "doc": "doc", "controller": 3,
+                   "joint": 0}  # fmt: skip
     w.end_run(1, 9, shm.RunStatus.ABORTED)
     run = r.read_run(1)
     assert run is not None and run["end"] == 9 and run["status"] == "aborted"
