@@ -47,6 +47,8 @@ class CalibrationJob:
     apply: bool
     quick: bool
     stages: tuple[Stage, ...]
+    joint: int = 0  # the rig's joint it calibrates (its index; the others hold)
+    joint_name: str = ""
     status: str = "running"
     stage: str = ""
     step: int = 0
@@ -64,11 +66,12 @@ class CalibrationJob:
         return {"status": self.status, "stage": self.stage, "step": self.step, "steps": len(self.stages) + 1,
                 "progress": round(self.progress, 4), "run_ids": list(self.run_ids), "profile_id": self.profile_id,
                 "result": self.result, "error": self.error, "applied": self.applied, "rig": self.rig,
-                "quick": self.quick, "holder": self.holder}  # fmt: skip
+                "quick": self.quick, "holder": self.holder, "joint": self.joint_name}  # fmt: skip
 
 
 IDLE = {"status": "idle", "stage": "", "step": 0, "steps": 0, "progress": 0.0, "run_ids": [], "profile_id": None,
-        "result": None, "error": None, "applied": False, "rig": "", "quick": False, "holder": None}  # fmt: skip
+        "result": None, "error": None, "applied": False, "rig": "", "quick": False, "holder": None,
+        "joint": ""}  # fmt: skip
 
 
 class CalibrationJobs:
@@ -81,8 +84,9 @@ class CalibrationJobs:
         return self.current is not None and self.current.status == "running"
 
     def start(self, services: Services, client: ControlClient, holder: str, rig: str, apply: bool,
-              quick: bool) -> CalibrationJob:  # fmt: skip
-        """Start the sequence; 409 while one runs or a plan is under way."""
+              quick: bool, joint: int = 0) -> CalibrationJob:  # fmt: skip
+        """Start the sequence on a joint of the rig (its index; the others hold); 409 while one runs or
+        a plan is under way."""
         if self.running():
             raise ConflictError("calibration: a sequence is running; abort it first")
         if client.state()["plan_active"]:
@@ -90,7 +94,7 @@ class CalibrationJobs:
         trip = client.trip()
         if trip is not None:  # refused now, not accepted and failed at its first plan
             raise ConflictError(f"calibration: tripped ({trip.sentence()}); {HOW_TO_RESET}")
-        job = CalibrationJob(holder, rig, apply, quick, sequence(quick))
+        job = CalibrationJob(holder, rig, apply, quick, sequence(quick), joint, client.seg.joints[joint])
         self.current = job
         job.task = asyncio.get_running_loop().create_task(self._run(services, client, job))
         return job
@@ -121,7 +125,7 @@ class CalibrationJobs:
                 job.stage, job.step = stage.name, i + 1
                 request = {"stage": stage.name, "plan": stage.plan.model_dump(mode="json")}
                 start = await prepare_plan(services, client, job.holder, "calibration.sequence", request, stage.plan,
-                                           "off", meta={"calibration_sequence": True})  # fmt: skip
+                                           "off", meta={"calibration_sequence": True}, joint=job.joint)  # fmt: skip
                 await send_plan(services, client, start)
                 run_id = start.run_id
                 job.run_ids.append(run_id)
@@ -132,7 +136,7 @@ class CalibrationJobs:
                     raise SequenceAbortedError
                 (fit_ids if stage.role == "fit" else held_out).append(run_id)
             job.stage, job.step = "fitting", len(job.stages) + 1
-            model, _ = client.model_in_force()
+            model, _ = client.model_in_force(job.joint)
             from app.ident.calibrate import fit_and_save
 
             result, profile = await run_in_threadpool(fit_and_save, services.settings.data_root, fit_ids, held_out,
@@ -141,7 +145,8 @@ class CalibrationJobs:
             services.audit.record(job.holder, "calibration.profile", {"profile_id": profile.id, "runs": fit_ids},
                                   "applied")  # fmt: skip
             if job.apply:
-                await put_in_force(services, client, job.holder, profile.id, profile.model, force=False)
+                await put_in_force(services, client, job.holder, profile.id, profile.model, force=False,
+                                   joint=job.joint)  # fmt: skip
                 job.applied = True
             job.progress = 1.0
             job.status = "completed"

@@ -568,6 +568,7 @@ class CalibrationJobPublic(OutModel):
     rig: str
     quick: bool
     holder: str | None
+    joint: str = Field("", description="The rig's joint it calibrates (\"\": the testbed's one joint).")
 
 
 class QueueEntryPublic(OutModel):

@@ -24,6 +24,8 @@ def register(commands: common.Commands) -> None:
     c.add_argument("--rig", default="rig", help="the rig's name in the profile (letters, digits, . _ -)")
     c.add_argument("--apply", action="store_true", help="put the new profile in force (through the stability gate)")
     c.add_argument("--quick", action="store_true", help="a short sequence (about 20 s of rig time, not 85 s)")
+    c.add_argument("--joint", default=None, metavar="NAME",
+                   help="the live rig's joint to calibrate, the others holding (default: its first)")  # fmt: skip
     c.set_defaults(func=cmd_calibrate)
 
 
@@ -43,8 +45,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _follow(http: Any, lease: dict[str, str], args: argparse.Namespace, lease_s: float) -> int:
-    r = http.post("/api/calibration/sequence", headers=lease,
+    params = {"joint": args.joint} if args.joint is not None else {}
+    r = http.post("/api/calibration/sequence", headers=lease, params=params,
                   json={"rig": args.rig, "apply": args.apply, "quick": args.quick})  # fmt: skip
+    if r.status_code == 422 and args.joint is not None and server.detail(r).startswith("joint:"):
+        raise UsageError(f"--{server.detail(r)}")  # the live rig has no joint of that name
     if r.status_code != 202:
         raise UsageError(f"calibration: {server.detail(r)}")
     renewed = time.monotonic()

@@ -27,7 +27,7 @@ from drivers.params import JointParams
 from drivers.sim.params import PlantParams
 
 if TYPE_CHECKING:
-    from app.rigs.model import Rig
+    from app.rigs.model import Rig, RigJoint
 
 log = logging.getLogger(__name__)
 
@@ -99,15 +99,17 @@ def _simulate_rig(
     model: JointParams,
     seed: int,
     duration_s: float | None,
+    data_dir: Path | None = None,
 ) -> tuple[SimResult, dict[str, Any], dict[str, SimResult]]:
     """The plan on the rig's joint `target` (on `plant`, its controller on `model`), the others
-    holding: the target's run, its metrics with every joint's under `joints`, the others' runs."""
+    holding, each on its controller-side model (its calibration profile's where it names one, found
+    in `data_dir`): the target's run, its metrics with every joint's under `joints`, the others' runs."""
     if isinstance(plan, CriticalGainPlan):
         raise ValueError("critical-gain: a search on one joint; run it on a rig of that joint alone")
     joints = [
         RigJointRun(j.name, plant, model, True, stream, j.angle_limit_rad)
         if j.name == target
-        else RigJointRun(j.name, j.plant, j.controller_model(), False, stream, j.angle_limit_rad)
+        else RigJointRun(j.name, j.plant, held_model(j, data_dir), False, stream, j.angle_limit_rad)
         for j, stream in zip(rig.joints, rig.noise_streams(), strict=True)
     ]
     runs = simulate_rig_plan(plan, joints, controller, gains, seed, duration_s)
@@ -116,6 +118,18 @@ def _simulate_rig(
     # A held joint ran no plan: how it tracked its reference (a plan's own metrics judge the plan's joint).
     each = {jr.name: (run.data, run.model.dp_max) for jr, run in zip(joints, runs, strict=True)}
     return result, rig_metrics(run_metrics(result), target, each), by_name
+
+
+def held_model(joint: RigJoint, data_dir: Path | None) -> JointParams:
+    """The controller-side model a rig's joint runs on: its calibration profile's when it names one
+    (ValueError naming the joint's `calibration` if the profile is not there), else its description's."""
+    if joint.calibration is None:
+        return joint.controller_model()
+    from app.ident.profiles import load_profile
+    from app.settings import load_settings
+
+    root = Path(data_dir).expanduser().resolve() if data_dir is not None else load_settings().data_root
+    return load_profile(root, joint.calibration, f"joints.{joint.name}.calibration").model
 
 
 def run_experiment(
@@ -154,7 +168,7 @@ def run_experiment(
     target = rig.joint(joint, "joint") if rig is not None else None  # recorded with the run whenever given
     if rig is not None and target is not None and on_rig:
         result, metrics, others = _simulate_rig(plan, rig, target.name, controller, gains, plant, model, seed,
-                                                duration_s)  # fmt: skip
+                                                duration_s, data_dir)  # fmt: skip
     else:
         limit = target.angle_limit_rad if target is not None else None
         result, metrics = _simulate(plan, controller, gains, plant, model, seed, duration_s, limit)

@@ -10,8 +10,8 @@ from starlette.concurrency import run_in_threadpool
 from app.experiments.runfile import RUN_ID_PATTERN
 from app.ident.profiles import list_profiles, load_profile, profile_summary
 from backend.calibration_job import IDLE
-from backend.deps import ControlDep, LeaseDep, ServicesDep, TokenDep
-from backend.model_in_force import put_in_force
+from backend.deps import ControlDep, JointDep, LeaseDep, ServicesDep, TokenDep
+from backend.model_in_force import put_in_force, rig_model
 from backend.schemas import (
     ERRORS,
     CalibrationFit,
@@ -23,14 +23,13 @@ from backend.schemas import (
     CalibrationSummary,
     Ok,
 )
-from drivers.params import JointParams
 
 router = APIRouter(prefix="/api", tags=["calibration"], responses=ERRORS)
 ProfileId = Path(pattern=RUN_ID_PATTERN, description="A calibration profile's id.")
 
 
-def _in_force(client: ControlDep) -> CalibrationInForce:
-    model, calibration = client.model_in_force()
+def _in_force(client: ControlDep, joint: int = 0) -> CalibrationInForce:
+    model, calibration = client.model_in_force(joint)
     return CalibrationInForce(calibration=calibration, model=model.model_dump())
 
 
@@ -76,37 +75,39 @@ async def calibration_fit(
 
 
 @router.get("/calibration")
-def calibration(_: TokenDep, client: ControlDep) -> CalibrationInForce:
-    """The controller-side model the control process runs on now, and its profile."""
-    return _in_force(client)
+def calibration(_: TokenDep, client: ControlDep, joint: JointDep) -> CalibrationInForce:
+    """A joint's controller-side model the control process runs on now, and its profile."""
+    return _in_force(client, joint.index)
 
 
 @router.put("/calibration")
 async def set_calibration(body: CalibrationSet, lease: LeaseDep, services: ServicesDep,
-                          client: ControlDep) -> CalibrationInForce:  # fmt: skip
-    """Put a profile's model in force (null: the paper's): the controllers judged on it first (409
-    with the analysis unless force), then the loop takes it while no plan runs and the active law
-    does not run on the model (409 otherwise). Leased and audited."""
+                          client: ControlDep, joint: JointDep) -> CalibrationInForce:  # fmt: skip
+    """Put a profile's model in force on a joint (null: its rig's model, the paper's for the testbed):
+    its controllers judged on it first (409 with the analysis unless force), then the loop takes it
+    while no plan runs and the joint's active law does not run on the model (409 otherwise), and only
+    with the joint's own geometry (422). Leased and audited."""
     if body.profile_id is None:
-        model = JointParams()
+        model = rig_model(client, joint.index)
     else:
         try:
             model = load_profile(services.settings.data_root, body.profile_id, "profile_id").model
         except ValueError as exc:
             services.audit.record(lease.holder, "calibration", body.model_dump(mode="json"), "invalid", str(exc))
             raise HTTPException(status_code=422, detail=str(exc)) from None
-    await put_in_force(services, client, lease.holder, body.profile_id, model, body.force)
-    return _in_force(client)
+    await put_in_force(services, client, lease.holder, body.profile_id, model, body.force, joint.index)
+    return _in_force(client, joint.index)
 
 
 @router.post("/calibration/sequence", status_code=status.HTTP_202_ACCEPTED)
 async def start_sequence(body: CalibrationSequenceCreate, lease: LeaseDep, services: ServicesDep,
-                         client: ControlDep) -> CalibrationJobPublic:  # fmt: skip
-    """Run the identification sequence live (pcu-steps, multisine, static-ladder, a held-out multisine;
-    `quick`: about 20 s), fit, save the profile and, with `apply`, put it in force. 409 while one
-    runs or a plan is under way."""
-    job = services.calibration.start(services, client, lease.holder, body.rig, body.apply, body.quick)
-    services.audit.record(lease.holder, "calibration.start", body.model_dump(mode="json"), "applied")
+                         client: ControlDep, joint: JointDep) -> CalibrationJobPublic:  # fmt: skip
+    """Run the identification sequence live on a joint (`?joint=`; the others hold: pcu-steps,
+    multisine, static-ladder, a held-out multisine; `quick`: about 20 s), fit, save the profile and,
+    with `apply`, put it in force on that joint. 409 while one runs or a plan is under way."""
+    job = services.calibration.start(services, client, lease.holder, body.rig, body.apply, body.quick, joint.index)
+    request = body.model_dump(mode="json") | ({"joint": joint.name} if joint.index else {})
+    services.audit.record(lease.holder, "calibration.start", request, "applied")
     return CalibrationJobPublic.model_validate(job.public())
 
 

@@ -6,7 +6,7 @@ import logging
 from datetime import UTC, datetime
 from typing import Any
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Query
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
@@ -15,10 +15,11 @@ from app.control.gains import PRESETS, ControllerSpec, resolve
 from app.control.laws import LAW_NAMES
 from app.control.layout import Law
 from app.errors import json_safe, one_line, validation_message
+from app.rt.shm import SegmentError
 from app.units import unit_of
 from backend.commands import audited
 from backend.control import active_preset, all_gains, joint_law
-from backend.deps import ControlDep, JointDep, JointRef, LeaseDep, ServicesDep, TokenDep
+from backend.deps import JOINT_QUERY_HELP, ControlDep, JointDep, JointRef, LeaseDep, ServicesDep, TokenDep
 from backend.gate import stability_gate
 from backend.schemas import (
     ERRORS,
@@ -109,14 +110,25 @@ def _analysis(mode: str, gains: dict[str, Any], model: JointParams) -> AnalysisP
 
 
 @router.post("/analysis")
-async def analysis(body: AnalysisRequest, _: TokenDep, services: ServicesDep) -> AnalysisPublic:
-    """The analysis of any gains without applying them (the panel calls it while one types).
+async def analysis(
+    body: AnalysisRequest,
+    _: TokenDep,
+    services: ServicesDep,
+    joint: str | None = Query(None, max_length=32, description=JOINT_QUERY_HELP),
+) -> AnalysisPublic:
+    """The analysis of any gains without applying them (the panel calls it while one types), on the
+    model in force of a joint of the live rig (`?joint=`; the paper's when none runs).
 
     Valid values the numerics cannot analyse (no phase crossover, say) give 422 naming the
     fields the request changed.
     """
     client = services.link.peek()
-    base = client.model_in_force()[0].model_dump() if client is not None else {}  # a calibration's, if in force
+    base = {}
+    if client is not None:  # a calibration's, if in force
+        try:
+            base = client.model_in_force(client.seg.joint_index(joint))[0].model_dump()
+        except SegmentError as exc:
+            raise HTTPException(status_code=422, detail=str(exc)) from None
     try:
         model = JointParams.model_validate({**base, **body.plant})
     except ValidationError as exc:

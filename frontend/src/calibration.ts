@@ -4,6 +4,7 @@
 // sequence with its progress, abort and result.
 import { type Answer, api, currentLeaseId, errorText, must, type Schemas } from "./api/client";
 import { coalesce, fmt, h, toast } from "./dom";
+import { jointQuery } from "./joint";
 import { FitPlots } from "./fitplot";
 
 type Summary = Schemas["CalibrationSummary"];
@@ -196,7 +197,10 @@ export class CalibrationPanel {
   readonly refresh = coalesce(() => this.refreshNow());
 
   private async refreshNow(): Promise<void> {
-    const [inForce, profiles] = await Promise.all([api.GET("/api/calibration"), api.GET("/api/calibrations")]);
+    const [inForce, profiles] = await Promise.all([
+      api.GET("/api/calibration", { params: jointQuery() }),
+      api.GET("/api/calibrations"),
+    ]);
     this.inForce = inForce.data ?? null;
     this.profiles = must(profiles);
     this.renderInForce();
@@ -325,7 +329,7 @@ export class CalibrationPanel {
 
   /** Put a profile (null: the paper's model) in force; a gate refusal shows the verdict and offers force. */
   private async apply(id: string | null, force = false): Promise<void> {
-    const r = await api.PUT("/api/calibration", { body: { profile_id: id, force } });
+    const r = await api.PUT("/api/calibration", { params: jointQuery(), body: { profile_id: id, force } });
     const what = id ?? "the paper's model";
     if (r.error || !r.data) {
       const detail = r.error?.detail;
@@ -358,7 +362,7 @@ export class CalibrationPanel {
 
   private async startSequence(): Promise<void> {
     const body = { rig: this.rig.value.trim(), apply: this.seqApply.checked, quick: this.seqQuick.checked };
-    const r = await api.POST("/api/calibration/sequence", { body });
+    const r = await api.POST("/api/calibration/sequence", { params: jointQuery(), body });
     if (r.error || !r.data)
       return toast(`calibration sequence: ${errorText(r.error)}${leaseHint(r.response.status)}`, "error");
     toast(`calibration sequence started (${r.data.steps} runs)`);

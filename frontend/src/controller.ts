@@ -254,7 +254,10 @@ export class ControllerPanel {
     if (this.editing === "off") return;
     const seq = ++this.analysisSeq;
     this.stagedStable = null;
-    const r = await api.POST("/api/analysis", { body: { mode: this.editing, gains: this.full() } });
+    const r = await api.POST("/api/analysis", {
+      params: jointQuery(),
+      body: { mode: this.editing, gains: this.full() },
+    });
     if (seq !== this.analysisSeq) return; // a newer edit is on its way
     if (r.error || !r.data) {
       this.verdict.textContent = `analysis: ${JSON.stringify(r.error)}`;

@@ -109,8 +109,9 @@ function jointChanged(): void {
   lastStateT = -Infinity;
   const limit = jointLimit();
   if (limit) setpoint.setLimit(limit);
-  void controller.refresh();
+  void controller.refresh().then(() => controller.analyse()); // the verdict on that joint's model
   void fetchState();
+  if (!byId("tab-calibration").hidden) void calibration.refresh();
 }
 window.setInterval(() => {
   const l = store.latest;

@@ -104,3 +104,30 @@ def test_a_run_that_names_no_rig_stores_no_rig_fields(capsys: pytest.CaptureFixt
         assert not {"rig", "joint"} & set(json.loads(f.attrs["meta_json"]))
     meta = read_meta(Path(str(with_rig["path"])))  # named: recorded, one joint or many
     assert meta.rig is not None and meta.rig["name"] == "testbed" and meta.joint == "joint"
+
+
+def test_a_held_joint_runs_on_its_calibration_profile(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """A rig whose second joint names a calibration profile: while a plan runs on the first, the
+    second holds on that profile's model (its commands differ from those on its description's
+    model); a profile that is not there is one line naming the joint's field, nothing written."""
+    from app.ident.profiles import new_profile, save_profile
+    from drivers.params import JointParams
+
+    model = JointParams(A=-20000.0, B=150.0, r=0.022, l_max=0.25, J=0.02)  # the second's geometry, softer muscles
+    identified = {"params": {"A": {"value": -20000.0, "stderr": 0.0, "ci95": [-2e4, -2e4]}}, "runs": [], "fit_pct": {}}
+    profile = new_profile(identified, model, "pair")
+    save_profile(tmp_path, profile)
+    base = ("name: cal\njoints:\n  - name: first\n  - name: second\n"
+            "    plant: {A: -30000.0, B: 210.0, r: 0.022, l_max: 0.25, J: 0.02}\n")  # fmt: skip
+    plain, calibrated, missing = (tmp_path / f"{n}.yaml" for n in ("plain", "calibrated", "missing"))
+    plain.write_text(base)
+    calibrated.write_text(base + f"    calibration: {profile.id}\n")
+    missing.write_text(base + "    calibration: 20250101T000000Z-deadbeef\n")
+    runs = []
+    for rig in (plain, calibrated):
+        out = _run(capsys, tmp_path, "--rig", str(rig), "--controller", "pi-mbpi", "--seed", "3")
+        runs.append(read_joints(Path(str(out["path"])))[1]["second"]["dp_cmd_kgcm2"])
+    assert not np.array_equal(runs[0], runs[1])
+    assert main(["experiment", "step", "--rig", str(missing), "--no-save", "--data-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("softarm: error: joints.second.calibration: ") and err.count("\n") == 1, err

@@ -14,11 +14,13 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from app.channels import CH, CHANNELS
+from app.ident.profiles import new_profile, save_profile
 from app.rigs.store import load_rig
 from app.rt import shm
 from app.settings import Settings
 from backend.main import create_app
 from backend.telemetry import decode_binary
+from drivers.params import JointParams
 from tests.backend.conftest import AUTH, TOKEN, lease_headers
 from tests.system.procs import start_control, stop
 
@@ -129,3 +131,30 @@ def test_the_telemetry_of_one_joint(api: TestClient) -> None:
     ):
         ws.receive_json()
     assert exc.value.code == 4422 and exc.value.reason == UNKNOWN
+
+
+def _profile(data: Path, model: JointParams) -> str:
+    params = {k: {"value": v, "stderr": 0.0, "ci95": [v, v]} for k, v in {"J": model.J}.items()}
+    identified = {"params": params, "runs": ["20250101T000000Z-00000001"], "fit_pct": {"angle_rad": 95.0}}
+    profile = new_profile(identified, model, "pair")
+    save_profile(data, profile)
+    return profile.id
+
+
+def test_a_profile_goes_in_force_on_its_joint_only(api: TestClient, tmp_path: Path) -> None:
+    """PUT /api/calibration?joint=second: the second joint's model, the first's untouched; a profile of
+    another joint's geometry is refused (its limits would be wrong); null puts the rig's model back."""
+    h = lease_headers(api)
+    data = tmp_path / "data"
+    second = PAIR.joints[1].controller_model()
+    own = _profile(data, second.model_copy(update={"J": 0.021}))
+    paper = _profile(data, JointParams(J=0.021))  # the first joint's geometry
+    r = api.put("/api/calibration?joint=second", headers=h, json={"profile_id": own})
+    assert r.status_code == 200, r.text
+    assert r.json()["calibration"] == own and r.json()["model"]["J"] == 0.021
+    assert api.get("/api/calibration", headers=AUTH).json()["calibration"] is None
+    r = api.put("/api/calibration?joint=second", headers=h, json={"profile_id": paper})
+    assert r.status_code == 422, r.text
+    assert api.get("/api/calibration?joint=second", headers=AUTH).json()["calibration"] == own
+    r = api.put("/api/calibration?joint=second", headers=h, json={"profile_id": None})
+    assert r.status_code == 200 and r.json()["model"] == second.model_dump()

@@ -138,3 +138,33 @@ def test_calibrate_refuses_cleanly(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     finally:
         stop(control)
         shm.segment_path(name).unlink(missing_ok=True)
+
+
+def test_calibrate_one_joint_of_a_rig_while_the_other_holds(tmp_path: Path) -> None:
+    """`softarm calibrate --joint second --quick --apply` on the live testbed-pair: the sequence runs
+    on that joint (its runs are its), the fit finds its own inertia (0.02 kg·m², not the first's
+    0.0085), the profile goes in force on it alone; a joint the rig lacks is one line, exit 2."""
+    port = free_port()
+    proc = serve(tmp_path, port, "--speed", "max", "--rig", "testbed-pair")
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    try:
+        bad = calibrate(port, "--quick", "--joint", "third")
+        assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+            "softarm: error: --joint: no joint 'third' here; the rig's joints: first, second"
+        ], bad.stderr
+        out = calibrate(port, "--quick", "--apply", "--joint", "second", "--json")
+        assert out.returncode == 0, (out.stderr, _state(port))
+        result = json.loads(out.stdout)
+        assert result["applied"] and abs(result["params"]["J"]["value"] - 0.02) < 0.006, result["params"]["J"]
+        base = f"http://127.0.0.1:{port}"
+        second = httpx.get(f"{base}/api/calibration?joint=second", headers=auth).json()
+        first = httpx.get(f"{base}/api/calibration", headers=auth).json()
+        assert second["calibration"] == result["profile_id"] and first["calibration"] is None
+        assert first["model"]["J"] == 0.0085 and second["model"]["J"] == pytest.approx(result["params"]["J"]["value"])
+        catalog = Catalog(tmp_path / "data")
+        try:
+            assert {catalog.get(r).meta.joint for r in result["run_ids"]} == {"second"}  # type: ignore[union-attr]
+        finally:
+            catalog.close()
+    finally:
+        stop(proc)

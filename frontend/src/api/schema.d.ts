@@ -15,7 +15,8 @@ export interface paths {
         put?: never;
         /**
          * Analysis
-         * @description The analysis of any gains without applying them (the panel calls it while one types).
+         * @description The analysis of any gains without applying them (the panel calls it while one types), on the
+         *     model in force of a joint of the live rig (`?joint=`; the paper's when none runs).
          *
          *     Valid values the numerics cannot analyse (no phase crossover, say) give 422 naming the
          *     fields the request changed.
@@ -56,14 +57,15 @@ export interface paths {
         };
         /**
          * Calibration
-         * @description The controller-side model the control process runs on now, and its profile.
+         * @description A joint's controller-side model the control process runs on now, and its profile.
          */
         get: operations["calibration_api_calibration_get"];
         /**
          * Set Calibration
-         * @description Put a profile's model in force (null: the paper's): the controllers judged on it first (409
-         *     with the analysis unless force), then the loop takes it while no plan runs and the active law
-         *     does not run on the model (409 otherwise). Leased and audited.
+         * @description Put a profile's model in force on a joint (null: its rig's model, the paper's for the testbed):
+         *     its controllers judged on it first (409 with the analysis unless force), then the loop takes it
+         *     while no plan runs and the joint's active law does not run on the model (409 otherwise), and only
+         *     with the joint's own geometry (422). Leased and audited.
          */
         put: operations["set_calibration_api_calibration_put"];
         post?: never;
@@ -88,9 +90,9 @@ export interface paths {
         put?: never;
         /**
          * Start Sequence
-         * @description Run the identification sequence live (pcu-steps, multisine, static-ladder, a held-out multisine;
-         *     `quick`: about 20 s), fit, save the profile and, with `apply`, put it in force. 409 while one
-         *     runs or a plan is under way.
+         * @description Run the identification sequence live on a joint (`?joint=`; the others hold: pcu-steps,
+         *     multisine, static-ladder, a held-out multisine; `quick`: about 20 s), fit, save the profile and,
+         *     with `apply`, put it in force on that joint. 409 while one runs or a plan is under way.
          */
         post: operations["start_sequence_api_calibration_sequence_post"];
         /**
@@ -1073,6 +1075,12 @@ export interface components {
             error: string | null;
             /** holder */
             holder: string | null;
+            /**
+             * joint
+             * @description The rig's joint it calibrates ("": the testbed's one joint).
+             * @default
+             */
+            joint: string;
             /** profile id */
             profile_id: string | null;
             /** progress */
@@ -3060,7 +3068,10 @@ export type $defs = Record<string, never>;
 export interface operations {
     analysis_api_analysis_post: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -3214,7 +3225,10 @@ export interface operations {
     };
     calibration_api_calibration_get: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -3288,7 +3302,10 @@ export interface operations {
     };
     set_calibration_api_calibration_put: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
@@ -3440,7 +3457,10 @@ export interface operations {
     };
     start_sequence_api_calibration_sequence_post: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description The rig's joint this addresses, by name (default: its first; GET /api/rig lists them). */
+                joint?: string | null;
+            };
             header?: never;
             path?: never;
             cookie?: never;
