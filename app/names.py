@@ -41,6 +41,7 @@ PLAN_KINDS: tuple[str, ...] = (
     "pcu-steps",
     "multisine",
     "static-ladder",
+    "path",
 )
 """The plans' kinds, in the order the interfaces list them (app.experiments.plans.PLAN_CLASSES)."""
 

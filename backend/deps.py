@@ -241,6 +241,12 @@ class JointRef:
 
     index: int
     name: str
+    named: bool = False  # whether the request named it (else the first, by default)
+
+    @property
+    def given(self) -> int | None:
+        """Its index if the request named it, else None (a path then runs on its own first joint)."""
+        return self.index if self.named else None
 
 
 JOINT_QUERY_HELP = "The rig's joint this addresses, by name (default: its first; GET /api/rig lists them)."
@@ -254,7 +260,7 @@ async def require_joint(
         index = client.seg.joint_index(joint)
     except SegmentError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
-    return JointRef(index, client.seg.joints[index])
+    return JointRef(index, client.seg.joints[index], joint is not None)
 
 
 JointDep = Annotated[JointRef, Depends(require_joint)]

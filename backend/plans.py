@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from app.experiments.catalog import Catalog
-from app.experiments.plans import Plan
+from app.experiments.plans import PathPlan, Plan
 from app.experiments.runfile import new_run_id
 from app.rt.client import Ack, Command, ControlClient
 from backend.commands import audited
@@ -50,16 +50,29 @@ async def prepare_plan(
     gains: dict[str, Any] | None = None,
     force: bool = False,
     meta: dict[str, Any] | None = None,
-    joint: int = 0,
+    joint: int | None = None,
 ) -> PlanStart:
     """Judge the gains given (the stability gate: InvalidError or ConflictError, unless force) and build the
     plan's command with a new run id; nothing is sent. No gains: the loop runs the preset's own
     (each came through the gate). InvalidError when the plan does not fit this rig (its joint limits).
-    `joint`: the rig's joint the plan targets (its index): its gains, model and limits."""
+    `joint`: the rig's joint the plan targets (its index; None: the first, or a path's first): its
+    gains, model and limits."""
     judged = None
+    if isinstance(plan, PathPlan):  # the joints it drives are this rig's (before any gate judges on them)
+        for k, name in enumerate(plan.joints):
+            if name not in client.seg.joints:
+                detail = f"plan.joints.{k}: no joint {name!r} here; the rig's joints: {', '.join(client.seg.joints)}"
+                services.audit.record(who, action, request, "invalid", detail)
+                raise InvalidError(detail)
     if gains:  # every key of what was judged: a change racing this one cannot mix in unjudged values
+        driven = [client.seg.joint_index(n) for n in plan.joints if n in client.seg.joints] if isinstance(
+            plan, PathPlan) else []  # fmt: skip
+        first = joint if joint is not None else (driven[0] if driven else 0)
         judged, _ = await stability_gate(services, client, who, action, request, controller, gains, force, plan,
-                                         joint=joint)  # fmt: skip
+                                         joint=first)  # fmt: skip
+        for j in driven:  # a path over several joints: the same vector on each one's model
+            if j != first:
+                await stability_gate(services, client, who, action, request, controller, judged, force, plan, joint=j)
     run_id = new_run_id()
     try:
         command = client.plan_command(plan, controller, judged, run_id=run_id, meta={"who": who, **(meta or {})},

@@ -398,6 +398,15 @@ class SweepCreate(InModel):
     gains: dict[str, Real] = Field(default_factory=dict, max_length=32, description="Fixed gains for every point.")
     analysis: StrictBool = Field(False, description="Also the Hurwitz verdict on each point's plant.")
     executor: Executor = Field("local", description="local (the server's CPUs, never the loop's) or dask://HOST:PORT.")
+    rig: str | None = Field(
+        None,
+        pattern=r"^[a-z][a-z0-9_-]{0,31}$",
+        description="A rig by name (softarm rigs: shipped, or the lab's in the data directory): each point on its "
+        "joint's plant, the controller on its model (null: the paper's joint).",
+    )
+    joint: str | None = Field(
+        None, pattern=r"^[a-z][a-z0-9_-]{0,31}$", description="The rig's joint (its first by default)."
+    )
 
 
 class SweepAxes(OutModel):

@@ -32,14 +32,16 @@ def register(commands: common.Commands) -> None:
     cs.set_defaults(func=cmd_show)
 
 
-def profile_model(profile_id: str | None, data_dir: str | None, base: JointParams | None = None) -> JointParams | None:
-    """--calibration ID as the controller-side model (None without the option); UsageError naming it."""
+def profile_model(profile_id: str | None, data_dir: str | None, base: JointParams | None = None,
+                  option: str = "--calibration") -> JointParams | None:  # fmt: skip
+    """--calibration ID (or a rig joint's `calibration`: `option`) as the controller-side model (None
+    without one); UsageError naming the option."""
     if profile_id is None:
         return base
     from app.ident.profiles import load_profile
 
     try:
-        return load_profile(common.data_root(data_dir), profile_id, "--calibration").model
+        return load_profile(common.data_root(data_dir), profile_id, option).model
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 

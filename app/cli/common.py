@@ -201,7 +201,8 @@ add_number(EXECUTOR, "--workers", WORKERS, None, "local: processes (default: one
 
 
 def _check_value(key: str, raw: str, value: Any) -> None:
-    """A value may be a number, a string or a list of them; never a bool, null or non-finite."""
+    """A value may be a number, a string, or a list or object of them (a path's waypoints); never a
+    bool, null or non-finite."""
     if isinstance(value, bool) or value is None:
         raise UsageError(f"{key}: {raw!r} is not a value here (true, false and null are not numbers)")
     if isinstance(value, float) and not math.isfinite(value):
@@ -210,7 +211,8 @@ def _check_value(key: str, raw: str, value: Any) -> None:
         for v in value:
             _check_value(key, raw, v)
     elif isinstance(value, dict):
-        raise UsageError(f"{key}: a number or a list of numbers (got {raw!r})")
+        for v in value.values():
+            _check_value(key, raw, v)
 
 
 def _non_finite_text(raw: str) -> bool:

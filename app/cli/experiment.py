@@ -91,6 +91,16 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from app.cli.rigs import check_limits, check_sensors, joint_model, rig_joint, the_rig
 
     rig = the_rig(args)
+    from app.experiments.plans import PathPlan
+
+    if isinstance(plan, PathPlan) and plan.joints:  # a path over joints runs on its first (or --joint, one of them)
+        from app.experiments.service import path_target
+
+        try:
+            args.joint = path_target(plan, rig if args.rig is not None else None, args.joint)
+        except ValueError as exc:
+            raise UsageError(str(exc).replace("joint: ", "--joint: ", 1) if str(exc).startswith("joint:")
+                             else str(exc)) from None  # fmt: skip
     # The simulator runs the joint's plant; the controller knows its model (or a calibration's) and
     # reads only the sensors the joint has.
     joint = rig_joint(args, takes_limit=True, rig=rig, takes_sensors=True)
@@ -101,7 +111,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     plant = plant_from(args.plant, args.plant_file, joint.plant)
     calibration, known = joint_model(args, joint)
     model = model_from(args.model, known)
-    check_limits(joint, plan, model)
+    check_limits(joint, plan, model, rig)
     root = None if args.no_save else common.data_root(args.data_dir)
     from app.experiments.service import run_experiment  # the engine, once every input is checked
 

@@ -70,12 +70,14 @@ def live_joints(args: argparse.Namespace) -> tuple[Rig | None, list[tuple[RigJoi
     rig = the_rig(args)
     joints = []
     for i, joint in enumerate(rig.joints):
-        note_untaken(rig, joint, takes_limit=True, takes_sensors=False, rig_wide=i == 0)
+        note_untaken(rig, joint, takes_limit=True, takes_sensors=True, rig_wide=i == 0)
+        check_sensors(joint, None, getattr(args, "controller", "off"), None)  # the controller it starts with
         given = getattr(args, "calibration", None) if i == 0 else None
         calibration = given if given is not None else joint.calibration
         from app.cli.calibrations import profile_model
 
-        model = profile_model(calibration, getattr(args, "data_dir", None), joint.controller_model())
+        option = "--calibration" if given is not None else f"joints.{joint.name}.calibration"
+        model = profile_model(calibration, getattr(args, "data_dir", None), joint.controller_model(), option)
         assert model is not None  # a base was given
         joints.append((joint, calibration, model))
     return (rig if args.rig is not None else None), joints
@@ -122,15 +124,32 @@ def check_sensors(
                          f"sensors; joint {joint.name} has none (sensors.{missing[0]}: false)")  # fmt: skip
 
 
-def check_limits(joint: RigJoint, plan: Plan, model: JointParams) -> None:
+def check_limits(joint: RigJoint, plan: Plan, model: JointParams, rig: Rig | None = None) -> None:
     """UsageError, one line naming the plan's field, when its reference leaves the joint's limits
-    less the loop's margin (its `angle_limit_rad`, or its muscles'): the check the live loop makes."""
+    less the loop's margin (its `angle_limit_rad`, or its muscles'): the check the live loop makes.
+    A path over several joints: each joint's column against that joint's limits (on `rig`)."""
     from app.control.gains import model_vector
     from app.control.layout import M
+    from app.experiments.plans import PathPlan
+    from app.experiments.program import path_extent_rad
 
-    phimax = float(model_vector(model, limit_rad=joint.angle_limit_rad)[M.PHIMAX])
-    why = f"joint {joint.name}'s " + ("angle_limit_rad" if joint.angle_limit_rad is not None else "muscles' limit")
-    problem = plan.limits_error(phimax, f"{why} less the loop's margin")
+    def phimax(j: RigJoint, m: JointParams) -> float:
+        return float(model_vector(m, limit_rad=j.angle_limit_rad)[M.PHIMAX])
+
+    def why(j: RigJoint) -> str:
+        return f"joint {j.name}'s " + ("angle_limit_rad" if j.angle_limit_rad is not None else "muscles' limit")
+
+    if isinstance(plan, PathPlan) and plan.joints and rig is not None:
+        prog = plan.program()
+        for c, name in enumerate(plan.joints):
+            other = rig.joint(name)
+            limit = phimax(other, model if name == joint.name else other.controller_model())
+            extent = path_extent_rad(prog, c)
+            if extent > limit:
+                raise UsageError(f"waypoints: joint {name}'s angle reaches ±{extent:.4g} rad; it must stay within "
+                                 f"±{limit:.4g} rad ({why(other)} less the loop's margin)")  # fmt: skip
+        return
+    problem = plan.limits_error(phimax(joint, model), f"{why(joint)} less the loop's margin")
     if problem is not None:
         raise UsageError(f"{problem[0]}: {problem[1]}")
 

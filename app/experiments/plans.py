@@ -38,16 +38,20 @@ from app.experiments.metrics import (
 )
 from app.experiments.program import (
     MAX_LOAD_KG,
+    MAX_PATH_WORDS,
     MAX_STEPS,
+    MIN_SEGMENT_S,
     N_PROGRAM_OUT,
     OUT_DP,
     Prog,
     ProgKind,
     angle_extent_rad,
     new_program,
+    path_size,
     plan_law,
     reference_table,
     set_multisine,
+    set_path,
     set_steps,
 )
 from app.names import MAX_DURATION_S, MIN_DURATION_S, PLAN_KINDS, check_names
@@ -528,6 +532,86 @@ class RelayPlan(_Plan):
                 "zn_pi": est.zn_pi}  # fmt: skip
 
 
+JointName = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")]
+"""A rig joint's name (app.rigs.model's rule)."""
+
+
+class PathPoint(BaseModel):
+    """A waypoint of a joint-space path: when, and each driven joint's angle there."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    t_s: Real = Field(gt=0.0, le=MAX_DURATION_S, allow_inf_nan=False, description="Plan time of the waypoint, s.")
+    angles_rad: list[Annotated[Real, Field(ge=-ANGLE_BOUND_RAD, le=ANGLE_BOUND_RAD, allow_inf_nan=False)]] = Field(
+        min_length=1, max_length=12, description="Each driven joint's angle at the waypoint, in `joints`' order, rad."
+    )
+
+
+class PathPlan(_Plan):
+    """A joint-space path: several joints at once through waypoints, each segment a minimum-jerk
+    profile (at rest at every waypoint; the velocity, acceleration and jerk go to the feedforward).
+    `joints` names the rig's joints it drives (none: the plan's own joint), each waypoint one angle
+    per joint; the others hold. The first segment leaves each joint from where it is held."""
+
+    kind: Literal["path"] = "path"
+    duration_s: Duration = 5.0
+    joints: list[JointName] = Field(
+        default_factory=list, max_length=12, description="The rig's joints the path drives, in order ([]: the plan's)."
+    )
+    waypoints: list[PathPoint] = Field(
+        default_factory=lambda: [PathPoint(t_s=t, angles_rad=[q]) for t, q in ((1.0, 0.4), (2.5, -0.3), (4.0, 0.0))],
+        min_length=1,
+        description="The waypoints, times increasing, the last within duration_s.",
+    )
+    angle_fields: ClassVar[tuple[str, ...]] = ("waypoints",)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        width = max(1, len(self.joints))
+        if len(set(self.joints)) != len(self.joints):
+            raise ValueError(f"joints: each joint once (got {', '.join(self.joints)})")
+        times = [p.t_s for p in self.waypoints]
+        for k, p in enumerate(self.waypoints):
+            if len(p.angles_rad) != width:
+                raise ValueError(f"waypoints.{k}.angles_rad: one angle per joint the path drives ({width}; "
+                                 f"got {len(p.angles_rad)})")  # fmt: skip
+            if k and times[k] <= times[k - 1]:
+                raise ValueError(f"waypoints.{k}.t_s: times must increase ({times[k]:g} after {times[k - 1]:g})")
+            if times[k] - (times[k - 1] if k else 0.0) < MIN_SEGMENT_S:
+                raise ValueError(f"waypoints.{k}.t_s: a segment lasts {MIN_SEGMENT_S:g} s at least (one outer "
+                                 f"tick; got {times[k] - (times[k - 1] if k else 0.0):g} s)")  # fmt: skip
+        if times[-1] > self.duration_s:
+            raise ValueError(f"waypoints: the last at {times[-1]:g} s is after duration_s ({self.duration_s:g} s)")
+        if path_size(len(times), width) > MAX_PATH_WORDS:
+            raise ValueError(f"waypoints: at most {MAX_PATH_WORDS} words of path ({len(times)} waypoints of "
+                             f"{width} joints take {path_size(len(times), width)})")  # fmt: skip
+        return self
+
+    def _shaped(self) -> bool:
+        """One angle per driven joint at every waypoint, within the program's room (else _consistent says which)."""
+        width = max(1, len(self.joints))
+        return all(len(p.angles_rad) == width for p in self.waypoints) and (
+            path_size(len(self.waypoints), width) <= MAX_PATH_WORDS
+        )
+
+    def limits_error(self, limit_rad: float, why: str) -> tuple[str, str] | None:
+        return super().limits_error(limit_rad, why) if self._shaped() else None
+
+    def program(self, joints: list[int] | None = None) -> npt.NDArray[np.float64]:
+        """The path's program; `joints`: the rig joint each column drives (its index; by default the
+        plan's own joint, 0, for one column, and 0, 1, … for several until a rig places them)."""
+        width = max(1, len(self.joints))
+        indices = joints if joints is not None else list(range(width))
+        prog = new_program(ProgKind.ANGLE_PATH, self.duration_s)
+        times = [p.t_s for p in self.waypoints]
+        set_path(prog, times, [(indices[c], [p.angles_rad[c] for p in self.waypoints]) for c in range(width)])
+        return prog
+
+    def driven(self, target: str) -> list[str]:
+        """The rig joints this path drives, in column order (its own joint `target` when it names none)."""
+        return list(self.joints) or [target]
+
+
 Plan = Annotated[
     StepPlan
     | SinePlan
@@ -538,7 +622,8 @@ Plan = Annotated[
     | RelayPlan
     | PcuStepsPlan
     | MultisinePlan
-    | StaticLadderPlan,
+    | StaticLadderPlan
+    | PathPlan,
     Field(discriminator="kind"),
 ]
 PLAN_ADAPTER: TypeAdapter[Plan] = TypeAdapter(Plan)

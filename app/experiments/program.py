@@ -56,6 +56,13 @@ class ProgKind(enum.IntEnum):
     DP_STEPS = 4  # open loop: the steps are Δp commands, kg/cm²
     RELAY = 5  # relay auto-tuning: hold Prog.INITIAL under the relay law
     DP_MULTISINE = 6  # open loop: Δp = INITIAL + AMP Σ sin(ω_k t + φ_k), faded in and out over RAMP
+    ANGLE_PATH = 7  # a joint-space path: minimum-jerk segments through waypoints, a column per joint
+
+
+# A path's words from Prog.STEPS: its NSTEPS waypoint times, then per column (NCOLS of them) the
+# rig joint it drives (an index), its start angle (the loop writes its joint's reference there at
+# the start), and its NSTEPS angles. A one-joint plan's program is one column driving its joint.
+PATH_COLS = Prog.HOLD  # a path program's column count (HOLD is a torque plan's word)
 
 
 OPEN_LOOP_KINDS = (ProgKind.DP_STEPS, ProgKind.DP_MULTISINE)
@@ -146,6 +153,8 @@ def angle_extent_rad(prog: npt.NDArray[np.float64]) -> float:
         extent = abs(float(prog[Prog.OFFSET])) + abs(float(prog[Prog.AMP]))
     elif kind == ProgKind.TORQUE_STEPS:
         extent = abs(float(prog[Prog.HOLD]))
+    elif kind == ProgKind.ANGLE_PATH:
+        extent = max((path_extent_rad(prog, c) for c in range(path_columns(prog))), default=0.0)
     elif kind in OPEN_LOOP_KINDS:
         extent = 0.0  # open loop: no angle reference (its Δp is bounded by the plan; the supervisor watches)
     else:
@@ -197,9 +206,86 @@ def _step_value(prog: npt.NDArray[np.float64], t: float) -> float:
     return value
 
 
+def path_columns(prog: npt.NDArray[np.float64]) -> int:
+    """How many joints a path program drives (0 for a program of another kind)."""
+    return int(prog[PATH_COLS]) if prog[Prog.KIND] == ProgKind.ANGLE_PATH else 0  # (a NaN kind is none)
+
+
+def path_size(n_points: int, n_columns: int) -> int:
+    """The words a path of n_points waypoints over n_columns joints takes from Prog.STEPS."""
+    return n_points + n_columns * (2 + n_points)
+
+
+MIN_SEGMENT_S = 0.005
+"""A path's shortest segment (and first waypoint's time): one outer-loop tick."""
+MAX_PATH_WORDS = PROGRAM_LEN - Prog.STEPS
+"""What a path may take: its waypoints times its joints, 2 + 3·6 + 6·16 ≤ 128 (16 waypoints for six)."""
+
+
+def set_path(prog: npt.NDArray[np.float64], times_s: list[float], columns: list[tuple[int, list[float]]]) -> None:
+    """Write a path: increasing waypoint times and per column (joint index, its angles at them)."""
+    n, c = len(times_s), len(columns)
+    if path_size(n, c) > MAX_PATH_WORDS:
+        raise ValueError(f"waypoints: {n} for {c} joints take {path_size(n, c)} words; at most {MAX_PATH_WORDS}")
+    prog[Prog.NSTEPS] = n
+    prog[PATH_COLS] = c
+    prog[Prog.STEPS : Prog.STEPS + n] = times_s
+    for k, (joint, angles) in enumerate(columns):
+        at = Prog.STEPS + n + k * (2 + n)
+        prog[at] = joint
+        prog[at + 1] = 0.0  # its start angle: the joint's reference when the plan starts
+        prog[at + 2 : at + 2 + n] = angles
+
+
+def path_joint(prog: npt.NDArray[np.float64], column: int) -> int:
+    """The rig joint (index) a path's column drives."""
+    return int(prog[Prog.STEPS + int(prog[Prog.NSTEPS]) + column * (2 + int(prog[Prog.NSTEPS]))])
+
+
+def set_path_start(prog: npt.NDArray[np.float64], column: int, angle_rad: float) -> None:
+    """A column's start angle: where its joint is held when the path starts (its first segment leaves it)."""
+    n = int(prog[Prog.NSTEPS])
+    prog[Prog.STEPS + n + column * (2 + n) + 1] = angle_rad
+
+
+def path_extent_rad(prog: npt.NDArray[np.float64], column: int) -> float:
+    """The largest |angle| a path's column reaches (rest-to-rest segments stay between their ends)."""
+    n = int(prog[Prog.NSTEPS])
+    at = Prog.STEPS + n + column * (2 + n)
+    return float(np.max(np.abs(prog[at + 1 : at + 2 + n])))
+
+
 @jit
-def reference_at(prog: npt.NDArray[np.float64], t: float, out: npt.NDArray[np.float64]) -> None:
-    """The reference at plan time t into out (layout R, then OUT_DP)."""
+def _path_value(prog: npt.NDArray[np.float64], t: float, col: int, out: npt.NDArray[np.float64]) -> None:
+    """A path column at plan time t: the minimum-jerk segment from the last waypoint to the next,
+    q = q0 + Δ (10 s³ − 15 s⁴ + 6 s⁵), s = (t − t0)/T, at rest at every waypoint (Flash & Hogan 1985),
+    with its velocity, acceleration and jerk for the controllers' feedforward; past the last, held."""
+    n = int(prog[Prog.NSTEPS])
+    at = Prog.STEPS + n + col * (2 + n)
+    t0 = 0.0
+    q0 = prog[at + 1]
+    for k in range(n):
+        t1 = prog[Prog.STEPS + k]
+        q1 = prog[at + 2 + k]
+        if t < t1:
+            T = t1 - t0
+            s = (t - t0) / T
+            d = q1 - q0
+            s2 = s * s
+            out[R.ANGLE] = q0 + d * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+            out[R.VEL] = d / T * 30.0 * s2 * (1.0 - 2.0 * s + s2)
+            out[R.ACC] = d / (T * T) * 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2)
+            out[R.JERK] = d / (T * T * T) * 60.0 * (1.0 - 6.0 * s + 6.0 * s2)
+            return
+        t0 = t1
+        q0 = q1
+    out[R.ANGLE] = q0
+
+
+@jit
+def reference_at(prog: npt.NDArray[np.float64], t: float, out: npt.NDArray[np.float64], col: int = 0) -> None:
+    """The reference at plan time t into out (layout R, then OUT_DP); `col`: a path's column (the
+    joint's), which every other kind ignores."""
     kind = int(prog[Prog.KIND])
     amp = prog[Prog.AMP]
     w = prog[Prog.OMEGA]
@@ -224,12 +310,15 @@ def reference_at(prog: npt.NDArray[np.float64], t: float, out: npt.NDArray[np.fl
         out[OUT_DP] = steps
     elif kind == ProgKind.DP_MULTISINE:
         out[OUT_DP] = _multisine_value(prog, t)
+    elif kind == ProgKind.ANGLE_PATH:
+        _path_value(prog, t, col, out)
     else:
         out[R.ANGLE] = prog[Prog.INITIAL]
 
 
 @jit
-def reference_table(prog: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None:
-    """reference_at for every time of a run (rows of out)."""
+def reference_table(prog: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64], out: npt.NDArray[np.float64],
+                    col: int = 0) -> None:  # fmt: skip
+    """reference_at for every time of a run (rows of out), of a path's column `col`."""
     for k in range(t_s.size):
-        reference_at(prog, t_s[k], out[k])
+        reference_at(prog, t_s[k], out[k], col)

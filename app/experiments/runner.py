@@ -84,10 +84,12 @@ def _setup(
     model: JointParams,
     n: int,
     limit_rad: float | None = None,
+    column: int = 0,
 ) -> _JointSetup:
     """A joint's vectors for n ticks of a plan's program; None: it holds its rest angle under its
     controller (a rig's joint that the plan does not target). `limit_rad`: a rig joint's angle limit
-    tighter than its muscles' (the controller trips there, less the margin, as the live loop)."""
+    tighter than its muscles' (the controller trips there, less the margin, as the live loop);
+    `column`: the joint's column of a path that drives several."""
     pp = plant.to_array()
     m = model_vector(model, limit_rad=limit_rad)
     g = g_model.to_vector()
@@ -99,7 +101,7 @@ def _setup(
         return _JointSetup(x, pp, cs, g, m, ref, np.empty(0), -1, plant.J)
     t: npt.NDArray[np.float64] = np.arange(n, dtype=np.float64) * DT_S
     table = np.empty((n, N_PROGRAM_OUT))
-    reference_table(prog, t, table)
+    reference_table(prog, t, table, column)
     ref = np.ascontiguousarray(table[:, :N_REF])
     law = plan_gains(prog, spec.law, g)
     clamp = float(prog[Prog.CLAMP])
@@ -165,6 +167,7 @@ class RigJointRun:
     targeted: bool
     stream: int
     limit_rad: float | None = None  # its angle limit, when tighter than its muscles'
+    column: int = 0  # its column of a path plan that drives several joints
 
 
 def simulate_rig_plan(
@@ -185,7 +188,7 @@ def simulate_rig_plan(
     duration = plan.duration_s if duration_s is None else duration_s
     n = round(duration * TICK_HZ)
     prog = plan.program()
-    setups = [_setup(prog if jr.targeted else None, spec, g_model, jr.plant, jr.model, n, jr.limit_rad)
+    setups = [_setup(prog if jr.targeted else None, spec, g_model, jr.plant, jr.model, n, jr.limit_rad, jr.column)
               for jr in joints]  # fmt: skip
     rows = [np.stack([getattr(js, f) for js in setups]) for f in ("x", "pp", "cs", "g", "m", "ref")]
     x, pp, cs, g, m, ref = rows

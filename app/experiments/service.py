@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 from app.experiments.catalog import Catalog, run_path
 from app.experiments.plans import (
     CriticalGainPlan,
+    PathPlan,
     Plan,
     controller_of,
     rig_metrics,
@@ -106,18 +107,32 @@ def _simulate_rig(
     in `data_dir`): the target's run, its metrics with every joint's under `joints`, the others' runs."""
     if isinstance(plan, CriticalGainPlan):
         raise ValueError("critical-gain: a search on one joint; run it on a rig of that joint alone")
+    driven = plan.driven(target) if isinstance(plan, PathPlan) else [target]  # a path: a column per joint
     joints = [
-        RigJointRun(j.name, plant, model, True, stream, j.angle_limit_rad)
+        RigJointRun(j.name, plant, model, True, stream, j.angle_limit_rad, driven.index(j.name))
         if j.name == target
-        else RigJointRun(j.name, j.plant, held_model(j, data_dir), False, stream, j.angle_limit_rad)
+        else RigJointRun(j.name, j.plant, held_model(j, data_dir), j.name in driven, stream, j.angle_limit_rad,
+                         driven.index(j.name) if j.name in driven else 0)
         for j, stream in zip(rig.joints, rig.noise_streams(), strict=True)
-    ]
+    ]  # fmt: skip
     runs = simulate_rig_plan(plan, joints, controller, gains, seed, duration_s)
     by_name = {jr.name: run for jr, run in zip(joints, runs, strict=True)}
     result = by_name.pop(target)
     # A held joint ran no plan: how it tracked its reference (a plan's own metrics judge the plan's joint).
     each = {jr.name: (run.data, run.model.dp_max) for jr, run in zip(joints, runs, strict=True)}
     return result, rig_metrics(run_metrics(result), target, each), by_name
+
+
+def path_target(plan: PathPlan, rig: Rig | None, joint: str | None) -> str:
+    """The run's joint of a path that names the joints it drives: `joint` if it drives it, else its
+    first; ValueError naming the field for a joint the rig lacks or the path does not drive."""
+    if rig is None:
+        raise ValueError(f"plan.joints: a path over joints ({', '.join(plan.joints)}) needs a rig (--rig)")
+    for k, name in enumerate(plan.joints):
+        rig.joint(name, f"plan.joints.{k}")  # ValueError naming it and the rig's joints
+    if joint is not None and joint not in plan.joints:
+        raise ValueError(f"joint: the path drives {', '.join(plan.joints)}, not {joint}")
+    return joint if joint is not None else plan.joints[0]
 
 
 def held_model(joint: RigJoint, data_dir: Path | None) -> JointParams:
@@ -165,6 +180,8 @@ def run_experiment(
     # A rig of several joints (or one joint on a stream of its own) runs in the rig's engine; one joint
     # on stream 0 is the one-joint run softarm has always made (the same run, bit for bit).
     on_rig = rig is not None and (len(rig.joints) > 1 or rig.noise_streams() != [0])
+    if isinstance(plan, PathPlan) and plan.joints:
+        joint = path_target(plan, rig, joint)
     target = rig.joint(joint, "joint") if rig is not None else None  # recorded with the run whenever given
     if rig is not None and target is not None and on_rig:
         result, metrics, others = _simulate_rig(plan, rig, target.name, controller, gains, plant, model, seed,

@@ -18,7 +18,8 @@ import numpy as np
 
 from app.control.gains import resolve
 from app.control.layout import N_GAINS
-from app.experiments.plans import Plan, check_plan_controller, controller_of, runs_controller
+from app.experiments.plans import PathPlan, Plan, check_plan_controller, controller_of, runs_controller
+from app.experiments.program import path_extent_rad
 from app.experiments.runfile import new_run_id
 from app.rt import shm, trips
 from app.rt.commands import REASON_TEXT, Cmd, Reason, pack_gains
@@ -264,19 +265,17 @@ class ControlClient:
         gains: dict[str, Any] | None = None,
         run_id: str | None = None,
         meta: dict[str, Any] | None = None,
-        joint: int = 0,
+        joint: int | None = None,
     ) -> Command:
-        """Run a plan live on a joint of the rig (its index; the first by default); its metadata (run
-        id, plan, controller) goes with it for the recorder."""
+        """Run a plan live on a joint of the rig (its index; None: the first); its metadata (run id,
+        plan, controller) goes with it for the recorder. A path naming the joints it drives runs on
+        them (its run is `joint`'s if given and driven, else its first's)."""
         check_plan_controller(plan, controller, live=True)
-        limit_rad = self.joint_limit_rad(joint)  # this joint's (the loop refuses beyond it too)
-        problem = plan.limits_error(limit_rad, "this rig's joint limits") if limit_rad is not None else None
-        if problem is not None:
-            raise ValueError(f"plan.{problem[0]}: {problem[1]}")
+        prog, joint = self._placed(plan, joint)
         self._index(controller)  # ValueError for one this loop does not run
         recorded = controller_of(plan, controller)  # "off" for a plan that drives the valves itself
         resolve(recorded, gains if runs_controller(plan) else None)  # ValueError naming the field
-        payload = np.concatenate([plan.program(), self._gains_payload(controller, gains)])
+        payload = np.concatenate([prog, self._gains_payload(controller, gains)])
         doc = {
             "run_id": run_id or new_run_id(),
             "kind": "plan",
@@ -286,6 +285,37 @@ class ControlClient:
             **(meta or {}),
         }
         return Command(Cmd.PLAN, (self._index(controller),), payload, json.dumps(doc), joint)
+
+    def _placed(self, plan: Plan, given: int | None) -> tuple[np.ndarray, int]:
+        """The plan's program on this rig and the joint its run is of; ValueError naming the field
+        when a joint it drives is not the rig's, or its reference leaves a joint's limits."""
+        joint = given if given is not None else 0
+        if not isinstance(plan, PathPlan):
+            limit_rad = self.joint_limit_rad(joint)  # this joint's (the loop refuses beyond it too)
+            problem = plan.limits_error(limit_rad, "this rig's joint limits") if limit_rad is not None else None
+            if problem is not None:
+                raise ValueError(f"plan.{problem[0]}: {problem[1]}")
+            return plan.program(), joint
+        driven = []
+        for k, name in enumerate(plan.joints):
+            try:
+                driven.append(self.seg.joint_index(name))
+            except shm.SegmentError as exc:
+                raise ValueError(f"plan.joints.{k}: {str(exc).removeprefix('joint: ')}") from None
+        driven = driven or [joint]
+        if given is not None and given not in driven:
+            raise ValueError(f"joint: the path drives {', '.join(self.seg.joints[j] for j in driven)}, "
+                             f"not {self.seg.joints[given]}")  # fmt: skip
+        joint = joint if given is not None else driven[0]
+        prog = plan.program(driven)
+        for c, j in enumerate(driven):
+            limit = self.joint_limit_rad(j)
+            extent = path_extent_rad(prog, c)
+            if limit is not None and extent > limit:
+                name = self.seg.joints[j] or "the joint"
+                raise ValueError(f"plan.waypoints: {name}'s angle reaches ±{extent:.4g} rad; it must stay "
+                                 f"within ±{limit:.4g} rad (this rig's joint limits)")  # fmt: skip
+        return prog, joint
 
     def joint_limit_rad(self, joint: int = 0) -> float | None:
         """A joint's angle limit as the loop holds it (its limits less the margin); None before it says."""

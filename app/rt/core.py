@@ -57,12 +57,14 @@ def rt_tick(
     dt: float,
     inertia: float,
     sample: Vec,
+    col: int = 0,
 ) -> float:
     """One tick: returns the Δp command and fills `sample` (a 1 × channels table).
 
-    With a plan active the reference comes from its program at plan time; otherwise `ref`
-    holds the operator's set-point. A stale frame (status not OK) is not re-read: the
-    controller keeps the last measurement until the supervisor's timeout trips it.
+    With a plan active the reference comes from its program at plan time (`col`: the joint's
+    column of a path over several joints); otherwise `ref` holds the operator's set-point. A
+    stale frame (status not OK) is not re-read: the controller keeps the last measurement until
+    the supervisor's timeout trips it.
     """
     if status == Status.OK:
         frame_to_meas(frame, m, y)
@@ -75,7 +77,7 @@ def rt_tick(
             plan[PL.DONE] = 1.0  # this tick is the first after the plan: the loop ends it
         else:
             plan[PL.T] = tp
-            reference_at(prog, tp, prog_out)
+            reference_at(prog, tp, prog_out, col)
             for i in range(N_REF):
                 ref[i] = prog_out[i]
             open_loop_run = is_open_loop(prog)

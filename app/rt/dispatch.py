@@ -18,14 +18,21 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from app.control.gains import PRESETS
-from app.control.layout import C, Fault, G, Law, M
+from app.control.layout import Fault, G, M
 from app.experiments.program import (
     MAX_LOAD_KG,
+    MAX_PATH_WORDS,
     MAX_STEPS,
+    MIN_SEGMENT_S,
+    PATH_COLS,
     PROGRAM_LEN,
     Prog,
     ProgKind,
     angle_extent_rad,
+    path_columns,
+    path_extent_rad,
+    path_joint,
+    path_size,
     plan_gains,
 )
 from app.names import PRESET_NAMES
@@ -64,6 +71,7 @@ class Rule:
     when_tripped: bool
     while_running: bool
     preset: bool = False
+    rig_wide: bool = False  # the whole rig's (a stop, a reset, a recording): its joint word is not read
 
 
 def handle_commands(loop: ControlLoop, t: float) -> None:
@@ -108,7 +116,7 @@ def dispatch(loop: ControlLoop, kind: int, row: np.ndarray, slot: int, t: float)
     payload = row[shm.MailWord.PAYLOAD :]
     running = loop.plan_running
     word = float(row[shm.MailWord.JOINT])
-    joint = 0 if math.isnan(word) else int(word) if word.is_integer() else -1
+    joint = 0 if math.isnan(word) or rule.rig_wide else int(word) if word.is_integer() else -1
     if not 0 <= joint < len(loop.joints):
         return Reason.UNKNOWN_JOINT
     mail = Mail(a, payload, slot, t, -1, running, joint)
@@ -124,6 +132,31 @@ def dispatch(loop: ControlLoop, kind: int, row: np.ndarray, slot: int, t: float)
     if not rule.while_running and running:
         return Reason.PLAN_RUNNING
     return rule.handler(loop, mail)
+
+
+def _path_joints(loop: ControlLoop, prog: np.ndarray, joint: int) -> list[int] | None:
+    """The joints a plan's program drives: a path's columns' (each a joint of the rig, once, the run's
+    joint among them), else the command's joint; None when a path names them wrongly."""
+    n, kind = prog[Prog.NSTEPS], prog[Prog.KIND]
+    if not math.isfinite(kind) or int(kind) != ProgKind.ANGLE_PATH:
+        return [joint]  # program_reason refuses a non-finite kind
+    cols = prog[PATH_COLS]
+    if not (math.isfinite(n) and math.isfinite(cols) and n == int(n) and cols == int(cols) and cols >= 1):
+        return None
+    if path_size(int(n), int(cols)) > MAX_PATH_WORDS or n < 1:
+        return None
+    words = [float(prog[Prog.STEPS + int(n) + c * (2 + int(n))]) for c in range(int(cols))]
+    if not all(math.isfinite(w) and w == int(w) for w in words):
+        return None
+    driven = [path_joint(prog, c) for c in range(int(cols))]
+    if len(set(driven)) != len(driven) or joint not in driven:
+        return None
+    if not all(0 <= j < len(loop.joints) for j in driven):
+        return None
+    times = prog[Prog.STEPS : Prog.STEPS + int(n)]
+    if not (np.all(np.diff(times) >= MIN_SEGMENT_S) and times[0] >= MIN_SEGMENT_S):
+        return None  # a segment shorter than an outer tick: its feedforward would be enormous, or NaN
+    return driven
 
 
 def program_reason(prog: np.ndarray, angle_limit_rad: float, caps: Capabilities) -> Reason:
@@ -178,8 +211,8 @@ def _gains(loop: ControlLoop, mail: Mail) -> Reason:
     name = PRESET_NAMES[mail.idx]
     g = jt.gains[name].copy()
     apply_gains(g, mail.payload)
-    if mail.idx == jt.controller and jt.cs[C.LAW] != Law.OFF and jt.lacks_sensors(PRESETS[name].law, g):
-        return Reason.NO_SENSOR  # the active controller would read what the joint lacks
+    if mail.idx == jt.controller and jt.lacks_sensors(PRESETS[name].law, g):
+        return Reason.NO_SENSOR  # its controller (the switch below turns it on) would read what the joint lacks
     jt.gains[name][:] = g
     if mail.idx == jt.controller:
         jt.switch(mail.idx, None)
@@ -230,26 +263,36 @@ def _plant(loop: ControlLoop, mail: Mail) -> Reason:
 def _plan(loop: ControlLoop, mail: Mail) -> Reason:
     prog = mail.payload[:PROGRAM_LEN]
     jt = loop.joint(mail.joint)
-    reason = program_reason(prog, float(jt.m[M.PHIMAX]), jt.caps)
-    if reason != Reason.NONE:
-        return reason
-    name = PRESET_NAMES[mail.idx]
-    g = jt.gains[name].copy()
-    apply_gains(g, mail.payload[PROGRAM_LEN:])
-    try:
-        if jt.lacks_sensors(plan_gains(prog, PRESETS[name].law, g), g):
-            return Reason.NO_SENSOR
-    except ValueError:
-        return Reason.NO_TORQUE_LOOP
+    driven = _path_joints(loop, prog, mail.joint)
+    if driven is None:
+        return Reason.INVALID_VALUE
+    for c, j in enumerate(driven):  # each joint the plan drives: its limits, its sensors
+        dj = loop.joint(j)
+        if not path_columns(prog):
+            reason = program_reason(prog, float(dj.m[M.PHIMAX]), jt.caps)
+        else:
+            reason = program_reason(prog, math.inf, jt.caps)
+            if reason == Reason.NONE and path_extent_rad(prog, c) > dj.m[M.PHIMAX]:
+                reason = Reason.OUT_OF_LIMITS
+        if reason != Reason.NONE:
+            return reason
+        name = PRESET_NAMES[mail.idx]
+        g = dj.gains[name].copy()
+        apply_gains(g, mail.payload[PROGRAM_LEN:])
+        try:
+            if dj.lacks_sensors(plan_gains(prog, PRESETS[name].law, g), g):
+                return Reason.NO_SENSOR
+        except ValueError:
+            return Reason.NO_TORQUE_LOOP
     return loop.start_plan(mail.idx, prog, mail.payload[PROGRAM_LEN:], mail.slot, mail.t, mail.joint)
 
 
 RULES: dict[int, Rule] = {
     # The safe side is always taken: an e-stop, a reset, the recorder's flag, an abort.
-    Cmd.ESTOP: Rule(_estop, when_tripped=True, while_running=True),
-    Cmd.RESET: Rule(_reset, when_tripped=True, while_running=True),
-    Cmd.RECORD: Rule(_record, when_tripped=True, while_running=True),
-    Cmd.ABORT: Rule(_abort, when_tripped=True, while_running=True),
+    Cmd.ESTOP: Rule(_estop, when_tripped=True, while_running=True, rig_wide=True),
+    Cmd.RESET: Rule(_reset, when_tripped=True, while_running=True, rig_wide=True),
+    Cmd.RECORD: Rule(_record, when_tripped=True, while_running=True, rig_wide=True),
+    Cmd.ABORT: Rule(_abort, when_tripped=True, while_running=True, rig_wide=True),
     # Gains and a model may be set while tripped (they move nothing), never under a plan.
     Cmd.GAINS: Rule(_gains, when_tripped=True, while_running=False, preset=True),
     Cmd.MODEL: Rule(_model, when_tripped=True, while_running=False),

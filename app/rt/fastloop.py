@@ -106,7 +106,7 @@ class LI(enum.IntEnum):
     RTT_SEEN = 24  # the link's round trips recorded in the histogram so far (its RTT_COUNT then)
     TRIP_TOLD = 25  # 1 once the latched trip was handed to Python (Ev.TRIP); 0 while untripped
     TRIP_LINK_FAULT = 26  # the link's fault the trip latched on, + 1 (0: the trip was not the link's)
-    PLAN_JOINT = 27  # the joint the plan targets (the others hold their references)
+    PLAN_JOINT = 27  # the joint the plan's run is of (the plan drives the joints of Tick.column)
     TRIP_JOINT = 28  # the joint whose fault latched the rig's trip (−1: untripped)
 
 
@@ -184,7 +184,7 @@ H_LATE, H_PERIOD, H_COMPUTE, H_PUBLISH, H_SERVICE, H_RTT = 0, 1, 2, 3, 4, 5
 
 class Tick(NamedTuple):
     """The tick's vectors (the loop's own, by reference): a row per joint of those app.rt.core.rt_tick
-    takes per joint, the plan's (one plan, on joint LI.PLAN_JOINT), and the rig's sample."""
+    takes per joint, the plan's (one plan, on the joints of `column`), and the rig's sample."""
 
     cs: Vec  # joints × controller state
     g: Vec  # joints × gains
@@ -203,6 +203,7 @@ class Tick(NamedTuple):
     inertia: Vec  # each joint's inertia the samples record, kg·m²
     status: IVec  # each joint's read status this tick (drivers.protocol.Status)
     dp: Vec  # each joint's Δp command this tick, kg/cm²
+    column: IVec  # each joint's column of the running plan's program (−1: the plan does not drive it)
 
 
 def scratch_tick(tv: Tick) -> Tick:
@@ -409,14 +410,15 @@ def next_tick(li: IVec, seg: Seg) -> int:
 
 @jit
 def control(li: IVec, tv: Tick, t: float, dt: float) -> None:
-    """The tick's safety, law and plan (rt_tick) for every joint on its rows, the plan on its joint
-    (the others hold their references): the Δp commands in tv.dp. A trip on one joint trips all."""
-    plan_j = li[LI.PLAN_JOINT]
+    """The tick's safety, law and plan (rt_tick) for every joint on its rows, the plan on the joints
+    it drives (each its column of the program; the others hold their references): the Δp commands
+    in tv.dp. A trip on one joint trips all."""
     for j in range(tv.cs.shape[0]):
-        plan = tv.plan if j == plan_j else tv.idle
+        col = tv.column[j]
+        plan = tv.plan if col >= 0 else tv.idle
         tv.dp[j] = rt_tick(tv.cs[j], tv.g[j], tv.m[j], tv.y[j], tv.ref[j], tv.frame[j], tv.status[j], tv.sup[j],
                            tv.supcfg[j], tv.prog, plan, tv.prog_out, t, dt, tv.inertia[j],
-                           tv.sample[j : j + 1])  # fmt: skip
+                           tv.sample[j : j + 1], max(col, 0))  # fmt: skip
     spread_trip(li, tv.cs, t)
 
 

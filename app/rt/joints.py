@@ -60,6 +60,7 @@ class RigArrays:
     inertia: Vec
     status: npt.NDArray[np.int64]
     dp: Vec
+    column: npt.NDArray[np.int64]
 
 
 def rig_arrays(specs: list[JointSpec], models: list[JointParams], controller: str, timeout_s: float) -> RigArrays:
@@ -78,6 +79,7 @@ def rig_arrays(specs: list[JointSpec], models: list[JointParams], controller: st
         inertia=np.array([md.J for md in models]),
         status=np.zeros(len(specs), dtype=np.int64),
         dp=np.zeros(len(specs)),
+        column=np.full(len(specs), -1, dtype=np.int64),
     )
 
 
@@ -101,6 +103,8 @@ class LiveJoint:
         self.sup, self.supcfg = arrays.sup[index], arrays.supcfg[index]
         self._inertia = arrays.inertia[index : index + 1]
         self.gains = {n: resolve(n)[1].to_vector() for n in PRESET_NAMES}  # every preset keeps its own
+        if self.lacks_sensors(PRESETS[controller].law, self.gains[controller]):
+            raise ValueError(f"controller: {controller} reads a sensor joint {spec.name or 'the joint'} does not have")
         self.controller = PRESET_NAMES.index(controller)
         self.load_kg = 0.0
         self.latched_detail: str | None = None  # a Python driver's words for the trip it latched

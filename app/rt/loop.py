@@ -38,8 +38,11 @@ from app.experiments.program import (
     PROGRAM_LEN,
     Prog,
     ProgKind,
+    path_columns,
+    path_joint,
     plan_gains,
     reference_at,
+    set_path_start,
 )
 from app.names import PRESET_NAMES
 from app.rt import fastloop, lifeline, locks, shm, trips
@@ -160,7 +163,7 @@ class ControlLoop:
         a = self.arrays
         self.tv = fastloop.Tick(a.cs, a.g, a.m, a.y, a.ref, a.frame, a.sup, a.supcfg, self.prog, self.plan,
                                 new_plan_state(), self.prog_out, self.sample, self.sample_row, a.inertia, a.status,
-                                a.dp)  # fmt: skip
+                                a.dp, a.column)  # fmt: skip
         # The loop's counters and deadlines (LI) and its floats (LF): shared with the compiled loop.
         self.li, self.lf = fastloop.new_loop_vectors(self.period_ns, self.margin_ns, self.dt)
         self.hists = fastloop.new_histograms()
@@ -195,7 +198,7 @@ class ControlLoop:
     overruns = VectorWord(LI.OVERRUNS, "li")
     missed_outer = VectorWord(LI.MISSED_OUTER, "li")
     cmd_done = VectorWord(LI.CMD_DONE, "li")
-    plan_joint = VectorWord(LI.PLAN_JOINT, "li")  # the joint the plan targets (the others hold)
+    plan_joint = VectorWord(LI.PLAN_JOINT, "li")  # the joint the plan's run is of
     _stale_cursor = VectorWord(LI.STALE_CURSOR, "li")  # a recorder cursor given up on (a dead one is not waited for)
 
     # -- the first joint's, as a one-joint loop's ---------------------------------------------
@@ -316,10 +319,10 @@ class ControlLoop:
         frame = np.zeros_like(self.frame)
         for status in (0, 1, 2):
             rt_tick(cs, self.g.copy(), self.m, y, ref, frame, status, sup, self.supcfg, self.prog, plan,
-                    self.prog_out.copy(), 0.0, self.dt, self.model.J, self.sample[:1].copy())  # fmt: skip
+                    self.prog_out.copy(), 0.0, self.dt, self.model.J, self.sample[:1].copy(), 0)  # fmt: skip
         bumpless(cs, int(Law.PID), self.g.copy(), self.m, y, ref)
         trip(cs, int(Fault.ESTOP), 0.0)
-        reference_at(self.prog, 0.0, self.prog_out.copy())
+        reference_at(self.prog, 0.0, self.prog_out.copy(), 0)
         self._warm_up_loop()
 
     def _warm_up_loop(self) -> None:
@@ -909,30 +912,40 @@ class ControlLoop:
                    joint: int = 0) -> Reason:  # fmt: skip
         """Run a checked program (app.rt.dispatch.program_reason) on a joint with preset idx and its
         gain overrides: plan time 0 is the next tick, bumpless, its run entered; the other joints
-        hold their references under their own controllers."""
+        hold their references under their own controllers. A path over several joints drives each
+        of its columns' joints alike (each from where it holds now), its run being `joint`'s."""
         assert self.writer is not None
         jt = self.joints[joint]
         name = PRESET_NAMES[idx]
-        g = jt.gains[name].copy()
-        apply_gains(g, overrides)
-        try:
-            run_law = plan_gains(prog, PRESETS[name].law, g)
-        except ValueError:
-            return Reason.NO_TORQUE_LOOP
+        driven = [path_joint(prog, c) for c in range(path_columns(prog))] or [joint]
+        plans = []
+        for j in driven:
+            g = self.joints[j].gains[name].copy()
+            apply_gains(g, overrides)
+            try:
+                plans.append((self.joints[j], g, plan_gains(prog, PRESETS[name].law, g)))
+            except ValueError:
+                return Reason.NO_TORQUE_LOOP
         self.prog[:] = prog
         self.plan_joint = joint
         clamp = jt.caps.clamp if math.isfinite(prog[Prog.CLAMP]) else None
         if clamp is not None:
             clamp.clamp(float(prog[Prog.CLAMP]))
             jt.supcfg[Q.CLAMPED] = 1.0
-        jt.g[:] = g
         self.plan[:] = 0.0
         self.plan[PL.T0] = t + self.dt  # plan time 0 is the next tick
         self.plan[PL.ACTIVE] = 1.0
-        reference_at(self.prog, 0.0, self.prog_out)
-        jt.ref[:] = self.prog_out[:N_REF]
-        bumpless(jt.cs, int(run_law), jt.g, jt.m, jt.y, jt.ref)
-        jt.controller = idx
+        for c, (dj, g, run_law) in enumerate(plans):
+            if dj.cs[C.LAW] == Law.OFF:  # off, its reference is where it was left: hold where it is now
+                dj.hold_here()
+            if path_columns(prog):  # its first segment leaves the joint from where it holds
+                set_path_start(self.prog, c, float(dj.ref[R.ANGLE]))
+            self.arrays.column[dj.index] = c
+            dj.g[:] = g
+            reference_at(self.prog, 0.0, self.prog_out, c)
+            dj.ref[:] = self.prog_out[:N_REF]
+            bumpless(dj.cs, int(run_law), dj.g, dj.m, dj.y, dj.ref)
+            dj.controller = idx
         self.runs.start_plan(self.writer, self._text(slot), jt.controller, jt.g, joint)
         load_kg, load_at = float(prog[Prog.LOAD_KG]), float(prog[Prog.LOAD_AT])
         self._load_due = None
@@ -950,6 +963,8 @@ class ControlLoop:
         """
         assert self.writer is not None
         jt = self.joints[self.plan_joint]
+        driven = [self.joints[j] for j in np.flatnonzero(self.arrays.column >= 0)] or [jt]
+        self.arrays.column[:] = -1
         self.plan[PL.ACTIVE] = 0.0
         self.plan[PL.DONE] = 0.0
         self.runs.end_plan(self.writer, status, end_run)
@@ -959,13 +974,15 @@ class ControlLoop:
             jt.supcfg[Q.CLAMPED] = 0.0
         if jt.load_kg > 0.0 and self.prog[Prog.LOAD_KG] > 0.0:
             self.attach_load(0.0, jt.index)
-        # A completed step plan holds its last target; anything else holds where the joint is.
-        if status == shm.PlanStatus.COMPLETED and self.prog[Prog.KIND] == ProgKind.ANGLE_STEPS:
-            jt.ref[1:] = 0.0
-        else:
-            jt.hold_here()
-        if jt.cs[C.FAULT] == 0.0:
-            jt.switch(jt.controller, None)
+        # A completed step plan or path holds its last target; anything else holds where the joint is.
+        holds_target = self.prog[Prog.KIND] in (ProgKind.ANGLE_STEPS, ProgKind.ANGLE_PATH)
+        for dj in driven:
+            if status == shm.PlanStatus.COMPLETED and holds_target:
+                dj.ref[1:] = 0.0
+            else:
+                dj.hold_here()
+            if dj.cs[C.FAULT] == 0.0:
+                dj.switch(dj.controller, None)
         self.publish_gains()
 
 

@@ -87,7 +87,7 @@ async def start(
         raise HTTPException(status_code=422, detail=f"gains: {plan.kind} runs no controller; it takes none")
     request = body.model_dump(mode="json") | ({"joint": joint.name} if joint.index > 0 else {})
     start = await prepare_plan(services, client, lease.holder, "experiment", request, plan, body.controller,
-                               body.gains, body.force, joint=joint.index)  # fmt: skip
+                               body.gains, body.force, joint=joint.given)  # fmt: skip
     await send_plan(services, client, start)
     return _current(client)
 

@@ -7,6 +7,7 @@ gate (the verdict on each point is in its summary, with `analysis`); every value
 from __future__ import annotations
 
 import json
+import pathlib
 from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, status
@@ -27,11 +28,20 @@ router = APIRouter(prefix="/api/sweeps", tags=["sweeps"], responses=ERRORS)
 SweepId = Path(pattern=RUN_ID_PATTERN, description="A sweep id, as POST /api/sweeps returned it.")
 
 
-def _points(body: SweepCreate) -> list[dict[str, Any]]:
-    """The sweep's points, validated as `softarm sweep` does (422 naming the field before anything runs)."""
+def _points(body: SweepCreate, data_root: pathlib.Path) -> list[dict[str, Any]]:
+    """The sweep's points, validated as `softarm sweep` does (422 naming the field before anything runs):
+    on a rig's joint, its plant under each point and its noise stream (the model `softarm sweep` reads)."""
     try:
+        plant, stream = None, 0
+        if body.rig is not None or body.joint is not None:
+            from app.rigs.store import load_rig
+
+            rig = load_rig(body.rig, data_root, "rig")
+            joint = rig.joint(body.joint, "joint")
+            plant, stream = joint.plant.model_dump(), rig.noise_streams()[rig.joints.index(joint)]
         points = points_from(body.grid, body.controller, body.random, body.seed)
-        validate(Study(body.controller, body.plan.model_dump(mode="json"), body.gains), points, body.executor)
+        study = Study(body.controller, body.plan.model_dump(mode="json"), body.gains, plant=plant, noise_stream=stream)
+        validate(study, points, body.executor)
     except ValueError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None
     return points
@@ -51,6 +61,10 @@ def _argv(body: SweepCreate) -> list[str]:
         args += ["--random", str(body.random)]
     if body.analysis:
         args.append("--analysis")
+    if body.rig is not None:
+        args += ["--rig", body.rig]
+    if body.joint is not None:
+        args += ["--joint", body.joint]
     return args
 
 
@@ -69,7 +83,7 @@ async def start(body: SweepCreate, who: TokenDep, services: ServicesDep) -> Swee
     The points run on the simulator in a child process, never on the loop: their gains are
     bounded (each gain's range), not gated by the stability analysis.
     """
-    points = await run_in_threadpool(_points, body)
+    points = await run_in_threadpool(_points, body, services.settings.data_root)
     sweep_id = new_run_id()
     services.sweeps.start(sweep_id, _argv(body), len(points), services.settings.data_root)
     services.audit.record(who, "sweep", body.model_dump(mode="json"), "applied", sweep_id)

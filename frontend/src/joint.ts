@@ -19,6 +19,12 @@ export function jointLimit(): number | null {
   return limits.get(selected ?? names[0] ?? "") ?? null;
 }
 
+/** Forget the rig's joints and the one picked (the server has another rig): the next hello says anew. */
+export function forgetJoints(): void {
+  selected = null;
+  names = [];
+}
+
 /** The rig's joints as the telemetry's hello names them: true when they change what to stream. */
 export function noteJoints(joints: readonly string[]): boolean {
   const before = currentJoint();

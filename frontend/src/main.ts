@@ -13,7 +13,7 @@ import { ReplayPanel } from "./replay";
 import { RunsPanel } from "./runs";
 import { SetpointPanel } from "./setpoint";
 import { StudiesPanel } from "./studies";
-import { currentJoint, jointLimit, jointQuery, jointState, noteJoints, showJoints } from "./joint";
+import { currentJoint, forgetJoints, jointLimit, jointQuery, jointState, noteJoints, showJoints } from "./joint";
 import { installEstop, LeaseBox, showHealth, showTrip } from "./status";
 import { SampleStore } from "./store";
 import { DEG } from "./units";
@@ -92,6 +92,7 @@ const telemetry = () =>
     onJoints: (joints) => {
       if (noteJoints(joints)) jointChanged(); // a rig of several: stream one joint's, the first by default
     },
+    onJointRefused: forgetJoints, // a restarted control process of another rig: ask for its joints afresh
     onFrame: (frame, channels) => store.push(channels, frame.data, frame.lost),
     onState: (state) => {
       conn.dataset.state = state;

@@ -31,7 +31,8 @@ from app.report.tables import print_metrics, print_runs
         ("steps=[[0.5, NaN]]", "steps"),
         ("steps=[[true, 0.3]]", "steps"),
         ("steps=[[0.5, 1e999]]", "steps"),
-        ('steps={"a": 1}', "steps"),
+        ('waypoints=[{"t_s": NaN, "angles_rad": [0.1]}]', "waypoints"),  # an object's values checked too
+        ('waypoints=[{"t_s": 1, "angles_rad": [true]}]', "waypoints"),
         ("Kp", "--set"),
         ("=3", "--set"),
     ],
@@ -39,6 +40,15 @@ from app.report.tables import print_metrics, print_runs
 def test_assignments_refuse_what_is_not_a_number(item: str, named: str) -> None:
     with pytest.raises(UsageError, match=named):
         common.parse_assignments([item], "--set")
+
+
+def test_an_object_where_a_plan_takes_none_is_one_line_naming_the_field(capsys: pytest.CaptureFixture[str]) -> None:
+    """Objects are values (a path's waypoints); where a field takes none, the plan's model refuses it."""
+    from app.cli import main
+
+    assert main(["experiment", "step", "--set", 'steps={"a": 1}', "--no-save"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("softarm: error: steps") and err.count("\n") == 1, err
 
 
 def test_assignments_take_numbers_lists_and_text() -> None:

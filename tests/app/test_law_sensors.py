@@ -82,3 +82,14 @@ def test_the_joints_that_hold_are_checked_too(capsys: pytest.CaptureFixture[str]
     err = capsys.readouterr().err.strip()
     assert "pi-pi (holding) reads the joint's force sensors; joint b has none" in err
     assert main(["experiment", "step", "--joint", "a", "--controller", "pi-mbpi", "--no-save", "--rig", str(rig)]) == 0
+
+
+def test_the_control_process_refuses_a_starting_controller_a_joint_cannot_run(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """Checked before anything starts: no process, no segment (the loop refuses it too: test_rig_loop)."""
+    rig = tmp_path / "pair.yaml"
+    rig.write_text("name: pair\njoints: [{name: a}, {name: b, sensors: {force: false}}]\n")
+    assert main(["control", "--rig", str(rig), "--controller", "pi-pi", "--name", "never-started", "--no-rt"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pi-pi (holding) reads the joint's force sensors; joint b has none" in err and "\n" not in err

@@ -158,3 +158,25 @@ def test_a_profile_goes_in_force_on_its_joint_only(api: TestClient, tmp_path: Pa
     assert api.get("/api/calibration?joint=second", headers=AUTH).json()["calibration"] == own
     r = api.put("/api/calibration?joint=second", headers=h, json={"profile_id": None})
     assert r.status_code == 200 and r.json()["model"] == second.model_dump()
+
+
+def test_a_sweep_runs_on_a_rigs_joint_and_refuses_one_it_lacks(api: TestClient) -> None:
+    body = {"controller": "pid", "plan": {"kind": "step", "duration_s": 1.0, "steps": [[0.2, 0.3]]},
+            "grid": ["Kp=0.4"], "rig": "testbed-pair"}  # fmt: skip
+    r = api.post("/api/sweeps", headers=AUTH, json={**body, "joint": "third"})
+    assert (
+        r.status_code == 422
+        and r.json()["detail"] == "joint: testbed-pair has no joint 'third'; its joints: first, second"
+    )
+    r = api.post("/api/sweeps", headers=AUTH, json={**body, "rig": "nope"})
+    assert r.status_code == 422 and r.json()["detail"].startswith("rig: no rig 'nope'"), r.text
+    r = api.post("/api/sweeps", headers=AUTH, json={**body, "joint": "second"})
+    assert r.status_code == 202, r.text
+    sweep = r.json()["sweep_id"]
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        st = api.get(f"/api/sweeps/{sweep}", headers=AUTH).json()
+        if st["status"] != "running":
+            break
+        time.sleep(0.2)
+    assert st["status"] == "completed", st

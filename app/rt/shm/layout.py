@@ -51,7 +51,7 @@ class HeaderWord(enum.IntEnum):
 
 N_HEADER_WORDS = 16  # room to grow
 LAYOUT_OFFSET = 256
-HEADER_BYTES = 16384  # schema 3: room for the JSON layout of the sections and channels to come
+HEADER_BYTES = 65536  # schema 7: room for the JSON layout and the rig's description (12 joints, every field)
 
 # State record (float64), under a seqlock (word 0: odd while being written).
 STATE_FIELDS: tuple[str, ...] = (

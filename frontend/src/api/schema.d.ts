@@ -1326,7 +1326,7 @@ export interface components {
              * plan
              * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
              */
-            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
+            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"] | components["schemas"]["PathPlan"];
             /**
              * repeat
              * @description How many runs of this item.
@@ -1573,7 +1573,7 @@ export interface components {
              * plan
              * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
              */
-            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
+            plan: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"] | components["schemas"]["PathPlan"];
         };
         /** ExperimentPublic */
         ExperimentPublic: {
@@ -1593,7 +1593,7 @@ export interface components {
              */
             joint: string;
             /** plan */
-            plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"]) | null;
+            plan: (components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"] | components["schemas"]["PathPlan"]) | null;
             /**
              * progress
              * @description t_s / duration_s.
@@ -2026,6 +2026,52 @@ export interface components {
              * @default 0.1
              */
             step_at_s?: number;
+        };
+        /**
+         * PathPlan
+         * @description A joint-space path: several joints at once through waypoints, each segment a minimum-jerk
+         *     profile (at rest at every waypoint; the velocity, acceleration and jerk go to the feedforward).
+         *     `joints` names the rig's joints it drives (none: the plan's own joint), each waypoint one angle
+         *     per joint; the others hold. The first segment leaves each joint from where it is held.
+         */
+        PathPlan: {
+            /**
+             * duration
+             * @description Run length, s: at least one outer-loop tick (0.005 s), at most an hour.
+             * @default 5
+             */
+            duration_s?: number;
+            /**
+             * joints
+             * @description The rig's joints the path drives, in order ([]: the plan's).
+             */
+            joints?: string[];
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            kind: "path";
+            /**
+             * waypoints
+             * @description The waypoints, times increasing, the last within duration_s.
+             */
+            waypoints?: components["schemas"]["PathPoint"][];
+        };
+        /**
+         * PathPoint
+         * @description A waypoint of a joint-space path: when, and each driven joint's angle there.
+         */
+        PathPoint: {
+            /**
+             * Angles Rad
+             * @description Each driven joint's angle at the waypoint, in `joints`' order, rad.
+             */
+            angles_rad: number[];
+            /**
+             * T S
+             * @description Plan time of the waypoint, s.
+             */
+            t_s: number;
         };
         /**
          * PcuStepsPlan
@@ -2902,15 +2948,25 @@ export interface components {
              */
             grid: string[];
             /**
+             * joint
+             * @description The rig's joint (its first by default).
+             */
+            joint?: string | null;
+            /**
              * plan
              * @description The plan every point runs.
              */
-            plan?: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"];
+            plan?: components["schemas"]["StepPlan"] | components["schemas"]["SinePlan"] | components["schemas"]["LoadPlan"] | components["schemas"]["TorqueStepPlan"] | components["schemas"]["OpenLoopStepPlan"] | components["schemas"]["CriticalGainPlan"] | components["schemas"]["RelayPlan"] | components["schemas"]["PcuStepsPlan"] | components["schemas"]["MultisinePlan"] | components["schemas"]["StaticLadderPlan"] | components["schemas"]["PathPlan"];
             /**
              * random
              * @description Sample this many points in the ranges.
              */
             random?: number | null;
+            /**
+             * rig
+             * @description A rig by name (softarm rigs: shipped, or the lab's in the data directory): each point on its joint's plant, the controller on its model (null: the paper's joint).
+             */
+            rig?: string | null;
             /**
              * seed
              * @description Seed of the random sample.

@@ -58,6 +58,8 @@ export interface TelemetryOptions {
   joint?: () => string | null;
   /** The rig's joints, as the hello names them (a rig of several: which to stream may change). */
   onJoints?: (joints: readonly string[]) => void;
+  /** The server refused the joint asked for (4422: another rig now); the next connect asks again. */
+  onJointRefused?: () => void;
 }
 
 /** Connects, and reconnects with backoff (0.5 s doubling to 5 s) whenever the socket closes. */
@@ -84,8 +86,9 @@ export function connectTelemetry(opts: TelemetryOptions): () => void {
       }
       opts.onFrame(decodeFrame(ev.data as ArrayBuffer), channels);
     };
-    ws.onclose = () => {
+    ws.onclose = (ev) => {
       if (stopped) return;
+      if (ev.code === 4422) opts.onJointRefused?.();
       opts.onState("reconnecting");
       setTimeout(open, backoff);
       backoff = Math.min(5000, backoff * 2);

@@ -250,3 +250,114 @@ def test_a_controller_that_reads_a_sensor_the_joint_lacks_is_refused() -> None:
     finally:
         client.close()
         loop.close()
+
+
+def test_a_path_drives_several_joints_live_each_from_where_it_holds() -> None:
+    """A path over both joints, the second first: each joint follows its own column from where it
+    held (the first from its set-point 0.1, not 0), its run the second's; a column beyond its joint's
+    limit is refused in the loop; at the end each holds its last waypoint under its own preset."""
+    from app.experiments.plans import parse_plan
+
+    specs = _specs()
+    specs[0] = JointSpec("first", specs[0].hw, specs[0].model, None, 0.5)  # a tighter limit: 0.45 rad held
+    loop, client = _open(specs)
+    try:
+        for cmd in (client.controller_command("pid"), client.setpoint_command(0.1)):
+            assert _call(loop, client, cmd).applied
+        loop.run(duration_s=0.5)
+        points = [{"t_s": 1.0, "angles_rad": [0.3, -0.2]}, {"t_s": 2.0, "angles_rad": [0.0, 0.3]}]
+        path = parse_plan({"kind": "path", "joints": ["second", "first"], "duration_s": 2.5, "waypoints": points})
+        start = client.seg.head
+        seq = client.send(*client.plan_command(path, "pi-mbpi"))
+        loop.run(duration_s=2.6)
+        assert client.wait(seq, 0.1).applied
+        st, joints = client.state(), client.joint_states()
+        assert st["plan_status"] == shm.PlanStatus.COMPLETED and st["plan_joint"] == 1
+        assert [j["reference_rad"] for j in joints] == [0.3, 0.0]  # each at its last waypoint
+        reader = shm.SegmentReader(client.name)
+        reader.next_index = start
+        rows, _, _ = reader.read_new()
+        reader.close()
+        first, second = rows[:, CH["reference_rad"]], rows[:, len(CH) + CH["reference_rad"]]
+        begin = int(np.flatnonzero(np.abs(second) > 0.0)[0])  # the plan's first tick
+        assert first[begin] == pytest.approx(0.1, abs=1e-6) and second[begin] == pytest.approx(0.0, abs=1e-6)
+        k1 = begin + 2000  # plan time 1 s: the first waypoint
+        assert second[k1] == pytest.approx(0.3, abs=1e-9) and first[k1] == pytest.approx(-0.2, abs=1e-9)
+        far = parse_plan({"kind": "path", "joints": ["second", "first"], "duration_s": 2.0,
+                          "waypoints": [{"t_s": 1.0, "angles_rad": [0.3, 0.6]}]})  # fmt: skip
+        with pytest.raises(ValueError, match=r"^plan.waypoints: first's angle reaches ±0.6 rad; it must stay within"):
+            client.plan_command(far, "pi-mbpi")  # the client says so first; the loop checks it too
+        payload = np.concatenate([far.program([1, 0]), np.zeros(client.plan_command(path, "pi-mbpi").payload.size
+                                                                 - far.program().size)])  # fmt: skip
+        ack = _call(loop, client, Command(Cmd.PLAN, (client.presets.index("pi-mbpi"),), payload, "{}", 1))
+        assert not ack.applied and ack.reason == "outside the joint limits"
+    finally:
+        client.close()
+        loop.close()
+
+
+def test_a_joint_never_starts_on_a_controller_that_reads_a_sensor_it_lacks() -> None:
+    specs = _specs()
+    specs[1] = JointSpec("second", specs[1].hw, specs[1].model, None, None, frozenset({"encoder", "pressure"}))
+    with pytest.raises(ValueError, match=r"^controller: pi-pi reads a sensor joint second does not have$"):
+        ControlLoop(specs, name=f"softarm-test-{uuid.uuid4().hex[:8]}", speed=0.0, controller="pi-pi")
+
+
+def test_rig_wide_commands_are_taken_whatever_joint_word_they_carry_and_a_bad_program_is_refused(
+    pair, caplog: pytest.LogCaptureFixture
+) -> None:
+    """An e-stop and a reset are the rig's: a stale joint word does not stop them. A plan whose kind
+    word is not a number is refused as invalid, quietly (no traceback in the log)."""
+    loop, client = pair
+    assert _call(loop, client, Command(Cmd.ESTOP, joint=7)).applied
+    assert client.state()["fault"] != 0.0
+    assert _call(loop, client, Command(Cmd.RESET, joint=7)).applied
+    cmd = client.plan_command(StepPlan(), "pi-mbpi")
+    payload = cmd.payload.copy()
+    payload[0] = math.nan  # Prog.KIND
+    with caplog.at_level("ERROR"):
+        ack = _call(loop, client, cmd._replace(payload=payload))
+    assert not ack.applied and ack.reason == "invalid value" and "failed" not in caplog.text
+
+
+def test_a_path_starts_an_unpowered_joint_from_where_it_is_now() -> None:
+    """Held at 0.3 rad, tripped and reset (its controller off, its reference where it was), the joint
+    sags back towards rest; a path then starts it from where it is, not from the stale 0.3."""
+    from app.experiments.plans import parse_plan
+
+    loop, client = _open(_specs())
+    try:
+        for cmd in (client.controller_command("pid"), client.setpoint_command(0.3)):
+            assert _call(loop, client, cmd).applied
+        loop.run(duration_s=1.5)
+        assert _call(loop, client, Command(Cmd.ESTOP)).applied
+        assert _call(loop, client, Command(Cmd.RESET)).applied
+        loop.run(duration_s=2.0)  # off: the muscles pull it back towards 0
+        angle = client.latest()["angle_rad"]  # type: ignore[index]
+        assert abs(angle) < 0.2
+        path = parse_plan({"kind": "path", "duration_s": 1.0, "waypoints": [{"t_s": 0.5, "angles_rad": [0.1]}]})
+        assert _call(loop, client, client.plan_command(path, "pi-mbpi")).applied
+        assert client.joint_states()[0]["reference_rad"] == pytest.approx(angle, abs=0.01)
+    finally:
+        client.close()
+        loop.close()
+
+
+def test_the_segment_holds_the_description_of_a_rig_of_twelve_joints_with_every_field() -> None:
+    """The largest rig a file may describe (12 joints, every model parameter, calibrations, the longest
+    description) fits the segment's header."""
+    from app.rigs.model import Rig
+    from drivers.params import JointParams
+
+    model = {k: float(v) for k, v in JointParams().model_dump().items()}
+    joints = [{"name": f"joint-{i:02d}-{'x' * 20}", "model": model, "calibration": "c" * 128, "noise_stream": i}
+              for i in range(12)]  # fmt: skip
+    rig = Rig.model_validate({"name": "big", "description": "d" * 2000, "joints": joints})
+    name = f"softarm-test-{uuid.uuid4().hex[:8]}"
+    w = shm.SegmentWriter(name, {"rig": rig.document()}, joints=tuple(j.name for j in rig.joints))
+    try:
+        r = shm.SegmentReader(name)
+        assert r.info["rig"]["description"] == "d" * 2000 and len(r.joints) == 12
+        r.close()
+    finally:
+        w.close()
