@@ -16,11 +16,14 @@ log = logging.getLogger(__name__)
 
 
 def warm() -> float:
-    """Compile (or load from the cache) the real-time loop on the simulator and on the testbed's
-    link, the headless engine with a plan of each family, and the emulator's plant; seconds taken."""
+    """Compile (or load from the cache) the real-time loop on the simulator (one joint and a rig of
+    two: the loop's machine code is typed by the rig's size) and on the testbed's link, the headless
+    engine with a plan of each family, alone and on a rig, and the emulator's plant; seconds taken."""
     t0 = time.perf_counter()
-    from app.experiments.plans import RelayPlan, SinePlan, StepPlan, TorqueStepPlan
+    from app.experiments.plans import PathPlan, RelayPlan, SinePlan, StepPlan, TorqueStepPlan
     from app.experiments.service import run_experiment
+    from app.rigs.store import load_rig
+    from app.rt.joints import JointSpec
     from app.rt.loop import ControlLoop
     from drivers.sim.driver import SimHardware
     from drivers.sim.params import PlantParams
@@ -28,7 +31,12 @@ def warm() -> float:
     from drivers.testbed.emulator import warm_up_plant as warm_emulator
     from drivers.testbed.link import warm_up as warm_link
 
-    for hw in (SimHardware(seed=0), TestbedHardware(("127.0.0.1", 9))):
+    pair = load_rig("testbed-pair", None)
+    rig = [
+        JointSpec(j.name, SimHardware(j.plant, stream=k))
+        for k, j in zip(pair.noise_streams(), pair.joints, strict=True)
+    ]
+    for hw in (SimHardware(seed=0), TestbedHardware(("127.0.0.1", 9)), rig):
         ControlLoop(hw, name="softarm-warm")._warm_up()  # builds no segment: scratch vectors only
     warm_link()
     warm_emulator(PlantParams())
@@ -36,6 +44,8 @@ def warm() -> float:
                              (TorqueStepPlan(duration_s=0.05), "torque"), (RelayPlan(duration_s=0.6, settle_s=0.05),
                                                                             "pid")):  # fmt: skip
         run_experiment(plan, controller, save=False, keep_signals=False)
+    run_experiment(PathPlan(duration_s=0.05, waypoints=[{"t_s": 0.04, "angles_rad": [0.1]}]), "pi-mbpi", save=False,
+                   keep_signals=False, rig=pair, joint="second")  # fmt: skip
     return time.perf_counter() - t0
 
 

@@ -33,6 +33,7 @@ from app.campaigns.store import Entry, QueueState, QueueStore
 from app.channels import CH
 from app.experiments.catalog import Catalog
 from app.experiments.plans import runs_controller
+from app.rt import shm
 from app.rt.client import Command, ControlClient
 from app.rt.commands import Cmd
 from app.rt.locks import open_locked
@@ -40,9 +41,10 @@ from app.rt.shm import run_doc
 from app.rt.trips import HOW_TO_RESET
 from backend.commands import audited
 from backend.context import Services
+from backend.control import active_preset
 from backend.lease import QUEUE_HOLDER, LeaseHeldError
 from backend.plans import prepare_plan, send_plan
-from backend.refusals import RefusedError, UnavailableError
+from backend.refusals import InvalidError, RefusedError, UnavailableError
 
 log = logging.getLogger(__name__)
 
@@ -95,10 +97,22 @@ async def audited_abort(services: Services, client: ControlClient, run_id: str) 
         await audited(services, HOLDER, "queue.abort", {"run_id": run_id}, client, lambda: Command(Cmd.ABORT))
 
 
+def item_joint(client: ControlClient, item: Any) -> int:
+    """The rig joint a campaign item runs on (its index): the one it names, else a path's first, else
+    the rig's first; InvalidError naming the item's joint when the live rig has none so named."""
+    name = item.joint if item.joint is not None else (getattr(item.plan, "joints", None) or [None])[0]
+    try:
+        return client.seg.joint_index(name)
+    except shm.SegmentError as exc:
+        raise InvalidError(str(exc)) from None
+
+
 def _experiment_request(entry: Entry) -> tuple[dict[str, Any], dict[str, Any]]:
     """An entry's experiment as the audit records it (plan, controller, gains, force), and the
     campaign it belongs to (what its run's metadata and audit entry name)."""
     request = entry.item.model_dump(mode="json", include={"plan", "controller", "gains", "force"})
+    if entry.item.joint is not None:
+        request["joint"] = entry.item.joint
     campaign = {"id": entry.campaign_id, "name": entry.campaign_name, "item": entry.item_index,
                 "repeat": entry.repeat_index, "entry": entry.entry_id}  # fmt: skip
     return request, campaign
@@ -397,11 +411,12 @@ class QueueRunner:
         row = client.seg.latest()
         return None if row is None else float(row[CH["t_s"]])
 
-    def _at_rest(self, client: ControlClient, item: Any) -> bool:
-        """The joint within REST_TOLERANCE_RAD of rest_rad and slower than REST_SPEED_RAD_S."""
+    def _at_rest(self, client: ControlClient, item: Any, joint: int) -> bool:
+        """The item's joint within REST_TOLERANCE_RAD of rest_rad and slower than REST_SPEED_RAD_S."""
         row = client.seg.latest()
         if row is None:
             return False
+        row = client.seg.joint_row(row, joint)
         angle, speed = float(row[CH["angle_rad"]]), float(row[CH["velocity_rad_s"]])
         return abs(angle - float(item.rest_rad)) <= REST_TOLERANCE_RAD and abs(speed) <= REST_SPEED_RAD_S
 
@@ -427,15 +442,19 @@ class QueueRunner:
         item = entry.item
         closed_loop = runs_controller(item.plan)
         try:
+            joint = item_joint(client, item)  # the item's joint of this rig (InvalidError: the rig has none so named)
+            named = {"joint": client.seg.joints[joint]} if joint else {}
             if not settling:
                 # Rest at the item's set-point under its controller, then settle there.
                 if closed_loop:
-                    if client.presets[int(st["controller"])] != item.controller and self._may_command():
-                        await audited(self.services, HOLDER, "mode", {"mode": item.controller}, client,
-                                      lambda: client.controller_command(item.controller))  # fmt: skip
+                    if client.presets[active_preset(client, joint)] != item.controller and self._may_command():
+                        switch = client.controller_command(item.controller)._replace(joint=joint)
+                        await audited(self.services, HOLDER, "mode", {"mode": item.controller, **named}, client,
+                                      lambda: switch)  # fmt: skip
                     if self._may_command():
-                        await audited(self.services, HOLDER, "setpoint", {"angle_rad": item.rest_rad}, client,
-                                      lambda: client.setpoint_command(item.rest_rad), "angle_rad")  # fmt: skip
+                        await audited(self.services, HOLDER, "setpoint", {"angle_rad": item.rest_rad, **named},
+                                      client, lambda: client.setpoint_command(item.rest_rad)._replace(joint=joint),
+                                      "angle_rad")  # fmt: skip
                 start = self._loop_s(client)
                 if start is None:
                     self._wait("waiting for the loop's first sample")
@@ -446,7 +465,7 @@ class QueueRunner:
             now = self._loop_s(client)
             if now is None or now < self._settle[2]:
                 return
-            if closed_loop and not self._at_rest(client, item):
+            if closed_loop and not self._at_rest(client, item, joint):
                 if now < self._settle[2] + REST_GRACE_S:
                     self._wait(f"settling before {entry.campaign_name} item {entry.item_index}: not at rest yet")
                     return
@@ -455,7 +474,8 @@ class QueueRunner:
                 return
             request, campaign = _experiment_request(entry)
             plan_start = await prepare_plan(self.services, client, HOLDER, "queue.experiment", request, item.plan,
-                                       item.controller, item.gains, item.force, {"campaign": campaign})  # fmt: skip
+                                       item.controller, item.gains, item.force, {"campaign": campaign},
+                                       joint=joint if item.joint is not None else None)  # fmt: skip
         except UnavailableError as exc:  # no answer in time (a loop busy a moment): asked again next step
             self._settle = None
             self._wait(f"waiting: the loop did not answer before {entry.campaign_name} item "

@@ -32,6 +32,9 @@ class CampaignItem(ExperimentCreate):
     repeat: int = Field(1, ge=1, le=1000, strict=True, description="How many runs of this item.")
     settle_s: Real = Field(2.0, ge=0.0, le=600.0, description="Time at rest_rad before each run, s.")
     rest_rad: Real = Field(0.0, ge=-math.pi, le=math.pi, description="The set-point to settle at before each run.")
+    joint: str | None = Field(None, pattern=r"^[a-z][a-z0-9_-]{0,31}$",
+                              description="The live rig's joint it runs on, the others holding (null: its first; "
+                                          "a path naming its joints: its first of them).")  # fmt: skip
 
     @model_validator(mode="after")
     def _controller_runs_plan(self) -> CampaignItem:

@@ -144,7 +144,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from app.cli.rigs import joint_model, rig_joint
 
     # The analysis judges on a model: the rig's joint's, or a calibration's, with --plant keys over it.
-    _, model = joint_model(args, rig_joint(args))
+    _, model = joint_model(args, rig_joint(args, takes_limit=True))  # the linear loop about rest: no limit enters
     plant = plant_from(args.plant, args.plant_file, model)
     critical = None
     extra: dict[str, Any] = {}

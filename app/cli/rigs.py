@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from app.cli import common
 from app.cli.common import UsageError
@@ -166,21 +166,39 @@ def joint_model(args: argparse.Namespace, joint: RigJoint) -> tuple[str | None, 
     return calibration, model
 
 
+class StudyJoint(NamedTuple):
+    """A study's joint: its plant, the controller's model of it, the calibration that is from, its
+    noise stream and its angle limit (None: its muscles')."""
+
+    plant: dict[str, Any]
+    model: JointParams
+    calibration: str | None
+    stream: int
+    limit_rad: float | None
+
+
 def study_joint(
     args: argparse.Namespace, controller: str, plans: list[dict[str, Any]], gains: dict[str, Any] | None
-) -> tuple[dict[str, Any], JointParams, str | None, int] | None:
-    """A study's joint from --rig and --joint: (its plant, the controller's model of it, the
-    calibration that is from, its noise stream); None when neither is given (the paper's joint).
-    UsageError when the controller on a plan of the study reads a sensor the joint lacks."""
+) -> StudyJoint | None:
+    """A study's joint from --rig and --joint; None when neither is given (the paper's joint).
+    UsageError when the controller on a plan of the study reads a sensor the joint lacks, or a plan
+    leaves the joint's limits (each point runs within them, tripping there as the live loop)."""
     if args.rig is None and args.joint is None:
         return None
     rig = the_rig(args)
-    joint = rig_joint(args, rig=rig, takes_sensors=True)
+    joint = rig_joint(args, takes_limit=True, rig=rig, takes_sensors=True)
+    calibration, model = joint_model(args, joint)
     for plan in plans:
         check_sensors(joint, plan, controller, gains)
-    calibration, model = joint_model(args, joint)
+        from app.experiments.plans import parse_plan
+
+        try:
+            parsed = parse_plan(plan)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        check_limits(joint, parsed, model)
     stream = rig.noise_streams()[[j.name for j in rig.joints].index(joint.name)]
-    return joint.plant.model_dump(), model, calibration, stream
+    return StudyJoint(joint.plant.model_dump(), model, calibration, stream, joint.angle_limit_rad)
 
 
 def cmd_list(args: argparse.Namespace) -> int:

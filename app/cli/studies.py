@@ -58,9 +58,8 @@ def _study(args: argparse.Namespace, analysis: bool = False) -> Any:
     on = study_joint(args, args.controller, [plan], gains)  # every point's plant over the joint's, its model known
     if on is None:
         return Study(args.controller, plan, gains, analysis=analysis)
-    plant, model, _, stream = on
-    return Study(args.controller, plan, gains, analysis=analysis, model=model.model_dump(), plant=plant,
-                 noise_stream=stream)  # fmt: skip
+    return Study(args.controller, plan, gains, analysis=analysis, model=on.model.model_dump(), plant=on.plant,
+                 noise_stream=on.stream, limit_rad=on.limit_rad)  # fmt: skip
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

@@ -65,9 +65,9 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
     on = study_joint(args, args.controller, plans, None)  # its plant the scenarios' nominal, its model known
     if on is None:
         model = profile_model(args.calibration, args.data_dir)  # the scenarios' nominal and the controller's model
-        plant, calibration, stream = None, args.calibration, 0
+        plant, calibration, stream, limit = None, args.calibration, 0, None
     else:
-        plant, model, calibration, stream = on
+        plant, model, calibration, stream, limit = on
     try:
         spec = TuneSpec(
             controller=args.controller,
@@ -84,6 +84,7 @@ def spec_from(args: argparse.Namespace) -> TuneSpec:
             calibration=calibration,
             plant=plant,
             noise_stream=stream,
+            limit_rad=limit,
         )
         spec.validate()
     except ValueError as exc:

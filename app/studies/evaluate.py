@@ -35,6 +35,7 @@ class Study:
     model: dict[str, Any] | None = None  # the controller-side model (a calibration's); None: the paper's
     plant: dict[str, Any] | None = None  # the plant every point's keys go over (a rig's joint's); None: the paper's
     noise_stream: int = 0  # the joint's noise stream (app.experiments.runner.joint_rng)
+    limit_rad: float | None = None  # the joint's angle limit, when tighter than its muscles' (a rig's)
 
 
 def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float | None]:
@@ -68,7 +69,7 @@ def evaluate(study: Study, point: dict[str, Any]) -> dict[str, Any]:
     gains, plant, seed = point_setup(study, point)
     model = JointParams.model_validate(study.model) if study.model is not None else None
     result = simulate_plan(parse_plan(study.plan), study.controller, gains, plant=plant, model=model, seed=seed,
-                           stream=study.noise_stream)  # fmt: skip
+                           stream=study.noise_stream, limit_rad=study.limit_rad)  # fmt: skip
     out: dict[str, Any] = {
         "point": point,
         "gains": result.gains,

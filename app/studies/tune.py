@@ -210,6 +210,7 @@ class TuneSpec:
     calibration: str | None = None  # the profile `model` came from, for the result
     plant: dict[str, Any] | None = None  # the scenarios' nominal plant (a rig's joint's; None: from `model`)
     noise_stream: int = 0  # the joint's noise stream (app.experiments.runner.joint_rng)
+    limit_rad: float | None = None  # the joint's angle limit, when tighter than its muscles' (a rig's)
 
     def validate(self) -> None:
         """ValueError naming the first bad field, before anything runs."""
@@ -403,7 +404,7 @@ class Scorer:
         out: list[dict[str, list[dict[str, Any]]]] = [{} for _ in gain_sets]
         for plan, kind in zip(self.spec.plans, self.plans, strict=True):
             study = Study(controller, plan, model=self.spec.model, plant=self.spec.plant,
-                          noise_stream=self.spec.noise_stream)  # fmt: skip
+                          noise_stream=self.spec.noise_stream, limit_rad=self.spec.limit_rad)  # fmt: skip
             points = [{**g, **s.point(), "seed": NOISE_SEED} for g in gain_sets for s in self.scenarios]
             tick = None if self.progress is None else (lambda n, p=self.progress: p(n / per_candidate))
             results = run_points(study, points, self.spec.executor, self.spec.workers, tick)

@@ -21,7 +21,7 @@ from app.errors import one_line
 from app.rt.trips import HOW_TO_RESET
 from backend.deps import Actor, ActorDep, ServicesDep, StopperDep, TokenDep
 from backend.gate import stability_gate
-from backend.queue import QueueRunner
+from backend.queue import QueueRunner, item_joint
 from backend.refusals import RefusedError
 from backend.schemas import (
     ERRORS,
@@ -92,12 +92,17 @@ async def _checked(services: ServicesDep, holder: str, body: Campaign, action: s
     client = services.link.peek()
     request = body.model_dump(mode="json")
     for i, item in enumerate(body.items):
-        if client is not None and client.seg.writer_alive(1.0):  # this rig's limits and controllers, now
-            limit = float(client.seg.info.get("angle_limit_rad", math.pi))
+        joint = 0
+        if client is not None and client.seg.writer_alive(1.0):  # this rig's joints, limits and controllers, now
+            try:
+                joint = item_joint(client, item)
+            except RefusedError as exc:
+                raise HTTPException(status_code=422, detail=f"items.{i}.{exc.text()}") from None
+            limit = client.joint_limit_rad(joint) or math.pi
             if abs(item.rest_rad) > limit:
                 raise HTTPException(status_code=422, detail=f"items.{i}.rest_rad: within ±{limit:.3f} rad on this rig")
             try:
-                client.plan_command(item.plan, item.controller, None)
+                client.plan_command(item.plan, item.controller, None, joint=joint if item.joint is not None else None)
             except ValueError as exc:
                 raise HTTPException(status_code=422, detail=f"items.{i}.{one_line(exc)}") from None
         if not item.gains:
@@ -108,7 +113,7 @@ async def _checked(services: ServicesDep, holder: str, body: Campaign, action: s
             )
         try:
             await stability_gate(services, client, holder, action, request, item.controller, item.gains,
-                                 item.force, item.plan)  # fmt: skip
+                                 item.force, item.plan, joint=joint)  # fmt: skip
         except RefusedError as exc:  # the same refusal, naming the item
             detail = exc.detail
             if isinstance(detail, dict):

@@ -32,15 +32,17 @@ def _points(body: SweepCreate, data_root: pathlib.Path) -> list[dict[str, Any]]:
     """The sweep's points, validated as `softarm sweep` does (422 naming the field before anything runs):
     on a rig's joint, its plant under each point and its noise stream (the model `softarm sweep` reads)."""
     try:
-        plant, stream = None, 0
+        plant, stream, limit = None, 0, None
         if body.rig is not None or body.joint is not None:
             from app.rigs.store import load_rig
 
             rig = load_rig(body.rig, data_root, "rig")
             joint = rig.joint(body.joint, "joint")
             plant, stream = joint.plant.model_dump(), rig.noise_streams()[rig.joints.index(joint)]
+            limit = joint.angle_limit_rad
         points = points_from(body.grid, body.controller, body.random, body.seed)
-        study = Study(body.controller, body.plan.model_dump(mode="json"), body.gains, plant=plant, noise_stream=stream)
+        study = Study(body.controller, body.plan.model_dump(mode="json"), body.gains, plant=plant, noise_stream=stream,
+                      limit_rad=limit)  # fmt: skip
         validate(study, points, body.executor)
     except ValueError as exc:
         raise HTTPException(status_code=422, detail=str(exc)) from None

@@ -62,3 +62,17 @@ def test_a_bad_plan_field_on_a_rig_is_one_line_as_without(capsys: pytest.Capture
         assert main([*cmd, "--plan-set", "bogus=1", "--rig", "testbed-pair", "--data-dir", str(tmp_path)]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("softarm: error: ") and "internal error" not in err and "\n" not in err
+
+
+def test_a_study_holds_its_joints_angle_limit(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """A joint limited to 0.5 rad (0.45 held): tune and sweep carry the limit into every point's run
+    (a point that reaches it trips there, as live), and a plan beyond it is one line naming its field."""
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("name: lab\njoints: [{name: wrist, angle_limit_rad: 0.5}]\n")
+    spec = spec_from(build_parser().parse_args(["tune", "--rig", str(lab)]))
+    assert spec.limit_rad == 0.5
+    argv = ["sweep", "--rig", str(lab), "--plan", "step", "--grid", "Kp_pos=20:40:2", "--data-dir", str(tmp_path)]
+    assert main([*argv, "--plan-set", "steps=[[0.2, 0.48]]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("softarm: error: steps: the reference angle reaches ±0.48 rad") and "\n" not in err
+    assert "angle_limit_rad not yet taken" not in err

@@ -24,7 +24,8 @@ from app.control.layout import FAULT_NAMES, Fault
 from app.experiments.audit import AuditLog
 from app.experiments.catalog import run_path
 from app.experiments.runfile import RunMeta
-from app.rt.client import Trip
+from app.rt.client import Command, Trip
+from app.rt.commands import Cmd
 from app.settings import Settings
 from backend.calibration_job import CalibrationJobs
 from backend.context import Services
@@ -44,9 +45,16 @@ class FakeSeg:
     boot_ns: int = BOOT
     rows: dict[int, dict[str, Any]] = field(default_factory=dict)
     stopping: bool = False  # the control process has begun to stop (shm.HeaderWord.STOPPING)
+    joints: tuple[str, ...] = ("",)  # the testbed's one joint
 
     def read_run(self, seq: int) -> dict[str, Any] | None:
         return self.rows.get(seq)
+
+    def joint_index(self, name: str | None) -> int:
+        return 0 if name is None else self.joints.index(name)
+
+    def joint_row(self, row: Any, joint: int = 0) -> Any:
+        return row
 
 
 @dataclass
@@ -291,8 +299,8 @@ def test_a_command_the_loop_did_not_answer_in_time_is_asked_again_not_a_stop(
     client = FakeClient()
     client.st.update(controller=0.0, plan_active=0.0)
     client.presets = ["off", "pi-mbpi"]  # type: ignore[attr-defined]  # the loop runs "off": a switch is due
-    client.controller_command = lambda name: name  # type: ignore[attr-defined]
-    client.setpoint_command = lambda angle: angle  # type: ignore[attr-defined]
+    client.controller_command = lambda name: Command(Cmd.CONTROLLER, (1.0,))  # type: ignore[attr-defined]
+    client.setpoint_command = lambda angle: Command(Cmd.SETPOINT, (angle,))  # type: ignore[attr-defined]
 
     async def unanswered(*args: object, **kwargs: object) -> None:
         raise UnavailableError("command 4: no answer from the control loop within 2.0 s")

@@ -180,3 +180,17 @@ def test_a_sweep_runs_on_a_rigs_joint_and_refuses_one_it_lacks(api: TestClient) 
             break
         time.sleep(0.2)
     assert st["status"] == "completed", st
+
+
+def test_a_campaign_item_names_its_joint_and_is_checked_against_it(api: TestClient) -> None:
+    item = {"plan": {"kind": "step", "duration_s": 1.0, "steps": [[0.2, 0.3]]}, "controller": "pi-mbpi"}
+    r = api.post("/api/queue/check", headers=AUTH, json={"name": "c", "items": [{**item, "joint": "third"}]})
+    assert r.status_code == 422 and r.json()["detail"] == f"items.0.{UNKNOWN}", r.text
+    second_limit = PAIR.joints[1].plant.angle_limit_rad - 0.05
+    far = {**item, "joint": "second", "rest_rad": second_limit + 0.01}
+    r = api.post("/api/queue/check", headers=AUTH, json={"name": "c", "items": [far]})
+    assert (
+        r.status_code == 422 and r.json()["detail"] == f"items.0.rest_rad: within ±{second_limit:.3f} rad on this rig"
+    )
+    ok = {**item, "joint": "second", "rest_rad": second_limit - 0.01}  # beyond the first joint's limit, within its own
+    assert api.post("/api/queue/check", headers=AUTH, json={"name": "c", "items": [ok]}).status_code == 200

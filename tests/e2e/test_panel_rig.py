@@ -82,11 +82,6 @@ def test_the_joint_selector_addresses_the_chosen_joint(page: Page, server: str) 
     assert first["mode"] != "pi-mbpi" and first["joints"][0]["reference_rad"] == 0.0  # the first held as it was
     assert state(server, "second")["mode"] == "pi-mbpi"
     page.screenshot(path=ARTIFACTS / "rig-01-second-joint.png")
-
-
-def test_the_3d_view_draws_both_joints(page: Page) -> None:
-    page.click("[data-tab='view3d']")
+    page.click("[data-tab='view3d']")  # both joints drawn (tests/backend/test_viewer_rig.py checks the scene)
     expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)
-    page.wait_for_timeout(1500)  # the scene's first frames
     page.screenshot(path=ARTIFACTS / "rig-02-3d.png")
-    page.click("[data-tab='live']")

@@ -1323,6 +1323,11 @@ export interface components {
                 [key: string]: number | string;
             } | null;
             /**
+             * joint
+             * @description The live rig's joint it runs on, the others holding (null: its first; a path naming its joints: its first of them).
+             */
+            joint?: string | null;
+            /**
              * plan
              * @description A plan: {"kind": "step" | "sine" | "load" | ...} and its fields.
              */

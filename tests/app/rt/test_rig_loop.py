@@ -192,12 +192,11 @@ def test_the_recorder_writes_every_joint_of_a_rig_run(pair, tmp_path) -> None:
     loop, client = pair
     rec = Recorder(client.name, tmp_path)
     seq = client.send(*client.on_joint(client.plan_command(StepPlan(duration_s=2.0), "pi-mbpi"), "second"))
-    for _ in range(100):
-        loop.run(duration_s=0.05)
-        rec.step()
-        if client.state()["plan_status"] == shm.PlanStatus.COMPLETED:
-            break
-    assert client.wait(seq, 0.1).applied
+    rec.step()
+    loop.run(duration_s=0.01)
+    rec.step()  # the run seen started
+    loop.run(duration_s=2.1)  # the ring holds 16 s: the recorder follows it after
+    assert client.wait(seq, 0.1).applied and client.state()["plan_status"] == shm.PlanStatus.COMPLETED
     for _ in range(5):
         rec.step()
     assert len(rec.written) == 1
