@@ -81,7 +81,4 @@ def test_the_joint_selector_addresses_the_chosen_joint(page: Page, server: str) 
     first = state(server)
     assert first["mode"] != "pi-mbpi" and first["joints"][0]["reference_rad"] == 0.0  # the first held as it was
     assert state(server, "second")["mode"] == "pi-mbpi"
-    page.screenshot(path=ARTIFACTS / "rig-01-second-joint.png")
-    page.click("[data-tab='view3d']")  # both joints drawn (tests/backend/test_viewer_rig.py checks the scene)
-    expect(page.frame_locator("#viewer").locator("canvas").first).to_be_attached(timeout=20_000)
-    page.screenshot(path=ARTIFACTS / "rig-02-3d.png")
+    page.screenshot(path=ARTIFACTS / "rig-01-second-joint.png")  # its 3D scene: tests/backend/test_viewer_rig.py
