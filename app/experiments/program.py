@@ -222,6 +222,11 @@ MAX_PATH_WORDS = PROGRAM_LEN - Prog.STEPS
 """What a path may take: its waypoints times its joints, 2 + 3·6 + 6·16 ≤ 128 (16 waypoints for six)."""
 
 
+def path_column_at(n_points: int, column: int) -> int:
+    """Where a path column's words start (its joint, its start angle, then its angles)."""
+    return Prog.STEPS + n_points + column * (2 + n_points)
+
+
 def set_path(prog: npt.NDArray[np.float64], times_s: list[float], columns: list[tuple[int, list[float]]]) -> None:
     """Write a path: increasing waypoint times and per column (joint index, its angles at them)."""
     n, c = len(times_s), len(columns)
@@ -231,7 +236,7 @@ def set_path(prog: npt.NDArray[np.float64], times_s: list[float], columns: list[
     prog[PATH_COLS] = c
     prog[Prog.STEPS : Prog.STEPS + n] = times_s
     for k, (joint, angles) in enumerate(columns):
-        at = Prog.STEPS + n + k * (2 + n)
+        at = path_column_at(n, k)
         prog[at] = joint
         prog[at + 1] = 0.0  # its start angle: the joint's reference when the plan starts
         prog[at + 2 : at + 2 + n] = angles
@@ -239,19 +244,19 @@ def set_path(prog: npt.NDArray[np.float64], times_s: list[float], columns: list[
 
 def path_joint(prog: npt.NDArray[np.float64], column: int) -> int:
     """The rig joint (index) a path's column drives."""
-    return int(prog[Prog.STEPS + int(prog[Prog.NSTEPS]) + column * (2 + int(prog[Prog.NSTEPS]))])
+    return int(prog[path_column_at(int(prog[Prog.NSTEPS]), column)])
 
 
 def set_path_start(prog: npt.NDArray[np.float64], column: int, angle_rad: float) -> None:
     """A column's start angle: where its joint is held when the path starts (its first segment leaves it)."""
     n = int(prog[Prog.NSTEPS])
-    prog[Prog.STEPS + n + column * (2 + n) + 1] = angle_rad
+    prog[path_column_at(n, column) + 1] = angle_rad
 
 
 def path_extent_rad(prog: npt.NDArray[np.float64], column: int) -> float:
     """The largest |angle| a path's column reaches (rest-to-rest segments stay between their ends)."""
     n = int(prog[Prog.NSTEPS])
-    at = Prog.STEPS + n + column * (2 + n)
+    at = path_column_at(n, column)
     return float(np.max(np.abs(prog[at + 1 : at + 2 + n])))
 
 

@@ -29,6 +29,7 @@ from app.experiments.program import (
     Prog,
     ProgKind,
     angle_extent_rad,
+    path_column_at,
     path_columns,
     path_extent_rad,
     path_joint,
@@ -37,7 +38,7 @@ from app.experiments.program import (
 )
 from app.names import PRESET_NAMES
 from app.rt import shm
-from app.rt.commands import Cmd, Reason, apply_gains, gains_ok
+from app.rt.commands import Cmd, Reason, gains_ok
 from drivers.protocol import Capabilities
 
 if TYPE_CHECKING:
@@ -145,7 +146,7 @@ def _path_joints(loop: ControlLoop, prog: np.ndarray, joint: int) -> list[int] |
         return None
     if path_size(int(n), int(cols)) > MAX_PATH_WORDS or n < 1:
         return None
-    words = [float(prog[Prog.STEPS + int(n) + c * (2 + int(n))]) for c in range(int(cols))]
+    words = [float(prog[path_column_at(int(n), c)]) for c in range(int(cols))]
     if not all(math.isfinite(w) and w == int(w) for w in words):
         return None
     driven = [path_joint(prog, c) for c in range(int(cols))]
@@ -209,8 +210,7 @@ def _abort(loop: ControlLoop, mail: Mail) -> Reason:
 def _gains(loop: ControlLoop, mail: Mail) -> Reason:
     jt = loop.joint(mail.joint)
     name = PRESET_NAMES[mail.idx]
-    g = jt.gains[name].copy()
-    apply_gains(g, mail.payload)
+    g = jt.preset_gains(name, mail.payload)
     if mail.idx == jt.controller and jt.lacks_sensors(PRESETS[name].law, g):
         return Reason.NO_SENSOR  # its controller (the switch below turns it on) would read what the joint lacks
     jt.gains[name][:] = g
@@ -226,8 +226,7 @@ def _model(loop: ControlLoop, mail: Mail) -> Reason:
 def _controller(loop: ControlLoop, mail: Mail) -> Reason:
     jt = loop.joint(mail.joint)
     name = PRESET_NAMES[mail.idx]
-    g = jt.gains[name].copy()
-    apply_gains(g, mail.payload)
+    g = jt.preset_gains(name, mail.payload)
     if jt.lacks_sensors(PRESETS[name].law, g):
         return Reason.NO_SENSOR
     loop.switch(mail.idx, mail.payload, mail.joint)
@@ -277,8 +276,7 @@ def _plan(loop: ControlLoop, mail: Mail) -> Reason:
         if reason != Reason.NONE:
             return reason
         name = PRESET_NAMES[mail.idx]
-        g = dj.gains[name].copy()
-        apply_gains(g, mail.payload[PROGRAM_LEN:])
+        g = dj.preset_gains(name, mail.payload[PROGRAM_LEN:])
         try:
             if dj.lacks_sensors(plan_gains(prog, PRESETS[name].law, g), g):
                 return Reason.NO_SENSOR

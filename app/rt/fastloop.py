@@ -490,13 +490,16 @@ def run_sim(li: IVec, lf: Vec, tv: Tick, xs: tuple[Vec, ...], pps: tuple[Vec, ..
         for j in range(n):
             sense(xs[j], pps[j], noises[j], nk, tv.frame[j])
         li[LI.NOISE_K] = nk + N_NOISE
-        control(li, tv, t, dt)
+        control(li, tv, t, dt)  # spreads its trips itself
+        bad = False
         for j in range(n):
             dp = tv.dp[j]
             advance(xs[j], pps[j], dp, dt)  # the valves see 0 for a NaN
             if not math.isfinite(dp):
                 trip(tv.cs[j], _DRIVER_FAULT, t)
-        spread_trip(li, tv.cs, t)
+                bad = True
+        if bad:  # a driver fault on a joint: every joint to its safe state, this tick
+            spread_trip(li, tv.cs, t)
         ev = finish_tick(li, lf, tv, seg)
         if ev != 0:
             return ev

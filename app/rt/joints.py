@@ -128,6 +128,13 @@ class LiveJoint:
         """Hold where the joint is (0 while it reads no angle)."""
         self.hold(self.y[Y.ANGLE] if math.isfinite(self.y[Y.ANGLE]) else 0.0)
 
+    def preset_gains(self, name: str, payload: npt.NDArray[np.float64] | None) -> Vec:
+        """A copy of this joint's gains of preset `name` with a payload's masked overrides on top."""
+        g = self.gains[name].copy()
+        if payload is not None:
+            apply_gains(g, payload)
+        return g
+
     def lacks_sensors(self, law: Law, g: Vec) -> bool:
         """Whether `law` with the gains `g` reads a sensor this joint does not have."""
         return not set(sensors_read(law, g)) <= self.sensors
@@ -135,10 +142,7 @@ class LiveJoint:
     def switch(self, idx: int, payload: npt.NDArray[np.float64] | None) -> None:
         """Bumpless switch (or retune) to preset idx, optionally with gain overrides."""
         name = PRESET_NAMES[idx]
-        g = self.gains[name].copy()
-        if payload is not None:
-            apply_gains(g, payload)
-        self.g[:] = g
+        self.g[:] = self.preset_gains(name, payload)
         if self.cs[C.LAW] == Law.OFF:  # taking over from the safe state: hold where it is
             self.hold_here()
         bumpless(self.cs, int(PRESETS[name].law), self.g, self.m, self.y, self.ref)

@@ -46,7 +46,7 @@ from app.experiments.program import (
 )
 from app.names import PRESET_NAMES
 from app.rt import fastloop, lifeline, locks, shm, trips
-from app.rt.commands import REASON_TEXT, Reason, apply_gains
+from app.rt.commands import REASON_TEXT, Reason
 from app.rt.core import PL, new_plan_state, rt_tick
 from app.rt.dispatch import handle_commands
 from app.rt.fastloop import LF, LI, Ev, scratch_tick
@@ -920,8 +920,7 @@ class ControlLoop:
         driven = [path_joint(prog, c) for c in range(path_columns(prog))] or [joint]
         plans = []
         for j in driven:
-            g = self.joints[j].gains[name].copy()
-            apply_gains(g, overrides)
+            g = self.joints[j].preset_gains(name, overrides)
             try:
                 plans.append((self.joints[j], g, plan_gains(prog, PRESETS[name].law, g)))
             except ValueError:
